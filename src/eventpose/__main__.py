@@ -1,0 +1,3 @@
+from eventpose.cli import main
+
+raise SystemExit(main())
