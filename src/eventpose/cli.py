@@ -39,7 +39,7 @@ def add_inspect(sub) -> None:
 
 
 def run_inspect(args) -> int:
-    from eventpose.inspect import draw_event_images, summarize_sequence
+    from eventpose.summary import draw_event_images, summarize_sequence
 
     seq = _read_sequence(args)
     summary = summarize_sequence(seq)
@@ -68,7 +68,7 @@ def add_images(sub) -> None:
 
 
 def run_images(args) -> int:
-    from eventpose.inspect import write_images_npz
+    from eventpose.summary import write_images_npz
 
     seq = _read_sequence(args)
     n = write_images_npz(seq, args.out, fraction=args.fraction, representation=args.representation)

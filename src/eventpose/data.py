@@ -1,0 +1,146 @@
+"""From a sequence's windows to training samples: the torch Dataset and target normalisation.
+
+Images are formed on the fly from the event columns and window offsets (a 100 M-event sequence
+has about 12,000 windows; materialising them all as float32 costs gigabytes). For the paper's
+representation the images of a dataset are kept as uint8 codes (1 byte a pixel) when they fit in
+``max_cache_bytes``, so an epoch after the first costs no event processing at all.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from eventpose.representations import codes_to_image, num_channels, polarity_codes, represent
+from eventpose.types import PoseArray, Sequence
+from eventpose.windows import Windows, select_fraction, window_labels
+
+
+@dataclass(frozen=True)
+class PoseNormalizer:
+    """Position normalisation (p - mean) / std per axis, statistics from the training split only.
+    The quaternion is left as it is (canonical, unit). ``identity()`` leaves positions in metres
+    (the paper's loss)."""
+
+    position_mean: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    position_std: tuple[float, float, float] = (1.0, 1.0, 1.0)
+
+    @classmethod
+    def identity(cls) -> "PoseNormalizer":
+        return cls()
+
+    @classmethod
+    def fit(cls, poses: np.ndarray) -> "PoseNormalizer":
+        """From training poses (N, 7); an axis with no spread keeps std 1."""
+        poses = np.asarray(poses, dtype=np.float64)
+        if len(poses) == 0:
+            raise ValueError("cannot fit a normaliser on no poses")
+        mean = poses[:, :3].mean(axis=0)
+        std = poses[:, :3].std(axis=0)
+        std = np.where(std > 1e-9, std, 1.0)
+        return cls(tuple(map(float, mean)), tuple(map(float, std)))
+
+    def normalize(self, poses: np.ndarray) -> np.ndarray:
+        """(N, 7) poses in metres -> (N, 7) with normalised positions."""
+        out = np.array(poses, dtype=np.float64, copy=True)
+        out[..., :3] = (out[..., :3] - np.asarray(self.position_mean)) / np.asarray(self.position_std)
+        return out
+
+    def denormalize(self, poses: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`normalize`."""
+        out = np.array(poses, dtype=np.float64, copy=True)
+        out[..., :3] = out[..., :3] * np.asarray(self.position_std) + np.asarray(self.position_mean)
+        return out
+
+    def to_dict(self) -> dict:
+        return {"position_mean": list(self.position_mean), "position_std": list(self.position_std)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "PoseNormalizer":
+        return cls(tuple(d["position_mean"]), tuple(d["position_std"]))
+
+
+def resize_nearest(images: torch.Tensor, size: tuple[int, int] | None) -> torch.Tensor:
+    """(B, C, H, W) -> (B, C, *size) by nearest neighbour, so values stay in the input's set."""
+    if size is None or tuple(images.shape[-2:]) == tuple(size):
+        return images
+    return F.interpolate(images, size=tuple(size), mode="nearest")
+
+
+class EventWindowDataset(torch.utils.data.Dataset):
+    """Samples (image (C, H, W) float32, pose (7,) float32) for chosen windows of one sequence.
+
+    ``indices`` pick windows of ``windows``; the pose is the window's label (canonical
+    quaternion; positions normalised by ``normalizer``). ``fraction`` keeps the last fraction of
+    each window's events (robustness study). ``input_size`` (H, W) resizes by nearest
+    neighbour; ``channels`` replicates a one-channel representation (e.g. 3 for an RGB-shaped
+    network). ``__getitems__`` builds a whole batch at once (the DataLoader uses it).
+    """
+
+    def __init__(
+        self,
+        sequence: Sequence,
+        windows: Windows,
+        indices: np.ndarray | None = None,
+        *,
+        representation: str = "polarity",
+        representation_options: dict | None = None,
+        fraction: float = 1.0,
+        input_size: tuple[int, int] | None = None,
+        normalizer: PoseNormalizer | None = None,
+        channels: int | None = None,
+        max_cache_bytes: int = 1 << 30,
+    ) -> None:
+        self.sequence = sequence
+        self.indices = np.arange(len(windows), dtype=np.int64) if indices is None else np.asarray(indices, dtype=np.int64)
+        self.windows = select_fraction(windows.take(self.indices), fraction)
+        self.representation = representation
+        self.representation_options = dict(representation_options or {})
+        self.input_size = None if input_size is None else tuple(input_size)
+        self.normalizer = normalizer or PoseNormalizer.identity()
+        self.base_channels = num_channels(representation, **self.representation_options)
+        self.channels = self.base_channels if channels is None else int(channels)
+        if self.channels != self.base_channels and self.base_channels != 1:
+            raise ValueError(f"{representation} has {self.base_channels} channels; cannot make {self.channels}")
+        if sequence.poses is None:
+            self.poses = np.full((len(self.windows), 7), np.nan)
+            self.t = self.windows.t_end.copy()
+        else:
+            labels: PoseArray = window_labels(self.windows, sequence.poses)
+            self.poses = labels.as_array()
+            self.t = labels.t
+        self._targets = torch.from_numpy(self.normalizer.normalize(self.poses).astype(np.float32))
+        self._codes = None
+        size = len(self.windows) * sequence.height * sequence.width
+        if representation == "polarity" and size <= max_cache_bytes:
+            self._codes = torch.from_numpy(polarity_codes(sequence.events, self.windows, sequence.shape))
+
+    def __len__(self) -> int:
+        return len(self.windows)
+
+    def images(self, positions) -> torch.Tensor:
+        """(B, C, H', W') float32 images of dataset positions ``positions``."""
+        positions = np.asarray(positions, dtype=np.int64).reshape(-1)
+        if self._codes is not None:
+            x = codes_to_image(self._codes[torch.from_numpy(positions)].numpy())[:, None]
+        else:
+            x = represent(self.representation, self.sequence.events, self.windows.take(positions),
+                          self.sequence.shape, **self.representation_options)
+        x = resize_nearest(torch.from_numpy(np.ascontiguousarray(x)), self.input_size)
+        if self.channels != x.shape[1]:
+            x = x.expand(-1, self.channels, -1, -1).contiguous()
+        return x
+
+    def targets(self, positions) -> torch.Tensor:
+        """(B, 7) float32 normalised targets."""
+        return self._targets[torch.as_tensor(np.asarray(positions, dtype=np.int64).reshape(-1))]
+
+    def __getitem__(self, i: int):
+        return self.images([i])[0], self._targets[i]
+
+    def __getitems__(self, positions):
+        x, y = self.images(positions), self.targets(positions)
+        return list(zip(x, y))
