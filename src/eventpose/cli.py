@@ -102,11 +102,76 @@ def run_demo(args) -> int:
     return 1
 
 
+# ---------------------------------------------------------------------------------------- models
+def add_models(sub) -> None:
+    p = sub.add_parser("models", help="list the registered models with parameter counts")
+    p.add_argument("--json", action="store_true", help="print the list as JSON")
+
+
+def run_models(args) -> int:
+    from eventpose.models import describe_models
+
+    rows = describe_models()
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        width = max(len(r["name"]) for r in rows)
+        for r in rows:
+            size = "x".join(str(v) for v in r["input_size"])
+            print(f"{r['name']:<{width}}  {r['num_parameters'] / 1e6:8.2f} M  {size:>7}  {r['description']}")
+    return 0
+
+
+def add_train(sub) -> None:
+    p = sub.add_parser("train", help="train a model on the training split of one or more sequences")
+    p.add_argument("--data", nargs="+", required=True, metavar="SEQ", help="sequence folders or .zip files")
+    p.add_argument("--split", choices=("random", "novel"), default=None, help="random (default) or novel")
+    p.add_argument("--model", default=None, help="model name (see 'eventpose models'); default splstm-compact")
+    p.add_argument("--out", required=True, metavar="RUN", help="run folder to write")
+    p.add_argument("--config", metavar="FILE", help="TOML config (e.g. configs/paper.toml)")
+    p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides, e.g. optim.lr=3e-4")
+    p.add_argument("--epochs", type=int)
+    p.add_argument("--batch-size", type=int)
+    p.add_argument("--lr", type=float)
+    p.add_argument("--seed", type=int)
+    p.add_argument("--device", help="cpu, cuda, cuda:1, ...")
+    p.add_argument("--resume", action="store_true", help="continue RUN from its last checkpoint")
+    p.add_argument("--init", metavar="CKPT", help="start from another checkpoint's weights (fine-tuning)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_reader_options(p)
+
+
+def run_train(args) -> int:
+    from eventpose.config import load_config
+    from eventpose.io import read_sequence
+    from eventpose.train import train
+
+    flags = {"split": args.split, "model.name": args.model, "optim.epochs": args.epochs,
+             "optim.batch_size": args.batch_size, "optim.lr": args.lr, "seed": args.seed, "device": args.device}
+    overrides = list(args.overrides) + [f"{k}={_toml_literal(v)}" for k, v in flags.items() if v is not None]
+    config = load_config(args.config, overrides)
+    sequences = [read_sequence(path, sensor_size=tuple(args.sensor_size) if args.sensor_size else None,
+                               sort=args.sort, use_cache=not args.no_cache) for path in args.data]
+    result = train(config, sequences, args.out, resume=args.resume, init=args.init, progress=not args.no_progress)
+    print(f"trained {config.model.name} for {result.get('epoch', 0)} epochs: {args.out}")
+    if "val_median_position_m" in result:
+        print(f"validation median error: {result['val_median_position_m']:.4f} m, "
+              f"{result['val_median_orientation_deg']:.3f} deg")
+    print(f"best checkpoint: {result['best']}")
+    return 0
+
+
+def _toml_literal(value) -> str:
+    return f'"{value}"' if isinstance(value, str) else repr(value)
+
+
 COMMANDS = {
     "inspect": (add_inspect, run_inspect),
     "images": (add_images, run_images),
     "simulate": (add_simulate, run_simulate),
     "demo": (add_demo, run_demo),
+    "models": (add_models, run_models),
+    "train": (add_train, run_train),
 }
 
 

@@ -4,12 +4,12 @@ few event images, and all of its event images written to an .npz (numpy + cv2, n
 from __future__ import annotations
 
 import os
-import tempfile
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
+from eventpose.atomic import atomic_path, atomic_write_bytes
 from eventpose.representations import num_channels, represent
 from eventpose.types import Sequence
 from eventpose.windows import Windows, select_fraction, window_labels, windows_between_stamps
@@ -61,7 +61,7 @@ def draw_event_images(seq: Sequence, path: str | os.PathLike, *, num_images: int
     ok, png = cv2.imencode(".png", np.concatenate(tiles, axis=1))
     if not ok:
         raise ValueError(f"could not encode {path}")
-    _atomic_write_bytes(path, png.tobytes())
+    atomic_write_bytes(path, png.tobytes())
     return path
 
 
@@ -82,10 +82,7 @@ def write_images_npz(
     labels = window_labels(windows, seq.poses)
     channels = num_channels(representation, **options)
     shape = (len(windows), seq.height, seq.width) if channels == 1 else (len(windows), channels, seq.height, seq.width)
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent or ".")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
             with zf.open("images.npy", "w", force_zip64=True) as f:
                 np.lib.format.write_array_header_2_0(f, {"descr": "<f4", "fortran_order": False, "shape": shape})
@@ -95,19 +92,4 @@ def write_images_npz(
             for name, array in (("poses", labels.as_array()), ("t", labels.t)):
                 with zf.open(f"{name}.npy", "w", force_zip64=True) as f:
                     np.lib.format.write_array(f, np.ascontiguousarray(array, dtype=np.float64))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return len(windows)
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent or ".")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise

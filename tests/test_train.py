@@ -1,0 +1,90 @@
+import csv
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from eventpose.checkpoint import load_checkpoint, model_from_checkpoint
+from eventpose.config import load_config
+from eventpose.errors import InputError
+from eventpose.train import train
+
+TINY = ["model.options.input_size=[18, 24]", "model.options.channels=[8, 8, 16]", "model.options.feature_dim=64",
+        "model.options.num_rows=8", "model.options.hidden_size=16", "model.options.fc_dim=32",
+        "optim.batch_size=8", "optim.lr=3e-3"]
+
+
+def tiny_config(*extra):
+    return load_config(None, TINY + list(extra))
+
+
+def test_run_folder_and_checkpoint(tiny_sequence, tmp_path):
+    result = train(tiny_config("optim.epochs=2"), [tiny_sequence], tmp_path / "run", progress=False)
+    run = tmp_path / "run"
+    for name in ("config.toml", "split.json", "metrics.csv", "checkpoints/last.pt", "checkpoints/best.pt"):
+        assert (run / name).exists(), name
+    rows = list(csv.DictReader(open(run / "metrics.csv")))
+    assert [int(r["epoch"]) for r in rows] == [1, 2]
+    assert float(rows[-1]["val_median_position_m"]) >= 0
+    split = json.loads((run / "split.json").read_text())["sequences"][0]["split"]
+    assert split["kind"] == "random" and len(split["test"]) == 12  # 30 % of 40 windows
+    ckpt = load_checkpoint(run)  # weights_only=True inside
+    assert ckpt["epoch"] in (1, 2) and ckpt["model_args"]["name"] == "splstm-compact"
+    model = model_from_checkpoint(ckpt)
+    assert model(torch.zeros(1, 1, 18, 24)).shape == (1, 7)
+    assert result["epoch"] == 2
+
+
+def test_training_lowers_the_loss(tiny_sequence, tmp_path):
+    train(tiny_config("optim.epochs=6", "model.options.dropout=0.0"), [tiny_sequence], tmp_path / "r", progress=False)
+    rows = list(csv.DictReader(open(tmp_path / "r" / "metrics.csv")))
+    assert float(rows[-1]["train_loss"]) < 0.85 * float(rows[0]["train_loss"])
+
+
+def test_resume_matches_an_uninterrupted_run(tiny_sequence, tmp_path):
+    train(tiny_config("optim.epochs=3"), [tiny_sequence], tmp_path / "full", progress=False)
+    # the same run, stopped after one epoch and resumed: the checkpoint says 3 epochs in all
+    cfg = tiny_config("optim.epochs=3")
+    with pytest.raises(_Stop):
+        train(cfg, [tiny_sequence], tmp_path / "part", progress=False, on_epoch=_stop_after(1))
+    train(tiny_config("optim.epochs=3"), [tiny_sequence], tmp_path / "part", resume=True, progress=False)
+    a = load_checkpoint(tmp_path / "full" / "checkpoints" / "last.pt")["model_state"]
+    b = load_checkpoint(tmp_path / "part" / "checkpoints" / "last.pt")["model_state"]
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0)
+    rows = list(csv.DictReader(open(tmp_path / "part" / "metrics.csv")))
+    assert [int(r["epoch"]) for r in rows] == [1, 2, 3]
+
+
+class _Stop(Exception):
+    """Raised from on_epoch: the run dies after a checkpoint, as a killed one would."""
+
+
+def _stop_after(n):
+    def on_epoch(row):
+        if row["epoch"] >= n:
+            raise _Stop
+
+    return on_epoch
+
+
+def test_init_from_other_weights_and_novel_split(tiny_sequence, tmp_path):
+    train(tiny_config("optim.epochs=1"), [tiny_sequence], tmp_path / "a", progress=False)
+    result = train(tiny_config("optim.epochs=1", "split=\"novel\""), [tiny_sequence], tmp_path / "b",
+                   init=tmp_path / "a" / "checkpoints" / "last.pt", progress=False)
+    split = json.loads((tmp_path / "b" / "split.json").read_text())["sequences"][0]["split"]
+    assert split["kind"] == "novel" and min(split["test"]) > max(split["train"] + split["val"])
+    assert result["epoch"] == 1
+
+
+def test_resume_without_a_run_is_an_input_error(tiny_sequence, tmp_path):
+    with pytest.raises(InputError, match="no checkpoint"):
+        train(tiny_config(), [tiny_sequence], tmp_path / "none", resume=True, progress=False)
+
+
+def test_bad_config_value_names_the_key():
+    with pytest.raises(InputError, match="optim.epochs"):
+        load_config(None, ["optim.epochs=\"many\""])
+    with pytest.raises(InputError, match="unknown config key"):
+        load_config(None, ["optim.speed=3"])
