@@ -1,0 +1,81 @@
+import numpy as np
+import pytest
+
+from eventpose.geometry import (
+    axis_angle_to_quaternion,
+    canonicalize_quaternion,
+    interpolate_poses,
+    matrix_to_quaternion,
+    normalize_quaternion,
+    quaternion_angle_deg,
+    quaternion_conjugate,
+    quaternion_multiply,
+    quaternion_to_axis_angle,
+    quaternion_to_matrix,
+    slerp,
+)
+from eventpose.types import PoseArray
+
+Z90 = np.array([0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)])
+
+
+def random_quaternions(n, seed=0):
+    return normalize_quaternion(np.random.default_rng(seed).normal(size=(n, 4)))
+
+
+def test_golden_90_degrees_about_z():
+    # a hand-computed 90 degree turn about z maps x to y
+    r = quaternion_to_matrix(Z90)
+    np.testing.assert_allclose(r @ [1.0, 0, 0], [0, 1.0, 0], atol=1e-12)
+    assert quaternion_angle_deg(np.array([0, 0, 0, 1.0]), Z90) == pytest.approx(90.0)
+
+
+def test_angle_is_sign_invariant_and_handles_180_and_rounding():
+    q = random_quaternions(100)
+    np.testing.assert_allclose(quaternion_angle_deg(q, -q), 0.0, atol=1e-5)
+    assert quaternion_angle_deg(np.array([0, 0, 0, 1.0]), np.array([1.0, 0, 0, 0])) == pytest.approx(180.0)
+    # a dot product a hair above 1 from rounding must not give NaN
+    assert np.isfinite(quaternion_angle_deg(q[:1] * (1 + 1e-16), q[:1])).all()
+    # unnormalised inputs are normalised first
+    assert quaternion_angle_deg(2 * Z90, np.array([0, 0, 0, 3.0])) == pytest.approx(90.0)
+
+
+def test_canonical_form():
+    q = random_quaternions(1000, seed=1)
+    c = canonicalize_quaternion(q)
+    assert (c[:, 3] >= 0).all()
+    np.testing.assert_allclose(np.abs(np.sum(c * q, axis=1)), 1.0)
+    np.testing.assert_array_equal(canonicalize_quaternion(np.array([0.0, -1, 0, 0])), [0.0, 1, 0, 0])
+    np.testing.assert_array_equal(canonicalize_quaternion(np.array([0.0, 0, -1, 0])), [0.0, 0, 1, 0])
+    with pytest.raises(ValueError):
+        normalize_quaternion(np.zeros(4))
+
+
+def test_round_trips():
+    q = canonicalize_quaternion(random_quaternions(200, seed=2))
+    np.testing.assert_allclose(matrix_to_quaternion(quaternion_to_matrix(q)), q, atol=1e-10)
+    np.testing.assert_allclose(canonicalize_quaternion(axis_angle_to_quaternion(quaternion_to_axis_angle(q))), q, atol=1e-10)
+    ident = quaternion_multiply(q, quaternion_conjugate(q))
+    np.testing.assert_allclose(canonicalize_quaternion(ident), np.tile([0, 0, 0, 1.0], (200, 1)), atol=1e-12)
+
+
+def test_multiply_composes_rotations():
+    a, b = random_quaternions(2, seed=3)
+    np.testing.assert_allclose(quaternion_to_matrix(quaternion_multiply(a, b)),
+                               quaternion_to_matrix(a) @ quaternion_to_matrix(b), atol=1e-12)
+
+
+def test_slerp_takes_the_short_way_and_interpolates():
+    half = slerp(np.array([0, 0, 0, 1.0]), Z90, 0.5)
+    assert quaternion_angle_deg(half, np.array([0, 0, 0, 1.0])) == pytest.approx(45.0)
+    # -Z90 is the same rotation: still 45 degrees, not 135
+    assert quaternion_angle_deg(slerp(np.array([0, 0, 0, 1.0]), -Z90, 0.5), np.array([0, 0, 0, 1.0])) == pytest.approx(45.0)
+
+
+def test_interpolate_poses_and_range_check():
+    poses = PoseArray(np.array([0.0, 1.0]), np.array([[0.0, 0, 0], [1.0, 2, 3]]), np.stack([[0, 0, 0, 1.0], Z90]))
+    mid = interpolate_poses(poses, np.array([0.25, 1.0]))
+    np.testing.assert_allclose(mid.position, [[0.25, 0.5, 0.75], [1.0, 2, 3]])
+    assert quaternion_angle_deg(mid.quaternion[0], np.array([0, 0, 0, 1.0])) == pytest.approx(22.5)
+    with pytest.raises(ValueError, match="outside"):
+        interpolate_poses(poses, np.array([1.5]))
