@@ -1,0 +1,33 @@
+"""Pose regression models behind a registry: ``create_model(name, **kwargs)``, ``list_models()``.
+
+Every model maps ``(B, C, H, W)`` float event images to ``(B, 7)`` = [p (3, m), q (4, qx qy qz
+qw, unnormalised)] and has ``input_size`` (H, W) and ``model_args`` (rebuild with
+``create_model(**model_args)``). Registered: ``splstm-vgg16`` (the paper), ``posenet``,
+``bayesian-posenet`` (with :func:`predict_mc`), ``splstm-compact`` and ``posenet-compact``.
+"""
+
+from eventpose.models import compact, posenet, vgg  # noqa: F401  (registers the builders)
+from eventpose.models.mc_dropout import MCDropout, MCPrediction, mean_quaternion, predict_mc
+from eventpose.models.registry import (
+    count_parameters,
+    create_model,
+    describe_models,
+    get_model_entry,
+    list_models,
+    register_model,
+    resolve_model_args,
+)
+
+__all__ = [
+    "MCDropout",
+    "MCPrediction",
+    "count_parameters",
+    "create_model",
+    "describe_models",
+    "get_model_entry",
+    "list_models",
+    "mean_quaternion",
+    "predict_mc",
+    "register_model",
+    "resolve_model_args",
+]

@@ -1,0 +1,113 @@
+"""Compact real-time models at the sensor's native 180 x 240 (the paper's future work: real time
+on a CPU): a small strided CNN with BatchNorm, then either the SP-LSTM head (``splstm-compact``)
+or the plain FC head (``posenet-compact``) on the same feature, so the LSTM's contribution is
+measured on equal footing.
+
+Backbone: ``len(channels)`` blocks of conv 3x3 stride 2 + BatchNorm + ReLU (channels scaled by
+``width``), each but the first followed by a conv 3x3 stride 1 block when ``depth`` is 2; the last
+map (``ceil(H / 2^n)`` x ``ceil(W / 2^n)``, 6 x 8 at 180 x 240 with 5 blocks) is flattened, so the
+feature keeps where things are in the image, and an FC + ReLU maps it to ``feature_dim``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from eventpose.models.registry import register_model
+from eventpose.models.splstm import FCPoseHead, PoseRegressor, SpatialLSTMHead
+
+DEFAULT_CHANNELS = (16, 32, 64, 64, 128)
+
+
+def _conv_bn_relu(cin: int, cout: int, stride: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, 3, stride, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True)
+    )
+
+
+class CompactBackbone(nn.Module):
+    """``(B, in_channels, H, W)`` -> ``(B, feature_dim)``; see the module docstring."""
+
+    def __init__(
+        self,
+        in_channels: int = 1,
+        input_size: tuple[int, int] = (180, 240),
+        channels: tuple[int, ...] = DEFAULT_CHANNELS,
+        width: float = 1.0,
+        depth: int = 1,
+        feature_dim: int = 512,
+    ) -> None:
+        super().__init__()
+        if depth not in (1, 2):
+            raise ValueError(f"depth must be 1 or 2, got {depth}")
+        widths = [max(4, int(round(c * width))) for c in channels]
+        layers: list[nn.Module] = []
+        cin = in_channels
+        h, w = input_size
+        for i, cout in enumerate(widths):
+            layers.append(_conv_bn_relu(cin, cout, 2))
+            if depth == 2 and i > 0:
+                layers.append(_conv_bn_relu(cout, cout, 1))
+            cin = cout
+            h, w = math.ceil(h / 2), math.ceil(w / 2)
+        self.features = nn.Sequential(*layers)
+        self.feature_map_size = (h, w)
+        self.fc = nn.Sequential(nn.Linear(cin * h * w, feature_dim), nn.ReLU(inplace=True))
+        self.feature_dim = feature_dim
+        for m in self.modules():
+            if isinstance(m, nn.Conv2d):
+                nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+            elif isinstance(m, nn.Linear):
+                nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
+                nn.init.zeros_(m.bias)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``x`` (B, C, H, W) -> (B, feature_dim)."""
+        return self.fc(torch.flatten(self.features(x), 1))
+
+
+@register_model("splstm-compact")
+def splstm_compact(
+    in_channels: int = 1,
+    input_size: tuple[int, int] = (180, 240),
+    channels: tuple[int, ...] = DEFAULT_CHANNELS,
+    width: float = 1.0,
+    depth: int = 1,
+    feature_dim: int = 512,
+    num_rows: int = 16,
+    hidden_size: int = 128,
+    num_layers: int = 2,
+    fc_dim: int = 256,
+    dropout: float = 0.2,
+) -> nn.Module:
+    """SP-LSTM head on a small strided CNN at native 180 x 240: real time on a CPU.
+
+    ``(B, in_channels, 180, 240)`` -> ``(B, 7)``; the feature (``feature_dim``) is read as
+    ``num_rows`` sentences of ``feature_dim // num_rows`` words.
+    """
+    backbone = CompactBackbone(in_channels, input_size, tuple(channels), width, depth, feature_dim)
+    head = SpatialLSTMHead(feature_dim, num_rows, hidden_size, num_layers, fc_dim, dropout)
+    return PoseRegressor(backbone, head, input_size)
+
+
+@register_model("posenet-compact")
+def posenet_compact(
+    in_channels: int = 1,
+    input_size: tuple[int, int] = (180, 240),
+    channels: tuple[int, ...] = DEFAULT_CHANNELS,
+    width: float = 1.0,
+    depth: int = 1,
+    feature_dim: int = 512,
+    fc_dim: int = 256,
+    dropout: float = 0.2,
+) -> nn.Module:
+    """The splstm-compact backbone with a plain FC head (no LSTM): the LSTM's ablation.
+
+    ``(B, in_channels, 180, 240)`` -> ``(B, 7)``.
+    """
+    backbone = CompactBackbone(in_channels, input_size, tuple(channels), width, depth, feature_dim)
+    head = FCPoseHead(feature_dim, fc_dim, dropout)
+    return PoseRegressor(backbone, head, input_size)

@@ -1,0 +1,100 @@
+"""Regression heads and the backbone + head wrapper that every eventpose model is.
+
+The Stacked Spatial LSTM head of Nguyen et al.: a feature vector ``(B, F)`` is reshaped to
+``(B, num_rows, F // num_rows)``, ``num_rows`` "sentences" of ``F // num_rows`` "words", read in
+order by stacked LSTMs; the last hidden state of the top LSTM goes through FC ``fc_dim`` (ReLU)
+and FC 7. The plain head (PoseNet style) maps the feature through the same FC layers without the
+LSTM, so the LSTM's contribution can be measured on equal footing.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+POSE_DIM = 7  # [px, py, pz, qx, qy, qz, qw]
+
+
+def init_lstm_(lstm: nn.LSTM, forget_bias: float = 1.0) -> None:
+    """In place: Xavier input weights, orthogonal recurrent weights, zero biases except the
+    forget gate's (``forget_bias``, on ``bias_ih`` only). PyTorch's gate order is i, f, g, o."""
+    hidden = lstm.hidden_size
+    for name, param in lstm.named_parameters():
+        if name.startswith("weight_ih"):
+            for k in range(4):
+                nn.init.xavier_uniform_(param.data[k * hidden:(k + 1) * hidden])
+        elif name.startswith("weight_hh"):
+            for k in range(4):
+                nn.init.orthogonal_(param.data[k * hidden:(k + 1) * hidden])
+        elif name.startswith("bias"):
+            nn.init.zeros_(param)
+            if name.startswith("bias_ih"):
+                param.data[hidden:2 * hidden] = forget_bias
+
+
+class SpatialLSTMHead(nn.Module):
+    """SP-LSTM head: ``(B, feature_dim)`` -> ``(B, 7)``.
+
+    dropout(p) on the feature -> reshape ``(B, num_rows, feature_dim // num_rows)`` ->
+    ``num_layers`` stacked LSTMs of ``hidden_size`` over the rows -> last hidden state of the top
+    LSTM -> FC ``fc_dim`` + ReLU -> FC 7. The paper: feature 4096, 64 rows, 2 x 256, FC 512.
+    """
+
+    def __init__(
+        self,
+        feature_dim: int = 4096,
+        num_rows: int = 64,
+        hidden_size: int = 256,
+        num_layers: int = 2,
+        fc_dim: int = 512,
+        dropout: float = 0.5,
+    ) -> None:
+        super().__init__()
+        if feature_dim % num_rows:
+            raise ValueError(f"feature_dim {feature_dim} is not a multiple of num_rows {num_rows}")
+        self.num_rows = num_rows
+        self.row_dim = feature_dim // num_rows
+        self.dropout = nn.Dropout(dropout)
+        self.lstm = nn.LSTM(self.row_dim, hidden_size, num_layers=num_layers, batch_first=True)
+        self.fc = nn.Linear(hidden_size, fc_dim)
+        self.relu = nn.ReLU(inplace=True)
+        self.out = nn.Linear(fc_dim, POSE_DIM)
+        init_lstm_(self.lstm)
+
+    def forward(self, feature: torch.Tensor) -> torch.Tensor:
+        """``feature`` (B, feature_dim) -> (B, 7)."""
+        rows = self.dropout(feature).reshape(feature.shape[0], self.num_rows, self.row_dim)
+        hidden, _ = self.lstm(rows)  # (B, num_rows, hidden_size)
+        return self.out(self.relu(self.fc(hidden[:, -1])))
+
+
+class FCPoseHead(nn.Module):
+    """Plain regression head: ``(B, feature_dim)`` -> dropout(p) -> FC ``fc_dim`` + ReLU -> FC 7."""
+
+    def __init__(self, feature_dim: int, fc_dim: int = 512, dropout: float = 0.5) -> None:
+        super().__init__()
+        self.dropout = nn.Dropout(dropout)
+        self.fc = nn.Linear(feature_dim, fc_dim)
+        self.relu = nn.ReLU(inplace=True)
+        self.out = nn.Linear(fc_dim, POSE_DIM)
+
+    def forward(self, feature: torch.Tensor) -> torch.Tensor:
+        """``feature`` (B, feature_dim) -> (B, 7)."""
+        return self.out(self.relu(self.fc(self.dropout(feature))))
+
+
+class PoseRegressor(nn.Module):
+    """``backbone`` ((B, C, H, W) -> (B, F)) followed by ``head`` ((B, F) -> (B, 7)).
+
+    ``input_size`` (H, W) is the image size the model expects; the data pipeline resizes to it.
+    """
+
+    def __init__(self, backbone: nn.Module, head: nn.Module, input_size: tuple[int, int]) -> None:
+        super().__init__()
+        self.backbone = backbone
+        self.head = head
+        self.input_size = tuple(input_size)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``x`` (B, C, H, W) float -> (B, 7) = [p (3), q (4, unnormalised)]."""
+        return self.head(self.backbone(x))
