@@ -1,0 +1,387 @@
+"""Fast chunked parsing of whitespace-separated numeric text (``t x y p`` lines) and its writing.
+
+Reading has two paths that agree on one grammar:
+
+- a line ends with LF or CRLF; blanks (spaces, tabs) around and between fields are ignored;
+- an empty line, or one whose first non-blank character is ``#``, is skipped;
+- every other line holds exactly the expected number of fields, each a number (``+1`` is fine;
+  ``1_0`` and ``0x10`` are not).
+
+The fast path hands a block of complete lines to pyarrow's multithreaded CSV reader with explicit
+column types. A block it rejects (a comment, a blank line, trailing blanks, tabs, ``+1``) is
+normalised with bytes operations and tried once more; only if that fails too does the exact path
+go through the block line by line in Python, which either names the first bad line (1-based, with
+its value) or returns the values itself. Clean data never pays for the quirks of dirty data.
+
+Memory: one block buffer (``block_size`` bytes, plus at most one line carried over) and the parsed
+columns of that block; nothing grows with the file.
+
+Writing builds the text of a chunk of events with pyarrow compute kernels (integer to string,
+pad, join) and writes the joined buffer directly: several times faster than ``np.savetxt``.
+"""
+
+from __future__ import annotations
+
+import os
+import uuid
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import BinaryIO
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.csv as pcsv
+
+from eventpose.errors import InputError
+
+#: bytes handed to pyarrow at a time; bounds the reader's memory besides the output arrays
+DEFAULT_BLOCK_SIZE = 32 << 20
+#: pyarrow's internal block size: the unit of its multithreaded parsing within one block
+ARROW_BLOCK_SIZE = 1 << 20
+#: a single line longer than this is an error, not a reason to grow the buffer without bound
+MAX_LINE_BYTES = 1 << 20
+#: longest value quoted in an error message
+MAX_VALUE_CHARS = 80
+
+
+@dataclass(frozen=True)
+class Block:
+    """Complete lines of a source: ``data`` (bytes-like), the 1-based line number of its first
+    line, and the byte offset of ``data[0]`` in the source. ``data`` may be a view into a buffer
+    that the next block overwrites: use it before asking for the next one."""
+
+    data: memoryview
+    first_line: int
+    offset: int
+
+
+@dataclass
+class ParsedBlock:
+    """A block's values, one column per expected field, and how its rows map to lines.
+
+    ``chunks[j]`` holds column j as a list of numpy arrays (pyarrow's chunks, zero-copy) that
+    :meth:`copy_into` writes straight into the caller's output, with no concatenated copy.
+    On the fast path they have the requested dtypes; on the exact path (``row_lines`` set, the
+    line of each row) integers are int64 and floats float64, so a range check sees the value as
+    written. ``num_lines`` counts the lines the block spans (to number the next block's lines).
+    """
+
+    chunks: list[list[np.ndarray]]
+    num_rows: int
+    num_lines: int
+    block: Block
+    row_lines: np.ndarray | None = None
+
+    @property
+    def columns(self) -> list[np.ndarray]:
+        """Each column as one array (a copy when pyarrow split it)."""
+        return [c[0] if len(c) == 1 else np.concatenate(c) for c in self.chunks]
+
+    def copy_into(self, outputs: list[np.ndarray], start: int) -> None:
+        """Write column j to ``outputs[j][start:start + num_rows]`` (cast to its dtype)."""
+        for out, chunks in zip(outputs, self.chunks):
+            pos = start
+            for chunk in chunks:
+                out[pos: pos + len(chunk)] = chunk
+                pos += len(chunk)
+
+    def line_of_row(self, row: int) -> tuple[int, list[str]]:
+        """The 1-based line number of data row ``row`` and that line's fields as text."""
+        if self.row_lines is not None:
+            line = int(self.row_lines[row])
+            return line, split_fields(_line_text(self.block, line))
+        return locate_row(self.block, row)
+
+
+# ---------------------------------------------------------------------------------- blocks
+def iter_blocks(
+    stream: BinaryIO,
+    *,
+    path: str | os.PathLike,
+    block_size: int = DEFAULT_BLOCK_SIZE,
+    on_bytes: Callable[[int], None] | None = None,
+) -> Iterator[memoryview]:
+    """Yield views of complete lines (ending at a newline, or at the end of the stream) read from
+    ``stream`` into one reused buffer of ``block_size`` bytes. ``on_bytes(n)`` is called with the
+    number of bytes read, for progress bars. Raises InputError for a line over MAX_LINE_BYTES."""
+    buf = bytearray(block_size)
+    filled = 0
+    eof = False
+    while True:
+        while not eof and filled < len(buf):
+            n = stream.readinto(memoryview(buf)[filled:])
+            if not n:
+                eof = True
+                break
+            filled += n
+            if on_bytes is not None:
+                on_bytes(n)
+        if filled == 0:
+            return
+        end = buf.rfind(b"\n", 0, filled) + 1
+        if end == 0:
+            if not eof:
+                if filled >= MAX_LINE_BYTES:
+                    raise InputError(f"a line is longer than {MAX_LINE_BYTES} bytes: not a text file?", path=path)
+                bigger = bytearray(2 * len(buf))  # a fresh buffer: the old one may still be viewed
+                bigger[:filled] = buf[:filled]
+                buf = bigger
+                continue
+            end = filled  # the last line, with no newline after it
+        yield memoryview(buf)[:end]
+        rest = bytes(buf[end:filled])
+        buf[: len(rest)] = rest
+        filled = len(rest)
+
+
+# ----------------------------------------------------------------------------- fast path
+_PARSE_STRICT = pcsv.ParseOptions(delimiter=" ", quote_char=False, double_quote=False,
+                                  escape_char=False, newlines_in_values=False, ignore_empty_lines=False)
+_PARSE_LENIENT = pcsv.ParseOptions(delimiter=" ", quote_char=False, double_quote=False,
+                                   escape_char=False, newlines_in_values=False, ignore_empty_lines=True)
+
+
+@dataclass(frozen=True)
+class ColumnSpec:
+    """The fields of one line: names and pyarrow types (floats or integers)."""
+
+    names: tuple[str, ...]
+    types: tuple[pa.DataType, ...]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_read", pcsv.ReadOptions(column_names=list(self.names),
+                                                           block_size=ARROW_BLOCK_SIZE, use_threads=True))
+        object.__setattr__(self, "_convert", pcsv.ConvertOptions(
+            column_types=dict(zip(self.names, self.types)), null_values=[], true_values=[], false_values=[],
+            strings_can_be_null=False, quoted_strings_can_be_null=False))
+
+    @property
+    def is_float(self) -> tuple[bool, ...]:
+        return tuple(pa.types.is_floating(t) for t in self.types)
+
+    def arrow_read(self, data, *, lenient: bool) -> pa.Table:
+        return pcsv.read_csv(pa.py_buffer(data), read_options=self._read,
+                             parse_options=_PARSE_LENIENT if lenient else _PARSE_STRICT,
+                             convert_options=self._convert)
+
+
+def clean_block(data: bytes) -> bytes:
+    """``data`` normalised so that pyarrow can read it: CRLF to LF, tabs to spaces, runs of blanks
+    to one space, no blanks at either end of a line, no ``+`` sign, comment lines emptied (pyarrow
+    then skips empty lines). Line count and the order of data lines are unchanged."""
+    if b"\r" in data:
+        data = data.replace(b"\r\n", b"\n")
+    if b"\t" in data:
+        data = data.replace(b"\t", b" ")
+    while b"  " in data:
+        data = data.replace(b"  ", b" ")
+    data = data.replace(b" \n", b"\n").replace(b"\n ", b"\n")
+    if data.startswith(b" "):
+        data = data[1:]
+    if data.endswith(b" "):
+        data = data[:-1]
+    if b"+" in data:
+        data = data.replace(b" +", b" ").replace(b"\n+", b"\n")
+        if data.startswith(b"+"):
+            data = data[1:]
+    if b"#" in data:
+        data = _empty_comment_lines(data)
+    return data
+
+
+def _empty_comment_lines(data: bytes) -> bytes:
+    """``data`` with the text of every line that starts with ``#`` removed (its newline kept)."""
+    pieces = []
+    pos = 0
+    found = 0 if data.startswith(b"#") else data.find(b"\n#") + 1  # 0 also means none found
+    if not data.startswith(b"#") and found == 0:
+        return data
+    while True:
+        pieces.append(data[pos:found])
+        end = data.find(b"\n", found)
+        if end == -1:
+            pos = len(data)
+            break
+        pos = end
+        nxt = data.find(b"\n#", pos)
+        if nxt == -1:
+            break
+        found = nxt + 1
+    pieces.append(data[pos:])
+    return b"".join(pieces)
+
+
+def parse_block(block: Block, spec: ColumnSpec, *, path: str | os.PathLike) -> ParsedBlock:
+    """Parse one block into numpy columns, trying the fast paths first (see the module doc).
+
+    Raises InputError naming the line and the value for a line with the wrong number of fields or
+    a field that is not a number.
+    """
+    try:
+        table = spec.arrow_read(block.data, lenient=False)
+    except pa.ArrowInvalid:
+        pass
+    else:  # clean: row i is line first_line + i
+        return ParsedBlock(_table_chunks(table), table.num_rows, table.num_rows, block)
+    raw = bytes(block.data)
+    try:
+        table = spec.arrow_read(clean_block(raw), lenient=True)
+    except pa.ArrowInvalid:
+        columns, row_lines = parse_block_exact(block, spec, path=path)
+        return ParsedBlock([[c] for c in columns], len(row_lines), raw.count(b"\n"), block, row_lines)
+    return ParsedBlock(_table_chunks(table), table.num_rows, raw.count(b"\n"), block)
+
+
+def _table_chunks(table: pa.Table) -> list[list[np.ndarray]]:
+    """Zero-copy numpy views of a table's chunks (numeric columns without nulls)."""
+    out = []
+    for column in table.columns:
+        dtype = np.dtype(column.type.to_pandas_dtype())
+        views = []
+        for chunk in column.chunks:
+            if chunk.null_count:  # cannot happen with null_values=[]; be safe
+                raise pa.ArrowInvalid("unexpected null")
+            views.append(np.frombuffer(chunk.buffers()[1], dtype=dtype, count=len(chunk),
+                                       offset=chunk.offset * dtype.itemsize))
+        out.append(views or [np.zeros(0, dtype)])
+    return out
+
+
+# ---------------------------------------------------------------------------- exact path
+def split_fields(line: bytes) -> list[str]:
+    return [f.decode("utf-8", "replace") for f in line.split()]
+
+
+def _is_data_line(stripped: bytes) -> bool:
+    return bool(stripped) and not stripped.startswith(b"#")
+
+
+def quote_value(text: bytes | str) -> str:
+    if isinstance(text, bytes):
+        text = text.decode("utf-8", "replace")
+    return text if len(text) <= MAX_VALUE_CHARS else text[: MAX_VALUE_CHARS - 3] + "..."
+
+
+def parse_block_exact(block: Block, spec: ColumnSpec, *, path: str | os.PathLike) -> tuple[list[np.ndarray], np.ndarray]:
+    """Line-by-line parse of a block: (columns as float64 / int64, the line of each row).
+    Raises InputError at the first bad line."""
+    is_float = spec.is_float
+    num_fields = len(spec.names)
+    values: list[list] = [[] for _ in spec.names]
+    row_lines: list[int] = []
+    for k, raw in enumerate(bytes(block.data).split(b"\n")):
+        line = raw.strip()
+        if not _is_data_line(line):
+            continue
+        line_no = block.first_line + k
+        fields = line.split()
+        if len(fields) != num_fields:
+            raise InputError(f"expected {num_fields} fields '{' '.join(spec.names)}', got {len(fields)}",
+                             path=path, line=line_no, value=quote_value(line))
+        for j, field in enumerate(fields):
+            try:
+                if b"_" in field:
+                    raise ValueError(field)
+                values[j].append(float(field) if is_float[j] else int(field))
+            except ValueError:
+                kind = "a number" if is_float[j] else "an integer"
+                raise InputError(f"{spec.names[j]} is not {kind}", path=path, line=line_no,
+                                 value=quote_value(field)) from None
+        row_lines.append(line_no)
+    columns = [np.array(v, dtype=np.float64 if f else np.int64) for v, f in zip(values, is_float)]
+    return columns, np.array(row_lines, dtype=np.int64)
+
+
+def locate_row(block: Block, row: int) -> tuple[int, list[str]]:
+    """The 1-based line number and fields of the ``row``-th data line (0-based) of a block."""
+    seen = -1
+    for k, raw in enumerate(bytes(block.data).split(b"\n")):
+        line = raw.strip()
+        if _is_data_line(line):
+            seen += 1
+            if seen == row:
+                return block.first_line + k, split_fields(line)
+    raise IndexError(f"block has no data row {row}")
+
+
+def _line_text(block: Block, line: int) -> bytes:
+    return bytes(block.data).split(b"\n")[line - block.first_line].strip()
+
+
+def first_data_line(data: memoryview, *, max_lines: int = 10_000) -> tuple[int, list[str], int] | None:
+    """(0-based index, fields, byte offset just past it) of the first line that is neither empty
+    nor a comment, looking at most ``max_lines`` lines; None if there is none."""
+    pos = 0
+    raw = bytes(data[: min(len(data), 1 << 20)])
+    for k in range(max_lines):
+        end = raw.find(b"\n", pos)
+        stop = len(raw) if end == -1 else end + 1
+        line = raw[pos:stop].strip()
+        if _is_data_line(line):
+            return k, split_fields(line), stop
+        if end == -1:
+            return None
+        pos = stop
+    return None
+
+
+# --------------------------------------------------------------------------------- writing
+def format_event_lines(t: np.ndarray, x: np.ndarray, y: np.ndarray, p: np.ndarray) -> memoryview:
+    """The text ``t x y p\\n`` per event: t with 9 decimals (nanoseconds, rounded), x and y as
+    integers, p as 0/1 (``p > 0`` is 1). Vectorised with pyarrow; returns a view of the bytes."""
+    t = np.asarray(t, dtype=np.float64)
+    if not np.all(np.isfinite(t)):
+        raise ValueError("event times must be finite to be written")
+    tn = np.rint(t * 1e9).astype(np.int64)
+    negative = tn < 0
+    tn = np.abs(tn)
+    seconds = pc.cast(pa.array(tn // 1_000_000_000), pa.string())
+    if negative.any():
+        seconds = pc.if_else(pa.array(negative), pc.binary_join_element_wise("-", seconds, ""), seconds)
+    nanos = pc.ascii_lpad(pc.cast(pa.array(tn % 1_000_000_000), pa.string()), 9, "0")
+    stamp = pc.binary_join_element_wise(seconds, nanos, ".")
+    xs = pc.cast(pa.array(np.asarray(x)), pa.string())
+    ys = pc.cast(pa.array(np.asarray(y)), pa.string())
+    ps = pa.array(["0\n", "1\n"]).take(pa.array((np.asarray(p) > 0).astype(np.int8)))
+    lines = pc.binary_join_element_wise(stamp, xs, ys, ps, " ")
+    return _string_array_bytes(lines)
+
+
+def format_float_lines(columns: list[np.ndarray], *, first_decimals: int | None = 9) -> bytes:
+    """Lines of floats: the first column with ``first_decimals`` decimals (None: shortest
+    round-trip form like the others), the rest in the shortest form that reads back exactly."""
+    rows = np.column_stack([np.asarray(c, dtype=np.float64) for c in columns]) if columns else np.zeros((0, 0))
+    out = []
+    for row in rows.tolist():
+        head = f"{row[0]:.{first_decimals}f}" if first_decimals is not None else repr(row[0])
+        out.append(" ".join([head, *map(repr, row[1:])]))
+    return ("\n".join(out) + "\n").encode() if out else b""
+
+
+def _string_array_bytes(strings: pa.Array) -> memoryview:
+    if isinstance(strings, pa.ChunkedArray):
+        strings = strings.combine_chunks()
+    if len(strings) == 0:
+        return memoryview(b"")
+    _, offsets, data = strings.buffers()
+    width = np.int64 if pa.types.is_large_string(strings.type) else np.int32
+    offs = np.frombuffer(offsets, dtype=width)
+    return memoryview(data)[offs[strings.offset]: offs[strings.offset + len(strings)]]
+
+
+def write_atomic(path: str | os.PathLike, pieces) -> Path:
+    """Write the bytes-like ``pieces`` (an iterable) to ``path`` via a temporary file in the same
+    folder and ``os.replace``: readers see the old file or the new one, never a part."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    try:
+        with open(tmp, "wb") as f:
+            for piece in pieces:
+                f.write(piece)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
