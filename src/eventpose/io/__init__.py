@@ -1,0 +1,32 @@
+"""Reading and writing event data.
+
+- :func:`read_sequence`: a folder or ``.zip`` in the Event Camera Dataset layout, with a binary
+  cache of the events (:mod:`eventpose.io.cache`);
+- :func:`read_events`, :func:`read_groundtruth`, :func:`read_calibration`: one file each;
+- :func:`write_sequence`: the same layout, fast enough for a simulator's tens of millions of events;
+- :func:`groundtruth_gaps`, :func:`max_gap_s`: holes in the ground truth.
+
+The fast text parser lives in :mod:`eventpose.io.text`. Nothing here imports torch.
+"""
+
+from eventpose.io.ecd import (
+    Gap,
+    groundtruth_gaps,
+    max_gap_s,
+    read_calibration,
+    read_events,
+    read_groundtruth,
+    read_sequence,
+    write_sequence,
+)
+
+__all__ = [
+    "Gap",
+    "groundtruth_gaps",
+    "max_gap_s",
+    "read_calibration",
+    "read_events",
+    "read_groundtruth",
+    "read_sequence",
+    "write_sequence",
+]

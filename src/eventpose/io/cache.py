@@ -1,0 +1,195 @@
+"""A binary cache of a sequence's events, so that only the first read parses text.
+
+An entry is one ``.npy`` per column (``t`` float64, ``x`` uint16, ``y`` uint16, ``p`` int8) in a
+folder of its own, plus a small JSON meta that names that folder, the source's size and
+``mtime_ns``, the sensor size and the number of events. Reopening memory-maps the columns
+(``np.load(mmap_mode="r")``): no parsing, no copy, well under a second for any size.
+
+Where: ``cache_dir`` if given, else ``$EVENTPOSE_CACHE_DIR``; in both cases an entry lives in a
+subfolder named by the source's stem and a hash of its absolute path. Otherwise next to the data,
+``<sequence folder>/.eventpose-cache/`` (``<zip's folder>/.eventpose-cache/<zip name>/`` for a
+zip) when that can be written, else ``$XDG_CACHE_HOME/eventpose/`` (``~/.cache/eventpose/``),
+keyed by the hash of the absolute path.
+
+Keys and freshness: the entry's name holds the options that change the content (``sort``, the
+sensor size asked for); the meta must match the source's current size and mtime_ns, else the
+entry is stale and the text is read again.
+
+Atomicity: the columns are written into a fresh folder, then the meta is written to a temporary
+file and moved over the old one with ``os.replace``, which is the commit. A run killed at any
+point leaves either the old entry or the new one; orphaned folders are removed by a later write.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import shutil
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from eventpose.types import P_DTYPE, T_DTYPE, XY_DTYPE, EventArray
+
+log = logging.getLogger(__name__)
+
+FORMAT_VERSION = 1
+ENV_VAR = "EVENTPOSE_CACHE_DIR"
+LOCAL_DIR_NAME = ".eventpose-cache"
+COLUMNS = (("t", T_DTYPE), ("x", XY_DTYPE), ("y", XY_DTYPE), ("p", P_DTYPE))
+#: a data folder not referenced by a meta and older than this is an orphan of a killed run
+_ORPHAN_AGE_S = 600.0
+
+
+@dataclass(frozen=True)
+class CacheOptions:
+    """The reading options that change the cached content."""
+
+    sort: bool = False
+    sensor_size: tuple[int, int] | None = None  # as asked for; None: the file's header or the default
+
+    @property
+    def key(self) -> str:
+        size = "auto" if self.sensor_size is None else f"{self.sensor_size[0]}x{self.sensor_size[1]}"
+        return f"events-{'sorted' if self.sort else 'asis'}-{size}"
+
+
+def _fingerprint(source: Path) -> tuple[int, int]:
+    st = os.stat(source)
+    return st.st_size, st.st_mtime_ns
+
+
+def _tag(source: Path) -> str:
+    digest = hashlib.sha1(os.fsencode(str(source))).hexdigest()[:16]
+    stem = source.parent.name if source.suffix == ".txt" else source.stem
+    return f"{stem}-{digest}"
+
+
+def candidate_dirs(source: str | os.PathLike, cache_dir: str | os.PathLike | None = None) -> list[Path]:
+    """The folders where the cache of ``source`` (an events.txt or a .zip) may live, preferred first."""
+    source = Path(source).resolve()
+    base = cache_dir if cache_dir is not None else os.environ.get(ENV_VAR) or None
+    if base is not None:
+        return [Path(base).expanduser() / _tag(source)]
+    local = source.parent / LOCAL_DIR_NAME
+    if source.suffix.lower() == ".zip":
+        local = local / source.name
+    xdg = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return [local, Path(xdg) / "eventpose" / _tag(source)]
+
+
+def load_events(
+    source: str | os.PathLike,
+    options: CacheOptions,
+    *,
+    cache_dir: str | os.PathLike | None = None,
+) -> tuple[EventArray, tuple[int, int]] | None:
+    """The cached events of ``source`` as read-only memory-mapped columns and the sensor size
+    ``(width, height)``; None when there is no fresh entry (missing, stale, or unreadable)."""
+    source = Path(source)
+    try:
+        current = _fingerprint(source)
+    except OSError:
+        return None
+    for folder in candidate_dirs(source, cache_dir):
+        meta_path = folder / f"{options.key}.json"
+        try:
+            meta = json.loads(meta_path.read_text())
+        except (OSError, ValueError):
+            continue
+        if meta.get("format") != FORMAT_VERSION or (meta.get("source_size"), meta.get("source_mtime_ns")) != current:
+            log.info("cache %s is stale", meta_path)
+            continue
+        try:
+            data = folder / meta["data"]
+            n = int(meta["num_events"])
+            columns = []
+            for name, dtype in COLUMNS:
+                a = np.load(data / f"{name}.npy", mmap_mode="r", allow_pickle=False)
+                if a.shape != (n,) or a.dtype != dtype:
+                    raise ValueError(f"{name}.npy has shape {a.shape} and dtype {a.dtype}")
+                columns.append(a)
+            size = (int(meta["width"]), int(meta["height"]))
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            log.warning("ignoring the broken cache %s: %s", meta_path, err)
+            continue
+        log.info("events of %s from the cache %s", source, data)
+        return EventArray(*columns), size
+    return None
+
+
+def save_events(
+    source: str | os.PathLike,
+    events: EventArray,
+    sensor_size: tuple[int, int],
+    options: CacheOptions,
+    *,
+    fingerprint: tuple[int, int] | None = None,
+    cache_dir: str | os.PathLike | None = None,
+) -> Path | None:
+    """Write the cache entry of ``source`` (atomically, see the module doc) in the first folder
+    of :func:`candidate_dirs` that can be written. ``fingerprint`` is the source's (size,
+    mtime_ns) when it was read (default: now). Returns the meta's path, or None when no folder
+    could be written (logged as a warning: the cache is an optimisation, never a failure)."""
+    source = Path(source)
+    size, mtime_ns = fingerprint if fingerprint is not None else _fingerprint(source)
+    errors = []
+    for folder in candidate_dirs(source, cache_dir):
+        data = folder / f"{options.key}-{uuid.uuid4().hex[:12]}"
+        try:
+            data.mkdir(parents=True)
+            for name, _ in COLUMNS:
+                np.save(data / f"{name}.npy", getattr(events, name), allow_pickle=False)
+            meta = {
+                "format": FORMAT_VERSION,
+                "source": str(source.resolve()),
+                "source_size": size,
+                "source_mtime_ns": mtime_ns,
+                "num_events": len(events),
+                "width": int(sensor_size[0]),
+                "height": int(sensor_size[1]),
+                "sort": options.sort,
+                "sensor_size": None if options.sensor_size is None else list(options.sensor_size),
+                "data": data.name,
+                "written": time.time(),
+            }
+            meta_path = folder / f"{options.key}.json"
+            previous = _referenced_data(meta_path)
+            tmp = folder / f".{meta_path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+            tmp.write_text(json.dumps(meta, indent=1))
+            os.replace(tmp, meta_path)  # the commit
+        except OSError as err:
+            errors.append(f"{folder}: {err}")
+            shutil.rmtree(data, ignore_errors=True)
+            continue
+        _remove_orphans(folder, options.key, keep=data.name, previous=previous)
+        log.info("cached the events of %s in %s", source, data)
+        return meta_path
+    log.warning("could not write the event cache of %s (%s)", source, "; ".join(errors))
+    return None
+
+
+def _referenced_data(meta_path: Path) -> str | None:
+    try:
+        return json.loads(meta_path.read_text()).get("data")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def _remove_orphans(folder: Path, key: str, *, keep: str, previous: str | None) -> None:
+    """Remove the generation that ``keep`` replaced, and data folders of killed runs (unreferenced
+    and old: a young one may be another run's write in progress)."""
+    now = time.time()
+    for entry in folder.glob(f"{key}-*"):
+        if entry.name == keep or not entry.is_dir():
+            continue
+        try:
+            if entry.name == previous or now - entry.stat().st_mtime > _ORPHAN_AGE_S:
+                shutil.rmtree(entry, ignore_errors=True)
+        except OSError:
+            pass
