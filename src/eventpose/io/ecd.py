@@ -228,10 +228,12 @@ def _validate_events(cols, parsed: text.ParsedBlock, name, width, height, prev_t
     if sort:
         return int(backwards.sum()) + int(first_back)
     if first_back:
-        fail(0, f"time goes backwards from the previous event's {prev_t!r} s (sort=True sorts events by time)", 0)
+        fail(0, f"time goes backwards from the previous event's {float(prev_t)!r} s "
+                "(sort=True sorts events by time)", 0)
     if backwards.any():
         row = int(np.flatnonzero(backwards)[0]) + 1
-        fail(row, f"time goes backwards from the previous event's {float(t[row - 1])!r} s (sort=True sorts events by time)", 0)
+        fail(row, f"time goes backwards from the previous event's {float(t[row - 1])!r} s "
+                  "(sort=True sorts events by time)", 0)
     return 0
 
 
