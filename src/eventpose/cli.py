@@ -165,6 +165,88 @@ def _toml_literal(value) -> str:
     return f'"{value}"' if isinstance(value, str) else repr(value)
 
 
+# -------------------------------------------------------------------------------- evaluate, score
+def add_evaluate(sub) -> None:
+    p = sub.add_parser("evaluate", help="evaluate runs on their test split: tables, results.json, plots")
+    p.add_argument("runs", nargs="+", metavar="RUN", help="run folders (or checkpoint files)")
+    p.add_argument("--data", nargs="+", metavar="SEQ",
+                   help="sequence folders or .zip files instead of the paths the checkpoints recorded "
+                        "(matched by name; positionally for a one-sequence run)")
+    p.add_argument("--json", action="store_true",
+                   help="print results.json's dict (a list of them for several runs)")
+    p.add_argument("--fractions", default=None, metavar="F,F,...",
+                   help="robustness study: fractions of each window's events (default 0.1,0.2,...,1.0; "
+                        "'none' to skip it)")
+    p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
+    p.add_argument("--mc-samples", type=int, default=None, metavar="N",
+                   help="Monte-Carlo passes for bayesian-posenet (default 40; 0: one deterministic pass)")
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--no-plots", action="store_true", help="write the tables and results.json only")
+    p.add_argument("--out", metavar="DIR", help="also write the side-by-side table as DIR/comparison.md and .csv")
+    p.add_argument("--progress", action="store_true", help="show a progress bar")
+
+
+def _parse_fractions(text: str | None):
+    from eventpose.evaluate import DEFAULT_FRACTIONS
+
+    if text is None:
+        return DEFAULT_FRACTIONS
+    if text.strip().lower() in ("", "none"):
+        return ()
+    try:
+        return tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise InputError("--fractions must be comma-separated numbers", path="command line", value=text) from None
+
+
+def run_evaluate(args) -> int:
+    from eventpose.evaluate import compare_runs, evaluate_run
+    from eventpose.report import format_text, write_table
+
+    fractions = _parse_fractions(args.fractions)
+    results = [evaluate_run(run, data=args.data, fractions=fractions, device=args.device,
+                            mc_samples=args.mc_samples, batch_size=args.batch_size, plots=not args.no_plots,
+                            progress=args.progress)
+               for run in args.runs]
+    table = compare_runs(results)
+    if args.out:
+        out = Path(args.out)
+        write_table(table, markdown=out / "comparison.md", csv_path=out / "comparison.csv")
+    if args.json:
+        print(json.dumps(results[0] if len(results) == 1 else results, indent=2))
+        return 0
+    print(format_text(table))
+    for r in results:
+        eval_dir = Path(r["eval_dir"])
+        print(f"\n{r['run']}: {r['model']}, {r['split']} split, epoch {r['epoch']}, "
+              f"{r['inference_ms_batch1']:.2f} ms per image (batch 1)")
+        print(f"  {eval_dir / 'results.json'}")
+        for name in r["files"]["plots"]:
+            print(f"  {eval_dir / name}")
+    if args.out:
+        print(f"\n{Path(args.out) / 'comparison.md'}")
+    return 0
+
+
+def add_score(sub) -> None:
+    p = sub.add_parser("score", help="score a poses file against ground truth (interpolated at the pose times)")
+    p.add_argument("poses", metavar="POSES.txt", help="poses in groundtruth.txt format (t px py pz qx qy qz qw)")
+    p.add_argument("--groundtruth", required=True, metavar="GT.txt", help="the ground truth (groundtruth.txt)")
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+
+
+def run_score(args) -> int:
+    from eventpose.evaluate import score_poses
+
+    result = score_poses(args.poses, args.groundtruth)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        for key, value in result.items():
+            print(f"{key:>22}: {value:.6g}" if isinstance(value, float) else f"{key:>22}: {value}")
+    return 0
+
+
 COMMANDS = {
     "inspect": (add_inspect, run_inspect),
     "images": (add_images, run_images),
@@ -172,6 +254,8 @@ COMMANDS = {
     "demo": (add_demo, run_demo),
     "models": (add_models, run_models),
     "train": (add_train, run_train),
+    "evaluate": (add_evaluate, run_evaluate),
+    "score": (add_score, run_score),
 }
 
 

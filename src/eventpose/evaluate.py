@@ -1,0 +1,396 @@
+"""Evaluation of a trained run on its test split, and scoring of any poses file.
+
+``evaluate_run(RUN)`` rebuilds the model and data pipeline from the run's checkpoint, predicts
+the pose of every TEST window of each sequence (never a train or validation one), and writes
+RUN/eval/ (DESIGN.md, "Runs, checkpoints and reports")::
+
+    results.json          the figures (schema below), robustness study, timing
+    table.md, table.csv   the per-sequence table (+ the robustness table in table.md)
+    robustness.csv        median errors vs fraction of events used
+    <seq>_poses.txt       the test predictions in groundtruth.txt format (t px py pz qx qy qz qw)
+    errors_boxplot.png    error distributions (the paper's Fig. 5)
+    robustness.png        median error vs % of events (Fig. 6)
+    <seq>_trajectory.png  predicted vs true x, y, z and the orientation error over time
+    training_curves.png   from RUN/metrics.csv, when there is one
+
+results.json: {"model", "split", "run", "checkpoint", "epoch", "sequences": [{"name",
+"num_test", "median_position_m", "median_orientation_deg", "mean_position_m",
+"mean_orientation_deg"[, "mean_position_std_m", "mean_orientation_std_deg"]}], "average": {the
+four figures, each the mean over sequences}, "inference_ms_batch1", "robustness": [{"fraction",
+"sequences": [{"name", the four figures}], "average"}], "files": {paths relative to RUN/eval}}.
+
+``score_poses(POSES, GT)`` compares any poses file (e.g. from ``eventpose relocalize``) with
+ground truth interpolated at the pose times: the same four figures.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from eventpose.errors import InputError
+from eventpose.metrics import pose_errors, summarize_errors
+from eventpose.report import (
+    SUMMARY_KEYS,
+    compare_runs,
+    results_table,
+    robustness_table,
+    format_markdown,
+    format_csv,
+    write_json,
+)
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "DEFAULT_FRACTIONS",
+    "Evaluation",
+    "SequenceEvaluation",
+    "compare_runs",
+    "evaluate_checkpoint",
+    "evaluate_run",
+    "find_checkpoint",
+    "score_poses",
+    "write_evaluation",
+    "write_poses",
+]
+
+#: the paper's robustness study: the last 10 %, 20 %, ..., 100 % of each window's events
+DEFAULT_FRACTIONS = tuple(round(0.1 * k, 1) for k in range(1, 11))
+
+
+@dataclass(frozen=True, eq=False)
+class SequenceEvaluation:
+    """One sequence's test predictions and errors (arrays kept for the plots).
+
+    ``t`` (N,) float64 s label times; ``predicted``, ``groundtruth`` (N, 7) [p (m), q unit
+    canonical]; ``position_error_m``, ``orientation_error_deg`` (N,); ``position_std_m``,
+    ``orientation_std_deg`` (N,) the Monte-Carlo spread or None; ``robustness`` maps a fraction of
+    events to the four figures.
+    """
+
+    name: str
+    t: np.ndarray
+    predicted: np.ndarray
+    groundtruth: np.ndarray
+    position_error_m: np.ndarray
+    orientation_error_deg: np.ndarray
+    position_std_m: np.ndarray | None = None
+    orientation_std_deg: np.ndarray | None = None
+    robustness: dict[float, dict[str, float]] = field(default_factory=dict)
+
+    def summary(self) -> dict:
+        """The results.json entry: name, num_test, the four figures, MC spread means if any."""
+        entry = {"name": self.name, "num_test": int(len(self.t)),
+                 **summarize_errors(self.position_error_m, self.orientation_error_deg)}
+        if self.position_std_m is not None:
+            entry["mean_position_std_m"] = float(np.mean(self.position_std_m))
+            entry["mean_orientation_std_deg"] = float(np.mean(self.orientation_std_deg))
+        return entry
+
+
+@dataclass(frozen=True, eq=False)
+class Evaluation:
+    """``results`` (results.json's dict, without "files") and the per-sequence arrays."""
+
+    results: dict
+    sequences: list[SequenceEvaluation]
+
+
+# ------------------------------------------------------------------------------------ locating
+def find_checkpoint(run: str | os.PathLike) -> tuple[Path, Path]:
+    """``(run folder, checkpoint file)`` for a run folder (its checkpoints/best.pt, else
+    last.pt) or a checkpoint file (its run folder is the one above ``checkpoints/``).
+    InputError naming the path when there is none."""
+    path = Path(run)
+    if path.is_file():
+        folder = path.parent.parent if path.parent.name == "checkpoints" else path.parent
+        return folder, path
+    if not path.exists():
+        raise InputError("no such run folder or checkpoint", path=path)
+    for candidate in (path / "checkpoints" / "best.pt", path / "checkpoints" / "last.pt", path / "best.pt"):
+        if candidate.is_file():
+            return path, candidate
+    raise InputError("not a run folder: no checkpoints/best.pt or checkpoints/last.pt", path=path)
+
+
+def _resolve_sequence_paths(ckpt: dict, data: list | None) -> list[Path]:
+    """One path per checkpoint sequence: the checkpoint's own, or from ``data`` matched by name
+    (a folder's name or a zip's stem), or positionally when the run has one sequence and ``data``
+    one path."""
+    entries = ckpt["sequences"]
+    if not data:
+        paths = []
+        for e in entries:
+            if not e.get("path"):
+                raise InputError(f"the checkpoint does not record where sequence {e['name']!r} is; "
+                                 "give it with --data", path=ckpt.get("path"))
+            paths.append(Path(e["path"]))
+        return paths
+    data = [Path(p) for p in data]
+    if len(entries) == 1 and len(data) == 1:
+        return data
+    by_name = {}
+    for p in data:
+        name = p.stem if p.suffix.lower() == ".zip" else p.name
+        by_name[name] = p
+    unknown = sorted(set(by_name) - {e["name"] for e in entries})
+    if unknown:
+        raise InputError(f"not a sequence of this run (it has {', '.join(e['name'] for e in entries)})",
+                         path=by_name[unknown[0]])
+    paths = []
+    for e in entries:
+        path = by_name.get(e["name"]) or (Path(e["path"]) if e.get("path") else None)
+        if path is None:
+            raise InputError(f"no path for sequence {e['name']!r}: give it with --data", path=ckpt.get("path"))
+        paths.append(path)
+    return paths
+
+
+# ---------------------------------------------------------------------------------- evaluating
+def _check_split(seq, windows, split, name: str) -> None:
+    total = len(split.train) + len(split.val) + len(split.test)
+    if total != len(windows) or (len(split.test) and int(split.test.max()) >= len(windows)):
+        raise InputError(f"has {len(windows)} windows but the run's split of {name!r} covers {total}: "
+                         "not the sequence the run was trained on", path=seq.path or seq.name)
+
+
+def evaluate_checkpoint(
+    ckpt: dict,
+    sequences: list,
+    *,
+    fractions=DEFAULT_FRACTIONS,
+    device: str = "cpu",
+    mc_samples: int | None = None,
+    batch_size: int = 64,
+    progress: bool = False,
+    time_inference_repeats: int = 20,
+) -> Evaluation:
+    """Evaluate a loaded checkpoint on ``sequences`` (:class:`~eventpose.types.Sequence`, one per
+    ``ckpt["sequences"]`` entry, in that order) over each one's test split.
+
+    ``fractions``: the robustness study (each in (0, 1]; empty to skip it); 1.0 reuses the main
+    prediction. ``mc_samples``: Monte-Carlo passes for a model with MC dropout (None: 40, 0: one
+    deterministic pass). Numbers are in metres and degrees. No file is written.
+    """
+    from eventpose.checkpoint import model_from_checkpoint
+    from eventpose.config import TrainConfig
+    from eventpose.data import EventWindowDataset, PoseNormalizer
+    from eventpose.predict import predict_poses, time_inference
+    from eventpose.splits import Split
+    from eventpose.summary import sequence_windows
+
+    entries = ckpt["sequences"]
+    if len(sequences) != len(entries):
+        raise ValueError(f"{len(sequences)} sequences for a run of {len(entries)}")
+    fractions = sorted({float(f) for f in fractions})
+    for f in fractions:
+        if not 0.0 < f <= 1.0:
+            raise InputError("a fraction of events must lie in (0, 1]", value=f)
+    config = TrainConfig.from_dict(ckpt["config"], source=str(ckpt.get("path", "checkpoint")))
+    model = model_from_checkpoint(ckpt, device=device)
+    normalizer = PoseNormalizer.from_dict(ckpt["normalizer"])
+    channels = int(config.data.channels or ckpt["model_args"].get("in_channels", 1))
+    dc = config.data
+
+    def predict(dataset):
+        return predict_poses(model, dataset, batch_size=batch_size, device=device, mc_samples=mc_samples,
+                             seed=config.seed, progress=progress)
+
+    evaluations = []
+    for entry, seq in zip(entries, sequences):
+        name = entry["name"]
+        split = Split.from_dict(entry["split"])
+        windows = sequence_windows(seq, max_gap_s=dc.max_gap_s)
+        _check_split(seq, windows, split, name)
+        if len(split.test) == 0:
+            raise InputError(f"the run's split of {name!r} has no test windows", path=ckpt.get("path"))
+
+        def dataset(fraction: float):
+            return EventWindowDataset(seq, windows, split.test, representation=dc.representation,
+                                      representation_options=dc.representation_options, fraction=fraction,
+                                      input_size=model.input_size, normalizer=normalizer, channels=channels)
+
+        ds = dataset(1.0)
+        pred = predict(ds)
+        pos_err, ori_err = pose_errors(pred.poses, ds.poses)
+        robustness = {}
+        for f in fractions:
+            if f == 1.0:
+                robustness[f] = summarize_errors(pos_err, ori_err)
+            else:
+                sub = dataset(f)
+                robustness[f] = summarize_errors(*pose_errors(predict(sub).poses, sub.poses))
+        evaluations.append(SequenceEvaluation(name, ds.t.copy(), pred.poses, ds.poses.copy(), pos_err, ori_err,
+                                              pred.position_std_m, pred.orientation_std_deg, robustness))
+        log.info("%s: %d test windows, median %.3f m %.2f deg", name, len(ds), np.median(pos_err), np.median(ori_err))
+
+    summaries = [e.summary() for e in evaluations]
+    results = {
+        "model": ckpt["model_args"]["name"],
+        "split": config.split,
+        "run": None,
+        "checkpoint": ckpt.get("path"),
+        "epoch": ckpt.get("epoch"),
+        "sequences": summaries,
+        "average": _average(summaries),
+        "inference_ms_batch1": time_inference(model, (channels, *model.input_size), batch_size=1,
+                                              repeats=time_inference_repeats, device=device),
+        "robustness": [
+            {"fraction": f,
+             "sequences": [{"name": e.name, **e.robustness[f]} for e in evaluations],
+             "average": _average([e.robustness[f] for e in evaluations])}
+            for f in fractions
+        ],
+    }
+    return Evaluation(results, evaluations)
+
+
+def _average(summaries: list[dict]) -> dict:
+    """The mean over sequences of each of the four figures."""
+    return {k: float(np.mean([s[k] for s in summaries])) for k in SUMMARY_KEYS}
+
+
+# ------------------------------------------------------------------------------------- writing
+def _file_stem(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._") or "sequence"
+
+
+def write_poses(path: str | os.PathLike, t: np.ndarray, poses: np.ndarray) -> Path:
+    """Poses (N, 7) at times ``t`` (N,) s, in groundtruth.txt format (``t px py pz qx qy qz qw``,
+    t with 9 decimals, the rest exact), atomically."""
+    from eventpose.io import text
+
+    poses = np.asarray(poses, dtype=np.float64)
+    return text.write_atomic(path, [text.format_float_lines([np.asarray(t, dtype=np.float64), *poses.T])])
+
+
+def write_evaluation(evaluation: Evaluation, out_dir: str | os.PathLike, *, plots: bool = True,
+                     metrics_csv: str | os.PathLike | None = None) -> dict:
+    """Write an evaluation's files into ``out_dir`` (see the module docstring); returns
+    ``{"results_json", "table_md", "table_csv", "robustness_csv", "predictions": {seq: file},
+    "plots": [files]}``, file names relative to ``out_dir``."""
+    from eventpose.atomic import atomic_write_text
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    results = evaluation.results
+    files: dict = {"results_json": "results.json", "table_md": "table.md", "table_csv": "table.csv",
+                   "predictions": {}, "plots": []}
+    stems = {e.name: _file_stem(e.name) for e in evaluation.sequences}
+    for e in evaluation.sequences:
+        name = f"{stems[e.name]}_poses.txt"
+        write_poses(out / name, e.t, e.predicted)
+        files["predictions"][e.name] = name
+    table = results_table(results)
+    markdown = format_markdown(table)
+    if results.get("robustness"):
+        rtable = robustness_table(results)
+        markdown += "\n" + format_markdown(rtable)
+        atomic_write_text(out / "robustness.csv", format_csv(rtable))
+        files["robustness_csv"] = "robustness.csv"
+    markdown += f"\ninference: {results['inference_ms_batch1']:.2f} ms per image (batch 1)\n"
+    atomic_write_text(out / "table.md", markdown)
+    atomic_write_text(out / "table.csv", format_csv(table))
+    if plots:
+        files["plots"] = _write_plots(evaluation, out, stems, metrics_csv)
+    write_json({**results, "files": files}, out / "results.json")
+    return files
+
+
+def _write_plots(evaluation: Evaluation, out: Path, stems: dict, metrics_csv) -> list[str]:
+    from eventpose import plots
+
+    results = evaluation.results
+    label = f"{results['model']}, {results['split']} split"
+    written = []
+    errors = {e.name: (e.position_error_m, e.orientation_error_deg) for e in evaluation.sequences}
+    plots.plot_error_boxplots(errors, out / "errors_boxplot.png", title=f"test errors: {label}")
+    written.append("errors_boxplot.png")
+    fractions = [r["fraction"] for r in results.get("robustness", [])]
+    if fractions:
+        medians = {e.name: (np.array([e.robustness[f]["median_position_m"] for f in fractions]),
+                            np.array([e.robustness[f]["median_orientation_deg"] for f in fractions]))
+                   for e in evaluation.sequences}
+        plots.plot_robustness(fractions, medians, out / "robustness.png", title=f"robustness: {label}")
+        written.append("robustness.png")
+    for e in evaluation.sequences:
+        name = f"{stems[e.name]}_trajectory.png"
+        plots.plot_trajectory(e.t, e.predicted, e.groundtruth, out / name,
+                              title=f"{e.name}: {label}, {len(e.t)} test windows")
+        written.append(name)
+    if metrics_csv is not None and Path(metrics_csv).is_file():
+        try:
+            plots.plot_training_curves(metrics_csv, out / "training_curves.png", title=f"training: {label}")
+            written.append("training_curves.png")
+        except ValueError as err:  # a run killed before its first epoch has only a header
+            log.warning("no training curves: %s", err)
+    return written
+
+
+def evaluate_run(
+    run: str | os.PathLike,
+    *,
+    data: list | None = None,
+    fractions=DEFAULT_FRACTIONS,
+    device: str = "cpu",
+    mc_samples: int | None = None,
+    batch_size: int = 64,
+    write: bool = True,
+    plots: bool = True,
+    progress: bool = False,
+) -> dict:
+    """Evaluate the run folder (or checkpoint file) ``run`` on its test split; results.json's
+    dict (see the module docstring). ``data`` overrides the checkpoint's sequence paths (matched
+    by name; positionally for a one-sequence run). With ``write``, RUN/eval/ is written and the
+    dict gains "files" (relative to RUN/eval) and "eval_dir". InputError for a run without a
+    checkpoint or data that does not match the run."""
+    from eventpose.checkpoint import load_checkpoint
+    from eventpose.io import read_sequence
+
+    folder, ckpt_path = find_checkpoint(run)
+    ckpt = load_checkpoint(ckpt_path)
+    paths = _resolve_sequence_paths(ckpt, data)
+    sequences = [read_sequence(p) for p in paths]
+    evaluation = evaluate_checkpoint(ckpt, sequences, fractions=fractions, device=device, mc_samples=mc_samples,
+                                     batch_size=batch_size, progress=progress)
+    evaluation.results["run"] = str(folder)
+    results = dict(evaluation.results)
+    if write:
+        out = folder / "eval"
+        results["files"] = write_evaluation(evaluation, out, plots=plots, metrics_csv=folder / "metrics.csv")
+        results["eval_dir"] = str(out)
+    return results
+
+
+# ------------------------------------------------------------------------------------- scoring
+def score_poses(poses_path: str | os.PathLike, gt_path: str | os.PathLike) -> dict:
+    """Score a poses file (groundtruth.txt format) against ground truth interpolated at its
+    times (linear position, slerp rotation). Poses outside the ground truth's time span are
+    dropped and counted. Returns {"poses", "groundtruth", "num_poses", "num_scored",
+    "num_dropped", the four figures (m, deg)}; InputError when no pose can be scored."""
+    from eventpose.geometry import interpolate_poses
+    from eventpose.io import read_groundtruth
+
+    poses = read_groundtruth(poses_path)
+    gt = read_groundtruth(gt_path)
+    inside = (poses.t >= gt.t[0]) & (poses.t <= gt.t[-1])
+    if not inside.any():
+        raise InputError(f"no pose lies within the ground truth's span [{gt.t[0]:.6f}, {gt.t[-1]:.6f}] s "
+                         f"(poses span [{poses.t[0]:.6f}, {poses.t[-1]:.6f}] s)", path=poses_path)
+    scored = poses.take(inside)
+    reference = interpolate_poses(gt, scored.t)
+    pos_err, ori_err = pose_errors(scored.as_array(), reference.as_array())
+    return {
+        "poses": os.fspath(poses_path),
+        "groundtruth": os.fspath(gt_path),
+        "num_poses": int(len(poses)),
+        "num_scored": int(inside.sum()),
+        "num_dropped": int((~inside).sum()),
+        **summarize_errors(pos_err, ori_err),
+    }
