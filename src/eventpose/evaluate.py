@@ -356,7 +356,8 @@ def evaluate_run(
     folder, ckpt_path = find_checkpoint(run)
     ckpt = load_checkpoint(ckpt_path)
     paths = _resolve_sequence_paths(ckpt, data)
-    sequences = [read_sequence(p) for p in paths]
+    sizes = [(e.get("width"), e.get("height")) for e in ckpt["sequences"]]
+    sequences = [read_sequence(p, sensor_size=size if None not in size else None) for p, size in zip(paths, sizes)]
     evaluation = evaluate_checkpoint(ckpt, sequences, fractions=fractions, device=device, mc_samples=mc_samples,
                                      batch_size=batch_size, progress=progress)
     evaluation.results["run"] = str(folder)

@@ -217,8 +217,7 @@ def train(
             _truncate_metrics(out / "metrics.csv", start_epoch)
         else:
             save_config(config, out / "config.toml")
-            split_doc = {"sequences": [{"name": s.name, "path": _path(s), "split": sp.to_dict()}
-                                       for s, sp in zip(sequences, data.splits)]}
+            split_doc = {"sequences": [_sequence_entry(s, sp) for s, sp in zip(sequences, data.splits)]}
             atomic_write_text(out / "split.json", json.dumps(split_doc))
             _reset_metrics(out / "metrics.csv")
 
@@ -260,7 +259,7 @@ def train(
             ckpt = {
                 "model_args": model.model_args, "model_state": model.state_dict(), "config": config.to_dict(),
                 "normalizer": data.normalizer.to_dict(),
-                "sequences": [{"name": s.name, "path": _path(s), "split": sp.to_dict()} for s, sp in zip(sequences, data.splits)],
+                "sequences": [_sequence_entry(s, sp) for s, sp in zip(sequences, data.splits)],
                 "epoch": epoch, "optimizer_state": optimizer.state_dict(), "scheduler_state": scheduler.state_dict(),
                 "loss_state": loss_fn.state_dict() or None, "rng_state": torch.get_rng_state(),
                 "best_val": best, "metrics": row,
@@ -274,8 +273,10 @@ def train(
     return {**row, "run": str(out), "last": str(last_path), "best": str(best_path)}
 
 
-def _path(seq: Sequence) -> str | None:
-    return None if seq.path is None else str(Path(seq.path).resolve())
+def _sequence_entry(seq: Sequence, split: Split) -> dict:
+    """What a run records of a training sequence: enough to read it again the same way."""
+    path = None if seq.path is None else str(Path(seq.path).resolve())
+    return {"name": seq.name, "path": path, "width": seq.width, "height": seq.height, "split": split.to_dict()}
 
 
 def _load_matching_weights(model: torch.nn.Module, ckpt: dict) -> None:
