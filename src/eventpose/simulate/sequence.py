@@ -1,0 +1,151 @@
+"""Simulated sequences end to end: scene x motion -> :class:`~eventpose.types.Sequence`, written in
+the Event Camera Dataset's layout, and the suite of the paper's experiments."""
+
+from __future__ import annotations
+
+import logging
+import os
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from eventpose.errors import InputError
+from eventpose.simulate.esim import EventSimulatorConfig, sample_contrast_thresholds, simulate_events
+from eventpose.simulate.render import SceneRenderer
+from eventpose.simulate.scene import SCENES, Scene, build_scene
+from eventpose.simulate.trajectory import MOTIONS, Trajectory, make_trajectory
+from eventpose.types import DEFAULT_HEIGHT, DEFAULT_WIDTH, Calibration, Sequence
+
+log = logging.getLogger(__name__)
+
+#: (scene, motion) of each suite sequence, by the dataset's folder names
+SUITE = {
+    "shapes_rotation": ("shapes", "rotation"),
+    "boxes_translation": ("boxes", "translation"),
+    "shapes_translation": ("shapes", "translation"),
+    "dynamic_6dof": ("dynamic", "6dof"),
+    "hdr_poster": ("hdr", "6dof"),
+    "poster_translation": ("poster", "translation"),
+    "shapes_6dof": ("shapes", "6dof"),
+}
+
+
+def default_calibration(width: int = DEFAULT_WIDTH, height: int = DEFAULT_HEIGHT) -> Calibration:
+    """DAVIS240C-like pinhole intrinsics without distortion: fx = fy = 200 px for a 240-pixel-wide
+    sensor (scaled with ``width``), principal point at (width / 2, height / 2)."""
+    f = 200.0 * width / DEFAULT_WIDTH
+    return Calibration(f, f, width / 2.0, height / 2.0)
+
+
+def _streams(seed: int, scene_seed: int | None) -> dict[str, np.random.Generator]:
+    """Independent generators per part, so e.g. a longer duration keeps the same textures."""
+    scene_seq = np.random.SeedSequence([seed if scene_seed is None else scene_seed, 0])
+    trajectory_seq, threshold_seq, noise_seq = np.random.SeedSequence([seed, 1]).spawn(3)
+    return {
+        "scene": np.random.default_rng(scene_seq),
+        "trajectory": np.random.default_rng(trajectory_seq),
+        "thresholds": np.random.default_rng(threshold_seq),
+        "noise": np.random.default_rng(noise_seq),
+    }
+
+
+def _check(scene: str, motion: str, duration_s: float, rate_hz: float) -> None:
+    if scene not in SCENES:
+        raise InputError(f"unknown scene; choose one of {', '.join(SCENES)}", value=scene)
+    if motion not in MOTIONS:
+        raise InputError(f"unknown motion; choose one of {', '.join(MOTIONS)}", value=motion)
+    if not (np.isfinite(duration_s) and duration_s > 0):
+        raise InputError("duration must be a positive number of seconds", value=duration_s)
+    if not (np.isfinite(rate_hz) and rate_hz > 0):
+        raise InputError("ground-truth rate must be a positive number of Hz", value=rate_hz)
+
+
+def ground_truth_times(duration_s: float, rate_hz: float) -> np.ndarray:
+    """(M,) float64 s: k / rate_hz for k = 0 .. floor(duration_s * rate_hz)."""
+    return np.arange(int(np.floor(duration_s * rate_hz + 1e-9)) + 1) / rate_hz
+
+
+def simulate_sequence(scene: str, motion: str, duration_s: float, seed: int, rate_hz: float = 200.0, *,
+                      width: int = DEFAULT_WIDTH, height: int = DEFAULT_HEIGHT,
+                      calibration: Calibration | None = None, config: EventSimulatorConfig | None = None,
+                      scene_seed: int | None = None, name: str | None = None,
+                      progress: bool = False) -> Sequence:
+    """Simulate ``duration_s`` s of scene ``scene`` (see :data:`eventpose.simulate.SCENES`) seen
+    along a ``motion`` trajectory (see :data:`eventpose.simulate.MOTIONS`).
+
+    Returns a :class:`~eventpose.types.Sequence`: events in (0, duration_s] s, ground truth at
+    ``rate_hz`` (camera poses in the world from t = 0), ``calibration`` (default
+    :func:`default_calibration`), sensor ``width`` x ``height``. Deterministic for a given
+    ``seed``; ``scene_seed`` (default ``seed``) draws the textures alone, so sequences of one scene
+    can share it. ``progress`` shows a tqdm bar on stderr.
+
+    >>> seq = simulate_sequence("shapes", "6dof", 0.01, seed=0, width=48, height=36)
+    >>> seq.shape, seq.poses.t[-1]
+    ((36, 48), 0.01)
+    """
+    _check(scene, motion, duration_s, rate_hz)
+    streams = _streams(seed, scene_seed)
+    world = build_scene(scene, streams["scene"])
+    trajectory = make_trajectory(motion, duration_s, streams["trajectory"])
+    calibration = calibration if calibration is not None else default_calibration(width, height)
+    config = config if config is not None else EventSimulatorConfig()
+    events = simulate_scene_events(world, trajectory, calibration, width, height, config,
+                                   streams["thresholds"], streams["noise"], progress=progress)
+    poses = trajectory.poses(ground_truth_times(duration_s, rate_hz))
+    return Sequence(name or f"{scene}_{motion}", events, poses, calibration, width, height)
+
+
+def simulate_scene_events(scene: Scene, trajectory: Trajectory, calibration: Calibration, width: int,
+                          height: int, config: EventSimulatorConfig, threshold_rng: np.random.Generator,
+                          noise_rng: np.random.Generator, *, progress: bool = False):
+    """Events (an :class:`~eventpose.types.EventArray`) of ``scene`` along ``trajectory`` over
+    (0, trajectory.duration_s]."""
+    c_pos, c_neg = sample_contrast_thresholds((height, width), config, threshold_rng)
+
+    renderer = SceneRenderer(scene, calibration, width, height)
+
+    def render_log(t: float) -> np.ndarray:
+        rotation, position = trajectory.pose_matrix(t)
+        return renderer.render_log(rotation, position, t, config.log_eps)
+
+    return simulate_events(render_log, 0.0, trajectory.duration_s, c_pos, c_neg, config, noise_rng,
+                           progress=progress)
+
+
+def write_simulated_sequence(out: str | os.PathLike, scene: str, motion: str, duration_s: float, seed: int,
+                             rate_hz: float = 200.0, *, progress: bool = False, **kwargs) -> Path:
+    """:func:`simulate_sequence`, written to folder ``out`` (events.txt, groundtruth.txt,
+    calib.txt, via :func:`eventpose.io.write_sequence`). Returns the folder."""
+    from eventpose.io import write_sequence
+
+    seq = simulate_sequence(scene, motion, duration_s, seed, rate_hz, progress=progress, **kwargs)
+    # events.txt carries no sensor size; a non-default one goes into a "width height" first line
+    header = (seq.width, seq.height) != (DEFAULT_WIDTH, DEFAULT_HEIGHT)
+    path = write_sequence(out, seq, write_header=header)
+    log.info("wrote %s: %d events, %d poses", path, len(seq.events), len(seq.poses))
+    return Path(path)
+
+
+def suite_seed(seed: int, name: str) -> int:
+    """The seed of suite sequence ``name`` derived from the suite's ``seed``."""
+    return int(np.random.SeedSequence([seed, zlib.crc32(name.encode())]).generate_state(1)[0])
+
+
+def simulate_suite(out: str | os.PathLike, duration_s: float = 10.0, seed: int = 0, progress: bool = False,
+                   names: tuple[str, ...] | None = None, **kwargs) -> list[Path]:
+    """Write the archetypes of the paper's experiments (:data:`SUITE`, or the subset ``names``),
+    each into ``out/NAME`` like the dataset's folders. Sequences of one scene share its textures
+    (``scene_seed`` = ``seed``); their trajectories, thresholds and noise differ. Returns the folders."""
+    names = tuple(SUITE) if names is None else tuple(names)
+    unknown = [n for n in names if n not in SUITE]
+    if unknown:
+        raise InputError(f"unknown suite sequence; choose from {', '.join(SUITE)}", value=unknown[0])
+    folders = []
+    for name in names:
+        scene, motion = SUITE[name]
+        log.info("simulating %s (%s, %s, %.1f s)", name, scene, motion, duration_s)
+        folders.append(write_simulated_sequence(
+            Path(out) / name, scene, motion, duration_s, suite_seed(seed, name), progress=progress,
+            scene_seed=seed, name=name, **kwargs))
+    return folders

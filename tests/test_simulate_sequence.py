@@ -1,0 +1,133 @@
+"""Simulated sequences end to end: determinism, the ECD layout read back through eventpose.io,
+the suite, and the CLI."""
+
+from __future__ import annotations
+
+import logging
+import warnings
+
+import numpy as np
+import pytest
+
+from eventpose.cli import main
+from eventpose.errors import InputError
+from eventpose.io import read_sequence
+from eventpose.simulate import (
+    PAPER_NOVEL_SPLIT,
+    PAPER_RANDOM_SPLIT,
+    SUITE,
+    EventSimulatorConfig,
+    default_calibration,
+    simulate_sequence,
+    simulate_suite,
+    write_simulated_sequence,
+)
+from eventpose.types import Calibration
+
+SMALL = {"width": 48, "height": 36}
+
+
+@pytest.fixture(scope="module")
+def small_seq():
+    return simulate_sequence("shapes", "6dof", 0.2, seed=5, **SMALL)
+
+
+def test_sequence_contents(small_seq):
+    seq = small_seq
+    assert seq.name == "shapes_6dof" and seq.shape == (36, 48)
+    assert seq.calibration == default_calibration(48, 36)
+    np.testing.assert_allclose(seq.poses.t, np.arange(41) / 200.0)
+    ev = seq.events
+    assert len(ev) > 1000
+    assert np.all(np.diff(ev.t) >= 0) and ev.t[0] > 0 and ev.t[-1] <= 0.2
+    assert ev.x.max() < 48 and ev.y.max() < 36
+    # events per pixel per second where the real DAVIS240C sequences are (0.2-5 M events/s over
+    # 43,200 pixels is about 5-115); this small sensor's pixels see more of the wall each
+    rate = len(ev) / 0.2 / (48 * 36)
+    assert 2.0 < rate < 500.0
+
+
+def test_default_calibration_is_davis_like():
+    cal = default_calibration()
+    assert (cal.fx, cal.fy, cal.cx, cal.cy) == (200.0, 200.0, 120.0, 90.0)
+    assert cal.distortion == (0.0,) * 5
+
+
+def test_determinism_by_seed(small_seq):
+    again = simulate_sequence("shapes", "6dof", 0.2, seed=5, **SMALL)
+    for name in ("t", "x", "y", "p"):
+        assert np.array_equal(getattr(again.events, name), getattr(small_seq.events, name))
+    assert np.array_equal(again.poses.as_array(), small_seq.poses.as_array())
+    other = simulate_sequence("shapes", "6dof", 0.2, seed=6, **SMALL)
+    assert len(other.events) != len(small_seq.events) or not np.array_equal(other.events.t, small_seq.events.t)
+    assert not np.allclose(other.poses.as_array(), small_seq.poses.as_array())
+
+
+def test_rate_option():
+    seq = simulate_sequence("poster", "translation", 0.1, seed=0, rate_hz=50.0, **SMALL)
+    np.testing.assert_allclose(seq.poses.t, np.arange(6) / 50.0)
+
+
+def test_round_trip_through_io_without_warnings(tmp_path, caplog):
+    out = tmp_path / "shapes_rotation"
+    config = EventSimulatorConfig(noise_rate_hz=1.0)
+    path = write_simulated_sequence(out, "shapes", "rotation", 0.1, seed=2, config=config, **SMALL)
+    assert path == out
+    assert {p.name for p in out.iterdir()} >= {"events.txt", "groundtruth.txt", "calib.txt"}
+    expected = simulate_sequence("shapes", "rotation", 0.1, seed=2, config=config, **SMALL)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with caplog.at_level(logging.WARNING):
+            seq = read_sequence(out, use_cache=False)
+    assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
+    assert seq.shape == (36, 48)
+    assert np.array_equal(seq.events.x, expected.events.x) and np.array_equal(seq.events.y, expected.events.y)
+    assert np.array_equal(seq.events.p, expected.events.p)
+    np.testing.assert_allclose(seq.events.t, expected.events.t, atol=1e-9)
+    np.testing.assert_allclose(seq.poses.as_array(), expected.poses.as_array(), atol=1e-9)
+    assert isinstance(seq.calibration, Calibration)
+    np.testing.assert_allclose(seq.calibration.camera_matrix(), expected.calibration.camera_matrix())
+
+
+def test_bad_input():
+    with pytest.raises(InputError, match="unknown scene"):
+        simulate_sequence("forest", "6dof", 1.0, seed=0)
+    with pytest.raises(InputError, match="unknown motion"):
+        simulate_sequence("shapes", "hover", 1.0, seed=0)
+    with pytest.raises(InputError, match="duration"):
+        simulate_sequence("shapes", "6dof", -1.0, seed=0)
+    with pytest.raises(InputError, match="rate"):
+        simulate_sequence("shapes", "6dof", 1.0, seed=0, rate_hz=0.0)
+
+
+def test_suite_names_and_layout(tmp_path):
+    assert set(PAPER_RANDOM_SPLIT) | set(PAPER_NOVEL_SPLIT) == set(SUITE)
+    assert PAPER_RANDOM_SPLIT == ("shapes_rotation", "boxes_translation", "shapes_translation", "dynamic_6dof",
+                                  "hdr_poster", "poster_translation")
+    assert PAPER_NOVEL_SPLIT == ("shapes_rotation", "shapes_translation", "shapes_6dof")
+    folders = simulate_suite(tmp_path, 0.03, seed=1, names=("shapes_rotation", "shapes_translation"), **SMALL)
+    assert [f.name for f in folders] == ["shapes_rotation", "shapes_translation"]
+    a, b = (read_sequence(f, use_cache=False) for f in folders)
+    assert a.name == "shapes_rotation" and len(a.events) > 0 and len(b.events) > 0
+    # same scene, different trajectories
+    assert not np.allclose(a.poses.as_array(), b.poses.as_array())
+    with pytest.raises(InputError, match="unknown suite sequence"):
+        simulate_suite(tmp_path, 0.03, names=("shapes_wobble",))
+
+
+def test_cli_simulate(tmp_path, capsys):
+    out = tmp_path / "sim"
+    rc = main(["simulate", str(out), "--scene", "shapes", "--motion", "6dof", "--duration", "0.03", "--seed", "3",
+               "--rate", "100", "--no-progress"])
+    assert rc == 0
+    assert str(out) in capsys.readouterr().out
+    seq = read_sequence(out, use_cache=False)
+    assert seq.shape == (180, 240) and len(seq.poses) == 4 and len(seq.events) > 0
+    assert seq.calibration.fx == 200.0
+
+
+def test_cli_bad_scene(tmp_path, capsys):
+    rc = main(["simulate", str(tmp_path / "x"), "--scene", "forest", "--duration", "0.01"])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert err.startswith("eventpose: error:") and "forest" in err and "Traceback" not in err
