@@ -78,18 +78,41 @@ def run_images(args) -> int:
 
 # ------------------------------------------------------------------------------- the other jobs
 def add_simulate(sub) -> None:
+    # names are checked by the library (importing it here would slow down every command's start)
     p = sub.add_parser("simulate", help="simulate a sequence in the Event Camera Dataset layout")
     p.add_argument("out", help="output folder")
-    p.add_argument("--scene", default="shapes")
-    p.add_argument("--motion", default="6dof")
+    p.add_argument("--scene", default="shapes", help="shapes, poster, boxes, dynamic or hdr (default shapes)")
+    p.add_argument("--motion", default="6dof", help="rotation, translation or 6dof (default 6dof)")
     p.add_argument("--duration", type=float, default=10.0, help="seconds")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--rate", type=float, default=200.0, help="ground-truth rate in Hz")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def run_simulate(args) -> int:
-    _not_built("simulate")
-    return 1
+    from eventpose.simulate import write_simulated_sequence
+
+    out = write_simulated_sequence(args.out, args.scene, args.motion, args.duration, args.seed, args.rate,
+                                   progress=not args.no_progress)
+    print(f"wrote {args.scene}/{args.motion}, {args.duration:g} s: {out}")
+    return 0
+
+
+def add_simulate_suite(sub) -> None:
+    p = sub.add_parser("simulate-suite", help="simulate the archetypes of the paper's experiments "
+                                              "(OUT/shapes_rotation, OUT/boxes_translation, ...)")
+    p.add_argument("out", help="output folder")
+    p.add_argument("--duration", type=float, default=10.0, help="seconds per sequence")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run_simulate_suite(args) -> int:
+    from eventpose.simulate import simulate_suite
+
+    for folder in simulate_suite(args.out, args.duration, args.seed, progress=not args.no_progress):
+        print(f"wrote {folder}")
+    return 0
 
 
 def add_demo(sub) -> None:
@@ -251,6 +274,7 @@ COMMANDS = {
     "inspect": (add_inspect, run_inspect),
     "images": (add_images, run_images),
     "simulate": (add_simulate, run_simulate),
+    "simulate-suite": (add_simulate_suite, run_simulate_suite),
     "demo": (add_demo, run_demo),
     "models": (add_models, run_models),
     "train": (add_train, run_train),
