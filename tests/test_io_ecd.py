@@ -387,3 +387,13 @@ def test_write_sequence_chunks(tmp_path, monkeypatch):
     write_sequence(tmp_path / "o", seq)
     ev, _ = read_events(tmp_path / "o" / "events.txt")
     assert len(ev) == 1000 and np.max(np.abs(ev.t - seq.events.t)) < 1e-6
+
+
+def test_quirky_file_over_many_blocks(tmp_path):
+    rows = [f"{i * 1e-5:.9f} {i % 240} {i % 180} {i % 2} \r\n" for i in range(3000)]
+    path = write(tmp_path / "events.txt", "".join(rows))
+    ev, _ = read_events(path, block_size=256)
+    assert len(ev) == 3000 and ev.x[-1] == 2999 % 240
+    rows[2500] = "0.1 1 2 9 \r\n"
+    path = write(tmp_path / "events.txt", "".join(rows))
+    expect_error(lambda: read_events(path, block_size=256), line=2501, value="9", name="events.txt")

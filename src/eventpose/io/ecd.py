@@ -141,6 +141,7 @@ def _read_events_stream(stream, name, *, size, sensor_size, sort, progress, bloc
     line = 1  # the line number of the next block's first line
     prev_t = -np.inf
     num_backwards = 0
+    try_strict = True
     try:
         for index, data in enumerate(text.iter_blocks(stream, path=name, block_size=block_size,
                                                       on_bytes=bar.update if bar else None)):
@@ -152,7 +153,8 @@ def _read_events_stream(stream, name, *, size, sensor_size, sort, progress, bloc
                         log.warning("%s: the header's sensor size %d x %d wins over the %d x %d asked for",
                                     name, *header, width, height)
                     width, height = header
-            parsed = text.parse_block(block, EVENT_COLUMNS, path=name)
+            parsed = text.parse_block(block, EVENT_COLUMNS, path=name, try_strict=try_strict)
+            try_strict = index == 0 or not parsed.cleaned  # a header comment alone does not stick
             line = block.first_line + parsed.num_lines
             if out is None:
                 per_byte = parsed.num_rows / max(len(data), 1)
@@ -183,7 +185,11 @@ def _read_events_stream(stream, name, *, size, sensor_size, sort, progress, bloc
     if sort and num_backwards:
         log.warning("%s: %d times went backwards; sorting %d events by time", name, num_backwards, len(events))
         order = np.argsort(events.t, kind="stable")
-        events = EventArray(events.t[order], events.x[order], events.y[order], events.p[order])
+        columns = [events.t, events.x, events.y, events.p]
+        del events
+        for i in range(4):  # one column at a time: peak = events + index + one column
+            columns[i] = columns[i][order]
+        events = EventArray(*columns)
     return events, (width, height)
 
 

@@ -37,7 +37,7 @@ import pyarrow.csv as pcsv
 from eventpose.errors import InputError
 
 #: bytes handed to pyarrow at a time; bounds the reader's memory besides the output arrays
-DEFAULT_BLOCK_SIZE = 32 << 20
+DEFAULT_BLOCK_SIZE = 16 << 20
 #: pyarrow's internal block size: the unit of its multithreaded parsing within one block
 ARROW_BLOCK_SIZE = 1 << 20
 #: a single line longer than this is an error, not a reason to grow the buffer without bound
@@ -73,6 +73,7 @@ class ParsedBlock:
     num_lines: int
     block: Block
     row_lines: np.ndarray | None = None
+    cleaned: bool = False  # the block was not clean (comments, blank lines, trailing blanks, ...)
 
     @property
     def columns(self) -> list[np.ndarray]:
@@ -213,25 +214,27 @@ def _empty_comment_lines(data: bytes) -> bytes:
     return b"".join(pieces)
 
 
-def parse_block(block: Block, spec: ColumnSpec, *, path: str | os.PathLike) -> ParsedBlock:
+def parse_block(block: Block, spec: ColumnSpec, *, path: str | os.PathLike, try_strict: bool = True) -> ParsedBlock:
     """Parse one block into numpy columns, trying the fast paths first (see the module doc).
+    ``try_strict=False`` skips the first try (for a file whose last block needed cleaning).
 
     Raises InputError naming the line and the value for a line with the wrong number of fields or
     a field that is not a number.
     """
-    try:
-        table = spec.arrow_read(block.data, lenient=False)
-    except pa.ArrowInvalid:
-        pass
-    else:  # clean: row i is line first_line + i
-        return ParsedBlock(_table_chunks(table), table.num_rows, table.num_rows, block)
+    if try_strict:
+        try:
+            table = spec.arrow_read(block.data, lenient=False)
+        except pa.ArrowInvalid:
+            pass
+        else:  # clean: row i is line first_line + i
+            return ParsedBlock(_table_chunks(table), table.num_rows, table.num_rows, block)
     raw = bytes(block.data)
     try:
         table = spec.arrow_read(clean_block(raw), lenient=True)
     except pa.ArrowInvalid:
         columns, row_lines = parse_block_exact(block, spec, path=path)
-        return ParsedBlock([[c] for c in columns], len(row_lines), raw.count(b"\n"), block, row_lines)
-    return ParsedBlock(_table_chunks(table), table.num_rows, raw.count(b"\n"), block)
+        return ParsedBlock([[c] for c in columns], len(row_lines), raw.count(b"\n"), block, row_lines, True)
+    return ParsedBlock(_table_chunks(table), table.num_rows, raw.count(b"\n"), block, cleaned=True)
 
 
 def _table_chunks(table: pa.Table) -> list[list[np.ndarray]]:
