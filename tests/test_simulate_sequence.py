@@ -131,3 +131,13 @@ def test_cli_bad_scene(tmp_path, capsys):
     assert rc == 2
     err = capsys.readouterr().err
     assert err.startswith("eventpose: error:") and "forest" in err and "Traceback" not in err
+
+
+def test_optional_frames(tmp_path):
+    out = write_simulated_sequence(tmp_path / "f", "dynamic", "6dof", 0.1, seed=0, frames_hz=20.0, **SMALL)
+    lines = (out / "images.txt").read_text().splitlines()
+    assert len(lines) == 3 and lines[1].split() == ["0.050000000", "images/frame_00000001.png"]
+    import cv2
+
+    frame = cv2.imread(str(out / "images" / "frame_00000002.png"), cv2.IMREAD_UNCHANGED)
+    assert frame.shape == (36, 48) and frame.dtype == np.uint8 and frame.std() > 5

@@ -12,6 +12,7 @@ from eventpose.simulate.sequence import (
     default_calibration,
     simulate_sequence,
     simulate_suite,
+    write_frames,
     write_simulated_sequence,
 )
 from eventpose.simulate.trajectory import MOTIONS, make_trajectory
@@ -25,5 +26,5 @@ PAPER_NOVEL_SPLIT = ("shapes_rotation", "shapes_translation", "shapes_6dof")
 __all__ = [
     "MOTIONS", "PAPER_NOVEL_SPLIT", "PAPER_RANDOM_SPLIT", "SCENES", "SUITE", "EventSimulatorConfig",
     "build_scene", "default_calibration", "make_trajectory", "sample_contrast_thresholds",
-    "simulate_events", "simulate_sequence", "simulate_suite", "write_simulated_sequence",
+    "simulate_events", "simulate_sequence", "simulate_suite", "write_frames", "write_simulated_sequence",
 ]

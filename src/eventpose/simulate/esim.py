@@ -238,7 +238,7 @@ def simulate_events(render_log: Callable[[float], np.ndarray], t_start_s: float,
                 ticks, pixel, polarity = ticks[keep], pixel[keep], polarity[keep]
             order = np.argsort(ticks, kind="stable")
             chunks_t.append(ticks[order])
-            chunks_pix.append(pixel[order])
+            chunks_pix.append(pixel[order].astype(np.int32))  # 13 bytes per event held, not 17
             chunks_pol.append(polarity[order])
         # adaptive step: the largest per-pixel rate of change over this step predicts the next
         rate = cv2.norm(log_new, log_prev, cv2.NORM_INF) / (t_new - t_prev)
@@ -257,7 +257,7 @@ def simulate_events(render_log: Callable[[float], np.ndarray], t_start_s: float,
         polarity = np.concatenate(chunks_pol)
     else:
         ticks = np.zeros(0, np.int64)
-        pixel = np.zeros(0, np.int64)
+        pixel = np.zeros(0, np.int32)
         polarity = np.zeros(0, np.int8)
     wall = time.perf_counter() - wall_start
     log.info("simulated %.3f s in %.1f s wall: %d samples, %d events (%.2f M events/s)",

@@ -87,21 +87,21 @@ def _warp_levels(plane: TexturedPlane, h_inv: np.ndarray, roi: tuple[int, int, i
         levels = ((base, 1.0 - frac), (base + 1, frac))
     else:
         levels = ((base, 1.0),)
-    intensity = None
-    alpha = None
-    for lvl, weight in levels:
+    warped = []
+    for lvl, _ in levels:
         # texel i of level l sits on level-0 texel i * 2**l; the ROI shifts the output pixels
         m = h_inv * np.array([[0.5**lvl], [0.5**lvl], [1.0]])
         m = m @ np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
-        warped = cv2.warpPerspective(plane.intensity[lvl], m, size, flags=flags, borderMode=border, borderValue=0.0)
-        if weight != 1.0:
-            warped *= np.float32(weight)
-        intensity = warped if intensity is None else cv2.add(intensity, warped)
-        if plane.alpha is not None:
-            wa = cv2.warpPerspective(plane.alpha[lvl], m, size, flags=flags, borderMode=border, borderValue=0.0)
-            if weight != 1.0:
-                wa *= np.float32(weight)
-            alpha = wa if alpha is None else cv2.add(alpha, wa)
+        intensity = cv2.warpPerspective(plane.intensity[lvl], m, size, flags=flags, borderMode=border, borderValue=0.0)
+        alpha = None if plane.alpha is None else cv2.warpPerspective(
+            plane.alpha[lvl], m, size, flags=flags, borderMode=border, borderValue=0.0)
+        warped.append((intensity, alpha))
+    if len(levels) == 1:
+        return warped[0]
+    (i0, a0), (i1, a1) = warped
+    w0, w1 = levels[0][1], levels[1][1]
+    intensity = cv2.addWeighted(i0, w0, i1, w1, 0.0)
+    alpha = None if a0 is None else cv2.addWeighted(a0, w0, a1, w1, 0.0)
     return intensity, alpha
 
 
@@ -158,9 +158,8 @@ class SceneRenderer:
         plane_offset = float(normal @ (origin - position))
         if plane_offset <= 0 and image is not None:
             return image  # seen from behind (back-face culling)
-        basis = np.stack([plane.texel_m * axis_u, plane.texel_m * axis_v, origin - position], axis=1)
-        # pixel -> texel: inv(K R^T B) = inv(B) R K^-1
-        h_inv = _inverse3(basis) @ rotation @ self.k_inv
+        h_inv = _inverse3(plane_to_image_homography(plane, rotation, position, self.camera_matrix,
+                                                    group_rotation, group_translation))
         normal_cam = normal @ rotation  # R^T n
         roi = (0, 0, width, height)
         needs_mask = False

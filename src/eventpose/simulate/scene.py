@@ -12,7 +12,7 @@ Scenes, echoing the Event Camera Dataset's:
 - ``poster``: a cluttered, natural-image-like texture with fine detail;
 - ``boxes``: textured boxes standing out of a textured wall at different depths (parallax, occlusion);
 - ``dynamic``: a static wall plus a textured panel moving on its own in front of it;
-- ``hdr``: the poster under a strong illumination gradient (about 100:1) and a lamp spot.
+- ``hdr``: a (softer) poster under a strong illumination gradient (about 100:1) and a lamp spot.
 """
 
 from __future__ import annotations
@@ -242,7 +242,10 @@ def build_scene(name: str, rng: np.random.Generator) -> Scene:
     if name == "poster":
         return Scene(name, make_wall(textures.poster_texture(shape, texel, rng), texel))
     if name == "hdr":
-        wall = textures.poster_texture(shape, texel, rng) * textures.illumination_field(shape, rng)
+        # a softer, coarser poster than ``poster``: under hand-held 6-DoF motion the full-detail one
+        # gives ~15 M events/s at the peak, three times the real sequences' rates
+        poster = textures.poster_texture(shape, texel, rng, contrast=0.5, radius_m=(0.012, 0.15))
+        wall = poster * textures.illumination_field(shape, rng)
         return Scene(name, make_wall(np.clip(wall, 1e-4, 1.0).astype(np.float32), texel))
     if name == "boxes":
         wall = make_wall(textures.poster_texture(shape, texel, rng, contrast=0.5), texel)

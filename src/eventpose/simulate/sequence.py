@@ -114,17 +114,51 @@ def simulate_scene_events(scene: Scene, trajectory: Trajectory, calibration: Cal
 
 
 def write_simulated_sequence(out: str | os.PathLike, scene: str, motion: str, duration_s: float, seed: int,
-                             rate_hz: float = 200.0, *, progress: bool = False, **kwargs) -> Path:
+                             rate_hz: float = 200.0, *, frames_hz: float | None = None, progress: bool = False,
+                             **kwargs) -> Path:
     """:func:`simulate_sequence`, written to folder ``out`` (events.txt, groundtruth.txt,
-    calib.txt, via :func:`eventpose.io.write_sequence`). Returns the folder."""
+    calib.txt, via :func:`eventpose.io.write_sequence`); with ``frames_hz`` also intensity frames
+    like the DAVIS's APS (images.txt ``t images/frame_XXXXXXXX.png``, 8-bit gamma-encoded PNGs).
+    ``kwargs`` go to :func:`simulate_sequence`. Returns the folder."""
     from eventpose.io import write_sequence
 
     seq = simulate_sequence(scene, motion, duration_s, seed, rate_hz, progress=progress, **kwargs)
     # events.txt carries no sensor size; a non-default one goes into a "width height" first line
     header = (seq.width, seq.height) != (DEFAULT_WIDTH, DEFAULT_HEIGHT)
-    path = write_sequence(out, seq, write_header=header)
+    path = Path(write_sequence(out, seq, write_header=header))
+    if frames_hz is not None:
+        write_frames(path, scene, motion, duration_s, seed, frames_hz, width=seq.width, height=seq.height,
+                     calibration=seq.calibration, scene_seed=kwargs.get("scene_seed"))
     log.info("wrote %s: %d events, %d poses", path, len(seq.events), len(seq.poses))
-    return Path(path)
+    return path
+
+
+def write_frames(folder: str | os.PathLike, scene: str, motion: str, duration_s: float, seed: int,
+                 frames_hz: float, *, width: int = DEFAULT_WIDTH, height: int = DEFAULT_HEIGHT,
+                 calibration: Calibration | None = None, scene_seed: int | None = None) -> Path:
+    """Intensity frames of the sequence :func:`simulate_sequence` makes with the same arguments,
+    at ``frames_hz``: ``folder/images/frame_XXXXXXXX.png`` (uint8, gamma 1/2.2) and
+    ``folder/images.txt`` (``t images/frame_XXXXXXXX.png``). Returns images.txt's path."""
+    import cv2
+
+    _check(scene, motion, duration_s, frames_hz)
+    streams = _streams(seed, scene_seed)
+    renderer = SceneRenderer(build_scene(scene, streams["scene"]),
+                             calibration if calibration is not None else default_calibration(width, height),
+                             width, height)
+    trajectory = make_trajectory(motion, duration_s, streams["trajectory"])
+    folder = Path(folder)
+    (folder / "images").mkdir(parents=True, exist_ok=True)
+    lines = []
+    for k, t in enumerate(ground_truth_times(duration_s, frames_hz)):
+        rotation, position = trajectory.pose_matrix(float(t))
+        image = renderer.render(rotation, position, float(t))
+        name = f"images/frame_{k:08d}.png"
+        cv2.imwrite(str(folder / name), np.round(255 * np.clip(image, 0, 1) ** (1 / 2.2)).astype(np.uint8))
+        lines.append(f"{t:.9f} {name}\n")
+    path = folder / "images.txt"
+    path.write_text("".join(lines))
+    return path
 
 
 def suite_seed(seed: int, name: str) -> int:

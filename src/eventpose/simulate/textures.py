@@ -145,16 +145,17 @@ def shapes_texture(shape: tuple[int, int], texel_m: float, rng: np.random.Genera
 
 
 def poster_texture(shape: tuple[int, int], texel_m: float, rng: np.random.Generator, *,
-                   num_leaves: int | None = None, contrast: float = 1.0) -> np.ndarray:
-    """Cluttered, natural-image-like texture: dead leaves from ~5 mm to ~15 cm under 1/f shading,
-    with fine detail down to a few millimetres. float32 (rows, cols) intensity.
-    ``contrast`` < 1 pulls it towards mid-grey."""
+                   num_leaves: int | None = None, contrast: float = 1.0,
+                   radius_m: tuple[float, float] = (0.005, 0.15)) -> np.ndarray:
+    """Cluttered, natural-image-like texture: dead leaves of radius ``radius_m`` (default 5 mm to
+    15 cm) under 1/f shading, with fine detail down to a few millimetres. float32 (rows, cols)
+    intensity. ``contrast`` < 1 pulls it towards mid-grey."""
     rows, cols = shape
     area_m2 = rows * cols * texel_m**2
     if num_leaves is None:
-        num_leaves = int(4000 * area_m2)
+        num_leaves = int(4000 * area_m2 * (0.005 / radius_m[0]) ** 2)
     canvas = np.full(shape, 128, dtype=np.uint8)
-    canvas = draw_dead_leaves(canvas, rng, num_leaves, (0.005 / texel_m, 0.15 / texel_m))
+    canvas = draw_dead_leaves(canvas, rng, num_leaves, (radius_m[0] / texel_m, radius_m[1] / texel_m))
     img = _to_intensity(canvas)
     shading = np.exp(0.25 * pink_noise(shape, rng, exponent=1.0, min_period_px=2.0))
     img = img * shading
