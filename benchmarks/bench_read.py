@@ -216,7 +216,9 @@ def bench_read(num_events: int = 20_000_000, repeats: int = 3, tmpdir: str | os.
 def _fmt(v) -> str:
     if v is None:
         return "n/a"
-    return f"{v:.3g}" if abs(v) < 1000 else f"{v / 1e6:.2f} M"
+    if abs(v) >= 1e6:
+        return f"{v / 1e6:.2f} M"
+    return f"{v:.0f}" if abs(v) >= 100 else f"{v:.3g}"
 
 
 def main(argv=None) -> int:
