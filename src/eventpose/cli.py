@@ -86,6 +86,8 @@ def add_simulate(sub) -> None:
     p.add_argument("--duration", type=float, default=10.0, help="seconds")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--rate", type=float, default=200.0, help="ground-truth rate in Hz")
+    p.add_argument("--frames", type=float, default=None, metavar="HZ",
+                   help="also write intensity frames at HZ (images.txt + images/)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -93,7 +95,7 @@ def run_simulate(args) -> int:
     from eventpose.simulate import write_simulated_sequence
 
     out = write_simulated_sequence(args.out, args.scene, args.motion, args.duration, args.seed, args.rate,
-                                   progress=not args.no_progress)
+                                   frames_hz=args.frames, progress=not args.no_progress)
     print(f"wrote {args.scene}/{args.motion}, {args.duration:g} s: {out}")
     return 0
 
