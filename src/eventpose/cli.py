@@ -119,15 +119,63 @@ def run_simulate_suite(args) -> int:
 
 def add_demo(sub) -> None:
     p = sub.add_parser("demo", help="the whole method on the built-in simulated default, no data needed")
-    p.add_argument("--out", default="demo-out", help="output folder")
+    p.add_argument("--out", default="demo-out", help="output folder (default demo-out)")
+    p.add_argument("--duration", type=float, default=None, help="simulated seconds (default 15)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("overrides", nargs="*", metavar="key=value", help="training config overrides, e.g. optim.epochs=5")
+    p.add_argument("--no-progress", action="store_true")
 
 
 def run_demo(args) -> int:
-    _not_built("demo")
-    return 1
+    from eventpose.demo import DEMO_DURATION_S, run_demo as demo
+    from eventpose.report import format_text, results_table
+
+    results = demo(args.out, duration_s=args.duration or DEMO_DURATION_S, seed=args.seed, overrides=args.overrides,
+                   progress=not args.no_progress, say=_say)
+    print()
+    print(format_text(results_table(results)))
+    avg = results["average"]
+    t = results["timings"]
+    print(f"\nmedian error on the held-out 30 %: {avg['median_position_m']:.4f} m, {avg['median_orientation_deg']:.2f} deg"
+          f"  (inference {results['inference_ms_batch1']:.1f} ms per image, batch 1)")
+    print(f"time: simulate {t['simulate_s']:.0f} s, train {t['train_s']:.0f} s, evaluate {t['evaluate_s']:.0f} s")
+    eval_dir = Path(results["eval_dir"])
+    print(f"table:  {eval_dir / 'table.md'}")
+    for name in results["files"]["plots"]:
+        print(f"plot:   {eval_dir / name}")
+    return 0
 
 
-# ---------------------------------------------------------------------------------------- models
+def add_reproduce(sub) -> None:
+    p = sub.add_parser("reproduce", help="the paper's whole protocol (Tables I and II) on a folder of sequences")
+    p.add_argument("--data", required=True, metavar="DIR", help="the Event Camera Dataset unpacked, or a simulated suite")
+    p.add_argument("--model", default="splstm-compact", help="model name (see 'eventpose models')")
+    p.add_argument("--out", default="runs/reproduce", metavar="DIR")
+    p.add_argument("--config", metavar="FILE", help="TOML config (default: paper.toml for splstm-vgg16, demo.toml otherwise)")
+    p.add_argument("--split", choices=("random", "novel", "both"), default="both")
+    p.add_argument("--quick", action="store_true", help="a few epochs per sequence: runnable on a CPU")
+    p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def run_reproduce(args) -> int:
+    from eventpose.report import format_text, results_table
+    from eventpose.reproduce import reproduce
+
+    splits = ("random", "novel") if args.split == "both" else (args.split,)
+    tables = reproduce(args.data, args.model, args.out, config=args.config, overrides=args.overrides,
+                       quick=args.quick, splits=splits, progress=not args.no_progress, say=_say)
+    for split, results in tables.items():
+        print(f"\n{'Table I' if split == 'random' else 'Table II'}: {args.model}, {split} split")
+        print(format_text(results_table(results)))
+        print(f"written: {Path(results['eval_dir']) / 'table.md'} and plots beside it")
+    return 0
+
+
+def _say(message: str) -> None:
+    print(f"eventpose: {message}", file=sys.stderr, flush=True)
+
+
 def add_models(sub) -> None:
     p = sub.add_parser("models", help="list the registered models with parameter counts")
     p.add_argument("--json", action="store_true", help="print the list as JSON")
@@ -176,7 +224,7 @@ def run_train(args) -> int:
     overrides = list(args.overrides) + [f"{k}={_toml_literal(v)}" for k, v in flags.items() if v is not None]
     config = load_config(args.config, overrides)
     sequences = [read_sequence(path, sensor_size=tuple(args.sensor_size) if args.sensor_size else None,
-                               sort=args.sort, use_cache=not args.no_cache) for path in args.data]
+                               sort=args.sort, use_cache=not args.no_cache, progress=True) for path in args.data]
     result = train(config, sequences, args.out, resume=args.resume, init=args.init, progress=not args.no_progress)
     print(f"trained {config.model.name} for {result.get('epoch', 0)} epochs: {args.out}")
     if "val_median_position_m" in result:
@@ -280,6 +328,7 @@ COMMANDS = {
     "demo": (add_demo, run_demo),
     "models": (add_models, run_models),
     "train": (add_train, run_train),
+    "reproduce": (add_reproduce, run_reproduce),
     "evaluate": (add_evaluate, run_evaluate),
     "score": (add_score, run_score),
 }
@@ -301,6 +350,7 @@ def _read_sequence(args):
         sensor_size=tuple(args.sensor_size) if args.sensor_size else None,
         sort=args.sort,
         use_cache=not args.no_cache,
+        progress=True,
     )
 
 

@@ -55,6 +55,7 @@ __all__ = [
     "evaluate_checkpoint",
     "evaluate_run",
     "find_checkpoint",
+    "merge_evaluations",
     "score_poses",
     "write_evaluation",
     "write_poses",
@@ -249,6 +250,31 @@ def evaluate_checkpoint(
         ],
     }
     return Evaluation(results, evaluations)
+
+
+def merge_evaluations(evaluations: list[Evaluation]) -> Evaluation:
+    """One evaluation of several runs of one model and split, one sequence each (the paper's
+    protocol trains a model per sequence): their sequences side by side, the average over all of
+    them, the robustness study per fraction. "checkpoint" becomes the list of checkpoints."""
+    if not evaluations:
+        raise ValueError("no evaluations to merge")
+    first = evaluations[0].results
+    sequences = [e for ev in evaluations for e in ev.sequences]
+    summaries = [s for ev in evaluations for s in ev.results["sequences"]]
+    fractions = [r["fraction"] for r in first.get("robustness", [])]
+    results = {
+        "model": first["model"], "split": first["split"], "run": None,
+        "checkpoint": [ev.results.get("checkpoint") for ev in evaluations],
+        "epoch": [ev.results.get("epoch") for ev in evaluations],
+        "sequences": summaries, "average": _average(summaries),
+        "inference_ms_batch1": float(np.median([ev.results["inference_ms_batch1"] for ev in evaluations])),
+        "robustness": [
+            {"fraction": f, "sequences": [{"name": e.name, **e.robustness[f]} for e in sequences],
+             "average": _average([e.robustness[f] for e in sequences])}
+            for f in fractions
+        ],
+    }
+    return Evaluation(results, sequences)
 
 
 def _average(summaries: list[dict]) -> dict:

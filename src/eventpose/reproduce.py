@@ -1,0 +1,126 @@
+"""`eventpose reproduce`: the paper's whole protocol on a folder of sequences.
+
+Table I: one model per sequence on the random split of shapes_rotation, boxes_translation,
+shapes_translation, dynamic_6dof, hdr_poster and poster_translation. Table II: one model per
+sequence on the novel split of shapes_rotation, shapes_translation and shapes_6dof. The folder
+may hold the real Event Camera Dataset (folders or .zip files named as the dataset names them)
+or a simulated suite (``eventpose simulate-suite``); sequences that are missing are skipped and
+said so.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from eventpose.errors import InputError
+from eventpose.simulate import PAPER_NOVEL_SPLIT, PAPER_RANDOM_SPLIT
+
+log = logging.getLogger(__name__)
+
+#: the paper's experiments, by the dataset's folder names
+RANDOM_SPLIT_SEQUENCES = PAPER_RANDOM_SPLIT
+NOVEL_SPLIT_SEQUENCES = PAPER_NOVEL_SPLIT
+#: other spellings met in the wild (the paper's table says box_translation)
+ALIASES = {"boxes_translation": ("box_translation",)}
+
+#: --quick: what makes the protocol runnable on a CPU in minutes per sequence
+QUICK_OVERRIDES = ["optim.epochs=4"]
+
+
+@dataclass(frozen=True)
+class Experiment:
+    split: str
+    name: str
+    path: Path
+
+
+def find_sequence(data_dir: Path, name: str) -> Path | None:
+    """``data_dir/name`` (a folder with events.txt) or ``data_dir/name.zip``, or an alias."""
+    for candidate in (name, *ALIASES.get(name, ())):
+        folder, archive = data_dir / candidate, data_dir / f"{candidate}.zip"
+        if (folder / "events.txt").exists():
+            return folder
+        if archive.exists():
+            return archive
+    return None
+
+
+def plan_experiments(data_dir: str | os.PathLike, splits: tuple[str, ...] = ("random", "novel")) -> list[Experiment]:
+    """The experiments whose sequences are in ``data_dir``; InputError if there are none."""
+    data_dir = Path(data_dir)
+    if not data_dir.is_dir():
+        raise InputError("not a folder of sequences", path=data_dir)
+    plan = []
+    for split, names in (("random", RANDOM_SPLIT_SEQUENCES), ("novel", NOVEL_SPLIT_SEQUENCES)):
+        if split not in splits:
+            continue
+        for name in names:
+            path = find_sequence(data_dir, name)
+            if path is None:
+                log.warning("%s: no %s (folder or .zip); skipped", data_dir, name)
+            else:
+                plan.append(Experiment(split, name, path))
+    if not plan:
+        raise InputError(f"none of the paper's sequences is here ({', '.join(RANDOM_SPLIT_SEQUENCES + ('shapes_6dof',))})",
+                         path=data_dir)
+    return plan
+
+
+def default_config_for(model: str) -> str:
+    """The faithful models take the paper's recipe, the compact ones the CPU recipe."""
+    return "paper" if model in ("splstm-vgg16",) else "demo"
+
+
+def reproduce(
+    data_dir: str | os.PathLike,
+    model: str,
+    out: str | os.PathLike,
+    *,
+    config: str | os.PathLike | None = None,
+    overrides: list[str] | None = None,
+    quick: bool = False,
+    splits: tuple[str, ...] = ("random", "novel"),
+    progress: bool = True,
+    say: Callable[[str], None] = lambda s: None,
+) -> dict:
+    """Train and evaluate one ``model`` per sequence and split; write ``out/<split>/<seq>/`` run
+    folders and the two tables ``out/table_random.*`` and ``out/table_novel.*`` with plots.
+    A run whose best checkpoint exists is evaluated again, not retrained (delete it to redo it).
+    Returns {"random": results, "novel": results} in results.json's schema."""
+    from eventpose.checkpoint import load_checkpoint
+    from eventpose.config import load_config
+    from eventpose.demo import packaged_config
+    from eventpose.evaluate import evaluate_checkpoint, find_checkpoint, merge_evaluations, write_evaluation
+    from eventpose.io import read_sequence
+    from eventpose.train import train
+
+    out = Path(out)
+    plan = plan_experiments(data_dir, splits)
+    config_path = config if config is not None else packaged_config(default_config_for(model))
+    extra = (QUICK_OVERRIDES if quick else []) + list(overrides or []) + [f'model.name="{model}"']
+    results = {}
+    for split in splits:
+        evaluations = []
+        for exp in (e for e in plan if e.split == split):
+            run = out / split / exp.name
+            seq = read_sequence(exp.path, progress=progress)
+            if (run / "checkpoints" / "best.pt").exists():
+                say(f"[{split}] {exp.name}: trained already, evaluating {run}")
+            else:
+                cfg = load_config(config_path, extra + [f'split="{split}"'])
+                say(f"[{split}] {exp.name}: training {model} ({cfg.optim.epochs} epochs) -> {run}")
+                train(cfg, [seq], run, progress=progress)
+            folder, ckpt_path = find_checkpoint(run)
+            evaluation = evaluate_checkpoint(load_checkpoint(ckpt_path), [seq], progress=progress)
+            evaluation.results["run"] = str(folder)
+            write_evaluation(evaluation, folder / "eval", metrics_csv=folder / "metrics.csv")
+            evaluations.append(evaluation)
+        if evaluations:
+            merged = merge_evaluations(evaluations)
+            files = write_evaluation(merged, out / f"table_{split}")
+            results[split] = {**merged.results, "files": files, "eval_dir": str(out / f"table_{split}")}
+    return results
