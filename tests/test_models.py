@@ -34,8 +34,8 @@ def bn(c):
 
 @pytest.fixture(scope="module")
 def vgg():
-    torch.manual_seed(0)
-    return create_model("splstm-vgg16")
+    with torch.device("meta"):  # structure and counts without allocating 135 M parameters
+        return create_model("splstm-vgg16")
 
 
 def test_splstm_vgg16_matches_the_paper_layer_list(vgg):
@@ -53,8 +53,9 @@ def test_splstm_vgg16_matches_the_paper_layer_list(vgg):
     assert vgg.head.dropout.p == 0.5
 
 
-def test_splstm_vgg16_forward_once(vgg):
-    vgg.eval()
+def test_splstm_vgg16_forward_once():
+    torch.manual_seed(0)
+    vgg = create_model("splstm-vgg16").eval()
     with torch.no_grad():
         out = vgg(torch.rand(1, 1, 224, 224))
     assert out.shape == (1, 7) and torch.isfinite(out).all()
@@ -78,6 +79,7 @@ def test_posenet_matches_googlenet_table():
     head = fc(1024, 2048) + fc(2048, 3) + fc(2048, 4)
     assert count_parameters(create_model("posenet")) == backbone + head
     assert count_parameters(create_model("bayesian-posenet")) == backbone + head  # dropout adds none
+    # PoseNet's aux regressors at 14 x 14: avg-pool 5/3 -> 4 x 4, conv 1x1 128, FC 2048 -> 1024, FC 3 and FC 4
     aux = sum(conv(c, 128, 1) + fc(128 * 4 * 4, 1024) + fc(1024, 3) + fc(1024, 4) for c in (512, 528))
     assert count_parameters(create_model("posenet", aux_heads=True)) == backbone + head + aux
 
@@ -94,10 +96,10 @@ def test_compact_parameter_counts():
 
 
 # -------------------------------------------------------------------------------------- shapes
-SMALL = {  # input sizes that keep the paper models cheap to build and run here
-    "splstm-vgg16": (32, 32),
-    "posenet": (64, 64),
-    "bayesian-posenet": (64, 64),
+SMALL = {  # sizes that keep the paper models cheap to build and run here
+    "splstm-vgg16": {"input_size": (32, 32), "feature_dim": 256, "num_rows": 16},
+    "posenet": {"input_size": (64, 64)},
+    "bayesian-posenet": {"input_size": (64, 64)},
 }
 
 
@@ -105,14 +107,11 @@ SMALL = {  # input sizes that keep the paper models cheap to build and run here
 @pytest.mark.parametrize("in_channels", [1, 2, 5])
 def test_output_shape_for_each_in_channels(name, in_channels):
     torch.manual_seed(0)
-    kwargs = {"in_channels": in_channels}
-    if name in SMALL:
-        kwargs["input_size"] = SMALL[name]
-    model = create_model(name, **kwargs).eval()
+    model = create_model(name, in_channels=in_channels, **SMALL.get(name, {})).eval()
     assert model.model_args["in_channels"] == in_channels
     with torch.no_grad():
-        out = model(torch.rand(3, in_channels, *model.input_size))
-    assert out.shape == (3, 7) and out.dtype == torch.float32 and torch.isfinite(out).all()
+        out = model(torch.rand(2, in_channels, *model.input_size))
+    assert out.shape == (2, 7) and out.dtype == torch.float32 and torch.isfinite(out).all()
 
 
 # ------------------------------------------------------------------------------------ registry
@@ -160,8 +159,8 @@ def test_model_args_rebuild_the_model_through_a_checkpoint():
 def test_a_few_steps_lower_the_loss(name):
     torch.manual_seed(0)
     gen = torch.Generator().manual_seed(0)
-    model = create_model(name, dropout=0.0)
-    x = torch.randint(0, 3, (8, 1, 180, 240), generator=gen).float() / 2
+    model = create_model(name, dropout=0.0, input_size=(90, 120))  # half size keeps the test fast
+    x = torch.randint(0, 3, (8, 1, 90, 120), generator=gen).float() / 2
     y = torch.randn(8, 7, generator=gen)
     y[:, 3:] = y[:, 3:] / y[:, 3:].norm(dim=1, keepdim=True)
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)

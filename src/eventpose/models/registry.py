@@ -109,10 +109,14 @@ def count_parameters(model: nn.Module, trainable_only: bool = False) -> int:
 
 def describe_models() -> list[dict]:
     """One dict per registered model, by name: name, num_parameters, input_size [H, W] and
-    description. Builds each model with its defaults (the VGG16 one takes about a second)."""
+    description. Builds each model with its defaults on the meta device (no memory, no init
+    cost), so listing the 135 M-parameter VGG16 model is instant."""
+    import torch
+
     rows = []
     for name in list_models():
-        model = create_model(name)
+        with torch.device("meta"):
+            model = create_model(name)
         rows.append({
             "name": name,
             "num_parameters": count_parameters(model),

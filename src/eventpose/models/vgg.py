@@ -64,6 +64,7 @@ class VGG16Backbone(nn.Module):
 def splstm_vgg16(
     in_channels: int = 1,
     input_size: tuple[int, int] = (224, 224),
+    feature_dim: int = 4096,
     num_rows: int = 64,
     hidden_size: int = 256,
     num_layers: int = 2,
@@ -72,8 +73,9 @@ def splstm_vgg16(
 ) -> nn.Module:
     """The paper's SP-LSTM: VGG16 fc7 (4096) -> dropout 0.5 -> 64 x 64 -> 2 x LSTM 256 -> FC 512 -> FC 7.
 
-    ``(B, in_channels, 224, 224)`` -> ``(B, 7)``; about 135 M parameters.
+    ``(B, in_channels, 224, 224)`` -> ``(B, 7)``; about 135 M parameters. ``feature_dim`` is the
+    width of fc6 and fc7 (4096 in the paper), read as ``num_rows`` rows of ``feature_dim // num_rows``.
     """
-    backbone = VGG16Backbone(in_channels, input_size)
+    backbone = VGG16Backbone(in_channels, input_size, feature_dim)
     head = SpatialLSTMHead(backbone.feature_dim, num_rows, hidden_size, num_layers, fc_dim, dropout)
     return PoseRegressor(backbone, head, input_size)
