@@ -15,7 +15,8 @@ the tuple ``(main, aux1, aux2)``, each (B, 7); in ``eval()`` it always returns `
 :mod:`eventpose.losses` accepts both (aux weight 0.3 each, as in PoseNet).
 
 PoseNet was fine-tuned from ImageNet/Places weights; eventpose has no pretrained weights to load,
-so these models train from scratch (Kaiming init for convs, Xavier for FC layers).
+so these models train from scratch: Kaiming (fan-in) init for convs, which keeps the activations
+at unit scale through the nine blocks (fan-out lets them grow ~30x), Xavier for FC layers.
 """
 
 from __future__ import annotations
@@ -167,7 +168,7 @@ class PoseNet(nn.Module):
     def _init_weights(self) -> None:
         for m in self.modules():
             if isinstance(m, nn.Conv2d):
-                nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+                nn.init.kaiming_normal_(m.weight, nonlinearity="relu")  # fan_in: keeps the forward scale
                 nn.init.zeros_(m.bias)
             elif isinstance(m, nn.Linear):
                 nn.init.xavier_uniform_(m.weight)

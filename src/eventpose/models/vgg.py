@@ -48,7 +48,7 @@ class VGG16Backbone(nn.Module):
         self.feature_dim = fc_dim
         for m in self.modules():
             if isinstance(m, nn.Conv2d):
-                nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+                nn.init.kaiming_normal_(m.weight, nonlinearity="relu")  # fan_in: keeps the forward scale
                 nn.init.zeros_(m.bias)
             elif isinstance(m, nn.Linear):
                 nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
