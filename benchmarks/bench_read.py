@@ -4,15 +4,17 @@ Generates a realistic events.txt (sorted times over 60 s with 9 decimals, x < 24
 and measures, each method in a fresh subprocess (so peak RSS is that method's alone, read with
 ``resource.getrusage(RUSAGE_SELF).ru_maxrss`` in the child at its end):
 
-- eventpose ``read_events`` (validation included) against ``pandas.read_csv`` (C engine,
-  ``sep=' '``, ``header=None``), ``numpy.loadtxt`` (on a subset, scaled to events/s: it is far too
-  slow for the whole file) and ``evlib.load_events`` when it imports;
+- eventpose ``read_events`` (validation included; its C parser, on one thread per core) against
+  ``pandas.read_csv`` (C engine, ``sep=' '``, ``header=None``), ``numpy.loadtxt`` (on a subset,
+  scaled to events/s: it is far too slow for the whole file) and ``evlib.load_events`` when it
+  imports; also ``read_events`` with its C parser on one thread, and with its pyarrow path (the
+  fallback when the extension is not built);
 - reopening the binary cache (``read_sequence`` with a fresh cache) against parsing the text;
 - ``write_sequence`` against ``np.savetxt`` (on a subset).
 
 The file is in the page cache for every method (it was just written): these are parse speeds, not
 disk speeds. Methods run round-robin, ``repeats`` times; a row's value is the best run (the
-machine may be shared), and its note gives the median.
+machine may be shared), and its note gives the median and the ratio of the medians.
 
     python benchmarks/bench_read.py --num-events 20000000
 
@@ -76,9 +78,15 @@ def _worker(method: str, folder: Path, num_events: int) -> dict:
         np.savetxt(folder.parent / "savetxt.txt", table, fmt=["%.9f", "%d", "%d", "%d"])
         seconds = time.perf_counter() - start
         n = SUBSET_EVENTS
-    elif method == "eventpose":
-        from eventpose.io import read_events
+    elif method in ("eventpose", "eventpose_1thread", "eventpose_pyarrow"):
+        from eventpose.io import read_events, text
 
+        if method == "eventpose" and not text.FAST_PARSER_AVAILABLE:
+            raise RuntimeError("the C parser eventpose.io._fastparse is not built")
+        if method == "eventpose_1thread":
+            text.MAX_PARSE_THREADS = 1
+        if method == "eventpose_pyarrow":
+            text._fastparse = None
         start = time.perf_counter()
         ev, _ = read_events(events_txt)
         seconds = time.perf_counter() - start
@@ -148,7 +156,8 @@ def bench_read(num_events: int = 20_000_000, repeats: int = 3, tmpdir: str | os.
             raise RuntimeError(f"could not write the benchmark file: {write['error']}")
         file_mb = (folder / "events.txt").stat().st_size / 2**20
         evlib_missing = _evlib_available()
-        readers = ["eventpose", "pandas", "loadtxt"] + ([] if evlib_missing else ["evlib"])
+        readers = (["eventpose", "pandas", "eventpose_1thread", "eventpose_pyarrow", "loadtxt"]
+                   + ([] if evlib_missing else ["evlib"]))
         run("cache_write")
         for _ in range(repeats):
             for method in readers + ["cache_reopen", "savetxt"]:
@@ -180,12 +189,29 @@ def bench_read(num_events: int = 20_000_000, repeats: int = 3, tmpdir: str | os.
         ratio = value / baseline if value is not None and baseline else None
         rows.append({"name": name, "value": value, "unit": unit, "baseline": baseline, "ratio": ratio, "note": note})
 
-    ours, ours_median = rate("eventpose")
+    ours, _ = rate("eventpose")
     pandas, pandas_median = rate("pandas")
+
+    def versus_pandas(method):
+        """Medians against pandas, and the median of the ratios within a round (the runs of one
+        round are seconds apart, so they share the machine's load)."""
+        _, median = rate(method)
+        paired = [a["num_events"] / a["seconds"] / (b["num_events"] / b["seconds"])
+                  for a, b in zip(runs.get(method, []), runs.get("pandas", []))
+                  if "error" not in a and "error" not in b]
+        return (f"medians {_fmt(median)} vs {_fmt(pandas_median)} events/s"
+                + (f", median ratio within a round x{statistics.median(paired):.2f}" if paired else ""))
+
     row("read_events", ours, "events/s", pandas,
-        f"{num_events} events, {file_mb:.0f} MiB, validation included; baseline pandas.read_csv; "
-        f"medians {_fmt(ours_median)} vs {_fmt(pandas_median)} events/s; process CPU s (imports "
+        f"C parser, {_threads()} threads; {num_events} events, {file_mb:.0f} MiB, validation included; "
+        f"baseline pandas.read_csv; {versus_pandas('eventpose')}; process CPU s (imports "
         f"included) {_fmt(best('eventpose', 'cpu_s')[0])} vs {_fmt(best('pandas', 'cpu_s')[0])}")
+    one, _ = rate("eventpose_1thread")
+    row("read_events, C on 1 thread", one, "events/s", pandas,
+        f"MAX_PARSE_THREADS = 1; baseline pandas.read_csv; {versus_pandas('eventpose_1thread')}")
+    arrow, _ = rate("eventpose_pyarrow")
+    row("read_events, pyarrow path", arrow, "events/s", pandas,
+        f"the fallback without the extension; baseline pandas.read_csv; {versus_pandas('eventpose_pyarrow')}")
     row("pandas.read_csv", pandas, "events/s", None, "C engine, sep=' ', header=None")
     loadtxt, _ = rate("loadtxt")
     row("numpy.loadtxt", loadtxt, "events/s", None, f"on the first {SUBSET_EVENTS} events, scaled to events/s")
@@ -194,10 +220,13 @@ def bench_read(num_events: int = 20_000_000, repeats: int = 3, tmpdir: str | os.
     else:
         evlib, _ = rate("evlib")
         row("evlib.load_events", evlib, "events/s", pandas,
-            "evlib.load_events(path).collect() (polars; keeps t in microseconds); baseline pandas.read_csv")
+            "evlib.load_events(path).collect() (polars; keeps t in microseconds); baseline pandas.read_csv; "
+            + versus_pandas("evlib"))
     final_mb = num_events * BYTES_PER_EVENT / 2**20
     row("read_events peak RSS", peak("eventpose"), "MiB", final_mb,
         "whole process; baseline: the final arrays (13 bytes/event)")
+    row("read_events peak RSS, pyarrow path", peak("eventpose_pyarrow"), "MiB", final_mb,
+        "whole process; baseline: the final arrays")
     row("pandas.read_csv peak RSS", peak("pandas"), "MiB", final_mb, "whole process; baseline: the final arrays")
     baseline_rss = peak("savetxt")
     row("python + numpy + eventpose RSS", baseline_rss, "MiB", None,
@@ -211,6 +240,12 @@ def bench_read(num_events: int = 20_000_000, repeats: int = 3, tmpdir: str | os.
     row("write_sequence", write_rate, "events/s", savetxt,
         f"events.txt of {num_events} events; baseline np.savetxt on {SUBSET_EVENTS}; median {_fmt(write_median)}")
     return rows
+
+
+def _threads() -> int:
+    from eventpose.io import text
+
+    return text._num_parts(text.DEFAULT_BLOCK_SIZE)
 
 
 def _fmt(v) -> str:

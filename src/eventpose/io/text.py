@@ -1,17 +1,25 @@
 """Fast chunked parsing of whitespace-separated numeric text (``t x y p`` lines) and its writing.
 
-Reading has two paths that agree on one grammar:
+Reading has paths that agree on one grammar:
 
 - a line ends with LF or CRLF; blanks (spaces, tabs) around and between fields are ignored;
 - an empty line, or one whose first non-blank character is ``#``, is skipped;
 - every other line holds exactly the expected number of fields, each a number (``+1`` is fine;
   ``1_0`` and ``0x10`` are not).
 
-The fast path hands a block of complete lines to pyarrow's multithreaded CSV reader with explicit
-column types. A block it rejects (a comment, a blank line, trailing blanks, tabs, ``+1``) is
-normalised with bytes operations and tried once more; only if that fails too does the exact path
-go through the block line by line in Python, which either names the first bad line (1-based, with
-its value) or returns the values itself. Clean data never pays for the quirks of dirty data.
+For events (columns float64, uint16, uint16, int8) a block first goes to a dedicated C parser
+(:mod:`eventpose.io._fastparse`, built at install time; see its source for its grammar, a subset
+of the one above with the same values). It runs without the GIL, on a block split at line
+boundaries into one part per core (:data:`MAX_PARSE_THREADS`). A block it refuses for any reason
+(a bad line, a form it does not know, such as ``1_0``, a pixel over 65535) is read by the paths
+below, as is every block when the extension is not importable (:data:`FAST_PARSER_AVAILABLE`):
+they name the bad line, so errors are exactly the same with or without it.
+
+The pyarrow path hands a block of complete lines to pyarrow's multithreaded CSV reader with
+explicit column types. A block it rejects (a comment, a blank line, trailing blanks, tabs, ``+1``)
+is normalised with bytes operations and tried once more; only if that fails too does the exact
+path go through the block line by line in Python, which either names the first bad line (1-based,
+with its value) or returns the values itself. Clean data never pays for the quirks of dirty data.
 
 Memory: one block buffer (``block_size`` bytes, plus at most one line carried over) and the parsed
 columns of that block; nothing grows with the file.
@@ -22,9 +30,11 @@ pad, join) and writes the joined buffer directly: several times faster than ``np
 
 from __future__ import annotations
 
+import logging
 import os
 import uuid
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
@@ -36,6 +46,17 @@ import pyarrow.csv as pcsv
 
 from eventpose.errors import InputError
 
+log = logging.getLogger(__name__)
+
+try:
+    import eventpose.io._fastparse as _fastparse
+except ImportError as exc:  # not compiled (no compiler at install time): the pyarrow path reads
+    _fastparse = None
+    log.debug("the C parser eventpose.io._fastparse is not available (%s); reading events with pyarrow", exc)
+
+#: whether the C parser of event lines is importable (else every block takes the pyarrow path)
+FAST_PARSER_AVAILABLE = _fastparse is not None
+
 #: bytes handed to pyarrow at a time; bounds the reader's memory besides the output arrays
 DEFAULT_BLOCK_SIZE = 16 << 20
 #: pyarrow's internal block size: the unit of its multithreaded parsing within one block
@@ -44,6 +65,10 @@ ARROW_BLOCK_SIZE = 1 << 20
 MAX_LINE_BYTES = 1 << 20
 #: longest value quoted in an error message
 MAX_VALUE_CHARS = 80
+#: the C parser splits a block into at most this many parts (one per usable core), parsed at once
+MAX_PARSE_THREADS = 8
+#: ... and into parts of at least this many bytes (smaller blocks are parsed in one piece)
+MIN_PART_BYTES = 1 << 20
 
 
 @dataclass(frozen=True)
@@ -61,9 +86,10 @@ class Block:
 class ParsedBlock:
     """A block's values, one column per expected field, and how its rows map to lines.
 
-    ``chunks[j]`` holds column j as a list of numpy arrays (pyarrow's chunks, zero-copy) that
-    :meth:`copy_into` writes straight into the caller's output, with no concatenated copy.
-    On the fast path they have the requested dtypes; on the exact path (``row_lines`` set, the
+    ``chunks[j]`` holds column j as a list of numpy arrays (pyarrow's chunks, zero-copy, or the C
+    parser's parts) that :meth:`copy_into` writes straight into the caller's output, with no
+    concatenated copy. Values are as written (a polarity 0 stays 0). On the fast paths (C and
+    pyarrow) they have the requested dtypes; on the exact path (``row_lines`` set, the
     line of each row) integers are int64 and floats float64, so a range check sees the value as
     written. ``num_lines`` counts the lines the block spans (to number the next block's lines).
     """
@@ -221,6 +247,10 @@ def parse_block(block: Block, spec: ColumnSpec, *, path: str | os.PathLike, try_
     Raises InputError naming the line and the value for a line with the wrong number of fields or
     a field that is not a number.
     """
+    if _fastparse is not None and spec.types == _EVENT_TYPES:
+        parsed = parse_block_c(block, path=path)
+        if parsed is not None:
+            return parsed
     if try_strict:
         try:
             table = spec.arrow_read(block.data, lenient=False)
@@ -235,6 +265,85 @@ def parse_block(block: Block, spec: ColumnSpec, *, path: str | os.PathLike, try_
         columns, row_lines = parse_block_exact(block, spec, path=path)
         return ParsedBlock([[c] for c in columns], len(row_lines), raw.count(b"\n"), block, row_lines, True)
     return ParsedBlock(_table_chunks(table), table.num_rows, raw.count(b"\n"), block, cleaned=True)
+
+
+# -------------------------------------------------------------------------------- C path
+_EVENT_TYPES = (pa.float64(), pa.uint16(), pa.uint16(), pa.int8())
+#: why the C parser refused a line, by its code (for the debug log; the message comes from the
+#: other paths)
+_C_REASONS = {1: "t", 2: "x", 3: "y", 4: "p", 5: "the number of fields", 6: "the output capacity"}
+
+
+def parse_block_c(block: Block, *, path: str | os.PathLike = "<events>") -> ParsedBlock | None:
+    """Parse a block of event lines ``t x y p`` with the C parser, in parts on several threads:
+    columns t float64 (s), x and y uint16, p int8 as written (0, 1 or -1). Returns None (and logs
+    why at debug level) when the parser refuses a line, for the caller to read the block the
+    other way; raises RuntimeError when the extension is not available."""
+    if _fastparse is None:
+        raise RuntimeError("the C parser eventpose.io._fastparse is not available")
+    parts = split_at_lines(block.data, _num_parts(len(block.data)))
+    if len(parts) == 1:
+        results = [_parse_part_c(parts[0])]
+    else:
+        with ThreadPoolExecutor(len(parts) - 1, thread_name_prefix="eventpose-parse") as pool:
+            later = [pool.submit(_parse_part_c, part) for part in parts[1:]]
+            results = [_parse_part_c(parts[0])] + [f.result() for f in later]
+    num_rows = num_lines = 0
+    for _, part_rows, part_lines, code, bad_line in results:
+        if code:
+            log.debug("%s:%d: the C parser refused %s; reading the block with pyarrow", path,
+                      block.first_line + num_lines + bad_line, _C_REASONS.get(code, f"code {code}"))
+            return None
+        num_rows += part_rows
+        num_lines += part_lines
+    chunks = [[columns[j] for columns, *_ in results] for j in range(4)]
+    return ParsedBlock(chunks, num_rows, num_lines, block)
+
+
+def _parse_part_c(data: memoryview) -> tuple[list[np.ndarray], int, int, int, int]:
+    """(columns trimmed to the rows parsed, num_rows, num_lines, code, bad_line) of one part;
+    see :mod:`eventpose.io._fastparse`."""
+    capacity = len(data) // 8 + 1  # a data line has at least 7 characters and a newline
+    columns = [np.empty(capacity, dtype) for dtype in (np.float64, np.uint16, np.uint16, np.int8)]
+    num_rows, num_lines, code, bad_line = _fastparse.parse_events(data, *columns)
+    return [c[:num_rows] for c in columns], num_rows, num_lines, code, bad_line
+
+
+def _num_parts(num_bytes: int) -> int:
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(MAX_PARSE_THREADS, cores, num_bytes // MIN_PART_BYTES))
+
+
+def split_at_lines(data: memoryview, num_parts: int) -> list[memoryview]:
+    """``data`` cut into at most ``num_parts`` views of about equal size, each ending just after a
+    newline (the last one where ``data`` ends); their concatenation is ``data``."""
+    data = memoryview(data)
+    parts = []
+    start = 0
+    for k in range(1, num_parts):
+        cut = _next_line_start(data, max(start, len(data) * k // num_parts))
+        if cut >= len(data):
+            break
+        if cut > start:
+            parts.append(data[start:cut])
+            start = cut
+    parts.append(data[start:])
+    return parts
+
+
+def _next_line_start(data: memoryview, pos: int) -> int:
+    """The index just past the first newline at or after ``pos`` (``len(data)`` if none)."""
+    window = 4096
+    while pos < len(data):
+        found = bytes(data[pos: pos + window]).find(b"\n")
+        if found >= 0:
+            return pos + found + 1
+        pos += window
+        window *= 2
+    return len(data)
 
 
 def _table_chunks(table: pa.Table) -> list[list[np.ndarray]]:
