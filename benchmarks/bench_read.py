@@ -245,7 +245,7 @@ def bench_read(num_events: int = 20_000_000, repeats: int = 3, tmpdir: str | os.
 def _threads() -> int:
     from eventpose.io import text
 
-    return text._num_parts(text.DEFAULT_BLOCK_SIZE)
+    return text._num_threads()
 
 
 def _fmt(v) -> str:

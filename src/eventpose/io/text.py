@@ -65,9 +65,12 @@ ARROW_BLOCK_SIZE = 1 << 20
 MAX_LINE_BYTES = 1 << 20
 #: longest value quoted in an error message
 MAX_VALUE_CHARS = 80
-#: the C parser splits a block into at most this many parts (one per usable core), parsed at once
+#: the C parser reads a block on at most this many threads (one per usable core) ...
 MAX_PARSE_THREADS = 8
-#: ... and into parts of at least this many bytes (smaller blocks are parsed in one piece)
+#: ... that take parts of it in turn, this many parts per thread (a thread that the OS puts
+#: aside on a busy machine then holds up only a small part) ...
+PARTS_PER_THREAD = 4
+#: ... of at least this many bytes (smaller blocks are parsed in one piece)
 MIN_PART_BYTES = 1 << 20
 
 
@@ -281,13 +284,14 @@ def parse_block_c(block: Block, *, path: str | os.PathLike = "<events>") -> Pars
     other way; raises RuntimeError when the extension is not available."""
     if _fastparse is None:
         raise RuntimeError("the C parser eventpose.io._fastparse is not available")
-    parts = split_at_lines(block.data, _num_parts(len(block.data)))
-    if len(parts) == 1:
-        results = [_parse_part_c(parts[0])]
+    num_threads = _num_threads()
+    num_parts = min(num_threads * PARTS_PER_THREAD, len(block.data) // MIN_PART_BYTES)
+    parts = split_at_lines(block.data, max(1, num_parts))
+    if num_threads == 1 or len(parts) == 1:
+        results = [_parse_part_c(part) for part in parts]
     else:
-        with ThreadPoolExecutor(len(parts) - 1, thread_name_prefix="eventpose-parse") as pool:
-            later = [pool.submit(_parse_part_c, part) for part in parts[1:]]
-            results = [_parse_part_c(parts[0])] + [f.result() for f in later]
+        with ThreadPoolExecutor(min(num_threads, len(parts)), thread_name_prefix="eventpose-parse") as pool:
+            results = list(pool.map(_parse_part_c, parts))
     num_rows = num_lines = 0
     for _, part_rows, part_lines, code, bad_line in results:
         if code:
@@ -309,12 +313,12 @@ def _parse_part_c(data: memoryview) -> tuple[list[np.ndarray], int, int, int, in
     return [c[:num_rows] for c in columns], num_rows, num_lines, code, bad_line
 
 
-def _num_parts(num_bytes: int) -> int:
+def _num_threads() -> int:
     try:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
         cores = os.cpu_count() or 1
-    return max(1, min(MAX_PARSE_THREADS, cores, num_bytes // MIN_PART_BYTES))
+    return max(1, min(MAX_PARSE_THREADS, cores))
 
 
 def split_at_lines(data: memoryview, num_parts: int) -> list[memoryview]:
