@@ -224,7 +224,8 @@ def run_train(args) -> int:
     overrides = list(args.overrides) + [f"{k}={_toml_literal(v)}" for k, v in flags.items() if v is not None]
     config = load_config(args.config, overrides)
     sequences = [read_sequence(path, sensor_size=tuple(args.sensor_size) if args.sensor_size else None,
-                               sort=args.sort, use_cache=not args.no_cache, progress=True) for path in args.data]
+                               sort=args.sort, use_cache=not args.no_cache, progress=sys.stderr.isatty())
+                 for path in args.data]
     result = train(config, sequences, args.out, resume=args.resume, init=args.init, progress=not args.no_progress)
     print(f"trained {config.model.name} for {result.get('epoch', 0)} epochs: {args.out}")
     if "val_median_position_m" in result:
@@ -350,7 +351,7 @@ def _read_sequence(args):
         sensor_size=tuple(args.sensor_size) if args.sensor_size else None,
         sort=args.sort,
         use_cache=not args.no_cache,
-        progress=True,
+        progress=sys.stderr.isatty(),
     )
 
 

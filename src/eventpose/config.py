@@ -49,7 +49,7 @@ class OptimConfig:
 @dataclass
 class LossConfig:
     name: str = "paper"              # paper | beta | learned
-    beta: float = 1.0
+    beta: float | None = None        # orientation weight (None: the loss's own: 1 paper, 500 beta)
     normalize_targets: bool = True   # positions normalised by training-split statistics
 
 

@@ -1,0 +1,75 @@
+"""The command line as a user meets it: contracts of DESIGN.md, errors, start-up cost."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from eventpose.cli import COMMANDS, main
+from eventpose.io import write_sequence
+
+
+@pytest.fixture
+def seq_dir(tiny_sequence, tmp_path):
+    folder = tmp_path / "tiny"
+    write_sequence(folder, tiny_sequence, write_header=True)
+    return folder
+
+
+def test_inspect_json_has_the_contract_keys(seq_dir, capsys):
+    assert main(["inspect", str(seq_dir), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    for key in ("num_events", "num_poses", "t_start", "t_end", "width", "height", "num_windows", "max_gap_s"):
+        assert key in info
+    assert info["num_poses"] == 41 and info["num_windows"] == 40 and (info["width"], info["height"]) == (24, 18)
+    assert info["max_gap_s"] == pytest.approx(0.005)
+
+
+def test_inspect_png(seq_dir, tmp_path):
+    assert main(["inspect", str(seq_dir), "--png", str(tmp_path / "v.png")]) == 0
+    assert (tmp_path / "v.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_images_npz_contract(seq_dir, tmp_path, tiny_sequence):
+    out = tmp_path / "im.npz"
+    assert main(["images", str(seq_dir), "--out", str(out), "--fraction", "0.5"]) == 0
+    z = np.load(out)
+    assert z["images"].dtype == np.float32 and z["images"].shape == (40, 18, 24)
+    assert set(np.unique(z["images"])) <= {0.0, 0.5, 1.0}
+    assert z["poses"].shape == (40, 7) and (z["poses"][:, 6] >= 0).all()
+    np.testing.assert_allclose(z["t"], tiny_sequence.poses.t[1:])
+    assert main(["images", str(seq_dir), "--out", str(out), "--representation", "voxel"]) == 0
+    assert np.load(out)["images"].shape == (40, 5, 18, 24)
+
+
+def test_bad_input_is_one_line_and_exit_2(seq_dir, capsys):
+    lines = (seq_dir / "events.txt").read_text().splitlines()
+    lines[3] = "0.001 3 4 7"
+    (seq_dir / "events.txt").write_text("\n".join(lines) + "\n")
+    assert main(["inspect", str(seq_dir), "--no-cache"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("eventpose: error: ") and "events.txt:4" in err[0] and "(7)" in err[0]
+
+
+def test_missing_sequence_is_exit_2(tmp_path, capsys):
+    assert main(["inspect", str(tmp_path / "nothing")]) == 2
+    assert "eventpose: error:" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_every_subcommand_has_help(command, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main([command, "--help"])
+    assert exit_info.value.code == 0
+    assert "usage: eventpose" in capsys.readouterr().out
+
+
+def test_help_inspect_and_images_do_not_import_torch(seq_dir):
+    code = ("import sys; from eventpose.cli import main; "
+            f"main(['inspect', {str(seq_dir)!r}, '--json']); "
+            "assert 'torch' not in sys.modules, 'torch imported'")
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+    code = "import sys; from eventpose.cli import build_parser; build_parser(); assert 'torch' not in sys.modules"
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)

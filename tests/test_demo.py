@@ -1,0 +1,48 @@
+"""End to end: simulate a tiny sequence, train a few steps, evaluate, plots written."""
+
+import json
+
+from eventpose.cli import main
+from eventpose.reproduce import plan_experiments
+
+
+def test_demo_end_to_end_tiny(tmp_path, capsys):
+    out = tmp_path / "demo"
+    code = main(["demo", "--out", str(out), "--duration", "0.6", "--no-progress", "optim.epochs=1",
+                 "model.options.channels=[8, 8, 8, 16, 16]", "model.options.hidden_size=16"])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "median error on the held-out 30 %" in printed and "Average" in printed
+    results = json.loads((out / "run" / "eval" / "results.json").read_text())
+    assert results["model"] == "splstm-compact" and results["split"] == "random"
+    assert results["sequences"][0]["num_test"] > 0
+    for plot in ("errors_boxplot.png", "robustness.png", "shapes_6dof_trajectory.png"):
+        assert (out / "run" / "eval" / plot).stat().st_size > 1000
+    # a second run reuses the simulated sequence
+    assert main(["demo", "--out", str(out), "--duration", "0.6", "--no-progress", "optim.epochs=1",
+                 "model.options.channels=[8, 8, 8, 16, 16]", "model.options.hidden_size=16"]) == 0
+    assert "reusing" in capsys.readouterr().err
+
+
+def test_reproduce_plans_only_what_is_there(tmp_path):
+    from eventpose.simulate import simulate_suite
+
+    simulate_suite(tmp_path, duration_s=0.3, seed=0, names=["shapes_rotation", "shapes_6dof"])
+    plan = plan_experiments(tmp_path)
+    assert [(e.split, e.name) for e in plan] == [("random", "shapes_rotation"), ("novel", "shapes_rotation"),
+                                                 ("novel", "shapes_6dof")]
+
+
+def test_reproduce_quick_end_to_end(tmp_path, capsys):
+    from eventpose.simulate import simulate_suite
+
+    simulate_suite(tmp_path / "data", duration_s=0.6, seed=0, names=["shapes_rotation"])
+    code = main(["reproduce", "--data", str(tmp_path / "data"), "--out", str(tmp_path / "out"), "--quick",
+                 "--no-progress", "optim.epochs=1", "model.options.channels=[8, 8, 8, 16, 16]",
+                 "model.options.hidden_size=16"])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "Table I" in printed and "Table II" in printed
+    for split in ("random", "novel"):
+        results = json.loads((tmp_path / "out" / f"table_{split}" / "results.json").read_text())
+        assert [s["name"] for s in results["sequences"]] == ["shapes_rotation"]
