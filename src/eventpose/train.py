@@ -201,7 +201,8 @@ def train(
 
         from eventpose.losses import build_loss
 
-        loss_options = {"beta": config.loss.beta} if config.loss.beta is not None else {}
+        # the learned weighting has no beta: it learns the balance itself
+        loss_options = {"beta": config.loss.beta} if config.loss.beta is not None and config.loss.name != "learned" else {}
         loss_fn = build_loss(config.loss.name, **loss_options).to(device)
         params = list(model.parameters()) + list(loss_fn.parameters())
         steps_per_epoch = max(1, sum(len(d) for d in data.train) // config.optim.batch_size)
