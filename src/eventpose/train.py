@@ -223,6 +223,7 @@ def train(
             _reset_metrics(out / "metrics.csv")
 
         row: dict = {}
+        board = _tensorboard(out)
         t_run = time.perf_counter()
         for epoch in range(start_epoch + 1, config.optim.epochs + 1):
             model.train()
@@ -257,6 +258,11 @@ def train(
             elif not data.val:
                 is_best = True  # nothing to choose on: the latest is the best we know
             _append_metrics(out / "metrics.csv", row)
+            if board is not None:
+                for key, value in row.items():
+                    if key != "epoch":
+                        board.add_scalar(key, value, epoch)
+                board.flush()
             ckpt = {
                 "model_args": model.model_args, "model_state": model.state_dict(), "config": config.to_dict(),
                 "normalizer": data.normalizer.to_dict(),
@@ -271,6 +277,8 @@ def train(
             if on_epoch is not None:
                 on_epoch(row)
             log.info("epoch %d: %s", epoch, row)
+        if board is not None:
+            board.close()
     return {**row, "run": str(out), "last": str(last_path), "best": str(best_path)}
 
 
@@ -289,6 +297,15 @@ def _load_matching_weights(model: torch.nn.Module, ckpt: dict) -> None:
     if skipped:
         log.warning("--init: %d of %d tensors not taken from %s (names or shapes differ)", len(skipped), len(own), ckpt.get("path"))
     model.load_state_dict({**own, **take})
+
+
+def _tensorboard(out: Path):
+    """A TensorBoard writer into RUN/tensorboard when the tensorboard package is installed."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        return None
+    return SummaryWriter(log_dir=str(out / "tensorboard"))
 
 
 def _progress(batches, epoch: int, epochs: int, enabled: bool):
