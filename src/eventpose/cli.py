@@ -321,6 +321,51 @@ def run_score(args) -> int:
     return 0
 
 
+# ----------------------------------------------------------------------------------------- bench
+def add_bench(sub) -> None:
+    p = sub.add_parser("bench", help="run the benchmarks and write their BENCHMARKS.md rows (source checkout)")
+    repo = _find_benchmarks()
+    if repo is None:
+        p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+        return
+    _import_benchmarks(repo)
+    from benchmarks.__main__ import add_arguments
+
+    add_arguments(p)
+
+
+def _find_benchmarks() -> Path | None:
+    """The source checkout holding benchmarks/ (it is not part of the installed package): the
+    checkout an editable install points into, else the current folder or one above it, when it is
+    eventpose's (its pyproject.toml names eventpose)."""
+    import eventpose
+
+    candidates = [Path(eventpose.__file__).resolve().parents[2], Path.cwd(), *Path.cwd().parents]
+    for root in candidates:
+        pyproject = root / "pyproject.toml"
+        if ((root / "benchmarks" / "__init__.py").is_file() and pyproject.is_file()
+                and 'name = "eventpose"' in pyproject.read_text(errors="replace")):
+            return root
+    return None
+
+
+def _import_benchmarks(root: Path) -> None:
+    if str(root) not in sys.path:
+        sys.path.insert(0, str(root))
+
+
+def run_bench(args) -> int:
+    root = _find_benchmarks()
+    if root is None:
+        raise InputError("'eventpose bench' runs from a source checkout of eventpose: no benchmarks/ here, "
+                         "above, or beside the installed package (clone the repository and run it there)",
+                         path=Path.cwd())
+    _import_benchmarks(root)
+    from benchmarks.__main__ import run_from_args
+
+    return run_from_args(args)
+
+
 COMMANDS = {
     "inspect": (add_inspect, run_inspect),
     "images": (add_images, run_images),
@@ -332,6 +377,7 @@ COMMANDS = {
     "reproduce": (add_reproduce, run_reproduce),
     "evaluate": (add_evaluate, run_evaluate),
     "score": (add_score, run_score),
+    "bench": (add_bench, run_bench),
 }
 
 

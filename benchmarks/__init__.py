@@ -1,0 +1,152 @@
+"""eventpose's benchmarks: each writes its own section of BENCHMARKS.md.
+
+``python -m benchmarks [--only NAME ...] [--quick] [--out BENCHMARKS.md]`` (or ``eventpose
+bench``, which imports this package from a source checkout) runs the benchmarks named in
+:data:`BENCHMARKS` and replaces their sections, leaving the others alone. ``--quick`` runs tiny
+sizes (seconds to minutes) and writes only where ``--out`` says, so a smoke run never replaces
+real figures.
+
+- ``read``: parsing events.txt (eventpose vs pandas, numpy, evlib), peak memory, the cache
+  (:mod:`benchmarks.bench_read`);
+- ``simulate``: simulated seconds per wall second per scene (:mod:`benchmarks.bench_simulate`);
+- ``images``: event images of a whole sequence, each representation vs a per-window loop
+  (:mod:`benchmarks.bench_images`);
+- ``models``: inference (batch 1 / 8, 1 / 2 threads) and training speed of every model
+  (:mod:`benchmarks.bench_models`);
+- ``accuracy``: the paper's Tables I and II on the simulated suite with sanity baselines
+  (:mod:`benchmarks.bench_accuracy`); the full plan takes up to 2 h, so it runs only when named.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from pathlib import Path
+from typing import Callable
+
+#: name -> (section title, part of the default run)
+BENCHMARKS = {
+    "read": ("Reading events.txt and the cache", True),
+    "simulate": ("Simulation", True),
+    "images": ("Event images", True),
+    "models": ("Models: inference and training speed", True),
+    "accuracy": ("Accuracy: the paper's protocol on the simulated suite", False),
+}
+
+
+def _read(quick: bool, options: dict):
+    from benchmarks.bench_read import bench_read
+    from benchmarks.common import rows_from_dicts
+
+    num, repeats = (200_000, 1) if quick else (options.get("read_events", 20_000_000), 3)
+    rows = rows_from_dicts(bench_read(num, repeats), baseline_name="see notes")
+    for r in rows:
+        if r.baseline is not None:
+            r.baseline_name = "pandas.read_csv" if "pandas" in r.note else (
+                "the final arrays, 13 bytes/event" if "RSS" in r.name else
+                "first read + cache write" if "cache" in r.name else "np.savetxt" if "write" in r.name else "see notes")
+    intro = (f"{num / 1e6:g} M generated events (uniform random pixels, sorted times over 60 s), {repeats} round(s) "
+             "of every method, each in a fresh process. bench_read reports the best run as the figure and the "
+             "medians (and the median within-round ratio) in the notes.")
+    return rows, intro
+
+
+def _simulate(quick: bool, options: dict):
+    from benchmarks.bench_simulate import bench_simulate
+    from benchmarks.common import Row, rows_from_dicts
+
+    duration = 0.2 if quick else options.get("simulate_duration", 10.0)
+    scenes = ("shapes", "poster") if quick else None
+    rows = rows_from_dicts(bench_simulate(duration, scenes) if scenes else bench_simulate(duration))
+    for i, r in enumerate(rows):
+        if r.name.endswith(": speed"):
+            rows[i] = Row(r.name, r.value, r.unit, 1.0, "real time", note="ratio > 1: faster than real time")
+    intro = f"Each scene along its default motion for {duration:g} simulated s, full 240 x 180 sensor, default config."
+    return rows, intro
+
+
+def _images(quick: bool, options: dict):
+    from benchmarks.bench_images import bench_images
+
+    num, duration, repeats = (200_000, 1.0, 1) if quick else (20_000_000, 60.0, 3)
+    rows = bench_images(num, duration, repeats=repeats)
+    intro = (f"Synthetic sequence: {num / 1e6:g} M events over {duration:g} s, ground truth at 200 Hz "
+             f"({int(duration * 200)} windows), events along 4 moving, rotating edges (+5 % noise). Figures are "
+             f"medians of {repeats} run(s); the output's allocation is part of the timed work. Target for the "
+             "paper's image: >= 30 M events/s.")
+    return rows, intro
+
+
+def _models(quick: bool, options: dict):
+    from benchmarks.bench_models import bench_models
+
+    if quick:
+        rows = bench_models(options.get("models"), repeats=1, train_steps=1, batched=2, mc_samples=2,
+                            train_batch={"splstm-compact": 4, "posenet-compact": 4, "posenet": 2,
+                                         "bayesian-posenet": 2, "splstm-vgg16": 1})
+    else:
+        rows = bench_models(options.get("models"))
+    intro = ("Eager torch on the CPU, eval mode under inference_mode, inputs of each model's own size. Figures "
+             "are medians (10 runs; 3 for the models over 20 M parameters). ms/pose at batch 8 is the batch's time "
+             "/ 8. The paper's 5 ms per image (SP-LSTM, Tesla P100) is quoted, not measured. The load average "
+             "in each note is the 1-minute figure when that configuration started: with the other core busy, "
+             "2 threads can be far slower than 1.")
+    return rows, intro
+
+
+def _accuracy(quick: bool, options: dict):
+    from benchmarks import bench_accuracy as acc
+
+    plan = acc.QUICK if quick else acc.FULL
+    plan = acc.reduce_plan(plan, models=options.get("accuracy_models"), sequences=options.get("accuracy_sequences"),
+                           num_seeds=options.get("accuracy_seeds"), duration_s=options.get("accuracy_duration"))
+    out = options.get("accuracy_out")
+    say = options.get("say", lambda s: None)
+    if out is None:
+        with tempfile.TemporaryDirectory(prefix="eventpose-accuracy-") as tmp:
+            summary = acc.run_accuracy(plan, tmp, say=say)
+    else:
+        summary = acc.run_accuracy(plan, out, say=say)
+    rows = acc.accuracy_rows(summary, plan)
+    intro = (plan.describe() + f". Wall time {summary['wall_s'] / 60:.1f} min.\n\n" + acc.accuracy_tables(summary, plan))
+    section = "accuracy" if plan.name == "full" else "accuracy-" + plan.name.replace(", ", "-").replace(" ", "-")
+    return rows, intro, section
+
+
+RUNNERS = {"read": _read, "simulate": _simulate, "images": _images, "models": _models, "accuracy": _accuracy}
+
+
+def run_benchmarks(names: list[str] | None = None, *, quick: bool = False, out: str | os.PathLike | None = "BENCHMARKS.md",
+                   command: str | None = None, say: Callable[[str], None] = lambda s: None, **options) -> dict:
+    """Run benchmarks ``names`` (default: those of the default run) and, when ``out`` is given,
+    replace their sections of that markdown file. Returns {name: [Row, ...]}. ``options``:
+    read_events, simulate_duration, models (names), accuracy_models, accuracy_sequences,
+    accuracy_seeds, accuracy_duration, accuracy_out."""
+    from benchmarks.common import finish_rows, load_average, machine_label, section_text, write_section
+
+    names = list(names or [n for n, (_, default) in BENCHMARKS.items() if default])
+    unknown = [n for n in names if n not in BENCHMARKS]
+    if unknown:
+        raise ValueError(f"unknown benchmark {unknown[0]!r}; known: {', '.join(BENCHMARKS)}")
+    machine = machine_label()
+    results = {}
+    for name in names:
+        load = load_average()
+        say(f"{name}: running{' (quick)' if quick else ''}, load average {load:.2f}" if load is not None else name)
+        t0 = time.perf_counter()
+        produced = RUNNERS[name](quick, {**options, "say": say})
+        rows, intro = produced[0], produced[1]
+        section = produced[2] if len(produced) > 2 else name
+        finish_rows(rows, machine=machine, command=command)
+        results[name] = rows
+        if quick:
+            intro = "**Quick run (tiny sizes): these figures say the code works, not how fast it is.** " + intro
+        if out is not None:
+            title = BENCHMARKS[name][0] + ("" if section == name else f" ({section.split('-', 1)[1]})")
+            write_section(out, section, section_text(rows, intro=intro, load=load), title=title)
+        say(f"{name}: {len(rows)} rows in {time.perf_counter() - t0:.0f} s")
+    return results
+
+
+__all__ = ["BENCHMARKS", "run_benchmarks"]

@@ -1,0 +1,66 @@
+"""``python -m benchmarks``: run benchmarks and write their sections of BENCHMARKS.md."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from pathlib import Path
+
+from benchmarks import BENCHMARKS, run_benchmarks
+
+#: the repository's BENCHMARKS.md, wherever the command runs from
+DEFAULT_OUT = Path(__file__).resolve().parent.parent / "BENCHMARKS.md"
+
+
+def build_parser(prog: str = "python -m benchmarks") -> argparse.ArgumentParser:
+    """The options shared by ``python -m benchmarks`` and ``eventpose bench``."""
+    parser = argparse.ArgumentParser(prog=prog, description="Run eventpose's benchmarks and write BENCHMARKS.md rows.")
+    add_arguments(parser)
+    return parser
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    default = ", ".join(n for n, (_, d) in BENCHMARKS.items() if d)
+    parser.add_argument("--only", nargs="+", metavar="NAME", choices=list(BENCHMARKS),
+                        help=f"benchmarks to run: {', '.join(BENCHMARKS)} (default: {default}; accuracy, up to "
+                             "2 h, only when named)")
+    parser.add_argument("--quick", action="store_true",
+                        help="tiny sizes, to check that it runs; writes only where --out says")
+    parser.add_argument("--out", default=None, metavar="FILE",
+                        help="markdown file whose sections are replaced (default: the repository's BENCHMARKS.md; none with --quick)")
+    parser.add_argument("--models", nargs="+", metavar="MODEL", help="models benchmark: only these models")
+    parser.add_argument("--accuracy-out", metavar="DIR",
+                        help="accuracy: keep the simulated suite and the runs here (and resume from them)")
+    parser.add_argument("--accuracy-models", nargs="+", metavar="MODEL", help="accuracy: only these models")
+    parser.add_argument("--accuracy-sequences", nargs="+", metavar="SEQ", help="accuracy: only these sequences")
+    parser.add_argument("--accuracy-seeds", type=int, metavar="N", help="accuracy: only the first N seeds")
+    parser.add_argument("--accuracy-duration", type=float, metavar="S", help="accuracy: seconds per sequence")
+
+
+def run_from_args(args, *, command: str | None = None) -> int:
+    out = args.out if args.out is not None else (None if args.quick else DEFAULT_OUT)
+    options = {k: v for k, v in {
+        "models": args.models, "accuracy_out": args.accuracy_out,
+        "accuracy_models": tuple(args.accuracy_models) if args.accuracy_models else None,
+        "accuracy_sequences": tuple(args.accuracy_sequences) if args.accuracy_sequences else None,
+        "accuracy_seeds": args.accuracy_seeds, "accuracy_duration": args.accuracy_duration}.items() if v is not None}
+    results = run_benchmarks(args.only, quick=args.quick, out=out, command=command,
+                             say=lambda s: print(s, file=sys.stderr, flush=True), **options)
+    from benchmarks.common import format_rows
+
+    for name, rows in results.items():
+        print(f"\n## {name}\n")
+        print(format_rows(rows))
+    if out is not None:
+        print(f"wrote {', '.join(results)} into {out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return run_from_args(args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,384 @@
+"""Benchmark: accuracy with the paper's protocol on the simulated suite, with sanity baselines.
+
+Table I: one model per sequence on the random split of the six random-split archetypes; Table
+II: one model per sequence on the novel split of the three shapes archetypes (the paper's
+experiments, :data:`eventpose.simulate.PAPER_RANDOM_SPLIT` / ``PAPER_NOVEL_SPLIT``), simulated by
+:func:`eventpose.simulate.simulate_suite`. For each of ``splstm-compact``, ``posenet-compact``,
+``posenet`` and ``bayesian-posenet`` under one fixed training budget per model (epochs, batch;
+the demo recipe otherwise: AdamW, one-cycle, positions normalised on the training split), each
+model is trained with :func:`eventpose.train.train` and scored on the test split with
+:func:`eventpose.evaluate.evaluate_checkpoint`: median and mean errors, and the robustness curve
+(median errors when only the last fraction of each window's events is used).
+
+Two sanity rows, on the same splits (:mod:`eventpose.baselines`): the mean training pose, and the
+pose of the nearest training image (L1 on the paper's image block-averaged 4 x 4). A model
+that does not beat the nearest image is marked so in the table. Models with several seeds (the
+compact ones: 3) report the median over seeds and the range; a seed changes the initialisation,
+the shuffling and, on the random split, the split itself.
+
+Every run's figures go to ``OUT/runs/<split>/<sequence>/<model>/seed<N>/result.json`` and a run
+whose result exists is not redone, so an interrupted run resumes. The full plan (:data:`FULL`)
+is sized for <= 2 h on a 2-core CPU; ``--quick`` (:data:`QUICK`) runs in a few minutes.
+
+    python -m benchmarks --only accuracy --accuracy-out runs/bench-accuracy
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from benchmarks.common import Row
+from eventpose.simulate import PAPER_NOVEL_SPLIT, PAPER_RANDOM_SPLIT
+
+FIGURES = ("median_position_m", "median_orientation_deg", "mean_position_m", "mean_orientation_deg")
+SANITY = ("nearest image", "mean pose")
+
+
+@dataclass(frozen=True)
+class Budget:
+    """One model's fixed training budget for every sequence."""
+
+    epochs: int
+    batch_size: int
+    seeds: tuple[int, ...] = (0,)
+
+
+@dataclass(frozen=True)
+class AccuracyPlan:
+    """What the accuracy benchmark runs; every figure in its section says under which plan."""
+
+    name: str
+    duration_s: float
+    random_sequences: tuple[str, ...]
+    novel_sequences: tuple[str, ...]
+    budgets: dict[str, Budget]
+    fractions: tuple[float, ...] = (0.1, 0.3, 0.5, 0.7, 1.0)
+    mc_samples: int = 8
+    nn_factor: int = 4
+    threads: int | None = 1
+    suite_seed: int = 0
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+    def experiments(self) -> list[tuple[str, str]]:
+        return [("random", s) for s in self.random_sequences] + [("novel", s) for s in self.novel_sequences]
+
+    def describe(self) -> str:
+        budgets = "; ".join(f"{m}: {b.epochs} epoch{'s' if b.epochs > 1 else ''}, batch {b.batch_size}, "
+                            f"seed{'s' if len(b.seeds) > 1 else ''} {', '.join(map(str, b.seeds))}"
+                            for m, b in self.budgets.items())
+        return (f"plan **{self.name}**: simulated suite (seed {self.suite_seed}), {self.duration_s:g} s per sequence "
+                f"(ground truth at 200 Hz: {int(self.duration_s * 200)} windows, 70 % train of which 10 % "
+                f"validation, 30 % test); {budgets}; demo recipe otherwise (AdamW, one-cycle, lr 2e-3, "
+                f"normalised positions); {self.threads or 'default'} torch thread(s); bayesian-posenet scored "
+                f"with {self.mc_samples} MC samples (the paper: 40); robustness at fractions "
+                f"{', '.join(f'{f:g}' for f in self.fractions)}; nearest image: L1 on the paper's image "
+                f"averaged over {self.nn_factor} x {self.nn_factor} blocks")
+
+
+COMPACT = ("splstm-compact", "posenet-compact")
+FULL = AccuracyPlan(
+    "full", 4.0, PAPER_RANDOM_SPLIT, PAPER_NOVEL_SPLIT,
+    {"splstm-compact": Budget(8, 32, (0, 1, 2)), "posenet-compact": Budget(8, 32, (0, 1, 2)),
+     "posenet": Budget(2, 16), "bayesian-posenet": Budget(2, 16)})
+QUICK = AccuracyPlan(
+    "quick", 1.0, ("shapes_rotation",), ("shapes_6dof",),
+    {"splstm-compact": Budget(1, 32), "posenet-compact": Budget(1, 32), "posenet": Budget(1, 8),
+     "bayesian-posenet": Budget(1, 8)},
+    fractions=(0.5, 1.0), mc_samples=2)
+
+
+def reduce_plan(plan: AccuracyPlan, *, models: tuple[str, ...] | None = None, sequences: tuple[str, ...] | None = None,
+                num_seeds: int | None = None, duration_s: float | None = None) -> AccuracyPlan:
+    """``plan`` restricted to some models / sequences / the first seeds, or shorter sequences;
+    named "<plan> reduced" when anything changed."""
+    budgets = {m: b for m, b in plan.budgets.items() if models is None or m in models}
+    unknown = set(models or ()) - set(plan.budgets)
+    if unknown:
+        raise ValueError(f"no budget for {', '.join(sorted(unknown))}; known: {', '.join(plan.budgets)}")
+    if num_seeds is not None:
+        budgets = {m: replace(b, seeds=b.seeds[:max(1, num_seeds)]) for m, b in budgets.items()}
+    keep = (lambda names: tuple(n for n in names if sequences is None or n in sequences))
+    new = replace(plan, budgets=budgets, random_sequences=keep(plan.random_sequences),
+                  novel_sequences=keep(plan.novel_sequences),
+                  duration_s=plan.duration_s if duration_s is None else duration_s)
+    if new != plan:
+        new = replace(new, name=f"{plan.name}, reduced")
+    if not new.experiments() or not new.budgets:
+        raise ValueError("the reduced plan has no experiment left")
+    return new
+
+
+# ------------------------------------------------------------------------------------ the runs
+def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: str, seq, run: Path) -> dict:
+    from eventpose.checkpoint import load_checkpoint
+    from eventpose.config import load_config
+    from eventpose.demo import packaged_config
+    from eventpose.evaluate import evaluate_checkpoint, find_checkpoint
+    from eventpose.train import train
+
+    overrides = [f"optim.epochs={budget.epochs}", f"optim.batch_size={budget.batch_size}", f"seed={seed}",
+                 f'split="{split}"', f'model.name="{model}"']
+    if plan.threads:
+        overrides.append(f"threads={plan.threads}")
+    config = load_config(packaged_config("demo"), overrides)
+    t0 = time.perf_counter()
+    train(config, [seq], run, progress=False)
+    train_s = time.perf_counter() - t0
+    ckpt = load_checkpoint(find_checkpoint(run)[1])
+    t0 = time.perf_counter()
+    evaluation = evaluate_checkpoint(ckpt, [seq], fractions=plan.fractions, mc_samples=plan.mc_samples,
+                                     time_inference_repeats=3)
+    result = {
+        "model": model, "seed": seed, "split": split, "sequence": seq.name, "epochs": budget.epochs,
+        "batch_size": budget.batch_size, "train_s": train_s, "eval_s": time.perf_counter() - t0,
+        "test": [int(i) for i in ckpt["sequences"][0]["split"]["test"]],
+        **{k: evaluation.results["sequences"][0][k] for k in FIGURES},
+        "robustness": {str(r["fraction"]): {k: r["sequences"][0][k] for k in FIGURES}
+                       for r in evaluation.results["robustness"]},
+    }
+    return result
+
+
+def _sanity(plan: AccuracyPlan, seq, codes: np.ndarray, windows, poses: np.ndarray, split_kind: str, seed: int) -> dict:
+    """Figures of the two sanity baselines on the split a model with ``seed`` trains on."""
+    from eventpose.baselines import nearest_neighbour_poses, predict_mean_pose
+    from eventpose.config import DataConfig
+    from eventpose.metrics import pose_errors, summarize_errors
+    from eventpose.representations import polarity_codes
+    from eventpose.splits import make_split
+    from eventpose.windows import select_fraction
+
+    dc = DataConfig()
+    # the split train() makes for a one-sequence run (seed + index 0)
+    split = make_split(len(windows), split_kind, seed=seed, train_fraction=dc.train_fraction,
+                       val_fraction=dc.val_fraction)
+    train = np.concatenate([split.train, split.val])
+    test = split.test
+    mean = predict_mean_pose(poses[train], len(test))
+    out = {"mean pose": {**summarize_errors(*pose_errors(mean, poses[test])), "test": test.tolist()},
+           "nearest image": {"robustness": {}, "test": test.tolist()}}
+    for f in plan.fractions:
+        query = codes[test] if f == 1.0 else polarity_codes(seq.events, select_fraction(windows.take(test), f), seq.shape)
+        nn, _ = nearest_neighbour_poses(codes[train], poses[train], query, factor=plan.nn_factor)
+        figures = summarize_errors(*pose_errors(nn, poses[test]))
+        out["nearest image"]["robustness"][str(f)] = figures
+        if f == 1.0:
+            out["nearest image"].update(figures)
+    out["mean pose"]["robustness"] = {str(f): {k: out["mean pose"][k] for k in FIGURES} for f in plan.fractions}
+    return out
+
+
+def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], None] = lambda s: None) -> dict:
+    """Simulate (or reuse) the suite in ``out/data``, run every experiment of ``plan`` and return
+    ``{"plan", "runs": [result dicts], "sanity": [...], "wall_s"}`` (also written to
+    ``out/accuracy.json``)."""
+    import torch
+
+    from eventpose.io import read_sequence
+    from eventpose.representations import polarity_codes
+    from eventpose.simulate import simulate_suite
+    from eventpose.summary import sequence_windows
+    from eventpose.windows import window_labels
+
+    out = Path(out)
+    t_start = time.perf_counter()
+    names = tuple(dict.fromkeys(s for _, s in plan.experiments()))
+    data = out / "data"
+    missing = tuple(n for n in names if not (data / n / "events.txt").exists())
+    if missing:
+        say(f"simulating {', '.join(missing)} ({plan.duration_s:g} s each) into {data}")
+        simulate_suite(data, plan.duration_s, seed=plan.suite_seed, names=missing)
+    threads_before = torch.get_num_threads()
+    runs, sanity = [], []
+    try:
+        for split, name in plan.experiments():
+            seq = read_sequence(data / name)
+            if abs(float(seq.poses.t[-1] - seq.poses.t[0]) - plan.duration_s) > 0.01:
+                raise RuntimeError(f"{data / name} is {seq.poses.t[-1] - seq.poses.t[0]:.2f} s long, the plan wants "
+                                   f"{plan.duration_s:g} s: remove {data} or choose another --accuracy-out")
+            windows = sequence_windows(seq)
+            poses = window_labels(windows, seq.poses).as_array()
+            codes = polarity_codes(seq.events, windows, seq.shape)
+            seeds = sorted({s for b in plan.budgets.values() for s in b.seeds})
+            for seed in seeds:
+                sanity.append({"split": split, "sequence": name, "seed": seed,
+                               **_sanity(plan, seq, codes, windows, poses, split, seed)})
+            for model, budget in plan.budgets.items():
+                for seed in budget.seeds:
+                    run = out / "runs" / split / name / model / f"seed{seed}"
+                    result_path = run / "result.json"
+                    key = {"epochs": budget.epochs, "batch_size": budget.batch_size}
+                    if result_path.exists():
+                        result = json.loads(result_path.read_text())
+                        if all(result.get(k) == v for k, v in key.items()):
+                            say(f"[{split}] {name} {model} seed {seed}: done already")
+                            runs.append(result)
+                            continue
+                    say(f"[{split}] {name} {model} seed {seed}: training {budget.epochs} epoch(s)")
+                    result = _train_and_score(plan, model, budget, seed, split, seq, run)
+                    nn = next(s for s in sanity if (s["split"], s["sequence"], s["seed"]) == (split, name, seed))
+                    if nn["nearest image"]["test"] != result["test"]:
+                        raise RuntimeError(f"{run}: the sanity baselines' split is not the model's")
+                    result_path.write_text(json.dumps(result))
+                    say(f"    median {result['median_position_m']:.3f} m, {result['median_orientation_deg']:.2f} deg "
+                        f"(train {result['train_s']:.0f} s, eval {result['eval_s']:.0f} s)")
+                    runs.append(result)
+    finally:
+        torch.set_num_threads(threads_before)
+    summary = {"plan": plan.name, "plan_text": plan.describe(), "runs": runs, "sanity": sanity,
+               "wall_s": time.perf_counter() - t_start}
+    (out / "accuracy.json").write_text(json.dumps(summary))
+    return summary
+
+
+# ---------------------------------------------------------------------------------- the tables
+@dataclass(frozen=True)
+class Cell:
+    """A method's figures on one sequence: median over seeds, and the range when several."""
+
+    values: dict[str, float]
+    low: dict[str, float]
+    high: dict[str, float]
+    num_seeds: int
+
+
+def _cells(summary: dict, plan: AccuracyPlan) -> dict[tuple[str, str, str], Cell]:
+    """(split, sequence, method) -> Cell; methods are the models and the two sanity rows."""
+    groups: dict[tuple[str, str, str], list[dict]] = {}
+    for r in summary["runs"]:
+        groups.setdefault((r["split"], r["sequence"], r["model"]), []).append(r)
+    for s in summary["sanity"]:
+        for method in SANITY:
+            groups.setdefault((s["split"], s["sequence"], method), []).append(s[method])
+    cells = {}
+    for key, items in groups.items():
+        # a sanity row is over all the plan's seeds (the compact models' splits; posenet's seed 0 is one)
+        stats = {}
+        for k in FIGURES + tuple(f"r{f}" for f in plan.fractions):
+            if k.startswith("r"):
+                vals = [it["robustness"][str(float(k[1:]))] for it in items]
+                for fig in ("median_position_m", "median_orientation_deg"):
+                    stats[f"{k}:{fig}"] = [v[fig] for v in vals]
+            else:
+                stats[k] = [it[k] for it in items]
+        cells[key] = Cell({k: float(np.median(v)) for k, v in stats.items()}, {k: float(np.min(v)) for k, v in stats.items()},
+                          {k: float(np.max(v)) for k, v in stats.items()}, len(items))
+    return cells
+
+
+def _fmt_cell(cell: Cell | None, pos: str, ori: str) -> str:
+    if cell is None:
+        return "-"
+    text = f"{cell.values[pos]:.3f} m, {cell.values[ori]:.2f}°"
+    if cell.num_seeds > 1:
+        text += (f" [{cell.low[pos]:.3f}–{cell.high[pos]:.3f} m, {cell.low[ori]:.2f}–{cell.high[ori]:.2f}°]")
+    return text
+
+
+def _average(cells, split: str, sequences, method: str, key: str) -> float | None:
+    vals = [cells[(split, s, method)].values[key] for s in sequences if (split, s, method) in cells]
+    return float(np.mean(vals)) if vals and len(vals) == len(sequences) else None
+
+
+def accuracy_tables(summary: dict, plan: AccuracyPlan) -> str:
+    """The markdown tables of a :func:`run_accuracy` summary."""
+    cells = _cells(summary, plan)
+    methods = list(plan.budgets) + list(SANITY)
+    parts = []
+    for split, title, sequences in (("random", "Table I: random split", plan.random_sequences),
+                                    ("novel", "Table II: novel split", plan.novel_sequences)):
+        if not sequences:
+            continue
+        for kind in ("median", "mean"):
+            pos, ori = f"{kind}_position_m", f"{kind}_orientation_deg"
+            lines = [f"**{title}, {kind} errors** (position m, orientation °; models with several seeds: median "
+                     "over seeds [range])", "",
+                     "| sequence | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
+            for s in sequences:
+                lines.append(f"| {s} | " + " | ".join(_fmt_cell(cells.get((split, s, m)), pos, ori) for m in methods) + " |")
+            avg = []
+            for m in methods:
+                p, o = _average(cells, split, sequences, m, pos), _average(cells, split, sequences, m, ori)
+                avg.append("-" if p is None else f"{p:.3f} m, {o:.2f}°")
+            lines.append("| **average** | " + " | ".join(avg) + " |")
+            parts.append("\n".join(lines))
+        verdicts = []
+        for m in plan.budgets:
+            beats = [s for s in sequences if (split, s, m) in cells and
+                     cells[(split, s, m)].values["median_position_m"] < cells[(split, s, "nearest image")].values["median_position_m"]
+                     and cells[(split, s, m)].values["median_orientation_deg"] < cells[(split, s, "nearest image")].values["median_orientation_deg"]]
+            verdict = "beats" if len(beats) == len(sequences) else ("does NOT beat" if not beats else "beats only on " + ", ".join(beats) + " —")
+            verdicts.append(f"- {m} {verdict} the nearest training image "
+                            f"({len(beats)} of {len(sequences)} sequences lower on both median errors)")
+        parts.append("\n".join(verdicts))
+        ratios = []
+        for ours, theirs in (("splstm-compact", "posenet"), ("splstm-compact", "posenet-compact")):
+            if ours in plan.budgets and theirs in plan.budgets:
+                rp = _ratio(cells, split, sequences, theirs, ours, "median_position_m")
+                ro = _ratio(cells, split, sequences, theirs, ours, "median_orientation_deg")
+                if rp is not None:
+                    ratios.append(f"- {theirs} : {ours} (average median errors): position x{rp:.2f}, orientation "
+                                  f"x{ro:.2f}" + ("  (the paper, PoseNet : SP-LSTM: about x6 and x3)" if theirs == "posenet" else
+                                                  "  (the LSTM's ablation)"))
+        if ratios:
+            parts.append("\n".join(ratios))
+        rob = [f"**Robustness ({split} split)**: average over sequences of the median errors when only the last "
+               "fraction of each window's events is used", "",
+               "| fraction | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
+        for f in plan.fractions:
+            row = []
+            for m in methods:
+                p = _average(cells, split, sequences, m, f"r{f}:median_position_m")
+                o = _average(cells, split, sequences, m, f"r{f}:median_orientation_deg")
+                row.append("-" if p is None else f"{p:.3f} m, {o:.2f}°")
+            rob.append(f"| {f:g} | " + " | ".join(row) + " |")
+        parts.append("\n".join(rob))
+    return "\n\n".join(parts) + "\n"
+
+
+def _ratio(cells, split, sequences, num, den, key) -> float | None:
+    a, b = _average(cells, split, sequences, num, key), _average(cells, split, sequences, den, key)
+    return a / b if a is not None and b else None
+
+
+def accuracy_rows(summary: dict, plan: AccuracyPlan) -> list[Row]:
+    """Rows: each model's average median errors per split against the nearest training image."""
+    cells = _cells(summary, plan)
+    rows = []
+    for split, sequences, table in (("random", plan.random_sequences, "Table I"), ("novel", plan.novel_sequences, "Table II")):
+        if not sequences:
+            continue
+        for m in plan.budgets:
+            for key, unit, label in (("median_position_m", "m", "position"), ("median_orientation_deg", "°", "orientation")):
+                value = _average(cells, split, sequences, m, key)
+                base = _average(cells, split, sequences, "nearest image", key)
+                seeds = len(plan.budgets[m].seeds)
+                verdict = ("" if value is None or base is None else
+                           ("; beats the nearest image" if value < base else "; does NOT beat the nearest image"))
+                rows.append(Row(f"{table} ({split}, {len(sequences)} seq.) {m}: average median {label} error",
+                                value, unit, base, "nearest training image, same splits",
+                                note=f"{'median over ' + str(seeds) + ' seeds, ' if seeds > 1 else ''}plan "
+                                     f"{plan.name}{verdict}; ratio < 1: better than the baseline"))
+    return rows
+
+
+def estimate_seconds(plan: AccuracyPlan, train_images_per_s: dict[str, float], eval_ms_per_image: dict[str, float],
+                     simulate_speed: float = 0.5) -> float:
+    """A rough wall-time estimate of ``plan`` from measured training rates (images/s) and
+    inference times (ms per image, MC included) per model, and the simulator's speed."""
+    windows = int(plan.duration_s * 200)
+    train_images, test_images = 0.63 * windows, 0.3 * windows
+    total = len(dict.fromkeys(s for _, s in plan.experiments())) * plan.duration_s / simulate_speed
+    for model, budget in plan.budgets.items():
+        per_run = (budget.epochs * train_images / train_images_per_s[model]
+                   + budget.epochs * 0.07 * windows * eval_ms_per_image[model] / 1e3   # validation each epoch
+                   + len(plan.fractions) * test_images * eval_ms_per_image[model] / 1e3)
+        total += per_run * len(budget.seeds) * len(plan.experiments())
+    return math.ceil(total)

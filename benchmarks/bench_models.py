@@ -1,0 +1,158 @@
+"""Benchmark: inference and training speed of every registered model, eager torch on the CPU.
+
+Inference: milliseconds per pose at batch 1 and batched (8), each at 1 and 2 torch intra-op
+threads (``torch.set_num_threads``), eval mode under ``torch.inference_mode``, on an input of the
+model's own ``input_size`` with event-image values (0 / 0.5 / 1). ``bayesian-posenet`` is also
+timed with Monte-Carlo dropout (``predict_mc``, ``mc_samples`` passes, the deterministic prefix
+run once), which is how it predicts. The paper reports about 5 ms per image for SP-LSTM on a
+Tesla P100; that figure is quoted, not measured here, and each batch-1 row says where the model
+stands against it and how many poses per second one core sustains.
+
+On a shared 2-core machine two threads can be far slower than one: when the other core is busy,
+torch's intra-op threads wait on each other at every op (we have seen 462 ms instead of 3 ms per
+image). Both are measured, one after the other, and each row notes the load average.
+
+Training: images per second of a full step (forward, the paper's loss, backward, AdamW step) at
+a model-sized batch (32 for the compact models, 8 for PoseNet, 2 for VGG16), against the
+forward pass alone at the same batch (train mode, no gradient) measured in the same run.
+
+ONNX Runtime: ``eventpose export`` does not exist yet; the table says "not yet".
+
+    python -m benchmarks --only models
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from benchmarks.common import Row, load_average, time_call
+from eventpose.models import count_parameters, create_model, list_models, predict_mc
+
+#: the paper's SP-LSTM inference time per image on a Tesla P100 (ms), quoted
+PAPER_MS_PER_IMAGE = 5.0
+BATCHED = 8
+#: training batch per model (default for the others: 32)
+TRAIN_BATCH = {"splstm-vgg16": 2, "posenet": 8, "bayesian-posenet": 8}
+THREADS = (1, 2)
+
+
+def event_image_batch(batch: int, channels: int, size: tuple[int, int], seed: int = 0) -> torch.Tensor:
+    """(batch, channels, *size) float32 with values in {0, 0.5, 1}, mostly 0.5 like an event image."""
+    rng = np.random.default_rng(seed)
+    codes = rng.choice(np.array([0, 1, 2], dtype=np.uint8), size=(batch, 1, *size), p=[0.05, 0.9, 0.05])
+    return torch.from_numpy(codes.astype(np.float32) * 0.5).expand(-1, channels, -1, -1).contiguous()
+
+
+def _input(model: torch.nn.Module, batch: int) -> torch.Tensor:
+    return event_image_batch(batch, int(model.model_args.get("in_channels", 1)), tuple(model.input_size))
+
+
+def inference_ms(model: torch.nn.Module, batch: int, *, repeats: int, warmup: int = 2, mc_samples: int = 0):
+    """Timing of one eval-mode forward (or one MC prediction) of a batch."""
+    model.eval()
+    x = _input(model, batch)
+    if mc_samples:
+        return time_call(lambda: predict_mc(model, x, num_samples=mc_samples), repeats=repeats, warmup=warmup)
+
+    def forward():
+        with torch.inference_mode():
+            model(x)
+
+    return time_call(forward, repeats=repeats, warmup=warmup)
+
+
+def training_rates(model: torch.nn.Module, batch: int, *, steps: int, warmup: int = 1):
+    """(step timing, forward-only timing) at ``batch`` in train mode."""
+    from eventpose.losses import build_loss
+
+    model.train()
+    x = _input(model, batch)
+    y = torch.zeros(batch, 7)
+    y[:, 6] = 1.0
+    loss_fn = build_loss("paper")
+    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-4)
+
+    def step():
+        loss = loss_fn(model(x), y)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+
+    def forward():
+        with torch.no_grad():
+            model(x)
+
+    step_timing = time_call(step, repeats=steps, warmup=warmup)
+    forward_timing = time_call(forward, repeats=steps, warmup=1)
+    return step_timing, forward_timing
+
+
+def _load(load: float | None) -> str:
+    return "load n/a" if load is None else f"load {load:.2f}"
+
+
+def bench_models(models: tuple[str, ...] | None = None, *, repeats: int = 10, train_steps: int = 3,
+                 threads: tuple[int, ...] = THREADS, batched: int = BATCHED, mc_samples: int = 40,
+                 train_batch: dict[str, int] | None = None, training: bool = True) -> list[Row]:
+    """Rows for each model in ``models`` (default: all registered); see the module doc."""
+    models = tuple(models or list_models())
+    train_batch = {**TRAIN_BATCH, **(train_batch or {})}
+    threads_before = torch.get_num_threads()
+    rows: list[Row] = []
+    try:
+        for name in models:
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(0)
+                model = create_model(name)
+            params = count_parameters(model)
+            size = "x".join(map(str, model.input_size))
+            big = params > 20_000_000
+            reps = max(1, repeats // 3) if big else repeats
+            per_pose: dict[tuple[int, int], float] = {}
+            for n in threads:
+                torch.set_num_threads(n)
+                load = load_average()
+                for batch in (1, batched):
+                    timing = inference_ms(model, batch, repeats=reps)
+                    ms = timing.median_s * 1e3 / batch
+                    per_pose[(n, batch)] = ms
+                    what = f"{name} inference, batch {batch}, {n} thread{'s' if n > 1 else ''}"
+                    note = f"{params / 1e6:.1f} M parameters, input {size}; {timing.spread()} per batch; {_load(load)}"
+                    if batch == 1 and n == threads[0]:
+                        stand = ms / PAPER_MS_PER_IMAGE
+                        note += (f"; {1e3 / ms:.0f} poses/s on {n} core{'s' if n > 1 else ''}; "
+                                 f"{'slower' if stand > 1 else 'faster'} than the paper's P100 figure (x{stand:.2f})")
+                        rows.append(Row(what, ms, "ms/pose", PAPER_MS_PER_IMAGE,
+                                        "paper: SP-LSTM on a Tesla P100, quoted, not measured", note=note))
+                    elif batch == 1:
+                        note += f"; {1e3 / ms:.0f} poses/s; ratio < 1: faster than {threads[0]} thread"
+                        rows.append(Row(what, ms, "ms/pose", per_pose[(threads[0], 1)],
+                                        f"batch 1, {threads[0]} thread", note=note))
+                    else:
+                        note += f"; {1e3 / ms:.0f} poses/s; ratio < 1: batching pays"
+                        rows.append(Row(what, ms, "ms/pose", per_pose[(n, 1)], f"batch 1, {n} thread(s)",
+                                        note=note))
+                if name == "bayesian-posenet" and mc_samples:
+                    timing = inference_ms(model, 1, repeats=max(1, reps // 2), warmup=1, mc_samples=mc_samples)
+                    ms = timing.median_s * 1e3
+                    rows.append(Row(f"{name} inference with {mc_samples} MC samples, batch 1, {n} thread(s)", ms,
+                                    "ms/pose", per_pose[(n, 1)], "one deterministic pass, batch 1",
+                                    note=f"predict_mc (prefix once, suffix sampled); {timing.spread()}; "
+                                         f"{1e3 / ms:.1f} poses/s"))
+            rows.append(Row(f"{name} inference, ONNX Runtime", None, "ms/pose", None, "not yet",
+                            note="not yet: eventpose export (ONNX) does not exist"))
+            if training:
+                batch = train_batch.get(name, 32)
+                for n in threads:
+                    torch.set_num_threads(n)
+                    load = load_average()
+                    step, forward = training_rates(model, batch, steps=train_steps)
+                    rate, forward_rate = batch / step.median_s, batch / forward.median_s
+                    rows.append(Row(f"{name} training, batch {batch}, {n} thread{'s' if n > 1 else ''}", rate,
+                                    "images/s", forward_rate, "forward pass alone, same batch, train mode",
+                                    note=f"AdamW step, the paper's loss; {step.spread()} per step; {_load(load)}"))
+            del model
+    finally:
+        torch.set_num_threads(threads_before)
+    return rows

@@ -1,0 +1,127 @@
+"""Sanity baselines for pose relocalization: what a learnt model has to beat.
+
+- :func:`mean_pose`: one pose for every query, the mean training pose (mean position, the
+  mean rotation of the training quaternions). A model no better than this has learnt nothing
+  about the images.
+- :func:`nearest_neighbour_poses`: the pose of the training image closest to the query in pixel
+  space (L1 or Hamming, optionally on block-averaged images). On a random split of a slow,
+  smooth trajectory a test window's temporal neighbours are in the training set, so this is a
+  strong baseline; a model that does not beat it is interpolating no better than a lookup.
+
+Pure numpy functions on arrays: poses are (N, 7) float64 [px, py, pz (m), qx, qy, qz, qw];
+images are (N, H, W) (any real dtype, e.g. the paper's 0 / 0.5 / 1 image, or uint8 codes).
+
+>>> import numpy as np
+>>> train = np.array([[0.0, 0, 0, 0, 0, 0, 1], [2.0, 0, 0, 0, 0, 0, 1]])
+>>> mean_pose(train).tolist()
+[1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+>>> images = np.array([[[0.0, 1.0]], [[1.0, 1.0]]])
+>>> poses, index = nearest_neighbour_poses(images, train, np.array([[[0.9, 1.0]]]))
+>>> index.tolist(), float(poses[0, 0])
+([1], 2.0)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from eventpose.geometry import canonicalize_quaternion, normalize_quaternion
+
+METRICS = ("l1", "hamming")
+
+
+def _poses(poses, name: str = "poses") -> np.ndarray:
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.ndim != 2 or poses.shape[1] != 7:
+        raise ValueError(f"{name} must be (N, 7), got {poses.shape}")
+    if len(poses) == 0:
+        raise ValueError(f"{name} is empty")
+    return poses
+
+
+def mean_quaternion(q: np.ndarray) -> np.ndarray:
+    """The mean rotation of quaternions ``q`` (N, 4) (any sign, any norm) -> (4,) unit, canonical.
+
+    The principal eigenvector of the mean outer product q q^T (Markley et al. 2007): invariant to
+    the sign of each sample, unlike the plain average.
+
+    >>> mean_quaternion(np.array([[0.0, 0, 0, 1], [0.0, 0, 0, -1]])).tolist()
+    [0.0, 0.0, 0.0, 1.0]
+    """
+    q = normalize_quaternion(np.asarray(q, dtype=np.float64).reshape(-1, 4))
+    _, vectors = np.linalg.eigh(q.T @ q / len(q))
+    return canonicalize_quaternion(vectors[:, -1])
+
+
+def mean_pose(train_poses: np.ndarray) -> np.ndarray:
+    """(7,) the mean position (m) and mean rotation (:func:`mean_quaternion`) of (N, 7) poses."""
+    poses = _poses(train_poses, "train_poses")
+    return np.concatenate([poses[:, :3].mean(axis=0), mean_quaternion(poses[:, 3:])])
+
+
+def predict_mean_pose(train_poses: np.ndarray, num_queries: int) -> np.ndarray:
+    """(num_queries, 7): :func:`mean_pose` of the training poses for every query."""
+    return np.repeat(mean_pose(train_poses)[None], int(num_queries), axis=0)
+
+
+def downsample_images(images: np.ndarray, factor: int) -> np.ndarray:
+    """(N, H, W) -> (N, H // factor, W // factor) float32 block means (a remainder of fewer than
+    ``factor`` rows or columns is cropped). ``factor`` 1 returns the images as float32.
+
+    >>> downsample_images(np.arange(16.0).reshape(1, 4, 4), 2).tolist()
+    [[[2.5, 4.5], [10.5, 12.5]]]
+    """
+    if factor < 1:
+        raise ValueError(f"factor must be >= 1 ({factor})")
+    images = np.asarray(images)
+    if images.ndim != 3:
+        raise ValueError(f"images must be (N, H, W), got {images.shape}")
+    n, h, w = images.shape
+    hh, ww = h // factor, w // factor
+    if hh == 0 or ww == 0:
+        raise ValueError(f"images of {h} x {w} are smaller than the factor {factor}")
+    blocks = images[:, :hh * factor, :ww * factor].astype(np.float32).reshape(n, hh, factor, ww, factor)
+    return blocks.mean(axis=(2, 4), dtype=np.float32)
+
+
+def nearest_neighbours(train: np.ndarray, queries: np.ndarray, *, metric: str = "l1",
+                       max_elements: int = 1 << 24) -> np.ndarray:
+    """(Q,) int64: for each query row the index of the nearest training row; ties go to the
+    lowest index. ``train`` (M, ...) and ``queries`` (Q, ...) of the same trailing shape;
+    ``metric`` "l1" (sum of absolute differences) or "hamming" (number of differing elements).
+    Work is chunked so a chunk's distance block has at most ``max_elements`` elements."""
+    if metric not in METRICS:
+        raise ValueError(f"unknown metric {metric!r}; known: {', '.join(METRICS)}")
+    train, queries = np.asarray(train), np.asarray(queries)
+    if len(train) == 0:
+        raise ValueError("no training rows to search")
+    if train.shape[1:] != queries.shape[1:]:
+        raise ValueError(f"training rows are {train.shape[1:]}, queries {queries.shape[1:]}")
+    a = train.reshape(len(train), -1)
+    b = queries.reshape(len(queries), -1)
+    if metric == "l1":
+        a, b = a.astype(np.float32), b.astype(np.float32)
+    out = np.empty(len(b), dtype=np.int64)
+    step = max(1, max_elements // max(1, a.size))
+    for i in range(0, len(b), step):
+        q = b[i:i + step, None, :]
+        d = np.abs(q - a[None]).sum(axis=2) if metric == "l1" else (q != a[None]).sum(axis=2)
+        out[i:i + step] = np.argmin(d, axis=1)
+    return out
+
+
+def nearest_neighbour_poses(train_images: np.ndarray, train_poses: np.ndarray, query_images: np.ndarray, *,
+                            factor: int = 1, metric: str = "l1") -> tuple[np.ndarray, np.ndarray]:
+    """``(poses (Q, 7), index (Q,))``: each query image gets the pose of its nearest training
+    image (:func:`nearest_neighbours`), after block-averaging both by ``factor`` (L1 only; the
+    Hamming distance counts differing pixels of the images as given, e.g. uint8 codes)."""
+    train_poses = _poses(train_poses, "train_poses")
+    train_images = np.asarray(train_images)
+    if len(train_images) != len(train_poses):
+        raise ValueError(f"{len(train_images)} training images for {len(train_poses)} poses")
+    if factor != 1:
+        if metric != "l1":
+            raise ValueError("block averaging makes sense with the l1 metric only")
+        train_images, query_images = downsample_images(train_images, factor), downsample_images(query_images, factor)
+    index = nearest_neighbours(train_images, query_images, metric=metric)
+    return train_poses[index].copy(), index

@@ -1,0 +1,213 @@
+"""Smoke tests of the benchmarks on tiny sizes: they run and write well-formed rows (no timing
+assertions: the machine is shared)."""
+
+from __future__ import annotations
+
+import math
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from benchmarks import common  # noqa: E402
+from benchmarks.common import Row  # noqa: E402
+
+
+def _table_rows(markdown: str) -> list[list[str]]:
+    """Cells of the rows of the first markdown table with the common header."""
+    lines = [l for l in markdown.splitlines() if l.startswith("| ")]
+    header = "| " + " | ".join(common.ROW_HEADER) + " |"
+    start = lines.index(header)
+    rows = []
+    for line in lines[start + 1:]:
+        cells = [c.strip() for c in re.split(r"(?<!\\)\|", line)[1:-1]]
+        if len(cells) != len(common.ROW_HEADER):
+            break
+        rows.append(cells)
+    return rows
+
+
+def _check_rows(rows: list[Row]) -> None:
+    assert rows
+    for r in rows:
+        assert r.name and r.unit is not None
+        assert r.value is None or (isinstance(r.value, float) and math.isfinite(r.value))
+        if r.value is not None and r.baseline:
+            assert r.ratio == pytest.approx(r.value / r.baseline)
+        if r.baseline is not None:
+            assert r.baseline_name
+
+
+# ------------------------------------------------------------------------------------- common
+def test_row_ratio_and_format():
+    rows = common.finish_rows([Row("a | b", 2.0, "ms", 4.0, "base"), Row("c", None, "ms", None, "not yet")],
+                              machine="2 cores, cpu, torch x", command="python -m benchmarks --only x")
+    assert rows[0].ratio == 0.5
+    table = common.format_rows(rows)
+    cells = _table_rows(table)
+    assert len(cells) == 2
+    assert cells[0][0] == "a \\| b" and cells[0][1] == "2 ms" and cells[0][3] == "x0.5"
+    assert cells[0][5] == "2 cores, cpu, torch x" and cells[0][6] == "`python -m benchmarks --only x`"
+    assert cells[1][1] == "n/a" and cells[1][2] == "not yet"
+
+
+def test_format_number():
+    assert common.format_number(31_400_000) == "31.4 M"
+    assert common.format_number(12_345) == "12.3 k"
+    assert common.format_number(0.01234) == "0.0123"
+    assert common.format_number(None) == "n/a"
+
+
+def test_replace_section_keeps_the_others():
+    doc = common.replace_section("# Benchmarks\n", "one", "first", title="One")
+    doc = common.replace_section(doc, "two", "second", title="Two")
+    doc = common.replace_section(doc, "one", "first again")
+    assert "first again" in doc and "second" in doc and "first\n" not in doc
+    assert doc.count("## One") == 1 and doc.index("## One") < doc.index("## Two")
+    with pytest.raises(ValueError):
+        common.replace_section(doc.replace("<!-- bench:two:end -->", ""), "two", "x")
+    with pytest.raises(ValueError):
+        common.replace_section(doc, "bad name", "x")
+
+
+def test_write_section(tmp_path):
+    path = tmp_path / "B.md"
+    path.write_text("# Benchmarks\n\nhand-written intro\n")
+    common.write_section(path, "x", "rows", title="X")
+    common.write_section(path, "x", "new rows", title="X")
+    text = path.read_text()
+    assert "hand-written intro" in text and "new rows" in text and "rows\n<!--" not in text.replace("new rows", "")
+
+
+def test_time_call_and_machine():
+    calls = []
+    timing = common.time_call(lambda: calls.append(1), repeats=3, warmup=2)
+    assert len(calls) == 5 and len(timing.seconds) == 3 and timing.min_s <= timing.median_s <= timing.max_s
+    with pytest.raises(ValueError):
+        common.time_call(lambda: None, repeats=0)
+    info = common.machine_info()
+    assert info["cores"] >= 1 and info["cpu"] and info["torch"]
+    assert common.machine_label(info).startswith(f"{info['cores']} cores, ")
+
+
+def test_command_line():
+    assert common.command_line(["/x/benchmarks/__main__.py", "--only", "images"]) == "python -m benchmarks --only images"
+    assert common.command_line(["/venv/bin/eventpose", "bench", "--quick"]) == "eventpose bench --quick"
+
+
+# ------------------------------------------------------------------------------------- images
+def test_synthetic_events_are_clustered_and_valid():
+    from benchmarks.bench_images import synthetic_events, synthetic_windows
+
+    ev = synthetic_events(50_000, 1.0, chunk_events=10_000)
+    assert len(ev) == 50_000 and np.all(np.diff(ev.t) >= 0) and ev.t[0] == 0 and ev.t[-1] == 1.0
+    assert ev.x.max() < 240 and ev.y.max() < 180 and set(np.unique(ev.p)) == {-1, 1}
+    windows = synthetic_windows(ev, 1.0)
+    assert len(windows) == 200 and int(windows.num_events.sum()) == len(ev) - 1  # the event at t = 0
+    # edges, not uniform noise: at the benchmark's density (about 1,700 events a window) a window's
+    # events fall on far fewer distinct pixels than uniform random ones would (~1,640 of 43,200)
+    dense = synthetic_events(170_000, 0.5)
+    w = synthetic_windows(dense, 0.5)
+    a, b = int(w.start[50]), int(w.stop[50])
+    distinct = len(np.unique(dense.y[a:b].astype(np.int64) * 240 + dense.x[a:b]))
+    uniform = 43_200 * (1 - (1 - 1 / 43_200) ** (b - a))
+    assert distinct < 0.8 * uniform
+
+
+def test_bench_images_rows_and_reference_agrees():
+    from benchmarks.bench_images import CASES, bench_images
+
+    rows = bench_images(40_000, 0.5, repeats=1, batch_windows=32)
+    _check_rows(rows)
+    assert [r.name for r in rows] == [f"event images: {n}" for n in CASES]
+    assert all(r.unit == "events/s" and r.value > 0 and r.baseline > 0 for r in rows)
+    assert "target 30 M events/s" in rows[0].note
+
+
+# ------------------------------------------------------------------------------------- models
+def test_bench_models_rows():
+    from benchmarks.bench_models import bench_models
+
+    rows = bench_models(("posenet-compact",), repeats=1, train_steps=1, batched=2, threads=(1,),
+                        train_batch={"posenet-compact": 2})
+    _check_rows(rows)
+    names = [r.name for r in rows]
+    assert names == ["posenet-compact inference, batch 1, 1 thread", "posenet-compact inference, batch 2, 1 thread",
+                     "posenet-compact inference, ONNX Runtime", "posenet-compact training, batch 2, 1 thread"]
+    assert rows[0].baseline == 5.0 and "P100" in rows[0].baseline_name and "poses/s" in rows[0].note
+    assert rows[2].value is None and "not yet" in rows[2].baseline_name
+
+
+# ----------------------------------------------------------------------------------- accuracy
+def test_accuracy_quick(tmp_path):
+    from benchmarks import bench_accuracy as acc
+
+    plan = acc.reduce_plan(acc.QUICK, models=("splstm-compact",), duration_s=0.5)
+    assert plan.name == "quick, reduced"
+    summary = acc.run_accuracy(plan, tmp_path)
+    assert len(summary["runs"]) == 2 and len(summary["sanity"]) == 2
+    assert (tmp_path / "runs" / "random" / "shapes_rotation" / "splstm-compact" / "seed0" / "result.json").exists()
+    tables = acc.accuracy_tables(summary, plan)
+    for needed in ("Table I: random split, median errors", "Table II: novel split, mean errors", "nearest image",
+                   "mean pose", "nearest training image (", "Robustness (random split)"):
+        assert needed in tables
+    rows = acc.accuracy_rows(summary, plan)
+    _check_rows(rows)
+    assert len(rows) == 4 and all(r.baseline_name == "nearest training image, same splits" for r in rows)
+    # resuming reuses the results instead of training again
+    again = acc.run_accuracy(plan, tmp_path)
+    assert [r["median_position_m"] for r in again["runs"]] == [r["median_position_m"] for r in summary["runs"]]
+
+
+def test_reduce_plan_errors():
+    from benchmarks import bench_accuracy as acc
+
+    with pytest.raises(ValueError):
+        acc.reduce_plan(acc.FULL, models=("nope",))
+    with pytest.raises(ValueError):
+        acc.reduce_plan(acc.FULL, sequences=("nope",))
+    assert acc.reduce_plan(acc.FULL) == acc.FULL
+    reduced = acc.reduce_plan(acc.FULL, sequences=("shapes_rotation",), num_seeds=1)
+    assert reduced.experiments() == [("random", "shapes_rotation"), ("novel", "shapes_rotation")]
+    assert all(len(b.seeds) == 1 for b in reduced.budgets.values())
+
+
+def test_estimate_seconds_grows_with_the_plan():
+    from benchmarks import bench_accuracy as acc
+
+    rates = {m: 100.0 for m in acc.FULL.budgets}
+    ms = {m: 10.0 for m in acc.FULL.budgets}
+    small = acc.reduce_plan(acc.FULL, sequences=("shapes_rotation",))
+    assert 0 < acc.estimate_seconds(small, rates, ms) < acc.estimate_seconds(acc.FULL, rates, ms)
+
+
+# ------------------------------------------------------------------------- runner and the CLI
+def test_run_benchmarks_writes_its_section_only(tmp_path):
+    from benchmarks import run_benchmarks
+
+    out = tmp_path / "BENCHMARKS.md"
+    out.write_text("# Benchmarks\n\n<!-- bench:other:start -->\nsomeone else's rows\n<!-- bench:other:end -->\n")
+    results = run_benchmarks(["images"], quick=True, out=out, command="python -m benchmarks --only images --quick")
+    text = out.read_text()
+    assert "someone else's rows" in text and "<!-- bench:images:start -->" in text and "Quick run" in text
+    section = text[text.index("<!-- bench:images:start -->"):]
+    cells = _table_rows(section)
+    assert len(cells) == len(results["images"]) == 5
+    assert all(c[6] == "`python -m benchmarks --only images --quick`" and "cores" in c[5] for c in cells)
+    with pytest.raises(ValueError):
+        run_benchmarks(["nope"], quick=True, out=None)
+
+
+def test_cli_bench(tmp_path, capsys):
+    from eventpose.cli import main
+
+    out = tmp_path / "B.md"
+    assert main(["bench", "--only", "images", "--quick", "--out", str(out)]) == 0
+    assert "<!-- bench:images:end -->" in out.read_text()
+    assert "event images: polarity_codes" in capsys.readouterr().out
