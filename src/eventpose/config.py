@@ -63,6 +63,7 @@ class TrainConfig:
     seed: int = 0
     device: str = "cpu"
     threads: int | None = None       # torch intra-op threads (None: torch's default)
+    amp: bool = False                # bfloat16 autocast (on a GPU)
     eval_every: int = 1              # validate every N epochs
 
     def to_dict(self) -> dict:

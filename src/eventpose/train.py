@@ -118,6 +118,12 @@ def build_optimizer(config: TrainConfig, params, steps_per_epoch: int):
     return opt, sched
 
 
+def _num_batches(num: int, batch_size: int) -> int:
+    """How many batches :func:`_batches` yields for ``num`` samples."""
+    full, rest = divmod(num, batch_size)
+    return full + (1 if rest > 1 or (rest == 1 and full == 0) else 0)
+
+
 def _batches(datasets: list[EventWindowDataset], batch_size: int, rng: np.random.Generator):
     """Shuffled batches over several datasets: lists of (dataset index, positions)."""
     owner = np.concatenate([np.full(len(d), i) for i, d in enumerate(datasets)])
@@ -205,7 +211,7 @@ def train(
         loss_options = {"beta": config.loss.beta} if config.loss.beta is not None and config.loss.name != "learned" else {}
         loss_fn = build_loss(config.loss.name, **loss_options).to(device)
         params = list(model.parameters()) + list(loss_fn.parameters())
-        steps_per_epoch = max(1, sum(len(d) for d in data.train) // config.optim.batch_size)
+        steps_per_epoch = max(1, _num_batches(sum(len(d) for d in data.train), config.optim.batch_size))
         optimizer, scheduler = build_optimizer(config, params, steps_per_epoch)
         start_epoch, best = 0, math.inf
         if state is not None:
@@ -224,16 +230,20 @@ def train(
 
         row: dict = {}
         board = _tensorboard(out)
+        # one bar for the whole run, so its ETA is the run's
+        bar = _progress(steps_per_epoch * (config.optim.epochs - start_epoch), progress)
         t_run = time.perf_counter()
         for epoch in range(start_epoch + 1, config.optim.epochs + 1):
             model.train()
             rng = np.random.default_rng([config.seed, epoch])
             batches = list(_batches(data.train, config.optim.batch_size, rng))
-            bar = _progress(batches, epoch, config.optim.epochs, progress)
             total_loss, seen, t0 = 0.0, 0, time.perf_counter()
-            for parts in bar:
+            if bar is not None:
+                bar.set_description(f"epoch {epoch}/{config.optim.epochs}")
+            for parts in batches:
                 x, y = _batch_tensors(data.train, parts, device)
-                loss = loss_fn(model(x), y)
+                with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=config.amp):
+                    loss = loss_fn(model(x), y)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 if config.optim.grad_clip:
@@ -243,8 +253,10 @@ def train(
                     scheduler.step()  # a resumed one-cycle run that was given more epochs holds its last lr
                 total_loss += loss.item() * len(x)
                 seen += len(x)
-                if progress:
-                    bar.set_postfix(loss=f"{total_loss / seen:.4f}", img_s=f"{seen / (time.perf_counter() - t0):.0f}")
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(loss=f"{total_loss / seen:.4f}", img_s=f"{seen / (time.perf_counter() - t0):.0f}",
+                                    refresh=False)
             elapsed = time.perf_counter() - t0
             row = {"epoch": epoch, "train_loss": total_loss / max(seen, 1), "lr": optimizer.param_groups[0]["lr"],
                    "images_per_s": seen / max(elapsed, 1e-9), "elapsed_s": time.perf_counter() - t_run}
@@ -279,6 +291,8 @@ def train(
             log.info("epoch %d: %s", epoch, row)
         if board is not None:
             board.close()
+        if bar is not None:
+            bar.close()
     return {**row, "run": str(out), "last": str(last_path), "best": str(best_path)}
 
 
@@ -308,12 +322,12 @@ def _tensorboard(out: Path):
     return SummaryWriter(log_dir=str(out / "tensorboard"))
 
 
-def _progress(batches, epoch: int, epochs: int, enabled: bool):
+def _progress(total_steps: int, enabled: bool):
     if not enabled:
-        return batches
+        return None
     from tqdm.auto import tqdm
 
-    return tqdm(batches, desc=f"epoch {epoch}/{epochs}", unit="batch", leave=False, dynamic_ncols=True)
+    return tqdm(total=total_steps, unit="batch", dynamic_ncols=True)
 
 
 def _reset_metrics(path: Path) -> None:
