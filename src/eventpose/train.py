@@ -131,8 +131,8 @@ def _batches(datasets: list[EventWindowDataset], batch_size: int, rng: np.random
     order = rng.permutation(len(owner))
     for start in range(0, len(order), batch_size):
         pick = order[start:start + batch_size]
-        if len(pick) < 2 and len(order) > 1:
-            continue  # a batch of one breaks BatchNorm; skip the ragged tail
+        if len(pick) == 1 and batch_size > 1 and len(order) > 1:
+            continue  # a ragged tail of one breaks BatchNorm: skip it
         yield [(int(i), position[pick][owner[pick] == i]) for i in np.unique(owner[pick])]
 
 
