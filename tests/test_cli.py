@@ -73,3 +73,12 @@ def test_help_inspect_and_images_do_not_import_torch(seq_dir):
     subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
     code = "import sys; from eventpose.cli import build_parser; build_parser(); assert 'torch' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+
+
+def test_a_value_the_library_refuses_is_one_line_and_exit_2(seq_dir, tmp_path, capsys):
+    assert main(["images", str(seq_dir), "--out", str(tmp_path / "x.npz"), "--fraction", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["eventpose: error: fraction must lie in [0, 1] (2.0)"]
+    assert not (tmp_path / "x.npz").exists()
+    assert main(["train", "--data", str(seq_dir), "--model", "nosuch", "--out", str(tmp_path / "r")]) == 2
+    assert "unknown model 'nosuch'" in capsys.readouterr().err

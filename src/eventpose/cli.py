@@ -434,6 +434,13 @@ def main(argv: list[str] | None = None) -> int:
         name = err.filename if getattr(err, "filename", None) else ""
         print(f"eventpose: error: {name}: {err.strerror or err}", file=sys.stderr)
         return 2
+    except ValueError as err:
+        # the library raises ValueError for values it cannot take (an unknown model, a bad
+        # fraction, events outside the sensor); with -v the traceback is shown as well
+        if args.verbose:
+            raise
+        print(f"eventpose: error: {err}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("eventpose: interrupted", file=sys.stderr)
         return 130
