@@ -92,8 +92,10 @@ def wait_for_quiet(max_load: float = 1.3, timeout_s: float = 0.0, poll_s: float 
 def command_line(argv: list[str] | None = None) -> str:
     """The command that is running, as one could type it again."""
     argv = sys.argv if argv is None else argv
-    if argv and argv[0].endswith("__main__.py") and Path(argv[0]).parent.name == "benchmarks":
-        return "python -m benchmarks " + shlex.join(argv[1:]) if argv[1:] else "python -m benchmarks"
+    if argv and argv[0].endswith(".py") and Path(argv[0]).parent.name == "benchmarks":
+        stem = Path(argv[0]).stem
+        module = "benchmarks" if stem == "__main__" else f"benchmarks.{stem}"
+        return shlex.join(["python", "-m", module, *argv[1:]])
     if argv and Path(argv[0]).name == "eventpose":
         return shlex.join(["eventpose", *argv[1:]])
     return shlex.join(["python", *argv]) if argv else "python"

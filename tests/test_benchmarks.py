@@ -99,6 +99,7 @@ def test_time_call_and_machine():
 def test_command_line():
     assert common.command_line(["/x/benchmarks/__main__.py", "--only", "images"]) == "python -m benchmarks --only images"
     assert common.command_line(["/venv/bin/eventpose", "bench", "--quick"]) == "eventpose bench --quick"
+    assert common.command_line(["/x/benchmarks/gpu.py", "--quick"]) == "python -m benchmarks.gpu --quick"
 
 
 # ------------------------------------------------------------------------------------- images
@@ -211,3 +212,29 @@ def test_cli_bench(tmp_path, capsys):
     assert main(["bench", "--only", "images", "--quick", "--out", str(out)]) == 0
     assert "<!-- bench:images:end -->" in out.read_text()
     assert "event images: polarity_codes" in capsys.readouterr().out
+
+
+# ----------------------------------------------------------------------------------------- gpu
+def test_gpu_script_quick_on_cpu(tmp_path, monkeypatch):
+    import torch
+
+    from benchmarks import gpu
+
+    monkeypatch.delenv("OUT", raising=False)
+    before = torch.get_num_threads()
+    try:
+        rows = gpu.bench_gpu(device="cpu", quick=True, train_seconds=0.1, repeats=2, threads=1)
+        path = tmp_path / "gpu.json"
+        assert gpu.main(["--quick", "--device", "cpu", "--train-seconds", "0.1", "--repeats", "2", "--threads", "1",
+                         "--json", str(path)]) == 0
+    finally:
+        torch.set_num_threads(before)
+    _check_rows(rows)
+    names = [r.name for r in rows]
+    assert names[0] == "splstm-vgg16 inference latency, batch 1, fp32" and rows[0].baseline == 5.0
+    bf16 = next(r for r in rows if "training throughput" in r.name and "bf16" in r.name)
+    assert bf16.baseline_name == "fp32, same batch"
+    # the JSON of a run merges into a markdown section
+    out = tmp_path / "B.md"
+    assert gpu.main(["--merge", str(path), "--out", str(out)]) == 0
+    assert len(_table_rows(out.read_text())) == len(rows)
