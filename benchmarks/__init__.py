@@ -62,7 +62,8 @@ def _simulate(quick: bool, options: dict):
     for i, r in enumerate(rows):
         if r.name.endswith(": speed"):
             rows[i] = Row(r.name, r.value, r.unit, 1.0, "real time", note="ratio > 1: faster than real time")
-    intro = f"Each scene along its default motion for {duration:g} simulated s, full 240 x 180 sensor, default config."
+    intro = (f"Each scene along its default motion for {duration:g} simulated s, full 240 x 180 sensor, default "
+             "config; one run per scene (bench_simulate's figures are single runs, not medians).")
     return rows, intro
 
 
@@ -143,7 +144,8 @@ def run_benchmarks(names: list[str] | None = None, *, quick: bool = False, out: 
         if quick:
             intro = "**Quick run (tiny sizes): these figures say the code works, not how fast it is.** " + intro
         if out is not None:
-            title = BENCHMARKS[name][0] + ("" if section == name else f" ({section.split('-', 1)[1]})")
+            title = BENCHMARKS[name][0] + ("" if section == name else " (reduced run)" if "reduced" in section
+                                           else f" ({section.split('-', 1)[1]})")
             write_section(out, section, section_text(rows, intro=intro, load=load), title=title)
         say(f"{name}: {len(rows)} rows in {time.perf_counter() - t0:.0f} s")
     return results

@@ -48,6 +48,8 @@ class Budget:
     epochs: int
     batch_size: int
     seeds: tuple[int, ...] = (0,)
+    #: the robustness study's fractions for this model (None: the plan's); fewer for the slow models
+    fractions: tuple[float, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -59,12 +61,18 @@ class AccuracyPlan:
     random_sequences: tuple[str, ...]
     novel_sequences: tuple[str, ...]
     budgets: dict[str, Budget]
-    fractions: tuple[float, ...] = (0.1, 0.3, 0.5, 0.7, 1.0)
+    fractions: tuple[float, ...] = tuple(round(0.1 * k, 1) for k in range(1, 11))
     mc_samples: int = 8
     nn_factor: int = 4
     threads: int | None = 1
     suite_seed: int = 0
     notes: tuple[str, ...] = field(default_factory=tuple)
+
+    def fractions_of(self, model: str) -> tuple[float, ...]:
+        return self.budgets[model].fractions or self.fractions
+
+    def all_fractions(self) -> tuple[float, ...]:
+        return tuple(sorted({f for m in self.budgets for f in self.fractions_of(m)}))
 
     def experiments(self) -> list[tuple[str, str]]:
         return [("random", s) for s in self.random_sequences] + [("novel", s) for s in self.novel_sequences]
@@ -72,12 +80,13 @@ class AccuracyPlan:
     def describe(self) -> str:
         budgets = "; ".join(f"{m}: {b.epochs} epoch{'s' if b.epochs > 1 else ''}, batch {b.batch_size}, "
                             f"seed{'s' if len(b.seeds) > 1 else ''} {', '.join(map(str, b.seeds))}"
+                            + (f", robustness at {', '.join(f'{f:g}' for f in b.fractions)}" if b.fractions else "")
                             for m, b in self.budgets.items())
         return (f"plan **{self.name}**: simulated suite (seed {self.suite_seed}), {self.duration_s:g} s per sequence "
                 f"(ground truth at 200 Hz: {int(self.duration_s * 200)} windows, 70 % train of which 10 % "
                 f"validation, 30 % test); {budgets}; demo recipe otherwise (AdamW, one-cycle, lr 2e-3, "
                 f"normalised positions); {self.threads or 'default'} torch thread(s); bayesian-posenet scored "
-                f"with {self.mc_samples} MC samples (the paper: 40); robustness at fractions "
+                f"with {self.mc_samples} MC samples (the paper: 40); robustness otherwise at fractions "
                 f"{', '.join(f'{f:g}' for f in self.fractions)}; nearest image: L1 on the paper's image "
                 f"averaged over {self.nn_factor} x {self.nn_factor} blocks")
 
@@ -86,7 +95,7 @@ COMPACT = ("splstm-compact", "posenet-compact")
 FULL = AccuracyPlan(
     "full", 4.0, PAPER_RANDOM_SPLIT, PAPER_NOVEL_SPLIT,
     {"splstm-compact": Budget(8, 32, (0, 1, 2)), "posenet-compact": Budget(8, 32, (0, 1, 2)),
-     "posenet": Budget(2, 16), "bayesian-posenet": Budget(2, 16)})
+     "posenet": Budget(2, 16, fractions=(0.1, 0.5, 1.0)), "bayesian-posenet": Budget(2, 16, fractions=(0.1, 0.5, 1.0))})
 QUICK = AccuracyPlan(
     "quick", 1.0, ("shapes_rotation",), ("shapes_6dof",),
     {"splstm-compact": Budget(1, 32), "posenet-compact": Budget(1, 32), "posenet": Budget(1, 8),
@@ -133,7 +142,7 @@ def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, 
     train_s = time.perf_counter() - t0
     ckpt = load_checkpoint(find_checkpoint(run)[1])
     t0 = time.perf_counter()
-    evaluation = evaluate_checkpoint(ckpt, [seq], fractions=plan.fractions, mc_samples=plan.mc_samples,
+    evaluation = evaluate_checkpoint(ckpt, [seq], fractions=plan.fractions_of(model), mc_samples=plan.mc_samples,
                                      time_inference_repeats=3)
     result = {
         "model": model, "seed": seed, "split": split, "sequence": seq.name, "epochs": budget.epochs,
@@ -164,14 +173,14 @@ def _sanity(plan: AccuracyPlan, seq, codes: np.ndarray, windows, poses: np.ndarr
     mean = predict_mean_pose(poses[train], len(test))
     out = {"mean pose": {**summarize_errors(*pose_errors(mean, poses[test])), "test": test.tolist()},
            "nearest image": {"robustness": {}, "test": test.tolist()}}
-    for f in plan.fractions:
+    for f in plan.all_fractions():
         query = codes[test] if f == 1.0 else polarity_codes(seq.events, select_fraction(windows.take(test), f), seq.shape)
         nn, _ = nearest_neighbour_poses(codes[train], poses[train], query, factor=plan.nn_factor)
         figures = summarize_errors(*pose_errors(nn, poses[test]))
         out["nearest image"]["robustness"][str(f)] = figures
         if f == 1.0:
             out["nearest image"].update(figures)
-    out["mean pose"]["robustness"] = {str(f): {k: out["mean pose"][k] for k in FIGURES} for f in plan.fractions}
+    out["mean pose"]["robustness"] = {str(f): {k: out["mean pose"][k] for k in FIGURES} for f in plan.all_fractions()}
     return out
 
 
@@ -260,14 +269,10 @@ def _cells(summary: dict, plan: AccuracyPlan) -> dict[tuple[str, str, str], Cell
     cells = {}
     for key, items in groups.items():
         # a sanity row is over all the plan's seeds (the compact models' splits; posenet's seed 0 is one)
-        stats = {}
-        for k in FIGURES + tuple(f"r{f}" for f in plan.fractions):
-            if k.startswith("r"):
-                vals = [it["robustness"][str(float(k[1:]))] for it in items]
-                for fig in ("median_position_m", "median_orientation_deg"):
-                    stats[f"{k}:{fig}"] = [v[fig] for v in vals]
-            else:
-                stats[k] = [it[k] for it in items]
+        stats = {k: [it[k] for it in items] for k in FIGURES}
+        for f in items[0]["robustness"]:
+            for fig in ("median_position_m", "median_orientation_deg"):
+                stats[f"r{float(f)}:{fig}"] = [it["robustness"][f][fig] for it in items]
         cells[key] = Cell({k: float(np.median(v)) for k, v in stats.items()}, {k: float(np.min(v)) for k, v in stats.items()},
                           {k: float(np.max(v)) for k, v in stats.items()}, len(items))
     return cells
@@ -283,8 +288,9 @@ def _fmt_cell(cell: Cell | None, pos: str, ori: str) -> str:
 
 
 def _average(cells, split: str, sequences, method: str, key: str) -> float | None:
-    vals = [cells[(split, s, method)].values[key] for s in sequences if (split, s, method) in cells]
-    return float(np.mean(vals)) if vals and len(vals) == len(sequences) else None
+    """Mean over ``sequences`` of a method's figure; None unless every sequence has it."""
+    vals = [cells[(split, s, method)].values.get(key) if (split, s, method) in cells else None for s in sequences]
+    return float(np.mean(vals)) if vals and None not in vals else None
 
 
 def accuracy_tables(summary: dict, plan: AccuracyPlan) -> str:
@@ -332,7 +338,7 @@ def accuracy_tables(summary: dict, plan: AccuracyPlan) -> str:
         rob = [f"**Robustness ({split} split)**: average over sequences of the median errors when only the last "
                "fraction of each window's events is used", "",
                "| fraction | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
-        for f in plan.fractions:
+        for f in plan.all_fractions():
             row = []
             for m in methods:
                 p = _average(cells, split, sequences, m, f"r{f}:median_position_m")
@@ -379,6 +385,6 @@ def estimate_seconds(plan: AccuracyPlan, train_images_per_s: dict[str, float], e
     for model, budget in plan.budgets.items():
         per_run = (budget.epochs * train_images / train_images_per_s[model]
                    + budget.epochs * 0.07 * windows * eval_ms_per_image[model] / 1e3   # validation each epoch
-                   + len(plan.fractions) * test_images * eval_ms_per_image[model] / 1e3)
+                   + len(plan.fractions_of(model)) * test_images * eval_ms_per_image[model] / 1e3)
         total += per_run * len(budget.seeds) * len(plan.experiments())
     return math.ceil(total)
