@@ -13,6 +13,8 @@ real figures.
   (:mod:`benchmarks.bench_images`);
 - ``models``: inference (batch 1 / 8, 1 / 2 threads) and training speed of every model
   (:mod:`benchmarks.bench_models`);
+- ``contention``: batch-1 inference with 1 and 2 threads while another process keeps a core busy
+  (:func:`benchmarks.bench_models.bench_contention`);
 - ``accuracy``: the paper's Tables I and II on the simulated suite with sanity baselines
   (:mod:`benchmarks.bench_accuracy`); the full plan takes up to 2 h, so it runs only when named.
 """
@@ -31,6 +33,7 @@ BENCHMARKS = {
     "simulate": ("Simulation", True),
     "images": ("Event images", True),
     "models": ("Models: inference and training speed", True),
+    "contention": ("Models: 1 or 2 threads when the other core is busy", True),
     "accuracy": ("Accuracy: the paper's protocol on the simulated suite", False),
 }
 
@@ -96,6 +99,17 @@ def _models(quick: bool, options: dict):
     return rows, intro
 
 
+def _contention(quick: bool, options: dict):
+    from benchmarks.bench_models import bench_contention
+
+    models = options.get("models") or (("posenet-compact",) if quick else None)
+    rows = bench_contention(models, repeats=1 if quick else 10)
+    intro = ("Batch-1 inference while a second process spins on one of the two cores, as another job on a "
+             "shared machine does: 1 thread and 2 threads, against 1 thread on the quiet machine, in the same "
+             "run. Medians of 10 forwards (3 for the models over 20 M parameters).")
+    return rows, intro
+
+
 def _accuracy(quick: bool, options: dict):
     from benchmarks import bench_accuracy as acc
 
@@ -115,7 +129,8 @@ def _accuracy(quick: bool, options: dict):
     return rows, intro, section
 
 
-RUNNERS = {"read": _read, "simulate": _simulate, "images": _images, "models": _models, "accuracy": _accuracy}
+RUNNERS = {"read": _read, "simulate": _simulate, "images": _images, "models": _models, "contention": _contention,
+           "accuracy": _accuracy}
 
 
 def run_benchmarks(names: list[str] | None = None, *, quick: bool = False, out: str | os.PathLike | None = "BENCHMARKS.md",

@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from benchmarks.common import Row, load_average, time_call
+from benchmarks.common import Row, busy_core, load_average, time_call
 from eventpose.models import count_parameters, create_model, list_models, predict_mc
 
 #: the paper's SP-LSTM inference time per image on a Tesla P100 (ms), quoted
@@ -152,6 +152,41 @@ def bench_models(models: tuple[str, ...] | None = None, *, repeats: int = 10, tr
                     rows.append(Row(f"{name} training, batch {batch}, {n} thread{'s' if n > 1 else ''}", rate,
                                     "images/s", forward_rate, "forward pass alone, same batch, train mode",
                                     note=f"AdamW step, the paper's loss; {step.spread()} per step; {_load(load)}"))
+            del model
+    finally:
+        torch.set_num_threads(threads_before)
+    return rows
+
+
+def bench_contention(models: tuple[str, ...] | None = None, *, repeats: int = 10) -> list[Row]:
+    """Batch-1 inference of each model with 1 and 2 threads while another process keeps one core
+    busy (:func:`benchmarks.common.busy_core`), against 1 thread on the quiet machine, all in
+    this run: how torch's intra-op threads behave on a shared 2-core machine."""
+    models = tuple(models or list_models())
+    threads_before = torch.get_num_threads()
+    rows: list[Row] = []
+    try:
+        for name in models:
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(0)
+                model = create_model(name)
+            reps = max(1, repeats // 3) if count_parameters(model) > 20_000_000 else repeats
+            torch.set_num_threads(1)
+            quiet_load = load_average()
+            quiet = inference_ms(model, 1, repeats=reps).median_s * 1e3
+            busy = {}
+            with busy_core():
+                load = load_average()
+                for n in (1, 2):
+                    torch.set_num_threads(n)
+                    busy[n] = inference_ms(model, 1, repeats=reps)
+            one, two = busy[1].median_s * 1e3, busy[2].median_s * 1e3
+            rows.append(Row(f"{name} inference, batch 1, 1 thread, other core busy", one, "ms/pose", quiet,
+                            "1 thread, quiet machine", note=f"{busy[1].spread()}; quiet {_load(quiet_load)}, "
+                            f"busy {_load(load)} (includes the spinning process)"))
+            rows.append(Row(f"{name} inference, batch 1, 2 threads, other core busy", two, "ms/pose", one,
+                            "1 thread, other core busy", note=f"{busy[2].spread()}; ratio > 1: the second thread "
+                            "waits for the busy core at every op"))
             del model
     finally:
         torch.set_num_threads(threads_before)

@@ -14,11 +14,13 @@ so each benchmark replaces its rows and leaves everyone else's alone.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import platform
 import re
 import shlex
 import statistics
+import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
@@ -87,6 +89,19 @@ def wait_for_quiet(max_load: float = 1.3, timeout_s: float = 0.0, poll_s: float 
         time.sleep(poll_s)
         load = load_average()
     return load
+
+
+@contextlib.contextmanager
+def busy_core():
+    """Keep one core busy for the duration of the block: a child process spinning in a loop (as
+    another job on a shared machine would); it is ended, by its own id, when the block exits."""
+    child = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        time.sleep(0.5)  # let it start spinning
+        yield child.pid
+    finally:
+        child.kill()
+        child.wait()
 
 
 def command_line(argv: list[str] | None = None) -> str:

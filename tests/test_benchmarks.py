@@ -145,6 +145,23 @@ def test_bench_models_rows():
     assert rows[2].value is None and "not yet" in rows[2].baseline_name
 
 
+def test_bench_contention_rows():
+    from benchmarks.bench_models import bench_contention
+
+    rows = bench_contention(("posenet-compact",), repeats=1)
+    _check_rows(rows)
+    assert [r.baseline_name for r in rows] == ["1 thread, quiet machine", "1 thread, other core busy"]
+
+
+def test_busy_core_is_ended():
+    import os
+
+    with common.busy_core() as pid:
+        os.kill(pid, 0)  # alive
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)
+
+
 # ----------------------------------------------------------------------------------- accuracy
 def test_accuracy_quick(tmp_path):
     from benchmarks import bench_accuracy as acc
@@ -238,3 +255,12 @@ def test_gpu_script_quick_on_cpu(tmp_path, monkeypatch):
     out = tmp_path / "B.md"
     assert gpu.main(["--merge", str(path), "--out", str(out)]) == 0
     assert len(_table_rows(out.read_text())) == len(rows)
+
+
+def test_cli_bench_without_a_checkout(monkeypatch, capsys):
+    from eventpose import cli
+
+    monkeypatch.setattr(cli, "_find_benchmarks", lambda: None)
+    assert cli.main(["bench", "--quick"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("eventpose: error: ") and "source checkout" in err[0]

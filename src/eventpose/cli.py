@@ -323,11 +323,14 @@ def run_score(args) -> int:
 
 # ----------------------------------------------------------------------------------------- bench
 def add_bench(sub) -> None:
-    p = sub.add_parser("bench", help="run the benchmarks and write their BENCHMARKS.md rows (source checkout)")
+    help_text = "run the benchmarks and write their BENCHMARKS.md rows (from a source checkout)"
     repo = _find_benchmarks()
     if repo is None:
-        p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+        # no benchmarks/ to take the options from: accept anything, and run_bench says why it cannot run
+        p = sub.add_parser("bench", help=help_text, prefix_chars="\0", add_help=False)
+        p.add_argument("rest", nargs="*", help=argparse.SUPPRESS)
         return
+    p = sub.add_parser("bench", help=help_text)
     _import_benchmarks(repo)
     from benchmarks.__main__ import add_arguments
 
