@@ -278,12 +278,22 @@ def _cells(summary: dict, plan: AccuracyPlan) -> dict[tuple[str, str, str], Cell
     return cells
 
 
+def _num(v: float) -> str:
+    """3 decimals, or 3 significant digits below 0.01 (millimetre errors on a rotation sequence)."""
+    return f"{v:.3f}" if abs(v) >= 0.01 or v == 0 else f"{v:.3g}"
+
+
+def _pair(p: float, o: float) -> str:
+    return f"{_num(p)} m, {o:.2f}°" if o >= 0.01 else f"{_num(p)} m, {o:.3g}°"
+
+
 def _fmt_cell(cell: Cell | None, pos: str, ori: str) -> str:
     if cell is None:
         return "-"
-    text = f"{cell.values[pos]:.3f} m, {cell.values[ori]:.2f}°"
+    text = _pair(cell.values[pos], cell.values[ori])
     if cell.num_seeds > 1:
-        text += (f" [{cell.low[pos]:.3f}–{cell.high[pos]:.3f} m, {cell.low[ori]:.2f}–{cell.high[ori]:.2f}°]")
+        text += (f" [{_num(cell.low[pos])}–{_num(cell.high[pos])} m, "
+                 f"{cell.low[ori]:.2f}–{cell.high[ori]:.2f}°]")
     return text
 
 
@@ -312,17 +322,18 @@ def accuracy_tables(summary: dict, plan: AccuracyPlan) -> str:
             avg = []
             for m in methods:
                 p, o = _average(cells, split, sequences, m, pos), _average(cells, split, sequences, m, ori)
-                avg.append("-" if p is None else f"{p:.3f} m, {o:.2f}°")
+                avg.append("-" if p is None else _pair(p, o))
             lines.append("| **average** | " + " | ".join(avg) + " |")
             parts.append("\n".join(lines))
         verdicts = []
         for m in plan.budgets:
-            beats = [s for s in sequences if (split, s, m) in cells and
-                     cells[(split, s, m)].values["median_position_m"] < cells[(split, s, "nearest image")].values["median_position_m"]
-                     and cells[(split, s, m)].values["median_orientation_deg"] < cells[(split, s, "nearest image")].values["median_orientation_deg"]]
-            verdict = "beats" if len(beats) == len(sequences) else ("does NOT beat" if not beats else "beats only on " + ", ".join(beats) + " —")
-            verdicts.append(f"- {m} {verdict} the nearest training image "
-                            f"({len(beats)} of {len(sequences)} sequences lower on both median errors)")
+            for sanity in SANITY:
+                beats = [s for s in sequences if _beats(cells, split, s, m, sanity)]
+                verdict = ("beats" if len(beats) == len(sequences) else "does NOT beat" if not beats
+                           else "beats only on " + ", ".join(beats) + ":")
+                what = "the nearest training image" if sanity == "nearest image" else "the mean training pose"
+                verdicts.append(f"- {m} {verdict} {what} ({len(beats)} of {len(sequences)} sequences lower on both "
+                                "median errors)")
         parts.append("\n".join(verdicts))
         ratios = []
         for ours, theirs in (("splstm-compact", "posenet"), ("splstm-compact", "posenet-compact")):
@@ -343,10 +354,18 @@ def accuracy_tables(summary: dict, plan: AccuracyPlan) -> str:
             for m in methods:
                 p = _average(cells, split, sequences, m, f"r{f}:median_position_m")
                 o = _average(cells, split, sequences, m, f"r{f}:median_orientation_deg")
-                row.append("-" if p is None else f"{p:.3f} m, {o:.2f}°")
+                row.append("-" if p is None else _pair(p, o))
             rob.append(f"| {f:g} | " + " | ".join(row) + " |")
         parts.append("\n".join(rob))
     return "\n\n".join(parts) + "\n"
+
+
+def _beats(cells, split: str, sequence: str, model: str, sanity: str) -> bool:
+    """Both median errors of ``model`` below the sanity row's on ``sequence``."""
+    if (split, sequence, model) not in cells:
+        return False
+    a, b = cells[(split, sequence, model)].values, cells[(split, sequence, sanity)].values
+    return a["median_position_m"] < b["median_position_m"] and a["median_orientation_deg"] < b["median_orientation_deg"]
 
 
 def _ratio(cells, split, sequences, num, den, key) -> float | None:
