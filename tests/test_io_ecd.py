@@ -397,3 +397,21 @@ def test_quirky_file_over_many_blocks(tmp_path):
     rows[2500] = "0.1 1 2 9 \r\n"
     path = write(tmp_path / "events.txt", "".join(rows))
     expect_error(lambda: read_events(path, block_size=256), line=2501, value="9", name="events.txt")
+
+
+def test_output_columns_grow_and_trim_keep_the_data():
+    import numpy as np
+
+    from eventpose.io.ecd import _Columns
+
+    cols = _Columns(10)
+    cols.t[:10] = np.arange(10)
+    cols.p[:10] = 1
+    cols.n = 10
+    cols.reserve(5000)  # beyond the capacity: a new, larger mapping with the first rows copied
+    assert len(cols.t) >= 5010
+    cols.t[10:5010] = np.arange(10, 5010)
+    cols.n = 5010
+    events = cols.trim()
+    np.testing.assert_array_equal(events.t, np.arange(5010))
+    assert len(events) == 5010 and events.t.flags.writeable

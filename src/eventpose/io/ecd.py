@@ -13,6 +13,7 @@ input with :class:`eventpose.errors.InputError` naming the file, the 1-based lin
 from __future__ import annotations
 
 import logging
+import mmap
 import os
 import sys
 import zipfile
@@ -111,27 +112,43 @@ def _check_sensor_size(sensor_size, *, path=None, line=None) -> tuple[int, int]:
 
 
 class _Columns:
-    """Output columns that grow in place (realloc, no copy of the whole) and are trimmed at the end."""
+    """Output columns, prefaulted by the kernel (MAP_POPULATE: touching fresh pages one fault at
+    a time costs more than parsing them), grown by copying when the estimate was short, and
+    trimmed at the end by handing the unused tail's pages back (MADV_DONTNEED)."""
 
     def __init__(self, capacity: int) -> None:
         self.n = 0
-        self.t = np.empty(capacity, T_DTYPE)
-        self.x = np.empty(capacity, XY_DTYPE)
-        self.y = np.empty(capacity, XY_DTYPE)
-        self.p = np.empty(capacity, P_DTYPE)
+        self._maps: list[mmap.mmap | None] = []
+        self.t, self.x, self.y, self.p = (self._allocate(capacity, d) for d in (T_DTYPE, XY_DTYPE, XY_DTYPE, P_DTYPE))
+
+    def _allocate(self, capacity: int, dtype) -> np.ndarray:
+        nbytes = max(capacity, 1) * np.dtype(dtype).itemsize
+        flags = getattr(mmap, "MAP_PRIVATE", 0) | getattr(mmap, "MAP_ANONYMOUS", 0) | getattr(mmap, "MAP_POPULATE", 0)
+        try:
+            buffer = mmap.mmap(-1, nbytes, flags=flags) if flags else None
+        except (OSError, ValueError):
+            buffer = None
+        if buffer is None:  # not Linux: plain memory
+            return np.empty(capacity, dtype)
+        self._maps.append(buffer)
+        return np.frombuffer(buffer, dtype=dtype, count=capacity)
 
     def reserve(self, extra: int) -> None:
         need = self.n + extra
         if need > len(self.t):
             capacity = max(need, int(len(self.t) * 1.5) + 1024)
             log.debug("growing event columns to %d", capacity)
-            for a in (self.t, self.x, self.y, self.p):
-                a.resize(capacity, refcheck=False)
+            old, self._maps = (self.t, self.x, self.y, self.p), []
+            self.t, self.x, self.y, self.p = (self._allocate(capacity, a.dtype) for a in old)
+            for new, a in zip((self.t, self.x, self.y, self.p), old):
+                new[: self.n] = a[: self.n]
 
     def trim(self) -> EventArray:
-        for a in (self.t, self.x, self.y, self.p):
-            a.resize(self.n, refcheck=False)
-        return EventArray(self.t, self.x, self.y, self.p)
+        for a, buffer in zip((self.t, self.x, self.y, self.p), self._maps):
+            start = -(-self.n * a.itemsize // mmap.PAGESIZE) * mmap.PAGESIZE  # first whole unused page
+            if start < len(buffer) and hasattr(buffer, "madvise") and hasattr(mmap, "MADV_DONTNEED"):
+                buffer.madvise(mmap.MADV_DONTNEED, start, len(buffer) - start)
+        return EventArray(self.t[: self.n], self.x[: self.n], self.y[: self.n], self.p[: self.n])
 
 
 def _read_events_stream(stream, name, *, size, sensor_size, sort, progress, block_size):
@@ -142,6 +159,7 @@ def _read_events_stream(stream, name, *, size, sensor_size, sort, progress, bloc
     prev_t = -np.inf
     num_backwards = 0
     try_strict = True
+    scratch = text.ParseScratch()
     try:
         for index, data in enumerate(text.iter_blocks(stream, path=name, block_size=block_size,
                                                       on_bytes=bar.update if bar else None)):
@@ -153,7 +171,7 @@ def _read_events_stream(stream, name, *, size, sensor_size, sort, progress, bloc
                         log.warning("%s: the header's sensor size %d x %d wins over the %d x %d asked for",
                                     name, *header, width, height)
                     width, height = header
-            parsed = text.parse_block(block, EVENT_COLUMNS, path=name, try_strict=try_strict)
+            parsed = text.parse_block(block, EVENT_COLUMNS, path=name, try_strict=try_strict, scratch=scratch)
             try_strict = index == 0 or not parsed.cleaned  # a header comment alone does not stick
             line = block.first_line + parsed.num_lines
             if out is None:

@@ -243,15 +243,17 @@ def _empty_comment_lines(data: bytes) -> bytes:
     return b"".join(pieces)
 
 
-def parse_block(block: Block, spec: ColumnSpec, *, path: str | os.PathLike, try_strict: bool = True) -> ParsedBlock:
+def parse_block(block: Block, spec: ColumnSpec, *, path: str | os.PathLike, try_strict: bool = True,
+                scratch: "ParseScratch | None" = None) -> ParsedBlock:
     """Parse one block into numpy columns, trying the fast paths first (see the module doc).
     ``try_strict=False`` skips the first try (for a file whose last block needed cleaning).
+    ``scratch`` lends the C parser reusable buffers (see :class:`ParseScratch`).
 
     Raises InputError naming the line and the value for a line with the wrong number of fields or
     a field that is not a number.
     """
     if _fastparse is not None and spec.types == _EVENT_TYPES:
-        parsed = parse_block_c(block, path=path)
+        parsed = parse_block_c(block, path=path, scratch=scratch)
         if parsed is not None:
             return parsed
     if try_strict:
@@ -277,21 +279,48 @@ _EVENT_TYPES = (pa.float64(), pa.uint16(), pa.uint16(), pa.int8())
 _C_REASONS = {1: "t", 2: "x", 3: "y", 4: "p", 5: "the number of fields", 6: "the output capacity"}
 
 
-def parse_block_c(block: Block, *, path: str | os.PathLike = "<events>") -> ParsedBlock | None:
+class ParseScratch:
+    """Output buffers for :func:`parse_block_c`'s parts, kept from one block to the next.
+
+    Fresh memory is expensive to touch the first time (a page fault per 4 KiB page: on a
+    virtual machine that costs more than parsing the numbers), so a reader of many blocks lends
+    the parser one scratch and the parts reuse their buffers. The ParsedBlock returned is then a
+    view into the scratch: valid until the next block is parsed with it.
+    """
+
+    def __init__(self) -> None:
+        self._parts: list[list[np.ndarray]] = []
+
+    def columns(self, index: int, capacity: int) -> list[np.ndarray]:
+        """Buffers t, x, y, p of part ``index`` with room for ``capacity`` rows."""
+        while len(self._parts) <= index:
+            self._parts.append([])
+        cols = self._parts[index]
+        if not cols or len(cols[0]) < capacity:
+            cols = [np.empty(capacity, dtype) for dtype in (np.float64, np.uint16, np.uint16, np.int8)]
+            self._parts[index] = cols
+        return cols
+
+
+def parse_block_c(block: Block, *, path: str | os.PathLike = "<events>",
+                  scratch: ParseScratch | None = None) -> ParsedBlock | None:
     """Parse a block of event lines ``t x y p`` with the C parser, in parts on several threads:
     columns t float64 (s), x and y uint16, p int8 as written (0, 1 or -1). Returns None (and logs
     why at debug level) when the parser refuses a line, for the caller to read the block the
-    other way; raises RuntimeError when the extension is not available."""
+    other way; raises RuntimeError when the extension is not available. With ``scratch`` the
+    columns are views into it (see :class:`ParseScratch`); without, they are fresh arrays."""
     if _fastparse is None:
         raise RuntimeError("the C parser eventpose.io._fastparse is not available")
     num_threads = _num_threads()
     num_parts = min(num_threads * PARTS_PER_THREAD, len(block.data) // MIN_PART_BYTES)
     parts = split_at_lines(block.data, max(1, num_parts))
+    scratch = scratch if scratch is not None else ParseScratch()
+    outputs = [scratch.columns(i, len(part) // 8 + 1) for i, part in enumerate(parts)]
     if num_threads == 1 or len(parts) == 1:
-        results = [_parse_part_c(part) for part in parts]
+        results = [_parse_part_c(part, out) for part, out in zip(parts, outputs)]
     else:
         with ThreadPoolExecutor(min(num_threads, len(parts)), thread_name_prefix="eventpose-parse") as pool:
-            results = list(pool.map(_parse_part_c, parts))
+            results = list(pool.map(_parse_part_c, parts, outputs))
     num_rows = num_lines = 0
     for _, part_rows, part_lines, code, bad_line in results:
         if code:
@@ -304,11 +333,10 @@ def parse_block_c(block: Block, *, path: str | os.PathLike = "<events>") -> Pars
     return ParsedBlock(chunks, num_rows, num_lines, block)
 
 
-def _parse_part_c(data: memoryview) -> tuple[list[np.ndarray], int, int, int, int]:
-    """(columns trimmed to the rows parsed, num_rows, num_lines, code, bad_line) of one part;
-    see :mod:`eventpose.io._fastparse`."""
-    capacity = len(data) // 8 + 1  # a data line has at least 7 characters and a newline
-    columns = [np.empty(capacity, dtype) for dtype in (np.float64, np.uint16, np.uint16, np.int8)]
+def _parse_part_c(data: memoryview, columns: list[np.ndarray]) -> tuple[list[np.ndarray], int, int, int, int]:
+    """(columns trimmed to the rows parsed, num_rows, num_lines, code, bad_line) of one part,
+    parsed into ``columns`` (room for len(data) // 8 + 1 rows: a data line has at least 7
+    characters and a newline); see :mod:`eventpose.io._fastparse`."""
     num_rows, num_lines, code, bad_line = _fastparse.parse_events(data, *columns)
     return [c[:num_rows] for c in columns], num_rows, num_lines, code, bad_line
 
