@@ -48,6 +48,7 @@ def test_last_event_wins_matches_a_reference_loop():
         for i in range(a, b):
             expected[k, ev.y[i], ev.x[i]] = 2 if ev.p[i] > 0 else 0
     np.testing.assert_array_equal(got, expected)
+    np.testing.assert_array_equal(polarity_image(ev, w, (4, 5)), expected.astype(np.float32) / 2)
 
 
 def test_non_contiguous_windows_gather_the_right_events():

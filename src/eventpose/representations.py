@@ -104,16 +104,29 @@ def codes_to_image(codes: np.ndarray) -> np.ndarray:
     return codes.astype(np.float32) * np.float32(0.5)
 
 
+def _image_kernel(g: _Gathered, windows: Windows, out: np.ndarray, shape) -> None:
+    hw = shape[0] * shape[1]
+    flat = g.window * np.int32(hw)
+    flat += g.pixel
+    out[flat] = _POLARITY_VALUE[g.p.view(np.uint8)]  # -1 (255 as uint8) -> 0, +1 -> 1
+
+
+#: the image value of a polarity, indexed by the polarity's byte (+1 -> 1, -1 -> 255)
+_POLARITY_VALUE = np.zeros(256, dtype=np.float32)
+_POLARITY_VALUE[1] = 1.0
+
+
 def polarity_image(events: EventArray, windows: Windows, shape: tuple[int, int]) -> np.ndarray:
     """The paper's event image (K, H, W) float32: 1 where the last event at a pixel was positive,
-    0 where it was negative, 0.5 where no event fell.
+    0 where it was negative, 0.5 where no event fell. Written directly (not through the codes),
+    so the float output is filled and scattered once.
 
     >>> from eventpose.windows import Windows
     >>> ev = EventArray.from_columns([0.1, 0.2, 0.3], [0, 0, 1], [0, 0, 0], [1, 0, 1])
     >>> polarity_image(ev, Windows(np.array([0]), np.array([3]), np.zeros(1), np.ones(1), np.array([1])), (1, 3)).tolist()
     [[[0.0, 1.0, 0.5]]]
     """
-    return codes_to_image(polarity_codes(events, windows, shape))
+    return _per_chunk(_image_kernel, events, windows, shape, 1, np.float32, 0.5)[:, 0]
 
 
 def _two_channel_index(g: _Gathered, shape) -> np.ndarray:
