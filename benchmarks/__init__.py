@@ -124,7 +124,9 @@ def _accuracy(quick: bool, options: dict):
     else:
         summary = acc.run_accuracy(plan, out, say=say)
     rows = acc.accuracy_rows(summary, plan)
-    intro = (plan.describe() + f". Wall time {summary['wall_s'] / 60:.1f} min.\n\n" + acc.accuracy_tables(summary, plan))
+    intro = (plan.describe() + f". Training and scoring took {summary['runs_s'] / 60:.1f} min when the runs ran "
+             f"(this invocation: {summary['wall_s'] / 60:.1f} min wall, runs already done are reused).\n\n"
+             + acc.accuracy_tables(summary, plan))
     section = "accuracy" if plan.name == "full" else "accuracy-" + plan.name.replace(", ", "-").replace(" ", "-")
     return rows, intro, section
 

@@ -242,7 +242,9 @@ def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], No
     finally:
         torch.set_num_threads(threads_before)
     summary = {"plan": plan.name, "plan_text": plan.describe(), "runs": runs, "sanity": sanity,
-               "wall_s": time.perf_counter() - t_start}
+               "wall_s": time.perf_counter() - t_start,
+               # what the runs took when they ran (a resumed invocation reuses them)
+               "runs_s": float(sum(r["train_s"] + r["eval_s"] for r in runs))}
     (out / "accuracy.json").write_text(json.dumps(summary))
     return summary
 
