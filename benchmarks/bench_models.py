@@ -176,17 +176,16 @@ def bench_contention(models: tuple[str, ...] | None = None, *, repeats: int = 10
             quiet = inference_ms(model, 1, repeats=reps).median_s * 1e3
             busy = {}
             with busy_core():
-                load = load_average()
                 for n in (1, 2):
                     torch.set_num_threads(n)
                     busy[n] = inference_ms(model, 1, repeats=reps)
             one, two = busy[1].median_s * 1e3, busy[2].median_s * 1e3
             rows.append(Row(f"{name} inference, batch 1, 1 thread, other core busy", one, "ms/pose", quiet,
-                            "1 thread, quiet machine", note=f"{busy[1].spread()}; quiet {_load(quiet_load)}, "
-                            f"busy {_load(load)} (includes the spinning process)"))
+                            "1 thread, quiet machine", note=f"{busy[1].spread()}; {_load(quiet_load)} before the "
+                            "spinning process started"))
             rows.append(Row(f"{name} inference, batch 1, 2 threads, other core busy", two, "ms/pose", one,
-                            "1 thread, other core busy", note=f"{busy[2].spread()}; ratio > 1: the second thread "
-                            "waits for the busy core at every op"))
+                            "1 thread, other core busy", note=f"{busy[2].spread()}; ratio > 1: 2 threads are slower "
+                            "than 1 (the second waits for the busy core at every op)"))
             del model
     finally:
         torch.set_num_threads(threads_before)
