@@ -37,6 +37,13 @@ TRAIN_BATCH = {"splstm-vgg16": 2, "posenet": 8, "bayesian-posenet": 8}
 THREADS = (1, 2)
 
 
+
+def _seeded_model(name: str):
+    """``name`` built with seed 0 inside a forked RNG, so runs are comparable and the global RNG is untouched."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        return create_model(name)
+
 def event_image_batch(batch: int, channels: int, size: tuple[int, int], seed: int = 0) -> torch.Tensor:
     """(batch, channels, *size) float32 with values in {0, 0.5, 1}, mostly 0.5 like an event image."""
     rng = np.random.default_rng(seed)
@@ -102,9 +109,7 @@ def bench_models(models: tuple[str, ...] | None = None, *, repeats: int = 10, tr
     rows: list[Row] = []
     try:
         for name in models:
-            with torch.random.fork_rng(devices=[]):
-                torch.manual_seed(0)
-                model = create_model(name)
+            model = _seeded_model(name)
             params = count_parameters(model)
             size = "x".join(map(str, model.input_size))
             big = params > 20_000_000
@@ -167,9 +172,7 @@ def bench_contention(models: tuple[str, ...] | None = None, *, repeats: int = 10
     rows: list[Row] = []
     try:
         for name in models:
-            with torch.random.fork_rng(devices=[]):
-                torch.manual_seed(0)
-                model = create_model(name)
+            model = _seeded_model(name)
             reps = max(1, repeats // 3) if count_parameters(model) > 20_000_000 else repeats
             torch.set_num_threads(1)
             quiet_load = load_average()
