@@ -47,7 +47,8 @@ def load_checkpoint(path: str | os.PathLike, *, map_location: str | torch.device
     except FileNotFoundError:
         raise
     except Exception as err:  # torch raises many types for a bad file; all mean "not a checkpoint"
-        raise InputError(f"not a readable eventpose checkpoint: {err.__class__.__name__}: {err}", path=path) from None
+        reason = (str(err).strip().splitlines() or [""])[0][:200]  # torch's messages run to many lines
+        raise InputError(f"not a readable eventpose checkpoint: {err.__class__.__name__}: {reason}", path=path) from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         raise InputError(f"not an eventpose checkpoint (format {FORMAT!r} expected)", path=path)
     ckpt["path"] = str(path)

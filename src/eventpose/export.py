@@ -1,0 +1,365 @@
+"""ONNX export of a trained checkpoint, checked against eager torch, and an ONNX Runtime predictor.
+
+The exported graph is the whole pose pipeline after the event image, so a robot needs only ONNX
+Runtime and the event images::
+
+    event_images (B, C, H, W) float32   the representation at sensor size (the paper's: C = 1,
+                                        180 x 240, values in {0, 0.5, 1})
+      -> nearest-neighbour resize to the model's input (224 x 224 for PoseNet) and channel
+         replication, as training did
+      -> the network
+      -> positions back in metres (the training split's normalisation), quaternion normalised and
+         made canonical (qw >= 0)
+    poses (B, 7) float32                [px py pz (m), qx qy qz qw]
+
+The batch axis is dynamic. Dropout is off (eval mode): a Bayesian PoseNet exports its
+deterministic pass; Monte-Carlo sampling stays a torch feature. The file carries its own
+description in ONNX metadata (``eventpose.*`` keys: the model, representation, sensor size,
+window length, normalisation), which :class:`OnnxPredictor` reads back.
+
+Exporting needs the ``onnx`` extra (onnx, onnxscript, onnxruntime), imported only here.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import time
+import warnings
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from eventpose.atomic import atomic_path
+from eventpose.errors import InputError
+
+FORMAT = "eventpose-onnx/1"
+INPUT_NAME = "event_images"
+OUTPUT_NAME = "poses"
+DEFAULT_OPSET = 18
+DEFAULT_WINDOW_S = 0.005  # the Event Camera Dataset's 200 Hz ground truth
+
+# parity between ONNX Runtime and eager torch, on float32 graphs: far below any pose error
+POSITION_TOLERANCE_M = 1e-4
+ORIENTATION_TOLERANCE_DEG = 0.01
+
+
+def _require_onnx():
+    try:
+        import onnx
+        import onnxruntime
+    except ImportError as err:
+        raise ImportError(f"ONNX export needs the onnx extra: pip install 'eventpose[onnx]' ({err})") from None
+    return onnx, onnxruntime
+
+
+class PoseGraph(nn.Module):
+    """A trained model wrapped into the exported pipeline: sensor-size event images -> poses."""
+
+    def __init__(self, model: nn.Module, position_mean, position_std, channels: int) -> None:
+        super().__init__()
+        self.model = model
+        self.input_size = tuple(model.input_size)
+        self.channels = int(channels)
+        self.register_buffer("position_mean", torch.tensor(position_mean, dtype=torch.float32))
+        self.register_buffer("position_std", torch.tensor(position_std, dtype=torch.float32))
+        self.register_buffer("identity", torch.tensor([0.0, 0.0, 0.0, 1.0]))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if tuple(x.shape[-2:]) != self.input_size:
+            x = F.interpolate(x, size=self.input_size, mode="nearest")
+        if x.shape[1] != self.channels:
+            x = x.expand(-1, self.channels, -1, -1)
+        y = self.model(x).float()
+        position = y[:, :3] * self.position_std + self.position_mean
+        q = y[:, 3:]
+        norm = torch.linalg.vector_norm(q, dim=1, keepdim=True)
+        q = torch.where(norm > 0, q / norm.clamp_min(1e-12), self.identity)  # zero output: no rotation
+        q = torch.where(q[:, 3:] < 0, -q, q)
+        return torch.cat([position, q], dim=1)
+
+
+@dataclass
+class ExportReport:
+    """What :func:`export_onnx` wrote and how well ONNX Runtime agrees with eager torch."""
+
+    path: str
+    model: str
+    input_shape: tuple[int, int, int]  # (C, H, W) of one event image
+    opset: int
+    size_bytes: int
+    export_s: float
+    checked: bool
+    check_samples: int = 0
+    max_position_diff_m: float | None = None
+    max_orientation_diff_deg: float | None = None
+    torch_ms: float | None = None  # batch-1 latency, eager torch (this process's threads)
+    onnxruntime_ms: float | None = None  # batch-1 latency, ONNX Runtime
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def describe_checkpoint(ckpt: dict) -> dict:
+    """The facts an exported graph carries about its pipeline (all JSON-serialisable)."""
+    from eventpose.config import TrainConfig
+    from eventpose.representations import num_channels
+
+    config = TrainConfig.from_dict(ckpt["config"], source=str(ckpt.get("path", "checkpoint")))
+    dc = config.data
+    entries = ckpt.get("sequences") or []
+    shapes = {(int(e["height"]), int(e["width"])) for e in entries if "height" in e and "width" in e}
+    if len(shapes) > 1:
+        raise InputError(f"the run's sequences have different sensor sizes {sorted(shapes)}; "
+                         "an exported graph takes one", path=ckpt.get("path"))
+    height, width = shapes.pop() if shapes else (180, 240)
+    window = [float(e["window_s"]) for e in entries if e.get("window_s")]
+    return {
+        "format": FORMAT,
+        "model_args": ckpt["model_args"],
+        "representation": dc.representation,
+        "representation_options": dict(dc.representation_options),
+        "sensor_shape": [height, width],
+        "channels": num_channels(dc.representation, **dc.representation_options),
+        "model_channels": int(dc.channels or ckpt["model_args"].get("in_channels", 1)),
+        "window_s": float(np.median(window)) if window else DEFAULT_WINDOW_S,
+        "normalizer": ckpt["normalizer"],
+        "epoch": ckpt.get("epoch"),
+        "sequences": [e.get("name") for e in entries],
+        "split": config.split,
+    }
+
+
+def pose_graph(ckpt: dict) -> tuple[PoseGraph, dict]:
+    """The checkpoint's model wrapped into the exported pipeline, in eval mode, and its description."""
+    from eventpose.checkpoint import model_from_checkpoint
+
+    info = describe_checkpoint(ckpt)
+    model = model_from_checkpoint(ckpt)
+    norm = info["normalizer"]
+    graph = PoseGraph(model, norm["position_mean"], norm["position_std"], info["model_channels"]).eval()
+    return graph, info
+
+
+def sample_event_images(info: dict, count: int, *, seed: int = 0, events_per_image: int = 2000) -> np.ndarray:
+    """``count`` event images (count, C, H, W) float32 of the graph's representation, made from
+    random events (uniform pixels, random polarity): real inputs, not random pixel values."""
+    from eventpose.representations import represent
+    from eventpose.types import EventArray
+    from eventpose.windows import windows_fixed_count
+
+    rng = np.random.default_rng(seed)
+    height, width = info["sensor_shape"]
+    n = count * events_per_image
+    events = EventArray(
+        t=np.sort(rng.uniform(0.0, count * DEFAULT_WINDOW_S, n)),
+        x=rng.integers(0, width, n).astype(np.uint16),
+        y=rng.integers(0, height, n).astype(np.uint16),
+        p=rng.choice(np.array([-1, 1], dtype=np.int8), n),
+    )
+    windows = windows_fixed_count(events.t, events_per_image)
+    return represent(info["representation"], events, windows, (height, width),
+                     **info["representation_options"]).astype(np.float32, copy=False)
+
+
+@contextlib.contextmanager
+def _quiet_exporter():
+    """torch.onnx's dynamo exporter talks a lot (deprecation warnings, torchvision notices)."""
+    loggers = [logging.getLogger(name) for name in ("torch.onnx", "torch._dynamo", "torch.export", "torch._export")]
+    levels = [lg.level for lg in loggers]
+    try:
+        for lg in loggers:
+            lg.setLevel(logging.ERROR)
+        with warnings.catch_warnings(), contextlib.redirect_stdout(open(os.devnull, "w")) as devnull:
+            warnings.simplefilter("ignore")
+            try:
+                yield
+            finally:
+                devnull.close()
+    finally:
+        for lg, level in zip(loggers, levels):
+            lg.setLevel(level)
+
+
+def export_onnx(
+    checkpoint: str | os.PathLike | dict,
+    path: str | os.PathLike,
+    *,
+    opset: int = DEFAULT_OPSET,
+    check: bool = True,
+    check_samples: int = 8,
+    seed: int = 0,
+    progress: bool = False,
+) -> ExportReport:
+    """Export ``checkpoint`` (a file, a run folder or a loaded dict) to the ONNX file ``path``.
+
+    The file is written atomically, with the pipeline's description in its metadata. With
+    ``check`` (the default), ONNX Runtime runs ``check_samples`` event images at batch sizes 1
+    and ``check_samples`` and its poses are compared with eager torch's; a difference over
+    POSITION_TOLERANCE_M or ORIENTATION_TOLERANCE_DEG raises RuntimeError and leaves no file.
+    """
+    from eventpose.checkpoint import load_checkpoint
+
+    onnx, _ = _require_onnx()
+    ckpt = checkpoint if isinstance(checkpoint, dict) else load_checkpoint(checkpoint)
+    path = Path(path)
+    steps = ["trace and convert", "write", "check against torch"] if check else ["trace and convert", "write"]
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(steps), desc="export", unit="step", leave=False)
+
+    def step_done(name: str) -> None:
+        if bar is not None:
+            bar.set_postfix_str(name)
+            bar.update(1)
+
+    t0 = time.perf_counter()
+    graph, info = pose_graph(ckpt)
+    example = torch.from_numpy(sample_event_images(info, 2, seed=seed))
+    with _quiet_exporter(), torch.no_grad():
+        program = torch.onnx.export(
+            graph, (example,), dynamo=True, opset_version=opset, input_names=[INPUT_NAME],
+            output_names=[OUTPUT_NAME], dynamic_shapes=({0: torch.export.Dim("batch")},), verbose=False,
+        )
+    step_done("trace and convert")
+    proto = program.model_proto
+    meta = {"eventpose." + key: json.dumps(value) for key, value in info.items()}
+    import eventpose
+
+    meta["eventpose.version"] = json.dumps(eventpose.__version__)
+    onnx.helper.set_model_props(proto, meta)
+    proto.doc_string = (f"eventpose {info['model_args']['name']}: {INPUT_NAME} (batch, {info['channels']}, "
+                        f"{info['sensor_shape'][0]}, {info['sensor_shape'][1]}) -> {OUTPUT_NAME} (batch, 7) "
+                        "[px py pz (m), qx qy qz qw]")
+    with atomic_path(path) as tmp:
+        onnx.save_model(proto, os.fspath(tmp))
+        export_s = time.perf_counter() - t0
+        step_done("write")
+        report = ExportReport(str(path), info["model_args"]["name"], (info["channels"], *info["sensor_shape"]),
+                              opset, Path(tmp).stat().st_size, export_s, check)
+        if check:
+            _check_parity(graph, ckpt, info, tmp, check_samples, seed, report)
+            step_done("check against torch")
+    if bar is not None:
+        bar.close()
+    return report
+
+
+def _check_parity(graph: PoseGraph, ckpt: dict, info: dict, onnx_path, samples: int, seed: int,
+                  report: ExportReport) -> None:
+    """Fill the parity fields of ``report``; RuntimeError if ONNX Runtime and torch disagree."""
+    from eventpose.data import PoseNormalizer, resize_nearest
+    from eventpose.geometry import quaternion_angle_deg
+    from eventpose.predict import outputs_to_poses, time_inference
+
+    images = sample_event_images(info, samples, seed=seed + 1)
+    # eager torch the way evaluation runs it (float64 denormalisation, numpy canonicalisation)
+    with torch.no_grad():
+        x = resize_nearest(torch.from_numpy(images), graph.input_size)
+        if x.shape[1] != graph.channels:
+            x = x.expand(-1, graph.channels, -1, -1).contiguous()
+        expected = outputs_to_poses(graph.model(x).float().numpy(), PoseNormalizer.from_dict(info["normalizer"]))
+    predictor = OnnxPredictor(onnx_path, threads=1)
+    got = np.concatenate([predictor.predict(images[:1]), predictor.predict(images[1:]) if samples > 1
+                          else np.zeros((0, 7))])
+    pos = float(np.max(np.linalg.norm(got[:, :3] - expected[:, :3], axis=1)))
+    ori = float(np.max(quaternion_angle_deg(got[:, 3:], expected[:, 3:])))
+    report.check_samples = samples
+    report.max_position_diff_m = pos
+    report.max_orientation_diff_deg = ori
+    report.torch_ms = time_inference(graph, tuple(images.shape[1:]), repeats=10, warmup=2)
+    report.onnxruntime_ms = predictor.time_inference(repeats=10, warmup=2)
+    if not (pos <= POSITION_TOLERANCE_M and ori <= ORIENTATION_TOLERANCE_DEG):
+        raise RuntimeError(f"ONNX Runtime disagrees with torch on {samples} event images: position "
+                           f"{pos:.3g} m (tolerance {POSITION_TOLERANCE_M:g}), orientation {ori:.3g} deg "
+                           f"(tolerance {ORIENTATION_TOLERANCE_DEG:g}); nothing was written")
+
+
+def read_onnx_metadata(path: str | os.PathLike) -> dict:
+    """The ``eventpose.*`` metadata of an exported file as plain values (keys without the prefix)."""
+    _, ort = _require_onnx()
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(2, "No such file or directory", os.fspath(path))
+    try:
+        session = ort.InferenceSession(os.fspath(path), providers=["CPUExecutionProvider"])
+    except Exception as err:  # onnxruntime raises its own exception types for unreadable files
+        raise InputError(f"not a readable ONNX file: {err.__class__.__name__}", path=path) from None
+    return _metadata(session, path)
+
+
+def _metadata(session, path) -> dict:
+    props = session.get_modelmeta().custom_metadata_map
+    if props.get("eventpose.format") != json.dumps(FORMAT):
+        raise InputError(f"not an eventpose ONNX export (metadata eventpose.format = {FORMAT!r} expected)", path=path)
+    return {key[len("eventpose."):]: json.loads(value) for key, value in props.items() if key.startswith("eventpose.")}
+
+
+class OnnxPredictor:
+    """Poses from event images with ONNX Runtime, for a file written by :func:`export_onnx`.
+
+    Follows the relocalizer's predictor protocol (:mod:`eventpose.stream`): ``representation``,
+    ``representation_options``, ``sensor_shape`` (H, W), ``window_s`` and ``predict(images)``,
+    (B, C, H, W) float32 event images at sensor size -> (B, 7) float64 poses with unit
+    canonical quaternions. ``threads`` sets ONNX Runtime's intra-op threads (None: its default).
+    """
+
+    def __init__(self, path: str | os.PathLike, *, threads: int | None = None, providers: list[str] | None = None) -> None:
+        _, ort = _require_onnx()
+        self.path = Path(path)
+        if not self.path.exists():
+            raise FileNotFoundError(2, "No such file or directory", os.fspath(self.path))
+        options = ort.SessionOptions()
+        if threads is not None:
+            options.intra_op_num_threads = int(threads)
+            options.inter_op_num_threads = 1
+        try:
+            self.session = ort.InferenceSession(os.fspath(self.path), options,
+                                                providers=providers or ["CPUExecutionProvider"])
+        except Exception as err:  # onnxruntime raises its own exception types for unreadable files
+            raise InputError(f"not a readable ONNX file: {err.__class__.__name__}", path=self.path) from None
+        self.metadata = _metadata(self.session, self.path)
+        self.model = self.metadata["model_args"]["name"]
+        self.representation = self.metadata["representation"]
+        self.representation_options = dict(self.metadata["representation_options"])
+        self.sensor_shape = tuple(int(v) for v in self.metadata["sensor_shape"])
+        self.channels = int(self.metadata["channels"])
+        self.window_s = float(self.metadata["window_s"])
+
+    @property
+    def input_shape(self) -> tuple[int, int, int]:
+        return (self.channels, *self.sensor_shape)
+
+    def predict(self, images: np.ndarray) -> np.ndarray:
+        from eventpose.geometry import canonicalize_quaternion, normalize_quaternion
+
+        images = np.ascontiguousarray(images, dtype=np.float32)
+        if images.ndim == 3:
+            images = images[:, None]
+        if images.shape[1:] != self.input_shape:
+            raise ValueError(f"{self.path}: event images of shape {self.input_shape} expected, got {images.shape[1:]}")
+        if len(images) == 0:
+            return np.zeros((0, 7))
+        poses = self.session.run([OUTPUT_NAME], {INPUT_NAME: images})[0].astype(np.float64)
+        poses[:, 3:] = canonicalize_quaternion(normalize_quaternion(poses[:, 3:]))
+        return poses
+
+    def time_inference(self, *, batch_size: int = 1, repeats: int = 20, warmup: int = 3) -> float:
+        """Median milliseconds per ``session.run`` of a (batch_size, C, H, W) all-0.5 input."""
+        x = np.full((batch_size, *self.input_shape), 0.5, dtype=np.float32)
+        for _ in range(warmup):
+            self.session.run([OUTPUT_NAME], {INPUT_NAME: x})
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            self.session.run([OUTPUT_NAME], {INPUT_NAME: x})
+            times.append(time.perf_counter() - t0)
+        return float(np.median(times) * 1e3)
