@@ -120,9 +120,9 @@ def _accuracy(quick: bool, options: dict):
     say = options.get("say", lambda s: None)
     if out is None:
         with tempfile.TemporaryDirectory(prefix="eventpose-accuracy-") as tmp:
-            summary = acc.run_accuracy(plan, tmp, say=say)
+            summary = acc.run_accuracy(plan, tmp, say=say, jobs=options.get("accuracy_jobs", 1))
     else:
-        summary = acc.run_accuracy(plan, out, say=say)
+        summary = acc.run_accuracy(plan, out, say=say, jobs=options.get("accuracy_jobs", 1))
     rows = acc.accuracy_rows(summary, plan)
     intro = (plan.describe() + f". Training and scoring took {summary['runs_s'] / 60:.1f} min when the runs ran "
              f"(this invocation: {summary['wall_s'] / 60:.1f} min wall, runs already done are reused).\n\n"
@@ -140,7 +140,7 @@ def run_benchmarks(names: list[str] | None = None, *, quick: bool = False, out: 
     """Run benchmarks ``names`` (default: those of the default run) and, when ``out`` is given,
     replace their sections of that markdown file. Returns {name: [Row, ...]}. ``options``:
     read_events, simulate_duration, models (names), accuracy_models, accuracy_sequences,
-    accuracy_seeds, accuracy_duration, accuracy_out."""
+    accuracy_seeds, accuracy_duration, accuracy_out, accuracy_jobs."""
     from benchmarks.common import finish_rows, load_average, machine_label, section_text, write_section
 
     names = list(names or [n for n, (_, default) in BENCHMARKS.items() if default])

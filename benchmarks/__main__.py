@@ -36,6 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--accuracy-sequences", nargs="+", metavar="SEQ", help="accuracy: only these sequences")
     parser.add_argument("--accuracy-seeds", type=int, metavar="N", help="accuracy: only the first N seeds")
     parser.add_argument("--accuracy-duration", type=float, metavar="S", help="accuracy: seconds per sequence")
+    parser.add_argument("--accuracy-jobs", type=int, metavar="N",
+                        help="accuracy: run the trainings in N worker processes (1 torch thread each; 2 on 2 cores)")
 
 
 def run_from_args(args, *, command: str | None = None) -> int:
@@ -44,7 +46,8 @@ def run_from_args(args, *, command: str | None = None) -> int:
         "models": args.models, "accuracy_out": args.accuracy_out,
         "accuracy_models": tuple(args.accuracy_models) if args.accuracy_models else None,
         "accuracy_sequences": tuple(args.accuracy_sequences) if args.accuracy_sequences else None,
-        "accuracy_seeds": args.accuracy_seeds, "accuracy_duration": args.accuracy_duration}.items() if v is not None}
+        "accuracy_seeds": args.accuracy_seeds, "accuracy_duration": args.accuracy_duration,
+        "accuracy_jobs": args.accuracy_jobs}.items() if v is not None}
     results = run_benchmarks(args.only, quick=args.quick, out=out, command=command,
                              say=lambda s: print(s, file=sys.stderr, flush=True), **options)
     from benchmarks.common import format_rows

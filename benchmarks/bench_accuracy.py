@@ -17,10 +17,13 @@ compact ones: 3) report the median over seeds and the range; a seed changes the 
 the shuffling and, on the random split, the split itself.
 
 Every run's figures go to ``OUT/runs/<split>/<sequence>/<model>/seed<N>/result.json`` and a run
-whose result exists is not redone, so an interrupted run resumes. The full plan (:data:`FULL`)
-is sized for <= 2 h on a 2-core CPU; ``--quick`` (:data:`QUICK`) runs in a few minutes.
+whose result exists is not redone, so an interrupted run resumes. ``--accuracy-jobs N`` runs the
+trainings in N spawned worker processes (each with the plan's one torch thread). The full plan
+(:data:`FULL`) was sized for <= 2 h on a quiet 2-core CPU (its estimate: 104 min); on the shared
+machine its runs added up to 176 min, so it needs two workers there. ``--quick`` (:data:`QUICK`)
+runs in a few minutes.
 
-    python -m benchmarks --only accuracy --accuracy-out runs/bench-accuracy
+    python -m benchmarks --only accuracy --accuracy-out runs/bench-accuracy --accuracy-jobs 2
 """
 
 from __future__ import annotations
@@ -184,10 +187,69 @@ def _sanity(plan: AccuracyPlan, seq, codes: np.ndarray, windows, poses: np.ndarr
     return out
 
 
-def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], None] = lambda s: None) -> dict:
-    """Simulate (or reuse) the suite in ``out/data``, run every experiment of ``plan`` and return
-    ``{"plan", "runs": [result dicts], "sanity": [...], "wall_s"}`` (also written to
-    ``out/accuracy.json``)."""
+def _run_dir(out: Path, task: tuple[str, str, str, int]) -> Path:
+    split, name, model, seed = task
+    return out / "runs" / split / name / model / f"seed{seed}"
+
+
+def _done(plan: AccuracyPlan, out: Path, task) -> dict | None:
+    """The stored result of ``task`` if it was run under this plan's budget, else None."""
+    path = _run_dir(out, task) / "result.json"
+    if not path.exists():
+        return None
+    result = json.loads(path.read_text())
+    budget = plan.budgets[task[2]]
+    if result.get("epochs") != budget.epochs or result.get("batch_size") != budget.batch_size:
+        return None
+    return result
+
+
+def _run_task(plan: AccuracyPlan, out: Path, task) -> dict:
+    """Train and score one (split, sequence, model, seed); writes its result.json (also in a worker)."""
+    from eventpose.io import read_sequence
+
+    split, name, model, seed = task
+    run = _run_dir(out, task)
+    result = _train_and_score(plan, model, plan.budgets[model], seed, split, read_sequence(out / "data" / name), run)
+    (run / "result.json").write_text(json.dumps(result))
+    return result
+
+
+def _run_tasks(plan: AccuracyPlan, out: Path, tasks: list, jobs: int, say: Callable[[str], None]) -> None:
+    """Run ``tasks``: in this process, or in ``jobs`` worker processes (spawned, one torch thread
+    each with the plan's ``threads``), the slowest models first so the workers finish together."""
+    def report(task, result):
+        split, name, model, seed = task
+        say(f"[{split}] {name} {model} seed {seed}: median {result['median_position_m']:.3f} m, "
+            f"{result['median_orientation_deg']:.2f} deg (train {result['train_s']:.0f} s, eval {result['eval_s']:.0f} s)")
+
+    if jobs <= 1 or len(tasks) <= 1:
+        for task in tasks:
+            split, name, model, seed = task
+            say(f"[{split}] {name} {model} seed {seed}: training {plan.budgets[model].epochs} epoch(s)")
+            report(task, _run_task(plan, out, task))
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    slow_first = sorted(tasks, key=lambda t: -plan.budgets[t[2]].epochs * SLOWNESS.get(t[2], 1.0))
+    say(f"running {len(tasks)} runs in {jobs} worker processes")
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {pool.submit(_run_task, plan, out, task): task for task in slow_first}
+        for future in as_completed(futures):
+            report(futures[future], future.result())
+
+
+#: relative time per epoch, for ordering the work of parallel workers (from the training speed rows)
+SLOWNESS = {"splstm-compact": 1.0, "posenet-compact": 1.0, "posenet": 25.0, "bayesian-posenet": 25.0,
+            "splstm-vgg16": 300.0}
+
+
+def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], None] = lambda s: None,
+                 jobs: int = 1) -> dict:
+    """Simulate (or reuse) the suite in ``out/data``, run every experiment of ``plan`` (in ``jobs``
+    worker processes when > 1) and return ``{"plan", "runs": [result dicts], "sanity": [...],
+    "wall_s"}`` (also written to ``out/accuracy.json``)."""
     import torch
 
     from eventpose.io import read_sequence
@@ -205,7 +267,7 @@ def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], No
         say(f"simulating {', '.join(missing)} ({plan.duration_s:g} s each) into {data}")
         simulate_suite(data, plan.duration_s, seed=plan.suite_seed, names=missing)
     threads_before = torch.get_num_threads()
-    runs, sanity = [], []
+    sanity, pending, order = [], [], []
     try:
         for split, name in plan.experiments():
             seq = read_sequence(data / name)
@@ -221,26 +283,23 @@ def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], No
                                **_sanity(plan, seq, codes, windows, poses, split, seed)})
             for model, budget in plan.budgets.items():
                 for seed in budget.seeds:
-                    run = out / "runs" / split / name / model / f"seed{seed}"
-                    result_path = run / "result.json"
-                    key = {"epochs": budget.epochs, "batch_size": budget.batch_size}
-                    if result_path.exists():
-                        result = json.loads(result_path.read_text())
-                        if all(result.get(k) == v for k, v in key.items()):
-                            say(f"[{split}] {name} {model} seed {seed}: done already")
-                            runs.append(result)
-                            continue
-                    say(f"[{split}] {name} {model} seed {seed}: training {budget.epochs} epoch(s)")
-                    result = _train_and_score(plan, model, budget, seed, split, seq, run)
-                    nn = next(s for s in sanity if (s["split"], s["sequence"], s["seed"]) == (split, name, seed))
-                    if nn["nearest image"]["test"] != result["test"]:
-                        raise RuntimeError(f"{run}: the sanity baselines' split is not the model's")
-                    result_path.write_text(json.dumps(result))
-                    say(f"    median {result['median_position_m']:.3f} m, {result['median_orientation_deg']:.2f} deg "
-                        f"(train {result['train_s']:.0f} s, eval {result['eval_s']:.0f} s)")
-                    runs.append(result)
+                    task = (split, name, model, seed)
+                    order.append(task)
+                    if _done(plan, out, task) is not None:
+                        say(f"[{split}] {name} {model} seed {seed}: done already")
+                    else:
+                        pending.append(task)
+        _run_tasks(plan, out, pending, jobs, say)
     finally:
         torch.set_num_threads(threads_before)
+    runs = []
+    for task in order:
+        result = _done(plan, out, task)
+        split, name, _, seed = task
+        nn = next(s for s in sanity if (s["split"], s["sequence"], s["seed"]) == (split, name, seed))
+        if nn["nearest image"]["test"] != result["test"]:
+            raise RuntimeError(f"{_run_dir(out, task)}: the sanity baselines' split is not the model's")
+        runs.append(result)
     summary = {"plan": plan.name, "plan_text": plan.describe(), "runs": runs, "sanity": sanity,
                "wall_s": time.perf_counter() - t_start,
                # what the runs took when they ran (a resumed invocation reuses them)

@@ -140,9 +140,13 @@ def test_bench_models_rows():
     _check_rows(rows)
     names = [r.name for r in rows]
     assert names == ["posenet-compact inference, batch 1, 1 thread", "posenet-compact inference, batch 2, 1 thread",
-                     "posenet-compact inference, ONNX Runtime", "posenet-compact training, batch 2, 1 thread"]
+                     "posenet-compact inference, ONNX Runtime, batch 1, 1 thread",
+                     "posenet-compact inference, ONNX Runtime, batch 2, 1 thread",
+                     "posenet-compact training, batch 2, 1 thread"]
     assert rows[0].baseline == 5.0 and "P100" in rows[0].baseline_name and "poses/s" in rows[0].note
-    assert rows[2].value is None and "not yet" in rows[2].baseline_name
+    # ONNX Runtime rows: against eager torch at the same batch, from the same run
+    assert rows[2].baseline == rows[0].value and rows[3].baseline == rows[1].value
+    assert rows[2].value > 0 and "export parity" in rows[2].note
 
 
 def test_bench_contention_rows():
@@ -181,6 +185,19 @@ def test_accuracy_quick(tmp_path):
     # resuming reuses the results instead of training again
     again = acc.run_accuracy(plan, tmp_path)
     assert [r["median_position_m"] for r in again["runs"]] == [r["median_position_m"] for r in summary["runs"]]
+
+
+def test_accuracy_in_worker_processes_matches_one_process(tmp_path):
+    from benchmarks import bench_accuracy as acc
+
+    plan = acc.reduce_plan(acc.QUICK, models=("splstm-compact",), duration_s=0.5)
+    one = acc.run_accuracy(plan, tmp_path / "one")
+    two = acc.run_accuracy(plan, tmp_path / "two", jobs=2)
+    assert [(r["split"], r["sequence"]) for r in two["runs"]] == [(r["split"], r["sequence"]) for r in one["runs"]]
+    for a, b in zip(one["runs"], two["runs"]):
+        assert a["test"] == b["test"]
+        assert b["median_position_m"] == pytest.approx(a["median_position_m"], rel=1e-4)
+        assert b["median_orientation_deg"] == pytest.approx(a["median_orientation_deg"], rel=1e-4)
 
 
 def test_reduce_plan_errors():
