@@ -16,7 +16,13 @@ Training: images per second of a full step (forward, the paper's loss, backward,
 a model-sized batch (32 for the compact models, 8 for PoseNet, 2 for VGG16), against the
 forward pass alone at the same batch (train mode, no gradient) measured in the same run.
 
-ONNX Runtime: ``eventpose export`` does not exist yet; the table says "not yet".
+ONNX Runtime: each model goes through ``eventpose.export.export_onnx`` (the exported pipeline:
+the network plus the denormalisation and quaternion normalisation after it; its input is given at
+the model's own size, so no resize is timed) and ``OnnxPredictor`` sessions with 1 and 2 intra-op
+threads are timed at batch 1 and batched, against eager torch at the same threads and batch,
+measured in the same run. Each row notes the parity check of the export (max position and
+orientation difference from eager torch on event images). Needs the ``onnx`` extra; without it
+the rows say so.
 
     python -m benchmarks --only models
 """
@@ -95,13 +101,58 @@ def training_rates(model: torch.nn.Module, batch: int, *, steps: int, warmup: in
     return step_timing, forward_timing
 
 
+def _bench_checkpoint(model: torch.nn.Module) -> dict:
+    """A checkpoint dict for an untrained ``model`` (speed does not depend on the weights) whose
+    'sensor' is the model's own input size, so the exported graph resizes nothing."""
+    from eventpose.config import TrainConfig
+    from eventpose.data import PoseNormalizer
+
+    height, width = model.input_size
+    return {"model_args": model.model_args, "model_state": model.state_dict(), "config": TrainConfig().to_dict(),
+            "normalizer": PoseNormalizer.identity().to_dict(), "epoch": 0,
+            "sequences": [{"name": "bench", "width": int(width), "height": int(height)}]}
+
+
+def onnx_rows(name: str, model: torch.nn.Module, eager_ms: dict[tuple[int, int], float], *, threads: tuple[int, ...],
+              batched: int, repeats: int) -> list[Row]:
+    """ONNX Runtime rows for ``model`` against ``eager_ms[(threads, batch)]`` (eager torch, same run)."""
+    import tempfile
+
+    from eventpose.export import OnnxPredictor, export_onnx
+
+    try:
+        import onnxruntime  # noqa: F401
+        import onnxscript  # noqa: F401
+    except ImportError as err:
+        return [Row(f"{name} inference, ONNX Runtime", None, "ms/pose", None, "n/a",
+                    note=f"not run: pip install 'eventpose[onnx]' ({err})")]
+    rows: list[Row] = []
+    with tempfile.TemporaryDirectory(prefix="eventpose-bench-onnx-") as tmp:
+        path = f"{tmp}/{name}.onnx"
+        report = export_onnx(_bench_checkpoint(model), path, check=True, check_samples=2)
+        parity = (f"export parity: {report.max_position_diff_m:.1g} m, {report.max_orientation_diff_deg:.1g} deg; "
+                  f"{report.size_bytes / 2**20:.0f} MiB, exported in {report.export_s:.0f} s")
+        for n in threads:
+            predictor = OnnxPredictor(path, threads=n)
+            load = load_average()
+            for batch in (1, batched):
+                ms = predictor.time_inference(batch_size=batch, repeats=repeats, warmup=2) / batch
+                base = eager_ms[(n, batch)]
+                rows.append(Row(f"{name} inference, ONNX Runtime, batch {batch}, {n} thread{'s' if n > 1 else ''}",
+                                ms, "ms/pose", base, f"eager torch, batch {batch}, {n} thread(s), same run",
+                                note=f"{1e3 / ms:.0f} poses/s; ratio < 1: ONNX Runtime is faster; {parity}; "
+                                     f"{_load(load)}"))
+            del predictor
+    return rows
+
+
 def _load(load: float | None) -> str:
     return "load n/a" if load is None else f"load {load:.2f}"
 
 
 def bench_models(models: tuple[str, ...] | None = None, *, repeats: int = 10, train_steps: int = 3,
                  threads: tuple[int, ...] = THREADS, batched: int = BATCHED, mc_samples: int = 40,
-                 train_batch: dict[str, int] | None = None, training: bool = True) -> list[Row]:
+                 train_batch: dict[str, int] | None = None, training: bool = True, onnx: bool = True) -> list[Row]:
     """Rows for each model in ``models`` (default: all registered); see the module doc."""
     models = tuple(models or list_models())
     train_batch = {**TRAIN_BATCH, **(train_batch or {})}
@@ -145,8 +196,8 @@ def bench_models(models: tuple[str, ...] | None = None, *, repeats: int = 10, tr
                                     "ms/pose", per_pose[(n, 1)], "one deterministic pass, batch 1",
                                     note=f"predict_mc (prefix once, suffix sampled); {timing.spread()}; "
                                          f"{1e3 / ms:.1f} poses/s"))
-            rows.append(Row(f"{name} inference, ONNX Runtime", None, "ms/pose", None, "not yet",
-                            note="not yet: eventpose export (ONNX) does not exist"))
+            if onnx:
+                rows.extend(onnx_rows(name, model, per_pose, threads=threads, batched=batched, repeats=reps))
             if training:
                 batch = train_batch.get(name, 32)
                 for n in threads:
