@@ -59,6 +59,7 @@ def _worker(method: str, folder: Path, num_events: int) -> dict:
     events_txt = folder / "events.txt"
     subset_txt = folder.parent / "subset.txt"
     n = None
+    extra: dict = {}
     if method == "write":
         from eventpose.io import write_sequence
 
@@ -99,9 +100,14 @@ def _worker(method: str, folder: Path, num_events: int) -> dict:
         seconds = time.perf_counter() - start
         n = len(df)
     elif method == "loadtxt":
+        import tracemalloc
+
+        tracemalloc.start()  # numpy reports its allocations to tracemalloc
         start = time.perf_counter()
         a = np.loadtxt(subset_txt)
         seconds = time.perf_counter() - start
+        extra["traced_peak_mb"] = tracemalloc.get_traced_memory()[1] / 2**20
+        tracemalloc.stop()
         n = len(a)
     elif method == "evlib":
         import evlib
@@ -122,7 +128,7 @@ def _worker(method: str, folder: Path, num_events: int) -> dict:
     else:
         raise ValueError(f"unknown method {method}")
     return {"seconds": seconds, "num_events": n, "cpu_s": time.process_time(),
-            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, **extra}
 
 
 def _run_worker(method: str, folder: Path, num_events: int) -> dict:
@@ -228,7 +234,18 @@ def bench_read(num_events: int = 20_000_000, repeats: int = 3, tmpdir: str | os.
     row("read_events peak RSS, pyarrow path", peak("eventpose_pyarrow"), "MiB", final_mb,
         "whole process; baseline: the final arrays")
     row("pandas.read_csv peak RSS", peak("pandas"), "MiB", final_mb, "whole process; baseline: the final arrays")
+    if not evlib_missing:
+        row("evlib.load_events peak RSS", peak("evlib"), "MiB", final_mb,
+            "whole process (polars imported too); baseline: the final arrays")
     baseline_rss = peak("savetxt")
+    traced = [r["traced_peak_mb"] for r in runs.get("loadtxt", []) if "traced_peak_mb" in r]
+    if traced:
+        # loadtxt reads only the subset, so its whole-process RSS says little: its own allocations
+        per_event = max(traced) * 2**20 / SUBSET_EVENTS
+        row("numpy.loadtxt peak memory per event", per_event, "bytes/event", BYTES_PER_EVENT,
+            f"tracemalloc peak of np.loadtxt on the first {SUBSET_EVENTS} events ({max(traced):.1f} MiB); "
+            f"baseline: the final arrays (13 bytes/event); for the whole {num_events / 1e6:g} M events that "
+            f"would be {per_event * num_events / 2**20:.0f} MiB")
     row("python + numpy + eventpose RSS", baseline_rss, "MiB", None,
         f"a worker holding only {SUBSET_EVENTS} events: the floor under the peaks above")
     reopen, reopen_median, _ = best("cache_reopen")
