@@ -192,9 +192,24 @@ class ColumnSpec:
         return tuple(pa.types.is_floating(t) for t in self.types)
 
     def arrow_read(self, data, *, lenient: bool) -> pa.Table:
-        return pcsv.read_csv(pa.py_buffer(data), read_options=self._read,
+        return pcsv.read_csv(_arrow_owned(data), read_options=self._read,
                              parse_options=_PARSE_LENIENT if lenient else _PARSE_STRICT,
                              convert_options=self._convert)
+
+
+def _arrow_owned(data) -> pa.Buffer:
+    """``data`` copied into memory that Arrow owns (a memcpy, small beside parsing it).
+
+    pyarrow's threaded CSV reader may drop its last reference to its input on one of its own
+    threads after ``read_csv`` has returned (a bad line returns early, parse tasks still in
+    flight). Freeing a buffer that wraps a Python object (``pa.py_buffer``) needs the GIL there;
+    when the interpreter is exiting by then (an error, exit status 2), that thread is killed and
+    the process aborts ("terminate called without an active exception"). Arrow's own memory is
+    freed without the GIL."""
+    view = memoryview(data).cast("B")
+    buffer = pa.allocate_buffer(len(view))
+    np.frombuffer(buffer, dtype=np.uint8)[:] = np.frombuffer(view, dtype=np.uint8)
+    return buffer
 
 
 def clean_block(data: bytes) -> bytes:
