@@ -3,6 +3,7 @@
 - :func:`read_sequence`: a folder or ``.zip`` in the Event Camera Dataset layout, with a binary
   cache of the events (:mod:`eventpose.io.cache`);
 - :func:`read_events`, :func:`read_groundtruth`, :func:`read_calibration`: one file each;
+- :func:`iter_events`: an events.txt (a file, a pipe, stdin) in validated chunks, as it arrives;
 - :func:`write_sequence`: the same layout, fast enough for a simulator's tens of millions of events;
 - :func:`groundtruth_gaps`, :func:`max_gap_s`: holes in the ground truth.
 
@@ -12,6 +13,7 @@ The fast text parser lives in :mod:`eventpose.io.text`. Nothing here imports tor
 from eventpose.io.ecd import (
     Gap,
     groundtruth_gaps,
+    iter_events,
     max_gap_s,
     read_calibration,
     read_events,
@@ -23,6 +25,7 @@ from eventpose.io.ecd import (
 __all__ = [
     "Gap",
     "groundtruth_gaps",
+    "iter_events",
     "max_gap_s",
     "read_calibration",
     "read_events",

@@ -53,6 +53,8 @@ MAX_SENSOR_SIDE = int(np.iinfo(XY_DTYPE).max) + 1
 
 #: output arrays are sized from the source size and the first block's bytes per event, times this
 _CAPACITY_MARGIN = 1.15
+#: the block size of :func:`iter_events`: a chunk of about 160,000 events at most
+STREAM_BLOCK_SIZE = 4 << 20
 
 
 # ------------------------------------------------------------------------------------ events
@@ -152,45 +154,23 @@ class _Columns:
 
 
 def _read_events_stream(stream, name, *, size, sensor_size, sort, progress, block_size):
-    width, height = _check_sensor_size(sensor_size) if sensor_size is not None else (DEFAULT_WIDTH, DEFAULT_HEIGHT)
     bar = _progress_bar(size, name) if progress else None
     out: _Columns | None = None
-    line = 1  # the line number of the next block's first line
     prev_t = -np.inf
     num_backwards = 0
-    try_strict = True
-    scratch = text.ParseScratch()
+    width, height = _initial_sensor_size(sensor_size)
     try:
-        for index, data in enumerate(text.iter_blocks(stream, path=name, block_size=block_size,
-                                                      on_bytes=bar.update if bar else None)):
-            block = text.Block(data, line, 0)
-            if index == 0:
-                block, header = _split_header(block, name)
-                if header is not None:
-                    if sensor_size is not None and tuple(header) != (width, height):
-                        log.warning("%s: the header's sensor size %d x %d wins over the %d x %d asked for",
-                                    name, *header, width, height)
-                    width, height = header
-            parsed = text.parse_block(block, EVENT_COLUMNS, path=name, try_strict=try_strict, scratch=scratch)
-            try_strict = index == 0 or not parsed.cleaned  # a header comment alone does not stick
-            line = block.first_line + parsed.num_lines
+        for parsed, num_bytes, (width, height) in _parse_event_blocks(
+                stream, name, sensor_size=sensor_size, block_size=block_size,
+                on_bytes=bar.update if bar else None):
             if out is None:
-                per_byte = parsed.num_rows / max(len(data), 1)
+                per_byte = parsed.num_rows / max(num_bytes, 1)
                 estimate = int(size * per_byte * _CAPACITY_MARGIN) + 4096 if size else 1 << 20
                 out = _Columns(max(estimate, parsed.num_rows))
             out.reserve(parsed.num_rows)
             start, stop = out.n, out.n + parsed.num_rows
-            outputs = [out.t, out.x, out.y, out.p]
-            if parsed.row_lines is None:  # fast path: dtypes are final, validate in place
-                parsed.copy_into(outputs, start)
-                cols = [a[start:stop] for a in outputs]
-                num_backwards += _validate_events(cols, parsed, name, width, height, prev_t, sort)
-            else:  # exact path: int64 / float64, validate before narrowing
-                num_backwards += _validate_events(parsed.columns, parsed, name, width, height, prev_t, sort)
-                parsed.copy_into(outputs, start)
-            # polarity 0/1 or -1/+1 -> -1/+1
-            p = out.p[start:stop]
-            np.subtract(p, p == 0, out=p, casting="unsafe")
+            num_backwards += _store_events(parsed, [out.t, out.x, out.y, out.p], start, name, (width, height),
+                                           prev_t, sort)
             out.n = stop
             if stop > start:
                 prev_t = out.t[stop - 1] if not sort else max(prev_t, float(out.t[start:stop].max()))
@@ -209,6 +189,119 @@ def _read_events_stream(stream, name, *, size, sensor_size, sort, progress, bloc
             columns[i] = columns[i][order]
         events = EventArray(*columns)
     return events, (width, height)
+
+
+def iter_events(
+    path: str | os.PathLike | BinaryIO,
+    *,
+    sensor_size: tuple[int, int] | None = None,
+    progress: bool = False,
+    block_size: int = STREAM_BLOCK_SIZE,
+) -> Iterator[tuple[EventArray, tuple[int, int]]]:
+    """Read an ``events.txt`` incrementally: yield ``(events, (width, height))`` per block of
+    lines, as soon as the block has been read, parsed and validated.
+
+    ``path`` is an events.txt, a sequence folder or ``.zip`` (its events.txt), or an open binary
+    stream, named in messages by its ``name`` (set it to ``"<stdin>"``). For a live stream (a
+    pipe, stdin) pass it unbuffered, ``open(0, "rb", buffering=0, closefd=False)``, so that a
+    read returns what has arrived: a block is handed on as soon as complete lines are in and
+    nothing more is waiting (a consumer that falls behind gets larger blocks).
+
+    The same grammar, validation and errors as :func:`read_events` (InputError naming the file,
+    the 1-based line and the value; "no events" at the end of a stream that had none), except
+    that times going backwards are always an error (sorting needs the whole file) and that
+    ``sensor_size`` is the size of a stream without a ``width height`` first line: a header wins
+    without a warning (compare the size yielded with the one expected). Each chunk's arrays are
+    its own; memory is one block of ``block_size`` bytes besides them.
+
+    >>> import io
+    >>> [(len(ev), size) for ev, size in iter_events(io.BytesIO(b"8 6\\n0.1 1 2 1\\n0.2 7 5 0\\n"))]
+    [(2, (8, 6))]
+    """
+    with _open_events_source(path) as (stream, name, size):
+        bar = _progress_bar(size, name) if progress else None
+        prev_t = -np.inf
+        num_events = 0
+        try:
+            for parsed, _, sensor in _parse_event_blocks(stream, name, sensor_size=sensor_size, block_size=block_size,
+                                                         on_bytes=bar.update if bar else None, eager=True,
+                                                         warn_header=False):
+                if parsed.num_rows == 0:
+                    continue
+                columns = [np.empty(parsed.num_rows, d) for d in (T_DTYPE, XY_DTYPE, XY_DTYPE, P_DTYPE)]
+                _store_events(parsed, columns, 0, name, sensor, prev_t, False)
+                prev_t = columns[0][-1]
+                num_events += parsed.num_rows
+                yield EventArray(*columns), sensor
+        finally:
+            if bar is not None:
+                bar.close()
+    if num_events == 0:
+        raise InputError("no events", path=name)
+
+
+def _open_events_source(path):
+    """:func:`_open_source` of an events file or stream, or of a sequence folder's or zip's
+    events.txt."""
+    if not hasattr(path, "readinto") and (Path(path).is_dir() or zipfile.is_zipfile(path)):
+        source = SequenceSource.locate(path)
+        if not source.has(EVENTS_FILE):
+            raise InputError(f"missing {EVENTS_FILE}", path=path)
+        return source.open(EVENTS_FILE)
+    return _open_source(path)
+
+
+def _initial_sensor_size(sensor_size) -> tuple[int, int]:
+    return _check_sensor_size(sensor_size) if sensor_size is not None else (DEFAULT_WIDTH, DEFAULT_HEIGHT)
+
+
+def _parse_event_blocks(stream, name, *, sensor_size, block_size, on_bytes=None, eager=False, warn_header=True):
+    """Yield ``(parsed block, bytes in it, (width, height))`` for each block of an events.txt
+    stream, lines numbered across blocks. The sensor size is ``sensor_size`` (or 240 x 180) until
+    the first data line, which, when it is ``width height``, sets it (and is not an event; with
+    ``warn_header``, a warning says so when it differs from ``sensor_size``)."""
+    width, height = _initial_sensor_size(sensor_size)
+    line = 1  # the line number of the next block's first line
+    header_pending = True  # no data line seen yet: the next one may be the header
+    try_strict = True
+    scratch = text.ParseScratch()
+    for index, data in enumerate(text.iter_blocks(stream, path=name, block_size=block_size, on_bytes=on_bytes,
+                                                  eager=eager)):
+        block = text.Block(data, line, 0)
+        header = None
+        if header_pending:
+            block, header = _split_header(block, name)
+            if header is not None:
+                if warn_header and sensor_size is not None and tuple(header) != (width, height):
+                    log.warning("%s: the header's sensor size %d x %d wins over the %d x %d asked for",
+                                name, *header, width, height)
+                width, height = header
+        parsed = text.parse_block(block, EVENT_COLUMNS, path=name, try_strict=try_strict, scratch=scratch)
+        # a stream's first block may hold only comments: the header can still come
+        header_pending = header_pending and header is None and parsed.num_rows == 0
+        try_strict = index == 0 or not parsed.cleaned  # a header comment alone does not stick
+        line = block.first_line + parsed.num_lines
+        yield parsed, len(data), (width, height)
+
+
+def _store_events(parsed: text.ParsedBlock, outputs: list[np.ndarray], start: int, name, sensor_size,
+                  prev_t, sort) -> int:
+    """Copy a parsed block's events into ``outputs`` (t, x, y, p columns) at ``start``, validated
+    (InputError at the first bad one) and with polarity 0/1 mapped to -1/+1; return how many
+    times go backwards (only when ``sort``, else that is an error)."""
+    width, height = sensor_size
+    stop = start + parsed.num_rows
+    if parsed.row_lines is None:  # fast path: dtypes are final, validate in place
+        parsed.copy_into(outputs, start)
+        cols = [a[start:stop] for a in outputs]
+        num_backwards = _validate_events(cols, parsed, name, width, height, prev_t, sort)
+    else:  # exact path: int64 / float64, validate before narrowing
+        num_backwards = _validate_events(parsed.columns, parsed, name, width, height, prev_t, sort)
+        parsed.copy_into(outputs, start)
+    # polarity 0/1 or -1/+1 -> -1/+1
+    p = outputs[3][start:stop]
+    np.subtract(p, p == 0, out=p, casting="unsafe")
+    return num_backwards
 
 
 def _split_header(block: text.Block, name: str) -> tuple[text.Block, tuple[int, int] | None]:

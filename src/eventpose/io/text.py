@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import logging
 import os
+import select
 import uuid
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -132,10 +133,17 @@ def iter_blocks(
     path: str | os.PathLike,
     block_size: int = DEFAULT_BLOCK_SIZE,
     on_bytes: Callable[[int], None] | None = None,
+    eager: bool = False,
 ) -> Iterator[memoryview]:
     """Yield views of complete lines (ending at a newline, or at the end of the stream) read from
     ``stream`` into one reused buffer of ``block_size`` bytes. ``on_bytes(n)`` is called with the
-    number of bytes read, for progress bars. Raises InputError for a line over MAX_LINE_BYTES."""
+    number of bytes read, for progress bars. Raises InputError for a line over MAX_LINE_BYTES.
+
+    By default a block is yielded when the buffer is full (or the stream ends). With ``eager``, it
+    is yielded as soon as a read brings a complete line and nothing more is waiting: for a live
+    stream (a pipe, stdin opened unbuffered), where a read returns what has arrived and waiting
+    for a full buffer would hold lines back; a consumer that has fallen behind gets larger
+    blocks."""
     buf = bytearray(block_size)
     filled = 0
     eof = False
@@ -148,10 +156,14 @@ def iter_blocks(
             filled += n
             if on_bytes is not None:
                 on_bytes(n)
+            if eager and buf.find(b"\n", filled - n, filled) >= 0 and not _more_waiting(stream):
+                break
         if filled == 0:
             return
         end = buf.rfind(b"\n", 0, filled) + 1
         if end == 0:
+            if not eof and filled < len(buf):
+                continue  # eager: the rest of the line has not arrived yet
             if not eof:
                 if filled >= MAX_LINE_BYTES:
                     raise InputError(f"a line is longer than {MAX_LINE_BYTES} bytes: not a text file?", path=path)
@@ -164,6 +176,15 @@ def iter_blocks(
         rest = bytes(buf[end:filled])
         buf[: len(rest)] = rest
         filled = len(rest)
+
+
+def _more_waiting(stream) -> bool:
+    """Whether a read from ``stream`` would return data at once (False when it cannot tell)."""
+    try:
+        readable, _, _ = select.select([stream.fileno()], [], [], 0)
+    except (AttributeError, OSError, ValueError):  # no file descriptor (BytesIO), or one select refuses
+        return False
+    return bool(readable)
 
 
 # ----------------------------------------------------------------------------- fast path
