@@ -147,6 +147,7 @@ def iter_blocks(
     buf = bytearray(block_size)
     filled = 0
     eof = False
+    has_line = False  # the buffer holds a complete line (tracked for eager only)
     while True:
         while not eof and filled < len(buf):
             n = stream.readinto(memoryview(buf)[filled:])
@@ -156,14 +157,14 @@ def iter_blocks(
             filled += n
             if on_bytes is not None:
                 on_bytes(n)
-            if eager and buf.find(b"\n", filled - n, filled) >= 0 and not _more_waiting(stream):
-                break
+            if eager:
+                has_line = has_line or buf.find(b"\n", filled - n, filled) >= 0
+                if has_line and not _more_waiting(stream):
+                    break
         if filled == 0:
             return
         end = buf.rfind(b"\n", 0, filled) + 1
         if end == 0:
-            if not eof and filled < len(buf):
-                continue  # eager: the rest of the line has not arrived yet
             if not eof:
                 if filled >= MAX_LINE_BYTES:
                     raise InputError(f"a line is longer than {MAX_LINE_BYTES} bytes: not a text file?", path=path)
@@ -176,6 +177,7 @@ def iter_blocks(
         rest = bytes(buf[end:filled])
         buf[: len(rest)] = rest
         filled = len(rest)
+        has_line = False  # what is left has no newline
 
 
 def _more_waiting(stream) -> bool:
