@@ -297,9 +297,15 @@ def train(
 
 
 def _sequence_entry(seq: Sequence, split: Split) -> dict:
-    """What a run records of a training sequence: enough to read it again the same way."""
+    """What a run records of a training sequence: enough to read it again the same way, and its
+    ground-truth interval ``window_s`` (the median, s; the relocalizer's default window)."""
     path = None if seq.path is None else str(Path(seq.path).resolve())
-    return {"name": seq.name, "path": path, "width": seq.width, "height": seq.height, "split": split.to_dict()}
+    window_s = None
+    if seq.poses is not None and len(seq.poses) > 1:
+        # to the nanosecond: the float noise of the stamps would make 0.005 into 0.0050000000000000044
+        window_s = round(float(np.median(np.diff(seq.poses.t))), 9)
+    return {"name": seq.name, "path": path, "width": seq.width, "height": seq.height, "window_s": window_s,
+            "split": split.to_dict()}
 
 
 def _load_matching_weights(model: torch.nn.Module, ckpt: dict) -> None:
