@@ -11,8 +11,10 @@ exit status 2; never a traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -321,6 +323,86 @@ def run_score(args) -> int:
     return 0
 
 
+# ------------------------------------------------------------------------------------ relocalize
+def add_relocalize(sub) -> None:
+    p = sub.add_parser("relocalize", help="poses from an event stream (a file, a sequence or stdin), "
+                                          "written as its windows close")
+    p.add_argument("--checkpoint", required=True, metavar="CKPT|RUN|MODEL.onnx",
+                   help="a checkpoint (.pt), a run folder (its best.pt) or an exported .onnx")
+    p.add_argument("--events", required=True, metavar="FILE|SEQ|-",
+                   help="an events.txt, a sequence folder or .zip (its events.txt), or - for stdin (read as it arrives)")
+    p.add_argument("--out", required=True, metavar="POSES.txt|-",
+                   help="poses in groundtruth.txt format (t px py pz qx qy qz qw, t the window's end); "
+                        "- for stdout, flushed after every batch")
+    window = p.add_mutually_exclusive_group()
+    window.add_argument("--window-ms", type=float, metavar="MS",
+                        help="window duration (default: the training data's ground-truth interval; 5 ms if the "
+                             "checkpoint does not record it)")
+    window.add_argument("--window-events", type=int, metavar="N", help="windows of N events instead")
+    p.add_argument("--batch", type=int, default=16, metavar="N", help="windows per forward pass (default 16)")
+    p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ... (torch checkpoints)")
+    p.add_argument("--threads", type=int, default=None, metavar="N", help="intra-op threads of torch or ONNX Runtime")
+    p.add_argument("--mc-samples", type=int, default=0, metavar="N",
+                   help="Monte-Carlo passes for bayesian-posenet (default 0: one deterministic pass)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_reader_options(p)
+
+
+def run_relocalize(args) -> int:
+    import time
+
+    from eventpose.io.text import format_float_lines
+    from eventpose.stream import Relocalizer, iter_event_chunks, load_predictor, relocalize_chunks
+
+    for flag, value, low in (("--window-ms", args.window_ms, 0.0), ("--window-events", args.window_events, 0),
+                             ("--batch", args.batch, 0), ("--threads", args.threads, 0),
+                             ("--mc-samples", args.mc_samples, -1)):
+        if value is not None and not value > low:
+            raise InputError(f"{flag} must be {'positive' if low == 0 else 'at least 0'}", path="command line",
+                             value=value)
+    predictor = load_predictor(args.checkpoint, device=args.device, threads=args.threads, mc_samples=args.mc_samples)
+    relocalizer = Relocalizer(predictor, window_s=None if args.window_ms is None else args.window_ms / 1e3,
+                              window_events=args.window_events, batch_size=args.batch)
+    height, width = predictor.sensor_shape
+    if args.sensor_size and tuple(args.sensor_size) != (width, height):
+        raise InputError(f"the model takes events of a {width} x {height} sensor", path="--sensor-size",
+                         value=" ".join(map(str, args.sensor_size)))
+    from_stdin = args.events == "-"
+    # events without a 'width height' first line are taken to come from the model's sensor
+    chunks = iter_event_chunks(args.events, sensor_size=(width, height), sort=args.sort, use_cache=not args.no_cache,
+                               progress=not (from_stdin or args.no_progress) and sys.stderr.isatty())
+    t_start = time.perf_counter()
+    with _poses_output(args.out) as out:
+        for poses in relocalize_chunks(relocalizer, chunks, name="<stdin>" if from_stdin else args.events):
+            out.write(format_float_lines([poses.t, *poses.position.T, *poses.quaternion.T]))
+            if args.out == "-":
+                out.flush()
+    wall_s = max(time.perf_counter() - t_start, 1e-9)
+    r = relocalizer
+    window = f"{r.window_events} events" if r.window_events else f"{r.window_s * 1e3:g} ms"
+    _say(f"{r.num_windows} windows ({window}) from {r.num_events} events in {wall_s:.2f} s: "
+         f"{r.num_windows / wall_s:.1f} windows/s, real-time factor {r.duration_s / wall_s:.2f} "
+         f"({r.duration_s:.3f} s of events)")
+    return 0
+
+
+@contextlib.contextmanager
+def _poses_output(path: str):
+    """A binary file to write poses to: stdout for "-", else a temporary file that replaces
+    ``path`` only when all went well (no partial file after an error)."""
+    from eventpose.atomic import atomic_path
+
+    if path == "-":
+        try:
+            yield sys.stdout.buffer
+            sys.stdout.buffer.flush()
+        except BrokenPipeError:  # the reader went away (| head): stop quietly
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        yield f
+
+
 # ----------------------------------------------------------------------------------------- bench
 def add_bench(sub) -> None:
     help_text = "run the benchmarks and write their BENCHMARKS.md rows (from a source checkout)"
@@ -380,6 +462,7 @@ COMMANDS = {
     "reproduce": (add_reproduce, run_reproduce),
     "evaluate": (add_evaluate, run_evaluate),
     "score": (add_score, run_score),
+    "relocalize": (add_relocalize, run_relocalize),
     "bench": (add_bench, run_bench),
 }
 

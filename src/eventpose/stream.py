@@ -1,0 +1,425 @@
+"""The streaming relocalizer: poses from an event stream, window by window, as the windows close.
+
+A :class:`Relocalizer` takes events in chunks of any size (``push``) and returns the pose of every
+window that the chunk closed; ``flush`` at the end of the stream closes the rest. Windows follow
+DESIGN.md's fixed-duration rule, (t0 + k d, t0 + (k+1) d] from the first event's time t0 (a
+window exists while its end is <= the last event's time), or consecutive runs of a fixed number
+of events. Poses are identical however the stream is chunked and identical to the batch path
+(:func:`~eventpose.windows.windows_fixed_duration` + :func:`~eventpose.representations.represent`
+over the whole array). Memory is bounded: events of closed windows are dropped.
+
+Poses come from a *predictor*, any object with
+
+- ``representation`` (str) and ``representation_options`` (dict): how event images are made;
+- ``sensor_shape`` (H, W): the size of the images it takes;
+- ``window_s`` (float): the window length it was trained on (the default window);
+- ``predict(images)``: (B, C, H, W) float32 event images at sensor size, with the
+  representation's own channels -> (B, 7) float64 poses [p (m), unit quaternion qx qy qz qw,
+  qw >= 0].
+
+:class:`TorchPredictor` runs a checkpoint; ``eventpose.export.OnnxPredictor`` an exported ONNX
+file; :func:`load_predictor` picks one by the path. For example::
+
+    predictor = load_predictor("runs/shapes/checkpoints/best.pt")
+    relocalizer = Relocalizer(predictor)            # windows of predictor.window_s
+    for events, _ in iter_events("events.txt"):     # or any source of EventArray chunks
+        poses = relocalizer.push(events)            # a PoseArray, stamped at the window ends
+    poses = relocalizer.flush()
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from eventpose.errors import InputError
+from eventpose.representations import represent
+from eventpose.types import DEFAULT_HEIGHT, DEFAULT_WIDTH, EventArray, PoseArray
+from eventpose.windows import Windows
+
+#: the default window for a checkpoint that does not record its ground-truth interval: the
+#: Event Camera Dataset's 200 Hz motion capture
+DEFAULT_WINDOW_S = 0.005
+#: windows predicted at once
+DEFAULT_BATCH_SIZE = 16
+#: the tolerance of :func:`~eventpose.windows.windows_fixed_duration`, in windows
+_EDGE_TOLERANCE = 1e-9
+
+
+@runtime_checkable
+class Predictor(Protocol):
+    """What the relocalizer needs of a model (see the module docstring)."""
+
+    representation: str
+    representation_options: dict
+    sensor_shape: tuple[int, int]
+    window_s: float
+
+    def predict(self, images: np.ndarray) -> np.ndarray:
+        """(B, C, H, W) float32 event images -> (B, 7) float64 poses (m, unit canonical q)."""
+        ...
+
+
+# ------------------------------------------------------------------------------ checkpoints
+def checkpoint_window_s(ckpt: dict) -> float:
+    """The window length in seconds a checkpoint was trained on: the median of its sequences'
+    ground-truth intervals (recorded as ``window_s`` since training records it), else
+    :data:`DEFAULT_WINDOW_S`.
+
+    >>> checkpoint_window_s({"sequences": [{"window_s": 0.004}, {"window_s": 0.006}, {}]})
+    0.005
+    >>> checkpoint_window_s({"sequences": [{"name": "older"}]})
+    0.005
+    """
+    values = [float(e["window_s"]) for e in ckpt.get("sequences") or [] if e.get("window_s")]
+    values = [v for v in values if math.isfinite(v) and v > 0]
+    return float(np.median(values)) if values else DEFAULT_WINDOW_S
+
+
+def checkpoint_sensor_shape(ckpt: dict) -> tuple[int, int]:
+    """(height, width) of the sensor a checkpoint's sequences came from (240 x 180 when it does
+    not say); InputError when they differ (one model, one image size)."""
+    shapes = {(int(e["height"]), int(e["width"])) for e in ckpt.get("sequences") or []
+              if e.get("height") and e.get("width")}
+    if len(shapes) > 1:
+        raise InputError(f"the run's sequences have different sensor sizes {sorted(shapes)}",
+                         path=ckpt.get("path"))
+    return shapes.pop() if shapes else (DEFAULT_HEIGHT, DEFAULT_WIDTH)
+
+
+class TorchPredictor:
+    """A checkpoint's model as a predictor: what ``evaluate`` does to a window's image, nothing
+    else (nearest-neighbour resize to the model's ``input_size``, channel replication to its
+    input channels, forward pass, denormalisation with the checkpoint's PoseNormalizer, unit
+    canonical quaternion).
+
+    ``checkpoint``: a checkpoint dict (:func:`eventpose.checkpoint.load_checkpoint`), a ``.pt``
+    file or a run folder. A model with Monte-Carlo dropout (``bayesian-posenet``) makes one
+    deterministic pass unless ``mc_samples`` >= 2: then the mean of that many sampled passes,
+    the k-th image this predictor sees sampled with seed ``seed + k``, so a stream's poses do not
+    depend on how it was batched.
+    """
+
+    def __init__(self, checkpoint, *, device: str = "cpu", mc_samples: int = 0, seed: int = 0) -> None:
+        import torch
+
+        from eventpose.checkpoint import load_checkpoint, model_from_checkpoint
+        from eventpose.config import TrainConfig
+        from eventpose.data import PoseNormalizer
+        from eventpose.predict import has_mc_dropout
+
+        ckpt = checkpoint if isinstance(checkpoint, dict) else load_checkpoint(checkpoint)
+        config = TrainConfig.from_dict(ckpt["config"], source=str(ckpt.get("path", "checkpoint")))
+        self.path = ckpt.get("path")
+        self.model_name = ckpt["model_args"]["name"]
+        self.device = torch.device(device)
+        self.model = model_from_checkpoint(ckpt, device=self.device)
+        self.input_size = tuple(self.model.input_size)
+        self.channels = int(config.data.channels or ckpt["model_args"].get("in_channels", 1))
+        self.normalizer = PoseNormalizer.from_dict(ckpt["normalizer"])
+        self.representation = config.data.representation
+        self.representation_options = dict(config.data.representation_options)
+        self.sensor_shape = checkpoint_sensor_shape(ckpt)
+        self.window_s = checkpoint_window_s(ckpt)
+        mc_samples = int(mc_samples or 0)
+        if mc_samples:
+            if mc_samples < 2:
+                raise ValueError(f"Monte-Carlo sampling needs at least 2 samples ({mc_samples}); "
+                                 "0 is one deterministic pass")
+            if not has_mc_dropout(self.model):
+                raise ValueError(f"{self.model_name} has no Monte-Carlo dropout to sample (bayesian-posenet has)")
+        self.mc_samples = mc_samples
+        self.seed = int(seed)
+        self.num_predicted = 0
+
+    def predict(self, images: np.ndarray) -> np.ndarray:
+        """(B, C, H, W) float32 event images at ``sensor_shape`` -> (B, 7) float64 poses."""
+        import torch
+
+        from eventpose.data import resize_nearest
+        from eventpose.models import predict_mc
+        from eventpose.predict import outputs_to_poses
+
+        images = np.asarray(images, dtype=np.float32)
+        if images.ndim != 4 or tuple(images.shape[2:]) != tuple(self.sensor_shape):
+            raise ValueError(f"event images of shape (B, C, {self.sensor_shape[0]}, {self.sensor_shape[1]}) "
+                             f"expected, got {images.shape}")
+        if len(images) == 0:
+            return np.zeros((0, 7))
+        with torch.no_grad():
+            x = resize_nearest(torch.from_numpy(np.ascontiguousarray(images)), self.input_size)
+            if x.shape[1] != self.channels:
+                x = x.expand(-1, self.channels, -1, -1).contiguous()
+            x = x.to(self.device)
+            if self.mc_samples:
+                out = torch.cat([predict_mc(self.model, x[i:i + 1], num_samples=self.mc_samples,
+                                            seed=self.seed + self.num_predicted + i).pose
+                                 for i in range(len(x))])
+            else:
+                out = self.model(x)
+        self.num_predicted += len(images)
+        return outputs_to_poses(out.float().cpu().numpy(), self.normalizer)
+
+
+def load_predictor(path: str | os.PathLike, *, device: str = "cpu", threads: int | None = None,
+                   mc_samples: int = 0) -> Predictor:
+    """The predictor for ``path``: an exported ``.onnx`` file (ONNX Runtime, ``threads``
+    intra-op threads) or a checkpoint / run folder (torch on ``device``; ``threads`` sets
+    torch's intra-op threads for the process; ``mc_samples`` as in :class:`TorchPredictor`)."""
+    if Path(path).suffix.lower() == ".onnx":
+        if mc_samples:
+            raise InputError("Monte-Carlo sampling needs the checkpoint, not its ONNX export", path=path)
+        if device != "cpu":
+            raise InputError(f"an ONNX model runs on the CPU here (device {device!r} asked for)", path=path)
+        from eventpose.export import OnnxPredictor
+
+        return OnnxPredictor(path, threads=threads)
+    if threads:
+        import torch
+
+        torch.set_num_threads(int(threads))
+    return TorchPredictor(path, device=device, mc_samples=mc_samples)
+
+
+# ------------------------------------------------------------------------------- relocalizer
+class Relocalizer:
+    """Incremental relocalization of an event stream (see the module docstring).
+
+    ``window_s``: fixed-duration windows of that many seconds (default ``predictor.window_s``);
+    ``window_events``: windows of that many events instead (a window closes with its last event;
+    its pose is stamped with that event's time). ``batch_size``: windows per ``predict`` call.
+
+    ``push(events)`` takes the next chunk (times non-decreasing, within and across chunks) and
+    returns a :class:`~eventpose.types.PoseArray` of the windows it closed, stamped at their
+    ends; ``flush()`` ends the stream and returns the rest. ``iter_push`` / ``iter_flush`` give
+    the same poses one batch at a time (to write each as soon as it is known). A fixed-duration
+    window closes when an event after its end arrives; empty windows (a gap in the stream) get
+    the representation's empty image (all 0.5 for the paper's). Counters ``num_events``,
+    ``num_windows``, ``num_buffered`` and ``duration_s`` (last event's time - first's) describe
+    the stream so far.
+    """
+
+    def __init__(self, predictor: Predictor, *, window_s: float | None = None, window_events: int | None = None,
+                 batch_size: int = DEFAULT_BATCH_SIZE) -> None:
+        if window_s is not None and window_events is not None:
+            raise ValueError("give a window duration or a number of events per window, not both")
+        if window_events is not None:
+            if int(window_events) != window_events or window_events <= 0:
+                raise ValueError(f"events per window must be a positive integer ({window_events})")
+            window_events = int(window_events)
+        else:
+            window_s = float(predictor.window_s if window_s is None else window_s)
+            if not (math.isfinite(window_s) and window_s > 0):
+                raise ValueError(f"window duration must be positive ({window_s})")
+        if int(batch_size) != batch_size or batch_size < 1:
+            raise ValueError(f"batch size must be a positive integer ({batch_size})")
+        self.predictor = predictor
+        self.window_s = None if window_events is not None else window_s
+        self.window_events = window_events
+        self.batch_size = int(batch_size)
+        self.num_events = 0
+        self.num_windows = 0
+        self.t_first: float | None = None
+        self.t_last: float | None = None
+        self._buffer = EventArray.empty()  # events from the first one of the next window on
+        self._next = 0  # index of the next window to close (fixed duration)
+        self._count_t_start: float | None = None  # t_start of the next fixed-count window
+        self._finished = False
+
+    @property
+    def duration_s(self) -> float:
+        """Seconds of stream seen: the last event's time minus the first's (0 before two)."""
+        return 0.0 if self.t_first is None else self.t_last - self.t_first
+
+    @property
+    def num_buffered(self) -> int:
+        """Events held for the window still open (at most one window's worth)."""
+        return len(self._buffer)
+
+    def push(self, events: EventArray) -> PoseArray:
+        """Add the next chunk; the poses of the windows it closed (possibly none)."""
+        return _concat_poses(list(self.iter_push(events)))
+
+    def flush(self) -> PoseArray:
+        """End the stream: the poses of the windows still open that exist (end <= last event)."""
+        return _concat_poses(list(self.iter_flush()))
+
+    def iter_push(self, events: EventArray) -> Iterator[PoseArray]:
+        """:meth:`push`, one batch at a time. The chunk is taken in at once; consume the iterator
+        fully to get every pose (the windows it holds are closed already)."""
+        if self._finished:
+            raise RuntimeError("the stream was flushed; start a new Relocalizer")
+        self._append(events)
+        return self._predict_batches(*self._close(final=False))
+
+    def iter_flush(self) -> Iterator[PoseArray]:
+        """:meth:`flush`, one batch at a time."""
+        if self._finished:
+            return iter(())
+        source, windows = self._close(final=True)
+        self._finished = True
+        self._buffer = EventArray.empty()
+        return self._predict_batches(source, windows)
+
+    # ------------------------------------------------------------------------------ internals
+    def _append(self, events: EventArray) -> None:
+        if len(events) == 0:
+            return
+        t = events.t
+        if np.any(t[1:] < t[:-1]):
+            row = int(np.flatnonzero(t[1:] < t[:-1])[0]) + 1
+            raise ValueError(f"event times go backwards within a chunk (event {row}: {float(t[row])!r} s "
+                             f"after {float(t[row - 1])!r} s)")
+        if self.t_last is not None and t[0] < self.t_last:
+            raise ValueError(f"event times go backwards across chunks ({float(t[0])!r} s after {self.t_last!r} s)")
+        if self.t_first is None:
+            self.t_first = float(t[0])
+        self.t_last = float(t[-1])
+        self.num_events += len(events)
+        if len(self._buffer) == 0:
+            self._buffer = events
+        else:
+            old = self._buffer
+            self._buffer = EventArray(*(np.concatenate([getattr(old, c), getattr(events, c)]) for c in "txyp"))
+
+    def _close(self, *, final: bool) -> tuple[EventArray, Windows]:
+        """Windows that can close now, as index ranges into the returned events; the buffer keeps
+        the events from the next window's first one on."""
+        source = self._buffer
+        if self.t_first is None:
+            return source, _no_windows()
+        windows = self._close_count(source) if self.window_events else self._close_duration(source, final)
+        if len(windows):
+            keep_from = int(windows.stop[-1])
+            self._buffer = source.slice(keep_from, len(source))
+        return source, windows
+
+    def _close_duration(self, source: EventArray, final: bool) -> Windows:
+        t0, d = self.t_first, self.window_s
+        # as windows_fixed_duration: windows 0 .. num - 1 exist once the stream ends at t_last
+        num = int(np.floor((self.t_last - t0) / d + _EDGE_TOLERANCE))
+        if not final:
+            # ... but window k is complete only when an event after its end has arrived
+            while num > self._next and t0 + d * num >= self.t_last:
+                num -= 1
+        if num <= self._next:
+            return _no_windows()
+        edges = t0 + d * np.arange(self._next, num + 1, dtype=np.float64)  # the batch path's edges, bit for bit
+        index = np.searchsorted(source.t, edges, side="right").astype(np.int64)
+        self._next = num
+        return Windows(index[:-1], index[1:], edges[:-1], edges[1:], np.full(len(edges) - 1, -1, dtype=np.int64))
+
+    def _close_count(self, source: EventArray) -> Windows:
+        # as windows_fixed_count: t_start is the event before the window (the very first: its own)
+        count = self.window_events
+        num = len(source) // count
+        if num == 0:
+            return _no_windows()
+        start = np.arange(num, dtype=np.int64) * count
+        stop = start + count
+        t_end = source.t[stop - 1].astype(np.float64)
+        first = self.t_first if self._count_t_start is None else self._count_t_start
+        t_start = np.concatenate([[first], t_end[:-1]])
+        self._count_t_start = float(t_end[-1])
+        return Windows(start, stop, t_start, t_end, np.full(num, -1, dtype=np.int64))
+
+    def _predict_batches(self, source: EventArray, windows: Windows) -> Iterator[PoseArray]:
+        predictor = self.predictor
+        for i in range(0, len(windows), self.batch_size):
+            batch = windows.take(slice(i, i + self.batch_size))
+            images = represent(predictor.representation, source, batch, tuple(predictor.sensor_shape),
+                               **predictor.representation_options)
+            poses = np.asarray(predictor.predict(images), dtype=np.float64)
+            if poses.shape != (len(batch), 7):
+                raise ValueError(f"the predictor returned poses of shape {poses.shape} for {len(batch)} images")
+            self.num_windows += len(batch)
+            yield PoseArray.from_array(batch.t_end.copy(), poses)
+
+
+def _no_windows() -> Windows:
+    z = np.zeros(0, dtype=np.int64)
+    return Windows(z, z.copy(), np.zeros(0), np.zeros(0), z.copy())
+
+
+def _concat_poses(parts: list[PoseArray]) -> PoseArray:
+    if not parts:
+        return PoseArray.from_array(np.zeros(0), np.zeros((0, 7)))
+    if len(parts) == 1:
+        return parts[0]
+    return PoseArray(np.concatenate([p.t for p in parts]), np.concatenate([p.position for p in parts]),
+                     np.concatenate([p.quaternion for p in parts]))
+
+
+# ----------------------------------------------------------------------------------- sources
+def iter_event_chunks(source: str | os.PathLike, *, sensor_size: tuple[int, int] | None = None,
+                      sort: bool = False, use_cache: bool = True, progress: bool = False,
+                      chunk_events: int = 1 << 18) -> Iterator[tuple[EventArray, tuple[int, int]]]:
+    """``(events, (width, height))`` chunks of ``source`` as they are read: ``"-"`` is stdin
+    (read as it arrives: a chunk as soon as complete lines are in; messages call it
+    ``<stdin>``), a sequence folder or ``.zip`` gives its events.txt, anything else is an
+    events.txt. Validation and messages are :func:`eventpose.io.iter_events`'. With ``sort``
+    (times that go backwards are sorted, not an error) the whole source is read first, as
+    ``read_events`` / ``read_sequence`` do (with the event cache unless ``use_cache`` is off),
+    then handed on in chunks of ``chunk_events``. ``sensor_size`` (width, height) applies when
+    the source has no ``width height`` first line."""
+    import sys
+
+    from eventpose.io import iter_events, read_events, read_sequence
+
+    stream = None
+    if os.fspath(source) == "-":
+        stream = open(sys.stdin.fileno(), "rb", buffering=0, closefd=False)  # unbuffered: a read returns what came
+        stream.name = "<stdin>"
+        _enlarge_pipe(stream.fileno())
+    try:
+        if not sort:
+            yield from iter_events(stream or source, sensor_size=sensor_size, progress=progress)
+            return
+        if stream is not None or not (Path(source).is_dir() or _is_zip(source)):
+            events, size = read_events(stream or source, sensor_size=sensor_size, sort=True, progress=progress)
+        else:
+            seq = read_sequence(source, sensor_size=sensor_size, sort=True, use_cache=use_cache,
+                                require_groundtruth=False, progress=progress)
+            events, size = seq.events, (seq.width, seq.height)
+        for start in range(0, len(events), chunk_events):
+            yield events.slice(start, start + chunk_events), size
+    finally:
+        if stream is not None:
+            stream.close()
+
+
+def relocalize_chunks(relocalizer: Relocalizer, chunks, *, name: str | os.PathLike = "events") -> Iterator[PoseArray]:
+    """The poses of a stream, a batch at a time as windows close: ``chunks`` yields
+    ``(events, (width, height))`` (as :func:`iter_event_chunks` does); the stream is flushed at
+    its end. InputError naming ``name`` when the events' sensor is not the predictor's."""
+    height, width = relocalizer.predictor.sensor_shape
+    for events, size in chunks:
+        if tuple(size) != (width, height):
+            raise InputError(f"the events come from a {size[0]} x {size[1]} sensor, the model takes {width} x {height} "
+                             "(the events' 'width height' first line or --sensor-size)", path=name)
+        yield from relocalizer.iter_push(events)
+    yield from relocalizer.iter_flush()
+
+
+def _enlarge_pipe(fd: int, size: int = 1 << 20) -> None:
+    """Let a pipe hold ``size`` bytes (Linux; 64 KiB by default) where it is one: a relocalizer
+    that falls behind then reads more at a time, so it predicts in larger, faster batches."""
+    import fcntl
+    import stat
+
+    try:
+        if stat.S_ISFIFO(os.fstat(fd).st_mode) and hasattr(fcntl, "F_SETPIPE_SZ"):
+            fcntl.fcntl(fd, fcntl.F_SETPIPE_SZ, size)
+    except OSError:  # over /proc/sys/fs/pipe-max-size, or not allowed: keep the pipe as it is
+        pass
+
+
+def _is_zip(path) -> bool:
+    import zipfile
+
+    return Path(path).is_file() and zipfile.is_zipfile(path)
