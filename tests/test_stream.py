@@ -14,6 +14,7 @@ import pytest
 
 from conftest import make_sequence
 from eventpose.cli import main
+from eventpose.errors import InputError
 from eventpose.io import read_groundtruth, write_sequence
 from eventpose.representations import represent
 from eventpose.stream import (
@@ -232,7 +233,6 @@ def test_iter_events_reads_a_trickling_stream_as_read_events_reads_the_file(tmp_
 
 
 def test_iter_events_gives_read_events_errors(tmp_path):
-    from eventpose.errors import InputError
     from eventpose.io import iter_events, read_events
 
     for bad, message in (("0.5 30 2 1", "pixel x (column) is outside the 24 x 18 sensor (30)"),
@@ -317,6 +317,8 @@ def test_torch_predictor_does_what_evaluate_does(trained):
     np.testing.assert_allclose(streamed, expected, atol=1e-5)
     with pytest.raises(ValueError, match="no Monte-Carlo dropout"):
         TorchPredictor(ckpt, mc_samples=8)
+    with pytest.raises(InputError, match="not a torch device"):
+        TorchPredictor(ckpt, device="nosuch")
 
 
 def test_monte_carlo_poses_do_not_depend_on_the_chunking(trained):
