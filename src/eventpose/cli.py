@@ -403,6 +403,37 @@ def _poses_output(path: str):
         yield f
 
 
+# ---------------------------------------------------------------------------------------- export
+def add_export(sub) -> None:
+    p = sub.add_parser("export", help="export a trained model to ONNX, checked against torch")
+    p.add_argument("checkpoint", metavar="CKPT", help="a checkpoint (.pt) or a run folder (its best.pt)")
+    p.add_argument("--onnx", required=True, metavar="FILE", help="the ONNX file to write")
+    p.add_argument("--opset", type=int, default=None, help="ONNX opset (default 18)")
+    p.add_argument("--no-check", action="store_true", help="skip the ONNX Runtime vs torch parity check")
+    p.add_argument("--check-samples", type=int, default=8, metavar="N", help="event images for the check (8)")
+    p.add_argument("--json", action="store_true", help="print the export report as JSON")
+
+
+def run_export(args) -> int:
+    from eventpose.export import DEFAULT_OPSET, export_onnx
+
+    if args.check_samples < 1:
+        raise InputError("--check-samples must be at least 1", value=args.check_samples)
+    report = export_onnx(args.checkpoint, args.onnx, opset=args.opset or DEFAULT_OPSET, check=not args.no_check,
+                         check_samples=args.check_samples, progress=sys.stderr.isatty())
+    if args.json:
+        print(json.dumps(report.to_dict(), indent=2))
+        return 0
+    c, h, w = report.input_shape
+    print(f"{report.path}: {report.model}, {report.size_bytes / 2**20:.1f} MiB, opset {report.opset}, "
+          f"input event_images (batch, {c}, {h}, {w}) -> poses (batch, 7), {report.export_s:.1f} s")
+    if report.checked:
+        print(f"parity on {report.check_samples} event images: position {report.max_position_diff_m:.2g} m, "
+              f"orientation {report.max_orientation_diff_deg:.2g} deg; batch 1: onnxruntime "
+              f"{report.onnxruntime_ms:.2f} ms, torch {report.torch_ms:.2f} ms")
+    return 0
+
+
 # ----------------------------------------------------------------------------------------- bench
 def add_bench(sub) -> None:
     help_text = "run the benchmarks and write their BENCHMARKS.md rows (from a source checkout)"
@@ -463,6 +494,7 @@ COMMANDS = {
     "evaluate": (add_evaluate, run_evaluate),
     "score": (add_score, run_score),
     "relocalize": (add_relocalize, run_relocalize),
+    "export": (add_export, run_export),
     "bench": (add_bench, run_bench),
 }
 
