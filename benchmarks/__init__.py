@@ -15,8 +15,10 @@ real figures.
   (:mod:`benchmarks.bench_models`);
 - ``contention``: batch-1 inference with 1 and 2 threads while another process keeps a core busy
   (:func:`benchmarks.bench_models.bench_contention`);
+- ``stream``: the streaming relocalizer from an events.txt, torch and ONNX Runtime, against the
+  batch path (:mod:`benchmarks.bench_stream`);
 - ``accuracy``: the paper's Tables I and II on the simulated suite with sanity baselines
-  (:mod:`benchmarks.bench_accuracy`); the full plan takes up to 2 h, so it runs only when named.
+  (:mod:`benchmarks.bench_accuracy`); the full plan takes hours of CPU, so it runs only when named.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ BENCHMARKS = {
     "images": ("Event images", True),
     "models": ("Models: inference and training speed", True),
     "contention": ("Models: 1 or 2 threads when the other core is busy", True),
+    "stream": ("Streaming relocalization", True),
     "accuracy": ("Accuracy: the paper's protocol on the simulated suite", False),
 }
 
@@ -110,6 +113,20 @@ def _contention(quick: bool, options: dict):
     return rows, intro
 
 
+def _stream(quick: bool, options: dict):
+    from benchmarks.bench_stream import bench_stream
+
+    if quick:
+        rows = bench_stream(duration_s=0.2, repeats=1, cases=(("posenet-compact", "torch"), ("posenet-compact", "onnx")))
+    else:
+        rows = bench_stream()
+    intro = ("`eventpose relocalize`'s library path in one process: an events.txt read and validated in blocks, "
+             "5 ms windows closed as events arrive, predicted in batches of 16 on one thread. Baseline: the batch "
+             "path over the whole file with the same predictor, in the same run. Untrained weights (speed does not "
+             "depend on them).")
+    return rows, intro
+
+
 def _accuracy(quick: bool, options: dict):
     from benchmarks import bench_accuracy as acc
 
@@ -132,7 +149,7 @@ def _accuracy(quick: bool, options: dict):
 
 
 RUNNERS = {"read": _read, "simulate": _simulate, "images": _images, "models": _models, "contention": _contention,
-           "accuracy": _accuracy}
+           "stream": _stream, "accuracy": _accuracy}
 
 
 def run_benchmarks(names: list[str] | None = None, *, quick: bool = False, out: str | os.PathLike | None = "BENCHMARKS.md",

@@ -157,6 +157,19 @@ def test_bench_contention_rows():
     assert [r.baseline_name for r in rows] == ["1 thread, quiet machine", "1 thread, other core busy"]
 
 
+def test_bench_stream_rows():
+    from benchmarks.bench_stream import bench_stream
+
+    rows = bench_stream(duration_s=0.2, repeats=1, cases=(("posenet-compact", "torch"), ("posenet-compact", "onnx")))
+    _check_rows(rows)
+    assert [r.name for r in rows] == ["relocalize posenet-compact, torch, 1 thread, events.txt",
+                                      "relocalize posenet-compact, ONNX Runtime, 1 thread, events.txt",
+                                      "relocalize posenet-compact, ONNX Runtime vs torch"]
+    assert all(r.unit == "windows/s" and r.value > 0 and r.baseline > 0 for r in rows)
+    assert " windows of 5 ms" in rows[0].note and "real-time factor" in rows[0].note
+    assert rows[2].baseline == rows[0].value
+
+
 def test_busy_core_is_ended():
     import os
 

@@ -143,3 +143,34 @@ def test_a_foreign_onnx_file_is_an_input_error(tmp_path):
     (tmp_path / "junk.onnx").write_bytes(b"junk")
     with pytest.raises(InputError, match="junk.onnx"):
         read_onnx_metadata(tmp_path / "junk.onnx")
+
+
+def test_relocalize_with_the_onnx_file_gives_the_checkpoints_poses(resized_run, tmp_path, capsys):
+    from conftest import make_sequence
+
+    from eventpose.io import read_groundtruth, write_sequence
+
+    seq = write_sequence(tmp_path / "seq", make_sequence(seed=3), write_header=True)
+    onnx_path = tmp_path / "model.onnx"
+    export_onnx(resized_run, onnx_path, check=False)
+    outs = {}
+    for name, checkpoint in (("torch", resized_run), ("onnx", onnx_path)):
+        outs[name] = tmp_path / f"{name}.txt"
+        assert main(["relocalize", "--checkpoint", str(checkpoint), "--events", str(seq), "--out", str(outs[name]),
+                     "--threads", "1"]) == 0
+    torch_poses, onnx_poses = read_groundtruth(outs["torch"]), read_groundtruth(outs["onnx"])
+    assert len(onnx_poses.t) == 40
+    np.testing.assert_array_equal(onnx_poses.t, torch_poses.t)
+    np.testing.assert_allclose(onnx_poses.position, torch_poses.position, atol=1e-5)
+    assert quaternion_angle_deg(onnx_poses.quaternion, torch_poses.quaternion).max() < 1e-2
+
+
+def test_training_and_evaluating_on_a_missing_device_is_one_line(resized_run, tiny_sequence, tmp_path, capsys):
+    from eventpose.io import write_sequence
+
+    data = write_sequence(tmp_path / "tiny", tiny_sequence)
+    assert main(["evaluate", str(resized_run), "--data", str(data), "--device", "nosuch"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["eventpose: error: not a torch device (cpu, cuda, cuda:1, mps, ...) (nosuch)"]
+    with pytest.raises(InputError, match="no cuda device here"):
+        train(load_config(None, SMALL + ["device=cuda"]), [tiny_sequence], tmp_path / "r", progress=False)

@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from eventpose.device import torch_device
 from eventpose.errors import InputError
 from eventpose.metrics import pose_errors, summarize_errors
 from eventpose.report import (
@@ -194,6 +195,7 @@ def evaluate_checkpoint(
         if not 0.0 < f <= 1.0:
             raise InputError("a fraction of events must lie in (0, 1]", value=f)
     config = TrainConfig.from_dict(ckpt["config"], source=str(ckpt.get("path", "checkpoint")))
+    device = torch_device(device)
     model = model_from_checkpoint(ckpt, device=device)
     normalizer = PoseNormalizer.from_dict(ckpt["normalizer"])
     channels = int(config.data.channels or ckpt["model_args"].get("in_channels", 1))

@@ -43,7 +43,7 @@ FORMAT = "eventpose-onnx/1"
 INPUT_NAME = "event_images"
 OUTPUT_NAME = "poses"
 DEFAULT_OPSET = 18
-DEFAULT_WINDOW_S = 0.005  # the Event Camera Dataset's 200 Hz ground truth
+DEFAULT_WINDOW_S = 0.005  # the Event Camera Dataset's 200 Hz ground truth (for the check's images)
 
 # parity between ONNX Runtime and eager torch, on float32 graphs: far below any pose error
 POSITION_TOLERANCE_M = 1e-4
@@ -110,16 +110,12 @@ def describe_checkpoint(ckpt: dict) -> dict:
     """The facts an exported graph carries about its pipeline (all JSON-serialisable)."""
     from eventpose.config import TrainConfig
     from eventpose.representations import num_channels
+    from eventpose.stream import checkpoint_sensor_shape, checkpoint_window_s
 
     config = TrainConfig.from_dict(ckpt["config"], source=str(ckpt.get("path", "checkpoint")))
     dc = config.data
     entries = ckpt.get("sequences") or []
-    shapes = {(int(e["height"]), int(e["width"])) for e in entries if "height" in e and "width" in e}
-    if len(shapes) > 1:
-        raise InputError(f"the run's sequences have different sensor sizes {sorted(shapes)}; "
-                         "an exported graph takes one", path=ckpt.get("path"))
-    height, width = shapes.pop() if shapes else (180, 240)
-    window = [float(e["window_s"]) for e in entries if e.get("window_s")]
+    height, width = checkpoint_sensor_shape(ckpt)
     return {
         "format": FORMAT,
         "model_args": ckpt["model_args"],
@@ -128,7 +124,7 @@ def describe_checkpoint(ckpt: dict) -> dict:
         "sensor_shape": [height, width],
         "channels": num_channels(dc.representation, **dc.representation_options),
         "model_channels": int(dc.channels or ckpt["model_args"].get("in_channels", 1)),
-        "window_s": float(np.median(window)) if window else DEFAULT_WINDOW_S,
+        "window_s": checkpoint_window_s(ckpt),
         "normalizer": ckpt["normalizer"],
         "epoch": ckpt.get("epoch"),
         "sequences": [e.get("name") for e in entries],

@@ -37,6 +37,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from eventpose.device import torch_device
 from eventpose.errors import InputError
 from eventpose.representations import represent
 from eventpose.types import DEFAULT_HEIGHT, DEFAULT_WIDTH, EventArray, PoseArray
@@ -117,7 +118,7 @@ class TorchPredictor:
         config = TrainConfig.from_dict(ckpt["config"], source=str(ckpt.get("path", "checkpoint")))
         self.path = ckpt.get("path")
         self.model_name = ckpt["model_args"]["name"]
-        self.device = _torch_device(device)
+        self.device = torch_device(device)
         self.model = model_from_checkpoint(ckpt, device=self.device)
         self.input_size = tuple(self.model.input_size)
         self.channels = int(config.data.channels or ckpt["model_args"].get("in_channels", 1))
@@ -164,20 +165,6 @@ class TorchPredictor:
                 out = self.model(x)
         self.num_predicted += len(images)
         return outputs_to_poses(out.float().cpu().numpy(), self.normalizer)
-
-
-def _torch_device(name: str):
-    """``torch.device(name)``, or InputError for a name torch does not know or a GPU it lacks."""
-    import torch
-
-    try:
-        device = torch.device(name)
-    except RuntimeError:
-        raise InputError("not a torch device (cpu, cuda, cuda:1, mps, ...)", value=name) from None
-    available = {"cuda": torch.cuda.is_available, "mps": torch.backends.mps.is_available}.get(device.type)
-    if available is not None and not available():
-        raise InputError(f"no {device.type} device here", value=name)
-    return device
 
 
 def load_predictor(path: str | os.PathLike, *, device: str = "cpu", threads: int | None = None,

@@ -29,6 +29,7 @@ from eventpose.atomic import atomic_write_text
 from eventpose.checkpoint import load_checkpoint, save_checkpoint
 from eventpose.config import TrainConfig, save_config
 from eventpose.data import EventWindowDataset, PoseNormalizer
+from eventpose.device import torch_device
 from eventpose.errors import InputError
 from eventpose.metrics import pose_errors, summarize_errors
 from eventpose.predict import outputs_to_poses
@@ -187,7 +188,7 @@ def train(
         config.optim.epochs = max(config.optim.epochs, epochs)
     if config.threads:
         torch.set_num_threads(int(config.threads))
-    device = torch.device(config.device)
+    device = torch_device(config.device)
     ckpt_dir.mkdir(parents=True, exist_ok=True)
 
     with torch.random.fork_rng(devices=[]):
