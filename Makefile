@@ -12,7 +12,7 @@ $(BIN)/python:
 
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[test,bench,onnx]'
+	$(BIN)/pip install -q -e '.[test,bench,onnx,ros]'
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -367,10 +367,11 @@ def iter_event_chunks(source: str | os.PathLike, *, sensor_size: tuple[int, int]
     (times that go backwards are sorted, not an error) the whole source is read first, as
     ``read_events`` / ``read_sequence`` do (with the event cache unless ``use_cache`` is off),
     then handed on in chunks of ``chunk_events``. ``sensor_size`` (width, height) applies when
-    the source has no ``width height`` first line."""
+    the source has no ``width height`` first line. A ROS 1 ``.bag`` is read whole first, as a
+    sequence is (with the cache; its own sensor size wins), then handed on in chunks."""
     import sys
 
-    from eventpose.io import iter_events, read_events, read_sequence
+    from eventpose.io import iter_events, read_events, read_sequence, rosbag
 
     stream = None
     if os.fspath(source) == "-":
@@ -378,13 +379,14 @@ def iter_event_chunks(source: str | os.PathLike, *, sensor_size: tuple[int, int]
         stream.name = "<stdin>"
         _enlarge_pipe(stream.fileno())
     try:
-        if not sort:
+        is_bag = stream is None and rosbag.bag_kind(source) is not None
+        if not sort and not is_bag:
             yield from iter_events(stream or source, sensor_size=sensor_size, progress=progress)
             return
-        if stream is not None or not (Path(source).is_dir() or _is_zip(source)):
+        if stream is not None or not (Path(source).is_dir() or _is_zip(source) or is_bag):
             events, size = read_events(stream or source, sensor_size=sensor_size, sort=True, progress=progress)
         else:
-            seq = read_sequence(source, sensor_size=sensor_size, sort=True, use_cache=use_cache,
+            seq = read_sequence(source, sensor_size=sensor_size, sort=sort, use_cache=use_cache,
                                 require_groundtruth=False, progress=progress)
             events, size = seq.events, (seq.width, seq.height)
         for start in range(0, len(events), chunk_events):

@@ -1,7 +1,8 @@
 """Reading and writing event data.
 
-- :func:`read_sequence`: a folder or ``.zip`` in the Event Camera Dataset layout, with a binary
-  cache of the events (:mod:`eventpose.io.cache`);
+- :func:`read_sequence`: a folder or ``.zip`` in the Event Camera Dataset layout, or a ROS 1
+  ``.bag`` (:func:`read_bag`, :mod:`eventpose.io.rosbag`), with a binary cache of the events
+  (:mod:`eventpose.io.cache`);
 - :func:`read_events`, :func:`read_groundtruth`, :func:`read_calibration`: one file each;
 - :func:`iter_events`: an events.txt (a file, a pipe, stdin) in validated chunks, as it arrives;
 - :func:`write_sequence`: the same layout, fast enough for a simulator's tens of millions of events;
@@ -21,12 +22,14 @@ from eventpose.io.ecd import (
     read_sequence,
     write_sequence,
 )
+from eventpose.io.rosbag import read_bag
 
 __all__ = [
     "Gap",
     "groundtruth_gaps",
     "iter_events",
     "max_gap_s",
+    "read_bag",
     "read_calibration",
     "read_events",
     "read_groundtruth",

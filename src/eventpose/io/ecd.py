@@ -79,7 +79,13 @@ def read_events(
     Raises InputError (file, line, value) for a line with the wrong number of fields, a value that
     is not a number, a time that is NaN or infinite or goes backwards, a polarity other than
     0/1/-1/+1, a pixel outside the sensor, or a file with no events.
+
+    A ROS 1 ``.bag`` gives its events through :func:`eventpose.io.rosbag.read_bag_events`.
     """
+    from eventpose.io import rosbag
+
+    if rosbag.bag_kind(path):
+        return rosbag.read_bag_events(path, sensor_size=sensor_size, sort=sort, progress=progress)
     with _open_source(path) as (stream, name, size):
         return _read_events_stream(stream, name, size=size, sensor_size=sensor_size, sort=sort,
                                    progress=progress, block_size=block_size)
@@ -116,16 +122,20 @@ def _check_sensor_size(sensor_size, *, path=None, line=None) -> tuple[int, int]:
 class _Columns:
     """Output columns, prefaulted by the kernel (MAP_POPULATE: touching fresh pages one fault at
     a time costs more than parsing them), grown by copying when the estimate was short, and
-    trimmed at the end by handing the unused tail's pages back (MADV_DONTNEED)."""
+    trimmed at the end by handing the unused tail's pages back (MADV_DONTNEED). With
+    ``populate=False`` pages are made as they are first written: for a generous upper bound
+    (a ROS bag's size) of which only a part will be used."""
 
-    def __init__(self, capacity: int) -> None:
+    def __init__(self, capacity: int, *, populate: bool = True) -> None:
         self.n = 0
+        self._populate = populate
         self._maps: list[mmap.mmap | None] = []
         self.t, self.x, self.y, self.p = (self._allocate(capacity, d) for d in (T_DTYPE, XY_DTYPE, XY_DTYPE, P_DTYPE))
 
     def _allocate(self, capacity: int, dtype) -> np.ndarray:
         nbytes = max(capacity, 1) * np.dtype(dtype).itemsize
-        flags = getattr(mmap, "MAP_PRIVATE", 0) | getattr(mmap, "MAP_ANONYMOUS", 0) | getattr(mmap, "MAP_POPULATE", 0)
+        flags = getattr(mmap, "MAP_PRIVATE", 0) | getattr(mmap, "MAP_ANONYMOUS", 0)
+        flags |= getattr(mmap, "MAP_POPULATE", 0) if self._populate else 0
         try:
             buffer = mmap.mmap(-1, nbytes, flags=flags) if flags else None
         except (OSError, ValueError):
@@ -181,14 +191,19 @@ def _read_events_stream(stream, name, *, size, sensor_size, sort, progress, bloc
         raise InputError("no events", path=name)
     events = out.trim()
     if sort and num_backwards:
-        log.warning("%s: %d times went backwards; sorting %d events by time", name, num_backwards, len(events))
-        order = np.argsort(events.t, kind="stable")
-        columns = [events.t, events.x, events.y, events.p]
-        del events
-        for i in range(4):  # one column at a time: peak = events + index + one column
-            columns[i] = columns[i][order]
-        events = EventArray(*columns)
+        events = _sort_events_by_time(events, name, num_backwards)
     return events, (width, height)
+
+
+def _sort_events_by_time(events: EventArray, name, num_backwards: int) -> EventArray:
+    """``events`` sorted stably by time (``sort=True`` of the readers), with a warning."""
+    log.warning("%s: %d times went backwards; sorting %d events by time", name, num_backwards, len(events))
+    order = np.argsort(events.t, kind="stable")
+    columns = [events.t, events.x, events.y, events.p]
+    del events
+    for i in range(4):  # one column at a time: index + one new column at once
+        columns[i] = columns[i][order]
+    return EventArray(*columns)
 
 
 def iter_events(
@@ -214,10 +229,23 @@ def iter_events(
     without a warning (compare the size yielded with the one expected). Each chunk's arrays are
     its own; memory is one block of ``block_size`` bytes besides them.
 
+    A ROS 1 ``.bag`` is read whole first (:func:`eventpose.io.rosbag.read_bag_events`: its time
+    origin needs all of it), then handed on in chunks of ``block_size // 26`` events; the bag's
+    sensor size wins over ``sensor_size`` as a header does.
+
     >>> import io
     >>> [(len(ev), size) for ev, size in iter_events(io.BytesIO(b"8 6\\n0.1 1 2 1\\n0.2 7 5 0\\n"))]
     [(2, (8, 6))]
     """
+    from eventpose.io import rosbag
+
+    if rosbag.bag_kind(path):
+        events, sensor = rosbag.read_bag_events(path, sensor_size=sensor_size, progress=progress,
+                                                warn_sensor_size=False)
+        step = max(block_size // 26, 1)
+        for start in range(0, len(events), step):
+            yield events.slice(start, start + step), sensor
+        return
     with _open_events_source(path) as (stream, name, size):
         bar = _progress_bar(size, name) if progress else None
         prev_t = -np.inf
@@ -506,7 +534,7 @@ class SequenceSource:
         if not path.exists():
             raise InputError("no such sequence folder or .zip", path=path)
         if not zipfile.is_zipfile(path):
-            raise InputError("a sequence must be a folder or a .zip of one", path=path)
+            raise InputError("a sequence must be a folder or a .zip of one, or a ROS 1 .bag", path=path)
         with zipfile.ZipFile(path) as zf:
             names = [n for n in zf.namelist() if not n.startswith("__MACOSX/") and not n.endswith("/")]
         candidates = sorted({n[: -len(EVENTS_FILE)] for n in names
@@ -575,9 +603,15 @@ def read_sequence(
     required unless ``require_groundtruth=False`` (event-only sequences, for streaming); calib.txt
     is optional. The name is the folder's name or the zip's stem. Raises InputError for a missing
     events.txt (always) or groundtruth.txt (when required) and for any bad line.
-    """
-    from eventpose.io import cache
 
+    A ROS 1 ``.bag`` is read by :func:`eventpose.io.rosbag.read_bag` with its default topics and
+    time origin (the dataset's text files' zero), cached the same way.
+    """
+    from eventpose.io import cache, rosbag
+
+    if rosbag.bag_kind(path):
+        return rosbag.read_bag(path, sensor_size=sensor_size, sort=sort, use_cache=use_cache, cache_dir=cache_dir,
+                               require_groundtruth=require_groundtruth, progress=progress)
     source = SequenceSource.locate(path)
     if not source.has(EVENTS_FILE):
         raise InputError(f"missing {EVENTS_FILE}", path=path)

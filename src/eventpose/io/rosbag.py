@@ -1,0 +1,852 @@
+"""ROS 1 bags of event cameras: the Event Camera Dataset's ``.bag`` files and recordings made with
+the rpg_dvs_ros driver, read into a :class:`~eventpose.types.Sequence`.
+
+Only ROS 1 bags (format 2.0, what ``rosbag record`` writes) are read. A ROS 2 bag (a folder with
+metadata.yaml, a .db3 or an .mcap) is an InputError that says how to convert it
+(``rosbags-convert --src BAG --dst BAG.bag``). Reading needs the ``ros`` extra
+(``pip install 'eventpose[ros]'``: the pure-Python ``rosbags``), imported only when a bag is read.
+
+Topics (each can be named instead):
+
+- events: the first topic of type ``dvs_msgs/EventArray`` (else of another ``*/EventArray`` with
+  the same kind of layout, such as ``prophesee_event_msgs`` or ``dv_ros_msgs``);
+- ground truth: ``/optitrack/davis`` when it is a pose, else the first ``geometry_msgs/PoseStamped``
+  topic, else the first ``PoseWithCovarianceStamped``, ``nav_msgs/Odometry`` or
+  ``TransformStamped`` one; its header stamp is the pose's time;
+- calibration: ``<events namespace>/camera_info`` (``/dvs/camera_info``), else the first
+  ``sensor_msgs/CameraInfo``: K and the first five of D (k1 k2 p1 p2 k3), as calib.txt has them;
+- images, IMU: used only for the time origin; everything else is ignored.
+
+Speed: event messages are not deserialized into objects. Each one is parsed from its serialized
+bytes with numpy, following a layout compiled from the message definition stored in the bag
+(for ``dvs_msgs/EventArray``: Header, uint32 height, uint32 width, then a uint32 count and packed
+13-byte events ``uint16 x, uint16 y, uint32 sec, uint32 nsec, uint8 polarity``), straight into
+preallocated columns. The events are cached like a sequence folder's (:mod:`eventpose.io.cache`),
+together with the poses and the calibration, so a second read only memory-maps them.
+
+Time origin: the dataset's text files were written from these bags by rpg_dvs_ros's
+``extract_davis_bag_files.py --reset_time``, which subtracts the earliest of: the first event's
+stamp of each event message and the header stamps of the images, IMU samples and depth maps
+(not of the ground truth). ``time_origin="dataset"`` (the default) does the same, taking the
+``sensor_msgs/Image`` and ``sensor_msgs/Imu`` topics under the events topic's namespace
+(``/dvs/``), so that a bag and the dataset's txt files of a sequence give the same times. This
+rests on the script and on one published check (rpg_dvs_ros issue 79: the script run on
+slider_depth.bag writes events from 0.003811000 s, the first line of the dataset's
+slider_depth/events.txt), not on a comparison of every sequence here. ``"first_event"`` starts at
+the first event, ``"absolute"`` keeps the ROS stamps (seconds since 1970; float64 resolves them
+to about 0.2 µs). Relative times are exact: nanoseconds are subtracted as integers, then divided
+once, which gives the same float64 as the txt's 9 decimals.
+
+Sensor size: the event messages' ``width`` and ``height`` (else the CameraInfo's), which win over
+``sensor_size`` as an events.txt's ``width height`` line does; ``sensor_size`` (else 240 x 180)
+applies when the bag gives none.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import struct
+import sys
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from eventpose import geometry
+from eventpose.atomic import atomic_path
+from eventpose.errors import InputError
+from eventpose.io import cache, ecd
+from eventpose.types import DEFAULT_HEIGHT, DEFAULT_WIDTH, Calibration, EventArray, PoseArray, Sequence
+
+log = logging.getLogger(__name__)
+
+ROS1_MAGIC = b"#ROSBAG V2.0\n"
+EVENT_ARRAY_TYPE = "dvs_msgs/msg/EventArray"
+#: pose types -> whether a string (child_frame_id) stands between the header and the 7 numbers
+POSE_TYPES = {
+    "geometry_msgs/msg/PoseStamped": False,
+    "geometry_msgs/msg/PoseWithCovarianceStamped": False,
+    "nav_msgs/msg/Odometry": True,
+    "geometry_msgs/msg/TransformStamped": True,
+}
+PREFERRED_POSE_TOPIC = "/optitrack/davis"
+CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
+#: besides the events, the types whose header stamps set the dataset's time origin
+ORIGIN_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/Imu")
+TIME_ORIGINS = ("dataset", "first_event", "absolute")
+INSTALL_HINT = "pip install 'eventpose[ros]'"
+
+#: rpg_dvs_ros's definitions, for a bag that stores none
+DVS_EVENT_MSG = "uint16 x\nuint16 y\ntime ts\nbool polarity\n"
+DVS_EVENT_ARRAY_MSG = ("std_msgs/Header header\nuint32 height\nuint32 width\ndvs_msgs/Event[] events\n"
+                       "================================================================================\n"
+                       "MSG: std_msgs/Header\nuint32 seq\ntime stamp\nstring frame_id\n"
+                       "================================================================================\n"
+                       "MSG: dvs_msgs/Event\n" + DVS_EVENT_MSG)
+
+_NS = 1_000_000_000
+_CACHE_VERSION = "rosbag-1"
+_U32 = struct.Struct("<I")
+_STAMP = struct.Struct("<II")  # sec, nsec after a header's uint32 seq
+_POSE = struct.Struct("<7d")
+# rosbags' parse-tree node kinds (rosbags.interfaces.Nodetype, an IntEnum)
+_BASE, _NAME, _ARRAY, _SEQUENCE = 1, 2, 3, 4
+_HEADER = "std_msgs/msg/Header"
+_TIME = "builtin_interfaces/msg/Time"
+_DURATION = "builtin_interfaces/msg/Duration"
+#: ROS base type -> (struct code, numpy dtype)
+_FIXED = {
+    "bool": ("B", "u1"), "byte": ("B", "u1"), "char": ("B", "u1"), "int8": ("b", "i1"), "uint8": ("B", "u1"),
+    "int16": ("h", "<i2"), "uint16": ("H", "<u2"), "int32": ("i", "<i4"), "uint32": ("I", "<u4"),
+    "int64": ("q", "<i8"), "uint64": ("Q", "<u8"), "float32": ("f", "<f4"), "float64": ("d", "<f8"),
+}
+
+
+# ------------------------------------------------------------------------------------ public
+def bag_kind(path) -> str | None:
+    """``"ros1"`` for a ``.bag`` (or any file that starts like a ROS 1 bag), ``"ros2"`` for a
+    ROS 2 bag (a folder with metadata.yaml and no events.txt, a .db3 or .mcap), else None.
+    Streams and pipes are never bags (nothing is read from them)."""
+    if hasattr(path, "readinto") or hasattr(path, "read"):
+        return None
+    p = Path(path)
+    if p.is_dir():
+        return "ros2" if (p / "metadata.yaml").is_file() and not (p / ecd.EVENTS_FILE).exists() else None
+    suffix = p.suffix.lower()
+    if suffix in (".db3", ".mcap"):
+        return "ros2"
+    if suffix == ".bag":
+        return "ros1"
+    if not p.is_file():
+        return None
+    try:
+        with open(p, "rb") as f:
+            return "ros1" if f.read(len(ROS1_MAGIC)) == ROS1_MAGIC else None
+    except OSError:
+        return None
+
+
+def read_bag(
+    path: str | os.PathLike,
+    *,
+    events_topic: str | None = None,
+    pose_topic: str | None = None,
+    camera_info_topic: str | None = None,
+    sensor_size: tuple[int, int] | None = None,
+    time_origin: str = "dataset",
+    sort: bool = False,
+    use_cache: bool = True,
+    cache_dir: str | os.PathLike | None = None,
+    require_groundtruth: bool = True,
+    progress: bool = False,
+) -> Sequence:
+    """Read a ROS 1 bag into a :class:`Sequence` named by the bag's stem.
+
+    Events: ``t`` float64 s from ``time_origin`` (see the module doc: by default the same times
+    as the dataset's txt files), ``x``/``y`` uint16, ``p`` int8 ±1 (the message's bool polarity).
+    Poses: the ground-truth topic's header stamps on the same clock, positions in metres,
+    quaternions (qx, qy, qz, qw) normalised and canonical (qw >= 0). Calibration from CameraInfo
+    when the bag has one with a non-zero K.
+
+    Times must not go backwards, within or across messages, unless ``sort=True`` (which sorts the
+    events stably by time); ground-truth stamps must be strictly increasing. The events, poses and
+    calibration are cached (``use_cache``, ``cache_dir``: as :func:`eventpose.io.read_sequence`),
+    keyed by the bag's size and mtime and by the options that change them.
+
+    Raises InputError naming the bag and, where it applies, the topic, the 1-based message number
+    on that topic, the event in it and the value: a pixel outside the sensor, a time going
+    backwards, a quaternion more than 1 % off unit, a truncated message; also for no event topic
+    (listing the bag's topics), no ground-truth topic when ``require_groundtruth``, a topic named
+    that is missing or of another type, an empty or damaged bag, a ROS 2 bag, or rosbags missing.
+
+    >>> seq = read_bag("shapes_6dof.bag")                       # doctest: +SKIP
+    >>> seq.shape, seq.calibration is not None                 # doctest: +SKIP
+    ((180, 240), True)
+    """
+    path = Path(path)
+    _check_time_origin(time_origin)
+    if sensor_size is not None:
+        sensor_size = ecd._check_sensor_size(sensor_size)
+    options = _BagCacheOptions(sort=bool(sort), sensor_size=sensor_size, bag_name=path.name,
+                               topics=(events_topic, pose_topic, camera_info_topic), time_origin=time_origin)
+    if use_cache and bag_kind(path) == "ros1":
+        loaded = cache.load_events(path, options, cache_dir=cache_dir)
+        extras = _load_extras(path, options, cache_dir) if loaded is not None else None
+        if extras is not None and (extras.poses is not None or not require_groundtruth):
+            events, (width, height) = loaded
+            return Sequence(path.stem, events, extras.poses, extras.calibration, width, height, path)
+    try:
+        before = _fingerprint(path) if use_cache else None
+    except OSError:  # missing: _read says so
+        before = None
+    contents = _read(path, events_topic=events_topic, pose_topic=pose_topic, camera_info_topic=camera_info_topic,
+                     sensor_size=sensor_size, time_origin=time_origin, sort=sort, progress=progress,
+                     poses=True, require_poses=require_groundtruth, warn_sensor_size=True)
+    if use_cache and before is not None:
+        if _fingerprint(path) != before:
+            log.warning("%s changed while it was read; not caching it", path)
+        else:
+            meta = cache.save_events(path, contents.events, contents.sensor_size, options, fingerprint=before,
+                                     cache_dir=cache_dir)
+            if meta is not None:
+                _save_extras(meta.parent, options, before, contents)
+    width, height = contents.sensor_size
+    return Sequence(path.stem, contents.events, contents.poses, contents.calibration, width, height, path)
+
+
+def read_bag_events(
+    path: str | os.PathLike,
+    *,
+    events_topic: str | None = None,
+    sensor_size: tuple[int, int] | None = None,
+    time_origin: str = "dataset",
+    sort: bool = False,
+    progress: bool = False,
+    warn_sensor_size: bool = True,
+) -> tuple[EventArray, tuple[int, int]]:
+    """The events of a ROS 1 bag and the sensor size ``(width, height)``, as :func:`read_bag`
+    reads them (same topics, time origin, validation and errors), without the ground truth,
+    calibration or cache. ``warn_sensor_size=False`` lets the bag's size win silently."""
+    _check_time_origin(time_origin)
+    if sensor_size is not None:
+        sensor_size = ecd._check_sensor_size(sensor_size)
+    contents = _read(Path(path), events_topic=events_topic, pose_topic=None, camera_info_topic=None,
+                     sensor_size=sensor_size, time_origin=time_origin, sort=sort, progress=progress,
+                     poses=False, require_poses=False, warn_sensor_size=warn_sensor_size)
+    return contents.events, contents.sensor_size
+
+
+def _check_time_origin(time_origin) -> None:
+    if time_origin not in TIME_ORIGINS:
+        raise ValueError(f"time_origin must be one of {', '.join(TIME_ORIGINS)}, got {time_origin!r}")
+
+
+# ------------------------------------------------------------------------------ the layout
+class _Unsupported(Exception):
+    """A message definition the fast parser cannot follow (the reason)."""
+
+
+class _BadMessage(Exception):
+    """A message whose bytes do not fit its definition (what is wrong)."""
+
+
+@dataclass(frozen=True)
+class EventLayout:
+    """Where the fields of a serialized event-array message are, compiled from its definition.
+
+    ``prefix``: what comes before the events, in order: ``("header",)`` (uint32 seq, time stamp,
+    string frame_id), ``("string",)``, ``("skip", nbytes)``, ``("field", name, struct)``; then
+    a uint32 count and ``count`` packed records of ``record`` (a numpy structured dtype, no
+    padding, as ROS 1 serializes). ``time`` names the record's (seconds, nanoseconds) fields, or
+    one field of integer nanoseconds (``nsec`` None).
+    """
+
+    msgtype: str
+    prefix: tuple
+    record: np.dtype
+    x: str
+    y: str
+    polarity: str
+    sec: str
+    nsec: str | None
+
+    def parse(self, data) -> tuple[np.ndarray, int, int]:
+        """``(records (count,), width, height)`` of one message's bytes; width and height are 0
+        where the type has none. The records are a read-only view of ``data``."""
+        off, width, height = 0, 0, 0
+        try:
+            for op in self.prefix:
+                kind = op[0]
+                if kind == "header":
+                    (length,) = _U32.unpack_from(data, off + 12)
+                    off += 16 + length
+                elif kind == "string":
+                    (length,) = _U32.unpack_from(data, off)
+                    off += 4 + length
+                elif kind == "skip":
+                    off += op[1]
+                else:
+                    (value,) = op[2].unpack_from(data, off)
+                    off += op[2].size
+                    if op[1] == "width":
+                        width = int(value)
+                    elif op[1] == "height":
+                        height = int(value)
+            (count,) = _U32.unpack_from(data, off)
+        except struct.error:
+            raise _BadMessage(f"truncated before its events ({len(data)} bytes)") from None
+        off += 4
+        end = off + count * self.record.itemsize
+        if end > len(data):
+            raise _BadMessage(f"{count} events need {end} bytes, the message has {len(data)}")
+        return np.frombuffer(data, self.record, count, off), width, height
+
+
+def compile_event_layout(types: dict, msgtype: str) -> EventLayout:
+    """The :class:`EventLayout` of ``msgtype`` from parse trees (``{name: (constants, fields)}``,
+    as ``rosbags.typesys.get_types_from_msg`` gives for a bag's stored definition). Supported:
+    fixed-size fields, strings and a std_msgs/Header before one sequence of events whose fields
+    are all fixed-size, with x, y, a polarity and a time stamp (``time`` or integer nanoseconds).
+    Raises _Unsupported otherwise."""
+    if msgtype not in types:
+        raise _Unsupported(f"no definition of {_ros1_name(msgtype)}")
+    prefix = []
+    for name, (kind, info) in types[msgtype][1]:
+        if kind == _SEQUENCE:
+            (element_kind, element), _ = info
+            if element_kind != _NAME or element not in types:
+                raise _Unsupported(f"the sequence {name} does not hold messages")
+            return _compile_record(types, msgtype, tuple(prefix), element)
+        if kind == _NAME and info == _HEADER:
+            header = types.get(_HEADER)
+            if header is not None and [(n, d) for n, d in header[1]] != [
+                    ("seq", (_BASE, ("uint32", 0))), ("stamp", (_NAME, _TIME)), ("frame_id", (_BASE, ("string", 0)))]:
+                raise _Unsupported("its std_msgs/Header is not ROS 1's (seq, stamp, frame_id)")
+            prefix.append(("header",))
+        elif kind == _NAME and info in (_TIME, _DURATION):
+            prefix.append(("skip", 8))
+        elif kind == _BASE and info[0] == "string":
+            prefix.append(("string",))
+        elif kind == _BASE and info[0] in _FIXED:
+            prefix.append(("field", name, struct.Struct("<" + _FIXED[info[0]][0])))
+        elif kind == _ARRAY and info[0][0] == _BASE and info[0][1][0] in _FIXED:
+            prefix.append(("skip", np.dtype(_FIXED[info[0][1][0]][1]).itemsize * info[1]))
+        else:
+            raise _Unsupported(f"the field {name} before the events is not a fixed-size value, string or header")
+    raise _Unsupported("no sequence of events")
+
+
+def _compile_record(types, msgtype, prefix, element) -> EventLayout:
+    names, formats, time = [], [], None
+    for name, (kind, info) in types[element][1]:
+        if kind == _BASE and info[0] in _FIXED:
+            names.append(name)
+            formats.append(_FIXED[info[0]][1])
+        elif kind == _NAME and info in (_TIME, _DURATION):
+            names += [f"{name}.sec", f"{name}.nsec"]
+            formats += ["<u4" if info == _TIME else "<i4", "<u4"]
+            if info == _TIME and time is None:
+                time = (f"{name}.sec", f"{name}.nsec")
+        else:
+            raise _Unsupported(f"the event field {name} is not a fixed-size value or a time")
+    record = np.dtype({"names": names, "formats": formats})
+    if time is None:
+        stamp = next((n for n in ("ts", "time", "t", "timestamp") if n in names
+                      and record[n].kind in "iu" and record[n].itemsize == 8), None)
+        if stamp is None:
+            raise _Unsupported("the events have no time stamp (a time, or nanoseconds in a 64-bit integer)")
+        time = (stamp, None)
+    polarity = next((n for n in ("polarity", "p", "pol") if n in names), None)
+    for field, label in (("x", "x"), ("y", "y"), (polarity, "polarity")):
+        if field is None or record[field].kind not in "biu":
+            raise _Unsupported(f"the events have no integer or bool {label}")
+    return EventLayout(msgtype, prefix, record, "x", "y", polarity, time[0], time[1])
+
+
+# ---------------------------------------------------------------------------- reading a bag
+@dataclass(frozen=True, eq=False)
+class _Contents:
+    events: EventArray
+    sensor_size: tuple[int, int]
+    poses: PoseArray | None
+    calibration: Calibration | None
+
+
+@dataclass(frozen=True)
+class _Plan:
+    events_topic: str
+    layout: EventLayout
+    event_ids: frozenset
+    pose_topic: str | None
+    pose_child: bool
+    pose_ids: frozenset
+    origin_ids: frozenset
+    connections: tuple  # all the connections the main pass reads
+    camera_info: object  # a connection, or None
+
+
+def _import_rosbags(path):
+    try:
+        from rosbags.rosbag1 import Reader, ReaderError
+        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+    except ImportError as err:
+        raise InputError(f"reading ROS bags needs the rosbags package: {INSTALL_HINT} ({err})", path=path) from None
+    return Reader, ReaderError, Stores, get_types_from_msg, get_typestore
+
+
+#: what a damaged bag raises from inside rosbags besides its ReaderError
+_DAMAGE = (struct.error, AssertionError, EOFError, KeyError, IndexError, OSError, RuntimeError)
+
+
+@contextmanager
+def _open_bag(path: Path):
+    Reader, ReaderError, *_ = _import_rosbags(path)
+    if path.is_dir():
+        raise InputError("is a folder, not a ROS 1 bag", path=path)
+    if not path.exists():
+        raise InputError("no such file", path=path)
+    reader = Reader(path)
+    try:
+        reader.open()
+    except PermissionError:
+        raise
+    except (ReaderError, *_DAMAGE) as err:
+        raise InputError(f"not a readable ROS 1 bag ({_one_line(err)})", path=path) from None
+    try:
+        yield reader
+    finally:
+        reader.close()
+
+
+def _read(path: Path, *, events_topic, pose_topic, camera_info_topic, sensor_size, time_origin, sort, progress,
+          poses, require_poses, warn_sensor_size) -> _Contents:
+    if bag_kind(path) == "ros2":
+        raise InputError("a ROS 2 bag: eventpose reads ROS 1 bags; convert it first with "
+                         f"'rosbags-convert --src {path} --dst {path.with_suffix('').name}.bag'", path=path)
+    _, ReaderError, Stores, get_types_from_msg, get_typestore = _import_rosbags(path)
+    with _open_bag(path) as reader:
+        store = get_typestore(Stores.ROS1_NOETIC)
+        plan = _plan(reader, path, store, get_types_from_msg, events_topic=events_topic, pose_topic=pose_topic,
+                     camera_info_topic=camera_info_topic, poses=poses, require_poses=require_poses,
+                     sensor_origin=time_origin == "dataset")
+        calibration, info_size = None, None
+        if plan.camera_info is not None:
+            calibration, info_size = _read_camera_info(reader, plan.camera_info, store, path, ReaderError)
+        reading = _EventReading(path, plan, sensor_size, info_size, sort, warn_sensor_size)
+        pose_ns, pose_values = [], []
+        origin_ns = None
+        topic, numbers = plan.events_topic, {}  # messages read so far per topic
+        bar = _progress_bar(sum(c.msgcount for c in plan.connections), path) if progress else None
+        try:
+            for conn, _, data in reader.messages(connections=plan.connections):
+                if bar is not None:
+                    bar.update(1)
+                topic = conn.topic
+                numbers[topic] = numbers.get(topic, 0) + 1
+                if conn.id in plan.event_ids:
+                    reading.add(data)
+                    continue
+                try:
+                    if conn.id in plan.pose_ids:
+                        stamp, values = _parse_pose(data, plan.pose_child)
+                        pose_ns.append(stamp)
+                        pose_values.append(values)
+                    else:  # a sensor header stamp, for the dataset's origin
+                        sec, nsec = _STAMP.unpack_from(data, 4)
+                        stamp = sec * _NS + nsec
+                        origin_ns = stamp if origin_ns is None else min(origin_ns, stamp)
+                except struct.error:
+                    raise _BadMessage(f"truncated ({len(data)} bytes)") from None
+        except _BadMessage as err:
+            raise InputError(f"{topic} message {numbers.get(topic, 0)}: {err}", path=path) from None
+        except InputError:
+            raise
+        except (ReaderError, *_DAMAGE, ValueError) as err:
+            raise InputError(f"the bag is damaged near a {topic} message ({_one_line(err)})", path=path) from None
+        finally:
+            if bar is not None:
+                bar.close()
+    events, size, base_sec, first_ns = reading.finish()
+    origin = {"dataset": first_ns if origin_ns is None else min(first_ns, origin_ns),
+              "first_event": first_ns, "absolute": None}[time_origin]
+    _to_seconds(events.t, base_sec, origin)
+    log.info("%s: %d events on %s, time origin %s", path, len(events), plan.events_topic,
+             "absolute" if origin is None else f"{_stamp_text(origin)} s")
+    if sort and reading.num_backwards:
+        events = ecd._sort_events_by_time(events, f"{path}: {plan.events_topic}", reading.num_backwards)
+    pose_array = None
+    if poses and plan.pose_topic is not None:
+        pose_array = _pose_array(path, plan.pose_topic, pose_ns, pose_values, base_sec, origin)
+        if pose_array is None and require_poses:
+            raise InputError(f"no poses on {plan.pose_topic} (require_groundtruth=False reads events only)", path=path)
+    return _Contents(events, size, pose_array, calibration)
+
+
+def _plan(reader, path, store, get_types_from_msg, *, events_topic, pose_topic, camera_info_topic, poses,
+          require_poses, sensor_origin) -> _Plan:
+    """Choose the topics (see the module doc) and compile the events' layout; with
+    ``sensor_origin``, also read the image and IMU stamps of the dataset's time origin."""
+    by_topic: dict[str, list] = {}
+    for conn in reader.connections:
+        by_topic.setdefault(conn.topic, []).append(conn)
+    kind_of = {topic: conns[0].msgtype for topic, conns in by_topic.items()}
+
+    def listing() -> str:
+        return ", ".join(f"{t} ({_ros1_name(m)})" for t, m in sorted(kind_of.items())) or "no topics"
+
+    def named(topic):
+        if topic not in by_topic:
+            raise InputError(f"no topic {topic}; the bag has {listing()}", path=path)
+        if len({c.msgtype for c in by_topic[topic]}) > 1:
+            raise InputError(f"the topic {topic} has messages of several types", path=path,
+                             value=", ".join(sorted({_ros1_name(c.msgtype) for c in by_topic[topic]})))
+        return topic
+
+    # events
+    if events_topic is not None:
+        named(events_topic)
+        candidates = [events_topic]
+    else:
+        candidates = ([t for t, m in kind_of.items() if m == EVENT_ARRAY_TYPE]
+                      or [t for t, m in kind_of.items() if m.endswith("/msg/EventArray")])
+        if not candidates:
+            raise InputError(f"no event topic ({_ros1_name(EVENT_ARRAY_TYPE)}); the bag has {listing()}", path=path)
+    events_topic = candidates[0]
+    conn = by_topic[events_topic][0]
+    definition = _definition(conn)
+    if not definition.strip() and conn.msgtype == EVENT_ARRAY_TYPE:
+        definition = DVS_EVENT_ARRAY_MSG
+    try:
+        layout = compile_event_layout(get_types_from_msg(definition, conn.msgtype), conn.msgtype)
+    except _Unsupported as err:
+        raise InputError(f"{events_topic} ({_ros1_name(conn.msgtype)}) is not an event array eventpose can read: "
+                         f"{err}", path=path) from None
+    except Exception as err:  # rosbags' parser on a definition it cannot parse
+        raise InputError(f"{events_topic}: cannot parse the message definition stored in the bag "
+                         f"({_one_line(err)})", path=path) from None
+    # ground truth
+    chosen_pose = None
+    if poses:
+        if pose_topic is not None:
+            named(pose_topic)
+            if kind_of[pose_topic] not in POSE_TYPES:
+                raise InputError(f"the topic {pose_topic} is {_ros1_name(kind_of[pose_topic])}, not a pose ("
+                                 + ", ".join(map(_ros1_name, POSE_TYPES)) + ")", path=path)
+            chosen_pose = pose_topic
+        else:
+            pose_like = [t for t, m in kind_of.items() if m in POSE_TYPES]
+            ranked = sorted(pose_like, key=lambda t: (t != PREFERRED_POSE_TOPIC, list(POSE_TYPES).index(kind_of[t])))
+            chosen_pose = ranked[0] if ranked else None
+            if chosen_pose is None and require_poses:
+                raise InputError("no ground-truth topic (" + ", ".join(map(_ros1_name, POSE_TYPES))
+                                 + f"; require_groundtruth=False reads events only); the bag has {listing()}",
+                                 path=path)
+        if chosen_pose is not None:
+            for c in by_topic[chosen_pose]:
+                _check_standard(c, store, get_types_from_msg, path)
+    # calibration
+    info = None
+    namespace = events_topic.rsplit("/", 1)[0] + "/"
+    if poses:
+        if camera_info_topic is not None:
+            named(camera_info_topic)
+            if kind_of[camera_info_topic] != CAMERA_INFO_TYPE:
+                raise InputError(f"the topic {camera_info_topic} is {_ros1_name(kind_of[camera_info_topic])}, "
+                                 f"not {_ros1_name(CAMERA_INFO_TYPE)}", path=path)
+            info = by_topic[camera_info_topic][0]
+        else:
+            infos = sorted((t for t, m in kind_of.items() if m == CAMERA_INFO_TYPE),
+                           key=lambda t: t != namespace + "camera_info")
+            info = by_topic[infos[0]][0] if infos else None
+        if info is not None:
+            _check_standard(info, store, get_types_from_msg, path)
+    if info is None and not poses:  # the sensor size may still come from it
+        infos = [t for t, m in kind_of.items() if m == CAMERA_INFO_TYPE]
+        info = by_topic[infos[0]][0] if infos else None
+    # the dataset's time origin: sensor messages under the events' namespace
+    origin = [c for t, conns in by_topic.items() if sensor_origin and t.startswith(namespace)
+              and kind_of[t] in ORIGIN_TYPES for c in conns]
+    event_conns = by_topic[events_topic]
+    pose_conns = by_topic[chosen_pose] if chosen_pose is not None else []
+    return _Plan(events_topic, layout, frozenset(c.id for c in event_conns), chosen_pose,
+                 POSE_TYPES.get(kind_of.get(chosen_pose), False), frozenset(c.id for c in pose_conns),
+                 frozenset(c.id for c in origin), tuple(event_conns + pose_conns + origin), info)
+
+
+def _definition(conn) -> str:
+    msgdef = conn.msgdef
+    return getattr(msgdef, "data", msgdef) or ""
+
+
+def _check_standard(conn, store, get_types_from_msg, path) -> None:
+    """InputError unless ``conn``'s stored definition is the standard ROS 1 one (empty: trusted),
+    which the fixed layouts of the pose and CameraInfo parsers assume."""
+    definition = _definition(conn)
+    if not definition.strip():
+        return
+    try:
+        types = get_types_from_msg(definition, conn.msgtype)
+    except Exception as err:
+        raise InputError(f"{conn.topic}: cannot parse the message definition stored in the bag "
+                         f"({_one_line(err)})", path=path) from None
+    known = getattr(store, "fielddefs", None) or store.FIELDDEFS  # rosbags 0.10 spells it FIELDDEFS
+    for name, (_, fields) in types.items():
+        have = known.get(name)
+        if have is not None and [(n.lower(), d) for n, d in have[1]] != [(n.lower(), d) for n, d in fields]:
+            raise InputError(f"{conn.topic}: the bag's {_ros1_name(name)} is not the standard ROS 1 message",
+                             path=path)
+
+
+class _EventReading:
+    """The events of one topic, message by message: validated, stored in growing columns with
+    times as float64 integer nanoseconds from ``base_sec`` whole seconds (exact below 2**53 ns,
+    104 days), turned into seconds by :func:`_to_seconds` at the end."""
+
+    def __init__(self, path, plan: _Plan, sensor_size, info_size, sort, warn_sensor_size) -> None:
+        self.path, self.topic, self.layout = path, plan.events_topic, plan.layout
+        self.asked, self.info_size, self.sort, self.warn = sensor_size, info_size, sort, warn_sensor_size
+        self.size: tuple[int, int] | None = None
+        self.declared: tuple[int, int] | None = None
+        self.num_messages = 0
+        self.num_backwards = 0
+        self.base_sec: int | None = None
+        self.first_ns: int | None = None  # the smallest first-event stamp of a message
+        self.prev = -np.inf  # the last event's time, ns from base
+        capacity = max(os.stat(path).st_size // plan.layout.record.itemsize, 1) + 1024  # an upper bound, unless compressed
+        try:
+            self.columns = ecd._Columns(capacity, populate=False)
+        except MemoryError:
+            self.columns = ecd._Columns(1 << 22, populate=False)
+
+    def _sensor(self, width: int, height: int) -> tuple[int, int]:
+        if self.size is None:
+            declared = (width, height) if width > 0 and height > 0 else self.info_size
+            if declared is not None:
+                declared = ecd._check_sensor_size(declared, path=self.path)
+                if self.warn and self.asked is not None and tuple(self.asked) != declared:
+                    log.warning("%s: the bag's sensor size %d x %d wins over the %d x %d asked for",
+                                self.path, *declared, *self.asked)
+            self.declared = declared
+            self.size = declared or self.asked or (DEFAULT_WIDTH, DEFAULT_HEIGHT)
+        elif width > 0 and height > 0 and self.declared is not None and (width, height) != self.declared:
+            raise _BadMessage(f"says the sensor is {width} x {height}, earlier messages {self.declared[0]} x "
+                              f"{self.declared[1]}")
+        return self.size
+
+    def add(self, data) -> None:
+        self.num_messages += 1
+        layout = self.layout
+        records, width, height = layout.parse(data)
+        width, height = self._sensor(width, height)
+        n = len(records)
+        if n == 0:
+            return
+        x, y, polarity = records[layout.x], records[layout.y], records[layout.polarity]
+        for values, limit, label in ((x, width, "x (column)"), (y, height, "y (row)")):
+            if values.max() >= limit or values.min() < 0:
+                j = int(np.flatnonzero((values >= limit) | (values < 0))[0])
+                self._fail(j, f"pixel {label} is outside the {width} x {height} sensor", int(values[j]))
+        if layout.nsec is not None:
+            ns = records[layout.sec].astype(np.int64)
+            if self.base_sec is None:
+                self.base_sec = int(ns[0])
+            ns -= self.base_sec
+            ns *= _NS
+            ns += records[layout.nsec]
+        else:
+            ns = records[layout.sec].astype(np.int64)
+            if self.base_sec is None:
+                self.base_sec = int(ns[0]) // _NS
+            ns -= self.base_sec * _NS
+        first = self.base_sec * _NS + int(ns[0])
+        self.first_ns = first if self.first_ns is None else min(self.first_ns, first)
+        self._check_order(ns)
+        out = self.columns
+        out.reserve(n)
+        start, stop = out.n, out.n + n
+        out.t[start:stop] = ns
+        out.x[start:stop] = x
+        out.y[start:stop] = y
+        p = out.p[start:stop]
+        np.greater(polarity, 0, out=p.view(np.bool_))
+        p *= 2
+        p -= 1
+        out.n = stop
+        self.prev = int(ns[-1]) if not self.sort else max(self.prev, int(ns.max()))
+
+    def _check_order(self, ns: np.ndarray) -> None:
+        backwards = ns[1:] < ns[:-1]
+        first_back = ns[0] < self.prev
+        if self.sort:
+            self.num_backwards += int(backwards.sum()) + int(first_back)
+            return
+        if first_back or backwards.any():
+            j = 0 if first_back else int(np.flatnonzero(backwards)[0]) + 1
+            prev = self.prev if first_back else int(ns[j - 1])
+            self._fail(j, f"time goes backwards from the previous event's {_stamp_text(self.base_sec * _NS + prev)} s"
+                          " (sort=True sorts events by time)", _stamp_text(self.base_sec * _NS + int(ns[j])))
+
+    def _fail(self, j: int, message: str, value) -> None:
+        raise InputError(f"{self.topic} message {self.num_messages}, event {j + 1}: {message}", path=self.path,
+                         value=value)
+
+    def finish(self) -> tuple[EventArray, tuple[int, int], int, int]:
+        """(events, sensor size, base whole seconds, first-event stamp ns); InputError if none."""
+        if self.columns.n == 0:
+            raise InputError(f"no events on {self.topic} ({self.num_messages} messages)", path=self.path)
+        return self.columns.trim(), self.size, self.base_sec, self.first_ns
+
+
+def _to_seconds(t: np.ndarray, base_sec: int, origin_ns: int | None) -> np.ndarray:
+    """In place: float64 integer nanoseconds from ``base_sec`` -> seconds from ``origin_ns``
+    (exact subtraction, one correctly rounded division), or absolute seconds when None."""
+    if origin_ns is None:
+        t /= _NS
+        t += base_sec
+    else:
+        t -= float(origin_ns - base_sec * _NS)
+        t /= _NS
+    return t
+
+
+def _parse_pose(data, child: bool) -> tuple[int, tuple]:
+    """(stamp ns, (px, py, pz, qx, qy, qz, qw)) of a serialized pose message: a header, a string
+    for the types that have a child_frame_id, then seven float64."""
+    sec, nsec = _STAMP.unpack_from(data, 4)
+    (length,) = _U32.unpack_from(data, 12)
+    off = 16 + length
+    if child:
+        (length,) = _U32.unpack_from(data, off)
+        off += 4 + length
+    return sec * _NS + nsec, _POSE.unpack_from(data, off)
+
+
+def _pose_array(path, topic, stamps, values, base_sec, origin) -> PoseArray | None:
+    """The ground truth, validated as :func:`eventpose.io.read_groundtruth` does it (finite,
+    quaternion norm within 1 %, strictly increasing stamps), normalised and canonical."""
+    if not stamps:
+        return None
+    ns = np.array(stamps, dtype=np.int64)
+    table = np.array(values, dtype=np.float64).reshape(-1, 7)
+
+    def fail(row, message, value):
+        raise InputError(f"{topic} message {row + 1}: {message}", path=path, value=value)
+
+    finite = np.isfinite(table)
+    if not finite.all():
+        row, col = (int(v) for v in np.argwhere(~finite)[0])
+        fail(row, f"{('px', 'py', 'pz', 'qx', 'qy', 'qz', 'qw')[col]} must be a finite number", table[row, col])
+    norm = np.linalg.norm(table[:, 3:], axis=1)
+    bad = np.flatnonzero(np.abs(norm - 1.0) > geometry.QUATERNION_NORM_TOLERANCE)
+    if len(bad):
+        row = int(bad[0])
+        fail(row, f"quaternion norm {norm[row]:.6g} is off by more than {geometry.QUATERNION_NORM_TOLERANCE:.0%} from 1",
+             " ".join(repr(float(v)) for v in table[row, 3:]))
+    step = np.flatnonzero(ns[1:] <= ns[:-1])
+    if len(step):
+        row = int(step[0]) + 1
+        fail(row, f"ground-truth times must be strictly increasing (previous pose at {_stamp_text(int(ns[row - 1]))} s)",
+             _stamp_text(int(ns[row])))
+    base = base_sec if base_sec is not None else int(ns[0]) // _NS
+    t = _to_seconds((ns - base * _NS).astype(np.float64), base, origin)
+    q = geometry.canonicalize_quaternion(geometry.normalize_quaternion(table[:, 3:]))
+    return PoseArray(t, np.ascontiguousarray(table[:, :3]), np.ascontiguousarray(q))
+
+
+def _read_camera_info(reader, conn, store, path, reader_error) -> tuple[Calibration | None, tuple[int, int] | None]:
+    """(calibration or None when K is all zeros, (width, height) or None) of the first message."""
+    messages = reader.messages(connections=[conn])
+    try:
+        _, _, data = next(messages)
+        msg = store.deserialize_ros1(data, CAMERA_INFO_TYPE)
+    except StopIteration:
+        return None, None
+    except (reader_error, *_DAMAGE, ValueError) as err:
+        raise InputError(f"{conn.topic} message 1: unreadable ({_one_line(err)})", path=path) from None
+    finally:
+        messages.close()
+    size = (int(msg.width), int(msg.height)) if msg.width > 0 and msg.height > 0 else None
+    k = np.asarray(msg.K, dtype=np.float64)
+    if not np.any(k):
+        return None, size
+    d = [float(v) for v in np.asarray(msg.D, dtype=np.float64)]
+    if len(d) > 5 or msg.distortion_model not in ("plumb_bob", "rational_polynomial", ""):
+        log.warning("%s: %s's distortion model %r (%d coefficients) is kept as its first five", path, conn.topic,
+                    msg.distortion_model, len(d))
+    distortion = tuple(d[:5]) + (0.0,) * (5 - min(len(d), 5))
+    return Calibration(float(k[0]), float(k[4]), float(k[2]), float(k[5]), distortion=distortion), size
+
+
+# ------------------------------------------------------------------------------------ cache
+@dataclass(frozen=True)
+class _BagCacheOptions(cache.CacheOptions):
+    """The cache key of a bag: the options of :class:`~eventpose.io.cache.CacheOptions` plus the
+    bag's name (bags share their folder's cache folder) and the options only bags have."""
+
+    bag_name: str = ""
+    topics: tuple = (None, None, None)
+    time_origin: str = "dataset"
+
+    @property
+    def key(self) -> str:
+        digest = hashlib.sha1(json.dumps([_CACHE_VERSION, list(self.topics), self.time_origin]).encode()).hexdigest()
+        name = "".join(c if c.isalnum() or c in "._-" else "_" for c in self.bag_name)
+        return f"{name}-{super().key}-{digest[:10]}"
+
+
+class _Extras(NamedTuple):
+    poses: PoseArray | None
+    calibration: Calibration | None
+
+
+def _fingerprint(path: Path) -> tuple[int, int]:
+    st = os.stat(path)
+    return st.st_size, st.st_mtime_ns
+
+
+def _extras_path(folder: Path, options: _BagCacheOptions) -> Path:
+    return folder / f"{options.key}.extras.npz"
+
+
+def _save_extras(folder: Path, options: _BagCacheOptions, fingerprint, contents: _Contents) -> None:
+    """The poses and calibration beside the cached events (atomically); a failure is a warning."""
+    poses, c = contents.poses, contents.calibration
+    arrays = {
+        "fingerprint": np.array(fingerprint, dtype=np.int64),
+        "pose_t": poses.t if poses is not None else np.zeros(0),
+        "pose7": poses.as_array() if poses is not None else np.zeros((0, 7)),
+        "has_poses": np.array(poses is not None),
+        "calibration": np.array([c.fx, c.fy, c.cx, c.cy, *c.distortion]) if c is not None else np.zeros(0),
+    }
+    try:
+        with atomic_path(_extras_path(folder, options)) as tmp, open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+    except OSError as err:
+        log.warning("could not cache the poses of %s (%s)", options.bag_name, err)
+
+
+def _load_extras(path: Path, options: _BagCacheOptions, cache_dir) -> _Extras | None:
+    try:
+        current = _fingerprint(path)
+    except OSError:
+        return None
+    for folder in cache.candidate_dirs(path, cache_dir):
+        try:
+            with np.load(_extras_path(folder, options), allow_pickle=False) as z:
+                if tuple(z["fingerprint"].tolist()) != current:
+                    continue
+                poses = PoseArray.from_array(z["pose_t"], z["pose7"]) if bool(z["has_poses"]) else None
+                c = z["calibration"].tolist()
+        except (OSError, ValueError, KeyError) as err:
+            if not isinstance(err, FileNotFoundError):
+                log.warning("ignoring the broken cache %s: %s", _extras_path(folder, options), err)
+            continue
+        return _Extras(poses, Calibration(*c[:4], distortion=tuple(c[4:])) if c else None)
+    return None
+
+
+# ---------------------------------------------------------------------------------- helpers
+def _ros1_name(msgtype: str | None) -> str:
+    """``dvs_msgs/msg/EventArray`` -> ``dvs_msgs/EventArray``, as ROS 1 tools write it."""
+    return (msgtype or "?").replace("/msg/", "/")
+
+
+def _stamp_text(ns: int) -> str:
+    sign = "-" if ns < 0 else ""
+    ns = abs(int(ns))
+    return f"{sign}{ns // _NS}.{ns % _NS:09d}"
+
+
+def _one_line(err: BaseException) -> str:
+    return " ".join(str(err).split()) or type(err).__name__
+
+
+def _progress_bar(total: int, path: Path):
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="msg", unit_scale=True, desc=path.name, file=sys.stderr, leave=False)
