@@ -487,3 +487,19 @@ def test_cli_inspect_json(bag, capsys, tmp_path):
     err = capsys.readouterr().err
     assert err == f"eventpose: error: {bad}: /dvs/events message 1, event 4: pixel x (column) is outside the " \
                   "240 x 180 sensor (240)\n"
+
+
+def test_reproduce_and_evaluate_find_bags_by_their_stem(bag, tmp_path):
+    import shutil
+
+    from eventpose.evaluate import _resolve_sequence_paths
+    from eventpose.reproduce import find_sequence
+
+    shutil.copy(bag, tmp_path / "shapes_rotation.bag")
+    shutil.copy(bag, tmp_path / "boxes_6dof.bag")
+    assert find_sequence(tmp_path, "shapes_rotation") == tmp_path / "shapes_rotation.bag"
+    assert read_sequence(tmp_path / "shapes_rotation.bag").name == "shapes_rotation"
+    # a run of two sequences given their bags with --data: matched by the bags' stems
+    ckpt = {"sequences": [{"name": "boxes_6dof"}, {"name": "shapes_rotation"}]}
+    paths = _resolve_sequence_paths(ckpt, [tmp_path / "shapes_rotation.bag", tmp_path / "boxes_6dof.bag"])
+    assert paths == [tmp_path / "boxes_6dof.bag", tmp_path / "shapes_rotation.bag"]

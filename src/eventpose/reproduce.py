@@ -39,13 +39,15 @@ class Experiment:
 
 
 def find_sequence(data_dir: Path, name: str) -> Path | None:
-    """``data_dir/name`` (a folder with events.txt) or ``data_dir/name.zip``, or an alias."""
+    """``data_dir/name`` (a folder with events.txt), ``data_dir/name.zip`` or ``data_dir/name.bag``
+    (the dataset's ROS bag), or the same for an alias."""
     for candidate in (name, *ALIASES.get(name, ())):
-        folder, archive = data_dir / candidate, data_dir / f"{candidate}.zip"
+        folder = data_dir / candidate
         if (folder / "events.txt").exists():
             return folder
-        if archive.exists():
-            return archive
+        for suffix in (".zip", ".bag"):
+            if (data_dir / f"{candidate}{suffix}").exists():
+                return data_dir / f"{candidate}{suffix}"
     return None
 
 
