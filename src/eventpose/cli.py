@@ -434,6 +434,37 @@ def run_export(args) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------------------- convert
+def add_convert(sub) -> None:
+    p = sub.add_parser("convert", help="convert events (and a sequence's ground truth) into an HDF5 file, "
+                                       "DSEC's layout")
+    p.add_argument("source", metavar="SEQ|events.txt",
+                   help="a sequence folder, .zip, ROS .bag or HDF5 file, or an events.txt")
+    p.add_argument("--out", required=True, metavar="FILE.h5",
+                   help="the HDF5 file to write (a sequence folder's events.h5 is read when it has no events.txt)")
+    p.add_argument("--compression", choices=("lzf", "gzip", "none"), default="lzf",
+                   help="lzf (default: fast, about a third of none's size), gzip (a little smaller, slower) or none "
+                        "(largest, fastest to read)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_reader_options(p)
+
+
+def run_convert(args) -> int:
+    import time
+
+    from eventpose.io.hdf5 import convert_to_hdf5
+
+    t_start = time.perf_counter()
+    result = convert_to_hdf5(args.source, args.out, sensor_size=tuple(args.sensor_size) if args.sensor_size else None,
+                             sort=args.sort, use_cache=not args.no_cache, compression=args.compression,
+                             progress=not args.no_progress and sys.stderr.isatty())
+    poses = f", {result.num_poses} poses" if result.num_poses else ""
+    print(f"wrote {result.num_events} events ({result.width} x {result.height}, t in {result.time_unit}){poses} to "
+          f"{result.path}: {result.size_bytes / 2**20:.1f} MiB, {args.compression}, "
+          f"{time.perf_counter() - t_start:.1f} s")
+    return 0
+
+
 # ----------------------------------------------------------------------------------------- bench
 def add_bench(sub) -> None:
     help_text = "run the benchmarks and write their BENCHMARKS.md rows (from a source checkout)"
@@ -495,6 +526,7 @@ COMMANDS = {
     "score": (add_score, run_score),
     "relocalize": (add_relocalize, run_relocalize),
     "export": (add_export, run_export),
+    "convert": (add_convert, run_convert),
     "bench": (add_bench, run_bench),
 }
 

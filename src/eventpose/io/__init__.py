@@ -1,8 +1,10 @@
 """Reading and writing event data.
 
-- :func:`read_sequence`: a folder or ``.zip`` in the Event Camera Dataset layout, or a ROS 1
-  ``.bag`` (:func:`read_bag`, :mod:`eventpose.io.rosbag`), with a binary cache of the events
-  (:mod:`eventpose.io.cache`);
+- :func:`read_sequence`: a folder or ``.zip`` in the Event Camera Dataset layout, a ROS 1
+  ``.bag`` (:func:`read_bag`, :mod:`eventpose.io.rosbag`) or an HDF5 file
+  (:mod:`eventpose.io.hdf5`), with a binary cache of text and bag events (:mod:`eventpose.io.cache`);
+- :func:`read_hdf5_events`, :func:`write_hdf5_events`: HDF5 event files (DSEC, Prophesee,
+  column or (N, 4) layouts; written in DSEC's);
 - :func:`read_events`, :func:`read_groundtruth`, :func:`read_calibration`: one file each;
 - :func:`iter_events`: an events.txt (a file, a pipe, stdin) in validated chunks, as it arrives;
 - :func:`write_sequence`: the same layout, fast enough for a simulator's tens of millions of events;
@@ -22,6 +24,7 @@ from eventpose.io.ecd import (
     read_sequence,
     write_sequence,
 )
+from eventpose.io.hdf5 import read_hdf5_events, write_hdf5_events
 from eventpose.io.rosbag import read_bag
 
 __all__ = [
@@ -33,6 +36,8 @@ __all__ = [
     "read_calibration",
     "read_events",
     "read_groundtruth",
+    "read_hdf5_events",
     "read_sequence",
+    "write_hdf5_events",
     "write_sequence",
 ]

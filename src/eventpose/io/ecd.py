@@ -80,12 +80,15 @@ def read_events(
     is not a number, a time that is NaN or infinite or goes backwards, a polarity other than
     0/1/-1/+1, a pixel outside the sensor, or a file with no events.
 
-    A ROS 1 ``.bag`` gives its events through :func:`eventpose.io.rosbag.read_bag_events`.
+    A ROS 1 ``.bag`` gives its events through :func:`eventpose.io.rosbag.read_bag_events`, an
+    HDF5 file (``.h5``, ``.hdf5``) through :func:`eventpose.io.hdf5.read_hdf5_events`.
     """
-    from eventpose.io import rosbag
+    from eventpose.io import hdf5, rosbag
 
     if rosbag.bag_kind(path):
         return rosbag.read_bag_events(path, sensor_size=sensor_size, sort=sort, progress=progress)
+    if hdf5.is_hdf5_file(path):
+        return hdf5.read_hdf5_events(path, sensor_size=sensor_size, sort=sort, progress=progress)
     with _open_source(path) as (stream, name, size):
         return _read_events_stream(stream, name, size=size, sensor_size=sensor_size, sort=sort,
                                    progress=progress, block_size=block_size)
@@ -231,13 +234,16 @@ def iter_events(
 
     A ROS 1 ``.bag`` is read whole first (:func:`eventpose.io.rosbag.read_bag_events`: its time
     origin needs all of it), then handed on in chunks of ``block_size // 26`` events; the bag's
-    sensor size wins over ``sensor_size`` as a header does.
+    sensor size wins over ``sensor_size`` as a header does. An HDF5 file, or a sequence folder
+    whose events are an events.h5 (no events.txt), is read chunk by chunk as the file is read
+    (:func:`eventpose.io.hdf5.iter_hdf5_events`, chunks of ``block_size // 26`` events); its
+    sensor size wins the same way.
 
     >>> import io
     >>> [(len(ev), size) for ev, size in iter_events(io.BytesIO(b"8 6\\n0.1 1 2 1\\n0.2 7 5 0\\n"))]
     [(2, (8, 6))]
     """
-    from eventpose.io import rosbag
+    from eventpose.io import hdf5, rosbag
 
     if rosbag.bag_kind(path):
         events, sensor = rosbag.read_bag_events(path, sensor_size=sensor_size, progress=progress,
@@ -245,6 +251,11 @@ def iter_events(
         step = max(block_size // 26, 1)
         for start in range(0, len(events), step):
             yield events.slice(start, start + step), sensor
+        return
+    h5_path = path if hdf5.is_hdf5_file(path) else hdf5.folder_events_file(path)
+    if h5_path is not None:
+        yield from hdf5.iter_hdf5_events(h5_path, sensor_size=sensor_size, progress=progress,
+                                         chunk_events=max(block_size // 26, 1))
         return
     with _open_events_source(path) as (stream, name, size):
         bar = _progress_bar(size, name) if progress else None
@@ -534,7 +545,8 @@ class SequenceSource:
         if not path.exists():
             raise InputError("no such sequence folder or .zip", path=path)
         if not zipfile.is_zipfile(path):
-            raise InputError("a sequence must be a folder or a .zip of one, or a ROS 1 .bag", path=path)
+            raise InputError("a sequence must be a folder or a .zip of one, a ROS 1 .bag or an HDF5 file",
+                             path=path)
         with zipfile.ZipFile(path) as zf:
             names = [n for n in zf.namelist() if not n.startswith("__MACOSX/") and not n.endswith("/")]
         candidates = sorted({n[: -len(EVENTS_FILE)] for n in names
@@ -605,23 +617,38 @@ def read_sequence(
     events.txt (always) or groundtruth.txt (when required) and for any bad line.
 
     A ROS 1 ``.bag`` is read by :func:`eventpose.io.rosbag.read_bag` with its default topics and
-    time origin (the dataset's text files' zero), cached the same way.
+    time origin (the dataset's text files' zero), cached the same way. An HDF5 file is read by
+    :func:`eventpose.io.hdf5.read_hdf5_sequence` (its ``poses`` dataset is the ground truth). A
+    folder with an events.h5 (or events.hdf5) and no events.txt reads its events from that file
+    (:func:`eventpose.io.hdf5.read_hdf5_events`); both are cached as events.txt is.
     """
-    from eventpose.io import cache, rosbag
+    from eventpose.io import cache, hdf5, rosbag
 
     if rosbag.bag_kind(path):
         return rosbag.read_bag(path, sensor_size=sensor_size, sort=sort, use_cache=use_cache, cache_dir=cache_dir,
                                require_groundtruth=require_groundtruth, progress=progress)
+    if hdf5.is_hdf5_file(path):
+        return hdf5.read_hdf5_sequence(path, sensor_size=sensor_size, sort=sort, use_cache=use_cache,
+                                       cache_dir=cache_dir, require_groundtruth=require_groundtruth,
+                                       progress=progress)
     source = SequenceSource.locate(path)
-    if not source.has(EVENTS_FILE):
-        raise InputError(f"missing {EVENTS_FILE}", path=path)
+    h5_events = None if source.is_zip else hdf5.folder_events_file(source.path)
+    if h5_events is None and not source.has(EVENTS_FILE):
+        also = "" if source.is_zip else f" (or {' or '.join(hdf5.EVENTS_FILES)})"
+        raise InputError(f"missing {EVENTS_FILE}{also}", path=path)
     has_groundtruth = source.has(GROUNDTRUTH_FILE)
     if require_groundtruth and not has_groundtruth:
         raise InputError(f"missing {GROUNDTRUTH_FILE} (require_groundtruth=False reads events only)", path=path)
 
     options = cache.CacheOptions(sort=bool(sort), sensor_size=None if sensor_size is None else _check_sensor_size(sensor_size))
-    loaded = cache.load_events(source.cache_source, options, cache_dir=cache_dir) if use_cache else None
-    if loaded is not None:
+    loaded = None
+    if use_cache and h5_events is None:
+        loaded = cache.load_events(source.cache_source, options, cache_dir=cache_dir)
+    if h5_events is not None:
+        events, (width, height) = hdf5.read_hdf5_events_cached(h5_events, sensor_size=sensor_size, sort=sort,
+                                                               use_cache=use_cache, cache_dir=cache_dir,
+                                                               progress=progress)
+    elif loaded is not None:
         events, (width, height) = loaded
     else:
         before = source.fingerprint()

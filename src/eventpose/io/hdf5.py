@@ -1,0 +1,922 @@
+"""HDF5 event files: the layouts researchers keep large recordings in, read in chunks with h5py,
+and a writer to convert a sequence into one.
+
+Layouts, detected from the file's structure (the first that fits, in this order):
+
+- **columns**: 1-D datasets ``t``, ``x``, ``y``, ``p`` of one length in a group ``events``
+  (DSEC's ``events/t`` ... with ``t_offset`` beside them; ``xs``/``ys``/``ts``/``ps`` as event_utils
+  writes them are taken too), in ``CD/events``, or at the root;
+- **compound**: a dataset ``events`` or ``CD/events`` of records with fields ``x``, ``y``, ``p``
+  and ``t`` in any order (Prophesee's layout; their files are compressed with the ECF codec,
+  which h5py reads only once Prophesee's ``hdf5_ecf`` plugin is on ``HDF5_PLUGIN_PATH``);
+- **table**: a dataset ``events`` of shape (N, 4) with the columns ``t x y p`` of events.txt.
+
+Times: a float ``t`` is in seconds, an integer one in microseconds (DSEC's and Prophesee's unit),
+unless the dataset (or, for columns, their group) has an attribute ``units`` or ``time_unit``
+(``s``, ``ms``, ``us``, ``ns``). A scalar ``t_offset`` (a dataset or attribute of the events'
+group or of the root, in the same unit) is added first, as DSEC needs. Integers are added as
+integers and divided once, so a time in whole ns or µs becomes the float64 nearest to it, the same
+as the events.txt of those times with 9 decimals gives.
+
+Sensor size: the attributes ``width`` and ``height``, or ``sensor_resolution`` (height, width,
+as event_utils writes it), of the events' group or dataset or of a group above it up to the root;
+else ``sensor_size``; else 240 x 180 (DAVIS240C, see DESIGN.md). DSEC files record none (their
+sensor is 640 x 480): pass it (``--sensor-size 640 480``).
+
+A file may also hold a sequence's ground truth, ``poses`` (M, 8) float ``t px py pz qx qy qz qw``
+(seconds on the events' clock, metres, unit quaternion), validated as groundtruth.txt is, and
+``calibration`` (4 to 9 floats ``fx fy cx cy k1 k2 p1 p2 k3``), as :func:`write_hdf5_events`
+writes them.
+
+Reading needs the ``hdf5`` extra (``pip install 'eventpose[hdf5]'``), imported only when an HDF5
+file is read. As sequences (an HDF5 file, or a folder's events.h5) the events are cached like
+events.txt's (:mod:`eventpose.io.cache`): reading 20 M events took 0.25 s uncompressed and 0.8 s
+with lzf (parsing their events.txt 0.85 s), reopening the cache 1 ms.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import zipfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from eventpose import geometry
+from eventpose.atomic import atomic_path
+from eventpose.errors import InputError
+from eventpose.io import cache, ecd
+from eventpose.types import (
+    DEFAULT_HEIGHT,
+    DEFAULT_WIDTH,
+    P_DTYPE,
+    T_DTYPE,
+    XY_DTYPE,
+    Calibration,
+    EventArray,
+    PoseArray,
+    Sequence,
+)
+
+log = logging.getLogger(__name__)
+
+INSTALL_HINT = "pip install 'eventpose[hdf5]'"
+HDF5_SUFFIXES = (".h5", ".hdf5", ".he5", ".hdf")
+HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+#: the names a sequence folder's HDF5 events file may have (used when it has no events.txt)
+EVENTS_FILES = ("events.h5", "events.hdf5")
+POSES_DATASET = "poses"
+CALIBRATION_DATASET = "calibration"
+
+#: events read per h5py call by :func:`read_hdf5_events` (about 60 MB of raw columns)
+READ_CHUNK_EVENTS = 1 << 22
+#: events per HDF5 chunk written by :func:`write_hdf5_events`
+WRITE_CHUNK_EVENTS = 1 << 18
+COMPRESSIONS = ("lzf", "gzip", "none")
+DEFAULT_COMPRESSION = "lzf"
+
+#: where the events may be, in the order they are looked for
+EVENT_LOCATIONS = ("events", "CD/events", "/")
+#: the names each column may have
+COLUMN_NAMES = {
+    "t": ("t", "ts", "timestamp", "timestamps"),
+    "x": ("x", "xs"),
+    "y": ("y", "ys"),
+    "p": ("p", "ps", "polarity", "polarities"),
+}
+TABLE_COLUMNS = {"t": 0, "x": 1, "y": 2, "p": 3}
+#: unit names -> units per second
+TIME_UNITS = {
+    "s": 1, "sec": 1, "second": 1, "seconds": 1,
+    "ms": 1_000, "msec": 1_000, "millisecond": 1_000, "milliseconds": 1_000,
+    "us": 1_000_000, "µs": 1_000_000, "usec": 1_000_000, "microsecond": 1_000_000, "microseconds": 1_000_000,
+    "ns": 1_000_000_000, "nsec": 1_000_000_000, "nanosecond": 1_000_000_000, "nanoseconds": 1_000_000_000,
+}
+UNIT_ATTRIBUTES = ("units", "time_unit", "unit")
+_CACHE_VERSION = "hdf5-1"
+_UNIT_NAMES = {1: "s", 1_000: "ms", 1_000_000: "us", 1_000_000_000: "ns"}
+_FIELD_LABELS = {"x": "pixel x (column)", "y": "pixel y (row)"}
+
+
+# ------------------------------------------------------------------------------------ public
+def is_hdf5_file(path) -> bool:
+    """True for a path ending in .h5, .hdf5, .he5 or .hdf (whether or not it exists: reading it
+    says what is wrong) and for a regular file that starts with the HDF5 signature. Streams,
+    pipes and folders are never HDF5 files (nothing is read from them)."""
+    if hasattr(path, "readinto") or hasattr(path, "read"):
+        return False
+    p = Path(path)
+    if p.suffix.lower() in HDF5_SUFFIXES:
+        return not p.is_dir()
+    if not p.is_file():
+        return False
+    try:
+        with open(p, "rb") as f:
+            return f.read(len(HDF5_SIGNATURE)) == HDF5_SIGNATURE
+    except OSError:
+        return False
+
+
+def folder_events_file(folder) -> Path | None:
+    """A sequence folder's ``events.h5`` (or ``events.hdf5``) when it has no events.txt, else None
+    (also for anything that is not a folder: a zip's events come from its events.txt)."""
+    if hasattr(folder, "readinto") or hasattr(folder, "read"):
+        return None
+    folder = Path(folder)
+    if not folder.is_dir() or (folder / ecd.EVENTS_FILE).exists():
+        return None
+    for name in EVENTS_FILES:
+        if (folder / name).is_file():
+            return folder / name
+    return None
+
+
+def read_hdf5_events(
+    path: str | os.PathLike,
+    *,
+    sensor_size: tuple[int, int] | None = None,
+    sort: bool = False,
+    progress: bool = False,
+    warn_sensor_size: bool = True,
+) -> tuple[EventArray, tuple[int, int]]:
+    """Read an HDF5 event file (any layout of the module doc) into an :class:`EventArray` (``t``
+    float64 s, ``x``/``y`` uint16, ``p`` int8 ±1) and the sensor size ``(width, height)``.
+
+    The sensor size is the file's (attributes), else ``sensor_size``, else 240 x 180; the file's
+    wins over ``sensor_size`` with a warning unless ``warn_sensor_size=False``. Polarity may be
+    bool, 0/1 or -1/+1. Times must not go backwards unless ``sort=True`` (a stable sort by time).
+    ``progress`` shows a bar of the events read on stderr.
+
+    Memory: the returned arrays (13 bytes per event) plus one chunk of READ_CHUNK_EVENTS raw
+    events; no Python loop per event.
+
+    Raises InputError naming the file, the dataset and the 0-based index of the first bad event
+    with its value (``events/p[1234]: polarity must be 0/1 or -1/+1 (2)``): a polarity other than
+    those, a time that is NaN or infinite or goes backwards, a pixel outside the sensor or not a
+    whole number; also for a file that is missing, not HDF5, has no events in a known layout (the
+    message lists its datasets) or none at all, a time unit it does not know, data compressed with
+    a filter that is not installed, or h5py missing.
+
+    >>> events, (width, height) = read_hdf5_events("zurich_city_04_a/events.h5",
+    ...                                            sensor_size=(640, 480))  # doctest: +SKIP
+    """
+    h5py = _import_h5py(path)
+    with _open_file(h5py, path) as f:
+        return _read_all_events(f, path, sensor_size=sensor_size, sort=sort, progress=progress,
+                                warn_sensor_size=warn_sensor_size)
+
+
+def _read_all_events(f, path, *, sensor_size, sort, progress, warn_sensor_size):
+    source = _find_events(f, path)
+    reader = _ChunkReader(source, sensor_size, sort=sort, warn=warn_sensor_size)
+    out = ecd._Columns(source.num_events)
+    bar = _progress_bar(source.num_events, path) if progress else None
+    try:
+        for start in range(0, source.num_events, READ_CHUNK_EVENTS):
+            stop = min(start + READ_CHUNK_EVENTS, source.num_events)
+            reader.store(start, stop, [out.t, out.x, out.y, out.p], start)
+            out.n = stop
+            if bar is not None:
+                bar.update(stop - start)
+    finally:
+        if bar is not None:
+            bar.close()
+    events = out.trim()
+    if sort and reader.num_backwards:
+        events = ecd._sort_events_by_time(events, str(path), reader.num_backwards)
+    return events, reader.sensor_size
+
+
+def iter_hdf5_events(
+    path: str | os.PathLike,
+    *,
+    sensor_size: tuple[int, int] | None = None,
+    progress: bool = False,
+    chunk_events: int = 1 << 17,
+) -> Iterator[tuple[EventArray, tuple[int, int]]]:
+    """Yield ``(events, (width, height))`` chunks of ``chunk_events`` events of an HDF5 event
+    file as they are read: the same layouts, conversions, validation and errors as
+    :func:`read_hdf5_events`, except that times going backwards are always an error and that the
+    file's sensor size wins over ``sensor_size`` silently. Each chunk's arrays are its own."""
+    if int(chunk_events) != chunk_events or chunk_events < 1:
+        raise ValueError(f"chunk_events must be a positive integer ({chunk_events})")
+    h5py = _import_h5py(path)
+    with _open_file(h5py, path) as f:
+        source = _find_events(f, path)
+        reader = _ChunkReader(source, sensor_size, sort=False, warn=False)
+        size = reader.sensor_size
+        bar = _progress_bar(source.num_events, path) if progress else None
+        try:
+            for start in range(0, source.num_events, int(chunk_events)):
+                stop = min(start + int(chunk_events), source.num_events)
+                columns = [np.empty(stop - start, d) for d in (T_DTYPE, XY_DTYPE, XY_DTYPE, P_DTYPE)]
+                reader.store(start, stop, columns, 0)
+                if bar is not None:
+                    bar.update(stop - start)
+                yield EventArray(*columns), size
+        finally:
+            if bar is not None:
+                bar.close()
+
+
+def read_hdf5_sequence(
+    path: str | os.PathLike,
+    *,
+    sensor_size: tuple[int, int] | None = None,
+    sort: bool = False,
+    use_cache: bool = True,
+    cache_dir: str | os.PathLike | None = None,
+    require_groundtruth: bool = True,
+    progress: bool = False,
+) -> Sequence:
+    """An HDF5 file as a :class:`Sequence` named by its stem: its events (as
+    :func:`read_hdf5_events` reads them, cached as a sequence folder's are: ``use_cache``,
+    ``cache_dir``), its ``poses`` dataset as the ground truth (normalised, canonical quaternions;
+    InputError when there is none and ``require_groundtruth``), its ``calibration`` dataset."""
+    h5py = _import_h5py(path)
+    with _open_file(h5py, path) as f:
+        poses = _read_poses(f, path)
+        if poses is None and require_groundtruth:
+            raise InputError(f"no ground truth: no dataset {POSES_DATASET} (M, 8) 't px py pz qx qy qz qw' "
+                             "(require_groundtruth=False reads events only)", path=path)
+        calibration = _read_calibration(f, path)
+    events, (width, height) = read_hdf5_events_cached(path, sensor_size=sensor_size, sort=sort, use_cache=use_cache,
+                                                      cache_dir=cache_dir, progress=progress)
+    return Sequence(Path(path).stem, events, poses, calibration, width, height, Path(path))
+
+
+@dataclass(frozen=True)
+class _Hdf5CacheOptions(cache.CacheOptions):
+    """The cache key of an HDF5 file's events: :class:`~eventpose.io.cache.CacheOptions`' plus the
+    file's name (HDF5 files, and a folder's events.txt, share their folder's cache folder)."""
+
+    file_name: str = ""
+
+    @property
+    def key(self) -> str:
+        name = "".join(c if c.isalnum() or c in "._-" else "_" for c in self.file_name)
+        return f"{name}-{super().key}-{_CACHE_VERSION}"
+
+
+def read_hdf5_events_cached(
+    path: str | os.PathLike,
+    *,
+    sensor_size: tuple[int, int] | None = None,
+    sort: bool = False,
+    use_cache: bool = True,
+    cache_dir: str | os.PathLike | None = None,
+    progress: bool = False,
+) -> tuple[EventArray, tuple[int, int]]:
+    """:func:`read_hdf5_events` through the event cache of :mod:`eventpose.io.cache` (keyed by
+    the file's size and mtime, its name and ``sort``/``sensor_size``), as sequences read them:
+    reopening memory-maps the columns in a millisecond, where reading 20 M events takes 0.25 s
+    (uncompressed) to 0.8 s (lzf)."""
+    path = Path(path)
+    options = _Hdf5CacheOptions(sort=bool(sort), sensor_size=None if sensor_size is None
+                                else ecd._check_sensor_size(sensor_size), file_name=path.name)
+    if use_cache:
+        loaded = cache.load_events(path, options, cache_dir=cache_dir)
+        if loaded is not None:
+            return loaded
+    try:
+        before = cache._fingerprint(path) if use_cache else None
+    except OSError:  # missing: reading says so
+        before = None
+    events, size = read_hdf5_events(path, sensor_size=sensor_size, sort=sort, progress=progress)
+    if before is not None:
+        if cache._fingerprint(path) != before:
+            log.warning("%s changed while it was read; not caching it", path)
+        else:
+            cache.save_events(path, events, size, options, fingerprint=before, cache_dir=cache_dir)
+    return events, size
+
+
+def write_hdf5_events(
+    path: str | os.PathLike,
+    events: EventArray,
+    sensor_size: tuple[int, int],
+    *,
+    poses: PoseArray | None = None,
+    calibration: Calibration | None = None,
+    compression: str = DEFAULT_COMPRESSION,
+    progress: bool = False,
+) -> Path:
+    """Write ``events`` into an HDF5 file in DSEC's layout, atomically (temporary file + rename):
+
+    - ``events/t`` int64 from ``t_offset`` (int64, root), in whole microseconds (DSEC's unit) when
+      every time is one, else in nanoseconds when every time is one, else ``events/t`` is float64
+      seconds; its ``units`` attribute (``us``, ``ns``, ``s``) says which. So reading the file
+      gives back exactly the same float64 times.
+    - ``events/x``, ``events/y`` uint16, ``events/p`` uint8 0/1;
+    - ``ms_to_idx`` uint64 (integer times): entry k is the index of the first event at or after
+      k ms from ``t_offset``, as DSEC has it;
+    - root attributes ``width`` and ``height`` (``sensor_size`` = (width, height));
+    - ``poses`` (M, 8) and ``calibration`` (9,) float64 when given (see the module doc).
+
+    Columns are chunked (WRITE_CHUNK_EVENTS events) and compressed with ``compression``, each
+    with the shuffle filter: ``lzf`` (the default: 4.9 bytes per event for 20 M events of random
+    pixels, against none's 13 and events.txt's 22, read at about 25 M events/s), ``gzip`` (level
+    1: a little smaller, half as fast to write) or ``none`` (read at about 80 M events/s).
+    Raises ValueError for events outside the sensor or an unknown compression. Returns the path.
+    """
+    return Path(_write(path, events, sensor_size, poses=poses, calibration=calibration, compression=compression,
+                       progress=progress)[0])
+
+
+def _write(path, events, sensor_size, *, poses, calibration, compression, progress) -> tuple[Path, str]:
+    """:func:`write_hdf5_events`; returns the path and the unit of ``events/t``."""
+    h5py = _import_h5py(path)
+    if compression not in COMPRESSIONS:
+        raise ValueError(f"compression must be one of {', '.join(COMPRESSIONS)}, got {compression!r}")
+    width, height = ecd._check_sensor_size(sensor_size)
+    n = len(events)
+    x_max, y_max = (int(events.x.max()), int(events.y.max())) if n else (0, 0)
+    if x_max >= width or y_max >= height:
+        raise ValueError(f"events up to pixel ({x_max}, {y_max}) do not fit the {width} x {height} sensor")
+    per_second, offset = _time_encoding(events.t)
+    unit = _UNIT_NAMES[per_second or 1]
+    filters = {"lzf": {"compression": "lzf", "shuffle": True},
+               "gzip": {"compression": "gzip", "compression_opts": 1, "shuffle": True},
+               "none": {}}[compression]
+    chunk = min(WRITE_CHUNK_EVENTS, max(n, 1))
+    ms_index = _MsIndex(events.t, per_second, offset) if per_second is not None else None
+    bar = _progress_bar(n, path) if progress else None
+    try:
+        with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+            f.attrs["width"] = width
+            f.attrs["height"] = height
+            f.attrs["created_by"] = "eventpose"
+            group = f.create_group("events")
+            t_dtype = np.float64 if per_second is None else np.int64
+            datasets = {name: group.create_dataset(name, shape=(n,), dtype=dtype, chunks=(chunk,), **filters)
+                        for name, dtype in (("t", t_dtype), ("x", np.uint16), ("y", np.uint16), ("p", np.uint8))}
+            datasets["t"].attrs["units"] = unit
+            f.create_dataset("t_offset", data=np.int64(offset))
+            for start in range(0, n, WRITE_CHUNK_EVENTS):
+                stop = min(start + WRITE_CHUNK_EVENTS, n)
+                t = events.t[start:stop]
+                if per_second is not None:
+                    t = _to_ticks(t, per_second) - offset
+                    ms_index.add(t, start)
+                datasets["t"][start:stop] = t
+                datasets["x"][start:stop] = events.x[start:stop]
+                datasets["y"][start:stop] = events.y[start:stop]
+                datasets["p"][start:stop] = (events.p[start:stop] > 0).view(np.uint8)
+                if bar is not None:
+                    bar.update(stop - start)
+            if ms_index is not None:
+                f.create_dataset("ms_to_idx", data=ms_index.finish(n))
+            if poses is not None:
+                table = np.column_stack([poses.t, poses.position, poses.quaternion]).astype(np.float64)
+                f.create_dataset(POSES_DATASET, data=table).attrs["columns"] = "t px py pz qx qy qz qw"
+            if calibration is not None:
+                c = calibration
+                f.create_dataset(CALIBRATION_DATASET, data=np.array([c.fx, c.fy, c.cx, c.cy, *c.distortion],
+                                                                    dtype=np.float64))
+    finally:
+        if bar is not None:
+            bar.close()
+    return Path(path), unit
+
+
+class Conversion(NamedTuple):
+    """What :func:`convert_to_hdf5` wrote."""
+
+    path: Path
+    num_events: int
+    num_poses: int
+    width: int
+    height: int
+    time_unit: str
+    size_bytes: int
+
+
+def convert_to_hdf5(
+    source: str | os.PathLike,
+    out: str | os.PathLike,
+    *,
+    sensor_size: tuple[int, int] | None = None,
+    sort: bool = False,
+    use_cache: bool = True,
+    compression: str = DEFAULT_COMPRESSION,
+    progress: bool = False,
+) -> Conversion:
+    """Write the events of ``source`` into the HDF5 file ``out`` (:func:`write_hdf5_events`).
+
+    ``source`` is a sequence (a folder, a .zip, a ROS .bag or an HDF5 file, read by
+    :func:`eventpose.io.read_sequence` without requiring ground truth; its poses and calibration
+    are written too) or an events file (events.txt, read by :func:`eventpose.io.read_events`).
+    The whole source is read before ``out`` is written, so ``out`` may replace it.
+    """
+    from eventpose.io import read_events, read_sequence, rosbag
+
+    source_path = Path(source)
+    poses = calibration = None
+    if (source_path.is_dir() or is_hdf5_file(source_path) or rosbag.bag_kind(source_path)
+            or (source_path.is_file() and zipfile.is_zipfile(source_path))):
+        seq = read_sequence(source_path, sensor_size=sensor_size, sort=sort, use_cache=use_cache,
+                            require_groundtruth=False, progress=progress)
+        events, size, poses, calibration = seq.events, (seq.width, seq.height), seq.poses, seq.calibration
+    else:
+        events, size = read_events(source_path, sensor_size=sensor_size, sort=sort, progress=progress)
+    path, unit = _write(out, events, size, poses=poses, calibration=calibration, compression=compression,
+                        progress=progress)
+    return Conversion(path, len(events), 0 if poses is None else len(poses), size[0], size[1], unit,
+                      os.path.getsize(path))
+
+
+# ---------------------------------------------------------------------------- opening, layout
+def _import_h5py(path):
+    try:
+        import h5py
+    except ImportError as err:
+        raise InputError(f"HDF5 files need h5py: {INSTALL_HINT} ({err})", path=path) from None
+    return h5py
+
+
+@contextmanager
+def _open_file(h5py, path):
+    """``h5py.File(path, "r")``, with one-line InputErrors for what can go wrong opening it."""
+    path = Path(path)
+    if path.is_dir():
+        raise InputError("is a folder, not an HDF5 file", path=path)
+    if not path.exists():
+        raise InputError("no such file", path=path)
+    if not h5py.is_hdf5(path):
+        raise InputError("not an HDF5 file (no HDF5 signature)", path=path)
+    try:
+        f = h5py.File(path, "r")
+    except OSError as err:
+        raise InputError(f"cannot open the HDF5 file ({_one_line(err)})", path=path) from None
+    with f:
+        yield f
+
+
+@dataclass
+class _EventSource:
+    """Where a file's events are: ``kind`` "columns" (one dataset per field), "compound" (one
+    dataset of records) or "table" (one (N, 4) dataset); ``fields`` maps t/x/y/p to the column's
+    dataset (columns), record field name (compound) or column index (table)."""
+
+    path: Path
+    kind: str
+    obj: object  # the group (columns) or dataset
+    fields: dict
+    num_events: int
+    per_second: int  # time units per second
+    t_offset: int | float
+
+    def dataset(self, field):
+        return self.obj[self.fields[field]] if self.kind == "columns" else self.obj
+
+    def where(self, field: str, index: int) -> str:
+        """``events/p[12]``, ``CD/events[12].p``, ``events[12, 3]``: for messages."""
+        if self.kind == "columns":
+            return f"{_name(self.dataset(field))}[{index}]"
+        if self.kind == "compound":
+            return f"{_name(self.obj)}[{index}].{self.fields[field]}"
+        return f"{_name(self.obj)}[{index}, {self.fields[field]}]"
+
+
+def _name(obj) -> str:
+    return obj.name.lstrip("/") or "/"
+
+
+def _find_events(f, path) -> _EventSource:
+    h5py = sys.modules["h5py"]
+    for location in EVENT_LOCATIONS:
+        obj = f.get(location)
+        if obj is None:
+            continue
+        if isinstance(obj, h5py.Group):
+            found = _column_fields(obj)
+            if found is None:
+                continue
+            lengths = {field: obj[name].shape for field, name in found.items()}
+            if len(set(lengths.values())) != 1 or len(next(iter(lengths.values()))) != 1:
+                shapes = ", ".join(f"{_name(obj[found[k]])} {v}" for k, v in lengths.items())
+                raise InputError(f"the event columns must be 1-D and of one length ({shapes})", path=path)
+            n = lengths["t"][0]
+            t = obj[found["t"]]
+            source = _EventSource(Path(path), "columns", obj, found, n, 0, 0)
+            _check_numeric(source, path)
+            source.per_second = _time_unit(path, t, [t, obj])
+            source.t_offset = _t_offset(path, [obj, f])
+            return _nonempty(source, path)
+        if isinstance(obj, h5py.Dataset) and obj.dtype.names:
+            found = _record_fields(obj.dtype.names)
+            if found is None or len(obj.shape) != 1:
+                continue
+            source = _EventSource(Path(path), "compound", obj, found, obj.shape[0], 0, 0)
+            _check_numeric(source, path)
+            source.per_second = _time_unit(path, obj, [obj], is_int=obj.dtype[found["t"]].kind in "iu")
+            source.t_offset = _t_offset(path, [obj.parent, f])
+            return _nonempty(source, path)
+        if (isinstance(obj, h5py.Dataset) and location == "events" and len(obj.shape) == 2 and obj.shape[1] == 4
+                and obj.dtype.kind in "iuf"):
+            source = _EventSource(Path(path), "table", obj, dict(TABLE_COLUMNS), obj.shape[0], 0, 0)
+            source.per_second = _time_unit(path, obj, [obj])
+            source.t_offset = _t_offset(path, [f])
+            return _nonempty(source, path)
+    raise InputError("no events found: expected 1-D datasets t, x, y, p in a group events or CD/events or at the "
+                     "root, a dataset events or CD/events of records with fields t, x, y, p, or an (N, 4) dataset "
+                     f"events of columns t x y p; the file has {_listing(f)}", path=path)
+
+
+def _nonempty(source: _EventSource, path) -> _EventSource:
+    if source.num_events == 0:
+        raise InputError(f"no events ({_name(source.dataset('t'))} is empty)", path=path)
+    return source
+
+
+def _column_fields(group) -> dict | None:
+    h5py = sys.modules["h5py"]
+    found = {}
+    for field, names in COLUMN_NAMES.items():
+        name = next((n for n in names if isinstance(group.get(n), h5py.Dataset)), None)
+        if name is None:
+            return None
+        found[field] = name
+    return found
+
+
+def _record_fields(names) -> dict | None:
+    found = {}
+    for field, aliases in COLUMN_NAMES.items():
+        name = next((n for n in aliases if n in names), None)
+        if name is None:
+            return None
+        found[field] = name
+    return found
+
+
+def _check_numeric(source: _EventSource, path) -> None:
+    for field in "txyp":
+        dtype = source.dataset(field).dtype
+        if source.kind == "compound":
+            dtype = dtype[source.fields[field]]
+        if dtype.kind not in "iufb" or (field == "t" and dtype.kind == "b"):
+            label = (_name(source.dataset(field)) if source.kind == "columns"
+                     else f"{_name(source.obj)}.{source.fields[field]}")
+            raise InputError(f"{label} must hold numbers", path=path, value=str(dtype))
+
+
+def _listing(f, limit: int = 12) -> str:
+    h5py = sys.modules["h5py"]
+    items = []
+
+    def visit(name, obj):
+        if isinstance(obj, h5py.Dataset):
+            items.append(f"{name} ({obj.dtype}, {obj.shape})")
+
+    f.visititems(visit)
+    if not items:
+        return "no datasets"
+    more = f" and {len(items) - limit} more" if len(items) > limit else ""
+    return ", ".join(items[:limit]) + more
+
+
+def _attr_text(value) -> str:
+    if isinstance(value, np.ndarray) and value.size == 1:
+        value = value.reshape(()).item()
+    if isinstance(value, (bytes, np.bytes_)):
+        value = value.decode("utf-8", "replace")
+    return str(value).strip()
+
+
+def _time_unit(path, t_obj, owners, *, is_int: bool | None = None) -> int:
+    """Units per second of the times: the first ``units``/``time_unit``/``unit`` attribute of
+    ``owners``, else seconds for floats and microseconds for integers."""
+    for owner in owners:
+        for attr in UNIT_ATTRIBUTES:
+            if attr in owner.attrs:
+                text = _attr_text(owner.attrs[attr])
+                unit = TIME_UNITS.get(text.lower()) or TIME_UNITS.get(text)
+                if unit is None:
+                    raise InputError(f"{_name(owner)}: unknown time unit in attribute {attr} "
+                                     f"(known: s, ms, us, ns)", path=path, value=text)
+                return unit
+    if is_int is None:
+        is_int = t_obj.dtype.kind in "iu"
+    return 1_000_000 if is_int else 1
+
+
+def _t_offset(path, owners) -> int | float:
+    """The ``t_offset`` scalar (a dataset or an attribute) of the first of ``owners`` that has
+    one, else 0."""
+    h5py = sys.modules["h5py"]
+    for owner in owners:
+        value = None
+        item = owner.get("t_offset") if isinstance(owner, h5py.Group) else None
+        if isinstance(item, h5py.Dataset):
+            value = item[()]
+        elif "t_offset" in owner.attrs:
+            value = owner.attrs["t_offset"]
+        if value is None:
+            continue
+        value = np.asarray(value)
+        if value.size != 1 or value.dtype.kind not in "iuf":
+            raise InputError("t_offset must be one number", path=path, value=value.tolist())
+        value = value.reshape(()).item()
+        if isinstance(value, float) and not np.isfinite(value):
+            raise InputError("t_offset must be finite", path=path, value=value)
+        return value
+    return 0
+
+
+def _declared_sensor_size(source: _EventSource) -> tuple[int, int] | None:
+    """The sensor size the file records (see the module doc), or None."""
+    obj = source.obj
+    owners = [obj]
+    while obj.name != "/":
+        obj = obj.parent
+        owners.append(obj)
+    for owner in owners:
+        attrs = owner.attrs
+        where = "root attributes" if owner.name == "/" else f"{_name(owner)} attributes"
+        if "width" in attrs and "height" in attrs:
+            return ecd._check_sensor_size((_scalar(attrs["width"]), _scalar(attrs["height"])),
+                                          path=f"{source.path}: {where} width, height")
+        if "sensor_resolution" in attrs:
+            value = np.asarray(attrs["sensor_resolution"]).ravel().tolist()
+            if len(value) < 2:
+                raise InputError(f"{where}: sensor_resolution must be (height, width)", path=source.path,
+                                 value=value)
+            return ecd._check_sensor_size((value[1], value[0]),
+                                          path=f"{source.path}: {where} sensor_resolution (height, width)")
+    return None
+
+
+def _scalar(value):
+    value = np.asarray(value)
+    return value.reshape(()).item() if value.size == 1 else value.tolist()
+
+
+# ------------------------------------------------------------------------------------ reading
+class _ChunkReader:
+    """Reads ranges of events of a source into output columns: converted, validated, with the
+    time order checked across calls (in increasing ranges). The sensor size is the file's, else
+    ``sensor_size``, else 240 x 180; ``warn``: say so when the file's differs from the one asked."""
+
+    def __init__(self, source: _EventSource, sensor_size, *, sort: bool, warn: bool) -> None:
+        self.source, self.sort = source, sort
+        asked = None if sensor_size is None else ecd._check_sensor_size(sensor_size)
+        declared = _declared_sensor_size(source)
+        if warn and declared is not None and asked is not None and asked != declared:
+            log.warning("%s: the file's sensor size %d x %d wins over the %d x %d asked for",
+                        source.path, *declared, *asked)
+        self.declared = declared is not None
+        self.sensor_size = declared or asked or (DEFAULT_WIDTH, DEFAULT_HEIGHT)
+        self.width, self.height = self.sensor_size
+        self.prev_t = -np.inf
+        self.num_backwards = 0
+        self._scratch: dict[str, np.ndarray] = {}
+
+    def _read(self, start: int, stop: int) -> dict:
+        """Raw columns of events ``start:stop``: views of scratch buffers that the next call
+        overwrites (h5py reads into them directly: fresh arrays per chunk cost page faults that
+        take longer than the read)."""
+        s = self.source
+        try:
+            if s.kind == "columns":
+                return {field: self._read_dataset(s.dataset(field), field, start, stop) for field in "txyp"}
+            block = self._read_dataset(s.obj, "block", start, stop)
+        except OSError as err:
+            raise self._read_error(err) from None
+        if s.kind == "compound":
+            return {field: block[name] for field, name in s.fields.items()}
+        return {field: block[:, col] for field, col in s.fields.items()}
+
+    def _buffer(self, key: str, shape: tuple, dtype) -> np.ndarray:
+        buffer = self._scratch.get(key)
+        if buffer is None or len(buffer) < shape[0] or buffer.dtype != dtype:
+            buffer = self._scratch[key] = np.empty(shape, dtype)
+        return buffer[:shape[0]]
+
+    def _read_dataset(self, ds, key: str, start: int, stop: int) -> np.ndarray:
+        buffer = self._buffer(key, (stop - start, *ds.shape[1:]), ds.dtype)
+        ds.read_direct(buffer, np.s_[start:stop], np.s_[0:stop - start])
+        return buffer
+
+    def _read_error(self, err: OSError) -> InputError:
+        h5py = sys.modules["h5py"]
+        for field in "txyp":
+            ds = self.source.dataset(field)
+            plist = ds.id.get_create_plist()
+            for i in range(plist.get_nfilters()):
+                code, _, _, name = plist.get_filter(i)
+                if not h5py.h5z.filter_avail(code):
+                    label = name.decode("ascii", "replace") if name else "?"
+                    hint = (" (Prophesee's ECF codec: their hdf5_ecf plugin, found through HDF5_PLUGIN_PATH)"
+                            if code == 0x8ECF else " (install its plugin and point HDF5_PLUGIN_PATH at it)")
+                    return InputError(f"{_name(ds)} is compressed with HDF5 filter {code} ({label}), which is not "
+                                      f"installed here{hint}", path=self.source.path)
+        return InputError(f"cannot read {_name(self.source.obj)} ({_one_line(err)})", path=self.source.path)
+
+    def store(self, start: int, stop: int, outputs: list[np.ndarray], at: int) -> None:
+        """Events ``start:stop`` into ``outputs`` (t, x, y, p columns) from index ``at``."""
+        raw = self._read(start, stop)
+        n = stop - start
+        out_t, out_x, out_y, out_p = (a[at:at + n] for a in outputs)
+        self._store_time(raw["t"], out_t, start)
+        for field, out in (("x", out_x), ("y", out_y)):
+            self._store_pixel(field, raw[field], out, start)
+        self._store_polarity(raw["p"], out_p, start)
+        self._check_order(out_t, start)
+
+    def _fail(self, field: str, index: int, message: str, value) -> None:
+        raise InputError(f"{self.source.where(field, index)}: {message}", path=self.source.path, value=value)
+
+    def _store_time(self, raw: np.ndarray, out: np.ndarray, start: int) -> None:
+        s = self.source
+        if raw.dtype.kind in "iu" and isinstance(s.t_offset, int):
+            if raw.dtype == np.uint64 and int(raw.max()) > np.iinfo(np.int64).max:
+                j = int(np.argmax(raw))
+                self._fail("t", start + j, "time is too large for int64", int(raw[j]))
+            ticks = raw  # a scratch buffer: changed in place
+            if raw.dtype != np.int64:
+                ticks = self._buffer("ticks", raw.shape, np.int64)
+                np.copyto(ticks, raw, casting="unsafe")
+            if s.t_offset:
+                np.add(ticks, s.t_offset, out=ticks)
+            if s.per_second == 1:
+                np.copyto(out, ticks, casting="unsafe")
+            else:
+                np.divide(ticks, s.per_second, out=out)
+        else:
+            np.copyto(out, raw, casting="unsafe")
+            if s.t_offset:
+                out += s.t_offset
+            if s.per_second != 1:
+                out /= s.per_second
+            if not np.isfinite(out).all():
+                j = int(np.flatnonzero(~np.isfinite(out))[0])
+                self._fail("t", start + j, "time must be a finite number", repr(float(raw[j])))
+
+    def _store_pixel(self, field: str, raw: np.ndarray, out: np.ndarray, start: int) -> None:
+        limit = self.width if field == "x" else self.height
+        if len(raw) == 0:
+            return
+        low, high = raw.min(), raw.max()
+        if raw.dtype.kind == "f":
+            if not (np.isfinite(low) and np.isfinite(high)) or np.any(raw != np.floor(raw)):
+                bad = ~np.isfinite(raw) | (raw != np.floor(raw))
+                j = int(np.flatnonzero(bad)[0])
+                self._fail(field, start + j, f"{_FIELD_LABELS[field]} must be a whole number", repr(float(raw[j])))
+        if low < 0 or high >= limit:
+            j = int(np.flatnonzero((raw < 0) | (raw >= limit))[0])
+            hint = "" if self.declared else "; the file records no sensor size: pass --sensor-size WIDTH HEIGHT"
+            value = raw[j].item()
+            self._fail(field, start + j, f"{_FIELD_LABELS[field]} is outside the {self.width} x {self.height} "
+                                         f"sensor{hint}", int(value) if float(value).is_integer() else value)
+        np.copyto(out, raw, casting="unsafe")
+
+    def _store_polarity(self, raw: np.ndarray, out: np.ndarray, start: int) -> None:
+        if raw.dtype.kind != "b" and len(raw):
+            low, high = raw.min(), raw.max()
+            bad_range = low < -1 or high > 1
+            if bad_range or (raw.dtype.kind == "f" and not np.isin(raw, (-1.0, 0.0, 1.0)).all()):
+                bad = ~np.isin(raw, (-1, 0, 1))
+                j = int(np.flatnonzero(bad)[0])
+                value = raw[j].item()
+                self._fail("p", start + j, "polarity must be 0/1 or -1/+1",
+                           int(value) if isinstance(value, float) and value.is_integer() else value)
+        np.greater(raw, 0, out=out.view(np.bool_))
+        out *= 2
+        out -= 1
+
+    def _check_order(self, t: np.ndarray, start: int) -> None:
+        if len(t) == 0:
+            return
+        backwards = t[1:] < t[:-1]
+        first_back = t[0] < self.prev_t
+        if self.sort:
+            self.num_backwards += int(backwards.sum()) + int(first_back)
+            self.prev_t = max(self.prev_t, float(t.max()))
+            return
+        if first_back or backwards.any():
+            j = 0 if first_back else int(np.flatnonzero(backwards)[0]) + 1
+            prev = self.prev_t if first_back else float(t[j - 1])
+            self._fail("t", start + j, f"time goes backwards from the previous event's {prev!r} s "
+                                       "(sort=True sorts events by time)", f"{float(t[j])!r} s")
+        self.prev_t = float(t[-1])
+
+
+# ------------------------------------------------------------------------- poses, calibration
+def _read_poses(f, path) -> PoseArray | None:
+    """The ``poses`` dataset (M, 8) validated as :func:`eventpose.io.read_groundtruth` validates
+    groundtruth.txt, normalised and canonical; None when the file has none."""
+    ds = f.get(POSES_DATASET)
+    if ds is None:
+        return None
+    if not hasattr(ds, "dtype") or len(ds.shape) != 2 or ds.shape[1] != 8 or ds.dtype.kind not in "iuf":
+        raise InputError(f"{POSES_DATASET} must be an (M, 8) array of numbers 't px py pz qx qy qz qw'", path=path,
+                         value=getattr(ds, "shape", "a group"))
+    table = ds[()].astype(np.float64)
+    if len(table) == 0:
+        raise InputError(f"no poses ({POSES_DATASET} is empty)", path=path)
+
+    def fail(row, col, message, value):
+        where = f"{POSES_DATASET}[{row}]" if col is None else f"{POSES_DATASET}[{row}, {col}]"
+        raise InputError(f"{where}: {message}", path=path, value=value)
+
+    finite = np.isfinite(table)
+    if not finite.all():
+        row, col = (int(v) for v in np.argwhere(~finite)[0])
+        fail(row, col, f"{ecd.POSE_COLUMNS.names[col]} must be a finite number", table[row, col])
+    norm = np.linalg.norm(table[:, 4:], axis=1)
+    bad = np.flatnonzero(np.abs(norm - 1.0) > geometry.QUATERNION_NORM_TOLERANCE)
+    if len(bad):
+        row = int(bad[0])
+        fail(row, None, f"quaternion norm {norm[row]:.6g} is off by more than "
+                        f"{geometry.QUATERNION_NORM_TOLERANCE:.0%} from 1", " ".join(repr(float(v)) for v in table[row, 4:]))
+    t = table[:, 0]
+    step = np.flatnonzero(t[1:] <= t[:-1])
+    if len(step):
+        row = int(step[0]) + 1
+        fail(row, 0, f"ground-truth times must be strictly increasing (previous pose at {float(t[row - 1])!r} s)",
+             repr(float(t[row])))
+    q = geometry.canonicalize_quaternion(geometry.normalize_quaternion(table[:, 4:]))
+    return PoseArray(np.ascontiguousarray(t), np.ascontiguousarray(table[:, 1:4]), np.ascontiguousarray(q))
+
+
+def _read_calibration(f, path) -> Calibration | None:
+    ds = f.get(CALIBRATION_DATASET)
+    if ds is None:
+        return None
+    values = np.asarray(ds[()] if hasattr(ds, "dtype") else [], dtype=np.float64).ravel() \
+        if getattr(ds, "dtype", np.dtype("O")).kind in "iuf" else np.zeros(0)
+    if not 4 <= len(values) <= 9 or not np.isfinite(values).all():
+        raise InputError(f"{CALIBRATION_DATASET} must be 4 to 9 finite numbers 'fx fy cx cy k1 k2 p1 p2 k3'",
+                         path=path, value=values.tolist() if len(values) <= 9 else f"{len(values)} values")
+    v = values.tolist()
+    return Calibration(*v[:4], distortion=tuple(v[4:]) + (0.0,) * (9 - len(v)))
+
+
+# ------------------------------------------------------------------------------------ writing
+def _to_ticks(t: np.ndarray, per_second: int) -> np.ndarray:
+    return np.rint(t * per_second).astype(np.int64)
+
+
+def _time_encoding(t: np.ndarray) -> tuple[int | None, int]:
+    """(units per second, t_offset in those units) that give ``t`` back exactly: whole µs if
+    every time is one, else whole ns, else (None, 0): float64 seconds."""
+    if len(t) == 0:
+        return 1_000_000, 0
+    largest = max(-float(t.min()), float(t.max()))
+    for per_second in (1_000_000, 1_000_000_000):
+        if not largest * per_second < 2.0 ** 53:  # also NaN
+            continue
+        offset = int(_to_ticks(t[:1], per_second)[0])
+        exact = True
+        for start in range(0, len(t), WRITE_CHUNK_EVENTS * 4):
+            chunk = t[start:start + WRITE_CHUNK_EVENTS * 4]
+            ticks = _to_ticks(chunk, per_second)
+            if not np.array_equal(ticks / per_second, chunk):  # what the reader computes
+                exact = False
+                break
+        if exact:
+            return per_second, offset
+    return None, 0
+
+
+class _MsIndex:
+    """DSEC's ``ms_to_idx``, built chunk by chunk as the times are written: entry k is the index
+    of the first event at or after k ms from t_offset (n past the last event)."""
+
+    def __init__(self, t: np.ndarray, per_second: int, offset: int) -> None:
+        self.step = per_second // 1000
+        last = int(_to_ticks(t[-1:], per_second)[0]) - offset if len(t) else 0
+        self.edges = np.arange(0, max(last, 0) // self.step + 1, dtype=np.int64) * self.step
+        self.index = np.empty(len(self.edges), dtype=np.uint64)
+        self.done = 0  # edges filled
+
+    def add(self, ticks: np.ndarray, start: int) -> None:
+        """The ticks (from t_offset) of events ``start:start + len(ticks)``, in order."""
+        if len(ticks) == 0:
+            return
+        upto = int(np.searchsorted(self.edges, ticks[-1], side="right"))  # edges whose first event is here
+        if upto > self.done:
+            self.index[self.done:upto] = np.searchsorted(ticks, self.edges[self.done:upto], side="left") + start
+            self.done = upto
+
+    def finish(self, n: int) -> np.ndarray:
+        self.index[self.done:] = n
+        return self.index
+
+
+# ---------------------------------------------------------------------------------- helpers
+def _one_line(err: BaseException) -> str:
+    return " ".join(str(err).split()) or type(err).__name__
+
+
+def _progress_bar(total: int, path):
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="ev", unit_scale=True, desc=Path(path).name, file=sys.stderr, leave=False)
