@@ -431,3 +431,14 @@ def test_bad_poses(tmp_path):
     with h5py.File(path, "a") as f:
         f["poses"][7, 4:] = seq.poses.quaternion[7]
     expect(lambda: read_sequence(path), "poses[5, 0]: ground-truth times must be strictly increasing")
+
+
+def test_reproduce_finds_hdf5_folders_and_files(tmp_path):
+    from eventpose.reproduce import find_sequence
+
+    (tmp_path / "shapes_rotation").mkdir()
+    (tmp_path / "shapes_rotation" / "events.h5").write_bytes(b"")
+    (tmp_path / "boxes_6dof.h5").write_bytes(b"")
+    assert find_sequence(tmp_path, "shapes_rotation") == tmp_path / "shapes_rotation"
+    assert find_sequence(tmp_path, "boxes_6dof") == tmp_path / "boxes_6dof.h5"
+    assert find_sequence(tmp_path, "poster_6dof") is None

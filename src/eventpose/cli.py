@@ -34,7 +34,7 @@ def _not_built(name: str) -> None:
 # --------------------------------------------------------------------------------------- inspect
 def add_inspect(sub) -> None:
     p = sub.add_parser("inspect", help="summarise a sequence (events, ground truth, windows)")
-    p.add_argument("seq", help="sequence folder or .zip in the Event Camera Dataset layout, or its ROS .bag")
+    p.add_argument("seq", help="sequence folder or .zip in the Event Camera Dataset layout, its ROS .bag, or an HDF5 file")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--png", metavar="FILE", help="also draw a few event images into FILE")
     _add_reader_options(p)
@@ -62,7 +62,7 @@ def add_images(sub) -> None:
     from eventpose.representations import REPRESENTATIONS
 
     p = sub.add_parser("images", help="write a sequence's event images to an .npz")
-    p.add_argument("seq", help="sequence folder, .zip or ROS .bag")
+    p.add_argument("seq", help="sequence folder, .zip, ROS .bag or HDF5 file")
     p.add_argument("--out", required=True, metavar="FILE.npz")
     p.add_argument("--fraction", type=float, default=1.0, help="keep the last F of each window's events")
     p.add_argument("--representation", default="polarity", choices=sorted(REPRESENTATIONS))
@@ -199,7 +199,7 @@ def run_models(args) -> int:
 
 def add_train(sub) -> None:
     p = sub.add_parser("train", help="train a model on the training split of one or more sequences")
-    p.add_argument("--data", nargs="+", required=True, metavar="SEQ", help="sequence folders, .zip files or ROS .bag files")
+    p.add_argument("--data", nargs="+", required=True, metavar="SEQ", help="sequence folders, .zip, ROS .bag or HDF5 files")
     p.add_argument("--split", choices=("random", "novel"), default=None, help="random (default) or novel")
     p.add_argument("--model", default=None, help="model name (see 'eventpose models'); default splstm-compact")
     p.add_argument("--out", required=True, metavar="RUN", help="run folder to write")
@@ -246,7 +246,7 @@ def add_evaluate(sub) -> None:
     p = sub.add_parser("evaluate", help="evaluate runs on their test split: tables, results.json, plots")
     p.add_argument("runs", nargs="+", metavar="RUN", help="run folders (or checkpoint files)")
     p.add_argument("--data", nargs="+", metavar="SEQ",
-                   help="sequence folders, .zip or .bag files instead of the paths the checkpoints recorded "
+                   help="sequence folders, .zip, .bag or .h5 files instead of the paths the checkpoints recorded "
                         "(matched by name; positionally for a one-sequence run)")
     p.add_argument("--json", action="store_true",
                    help="print results.json's dict (a list of them for several runs)")
@@ -330,7 +330,7 @@ def add_relocalize(sub) -> None:
     p.add_argument("--checkpoint", required=True, metavar="CKPT|RUN|MODEL.onnx",
                    help="a checkpoint (.pt), a run folder (its best.pt) or an exported .onnx")
     p.add_argument("--events", required=True, metavar="FILE|SEQ|-",
-                   help="an events.txt, a sequence folder, .zip or ROS .bag, or - for stdin (read as it arrives)")
+                   help="an events.txt, a sequence folder, .zip, ROS .bag or HDF5 file, or - for stdin (read as it arrives)")
     p.add_argument("--out", required=True, metavar="POSES.txt|-",
                    help="poses in groundtruth.txt format (t px py pz qx qy qz qw, t the window's end); "
                         "- for stdout, flushed after every batch")

@@ -139,7 +139,7 @@ def _resolve_sequence_paths(ckpt: dict, data: list | None) -> list[Path]:
         return data
     by_name = {}
     for p in data:
-        name = p.stem if p.suffix.lower() in (".zip", ".bag") else p.name
+        name = p.stem if p.suffix.lower() in (".zip", ".bag", ".h5", ".hdf5") else p.name
         by_name[name] = p
     unknown = sorted(set(by_name) - {e["name"] for e in entries})
     if unknown:

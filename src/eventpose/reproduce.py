@@ -39,13 +39,13 @@ class Experiment:
 
 
 def find_sequence(data_dir: Path, name: str) -> Path | None:
-    """``data_dir/name`` (a folder with events.txt), ``data_dir/name.zip`` or ``data_dir/name.bag``
-    (the dataset's ROS bag), or the same for an alias."""
+    """``data_dir/name`` (a folder with events.txt or events.h5), ``data_dir/name.zip``,
+    ``name.bag`` (the dataset's ROS bag) or ``name.h5``, or the same for an alias."""
     for candidate in (name, *ALIASES.get(name, ())):
         folder = data_dir / candidate
-        if (folder / "events.txt").exists():
+        if any((folder / events).exists() for events in ("events.txt", "events.h5", "events.hdf5")):
             return folder
-        for suffix in (".zip", ".bag"):
+        for suffix in (".zip", ".bag", ".h5", ".hdf5"):
             if (data_dir / f"{candidate}{suffix}").exists():
                 return data_dir / f"{candidate}{suffix}"
     return None
