@@ -430,6 +430,22 @@ def _read_groundtruth_stream(stream, name) -> PoseArray:
     return PoseArray(np.ascontiguousarray(table[:, 0]), np.ascontiguousarray(table[:, 1:4]), np.ascontiguousarray(q))
 
 
+def pose_value_problem(values: np.ndarray) -> tuple[int, int | None, str] | None:
+    """The first problem of (N, 7) pose values ``px py pz qx qy qz qw``, as every ground-truth
+    reader checks them: ``(row, column, message)`` for a value that is not finite, ``(row, None,
+    message)`` for a quaternion whose norm is more than 1 % off; None when all is well."""
+    finite = np.isfinite(values)
+    if not finite.all():
+        row, col = (int(v) for v in np.argwhere(~finite)[0])
+        return row, col, f"{POSE_COLUMNS.names[col + 1]} must be a finite number"
+    norm = np.linalg.norm(values[:, 3:], axis=1)
+    bad = np.flatnonzero(np.abs(norm - 1.0) > geometry.QUATERNION_NORM_TOLERANCE)
+    if len(bad):
+        row = int(bad[0])
+        return row, None, f"quaternion norm {norm[row]:.6g} is off by more than {geometry.QUATERNION_NORM_TOLERANCE:.0%} from 1"
+    return None
+
+
 def _validate_poses(table: np.ndarray, parsed: text.ParsedBlock, name, prev_t) -> None:
     if len(table) == 0:
         return
@@ -438,18 +454,13 @@ def _validate_poses(table: np.ndarray, parsed: text.ParsedBlock, name, prev_t) -
         line, fields = parsed.line_of_row(int(row))
         raise InputError(message, path=name, line=line, value=value_of(fields))
 
-    finite = np.isfinite(table)
-    if not finite.all():
-        row, col = np.argwhere(~finite)[0]
-        fail(row, f"{POSE_COLUMNS.names[col]} must be a finite number", lambda f: f[col])
-    deviation = np.abs(np.linalg.norm(table[:, 4:], axis=1) - 1.0)
-    bad = deviation > geometry.QUATERNION_NORM_TOLERANCE
-    if bad.any():
-        row = int(np.flatnonzero(bad)[0])
-        norm = float(np.linalg.norm(table[row, 4:]))
-        fail(row, f"quaternion norm {norm:.6g} is off by more than "
-                  f"{geometry.QUATERNION_NORM_TOLERANCE:.0%} from 1", lambda f: " ".join(f[4:]))
     t = table[:, 0]
+    if not np.isfinite(t).all():
+        fail(int(np.flatnonzero(~np.isfinite(t))[0]), "t must be a finite number", lambda f: f[0])
+    problem = pose_value_problem(table[:, 1:])
+    if problem is not None:
+        row, col, message = problem
+        fail(row, message, (lambda f: f[col + 1]) if col is not None else (lambda f: " ".join(f[4:])))
     if prev_t is not None and t[0] <= prev_t:
         fail(0, f"ground-truth times must be strictly increasing (previous pose at {prev_t!r} s)", lambda f: f[0])
     step = np.flatnonzero(t[1:] <= t[:-1])

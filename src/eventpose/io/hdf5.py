@@ -826,16 +826,14 @@ def _read_poses(f, path) -> PoseArray | None:
         where = f"{POSES_DATASET}[{row}]" if col is None else f"{POSES_DATASET}[{row}, {col}]"
         raise InputError(f"{where}: {message}", path=path, value=value)
 
-    finite = np.isfinite(table)
-    if not finite.all():
-        row, col = (int(v) for v in np.argwhere(~finite)[0])
-        fail(row, col, f"{ecd.POSE_COLUMNS.names[col]} must be a finite number", table[row, col])
-    norm = np.linalg.norm(table[:, 4:], axis=1)
-    bad = np.flatnonzero(np.abs(norm - 1.0) > geometry.QUATERNION_NORM_TOLERANCE)
-    if len(bad):
-        row = int(bad[0])
-        fail(row, None, f"quaternion norm {norm[row]:.6g} is off by more than "
-                        f"{geometry.QUATERNION_NORM_TOLERANCE:.0%} from 1", " ".join(repr(float(v)) for v in table[row, 4:]))
+    if not np.isfinite(table[:, 0]).all():
+        row = int(np.flatnonzero(~np.isfinite(table[:, 0]))[0])
+        fail(row, 0, "t must be a finite number", table[row, 0])
+    problem = ecd.pose_value_problem(table[:, 1:])
+    if problem is not None:
+        row, col, message = problem
+        fail(row, None if col is None else col + 1, message,
+             table[row, col + 1] if col is not None else " ".join(repr(float(v)) for v in table[row, 4:]))
     t = table[:, 0]
     step = np.flatnonzero(t[1:] <= t[:-1])
     if len(step):

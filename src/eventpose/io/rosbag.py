@@ -717,16 +717,10 @@ def _pose_array(path, topic, stamps, values, base_sec, origin) -> PoseArray | No
     def fail(row, message, value):
         raise InputError(f"{topic} message {row + 1}: {message}", path=path, value=value)
 
-    finite = np.isfinite(table)
-    if not finite.all():
-        row, col = (int(v) for v in np.argwhere(~finite)[0])
-        fail(row, f"{('px', 'py', 'pz', 'qx', 'qy', 'qz', 'qw')[col]} must be a finite number", table[row, col])
-    norm = np.linalg.norm(table[:, 3:], axis=1)
-    bad = np.flatnonzero(np.abs(norm - 1.0) > geometry.QUATERNION_NORM_TOLERANCE)
-    if len(bad):
-        row = int(bad[0])
-        fail(row, f"quaternion norm {norm[row]:.6g} is off by more than {geometry.QUATERNION_NORM_TOLERANCE:.0%} from 1",
-             " ".join(repr(float(v)) for v in table[row, 3:]))
+    problem = ecd.pose_value_problem(table)
+    if problem is not None:
+        row, col, message = problem
+        fail(row, message, table[row, col] if col is not None else " ".join(repr(float(v)) for v in table[row, 3:]))
     step = np.flatnonzero(ns[1:] <= ns[:-1])
     if len(step):
         row = int(step[0]) + 1
