@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from eventpose.errors import InputError
 from eventpose.types import EventArray, PoseArray, Sequence
 
 
@@ -26,3 +27,14 @@ def make_sequence(num_poses: int = 41, rate_hz: float = 200.0, events_per_window
 @pytest.fixture
 def tiny_sequence() -> Sequence:
     return make_sequence()
+
+
+def expect_input_error(fn, *parts) -> str:
+    """Call ``fn``; it must raise one InputError whose one-line message contains every ``part``."""
+    with pytest.raises(InputError) as err:
+        fn()
+    text = str(err.value)
+    assert "\n" not in text
+    for part in parts:
+        assert part in text, text
+    return text

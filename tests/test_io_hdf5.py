@@ -10,10 +10,10 @@ import pytest
 
 h5py = pytest.importorskip("h5py")
 
+from conftest import expect_input_error as expect  # noqa: E402
 from conftest import make_sequence  # noqa: E402
 
 from eventpose.cli import main  # noqa: E402
-from eventpose.errors import InputError  # noqa: E402
 from eventpose.io import cache, hdf5, iter_events, read_events, read_sequence, write_sequence  # noqa: E402
 from eventpose.io import read_hdf5_events, write_hdf5_events  # noqa: E402
 from eventpose.types import Calibration, EventArray, PoseArray, Sequence  # noqa: E402
@@ -44,16 +44,6 @@ class Recording:
         digits = len(str(per_second)) - 1
         total = self.ticks.astype(object) + offset
         return np.array([float(f"{v // per_second}.{v % per_second:0{digits}d}") for v in total])
-
-
-def expect(fn, *parts):
-    with pytest.raises(InputError) as err:
-        fn()
-    text = str(err.value)
-    assert "\n" not in text
-    for part in parts:
-        assert part in text, text
-    return text
 
 
 def assert_events(events, t, x, y, p):

@@ -13,8 +13,9 @@ pytest.importorskip("rosbags")
 from rosbags.rosbag1 import Reader, Writer  # noqa: E402
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore  # noqa: E402
 
+from conftest import expect_input_error as expect  # noqa: E402
+
 from eventpose.cli import main  # noqa: E402
-from eventpose.errors import InputError  # noqa: E402
 from eventpose.io import cache, read_events, read_sequence, rosbag, write_sequence  # noqa: E402
 from eventpose.io import iter_events  # noqa: E402
 from eventpose.types import Calibration, EventArray, PoseArray, Sequence  # noqa: E402
@@ -305,16 +306,6 @@ def test_sensor_size_comes_from_the_bag(tmp_path, caplog):
 
 
 # ------------------------------------------------------------------------------------- errors
-def expect(fn, *parts):
-    with pytest.raises(InputError) as err:
-        fn()
-    text = str(err.value)
-    assert "\n" not in text
-    for part in parts:
-        assert part in text, text
-    return text
-
-
 def test_pixel_outside_the_sensor(tmp_path):
     rec = Recording(num_messages=3, per_message=20)
     rec.x[20 + 4] = 300  # message 2, event 5
