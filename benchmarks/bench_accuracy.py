@@ -19,9 +19,9 @@ the shuffling and, on the random split, the split itself.
 Every run's figures go to ``OUT/runs/<split>/<sequence>/<model>/seed<N>/result.json`` and a run
 whose result exists is not redone, so an interrupted run resumes. ``--accuracy-jobs N`` runs the
 trainings in N spawned worker processes (each with the plan's one torch thread). The full plan
-(:data:`FULL`) was sized for <= 2 h on a quiet 2-core CPU (its estimate: 104 min); on the shared
-machine its runs added up to 176 min, so it needs two workers there. ``--quick`` (:data:`QUICK`)
-runs in a few minutes.
+(:data:`FULL`) was sized for <= 2 h on a 2-core CPU: with ``--accuracy-jobs 2`` it took 67 min of
+wall time on the shared 2-core machine (its runs adding up to 121 min). ``--quick``
+(:data:`QUICK`) runs in a few minutes.
 
     python -m benchmarks --only accuracy --accuracy-out runs/bench-accuracy --accuracy-jobs 2
 """
