@@ -27,6 +27,21 @@ def test_inspect_json_has_the_contract_keys(seq_dir, capsys):
     assert info["max_gap_s"] == pytest.approx(0.005)
 
 
+def test_inspect_reports_motion_statistics(seq_dir, capsys):
+    from eventpose.io import read_groundtruth
+    from eventpose.motion import STATISTICS, motion_statistics
+
+    assert main(["inspect", str(seq_dir), "--json"]) == 0
+    motion = json.loads(capsys.readouterr().out)["motion"]
+    assert set(motion) == set(STATISTICS)
+    expected = motion_statistics(read_groundtruth(seq_dir / "groundtruth.txt"))
+    assert motion["linear_speed_m_s"]["median"] == pytest.approx(expected["linear_speed_m_s"]["median"])
+    assert motion["position_std_m"] == pytest.approx(expected["position_std_m"])
+    assert main(["inspect", str(seq_dir)]) == 0
+    text = capsys.readouterr().out
+    assert "angular speed med/p95/max (deg/s)" in text and "swings/s" in text and "oracle nearest pose" in text
+
+
 def test_inspect_png(seq_dir, tmp_path):
     assert main(["inspect", str(seq_dir), "--png", str(tmp_path / "v.png")]) == 0
     assert (tmp_path / "v.png").read_bytes()[:4] == b"\x89PNG"

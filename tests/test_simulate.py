@@ -21,9 +21,7 @@ from eventpose.simulate.trajectory import (
     HOME_ROTATION,
     MOTION_SPECS,
     MOTIONS,
-    TRAIN_FRACTION,
     make_trajectory,
-    measure_speeds,
 )
 
 W, H = 48, 36
@@ -227,48 +225,55 @@ def test_scenes_render(name):
 
 # ------------------------------------------------------------------------------ trajectories
 @pytest.mark.parametrize("motion", MOTIONS)
-def test_trajectory_range_speed_and_novel_split(motion):
-    duration = 10.0
-    traj = make_trajectory(motion, duration, np.random.default_rng(10))
-    t = np.linspace(0.0, duration, int(duration * 200) + 1)
-    poses = traj.poses(t)
+def test_trajectory_meets_its_targets(motion):
+    """Each archetype's calibrated statistics equal the real recording's (within the calibration's
+    tolerance), its tails lie near them, the camera stays in front of the wall, and the novel
+    split's test part revisits the training part."""
+    from eventpose.motion import motion_statistics
+
+    duration = 30.0
+    spec = MOTION_SPECS[motion]
+    poses = make_trajectory(motion, duration, np.random.default_rng(10)).poses(np.arange(0.0, duration + 1e-9, 0.005))
+    stats = motion_statistics(poses)
+    assert stats["angle_to_mean_deg"]["median"] == pytest.approx(spec.angle_median_deg, rel=0.1)
+    assert stats["swings_per_s_rotation"] == pytest.approx(spec.rotation_swings_per_s, rel=0.2)
+    np.testing.assert_allclose(stats["position_std_m"], spec.position_std_m, rtol=0.15)
+    assert stats["linear_speed_m_s"]["median"] == pytest.approx(spec.linear_speed_median_m_s, rel=0.15)
+    if spec.position_swings_per_s is not None:
+        assert stats["swings_per_s_position"] == pytest.approx(spec.position_swings_per_s, rel=0.25)
+    if motion == "rotation":  # the jitter band can only add speed: where it is off, the speed is what it is
+        assert stats["angular_speed_deg_s"]["median"] == pytest.approx(spec.angular_speed_median_deg_s, rel=0.15)
+    # tails: heavier than the medians, as the real recordings'
+    assert stats["angle_to_mean_deg"]["p95"] > 1.8 * stats["angle_to_mean_deg"]["median"]
+    assert stats["angular_speed_deg_s"]["p95"] > 2.0 * stats["angular_speed_deg_s"]["median"]
+    # the speed ramp: the last 30 % faster than the first 70 %
+    assert 1.2 < stats["speed_ratio_rotation"] < 3.5
     distance_to_wall = -poses.position[:, 1]
-    assert distance_to_wall.min() >= 0.6 and distance_to_wall.max() <= 1.5
-    assert np.linalg.norm(poses.position - HOME_POSITION, axis=1).max() <= 0.4
-    angle = quaternion_angle_deg(poses.quaternion, matrix_to_quaternion(HOME_ROTATION))
-    assert angle.max() <= 35.0
+    assert distance_to_wall.min() >= 0.35
     assert np.all(poses.quaternion[:, 3] >= 0)
     np.testing.assert_allclose(np.linalg.norm(poses.quaternion, axis=1), 1.0, atol=1e-12)
-
-    rot, trans = measure_speeds(traj, np.linspace(0.0, duration, int(duration * 1000) + 1))
-    n = len(rot)
-    spec = MOTION_SPECS[motion]
-    main = rot if spec.peak_rotation_speed_deg_s else trans
-    target = spec.peak_rotation_speed_deg_s or spec.peak_translation_speed_m_s
-    assert main[int(0.7 * n):].max() > 1.5 * main[:int(0.3 * n)].max()  # speed rises
-    assert 0.7 * target < main.max() < 1.3 * target
-
-    # the novel split's test part (last 30 %) lies inside the range of its train part
-    train = t <= TRAIN_FRACTION * duration
-    off = traj.offsets(t)
-    lo, hi = off[train].min(axis=0), off[train].max(axis=0)
-    margin = 1e-3 * traj.amplitude
-    assert np.all(off[~train] >= lo - margin) and np.all(off[~train] <= hi + margin)
-    plo, phi = poses.position[train].min(axis=0), poses.position[train].max(axis=0)
-    assert np.all(poses.position[~train] >= plo - 1e-3) and np.all(poses.position[~train] <= phi + 1e-3)
+    assert stats["revisit_share"] > (0.3 if motion == "rotation" else 0.02)
 
 
-def test_trajectory_is_not_a_single_sinusoid_and_is_seeded():
+def test_trajectory_is_seeded_and_not_periodic():
     a = make_trajectory("6dof", 4.0, np.random.default_rng(11))
     b = make_trajectory("6dof", 4.0, np.random.default_rng(11))
     c = make_trajectory("6dof", 4.0, np.random.default_rng(12))
     t = np.linspace(0, 4, 801)
     assert np.array_equal(a.poses(t).as_array(), b.poses(t).as_array())
     assert not np.allclose(a.poses(t).as_array(), c.poses(t).as_array())
-    # each axis mixes several frequencies: its spectrum has no single dominant line
-    off = a.normalized_offsets(t, clamp=False)
-    assert a.frequency.shape[1] >= 3 and np.unique(np.round(a.frequency, 6)).size == a.frequency.size
-    assert np.all(off.std(axis=0) > 0.1)
+    # each axis mixes several incommensurate frequencies: no single dominant line, no repeat
+    assert a.main.frequency.shape[1] >= 3 and np.unique(np.round(a.main.frequency, 9)).size == a.main.frequency.size
+    off = a.offsets(t)
+    assert np.all(off.std(axis=0) > 0)
+
+
+def test_short_trajectory_is_the_start_of_a_long_one():
+    short = make_trajectory("rotation", 2.0, np.random.default_rng(5))
+    long = make_trajectory("rotation", 20.0, np.random.default_rng(5))
+    t = np.linspace(0, 2, 201)
+    np.testing.assert_allclose(short.poses(t).as_array(), long.poses(t).as_array(), atol=1e-12)
+    assert short.duration_s == 2.0
 
 
 def test_pose_matrix_matches_poses():

@@ -50,10 +50,17 @@ def run_inspect(args) -> int:
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
+        from eventpose.motion import format_statistics
+
+        motion = summary.pop("motion", None)
         for key, value in summary.items():
-            print(f"{key:>14}: {value}")
+            print(f"{key:>18}: {value}")
+        if motion is not None:
+            print("motion (ground truth):")
+            for label, text in format_statistics(motion):
+                print(f"  {label}: {text}")
         if args.png:
-            print(f"{'png':>14}: {args.png}")
+            print(f"{'png':>18}: {args.png}")
     return 0
 
 
@@ -106,15 +113,19 @@ def add_simulate_suite(sub) -> None:
     p = sub.add_parser("simulate-suite", help="simulate the archetypes of the paper's experiments "
                                               "(OUT/shapes_rotation, OUT/boxes_translation, ...)")
     p.add_argument("out", help="output folder")
-    p.add_argument("--duration", type=float, default=10.0, help="seconds per sequence")
+    p.add_argument("--duration", type=float, default=60.0, help="seconds per sequence (default 60, as the dataset)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--jobs", type=int, default=1, help="sequences simulated at once in worker processes")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def run_simulate_suite(args) -> int:
     from eventpose.simulate import simulate_suite
 
-    for folder in simulate_suite(args.out, args.duration, args.seed, progress=not args.no_progress):
+    if args.jobs < 1:
+        raise InputError("--jobs must be at least 1", value=args.jobs)
+    for folder in simulate_suite(args.out, args.duration, args.seed, progress=not args.no_progress and args.jobs == 1,
+                                 jobs=args.jobs):
         print(f"wrote {folder}")
     return 0
 

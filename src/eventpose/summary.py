@@ -22,12 +22,17 @@ def sequence_windows(seq: Sequence, *, max_gap_s: float | None = None) -> Window
     return windows_between_stamps(seq.events.t, seq.poses.t, max_gap_s=max_gap_s)
 
 
-def summarize_sequence(seq: Sequence) -> dict:
+def summarize_sequence(seq: Sequence, *, motion: bool = True) -> dict:
     """num_events, num_poses, t_start and t_end (of the events, s), width, height, num_windows,
-    max_gap_s (largest gap between ground-truth stamps, s)."""
+    max_gap_s (largest gap between ground-truth stamps, s), event_rate_m_per_s (mean, millions of
+    events per second); with ``motion`` and ground truth, "motion": the ground truth's
+    :func:`eventpose.motion.motion_statistics` (None without ground truth)."""
+    from eventpose.motion import motion_statistics
+
     events = seq.events
     poses = seq.poses
-    return {
+    span = float(events.t[-1] - events.t[0]) if len(events) > 1 else 0.0
+    summary = {
         "name": seq.name,
         "num_events": int(len(events)),
         "num_poses": 0 if poses is None else int(len(poses)),
@@ -37,7 +42,11 @@ def summarize_sequence(seq: Sequence) -> dict:
         "height": int(seq.height),
         "num_windows": 0 if poses is None else int(len(sequence_windows(seq))),
         "max_gap_s": float(np.diff(poses.t).max()) if poses is not None and len(poses) > 1 else None,
+        "event_rate_m_per_s": len(events) / span / 1e6 if span > 0 else None,
     }
+    if motion:
+        summary["motion"] = motion_statistics(poses) if poses is not None and len(poses) > 1 else None
+    return summary
 
 
 def draw_event_images(seq: Sequence, path: str | os.PathLike, *, num_images: int = 6, scale: int = 2) -> Path:

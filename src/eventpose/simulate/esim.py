@@ -37,14 +37,17 @@ log = logging.getLogger(__name__)
 class EventSimulatorConfig:
     """Parameters of :func:`simulate_events`. Thresholds are in log-intensity units, times in s."""
 
-    contrast_threshold_pos: float = 0.2
-    contrast_threshold_neg: float = 0.2
-    contrast_threshold_sigma: float = 0.03
+    # thresholds and refractory period chosen so that the suite's event rates are of the order of
+    # the dataset's (shapes_rotation: about 0.4 M events/s on average; ours at hand-held speeds
+    # about 0.45); a DAVIS pixel's bandwidth also caps how many events one fast edge makes
+    contrast_threshold_pos: float = 0.6
+    contrast_threshold_neg: float = 0.6
+    contrast_threshold_sigma: float = 0.06
     contrast_threshold_min: float = 0.05
-    refractory_s: float = 1e-4
+    refractory_s: float = 3e-3
     noise_rate_hz: float = 0.1
     log_eps: float = 1e-3
-    max_step_fraction: float = 0.5
+    max_step_fraction: float = 1.0
     min_dt_s: float = 1e-5
     max_dt_s: float = 1e-3
     time_resolution_s: float = 1e-6

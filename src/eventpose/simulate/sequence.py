@@ -166,20 +166,35 @@ def suite_seed(seed: int, name: str) -> int:
     return int(np.random.SeedSequence([seed, zlib.crc32(name.encode())]).generate_state(1)[0])
 
 
-def simulate_suite(out: str | os.PathLike, duration_s: float = 10.0, seed: int = 0, progress: bool = False,
-                   names: tuple[str, ...] | None = None, **kwargs) -> list[Path]:
+#: the suite's default length per sequence, as the dataset's recordings (about 60 s each)
+SUITE_DURATION_S = 60.0
+
+
+def simulate_suite(out: str | os.PathLike, duration_s: float = SUITE_DURATION_S, seed: int = 0,
+                   progress: bool = False, names: tuple[str, ...] | None = None, jobs: int = 1,
+                   **kwargs) -> list[Path]:
     """Write the archetypes of the paper's experiments (:data:`SUITE`, or the subset ``names``),
     each into ``out/NAME`` like the dataset's folders. Sequences of one scene share its textures
-    (``scene_seed`` = ``seed``); their trajectories, thresholds and noise differ. Returns the folders."""
+    (``scene_seed`` = ``seed``); their trajectories, thresholds and noise differ. ``jobs`` > 1
+    simulates that many sequences at once in worker processes (the result is the same). Returns
+    the folders, in the order of ``names``."""
     names = tuple(SUITE) if names is None else tuple(names)
     unknown = [n for n in names if n not in SUITE]
     if unknown:
         raise InputError(f"unknown suite sequence; choose from {', '.join(SUITE)}", value=unknown[0])
-    folders = []
-    for name in names:
-        scene, motion = SUITE[name]
-        log.info("simulating %s (%s, %s, %.1f s)", name, scene, motion, duration_s)
-        folders.append(write_simulated_sequence(
-            Path(out) / name, scene, motion, duration_s, suite_seed(seed, name), progress=progress,
-            scene_seed=seed, name=name, **kwargs))
-    return folders
+    tasks = [(Path(out) / name, *SUITE[name], duration_s, suite_seed(seed, name), seed, name) for name in names]
+    if jobs <= 1 or len(tasks) <= 1:
+        return [_simulate_suite_member(task, progress, kwargs) for task in tasks]
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    log.info("simulating %d sequences in %d worker processes", len(tasks), jobs)
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return list(pool.map(_simulate_suite_member, tasks, [False] * len(tasks), [kwargs] * len(tasks)))
+
+
+def _simulate_suite_member(task: tuple, progress: bool, kwargs: dict) -> Path:
+    folder, scene, motion, duration_s, member_seed, scene_seed, name = task
+    log.info("simulating %s (%s, %s, %.1f s)", name, scene, motion, duration_s)
+    return write_simulated_sequence(folder, scene, motion, duration_s, member_seed, progress=progress,
+                                    scene_seed=scene_seed, name=name, **kwargs)
