@@ -110,3 +110,48 @@ def test_batch_count_matches_the_batches_and_skips_a_tail_of_one():
     batches = list(_batches([Sized(5), Sized(7)], 4, np.random.default_rng(1)))
     seen = [(i, int(p)) for b in batches for i, pos in b for p in pos]
     assert len(seen) == len(set(seen)) == 12
+
+
+# ------------------------------------------------------------------ kills, resumes, run folders
+def _die_at_write(monkeypatch, name, epoch):
+    """Make the checkpoint writer die while it writes ``name`` (last.pt or best.pt) at ``epoch``,
+    after the temporary file was written and before it replaces the old one, as a kill would."""
+    import eventpose.train as train_module
+
+    real = train_module.save_checkpoint
+
+    def save(state, path):
+        if path.name == name and state["epoch"] == epoch:
+            raise _Stop
+        return real(state, path)
+
+    monkeypatch.setattr(train_module, "save_checkpoint", save)
+
+
+def test_a_kill_while_best_is_written_keeps_the_best_model(tiny_sequence, tmp_path, monkeypatch):
+    train(tiny_config("optim.epochs=2"), [tiny_sequence], tmp_path / "full", progress=False)
+    best_full = load_checkpoint(tmp_path / "full" / "checkpoints" / "best.pt")
+    for name in ("best.pt", "last.pt"):
+        run = tmp_path / name
+        with monkeypatch.context() as m:
+            _die_at_write(m, name, best_full["epoch"])  # at the epoch whose model is the best
+            with pytest.raises(_Stop):
+                train(tiny_config("optim.epochs=2"), [tiny_sequence], run, progress=False)
+        train(tiny_config("optim.epochs=2"), [tiny_sequence], run, resume=True, progress=False)
+        best = load_checkpoint(run / "checkpoints" / "best.pt")
+        assert best["epoch"] == best_full["epoch"] and best["best_val"] == best_full["best_val"]
+        for k, v in best_full["model_state"].items():
+            torch.testing.assert_close(best["model_state"][k], v, rtol=0, atol=0)
+
+
+def test_resume_restores_a_best_checkpoint_that_last_records_but_that_is_missing(tiny_sequence, tmp_path):
+    run = tmp_path / "run"
+    train(tiny_config("optim.epochs=1"), [tiny_sequence], run, progress=False)
+    last = load_checkpoint(run / "checkpoints" / "last.pt")
+    (run / "checkpoints" / "best.pt").unlink()  # as an older eventpose killed while writing it left it
+    result = train(tiny_config("optim.epochs=1"), [tiny_sequence], run, resume=True, progress=False)
+    assert result["epoch"] == 1  # nothing left to train
+    best = load_checkpoint(run / "checkpoints" / "best.pt")
+    assert best["epoch"] == 1 and best["best_val"] == last["best_val"]
+    for k, v in last["model_state"].items():
+        torch.testing.assert_close(best["model_state"][k], v, rtol=0, atol=0)

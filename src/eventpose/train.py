@@ -221,7 +221,7 @@ def train(
             if state.get("loss_state"):
                 loss_fn.load_state_dict(state["loss_state"])
             torch.set_rng_state(state["rng_state"])
-            start_epoch, best = int(state["epoch"]), float(state["best_val"])
+            start_epoch, best = int(state["epoch"]), _reconcile_best(state, best_path)
             _truncate_metrics(out / "metrics.csv", start_epoch)
         else:
             save_config(config, out / "config.toml")
@@ -229,7 +229,7 @@ def train(
             atomic_write_text(out / "split.json", json.dumps(split_doc))
             _reset_metrics(out / "metrics.csv")
 
-        row: dict = {}
+        row: dict = dict(state.get("metrics") or {}) if state is not None else {}
         board = _tensorboard(out)
         # one bar for the whole run, so its ETA is the run's
         bar = _progress(steps_per_epoch * (config.optim.epochs - start_epoch), progress)
@@ -284,9 +284,9 @@ def train(
                 "loss_state": loss_fn.state_dict() or None, "rng_state": torch.get_rng_state(),
                 "best_val": best, "metrics": row,
             }
-            save_checkpoint(ckpt, last_path)
-            if is_best:
+            if is_best:  # best first: last.pt records this best only once best.pt holds it
                 save_checkpoint(ckpt, best_path)
+            save_checkpoint(ckpt, last_path)
             if on_epoch is not None:
                 on_epoch(row)
             log.info("epoch %d: %s", epoch, row)
@@ -295,6 +295,29 @@ def train(
         if bar is not None:
             bar.close()
     return {**row, "run": str(out), "last": str(last_path), "best": str(best_path)}
+
+
+def _reconcile_best(state: dict, best_path: Path) -> float:
+    """The best validation score a resumed run goes on from: last.pt's record of it, checked
+    against what best.pt holds (its own ``best_val``). A run killed while best.pt was written
+    (by an older eventpose that wrote last.pt first) records a best that best.pt lacks: when
+    last.pt is that best, it becomes best.pt again; otherwise the score of the best.pt there is
+    (none: infinity) is the one to beat, so the next better epoch writes best.pt."""
+    recorded = float(state["best_val"])
+    try:
+        on_disk = float(load_checkpoint(best_path).get("best_val", math.inf)) if best_path.exists() else math.inf
+    except InputError:
+        on_disk = math.inf
+    if on_disk <= recorded or not math.isfinite(recorded):
+        return recorded
+    metrics = state.get("metrics") or {}
+    if metrics.get("val_score") is not None and float(metrics["val_score"]) == recorded:
+        log.warning("%s lacks the best model last.pt records (epoch %s); writing it again", best_path, state["epoch"])
+        save_checkpoint({k: v for k, v in state.items() if k not in ("format", "path")}, best_path)
+        return recorded
+    log.warning("%s lacks the best model last.pt records (score %.6g); the next better epoch replaces it",
+                best_path, recorded)
+    return on_disk
 
 
 def _sequence_entry(seq: Sequence, split: Split) -> dict:
