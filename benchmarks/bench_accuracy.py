@@ -141,7 +141,7 @@ def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, 
         overrides.append(f"threads={plan.threads}")
     config = load_config(packaged_config("demo"), overrides)
     t0 = time.perf_counter()
-    train(config, [seq], run, progress=False)
+    train(config, [seq], run, progress=False, force=True)  # one without its result starts over
     train_s = time.perf_counter() - t0
     ckpt = load_checkpoint(find_checkpoint(run)[1])
     t0 = time.perf_counter()

@@ -150,8 +150,71 @@ def test_resume_restores_a_best_checkpoint_that_last_records_but_that_is_missing
     last = load_checkpoint(run / "checkpoints" / "last.pt")
     (run / "checkpoints" / "best.pt").unlink()  # as an older eventpose killed while writing it left it
     result = train(tiny_config("optim.epochs=1"), [tiny_sequence], run, resume=True, progress=False)
-    assert result["epoch"] == 1  # nothing left to train
+    assert result["epoch"] == 1 and result["changes"] == []  # nothing left to train
     best = load_checkpoint(run / "checkpoints" / "best.pt")
     assert best["epoch"] == 1 and best["best_val"] == last["best_val"]
     for k, v in last["model_state"].items():
         torch.testing.assert_close(best["model_state"][k], v, rtol=0, atol=0)
+
+
+def test_cli_resume_keeps_the_recorded_settings_and_says_what_it_changed(tiny_sequence, tmp_path, capsys):
+    from eventpose.cli import main
+    from eventpose.io import write_sequence
+
+    seq = write_sequence(tmp_path / "tiny", tiny_sequence)
+    run = tmp_path / "run"
+    base = ["train", "--data", str(seq), "--out", str(run), "--no-progress", "--no-cache"]
+    assert main(base + TINY + ["--epochs", "1"]) == 0
+    before = (run / "checkpoints" / "last.pt").read_bytes()
+    capsys.readouterr()
+    assert main(base + ["--resume"]) == 0  # no --epochs: the run's own 1, not the default 30
+    assert (run / "checkpoints" / "last.pt").read_bytes() == before
+    assert "resumed with" not in capsys.readouterr().err
+    assert main(base + ["--resume", "--epochs", "2"]) == 0
+    assert "resumed with optim.epochs 1 -> 2" in capsys.readouterr().err
+    assert load_checkpoint(run / "checkpoints" / "last.pt")["epoch"] == 2
+    assert [int(r["epoch"]) for r in csv.DictReader(open(run / "metrics.csv"))] == [1, 2]
+    assert main(base + ["--resume", "--lr", "0.5"]) == 2  # not a setting a resumed run may change
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "keeps its recorded settings" in err[0] and "optim.lr 0.003 -> 0.5" in err[0], err
+    assert main(base + ["--resume", "--epochs", "1"]) == 2
+    assert "finished 2 epochs already" in capsys.readouterr().err
+
+
+def test_an_existing_run_is_never_overwritten_without_resume_or_force(tiny_sequence, tmp_path):
+    run = tmp_path / "run"
+    train(tiny_config("optim.epochs=2"), [tiny_sequence], run, progress=False)
+    (run / "eval").mkdir()
+    (run / "eval" / "table.md").write_text("old model's table\n")
+    before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
+    with pytest.raises(InputError, match="holds a run already.*--force"):
+        train(tiny_config("optim.epochs=1", "seed=5"), [tiny_sequence], run, progress=False)
+    assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
+    train(tiny_config("optim.epochs=1", "seed=5"), [tiny_sequence], run, progress=False, force=True)
+    assert [int(r["epoch"]) for r in csv.DictReader(open(run / "metrics.csv"))] == [1]
+    assert load_checkpoint(run / "checkpoints" / "best.pt")["config"]["seed"] == 5
+    assert not (run / "eval").exists()  # the old model's evaluation went with it
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(InputError, match="is a file, not a run folder"):
+        train(tiny_config("optim.epochs=1"), [tiny_sequence], tmp_path / "file", progress=False)
+
+
+def test_a_run_folder_is_locked_while_a_training_writes_it(tiny_sequence, tmp_path):
+    import os
+    import socket
+
+    from eventpose.runs import LOCK_NAME, locked_run
+
+    run = tmp_path / "run"
+    with locked_run(run):
+        text = (run / LOCK_NAME).read_text()
+        assert text == f"pid {os.getpid()} on {socket.gethostname()}\n"
+        with pytest.raises(InputError) as err:
+            train(tiny_config("optim.epochs=1"), [tiny_sequence], run, progress=False)
+        assert "in use by another training" in str(err.value) and f"pid {os.getpid()}" in str(err.value)
+        assert not (run / "config.toml").exists()
+    assert not (run / LOCK_NAME).exists()
+    # a lock left by a killed training (its process is gone, so is its flock) is taken over
+    (run / LOCK_NAME).write_text("pid 999999999 on elsewhere\n")
+    train(tiny_config("optim.epochs=1"), [tiny_sequence], run, progress=False)
+    assert not (run / LOCK_NAME).exists()

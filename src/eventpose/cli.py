@@ -210,14 +210,19 @@ def add_train(sub) -> None:
     p.add_argument("--lr", type=float)
     p.add_argument("--seed", type=int)
     p.add_argument("--device", help="cpu, cuda, cuda:1, ...")
-    p.add_argument("--resume", action="store_true", help="continue RUN from its last checkpoint")
+    start = p.add_mutually_exclusive_group()
+    start.add_argument("--resume", action="store_true",
+                       help="continue RUN from its last checkpoint, with its recorded settings (those given "
+                            "explicitly that a resumed run may change, such as --epochs, are changed and said)")
+    start.add_argument("--force", action="store_true", help="start RUN over when it holds a run already "
+                                                            "(its checkpoints, metrics and eval are removed)")
     p.add_argument("--init", metavar="CKPT", help="start from another checkpoint's weights (fine-tuning)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_reader_options(p)
 
 
 def run_train(args) -> int:
-    from eventpose.config import load_config
+    from eventpose.config import explicit_keys, load_config
     from eventpose.io import read_sequence
     from eventpose.train import train
 
@@ -228,7 +233,10 @@ def run_train(args) -> int:
     sequences = [read_sequence(path, sensor_size=tuple(args.sensor_size) if args.sensor_size else None,
                                sort=args.sort, use_cache=not args.no_cache, progress=sys.stderr.isatty())
                  for path in args.data]
-    result = train(config, sequences, args.out, resume=args.resume, init=args.init, progress=not args.no_progress)
+    result = train(config, sequences, args.out, resume=args.resume, init=args.init, progress=not args.no_progress,
+                   resume_keys=explicit_keys(args.config, overrides), force=args.force)
+    for change in result["changes"]:
+        _say(f"resumed with {change}")
     print(f"trained {config.model.name} for {result.get('epoch', 0)} epochs: {args.out}")
     if "val_median_position_m" in result:
         print(f"validation median error: {result['val_median_position_m']:.4f} m, "

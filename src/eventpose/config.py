@@ -112,21 +112,64 @@ def _coerce(value: Any, default: Any, key: str, source: str) -> Any:
 def load_config(path: str | os.PathLike | None = None, overrides: list[str] | None = None) -> TrainConfig:
     """The defaults, updated by the TOML file at ``path``, then by ``key=value`` overrides
     (``optim.lr=3e-4``, ``model.options.hidden_size=128``; values parse as TOML, else strings)."""
+    source = "config" if path is None else os.fspath(path)
+    return TrainConfig.from_dict(_settings(path, overrides), source=source)
+
+
+def _settings(path: str | os.PathLike | None, overrides: list[str] | None) -> dict:
+    """The nested dict of what the TOML file at ``path`` and the overrides set."""
     data: dict = {}
-    source = "config"
     if path is not None:
-        source = os.fspath(path)
         try:
             with open(path, "rb") as f:
                 data = tomllib.load(f)
         except tomllib.TOMLDecodeError as err:
-            raise InputError(f"not valid TOML: {err}", path=source) from None
+            raise InputError(f"not valid TOML: {err}", path=os.fspath(path)) from None
     for item in overrides or []:
         if "=" not in item:
             raise InputError("an override must read key=value", path="command line", value=item)
         key, raw = item.split("=", 1)
         _set_dotted(data, key.strip(), _parse_value(raw.strip()))
-    return TrainConfig.from_dict(data, source=source)
+    return data
+
+
+def explicit_keys(path: str | os.PathLike | None = None, overrides: list[str] | None = None) -> list[str]:
+    """The dotted keys (``optim.epochs``, ``model.options.hidden_size``) that the TOML file at
+    ``path`` and the ``key=value`` overrides set: what a user asked for, beside the defaults."""
+    return sorted(_flatten(_settings(path, overrides)))
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for key, value in d.items():
+        if isinstance(value, dict) and value:
+            out.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            out[prefix + key] = value
+    return out
+
+
+#: the settings a resumed run may change: they do not change what the run's state means
+RESUMABLE_KEYS = ("optim.epochs", "device", "threads", "amp", "eval_every")
+
+
+def resumed_config(recorded: TrainConfig, requested: TrainConfig, keys: list[str] | None = None, *,
+                   source: str = "config") -> tuple[TrainConfig, list[str]]:
+    """The config a resumed run goes on with, and what it changed (``"optim.epochs 3 -> 5"``):
+    ``recorded`` (the run's own), except the ``keys`` of ``requested`` the user set explicitly
+    (None: every key of ``requested``) where they differ from it. Only :data:`RESUMABLE_KEYS`
+    may differ; another one is an InputError naming it (source: ``source``)."""
+    old, new = _flatten(recorded.to_dict()), _flatten(requested.to_dict())
+    changed = {k: new.get(k) for k in (new if keys is None else keys) if new.get(k) != old.get(k)}
+    fixed = sorted(k for k in changed if k not in RESUMABLE_KEYS)
+    if fixed:
+        what = ", ".join(f"{k} {old.get(k)!r} -> {changed[k]!r}" for k in fixed)
+        raise InputError(f"a resumed run keeps its recorded settings; only {', '.join(RESUMABLE_KEYS)} may change "
+                         "(start over with --force)", path=source, value=what)
+    merged = recorded.to_dict()
+    for key, value in changed.items():
+        _set_dotted(merged, key, value)
+    return TrainConfig.from_dict(merged, source=source), [f"{k} {old.get(k)!r} -> {v!r}" for k, v in changed.items()]
 
 
 def _parse_value(raw: str) -> Any:

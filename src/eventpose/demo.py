@@ -66,7 +66,7 @@ def run_demo(
     t0 = time.perf_counter()
     config = load_config(packaged_config("demo"), overrides)
     say(f"training {config.model.name} on the random split ({config.optim.epochs} epochs)")
-    train(config, [seq], out / "run", progress=progress)
+    train(config, [seq], out / "run", progress=progress, force=True)  # a demo run starts over
     timings["train_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

@@ -115,7 +115,7 @@ def reproduce(
             else:
                 cfg = load_config(config_path, extra + [f'split="{split}"'])
                 say(f"[{split}] {exp.name}: training {model} ({cfg.optim.epochs} epochs) -> {run}")
-                train(cfg, [seq], run, progress=progress)
+                train(cfg, [seq], run, progress=progress, force=True)  # one that did not finish starts over
             folder, ckpt_path = find_checkpoint(run)
             evaluation = evaluate_checkpoint(load_checkpoint(ckpt_path), [seq], progress=progress)
             evaluation.results["run"] = str(folder)

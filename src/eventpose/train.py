@@ -27,12 +27,13 @@ import torch
 
 from eventpose.atomic import atomic_write_text
 from eventpose.checkpoint import load_checkpoint, save_checkpoint
-from eventpose.config import TrainConfig, save_config
+from eventpose.config import TrainConfig, resumed_config, save_config
 from eventpose.data import EventWindowDataset, PoseNormalizer
 from eventpose.device import torch_device
 from eventpose.errors import InputError
 from eventpose.metrics import pose_errors, summarize_errors
 from eventpose.predict import outputs_to_poses
+from eventpose.runs import locked_run, start_run
 from eventpose.splits import Split, make_split
 from eventpose.summary import sequence_windows
 from eventpose.types import Sequence
@@ -167,25 +168,42 @@ def train(
     init: str | os.PathLike | None = None,
     progress: bool = True,
     on_epoch: Callable[[dict], None] | None = None,
+    resume_keys: list[str] | None = None,
+    force: bool = False,
 ) -> dict:
     """Train ``config.model`` on ``sequences`` and write the run folder ``out``.
 
-    ``resume`` continues from ``out/checkpoints/last.pt`` (its config, split and state win over
-    the arguments, except a larger ``config.optim.epochs``). ``init`` starts from another
+    ``resume`` continues from ``out/checkpoints/last.pt``: its config, split and state win over
+    the arguments, except the settings of ``config`` named in ``resume_keys`` (the ones the user
+    set explicitly; None: all of them) that differ and that a resumed run may change
+    (:data:`eventpose.config.RESUMABLE_KEYS`, such as more ``optim.epochs``; another one is an
+    InputError); the result's ``changes`` lists them. ``init`` starts from another
     checkpoint's weights (matching names and shapes; the rest stay initialised). ``on_epoch``
     receives each metrics row. Returns the last metrics row plus the checkpoint paths.
+
+    The run folder is locked while the training writes it (:func:`eventpose.runs.locked_run`: a
+    second training on it is an InputError naming the holder). Without ``resume``, a folder that
+    holds a run already is an InputError unless ``force``, which starts it over.
     """
-    out = Path(out)
+    with locked_run(out):
+        if not resume:
+            start_run(out, force=force)
+        return _train_run(config, sequences, Path(out), resume=resume, init=init, progress=progress,
+                          on_epoch=on_epoch, resume_keys=resume_keys)
+
+
+def _train_run(config: TrainConfig, sequences: list[Sequence], out: Path, *, resume: bool,
+               init: str | os.PathLike | None, progress: bool, on_epoch: Callable[[dict], None] | None,
+               resume_keys: list[str] | None) -> dict:
+    """:func:`train`, in the locked folder."""
     ckpt_dir = out / "checkpoints"
     last_path, best_path = ckpt_dir / "last.pt", ckpt_dir / "best.pt"
-    state = None
+    state, changes = None, []
     if resume:
         if not last_path.exists():
             raise InputError("no checkpoint to resume from", path=last_path)
         state = load_checkpoint(last_path)
-        epochs = config.optim.epochs
-        config = TrainConfig.from_dict(state["config"], source=str(last_path))
-        config.optim.epochs = max(config.optim.epochs, epochs)
+        config, changes = _resumed_config(state, config, resume_keys, last_path)
     if config.threads:
         torch.set_num_threads(int(config.threads))
     device = torch_device(config.device)
@@ -294,7 +312,20 @@ def train(
             board.close()
         if bar is not None:
             bar.close()
-    return {**row, "run": str(out), "last": str(last_path), "best": str(best_path)}
+    return {**row, "run": str(out), "last": str(last_path), "best": str(best_path), "changes": changes}
+
+
+def _resumed_config(state: dict, requested: TrainConfig, keys: list[str] | None, last_path: Path):
+    """(config, changes) of a resumed run (see :func:`eventpose.config.resumed_config`); more
+    epochs than the run has finished, or as many (nothing left to train)."""
+    recorded = TrainConfig.from_dict(state["config"], source=str(last_path))
+    config, changes = resumed_config(recorded, requested, keys, source=str(last_path))
+    if config.optim.epochs < int(state["epoch"]):
+        raise InputError(f"the run has finished {state['epoch']} epochs already; optim.epochs must be at least that",
+                         path=last_path, value=config.optim.epochs)
+    for change in changes:
+        log.info("resuming %s with %s", last_path, change)
+    return config, changes
 
 
 def _reconcile_best(state: dict, best_path: Path) -> float:
