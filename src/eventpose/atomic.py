@@ -1,11 +1,31 @@
-"""Write files so that readers never see half of one: a temporary file beside it, then rename."""
+"""Write files so that readers never see half of one: a temporary file beside it, then rename.
+
+The temporary file is ``.NAME.PID-HOST.XXXXXXXX.tmp`` (HOST: a hash of the host name). A process
+killed while it writes leaves one behind; the next atomic write into that folder (once per
+process and folder) removes those of processes of this host that have ended, and any other
+``.NAME.*.tmp`` (an older naming, another host) untouched for :data:`STALE_TEMPORARY_AGE_S`.
+"""
 
 from __future__ import annotations
 
 import contextlib
+import hashlib
+import logging
 import os
+import re
+import socket
 import tempfile
+import time
 from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+#: a temporary file whose writer cannot be told alive or dead is stale after this long untouched
+STALE_TEMPORARY_AGE_S = 3600.0
+_HOST = hashlib.sha1(socket.gethostname().encode("utf-8", "replace")).hexdigest()[:8]
+_TEMPORARY = re.compile(r"^\..+\.(?P<pid>\d+)-(?P<host>[0-9a-f]{8})\.[^.]+\.tmp$")
+_LEGACY_TEMPORARY = re.compile(r"^\..+(\.[^.]+\.tmp|\.tmp-\d+-[0-9a-f]+)$")  # mkstemp's, text.py's and the cache's
+_swept: set[str] = set()
 
 
 @contextlib.contextmanager
@@ -14,7 +34,8 @@ def atomic_path(path: str | os.PathLike):
     removed and ``path`` is left as it was."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    _sweep_once(path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}-{_HOST}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual mode
     try:
@@ -23,6 +44,56 @@ def atomic_path(path: str | os.PathLike):
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def remove_stale_temporaries(folder: str | os.PathLike, *, now: float | None = None) -> list[Path]:
+    """Remove the temporary files of atomic writes in ``folder`` that no write will finish (see
+    the module doc); return their paths. Errors (a folder that cannot be read) remove nothing."""
+    now = time.time() if now is None else now
+    removed = []
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return removed
+    for entry in entries:
+        name = entry.name
+        if not name.startswith(".") or not entry.is_file(follow_symlinks=False):
+            continue
+        match = _TEMPORARY.match(name)
+        try:
+            if match and match["host"] == _HOST:
+                stale = not _is_alive(int(match["pid"]))
+            else:
+                stale = (match or _LEGACY_TEMPORARY.match(name)) and now - entry.stat().st_mtime > STALE_TEMPORARY_AGE_S
+            if stale:
+                os.unlink(entry.path)
+                removed.append(Path(entry.path))
+        except OSError:
+            continue
+    if removed:
+        log.info("removed %d temporary files of interrupted writes in %s", len(removed), folder)
+    return removed
+
+
+def _sweep_once(folder: Path) -> None:
+    key = os.fspath(folder.resolve())
+    if key not in _swept:
+        _swept.add(key)
+        remove_stale_temporaries(folder)
+
+
+def _is_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OverflowError:
+        return False  # a pid no process can have
+    except PermissionError:
+        return True  # another user's process
+    return True
 
 
 def _umask() -> int:

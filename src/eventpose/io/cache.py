@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from eventpose.atomic import atomic_write_text
 from eventpose.types import P_DTYPE, T_DTYPE, XY_DTYPE, EventArray
 
 log = logging.getLogger(__name__)
@@ -141,7 +142,6 @@ def save_events(
     errors = []
     for folder in candidate_dirs(source, cache_dir):
         data = folder / f"{options.key}-{uuid.uuid4().hex[:12]}"
-        tmp = folder / f".{options.key}.json.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
         try:
             data.mkdir(parents=True)
             for name, _ in COLUMNS:
@@ -161,15 +161,10 @@ def save_events(
             }
             meta_path = folder / f"{options.key}.json"
             previous = _referenced_data(meta_path)
-            tmp.write_text(json.dumps(meta, indent=1))
-            os.replace(tmp, meta_path)  # the commit
+            atomic_write_text(meta_path, json.dumps(meta, indent=1))  # the commit
         except OSError as err:
             errors.append(f"{folder}: {err}")
             shutil.rmtree(data, ignore_errors=True)
-            try:
-                tmp.unlink(missing_ok=True)
-            except OSError:
-                pass
             continue
         _remove_orphans(folder, options.key, keep=data.name, previous=previous)
         log.info("cached the events of %s in %s", source, data)

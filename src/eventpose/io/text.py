@@ -33,7 +33,6 @@ from __future__ import annotations
 import logging
 import os
 import select
-import uuid
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -45,6 +44,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pcsv
 
+from eventpose.atomic import atomic_path
 from eventpose.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -556,14 +556,7 @@ def _string_array_bytes(strings: pa.Array) -> memoryview:
 def write_atomic(path: str | os.PathLike, pieces) -> Path:
     """Write the bytes-like ``pieces`` (an iterable) to ``path`` via a temporary file in the same
     folder and ``os.replace``: readers see the old file or the new one, never a part."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
-    try:
-        with open(tmp, "wb") as f:
-            for piece in pieces:
-                f.write(piece)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        for piece in pieces:
+            f.write(piece)
+    return Path(path)
