@@ -191,3 +191,44 @@ def test_meta_write_is_atomic(tmp_path, monkeypatch):
     read_sequence(folder)
     assert meta_path.read_text() == before  # the old entry, intact (and stale, so unused)
     assert not [p for p in meta_path.parent.iterdir() if p.name.startswith(".")]
+
+
+@pytest.mark.parametrize("num_lines", [3, 40_000])  # hashed whole, and by head, tail and samples
+def test_a_same_size_edit_with_the_mtime_restored_is_seen(tmp_path, count_parses, num_lines):
+    lines = [f"{k * 1e-5:.9f} {k % 200} {k % 150} {k % 2}" for k in range(num_lines)]
+    folder = make_seq(tmp_path / "seq", "\n".join(lines) + "\n")
+    events = folder / "events.txt"
+    first = read_sequence(folder)
+    st = os.stat(events)
+    for row in ((1, _row_in_first_sample(lines), num_lines - 2) if num_lines > 3 else (0, 1, 2)):  # head, sample, tail
+        fields = lines[row].split()
+        fields[3] = "0" if fields[3] == "1" else "1"  # one polarity flipped: same size
+        lines[row] = " ".join(fields)
+        with open(events, "r+b") as f:  # in place, as an editor saving over it would
+            f.write(("\n".join(lines) + "\n").encode())
+        os.utime(events, ns=(st.st_atime_ns, st.st_mtime_ns))  # touch -r / cp -p
+        assert os.stat(events).st_size == st.st_size and os.stat(events).st_mtime_ns == st.st_mtime_ns
+        seq = read_sequence(folder)
+        assert int(seq.events.p[row]) == (1 if fields[3] == "1" else -1)
+    assert len(count_parses) == 4  # the first read and each edit: never the stale cache
+    assert int(first.events.p[1]) != int(seq.events.p[1])  # the cache of the first read was not served
+
+
+def _row_in_first_sample(lines):
+    """The row whose line holds the first byte of the first sampled block of the fingerprint."""
+    size = sum(len(line) + 1 for line in lines)
+    offset = cache._EDGE_BYTES + (size - 2 * cache._EDGE_BYTES) // (cache._SAMPLED_BLOCKS + 1)
+    ends = np.cumsum([len(line) + 1 for line in lines])
+    return int(np.searchsorted(ends, offset, side="right"))
+
+
+def test_a_file_replaced_by_another_with_the_same_size_and_mtime_is_seen(tmp_path, count_parses):
+    folder = make_seq(tmp_path / "seq")
+    events = folder / "events.txt"
+    read_sequence(folder)
+    st = os.stat(events)
+    other = tmp_path / "other.txt"
+    other.write_text(EVENTS.replace("33 39 1", "34 39 1"))
+    os.utime(other, ns=(st.st_atime_ns, st.st_mtime_ns))
+    os.replace(other, events)
+    assert int(read_sequence(folder).events.x[0]) == 34 and len(count_parses) == 2

@@ -1,8 +1,9 @@
 """A binary cache of a sequence's events, so that only the first read parses text.
 
 An entry is one ``.npy`` per column (``t`` float64, ``x`` uint16, ``y`` uint16, ``p`` int8) in a
-folder of its own, plus a small JSON meta that names that folder, the source's size and
-``mtime_ns``, the sensor size and the number of events. Reopening memory-maps the columns
+folder of its own, plus a small JSON meta that names that folder, the source's fingerprint
+(size, ``mtime_ns``, inode and a hash of sampled content: :func:`source_fingerprint`), the sensor
+size and the number of events. Reopening memory-maps the columns
 (``np.load(mmap_mode="r")``): no parsing, no copy, well under a second for any size.
 
 Where: ``cache_dir`` if given, else ``$EVENTPOSE_CACHE_DIR``; in both cases an entry lives in a
@@ -12,8 +13,8 @@ zip) when that can be written, else ``$XDG_CACHE_HOME/eventpose/`` (``~/.cache/e
 keyed by the hash of the absolute path.
 
 Keys and freshness: the entry's name holds the options that change the content (``sort``, the
-sensor size asked for); the meta must match the source's current size and mtime_ns, else the
-entry is stale and the text is read again.
+sensor size asked for); the meta must match the source's current fingerprint, else the entry
+is stale and the text is read again.
 
 Atomicity: the columns are written into a fresh folder, then the meta is written to a temporary
 file and moved over the old one with ``os.replace``, which is the commit. A run killed at any
@@ -39,7 +40,7 @@ from eventpose.types import P_DTYPE, T_DTYPE, XY_DTYPE, EventArray
 
 log = logging.getLogger(__name__)
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: the fingerprint holds the inode and a content hash
 ENV_VAR = "EVENTPOSE_CACHE_DIR"
 LOCAL_DIR_NAME = ".eventpose-cache"
 COLUMNS = (("t", T_DTYPE), ("x", XY_DTYPE), ("y", XY_DTYPE), ("p", P_DTYPE))
@@ -60,9 +61,35 @@ class CacheOptions:
         return f"events-{'sorted' if self.sort else 'asis'}-{size}"
 
 
-def _fingerprint(source: Path) -> tuple[int, int]:
-    st = os.stat(source)
-    return st.st_size, st.st_mtime_ns
+#: the content a fingerprint hashes: the whole of a small file, else its head, its tail and
+#: :data:`_SAMPLED_BLOCKS` blocks spread evenly between them
+_EDGE_BYTES = 64 << 10
+_SAMPLE_BYTES = 4 << 10
+_SAMPLED_BLOCKS = 16
+
+
+def source_fingerprint(source: str | os.PathLike) -> tuple[int, int, int, int]:
+    """``(size, mtime_ns, inode, content hash)`` of a file: what tells a cache entry it is stale.
+
+    Size and mtime alone miss an edit that keeps the size and restores the mtime (``cp -p``,
+    ``touch -r``); the inode catches a file replaced by another, and the hash (blake2b of the
+    head, the tail and sampled blocks, at most 200 KiB read; a 63-bit integer) an edit in
+    place. Raises OSError when the file cannot be read."""
+    import hashlib
+
+    with open(source, "rb") as f:
+        st = os.fstat(f.fileno())
+        digest = hashlib.blake2b(digest_size=8)
+        digest.update(st.st_size.to_bytes(8, "little"))
+        if st.st_size <= 2 * _EDGE_BYTES + _SAMPLED_BLOCKS * _SAMPLE_BYTES:
+            digest.update(f.read())
+        else:
+            step = (st.st_size - 2 * _EDGE_BYTES) // (_SAMPLED_BLOCKS + 1)
+            offsets = [0, *(_EDGE_BYTES + step * (k + 1) for k in range(_SAMPLED_BLOCKS)), st.st_size - _EDGE_BYTES]
+            sizes = [_EDGE_BYTES, *([_SAMPLE_BYTES] * _SAMPLED_BLOCKS), _EDGE_BYTES]
+            for offset, size in zip(offsets, sizes):
+                digest.update(os.pread(f.fileno(), size, offset))
+    return st.st_size, st.st_mtime_ns, st.st_ino, int.from_bytes(digest.digest(), "little") >> 1
 
 
 def _tag(source: Path) -> str:
@@ -94,7 +121,7 @@ def load_events(
     ``(width, height)``; None when there is no fresh entry (missing, stale, or unreadable)."""
     source = Path(source)
     try:
-        current = _fingerprint(source)
+        current = source_fingerprint(source)
     except OSError:
         return None
     for folder in candidate_dirs(source, cache_dir):
@@ -103,7 +130,7 @@ def load_events(
             meta = json.loads(meta_path.read_text())
         except (OSError, ValueError):
             continue
-        if meta.get("format") != FORMAT_VERSION or (meta.get("source_size"), meta.get("source_mtime_ns")) != current:
+        if meta.get("format") != FORMAT_VERSION or tuple(meta.get("source_fingerprint") or ()) != current:
             log.info("cache %s is stale", meta_path)
             continue
         try:
@@ -130,15 +157,16 @@ def save_events(
     sensor_size: tuple[int, int],
     options: CacheOptions,
     *,
-    fingerprint: tuple[int, int] | None = None,
+    fingerprint: tuple[int, ...] | None = None,
     cache_dir: str | os.PathLike | None = None,
 ) -> Path | None:
     """Write the cache entry of ``source`` (atomically, see the module doc) in the first folder
-    of :func:`candidate_dirs` that can be written. ``fingerprint`` is the source's (size,
-    mtime_ns) when it was read (default: now). Returns the meta's path, or None when no folder
-    could be written (logged as a warning: the cache is an optimisation, never a failure)."""
+    of :func:`candidate_dirs` that can be written. ``fingerprint`` is the source's
+    :func:`source_fingerprint` when it was read (default: now). Returns the meta's path, or None
+    when no folder could be written (logged as a warning: the cache is an optimisation, never a
+    failure)."""
     source = Path(source)
-    size, mtime_ns = fingerprint if fingerprint is not None else _fingerprint(source)
+    fingerprint = tuple(fingerprint if fingerprint is not None else source_fingerprint(source))
     errors = []
     for folder in candidate_dirs(source, cache_dir):
         data = folder / f"{options.key}-{uuid.uuid4().hex[:12]}"
@@ -149,8 +177,9 @@ def save_events(
             meta = {
                 "format": FORMAT_VERSION,
                 "source": str(source.resolve()),
-                "source_size": size,
-                "source_mtime_ns": mtime_ns,
+                "source_size": fingerprint[0],
+                "source_mtime_ns": fingerprint[1],
+                "source_fingerprint": list(fingerprint),
                 "num_events": len(events),
                 "width": int(sensor_size[0]),
                 "height": int(sensor_size[1]),

@@ -540,8 +540,8 @@ def read_calibration(path: str | os.PathLike | BinaryIO) -> Calibration:
 class SequenceSource:
     """Where a sequence's files are: a folder, or a zip and the folder inside it ("" for top level).
 
-    ``fingerprint`` (size, mtime_ns) is that of events.txt for a folder and of the zip for a zip:
-    the cache key.
+    ``fingerprint`` (:func:`eventpose.io.cache.source_fingerprint`) is that of events.txt for a
+    folder and of the zip for a zip: the cache key.
     """
 
     path: Path
@@ -599,9 +599,10 @@ class SequenceSource:
             with zf.open(info) as f:
                 yield f, self.display(member), info.file_size
 
-    def fingerprint(self) -> tuple[int, int]:
-        st = os.stat(self.path if self.is_zip else self.path / EVENTS_FILE)
-        return st.st_size, st.st_mtime_ns
+    def fingerprint(self) -> tuple[int, ...]:
+        from eventpose.io.cache import source_fingerprint
+
+        return source_fingerprint(self.cache_source)
 
     @property
     def cache_source(self) -> Path:

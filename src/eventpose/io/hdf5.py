@@ -274,7 +274,7 @@ def read_hdf5_events_cached(
     progress: bool = False,
 ) -> tuple[EventArray, tuple[int, int]]:
     """:func:`read_hdf5_events` through the event cache of :mod:`eventpose.io.cache` (keyed by
-    the file's size and mtime, its name and ``sort``/``sensor_size``), as sequences read them:
+    the file's fingerprint, its name and ``sort``/``sensor_size``), as sequences read them:
     reopening memory-maps the columns in a millisecond, where reading 20 M events takes 0.25 s
     (uncompressed) to 0.8 s (lzf)."""
     path = Path(path)
@@ -285,12 +285,12 @@ def read_hdf5_events_cached(
         if loaded is not None:
             return loaded
     try:
-        before = cache._fingerprint(path) if use_cache else None
+        before = cache.source_fingerprint(path) if use_cache else None
     except OSError:  # missing: reading says so
         before = None
     events, size = read_hdf5_events(path, sensor_size=sensor_size, sort=sort, progress=progress)
     if before is not None:
-        if cache._fingerprint(path) != before:
+        if cache.source_fingerprint(path) != before:
             log.warning("%s changed while it was read; not caching it", path)
         else:
             cache.save_events(path, events, size, options, fingerprint=before, cache_dir=cache_dir)

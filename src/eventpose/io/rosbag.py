@@ -156,7 +156,7 @@ def read_bag(
     Times must not go backwards, within or across messages, unless ``sort=True`` (which sorts the
     events stably by time); ground-truth stamps must be strictly increasing. The events, poses and
     calibration are cached (``use_cache``, ``cache_dir``: as :func:`eventpose.io.read_sequence`),
-    keyed by the bag's size and mtime and by the options that change them.
+    keyed by the bag's fingerprint (size, mtime, inode, sampled content) and by the options that change them.
 
     Raises InputError naming the bag and, where it applies, the topic, the 1-based message number
     on that topic, the event in it and the value: a pixel outside the sensor, a time going
@@ -181,14 +181,14 @@ def read_bag(
             events, (width, height) = loaded
             return Sequence(path.stem, events, extras.poses, extras.calibration, width, height, path)
     try:
-        before = _fingerprint(path) if use_cache else None
+        before = cache.source_fingerprint(path) if use_cache else None
     except OSError:  # missing: _read says so
         before = None
     contents = _read(path, events_topic=events_topic, pose_topic=pose_topic, camera_info_topic=camera_info_topic,
                      sensor_size=sensor_size, time_origin=time_origin, sort=sort, progress=progress,
                      poses=True, require_poses=require_groundtruth, warn_sensor_size=True)
     if use_cache and before is not None:
-        if _fingerprint(path) != before:
+        if cache.source_fingerprint(path) != before:
             log.warning("%s changed while it was read; not caching it", path)
         else:
             meta = cache.save_events(path, contents.events, contents.sensor_size, options, fingerprint=before,
@@ -778,11 +778,6 @@ class _Extras(NamedTuple):
     calibration: Calibration | None
 
 
-def _fingerprint(path: Path) -> tuple[int, int]:
-    st = os.stat(path)
-    return st.st_size, st.st_mtime_ns
-
-
 def _extras_path(folder: Path, options: _BagCacheOptions) -> Path:
     return folder / f"{options.key}.extras.npz"
 
@@ -806,7 +801,7 @@ def _save_extras(folder: Path, options: _BagCacheOptions, fingerprint, contents:
 
 def _load_extras(path: Path, options: _BagCacheOptions, cache_dir) -> _Extras | None:
     try:
-        current = _fingerprint(path)
+        current = cache.source_fingerprint(path)
     except OSError:
         return None
     for folder in cache.candidate_dirs(path, cache_dir):
