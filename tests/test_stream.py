@@ -455,3 +455,74 @@ def test_relocalize_help_does_not_import_torch():
             "try:\n    main(['relocalize', '--help'])\nexcept SystemExit:\n    pass\n"
             "assert 'torch' not in sys.modules, 'torch imported'")
     subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+
+
+# ------------------------------------------------------------------- errors after good events
+@pytest.mark.parametrize("bad,message", [("0.1 3 x 1", "y is not an integer"), ("0.1 3 3 7", "polarity"),
+                                         ("0.1 99 3 1", "pixel x"), ("0.0 3 3 1", "time goes backwards")])
+@pytest.mark.parametrize("step", [64, 1 << 20])  # many small blocks, or the bad line in the one block
+def test_a_stream_hands_on_every_event_before_its_bad_line(bad, message, step):
+    from eventpose.io import iter_events
+
+    lines = DIRTY.splitlines()
+    bad_line = 500
+    lines[bad_line - 1] = bad
+    lines[bad_line + 50] = "0.9 3 y 1"  # a later bad line changes nothing
+    chunks, error = [], None
+    try:
+        for events, _ in iter_events(Trickle(("\n".join(lines) + "\n").encode(), step), block_size=1024):
+            chunks.append(events)
+    except InputError as err:
+        error = str(err)
+    assert error is not None and error.startswith(f"<stdin>:{bad_line}: {message}"), error
+    good, _ = read_events_of("\n".join(lines[:bad_line - 1]) + "\n")
+    got = np.concatenate([c.t for c in chunks])
+    np.testing.assert_array_equal(got, good.t)
+    np.testing.assert_array_equal(np.concatenate([c.p for c in chunks]), good.p)
+
+
+def read_events_of(text):
+    import io
+
+    from eventpose.io import read_events
+
+    return read_events(io.BytesIO(text.encode()))
+
+
+def test_the_relocalizer_emits_every_pose_it_owes_before_the_error():
+    from eventpose.io import iter_events
+    from eventpose.io.text import format_event_lines
+    from eventpose.stream import relocalize_chunks
+
+    events = awkward_events()
+    text = "24 18\n" + bytes(format_event_lines(events.t, events.x, events.y, events.p)).decode()
+    good = read_events_of(text)[0].slice(0, 1000)  # as the text gives them back
+    lines = text.splitlines()
+    lines[1001] = "not an event"  # after 1000 good events (line 1 is the header)
+    relocalizer = Relocalizer(FakePredictor(), window_s=0.004)
+    emitted = []
+    with pytest.raises(InputError, match="<stdin>:1002: "):
+        for poses in relocalize_chunks(relocalizer, iter_events(Trickle(("\n".join(lines) + "\n").encode(), 1 << 20)),
+                                       name="<stdin>"):
+            emitted.append(poses)
+    expected = Relocalizer(FakePredictor(), window_s=0.004).push(good)  # the windows the good events closed
+    assert len(expected) > 10
+    np.testing.assert_array_equal(np.concatenate([p.t for p in emitted]), expected.t)
+    np.testing.assert_array_equal(np.concatenate([p.as_array() for p in emitted]), expected.as_array())
+
+
+def test_cli_stdout_gets_the_poses_before_a_bad_line(trained, tmp_path):
+    lines = (trained["seq"] / "events.txt").read_text().splitlines()
+    lines[1500] = lines[1500].rsplit(" ", 1)[0] + " 7"  # polarity 7, on line 1501
+    proc = subprocess.run([sys.executable, "-m", "eventpose", "relocalize", "--checkpoint", str(trained["run"]),
+                           "--events", "-", "--out", "-", "--threads", "1"],
+                          input=("\n".join(lines) + "\n").encode(), capture_output=True)
+    assert proc.returncode == 2
+    assert proc.stderr.decode().strip().splitlines() == ["eventpose: error: <stdin>:1501: polarity must be 0/1 or -1/+1 (7)"]
+    t_bad = float(lines[1500].split()[0])
+    got = np.loadtxt(proc.stdout.decode().splitlines(), ndmin=2)
+    # every window that ends before the last good event's time has its pose
+    t_good_last = float(lines[1499].split()[0])
+    t0 = float(lines[1].split()[0])
+    owed = int(np.floor((t_good_last - t0) / 0.005 - 1e-9))
+    assert len(got) == owed > 0 and got[-1, 0] < t_bad

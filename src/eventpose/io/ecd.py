@@ -261,22 +261,51 @@ def iter_events(
         bar = _progress_bar(size, name) if progress else None
         prev_t = -np.inf
         num_events = 0
+        current: list = []  # the block being read and its sensor size, for the events before a bad line
         try:
             for parsed, _, sensor in _parse_event_blocks(stream, name, sensor_size=sensor_size, block_size=block_size,
                                                          on_bytes=bar.update if bar else None, eager=True,
-                                                         warn_header=False):
+                                                         warn_header=False, current=current):
                 if parsed.num_rows == 0:
                     continue
-                columns = [np.empty(parsed.num_rows, d) for d in (T_DTYPE, XY_DTYPE, XY_DTYPE, P_DTYPE)]
-                _store_events(parsed, columns, 0, name, sensor, prev_t, False)
-                prev_t = columns[0][-1]
-                num_events += parsed.num_rows
-                yield EventArray(*columns), sensor
+                events = _block_events(parsed, name, sensor, prev_t)
+                prev_t = events.t[-1]
+                num_events += len(events)
+                yield events, sensor
+        except InputError as err:
+            good = _events_before(*current, err, name, prev_t) if current else None
+            if good is not None:
+                yield good, current[1]  # a stream hands on every event before its bad line, then the error
+            raise
         finally:
             if bar is not None:
                 bar.close()
     if num_events == 0:
         raise InputError("no events", path=name)
+
+
+def _block_events(parsed: text.ParsedBlock, name, sensor, prev_t) -> EventArray:
+    """A parsed block's events in arrays of their own, validated (:func:`_store_events`)."""
+    columns = [np.empty(parsed.num_rows, d) for d in (T_DTYPE, XY_DTYPE, XY_DTYPE, P_DTYPE)]
+    _store_events(parsed, columns, 0, name, sensor, prev_t, False)
+    return EventArray(*columns)
+
+
+def _events_before(block: text.Block, sensor, err: InputError, name, prev_t) -> EventArray | None:
+    """The valid events of ``block`` before its first bad line (``err`` names a bad one; an
+    earlier one may turn up), or None when there are none."""
+    while err.line is not None and err.line > block.first_line:
+        data = bytes(block.data)
+        end = 0
+        for _ in range(err.line - block.first_line):  # just past the newline ending the line before
+            end = data.index(b"\n", end) + 1
+        try:
+            parsed = text.parse_block(text.Block(block.data[:end], block.first_line, block.offset), EVENT_COLUMNS,
+                                      path=name)
+            return _block_events(parsed, name, sensor, prev_t) if parsed.num_rows else None
+        except InputError as earlier:
+            err = earlier
+    return None
 
 
 def _open_events_source(path):
@@ -294,9 +323,11 @@ def _initial_sensor_size(sensor_size) -> tuple[int, int]:
     return _check_sensor_size(sensor_size) if sensor_size is not None else (DEFAULT_WIDTH, DEFAULT_HEIGHT)
 
 
-def _parse_event_blocks(stream, name, *, sensor_size, block_size, on_bytes=None, eager=False, warn_header=True):
+def _parse_event_blocks(stream, name, *, sensor_size, block_size, on_bytes=None, eager=False, warn_header=True,
+                        current: list | None = None):
     """Yield ``(parsed block, bytes in it, (width, height))`` for each block of an events.txt
-    stream, lines numbered across blocks. The sensor size is ``sensor_size`` (or 240 x 180) until
+    stream, lines numbered across blocks; ``current`` is set to ``[block, (width, height)]`` (the
+    block without its header) before the block is parsed. The sensor size is ``sensor_size`` (or 240 x 180) until
     the first data line, which, when it is ``width height``, sets it (and is not an event; with
     ``warn_header``, a warning says so when it differs from ``sensor_size``)."""
     width, height = _initial_sensor_size(sensor_size)
@@ -307,6 +338,8 @@ def _parse_event_blocks(stream, name, *, sensor_size, block_size, on_bytes=None,
     for index, data in enumerate(text.iter_blocks(stream, path=name, block_size=block_size, on_bytes=on_bytes,
                                                   eager=eager)):
         block = text.Block(data, line, 0)
+        if current is not None:
+            current.clear()  # a bad header: no events before it in this block
         header = None
         if header_pending:
             block, header = _split_header(block, name)
@@ -315,6 +348,8 @@ def _parse_event_blocks(stream, name, *, sensor_size, block_size, on_bytes=None,
                     log.warning("%s: the header's sensor size %d x %d wins over the %d x %d asked for",
                                 name, *header, width, height)
                 width, height = header
+        if current is not None:
+            current[:] = [block, (width, height)]
         parsed = text.parse_block(block, EVENT_COLUMNS, path=name, try_strict=try_strict, scratch=scratch)
         # a stream's first block may hold only comments: the header can still come
         header_pending = header_pending and header is None and parsed.num_rows == 0
