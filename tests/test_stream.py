@@ -526,3 +526,51 @@ def test_cli_stdout_gets_the_poses_before_a_bad_line(trained, tmp_path):
     t0 = float(lines[1].split()[0])
     owed = int(np.floor((t_good_last - t0) / 0.005 - 1e-9))
     assert len(got) == owed > 0 and got[-1, 0] < t_bad
+
+
+# ------------------------------------------------------------------------ absurd times, gaps
+@pytest.mark.parametrize("absurd", [1e300, 1.5e9, float("inf")])
+def test_an_absurd_time_is_an_error_after_the_poses_before_it(absurd):
+    events = awkward_events()
+    t = events.t.copy()
+    t[1200] = absurd  # one stamp from another clock
+    t[1201:] = absurd
+    bad = EventArray(t, events.x, events.y, events.p)
+    relocalizer = Relocalizer(FakePredictor(), window_s=0.004)
+    emitted = []
+    with pytest.raises(InputError) as err:
+        for chunk in random_chunks(bad, np.random.default_rng(1)):
+            for poses in relocalizer.iter_push(chunk):
+                emitted.append(poses)
+    assert str(err.value).startswith("event 1201: ") and repr(absurd) in str(err.value)
+    assert "\n" not in str(err.value)
+    expected = Relocalizer(FakePredictor(), window_s=0.004).push(events.slice(0, 1200))
+    np.testing.assert_array_equal(np.concatenate([p.t for p in emitted]), expected.t)
+
+
+def test_a_pause_longer_than_max_gap_is_an_error_and_a_shorter_one_owes_its_empty_windows():
+    t = np.array([0.0, 0.001, 0.002, 100.0, 100.001])
+    events = EventArray.from_columns(t, [1, 2, 3, 4, 5], [1, 1, 1, 1, 1], [1, 0, 1, 0, 1])
+    with pytest.raises(InputError, match=r"event 4: time jumps by 99.998 s .* more than the 60 s"):
+        Relocalizer(FakePredictor(), window_s=0.004).push(events)
+    relocalizer = Relocalizer(FakePredictor(), window_s=0.004, max_gap_s=120)
+    poses = relocalizer.push(events)
+    assert len(poses) == 25_000  # every window ending before the last event (100.001 s), in one step
+    assert len(poses) + len(relocalizer.flush()) == len(windows_fixed_duration(t, 0.004))
+    with pytest.raises(ValueError, match="gap"):
+        Relocalizer(FakePredictor(), max_gap_s=0)
+
+
+def test_cli_names_the_stream_and_the_event_of_a_time_jump(trained, tmp_path, capsys):
+    lines = (trained["seq"] / "events.txt").read_text().splitlines()
+    t0 = float(lines[1].split()[0])
+    lines[800] = f"{t0 + 1e6:.9f} 1 1 1"  # line 801, the 800th event
+    events = tmp_path / "events.txt"
+    events.write_text("\n".join(lines[:801]) + "\n")
+    out = tmp_path / "poses.txt"
+    argv = ["relocalize", "--checkpoint", str(trained["run"]), "--events", str(events), "--out", str(out)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"eventpose: error: {events}: event 800: time jumps by 1e+06 s"), err
+    assert main(argv + ["--max-gap-s", "-3"]) == 2
+    assert "--max-gap-s must be positive" in capsys.readouterr().err

@@ -348,6 +348,9 @@ def add_relocalize(sub) -> None:
                              "checkpoint does not record it)")
     window.add_argument("--window-events", type=int, metavar="N", help="windows of N events instead")
     p.add_argument("--batch", type=int, default=16, metavar="N", help="windows per forward pass (default 16)")
+    p.add_argument("--max-gap-s", type=float, default=None, metavar="S",
+                   help="the longest pause between two events (default 60): a larger jump in time is an error, "
+                        "not a pause owing S / window empty windows")
     p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ... (torch checkpoints)")
     p.add_argument("--threads", type=int, default=None, metavar="N", help="intra-op threads of torch or ONNX Runtime")
     p.add_argument("--mc-samples", type=int, default=0, metavar="N",
@@ -364,13 +367,14 @@ def run_relocalize(args) -> int:
 
     for flag, value, low in (("--window-ms", args.window_ms, 0.0), ("--window-events", args.window_events, 0),
                              ("--batch", args.batch, 0), ("--threads", args.threads, 0),
-                             ("--mc-samples", args.mc_samples, -1)):
+                             ("--max-gap-s", args.max_gap_s, 0.0), ("--mc-samples", args.mc_samples, -1)):
         if value is not None and not value > low:
             raise InputError(f"{flag} must be {'positive' if low == 0 else 'at least 0'}", path="command line",
                              value=value)
     predictor = load_predictor(args.checkpoint, device=args.device, threads=args.threads, mc_samples=args.mc_samples)
     relocalizer = Relocalizer(predictor, window_s=None if args.window_ms is None else args.window_ms / 1e3,
-                              window_events=args.window_events, batch_size=args.batch)
+                              window_events=args.window_events, batch_size=args.batch,
+                              **({} if args.max_gap_s is None else {"max_gap_s": args.max_gap_s}))
     height, width = predictor.sensor_shape
     if args.sensor_size and tuple(args.sensor_size) != (width, height):
         raise InputError(f"the model takes events of a {width} x {height} sensor", path="--sensor-size",

@@ -50,6 +50,12 @@ DEFAULT_WINDOW_S = 0.005
 DEFAULT_BATCH_SIZE = 16
 #: the tolerance of :func:`~eventpose.windows.windows_fixed_duration`, in windows
 _EDGE_TOLERANCE = 1e-9
+#: the largest jump between consecutive event times a stream may make (s): past it the times are
+#: an input error (an absurd stamp, microseconds in a stream of seconds), not a pause that owes
+#: millions of empty windows; a pause of up to this long owes max_gap_s / window_s of them
+DEFAULT_MAX_GAP_S = 60.0
+#: a time whose float64 resolution is coarser than this fraction of a window cannot be windowed
+_RESOLUTION_FRACTION = 1e-3
 
 
 @runtime_checkable
@@ -194,6 +200,10 @@ class Relocalizer:
     ``window_s``: fixed-duration windows of that many seconds (default ``predictor.window_s``);
     ``window_events``: windows of that many events instead (a window closes with its last event;
     its pose is stamped with that event's time). ``batch_size``: windows per ``predict`` call.
+    ``max_gap_s``: the largest jump between consecutive event times (:data:`DEFAULT_MAX_GAP_S`);
+    a larger one, or a time too large for float64 to resolve a window, is an InputError naming
+    the event (its 1-based number in the stream) and its time, raised once the poses of the
+    windows closed by the events before it are out.
 
     ``push(events)`` takes the next chunk (times non-decreasing, within and across chunks) and
     returns a :class:`~eventpose.types.PoseArray` of the windows it closed, stamped at their
@@ -206,7 +216,7 @@ class Relocalizer:
     """
 
     def __init__(self, predictor: Predictor, *, window_s: float | None = None, window_events: int | None = None,
-                 batch_size: int = DEFAULT_BATCH_SIZE) -> None:
+                 batch_size: int = DEFAULT_BATCH_SIZE, max_gap_s: float = DEFAULT_MAX_GAP_S) -> None:
         if window_s is not None and window_events is not None:
             raise ValueError("give a window duration or a number of events per window, not both")
         if window_events is not None:
@@ -219,6 +229,9 @@ class Relocalizer:
                 raise ValueError(f"window duration must be positive ({window_s})")
         if int(batch_size) != batch_size or batch_size < 1:
             raise ValueError(f"batch size must be a positive integer ({batch_size})")
+        if not (math.isfinite(max_gap_s) and max_gap_s > 0):
+            raise ValueError(f"the largest gap between events must be positive ({max_gap_s})")
+        self.max_gap_s = float(max_gap_s)
         self.predictor = predictor
         self.window_s = None if window_events is not None else window_s
         self.window_events = window_events
@@ -255,8 +268,10 @@ class Relocalizer:
         fully to get every pose (the windows it holds are closed already)."""
         if self._finished:
             raise RuntimeError("the stream was flushed; start a new Relocalizer")
-        self._append(events)
-        return self._predict_batches(*self._close(final=False))
+        bad = self._first_bad_time(events)
+        self._append(events if bad is None else events.slice(0, bad))
+        batches = self._predict_batches(*self._close(final=False))
+        return batches if bad is None else _then_raise(batches, self._time_error(events, bad))
 
     def iter_flush(self) -> Iterator[PoseArray]:
         """:meth:`flush`, one batch at a time."""
@@ -268,6 +283,33 @@ class Relocalizer:
         return self._predict_batches(source, windows)
 
     # ------------------------------------------------------------------------------ internals
+    def _first_bad_time(self, events: EventArray) -> int | None:
+        """The index in ``events`` of the first time that jumps by more than ``max_gap_s`` from the
+        one before (across chunks too) or that float64 cannot resolve to a window; None if none."""
+        if len(events) == 0:
+            return None
+        t = np.asarray(events.t, dtype=np.float64)
+        previous = np.concatenate([[t[0] if self.t_last is None else self.t_last], t[:-1]])
+        with np.errstate(invalid="ignore", over="ignore"):
+            bad = (t - previous > self.max_gap_s) | ~np.isfinite(t)
+            if self.window_s is not None:
+                bad |= np.spacing(np.abs(t)) > self.window_s * _RESOLUTION_FRACTION
+        found = np.flatnonzero(bad)
+        return int(found[0]) if len(found) else None
+
+    def _time_error(self, events: EventArray, index: int) -> InputError:
+        t = float(events.t[index])
+        number = self.num_events + 1  # the bad event's number in the stream (the good ones are in)
+        previous = self.t_last
+        if not math.isfinite(t):
+            return InputError(f"event {number}: time must be a finite number of seconds", value=repr(t))
+        if previous is None or t - previous <= self.max_gap_s:
+            return InputError(f"event {number}: time is too large for float64 to resolve windows of "
+                              f"{self.window_s:g} s", value=repr(t))
+        return InputError(f"event {number}: time jumps by {t - previous:.6g} s from the previous event's "
+                          f"{previous!r} s, more than the {self.max_gap_s:g} s a stream may pause (max_gap_s)",
+                          value=repr(t))
+
     def _append(self, events: EventArray) -> None:
         if len(events) == 0:
             return
@@ -305,8 +347,9 @@ class Relocalizer:
         # as windows_fixed_duration: windows 0 .. num - 1 exist once the stream ends at t_last
         num = int(np.floor((self.t_last - t0) / d + _EDGE_TOLERANCE))
         if not final:
-            # ... but window k is complete only when an event after its end has arrived
-            while num > self._next and t0 + d * num >= self.t_last:
+            # ... but window k is complete only when an event after its end has arrived (at most
+            # one step back: the times are resolved to far better than a window, see _first_bad_time)
+            if num > self._next and t0 + d * num >= self.t_last:
                 num -= 1
         if num <= self._next:
             return _no_windows()
@@ -340,6 +383,11 @@ class Relocalizer:
                 raise ValueError(f"the predictor returned poses of shape {poses.shape} for {len(batch)} images")
             self.num_windows += len(batch)
             yield PoseArray.from_array(batch.t_end.copy(), poses)
+
+
+def _then_raise(batches: Iterator[PoseArray], error: Exception) -> Iterator[PoseArray]:
+    yield from batches
+    raise error
 
 
 def _no_windows() -> Windows:
@@ -405,7 +453,12 @@ def relocalize_chunks(relocalizer: Relocalizer, chunks, *, name: str | os.PathLi
         if tuple(size) != (width, height):
             raise InputError(f"the events come from a {size[0]} x {size[1]} sensor, the model takes {width} x {height} "
                              "(the events' 'width height' first line or --sensor-size)", path=name)
-        yield from relocalizer.iter_push(events)
+        try:
+            yield from relocalizer.iter_push(events)
+        except InputError as err:
+            if err.path is None:
+                raise InputError(err.message, path=name, value=err.value) from None
+            raise
     yield from relocalizer.iter_flush()
 
 
