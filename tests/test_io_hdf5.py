@@ -432,3 +432,19 @@ def test_reproduce_finds_hdf5_folders_and_files(tmp_path):
     assert find_sequence(tmp_path, "shapes_rotation") == tmp_path / "shapes_rotation"
     assert find_sequence(tmp_path, "boxes_6dof") == tmp_path / "boxes_6dof.h5"
     assert find_sequence(tmp_path, "poster_6dof") is None
+
+
+# ---------------------------------------------------------------------- times near int64's end
+def test_integer_times_that_overflow_with_t_offset_are_an_error_not_wrapped(tmp_path):
+    rec = Recording(1000)
+    rec.ticks[900:] = np.iinfo(np.int64).max - 10  # + t_offset would wrap to a negative time
+    path = write_dsec(tmp_path / "big.h5", rec)
+    expect(lambda: read_hdf5_events(path), str(path), "[900]", "overflows int64", str(np.iinfo(np.int64).max - 10))
+    expect(lambda: list(iter_events(path)), "[900]", "overflows int64")
+
+
+def test_writing_times_that_span_ages_is_refused_before_allocating(tmp_path, capsys):
+    events = EventArray.from_columns([0.0, 0.001, 1.5e9], [1, 2, 3], [1, 1, 1], [1, 0, 1])  # µs among seconds
+    with pytest.raises(ValueError, match="are the times in seconds"):
+        write_hdf5_events(tmp_path / "x.h5", events, (240, 180))
+    assert not (tmp_path / "x.h5").exists()

@@ -99,6 +99,9 @@ TIME_UNITS = {
     "ns": 1_000_000_000, "nsec": 1_000_000_000, "nanosecond": 1_000_000_000, "nanoseconds": 1_000_000_000,
 }
 UNIT_ATTRIBUTES = ("units", "time_unit", "unit")
+#: a file written holds at most this many ms_to_idx entries an event (plus a million): a longer
+#: span is absurd times (a stamp in microseconds among seconds), not a recording
+MAX_MS_INDEX_FACTOR = 64
 _CACHE_VERSION = "hdf5-1"
 _UNIT_NAMES = {1: "s", 1_000: "ms", 1_000_000: "us", 1_000_000_000: "ns"}
 _FIELD_LABELS = {"x": "pixel x (column)", "y": "pixel y (row)"}
@@ -345,6 +348,10 @@ def _write(path, events, sensor_size, *, poses, calibration, compression, progre
                "gzip": {"compression": "gzip", "compression_opts": 1, "shuffle": True},
                "none": {}}[compression]
     chunk = min(WRITE_CHUNK_EVENTS, max(n, 1))
+    if per_second is not None and n and (float(events.t[-1]) - float(events.t[0])) * 1000 > MAX_MS_INDEX_FACTOR * n + 1e6:
+        raise ValueError(f"events of {n} span {float(events.t[-1]) - float(events.t[0]):.6g} s "
+                         f"(from {float(events.t[0])!r} to {float(events.t[-1])!r}): their ms_to_idx would need more "
+                         f"than {MAX_MS_INDEX_FACTOR} entries an event; are the times in seconds?")
     ms_index = _MsIndex(events.t, per_second, offset) if per_second is not None else None
     bar = _progress_bar(n, path) if progress else None
     try:
@@ -744,6 +751,7 @@ class _ChunkReader:
                 ticks = self._buffer("ticks", raw.shape, np.int64)
                 np.copyto(ticks, raw, casting="unsafe")
             if s.t_offset:
+                self._check_offset_fits(ticks, start)
                 np.add(ticks, s.t_offset, out=ticks)
             if s.per_second == 1:
                 np.copyto(out, ticks, casting="unsafe")
@@ -758,6 +766,16 @@ class _ChunkReader:
             if not np.isfinite(out).all():
                 j = int(np.flatnonzero(~np.isfinite(out))[0])
                 self._fail("t", start + j, "time must be a finite number", repr(float(raw[j])))
+
+    def _check_offset_fits(self, ticks: np.ndarray, start: int) -> None:
+        """InputError when a time plus the integer ``t_offset`` leaves int64 (numpy would wrap)."""
+        low, high = np.iinfo(np.int64).min, np.iinfo(np.int64).max
+        offset = int(self.source.t_offset)
+        if not low <= offset <= high:
+            raise InputError("t_offset is too large for int64", path=self.source.path, value=offset)
+        j = int(np.argmax(ticks)) if offset > 0 else int(np.argmin(ticks))
+        if not low <= int(ticks[j]) + offset <= high:
+            self._fail("t", start + j, f"time + t_offset ({offset}) overflows int64", int(ticks[j]))
 
     def _store_pixel(self, field: str, raw: np.ndarray, out: np.ndarray, start: int) -> None:
         limit = self.width if field == "x" else self.height
