@@ -132,3 +132,14 @@ def test_write_atomic_leaves_no_partial_file(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["out.txt"]
     text.write_atomic(target, [b"new\n"])
     assert target.read_bytes() == b"new\n"
+
+
+def test_errors_never_echo_raw_binary(tmp_path):
+    from conftest import expect_input_error
+
+    from eventpose.io import read_events
+
+    path = tmp_path / "events.txt"
+    path.write_bytes(b"PK\x03\x04\x14\x00\x08\x08 \x1b[31m 1 2\n")  # a zip's head, and a terminal escape
+    text = expect_input_error(lambda: read_events(path), str(path) + ":1:")
+    assert text.isprintable() and "\x1b" not in text and "\\x03" in text, text

@@ -13,6 +13,12 @@ class InputError(ValueError):
 
     >>> str(InputError("polarity must be 0/1 or -1/+1", path="events.txt", line=7, value="2"))
     'events.txt:7: polarity must be 0/1 or -1/+1 (2)'
+
+    The text is always one printable line: non-printable characters (raw bytes of a binary file
+    read as text, newlines) are escaped, and a value is cut to :data:`MAX_VALUE_CHARS`.
+
+    >>> print(InputError("t is not a number", path="x.txt", line=1, value="PK\\x03\\x04\\x00"))
+    x.txt:1: t is not a number (PK\\x03\\x04\\x00)
     """
 
     def __init__(
@@ -36,5 +42,23 @@ class InputError(ValueError):
             where += ": "
         what = self.message
         if self.value is not None:
-            what += f" ({self.value})"
-        return where + what
+            value = printable(str(self.value))
+            if len(value) > MAX_VALUE_CHARS:
+                value = value[: MAX_VALUE_CHARS - 3] + "..."
+            what += f" ({value})"
+        return printable(where + what)
+
+
+#: the longest value an error message quotes
+MAX_VALUE_CHARS = 120
+
+
+def printable(text: str) -> str:
+    """``text`` with every non-printable character escaped (``\\x03``, ``\\n``, ``\\ufffe``).
+
+    >>> print(printable("a\\tb\\x00"))
+    a\\tb\\x00
+    """
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in text)
