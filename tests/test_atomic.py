@@ -44,3 +44,43 @@ def test_the_temporary_is_named_for_its_writer_and_removed_on_error(tmp_path):
             tmp.write_bytes(b"half")
             raise RuntimeError("killed")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_errors_name_the_file_being_written_not_the_temporary(tmp_path, monkeypatch):
+    from eventpose.cli import main
+
+    (tmp_path / "eval").write_text("a file where the output folder should be")
+    with pytest.raises(NotADirectoryError) as err:
+        atomic_write_text(tmp_path / "eval" / "table.md", "x")
+    assert err.value.filename == str(tmp_path / "eval") and err.value.strerror == "is a file, not a folder"
+    (tmp_path / "out.txt").mkdir()
+    with pytest.raises(IsADirectoryError) as err:
+        atomic_write_text(tmp_path / "out.txt", "x")
+    assert err.value.filename == str(tmp_path / "out.txt")
+
+    def refused(*args, **kwargs):
+        raise PermissionError(13, "Permission denied", str(tmp_path / ".x.txt.123-abc.q1w2e3.tmp"))
+
+    monkeypatch.setattr(atomic.tempfile, "mkstemp", refused)
+    with pytest.raises(PermissionError) as err:
+        atomic_write_text(tmp_path / "x.txt", "x")
+    assert err.value.filename == str(tmp_path / "x.txt")
+
+
+def test_cli_output_errors_and_a_closed_pipe_are_one_line_or_quiet(tmp_path, capsys, monkeypatch):
+    import eventpose.cli as cli
+
+    loop = tmp_path / "loop"
+    os.symlink(loop, loop)
+    for argv, name in ((["score", str(loop), "--groundtruth", str(loop)], str(loop)),
+                       (["images", str(loop), "--out", str(tmp_path / "x.npz")], str(loop))):
+        assert cli.main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and name in err[0], err
+
+    def floods(args):
+        raise BrokenPipeError(32, "Broken pipe")  # as print() into a closed | head does
+
+    monkeypatch.setitem(cli.COMMANDS, "models", (cli.add_models, floods))
+    assert cli.main(["models"]) == 0
+    assert capsys.readouterr().err == ""

@@ -9,6 +9,7 @@ process and folder) removes those of processes of this host that have ended, and
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import logging
 import os
@@ -33,17 +34,38 @@ def atomic_path(path: str | os.PathLike):
     """Yield a temporary path beside ``path``; on success it replaces ``path``, on any error it is
     removed and ``path`` is left as it was."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    with _naming(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if path.is_dir():
+            raise IsADirectoryError(errno.EISDIR, "is a folder, not a file", str(path))
     _sweep_once(path.parent)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}-{_HOST}.", suffix=".tmp", dir=path.parent)
+    with _naming(path):
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}-{_HOST}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual mode
     try:
         yield Path(tmp)
-        os.replace(tmp, path)
+        with _naming(path):
+            os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+@contextlib.contextmanager
+def _naming(path: Path):
+    """OSErrors inside name ``path``, the file being written, not the hidden temporary (nor a
+    parent folder that is a file: that one is named as it is)."""
+    try:
+        yield
+    except OSError as err:
+        if err.filename is not None and Path(err.filename) in path.parents:
+            if isinstance(err, FileExistsError):  # mkdir of a folder that is a file
+                raise NotADirectoryError(errno.ENOTDIR, "is a file, not a folder", err.filename) from None
+            raise
+        if err.filename is not None and Path(err.filename) == path:
+            raise
+        raise type(err)(err.errno, err.strerror, str(path)) from None
 
 
 def remove_stale_temporaries(folder: str | os.PathLike, *, now: float | None = None) -> list[Path]:

@@ -592,9 +592,15 @@ def main(argv: list[str] | None = None) -> int:
     except NotBuiltError as err:
         print(f"eventpose: {err}", file=sys.stderr)
         return 1
-    except (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as err:
+    except BrokenPipeError:  # the reader of our output went away (| head): stop quietly
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+    except OSError as err:  # a missing file, a folder where a file should be, permissions, a symlink loop, ...
+        from eventpose.errors import printable
+
         name = err.filename if getattr(err, "filename", None) else ""
-        print(f"eventpose: error: {name}: {err.strerror or err}", file=sys.stderr)
+        print(printable(f"eventpose: error: {name}: {err.strerror or err}"), file=sys.stderr)
         return 2
     except ValueError as err:
         # the library raises ValueError for values it cannot take (an unknown model, a bad
