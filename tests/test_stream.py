@@ -455,3 +455,122 @@ def test_relocalize_help_does_not_import_torch():
             "try:\n    main(['relocalize', '--help'])\nexcept SystemExit:\n    pass\n"
             "assert 'torch' not in sys.modules, 'torch imported'")
     subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+
+
+# ------------------------------------------------------------------- errors after good events
+@pytest.mark.parametrize("bad,message", [("0.1 3 x 1", "y is not an integer"), ("0.1 3 3 7", "polarity"),
+                                         ("0.1 99 3 1", "pixel x"), ("0.0 3 3 1", "time goes backwards")])
+@pytest.mark.parametrize("step", [64, 1 << 20])  # many small blocks, or the bad line in the one block
+def test_a_stream_hands_on_every_event_before_its_bad_line(bad, message, step):
+    from eventpose.io import iter_events
+
+    lines = DIRTY.splitlines()
+    bad_line = 500
+    lines[bad_line - 1] = bad
+    lines[bad_line + 50] = "0.9 3 y 1"  # a later bad line changes nothing
+    chunks, error = [], None
+    try:
+        for events, _ in iter_events(Trickle(("\n".join(lines) + "\n").encode(), step), block_size=1024):
+            chunks.append(events)
+    except InputError as err:
+        error = str(err)
+    assert error is not None and error.startswith(f"<stdin>:{bad_line}: {message}"), error
+    good, _ = read_events_of("\n".join(lines[:bad_line - 1]) + "\n")
+    got = np.concatenate([c.t for c in chunks])
+    np.testing.assert_array_equal(got, good.t)
+    np.testing.assert_array_equal(np.concatenate([c.p for c in chunks]), good.p)
+
+
+def read_events_of(text):
+    import io
+
+    from eventpose.io import read_events
+
+    return read_events(io.BytesIO(text.encode()))
+
+
+def test_the_relocalizer_emits_every_pose_it_owes_before_the_error():
+    from eventpose.io import iter_events
+    from eventpose.io.text import format_event_lines
+    from eventpose.stream import relocalize_chunks
+
+    events = awkward_events()
+    text = "24 18\n" + bytes(format_event_lines(events.t, events.x, events.y, events.p)).decode()
+    good = read_events_of(text)[0].slice(0, 1000)  # as the text gives them back
+    lines = text.splitlines()
+    lines[1001] = "not an event"  # after 1000 good events (line 1 is the header)
+    relocalizer = Relocalizer(FakePredictor(), window_s=0.004)
+    emitted = []
+    with pytest.raises(InputError, match="<stdin>:1002: "):
+        for poses in relocalize_chunks(relocalizer, iter_events(Trickle(("\n".join(lines) + "\n").encode(), 1 << 20)),
+                                       name="<stdin>"):
+            emitted.append(poses)
+    expected = Relocalizer(FakePredictor(), window_s=0.004).push(good)  # the windows the good events closed
+    assert len(expected) > 10
+    np.testing.assert_array_equal(np.concatenate([p.t for p in emitted]), expected.t)
+    np.testing.assert_array_equal(np.concatenate([p.as_array() for p in emitted]), expected.as_array())
+
+
+def test_cli_stdout_gets_the_poses_before_a_bad_line(trained, tmp_path):
+    lines = (trained["seq"] / "events.txt").read_text().splitlines()
+    lines[1500] = lines[1500].rsplit(" ", 1)[0] + " 7"  # polarity 7, on line 1501
+    proc = subprocess.run([sys.executable, "-m", "eventpose", "relocalize", "--checkpoint", str(trained["run"]),
+                           "--events", "-", "--out", "-", "--threads", "1"],
+                          input=("\n".join(lines) + "\n").encode(), capture_output=True)
+    assert proc.returncode == 2
+    assert proc.stderr.decode().strip().splitlines() == ["eventpose: error: <stdin>:1501: polarity must be 0/1 or -1/+1 (7)"]
+    t_bad = float(lines[1500].split()[0])
+    got = np.loadtxt(proc.stdout.decode().splitlines(), ndmin=2)
+    # every window that ends before the last good event's time has its pose
+    t_good_last = float(lines[1499].split()[0])
+    t0 = float(lines[1].split()[0])
+    owed = int(np.floor((t_good_last - t0) / 0.005 - 1e-9))
+    assert len(got) == owed > 0 and got[-1, 0] < t_bad
+
+
+# ------------------------------------------------------------------------ absurd times, gaps
+@pytest.mark.parametrize("absurd", [1e300, 1.5e9, float("inf")])
+def test_an_absurd_time_is_an_error_after_the_poses_before_it(absurd):
+    events = awkward_events()
+    t = events.t.copy()
+    t[1200] = absurd  # one stamp from another clock
+    t[1201:] = absurd
+    bad = EventArray(t, events.x, events.y, events.p)
+    relocalizer = Relocalizer(FakePredictor(), window_s=0.004)
+    emitted = []
+    with pytest.raises(InputError) as err:
+        for chunk in random_chunks(bad, np.random.default_rng(1)):
+            for poses in relocalizer.iter_push(chunk):
+                emitted.append(poses)
+    assert str(err.value).startswith("event 1201: ") and repr(absurd) in str(err.value)
+    assert "\n" not in str(err.value)
+    expected = Relocalizer(FakePredictor(), window_s=0.004).push(events.slice(0, 1200))
+    np.testing.assert_array_equal(np.concatenate([p.t for p in emitted]), expected.t)
+
+
+def test_a_pause_longer_than_max_gap_is_an_error_and_a_shorter_one_owes_its_empty_windows():
+    t = np.array([0.0, 0.001, 0.002, 100.0, 100.001])
+    events = EventArray.from_columns(t, [1, 2, 3, 4, 5], [1, 1, 1, 1, 1], [1, 0, 1, 0, 1])
+    with pytest.raises(InputError, match=r"event 4: time jumps by 99.998 s .* more than the 60 s"):
+        Relocalizer(FakePredictor(), window_s=0.004).push(events)
+    relocalizer = Relocalizer(FakePredictor(), window_s=0.004, max_gap_s=120)
+    poses = relocalizer.push(events)
+    assert len(poses) == 25_000  # every window ending before the last event (100.001 s), in one step
+    assert len(poses) + len(relocalizer.flush()) == len(windows_fixed_duration(t, 0.004))
+    with pytest.raises(ValueError, match="gap"):
+        Relocalizer(FakePredictor(), max_gap_s=0)
+
+
+def test_cli_names_the_stream_and_the_event_of_a_time_jump(trained, tmp_path, capsys):
+    lines = (trained["seq"] / "events.txt").read_text().splitlines()
+    t0 = float(lines[1].split()[0])
+    lines[800] = f"{t0 + 1e6:.9f} 1 1 1"  # line 801, the 800th event
+    events = tmp_path / "events.txt"
+    events.write_text("\n".join(lines[:801]) + "\n")
+    out = tmp_path / "poses.txt"
+    argv = ["relocalize", "--checkpoint", str(trained["run"]), "--events", str(events), "--out", str(out)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"eventpose: error: {events}: event 800: time jumps by 1e+06 s"), err
+    assert main(argv + ["--max-gap-s", "-3"]) == 2
+    assert "--max-gap-s must be positive" in capsys.readouterr().err

@@ -221,14 +221,19 @@ def add_train(sub) -> None:
     p.add_argument("--lr", type=float)
     p.add_argument("--seed", type=int)
     p.add_argument("--device", help="cpu, cuda, cuda:1, ...")
-    p.add_argument("--resume", action="store_true", help="continue RUN from its last checkpoint")
+    start = p.add_mutually_exclusive_group()
+    start.add_argument("--resume", action="store_true",
+                       help="continue RUN from its last checkpoint, with its recorded settings (those given "
+                            "explicitly that a resumed run may change, such as --epochs, are changed and said)")
+    start.add_argument("--force", action="store_true", help="start RUN over when it holds a run already "
+                                                            "(its checkpoints, metrics and eval are removed)")
     p.add_argument("--init", metavar="CKPT", help="start from another checkpoint's weights (fine-tuning)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_reader_options(p)
 
 
 def run_train(args) -> int:
-    from eventpose.config import load_config
+    from eventpose.config import explicit_keys, load_config
     from eventpose.io import read_sequence
     from eventpose.train import train
 
@@ -239,7 +244,10 @@ def run_train(args) -> int:
     sequences = [read_sequence(path, sensor_size=tuple(args.sensor_size) if args.sensor_size else None,
                                sort=args.sort, use_cache=not args.no_cache, progress=sys.stderr.isatty())
                  for path in args.data]
-    result = train(config, sequences, args.out, resume=args.resume, init=args.init, progress=not args.no_progress)
+    result = train(config, sequences, args.out, resume=args.resume, init=args.init, progress=not args.no_progress,
+                   resume_keys=explicit_keys(args.config, overrides), force=args.force)
+    for change in result["changes"]:
+        _say(f"resumed with {change}")
     print(f"trained {config.model.name} for {result.get('epoch', 0)} epochs: {args.out}")
     if "val_median_position_m" in result:
         print(f"validation median error: {result['val_median_position_m']:.4f} m, "
@@ -351,6 +359,9 @@ def add_relocalize(sub) -> None:
                              "checkpoint does not record it)")
     window.add_argument("--window-events", type=int, metavar="N", help="windows of N events instead")
     p.add_argument("--batch", type=int, default=16, metavar="N", help="windows per forward pass (default 16)")
+    p.add_argument("--max-gap-s", type=float, default=None, metavar="S",
+                   help="the longest pause between two events (default 60): a larger jump in time is an error, "
+                        "not a pause owing S / window empty windows")
     p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ... (torch checkpoints)")
     p.add_argument("--threads", type=int, default=None, metavar="N", help="intra-op threads of torch or ONNX Runtime")
     p.add_argument("--mc-samples", type=int, default=0, metavar="N",
@@ -367,13 +378,14 @@ def run_relocalize(args) -> int:
 
     for flag, value, low in (("--window-ms", args.window_ms, 0.0), ("--window-events", args.window_events, 0),
                              ("--batch", args.batch, 0), ("--threads", args.threads, 0),
-                             ("--mc-samples", args.mc_samples, -1)):
+                             ("--max-gap-s", args.max_gap_s, 0.0), ("--mc-samples", args.mc_samples, -1)):
         if value is not None and not value > low:
             raise InputError(f"{flag} must be {'positive' if low == 0 else 'at least 0'}", path="command line",
                              value=value)
     predictor = load_predictor(args.checkpoint, device=args.device, threads=args.threads, mc_samples=args.mc_samples)
     relocalizer = Relocalizer(predictor, window_s=None if args.window_ms is None else args.window_ms / 1e3,
-                              window_events=args.window_events, batch_size=args.batch)
+                              window_events=args.window_events, batch_size=args.batch,
+                              **({} if args.max_gap_s is None else {"max_gap_s": args.max_gap_s}))
     height, width = predictor.sensor_shape
     if args.sensor_size and tuple(args.sensor_size) != (width, height):
         raise InputError(f"the model takes events of a {width} x {height} sensor", path="--sensor-size",
@@ -591,9 +603,15 @@ def main(argv: list[str] | None = None) -> int:
     except NotBuiltError as err:
         print(f"eventpose: {err}", file=sys.stderr)
         return 1
-    except (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as err:
+    except BrokenPipeError:  # the reader of our output went away (| head): stop quietly
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+    except OSError as err:  # a missing file, a folder where a file should be, permissions, a symlink loop, ...
+        from eventpose.errors import printable
+
         name = err.filename if getattr(err, "filename", None) else ""
-        print(f"eventpose: error: {name}: {err.strerror or err}", file=sys.stderr)
+        print(printable(f"eventpose: error: {name}: {err.strerror or err}"), file=sys.stderr)
         return 2
     except ValueError as err:
         # the library raises ValueError for values it cannot take (an unknown model, a bad

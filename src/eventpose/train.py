@@ -27,12 +27,13 @@ import torch
 
 from eventpose.atomic import atomic_write_text
 from eventpose.checkpoint import load_checkpoint, save_checkpoint
-from eventpose.config import TrainConfig, save_config
+from eventpose.config import TrainConfig, resumed_config, save_config
 from eventpose.data import EventWindowDataset, PoseNormalizer
 from eventpose.device import torch_device
 from eventpose.errors import InputError
 from eventpose.metrics import pose_errors, summarize_errors
 from eventpose.predict import outputs_to_poses
+from eventpose.runs import locked_run, start_run
 from eventpose.splits import Split, make_split
 from eventpose.summary import sequence_windows
 from eventpose.types import Sequence
@@ -167,25 +168,42 @@ def train(
     init: str | os.PathLike | None = None,
     progress: bool = True,
     on_epoch: Callable[[dict], None] | None = None,
+    resume_keys: list[str] | None = None,
+    force: bool = False,
 ) -> dict:
     """Train ``config.model`` on ``sequences`` and write the run folder ``out``.
 
-    ``resume`` continues from ``out/checkpoints/last.pt`` (its config, split and state win over
-    the arguments, except a larger ``config.optim.epochs``). ``init`` starts from another
+    ``resume`` continues from ``out/checkpoints/last.pt``: its config, split and state win over
+    the arguments, except the settings of ``config`` named in ``resume_keys`` (the ones the user
+    set explicitly; None: all of them) that differ and that a resumed run may change
+    (:data:`eventpose.config.RESUMABLE_KEYS`, such as more ``optim.epochs``; another one is an
+    InputError); the result's ``changes`` lists them. ``init`` starts from another
     checkpoint's weights (matching names and shapes; the rest stay initialised). ``on_epoch``
     receives each metrics row. Returns the last metrics row plus the checkpoint paths.
+
+    The run folder is locked while the training writes it (:func:`eventpose.runs.locked_run`: a
+    second training on it is an InputError naming the holder). Without ``resume``, a folder that
+    holds a run already is an InputError unless ``force``, which starts it over.
     """
-    out = Path(out)
+    with locked_run(out):
+        if not resume:
+            start_run(out, force=force)
+        return _train_run(config, sequences, Path(out), resume=resume, init=init, progress=progress,
+                          on_epoch=on_epoch, resume_keys=resume_keys)
+
+
+def _train_run(config: TrainConfig, sequences: list[Sequence], out: Path, *, resume: bool,
+               init: str | os.PathLike | None, progress: bool, on_epoch: Callable[[dict], None] | None,
+               resume_keys: list[str] | None) -> dict:
+    """:func:`train`, in the locked folder."""
     ckpt_dir = out / "checkpoints"
     last_path, best_path = ckpt_dir / "last.pt", ckpt_dir / "best.pt"
-    state = None
+    state, changes = None, []
     if resume:
         if not last_path.exists():
             raise InputError("no checkpoint to resume from", path=last_path)
         state = load_checkpoint(last_path)
-        epochs = config.optim.epochs
-        config = TrainConfig.from_dict(state["config"], source=str(last_path))
-        config.optim.epochs = max(config.optim.epochs, epochs)
+        config, changes = _resumed_config(state, config, resume_keys, last_path)
     if config.threads:
         torch.set_num_threads(int(config.threads))
     device = torch_device(config.device)
@@ -221,7 +239,7 @@ def train(
             if state.get("loss_state"):
                 loss_fn.load_state_dict(state["loss_state"])
             torch.set_rng_state(state["rng_state"])
-            start_epoch, best = int(state["epoch"]), float(state["best_val"])
+            start_epoch, best = int(state["epoch"]), _reconcile_best(state, best_path)
             _truncate_metrics(out / "metrics.csv", start_epoch)
         else:
             save_config(config, out / "config.toml")
@@ -229,7 +247,7 @@ def train(
             atomic_write_text(out / "split.json", json.dumps(split_doc))
             _reset_metrics(out / "metrics.csv")
 
-        row: dict = {}
+        row: dict = dict(state.get("metrics") or {}) if state is not None else {}
         board = _tensorboard(out)
         # one bar for the whole run, so its ETA is the run's
         bar = _progress(steps_per_epoch * (config.optim.epochs - start_epoch), progress)
@@ -284,9 +302,9 @@ def train(
                 "loss_state": loss_fn.state_dict() or None, "rng_state": torch.get_rng_state(),
                 "best_val": best, "metrics": row,
             }
-            save_checkpoint(ckpt, last_path)
-            if is_best:
+            if is_best:  # best first: last.pt records this best only once best.pt holds it
                 save_checkpoint(ckpt, best_path)
+            save_checkpoint(ckpt, last_path)
             if on_epoch is not None:
                 on_epoch(row)
             log.info("epoch %d: %s", epoch, row)
@@ -294,7 +312,43 @@ def train(
             board.close()
         if bar is not None:
             bar.close()
-    return {**row, "run": str(out), "last": str(last_path), "best": str(best_path)}
+    return {**row, "run": str(out), "last": str(last_path), "best": str(best_path), "changes": changes}
+
+
+def _resumed_config(state: dict, requested: TrainConfig, keys: list[str] | None, last_path: Path):
+    """(config, changes) of a resumed run (see :func:`eventpose.config.resumed_config`); more
+    epochs than the run has finished, or as many (nothing left to train)."""
+    recorded = TrainConfig.from_dict(state["config"], source=str(last_path))
+    config, changes = resumed_config(recorded, requested, keys, source=str(last_path))
+    if config.optim.epochs < int(state["epoch"]):
+        raise InputError(f"the run has finished {state['epoch']} epochs already; optim.epochs must be at least that",
+                         path=last_path, value=config.optim.epochs)
+    for change in changes:
+        log.info("resuming %s with %s", last_path, change)
+    return config, changes
+
+
+def _reconcile_best(state: dict, best_path: Path) -> float:
+    """The best validation score a resumed run goes on from: last.pt's record of it, checked
+    against what best.pt holds (its own ``best_val``). A run killed while best.pt was written
+    (by an older eventpose that wrote last.pt first) records a best that best.pt lacks: when
+    last.pt is that best, it becomes best.pt again; otherwise the score of the best.pt there is
+    (none: infinity) is the one to beat, so the next better epoch writes best.pt."""
+    recorded = float(state["best_val"])
+    try:
+        on_disk = float(load_checkpoint(best_path).get("best_val", math.inf)) if best_path.exists() else math.inf
+    except InputError:
+        on_disk = math.inf
+    if on_disk <= recorded or not math.isfinite(recorded):
+        return recorded
+    metrics = state.get("metrics") or {}
+    if metrics.get("val_score") is not None and float(metrics["val_score"]) == recorded:
+        log.warning("%s lacks the best model last.pt records (epoch %s); writing it again", best_path, state["epoch"])
+        save_checkpoint({k: v for k, v in state.items() if k not in ("format", "path")}, best_path)
+        return recorded
+    log.warning("%s lacks the best model last.pt records (score %.6g); the next better epoch replaces it",
+                best_path, recorded)
+    return on_disk
 
 
 def _sequence_entry(seq: Sequence, split: Split) -> dict:
