@@ -110,3 +110,58 @@ def test_batch_count_matches_the_batches_and_skips_a_tail_of_one():
     batches = list(_batches([Sized(5), Sized(7)], 4, np.random.default_rng(1)))
     seen = [(i, int(p)) for b in batches for i, pos in b for p in pos]
     assert len(seen) == len(set(seen)) == 12
+
+
+def test_split_seed_is_separate_from_the_model_seed():
+    from eventpose.train import run_split
+
+    a = run_split(tiny_config("seed=0", "split_seed=5"), 100)
+    b = run_split(tiny_config("seed=7", "split_seed=5"), 100)
+    c = run_split(tiny_config("seed=0", "split_seed=6"), 100)
+    for part in ("train", "val", "test"):
+        np.testing.assert_array_equal(getattr(a, part), getattr(b, part))
+    assert not np.array_equal(a.test, c.test)
+    # the sequence's position in the run still gives each sequence its own draw
+    assert not np.array_equal(run_split(tiny_config("split_seed=5"), 100, 1).test, a.test)
+
+
+def test_train_stride_and_max_images_are_applied_and_recorded(tiny_sequence, tmp_path):
+    from eventpose.data import PoseNormalizer
+    from eventpose.splits import thin_training
+    from eventpose.summary import sequence_windows
+    from eventpose.train import build_model, prepare_data, run_split
+
+    cfg = tiny_config("optim.epochs=1", "split_seed=2", "data.train_stride=2", "data.max_train_images=10")
+    train(cfg, [tiny_sequence], tmp_path / "run", progress=False)
+    entry = json.loads((tmp_path / "run" / "split.json").read_text())["sequences"][0]
+    split = entry["split"]
+    full = run_split(tiny_config("split_seed=2"), 40)
+    assert entry["split_seed"] == 2 and split["num_windows"] == 40
+    assert split["train_stride"] == 2 and split["max_train_images"] == 10
+    assert split["train"] == thin_training(full.train, stride=2, max_images=10).tolist()
+    assert len(split["train"]) == 10 and np.isin(split["train"], full.train[::2]).all()
+    assert split["val"] == full.val.tolist() and split["test"] == full.test.tolist()
+    ckpt = load_checkpoint(tmp_path / "run")
+    assert ckpt["sequences"][0]["split"] == split and ckpt["config"]["split_seed"] == 2
+    # the model trained on exactly those windows, and the normaliser was fitted on them
+    data = prepare_data(cfg, [tiny_sequence], build_model(cfg, 1))
+    np.testing.assert_array_equal(data.train[0].indices, split["train"])
+    windows = sequence_windows(tiny_sequence)
+    expected = PoseNormalizer.fit(tiny_sequence.poses.as_array()[windows.label_index[split["train"]]])
+    assert ckpt["normalizer"] == expected.to_dict()
+
+
+def test_cli_train_split_and_thinning_flags(tiny_sequence, tmp_path, capsys):
+    from eventpose.cli import main
+    from eventpose.io import write_sequence
+
+    folder = write_sequence(tmp_path / "tiny", tiny_sequence)
+    args = ["train", "--data", str(folder), "--out", str(tmp_path / "run"), "--epochs", "1", "--no-progress",
+            "--seed", "3", "--split-seed", "4", "--train-stride", "3", "--max-train-images", "5", *TINY]
+    assert main(args) == 0
+    ckpt = load_checkpoint(tmp_path / "run")
+    assert (ckpt["config"]["seed"], ckpt["config"]["split_seed"]) == (3, 4)
+    split = ckpt["sequences"][0]["split"]
+    assert (split["train_stride"], split["max_train_images"], len(split["train"])) == (3, 5, 5)
+    assert main(args[:-len(TINY)] + ["--train-stride", "0", "--out", str(tmp_path / "bad"), *TINY]) == 2
+    assert "train_stride must be a whole number" in capsys.readouterr().err

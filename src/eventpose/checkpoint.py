@@ -8,7 +8,9 @@ A checkpoint is a dict of plain types and tensors saved with ``torch.save`` and 
     model_state       the model's state_dict
     config            TrainConfig.to_dict()
     normalizer        PoseNormalizer.to_dict()
-    sequences         [{"name", "path", "split": Split.to_dict()}] one per training sequence
+    sequences         [{"name", "path", "split_seed", "split": Split.to_dict()}] one per training
+                      sequence; the split's "train" holds the windows that trained (older
+                      checkpoints lack split_seed and the split's thinning keys: read as defaults)
     epoch             last finished epoch (1-based; 0 before training)
     optimizer_state, scheduler_state, loss_state (learned loss weights, or None)
     best_val          best validation score so far (lower is better), metrics (last epoch's row)

@@ -208,7 +208,12 @@ def add_train(sub) -> None:
     p.add_argument("--epochs", type=int)
     p.add_argument("--batch-size", type=int)
     p.add_argument("--lr", type=float)
-    p.add_argument("--seed", type=int)
+    p.add_argument("--seed", type=int, help="the model's seed: initialisation, shuffling, dropout (default 0)")
+    p.add_argument("--split-seed", type=int, metavar="N", help="the seed that draws a random split (default 0)")
+    p.add_argument("--train-stride", type=int, metavar="K",
+                   help="train on every K-th training window (after validation is carved out; default 1)")
+    p.add_argument("--max-train-images", type=int, metavar="N",
+                   help="train on at most N training windows, evenly spaced (default: all)")
     p.add_argument("--device", help="cpu, cuda, cuda:1, ...")
     p.add_argument("--resume", action="store_true", help="continue RUN from its last checkpoint")
     p.add_argument("--init", metavar="CKPT", help="start from another checkpoint's weights (fine-tuning)")
@@ -222,7 +227,9 @@ def run_train(args) -> int:
     from eventpose.train import train
 
     flags = {"split": args.split, "model.name": args.model, "optim.epochs": args.epochs,
-             "optim.batch_size": args.batch_size, "optim.lr": args.lr, "seed": args.seed, "device": args.device}
+             "optim.batch_size": args.batch_size, "optim.lr": args.lr, "seed": args.seed, "split_seed": args.split_seed,
+             "data.train_stride": args.train_stride, "data.max_train_images": args.max_train_images,
+             "device": args.device}
     overrides = list(args.overrides) + [f"{k}={_toml_literal(v)}" for k, v in flags.items() if v is not None]
     config = load_config(args.config, overrides)
     sequences = [read_sequence(path, sensor_size=tuple(args.sensor_size) if args.sensor_size else None,

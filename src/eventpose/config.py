@@ -24,6 +24,8 @@ class DataConfig:
     fraction: float = 1.0            # fraction of each window's events used for training
     train_fraction: float = 0.7      # the paper's 70 / 30
     val_fraction: float = 0.1        # of the training part, for choosing the checkpoint
+    train_stride: int = 1            # train on every K-th remaining training window (after validation)
+    max_train_images: int | None = None  # then at most N of them, evenly spaced (None: all)
     max_gap_s: float | None = None   # drop windows across a ground-truth gap longer than this
     channels: int | None = None      # replicate a one-channel image (None: the representation's)
 
@@ -60,7 +62,8 @@ class TrainConfig:
     optim: OptimConfig = field(default_factory=OptimConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     split: str = "random"            # random | novel
-    seed: int = 0
+    split_seed: int = 0              # draws the random split (+ the sequence's position in the run)
+    seed: int = 0                    # the model's: initialisation, shuffling, dropout
     device: str = "cpu"
     threads: int | None = None       # torch intra-op threads (None: torch's default)
     amp: bool = False                # bfloat16 autocast (on a GPU)

@@ -156,9 +156,15 @@ def _resolve_sequence_paths(ckpt: dict, data: list | None) -> list[Path]:
 
 # ---------------------------------------------------------------------------------- evaluating
 def _check_split(seq, windows, split, name: str) -> None:
-    total = len(split.train) + len(split.val) + len(split.test)
-    if total != len(windows) or (len(split.test) and int(split.test.max()) >= len(windows)):
-        raise InputError(f"has {len(windows)} windows but the run's split of {name!r} covers {total}: "
+    """The run's split must have been made for ``windows``: the window count it records (or, in an
+    older split, the windows train + val + test cover) and no index beyond the last window. A
+    split that leaves windows unused (a thinned training part) is valid."""
+    covered = split.num_windows
+    if covered is None:
+        covered = len(split.train) + len(split.val) + len(split.test)
+    highest = max((int(part.max()) for part in (split.train, split.val, split.test) if len(part)), default=-1)
+    if covered != len(windows) or highest >= len(windows):
+        raise InputError(f"has {len(windows)} windows but the run's split of {name!r} covers {covered}: "
                          "not the sequence the run was trained on", path=seq.path or seq.name)
 
 

@@ -5,9 +5,15 @@ the validation part, resumable.
 
     RUN/config.toml  RUN/split.json  RUN/metrics.csv  RUN/checkpoints/{last,best}.pt
 
-Randomness (initialisation, dropout, shuffling) comes from ``config.seed`` inside a forked RNG
-scope, so the caller's global RNG is untouched, and the RNG state goes into every checkpoint:
-a resumed run continues exactly as an uninterrupted one would.
+The split comes from ``config.split_seed`` (:func:`run_split`) and the model's randomness
+(initialisation, dropout, shuffling) from ``config.seed``, so runs that differ only in ``seed``
+train and test on the same windows. The model's randomness runs inside a forked RNG scope, so the
+caller's global RNG is untouched, and the RNG state goes into every checkpoint: a resumed run
+continues exactly as an uninterrupted one would.
+
+The recorded split (split.json, each checkpoint's "sequences") holds in ``train`` exactly the
+windows that trained (after ``data.train_stride`` / ``data.max_train_images``); the target
+normaliser and the evaluation's floors are fitted on those.
 """
 
 from __future__ import annotations
@@ -61,15 +67,24 @@ def validation_score(summary: dict) -> float:
     return summary["median_position_m"] + math.radians(summary["median_orientation_deg"])
 
 
+def run_split(config: TrainConfig, num_windows: int, position: int = 0) -> Split:
+    """The split a run with ``config`` makes of its ``position``-th sequence (``num_windows``
+    windows): kind ``config.split``, seed ``config.split_seed + position``, the data section's
+    fractions and thinning. The model's seed plays no part."""
+    dc = config.data
+    return make_split(num_windows, config.split, seed=config.split_seed + position, train_fraction=dc.train_fraction,
+                      val_fraction=dc.val_fraction, train_stride=dc.train_stride,
+                      max_train_images=dc.max_train_images)
+
+
 def prepare_data(config: TrainConfig, sequences: list[Sequence], model: torch.nn.Module,
                  splits: list[Split] | None = None, normalizer: PoseNormalizer | None = None) -> TrainData:
-    """Splits (made from ``config`` unless given), the normaliser (fitted on the training split
-    only, unless given) and the train/val datasets shaped for ``model``."""
+    """Splits (made by :func:`run_split` unless given), the normaliser (fitted on the windows
+    that train only, unless given) and the train/val datasets shaped for ``model``."""
     dc = config.data
     windows = [sequence_windows(seq, max_gap_s=dc.max_gap_s) for seq in sequences]
     if splits is None:
-        splits = [make_split(len(w), config.split, seed=config.seed + i, train_fraction=dc.train_fraction,
-                             val_fraction=dc.val_fraction) for i, w in enumerate(windows)]
+        splits = [run_split(config, len(w), i) for i, w in enumerate(windows)]
     for seq, w, split in zip(sequences, windows, splits):
         if len(split.train) == 0:
             raise InputError(f"no training windows ({len(w)} windows in all)", path=seq.path or seq.name)
@@ -225,7 +240,7 @@ def train(
             _truncate_metrics(out / "metrics.csv", start_epoch)
         else:
             save_config(config, out / "config.toml")
-            split_doc = {"sequences": [_sequence_entry(s, sp) for s, sp in zip(sequences, data.splits)]}
+            split_doc = {"sequences": [_sequence_entry(s, sp, config) for s, sp in zip(sequences, data.splits)]}
             atomic_write_text(out / "split.json", json.dumps(split_doc))
             _reset_metrics(out / "metrics.csv")
 
@@ -279,7 +294,7 @@ def train(
             ckpt = {
                 "model_args": model.model_args, "model_state": model.state_dict(), "config": config.to_dict(),
                 "normalizer": data.normalizer.to_dict(),
-                "sequences": [_sequence_entry(s, sp) for s, sp in zip(sequences, data.splits)],
+                "sequences": [_sequence_entry(s, sp, config) for s, sp in zip(sequences, data.splits)],
                 "epoch": epoch, "optimizer_state": optimizer.state_dict(), "scheduler_state": scheduler.state_dict(),
                 "loss_state": loss_fn.state_dict() or None, "rng_state": torch.get_rng_state(),
                 "best_val": best, "metrics": row,
@@ -297,16 +312,17 @@ def train(
     return {**row, "run": str(out), "last": str(last_path), "best": str(best_path)}
 
 
-def _sequence_entry(seq: Sequence, split: Split) -> dict:
-    """What a run records of a training sequence: enough to read it again the same way, and its
-    ground-truth interval ``window_s`` (the median, s; the relocalizer's default window)."""
+def _sequence_entry(seq: Sequence, split: Split, config: TrainConfig) -> dict:
+    """What a run records of a training sequence: enough to read it again the same way, its
+    ground-truth interval ``window_s`` (the median, s; the relocalizer's default window), the
+    run's ``split_seed`` and the split (with the windows that trained and the thinning)."""
     path = None if seq.path is None else str(Path(seq.path).resolve())
     window_s = None
     if seq.poses is not None and len(seq.poses) > 1:
         # to the nanosecond: the float noise of the stamps would make 0.005 into 0.0050000000000000044
         window_s = round(float(np.median(np.diff(seq.poses.t))), 9)
     return {"name": seq.name, "path": path, "width": seq.width, "height": seq.height, "window_s": window_s,
-            "split": split.to_dict()}
+            "split_seed": config.split_seed, "split": split.to_dict()}
 
 
 def _load_matching_weights(model: torch.nn.Module, ckpt: dict) -> None:
