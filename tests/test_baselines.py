@@ -106,3 +106,36 @@ def test_nearest_neighbour_poses_errors():
         nearest_neighbours(images, images, metric="l2")
     with pytest.raises(ValueError):
         nearest_neighbours(images, np.zeros((1, 3, 3)))
+
+
+def test_downsample_in_chunks_equals_one_pass():
+    rng = np.random.default_rng(2)
+    codes = rng.integers(0, 3, size=(700, 40, 60)).astype(np.uint8)  # 700 x 2400 px: several chunks
+    blocks = codes.astype(np.float32).reshape(700, 10, 4, 15, 4).mean(axis=(2, 4), dtype=np.float32)
+    np.testing.assert_array_equal(downsample_images(codes, 4), blocks)
+
+
+def test_oracle_nearest_poses_golden():
+    from eventpose.baselines import oracle_nearest_poses
+
+    deg = np.radians
+    train = np.array([[0.0, 0, 0, *_about_z(0.0)],             # 0: the origin, identity
+                      [1.0, 0, 0, *_about_z(0.0)],             # 1: 1 m along x, identity
+                      [0.3, 0, 0, *_about_z(deg(90))]])        # 2: 0.3 m along x, 90 deg about z
+    test = np.array([
+        [0.2, 0, 0, *_about_z(deg(30))],     # 0: 0.2 + 0.524 = 0.724; 1: 0.8 + 0.524; 2: 0.1 + 1.047 -> 0
+        [0.9, 0, 0, *(-_about_z(0.0))],      # q = -identity is the identity: 1 at 0.1 + 0 -> 1
+        [0.05, 0, 0, *(-_about_z(deg(85)))], # nearest in position is 0 (0.05 + 1.484), but 2: 0.25 + 0.087 -> 2
+        [0.5, 0, 0, *_about_z(0.0)],         # 0 and 1 both at 0.5 + 0: a tie goes to the lowest index -> 0
+    ])
+    poses, index = oracle_nearest_poses(train, test)
+    assert index.tolist() == [0, 1, 2, 0]
+    np.testing.assert_array_equal(poses, train[[0, 1, 2, 0]])
+    # chunking (one query at a time) gives the same answer
+    assert oracle_nearest_poses(train, test, max_elements=1)[1].tolist() == [0, 1, 2, 0]
+    poses[0, 0] = 99.0  # a copy
+    assert train[0, 0] == 0.0
+    with pytest.raises(ValueError):
+        oracle_nearest_poses(train, test[:, :6])
+    with pytest.raises(ValueError):
+        oracle_nearest_poses(train[:0], test)

@@ -7,6 +7,9 @@
   space (L1 or Hamming, optionally on block-averaged images). On a random split of a slow,
   smooth trajectory a test window's temporal neighbours are in the training set, so this is a
   strong baseline; a model that does not beat it is interpolating no better than a lookup.
+- :func:`oracle_nearest_poses`: an ORACLE, not a method: for each test label the closest training
+  label. It reads the test poses, so no model can use it; it says how solvable a split is (how
+  close the training poses come to the test poses at best).
 
 Pure numpy functions on arrays: poses are (N, 7) float64 [px, py, pz (m), qx, qy, qz, qw];
 images are (N, H, W) (any real dtype, e.g. the paper's 0 / 0.5 / 1 image, or uint8 codes).
@@ -25,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from eventpose.geometry import canonicalize_quaternion, normalize_quaternion
+from eventpose.geometry import canonicalize_quaternion, normalize_quaternion, quaternion_angle_deg
 
 METRICS = ("l1", "hamming")
 
@@ -80,8 +83,12 @@ def downsample_images(images: np.ndarray, factor: int) -> np.ndarray:
     hh, ww = h // factor, w // factor
     if hh == 0 or ww == 0:
         raise ValueError(f"images of {h} x {w} are smaller than the factor {factor}")
-    blocks = images[:, :hh * factor, :ww * factor].astype(np.float32).reshape(n, hh, factor, ww, factor)
-    return blocks.mean(axis=(2, 4), dtype=np.float32)
+    out = np.empty((n, hh, ww), dtype=np.float32)
+    step = max(1, (1 << 22) // max(1, h * w))  # a float32 copy of at most 16 MiB at a time
+    for i in range(0, n, step):
+        blocks = images[i:i + step, :hh * factor, :ww * factor].astype(np.float32).reshape(-1, hh, factor, ww, factor)
+        out[i:i + step] = blocks.mean(axis=(2, 4), dtype=np.float32)
+    return out
 
 
 def nearest_neighbours(train: np.ndarray, queries: np.ndarray, *, metric: str = "l1",
@@ -125,3 +132,31 @@ def nearest_neighbour_poses(train_images: np.ndarray, train_poses: np.ndarray, q
         train_images, query_images = downsample_images(train_images, factor), downsample_images(query_images, factor)
     index = nearest_neighbours(train_images, query_images, metric=metric)
     return train_poses[index].copy(), index
+
+
+def oracle_nearest_poses(train_poses: np.ndarray, test_poses: np.ndarray, *,
+                         max_elements: int = 1 << 22) -> tuple[np.ndarray, np.ndarray]:
+    """ORACLE: ``(poses (Q, 7), index (Q,) int64)``, for each TEST pose the training pose that
+    minimises position error (m) + orientation error (rad), the angle sign-invariant in q
+    (:func:`eventpose.geometry.quaternion_angle_deg`); ties go to the lowest index.
+
+    It reads the test labels, so it is not a method a model could use: it says how solvable a
+    split is. Far below the mean pose, the test poses were visited in training (relocalization);
+    close to it, the test asks for poses no training window had (extrapolation).
+    ``train_poses`` (M, 7), ``test_poses`` (Q, 7) = [px, py, pz (m), qx, qy, qz, qw]; chunked so
+    that a chunk's (queries, M) block has at most ``max_elements`` elements.
+
+    >>> train = np.array([[0.0, 0, 0, 0, 0, 0, 1], [1.0, 0, 0, 0, 0, 0, 1]])
+    >>> oracle_nearest_poses(train, np.array([[0.8, 0, 0, 0, 0, 0, -1]]))[1].tolist()
+    [1]
+    """
+    train = _poses(train_poses, "train_poses")
+    test = _poses(test_poses, "test_poses")
+    index = np.empty(len(test), dtype=np.int64)
+    step = max(1, max_elements // len(train))
+    for i in range(0, len(test), step):
+        chunk = test[i:i + step]
+        position_m = np.linalg.norm(chunk[:, None, :3] - train[None, :, :3], axis=2)
+        orientation_rad = np.radians(quaternion_angle_deg(chunk[:, None, 3:], train[None, :, 3:]))
+        index[i:i + step] = np.argmin(position_m + orientation_rad, axis=1)
+    return train[index].copy(), index
