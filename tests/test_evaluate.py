@@ -216,3 +216,196 @@ def test_monte_carlo_model_reports_its_spread(tmp_path):
     results = evaluate_run(run, fractions=(), mc_samples=3, write=False)
     entry = results["sequences"][0]
     assert entry["mean_position_std_m"] > 0 and entry["mean_orientation_std_deg"] > 0
+
+
+# ------------------------------------------------------------------------------------- floors
+FLOOR_NAMES = ("mean pose", "nearest image", "oracle nearest pose")
+
+
+def direct_floors(seq_folder: Path, train: np.ndarray, test: np.ndarray) -> dict:
+    """The three floors computed here from the paper's image and the baselines, without floors.py."""
+    from eventpose.baselines import downsample_images, mean_pose, nearest_neighbours
+    from eventpose.geometry import quaternion_angle_deg
+    from eventpose.representations import polarity_image
+
+    seq = read_sequence(seq_folder)
+    windows = sequence_windows(seq)
+    poses = seq.poses.as_array()[windows.label_index]
+    images = downsample_images(polarity_image(seq.events, windows, seq.shape), 4)
+    nearest = train[nearest_neighbours(images[train], images[test])]
+    cost = (np.linalg.norm(poses[test][:, None, :3] - poses[train][None, :, :3], axis=2)
+            + np.radians(quaternion_angle_deg(poses[test][:, None, 3:], poses[train][None, :, 3:])))
+    oracle = train[np.argmin(cost, axis=1)]
+    predictions = {"mean pose": np.repeat(mean_pose(poses[train])[None], len(test), axis=0),
+                   "nearest image": poses[nearest], "oracle nearest pose": poses[oracle]}
+    return {name: summarize_errors(*pose_errors(p, poses[test])) for name, p in predictions.items()}
+
+
+def test_floors_in_results_json_and_tables(tiny):
+    _, seq_folder, run, results = tiny
+    on_disk = json.loads((run / "eval" / "results.json").read_text())
+    from eventpose.checkpoint import load_checkpoint
+
+    split = load_checkpoint(run)["sequences"][0]["split"]
+    expected = direct_floors(seq_folder, np.asarray(split["train"]), np.asarray(split["test"]))
+    assert list(on_disk["floors"]) == list(FLOOR_NAMES)
+    for name in FLOOR_NAMES:
+        floor = on_disk["floors"][name]
+        assert floor["oracle"] is (name == "oracle nearest pose")
+        (entry,) = floor["sequences"]
+        assert set(entry) == {"name", "num_test", *SUMMARY_KEYS} and entry["num_test"] == 18
+        assert set(floor["average"]) == set(SUMMARY_KEYS)
+        for key in SUMMARY_KEYS:
+            assert entry[key] == pytest.approx(expected[name][key], rel=1e-9, abs=1e-12), (name, key)
+    # the oracle is the best any lookup of a training pose can do
+    assert on_disk["floors"]["oracle nearest pose"]["average"]["median_position_m"] <= \
+        on_disk["floors"]["mean pose"]["average"]["median_position_m"]
+    solv = on_disk["solvability"]
+    (ratios,) = solv["sequences"]
+    assert ratios["num_train"] == len(split["train"]) == 38
+    assert ratios["oracle_to_mean_position"] == pytest.approx(
+        expected["oracle nearest pose"]["median_position_m"] / expected["mean pose"]["median_position_m"])
+    assert ratios["oracle_to_mean_orientation"] == pytest.approx(
+        expected["oracle nearest pose"]["median_orientation_deg"] / expected["mean pose"]["median_orientation_deg"])
+    assert "38 windows the model trained on (validation excluded)" in solv["fitted_on"]
+    assert solv["extrapolation"] is False and on_disk["notes"] == []  # a random split never carries the note
+    table = (run / "eval" / "table.md").read_text()
+    for label in ("tiny: mean pose (floor)", "tiny: nearest image (floor)",
+                  "tiny: oracle nearest pose (oracle: reads test labels)", "oracle/mean pos.", solv["fitted_on"]):
+        assert label in table, label
+    assert "extrapolation" not in table
+    rows = [line.split(",")[0] for line in (run / "eval" / "table.csv").read_text().splitlines()]
+    assert "tiny: oracle nearest pose (oracle: reads test labels)" in rows and "Average: mean pose (floor)" in rows
+
+
+def test_floors_fit_on_the_windows_the_model_trained_on(tmp_path, monkeypatch):
+    """A trained run with a stride: the floors receive exactly the model's training windows."""
+    import eventpose.evaluate as evaluate_module
+    from eventpose.checkpoint import load_checkpoint
+    from eventpose.config import load_config
+    from eventpose.train import build_model, prepare_data, train
+
+    seq_folder = write_sequence(tmp_path / "tiny", make_sequence(num_poses=61, seed=3))
+    seq = read_sequence(seq_folder)
+    overrides = ['model.name="posenet-compact"', *(f"model.options.{k}={json.dumps(v)}" for k, v in TINY_MODEL.items()),
+                 "optim.epochs=1", "optim.batch_size=8", "data.train_stride=3", "split_seed=1", "seed=4"]
+    config = load_config(None, overrides)
+    train(config, [seq], tmp_path / "run", progress=False)
+    model_windows = prepare_data(config, [seq], build_model(config, 1)).train[0].indices
+    recorded = load_checkpoint(tmp_path / "run")["sequences"][0]["split"]
+    np.testing.assert_array_equal(model_windows, recorded["train"])
+    assert recorded["train_stride"] == 3 and len(model_windows) == 13  # 38 after validation, every 3rd
+
+    seen = []
+    real = evaluate_module.score_sequence_floors
+
+    def spy(sequence, windows, train, test, **kw):
+        seen.append((np.asarray(train).copy(), np.asarray(test).copy()))
+        return real(sequence, windows, train, test, **kw)
+
+    monkeypatch.setattr(evaluate_module, "score_sequence_floors", spy)
+    results = evaluate_run(tmp_path / "run", fractions=(), write=False)
+    (floor_train, floor_test), = seen
+    np.testing.assert_array_equal(floor_train, model_windows)
+    np.testing.assert_array_equal(floor_test, recorded["test"])
+    assert results["solvability"]["sequences"][0]["num_train"] == 13
+    assert "13 windows the model trained on (validation excluded; every 3rd training window)" in \
+        results["solvability"]["fitted_on"]
+    expected = direct_floors(seq_folder, np.asarray(recorded["train"]), np.asarray(recorded["test"]))
+    assert results["floors"]["mean pose"]["average"]["median_position_m"] == \
+        pytest.approx(expected["mean pose"]["median_position_m"])
+
+
+def _sequence_on_path(num_poses: int, position, angle, seed: int = 0):
+    """make_sequence's events under another pose path: ``position`` (N, 3) m, ``angle`` (N,) rad
+    about y, both functions of the label times t (N,) s."""
+    from dataclasses import replace
+
+    from eventpose.types import PoseArray
+
+    seq = make_sequence(num_poses=num_poses, seed=seed)
+    t = seq.poses.t
+    a = angle(t)
+    quaternion = np.stack([np.zeros_like(a), np.sin(a / 2), np.zeros_like(a), np.cos(a / 2)], axis=1)
+    return replace(seq, poses=PoseArray(t, position(t), quaternion))
+
+
+def test_extrapolation_note_for_a_novel_split_with_a_large_ratio_only(tmp_path):
+    # a drift: the last 30 % lies beyond every training pose (the oracle is about as far as the mean)
+    drift = _sequence_on_path(81, lambda t: np.stack([2.0 * t, 0 * t, 0 * t], 1), lambda t: 2.0 * t)
+    # an oscillation of 9.3 Hz over 0.4 s: the test revisits the poses of the training part
+    swing = _sequence_on_path(81, lambda t: np.stack([0.2 * np.sin(2 * np.pi * 9.3 * t), 0 * t, 0 * t], 1),
+                              lambda t: 0.4 * np.sin(2 * np.pi * 9.3 * t + 0.3))
+    found = {}
+    for name, seq in (("drift", drift), ("swing", swing)):
+        folder = write_sequence(tmp_path / name, seq)
+        for kind in ("novel", "random"):
+            run = build_run(tmp_path, folder, name=f"{name}-{kind}", split_kind=kind)
+            found[name, kind] = evaluate_run(run, fractions=(), write=kind == "novel", plots=False)
+    drift_novel = found["drift", "novel"]
+    ratios = drift_novel["solvability"]["sequences"][0]
+    assert max(ratios["oracle_to_mean_position"], ratios["oracle_to_mean_orientation"]) > 0.25
+    assert drift_novel["solvability"]["extrapolation"] is True
+    (note,) = drift_novel["notes"]
+    assert "this split tests extrapolation rather than relocalization" in note and "drift (" in note
+    table = (Path(drift_novel["eval_dir"]) / "table.md").read_text()
+    assert "this split tests extrapolation rather than relocalization" in table
+    swing_ratios = found["swing", "novel"]["solvability"]["sequences"][0]
+    assert max(swing_ratios["oracle_to_mean_position"], swing_ratios["oracle_to_mean_orientation"]) < 0.25
+    for key in (("swing", "novel"), ("drift", "random"), ("swing", "random")):
+        assert found[key]["notes"] == [] and found[key]["solvability"]["extrapolation"] is False, key
+    assert "extrapolation" not in (Path(found["swing", "novel"]["eval_dir"]) / "table.md").read_text()
+
+
+def test_merge_evaluations_merges_the_floors(tmp_path):
+    from dataclasses import replace
+
+    from eventpose.checkpoint import load_checkpoint
+    from eventpose.evaluate import evaluate_checkpoint, merge_evaluations
+
+    evaluations = []
+    for name, seed in (("one", 3), ("two", 4)):
+        folder = write_sequence(tmp_path / name, replace(make_sequence(num_poses=41, seed=seed), name=name))
+        run = build_run(tmp_path, folder, name=f"run-{name}", split_kind="novel")
+        evaluations.append(evaluate_checkpoint(load_checkpoint(run), [read_sequence(folder)], fractions=(),
+                                               time_inference_repeats=1))
+    merged = merge_evaluations(evaluations).results
+    for floor in FLOOR_NAMES:
+        parts = [ev.results["floors"][floor]["sequences"][0] for ev in evaluations]
+        assert merged["floors"][floor]["sequences"] == parts
+        for key in SUMMARY_KEYS:
+            assert merged["floors"][floor]["average"][key] == pytest.approx(np.mean([p[key] for p in parts]))
+    assert [s["name"] for s in merged["solvability"]["sequences"]] == ["one", "two"]
+    assert "each sequence's own (25, 25)" in merged["solvability"]["fitted_on"]
+
+
+def test_evaluate_without_floors_and_a_thinned_split_is_valid(tiny, tmp_path):
+    from eventpose.checkpoint import load_checkpoint
+    from eventpose.evaluate import evaluate_checkpoint
+
+    _, seq_folder, run, _ = tiny
+    ckpt = load_checkpoint(run)
+    bare = evaluate_checkpoint(ckpt, [read_sequence(seq_folder)], fractions=(), floors=False,
+                               time_inference_repeats=1).results
+    assert "floors" not in bare and "solvability" not in bare
+    # a thinned split leaves windows unused: still the run's sequence
+    entry = ckpt["sequences"][0]
+    split = make_split(60, "random", seed=0, train_stride=4)
+    thinned = dict(ckpt, sequences=[dict(entry, split=split.to_dict())])
+    results = evaluate_checkpoint(thinned, [read_sequence(seq_folder)], fractions=(), time_inference_repeats=1).results
+    assert results["solvability"]["sequences"][0]["num_train"] == len(split.train) < 38
+    # an old split (no num_windows) whose indices exceed the sequence's windows is the wrong sequence
+    old = {k: v for k, v in split.to_dict().items() if k in ("kind", "train", "val", "test")}
+    old["test"] = old["test"] + [60]
+    with pytest.raises(InputError, match="has 60 windows but the run's split of 'tiny' covers"):
+        evaluate_checkpoint(dict(ckpt, sequences=[dict(entry, split=old)]), [read_sequence(seq_folder)], fractions=())
+
+
+def test_cli_evaluate_prints_the_floors_and_writes_them_beside_the_comparison(tiny, tmp_path, capsys):
+    _, _, run, results = tiny
+    assert main(["evaluate", str(run), "--fractions", "none", "--no-plots", "--out", str(tmp_path / "cmp")]) == 0
+    out = capsys.readouterr().out
+    assert "tiny: oracle nearest pose (oracle: reads test labels)" in out and "Average: mean pose (floor)" in out
+    assert f"note: {results['solvability']['fitted_on']}" in out
+    comparison = (tmp_path / "cmp" / "comparison.md").read_text()
+    assert "posenet-compact median pos. (m)" in comparison and "tiny: nearest image (floor)" in comparison

@@ -130,12 +130,13 @@ def add_demo(sub) -> None:
 
 def run_demo(args) -> int:
     from eventpose.demo import DEMO_DURATION_S, run_demo as demo
-    from eventpose.report import format_text, results_table
+    from eventpose.report import floors_table, format_text, results_table
 
     results = demo(args.out, duration_s=args.duration or DEMO_DURATION_S, seed=args.seed, overrides=args.overrides,
                    progress=not args.no_progress, say=_say)
     print()
     print(format_text(results_table(results)))
+    _print_floors(floors_table([results]))
     avg = results["average"]
     t = results["timings"]
     print(f"\nmedian error on the held-out 30 %: {avg['median_position_m']:.4f} m, {avg['median_orientation_deg']:.2f} deg"
@@ -161,7 +162,7 @@ def add_reproduce(sub) -> None:
 
 
 def run_reproduce(args) -> int:
-    from eventpose.report import format_text, results_table
+    from eventpose.report import floors_table, format_text, results_table
     from eventpose.reproduce import reproduce
 
     splits = ("random", "novel") if args.split == "both" else (args.split,)
@@ -170,8 +171,17 @@ def run_reproduce(args) -> int:
     for split, results in tables.items():
         print(f"\n{'Table I' if split == 'random' else 'Table II'}: {args.model}, {split} split")
         print(format_text(results_table(results)))
+        _print_floors(floors_table([results]))
         print(f"written: {Path(results['eval_dir']) / 'table.md'} and plots beside it")
     return 0
+
+
+def _print_floors(table) -> None:
+    """The floors table after a blank line, when there is one."""
+    if table is not None:
+        from eventpose.report import format_text
+
+        print("\n" + format_text(table))
 
 
 def _say(message: str) -> None:
@@ -284,7 +294,7 @@ def _parse_fractions(text: str | None):
 
 def run_evaluate(args) -> int:
     from eventpose.evaluate import compare_runs, evaluate_run
-    from eventpose.report import format_text, write_table
+    from eventpose.report import floors_table, format_text, write_table
 
     fractions = _parse_fractions(args.fractions)
     results = [evaluate_run(run, data=args.data, fractions=fractions, device=args.device,
@@ -292,13 +302,15 @@ def run_evaluate(args) -> int:
                             progress=args.progress)
                for run in args.runs]
     table = compare_runs(results)
+    floors = floors_table(results)
     if args.out:
         out = Path(args.out)
-        write_table(table, markdown=out / "comparison.md", csv_path=out / "comparison.csv")
+        write_table(table, markdown=out / "comparison.md", csv_path=out / "comparison.csv", more=(floors,))
     if args.json:
         print(json.dumps(results[0] if len(results) == 1 else results, indent=2))
         return 0
     print(format_text(table))
+    _print_floors(floors)
     for r in results:
         eval_dir = Path(r["eval_dir"])
         print(f"\n{r['run']}: {r['model']}, {r['split']} split, epoch {r['epoch']}, "

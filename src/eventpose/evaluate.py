@@ -5,7 +5,8 @@ the pose of every TEST window of each sequence (never a train or validation one)
 RUN/eval/ (DESIGN.md, "Runs, checkpoints and reports")::
 
     results.json          the figures (schema below), robustness study, timing
-    table.md, table.csv   the per-sequence table (+ the robustness table in table.md)
+    table.md, table.csv   the per-sequence table and the floors (table.md: the models beside the
+                          floors with the ratio oracle / mean pose, then the robustness table)
     robustness.csv        median errors vs fraction of events used
     <seq>_poses.txt       the test predictions in groundtruth.txt format (t px py pz qx qy qz qw)
     errors_boxplot.png    error distributions (the paper's Fig. 5)
@@ -17,7 +18,17 @@ results.json: {"model", "split", "run", "checkpoint", "epoch", "sequences": [{"n
 "num_test", "median_position_m", "median_orientation_deg", "mean_position_m",
 "mean_orientation_deg"[, "mean_position_std_m", "mean_orientation_std_deg"]}], "average": {the
 four figures, each the mean over sequences}, "inference_ms_batch1", "robustness": [{"fraction",
-"sequences": [{"name", the four figures}], "average"}], "files": {paths relative to RUN/eval}}.
+"sequences": [{"name", the four figures}], "average"}], "floors", "solvability", "notes",
+"files": {paths relative to RUN/eval}}.
+
+The floors (:mod:`eventpose.floors`) are fitted per sequence on exactly the windows the model
+trained on (the split's "train": validation excluded, thinning applied) and scored on the same
+test windows: "floors": {"mean pose" | "nearest image" | "oracle nearest pose": {"oracle",
+"sequences": [{"name", "num_test", the four figures}], "average"}}; "solvability": {"fitted_on"
+(the line the tables print), "sequences": [{"name", "num_train", "oracle_to_mean_position",
+"oracle_to_mean_orientation"}], "average" (the ratios of the average figures),
+"extrapolation_threshold", "extrapolation" (true on a novel split with a ratio above it)};
+"notes": sentences every table of these results prints (the extrapolation one).
 
 ``score_poses(POSES, GT)`` compares any poses file (e.g. from ``eventpose relocalize``) with
 ground truth interpolated at the pose times: the same four figures.
@@ -35,16 +46,27 @@ import numpy as np
 
 from eventpose.device import torch_device
 from eventpose.errors import InputError
+from eventpose.floors import (
+    EXTRAPOLATION_RATIO,
+    FLOORS,
+    ORACLE_FLOOR,
+    extrapolation_note,
+    fitted_on_text,
+    oracle_to_mean,
+    score_sequence_floors,
+)
 from eventpose.metrics import pose_errors, summarize_errors
 from eventpose.report import (
-    SUMMARY_KEYS,
+    average_summaries,
     compare_runs,
+    floors_table,
     results_table,
     robustness_table,
     format_markdown,
     format_csv,
     write_json,
 )
+from eventpose.splits import Split
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +78,7 @@ __all__ = [
     "evaluate_checkpoint",
     "evaluate_run",
     "find_checkpoint",
+    "floors_results",
     "merge_evaluations",
     "score_poses",
     "write_evaluation",
@@ -73,7 +96,8 @@ class SequenceEvaluation:
     ``t`` (N,) float64 s label times; ``predicted``, ``groundtruth`` (N, 7) [p (m), q unit
     canonical]; ``position_error_m``, ``orientation_error_deg`` (N,); ``position_std_m``,
     ``orientation_std_deg`` (N,) the Monte-Carlo spread or None; ``robustness`` maps a fraction of
-    events to the four figures.
+    events to the four figures; ``floors`` maps each floor's name to its four figures on the same
+    test windows ({} when not computed); ``split`` the run's split of the sequence.
     """
 
     name: str
@@ -85,6 +109,8 @@ class SequenceEvaluation:
     position_std_m: np.ndarray | None = None
     orientation_std_deg: np.ndarray | None = None
     robustness: dict[float, dict[str, float]] = field(default_factory=dict)
+    floors: dict[str, dict[str, float]] = field(default_factory=dict)
+    split: Split | None = None
 
     def summary(self) -> dict:
         """The results.json entry: name, num_test, the four figures, MC spread means if any."""
@@ -178,13 +204,16 @@ def evaluate_checkpoint(
     batch_size: int = 64,
     progress: bool = False,
     time_inference_repeats: int = 20,
+    floors: bool = True,
 ) -> Evaluation:
     """Evaluate a loaded checkpoint on ``sequences`` (:class:`~eventpose.types.Sequence`, one per
     ``ckpt["sequences"]`` entry, in that order) over each one's test split.
 
     ``fractions``: the robustness study (each in (0, 1]; empty to skip it); 1.0 reuses the main
     prediction. ``mc_samples``: Monte-Carlo passes for a model with MC dropout (None: 40, 0: one
-    deterministic pass). Numbers are in metres and degrees. No file is written.
+    deterministic pass). ``floors``: also score the three floors per sequence, fitted on the
+    windows the model trained on (the split's "train"), from the sequences given here (no second
+    read). Numbers are in metres and degrees. No file is written.
     """
     from eventpose.checkpoint import model_from_checkpoint
     from eventpose.config import TrainConfig
@@ -235,8 +264,13 @@ def evaluate_checkpoint(
             else:
                 sub = dataset(f)
                 robustness[f] = summarize_errors(*pose_errors(predict(sub).poses, sub.poses))
+        floor_figures = {}
+        if floors:
+            floor_figures = score_sequence_floors(seq, windows, split.train, split.test,
+                                                  train_fraction=dc.fraction)[1.0]
         evaluations.append(SequenceEvaluation(name, ds.t.copy(), pred.poses, ds.poses.copy(), pos_err, ori_err,
-                                              pred.position_std_m, pred.orientation_std_deg, robustness))
+                                              pred.position_std_m, pred.orientation_std_deg, robustness,
+                                              floor_figures, split))
         log.info("%s: %d test windows, median %.3f m %.2f deg", name, len(ds), np.median(pos_err), np.median(ori_err))
 
     summaries = [e.summary() for e in evaluations]
@@ -247,23 +281,52 @@ def evaluate_checkpoint(
         "checkpoint": ckpt.get("path"),
         "epoch": ckpt.get("epoch"),
         "sequences": summaries,
-        "average": _average(summaries),
+        "average": average_summaries(summaries),
         "inference_ms_batch1": time_inference(model, (channels, *model.input_size), batch_size=1,
                                               repeats=time_inference_repeats, device=device),
         "robustness": [
             {"fraction": f,
              "sequences": [{"name": e.name, **e.robustness[f]} for e in evaluations],
-             "average": _average([e.robustness[f] for e in evaluations])}
+             "average": average_summaries([e.robustness[f] for e in evaluations])}
             for f in fractions
         ],
+        **floors_results(evaluations, config.split),
     }
     return Evaluation(results, evaluations)
+
+
+def floors_results(evaluations: list[SequenceEvaluation], split: str) -> dict:
+    """results.json's "floors", "solvability" and "notes" (module docstring) from the sequences'
+    floor figures; {} when no sequence has them. ``split``: the split's kind (the extrapolation
+    note is for a novel split)."""
+    scored = [e for e in evaluations if e.floors]
+    if not scored:
+        return {}
+    floors = {}
+    for name in FLOORS:
+        entries = [{"name": e.name, "num_test": int(len(e.t)), **e.floors[name]} for e in scored]
+        floors[name] = {"oracle": name == ORACLE_FLOOR, "sequences": entries, "average": average_summaries(entries)}
+    ratios = {e.name: oracle_to_mean(e.floors) for e in scored}
+    note = extrapolation_note(split, ratios)
+    splits = [e.split for e in scored]
+    thinning = {(s.train_stride, s.max_train_images) for s in splits}
+    stride, maximum = thinning.pop() if len(thinning) == 1 else (None, None)
+    fitted_on = fitted_on_text([len(s.train) for s in splits], train_stride=stride, max_train_images=maximum)
+    solvability = {
+        "fitted_on": fitted_on,
+        "sequences": [{"name": e.name, "num_train": int(len(e.split.train)), **ratios[e.name]} for e in scored],
+        "average": oracle_to_mean({name: floors[name]["average"] for name in FLOORS}),
+        "extrapolation_threshold": EXTRAPOLATION_RATIO,
+        "extrapolation": note is not None,
+    }
+    return {"floors": floors, "solvability": solvability, "notes": [] if note is None else [note]}
 
 
 def merge_evaluations(evaluations: list[Evaluation]) -> Evaluation:
     """One evaluation of several runs of one model and split, one sequence each (the paper's
     protocol trains a model per sequence): their sequences side by side, the average over all of
-    them, the robustness study per fraction. "checkpoint" becomes the list of checkpoints."""
+    them, the robustness study per fraction, the floors of every sequence. "checkpoint" becomes
+    the list of checkpoints."""
     if not evaluations:
         raise ValueError("no evaluations to merge")
     first = evaluations[0].results
@@ -274,20 +337,16 @@ def merge_evaluations(evaluations: list[Evaluation]) -> Evaluation:
         "model": first["model"], "split": first["split"], "run": None,
         "checkpoint": [ev.results.get("checkpoint") for ev in evaluations],
         "epoch": [ev.results.get("epoch") for ev in evaluations],
-        "sequences": summaries, "average": _average(summaries),
+        "sequences": summaries, "average": average_summaries(summaries),
         "inference_ms_batch1": float(np.median([ev.results["inference_ms_batch1"] for ev in evaluations])),
         "robustness": [
             {"fraction": f, "sequences": [{"name": e.name, **e.robustness[f]} for e in sequences],
-             "average": _average([e.robustness[f] for e in sequences])}
+             "average": average_summaries([e.robustness[f] for e in sequences])}
             for f in fractions
         ],
+        **floors_results(sequences, first["split"]),
     }
     return Evaluation(results, sequences)
-
-
-def _average(summaries: list[dict]) -> dict:
-    """The mean over sequences of each of the four figures."""
-    return {k: float(np.mean([s[k] for s in summaries])) for k in SUMMARY_KEYS}
 
 
 # ------------------------------------------------------------------------------------- writing
@@ -321,8 +380,10 @@ def write_evaluation(evaluation: Evaluation, out_dir: str | os.PathLike, *, plot
         name = f"{stems[e.name]}_poses.txt"
         write_poses(out / name, e.t, e.predicted)
         files["predictions"][e.name] = name
-    table = results_table(results)
-    markdown = format_markdown(table)
+    markdown = format_markdown(results_table(results))
+    floors = floors_table([results])
+    if floors is not None:
+        markdown += "\n" + format_markdown(floors)
     if results.get("robustness"):
         rtable = robustness_table(results)
         markdown += "\n" + format_markdown(rtable)
@@ -330,7 +391,7 @@ def write_evaluation(evaluation: Evaluation, out_dir: str | os.PathLike, *, plot
         files["robustness_csv"] = "robustness.csv"
     markdown += f"\ninference: {results['inference_ms_batch1']:.2f} ms per image (batch 1)\n"
     atomic_write_text(out / "table.md", markdown)
-    atomic_write_text(out / "table.csv", format_csv(table))
+    atomic_write_text(out / "table.csv", format_csv(results_table(results, floors=True)))
     if plots:
         files["plots"] = _write_plots(evaluation, out, stems, metrics_csv)
     write_json({**results, "files": files}, out / "results.json")

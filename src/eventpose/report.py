@@ -1,9 +1,11 @@
 """Result tables: the paper's Tables I/II shape (rows = sequences + "Average"), built from
 results.json dicts and written as fixed-width text, markdown, CSV and JSON.
 
-A :class:`Table` is plain data (rows of numbers); the ``format_*`` functions turn it into text,
-so the same table prints on a terminal, lands in RUN/eval/table.md and in table.csv. Numbers keep
-full precision in CSV and JSON; text and markdown round positions to mm and angles to 0.01 deg.
+A :class:`Table` is plain data (rows of numbers, and notes under it); the ``format_*`` functions
+turn it into text, so the same table prints on a terminal, lands in RUN/eval/table.md and in
+table.csv. Numbers keep full precision in CSV and JSON; text and markdown round positions to mm
+and angles to 0.01 deg. :func:`floors_table` puts the models beside their solvability floors
+(:mod:`eventpose.floors`), the oracle labelled as one, with the ratio oracle / mean pose.
 
 >>> results = {"model": "posenet", "run": "runs/a", "sequences": [{"name": "shapes", "num_test": 3,
 ...     "median_position_m": 0.1, "median_orientation_deg": 2.0, "mean_position_m": 0.2,
@@ -26,7 +28,10 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from eventpose.atomic import atomic_write_text
+from eventpose.floors import FLOOR_LABELS, FLOORS, ORACLE_FLOOR, RATIO_KEYS
 
 #: the four figures the paper reports, in its column order (the keys of metrics.summarize_errors)
 SUMMARY_KEYS = ("median_position_m", "median_orientation_deg", "mean_position_m", "mean_orientation_deg")
@@ -40,6 +45,8 @@ _LABELS = {
     "mean_orientation_deg": ("mean ori. (deg)", 2),
     "mean_position_std_m": ("MC pos. std (m)", 3),
     "mean_orientation_std_deg": ("MC ori. std (deg)", 2),
+    "oracle_to_mean_position": ("oracle/mean pos.", 2),
+    "oracle_to_mean_orientation": ("oracle/mean ori.", 2),
 }
 
 AVERAGE_ROW = "Average"
@@ -59,17 +66,24 @@ class Column:
 
 @dataclass(frozen=True)
 class Table:
-    """``rows``: (row name, one value per column, None where there is none)."""
+    """``rows``: (row name, one value per column, None where there is none); ``notes``: lines
+    that text and markdown print under the table (CSV, numbers only, leaves them out)."""
 
     columns: tuple[Column, ...]
     rows: tuple[tuple[str, tuple[float | int | None, ...]], ...]
     row_label: str = "sequence"
     title: str = ""
+    notes: tuple[str, ...] = ()
 
 
 def _column(key: str, group: str = "") -> Column:
     label, digits = _LABELS.get(key, (key, 3))
     return Column(key, group, label, digits)
+
+
+def average_summaries(summaries: list[dict]) -> dict:
+    """The mean over sequences of each of the four figures (results.json's "average")."""
+    return {k: float(np.mean([s[k] for s in summaries])) for k in SUMMARY_KEYS}
 
 
 # ------------------------------------------------------------------------------ building tables
@@ -116,19 +130,79 @@ def compare_runs(results: list[dict], *, keys: tuple[str, ...] = SUMMARY_KEYS) -
     return Table(columns, tuple(rows), title="median and mean pose errors on the test split")
 
 
-def results_table(results: dict) -> Table:
+def results_table(results: dict, *, floors: bool = False) -> Table:
     """One run's table: test-pose count, the four figures and, for Monte-Carlo models, the mean
-    predicted spread; rows = sequences + "Average"."""
+    predicted spread; rows = sequences + "Average". With ``floors``, the rows of each floor follow
+    (``"<sequence>: <floor label>"``, the same columns), when the results have floors."""
     keys = ["num_test", *SUMMARY_KEYS]
     for extra in ("mean_position_std_m", "mean_orientation_std_deg"):
         if any(extra in s for s in results["sequences"]):
             keys.append(extra)
-    rows = [(s["name"], tuple(s.get(k) for k in keys)) for s in results["sequences"]]
-    average = dict(results["average"])
-    average.setdefault("num_test", sum(int(s["num_test"]) for s in results["sequences"]))
-    rows.append((AVERAGE_ROW, tuple(average.get(k) for k in keys)))
+    rows = _summary_rows(results, keys, "")
+    if floors:
+        for floor in FLOORS if results.get("floors") else ():
+            rows += _summary_rows(results["floors"][floor], keys, f": {FLOOR_LABELS[floor]}")
     title = f"{results.get('model', '?')} on the {results.get('split', '?')} split's test windows"
     return Table(tuple(_column(k) for k in keys), tuple(rows), title=title)
+
+
+def _summary_rows(entry: dict, keys, suffix: str) -> list:
+    """Rows (sequences + "Average") of a results.json-like ``entry`` ({"sequences", "average"})."""
+    rows = [(s["name"] + suffix, tuple(s.get(k) for k in keys)) for s in entry["sequences"]]
+    average = dict(entry["average"])
+    average.setdefault("num_test", sum(int(s["num_test"]) for s in entry["sequences"]))
+    rows.append((AVERAGE_ROW + suffix, tuple(average.get(k) for k in keys)))
+    return rows
+
+
+def floors_table(results: list[dict]) -> Table | None:
+    """The models beside their floors on the same test windows: for each sequence (then
+    "Average") a row per run (named by :func:`run_names`) and a row per floor, columns the four
+    figures and, on the oracle's rows, the ratios oracle / mean pose of the median errors. Runs
+    whose floors are equal (fitted on the same windows) share one set of floor rows; otherwise
+    each set is named after its run. The notes say what the floors were fitted on and carry the
+    results' notes (an extrapolation split). None when no run has floors."""
+    names = run_names(results)
+    sets: list[tuple[str, dict]] = []
+    for name, r in zip(names, results):
+        if r.get("floors") and not any(r["floors"] == other["floors"] for _, other in sets):
+            sets.append((name, r))
+    if not sets:
+        return None
+    keys = (*SUMMARY_KEYS, *RATIO_KEYS)
+    order: list[str] = []
+    for r in results:
+        order += [s["name"] for s in r["sequences"] if s["name"] not in order]
+    rows = []
+    for seq in [*order, AVERAGE_ROW]:
+        for name, r in zip(names, results):
+            entry = _sequence_entry(r, seq)
+            if entry is not None:
+                rows.append((f"{seq}: {name}", tuple(entry.get(k) for k in SUMMARY_KEYS) + (None, None)))
+        for set_name, r in sets:
+            for floor in FLOORS:
+                entry = _sequence_entry(r["floors"][floor], seq)
+                if entry is None:
+                    continue
+                ratios = _sequence_entry(r["solvability"], seq) if floor == ORACLE_FLOOR else None
+                label = FLOOR_LABELS[floor] + (f", {set_name}'s" if len(sets) > 1 else "")
+                rows.append((f"{seq}: {label}", tuple(entry.get(k) for k in SUMMARY_KEYS)
+                             + tuple(None if ratios is None else ratios.get(k) for k in RATIO_KEYS)))
+    notes = []
+    for set_name, r in sets:
+        prefix = f"{set_name}: " if len(sets) > 1 else ""
+        notes += [prefix + r["solvability"]["fitted_on"], *(prefix + n for n in r.get("notes", []))]
+    notes.append("the oracle reads the test labels: it is no method, it says how solvable the split is "
+                 "(oracle/mean: its median errors over the mean pose's)")
+    return Table(tuple(_column(k) for k in keys), tuple(rows), row_label="sequence: method",
+                 title="the models beside the floors, on the same test windows", notes=tuple(notes))
+
+
+def _sequence_entry(entry: dict, name: str) -> dict | None:
+    """The per-sequence dict called ``name`` of ``entry``'s "sequences", or its "average"."""
+    if name == AVERAGE_ROW:
+        return entry.get("average")
+    return next((s for s in entry["sequences"] if s["name"] == name), None)
 
 
 def robustness_table(results: dict) -> Table:
@@ -190,6 +264,7 @@ def format_text(table: Table) -> str:
     lines.append("  ".join([header[0].ljust(widths[0])] + [h.rjust(w) for h, w in zip(header[1:], widths[1:])]))
     for row in body:
         lines.append("  ".join([row[0].ljust(widths[0])] + [v.rjust(w) for v, w in zip(row[1:], widths[1:])]))
+    lines += [f"note: {note}" for note in table.notes]
     return "\n".join(lines)
 
 
@@ -204,6 +279,8 @@ def format_markdown(table: Table) -> str:
     for name, values in table.rows:
         cells = [name] + [_cell(v, c.digits) for v, c in zip(values, table.columns)]
         lines.append("| " + " | ".join(cells) + " |")
+    if table.notes:
+        lines += [""] + [f"- {note}" for note in table.notes]
     return "\n".join(lines) + "\n"
 
 
@@ -219,11 +296,13 @@ def format_csv(table: Table) -> str:
 
 # ------------------------------------------------------------------------------------- writing
 def write_table(table: Table, *, markdown: str | os.PathLike | None = None,
-                csv_path: str | os.PathLike | None = None) -> list[Path]:
-    """Write ``table`` atomically as markdown and/or CSV; returns the paths written."""
+                csv_path: str | os.PathLike | None = None, more: tuple[Table | None, ...] = ()) -> list[Path]:
+    """Write ``table`` atomically as markdown and/or CSV; the tables in ``more`` (None skipped)
+    follow it in the markdown only. Returns the paths written."""
     written = []
     if markdown is not None:
-        written.append(atomic_write_text(markdown, format_markdown(table)))
+        text = "\n".join(format_markdown(t) for t in (table, *more) if t is not None)
+        written.append(atomic_write_text(markdown, text))
     if csv_path is not None:
         written.append(atomic_write_text(csv_path, format_csv(table)))
     return written
