@@ -10,11 +10,16 @@ model is trained with :func:`eventpose.train.train` and scored on the test split
 :func:`eventpose.evaluate.evaluate_checkpoint`: median and mean errors, and the robustness curve
 (median errors when only the last fraction of each window's events is used).
 
-Two sanity rows, on the same splits (:mod:`eventpose.baselines`): the mean training pose, and the
-pose of the nearest training image (L1 on the paper's image block-averaged 4 x 4). A model
-that does not beat the nearest image is marked so in the table. Models with several seeds (the
-compact ones: 3) report the median over seeds and the range; a seed changes the initialisation,
-the shuffling and, on the random split, the split itself.
+Three floors, on the same test windows and fitted on exactly the windows the models trained on
+(:mod:`eventpose.floors`: validation excluded, the plan's thinning applied): the mean training
+pose, the pose of the nearest training image (L1 on the paper's image block-averaged 4 x 4), and
+the oracle nearest training pose (an oracle: it reads the test labels; it says how solvable the
+split is), with the ratio oracle / mean pose and, on a novel split above 0.25, the sentence that
+the split tests extrapolation. A model that does not beat the mean pose or the nearest image is
+marked so; each model's share of the mean-pose-to-oracle gap is given. Every model seed of a
+sequence trains on one split (split seed ``plan.split_seed``, 0), so the floors are computed once
+per (split, sequence) and the models with several seeds (the compact ones: 3) report the median
+over seeds and the range of initialisation (and shuffling) only.
 
 Every run's figures go to ``OUT/runs/<split>/<sequence>/<model>/seed<N>/result.json`` and a run
 whose result exists is not redone, so an interrupted run resumes. ``--accuracy-jobs N`` runs the
@@ -38,9 +43,11 @@ from typing import Callable
 import numpy as np
 
 from benchmarks.common import Row
+from eventpose.floors import FLOOR_LABELS, FLOORS, ORACLE_FLOOR, RATIO_KEYS
 from eventpose.simulate import PAPER_NOVEL_SPLIT, PAPER_RANDOM_SPLIT
 
 FIGURES = ("median_position_m", "median_orientation_deg", "mean_position_m", "mean_orientation_deg")
+#: the floors a model's verdict lines are against
 SANITY = ("nearest image", "mean pose")
 
 
@@ -69,6 +76,11 @@ class AccuracyPlan:
     nn_factor: int = 4
     threads: int | None = 1
     suite_seed: int = 0
+    #: the one split seed of every run (model seeds vary the initialisation only)
+    split_seed: int = 0
+    #: train on every K-th training window / at most N of them (the run's data.train_stride, max_train_images)
+    train_stride: int = 1
+    max_train_images: int | None = None
     notes: tuple[str, ...] = field(default_factory=tuple)
 
     def fractions_of(self, model: str) -> tuple[float, ...]:
@@ -85,9 +97,12 @@ class AccuracyPlan:
                             f"seed{'s' if len(b.seeds) > 1 else ''} {', '.join(map(str, b.seeds))}"
                             + (f", robustness at {', '.join(f'{f:g}' for f in b.fractions)}" if b.fractions else "")
                             for m, b in self.budgets.items())
+        thinning = "".join([f", data.train_stride {self.train_stride}" if self.train_stride > 1 else "",
+                            f", data.max_train_images {self.max_train_images}" if self.max_train_images else ""])
         return (f"plan **{self.name}**: simulated suite (seed {self.suite_seed}), {self.duration_s:g} s per sequence "
                 f"(ground truth at 200 Hz: {int(self.duration_s * 200)} windows, 70 % train of which 10 % "
-                f"validation, 30 % test); {budgets}; demo recipe otherwise (AdamW, one-cycle, lr 2e-3, "
+                f"validation{thinning}, 30 % test; split seed {self.split_seed} for every model seed); {budgets}; "
+                f"demo recipe otherwise (AdamW, one-cycle, lr 2e-3, "
                 f"normalised positions); {self.threads or 'default'} torch thread(s); bayesian-posenet scored "
                 f"with {self.mc_samples} MC samples (the paper: 40); robustness otherwise at fractions "
                 f"{', '.join(f'{f:g}' for f in self.fractions)}; nearest image: L1 on the paper's image "
@@ -128,29 +143,45 @@ def reduce_plan(plan: AccuracyPlan, *, models: tuple[str, ...] | None = None, se
 
 
 # ------------------------------------------------------------------------------------ the runs
-def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: str, seq, run: Path) -> dict:
-    from eventpose.checkpoint import load_checkpoint
+def _config(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: str):
+    """The training config of one run: the demo recipe, the model's budget, the plan's protocol."""
     from eventpose.config import load_config
     from eventpose.demo import packaged_config
+
+    overrides = [f"optim.epochs={budget.epochs}", f"optim.batch_size={budget.batch_size}", f"seed={seed}",
+                 f"split_seed={plan.split_seed}", f"data.train_stride={plan.train_stride}",
+                 f'split="{split}"', f'model.name="{model}"']
+    if plan.max_train_images is not None:
+        overrides.append(f"data.max_train_images={plan.max_train_images}")
+    if plan.threads:
+        overrides.append(f"threads={plan.threads}")
+    return load_config(packaged_config("demo"), overrides)
+
+
+def _protocol(plan: AccuracyPlan) -> dict:
+    """What a stored result must match to be reused: the windows it trained and tested on."""
+    return {"split_seed": plan.split_seed, "train_stride": plan.train_stride, "max_train_images": plan.max_train_images}
+
+
+def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: str, seq, run: Path) -> dict:
+    from eventpose.checkpoint import load_checkpoint
     from eventpose.evaluate import evaluate_checkpoint, find_checkpoint
     from eventpose.train import train
 
-    overrides = [f"optim.epochs={budget.epochs}", f"optim.batch_size={budget.batch_size}", f"seed={seed}",
-                 f'split="{split}"', f'model.name="{model}"']
-    if plan.threads:
-        overrides.append(f"threads={plan.threads}")
-    config = load_config(packaged_config("demo"), overrides)
+    config = _config(plan, model, budget, seed, split)
     t0 = time.perf_counter()
     train(config, [seq], run, progress=False)
     train_s = time.perf_counter() - t0
     ckpt = load_checkpoint(find_checkpoint(run)[1])
     t0 = time.perf_counter()
+    # the floors are computed once per (split, sequence) by run_accuracy, not per seed
     evaluation = evaluate_checkpoint(ckpt, [seq], fractions=plan.fractions_of(model), mc_samples=plan.mc_samples,
-                                     time_inference_repeats=3)
+                                     time_inference_repeats=3, floors=False)
+    recorded = ckpt["sequences"][0]["split"]
     result = {
         "model": model, "seed": seed, "split": split, "sequence": seq.name, "epochs": budget.epochs,
-        "batch_size": budget.batch_size, "train_s": train_s, "eval_s": time.perf_counter() - t0,
-        "test": [int(i) for i in ckpt["sequences"][0]["split"]["test"]],
+        "batch_size": budget.batch_size, "train_s": train_s, "eval_s": time.perf_counter() - t0, **_protocol(plan),
+        "train": [int(i) for i in recorded["train"]], "test": [int(i) for i in recorded["test"]],
         **{k: evaluation.results["sequences"][0][k] for k in FIGURES},
         "robustness": {str(r["fraction"]): {k: r["sequences"][0][k] for k in FIGURES}
                        for r in evaluation.results["robustness"]},
@@ -158,33 +189,22 @@ def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, 
     return result
 
 
-def _sanity(plan: AccuracyPlan, seq, codes: np.ndarray, windows, poses: np.ndarray, split_kind: str, seed: int) -> dict:
-    """Figures of the two sanity baselines on the split a model with ``seed`` trains on."""
-    from eventpose.baselines import nearest_neighbour_poses, predict_mean_pose
-    from eventpose.config import DataConfig
-    from eventpose.metrics import pose_errors, summarize_errors
-    from eventpose.representations import polarity_codes
-    from eventpose.splits import make_split
-    from eventpose.windows import select_fraction
+def _floors(plan: AccuracyPlan, seq, windows, split_kind: str) -> dict:
+    """The three floors of one (split, sequence), fitted on exactly the windows its models train
+    on (the split train() makes from the plan's config; the model seed plays no part), with the
+    robustness fractions (only the nearest image depends on them) and the ratios oracle / mean."""
+    from eventpose.floors import oracle_to_mean, score_sequence_floors
+    from eventpose.train import run_split
 
-    dc = DataConfig()
-    # the split train() makes for a one-sequence run (seed + index 0)
-    split = make_split(len(windows), split_kind, seed=seed, train_fraction=dc.train_fraction,
-                       val_fraction=dc.val_fraction)
-    train = np.concatenate([split.train, split.val])
-    test = split.test
-    mean = predict_mean_pose(poses[train], len(test))
-    out = {"mean pose": {**summarize_errors(*pose_errors(mean, poses[test])), "test": test.tolist()},
-           "nearest image": {"robustness": {}, "test": test.tolist()}}
-    for f in plan.all_fractions():
-        query = codes[test] if f == 1.0 else polarity_codes(seq.events, select_fraction(windows.take(test), f), seq.shape)
-        nn, _ = nearest_neighbour_poses(codes[train], poses[train], query, factor=plan.nn_factor)
-        figures = summarize_errors(*pose_errors(nn, poses[test]))
-        out["nearest image"]["robustness"][str(f)] = figures
-        if f == 1.0:
-            out["nearest image"].update(figures)
-    out["mean pose"]["robustness"] = {str(f): {k: out["mean pose"][k] for k in FIGURES} for f in plan.all_fractions()}
-    return out
+    model, budget = next(iter(plan.budgets.items()))
+    config = _config(plan, model, budget, 0, split_kind)
+    split = run_split(config, len(windows))
+    fractions = sorted({*plan.all_fractions(), 1.0})
+    scored = score_sequence_floors(seq, windows, split.train, split.test, fractions=fractions,
+                                   train_fraction=config.data.fraction, factor=plan.nn_factor)
+    out = {name: {**scored[1.0][name], "robustness": {str(f): scored[f][name] for f in fractions}} for name in FLOORS}
+    return {**out, **oracle_to_mean(scored[1.0]), **_protocol(plan), "train": split.train.tolist(),
+            "test": split.test.tolist()}
 
 
 def _run_dir(out: Path, task: tuple[str, str, str, int]) -> Path:
@@ -201,6 +221,8 @@ def _done(plan: AccuracyPlan, out: Path, task) -> dict | None:
     budget = plan.budgets[task[2]]
     if result.get("epochs") != budget.epochs or result.get("batch_size") != budget.batch_size:
         return None
+    if "train" not in result or any(result.get(k) != v for k, v in _protocol(plan).items()):
+        return None  # from before the split seed and the recorded training windows, or another protocol
     return result
 
 
@@ -248,15 +270,14 @@ SLOWNESS = {"splstm-compact": 1.0, "posenet-compact": 1.0, "posenet": 25.0, "bay
 def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], None] = lambda s: None,
                  jobs: int = 1) -> dict:
     """Simulate (or reuse) the suite in ``out/data``, run every experiment of ``plan`` (in ``jobs``
-    worker processes when > 1) and return ``{"plan", "runs": [result dicts], "sanity": [...],
-    "wall_s"}`` (also written to ``out/accuracy.json``)."""
+    worker processes when > 1) and return ``{"plan", "runs": [result dicts], "sanity": [the
+    floors of each (split, sequence)], "wall_s"}`` (also written to ``out/accuracy.json``).
+    RuntimeError when a run did not train or test on the windows its floors were fitted on."""
     import torch
 
     from eventpose.io import read_sequence
-    from eventpose.representations import polarity_codes
     from eventpose.simulate import simulate_suite
     from eventpose.summary import sequence_windows
-    from eventpose.windows import window_labels
 
     out = Path(out)
     t_start = time.perf_counter()
@@ -274,13 +295,7 @@ def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], No
             if abs(float(seq.poses.t[-1] - seq.poses.t[0]) - plan.duration_s) > 0.01:
                 raise RuntimeError(f"{data / name} is {seq.poses.t[-1] - seq.poses.t[0]:.2f} s long, the plan wants "
                                    f"{plan.duration_s:g} s: remove {data} or choose another --accuracy-out")
-            windows = sequence_windows(seq)
-            poses = window_labels(windows, seq.poses).as_array()
-            codes = polarity_codes(seq.events, windows, seq.shape)
-            seeds = sorted({s for b in plan.budgets.values() for s in b.seeds})
-            for seed in seeds:
-                sanity.append({"split": split, "sequence": name, "seed": seed,
-                               **_sanity(plan, seq, codes, windows, poses, split, seed)})
+            sanity.append({"split": split, "sequence": name, **_floors(plan, seq, sequence_windows(seq), split)})
             for model, budget in plan.budgets.items():
                 for seed in budget.seeds:
                     task = (split, name, model, seed)
@@ -295,10 +310,10 @@ def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], No
     runs = []
     for task in order:
         result = _done(plan, out, task)
-        split, name, _, seed = task
-        nn = next(s for s in sanity if (s["split"], s["sequence"], s["seed"]) == (split, name, seed))
-        if nn["nearest image"]["test"] != result["test"]:
-            raise RuntimeError(f"{_run_dir(out, task)}: the sanity baselines' split is not the model's")
+        split, name, _, _ = task
+        floors = next(s for s in sanity if (s["split"], s["sequence"]) == (split, name))
+        if floors["train"] != result["train"] or floors["test"] != result["test"]:
+            raise RuntimeError(f"{_run_dir(out, task)}: the floors' training or test windows are not the model's")
         runs.append(result)
     summary = {"plan": plan.name, "plan_text": plan.describe(), "runs": runs, "sanity": sanity,
                "wall_s": time.perf_counter() - t_start,
@@ -320,16 +335,16 @@ class Cell:
 
 
 def _cells(summary: dict, plan: AccuracyPlan) -> dict[tuple[str, str, str], Cell]:
-    """(split, sequence, method) -> Cell; methods are the models and the two sanity rows."""
+    """(split, sequence, method) -> Cell; methods are the models and the three floors (one split
+    per sequence: a floor is one figure, a model the median over its seeds)."""
     groups: dict[tuple[str, str, str], list[dict]] = {}
     for r in summary["runs"]:
         groups.setdefault((r["split"], r["sequence"], r["model"]), []).append(r)
     for s in summary["sanity"]:
-        for method in SANITY:
+        for method in FLOORS:
             groups.setdefault((s["split"], s["sequence"], method), []).append(s[method])
     cells = {}
     for key, items in groups.items():
-        # a sanity row is over all the plan's seeds (the compact models' splits; posenet's seed 0 is one)
         stats = {k: [it[k] for it in items] for k in FIGURES}
         for f in items[0]["robustness"]:
             for fig in ("median_position_m", "median_orientation_deg"):
@@ -367,7 +382,8 @@ def _average(cells, split: str, sequences, method: str, key: str) -> float | Non
 def accuracy_tables(summary: dict, plan: AccuracyPlan) -> str:
     """The markdown tables of a :func:`run_accuracy` summary."""
     cells = _cells(summary, plan)
-    methods = list(plan.budgets) + list(SANITY)
+    methods = list(plan.budgets) + list(FLOORS)
+    header = "| " + " | ".join(FLOOR_LABELS.get(m, m) for m in methods) + " |"
     parts = []
     for split, title, sequences in (("random", "Table I: random split", plan.random_sequences),
                                     ("novel", "Table II: novel split", plan.novel_sequences)):
@@ -376,8 +392,9 @@ def accuracy_tables(summary: dict, plan: AccuracyPlan) -> str:
         for kind in ("median", "mean"):
             pos, ori = f"{kind}_position_m", f"{kind}_orientation_deg"
             lines = [f"**{title}, {kind} errors** (position m, orientation °; models with several seeds: median "
-                     "over seeds [range])", "",
-                     "| sequence | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
+                     f"over seeds [range]; every seed trains on the one split of split seed {plan.split_seed}, so the "
+                     "range is that of initialisation and shuffling only)", "",
+                     "| sequence " + header, "|---|" + "---|" * len(methods)]
             for s in sequences:
                 lines.append(f"| {s} | " + " | ".join(_fmt_cell(cells.get((split, s, m)), pos, ori) for m in methods) + " |")
             avg = []
@@ -395,7 +412,7 @@ def accuracy_tables(summary: dict, plan: AccuracyPlan) -> str:
                 what = "the nearest training image" if sanity == "nearest image" else "the mean training pose"
                 verdicts.append(f"- {m} {verdict} {what} ({len(beats)} of {len(sequences)} sequences lower on both "
                                 "median errors)")
-        parts.append("\n".join(verdicts))
+        parts.append("\n".join(verdicts + _floor_lines(summary, cells, plan, split, sequences)))
         ratios = []
         for ours, theirs in (("splstm-compact", "posenet"), ("splstm-compact", "posenet-compact")):
             if ours in plan.budgets and theirs in plan.budgets:
@@ -409,7 +426,7 @@ def accuracy_tables(summary: dict, plan: AccuracyPlan) -> str:
             parts.append("\n".join(ratios))
         rob = [f"**Robustness ({split} split)**: average over sequences of the median errors when only the last "
                "fraction of each window's events is used", "",
-               "| fraction | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
+               "| fraction " + header, "|---|" + "---|" * len(methods)]
         for f in plan.all_fractions():
             row = []
             for m in methods:
@@ -419,6 +436,47 @@ def accuracy_tables(summary: dict, plan: AccuracyPlan) -> str:
             rob.append(f"| {f:g} | " + " | ".join(row) + " |")
         parts.append("\n".join(rob))
     return "\n\n".join(parts) + "\n"
+
+
+def _floor_lines(summary: dict, cells, plan: AccuracyPlan, split: str, sequences) -> list[str]:
+    """The lines under a split's verdicts: what the floors were fitted on, the ratio oracle / mean
+    pose (per sequence and on average), the extrapolation sentence where it applies, and each
+    model's share of the mean-pose-to-oracle gap (average median errors)."""
+    from eventpose.floors import extrapolation_note, fitted_on_text, gap_closed, oracle_to_mean
+
+    floors = {s["sequence"]: s for s in summary["sanity"] if s["split"] == split and s["sequence"] in sequences}
+    if not floors:
+        return []
+    fitted = fitted_on_text([len(floors[s]["train"]) for s in sequences if s in floors], train_stride=plan.train_stride,
+                            max_train_images=plan.max_train_images, who="every model")
+    ratios = {s: {k: floors[s][k] for k in RATIO_KEYS} for s in sequences if s in floors}
+    average = oracle_to_mean({m: {k: _average(cells, split, sequences, m, k) for k in FIGURES}
+                              for m in ("mean pose", ORACLE_FLOOR)})
+    per_sequence = "; ".join(f"{s} {r['oracle_to_mean_position']:.2f}, {r['oracle_to_mean_orientation']:.2f}"
+                             for s, r in ratios.items())
+    lines = [f"- {fitted}",
+             f"- oracle / mean pose (median errors, position, orientation): {per_sequence}; average "
+             f"{average['oracle_to_mean_position']:.2f}, {average['oracle_to_mean_orientation']:.2f} (the oracle "
+             "reads the test labels: it says how solvable the split is)"]
+    note = extrapolation_note(split, ratios)
+    if note is not None:
+        lines.append(f"- {note}")
+    shares = []
+    for m in plan.budgets:
+        figures = [[_average(cells, split, sequences, method, key) for method in ("mean pose", m, ORACLE_FLOOR)]
+                   for key in ("median_position_m", "median_orientation_deg")]
+        if any(None in f for f in figures):
+            continue  # the model lacks a sequence
+        position, orientation = (gap_closed(*f) for f in figures)
+        shares.append(f"{m} {_share(position)} in position, {_share(orientation)} in orientation")
+    if shares:
+        lines.append("- share of the mean-pose-to-oracle gap closed, (mean - model) / (mean - oracle) on the average "
+                     "median errors (1: as good as the oracle, 0: no better than the mean pose): " + "; ".join(shares))
+    return lines
+
+
+def _share(value: float | None) -> str:
+    return "n/a (no gap)" if value is None else f"{value:.2f}"
 
 
 def _beats(cells, split: str, sequence: str, model: str, sanity: str) -> bool:
@@ -460,7 +518,9 @@ def estimate_seconds(plan: AccuracyPlan, train_images_per_s: dict[str, float], e
     """A rough wall-time estimate of ``plan`` from measured training rates (images/s) and
     inference times (ms per image, MC included) per model, and the simulator's speed."""
     windows = int(plan.duration_s * 200)
-    train_images, test_images = 0.63 * windows, 0.3 * windows
+    train_images, test_images = math.ceil(0.63 * windows / plan.train_stride), 0.3 * windows
+    if plan.max_train_images is not None:
+        train_images = min(train_images, plan.max_train_images)
     total = len(dict.fromkeys(s for _, s in plan.experiments())) * plan.duration_s / simulate_speed
     for model, budget in plan.budgets.items():
         per_run = (budget.epochs * train_images / train_images_per_s[model]

@@ -213,6 +213,59 @@ def test_accuracy_in_worker_processes_matches_one_process(tmp_path):
         assert b["median_orientation_deg"] == pytest.approx(a["median_orientation_deg"], rel=1e-4)
 
 
+def test_accuracy_floors_once_per_split_on_the_models_windows(tmp_path):
+    """Two model seeds share split seed 0 and one set of floors, fitted on exactly the windows
+    both trained on (here every 2nd); the tables carry the oracle, the ratio and the gap shares."""
+    import json
+    from dataclasses import replace
+
+    from benchmarks import bench_accuracy as acc
+    from eventpose.io import read_sequence
+    from eventpose.summary import sequence_windows
+    from eventpose.train import run_split
+
+    plan = acc.reduce_plan(acc.QUICK, models=("splstm-compact",), sequences=("shapes_6dof",), duration_s=0.5)
+    plan = replace(plan, train_stride=2,
+                   budgets={"splstm-compact": replace(plan.budgets["splstm-compact"], seeds=(0, 1))})
+    summary = acc.run_accuracy(plan, tmp_path)
+    (floors,) = summary["sanity"]  # one (split, sequence), not one per seed
+    one, two = summary["runs"]
+    assert (one["seed"], two["seed"]) == (0, 1) and one["split_seed"] == two["split_seed"] == 0
+    assert one["train"] == two["train"] == floors["train"] and one["test"] == two["test"] == floors["test"]
+    config = acc._config(plan, "splstm-compact", plan.budgets["splstm-compact"], 0, "novel")
+    num_windows = len(sequence_windows(read_sequence(tmp_path / "data" / "shapes_6dof")))
+    unthinned = run_split(replace(config, data=replace(config.data, train_stride=1)), num_windows)
+    assert floors["train"] == run_split(config, num_windows).train.tolist() == unthinned.train[::2].tolist()
+    tables = acc.accuracy_tables(summary, plan)
+    for needed in ("oracle nearest pose (oracle: reads test labels)", "oracle / mean pose (median errors",
+                   "share of the mean-pose-to-oracle gap closed", "splstm-compact does NOT beat",
+                   f"floors fitted on exactly the {len(floors['train'])} windows every model trained on "
+                   "(validation excluded; every 2nd training window)", "split seed 0"):
+        assert needed in tables, needed
+    extrapolates = max(floors["oracle_to_mean_position"], floors["oracle_to_mean_orientation"]) > 0.25
+    assert ("this split tests extrapolation rather than relocalization" in tables) == extrapolates
+    # a result stored under another protocol (or before the training windows were recorded) is redone
+    task = ("novel", "shapes_6dof", "splstm-compact", 0)
+    assert acc._done(plan, tmp_path, task) is not None
+    assert acc._done(replace(plan, train_stride=3), tmp_path, task) is None
+    path = acc._run_dir(tmp_path, task) / "result.json"
+    stored = json.loads(path.read_text())
+    path.write_text(json.dumps({k: v for k, v in stored.items() if k != "train"}))
+    assert acc._done(plan, tmp_path, task) is None
+
+
+def test_estimate_seconds_falls_with_thinning():
+    from dataclasses import replace
+
+    from benchmarks import bench_accuracy as acc
+
+    rates = {m: 100.0 for m in acc.FULL.budgets}
+    ms = {m: 10.0 for m in acc.FULL.budgets}
+    full = acc.estimate_seconds(acc.FULL, rates, ms)
+    assert acc.estimate_seconds(replace(acc.FULL, train_stride=4), rates, ms) < full
+    assert acc.estimate_seconds(replace(acc.FULL, max_train_images=50), rates, ms) < full
+
+
 def test_reduce_plan_errors():
     from benchmarks import bench_accuracy as acc
 

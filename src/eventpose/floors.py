@@ -92,22 +92,24 @@ def score_floors(train_images: np.ndarray, train_poses: np.ndarray, test_images:
 
 
 def score_sequence_floors(sequence, windows: Windows, train: np.ndarray, test: np.ndarray, *,
-                          fractions=(1.0,), train_fraction: float = 1.0) -> dict[float, dict[str, dict[str, float]]]:
+                          fractions=(1.0,), train_fraction: float = 1.0,
+                          factor: int = NEAREST_IMAGE_FACTOR) -> dict[float, dict[str, dict[str, float]]]:
     """The floors of one sequence's split: ``{fraction: {floor: four figures}}``.
 
     ``train``, ``test`` index ``windows`` (the sequence's windows; labels from its ground truth):
     the windows a model trained on and its test windows. The training images keep the last
     ``train_fraction`` of each window's events (as the model saw them); the test images the last
-    ``fraction`` (the robustness study; only the nearest image depends on it)."""
+    ``fraction`` (the robustness study; only the nearest image depends on it). ``factor``: the
+    nearest image's block size (:func:`floor_images`)."""
     train_windows = windows.take(np.asarray(train, dtype=np.int64))
     test_windows = windows.take(np.asarray(test, dtype=np.int64))
     train_poses = window_labels(train_windows, sequence.poses).as_array()
     test_poses = window_labels(test_windows, sequence.poses).as_array()
-    train_images = floor_images(sequence.events, select_fraction(train_windows, train_fraction), sequence.shape)
-    return {float(f): score_floors(train_images, train_poses,
-                                   floor_images(sequence.events, select_fraction(test_windows, f), sequence.shape),
-                                   test_poses)
-            for f in fractions}
+    def images(w: Windows, fraction: float) -> np.ndarray:
+        return floor_images(sequence.events, select_fraction(w, fraction), sequence.shape, factor=factor)
+
+    train_images = images(train_windows, train_fraction)
+    return {float(f): score_floors(train_images, train_poses, images(test_windows, f), test_poses) for f in fractions}
 
 
 def oracle_to_mean(figures: dict[str, dict[str, float]]) -> dict[str, float]:
