@@ -139,3 +139,17 @@ def test_oracle_nearest_poses_golden():
         oracle_nearest_poses(train, test[:, :6])
     with pytest.raises(ValueError):
         oracle_nearest_poses(train[:0], test)
+
+
+def test_nearest_neighbours_blocks_agree_with_brute_force_including_ties():
+    rng = np.random.default_rng(3)
+    # few levels and few elements: many exact ties, which must go to the lowest index
+    train = rng.integers(0, 3, size=(300, 2, 3)).astype(np.uint8)
+    queries = rng.integers(0, 3, size=(70, 2, 3)).astype(np.uint8)
+    a, b = train.reshape(300, -1).astype(np.int64), queries.reshape(70, -1).astype(np.int64)
+    l1 = np.abs(b[:, None] - a[None]).sum(axis=2)
+    hamming = (b[:, None] != a[None]).sum(axis=2)
+    for max_elements in (1, 7, 100, 1 << 24):  # blocks of 1, 1, 4 and 300 rows
+        assert nearest_neighbours(train, queries, max_elements=max_elements).tolist() == np.argmin(l1, axis=1).tolist()
+        assert nearest_neighbours(train, queries, metric="hamming", max_elements=max_elements).tolist() == \
+            np.argmin(hamming, axis=1).tolist()

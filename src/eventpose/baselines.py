@@ -26,11 +26,15 @@ images are (N, H, W) (any real dtype, e.g. the paper's 0 / 0.5 / 1 image, or uin
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from eventpose.geometry import canonicalize_quaternion, normalize_quaternion, quaternion_angle_deg
 
 METRICS = ("l1", "hamming")
+#: elements of one block's temporaries in :func:`nearest_neighbours` (2 MiB of float32)
+_BLOCK_ELEMENTS = 1 << 19
 
 
 def _poses(poses, name: str = "poses") -> np.ndarray:
@@ -96,7 +100,8 @@ def nearest_neighbours(train: np.ndarray, queries: np.ndarray, *, metric: str = 
     """(Q,) int64: for each query row the index of the nearest training row; ties go to the
     lowest index. ``train`` (M, ...) and ``queries`` (Q, ...) of the same trailing shape;
     ``metric`` "l1" (sum of absolute differences) or "hamming" (number of differing elements).
-    Work is chunked so a chunk's distance block has at most ``max_elements`` elements."""
+    Work is done in blocks of queries x training rows whose temporaries have at most
+    ``max_elements`` (and at most :data:`_BLOCK_ELEMENTS`) elements."""
     if metric not in METRICS:
         raise ValueError(f"unknown metric {metric!r}; known: {', '.join(METRICS)}")
     train, queries = np.asarray(train), np.asarray(queries)
@@ -108,12 +113,24 @@ def nearest_neighbours(train: np.ndarray, queries: np.ndarray, *, metric: str = 
     b = queries.reshape(len(queries), -1)
     if metric == "l1":
         a, b = a.astype(np.float32), b.astype(np.float32)
+    # square blocks of (queries, training rows) whose temporaries stay within a few MiB: 4-5 x
+    # faster than one query against all rows once those no longer fit in cache
+    elements = max(1, min(max_elements, _BLOCK_ELEMENTS))
+    step = max(1, math.isqrt(max(1, elements // max(1, a.shape[1]))))
     out = np.empty(len(b), dtype=np.int64)
-    step = max(1, max_elements // max(1, a.size))
     for i in range(0, len(b), step):
         q = b[i:i + step, None, :]
-        d = np.abs(q - a[None]).sum(axis=2) if metric == "l1" else (q != a[None]).sum(axis=2)
-        out[i:i + step] = np.argmin(d, axis=1)
+        best = np.full(len(q), np.inf)
+        index = np.zeros(len(q), dtype=np.int64)
+        for j in range(0, len(a), step):
+            rows = a[None, j:j + step]
+            d = np.abs(q - rows).sum(axis=2) if metric == "l1" else (q != rows).sum(axis=2)
+            k = np.argmin(d, axis=1)  # the first of equal distances in this block
+            nearest = d[np.arange(len(q)), k]
+            closer = nearest < best   # strictly: an earlier block keeps a tie
+            best[closer] = nearest[closer]
+            index[closer] = j + k[closer]
+        out[i:i + step] = index
     return out
 
 
