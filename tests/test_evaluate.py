@@ -409,3 +409,20 @@ def test_cli_evaluate_prints_the_floors_and_writes_them_beside_the_comparison(ti
     assert f"note: {results['solvability']['fitted_on']}" in out
     comparison = (tmp_path / "cmp" / "comparison.md").read_text()
     assert "posenet-compact median pos. (m)" in comparison and "tiny: nearest image (floor)" in comparison
+
+
+def test_an_old_checkpoint_without_split_seed_or_thinning_keys_evaluates(tiny, tmp_path):
+    from eventpose.checkpoint import load_checkpoint
+
+    _, seq_folder, run, results = tiny
+    ckpt = load_checkpoint(run)
+    config = {k: v for k, v in ckpt["config"].items() if k != "split_seed"}
+    config["data"] = {k: v for k, v in config["data"].items() if k not in ("train_stride", "max_train_images")}
+    (entry,) = ckpt["sequences"]
+    split = {k: entry["split"][k] for k in ("kind", "train", "val", "test")}
+    old = {k: v for k, v in ckpt.items() if k != "path"}
+    old.update(config=config, sequences=[{"name": entry["name"], "path": entry["path"], "split": split}])
+    save_checkpoint(old, tmp_path / "old" / "checkpoints" / "best.pt")
+    again = evaluate_run(tmp_path / "old", fractions=(), write=False)
+    assert again["sequences"] == results["sequences"]
+    assert again["floors"] == results["floors"] and again["solvability"]["sequences"][0]["num_train"] == 38
