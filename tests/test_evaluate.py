@@ -426,3 +426,11 @@ def test_an_old_checkpoint_without_split_seed_or_thinning_keys_evaluates(tiny, t
     again = evaluate_run(tmp_path / "old", fractions=(), write=False)
     assert again["sequences"] == results["sequences"]
     assert again["floors"] == results["floors"] and again["solvability"]["sequences"][0]["num_train"] == 38
+
+
+def test_cli_evaluate_json_carries_the_floors(tiny, capsys):
+    _, _, run, results = tiny
+    assert main(["evaluate", str(run), "--json", "--fractions", "none", "--no-plots"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["floors"] == results["floors"] and printed["solvability"] == results["solvability"]
+    assert printed["notes"] == []
