@@ -9,6 +9,8 @@ real figures.
 - ``read``: parsing events.txt (eventpose vs pandas, numpy, evlib), peak memory, the cache
   (:mod:`benchmarks.bench_read`);
 - ``simulate``: simulated seconds per wall second per scene (:mod:`benchmarks.bench_simulate`);
+- ``motion``: the simulated suite's motion statistics against the real recordings'
+  (:mod:`benchmarks.bench_motion`);
 - ``images``: event images of a whole sequence, each representation vs a per-window loop
   (:mod:`benchmarks.bench_images`);
 - ``models``: inference (batch 1 / 8, 1 / 2 threads) and training speed of every model
@@ -33,6 +35,7 @@ from typing import Callable
 BENCHMARKS = {
     "read": ("Reading events.txt and the cache", True),
     "simulate": ("Simulation", True),
+    "motion": ("The simulated suite's motion against the real recordings", True),
     "images": ("Event images", True),
     "models": ("Models: inference and training speed", True),
     "contention": ("Models: 1 or 2 threads when the other core is busy", True),
@@ -70,6 +73,22 @@ def _simulate(quick: bool, options: dict):
             rows[i] = Row(r.name, r.value, r.unit, 1.0, "real time", note="ratio > 1: faster than real time")
     intro = (f"Each scene along its default motion for {duration:g} simulated s, full 240 x 180 sensor, default "
              "config; one run per scene (bench_simulate's figures are single runs, not medians).")
+    return rows, intro
+
+
+def _motion(quick: bool, options: dict):
+    from benchmarks.bench_motion import TOLERANCE, bench_motion
+
+    duration = 20.0 if quick else options.get("motion_duration", 60.0)
+    names = ("shapes_rotation", "shapes_6dof") if quick else None
+    rows, table = bench_motion(duration, names=names)
+    intro = (f"The ground truth of `eventpose simulate-suite` ({duration:g} s per sequence, seed 0: the trajectories "
+             "alone, computed as the simulator draws them) against the real recordings' motion statistics, measured "
+             "with the same definitions (`eventpose.motion`; `eventpose inspect` prints them for any recording). "
+             "Rotation archetypes follow shapes_rotation, 6-DoF ones the 6-DoF poster recording, translation ones "
+             f"the poster's translation with a few degrees of rotation; target: each within +-{TOLERANCE:.0%}. "
+             "The generator calibrates the medians, swings and position spreads of each path to the real figures; "
+             "the tails (p95, max) follow from its shape parameters.\n\n" + table)
     return rows, intro
 
 
@@ -148,7 +167,7 @@ def _accuracy(quick: bool, options: dict):
     return rows, intro, section
 
 
-RUNNERS = {"read": _read, "simulate": _simulate, "images": _images, "models": _models, "contention": _contention,
+RUNNERS = {"read": _read, "simulate": _simulate, "motion": _motion, "images": _images, "models": _models, "contention": _contention,
            "stream": _stream, "accuracy": _accuracy}
 
 

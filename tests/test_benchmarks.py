@@ -347,3 +347,23 @@ def test_cli_bench_without_a_checkout(monkeypatch, capsys):
     assert cli.main(["bench", "--quick"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("eventpose: error: ") and "source checkout" in err[0]
+
+
+def test_motion_bench_holds_the_suite_against_the_real_recordings():
+    from benchmarks.bench_motion import REAL, bench_motion, suite_statistics
+    from eventpose.motion import motion_statistics
+    from eventpose.simulate import simulate_sequence
+    from eventpose.simulate.sequence import suite_seed
+
+    rows, table = bench_motion(20.0, names=("shapes_rotation",))
+    assert "| real shapes_rotation (60 s) |" in table and "| suite shapes_rotation (rotation) |" in table
+    assert rows and all(r.baseline_name == "real shapes_rotation" for r in rows)
+    median = next(r for r in rows if r.name.endswith("angle to mean deg median"))
+    assert median.baseline == REAL["shapes_rotation"]["angle_to_mean_deg"][0]
+    assert median.note.startswith("within")
+    # the statistics are those of the ground truth the suite writes
+    seq = simulate_sequence("shapes", "rotation", 0.2, suite_seed(0, "shapes_rotation"), scene_seed=0,
+                            width=24, height=18)
+    assert seq.poses is not None
+    from_bench = suite_statistics(0.2, names=("shapes_rotation",))["shapes_rotation"]
+    assert from_bench == motion_statistics(seq.poses)

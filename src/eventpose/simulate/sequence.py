@@ -38,8 +38,10 @@ def default_calibration(width: int = DEFAULT_WIDTH, height: int = DEFAULT_HEIGHT
     return Calibration(f, f, width / 2.0, height / 2.0)
 
 
-def _streams(seed: int, scene_seed: int | None) -> dict[str, np.random.Generator]:
-    """Independent generators per part, so e.g. a longer duration keeps the same textures."""
+def simulation_streams(seed: int, scene_seed: int | None = None) -> dict[str, np.random.Generator]:
+    """Independent generators per part ("scene", "trajectory", "thresholds", "noise") of the
+    simulation with ``seed`` (textures from ``scene_seed``, default ``seed``), so e.g. a longer
+    duration keeps the same textures, and the trajectory can be drawn without rendering."""
     scene_seq = np.random.SeedSequence([seed if scene_seed is None else scene_seed, 0])
     trajectory_seq, threshold_seq, noise_seq = np.random.SeedSequence([seed, 1]).spawn(3)
     return {
@@ -85,7 +87,7 @@ def simulate_sequence(scene: str, motion: str, duration_s: float, seed: int, rat
     ((36, 48), 0.01)
     """
     _check(scene, motion, duration_s, rate_hz)
-    streams = _streams(seed, scene_seed)
+    streams = simulation_streams(seed, scene_seed)
     world = build_scene(scene, streams["scene"])
     trajectory = make_trajectory(motion, duration_s, streams["trajectory"])
     calibration = calibration if calibration is not None else default_calibration(width, height)
@@ -142,7 +144,7 @@ def write_frames(folder: str | os.PathLike, scene: str, motion: str, duration_s:
     import cv2
 
     _check(scene, motion, duration_s, frames_hz)
-    streams = _streams(seed, scene_seed)
+    streams = simulation_streams(seed, scene_seed)
     renderer = SceneRenderer(build_scene(scene, streams["scene"]),
                              calibration if calibration is not None else default_calibration(width, height),
                              width, height)
