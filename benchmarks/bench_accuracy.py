@@ -81,6 +81,8 @@ class AccuracyPlan:
     #: train on every K-th training window / at most N of them (the run's data.train_stride, max_train_images)
     train_stride: int = 1
     max_train_images: int | None = None
+    #: score at most this many test windows per sequence, evenly spaced (models and floors alike)
+    max_test_windows: int | None = None
     notes: tuple[str, ...] = field(default_factory=tuple)
 
     def fractions_of(self, model: str) -> tuple[float, ...]:
@@ -99,9 +101,10 @@ class AccuracyPlan:
                             for m, b in self.budgets.items())
         thinning = "".join([f", data.train_stride {self.train_stride}" if self.train_stride > 1 else "",
                             f", data.max_train_images {self.max_train_images}" if self.max_train_images else ""])
+        testing = (f" (scored on {self.max_test_windows} of them, evenly spaced)" if self.max_test_windows else "")
         return (f"plan **{self.name}**: simulated suite (seed {self.suite_seed}), {self.duration_s:g} s per sequence "
                 f"(ground truth at 200 Hz: {int(self.duration_s * 200)} windows, 70 % train of which 10 % "
-                f"validation{thinning}, 30 % test; split seed {self.split_seed} for every model seed); {budgets}; "
+                f"validation{thinning}, 30 % test{testing}; split seed {self.split_seed} for every model seed); {budgets}; "
                 f"demo recipe otherwise (AdamW, one-cycle, lr 2e-3, "
                 f"normalised positions); {self.threads or 'default'} torch thread(s); bayesian-posenet scored "
                 f"with {self.mc_samples} MC samples (the paper: 40); robustness otherwise at fractions "
@@ -111,9 +114,10 @@ class AccuracyPlan:
 
 COMPACT = ("splstm-compact", "posenet-compact")
 FULL = AccuracyPlan(
-    "full", 4.0, PAPER_RANDOM_SPLIT, PAPER_NOVEL_SPLIT,
+    "full", 60.0, PAPER_RANDOM_SPLIT, PAPER_NOVEL_SPLIT,
     {"splstm-compact": Budget(8, 32, (0, 1, 2)), "posenet-compact": Budget(8, 32, (0, 1, 2)),
-     "posenet": Budget(2, 16, fractions=(0.1, 0.5, 1.0)), "bayesian-posenet": Budget(2, 16, fractions=(0.1, 0.5, 1.0))})
+     "posenet": Budget(2, 16, fractions=(0.1, 0.5, 1.0)), "bayesian-posenet": Budget(2, 16, fractions=(0.1, 0.5, 1.0))},
+    train_stride=15, max_test_windows=600)
 QUICK = AccuracyPlan(
     "quick", 1.0, ("shapes_rotation",), ("shapes_6dof",),
     {"splstm-compact": Budget(1, 32), "posenet-compact": Budget(1, 32), "posenet": Budget(1, 8),
@@ -160,7 +164,8 @@ def _config(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: st
 
 def _protocol(plan: AccuracyPlan) -> dict:
     """What a stored result must match to be reused: the windows it trained and tested on."""
-    return {"split_seed": plan.split_seed, "train_stride": plan.train_stride, "max_train_images": plan.max_train_images}
+    return {"split_seed": plan.split_seed, "train_stride": plan.train_stride, "max_train_images": plan.max_train_images,
+            "max_test_windows": plan.max_test_windows}
 
 
 def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: str, seq, run: Path) -> dict:
@@ -176,12 +181,12 @@ def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, 
     t0 = time.perf_counter()
     # the floors are computed once per (split, sequence) by run_accuracy, not per seed
     evaluation = evaluate_checkpoint(ckpt, [seq], fractions=plan.fractions_of(model), mc_samples=plan.mc_samples,
-                                     time_inference_repeats=3, floors=False)
+                                     time_inference_repeats=3, floors=False, max_test_windows=plan.max_test_windows)
     recorded = ckpt["sequences"][0]["split"]
     result = {
         "model": model, "seed": seed, "split": split, "sequence": seq.name, "epochs": budget.epochs,
         "batch_size": budget.batch_size, "train_s": train_s, "eval_s": time.perf_counter() - t0, **_protocol(plan),
-        "train": [int(i) for i in recorded["train"]], "test": [int(i) for i in recorded["test"]],
+        "train": [int(i) for i in recorded["train"]], "test": _scored_test(plan, recorded["test"]),
         **{k: evaluation.results["sequences"][0][k] for k in FIGURES},
         "robustness": {str(r["fraction"]): {k: r["sequences"][0][k] for k in FIGURES}
                        for r in evaluation.results["robustness"]},
@@ -200,11 +205,22 @@ def _floors(plan: AccuracyPlan, seq, windows, split_kind: str) -> dict:
     config = _config(plan, model, budget, 0, split_kind)
     split = run_split(config, len(windows))
     fractions = sorted({*plan.all_fractions(), 1.0})
-    scored = score_sequence_floors(seq, windows, split.train, split.test, fractions=fractions,
+    test = np.asarray(_scored_test(plan, split.test), dtype=np.int64)
+    scored = score_sequence_floors(seq, windows, split.train, test, fractions=fractions,
                                    train_fraction=config.data.fraction, factor=plan.nn_factor)
     out = {name: {**scored[1.0][name], "robustness": {str(f): scored[f][name] for f in fractions}} for name in FLOORS}
     return {**out, **oracle_to_mean(scored[1.0]), **_protocol(plan), "train": split.train.tolist(),
-            "test": split.test.tolist()}
+            "test": test.tolist()}
+
+
+def _scored_test(plan: AccuracyPlan, test) -> list[int]:
+    """The test windows a run is scored on: all, or the plan's evenly spaced subset."""
+    from eventpose.splits import thin_training
+
+    test = np.asarray(test, dtype=np.int64)
+    if plan.max_test_windows is not None:
+        test = thin_training(test, max_images=plan.max_test_windows)
+    return [int(i) for i in test]
 
 
 def _run_dir(out: Path, task: tuple[str, str, str, int]) -> Path:
@@ -519,6 +535,8 @@ def estimate_seconds(plan: AccuracyPlan, train_images_per_s: dict[str, float], e
     inference times (ms per image, MC included) per model, and the simulator's speed."""
     windows = int(plan.duration_s * 200)
     train_images, test_images = math.ceil(0.63 * windows / plan.train_stride), 0.3 * windows
+    if plan.max_test_windows is not None:
+        test_images = min(test_images, plan.max_test_windows)
     if plan.max_train_images is not None:
         train_images = min(train_images, plan.max_train_images)
     total = len(dict.fromkeys(s for _, s in plan.experiments())) * plan.duration_s / simulate_speed

@@ -262,7 +262,7 @@ def test_estimate_seconds_falls_with_thinning():
     rates = {m: 100.0 for m in acc.FULL.budgets}
     ms = {m: 10.0 for m in acc.FULL.budgets}
     full = acc.estimate_seconds(acc.FULL, rates, ms)
-    assert acc.estimate_seconds(replace(acc.FULL, train_stride=4), rates, ms) < full
+    assert acc.estimate_seconds(replace(acc.FULL, train_stride=2 * acc.FULL.train_stride), rates, ms) < full
     assert acc.estimate_seconds(replace(acc.FULL, max_train_images=50), rates, ms) < full
 
 

@@ -434,3 +434,30 @@ def test_cli_evaluate_json_carries_the_floors(tiny, capsys):
     printed = json.loads(capsys.readouterr().out)
     assert printed["floors"] == results["floors"] and printed["solvability"] == results["solvability"]
     assert printed["notes"] == []
+
+
+def test_max_test_windows_scores_an_evenly_spaced_subset_for_model_and_floors(tiny, tmp_path, capsys):
+    import shutil
+
+    from eventpose.checkpoint import load_checkpoint
+    from eventpose.evaluate import evaluate_checkpoint, find_checkpoint
+    from eventpose.splits import thin_training
+
+    _, seq_folder, run, full = tiny
+    sub = evaluate_run(run, fractions=(1.0,), write=False, max_test_windows=5)
+    assert sub["max_test_windows"] == 5 and full["max_test_windows"] is None
+    assert sub["sequences"][0]["num_test"] == 5 < full["sequences"][0]["num_test"]
+    for floor in sub["floors"].values():
+        assert floor["sequences"][0]["num_test"] == 5
+    # the windows are the evenly spaced ones of the recorded test split: the errors equal those
+    # of the full evaluation at those windows
+    ckpt = load_checkpoint(find_checkpoint(run)[1])
+    test = np.asarray(ckpt["sequences"][0]["split"]["test"])
+    pick = thin_training(test, max_images=5)
+    position = np.searchsorted(test, pick)
+    poses_full = np.loadtxt(run / "eval" / "tiny_poses.txt")
+    ev = evaluate_checkpoint(ckpt, [read_sequence(seq_folder)], fractions=(1.0,), max_test_windows=5, floors=False)
+    np.testing.assert_allclose(ev.sequences[0].predicted, poses_full[position, 1:], atol=1e-6)
+    copy = shutil.copytree(run, tmp_path / "run")  # the CLI rewrites RUN/eval: leave the fixture's alone
+    assert main(["evaluate", str(copy), "--max-test", "5", "--json", "--no-plots"]) == 0
+    assert json.loads(capsys.readouterr().out)["sequences"][0]["num_test"] == 5

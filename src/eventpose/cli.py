@@ -294,6 +294,8 @@ def add_evaluate(sub) -> None:
                    help="Monte-Carlo passes for bayesian-posenet (default 40; 0: one deterministic pass)")
     p.add_argument("--batch-size", type=int, default=64)
     p.add_argument("--no-plots", action="store_true", help="write the tables and results.json only")
+    p.add_argument("--max-test", type=int, default=None, metavar="N",
+                   help="score at most N test windows per sequence, evenly spaced (model and floors alike)")
     p.add_argument("--out", metavar="DIR", help="also write the side-by-side table as DIR/comparison.md and .csv")
     p.add_argument("--progress", action="store_true", help="show a progress bar")
 
@@ -318,7 +320,7 @@ def run_evaluate(args) -> int:
     fractions = _parse_fractions(args.fractions)
     results = [evaluate_run(run, data=args.data, fractions=fractions, device=args.device,
                             mc_samples=args.mc_samples, batch_size=args.batch_size, plots=not args.no_plots,
-                            progress=args.progress)
+                            progress=args.progress, max_test_windows=args.max_test)
                for run in args.runs]
     table = compare_runs(results)
     floors = floors_table(results)

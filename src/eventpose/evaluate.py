@@ -205,6 +205,7 @@ def evaluate_checkpoint(
     progress: bool = False,
     time_inference_repeats: int = 20,
     floors: bool = True,
+    max_test_windows: int | None = None,
 ) -> Evaluation:
     """Evaluate a loaded checkpoint on ``sequences`` (:class:`~eventpose.types.Sequence`, one per
     ``ckpt["sequences"]`` entry, in that order) over each one's test split.
@@ -213,13 +214,16 @@ def evaluate_checkpoint(
     prediction. ``mc_samples``: Monte-Carlo passes for a model with MC dropout (None: 40, 0: one
     deterministic pass). ``floors``: also score the three floors per sequence, fitted on the
     windows the model trained on (the split's "train"), from the sequences given here (no second
-    read). Numbers are in metres and degrees. No file is written.
+    read). ``max_test_windows``: score at most that many test windows per sequence, evenly spaced
+    over the test split (the model and the floors alike; results.json records it), for long
+    recordings whose thousands of test windows say no more than a few hundred. Numbers are in
+    metres and degrees. No file is written.
     """
     from eventpose.checkpoint import model_from_checkpoint
     from eventpose.config import TrainConfig
     from eventpose.data import EventWindowDataset, PoseNormalizer
     from eventpose.predict import predict_poses, time_inference
-    from eventpose.splits import Split
+    from eventpose.splits import Split, thin_training
     from eventpose.summary import sequence_windows
 
     entries = ckpt["sequences"]
@@ -248,9 +252,10 @@ def evaluate_checkpoint(
         _check_split(seq, windows, split, name)
         if len(split.test) == 0:
             raise InputError(f"the run's split of {name!r} has no test windows", path=ckpt.get("path"))
+        test = split.test if max_test_windows is None else thin_training(split.test, max_images=max_test_windows)
 
         def dataset(fraction: float):
-            return EventWindowDataset(seq, windows, split.test, representation=dc.representation,
+            return EventWindowDataset(seq, windows, test, representation=dc.representation,
                                       representation_options=dc.representation_options, fraction=fraction,
                                       input_size=model.input_size, normalizer=normalizer, channels=channels)
 
@@ -266,7 +271,7 @@ def evaluate_checkpoint(
                 robustness[f] = summarize_errors(*pose_errors(predict(sub).poses, sub.poses))
         floor_figures = {}
         if floors:
-            floor_figures = score_sequence_floors(seq, windows, split.train, split.test,
+            floor_figures = score_sequence_floors(seq, windows, split.train, test,
                                                   train_fraction=dc.fraction)[1.0]
         evaluations.append(SequenceEvaluation(name, ds.t.copy(), pred.poses, ds.poses.copy(), pos_err, ori_err,
                                               pred.position_std_m, pred.orientation_std_deg, robustness,
@@ -280,6 +285,7 @@ def evaluate_checkpoint(
         "run": None,
         "checkpoint": ckpt.get("path"),
         "epoch": ckpt.get("epoch"),
+        "max_test_windows": max_test_windows,
         "sequences": summaries,
         "average": average_summaries(summaries),
         "inference_ms_batch1": time_inference(model, (channels, *model.input_size), batch_size=1,
@@ -439,8 +445,10 @@ def evaluate_run(
     write: bool = True,
     plots: bool = True,
     progress: bool = False,
+    max_test_windows: int | None = None,
 ) -> dict:
-    """Evaluate the run folder (or checkpoint file) ``run`` on its test split; results.json's
+    """Evaluate the run folder (or checkpoint file) ``run`` on its test split (at most
+    ``max_test_windows`` of its windows, evenly spaced, when given); results.json's
     dict (see the module docstring). ``data`` overrides the checkpoint's sequence paths (matched
     by name; positionally for a one-sequence run). With ``write``, RUN/eval/ is written and the
     dict gains "files" (relative to RUN/eval) and "eval_dir". InputError for a run without a
@@ -454,7 +462,7 @@ def evaluate_run(
     sizes = [(e.get("width"), e.get("height")) for e in ckpt["sequences"]]
     sequences = [read_sequence(p, sensor_size=size if None not in size else None) for p, size in zip(paths, sizes)]
     evaluation = evaluate_checkpoint(ckpt, sequences, fractions=fractions, device=device, mc_samples=mc_samples,
-                                     batch_size=batch_size, progress=progress)
+                                     batch_size=batch_size, progress=progress, max_test_windows=max_test_windows)
     evaluation.results["run"] = str(folder)
     results = dict(evaluation.results)
     if write:
