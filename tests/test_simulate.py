@@ -292,3 +292,15 @@ def test_bad_motion():
         make_trajectory("wobble", 1.0, np.random.default_rng(0))
     with pytest.raises(InputError, match="duration"):
         make_trajectory("6dof", 0.0, np.random.default_rng(0))
+
+
+def test_render_is_finite_where_the_view_grazes_the_wall():
+    """A view whose horizon runs through a pixel (here yaw 94.54 deg, pitch 0.3 deg from the home
+    view) made warpPerspective return NaN there, and the event simulator wrote NaN times."""
+    import cv2
+
+    renderer = SceneRenderer(build_scene("hdr", np.random.default_rng(0)), default_calibration(), 240, 180)
+    for yaw in (94.54, 90.0, 89.5, 95.0):
+        rot, _ = cv2.Rodrigues(np.radians([0.3, yaw, 0.0]))
+        image = renderer.render_log(HOME_ROTATION @ rot, HOME_POSITION, 0.0)
+        assert np.isfinite(image).all()

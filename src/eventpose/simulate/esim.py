@@ -220,6 +220,8 @@ def simulate_events(render_log: Callable[[float], np.ndarray], t_start_s: float,
         if t_end_s - t_new < 0.1 * config.min_dt_s:
             t_new = t_end_s
         log_new = np.ascontiguousarray(render_log(t_new), dtype=np.float32)
+        if not cv2.checkRange(log_new):
+            raise ValueError(f"the renderer gave a non-finite log intensity at t = {t_new:.9f} s")
         num_samples += 1
         active = _active_pixels(log_new, reference, c_pos, minus_c_neg, width)
         pixel, polarity, fraction, active, new_reference = threshold_crossings(

@@ -142,6 +142,9 @@ class SceneRenderer:
                 for plane in group.planes:
                     image = self._draw(image, plane, rotation, position, gr if moving else None,
                                        gt if moving else None)
+        # a ray that grazes a plane (its horizon runs through the pixel) can come back NaN from
+        # warpPerspective: show the void there, so log intensity and events stay finite
+        cv2.patchNaNs(image, _VOID_INTENSITY)
         return image
 
     def render_log(self, rotation: np.ndarray, position: np.ndarray, t: float, eps: float = 1e-3) -> np.ndarray:
@@ -186,7 +189,8 @@ class SceneRenderer:
         if needs_mask:
             ys, xs = np.mgrid[y0:y1, x0:x1].astype(np.float64)
             valid = _ray_depth_sign_ok(normal_cam, plane_offset, self.k_inv, xs, ys).astype(np.float32)
-            intensity = intensity * valid
+            # where/not multiply: at a ray that grazes the plane warpPerspective can give NaN
+            intensity = np.where(valid > 0, intensity, np.float32(0.0))
             alpha = valid if alpha is None else alpha * valid
             if image is None:
                 return intensity + np.float32(_VOID_INTENSITY) * (1.0 - alpha)
