@@ -28,6 +28,7 @@ class DataConfig:
     max_train_images: int | None = None  # then at most N of them, evenly spaced (None: all)
     max_gap_s: float | None = None   # drop windows across a ground-truth gap longer than this
     channels: int | None = None      # replicate a one-channel image (None: the representation's)
+    augment: dict = field(default_factory=dict)  # training augmentations (eventpose.augment.Augmentation)
 
 
 @dataclass

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from eventpose.augment import Augmentation, augment_windows
 from eventpose.representations import codes_to_image, num_channels, polarity_codes, represent
 from eventpose.types import PoseArray, Sequence
 from eventpose.windows import Windows, select_fraction, window_labels
@@ -77,7 +78,9 @@ class EventWindowDataset(torch.utils.data.Dataset):
     quaternion; positions normalised by ``normalizer``). ``fraction`` keeps the last fraction of
     each window's events (robustness study). ``input_size`` (H, W) resizes by nearest
     neighbour; ``channels`` replicates a one-channel representation (e.g. 3 for an RGB-shaped
-    network). ``__getitems__`` builds a whole batch at once (the DataLoader uses it).
+    network). ``augmentation`` (:class:`~eventpose.augment.Augmentation`) applies to
+    :meth:`images` called with a generator (training); the labels never change.
+    ``__getitems__`` builds a whole batch at once (the DataLoader uses it).
     """
 
     def __init__(
@@ -93,6 +96,7 @@ class EventWindowDataset(torch.utils.data.Dataset):
         normalizer: PoseNormalizer | None = None,
         channels: int | None = None,
         max_cache_bytes: int = 1 << 30,
+        augmentation: Augmentation | None = None,
     ) -> None:
         self.sequence = sequence
         self.indices = np.arange(len(windows), dtype=np.int64) if indices is None else np.asarray(indices, dtype=np.int64)
@@ -101,6 +105,7 @@ class EventWindowDataset(torch.utils.data.Dataset):
         self.representation_options = dict(representation_options or {})
         self.input_size = None if input_size is None else tuple(input_size)
         self.normalizer = normalizer or PoseNormalizer.identity()
+        self.augmentation = augmentation if augmentation is not None and augmentation.active else None
         self.base_channels = num_channels(representation, **self.representation_options)
         self.channels = self.base_channels if channels is None else int(channels)
         if self.channels != self.base_channels and self.base_channels != 1:
@@ -121,10 +126,15 @@ class EventWindowDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.windows)
 
-    def images(self, positions) -> torch.Tensor:
-        """(B, C, H', W') float32 images of dataset positions ``positions``."""
+    def images(self, positions, rng: np.random.Generator | None = None) -> torch.Tensor:
+        """(B, C, H', W') float32 images of dataset positions ``positions``; with ``rng`` and an
+        augmentation, of the augmented events drawn from ``rng``."""
         positions = np.asarray(positions, dtype=np.int64).reshape(-1)
-        if self._codes is not None:
+        if rng is not None and self.augmentation is not None:
+            events, windows = augment_windows(self.sequence.events, self.windows.take(positions), self.sequence.shape,
+                                              self.augmentation, rng)
+            x = represent(self.representation, events, windows, self.sequence.shape, **self.representation_options)
+        elif self._codes is not None:
             x = codes_to_image(self._codes[torch.from_numpy(positions)].numpy())[:, None]
         else:
             x = represent(self.representation, self.sequence.events, self.windows.take(positions),

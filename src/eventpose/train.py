@@ -98,7 +98,11 @@ def prepare_data(config: TrainConfig, sequences: list[Sequence], model: torch.nn
             normalizer = PoseNormalizer.identity()
     common = dict(representation=dc.representation, representation_options=dc.representation_options,
                   input_size=model.input_size, normalizer=normalizer, channels=_input_channels(config, model))
-    train = [EventWindowDataset(seq, w, s.train, fraction=dc.fraction, **common) for seq, w, s in zip(sequences, windows, splits)]
+    from eventpose.augment import Augmentation
+
+    augmentation = Augmentation.from_dict(dc.augment)
+    train = [EventWindowDataset(seq, w, s.train, fraction=dc.fraction, augmentation=augmentation, **common)
+             for seq, w, s in zip(sequences, windows, splits)]
     val = [EventWindowDataset(seq, w, s.val, **common) for seq, w, s in zip(sequences, windows, splits) if len(s.val)]
     return TrainData(sequences, splits, normalizer, train, val)
 
@@ -153,8 +157,8 @@ def _batches(datasets: list[EventWindowDataset], batch_size: int, rng: np.random
         yield [(int(i), position[pick][owner[pick] == i]) for i in np.unique(owner[pick])]
 
 
-def _batch_tensors(datasets, parts, device):
-    x = torch.cat([datasets[i].images(pos) for i, pos in parts]).to(device, non_blocking=True)
+def _batch_tensors(datasets, parts, device, rng: np.random.Generator | None = None):
+    x = torch.cat([datasets[i].images(pos, rng) for i, pos in parts]).to(device, non_blocking=True)
     y = torch.cat([datasets[i].targets(pos) for i, pos in parts]).to(device, non_blocking=True)
     return x, y
 
@@ -271,11 +275,12 @@ def _train_run(config: TrainConfig, sequences: list[Sequence], out: Path, *, res
             model.train()
             rng = np.random.default_rng([config.seed, epoch])
             batches = list(_batches(data.train, config.optim.batch_size, rng))
+            augment_rng = np.random.default_rng([config.seed, epoch, 1])  # its own stream: batches stay as before
             total_loss, seen, t0 = 0.0, 0, time.perf_counter()
             if bar is not None:
                 bar.set_description(f"epoch {epoch}/{config.optim.epochs}")
             for parts in batches:
-                x, y = _batch_tensors(data.train, parts, device)
+                x, y = _batch_tensors(data.train, parts, device, augment_rng)
                 with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=config.amp):
                     loss = loss_fn(model(x), y)
                 optimizer.zero_grad(set_to_none=True)
