@@ -24,8 +24,8 @@ over seeds and the range of initialisation (and shuffling) only.
 Every run's figures go to ``OUT/runs/<split>/<sequence>/<model>/seed<N>/result.json`` and a run
 whose result exists is not redone, so an interrupted run resumes. ``--accuracy-jobs N`` runs the
 trainings in N spawned worker processes (each with the plan's one torch thread). The full plan
-(:data:`FULL`) was sized for <= 2 h on a 2-core CPU: with ``--accuracy-jobs 2`` it took 67 min of
-wall time on the shared 2-core machine (its runs adding up to 121 min). ``--quick``
+(:data:`FULL`, 60 s sequences: every 15th training window, 300 test windows per sequence) is
+sized for <= 2 h on a 2-core CPU with ``--accuracy-jobs 2``; BENCHMARKS.md states what it took. ``--quick``
 (:data:`QUICK`) runs in a few minutes.
 
     python -m benchmarks --only accuracy --accuracy-out runs/bench-accuracy --accuracy-jobs 2
@@ -116,8 +116,8 @@ COMPACT = ("splstm-compact", "posenet-compact")
 FULL = AccuracyPlan(
     "full", 60.0, PAPER_RANDOM_SPLIT, PAPER_NOVEL_SPLIT,
     {"splstm-compact": Budget(8, 32, (0, 1, 2)), "posenet-compact": Budget(8, 32, (0, 1, 2)),
-     "posenet": Budget(2, 16, fractions=(0.1, 0.5, 1.0)), "bayesian-posenet": Budget(2, 16, fractions=(0.1, 0.5, 1.0))},
-    train_stride=15, max_test_windows=600)
+     "posenet": Budget(2, 16, fractions=(0.1, 1.0)), "bayesian-posenet": Budget(2, 16, fractions=(0.1, 1.0))},
+    mc_samples=4, train_stride=15, max_test_windows=300)
 QUICK = AccuracyPlan(
     "quick", 1.0, ("shapes_rotation",), ("shapes_6dof",),
     {"splstm-compact": Budget(1, 32), "posenet-compact": Budget(1, 32), "posenet": Budget(1, 8),
