@@ -273,3 +273,22 @@ def test_cli_train_split_and_thinning_flags(tiny_sequence, tmp_path, capsys):
     assert (split["train_stride"], split["max_train_images"], len(split["train"])) == (3, 5, 5)
     assert main(args[:-len(TINY)] + ["--train-stride", "0", "--out", str(tmp_path / "bad"), *TINY]) == 2
     assert "train_stride must be a whole number" in capsys.readouterr().err
+
+
+def test_the_novel_recipe_loads_and_trains_with_its_augmentations(tiny_sequence, tmp_path, capsys):
+    from eventpose.cli import main
+    from eventpose.demo import packaged_config
+    from eventpose.io import write_sequence
+
+    config = load_config(packaged_config("novel"), TINY + ["optim.epochs=1", "data.train_stride=2"])
+    assert config.split == "novel" and config.data.augment["drop_max"] > 0
+    result = train(config, [tiny_sequence], tmp_path / "lib", progress=False)
+    assert np.isfinite(result["train_loss"])
+    # `train --split novel` without --config takes it, and the run records it
+    folder = write_sequence(tmp_path / "tiny", tiny_sequence)
+    assert main(["train", "--data", str(folder), "--split", "novel", "--out", str(tmp_path / "cli"), "--epochs", "1",
+                 "--train-stride", "2", "--no-progress", *TINY]) == 0
+    assert "novel.toml" in capsys.readouterr().err
+    recorded = load_checkpoint(tmp_path / "cli")["config"]
+    assert recorded["split"] == "novel" and recorded["data"]["augment"] == config.data.augment
+    assert "[data.augment]" in (tmp_path / "cli" / "config.toml").read_text()

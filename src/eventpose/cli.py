@@ -257,12 +257,18 @@ def run_train(args) -> int:
              "data.train_stride": args.train_stride, "data.max_train_images": args.max_train_images,
              "device": args.device}
     overrides = list(args.overrides) + [f"{k}={_toml_literal(v)}" for k, v in flags.items() if v is not None]
-    config = load_config(args.config, overrides)
+    config_path = args.config
+    if config_path is None and args.split == "novel" and not args.resume:
+        from eventpose.demo import packaged_config
+
+        config_path = packaged_config("novel")  # the novel-split recipe (configs/novel.toml)
+        _say(f"--split novel: training with {config_path.name} (give --config to choose another)")
+    config = load_config(config_path, overrides)
     sequences = [read_sequence(path, sensor_size=tuple(args.sensor_size) if args.sensor_size else None,
                                sort=args.sort, use_cache=not args.no_cache, progress=sys.stderr.isatty())
                  for path in args.data]
     result = train(config, sequences, args.out, resume=args.resume, init=args.init, progress=not args.no_progress,
-                   resume_keys=explicit_keys(args.config, overrides), force=args.force)
+                   resume_keys=explicit_keys(config_path, overrides), force=args.force)
     for change in result["changes"]:
         _say(f"resumed with {change}")
     print(f"trained {config.model.name} for {result.get('epoch', 0)} epochs: {args.out}")

@@ -72,9 +72,12 @@ def plan_experiments(data_dir: str | os.PathLike, splits: tuple[str, ...] = ("ra
     return plan
 
 
-def default_config_for(model: str) -> str:
-    """The faithful models take the paper's recipe, the compact ones the CPU recipe."""
-    return "paper" if model in ("splstm-vgg16",) else "demo"
+def default_config_for(model: str, split: str = "random") -> str:
+    """The faithful models take the paper's recipe; the others the CPU recipe of the split
+    (configs/demo.toml for the random split, configs/novel.toml for the novel one)."""
+    if model in ("splstm-vgg16",):
+        return "paper"
+    return "novel" if split == "novel" else "demo"
 
 
 def reproduce(
@@ -102,7 +105,6 @@ def reproduce(
 
     out = Path(out)
     plan = plan_experiments(data_dir, splits)
-    config_path = config if config is not None else packaged_config(default_config_for(model))
     extra = (QUICK_OVERRIDES if quick else []) + list(overrides or []) + [f'model.name="{model}"']
     results = {}
     for split in splits:
@@ -113,6 +115,7 @@ def reproduce(
             if (run / "checkpoints" / "best.pt").exists():
                 say(f"[{split}] {exp.name}: trained already, evaluating {run}")
             else:
+                config_path = config if config is not None else packaged_config(default_config_for(model, split))
                 cfg = load_config(config_path, extra + [f'split="{split}"'])
                 say(f"[{split}] {exp.name}: training {model} ({cfg.optim.epochs} epochs) -> {run}")
                 train(cfg, [seq], run, progress=progress, force=True)  # one that did not finish starts over
