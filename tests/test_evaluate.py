@@ -461,3 +461,15 @@ def test_max_test_windows_scores_an_evenly_spaced_subset_for_model_and_floors(ti
     copy = shutil.copytree(run, tmp_path / "run")  # the CLI rewrites RUN/eval: leave the fixture's alone
     assert main(["evaluate", str(copy), "--max-test", "5", "--json", "--no-plots"]) == 0
     assert json.loads(capsys.readouterr().out)["sequences"][0]["num_test"] == 5
+
+
+def test_gap_closed_is_the_models_share_between_mean_pose_and_oracle(tiny):
+    _, _, run, results = tiny
+    (entry,) = results["solvability"]["sequences"]
+    model = results["sequences"][0]
+    mean, oracle = (results["floors"][f]["sequences"][0] for f in ("mean pose", "oracle nearest pose"))
+    for key, figure in (("gap_closed_position", "median_position_m"), ("gap_closed_orientation", "median_orientation_deg")):
+        gap = mean[figure] - oracle[figure]
+        expected = (mean[figure] - model[figure]) / gap if gap > 0 else None
+        assert entry[key] == pytest.approx(expected) if expected is not None else entry[key] is None
+    assert "of the gap between the mean pose and the oracle" in (run / "eval" / "table.md").read_text()

@@ -52,6 +52,7 @@ from eventpose.floors import (
     ORACLE_FLOOR,
     extrapolation_note,
     fitted_on_text,
+    gap_closed_shares,
     oracle_to_mean,
     score_sequence_floors,
 )
@@ -318,10 +319,13 @@ def floors_results(evaluations: list[SequenceEvaluation], split: str) -> dict:
     thinning = {(s.train_stride, s.max_train_images) for s in splits}
     stride, maximum = thinning.pop() if len(thinning) == 1 else (None, None)
     fitted_on = fitted_on_text([len(s.train) for s in splits], train_stride=stride, max_train_images=maximum)
+    model_average = average_summaries([e.summary() for e in scored])
+    average_floors = {name: floors[name]["average"] for name in FLOORS}
     solvability = {
         "fitted_on": fitted_on,
-        "sequences": [{"name": e.name, "num_train": int(len(e.split.train)), **ratios[e.name]} for e in scored],
-        "average": oracle_to_mean({name: floors[name]["average"] for name in FLOORS}),
+        "sequences": [{"name": e.name, "num_train": int(len(e.split.train)), **ratios[e.name],
+                       **gap_closed_shares(e.summary(), e.floors)} for e in scored],
+        "average": {**oracle_to_mean(average_floors), **gap_closed_shares(model_average, average_floors)},
         "extrapolation_threshold": EXTRAPOLATION_RATIO,
         "extrapolation": note is not None,
     }

@@ -174,6 +174,19 @@ def _ordinal(n: int) -> str:
     return f"{n}{suffix}"
 
 
+#: the keys of :func:`gap_closed_shares`
+GAP_KEYS = ("gap_closed_position", "gap_closed_orientation")
+
+
+def gap_closed_shares(model: dict[str, float], floors: dict[str, dict[str, float]]) -> dict[str, float | None]:
+    """``{"gap_closed_position", "gap_closed_orientation"}``: :func:`gap_closed` of a model's
+    median errors (``model``: the four figures) between the mean pose and the oracle
+    (``floors``: floor name -> four figures)."""
+    mean, oracle = floors["mean pose"], floors[ORACLE_FLOOR]
+    return {key: gap_closed(mean[figure], model[figure], oracle[figure])
+            for key, figure in zip(GAP_KEYS, ("median_position_m", "median_orientation_deg"))}
+
+
 def gap_closed(mean: float, model: float, oracle: float) -> float | None:
     """The share of the mean-pose-to-oracle gap a model closes, (mean - model) / (mean - oracle):
     1 as good as the oracle, 0 no better than the mean pose, below 0 worse. None when the oracle

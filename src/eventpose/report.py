@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from eventpose.atomic import atomic_write_text
-from eventpose.floors import FLOOR_LABELS, FLOORS, ORACLE_FLOOR, RATIO_KEYS
+from eventpose.floors import FLOOR_LABELS, FLOORS, GAP_KEYS, ORACLE_FLOOR, RATIO_KEYS
 
 #: the four figures the paper reports, in its column order (the keys of metrics.summarize_errors)
 SUMMARY_KEYS = ("median_position_m", "median_orientation_deg", "mean_position_m", "mean_orientation_deg")
@@ -192,10 +192,20 @@ def floors_table(results: list[dict]) -> Table | None:
     for set_name, r in sets:
         prefix = f"{set_name}: " if len(sets) > 1 else ""
         notes += [prefix + r["solvability"]["fitted_on"], *(prefix + n for n in r.get("notes", []))]
+    for name, r in zip(names, results):
+        average = (r.get("solvability") or {}).get("average") or {}
+        if any(average.get(k) is not None for k in GAP_KEYS):
+            notes.append(f"{name} closes {_share(average.get(GAP_KEYS[0]))} of the gap between the mean pose and the "
+                         f"oracle in position, {_share(average.get(GAP_KEYS[1]))} in orientation (average median "
+                         "errors; 100 % would match the oracle, 0 % the mean pose, below 0 worse than the mean pose)")
     notes.append("the oracle reads the test labels: it is no method, it says how solvable the split is "
                  "(oracle/mean: its median errors over the mean pose's)")
     return Table(tuple(_column(k) for k in keys), tuple(rows), row_label="sequence: method",
                  title="the models beside the floors, on the same test windows", notes=tuple(notes))
+
+
+def _share(value: float | None) -> str:
+    return "-" if value is None else f"{100 * value:.0f} %"
 
 
 def _sequence_entry(entry: dict, name: str) -> dict | None:
