@@ -12,11 +12,14 @@ def test_demo_end_to_end_tiny(tmp_path, capsys):
                  "model.options.channels=[8, 8, 8, 16, 16]", "model.options.hidden_size=16"])
     assert code == 0
     printed = capsys.readouterr().out
-    assert "median error on the held-out 30 %" in printed and "Average" in printed
+    assert "median error on the last 30 % (the novel split)" in printed and "Average" in printed
+    for row in ("mean pose (floor)", "nearest image (floor)", "oracle nearest pose (oracle: reads test labels)",
+                "of the mean-pose-to-oracle gap"):
+        assert row in printed, row
     results = json.loads((out / "run" / "eval" / "results.json").read_text())
-    assert results["model"] == "splstm-compact" and results["split"] == "random"
-    assert results["sequences"][0]["num_test"] > 0
-    for plot in ("errors_boxplot.png", "robustness.png", "shapes_6dof_trajectory.png"):
+    assert results["model"] == "splstm-compact" and results["split"] == "novel"
+    assert results["sequences"][0]["num_test"] > 0 and set(results["floors"]) >= {"mean pose", "oracle nearest pose"}
+    for plot in ("errors_boxplot.png", "robustness.png", "shapes_rotation_trajectory.png"):
         assert (out / "run" / "eval" / plot).stat().st_size > 1000
     # a second run reuses the simulated sequence
     assert main(["demo", "--out", str(out), "--duration", "0.6", "--no-progress", "optim.epochs=1",

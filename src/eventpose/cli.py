@@ -133,7 +133,7 @@ def run_simulate_suite(args) -> int:
 def add_demo(sub) -> None:
     p = sub.add_parser("demo", help="the whole method on the built-in simulated default, no data needed")
     p.add_argument("--out", default="demo-out", help="output folder (default demo-out)")
-    p.add_argument("--duration", type=float, default=None, help="simulated seconds (default 15)")
+    p.add_argument("--duration", type=float, default=None, help="simulated seconds (default 60)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("overrides", nargs="*", metavar="key=value", help="training config overrides, e.g. optim.epochs=5")
     p.add_argument("--no-progress", action="store_true")
@@ -150,8 +150,20 @@ def run_demo(args) -> int:
     _print_floors(floors_table([results]))
     avg = results["average"]
     t = results["timings"]
-    print(f"\nmedian error on the held-out 30 %: {avg['median_position_m']:.4f} m, {avg['median_orientation_deg']:.2f} deg"
-          f"  (inference {results['inference_ms_batch1']:.1f} ms per image, batch 1)")
+    print(f"\nmedian error on the last 30 % (the {results['split']} split): {avg['median_position_m']:.4f} m, "
+          f"{avg['median_orientation_deg']:.2f} deg  (inference {results['inference_ms_batch1']:.1f} ms per image, batch 1)")
+    floors = results.get("floors")
+    if floors:
+        mean, oracle = floors["mean pose"]["average"], floors["oracle nearest pose"]["average"]
+        near = floors["nearest image"]["average"]
+        gap = results["solvability"]["average"]
+        share = {k: "-" if gap.get(k) is None else f"{100 * gap[k]:.0f} %" for k in ("gap_closed_position",
+                                                                                     "gap_closed_orientation")}
+        print(f"floors: mean pose {mean['median_position_m']:.4f} m, {mean['median_orientation_deg']:.2f} deg; "
+              f"nearest training image {near['median_position_m']:.4f} m, {near['median_orientation_deg']:.2f} deg; "
+              f"oracle nearest pose {oracle['median_position_m']:.4f} m, {oracle['median_orientation_deg']:.2f} deg")
+        print(f"the model closes {share['gap_closed_position']} of the mean-pose-to-oracle gap in position, "
+              f"{share['gap_closed_orientation']} in orientation")
     print(f"time: simulate {t['simulate_s']:.0f} s, train {t['train_s']:.0f} s, evaluate {t['evaluate_s']:.0f} s")
     eval_dir = Path(results["eval_dir"])
     print(f"table:  {eval_dir / 'table.md'}")

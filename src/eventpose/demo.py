@@ -1,7 +1,11 @@
 """`eventpose demo`: the whole method on the built-in default, with no data.
 
-Simulate a shapes/6dof sequence, train ``splstm-compact`` on its random split, evaluate on the
-held-out 30 %, and return the results with the paths of the table and plots.
+Simulate 60 s of the shapes scene under hand-held rotation that moves like the dataset's
+shapes_rotation, train ``splstm-compact`` on its first 70 % in time (the novel split, with the
+recipe of configs/novel.toml), evaluate on the last 30 %: poses the model has not seen in order,
+beside the three floors (mean pose, nearest training image, oracle nearest pose) and the share of
+the mean-pose-to-oracle gap the model closes. Returns the results with the paths of the table
+and plots.
 """
 
 from __future__ import annotations
@@ -15,9 +19,11 @@ from typing import Callable
 
 log = logging.getLogger(__name__)
 
-DEMO_SCENE, DEMO_MOTION = "shapes", "6dof"
-DEMO_DURATION_S = 15.0
+DEMO_SCENE, DEMO_MOTION = "shapes", "rotation"
+DEMO_DURATION_S = 60.0
 DEMO_SEED = 0
+#: the packaged recipe the demo trains with
+DEMO_CONFIG = "novel"
 
 
 def packaged_config(name: str) -> Path:
@@ -64,13 +70,13 @@ def run_demo(
     say(f"{len(seq.events):,} events, {len(seq.poses):,} poses")
 
     t0 = time.perf_counter()
-    config = load_config(packaged_config("demo"), overrides)
-    say(f"training {config.model.name} on the random split ({config.optim.epochs} epochs)")
+    config = load_config(packaged_config(DEMO_CONFIG), overrides)
+    say(f"training {config.model.name} on the first 70 % in time ({config.split} split, {config.optim.epochs} epochs)")
     train(config, [seq], out / "run", progress=progress, force=True)  # a demo run starts over
     timings["train_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    say("evaluating on the held-out 30 %")
+    say("evaluating on the last 30 %, beside the floors")
     results = evaluate_run(out / "run", progress=progress)
     timings["evaluate_s"] = time.perf_counter() - t0
     results["timings"] = timings
