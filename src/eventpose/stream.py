@@ -419,7 +419,7 @@ def iter_event_chunks(source: str | os.PathLike, *, sensor_size: tuple[int, int]
     sequence is (with the cache; its own sensor size wins), then handed on in chunks."""
     import sys
 
-    from eventpose.io import iter_events, read_events, read_sequence, rosbag
+    from eventpose.io import iter_events, read_events, read_sequence, rosbag, zips
 
     stream = None
     if os.fspath(source) == "-":
@@ -431,7 +431,7 @@ def iter_event_chunks(source: str | os.PathLike, *, sensor_size: tuple[int, int]
         if not sort and not is_bag:
             yield from iter_events(stream or source, sensor_size=sensor_size, progress=progress)
             return
-        if stream is not None or not (Path(source).is_dir() or _is_zip(source) or is_bag):
+        if stream is not None or not (Path(source).is_dir() or zips.is_zip(source) or is_bag):
             events, size = read_events(stream or source, sensor_size=sensor_size, sort=True, progress=progress)
         else:
             seq = read_sequence(source, sensor_size=sensor_size, sort=sort, use_cache=use_cache,
@@ -473,9 +473,3 @@ def _enlarge_pipe(fd: int, size: int = 1 << 20) -> None:
             fcntl.fcntl(fd, fcntl.F_SETPIPE_SZ, size)
     except OSError:  # over /proc/sys/fs/pipe-max-size, or not allowed: keep the pipe as it is
         pass
-
-
-def _is_zip(path) -> bool:
-    import zipfile
-
-    return Path(path).is_file() and zipfile.is_zipfile(path)

@@ -15,8 +15,8 @@ from __future__ import annotations
 import logging
 import mmap
 import os
+import stat
 import sys
-import zipfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -28,7 +28,7 @@ import pyarrow as pa
 
 from eventpose import geometry
 from eventpose.errors import InputError
-from eventpose.io import text
+from eventpose.io import text, zips
 from eventpose.types import (
     DEFAULT_HEIGHT,
     DEFAULT_WIDTH,
@@ -107,7 +107,18 @@ def _open_source(path) -> Iterator[tuple[BinaryIO, str, int | None]]:
     except IsADirectoryError:
         raise InputError("is a folder, not a file", path=path) from None
     with f:
-        yield f, str(path), os.fstat(f.fileno()).st_size
+        st = os.fstat(f.fileno())
+        if stat.S_ISREG(st.st_mode) and zips.looks_like_zip(os.pread(f.fileno(), 4, 0)):
+            raise _zip_read_as_text(path)
+        yield f, str(path), st.st_size
+
+
+def _zip_read_as_text(path) -> InputError:
+    """The error for a zip given where a text file is read: the damage of a damaged one
+    (:func:`eventpose.io.zips.open_zip`), else that it is a zip."""
+    with zips.open_zip(path):
+        pass
+    return InputError("is a .zip, not a text file (give the .zip itself as the sequence)", path=path)
 
 
 def _check_sensor_size(sensor_size, *, path=None, line=None) -> tuple[int, int]:
@@ -311,7 +322,7 @@ def _events_before(block: text.Block, sensor, err: InputError, name, prev_t) -> 
 def _open_events_source(path):
     """:func:`_open_source` of an events file or stream, or of a sequence folder's or zip's
     events.txt."""
-    if not hasattr(path, "readinto") and (Path(path).is_dir() or zipfile.is_zipfile(path)):
+    if not hasattr(path, "readinto") and (Path(path).is_dir() or zips.is_zip(path)):
         source = SequenceSource.locate(path)
         if not source.has(EVENTS_FILE):
             raise InputError(f"missing {EVENTS_FILE}", path=path)
@@ -590,10 +601,10 @@ class SequenceSource:
             return cls(path, path.name or path.resolve().name)
         if not path.exists():
             raise InputError("no such sequence folder or .zip", path=path)
-        if not zipfile.is_zipfile(path):
+        if not zips.is_zip(path):
             raise InputError("a sequence must be a folder or a .zip of one, a ROS 1 .bag or an HDF5 file",
                              path=path)
-        with zipfile.ZipFile(path) as zf:
+        with zips.open_zip(path) as zf:
             names = [n for n in zf.namelist() if not n.startswith("__MACOSX/") and not n.endswith("/")]
         candidates = sorted({n[: -len(EVENTS_FILE)] for n in names
                              if n.endswith(EVENTS_FILE) and n[: -len(EVENTS_FILE)].count("/") <= 1
@@ -614,7 +625,7 @@ class SequenceSource:
 
     def has(self, member: str) -> bool:
         if self.is_zip:
-            with zipfile.ZipFile(self.path) as zf:
+            with zips.open_zip(self.path) as zf:
                 try:
                     zf.getinfo(self.zip_prefix + member)
                 except KeyError:
@@ -629,10 +640,10 @@ class SequenceSource:
             with _open_source(self.path / member) as opened:
                 yield opened
             return
-        with zipfile.ZipFile(self.path) as zf:
-            info = zf.getinfo(self.zip_prefix + member)
-            with zf.open(info) as f:
-                yield f, self.display(member), info.file_size
+        with zips.open_zip(self.path) as zf:
+            name = self.zip_prefix + member
+            with zips.open_member(zf, name, name=self.display(member)) as f:
+                yield f, f.name, zips.member_size(zf.getinfo(name))
 
     def fingerprint(self) -> tuple[int, ...]:
         from eventpose.io.cache import source_fingerprint

@@ -39,7 +39,6 @@ from __future__ import annotations
 import logging
 import os
 import sys
-import zipfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -51,7 +50,7 @@ import numpy as np
 from eventpose import geometry
 from eventpose.atomic import atomic_path
 from eventpose.errors import InputError
-from eventpose.io import cache, ecd
+from eventpose.io import cache, ecd, zips
 from eventpose.types import (
     DEFAULT_HEIGHT,
     DEFAULT_WIDTH,
@@ -426,7 +425,7 @@ def convert_to_hdf5(
     source_path = Path(source)
     poses = calibration = None
     if (source_path.is_dir() or is_hdf5_file(source_path) or rosbag.bag_kind(source_path)
-            or (source_path.is_file() and zipfile.is_zipfile(source_path))):
+            or zips.is_zip(source_path)):
         seq = read_sequence(source_path, sensor_size=sensor_size, sort=sort, use_cache=use_cache,
                             require_groundtruth=False, progress=progress)
         events, size, poses, calibration = seq.events, (seq.width, seq.height), seq.poses, seq.calibration

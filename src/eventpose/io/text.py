@@ -46,6 +46,7 @@ import pyarrow.csv as pcsv
 
 from eventpose.atomic import atomic_path
 from eventpose.errors import InputError
+from eventpose.io import zips
 
 log = logging.getLogger(__name__)
 
@@ -137,7 +138,9 @@ def iter_blocks(
 ) -> Iterator[memoryview]:
     """Yield views of complete lines (ending at a newline, or at the end of the stream) read from
     ``stream`` into one reused buffer of ``block_size`` bytes. ``on_bytes(n)`` is called with the
-    number of bytes read, for progress bars. Raises InputError for a line over MAX_LINE_BYTES.
+    number of bytes read, for progress bars. Raises InputError for a line over MAX_LINE_BYTES and
+    for a stream that begins as a zip (its bytes are no text, and a zip cannot be unzipped as it
+    arrives).
 
     By default a block is yielded when the buffer is full (or the stream ends). With ``eager``, it
     is yielded as soon as a read brings a complete line and nothing more is waiting: for a live
@@ -148,6 +151,7 @@ def iter_blocks(
     filled = 0
     eof = False
     has_line = False  # the buffer holds a complete line (tracked for eager only)
+    first = True  # nothing yielded yet
     while True:
         while not eof and filled < len(buf):
             n = stream.readinto(memoryview(buf)[filled:])
@@ -163,6 +167,11 @@ def iter_blocks(
                     break
         if filled == 0:
             return
+        if first:
+            if zips.looks_like_zip(buf[:min(filled, 4)]):
+                raise InputError("is a zip, not text: a zip cannot be read as a stream (give the .zip file)",
+                                 path=path, line=1, value=bytes(buf[:4]).decode("latin-1"))
+            first = False
         end = buf.rfind(b"\n", 0, filled) + 1
         if end == 0:
             if not eof:
