@@ -129,6 +129,23 @@ def test_cli_export_bad_checkpoint_is_one_line(tmp_path, capsys):
     assert not (tmp_path / "x.onnx").exists()
 
 
+@pytest.mark.parametrize("opset", ["0", "7", "17", "99"])
+def test_cli_export_an_opset_outside_the_exporters_is_one_line(resized_run, tmp_path, capsys, opset):
+    """torch's exporter writes opset 18 and up (asked for less, it silently kept 18); the newest
+    is onnx's: refused in one line that states the range, before anything is traced or written."""
+    import onnx
+
+    newest = onnx.defs.onnx_opset_version()
+    out = tmp_path / "x.onnx"
+    assert main(["export", str(resized_run), "--onnx", str(out), "--opset", opset.replace("99", str(newest + 1))]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("eventpose: error: "), err
+    assert f"the ONNX opset must be 18 to {newest}" in err, err
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+    with pytest.raises(InputError, match="opset must be 18 to"):
+        export_onnx(resized_run, out, opset=True)
+
+
 def test_a_foreign_onnx_file_is_an_input_error(tmp_path):
     import onnx
     from onnx import TensorProto, helper

@@ -452,7 +452,8 @@ def add_export(sub) -> None:
     p = sub.add_parser("export", help="export a trained model to ONNX, checked against torch")
     p.add_argument("checkpoint", metavar="CKPT", help="a checkpoint (.pt) or a run folder (its best.pt)")
     p.add_argument("--onnx", required=True, metavar="FILE", help="the ONNX file to write")
-    p.add_argument("--opset", type=int, default=None, help="ONNX opset (default 18)")
+    p.add_argument("--opset", type=int, default=None,
+                   help="ONNX opset (default 18; 18 up to the newest the installed onnx knows)")
     p.add_argument("--no-check", action="store_true", help="skip the ONNX Runtime vs torch parity check")
     p.add_argument("--check-samples", type=int, default=8, metavar="N", help="event images for the check (8)")
     p.add_argument("--json", action="store_true", help="print the export report as JSON")
@@ -463,7 +464,7 @@ def run_export(args) -> int:
 
     if args.check_samples < 1:
         raise InputError("--check-samples must be at least 1", value=args.check_samples)
-    report = export_onnx(args.checkpoint, args.onnx, opset=args.opset or DEFAULT_OPSET, check=not args.no_check,
+    report = export_onnx(args.checkpoint, args.onnx, opset=DEFAULT_OPSET if args.opset is None else args.opset, check=not args.no_check,
                          check_samples=args.check_samples, progress=sys.stderr.isatty())
     if args.json:
         print(json.dumps(report.to_dict(), indent=2))

@@ -43,6 +43,9 @@ FORMAT = "eventpose-onnx/1"
 INPUT_NAME = "event_images"
 OUTPUT_NAME = "poses"
 DEFAULT_OPSET = 18
+#: the oldest opset an export can have: torch's exporter builds the graph from torchlib's opset-18
+#: functions and cannot convert it down (asked for less, it keeps 18 and says so only in a log)
+MIN_OPSET = 18
 DEFAULT_WINDOW_S = 0.005  # the Event Camera Dataset's 200 Hz ground truth (for the check's images)
 
 # parity between ONNX Runtime and eager torch, on float32 graphs: far below any pose error
@@ -183,6 +186,29 @@ def _quiet_exporter():
             lg.setLevel(level)
 
 
+def supported_opsets() -> range:
+    """The ONNX opsets :func:`export_onnx` writes: :data:`MIN_OPSET` up to the newest the installed
+    onnx knows (torch's exporter converts its opset-18 graph up with onnx's version converter)."""
+    onnx, _ = _require_onnx()
+    return range(MIN_OPSET, int(onnx.defs.onnx_opset_version()) + 1)
+
+
+def _check_opset(opset) -> int:
+    """``opset`` as an int; InputError naming the supported range when the exporter cannot write it."""
+    onnx, _ = _require_onnx()
+    opsets = supported_opsets()
+    if isinstance(opset, bool) or not isinstance(opset, (int, np.integer)) or int(opset) not in opsets:
+        raise InputError(f"the ONNX opset must be {opsets.start} to {opsets.stop - 1}: torch's exporter writes "
+                         f"opset {opsets.start} graphs and converts them up to the newest this onnx "
+                         f"{onnx.__version__} knows", value=opset)
+    return int(opset)
+
+
+def _exported_opset(proto) -> int | None:
+    """The default-domain (ai.onnx) opset a model proto imports."""
+    return next((int(o.version) for o in proto.opset_import if o.domain in ("", "ai.onnx")), None)
+
+
 def export_onnx(
     checkpoint: str | os.PathLike | dict,
     path: str | os.PathLike,
@@ -199,10 +225,13 @@ def export_onnx(
     ``check`` (the default), ONNX Runtime runs ``check_samples`` event images at batch sizes 1
     and ``check_samples`` and its poses are compared with eager torch's; a difference over
     POSITION_TOLERANCE_M or ORIENTATION_TOLERANCE_DEG raises RuntimeError and leaves no file.
+    ``opset`` must be one of :func:`supported_opsets` (InputError before anything is read, else);
+    a graph the converter leaves at another opset is an InputError too, and writes nothing.
     """
     from eventpose.checkpoint import load_checkpoint
 
     onnx, _ = _require_onnx()
+    opset = _check_opset(opset)
     ckpt = checkpoint if isinstance(checkpoint, dict) else load_checkpoint(checkpoint)
     path = Path(path)
     steps = ["trace and convert", "write", "check against torch"] if check else ["trace and convert", "write"]
@@ -227,6 +256,9 @@ def export_onnx(
         )
     step_done("trace and convert")
     proto = program.model_proto
+    if _exported_opset(proto) != opset:
+        raise InputError(f"the exporter could not convert the graph to ONNX opset {opset} (it is opset "
+                         f"{_exported_opset(proto)}): try another opset", value=opset)
     meta = {"eventpose." + key: json.dumps(value) for key, value in info.items()}
     import eventpose
 
