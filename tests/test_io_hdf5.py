@@ -99,6 +99,27 @@ def test_sensor_size_attributes_win(tmp_path, caplog):
     assert_events(events, rec.seconds(1_000_000), rec.x, rec.y, rec.p01)
 
 
+@pytest.mark.parametrize("attrs, parts", [
+    ({"width": 346}, ["root attributes: width without height", "(346)"]),  # was read as 240 x 180
+    ({"height": 260}, ["root attributes: height without width", "(260)"]),
+    ({"width": 346.7, "height": 260}, ["root attributes width, height", "(346.7, 260)"]),  # was cut to 346
+    ({"width": np.inf, "height": 260}, ["root attributes width, height", "(inf, 260)"]),  # was a traceback
+    ({"width": True, "height": 260}, ["root attributes width, height", "(True, 260)"]),  # was 1 pixel wide
+    ({"width": "wide", "height": 260}, ["root attributes width, height", "('wide', 260)"]),
+    ({"width": h5py.Empty("i4"), "height": 260}, ["root attributes: width is empty"]),
+    ({"sensor_resolution": np.array([260, 346, 2])}, ["sensor_resolution must be two values", "([260, 346, 2])"]),
+    ({"sensor_resolution": np.array([260.5, 346.0])}, ["sensor_resolution (height, width)", "(346.0, 260.5)"]),
+])
+def test_a_sensor_size_attribute_that_is_no_size_is_an_error(tmp_path, attrs, parts):
+    """Never passed over, never rounded: the file, the attribute and the value."""
+    path = write_dsec(tmp_path / "a.h5", Recording(n=1000, width=200, height=150), attrs=attrs)
+    for read in (lambda: read_hdf5_events(path, sensor_size=(640, 480)), lambda: list(iter_events(path)),
+                 lambda: read_sequence(path, require_groundtruth=False)):
+        expect(read, str(path), *parts)
+    assert write_dsec(tmp_path / "b.h5", Recording(n=1000), attrs={"width": 346.0, "height": np.uint16(260)})
+    assert read_hdf5_events(tmp_path / "b.h5")[1] == (346, 260)  # whole numbers of any type are sizes
+
+
 @pytest.mark.parametrize("location", ["/", "events", "CD/events"])
 @pytest.mark.parametrize("encoding", ["float_s", "int_us", "int_ns_units", "int_ms_time_unit", "float_us_units"])
 def test_flat_columns_and_time_units(tmp_path, location, encoding):

@@ -121,9 +121,25 @@ def _zip_read_as_text(path) -> InputError:
     return InputError("is a .zip, not a text file (give the .zip itself as the sequence)", path=path)
 
 
+def _whole_pixels(value) -> int:
+    """An int from a whole number of pixels; ValueError or TypeError for anything else."""
+    if isinstance(value, (bool, np.bool_)):
+        raise TypeError(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)) and float(value).is_integer():  # False for NaN, infinity
+        return int(value)
+    if isinstance(value, (str, bytes)) and value.strip().isdigit():
+        return int(value)
+    raise ValueError(value)
+
+
 def _check_sensor_size(sensor_size, *, path=None, line=None) -> tuple[int, int]:
+    """``(width, height)`` from two whole numbers of pixels (ints, whole floats such as 346.0, or
+    digit strings), each 1..MAX_SENSOR_SIDE; InputError naming ``path``/``line`` and the value
+    for anything else (346.7, NaN, infinity, True, a list)."""
     try:
-        width, height = (int(v) for v in sensor_size)
+        width, height = (_whole_pixels(v) for v in sensor_size)
     except (TypeError, ValueError):
         raise InputError("sensor size must be two integers 'width height'", path=path, line=line,
                          value=sensor_size) from None

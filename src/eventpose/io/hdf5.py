@@ -637,7 +637,10 @@ def _t_offset(path, owners) -> int | float:
 
 
 def _declared_sensor_size(source: _EventSource) -> tuple[int, int] | None:
-    """The sensor size the file records (see the module doc), or None."""
+    """The sensor size the file records (see the module doc), or None. An attribute that is
+    there but cannot be read as a size (one of width and height alone, a value that is no whole
+    number of pixels, a sensor_resolution of other than two values, one h5py cannot read) is an
+    InputError naming the file, the attribute and the value: never silently passed over."""
     obj = source.obj
     owners = [obj]
     while obj.name != "/":
@@ -646,22 +649,40 @@ def _declared_sensor_size(source: _EventSource) -> tuple[int, int] | None:
     for owner in owners:
         attrs = owner.attrs
         where = "root attributes" if owner.name == "/" else f"{_name(owner)} attributes"
-        if "width" in attrs and "height" in attrs:
-            return ecd._check_sensor_size((_scalar(attrs["width"]), _scalar(attrs["height"])),
-                                          path=f"{source.path}: {where} width, height")
+        present = [name for name in ("width", "height") if name in attrs]
+        if len(present) == 1:
+            other = "height" if present[0] == "width" else "width"
+            raise InputError(f"{where}: {present[0]} without {other}: a sensor size needs both", path=source.path,
+                             value=_size_attribute(source.path, owner, present[0], where))
+        if present:
+            width, height = (_size_attribute(source.path, owner, name, where) for name in ("width", "height"))
+            return ecd._check_sensor_size((width, height), path=f"{source.path}: {where} width, height")
         if "sensor_resolution" in attrs:
-            value = np.asarray(attrs["sensor_resolution"]).ravel().tolist()
-            if len(value) < 2:
-                raise InputError(f"{where}: sensor_resolution must be (height, width)", path=source.path,
+            value = _size_attribute(source.path, owner, "sensor_resolution", where)
+            value = value if isinstance(value, list) else [value]
+            if len(value) != 2:
+                raise InputError(f"{where}: sensor_resolution must be two values (height, width)", path=source.path,
                                  value=value)
             return ecd._check_sensor_size((value[1], value[0]),
                                           path=f"{source.path}: {where} sensor_resolution (height, width)")
     return None
 
 
+def _size_attribute(path, owner, name: str, where: str):
+    """The value of a sensor-size attribute: a scalar, or a list for an array; InputError when
+    h5py cannot read it."""
+    try:
+        value = owner.attrs[name]
+    except (OSError, TypeError, ValueError) as err:  # a type h5py cannot convert
+        raise InputError(f"{where}: {name} cannot be read", path=path, value=_one_line(err)) from None
+    if isinstance(value, sys.modules["h5py"].Empty):
+        raise InputError(f"{where}: {name} is empty", path=path)
+    return _scalar(value)
+
+
 def _scalar(value):
     value = np.asarray(value)
-    return value.reshape(()).item() if value.size == 1 else value.tolist()
+    return value.reshape(()).item() if value.size == 1 else value.ravel().tolist()
 
 
 # ------------------------------------------------------------------------------------ reading
