@@ -97,3 +97,38 @@ def test_a_value_the_library_refuses_is_one_line_and_exit_2(seq_dir, tmp_path, c
     assert not (tmp_path / "x.npz").exists()
     assert main(["train", "--data", str(seq_dir), "--model", "nosuch", "--out", str(tmp_path / "r")]) == 2
     assert "unknown model 'nosuch'" in capsys.readouterr().err
+
+
+GOOD_EVENTS = "0.001 1 2 1\n0.006 3 2 0\n0.012 1 2 0\n"
+GOOD_GROUNDTRUTH = "".join(f"{0.005 * k:.3f} 0.1 0.2 0.3 0 0 0 1\n" for k in range(4))
+
+
+@pytest.mark.parametrize("events, groundtruth, line", [
+    # was a traceback (OverflowError: Python int too large to convert to C long)
+    ("0.001 1 2 1\n0.006 99999999999999999999999 2 0\n", None,
+     "events.txt:2: x is an integer out of range (99999999999999999999999)"),
+    # were numpy "overflow encountered" warnings from the motion statistics, then figures of inf
+    (None, "0.0 1e308 0 0 0 0 0 1\n0.005 -1e308 0 0 0 0 0 1\n", "groundtruth.txt:1: px is past +-1e+09 m"),
+    (None, "-1e308 0 0 0 0 0 0 1\n1e308 0 0 0 0 0 0 1\n", "groundtruth.txt:1: t is past +-1e+12 s"),
+    # was a warning before its line
+    (None, "0.0 0 0 0 0 0 0 1\n0.005 0 0 0 0 0 1e200 1\n", "groundtruth.txt:2: quaternion norm inf is off"),
+    # stamps a subnormal step apart: was a traceback (cannot convert float infinity to integer)
+    (None, "0.0 0 0 0 0 0 0 1\n5e-324 0 0 0 0 0 0 1\n1e-323 0 0 0 0 0 0 1\n", None),
+])
+def test_absurd_numbers_are_one_line_on_stderr_and_never_a_numpy_warning(tmp_path, events, groundtruth, line):
+    """Run as a user runs it (a process of its own, warnings shown as Python shows them): stderr
+    is exactly the one error line, or nothing when the input is valid."""
+    import os
+
+    seq = tmp_path / "seq"
+    seq.mkdir()
+    (seq / "events.txt").write_text(events or GOOD_EVENTS)
+    (seq / "groundtruth.txt").write_text(groundtruth or GOOD_GROUNDTRUTH)
+    env = {**os.environ, "PYTHONWARNINGS": "default"}
+    for args in (["inspect", str(seq)], ["inspect", str(seq), "--json"]):
+        proc = subprocess.run([sys.executable, "-m", "eventpose", *args], capture_output=True, text=True, env=env)
+        if line is None:
+            assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+            continue
+        assert proc.returncode == 2, proc.stderr
+        assert proc.stderr.count("\n") == 1 and proc.stderr.startswith(f"eventpose: error: {seq}/{line}"), proc.stderr

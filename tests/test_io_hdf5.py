@@ -444,6 +444,20 @@ def test_bad_poses(tmp_path):
     expect(lambda: read_sequence(path), "poses[5, 0]: ground-truth times must be strictly increasing")
 
 
+def test_poses_past_any_clock_or_room_are_an_error_before_any_arithmetic(tmp_path):
+    """The same bounds as groundtruth.txt's (one rule, :func:`eventpose.io.ecd.pose_time_problem`
+    and ``pose_value_problem``): no difference or square of them overflows afterwards."""
+    seq = ns_sequence()
+    position = seq.poses.position.copy()
+    position[3, 2] = -1e300
+    path = write_ns_h5(tmp_path / "p.h5", seq.events, (24, 18), poses=PoseArray(seq.poses.t, position, seq.poses.quaternion))
+    expect(lambda: read_sequence(path), "poses[3, 3]: pz is past +-1e+09 m", "(-1e+300)")
+    t = seq.poses.t.copy()
+    t[-1] = 2e12  # a stamp in µs among seconds
+    path = write_ns_h5(tmp_path / "t.h5", seq.events, (24, 18), poses=PoseArray(t, seq.poses.position, seq.poses.quaternion))
+    expect(lambda: read_sequence(path), f"poses[{len(t) - 1}, 0]: t is past +-1e+12 s", "(2000000000000.0)")
+
+
 def test_reproduce_finds_hdf5_folders_and_files(tmp_path):
     from eventpose.reproduce import find_sequence
 

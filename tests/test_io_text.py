@@ -143,3 +143,32 @@ def test_errors_never_echo_raw_binary(tmp_path):
     path.write_bytes(b"PK\x03\x04\x14\x00\x08\x08 \x1b[31m 1 2\n")  # a zip's head, and a terminal escape
     text = expect_input_error(lambda: read_events(path), str(path) + ":1:")
     assert text.isprintable() and "\x1b" not in text and "\\x03" in text, text
+
+
+def test_a_time_past_int64_nanoseconds_is_refused_before_the_cast(tmp_path):
+    """9 decimals are whole nanoseconds in int64: past +-9.2e9 s numpy's cast would wrap (and warn
+    "invalid value encountered in cast"); refused first, and nothing is written."""
+    import warnings
+
+    from eventpose.io import write_sequence
+    from eventpose.types import EventArray, Sequence
+
+    xy, p = np.array([1, 2], np.uint16), np.array([1, -1], np.int8)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert bytes(text.format_event_lines(np.array([0.5, 9.2e9]), xy, xy, p)) == (
+            b"0.500000000 1 1 1\n9200000000.000000000 2 2 0\n")
+        for t in (1e10, -1e300):
+            with pytest.raises(ValueError, match=r"within \+-9.22e\+09 s"):
+                text.format_event_lines(np.array([0.5, t]), xy, xy, p)
+        seq = Sequence("far", EventArray.from_columns([0.5, 1e19], [1, 2], [1, 2], [1, 0]), None, None, 24, 18)
+        with pytest.raises(ValueError, match="to be written"):
+            write_sequence(tmp_path / "far", seq)
+    assert not (tmp_path / "far" / "events.txt").exists()
+
+
+def test_an_integer_past_int64_is_an_input_error_naming_its_line():
+    data = b"0.1 1 2 1\n0.2 1 -99999999999999999999 1\n"
+    with pytest.raises(InputError) as err:
+        parse_all(data)
+    assert str(err.value) == "f.txt:2: y is an integer out of range (-99999999999999999999)"

@@ -69,12 +69,13 @@ def lagged_speeds(poses: PoseArray, lag_s: float = 0.05) -> tuple[np.ndarray, np
     if len(poses) < 2:
         empty = np.empty(0)
         return empty, empty, empty
-    lag = max(1, int(round(lag_s / float(np.median(np.diff(poses.t))))))
-    lag = min(lag, len(poses) - 1)
+    samples = lag_s / float(np.median(np.diff(poses.t)))  # infinite for stamps a subnormal step apart
+    lag = max(1, int(round(min(samples, len(poses) - 1))))
     dt = poses.t[lag:] - poses.t[:-lag]
     dt = np.where(dt > 0, dt, np.nan)
-    angular = quaternion_angle_deg(poses.quaternion[lag:], poses.quaternion[:-lag]) / dt
-    linear = np.linalg.norm(poses.position[lag:] - poses.position[:-lag], axis=1) / dt
+    with np.errstate(over="ignore", invalid="ignore"):  # speeds past float64 are not finite: dropped
+        angular = quaternion_angle_deg(poses.quaternion[lag:], poses.quaternion[:-lag]) / dt
+        linear = np.linalg.norm(poses.position[lag:] - poses.position[:-lag], axis=1) / dt
     keep = np.isfinite(angular) & np.isfinite(linear)
     return 0.5 * (poses.t[lag:] + poses.t[:-lag])[keep], angular[keep], linear[keep]
 

@@ -50,6 +50,12 @@ CALIBRATION_FILE = "calib.txt"
 EVENT_COLUMNS = text.ColumnSpec(("t", "x", "y", "p"), (pa.float64(), pa.uint16(), pa.uint16(), pa.int8()))
 POSE_COLUMNS = text.ColumnSpec(("t", "px", "py", "pz", "qx", "qy", "qz", "qw"), (pa.float64(),) * 8)
 MAX_SENSOR_SIDE = int(np.iinfo(XY_DTYPE).max) + 1
+#: the largest |position| a pose may have, in metres: far past any mocap, GPS or UTM coordinate,
+#: and far below where sums and squares of positions overflow float64 (and numpy warns)
+MAX_POSITION_M = 1e9
+#: the largest |time| of a ground-truth stamp, in seconds (about 31,700 years): a time since
+#: 1970 in seconds is well inside, one in microseconds or nanoseconds is past it
+MAX_POSE_TIME_S = 1e12
 
 #: output arrays are sized from the source size and the first block's bytes per event, times this
 _CAPACITY_MARGIN = 1.15
@@ -492,15 +498,35 @@ def _read_groundtruth_stream(stream, name) -> PoseArray:
     return PoseArray(np.ascontiguousarray(table[:, 0]), np.ascontiguousarray(table[:, 1:4]), np.ascontiguousarray(q))
 
 
+def pose_time_problem(t: np.ndarray) -> tuple[int, str] | None:
+    """The first problem of ground-truth times ``t`` (M,) s, as every ground-truth reader checks
+    them: ``(row, message)`` for a time that is not finite or is past +-MAX_POSE_TIME_S (no
+    difference of two times overflows then); None when all is well. (Their order is checked
+    apart: it spans blocks.)"""
+    bad = ~(np.abs(t) <= MAX_POSE_TIME_S)  # NaN too
+    if not bad.any():
+        return None
+    row = int(np.flatnonzero(bad)[0])
+    if not np.isfinite(t[row]):
+        return row, "t must be a finite number"
+    return row, f"t is past +-{MAX_POSE_TIME_S:g} s: no time in seconds"
+
+
 def pose_value_problem(values: np.ndarray) -> tuple[int, int | None, str] | None:
     """The first problem of (N, 7) pose values ``px py pz qx qy qz qw``, as every ground-truth
-    reader checks them: ``(row, column, message)`` for a value that is not finite, ``(row, None,
-    message)`` for a quaternion whose norm is more than 1 % off; None when all is well."""
+    reader checks them: ``(row, column, message)`` for a value that is not finite or a position
+    past +-MAX_POSITION_M, ``(row, None, message)`` for a quaternion whose norm is more than 1 %
+    off; None when all is well."""
     finite = np.isfinite(values)
     if not finite.all():
         row, col = (int(v) for v in np.argwhere(~finite)[0])
         return row, col, f"{POSE_COLUMNS.names[col + 1]} must be a finite number"
-    norm = np.linalg.norm(values[:, 3:], axis=1)
+    far = np.abs(values[:, :3]) > MAX_POSITION_M
+    if far.any():
+        row, col = (int(v) for v in np.argwhere(far)[0])
+        return row, col, f"{POSE_COLUMNS.names[col + 1]} is past +-{MAX_POSITION_M:g} m: no position in metres"
+    with np.errstate(over="ignore"):  # a huge component: an infinite norm, refused below
+        norm = np.linalg.norm(values[:, 3:], axis=1)
     bad = np.flatnonzero(np.abs(norm - 1.0) > geometry.QUATERNION_NORM_TOLERANCE)
     if len(bad):
         row = int(bad[0])
@@ -517,8 +543,9 @@ def _validate_poses(table: np.ndarray, parsed: text.ParsedBlock, name, prev_t) -
         raise InputError(message, path=name, line=line, value=value_of(fields))
 
     t = table[:, 0]
-    if not np.isfinite(t).all():
-        fail(int(np.flatnonzero(~np.isfinite(t))[0]), "t must be a finite number", lambda f: f[0])
+    time_problem = pose_time_problem(t)
+    if time_problem is not None:
+        fail(time_problem[0], time_problem[1], lambda f: f[0])
     problem = pose_value_problem(table[:, 1:])
     if problem is not None:
         row, col, message = problem

@@ -864,9 +864,9 @@ def _read_poses(f, path) -> PoseArray | None:
         where = f"{POSES_DATASET}[{row}]" if col is None else f"{POSES_DATASET}[{row}, {col}]"
         raise InputError(f"{where}: {message}", path=path, value=value)
 
-    if not np.isfinite(table[:, 0]).all():
-        row = int(np.flatnonzero(~np.isfinite(table[:, 0]))[0])
-        fail(row, 0, "t must be a finite number", table[row, 0])
+    time_problem = ecd.pose_time_problem(table[:, 0])
+    if time_problem is not None:
+        fail(time_problem[0], 0, time_problem[1], table[time_problem[0], 0])
     problem = ecd.pose_value_problem(table[:, 1:])
     if problem is not None:
         row, col, message = problem

@@ -455,9 +455,14 @@ def quote_value(text: bytes | str) -> str:
     return text if len(text) <= MAX_VALUE_CHARS else text[: MAX_VALUE_CHARS - 3] + "..."
 
 
+#: the integers an int64 column holds
+_INT64_RANGE = range(int(np.iinfo(np.int64).min), int(np.iinfo(np.int64).max) + 1)
+
+
 def parse_block_exact(block: Block, spec: ColumnSpec, *, path: str | os.PathLike) -> tuple[list[np.ndarray], np.ndarray]:
     """Line-by-line parse of a block: (columns as float64 / int64, the line of each row).
-    Raises InputError at the first bad line."""
+    Raises InputError at the first bad line (an integer past int64 included: it is no pixel nor
+    polarity, and numpy could not hold it)."""
     is_float = spec.is_float
     num_fields = len(spec.names)
     values: list[list] = [[] for _ in spec.names]
@@ -475,11 +480,15 @@ def parse_block_exact(block: Block, spec: ColumnSpec, *, path: str | os.PathLike
             try:
                 if b"_" in field:
                     raise ValueError(field)
-                values[j].append(float(field) if is_float[j] else int(field))
+                value = float(field) if is_float[j] else int(field)
             except ValueError:
                 kind = "a number" if is_float[j] else "an integer"
                 raise InputError(f"{spec.names[j]} is not {kind}", path=path, line=line_no,
                                  value=quote_value(field)) from None
+            if not is_float[j] and value not in _INT64_RANGE:
+                raise InputError(f"{spec.names[j]} is an integer out of range", path=path, line=line_no,
+                                 value=quote_value(field))
+            values[j].append(value)
         row_lines.append(line_no)
     columns = [np.array(v, dtype=np.float64 if f else np.int64) for v, f in zip(values, is_float)]
     return columns, np.array(row_lines, dtype=np.int64)
@@ -519,12 +528,18 @@ def first_data_line(data: memoryview, *, max_lines: int = 10_000) -> tuple[int, 
 
 
 # --------------------------------------------------------------------------------- writing
+#: the largest |time| :func:`format_event_lines` writes: its nanoseconds must fit int64
+MAX_WRITTEN_TIME_S = float(np.iinfo(np.int64).max // 1_000_000_000)
+
 def format_event_lines(t: np.ndarray, x: np.ndarray, y: np.ndarray, p: np.ndarray) -> memoryview:
     """The text ``t x y p\\n`` per event: t with 9 decimals (nanoseconds, rounded), x and y as
     integers, p as 0/1 (``p > 0`` is 1). Vectorised with pyarrow; returns a view of the bytes."""
     t = np.asarray(t, dtype=np.float64)
     if not np.all(np.isfinite(t)):
         raise ValueError("event times must be finite to be written")
+    if len(t) and not np.abs(t).max() < MAX_WRITTEN_TIME_S:  # before the cast: numpy would wrap, and warn
+        raise ValueError(f"event times must be within +-{MAX_WRITTEN_TIME_S:.3g} s to be written with 9 decimals "
+                         f"(whole nanoseconds in int64), got {float(t[np.argmax(np.abs(t))])!r}")
     tn = np.rint(t * 1e9).astype(np.int64)
     negative = tn < 0
     tn = np.abs(tn)
