@@ -450,11 +450,13 @@ def test_poses_past_any_clock_or_room_are_an_error_before_any_arithmetic(tmp_pat
     seq = ns_sequence()
     position = seq.poses.position.copy()
     position[3, 2] = -1e300
-    path = write_ns_h5(tmp_path / "p.h5", seq.events, (24, 18), poses=PoseArray(seq.poses.t, position, seq.poses.quaternion))
+    poses = PoseArray(seq.poses.t, position, seq.poses.quaternion)
+    path = write_ns_h5(tmp_path / "p.h5", seq.events, (24, 18), poses=poses)
     expect(lambda: read_sequence(path), "poses[3, 3]: pz is past +-1e+09 m", "(-1e+300)")
     t = seq.poses.t.copy()
     t[-1] = 2e12  # a stamp in µs among seconds
-    path = write_ns_h5(tmp_path / "t.h5", seq.events, (24, 18), poses=PoseArray(t, seq.poses.position, seq.poses.quaternion))
+    poses = PoseArray(t, seq.poses.position, seq.poses.quaternion)
+    path = write_ns_h5(tmp_path / "t.h5", seq.events, (24, 18), poses=poses)
     expect(lambda: read_sequence(path), f"poses[{len(t) - 1}, 0]: t is past +-1e+12 s", "(2000000000000.0)")
 
 

@@ -464,7 +464,8 @@ def run_export(args) -> int:
 
     if args.check_samples < 1:
         raise InputError("--check-samples must be at least 1", value=args.check_samples)
-    report = export_onnx(args.checkpoint, args.onnx, opset=DEFAULT_OPSET if args.opset is None else args.opset, check=not args.no_check,
+    opset = DEFAULT_OPSET if args.opset is None else args.opset
+    report = export_onnx(args.checkpoint, args.onnx, opset=opset, check=not args.no_check,
                          check_samples=args.check_samples, progress=sys.stderr.isatty())
     if args.json:
         print(json.dumps(report.to_dict(), indent=2))
