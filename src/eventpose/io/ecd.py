@@ -15,8 +15,8 @@ from __future__ import annotations
 import logging
 import mmap
 import os
+import stat
 import sys
-import zipfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -28,7 +28,7 @@ import pyarrow as pa
 
 from eventpose import geometry
 from eventpose.errors import InputError
-from eventpose.io import text
+from eventpose.io import text, zips
 from eventpose.types import (
     DEFAULT_HEIGHT,
     DEFAULT_WIDTH,
@@ -50,6 +50,12 @@ CALIBRATION_FILE = "calib.txt"
 EVENT_COLUMNS = text.ColumnSpec(("t", "x", "y", "p"), (pa.float64(), pa.uint16(), pa.uint16(), pa.int8()))
 POSE_COLUMNS = text.ColumnSpec(("t", "px", "py", "pz", "qx", "qy", "qz", "qw"), (pa.float64(),) * 8)
 MAX_SENSOR_SIDE = int(np.iinfo(XY_DTYPE).max) + 1
+#: the largest |position| a pose may have, in metres: far past any mocap, GPS or UTM coordinate,
+#: and far below where sums and squares of positions overflow float64 (and numpy warns)
+MAX_POSITION_M = 1e9
+#: the largest |time| of a ground-truth stamp, in seconds (about 31,700 years): a time since
+#: 1970 in seconds is well inside, one in microseconds or nanoseconds is past it
+MAX_POSE_TIME_S = 1e12
 
 #: output arrays are sized from the source size and the first block's bytes per event, times this
 _CAPACITY_MARGIN = 1.15
@@ -107,12 +113,39 @@ def _open_source(path) -> Iterator[tuple[BinaryIO, str, int | None]]:
     except IsADirectoryError:
         raise InputError("is a folder, not a file", path=path) from None
     with f:
-        yield f, str(path), os.fstat(f.fileno()).st_size
+        st = os.fstat(f.fileno())
+        if stat.S_ISREG(st.st_mode) and zips.looks_like_zip(os.pread(f.fileno(), 4, 0)):
+            raise _zip_read_as_text(path)
+        yield f, str(path), st.st_size
+
+
+def _zip_read_as_text(path) -> InputError:
+    """The error for a zip given where a text file is read: the damage of a damaged one
+    (:func:`eventpose.io.zips.open_zip`), else that it is a zip."""
+    with zips.open_zip(path):
+        pass
+    return InputError("is a .zip, not a text file (give the .zip itself as the sequence)", path=path)
+
+
+def _whole_pixels(value) -> int:
+    """An int from a whole number of pixels; ValueError or TypeError for anything else."""
+    if isinstance(value, (bool, np.bool_)):
+        raise TypeError(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)) and float(value).is_integer():  # False for NaN, infinity
+        return int(value)
+    if isinstance(value, (str, bytes)) and value.strip().isdigit():
+        return int(value)
+    raise ValueError(value)
 
 
 def _check_sensor_size(sensor_size, *, path=None, line=None) -> tuple[int, int]:
+    """``(width, height)`` from two whole numbers of pixels (ints, whole floats such as 346.0, or
+    digit strings), each 1..MAX_SENSOR_SIDE; InputError naming ``path``/``line`` and the value
+    for anything else (346.7, NaN, infinity, True, a list)."""
     try:
-        width, height = (int(v) for v in sensor_size)
+        width, height = (_whole_pixels(v) for v in sensor_size)
     except (TypeError, ValueError):
         raise InputError("sensor size must be two integers 'width height'", path=path, line=line,
                          value=sensor_size) from None
@@ -311,7 +344,7 @@ def _events_before(block: text.Block, sensor, err: InputError, name, prev_t) -> 
 def _open_events_source(path):
     """:func:`_open_source` of an events file or stream, or of a sequence folder's or zip's
     events.txt."""
-    if not hasattr(path, "readinto") and (Path(path).is_dir() or zipfile.is_zipfile(path)):
+    if not hasattr(path, "readinto") and (Path(path).is_dir() or zips.is_zip(path)):
         source = SequenceSource.locate(path)
         if not source.has(EVENTS_FILE):
             raise InputError(f"missing {EVENTS_FILE}", path=path)
@@ -465,15 +498,35 @@ def _read_groundtruth_stream(stream, name) -> PoseArray:
     return PoseArray(np.ascontiguousarray(table[:, 0]), np.ascontiguousarray(table[:, 1:4]), np.ascontiguousarray(q))
 
 
+def pose_time_problem(t: np.ndarray) -> tuple[int, str] | None:
+    """The first problem of ground-truth times ``t`` (M,) s, as every ground-truth reader checks
+    them: ``(row, message)`` for a time that is not finite or is past +-MAX_POSE_TIME_S (no
+    difference of two times overflows then); None when all is well. (Their order is checked
+    apart: it spans blocks.)"""
+    bad = ~(np.abs(t) <= MAX_POSE_TIME_S)  # NaN too
+    if not bad.any():
+        return None
+    row = int(np.flatnonzero(bad)[0])
+    if not np.isfinite(t[row]):
+        return row, "t must be a finite number"
+    return row, f"t is past +-{MAX_POSE_TIME_S:g} s: no time in seconds"
+
+
 def pose_value_problem(values: np.ndarray) -> tuple[int, int | None, str] | None:
     """The first problem of (N, 7) pose values ``px py pz qx qy qz qw``, as every ground-truth
-    reader checks them: ``(row, column, message)`` for a value that is not finite, ``(row, None,
-    message)`` for a quaternion whose norm is more than 1 % off; None when all is well."""
+    reader checks them: ``(row, column, message)`` for a value that is not finite or a position
+    past +-MAX_POSITION_M, ``(row, None, message)`` for a quaternion whose norm is more than 1 %
+    off; None when all is well."""
     finite = np.isfinite(values)
     if not finite.all():
         row, col = (int(v) for v in np.argwhere(~finite)[0])
         return row, col, f"{POSE_COLUMNS.names[col + 1]} must be a finite number"
-    norm = np.linalg.norm(values[:, 3:], axis=1)
+    far = np.abs(values[:, :3]) > MAX_POSITION_M
+    if far.any():
+        row, col = (int(v) for v in np.argwhere(far)[0])
+        return row, col, f"{POSE_COLUMNS.names[col + 1]} is past +-{MAX_POSITION_M:g} m: no position in metres"
+    with np.errstate(over="ignore"):  # a huge component: an infinite norm, refused below
+        norm = np.linalg.norm(values[:, 3:], axis=1)
     bad = np.flatnonzero(np.abs(norm - 1.0) > geometry.QUATERNION_NORM_TOLERANCE)
     if len(bad):
         row = int(bad[0])
@@ -490,8 +543,9 @@ def _validate_poses(table: np.ndarray, parsed: text.ParsedBlock, name, prev_t) -
         raise InputError(message, path=name, line=line, value=value_of(fields))
 
     t = table[:, 0]
-    if not np.isfinite(t).all():
-        fail(int(np.flatnonzero(~np.isfinite(t))[0]), "t must be a finite number", lambda f: f[0])
+    time_problem = pose_time_problem(t)
+    if time_problem is not None:
+        fail(time_problem[0], time_problem[1], lambda f: f[0])
     problem = pose_value_problem(table[:, 1:])
     if problem is not None:
         row, col, message = problem
@@ -590,10 +644,10 @@ class SequenceSource:
             return cls(path, path.name or path.resolve().name)
         if not path.exists():
             raise InputError("no such sequence folder or .zip", path=path)
-        if not zipfile.is_zipfile(path):
+        if not zips.is_zip(path):
             raise InputError("a sequence must be a folder or a .zip of one, a ROS 1 .bag or an HDF5 file",
                              path=path)
-        with zipfile.ZipFile(path) as zf:
+        with zips.open_zip(path) as zf:
             names = [n for n in zf.namelist() if not n.startswith("__MACOSX/") and not n.endswith("/")]
         candidates = sorted({n[: -len(EVENTS_FILE)] for n in names
                              if n.endswith(EVENTS_FILE) and n[: -len(EVENTS_FILE)].count("/") <= 1
@@ -614,7 +668,7 @@ class SequenceSource:
 
     def has(self, member: str) -> bool:
         if self.is_zip:
-            with zipfile.ZipFile(self.path) as zf:
+            with zips.open_zip(self.path) as zf:
                 try:
                     zf.getinfo(self.zip_prefix + member)
                 except KeyError:
@@ -629,10 +683,10 @@ class SequenceSource:
             with _open_source(self.path / member) as opened:
                 yield opened
             return
-        with zipfile.ZipFile(self.path) as zf:
-            info = zf.getinfo(self.zip_prefix + member)
-            with zf.open(info) as f:
-                yield f, self.display(member), info.file_size
+        with zips.open_zip(self.path) as zf:
+            name = self.zip_prefix + member
+            with zips.open_member(zf, name, name=self.display(member)) as f:
+                yield f, f.name, zips.member_size(zf.getinfo(name))
 
     def fingerprint(self) -> tuple[int, ...]:
         from eventpose.io.cache import source_fingerprint
