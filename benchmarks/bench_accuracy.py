@@ -60,6 +60,11 @@ class Budget:
     seeds: tuple[int, ...] = (0,)
     #: the robustness study's fractions for this model (None: the plan's); fewer for the slow models
     fractions: tuple[float, ...] | None = None
+    #: the (split, sequence) experiments this model runs (None: all of the plan's); fewer for the slow models
+    experiments: tuple[tuple[str, str], ...] | None = None
+
+    def runs(self, split: str, sequence: str) -> bool:
+        return self.experiments is None or (split, sequence) in self.experiments
 
 
 @dataclass(frozen=True)
@@ -98,6 +103,7 @@ class AccuracyPlan:
         budgets = "; ".join(f"{m}: {b.epochs} epoch{'s' if b.epochs > 1 else ''}, batch {b.batch_size}, "
                             f"seed{'s' if len(b.seeds) > 1 else ''} {', '.join(map(str, b.seeds))}"
                             + (f", robustness at {', '.join(f'{f:g}' for f in b.fractions)}" if b.fractions else "")
+                            + (f", only on {', '.join(f'{n} ({sp})' for sp, n in b.experiments)}" if b.experiments else "")
                             for m, b in self.budgets.items())
         thinning = "".join([f", data.train_stride {self.train_stride}" if self.train_stride > 1 else "",
                             f", data.max_train_images {self.max_train_images}" if self.max_train_images else ""])
@@ -113,10 +119,14 @@ class AccuracyPlan:
 
 
 COMPACT = ("splstm-compact", "posenet-compact")
+#: where the full plan runs the PoseNets (10 min a run on this CPU at 60 s): all of Table II, and
+#: shapes_rotation of Table I
+SLOW_EXPERIMENTS = (("random", "shapes_rotation"),) + tuple(("novel", s) for s in PAPER_NOVEL_SPLIT)
 FULL = AccuracyPlan(
     "full", 60.0, PAPER_RANDOM_SPLIT, PAPER_NOVEL_SPLIT,
     {"splstm-compact": Budget(8, 32, (0, 1, 2)), "posenet-compact": Budget(8, 32, (0, 1, 2)),
-     "posenet": Budget(2, 16, fractions=(0.1, 1.0)), "bayesian-posenet": Budget(2, 16, fractions=(0.1, 1.0))},
+     "posenet": Budget(2, 16, fractions=(0.1, 1.0), experiments=SLOW_EXPERIMENTS),
+     "bayesian-posenet": Budget(2, 16, fractions=(0.1, 1.0), experiments=SLOW_EXPERIMENTS)},
     mc_samples=4, train_stride=15, max_test_windows=300)
 QUICK = AccuracyPlan(
     "quick", 1.0, ("shapes_rotation",), ("shapes_6dof",),
@@ -313,6 +323,8 @@ def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], No
                                    f"{plan.duration_s:g} s: remove {data} or choose another --accuracy-out")
             sanity.append({"split": split, "sequence": name, **_floors(plan, seq, sequence_windows(seq), split)})
             for model, budget in plan.budgets.items():
+                if not budget.runs(split, name):
+                    continue
                 for seed in budget.seeds:
                     task = (split, name, model, seed)
                     order.append(task)
@@ -421,13 +433,16 @@ def accuracy_tables(summary: dict, plan: AccuracyPlan) -> str:
             parts.append("\n".join(lines))
         verdicts = []
         for m in plan.budgets:
+            ran = [s for s in sequences if (split, s, m) in cells]  # the slow models run on some only
+            if not ran:
+                continue
             for sanity in SANITY:
-                beats = [s for s in sequences if _beats(cells, split, s, m, sanity)]
-                verdict = ("beats" if len(beats) == len(sequences) else "does NOT beat" if not beats
+                beats = [s for s in ran if _beats(cells, split, s, m, sanity)]
+                verdict = ("beats" if len(beats) == len(ran) else "does NOT beat" if not beats
                            else "beats only on " + ", ".join(beats) + ":")
                 what = "the nearest training image" if sanity == "nearest image" else "the mean training pose"
-                verdicts.append(f"- {m} {verdict} {what} ({len(beats)} of {len(sequences)} sequences lower on both "
-                                "median errors)")
+                verdicts.append(f"- {m} {verdict} {what} ({len(beats)} of {len(ran)} sequences lower on both "
+                                f"median errors{'' if len(ran) == len(sequences) else '; run on ' + ', '.join(ran)})")
         parts.append("\n".join(verdicts + _floor_lines(summary, cells, plan, split, sequences)))
         ratios = []
         for ours, theirs in (("splstm-compact", "posenet"), ("splstm-compact", "posenet-compact")):
@@ -544,5 +559,5 @@ def estimate_seconds(plan: AccuracyPlan, train_images_per_s: dict[str, float], e
         per_run = (budget.epochs * train_images / train_images_per_s[model]
                    + budget.epochs * 0.07 * windows * eval_ms_per_image[model] / 1e3   # validation each epoch
                    + len(plan.fractions_of(model)) * test_images * eval_ms_per_image[model] / 1e3)
-        total += per_run * len(budget.seeds) * len(plan.experiments())
+        total += per_run * len(budget.seeds) * sum(budget.runs(*e) for e in plan.experiments())
     return math.ceil(total)
