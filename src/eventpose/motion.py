@@ -115,31 +115,19 @@ def rotation_vectors(quaternion: np.ndarray, reference: np.ndarray) -> np.ndarra
     return quaternion_to_axis_angle(relative)
 
 
-def nearest_pose_index(train: PoseArray, query: PoseArray, *, chunk: int = 256) -> np.ndarray:
-    """(Q,) int64: for each query pose the training pose minimising position error (m) +
-    orientation error (rad), sign-invariant; ties to the lowest index."""
-    index = np.empty(len(query), dtype=np.int64)
-    for start in range(0, len(query), chunk):
-        p = query.position[start:start + chunk]
-        q = query.quaternion[start:start + chunk]
-        d_pos = np.linalg.norm(p[:, None, :] - train.position[None], axis=2)
-        dot = np.clip(np.abs(q @ train.quaternion.T), 0.0, 1.0)
-        index[start:start + chunk] = np.argmin(d_pos + 2.0 * np.arccos(dot), axis=1)
-    return index
-
-
 def novel_split_solvability(poses: PoseArray, *, train_fraction: float = 0.7, revisit_position_m: float = 0.05,
                             revisit_orientation_deg: float = 5.0) -> dict[str, float]:
     """``revisit_share``, ``oracle_to_mean_position``, ``oracle_to_mean_orientation`` of the novel
     split of ``poses`` (the first ``train_fraction`` of the poses in time train); see the module
     docstring. None when either part is empty."""
-    from eventpose.baselines import mean_pose
+    from eventpose.baselines import mean_pose, oracle_nearest_poses
 
     num_train = int(round(train_fraction * len(poses)))
     if num_train == 0 or num_train == len(poses):
         return {"revisit_share": None, "oracle_to_mean_position": None, "oracle_to_mean_orientation": None}
     train, test = poses.take(slice(0, num_train)), poses.take(slice(num_train, None))
-    nearest = train.take(nearest_pose_index(train, test))
+    _, index = oracle_nearest_poses(train.as_array(), test.as_array())
+    nearest = train.take(index)
     d_pos = np.linalg.norm(nearest.position - test.position, axis=1)
     d_ori = quaternion_angle_deg(nearest.quaternion, test.quaternion)
     mean = mean_pose(train.as_array())
