@@ -277,16 +277,6 @@ def _rotation_matrices(rotvec: np.ndarray) -> np.ndarray:
     return np.eye(3)[None] + s * kx + (1.0 - c) * (kx @ kx)
 
 
-def measure_speeds(trajectory: Trajectory, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rotation speed (deg/s) and translation speed (m/s), each (N-1,), between consecutive
-    times ``t`` (N,) s (finite differences)."""
-    poses = trajectory.poses(t)
-    dt = np.diff(t)
-    rot = quaternion_angle_deg(poses.quaternion[1:], poses.quaternion[:-1]) / dt
-    trans = np.linalg.norm(np.diff(poses.position, axis=0), axis=1) / dt
-    return rot, trans
-
-
 def make_trajectory(motion: str, duration_s: float, rng: np.random.Generator, *,
                     spec: MotionSpec | None = None) -> Trajectory:
     """A random :class:`Trajectory` of kind ``motion`` (one of :data:`MOTIONS`) lasting
