@@ -10,8 +10,9 @@ model is trained with :func:`eventpose.train.train` and scored on the test split
 :func:`eventpose.evaluate.evaluate_checkpoint`: median and mean errors, and the robustness curve
 (median errors when only the last fraction of each window's events is used).
 
-Three floors, on the same test windows and fitted on exactly the windows the models trained on
-(:mod:`eventpose.floors`: validation excluded, the plan's thinning applied): the mean training
+Three floors, on the same test windows and fitted on the windows the models trained on
+(:mod:`eventpose.floors`: validation excluded, the thinning applied; where models thin
+differently, the union, of which each model's windows are a subset): the mean training
 pose, the pose of the nearest training image (L1 on the paper's image block-averaged 4 x 4), and
 the oracle nearest training pose (an oracle: it reads the test labels; it says how solvable the
 split is), with the ratio oracle / mean pose and, on a novel split above 0.25, the sentence that
@@ -24,7 +25,8 @@ over seeds and the range of initialisation (and shuffling) only.
 Every run's figures go to ``OUT/runs/<split>/<sequence>/<model>/seed<N>/result.json`` and a run
 whose result exists is not redone, so an interrupted run resumes. ``--accuracy-jobs N`` runs the
 trainings in N spawned worker processes (each with the plan's one torch thread). The full plan
-(:data:`FULL`, 60 s sequences: every 15th training window, 300 test windows per sequence) is
+(:data:`FULL`, 60 s sequences: every 15th training window, 300 test windows per sequence; the
+compact models train the novel split with configs/novel.toml as it stands) is
 sized for <= 2 h on a 2-core CPU with ``--accuracy-jobs 2``; BENCHMARKS.md states what it took. ``--quick``
 (:data:`QUICK`) runs in a few minutes.
 
@@ -62,6 +64,9 @@ class Budget:
     fractions: tuple[float, ...] | None = None
     #: the (split, sequence) experiments this model runs (None: all of the plan's); fewer for the slow models
     experiments: tuple[tuple[str, str], ...] | None = None
+    #: on the novel split, train with configs/novel.toml as it stands (its epochs, batch, window
+    #: stride, augmentations and loss); ``epochs`` and ``batch_size`` are then the random split's
+    novel_recipe: bool = False
 
     def runs(self, split: str, sequence: str) -> bool:
         return self.experiments is None or (split, sequence) in self.experiments
@@ -83,7 +88,8 @@ class AccuracyPlan:
     suite_seed: int = 0
     #: the one split seed of every run (model seeds vary the initialisation only)
     split_seed: int = 0
-    #: train on every K-th training window / at most N of them (the run's data.train_stride, max_train_images)
+    #: train on every K-th training window / at most N of them (the run's data.train_stride,
+    #: max_train_images), except where a model takes the novel recipe (its own stride)
     train_stride: int = 1
     max_train_images: int | None = None
     #: score at most this many test windows per sequence, evenly spaced (models and floors alike)
@@ -104,6 +110,7 @@ class AccuracyPlan:
                             f"seed{'s' if len(b.seeds) > 1 else ''} {', '.join(map(str, b.seeds))}"
                             + (f", robustness at {', '.join(f'{f:g}' for f in b.fractions)}" if b.fractions else "")
                             + (f", only on {', '.join(f'{n} ({sp})' for sp, n in b.experiments)}" if b.experiments else "")
+                            + (" (random split; the novel split with configs/novel.toml as it stands)" if b.novel_recipe else "")
                             for m, b in self.budgets.items())
         thinning = "".join([f", data.train_stride {self.train_stride}" if self.train_stride > 1 else "",
                             f", data.max_train_images {self.max_train_images}" if self.max_train_images else ""])
@@ -124,7 +131,8 @@ COMPACT = ("splstm-compact", "posenet-compact")
 SLOW_EXPERIMENTS = (("random", "shapes_rotation"),) + tuple(("novel", s) for s in PAPER_NOVEL_SPLIT)
 FULL = AccuracyPlan(
     "full", 60.0, PAPER_RANDOM_SPLIT, PAPER_NOVEL_SPLIT,
-    {"splstm-compact": Budget(8, 32, (0, 1, 2)), "posenet-compact": Budget(8, 32, (0, 1, 2)),
+    {"splstm-compact": Budget(8, 32, (0, 1, 2), novel_recipe=True),
+     "posenet-compact": Budget(8, 32, (0, 1, 2), novel_recipe=True),
      "posenet": Budget(2, 16, fractions=(0.1, 1.0), experiments=SLOW_EXPERIMENTS),
      "bayesian-posenet": Budget(2, 16, fractions=(0.1, 1.0), experiments=SLOW_EXPERIMENTS)},
     mc_samples=4, train_stride=15, max_test_windows=300)
@@ -158,24 +166,59 @@ def reduce_plan(plan: AccuracyPlan, *, models: tuple[str, ...] | None = None, se
 
 # ------------------------------------------------------------------------------------ the runs
 def _config(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: str):
-    """The training config of one run: the demo recipe, the model's budget, the plan's protocol."""
+    """The training config of one run: the demo recipe with the model's budget and the plan's
+    protocol, or on the novel split for a budget with ``novel_recipe`` configs/novel.toml as it
+    stands; the seeds, split, model and threads always from the plan."""
     from eventpose.config import load_config
     from eventpose.demo import packaged_config
 
-    overrides = [f"optim.epochs={budget.epochs}", f"optim.batch_size={budget.batch_size}", f"seed={seed}",
-                 f"split_seed={plan.split_seed}", f"data.train_stride={plan.train_stride}",
-                 f'split="{split}"', f'model.name="{model}"']
+    common = [f"seed={seed}", f"split_seed={plan.split_seed}", f'split="{split}"', f'model.name="{model}"']
+    if plan.threads:
+        common.append(f"threads={plan.threads}")
+    if budget.novel_recipe and split == "novel":
+        return load_config(packaged_config("novel"), common)
+    overrides = [f"optim.epochs={budget.epochs}", f"optim.batch_size={budget.batch_size}",
+                 f"data.train_stride={plan.train_stride}"] + common
     if plan.max_train_images is not None:
         overrides.append(f"data.max_train_images={plan.max_train_images}")
-    if plan.threads:
-        overrides.append(f"threads={plan.threads}")
     return load_config(packaged_config("demo"), overrides)
 
 
-def _protocol(plan: AccuracyPlan) -> dict:
+def _recipe(budget: Budget, split: str) -> str:
+    return "novel" if budget.novel_recipe and split == "novel" else "demo"
+
+
+def _protocol(plan: AccuracyPlan, config) -> dict:
     """What a stored result must match to be reused: the windows it trained and tested on."""
-    return {"split_seed": plan.split_seed, "train_stride": plan.train_stride, "max_train_images": plan.max_train_images,
-            "max_test_windows": plan.max_test_windows}
+    return {"split_seed": config.split_seed, "train_stride": config.data.train_stride,
+            "max_train_images": config.data.max_train_images, "max_test_windows": plan.max_test_windows}
+
+
+#: a run whose best validation score improved by less than this share in the last quarter of its
+#: epochs (against the best before) had plateaued when its budget ran out
+PLATEAU_GAIN = 0.02
+
+
+def late_gain(val_scores: list[float]) -> float | None:
+    """The relative improvement of the best validation score of the last quarter of the epochs
+    (at least one) over the best before it; None with fewer than 2 validated epochs.
+
+    >>> late_gain([1.0, 0.5, 0.4, 0.39])
+    0.025
+    """
+    scores = [float(v) for v in val_scores if v == v]  # NaN: an epoch without validation
+    if len(scores) < 2:
+        return None
+    last = max(1, len(scores) // 4)
+    before, after = min(scores[:-last]), min(scores[-last:])
+    return round((before - after) / before, 6) if before > 0 else None
+
+
+def _val_scores(run: Path) -> list[float]:
+    import csv
+
+    with open(run / "metrics.csv", newline="") as f:
+        return [float(r["val_score"]) if r.get("val_score") not in (None, "") else float("nan") for r in csv.DictReader(f)]
 
 
 def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: str, seq, run: Path) -> dict:
@@ -187,6 +230,7 @@ def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, 
     t0 = time.perf_counter()
     train(config, [seq], run, progress=False, force=True)  # one without its result starts over
     train_s = time.perf_counter() - t0
+    val_scores = _val_scores(run)
     ckpt = load_checkpoint(find_checkpoint(run)[1])
     t0 = time.perf_counter()
     # the floors are computed once per (split, sequence) by run_accuracy, not per seed
@@ -194,8 +238,10 @@ def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, 
                                      time_inference_repeats=3, floors=False, max_test_windows=plan.max_test_windows)
     recorded = ckpt["sequences"][0]["split"]
     result = {
-        "model": model, "seed": seed, "split": split, "sequence": seq.name, "epochs": budget.epochs,
-        "batch_size": budget.batch_size, "train_s": train_s, "eval_s": time.perf_counter() - t0, **_protocol(plan),
+        "model": model, "seed": seed, "split": split, "sequence": seq.name, "recipe": _recipe(budget, split),
+        "epochs": config.optim.epochs, "batch_size": config.optim.batch_size, "train_s": train_s,
+        "eval_s": time.perf_counter() - t0, **_protocol(plan, config),
+        "val_scores": val_scores, "late_gain": late_gain(val_scores),
         "train": [int(i) for i in recorded["train"]], "test": _scored_test(plan, recorded["test"]),
         **{k: evaluation.results["sequences"][0][k] for k in FIGURES},
         "robustness": {str(r["fraction"]): {k: r["sequences"][0][k] for k in FIGURES}
@@ -205,22 +251,28 @@ def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, 
 
 
 def _floors(plan: AccuracyPlan, seq, windows, split_kind: str) -> dict:
-    """The three floors of one (split, sequence), fitted on exactly the windows its models train
-    on (the split train() makes from the plan's config; the model seed plays no part), with the
-    robustness fractions (only the nearest image depends on them) and the ratios oracle / mean."""
+    """The three floors of one (split, sequence), fitted on every window its models train on:
+    the union of the splits train() makes from each model's config (the model seed plays no
+    part; with a plan's stride and the novel recipe's, each model's windows are a subset of the
+    union, so no model saw a window the floors did not), with the robustness fractions (only the
+    nearest image depends on them) and the ratios oracle / mean."""
     from eventpose.floors import oracle_to_mean, score_sequence_floors
     from eventpose.train import run_split
 
-    model, budget = next(iter(plan.budgets.items()))
-    config = _config(plan, model, budget, 0, split_kind)
-    split = run_split(config, len(windows))
+    configs = [_config(plan, model, budget, 0, split_kind) for model, budget in plan.budgets.items()
+               if budget.runs(split_kind, seq.name)] or [_config(plan, *next(iter(plan.budgets.items())), 0, split_kind)]
+    splits = [run_split(config, len(windows)) for config in configs]
+    train = np.unique(np.concatenate([s.train for s in splits]))
+    strides = {c.data.train_stride for c in configs}
+    caps = {c.data.max_train_images for c in configs}
     fractions = sorted({*plan.all_fractions(), 1.0})
-    test = np.asarray(_scored_test(plan, split.test), dtype=np.int64)
-    scored = score_sequence_floors(seq, windows, split.train, test, fractions=fractions,
-                                   train_fraction=config.data.fraction, factor=plan.nn_factor)
+    test = np.asarray(_scored_test(plan, splits[0].test), dtype=np.int64)
+    scored = score_sequence_floors(seq, windows, train, test, fractions=fractions,
+                                   train_fraction=configs[0].data.fraction, factor=plan.nn_factor)
     out = {name: {**scored[1.0][name], "robustness": {str(f): scored[f][name] for f in fractions}} for name in FLOORS}
-    return {**out, **oracle_to_mean(scored[1.0]), **_protocol(plan), "train": split.train.tolist(),
-            "test": test.tolist()}
+    return {**out, **oracle_to_mean(scored[1.0]), "split_seed": plan.split_seed, "train_stride": min(strides),
+            "max_train_images": None if None in caps else max(caps), "max_test_windows": plan.max_test_windows,
+            "train": train.tolist(), "test": test.tolist()}
 
 
 def _scored_test(plan: AccuracyPlan, test) -> list[int]:
@@ -244,10 +296,13 @@ def _done(plan: AccuracyPlan, out: Path, task) -> dict | None:
     if not path.exists():
         return None
     result = json.loads(path.read_text())
-    budget = plan.budgets[task[2]]
-    if result.get("epochs") != budget.epochs or result.get("batch_size") != budget.batch_size:
+    split, _, model, seed = task
+    budget = plan.budgets[model]
+    config = _config(plan, model, budget, seed, split)
+    if (result.get("epochs") != config.optim.epochs or result.get("batch_size") != config.optim.batch_size
+            or result.get("recipe", "demo") != _recipe(budget, split)):
         return None
-    if "train" not in result or any(result.get(k) != v for k, v in _protocol(plan).items()):
+    if "train" not in result or any(result.get(k) != v for k, v in _protocol(plan, config).items()):
         return None  # from before the split seed and the recorded training windows, or another protocol
     return result
 
@@ -274,7 +329,7 @@ def _run_tasks(plan: AccuracyPlan, out: Path, tasks: list, jobs: int, say: Calla
     if jobs <= 1 or len(tasks) <= 1:
         for task in tasks:
             split, name, model, seed = task
-            say(f"[{split}] {name} {model} seed {seed}: training {plan.budgets[model].epochs} epoch(s)")
+            say(f"[{split}] {name} {model} seed {seed}: training ({_recipe(plan.budgets[model], split)} recipe)")
             report(task, _run_task(plan, out, task))
         return
     import multiprocessing
@@ -340,8 +395,9 @@ def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], No
         result = _done(plan, out, task)
         split, name, _, _ = task
         floors = next(s for s in sanity if (s["split"], s["sequence"]) == (split, name))
-        if floors["train"] != result["train"] or floors["test"] != result["test"]:
-            raise RuntimeError(f"{_run_dir(out, task)}: the floors' training or test windows are not the model's")
+        if not set(result["train"]) <= set(floors["train"]) or floors["test"] != result["test"]:
+            raise RuntimeError(f"{_run_dir(out, task)}: the model trained on a window the floors were not fitted on, "
+                               "or tested on other windows")
         runs.append(result)
     summary = {"plan": plan.name, "plan_text": plan.describe(), "runs": runs, "sanity": sanity,
                "wall_s": time.perf_counter() - t_start,
@@ -443,7 +499,8 @@ def accuracy_tables(summary: dict, plan: AccuracyPlan) -> str:
                 what = "the nearest training image" if sanity == "nearest image" else "the mean training pose"
                 verdicts.append(f"- {m} {verdict} {what} ({len(beats)} of {len(ran)} sequences lower on both "
                                 f"median errors{'' if len(ran) == len(sequences) else '; run on ' + ', '.join(ran)})")
-        parts.append("\n".join(verdicts + _floor_lines(summary, cells, plan, split, sequences)))
+        parts.append("\n".join(verdicts + _convergence_lines(summary, plan, split)
+                                + _floor_lines(summary, cells, plan, split, sequences)))
         ratios = []
         for ours, theirs in (("splstm-compact", "posenet"), ("splstm-compact", "posenet-compact")):
             if ours in plan.budgets and theirs in plan.budgets:
@@ -469,6 +526,28 @@ def accuracy_tables(summary: dict, plan: AccuracyPlan) -> str:
     return "\n\n".join(parts) + "\n"
 
 
+def _convergence_lines(summary: dict, plan: AccuracyPlan, split: str) -> list[str]:
+    """Per model: whether its validation score had plateaued when the budget ran out
+    (:func:`late_gain` below :data:`PLATEAU_GAIN`), over its runs on ``split``."""
+    lines = []
+    for m in plan.budgets:
+        runs = [r for r in summary["runs"] if r["split"] == split and r["model"] == m]
+        gains = [r["late_gain"] for r in runs if r.get("late_gain") is not None]
+        if not gains:
+            if runs:
+                lines.append(f"- convergence, {m}: not measured (fewer than 2 validated epochs, or run before it was "
+                             "recorded)")
+            continue
+        flat = sum(g < PLATEAU_GAIN for g in gains)
+        verdict = ("plateaued in every run" if flat == len(gains) else "still improving in every run" if not flat
+                   else f"plateaued in {flat} of {len(gains)} runs")
+        lines.append(f"- convergence, {m}: the best validation score of the last quarter of the epochs improved on the "
+                     f"best before by a median {100 * float(np.median(gains)):.1f} % [{100 * min(gains):.1f}–"
+                     f"{100 * max(gains):.1f} %] over {len(gains)} runs: {verdict} (plateau: under "
+                     f"{100 * PLATEAU_GAIN:g} %)")
+    return lines
+
+
 def _floor_lines(summary: dict, cells, plan: AccuracyPlan, split: str, sequences) -> list[str]:
     """The lines under a split's verdicts: what the floors were fitted on, the ratio oracle / mean
     pose (per sequence and on average), the extrapolation sentence where it applies, and each
@@ -478,8 +557,16 @@ def _floor_lines(summary: dict, cells, plan: AccuracyPlan, split: str, sequences
     floors = {s["sequence"]: s for s in summary["sanity"] if s["split"] == split and s["sequence"] in sequences}
     if not floors:
         return []
-    fitted = fitted_on_text([len(floors[s]["train"]) for s in sequences if s in floors], train_stride=plan.train_stride,
-                            max_train_images=plan.max_train_images, who="every model")
+    strides = {floors[s].get("train_stride", plan.train_stride) for s in floors}
+    caps = {floors[s].get("max_train_images", plan.max_train_images) for s in floors}
+    exact = all(len(r["train"]) == len(floors[r["sequence"]]["train"]) for r in summary["runs"]
+                if r["split"] == split and r["sequence"] in floors)
+    fitted = fitted_on_text([len(floors[s]["train"]) for s in sequences if s in floors],
+                            train_stride=strides.pop() if len(strides) == 1 else None,
+                            max_train_images=caps.pop() if len(caps) == 1 else None,
+                            who="every model" if exact else "the models (the union of their windows)")
+    if not exact:
+        fitted += "; a model with a coarser stride trained on a subset of them"
     ratios = {s: {k: floors[s][k] for k in RATIO_KEYS} for s in sequences if s in floors}
     average = oracle_to_mean({m: {k: _average(cells, split, sequences, m, k) for k in FIGURES}
                               for m in ("mean pose", ORACLE_FLOOR)})
@@ -549,15 +636,21 @@ def estimate_seconds(plan: AccuracyPlan, train_images_per_s: dict[str, float], e
     """A rough wall-time estimate of ``plan`` from measured training rates (images/s) and
     inference times (ms per image, MC included) per model, and the simulator's speed."""
     windows = int(plan.duration_s * 200)
-    train_images, test_images = math.ceil(0.63 * windows / plan.train_stride), 0.3 * windows
+    test_images = 0.3 * windows
     if plan.max_test_windows is not None:
         test_images = min(test_images, plan.max_test_windows)
-    if plan.max_train_images is not None:
-        train_images = min(train_images, plan.max_train_images)
     total = len(dict.fromkeys(s for _, s in plan.experiments())) * plan.duration_s / simulate_speed
     for model, budget in plan.budgets.items():
-        per_run = (budget.epochs * train_images / train_images_per_s[model]
-                   + budget.epochs * 0.07 * windows * eval_ms_per_image[model] / 1e3   # validation each epoch
-                   + len(plan.fractions_of(model)) * test_images * eval_ms_per_image[model] / 1e3)
-        total += per_run * len(budget.seeds) * sum(budget.runs(*e) for e in plan.experiments())
+        for split, name in plan.experiments():
+            if not budget.runs(split, name):
+                continue
+            config = _config(plan, model, budget, 0, split)
+            train_images = math.ceil(0.63 * windows / config.data.train_stride)
+            if config.data.max_train_images is not None:
+                train_images = min(train_images, config.data.max_train_images)
+            epochs = config.optim.epochs
+            per_run = (epochs * train_images / train_images_per_s[model]
+                       + epochs * 0.07 * windows * eval_ms_per_image[model] / 1e3   # validation each epoch
+                       + len(plan.fractions_of(model)) * test_images * eval_ms_per_image[model] / 1e3)
+            total += per_run * len(budget.seeds)
     return math.ceil(total)

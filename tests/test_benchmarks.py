@@ -367,3 +367,37 @@ def test_motion_bench_holds_the_suite_against_the_real_recordings():
     assert seq.poses is not None
     from_bench = suite_statistics(0.2, names=("shapes_rotation",))["shapes_rotation"]
     assert from_bench == motion_statistics(seq.poses)
+
+
+def test_accuracy_novel_recipe_and_floors_on_the_union(tmp_path):
+    """A budget with novel_recipe trains the novel split with configs/novel.toml as it stands; the
+    floors are fitted on the union of the models' windows (the coarser stride's are a subset), the
+    tables say so, and each model's convergence is stated."""
+    from dataclasses import replace
+
+    from benchmarks import bench_accuracy as acc
+    from eventpose.config import load_config
+    from eventpose.demo import packaged_config
+
+    plan = acc.reduce_plan(acc.QUICK, models=("splstm-compact", "posenet-compact"), sequences=("shapes_6dof",),
+                           duration_s=0.5)
+    recipe = load_config(packaged_config("novel"))
+    plan = replace(plan, train_stride=2 * recipe.data.train_stride, budgets={
+        "splstm-compact": replace(plan.budgets["splstm-compact"], novel_recipe=True),
+        "posenet-compact": plan.budgets["posenet-compact"]})
+    summary = acc.run_accuracy(plan, tmp_path)
+    (floors,) = summary["sanity"]
+    ours, ablation = summary["runs"]
+    assert (ours["model"], ours["recipe"], ablation["recipe"]) == ("splstm-compact", "novel", "demo")
+    assert (ours["epochs"], ours["train_stride"]) == (recipe.optim.epochs, recipe.data.train_stride)
+    assert ablation["train_stride"] == plan.train_stride and len(ablation["train"]) < len(ours["train"])
+    assert set(ablation["train"]) <= set(ours["train"]) and floors["train"] == ours["train"]
+    assert len(ours["val_scores"]) == recipe.optim.epochs and ours["late_gain"] == acc.late_gain(ours["val_scores"])
+    tables = acc.accuracy_tables(summary, plan)
+    for needed in ("the models (the union of their windows)", "a model with a coarser stride trained on a subset",
+                   "convergence, splstm-compact:", "convergence, posenet-compact: not measured", "configs/novel.toml"):
+        assert needed in tables + summary["plan_text"], needed
+    assert acc._done(plan, tmp_path, ("novel", "shapes_6dof", "splstm-compact", 0)) is not None
+    plain = replace(plan, budgets={**plan.budgets, "splstm-compact": replace(plan.budgets["splstm-compact"],
+                                                                             novel_recipe=False)})
+    assert acc._done(plain, tmp_path, ("novel", "shapes_6dof", "splstm-compact", 0)) is None
