@@ -95,6 +95,21 @@ def test_compact_parameter_counts():
     assert create_model("splstm-compact").input_size == (180, 240)
 
 
+@pytest.mark.parametrize("name", COMPACT_MODELS)
+def test_two_branches_share_nothing(name):
+    """branches=2: twice the parameters; the position comes from the first network only and the
+    orientation from the second only (a loss on one output leaves the other network's gradients zero)."""
+    one, two = create_model(name), create_model(name, branches=2)
+    assert count_parameters(two) == 2 * count_parameters(one) and two.input_size == one.input_size
+    out = two.train()(torch.rand(3, 1, *two.input_size))
+    assert out.shape == (3, 7)
+    out[:, :3].sum().backward()
+    assert all(p.grad is None or not p.grad.any() for p in two.orientation.parameters())
+    assert any(p.grad is not None and p.grad.any() for p in two.position.parameters())
+    with pytest.raises(ValueError, match="branches must be 1 or 2"):
+        create_model(name, branches=3)
+
+
 # -------------------------------------------------------------------------------------- shapes
 SMALL = {  # sizes that keep the paper models cheap to build and run here
     "splstm-vgg16": {"input_size": (32, 32), "feature_dim": 256, "num_rows": 16},

@@ -7,6 +7,10 @@ Backbone: ``len(channels)`` blocks of conv 3x3 stride 2 + BatchNorm + ReLU (chan
 ``width``), each but the first followed by a conv 3x3 stride 1 block when ``depth`` is 2; the last
 map (``ceil(H / 2^n)`` x ``ceil(W / 2^n)``, 6 x 8 at 180 x 240 with 5 blocks) is flattened, so the
 feature keeps where things are in the image, and an FC + ReLU maps it to ``feature_dim``.
+
+``branches=2`` builds two such networks, one for the position and one for the orientation
+(:class:`~eventpose.models.splstm.TwoBranchRegressor`): twice the cost, and the two targets no
+longer compete for one backbone's features.
 """
 
 from __future__ import annotations
@@ -17,9 +21,16 @@ import torch
 from torch import nn
 
 from eventpose.models.registry import register_model
-from eventpose.models.splstm import FCPoseHead, PoseRegressor, SpatialLSTMHead
+from eventpose.models.splstm import FCPoseHead, PoseRegressor, SpatialLSTMHead, TwoBranchRegressor
 
 DEFAULT_CHANNELS = (16, 32, 64, 64, 128)
+
+
+def _branches(build, branches: int) -> nn.Module:
+    """One network (``branches`` 1) or a position and an orientation network (2)."""
+    if branches not in (1, 2):
+        raise ValueError(f"branches must be 1 or 2, got {branches}")
+    return build() if branches == 1 else TwoBranchRegressor(build(), build())
 
 
 def _conv_bn_relu(cin: int, cout: int, stride: int) -> nn.Sequential:
@@ -82,15 +93,19 @@ def splstm_compact(
     num_layers: int = 2,
     fc_dim: int = 256,
     dropout: float = 0.2,
+    branches: int = 1,
 ) -> nn.Module:
     """SP-LSTM head on a small strided CNN at native 180 x 240: real time on a CPU.
 
     ``(B, in_channels, 180, 240)`` -> ``(B, 7)``; the feature (``feature_dim``) is read as
-    ``num_rows`` sentences of ``feature_dim // num_rows`` words.
+    ``num_rows`` sentences of ``feature_dim // num_rows`` words; ``branches`` 2: one network for
+    the position, one for the orientation.
     """
-    backbone = CompactBackbone(in_channels, input_size, tuple(channels), width, depth, feature_dim)
-    head = SpatialLSTMHead(feature_dim, num_rows, hidden_size, num_layers, fc_dim, dropout)
-    return PoseRegressor(backbone, head, input_size)
+    def build() -> PoseRegressor:
+        backbone = CompactBackbone(in_channels, input_size, tuple(channels), width, depth, feature_dim)
+        head = SpatialLSTMHead(feature_dim, num_rows, hidden_size, num_layers, fc_dim, dropout)
+        return PoseRegressor(backbone, head, input_size)
+    return _branches(build, branches)
 
 
 @register_model("posenet-compact")
@@ -103,11 +118,14 @@ def posenet_compact(
     feature_dim: int = 512,
     fc_dim: int = 256,
     dropout: float = 0.2,
+    branches: int = 1,
 ) -> nn.Module:
     """The splstm-compact backbone with a plain FC head (no LSTM): the LSTM's ablation.
 
-    ``(B, in_channels, 180, 240)`` -> ``(B, 7)``.
+    ``(B, in_channels, 180, 240)`` -> ``(B, 7)``; ``branches`` as for splstm-compact.
     """
-    backbone = CompactBackbone(in_channels, input_size, tuple(channels), width, depth, feature_dim)
-    head = FCPoseHead(feature_dim, fc_dim, dropout)
-    return PoseRegressor(backbone, head, input_size)
+    def build() -> PoseRegressor:
+        backbone = CompactBackbone(in_channels, input_size, tuple(channels), width, depth, feature_dim)
+        head = FCPoseHead(feature_dim, fc_dim, dropout)
+        return PoseRegressor(backbone, head, input_size)
+    return _branches(build, branches)

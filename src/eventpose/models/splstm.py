@@ -98,3 +98,22 @@ class PoseRegressor(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``x`` (B, C, H, W) float -> (B, 7) = [p (3), q (4, unnormalised)]."""
         return self.head(self.backbone(x))
+
+
+class TwoBranchRegressor(nn.Module):
+    """Position from one :class:`PoseRegressor`, orientation from another: ``(B, C, H, W)`` ->
+    ``(B, 7)`` = [first's p (3), second's q (4)], so the two targets share no weight and neither
+    one's gradients shape the other's features (where one barely moves, fitting its jitter does
+    not cost the other). Each branch's unused outputs are ignored."""
+
+    def __init__(self, position: PoseRegressor, orientation: PoseRegressor) -> None:
+        super().__init__()
+        if tuple(position.input_size) != tuple(orientation.input_size):
+            raise ValueError(f"the branches read different sizes: {position.input_size} and {orientation.input_size}")
+        self.position = position
+        self.orientation = orientation
+        self.input_size = tuple(position.input_size)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``x`` (B, C, H, W) float -> (B, 7) = [p (3), q (4, unnormalised)]."""
+        return torch.cat([self.position(x)[:, :3], self.orientation(x)[:, 3:]], dim=1)
