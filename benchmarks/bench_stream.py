@@ -3,7 +3,7 @@
 A simulated recording (shapes / 6dof, DAVIS240C, ``duration_s`` seconds) is written as an
 events.txt; a model (untrained weights: speed does not depend on them) is saved as a checkpoint
 and exported to ONNX. For each backend the relocalizer runs what ``eventpose relocalize`` runs,
-in this process: :func:`eventpose.stream.iter_event_chunks` reads and validates the file in
+in this process: :func:`eventpose.io.iter_event_chunks` reads and validates the file in
 blocks, :class:`~eventpose.stream.Relocalizer` closes 5 ms windows (the dataset's 200 Hz) and
 predicts them in batches of 16, one intra-op thread. The figure is windows per second, with the
 real-time factor (seconds of events per wall second) in the note.

@@ -402,9 +402,9 @@ def test_quirky_file_over_many_blocks(tmp_path):
 def test_output_columns_grow_and_trim_keep_the_data():
     import numpy as np
 
-    from eventpose.io.ecd import _Columns
+    from eventpose.io.columns import EventColumns
 
-    cols = _Columns(10)
+    cols = EventColumns(10)
     cols.t[:10] = np.arange(10)
     cols.p[:10] = 1
     cols.n = 10

@@ -445,8 +445,8 @@ def test_bad_poses(tmp_path):
 
 
 def test_poses_past_any_clock_or_room_are_an_error_before_any_arithmetic(tmp_path):
-    """The same bounds as groundtruth.txt's (one rule, :func:`eventpose.io.ecd.pose_time_problem`
-    and ``pose_value_problem``): no difference or square of them overflows afterwards."""
+    """The same bounds as groundtruth.txt's (one rule, :func:`eventpose.io.columns.check_poses`):
+    no difference or square of them overflows afterwards."""
     seq = ns_sequence()
     position = seq.poses.position.copy()
     position[3, 2] = -1e300

@@ -17,6 +17,7 @@ import re
 import socket
 import tempfile
 import time
+from collections.abc import Iterable
 from pathlib import Path
 
 log = logging.getLogger(__name__)
@@ -124,11 +125,21 @@ def _umask() -> int:
     return mask
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(data)
+def atomic_write_pieces(path: str | os.PathLike, pieces: Iterable[bytes | bytearray | memoryview]) -> Path:
+    """Write the bytes-like ``pieces`` one after another to ``path``, atomically
+    (:func:`atomic_path`): readers see the old file or the new one, never a part. Returns
+    ``path``."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        for piece in pieces:
+            f.write(piece)
     return Path(path)
 
 
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically; returns ``path``."""
+    return atomic_write_pieces(path, [data])
+
+
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically; returns ``path``."""
     return atomic_write_bytes(path, text.encode("utf-8"))

@@ -516,7 +516,7 @@ def add_convert(sub) -> None:
 def run_convert(args) -> int:
     import time
 
-    from eventpose.io.hdf5 import convert_to_hdf5
+    from eventpose.io import convert_to_hdf5
 
     t_start = time.perf_counter()
     result = convert_to_hdf5(args.source, args.out, sensor_size=tuple(args.sensor_size) if args.sensor_size else None,

@@ -39,6 +39,7 @@ import numpy as np
 
 from eventpose.device import torch_device
 from eventpose.errors import InputError
+from eventpose.io.sources import iter_event_chunks  # noqa: F401  (moved to io; importable from here as before)
 from eventpose.representations import represent
 from eventpose.types import DEFAULT_HEIGHT, DEFAULT_WIDTH, EventArray, PoseArray
 from eventpose.windows import Windows
@@ -405,45 +406,6 @@ def _concat_poses(parts: list[PoseArray]) -> PoseArray:
 
 
 # ----------------------------------------------------------------------------------- sources
-def iter_event_chunks(source: str | os.PathLike, *, sensor_size: tuple[int, int] | None = None,
-                      sort: bool = False, use_cache: bool = True, progress: bool = False,
-                      chunk_events: int = 1 << 18) -> Iterator[tuple[EventArray, tuple[int, int]]]:
-    """``(events, (width, height))`` chunks of ``source`` as they are read: ``"-"`` is stdin
-    (read as it arrives: a chunk as soon as complete lines are in; messages call it
-    ``<stdin>``), a sequence folder or ``.zip`` gives its events.txt, anything else is an
-    events.txt. Validation and messages are :func:`eventpose.io.iter_events`'. With ``sort``
-    (times that go backwards are sorted, not an error) the whole source is read first, as
-    ``read_events`` / ``read_sequence`` do (with the event cache unless ``use_cache`` is off),
-    then handed on in chunks of ``chunk_events``. ``sensor_size`` (width, height) applies when
-    the source has no ``width height`` first line. A ROS 1 ``.bag`` is read whole first, as a
-    sequence is (with the cache; its own sensor size wins), then handed on in chunks."""
-    import sys
-
-    from eventpose.io import iter_events, read_events, read_sequence, rosbag, zips
-
-    stream = None
-    if os.fspath(source) == "-":
-        stream = open(sys.stdin.fileno(), "rb", buffering=0, closefd=False)  # unbuffered: a read returns what came
-        stream.name = "<stdin>"
-        _enlarge_pipe(stream.fileno())
-    try:
-        is_bag = stream is None and rosbag.bag_kind(source) is not None
-        if not sort and not is_bag:
-            yield from iter_events(stream or source, sensor_size=sensor_size, progress=progress)
-            return
-        if stream is not None or not (Path(source).is_dir() or zips.is_zip(source) or is_bag):
-            events, size = read_events(stream or source, sensor_size=sensor_size, sort=True, progress=progress)
-        else:
-            seq = read_sequence(source, sensor_size=sensor_size, sort=sort, use_cache=use_cache,
-                                require_groundtruth=False, progress=progress)
-            events, size = seq.events, (seq.width, seq.height)
-        for start in range(0, len(events), chunk_events):
-            yield events.slice(start, start + chunk_events), size
-    finally:
-        if stream is not None:
-            stream.close()
-
-
 def relocalize_chunks(relocalizer: Relocalizer, chunks, *, name: str | os.PathLike = "events") -> Iterator[PoseArray]:
     """The poses of a stream, a batch at a time as windows close: ``chunks`` yields
     ``(events, (width, height))`` (as :func:`iter_event_chunks` does); the stream is flushed at
@@ -460,16 +422,3 @@ def relocalize_chunks(relocalizer: Relocalizer, chunks, *, name: str | os.PathLi
                 raise InputError(err.message, path=name, value=err.value) from None
             raise
     yield from relocalizer.iter_flush()
-
-
-def _enlarge_pipe(fd: int, size: int = 1 << 20) -> None:
-    """Let a pipe hold ``size`` bytes (Linux; 64 KiB by default) where it is one: a relocalizer
-    that falls behind then reads more at a time, so it predicts in larger, faster batches."""
-    import fcntl
-    import stat
-
-    try:
-        if stat.S_ISFIFO(os.fstat(fd).st_mode) and hasattr(fcntl, "F_SETPIPE_SZ"):
-            fcntl.fcntl(fd, fcntl.F_SETPIPE_SZ, size)
-    except OSError:  # over /proc/sys/fs/pipe-max-size, or not allowed: keep the pipe as it is
-        pass

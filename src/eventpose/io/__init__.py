@@ -2,34 +2,47 @@
 
 - :func:`read_sequence`: a folder or ``.zip`` in the Event Camera Dataset layout, a ROS 1
   ``.bag`` (:func:`read_bag`, :mod:`eventpose.io.rosbag`) or an HDF5 file
-  (:mod:`eventpose.io.hdf5`), with a binary cache of text and bag events (:mod:`eventpose.io.cache`);
+  (:mod:`eventpose.io.hdf5`), with a binary cache of their events (:mod:`eventpose.io.cache`);
 - :func:`read_hdf5_events`, :func:`write_hdf5_events`: HDF5 event files (DSEC, Prophesee,
-  column or (N, 4) layouts; written in DSEC's);
+  column or (N, 4) layouts; written in DSEC's); :func:`convert_to_hdf5`: any source into one;
 - :func:`read_events`, :func:`read_groundtruth`, :func:`read_calibration`: one file each;
 - :func:`iter_events`: an events.txt (a file, a pipe, stdin) in validated chunks, as it arrives;
+  :func:`iter_event_chunks`: any source in chunks, ``"-"`` for stdin;
 - :func:`write_sequence`: the same layout, fast enough for a simulator's tens of millions of events;
 - :func:`groundtruth_gaps`, :func:`max_gap_s`: holes in the ground truth.
 
-The fast text parser lives in :mod:`eventpose.io.text`. Nothing here imports torch.
+Which reader a path goes to is :mod:`eventpose.io.sources`' choice; the rules every reader shares
+(options, checks, the sensor-size rule, the sort by time) are :mod:`eventpose.io.columns`'. The
+fast text parser lives in :mod:`eventpose.io.text`. Nothing here imports torch.
 """
 
+from eventpose.io.columns import ReadOptions
 from eventpose.io.ecd import (
     Gap,
     groundtruth_gaps,
-    iter_events,
     max_gap_s,
     read_calibration,
-    read_events,
     read_groundtruth,
-    read_sequence,
     write_sequence,
 )
 from eventpose.io.hdf5 import read_hdf5_events, write_hdf5_events
 from eventpose.io.rosbag import read_bag
+from eventpose.io.sources import (
+    Conversion,
+    convert_to_hdf5,
+    iter_event_chunks,
+    iter_events,
+    read_events,
+    read_sequence,
+)
 
 __all__ = [
+    "Conversion",
     "Gap",
+    "ReadOptions",
+    "convert_to_hdf5",
     "groundtruth_gaps",
+    "iter_event_chunks",
     "iter_events",
     "max_gap_s",
     "read_bag",

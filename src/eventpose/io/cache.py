@@ -1,10 +1,13 @@
 """A binary cache of a sequence's events, so that only the first read parses text.
 
-An entry is one ``.npy`` per column (``t`` float64, ``x`` uint16, ``y`` uint16, ``p`` int8) in a
-folder of its own, plus a small JSON meta that names that folder, the source's fingerprint
-(size, ``mtime_ns``, inode and a hash of sampled content: :func:`source_fingerprint`), the sensor
-size and the number of events. Reopening memory-maps the columns
-(``np.load(mmap_mode="r")``): no parsing, no copy, well under a second for any size.
+Every reader goes through it the same way, :func:`read_through`: the fresh entry if there is one,
+else the reader's own read, then written. An entry is one ``.npy`` per column (``t`` float64,
+``x`` uint16, ``y`` uint16, ``p`` int8) in a folder of its own (with ``extras.npz``, the poses
+and calibration, for a source that holds them: a ROS bag), plus a small JSON meta that names
+that folder, the source's fingerprint (size, ``mtime_ns``, inode and a hash of sampled content:
+:func:`source_fingerprint`, the one fingerprint of a source), the sensor size and the number of
+events. Reopening memory-maps the columns (``np.load(mmap_mode="r")``): no parsing, no copy,
+well under a second for any size.
 
 Where: ``cache_dir`` if given, else ``$EVENTPOSE_CACHE_DIR``; in both cases an entry lives in a
 subfolder named by the source's stem and a hash of its absolute path. Otherwise next to the data,
@@ -30,13 +33,16 @@ import os
 import shutil
 import time
 import uuid
+import zipfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from eventpose.atomic import atomic_write_text
-from eventpose.types import P_DTYPE, T_DTYPE, XY_DTYPE, EventArray
+from eventpose.types import P_DTYPE, T_DTYPE, XY_DTYPE, Calibration, EventArray, PoseArray
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +50,8 @@ FORMAT_VERSION = 2  # 2: the fingerprint holds the inode and a content hash
 ENV_VAR = "EVENTPOSE_CACHE_DIR"
 LOCAL_DIR_NAME = ".eventpose-cache"
 COLUMNS = (("t", T_DTYPE), ("x", XY_DTYPE), ("y", XY_DTYPE), ("p", P_DTYPE))
+#: the poses and calibration of an entry that has them, beside its columns
+EXTRAS_FILE = "extras.npz"
 #: a data folder not referenced by a meta and older than this is an orphan of a killed run
 _ORPHAN_AGE_S = 600.0
 
@@ -61,6 +69,12 @@ class CacheOptions:
         return f"events-{'sorted' if self.sort else 'asis'}-{size}"
 
 
+def key_part(name: str) -> str:
+    """``name`` (a file's) as a part of an entry's key: letters, digits and ``._-`` kept, any
+    other character ``_``."""
+    return "".join(c if c.isalnum() or c in "._-" else "_" for c in name)
+
+
 #: the content a fingerprint hashes: the whole of a small file, else its head, its tail and
 #: :data:`_SAMPLED_BLOCKS` blocks spread evenly between them
 _EDGE_BYTES = 64 << 10
@@ -75,8 +89,6 @@ def source_fingerprint(source: str | os.PathLike) -> tuple[int, int, int, int]:
     ``touch -r``); the inode catches a file replaced by another, and the hash (blake2b of the
     head, the tail and sampled blocks, at most 200 KiB read; a 63-bit integer) an edit in
     place. Raises OSError when the file cannot be read."""
-    import hashlib
-
     with open(source, "rb") as f:
         st = os.fstat(f.fileno())
         digest = hashlib.blake2b(digest_size=8)
@@ -111,18 +123,63 @@ def candidate_dirs(source: str | os.PathLike, cache_dir: str | os.PathLike | Non
     return [local, Path(xdg) / "eventpose" / _tag(source)]
 
 
-def load_events(
+class CacheEntry(NamedTuple):
+    """What an entry holds: the events and the sensor size ``(width, height)``; a reader whose
+    source holds its ground truth and calibration too (a ROS bag) keeps them beside."""
+
+    events: EventArray
+    sensor_size: tuple[int, int]
+    poses: PoseArray | None = None
+    calibration: Calibration | None = None
+
+
+def read_through(
+    source: str | os.PathLike,
+    options: CacheOptions,
+    read: Callable[[], CacheEntry],
+    *,
+    use_cache: bool = True,
+    cache_dir: str | os.PathLike | None = None,
+    accept: Callable[[CacheEntry], bool] | None = None,
+) -> CacheEntry:
+    """The one way every reader goes through the cache: the fresh entry of ``source`` for
+    ``options`` when there is one (and ``accept`` takes it), else ``read()``, which is then
+    written unless ``source`` changed while it was read (a warning). ``use_cache=False`` reads
+    and writes nothing here."""
+    source = Path(source)
+    if use_cache:
+        loaded = load_entry(source, options, cache_dir=cache_dir)
+        if loaded is not None and (accept is None or accept(loaded)):
+            return loaded
+    before = _fingerprint_or_none(source) if use_cache else None
+    entry = read()
+    if before is not None:
+        if _fingerprint_or_none(source) != before:
+            log.warning("%s changed while it was read; not caching it", source)
+        else:
+            save_entry(source, entry, options, fingerprint=before, cache_dir=cache_dir)
+    return entry
+
+
+def _fingerprint_or_none(source: Path) -> tuple[int, int, int, int] | None:
+    try:
+        return source_fingerprint(source)
+    except OSError:  # missing or unreadable: the reader says what is wrong
+        return None
+
+
+def load_entry(
     source: str | os.PathLike,
     options: CacheOptions,
     *,
     cache_dir: str | os.PathLike | None = None,
-) -> tuple[EventArray, tuple[int, int]] | None:
-    """The cached events of ``source`` as read-only memory-mapped columns and the sensor size
-    ``(width, height)``; None when there is no fresh entry (missing, stale, or unreadable)."""
+) -> CacheEntry | None:
+    """The cached entry of ``source``: events as read-only memory-mapped columns, the sensor size
+    ``(width, height)``, and the poses and calibration when they were saved; None when there is
+    no fresh entry (missing, stale, or unreadable)."""
     source = Path(source)
-    try:
-        current = source_fingerprint(source)
-    except OSError:
+    current = _fingerprint_or_none(source)
+    if current is None:
         return None
     for folder in candidate_dirs(source, cache_dir):
         meta_path = folder / f"{options.key}.json"
@@ -143,18 +200,18 @@ def load_events(
                     raise ValueError(f"{name}.npy has shape {a.shape} and dtype {a.dtype}")
                 columns.append(a)
             size = (int(meta["width"]), int(meta["height"]))
-        except (OSError, ValueError, KeyError, TypeError) as err:
+            poses, calibration = _load_extras(data) if meta.get("extras") else (None, None)
+        except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile) as err:
             log.warning("ignoring the broken cache %s: %s", meta_path, err)
             continue
         log.info("events of %s from the cache %s", source, data)
-        return EventArray(*columns), size
+        return CacheEntry(EventArray(*columns), size, poses, calibration)
     return None
 
 
-def save_events(
+def save_entry(
     source: str | os.PathLike,
-    events: EventArray,
-    sensor_size: tuple[int, int],
+    entry: CacheEntry,
     options: CacheOptions,
     *,
     fingerprint: tuple[int, ...] | None = None,
@@ -167,6 +224,8 @@ def save_events(
     failure)."""
     source = Path(source)
     fingerprint = tuple(fingerprint if fingerprint is not None else source_fingerprint(source))
+    events, sensor_size = entry.events, entry.sensor_size
+    has_extras = entry.poses is not None or entry.calibration is not None
     errors = []
     for folder in candidate_dirs(source, cache_dir):
         data = folder / f"{options.key}-{uuid.uuid4().hex[:12]}"
@@ -174,6 +233,8 @@ def save_events(
             data.mkdir(parents=True)
             for name, _ in COLUMNS:
                 np.save(data / f"{name}.npy", getattr(events, name), allow_pickle=False)
+            if has_extras:
+                _save_extras(data, entry)
             meta = {
                 "format": FORMAT_VERSION,
                 "source": str(source.resolve()),
@@ -186,6 +247,7 @@ def save_events(
                 "sort": options.sort,
                 "sensor_size": None if options.sensor_size is None else list(options.sensor_size),
                 "data": data.name,
+                "extras": has_extras,
                 "written": time.time(),
             }
             meta_path = folder / f"{options.key}.json"
@@ -200,6 +262,23 @@ def save_events(
         return meta_path
     log.warning("could not write the event cache of %s (%s)", source, "; ".join(errors))
     return None
+
+
+def _save_extras(data: Path, entry: CacheEntry) -> None:
+    """The poses and calibration of ``entry`` into the entry's folder ``data`` (before the commit)."""
+    poses, c = entry.poses, entry.calibration
+    with open(data / EXTRAS_FILE, "wb") as f:
+        np.savez(f, pose_t=poses.t if poses is not None else np.zeros(0),
+                 pose7=poses.as_array() if poses is not None else np.zeros((0, 7)),
+                 has_poses=np.array(poses is not None),
+                 calibration=np.array([c.fx, c.fy, c.cx, c.cy, *c.distortion]) if c is not None else np.zeros(0))
+
+
+def _load_extras(data: Path) -> tuple[PoseArray | None, Calibration | None]:
+    with np.load(data / EXTRAS_FILE, allow_pickle=False) as z:
+        poses = PoseArray.from_array(z["pose_t"], z["pose7"]) if bool(z["has_poses"]) else None
+        c = z["calibration"].tolist()
+    return poses, (Calibration(*c[:4], distortion=tuple(c[4:])) if c else None)
 
 
 def _referenced_data(meta_path: Path) -> str | None:

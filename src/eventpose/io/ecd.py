@@ -8,16 +8,18 @@
 
 Readers convert to the conventions of :mod:`eventpose.types` here, at the edge, and reject bad
 input with :class:`eventpose.errors.InputError` naming the file, the 1-based line and the value.
+The rules they share with the other formats (which sensor size wins, time order, the checks of
+events and poses) are :mod:`eventpose.io.columns`'; the event cache is :mod:`eventpose.io.cache`'s.
+Which reader a path goes to (this one, a ROS bag's, an HDF5 file's) is
+:mod:`eventpose.io.sources`' to say.
 """
 
 from __future__ import annotations
 
-import logging
-import mmap
 import os
 import stat
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,36 +28,19 @@ from typing import BinaryIO, NamedTuple
 import numpy as np
 import pyarrow as pa
 
-from eventpose import geometry
+from eventpose.atomic import atomic_write_pieces
 from eventpose.errors import InputError
-from eventpose.io import text, zips
-from eventpose.types import (
-    DEFAULT_HEIGHT,
-    DEFAULT_WIDTH,
-    P_DTYPE,
-    T_DTYPE,
-    XY_DTYPE,
-    Calibration,
-    EventArray,
-    PoseArray,
-    Sequence,
-)
-
-log = logging.getLogger(__name__)
+from eventpose.io import cache, columns, text, zips
+from eventpose.io.columns import ReadOptions
+from eventpose.types import Calibration, EventArray, PoseArray, Sequence
 
 EVENTS_FILE = "events.txt"
 GROUNDTRUTH_FILE = "groundtruth.txt"
 CALIBRATION_FILE = "calib.txt"
 
-EVENT_COLUMNS = text.ColumnSpec(("t", "x", "y", "p"), (pa.float64(), pa.uint16(), pa.uint16(), pa.int8()))
-POSE_COLUMNS = text.ColumnSpec(("t", "px", "py", "pz", "qx", "qy", "qz", "qw"), (pa.float64(),) * 8)
-MAX_SENSOR_SIDE = int(np.iinfo(XY_DTYPE).max) + 1
-#: the largest |position| a pose may have, in metres: far past any mocap, GPS or UTM coordinate,
-#: and far below where sums and squares of positions overflow float64 (and numpy warns)
-MAX_POSITION_M = 1e9
-#: the largest |time| of a ground-truth stamp, in seconds (about 31,700 years): a time since
-#: 1970 in seconds is well inside, one in microseconds or nanoseconds is past it
-MAX_POSE_TIME_S = 1e12
+_EVENT_FIELDS = ("t", "x", "y", "p")
+EVENT_COLUMNS = text.ColumnSpec(_EVENT_FIELDS, (pa.float64(), pa.uint16(), pa.uint16(), pa.int8()))
+POSE_COLUMNS = text.ColumnSpec(columns.POSE_FIELDS, (pa.float64(),) * 8)
 
 #: output arrays are sized from the source size and the first block's bytes per event, times this
 _CAPACITY_MARGIN = 1.15
@@ -64,40 +49,17 @@ STREAM_BLOCK_SIZE = 4 << 20
 
 
 # ------------------------------------------------------------------------------------ events
-def read_events(
+def read_text_events(
     path: str | os.PathLike | BinaryIO,
+    options: ReadOptions = ReadOptions(),
     *,
-    sensor_size: tuple[int, int] | None = None,
-    sort: bool = False,
-    progress: bool = False,
     block_size: int = text.DEFAULT_BLOCK_SIZE,
 ) -> tuple[EventArray, tuple[int, int]]:
-    """Read an ``events.txt`` into an :class:`EventArray` and the sensor size ``(width, height)``.
-
-    ``path`` is a file (or an open binary stream). The sensor size is the file's ``width height``
-    first line if it has one, else ``sensor_size``, else 240 x 180. Times must not go backwards
-    unless ``sort=True``, which sorts the events stably by time. ``progress`` shows a bar of the
-    bytes read on stderr.
-
-    Memory: the returned arrays (13 bytes per event) plus one block of ``block_size`` bytes and
-    its parsed columns, about 3 x ``block_size`` in all.
-
-    Raises InputError (file, line, value) for a line with the wrong number of fields, a value that
-    is not a number, a time that is NaN or infinite or goes backwards, a polarity other than
-    0/1/-1/+1, a pixel outside the sensor, or a file with no events.
-
-    A ROS 1 ``.bag`` gives its events through :func:`eventpose.io.rosbag.read_bag_events`, an
-    HDF5 file (``.h5``, ``.hdf5``) through :func:`eventpose.io.hdf5.read_hdf5_events`.
-    """
-    from eventpose.io import hdf5, rosbag
-
-    if rosbag.bag_kind(path):
-        return rosbag.read_bag_events(path, sensor_size=sensor_size, sort=sort, progress=progress)
-    if hdf5.is_hdf5_file(path):
-        return hdf5.read_hdf5_events(path, sensor_size=sensor_size, sort=sort, progress=progress)
+    """Read an ``events.txt`` (a file, or an open binary stream) into an :class:`EventArray` and
+    the sensor size ``(width, height)``, with ``options``' ``sensor_size``, ``sort`` and
+    ``progress``: :func:`eventpose.io.read_events` for text."""
     with _open_source(path) as (stream, name, size):
-        return _read_events_stream(stream, name, size=size, sensor_size=sensor_size, sort=sort,
-                                   progress=progress, block_size=block_size)
+        return _read_events_stream(stream, name, options, size=size, block_size=block_size)
 
 
 @contextmanager
@@ -127,99 +89,28 @@ def _zip_read_as_text(path) -> InputError:
     return InputError("is a .zip, not a text file (give the .zip itself as the sequence)", path=path)
 
 
-def _whole_pixels(value) -> int:
-    """An int from a whole number of pixels; ValueError or TypeError for anything else."""
-    if isinstance(value, (bool, np.bool_)):
-        raise TypeError(value)
-    if isinstance(value, (int, np.integer)):
-        return int(value)
-    if isinstance(value, (float, np.floating)) and float(value).is_integer():  # False for NaN, infinity
-        return int(value)
-    if isinstance(value, (str, bytes)) and value.strip().isdigit():
-        return int(value)
-    raise ValueError(value)
-
-
-def _check_sensor_size(sensor_size, *, path=None, line=None) -> tuple[int, int]:
-    """``(width, height)`` from two whole numbers of pixels (ints, whole floats such as 346.0, or
-    digit strings), each 1..MAX_SENSOR_SIDE; InputError naming ``path``/``line`` and the value
-    for anything else (346.7, NaN, infinity, True, a list)."""
-    try:
-        width, height = (_whole_pixels(v) for v in sensor_size)
-    except (TypeError, ValueError):
-        raise InputError("sensor size must be two integers 'width height'", path=path, line=line,
-                         value=sensor_size) from None
-    if not (0 < width <= MAX_SENSOR_SIDE and 0 < height <= MAX_SENSOR_SIDE):
-        raise InputError(f"sensor size must be 1..{MAX_SENSOR_SIDE} pixels a side", path=path, line=line,
-                         value=f"{width} {height}")
-    return width, height
-
-
-class _Columns:
-    """Output columns, prefaulted by the kernel (MAP_POPULATE: touching fresh pages one fault at
-    a time costs more than parsing them), grown by copying when the estimate was short, and
-    trimmed at the end by handing the unused tail's pages back (MADV_DONTNEED). With
-    ``populate=False`` pages are made as they are first written: for a generous upper bound
-    (a ROS bag's size) of which only a part will be used."""
-
-    def __init__(self, capacity: int, *, populate: bool = True) -> None:
-        self.n = 0
-        self._populate = populate
-        self._maps: list[mmap.mmap | None] = []
-        self.t, self.x, self.y, self.p = (self._allocate(capacity, d) for d in (T_DTYPE, XY_DTYPE, XY_DTYPE, P_DTYPE))
-
-    def _allocate(self, capacity: int, dtype) -> np.ndarray:
-        nbytes = max(capacity, 1) * np.dtype(dtype).itemsize
-        flags = getattr(mmap, "MAP_PRIVATE", 0) | getattr(mmap, "MAP_ANONYMOUS", 0)
-        flags |= getattr(mmap, "MAP_POPULATE", 0) if self._populate else 0
-        try:
-            buffer = mmap.mmap(-1, nbytes, flags=flags) if flags else None
-        except (OSError, ValueError):
-            buffer = None
-        if buffer is None:  # not Linux: plain memory
-            return np.empty(capacity, dtype)
-        self._maps.append(buffer)
-        return np.frombuffer(buffer, dtype=dtype, count=capacity)
-
-    def reserve(self, extra: int) -> None:
-        need = self.n + extra
-        if need > len(self.t):
-            capacity = max(need, int(len(self.t) * 1.5) + 1024)
-            log.debug("growing event columns to %d", capacity)
-            old, self._maps = (self.t, self.x, self.y, self.p), []
-            self.t, self.x, self.y, self.p = (self._allocate(capacity, a.dtype) for a in old)
-            for new, a in zip((self.t, self.x, self.y, self.p), old):
-                new[: self.n] = a[: self.n]
-
-    def trim(self) -> EventArray:
-        for a, buffer in zip((self.t, self.x, self.y, self.p), self._maps):
-            start = -(-self.n * a.itemsize // mmap.PAGESIZE) * mmap.PAGESIZE  # first whole unused page
-            if start < len(buffer) and hasattr(buffer, "madvise") and hasattr(mmap, "MADV_DONTNEED"):
-                buffer.madvise(mmap.MADV_DONTNEED, start, len(buffer) - start)
-        return EventArray(self.t[: self.n], self.x[: self.n], self.y[: self.n], self.p[: self.n])
-
-
-def _read_events_stream(stream, name, *, size, sensor_size, sort, progress, block_size):
-    bar = _progress_bar(size, name) if progress else None
-    out: _Columns | None = None
+def _read_events_stream(stream, name: str, options: ReadOptions, *, size: int | None,
+                        block_size: int) -> tuple[EventArray, tuple[int, int]]:
+    sort = options.sort
+    asked = options.checked_sensor_size()
+    bar = _progress_bar(size, name) if options.progress else None
+    out: columns.EventColumns | None = None
     prev_t = -np.inf
     num_backwards = 0
-    width, height = _initial_sensor_size(sensor_size)
+    width, height = columns.choose_sensor_size(None, asked)
     try:
         for parsed, num_bytes, (width, height) in _parse_event_blocks(
-                stream, name, sensor_size=sensor_size, block_size=block_size,
-                on_bytes=bar.update if bar else None):
+                stream, name, asked=asked, block_size=block_size, on_bytes=bar.update if bar else None):
             if out is None:
                 per_byte = parsed.num_rows / max(num_bytes, 1)
                 estimate = int(size * per_byte * _CAPACITY_MARGIN) + 4096 if size else 1 << 20
-                out = _Columns(max(estimate, parsed.num_rows))
+                out = columns.EventColumns(max(estimate, parsed.num_rows))
             out.reserve(parsed.num_rows)
             start, stop = out.n, out.n + parsed.num_rows
             num_backwards += _store_events(parsed, [out.t, out.x, out.y, out.p], start, name, (width, height),
                                            prev_t, sort)
             out.n = stop
-            if stop > start:
-                prev_t = out.t[stop - 1] if not sort else max(prev_t, float(out.t[start:stop].max()))
+            prev_t = columns.last_time(out.t[start:stop], prev_t, sort=sort)
     finally:
         if bar is not None:
             bar.close()
@@ -227,76 +118,33 @@ def _read_events_stream(stream, name, *, size, sensor_size, sort, progress, bloc
         raise InputError("no events", path=name)
     events = out.trim()
     if sort and num_backwards:
-        events = _sort_events_by_time(events, name, num_backwards)
+        events = columns.sort_events_by_time(events, name, num_backwards)
     return events, (width, height)
 
 
-def _sort_events_by_time(events: EventArray, name, num_backwards: int) -> EventArray:
-    """``events`` sorted stably by time (``sort=True`` of the readers), with a warning."""
-    log.warning("%s: %d times went backwards; sorting %d events by time", name, num_backwards, len(events))
-    order = np.argsort(events.t, kind="stable")
-    columns = [events.t, events.x, events.y, events.p]
-    del events
-    for i in range(4):  # one column at a time: index + one new column at once
-        columns[i] = columns[i][order]
-    return EventArray(*columns)
-
-
-def iter_events(
+def iter_text_events(
     path: str | os.PathLike | BinaryIO,
+    options: ReadOptions = ReadOptions(),
     *,
-    sensor_size: tuple[int, int] | None = None,
-    progress: bool = False,
     block_size: int = STREAM_BLOCK_SIZE,
 ) -> Iterator[tuple[EventArray, tuple[int, int]]]:
-    """Read an ``events.txt`` incrementally: yield ``(events, (width, height))`` per block of
-    lines, as soon as the block has been read, parsed and validated.
-
-    ``path`` is an events.txt, a sequence folder or ``.zip`` (its events.txt), or an open binary
-    stream, named in messages by its ``name`` (set it to ``"<stdin>"``). For a live stream (a
-    pipe, stdin) pass it unbuffered, ``open(0, "rb", buffering=0, closefd=False)``, so that a
-    read returns what has arrived: a block is handed on as soon as complete lines are in and
-    nothing more is waiting (a consumer that falls behind gets larger blocks).
-
-    The same grammar, validation and errors as :func:`read_events` (InputError naming the file,
-    the 1-based line and the value; "no events" at the end of a stream that had none), except
-    that times going backwards are always an error (sorting needs the whole file) and that
-    ``sensor_size`` is the size of a stream without a ``width height`` first line: a header wins
-    without a warning (compare the size yielded with the one expected). Each chunk's arrays are
-    its own; memory is one block of ``block_size`` bytes besides them.
-
-    A ROS 1 ``.bag`` is read whole first (:func:`eventpose.io.rosbag.read_bag_events`: its time
-    origin needs all of it), then handed on in chunks of ``block_size // 26`` events; the bag's
-    sensor size wins over ``sensor_size`` as a header does. An HDF5 file, or a sequence folder
-    whose events are an events.h5 (no events.txt), is read chunk by chunk as the file is read
-    (:func:`eventpose.io.hdf5.iter_hdf5_events`, chunks of ``block_size // 26`` events); its
-    sensor size wins the same way.
+    """Read an ``events.txt`` (a file, a sequence folder's or zip's, an open binary stream)
+    incrementally: yield ``(events, (width, height))`` per block of lines as soon as it has been
+    read, parsed and validated, with ``options``' ``sensor_size`` and ``progress`` (never
+    sorted): :func:`eventpose.io.iter_events` for text, which says how.
 
     >>> import io
-    >>> [(len(ev), size) for ev, size in iter_events(io.BytesIO(b"8 6\\n0.1 1 2 1\\n0.2 7 5 0\\n"))]
+    >>> [(len(ev), size) for ev, size in iter_text_events(io.BytesIO(b"8 6\\n0.1 1 2 1\\n0.2 7 5 0\\n"))]
     [(2, (8, 6))]
     """
-    from eventpose.io import hdf5, rosbag
-
-    if rosbag.bag_kind(path):
-        events, sensor = rosbag.read_bag_events(path, sensor_size=sensor_size, progress=progress,
-                                                warn_sensor_size=False)
-        step = max(block_size // 26, 1)
-        for start in range(0, len(events), step):
-            yield events.slice(start, start + step), sensor
-        return
-    h5_path = path if hdf5.is_hdf5_file(path) else hdf5.folder_events_file(path)
-    if h5_path is not None:
-        yield from hdf5.iter_hdf5_events(h5_path, sensor_size=sensor_size, progress=progress,
-                                         chunk_events=max(block_size // 26, 1))
-        return
     with _open_events_source(path) as (stream, name, size):
-        bar = _progress_bar(size, name) if progress else None
+        asked = options.checked_sensor_size()
+        bar = _progress_bar(size, name) if options.progress else None
         prev_t = -np.inf
         num_events = 0
         current: list = []  # the block being read and its sensor size, for the events before a bad line
         try:
-            for parsed, _, sensor in _parse_event_blocks(stream, name, sensor_size=sensor_size, block_size=block_size,
+            for parsed, _, sensor in _parse_event_blocks(stream, name, asked=asked, block_size=block_size,
                                                          on_bytes=bar.update if bar else None, eager=True,
                                                          warn_header=False, current=current):
                 if parsed.num_rows == 0:
@@ -319,9 +167,9 @@ def iter_events(
 
 def _block_events(parsed: text.ParsedBlock, name, sensor, prev_t) -> EventArray:
     """A parsed block's events in arrays of their own, validated (:func:`_store_events`)."""
-    columns = [np.empty(parsed.num_rows, d) for d in (T_DTYPE, XY_DTYPE, XY_DTYPE, P_DTYPE)]
-    _store_events(parsed, columns, 0, name, sensor, prev_t, False)
-    return EventArray(*columns)
+    arrays = columns.empty_columns(parsed.num_rows)
+    _store_events(parsed, arrays, 0, name, sensor, prev_t, False)
+    return EventArray(*arrays)
 
 
 def _events_before(block: text.Block, sensor, err: InputError, name, prev_t) -> EventArray | None:
@@ -352,18 +200,15 @@ def _open_events_source(path):
     return _open_source(path)
 
 
-def _initial_sensor_size(sensor_size) -> tuple[int, int]:
-    return _check_sensor_size(sensor_size) if sensor_size is not None else (DEFAULT_WIDTH, DEFAULT_HEIGHT)
-
-
-def _parse_event_blocks(stream, name, *, sensor_size, block_size, on_bytes=None, eager=False, warn_header=True,
+def _parse_event_blocks(stream, name, *, asked, block_size, on_bytes=None, eager=False, warn_header=True,
                         current: list | None = None):
     """Yield ``(parsed block, bytes in it, (width, height))`` for each block of an events.txt
     stream, lines numbered across blocks; ``current`` is set to ``[block, (width, height)]`` (the
-    block without its header) before the block is parsed. The sensor size is ``sensor_size`` (or 240 x 180) until
-    the first data line, which, when it is ``width height``, sets it (and is not an event; with
-    ``warn_header``, a warning says so when it differs from ``sensor_size``)."""
-    width, height = _initial_sensor_size(sensor_size)
+    block without its header) before the block is parsed. The sensor size is the one ``asked``
+    for (checked; None: 240 x 180) until the first data line, which, when it is ``width height``,
+    sets it (and is not an event; with ``warn_header``, a warning says so when it differs from
+    ``asked``: :func:`eventpose.io.columns.choose_sensor_size`)."""
+    width, height = columns.choose_sensor_size(None, asked)
     line = 1  # the line number of the next block's first line
     header_pending = True  # no data line seen yet: the next one may be the header
     try_strict = True
@@ -377,10 +222,8 @@ def _parse_event_blocks(stream, name, *, sensor_size, block_size, on_bytes=None,
         if header_pending:
             block, header = _split_header(block, name)
             if header is not None:
-                if warn_header and sensor_size is not None and tuple(header) != (width, height):
-                    log.warning("%s: the header's sensor size %d x %d wins over the %d x %d asked for",
-                                name, *header, width, height)
-                width, height = header
+                width, height = columns.choose_sensor_size(header, asked, name=name, whose="the header's",
+                                                           warn=warn_header)
         if current is not None:
             current[:] = [block, (width, height)]
         parsed = text.parse_block(block, EVENT_COLUMNS, path=name, try_strict=try_strict, scratch=scratch)
@@ -396,14 +239,13 @@ def _store_events(parsed: text.ParsedBlock, outputs: list[np.ndarray], start: in
     """Copy a parsed block's events into ``outputs`` (t, x, y, p columns) at ``start``, validated
     (InputError at the first bad one) and with polarity 0/1 mapped to -1/+1; return how many
     times go backwards (only when ``sort``, else that is an error)."""
-    width, height = sensor_size
     stop = start + parsed.num_rows
     if parsed.row_lines is None:  # fast path: dtypes are final, validate in place
         parsed.copy_into(outputs, start)
         cols = [a[start:stop] for a in outputs]
-        num_backwards = _validate_events(cols, parsed, name, width, height, prev_t, sort)
+        num_backwards = _validate_events(cols, parsed, name, sensor_size, prev_t, sort)
     else:  # exact path: int64 / float64, validate before narrowing
-        num_backwards = _validate_events(parsed.columns, parsed, name, width, height, prev_t, sort)
+        num_backwards = _validate_events(parsed.columns, parsed, name, sensor_size, prev_t, sort)
         parsed.copy_into(outputs, start)
     # polarity 0/1 or -1/+1 -> -1/+1
     p = outputs[3][start:stop]
@@ -421,44 +263,30 @@ def _split_header(block: text.Block, name: str) -> tuple[text.Block, tuple[int, 
     if not all(f.isdigit() for f in fields):
         raise InputError("a first line of 2 fields must be the sensor size 'width height' in pixels",
                          path=name, line=line, value=" ".join(fields))
-    header = _check_sensor_size(fields, path=name, line=line)
+    header = columns.check_sensor_size(fields, path=name, line=line)
     return text.Block(block.data[end:], line + 1, block.offset + end), header
 
 
-def _validate_events(cols, parsed: text.ParsedBlock, name, width, height, prev_t, sort) -> int:
-    """Raise InputError at the first bad event of a block; return how many times go backwards
-    (only when ``sort``, else that is an error too)."""
+def _validate_events(cols, parsed: text.ParsedBlock, name, sensor_size, prev_t, sort) -> int:
+    """Raise InputError at the first bad event of a block (the rules of
+    :mod:`eventpose.io.columns`, at its line and quoting its field); return how many times go
+    backwards (only when ``sort``, else that is an error too)."""
     t, x, y, p = cols
     if len(t) == 0:
         return 0
 
-    def fail(mask_or_row, message, field):
-        row = int(np.flatnonzero(mask_or_row)[0]) if isinstance(mask_or_row, np.ndarray) else mask_or_row
+    def fail(row, field, message):
         line, fields = parsed.line_of_row(row)
-        value = fields[field] if field < len(fields) else None
-        raise InputError(message, path=name, line=line, value=value)
+        k = _EVENT_FIELDS.index(field)
+        raise InputError(message, path=name, line=line, value=fields[k] if k < len(fields) else None)
 
     lo, hi = t.min(), t.max()
     if not (np.isfinite(lo) and np.isfinite(hi)):
-        fail(~np.isfinite(t), "time must be a finite number of seconds", 0)
-    if x.min() < 0 or x.max() >= width:
-        fail((x < 0) | (x >= width), f"pixel x (column) is outside the {width} x {height} sensor", 1)
-    if y.min() < 0 or y.max() >= height:
-        fail((y < 0) | (y >= height), f"pixel y (row) is outside the {width} x {height} sensor", 2)
-    if p.min() < -1 or p.max() > 1:
-        fail((p < -1) | (p > 1), "polarity must be 0/1 or -1/+1", 3)
-    backwards = t[1:] < t[:-1]
-    first_back = t[0] < prev_t
-    if sort:
-        return int(backwards.sum()) + int(first_back)
-    if first_back:
-        fail(0, f"time goes backwards from the previous event's {float(prev_t)!r} s "
-                "(sort=True sorts events by time)", 0)
-    if backwards.any():
-        row = int(np.flatnonzero(backwards)[0]) + 1
-        fail(row, f"time goes backwards from the previous event's {float(t[row - 1])!r} s "
-                  "(sort=True sorts events by time)", 0)
-    return 0
+        fail(int(np.flatnonzero(~np.isfinite(t))[0]), "t", "time must be a finite number of seconds")
+    columns.check_pixels(x, "x", sensor_size, fail)
+    columns.check_pixels(y, "y", sensor_size, fail)
+    columns.check_polarity(p, fail)
+    return columns.check_time_order(t, prev_t, sort=sort, fail=fail)
 
 
 def _progress_bar(total, name):
@@ -494,69 +322,20 @@ def _read_groundtruth_stream(stream, name) -> PoseArray:
     table = np.concatenate([p[0] for p in parts]) if parts else np.zeros((0, 8))
     if len(table) == 0:
         raise InputError("no poses", path=name)
-    q = geometry.canonicalize_quaternion(geometry.normalize_quaternion(table[:, 4:]))
-    return PoseArray(np.ascontiguousarray(table[:, 0]), np.ascontiguousarray(table[:, 1:4]), np.ascontiguousarray(q))
-
-
-def pose_time_problem(t: np.ndarray) -> tuple[int, str] | None:
-    """The first problem of ground-truth times ``t`` (M,) s, as every ground-truth reader checks
-    them: ``(row, message)`` for a time that is not finite or is past +-MAX_POSE_TIME_S (no
-    difference of two times overflows then); None when all is well. (Their order is checked
-    apart: it spans blocks.)"""
-    bad = ~(np.abs(t) <= MAX_POSE_TIME_S)  # NaN too
-    if not bad.any():
-        return None
-    row = int(np.flatnonzero(bad)[0])
-    if not np.isfinite(t[row]):
-        return row, "t must be a finite number"
-    return row, f"t is past +-{MAX_POSE_TIME_S:g} s: no time in seconds"
-
-
-def pose_value_problem(values: np.ndarray) -> tuple[int, int | None, str] | None:
-    """The first problem of (N, 7) pose values ``px py pz qx qy qz qw``, as every ground-truth
-    reader checks them: ``(row, column, message)`` for a value that is not finite or a position
-    past +-MAX_POSITION_M, ``(row, None, message)`` for a quaternion whose norm is more than 1 %
-    off; None when all is well."""
-    finite = np.isfinite(values)
-    if not finite.all():
-        row, col = (int(v) for v in np.argwhere(~finite)[0])
-        return row, col, f"{POSE_COLUMNS.names[col + 1]} must be a finite number"
-    far = np.abs(values[:, :3]) > MAX_POSITION_M
-    if far.any():
-        row, col = (int(v) for v in np.argwhere(far)[0])
-        return row, col, f"{POSE_COLUMNS.names[col + 1]} is past +-{MAX_POSITION_M:g} m: no position in metres"
-    with np.errstate(over="ignore"):  # a huge component: an infinite norm, refused below
-        norm = np.linalg.norm(values[:, 3:], axis=1)
-    bad = np.flatnonzero(np.abs(norm - 1.0) > geometry.QUATERNION_NORM_TOLERANCE)
-    if len(bad):
-        row = int(bad[0])
-        return row, None, f"quaternion norm {norm[row]:.6g} is off by more than {geometry.QUATERNION_NORM_TOLERANCE:.0%} from 1"
-    return None
+    return columns.canonical_poses(table[:, 0], table[:, 1:4], table[:, 4:])
 
 
 def _validate_poses(table: np.ndarray, parsed: text.ParsedBlock, name, prev_t) -> None:
+    """:func:`eventpose.io.columns.check_poses` of a block's (N, 8) table, at its lines."""
     if len(table) == 0:
         return
 
-    def fail(row, message, value_of):
+    def fail(row, field, message):
         line, fields = parsed.line_of_row(int(row))
-        raise InputError(message, path=name, line=line, value=value_of(fields))
+        value = " ".join(fields[4:]) if field is None else fields[columns.POSE_FIELDS.index(field)]
+        raise InputError(message, path=name, line=line, value=value)
 
-    t = table[:, 0]
-    time_problem = pose_time_problem(t)
-    if time_problem is not None:
-        fail(time_problem[0], time_problem[1], lambda f: f[0])
-    problem = pose_value_problem(table[:, 1:])
-    if problem is not None:
-        row, col, message = problem
-        fail(row, message, (lambda f: f[col + 1]) if col is not None else (lambda f: " ".join(f[4:])))
-    if prev_t is not None and t[0] <= prev_t:
-        fail(0, f"ground-truth times must be strictly increasing (previous pose at {prev_t!r} s)", lambda f: f[0])
-    step = np.flatnonzero(t[1:] <= t[:-1])
-    if len(step):
-        row = int(step[0]) + 1
-        fail(row, f"ground-truth times must be strictly increasing (previous pose at {float(t[row - 1])!r} s)",
-             lambda f: f[0])
+    columns.check_poses(table[:, 0], table[:, 1:], fail, prev_t=prev_t)
 
 
 class Gap(NamedTuple):
@@ -629,8 +408,8 @@ def read_calibration(path: str | os.PathLike | BinaryIO) -> Calibration:
 class SequenceSource:
     """Where a sequence's files are: a folder, or a zip and the folder inside it ("" for top level).
 
-    ``fingerprint`` (:func:`eventpose.io.cache.source_fingerprint`) is that of events.txt for a
-    folder and of the zip for a zip: the cache key.
+    ``cache_source`` is events.txt for a folder and the zip for a zip: the file whose
+    fingerprint (:func:`eventpose.io.cache.source_fingerprint`) keys the cache.
     """
 
     path: Path
@@ -688,81 +467,57 @@ class SequenceSource:
             with zips.open_member(zf, name, name=self.display(member)) as f:
                 yield f, f.name, zips.member_size(zf.getinfo(name))
 
-    def fingerprint(self) -> tuple[int, ...]:
-        from eventpose.io.cache import source_fingerprint
-
-        return source_fingerprint(self.cache_source)
-
     @property
     def cache_source(self) -> Path:
-        """The file whose change invalidates the cache."""
+        """The file whose change invalidates the cache (its fingerprint is the key)."""
         return self.path if self.is_zip else self.path / EVENTS_FILE
 
 
-def read_sequence(
+def is_sequence_folder(path: str | os.PathLike | BinaryIO) -> bool:
+    """Whether ``path`` is a folder holding an events.txt (a sequence folder, whatever else is
+    in it); False for streams."""
+    if hasattr(path, "readinto") or hasattr(path, "read"):
+        return False
+    return Path(path).is_dir() and (Path(path) / EVENTS_FILE).exists()
+
+
+def read_ecd_sequence(
     path: str | os.PathLike,
+    options: ReadOptions = ReadOptions(),
     *,
-    sensor_size: tuple[int, int] | None = None,
-    sort: bool = False,
-    use_cache: bool = True,
-    cache_dir: str | os.PathLike | None = None,
-    require_groundtruth: bool = True,
-    progress: bool = False,
+    events: Callable[[], tuple[EventArray, tuple[int, int]]] | None = None,
+    other_event_files: tuple[str, ...] = (),
 ) -> Sequence:
-    """Read a sequence folder or ``.zip`` (files at its top level or inside one folder).
+    """Read a sequence folder or ``.zip`` (files at its top level or inside one folder) with
+    ``options`` (:class:`~eventpose.io.columns.ReadOptions`).
 
     Events come from the binary cache when it is fresh (see :mod:`eventpose.io.cache`; memory-
-    mapped, read-only), else from events.txt, after which the cache is written. Ground truth is
-    required unless ``require_groundtruth=False`` (event-only sequences, for streaming); calib.txt
-    is optional. The name is the folder's name or the zip's stem. Raises InputError for a missing
+    mapped, read-only), else from events.txt, after which the cache is written; ``events``, when
+    given, reads them instead (a folder whose events are in another format; it names the
+    ``other_event_files`` a folder may hold instead of events.txt, for the message when there
+    is none). Ground truth is required unless ``require_groundtruth=False``; calib.txt is
+    optional. The name is the folder's name or the zip's stem. Raises InputError for a missing
     events.txt (always) or groundtruth.txt (when required) and for any bad line.
-
-    A ROS 1 ``.bag`` is read by :func:`eventpose.io.rosbag.read_bag` with its default topics and
-    time origin (the dataset's text files' zero), cached the same way. An HDF5 file is read by
-    :func:`eventpose.io.hdf5.read_hdf5_sequence` (its ``poses`` dataset is the ground truth). A
-    folder with an events.h5 (or events.hdf5) and no events.txt reads its events from that file
-    (:func:`eventpose.io.hdf5.read_hdf5_events`); both are cached as events.txt is.
     """
-    from eventpose.io import cache, hdf5, rosbag
-
-    if rosbag.bag_kind(path):
-        return rosbag.read_bag(path, sensor_size=sensor_size, sort=sort, use_cache=use_cache, cache_dir=cache_dir,
-                               require_groundtruth=require_groundtruth, progress=progress)
-    if hdf5.is_hdf5_file(path):
-        return hdf5.read_hdf5_sequence(path, sensor_size=sensor_size, sort=sort, use_cache=use_cache,
-                                       cache_dir=cache_dir, require_groundtruth=require_groundtruth,
-                                       progress=progress)
     source = SequenceSource.locate(path)
-    h5_events = None if source.is_zip else hdf5.folder_events_file(source.path)
-    if h5_events is None and not source.has(EVENTS_FILE):
-        also = "" if source.is_zip else f" (or {' or '.join(hdf5.EVENTS_FILES)})"
+    if events is None and not source.has(EVENTS_FILE):
+        also = "" if source.is_zip or not other_event_files else f" (or {' or '.join(other_event_files)})"
         raise InputError(f"missing {EVENTS_FILE}{also}", path=path)
     has_groundtruth = source.has(GROUNDTRUTH_FILE)
-    if require_groundtruth and not has_groundtruth:
+    if options.require_groundtruth and not has_groundtruth:
         raise InputError(f"missing {GROUNDTRUTH_FILE} (require_groundtruth=False reads events only)", path=path)
-
-    options = cache.CacheOptions(sort=bool(sort), sensor_size=None if sensor_size is None else _check_sensor_size(sensor_size))
-    loaded = None
-    if use_cache and h5_events is None:
-        loaded = cache.load_events(source.cache_source, options, cache_dir=cache_dir)
-    if h5_events is not None:
-        events, (width, height) = hdf5.read_hdf5_events_cached(h5_events, sensor_size=sensor_size, sort=sort,
-                                                               use_cache=use_cache, cache_dir=cache_dir,
-                                                               progress=progress)
-    elif loaded is not None:
-        events, (width, height) = loaded
+    key = cache.CacheOptions(sort=bool(options.sort), sensor_size=options.checked_sensor_size())
+    if events is not None:
+        found, (width, height) = events()
     else:
-        before = source.fingerprint()
-        with source.open(EVENTS_FILE) as (stream, name, size):
-            events, (width, height) = _read_events_stream(stream, name, size=size, sensor_size=sensor_size,
-                                                          sort=sort, progress=progress,
-                                                          block_size=text.DEFAULT_BLOCK_SIZE)
-        if use_cache:
-            if source.fingerprint() != before:
-                log.warning("%s changed while it was read; not caching it", source.cache_source)
-            else:
-                cache.save_events(source.cache_source, events, (width, height), options,
-                                  fingerprint=before, cache_dir=cache_dir)
+        def read() -> cache.CacheEntry:
+            with source.open(EVENTS_FILE) as (stream, name, size):
+                return cache.CacheEntry(*_read_events_stream(stream, name, options, size=size,
+                                                             block_size=text.DEFAULT_BLOCK_SIZE))
+
+        entry = cache.read_through(source.cache_source, key, read, use_cache=options.use_cache,
+                                   cache_dir=options.cache_dir)
+        found, (width, height) = entry.events, entry.sensor_size
     poses = None
     if has_groundtruth:
         with source.open(GROUNDTRUTH_FILE) as (stream, name, _):
@@ -771,7 +526,7 @@ def read_sequence(
     if source.has(CALIBRATION_FILE):
         with source.open(CALIBRATION_FILE) as (stream, name, _):
             calibration = read_calibration(_Named(stream, name))
-    return Sequence(source.name, events, poses, calibration, width, height, source.path)
+    return Sequence(source.name, found, poses, calibration, width, height, source.path)
 
 
 class _Named:
@@ -811,13 +566,13 @@ def write_sequence(folder: str | os.PathLike, seq: Sequence, *, write_header: bo
             stop = min(start + WRITE_CHUNK_EVENTS, len(ev))
             yield text.format_event_lines(ev.t[start:stop], ev.x[start:stop], ev.y[start:stop], ev.p[start:stop])
 
-    text.write_atomic(folder / EVENTS_FILE, event_pieces())
+    atomic_write_pieces(folder / EVENTS_FILE, event_pieces())
     if seq.poses is not None:
         poses = seq.poses
-        columns = [poses.t, *poses.position.T, *poses.quaternion.T]
-        text.write_atomic(folder / GROUNDTRUTH_FILE, [text.format_float_lines(columns)])
+        pose_columns = [poses.t, *poses.position.T, *poses.quaternion.T]
+        atomic_write_pieces(folder / GROUNDTRUTH_FILE, [text.format_float_lines(pose_columns)])
     if seq.calibration is not None:
         c = seq.calibration
         line = " ".join(repr(float(v)) for v in (c.fx, c.fy, c.cx, c.cy, *c.distortion)) + "\n"
-        text.write_atomic(folder / CALIBRATION_FILE, [line.encode()])
+        atomic_write_pieces(folder / CALIBRATION_FILE, [line.encode()])
     return folder

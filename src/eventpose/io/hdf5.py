@@ -36,34 +36,20 @@ with lzf (parsing their events.txt 0.85 s), reopening the cache 1 ms.
 
 from __future__ import annotations
 
-import logging
 import os
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
 
-from eventpose import geometry
 from eventpose.atomic import atomic_path
 from eventpose.errors import InputError
-from eventpose.io import cache, ecd, zips
-from eventpose.types import (
-    DEFAULT_HEIGHT,
-    DEFAULT_WIDTH,
-    P_DTYPE,
-    T_DTYPE,
-    XY_DTYPE,
-    Calibration,
-    EventArray,
-    PoseArray,
-    Sequence,
-)
-
-log = logging.getLogger(__name__)
+from eventpose.io import cache, columns
+from eventpose.io.columns import ReadOptions
+from eventpose.types import Calibration, EventArray, PoseArray, Sequence
 
 INSTALL_HINT = "pip install 'eventpose[hdf5]'"
 HDF5_SUFFIXES = (".h5", ".hdf5", ".he5", ".hdf")
@@ -103,11 +89,10 @@ UNIT_ATTRIBUTES = ("units", "time_unit", "unit")
 MAX_MS_INDEX_FACTOR = 64
 _CACHE_VERSION = "hdf5-1"
 _UNIT_NAMES = {1: "s", 1_000: "ms", 1_000_000: "us", 1_000_000_000: "ns"}
-_FIELD_LABELS = {"x": "pixel x (column)", "y": "pixel y (row)"}
 
 
 # ------------------------------------------------------------------------------------ public
-def is_hdf5_file(path) -> bool:
+def is_hdf5_file(path: str | os.PathLike | object) -> bool:
     """True for a path ending in .h5, .hdf5, .he5 or .hdf (whether or not it exists: reading it
     says what is wrong) and for a regular file that starts with the HDF5 signature. Streams,
     pipes and folders are never HDF5 files (nothing is read from them)."""
@@ -123,20 +108,6 @@ def is_hdf5_file(path) -> bool:
             return f.read(len(HDF5_SIGNATURE)) == HDF5_SIGNATURE
     except OSError:
         return False
-
-
-def folder_events_file(folder) -> Path | None:
-    """A sequence folder's ``events.h5`` (or ``events.hdf5``) when it has no events.txt, else None
-    (also for anything that is not a folder: a zip's events come from its events.txt)."""
-    if hasattr(folder, "readinto") or hasattr(folder, "read"):
-        return None
-    folder = Path(folder)
-    if not folder.is_dir() or (folder / ecd.EVENTS_FILE).exists():
-        return None
-    for name in EVENTS_FILES:
-        if (folder / name).is_file():
-            return folder / name
-    return None
 
 
 def read_hdf5_events(
@@ -170,15 +141,16 @@ def read_hdf5_events(
     """
     h5py = _import_h5py(path)
     with _open_file(h5py, path) as f:
-        return _read_all_events(f, path, sensor_size=sensor_size, sort=sort, progress=progress,
+        return _read_all_events(f, path, ReadOptions(sensor_size=sensor_size, sort=sort, progress=progress),
                                 warn_sensor_size=warn_sensor_size)
 
 
-def _read_all_events(f, path, *, sensor_size, sort, progress, warn_sensor_size):
+def _read_all_events(f, path, options: ReadOptions, *, warn_sensor_size: bool) -> tuple[EventArray, tuple[int, int]]:
+    sort = options.sort
     source = _find_events(f, path)
-    reader = _ChunkReader(source, sensor_size, sort=sort, warn=warn_sensor_size)
-    out = ecd._Columns(source.num_events)
-    bar = _progress_bar(source.num_events, path) if progress else None
+    reader = _ChunkReader(source, options.sensor_size, sort=sort, warn=warn_sensor_size)
+    out = columns.EventColumns(source.num_events)
+    bar = _progress_bar(source.num_events, path) if options.progress else None
     try:
         for start in range(0, source.num_events, READ_CHUNK_EVENTS):
             stop = min(start + READ_CHUNK_EVENTS, source.num_events)
@@ -191,7 +163,7 @@ def _read_all_events(f, path, *, sensor_size, sort, progress, warn_sensor_size):
             bar.close()
     events = out.trim()
     if sort and reader.num_backwards:
-        events = ecd._sort_events_by_time(events, str(path), reader.num_backwards)
+        events = columns.sort_events_by_time(events, str(path), reader.num_backwards)
     return events, reader.sensor_size
 
 
@@ -217,39 +189,30 @@ def iter_hdf5_events(
         try:
             for start in range(0, source.num_events, int(chunk_events)):
                 stop = min(start + int(chunk_events), source.num_events)
-                columns = [np.empty(stop - start, d) for d in (T_DTYPE, XY_DTYPE, XY_DTYPE, P_DTYPE)]
-                reader.store(start, stop, columns, 0)
+                arrays = columns.empty_columns(stop - start)
+                reader.store(start, stop, arrays, 0)
                 if bar is not None:
                     bar.update(stop - start)
-                yield EventArray(*columns), size
+                yield EventArray(*arrays), size
         finally:
             if bar is not None:
                 bar.close()
 
 
-def read_hdf5_sequence(
-    path: str | os.PathLike,
-    *,
-    sensor_size: tuple[int, int] | None = None,
-    sort: bool = False,
-    use_cache: bool = True,
-    cache_dir: str | os.PathLike | None = None,
-    require_groundtruth: bool = True,
-    progress: bool = False,
-) -> Sequence:
-    """An HDF5 file as a :class:`Sequence` named by its stem: its events (as
-    :func:`read_hdf5_events` reads them, cached as a sequence folder's are: ``use_cache``,
-    ``cache_dir``), its ``poses`` dataset as the ground truth (normalised, canonical quaternions;
-    InputError when there is none and ``require_groundtruth``), its ``calibration`` dataset."""
+def read_hdf5_sequence(path: str | os.PathLike, options: ReadOptions = ReadOptions()) -> Sequence:
+    """An HDF5 file as a :class:`Sequence` named by its stem, read with ``options``
+    (:class:`~eventpose.io.columns.ReadOptions`): its events (as :func:`read_hdf5_events` reads
+    them, cached as a sequence folder's are: :func:`read_hdf5_events_cached`), its ``poses``
+    dataset as the ground truth (normalised, canonical quaternions; InputError when there is
+    none and ``require_groundtruth``), its ``calibration`` dataset."""
     h5py = _import_h5py(path)
     with _open_file(h5py, path) as f:
         poses = _read_poses(f, path)
-        if poses is None and require_groundtruth:
+        if poses is None and options.require_groundtruth:
             raise InputError(f"no ground truth: no dataset {POSES_DATASET} (M, 8) 't px py pz qx qy qz qw' "
                              "(require_groundtruth=False reads events only)", path=path)
         calibration = _read_calibration(f, path)
-    events, (width, height) = read_hdf5_events_cached(path, sensor_size=sensor_size, sort=sort, use_cache=use_cache,
-                                                      cache_dir=cache_dir, progress=progress)
+    events, (width, height) = read_hdf5_events_cached(path, options)
     return Sequence(Path(path).stem, events, poses, calibration, width, height, Path(path))
 
 
@@ -262,41 +225,26 @@ class _Hdf5CacheOptions(cache.CacheOptions):
 
     @property
     def key(self) -> str:
-        name = "".join(c if c.isalnum() or c in "._-" else "_" for c in self.file_name)
-        return f"{name}-{super().key}-{_CACHE_VERSION}"
+        return f"{cache.key_part(self.file_name)}-{super().key}-{_CACHE_VERSION}"
 
 
 def read_hdf5_events_cached(
     path: str | os.PathLike,
-    *,
-    sensor_size: tuple[int, int] | None = None,
-    sort: bool = False,
-    use_cache: bool = True,
-    cache_dir: str | os.PathLike | None = None,
-    progress: bool = False,
+    options: ReadOptions = ReadOptions(),
 ) -> tuple[EventArray, tuple[int, int]]:
-    """:func:`read_hdf5_events` through the event cache of :mod:`eventpose.io.cache` (keyed by
-    the file's fingerprint, its name and ``sort``/``sensor_size``), as sequences read them:
-    reopening memory-maps the columns in a millisecond, where reading 20 M events takes 0.25 s
-    (uncompressed) to 0.8 s (lzf)."""
+    """:func:`read_hdf5_events` through the event cache (:func:`eventpose.io.cache.read_through`,
+    keyed by the file's fingerprint, its name and ``sort``/``sensor_size``; ``use_cache``,
+    ``cache_dir`` of ``options``), as sequences read them: reopening memory-maps the columns in
+    a millisecond, where reading 20 M events takes 0.25 s (uncompressed) to 0.8 s (lzf)."""
     path = Path(path)
-    options = _Hdf5CacheOptions(sort=bool(sort), sensor_size=None if sensor_size is None
-                                else ecd._check_sensor_size(sensor_size), file_name=path.name)
-    if use_cache:
-        loaded = cache.load_events(path, options, cache_dir=cache_dir)
-        if loaded is not None:
-            return loaded
-    try:
-        before = cache.source_fingerprint(path) if use_cache else None
-    except OSError:  # missing: reading says so
-        before = None
-    events, size = read_hdf5_events(path, sensor_size=sensor_size, sort=sort, progress=progress)
-    if before is not None:
-        if cache.source_fingerprint(path) != before:
-            log.warning("%s changed while it was read; not caching it", path)
-        else:
-            cache.save_events(path, events, size, options, fingerprint=before, cache_dir=cache_dir)
-    return events, size
+    key = _Hdf5CacheOptions(sort=bool(options.sort), sensor_size=options.checked_sensor_size(), file_name=path.name)
+
+    def read() -> cache.CacheEntry:
+        return cache.CacheEntry(*read_hdf5_events(path, sensor_size=options.sensor_size, sort=options.sort,
+                                                  progress=options.progress))
+
+    entry = cache.read_through(path, key, read, use_cache=options.use_cache, cache_dir=options.cache_dir)
+    return entry.events, entry.sensor_size
 
 
 def write_hdf5_events(
@@ -327,16 +275,10 @@ def write_hdf5_events(
     1: a little smaller, half as fast to write) or ``none`` (read at about 80 M events/s).
     Raises ValueError for events outside the sensor or an unknown compression. Returns the path.
     """
-    return Path(_write(path, events, sensor_size, poses=poses, calibration=calibration, compression=compression,
-                       progress=progress)[0])
-
-
-def _write(path, events, sensor_size, *, poses, calibration, compression, progress) -> tuple[Path, str]:
-    """:func:`write_hdf5_events`; returns the path and the unit of ``events/t``."""
     h5py = _import_h5py(path)
     if compression not in COMPRESSIONS:
         raise ValueError(f"compression must be one of {', '.join(COMPRESSIONS)}, got {compression!r}")
-    width, height = ecd._check_sensor_size(sensor_size)
+    width, height = columns.check_sensor_size(sensor_size)
     n = len(events)
     x_max, y_max = (int(events.x.max()), int(events.y.max())) if n else (0, 0)
     if x_max >= width or y_max >= height:
@@ -388,56 +330,18 @@ def _write(path, events, sensor_size, *, poses, calibration, compression, progre
     finally:
         if bar is not None:
             bar.close()
-    return Path(path), unit
-
-
-class Conversion(NamedTuple):
-    """What :func:`convert_to_hdf5` wrote."""
-
-    path: Path
-    num_events: int
-    num_poses: int
-    width: int
-    height: int
-    time_unit: str
-    size_bytes: int
-
-
-def convert_to_hdf5(
-    source: str | os.PathLike,
-    out: str | os.PathLike,
-    *,
-    sensor_size: tuple[int, int] | None = None,
-    sort: bool = False,
-    use_cache: bool = True,
-    compression: str = DEFAULT_COMPRESSION,
-    progress: bool = False,
-) -> Conversion:
-    """Write the events of ``source`` into the HDF5 file ``out`` (:func:`write_hdf5_events`).
-
-    ``source`` is a sequence (a folder, a .zip, a ROS .bag or an HDF5 file, read by
-    :func:`eventpose.io.read_sequence` without requiring ground truth; its poses and calibration
-    are written too) or an events file (events.txt, read by :func:`eventpose.io.read_events`).
-    The whole source is read before ``out`` is written, so ``out`` may replace it.
-    """
-    from eventpose.io import read_events, read_sequence, rosbag
-
-    source_path = Path(source)
-    poses = calibration = None
-    if (source_path.is_dir() or is_hdf5_file(source_path) or rosbag.bag_kind(source_path)
-            or zips.is_zip(source_path)):
-        seq = read_sequence(source_path, sensor_size=sensor_size, sort=sort, use_cache=use_cache,
-                            require_groundtruth=False, progress=progress)
-        events, size, poses, calibration = seq.events, (seq.width, seq.height), seq.poses, seq.calibration
-    else:
-        events, size = read_events(source_path, sensor_size=sensor_size, sort=sort, progress=progress)
-    path, unit = _write(out, events, size, poses=poses, calibration=calibration, compression=compression,
-                        progress=progress)
-    return Conversion(path, len(events), 0 if poses is None else len(poses), size[0], size[1], unit,
-                      os.path.getsize(path))
+    return Path(path)
 
 
 # ---------------------------------------------------------------------------- opening, layout
+def events_time_unit(path: str | os.PathLike) -> str:
+    """The unit the times of an HDF5 event file are in, as :func:`read_hdf5_events` takes them
+    (``s``, ``ms``, ``us`` or ``ns``; see the module doc)."""
+    h5py = _import_h5py(path)
+    with _open_file(h5py, path) as f:
+        return _UNIT_NAMES[_find_events(f, path).per_second]
+
+
 def _import_h5py(path):
     try:
         import h5py
@@ -656,15 +560,15 @@ def _declared_sensor_size(source: _EventSource) -> tuple[int, int] | None:
                              value=_size_attribute(source.path, owner, present[0], where))
         if present:
             width, height = (_size_attribute(source.path, owner, name, where) for name in ("width", "height"))
-            return ecd._check_sensor_size((width, height), path=f"{source.path}: {where} width, height")
+            return columns.check_sensor_size((width, height), path=f"{source.path}: {where} width, height")
         if "sensor_resolution" in attrs:
             value = _size_attribute(source.path, owner, "sensor_resolution", where)
             value = value if isinstance(value, list) else [value]
             if len(value) != 2:
                 raise InputError(f"{where}: sensor_resolution must be two values (height, width)", path=source.path,
                                  value=value)
-            return ecd._check_sensor_size((value[1], value[0]),
-                                          path=f"{source.path}: {where} sensor_resolution (height, width)")
+            return columns.check_sensor_size((value[1], value[0]),
+                                             path=f"{source.path}: {where} sensor_resolution (height, width)")
     return None
 
 
@@ -693,14 +597,10 @@ class _ChunkReader:
 
     def __init__(self, source: _EventSource, sensor_size, *, sort: bool, warn: bool) -> None:
         self.source, self.sort = source, sort
-        asked = None if sensor_size is None else ecd._check_sensor_size(sensor_size)
+        asked = None if sensor_size is None else columns.check_sensor_size(sensor_size)
         declared = _declared_sensor_size(source)
-        if warn and declared is not None and asked is not None and asked != declared:
-            log.warning("%s: the file's sensor size %d x %d wins over the %d x %d asked for",
-                        source.path, *declared, *asked)
         self.declared = declared is not None
-        self.sensor_size = declared or asked or (DEFAULT_WIDTH, DEFAULT_HEIGHT)
-        self.width, self.height = self.sensor_size
+        self.sensor_size = columns.choose_sensor_size(declared, asked, name=source.path, whose="the file's", warn=warn)
         self.prev_t = -np.inf
         self.num_backwards = 0
         self._scratch: dict[str, np.ndarray] = {}
@@ -797,53 +697,47 @@ class _ChunkReader:
         if not low <= int(ticks[j]) + offset <= high:
             self._fail("t", start + j, f"time + t_offset ({offset}) overflows int64", int(ticks[j]))
 
+    def _failing(self, start: int, value_of) -> columns.Fail:
+        """The ``fail(index, field, message)`` of :mod:`eventpose.io.columns` for the chunk from
+        event ``start``: ``dataset[i]`` and ``value_of(index)``."""
+        def fail(j, field, message):
+            self._fail(field, start + j, message, value_of(j))
+        return fail
+
     def _store_pixel(self, field: str, raw: np.ndarray, out: np.ndarray, start: int) -> None:
-        limit = self.width if field == "x" else self.height
         if len(raw) == 0:
             return
-        low, high = raw.min(), raw.max()
         if raw.dtype.kind == "f":
+            low, high = raw.min(), raw.max()
             if not (np.isfinite(low) and np.isfinite(high)) or np.any(raw != np.floor(raw)):
                 bad = ~np.isfinite(raw) | (raw != np.floor(raw))
                 j = int(np.flatnonzero(bad)[0])
-                self._fail(field, start + j, f"{_FIELD_LABELS[field]} must be a whole number", repr(float(raw[j])))
-        if low < 0 or high >= limit:
-            j = int(np.flatnonzero((raw < 0) | (raw >= limit))[0])
-            hint = "" if self.declared else "; the file records no sensor size: pass --sensor-size WIDTH HEIGHT"
-            value = raw[j].item()
-            self._fail(field, start + j, f"{_FIELD_LABELS[field]} is outside the {self.width} x {self.height} "
-                                         f"sensor{hint}", int(value) if float(value).is_integer() else value)
+                self._fail(field, start + j, f"{columns.PIXEL_LABELS[field]} must be a whole number",
+                           repr(float(raw[j])))
+        hint = "" if self.declared else "; the file records no sensor size: pass --sensor-size WIDTH HEIGHT"
+        columns.check_pixels(raw, field, self.sensor_size, self._failing(start, lambda j: _number(raw[j])), hint=hint)
         np.copyto(out, raw, casting="unsafe")
 
     def _store_polarity(self, raw: np.ndarray, out: np.ndarray, start: int) -> None:
-        if raw.dtype.kind != "b" and len(raw):
-            low, high = raw.min(), raw.max()
-            bad_range = low < -1 or high > 1
-            if bad_range or (raw.dtype.kind == "f" and not np.isin(raw, (-1.0, 0.0, 1.0)).all()):
-                bad = ~np.isin(raw, (-1, 0, 1))
-                j = int(np.flatnonzero(bad)[0])
-                value = raw[j].item()
-                self._fail("p", start + j, "polarity must be 0/1 or -1/+1",
-                           int(value) if isinstance(value, float) and value.is_integer() else value)
-        np.greater(raw, 0, out=out.view(np.bool_))
-        out *= 2
-        out -= 1
+        fail = self._failing(start, lambda j: _number(raw[j]))
+        if raw.dtype.kind == "f":
+            bad = ~np.isin(raw, (-1.0, 0.0, 1.0))
+            if bad.any():
+                fail(int(np.flatnonzero(bad)[0]), "p", "polarity must be 0/1 or -1/+1")
+        elif raw.dtype.kind != "b":
+            columns.check_polarity(raw, fail)
+        columns.signed_polarity(raw, out)
 
     def _check_order(self, t: np.ndarray, start: int) -> None:
-        if len(t) == 0:
-            return
-        backwards = t[1:] < t[:-1]
-        first_back = t[0] < self.prev_t
-        if self.sort:
-            self.num_backwards += int(backwards.sum()) + int(first_back)
-            self.prev_t = max(self.prev_t, float(t.max()))
-            return
-        if first_back or backwards.any():
-            j = 0 if first_back else int(np.flatnonzero(backwards)[0]) + 1
-            prev = self.prev_t if first_back else float(t[j - 1])
-            self._fail("t", start + j, f"time goes backwards from the previous event's {prev!r} s "
-                                       "(sort=True sorts events by time)", f"{float(t[j])!r} s")
-        self.prev_t = float(t[-1])
+        fail = self._failing(start, lambda j: f"{float(t[j])!r} s")
+        self.num_backwards += columns.check_time_order(t, self.prev_t, sort=self.sort, fail=fail)
+        self.prev_t = float(columns.last_time(t, self.prev_t, sort=self.sort))
+
+
+def _number(value: np.generic) -> int | float | bool:
+    """A pixel's or polarity's value for a message: an int when it is a whole number."""
+    value = value.item()
+    return int(value) if isinstance(value, float) and value.is_integer() else value
 
 
 # ------------------------------------------------------------------------- poses, calibration
@@ -860,26 +754,16 @@ def _read_poses(f, path) -> PoseArray | None:
     if len(table) == 0:
         raise InputError(f"no poses ({POSES_DATASET} is empty)", path=path)
 
-    def fail(row, col, message, value):
-        where = f"{POSES_DATASET}[{row}]" if col is None else f"{POSES_DATASET}[{row}, {col}]"
+    def fail(row, field, message):
+        if field is None:
+            where, value = f"{POSES_DATASET}[{row}]", " ".join(repr(float(v)) for v in table[row, 4:])
+        else:
+            col = columns.POSE_FIELDS.index(field)
+            where, value = f"{POSES_DATASET}[{row}, {col}]", repr(float(table[row, col]))
         raise InputError(f"{where}: {message}", path=path, value=value)
 
-    time_problem = ecd.pose_time_problem(table[:, 0])
-    if time_problem is not None:
-        fail(time_problem[0], 0, time_problem[1], table[time_problem[0], 0])
-    problem = ecd.pose_value_problem(table[:, 1:])
-    if problem is not None:
-        row, col, message = problem
-        fail(row, None if col is None else col + 1, message,
-             table[row, col + 1] if col is not None else " ".join(repr(float(v)) for v in table[row, 4:]))
-    t = table[:, 0]
-    step = np.flatnonzero(t[1:] <= t[:-1])
-    if len(step):
-        row = int(step[0]) + 1
-        fail(row, 0, f"ground-truth times must be strictly increasing (previous pose at {float(t[row - 1])!r} s)",
-             repr(float(t[row])))
-    q = geometry.canonicalize_quaternion(geometry.normalize_quaternion(table[:, 4:]))
-    return PoseArray(np.ascontiguousarray(t), np.ascontiguousarray(table[:, 1:4]), np.ascontiguousarray(q))
+    columns.check_poses(table[:, 0], table[:, 1:], fail)
+    return columns.canonical_poses(table[:, 0], table[:, 1:4], table[:, 4:])
 
 
 def _read_calibration(f, path) -> Calibration | None:

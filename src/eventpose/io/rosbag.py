@@ -44,6 +44,7 @@ applies when the bag gives none.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -53,15 +54,13 @@ import sys
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
 
-from eventpose import geometry
-from eventpose.atomic import atomic_path
 from eventpose.errors import InputError
-from eventpose.io import cache, ecd
-from eventpose.types import DEFAULT_HEIGHT, DEFAULT_WIDTH, Calibration, EventArray, PoseArray, Sequence
+from eventpose.io import cache, columns
+from eventpose.io.columns import ReadOptions
+from eventpose.types import Calibration, EventArray, PoseArray, Sequence
 
 log = logging.getLogger(__name__)
 
@@ -90,7 +89,7 @@ DVS_EVENT_ARRAY_MSG = ("std_msgs/Header header\nuint32 height\nuint32 width\ndvs
                        "MSG: dvs_msgs/Event\n" + DVS_EVENT_MSG)
 
 _NS = 1_000_000_000
-_CACHE_VERSION = "rosbag-1"
+_CACHE_VERSION = "rosbag-2"  # 2: the poses and calibration inside the cache entry
 _U32 = struct.Struct("<I")
 _STAMP = struct.Struct("<II")  # sec, nsec after a header's uint32 seq
 _POSE = struct.Struct("<7d")
@@ -108,15 +107,16 @@ _FIXED = {
 
 
 # ------------------------------------------------------------------------------------ public
-def bag_kind(path) -> str | None:
+def bag_kind(path: str | os.PathLike | object) -> str | None:
     """``"ros1"`` for a ``.bag`` (or any file that starts like a ROS 1 bag), ``"ros2"`` for a
-    ROS 2 bag (a folder with metadata.yaml and no events.txt, a .db3 or .mcap), else None.
-    Streams and pipes are never bags (nothing is read from them)."""
+    ROS 2 bag (a folder with metadata.yaml, a .db3 or .mcap), else None. Streams and pipes are
+    never bags (nothing is read from them). (A sequence folder that also holds a metadata.yaml
+    is a sequence: :mod:`eventpose.io.sources` decides.)"""
     if hasattr(path, "readinto") or hasattr(path, "read"):
         return None
     p = Path(path)
     if p.is_dir():
-        return "ros2" if (p / "metadata.yaml").is_file() and not (p / ecd.EVENTS_FILE).exists() else None
+        return "ros2" if (p / "metadata.yaml").is_file() else None
     suffix = p.suffix.lower()
     if suffix in (".db3", ".mcap"):
         return "ros2"
@@ -168,35 +168,39 @@ def read_bag(
     >>> seq.shape, seq.calibration is not None                 # doctest: +SKIP
     ((180, 240), True)
     """
+    options = ReadOptions(sensor_size=sensor_size, sort=sort, use_cache=use_cache, cache_dir=cache_dir,
+                          require_groundtruth=require_groundtruth, progress=progress)
+    return read_bag_sequence(path, options, events_topic=events_topic, pose_topic=pose_topic,
+                             camera_info_topic=camera_info_topic, time_origin=time_origin)
+
+
+def read_bag_sequence(
+    path: str | os.PathLike,
+    options: ReadOptions = ReadOptions(),
+    *,
+    events_topic: str | None = None,
+    pose_topic: str | None = None,
+    camera_info_topic: str | None = None,
+    time_origin: str = "dataset",
+) -> Sequence:
+    """:func:`read_bag` with the reading options in one :class:`~eventpose.io.columns.ReadOptions`
+    (as :func:`eventpose.io.read_sequence` reads a bag: default topics and time origin); the
+    events, poses and calibration go through :func:`eventpose.io.cache.read_through`."""
     path = Path(path)
     _check_time_origin(time_origin)
-    if sensor_size is not None:
-        sensor_size = ecd._check_sensor_size(sensor_size)
-    options = _BagCacheOptions(sort=bool(sort), sensor_size=sensor_size, bag_name=path.name,
-                               topics=(events_topic, pose_topic, camera_info_topic), time_origin=time_origin)
-    if use_cache and bag_kind(path) == "ros1":
-        loaded = cache.load_events(path, options, cache_dir=cache_dir)
-        extras = _load_extras(path, options, cache_dir) if loaded is not None else None
-        if extras is not None and (extras.poses is not None or not require_groundtruth):
-            events, (width, height) = loaded
-            return Sequence(path.stem, events, extras.poses, extras.calibration, width, height, path)
-    try:
-        before = cache.source_fingerprint(path) if use_cache else None
-    except OSError:  # missing: _read says so
-        before = None
-    contents = _read(path, events_topic=events_topic, pose_topic=pose_topic, camera_info_topic=camera_info_topic,
-                     sensor_size=sensor_size, time_origin=time_origin, sort=sort, progress=progress,
-                     poses=True, require_poses=require_groundtruth, warn_sensor_size=True)
-    if use_cache and before is not None:
-        if cache.source_fingerprint(path) != before:
-            log.warning("%s changed while it was read; not caching it", path)
-        else:
-            meta = cache.save_events(path, contents.events, contents.sensor_size, options, fingerprint=before,
-                                     cache_dir=cache_dir)
-            if meta is not None:
-                _save_extras(meta.parent, options, before, contents)
-    width, height = contents.sensor_size
-    return Sequence(path.stem, contents.events, contents.poses, contents.calibration, width, height, path)
+    options = dataclasses.replace(options, sensor_size=options.checked_sensor_size())
+    topics = (events_topic, pose_topic, camera_info_topic)
+    key = _BagCacheOptions(sort=bool(options.sort), sensor_size=options.sensor_size, bag_name=path.name,
+                           topics=topics, time_origin=time_origin)
+
+    def read() -> cache.CacheEntry:
+        return _read(path, options=options, events_topic=events_topic, pose_topic=pose_topic,
+                     camera_info_topic=camera_info_topic, time_origin=time_origin, poses=True, warn_sensor_size=True)
+
+    entry = cache.read_through(path, key, read, use_cache=options.use_cache, cache_dir=options.cache_dir,
+                               accept=lambda e: e.poses is not None or not options.require_groundtruth)
+    width, height = entry.sensor_size
+    return Sequence(path.stem, entry.events, entry.poses, entry.calibration, width, height, path)
 
 
 def read_bag_events(
@@ -213,11 +217,10 @@ def read_bag_events(
     reads them (same topics, time origin, validation and errors), without the ground truth,
     calibration or cache. ``warn_sensor_size=False`` lets the bag's size win silently."""
     _check_time_origin(time_origin)
-    if sensor_size is not None:
-        sensor_size = ecd._check_sensor_size(sensor_size)
-    contents = _read(Path(path), events_topic=events_topic, pose_topic=None, camera_info_topic=None,
-                     sensor_size=sensor_size, time_origin=time_origin, sort=sort, progress=progress,
-                     poses=False, require_poses=False, warn_sensor_size=warn_sensor_size)
+    options = ReadOptions(sensor_size=None if sensor_size is None else columns.check_sensor_size(sensor_size),
+                          sort=sort, progress=progress, require_groundtruth=False)
+    contents = _read(Path(path), options=options, events_topic=events_topic, pose_topic=None, camera_info_topic=None,
+                     time_origin=time_origin, poses=False, warn_sensor_size=warn_sensor_size)
     return contents.events, contents.sensor_size
 
 
@@ -349,14 +352,6 @@ def _compile_record(types, msgtype, prefix, element) -> EventLayout:
 
 
 # ---------------------------------------------------------------------------- reading a bag
-@dataclass(frozen=True, eq=False)
-class _Contents:
-    events: EventArray
-    sensor_size: tuple[int, int]
-    poses: PoseArray | None
-    calibration: Calibration | None
-
-
 @dataclass(frozen=True)
 class _Plan:
     events_topic: str
@@ -403,12 +398,15 @@ def _open_bag(path: Path):
         reader.close()
 
 
-def _read(path: Path, *, events_topic, pose_topic, camera_info_topic, sensor_size, time_origin, sort, progress,
-          poses, require_poses, warn_sensor_size) -> _Contents:
+def _read(path: Path, *, options: ReadOptions, events_topic: str | None, pose_topic: str | None,
+          camera_info_topic: str | None, time_origin: str, poses: bool, warn_sensor_size: bool) -> cache.CacheEntry:
+    """The events (and with ``poses``, the ground truth and calibration) of the bag ``path``;
+    ``options``' sensor size is checked already."""
     if bag_kind(path) == "ros2":
         raise InputError("a ROS 2 bag: eventpose reads ROS 1 bags; convert it first with "
                          f"'rosbags-convert --src {path} --dst {path.with_suffix('').name}.bag'", path=path)
     _, ReaderError, Stores, get_types_from_msg, get_typestore = _import_rosbags(path)
+    require_poses = options.require_groundtruth
     with _open_bag(path) as reader:
         store = get_typestore(Stores.ROS1_NOETIC)
         plan = _plan(reader, path, store, get_types_from_msg, events_topic=events_topic, pose_topic=pose_topic,
@@ -417,11 +415,11 @@ def _read(path: Path, *, events_topic, pose_topic, camera_info_topic, sensor_siz
         calibration, info_size = None, None
         if plan.camera_info is not None:
             calibration, info_size = _read_camera_info(reader, plan.camera_info, store, path, ReaderError)
-        reading = _EventReading(path, plan, sensor_size, info_size, sort, warn_sensor_size)
+        reading = _EventReading(path, plan, options.sensor_size, info_size, options.sort, warn_sensor_size)
         pose_ns, pose_values = [], []
         origin_ns = None
         topic, numbers = plan.events_topic, {}  # messages read so far per topic
-        bar = _progress_bar(sum(c.msgcount for c in plan.connections), path) if progress else None
+        bar = _progress_bar(sum(c.msgcount for c in plan.connections), path) if options.progress else None
         try:
             for conn, _, data in reader.messages(connections=plan.connections):
                 if bar is not None:
@@ -457,47 +455,82 @@ def _read(path: Path, *, events_topic, pose_topic, camera_info_topic, sensor_siz
     _to_seconds(events.t, base_sec, origin)
     log.info("%s: %d events on %s, time origin %s", path, len(events), plan.events_topic,
              "absolute" if origin is None else f"{_stamp_text(origin)} s")
-    if sort and reading.num_backwards:
-        events = ecd._sort_events_by_time(events, f"{path}: {plan.events_topic}", reading.num_backwards)
+    if options.sort and reading.num_backwards:
+        events = columns.sort_events_by_time(events, f"{path}: {plan.events_topic}", reading.num_backwards)
     pose_array = None
     if poses and plan.pose_topic is not None:
         pose_array = _pose_array(path, plan.pose_topic, pose_ns, pose_values, base_sec, origin)
         if pose_array is None and require_poses:
             raise InputError(f"no poses on {plan.pose_topic} (require_groundtruth=False reads events only)", path=path)
-    return _Contents(events, size, pose_array, calibration)
+    return cache.CacheEntry(events, size, pose_array, calibration)
 
 
-def _plan(reader, path, store, get_types_from_msg, *, events_topic, pose_topic, camera_info_topic, poses,
-          require_poses, sensor_origin) -> _Plan:
-    """Choose the topics (see the module doc) and compile the events' layout; with
-    ``sensor_origin``, also read the image and IMU stamps of the dataset's time origin."""
-    by_topic: dict[str, list] = {}
-    for conn in reader.connections:
-        by_topic.setdefault(conn.topic, []).append(conn)
-    kind_of = {topic: conns[0].msgtype for topic, conns in by_topic.items()}
+def _plan(reader, path: Path, store, get_types_from_msg, *, events_topic: str | None, pose_topic: str | None,
+          camera_info_topic: str | None, poses: bool, require_poses: bool, sensor_origin: bool) -> _Plan:
+    """Choose the topics (see the module doc: :func:`_choose_events`, :func:`_choose_pose`,
+    :func:`_choose_camera_info`) and compile the events' layout; with ``sensor_origin``, also
+    read the image and IMU stamps of the dataset's time origin."""
+    topics = _Topics(reader, path)
+    events_topic, layout = _choose_events(topics, events_topic, get_types_from_msg)
+    chosen_pose = _choose_pose(topics, pose_topic, require_poses) if poses else None
+    if chosen_pose is not None:
+        for c in topics.by_topic[chosen_pose]:
+            _check_standard(c, store, get_types_from_msg, path)
+    namespace = events_topic.rsplit("/", 1)[0] + "/"
+    info = _choose_camera_info(topics, camera_info_topic, namespace, events_only=not poses)
+    if info is not None and poses:
+        _check_standard(info, store, get_types_from_msg, path)
+    # the dataset's time origin: sensor messages under the events' namespace
+    origin = [c for t, conns in topics.by_topic.items() if sensor_origin and t.startswith(namespace)
+              and topics.kind_of[t] in ORIGIN_TYPES for c in conns]
+    event_conns = topics.by_topic[events_topic]
+    pose_conns = topics.by_topic[chosen_pose] if chosen_pose is not None else []
+    return _Plan(events_topic, layout, frozenset(c.id for c in event_conns), chosen_pose,
+                 POSE_TYPES.get(topics.kind_of.get(chosen_pose), False), frozenset(c.id for c in pose_conns),
+                 frozenset(c.id for c in origin), tuple(event_conns + pose_conns + origin), info)
 
-    def listing() -> str:
-        return ", ".join(f"{t} ({_ros1_name(m)})" for t, m in sorted(kind_of.items())) or "no topics"
 
-    def named(topic):
-        if topic not in by_topic:
-            raise InputError(f"no topic {topic}; the bag has {listing()}", path=path)
-        if len({c.msgtype for c in by_topic[topic]}) > 1:
-            raise InputError(f"the topic {topic} has messages of several types", path=path,
-                             value=", ".join(sorted({_ros1_name(c.msgtype) for c in by_topic[topic]})))
+class _Topics:
+    """A bag's topics: their connections and message types, and the errors that name them."""
+
+    def __init__(self, reader, path: Path) -> None:
+        self.path = path
+        self.by_topic: dict[str, list] = {}
+        for conn in reader.connections:
+            self.by_topic.setdefault(conn.topic, []).append(conn)
+        self.kind_of = {topic: conns[0].msgtype for topic, conns in self.by_topic.items()}
+
+    def listing(self) -> str:
+        return ", ".join(f"{t} ({_ros1_name(m)})" for t, m in sorted(self.kind_of.items())) or "no topics"
+
+    def named(self, topic: str) -> str:
+        """``topic``, which the caller named: InputError when the bag has none, or it has
+        messages of several types."""
+        if topic not in self.by_topic:
+            raise InputError(f"no topic {topic}; the bag has {self.listing()}", path=self.path)
+        if len({c.msgtype for c in self.by_topic[topic]}) > 1:
+            raise InputError(f"the topic {topic} has messages of several types", path=self.path,
+                             value=", ".join(sorted({_ros1_name(c.msgtype) for c in self.by_topic[topic]})))
         return topic
 
-    # events
+    def of_type(self, msgtype: str) -> list[str]:
+        return [t for t, m in self.kind_of.items() if m == msgtype]
+
+
+def _choose_events(topics: _Topics, events_topic: str | None, get_types_from_msg) -> tuple[str, EventLayout]:
+    """The events topic (``events_topic``, else the first ``dvs_msgs/EventArray`` one, else the
+    first of another ``*/EventArray``) and the layout compiled from its stored definition."""
+    path = topics.path
     if events_topic is not None:
-        named(events_topic)
-        candidates = [events_topic]
+        topics.named(events_topic)
     else:
-        candidates = ([t for t, m in kind_of.items() if m == EVENT_ARRAY_TYPE]
-                      or [t for t, m in kind_of.items() if m.endswith("/msg/EventArray")])
+        candidates = (topics.of_type(EVENT_ARRAY_TYPE)
+                      or [t for t, m in topics.kind_of.items() if m.endswith("/msg/EventArray")])
         if not candidates:
-            raise InputError(f"no event topic ({_ros1_name(EVENT_ARRAY_TYPE)}); the bag has {listing()}", path=path)
-    events_topic = candidates[0]
-    conn = by_topic[events_topic][0]
+            raise InputError(f"no event topic ({_ros1_name(EVENT_ARRAY_TYPE)}); the bag has {topics.listing()}",
+                             path=path)
+        events_topic = candidates[0]
+    conn = topics.by_topic[events_topic][0]
     definition = _definition(conn)
     if not definition.strip() and conn.msgtype == EVENT_ARRAY_TYPE:
         definition = DVS_EVENT_ARRAY_MSG
@@ -509,53 +542,46 @@ def _plan(reader, path, store, get_types_from_msg, *, events_topic, pose_topic, 
     except Exception as err:  # rosbags' parser on a definition it cannot parse
         raise InputError(f"{events_topic}: cannot parse the message definition stored in the bag "
                          f"({_one_line(err)})", path=path) from None
-    # ground truth
-    chosen_pose = None
-    if poses:
-        if pose_topic is not None:
-            named(pose_topic)
-            if kind_of[pose_topic] not in POSE_TYPES:
-                raise InputError(f"the topic {pose_topic} is {_ros1_name(kind_of[pose_topic])}, not a pose ("
-                                 + ", ".join(map(_ros1_name, POSE_TYPES)) + ")", path=path)
-            chosen_pose = pose_topic
-        else:
-            pose_like = [t for t, m in kind_of.items() if m in POSE_TYPES]
-            ranked = sorted(pose_like, key=lambda t: (t != PREFERRED_POSE_TOPIC, list(POSE_TYPES).index(kind_of[t])))
-            chosen_pose = ranked[0] if ranked else None
-            if chosen_pose is None and require_poses:
-                raise InputError("no ground-truth topic (" + ", ".join(map(_ros1_name, POSE_TYPES))
-                                 + f"; require_groundtruth=False reads events only); the bag has {listing()}",
-                                 path=path)
-        if chosen_pose is not None:
-            for c in by_topic[chosen_pose]:
-                _check_standard(c, store, get_types_from_msg, path)
-    # calibration
-    info = None
-    namespace = events_topic.rsplit("/", 1)[0] + "/"
-    if poses:
-        if camera_info_topic is not None:
-            named(camera_info_topic)
-            if kind_of[camera_info_topic] != CAMERA_INFO_TYPE:
-                raise InputError(f"the topic {camera_info_topic} is {_ros1_name(kind_of[camera_info_topic])}, "
-                                 f"not {_ros1_name(CAMERA_INFO_TYPE)}", path=path)
-            info = by_topic[camera_info_topic][0]
-        else:
-            infos = sorted((t for t, m in kind_of.items() if m == CAMERA_INFO_TYPE),
-                           key=lambda t: t != namespace + "camera_info")
-            info = by_topic[infos[0]][0] if infos else None
-        if info is not None:
-            _check_standard(info, store, get_types_from_msg, path)
-    if info is None and not poses:  # the sensor size may still come from it
-        infos = [t for t, m in kind_of.items() if m == CAMERA_INFO_TYPE]
-        info = by_topic[infos[0]][0] if infos else None
-    # the dataset's time origin: sensor messages under the events' namespace
-    origin = [c for t, conns in by_topic.items() if sensor_origin and t.startswith(namespace)
-              and kind_of[t] in ORIGIN_TYPES for c in conns]
-    event_conns = by_topic[events_topic]
-    pose_conns = by_topic[chosen_pose] if chosen_pose is not None else []
-    return _Plan(events_topic, layout, frozenset(c.id for c in event_conns), chosen_pose,
-                 POSE_TYPES.get(kind_of.get(chosen_pose), False), frozenset(c.id for c in pose_conns),
-                 frozenset(c.id for c in origin), tuple(event_conns + pose_conns + origin), info)
+    return events_topic, layout
+
+
+def _choose_pose(topics: _Topics, pose_topic: str | None, require_poses: bool) -> str | None:
+    """The ground-truth topic: ``pose_topic`` (which must be a pose), else PREFERRED_POSE_TOPIC
+    when it is a pose, else the first topic of the first of POSE_TYPES the bag has; None when
+    there is none (InputError when ``require_poses``)."""
+    path = topics.path
+    if pose_topic is not None:
+        topics.named(pose_topic)
+        if topics.kind_of[pose_topic] not in POSE_TYPES:
+            raise InputError(f"the topic {pose_topic} is {_ros1_name(topics.kind_of[pose_topic])}, not a pose ("
+                             + ", ".join(map(_ros1_name, POSE_TYPES)) + ")", path=path)
+        return pose_topic
+    pose_like = [t for t, m in topics.kind_of.items() if m in POSE_TYPES]
+    ranked = sorted(pose_like, key=lambda t: (t != PREFERRED_POSE_TOPIC, list(POSE_TYPES).index(topics.kind_of[t])))
+    if not ranked and require_poses:
+        raise InputError("no ground-truth topic (" + ", ".join(map(_ros1_name, POSE_TYPES))
+                         + f"; require_groundtruth=False reads events only); the bag has {topics.listing()}",
+                         path=path)
+    return ranked[0] if ranked else None
+
+
+def _choose_camera_info(topics: _Topics, camera_info_topic: str | None, namespace: str, *,
+                        events_only: bool) -> object | None:
+    """The CameraInfo connection: ``camera_info_topic`` (which must be one), else
+    ``<namespace>camera_info``, else the first CameraInfo topic; None when there is none. With
+    ``events_only`` (no calibration is read, but the sensor size may still come from it) the
+    first CameraInfo topic."""
+    if events_only:
+        infos = topics.of_type(CAMERA_INFO_TYPE)
+        return topics.by_topic[infos[0]][0] if infos else None
+    if camera_info_topic is not None:
+        topics.named(camera_info_topic)
+        if topics.kind_of[camera_info_topic] != CAMERA_INFO_TYPE:
+            raise InputError(f"the topic {camera_info_topic} is {_ros1_name(topics.kind_of[camera_info_topic])}, "
+                             f"not {_ros1_name(CAMERA_INFO_TYPE)}", path=topics.path)
+        return topics.by_topic[camera_info_topic][0]
+    infos = sorted(topics.of_type(CAMERA_INFO_TYPE), key=lambda t: t != namespace + "camera_info")
+    return topics.by_topic[infos[0]][0] if infos else None
 
 
 def _definition(conn) -> str:
@@ -587,7 +613,8 @@ class _EventReading:
     times as float64 integer nanoseconds from ``base_sec`` whole seconds (exact below 2**53 ns,
     104 days), turned into seconds by :func:`_to_seconds` at the end."""
 
-    def __init__(self, path, plan: _Plan, sensor_size, info_size, sort, warn_sensor_size) -> None:
+    def __init__(self, path: Path, plan: _Plan, sensor_size: tuple[int, int] | None,
+                 info_size: tuple[int, int] | None, sort: bool, warn_sensor_size: bool) -> None:
         self.path, self.topic, self.layout = path, plan.events_topic, plan.layout
         self.asked, self.info_size, self.sort, self.warn = sensor_size, info_size, sort, warn_sensor_size
         self.size: tuple[int, int] | None = None
@@ -599,20 +626,18 @@ class _EventReading:
         self.prev = -np.inf  # the last event's time, ns from base
         capacity = max(os.stat(path).st_size // plan.layout.record.itemsize, 1) + 1024  # an upper bound, unless compressed
         try:
-            self.columns = ecd._Columns(capacity, populate=False)
+            self.columns = columns.EventColumns(capacity, populate=False)
         except MemoryError:
-            self.columns = ecd._Columns(1 << 22, populate=False)
+            self.columns = columns.EventColumns(1 << 22, populate=False)
 
     def _sensor(self, width: int, height: int) -> tuple[int, int]:
         if self.size is None:
             declared = (width, height) if width > 0 and height > 0 else self.info_size
             if declared is not None:
-                declared = ecd._check_sensor_size(declared, path=self.path)
-                if self.warn and self.asked is not None and tuple(self.asked) != declared:
-                    log.warning("%s: the bag's sensor size %d x %d wins over the %d x %d asked for",
-                                self.path, *declared, *self.asked)
+                declared = columns.check_sensor_size(declared, path=self.path)
             self.declared = declared
-            self.size = declared or self.asked or (DEFAULT_WIDTH, DEFAULT_HEIGHT)
+            self.size = columns.choose_sensor_size(declared, self.asked, name=self.path, whose="the bag's",
+                                                   warn=self.warn)
         elif width > 0 and height > 0 and self.declared is not None and (width, height) != self.declared:
             raise _BadMessage(f"says the sensor is {width} x {height}, earlier messages {self.declared[0]} x "
                               f"{self.declared[1]}")
@@ -627,10 +652,10 @@ class _EventReading:
         if n == 0:
             return
         x, y, polarity = records[layout.x], records[layout.y], records[layout.polarity]
-        for values, limit, label in ((x, width, "x (column)"), (y, height, "y (row)")):
-            if values.max() >= limit or values.min() < 0:
-                j = int(np.flatnonzero((values >= limit) | (values < 0))[0])
-                self._fail(j, f"pixel {label} is outside the {width} x {height} sensor", int(values[j]))
+        pixels = {"x": x, "y": y}
+        fail = self._failing(lambda j, field: int(pixels[field][j]))
+        columns.check_pixels(x, "x", (width, height), fail)
+        columns.check_pixels(y, "y", (width, height), fail)
         if layout.nsec is not None:
             ns = records[layout.sec].astype(np.int64)
             if self.base_sec is None:
@@ -652,28 +677,24 @@ class _EventReading:
         out.t[start:stop] = ns
         out.x[start:stop] = x
         out.y[start:stop] = y
-        p = out.p[start:stop]
-        np.greater(polarity, 0, out=p.view(np.bool_))
-        p *= 2
-        p -= 1
+        columns.signed_polarity(polarity, out.p[start:stop])
         out.n = stop
-        self.prev = int(ns[-1]) if not self.sort else max(self.prev, int(ns.max()))
+        self.prev = columns.last_time(ns, self.prev, sort=self.sort)
 
     def _check_order(self, ns: np.ndarray) -> None:
-        backwards = ns[1:] < ns[:-1]
-        first_back = ns[0] < self.prev
-        if self.sort:
-            self.num_backwards += int(backwards.sum()) + int(first_back)
-            return
-        if first_back or backwards.any():
-            j = 0 if first_back else int(np.flatnonzero(backwards)[0]) + 1
-            prev = self.prev if first_back else int(ns[j - 1])
-            self._fail(j, f"time goes backwards from the previous event's {_stamp_text(self.base_sec * _NS + prev)} s"
-                          " (sort=True sorts events by time)", _stamp_text(self.base_sec * _NS + int(ns[j])))
+        def stamp(v) -> str:
+            return _stamp_text(self.base_sec * _NS + int(v))
 
-    def _fail(self, j: int, message: str, value) -> None:
-        raise InputError(f"{self.topic} message {self.num_messages}, event {j + 1}: {message}", path=self.path,
-                         value=value)
+        self.num_backwards += columns.check_time_order(ns, self.prev, sort=self.sort, stamp=stamp,
+                                                       fail=self._failing(lambda j, field: stamp(ns[j])))
+
+    def _failing(self, value_of) -> columns.Fail:
+        """The ``fail(index, field, message)`` of :mod:`eventpose.io.columns` for the message
+        being read: "topic message n, event j" and ``value_of(index, field)``."""
+        def fail(j, field, message):
+            raise InputError(f"{self.topic} message {self.num_messages}, event {j + 1}: {message}", path=self.path,
+                             value=value_of(j, field))
+        return fail
 
     def finish(self) -> tuple[EventArray, tuple[int, int], int, int]:
         """(events, sensor size, base whole seconds, first-event stamp ns); InputError if none."""
@@ -714,22 +735,19 @@ def _pose_array(path, topic, stamps, values, base_sec, origin) -> PoseArray | No
     ns = np.array(stamps, dtype=np.int64)
     table = np.array(values, dtype=np.float64).reshape(-1, 7)
 
-    def fail(row, message, value):
+    def fail(row, field, message):
+        if field is None:
+            value = " ".join(repr(float(v)) for v in table[row, 3:])
+        elif field == "t":
+            value = _stamp_text(int(ns[row]))
+        else:
+            value = table[row, columns.POSE_FIELDS.index(field) - 1]
         raise InputError(f"{topic} message {row + 1}: {message}", path=path, value=value)
 
-    problem = ecd.pose_value_problem(table)
-    if problem is not None:
-        row, col, message = problem
-        fail(row, message, table[row, col] if col is not None else " ".join(repr(float(v)) for v in table[row, 3:]))
-    step = np.flatnonzero(ns[1:] <= ns[:-1])
-    if len(step):
-        row = int(step[0]) + 1
-        fail(row, f"ground-truth times must be strictly increasing (previous pose at {_stamp_text(int(ns[row - 1]))} s)",
-             _stamp_text(int(ns[row])))
+    columns.check_poses(ns, table, fail, stamp=lambda v: _stamp_text(int(v)))
     base = base_sec if base_sec is not None else int(ns[0]) // _NS
     t = _to_seconds((ns - base * _NS).astype(np.float64), base, origin)
-    q = geometry.canonicalize_quaternion(geometry.normalize_quaternion(table[:, 3:]))
-    return PoseArray(t, np.ascontiguousarray(table[:, :3]), np.ascontiguousarray(q))
+    return columns.canonical_poses(t, table[:, :3], table[:, 3:])
 
 
 def _read_camera_info(reader, conn, store, path, reader_error) -> tuple[Calibration | None, tuple[int, int] | None]:
@@ -769,54 +787,7 @@ class _BagCacheOptions(cache.CacheOptions):
     @property
     def key(self) -> str:
         digest = hashlib.sha1(json.dumps([_CACHE_VERSION, list(self.topics), self.time_origin]).encode()).hexdigest()
-        name = "".join(c if c.isalnum() or c in "._-" else "_" for c in self.bag_name)
-        return f"{name}-{super().key}-{digest[:10]}"
-
-
-class _Extras(NamedTuple):
-    poses: PoseArray | None
-    calibration: Calibration | None
-
-
-def _extras_path(folder: Path, options: _BagCacheOptions) -> Path:
-    return folder / f"{options.key}.extras.npz"
-
-
-def _save_extras(folder: Path, options: _BagCacheOptions, fingerprint, contents: _Contents) -> None:
-    """The poses and calibration beside the cached events (atomically); a failure is a warning."""
-    poses, c = contents.poses, contents.calibration
-    arrays = {
-        "fingerprint": np.array(fingerprint, dtype=np.int64),
-        "pose_t": poses.t if poses is not None else np.zeros(0),
-        "pose7": poses.as_array() if poses is not None else np.zeros((0, 7)),
-        "has_poses": np.array(poses is not None),
-        "calibration": np.array([c.fx, c.fy, c.cx, c.cy, *c.distortion]) if c is not None else np.zeros(0),
-    }
-    try:
-        with atomic_path(_extras_path(folder, options)) as tmp, open(tmp, "wb") as f:
-            np.savez(f, **arrays)
-    except OSError as err:
-        log.warning("could not cache the poses of %s (%s)", options.bag_name, err)
-
-
-def _load_extras(path: Path, options: _BagCacheOptions, cache_dir) -> _Extras | None:
-    try:
-        current = cache.source_fingerprint(path)
-    except OSError:
-        return None
-    for folder in cache.candidate_dirs(path, cache_dir):
-        try:
-            with np.load(_extras_path(folder, options), allow_pickle=False) as z:
-                if tuple(z["fingerprint"].tolist()) != current:
-                    continue
-                poses = PoseArray.from_array(z["pose_t"], z["pose7"]) if bool(z["has_poses"]) else None
-                c = z["calibration"].tolist()
-        except (OSError, ValueError, KeyError) as err:
-            if not isinstance(err, FileNotFoundError):
-                log.warning("ignoring the broken cache %s: %s", _extras_path(folder, options), err)
-            continue
-        return _Extras(poses, Calibration(*c[:4], distortion=tuple(c[4:])) if c else None)
-    return None
+        return f"{cache.key_part(self.bag_name)}-{super().key}-{digest[:10]}"
 
 
 # ---------------------------------------------------------------------------------- helpers

@@ -36,7 +36,6 @@ import select
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from pathlib import Path
 from typing import BinaryIO
 
 import numpy as np
@@ -44,7 +43,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pcsv
 
-from eventpose.atomic import atomic_path
+from eventpose.atomic import atomic_write_pieces as write_atomic  # noqa: F401  (the one atomic writer, by its old name)
 from eventpose.errors import InputError
 from eventpose.io import zips
 
@@ -575,12 +574,3 @@ def _string_array_bytes(strings: pa.Array) -> memoryview:
     width = np.int64 if pa.types.is_large_string(strings.type) else np.int32
     offs = np.frombuffer(offsets, dtype=width)
     return memoryview(data)[offs[strings.offset]: offs[strings.offset + len(strings)]]
-
-
-def write_atomic(path: str | os.PathLike, pieces) -> Path:
-    """Write the bytes-like ``pieces`` (an iterable) to ``path`` via a temporary file in the same
-    folder and ``os.replace``: readers see the old file or the new one, never a part."""
-    with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        for piece in pieces:
-            f.write(piece)
-    return Path(path)

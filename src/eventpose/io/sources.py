@@ -1,0 +1,259 @@
+"""Where events come from: the one module that knows every format and picks the reader.
+
+- a folder or ``.zip`` in the Event Camera Dataset layout, an ``events.txt`` or a stream of one:
+  :mod:`eventpose.io.ecd`; a folder whose events are an ``events.h5`` (no events.txt) reads them
+  with :mod:`eventpose.io.hdf5` and the rest of the folder as a sequence folder;
+- a ROS 1 ``.bag`` (a ROS 2 one is refused with how to convert it): :mod:`eventpose.io.rosbag`;
+- an HDF5 file: :mod:`eventpose.io.hdf5`.
+
+The readers share their rules (:mod:`eventpose.io.columns`) and the event cache
+(:mod:`eventpose.io.cache`) and know nothing of each other. :func:`read_sequence`,
+:func:`read_events`, :func:`iter_events`, :func:`iter_event_chunks` and :func:`convert_to_hdf5`
+take the same keyword options as ever; a sequence reader gets them as one
+:class:`~eventpose.io.columns.ReadOptions`.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import BinaryIO, NamedTuple
+
+from eventpose.io import ecd, hdf5, rosbag, text, zips
+from eventpose.io.columns import ReadOptions
+from eventpose.types import EventArray, Sequence
+
+#: bytes of events.txt per event, about: chunks of a whole source are ``block_size // 26`` events
+_TEXT_BYTES_PER_EVENT = 26
+
+
+def _is_bag(path) -> bool:
+    """A ROS bag, 1 or 2 (:func:`eventpose.io.rosbag.bag_kind`), unless it is a sequence folder
+    that also holds a metadata.yaml."""
+    kind = rosbag.bag_kind(path)
+    return kind is not None and not (kind == "ros2" and ecd.is_sequence_folder(path))
+
+
+def _folder_hdf5_events(path) -> Path | None:
+    """A sequence folder's ``events.h5`` (or ``events.hdf5``) when it has no events.txt, else None
+    (also for anything that is not a folder: a zip's events come from its events.txt)."""
+    if hasattr(path, "readinto") or hasattr(path, "read") or not Path(path).is_dir() or ecd.is_sequence_folder(path):
+        return None
+    return next((Path(path) / name for name in hdf5.EVENTS_FILES if (Path(path) / name).is_file()), None)
+
+
+# -------------------------------------------------------------------------------- sequences
+def read_sequence(
+    path: str | os.PathLike,
+    *,
+    sensor_size: tuple[int, int] | None = None,
+    sort: bool = False,
+    use_cache: bool = True,
+    cache_dir: str | os.PathLike | None = None,
+    require_groundtruth: bool = True,
+    progress: bool = False,
+) -> Sequence:
+    """Read a sequence folder or ``.zip`` (files at its top level or inside one folder), a ROS 1
+    ``.bag`` or an HDF5 file.
+
+    Events come from the binary cache when it is fresh (see :mod:`eventpose.io.cache`; memory-
+    mapped, read-only), else from events.txt, after which the cache is written. Ground truth is
+    required unless ``require_groundtruth=False`` (event-only sequences, for streaming); calib.txt
+    is optional. The name is the folder's name or the zip's stem. Raises InputError for a missing
+    events.txt (always) or groundtruth.txt (when required) and for any bad line.
+
+    A ROS 1 ``.bag`` is read by :func:`eventpose.io.rosbag.read_bag` with its default topics and
+    time origin (the dataset's text files' zero), cached the same way. An HDF5 file is read by
+    :func:`eventpose.io.hdf5.read_hdf5_sequence` (its ``poses`` dataset is the ground truth). A
+    folder with an events.h5 (or events.hdf5) and no events.txt reads its events from that file
+    (:func:`eventpose.io.hdf5.read_hdf5_events`); both are cached as events.txt is.
+    """
+    options = ReadOptions(sensor_size=sensor_size, sort=sort, use_cache=use_cache, cache_dir=cache_dir,
+                          require_groundtruth=require_groundtruth, progress=progress)
+    if _is_bag(path):
+        return rosbag.read_bag_sequence(path, options)
+    if hdf5.is_hdf5_file(path):
+        return hdf5.read_hdf5_sequence(path, options)
+    h5_events = _folder_hdf5_events(path)
+    if h5_events is not None:
+        return ecd.read_ecd_sequence(path, options, events=lambda: hdf5.read_hdf5_events_cached(h5_events, options))
+    return ecd.read_ecd_sequence(path, options, other_event_files=hdf5.EVENTS_FILES)
+
+
+# ----------------------------------------------------------------------------------- events
+def read_events(
+    path: str | os.PathLike | BinaryIO,
+    *,
+    sensor_size: tuple[int, int] | None = None,
+    sort: bool = False,
+    progress: bool = False,
+    block_size: int = text.DEFAULT_BLOCK_SIZE,
+) -> tuple[EventArray, tuple[int, int]]:
+    """Read an ``events.txt`` into an :class:`EventArray` and the sensor size ``(width, height)``.
+
+    ``path`` is a file (or an open binary stream). The sensor size is the file's ``width height``
+    first line if it has one, else ``sensor_size``, else 240 x 180. Times must not go backwards
+    unless ``sort=True``, which sorts the events stably by time. ``progress`` shows a bar of the
+    bytes read on stderr.
+
+    Memory: the returned arrays (13 bytes per event) plus one block of ``block_size`` bytes and
+    its parsed columns, about 3 x ``block_size`` in all.
+
+    Raises InputError (file, line, value) for a line with the wrong number of fields, a value that
+    is not a number, a time that is NaN or infinite or goes backwards, a polarity other than
+    0/1/-1/+1, a pixel outside the sensor, or a file with no events.
+
+    A ROS 1 ``.bag`` gives its events through :func:`eventpose.io.rosbag.read_bag_events`, an
+    HDF5 file (``.h5``, ``.hdf5``) through :func:`eventpose.io.hdf5.read_hdf5_events`.
+    """
+    if _is_bag(path):
+        return rosbag.read_bag_events(path, sensor_size=sensor_size, sort=sort, progress=progress)
+    if hdf5.is_hdf5_file(path):
+        return hdf5.read_hdf5_events(path, sensor_size=sensor_size, sort=sort, progress=progress)
+    options = ReadOptions(sensor_size=sensor_size, sort=sort, progress=progress)
+    return ecd.read_text_events(path, options, block_size=block_size)
+
+
+def iter_events(
+    path: str | os.PathLike | BinaryIO,
+    *,
+    sensor_size: tuple[int, int] | None = None,
+    progress: bool = False,
+    block_size: int = ecd.STREAM_BLOCK_SIZE,
+) -> Iterator[tuple[EventArray, tuple[int, int]]]:
+    """Read an ``events.txt`` incrementally: yield ``(events, (width, height))`` per block of
+    lines, as soon as the block has been read, parsed and validated.
+
+    ``path`` is an events.txt, a sequence folder or ``.zip`` (its events.txt), or an open binary
+    stream, named in messages by its ``name`` (set it to ``"<stdin>"``). For a live stream (a
+    pipe, stdin) pass it unbuffered, ``open(0, "rb", buffering=0, closefd=False)``, so that a
+    read returns what has arrived: a block is handed on as soon as complete lines are in and
+    nothing more is waiting (a consumer that falls behind gets larger blocks).
+
+    The same grammar, validation and errors as :func:`read_events` (InputError naming the file,
+    the 1-based line and the value; "no events" at the end of a stream that had none), except
+    that times going backwards are always an error (sorting needs the whole file) and that
+    ``sensor_size`` is the size of a stream without a ``width height`` first line: a header wins
+    without a warning (compare the size yielded with the one expected). Each chunk's arrays are
+    its own; memory is one block of ``block_size`` bytes besides them.
+
+    A ROS 1 ``.bag`` is read whole first (:func:`eventpose.io.rosbag.read_bag_events`: its time
+    origin needs all of it), then handed on in chunks of ``block_size // 26`` events; the bag's
+    sensor size wins over ``sensor_size`` as a header does. An HDF5 file, or a sequence folder
+    whose events are an events.h5 (no events.txt), is read chunk by chunk as the file is read
+    (:func:`eventpose.io.hdf5.iter_hdf5_events`, chunks of ``block_size // 26`` events); its
+    sensor size wins the same way.
+
+    >>> import io
+    >>> [(len(ev), size) for ev, size in iter_events(io.BytesIO(b"8 6\\n0.1 1 2 1\\n0.2 7 5 0\\n"))]
+    [(2, (8, 6))]
+    """
+    chunk_events = max(block_size // _TEXT_BYTES_PER_EVENT, 1)
+    if _is_bag(path):
+        events, sensor = rosbag.read_bag_events(path, sensor_size=sensor_size, progress=progress,
+                                                warn_sensor_size=False)
+        for start in range(0, len(events), chunk_events):
+            yield events.slice(start, start + chunk_events), sensor
+        return
+    h5_path = path if hdf5.is_hdf5_file(path) else _folder_hdf5_events(path)
+    if h5_path is not None:
+        yield from hdf5.iter_hdf5_events(h5_path, sensor_size=sensor_size, progress=progress,
+                                         chunk_events=chunk_events)
+        return
+    yield from ecd.iter_text_events(path, ReadOptions(sensor_size=sensor_size, progress=progress),
+                                    block_size=block_size)
+
+
+def iter_event_chunks(source: str | os.PathLike, *, sensor_size: tuple[int, int] | None = None,
+                      sort: bool = False, use_cache: bool = True, progress: bool = False,
+                      chunk_events: int = 1 << 18) -> Iterator[tuple[EventArray, tuple[int, int]]]:
+    """``(events, (width, height))`` chunks of ``source`` as they are read: ``"-"`` is stdin
+    (read as it arrives: a chunk as soon as complete lines are in; messages call it
+    ``<stdin>``), a sequence folder or ``.zip`` gives its events.txt, anything else is an
+    events.txt. Validation and messages are :func:`iter_events`'. With ``sort`` (times that go
+    backwards are sorted, not an error) the whole source is read first, as :func:`read_events` /
+    :func:`read_sequence` do (with the event cache unless ``use_cache`` is off), then handed on
+    in chunks of ``chunk_events``. ``sensor_size`` (width, height) applies when the source has
+    no ``width height`` first line. A ROS 1 ``.bag`` is read whole first, as a sequence is (with
+    the cache; its own sensor size wins), then handed on in chunks."""
+    stream = None
+    if os.fspath(source) == "-":
+        stream = open(sys.stdin.fileno(), "rb", buffering=0, closefd=False)  # unbuffered: a read returns what came
+        stream.name = "<stdin>"
+        _enlarge_pipe(stream.fileno())
+    try:
+        is_bag = stream is None and _is_bag(source)
+        if not sort and not is_bag:
+            yield from iter_events(stream or source, sensor_size=sensor_size, progress=progress)
+            return
+        if stream is not None or not (Path(source).is_dir() or zips.is_zip(source) or is_bag):
+            events, size = read_events(stream or source, sensor_size=sensor_size, sort=True, progress=progress)
+        else:
+            seq = read_sequence(source, sensor_size=sensor_size, sort=sort, use_cache=use_cache,
+                                require_groundtruth=False, progress=progress)
+            events, size = seq.events, (seq.width, seq.height)
+        for start in range(0, len(events), chunk_events):
+            yield events.slice(start, start + chunk_events), size
+    finally:
+        if stream is not None:
+            stream.close()
+
+
+def _enlarge_pipe(fd: int, size: int = 1 << 20) -> None:
+    """Let a pipe hold ``size`` bytes (Linux; 64 KiB by default) where it is one: a relocalizer
+    that falls behind then reads more at a time, so it predicts in larger, faster batches."""
+    import fcntl
+    import stat
+
+    try:
+        if stat.S_ISFIFO(os.fstat(fd).st_mode) and hasattr(fcntl, "F_SETPIPE_SZ"):
+            fcntl.fcntl(fd, fcntl.F_SETPIPE_SZ, size)
+    except OSError:  # over /proc/sys/fs/pipe-max-size, or not allowed: keep the pipe as it is
+        pass
+
+
+# ------------------------------------------------------------------------------- converting
+class Conversion(NamedTuple):
+    """What :func:`convert_to_hdf5` wrote."""
+
+    path: Path
+    num_events: int
+    num_poses: int
+    width: int
+    height: int
+    time_unit: str
+    size_bytes: int
+
+
+def convert_to_hdf5(
+    source: str | os.PathLike,
+    out: str | os.PathLike,
+    *,
+    sensor_size: tuple[int, int] | None = None,
+    sort: bool = False,
+    use_cache: bool = True,
+    compression: str = hdf5.DEFAULT_COMPRESSION,
+    progress: bool = False,
+) -> Conversion:
+    """Write the events of ``source`` into the HDF5 file ``out``
+    (:func:`eventpose.io.hdf5.write_hdf5_events`).
+
+    ``source`` is a sequence (a folder, a .zip, a ROS .bag or an HDF5 file, read by
+    :func:`read_sequence` without requiring ground truth; its poses and calibration are written
+    too) or an events file (events.txt, read by :func:`read_events`). The whole source is read
+    before ``out`` is written, so ``out`` may replace it.
+    """
+    source_path = Path(source)
+    poses = calibration = None
+    if source_path.is_dir() or hdf5.is_hdf5_file(source_path) or _is_bag(source_path) or zips.is_zip(source_path):
+        seq = read_sequence(source_path, sensor_size=sensor_size, sort=sort, use_cache=use_cache,
+                            require_groundtruth=False, progress=progress)
+        events, size, poses, calibration = seq.events, (seq.width, seq.height), seq.poses, seq.calibration
+    else:
+        events, size = read_events(source_path, sensor_size=sensor_size, sort=sort, progress=progress)
+    path = hdf5.write_hdf5_events(out, events, size, poses=poses, calibration=calibration, compression=compression,
+                                  progress=progress)
+    return Conversion(path, len(events), 0 if poses is None else len(poses), size[0], size[1],
+                      hdf5.events_time_unit(path), os.path.getsize(path))
