@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 
-from eventpose.geometry import canonicalize_quaternion, normalize_quaternion, quaternion_angle_deg
+from eventpose.geometry import mean_quaternion, quaternion_angle_deg
 
 METRICS = ("l1", "hamming")
 #: elements of one block's temporaries in :func:`nearest_neighbours` (2 MiB of float32)
@@ -44,20 +44,6 @@ def _poses(poses, name: str = "poses") -> np.ndarray:
     if len(poses) == 0:
         raise ValueError(f"{name} is empty")
     return poses
-
-
-def mean_quaternion(q: np.ndarray) -> np.ndarray:
-    """The mean rotation of quaternions ``q`` (N, 4) (any sign, any norm) -> (4,) unit, canonical.
-
-    The principal eigenvector of the mean outer product q q^T (Markley et al. 2007): invariant to
-    the sign of each sample, unlike the plain average.
-
-    >>> mean_quaternion(np.array([[0.0, 0, 0, 1], [0.0, 0, 0, -1]])).tolist()
-    [0.0, 0.0, 0.0, 1.0]
-    """
-    q = normalize_quaternion(np.asarray(q, dtype=np.float64).reshape(-1, 4))
-    _, vectors = np.linalg.eigh(q.T @ q / len(q))
-    return canonicalize_quaternion(vectors[:, -1])
 
 
 def mean_pose(train_poses: np.ndarray) -> np.ndarray:

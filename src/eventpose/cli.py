@@ -23,14 +23,6 @@ from eventpose.errors import InputError
 log = logging.getLogger("eventpose")
 
 
-class NotBuiltError(RuntimeError):
-    """A subcommand whose feature has not landed yet."""
-
-
-def _not_built(name: str) -> None:
-    raise NotBuiltError(f"'eventpose {name}' is not built yet")
-
-
 # --------------------------------------------------------------------------------------- inspect
 def add_inspect(sub) -> None:
     p = sub.add_parser("inspect", help="summarise a sequence (events, ground truth, windows)")
@@ -641,9 +633,6 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as err:
         print(f"eventpose: error: {err}", file=sys.stderr)
         return 2
-    except NotBuiltError as err:
-        print(f"eventpose: {err}", file=sys.stderr)
-        return 1
     except BrokenPipeError:  # the reader of our output went away (| head): stop quietly
         with contextlib.suppress(OSError):
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

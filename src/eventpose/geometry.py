@@ -59,6 +59,20 @@ def quaternion_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
+def mean_quaternion(q: np.ndarray) -> np.ndarray:
+    """The mean rotation of quaternions ``q`` (N, 4) (any sign, any norm) -> (4,) unit, canonical.
+
+    The principal eigenvector of the mean outer product q q^T (Markley et al. 2007): invariant to
+    the sign of each sample, unlike the plain average.
+
+    >>> mean_quaternion(np.array([[0.0, 0, 0, 1], [0.0, 0, 0, -1]])).tolist()
+    [0.0, 0.0, 0.0, 1.0]
+    """
+    q = normalize_quaternion(np.asarray(q, dtype=np.float64).reshape(-1, 4))
+    _, vectors = np.linalg.eigh(q.T @ q / len(q))
+    return canonicalize_quaternion(vectors[:, -1])
+
+
 def quaternion_conjugate(q: np.ndarray) -> np.ndarray:
     """(*, 4) conjugate, the inverse of a unit quaternion."""
     q = np.asarray(q, dtype=np.float64)

@@ -11,7 +11,7 @@ Definitions (all times in s, positions in m, angles in degrees):
 
 - ``position_std_m``: standard deviation of each world axis of the position, (3,).
 - ``angle_to_mean_deg``: the angle between each orientation and the mean rotation of all of them
-  (:func:`eventpose.baselines.mean_quaternion`): median, 95th percentile, max.
+  (:func:`eventpose.geometry.mean_quaternion`): median, 95th percentile, max.
 - ``angular_speed_deg_s`` / ``linear_speed_m_s``: rotation angle and distance between poses
   ``lag_s`` apart (50 ms: mocap jitter averages out), over that time: median, p95, max.
 - ``speed_ratio_rotation`` / ``speed_ratio_position``: median speed of the last
@@ -151,7 +151,7 @@ def motion_statistics(poses: PoseArray, *, lag_s: float = 0.05, train_fraction: 
     :data:`STATISTICS`; spreads are {"median", "p95", "max"}, ``position_std_m`` a list of 3.
     A figure that cannot be computed (fewer than 2 poses, an empty part, no motion) is None, so
     the dict is plain JSON."""
-    from eventpose.baselines import mean_quaternion
+    from eventpose.geometry import mean_quaternion
 
     if len(poses) < 2:
         empty = spread(np.empty(0))

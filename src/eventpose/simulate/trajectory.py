@@ -303,7 +303,7 @@ def make_trajectory(motion: str, duration_s: float, rng: np.random.Generator, *,
 def _calibrate(spec: MotionSpec, duration_s: float, main: _Band, shake: _Band, envelope: _Band) -> Trajectory:
     """Solve amplitudes, phase rates and jitter weights so the path's statistics meet ``spec``'s
     targets (fixed-point steps; each target moves mostly with one unknown)."""
-    from eventpose.baselines import mean_quaternion
+    from eventpose.geometry import mean_quaternion
     from eventpose.motion import count_swings, first_component, lagged_speeds, rotation_vectors
 
     t = np.linspace(0.0, duration_s, max(int(duration_s * CALIBRATION_RATE_HZ), 400) + 1)
