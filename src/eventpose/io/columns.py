@@ -136,7 +136,7 @@ def _whole_pixels(value) -> int:
     raise ValueError(value)
 
 
-def check_sensor_size(sensor_size, *, path: str | os.PathLike | None = None,
+def check_sensor_size(sensor_size: object, *, path: str | os.PathLike | None = None,
                       line: int | None = None) -> tuple[int, int]:
     """``(width, height)`` from two whole numbers of pixels (ints, whole floats such as 346.0, or
     digit strings), each 1..MAX_SENSOR_SIDE; InputError naming ``path``/``line`` and the value
@@ -218,7 +218,7 @@ def check_time_order(t: np.ndarray, prev_t: float, *, sort: bool, fail: Fail,
     return 0
 
 
-def last_time(t: np.ndarray, prev_t, *, sort: bool):
+def last_time(t: np.ndarray, prev_t: float, *, sort: bool) -> float:
     """The time a next block must not go back from, after block ``t``: its last time (the
     greatest so far with ``sort``)."""
     if len(t) == 0:
@@ -238,7 +238,7 @@ def sort_events_by_time(events: EventArray, name: str | os.PathLike, num_backwar
 
 
 # ------------------------------------------------------------------------------------ poses
-def check_poses(t: np.ndarray, values: np.ndarray, fail: Fail, *, prev_t=None,
+def check_poses(t: np.ndarray, values: np.ndarray, fail: Fail, *, prev_t: float | None = None,
                 stamp: Callable[[object], str] = _seconds_text) -> None:
     """The checks every ground-truth reader makes, in this order: ``fail`` at the first time
     that is not finite or past +-MAX_POSE_TIME_S (float times in seconds; integer stamps, a

@@ -63,7 +63,7 @@ def read_text_events(
 
 
 @contextmanager
-def _open_source(path) -> Iterator[tuple[BinaryIO, str, int | None]]:
+def _open_source(path: str | os.PathLike | BinaryIO) -> Iterator[tuple[BinaryIO, str, int | None]]:
     if hasattr(path, "readinto"):
         yield path, str(getattr(path, "name", "<stream>")), None
         return
@@ -81,7 +81,7 @@ def _open_source(path) -> Iterator[tuple[BinaryIO, str, int | None]]:
         yield f, str(path), st.st_size
 
 
-def _zip_read_as_text(path) -> InputError:
+def _zip_read_as_text(path: str | os.PathLike) -> InputError:
     """The error for a zip given where a text file is read: the damage of a damaged one
     (:func:`eventpose.io.zips.open_zip`), else that it is a zip."""
     with zips.open_zip(path):
@@ -89,7 +89,7 @@ def _zip_read_as_text(path) -> InputError:
     return InputError("is a .zip, not a text file (give the .zip itself as the sequence)", path=path)
 
 
-def _read_events_stream(stream, name: str, options: ReadOptions, *, size: int | None,
+def _read_events_stream(stream: BinaryIO, name: str, options: ReadOptions, *, size: int | None,
                         block_size: int) -> tuple[EventArray, tuple[int, int]]:
     sort = options.sort
     asked = options.checked_sensor_size()
@@ -165,14 +165,15 @@ def iter_text_events(
         raise InputError("no events", path=name)
 
 
-def _block_events(parsed: text.ParsedBlock, name, sensor, prev_t) -> EventArray:
+def _block_events(parsed: text.ParsedBlock, name: str, sensor: tuple[int, int], prev_t: float) -> EventArray:
     """A parsed block's events in arrays of their own, validated (:func:`_store_events`)."""
     arrays = columns.empty_columns(parsed.num_rows)
     _store_events(parsed, arrays, 0, name, sensor, prev_t, False)
     return EventArray(*arrays)
 
 
-def _events_before(block: text.Block, sensor, err: InputError, name, prev_t) -> EventArray | None:
+def _events_before(block: text.Block, sensor: tuple[int, int], err: InputError, name: str,
+                   prev_t: float) -> EventArray | None:
     """The valid events of ``block`` before its first bad line (``err`` names a bad one; an
     earlier one may turn up), or None when there are none."""
     while err.line is not None and err.line > block.first_line:
@@ -189,7 +190,7 @@ def _events_before(block: text.Block, sensor, err: InputError, name, prev_t) -> 
     return None
 
 
-def _open_events_source(path):
+def _open_events_source(path: str | os.PathLike | BinaryIO):
     """:func:`_open_source` of an events file or stream, or of a sequence folder's or zip's
     events.txt."""
     if not hasattr(path, "readinto") and (Path(path).is_dir() or zips.is_zip(path)):
@@ -200,8 +201,10 @@ def _open_events_source(path):
     return _open_source(path)
 
 
-def _parse_event_blocks(stream, name, *, asked, block_size, on_bytes=None, eager=False, warn_header=True,
-                        current: list | None = None):
+def _parse_event_blocks(stream: BinaryIO, name: str, *, asked: tuple[int, int] | None, block_size: int,
+                        on_bytes: Callable[[int], object] | None = None, eager: bool = False,
+                        warn_header: bool = True, current: list | None = None
+                        ) -> Iterator[tuple[text.ParsedBlock, int, tuple[int, int]]]:
     """Yield ``(parsed block, bytes in it, (width, height))`` for each block of an events.txt
     stream, lines numbered across blocks; ``current`` is set to ``[block, (width, height)]`` (the
     block without its header) before the block is parsed. The sensor size is the one ``asked``
@@ -234,8 +237,8 @@ def _parse_event_blocks(stream, name, *, asked, block_size, on_bytes=None, eager
         yield parsed, len(data), (width, height)
 
 
-def _store_events(parsed: text.ParsedBlock, outputs: list[np.ndarray], start: int, name, sensor_size,
-                  prev_t, sort) -> int:
+def _store_events(parsed: text.ParsedBlock, outputs: list[np.ndarray], start: int, name: str,
+                  sensor_size: tuple[int, int], prev_t: float, sort: bool) -> int:
     """Copy a parsed block's events into ``outputs`` (t, x, y, p columns) at ``start``, validated
     (InputError at the first bad one) and with polarity 0/1 mapped to -1/+1; return how many
     times go backwards (only when ``sort``, else that is an error)."""
@@ -267,7 +270,8 @@ def _split_header(block: text.Block, name: str) -> tuple[text.Block, tuple[int, 
     return text.Block(block.data[end:], line + 1, block.offset + end), header
 
 
-def _validate_events(cols, parsed: text.ParsedBlock, name, sensor_size, prev_t, sort) -> int:
+def _validate_events(cols: list[np.ndarray], parsed: text.ParsedBlock, name: str, sensor_size: tuple[int, int],
+                     prev_t: float, sort: bool) -> int:
     """Raise InputError at the first bad event of a block (the rules of
     :mod:`eventpose.io.columns`, at its line and quoting its field); return how many times go
     backwards (only when ``sort``, else that is an error too)."""
@@ -289,7 +293,7 @@ def _validate_events(cols, parsed: text.ParsedBlock, name, sensor_size, prev_t, 
     return columns.check_time_order(t, prev_t, sort=sort, fail=fail)
 
 
-def _progress_bar(total, name):
+def _progress_bar(total: int | None, name: str):
     from tqdm import tqdm
 
     return tqdm(total=total, unit="B", unit_scale=True, unit_divisor=1024, desc=Path(name).name,
@@ -310,7 +314,7 @@ def read_groundtruth(path: str | os.PathLike | BinaryIO) -> PoseArray:
         return _read_groundtruth_stream(stream, name)
 
 
-def _read_groundtruth_stream(stream, name) -> PoseArray:
+def _read_groundtruth_stream(stream: BinaryIO, name: str) -> PoseArray:
     parts: list[tuple[np.ndarray, text.ParsedBlock]] = []
     line = 1
     for data in text.iter_blocks(stream, path=name, block_size=4 << 20):
@@ -325,7 +329,7 @@ def _read_groundtruth_stream(stream, name) -> PoseArray:
     return columns.canonical_poses(table[:, 0], table[:, 1:4], table[:, 4:])
 
 
-def _validate_poses(table: np.ndarray, parsed: text.ParsedBlock, name, prev_t) -> None:
+def _validate_poses(table: np.ndarray, parsed: text.ParsedBlock, name: str, prev_t: float | None) -> None:
     """:func:`eventpose.io.columns.check_poses` of a block's (N, 8) table, at its lines."""
     if len(table) == 0:
         return
@@ -532,13 +536,13 @@ def read_ecd_sequence(
 class _Named:
     """A stream with a ``name`` for messages."""
 
-    def __init__(self, stream, name) -> None:
+    def __init__(self, stream: BinaryIO, name: str) -> None:
         self._stream, self.name = stream, name
 
-    def readinto(self, b):
+    def readinto(self, b: bytearray | memoryview) -> int:
         return self._stream.readinto(b)
 
-    def read(self, n=-1):
+    def read(self, n: int = -1) -> bytes:
         return self._stream.read(n)
 
 

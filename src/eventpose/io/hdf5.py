@@ -145,7 +145,7 @@ def read_hdf5_events(
                                 warn_sensor_size=warn_sensor_size)
 
 
-def _read_all_events(f, path, options: ReadOptions, *, warn_sensor_size: bool) -> tuple[EventArray, tuple[int, int]]:
+def _read_all_events(f, path: str | os.PathLike, options: ReadOptions, *, warn_sensor_size: bool) -> tuple[EventArray, tuple[int, int]]:
     sort = options.sort
     source = _find_events(f, path)
     reader = _ChunkReader(source, options.sensor_size, sort=sort, warn=warn_sensor_size)
@@ -342,7 +342,7 @@ def events_time_unit(path: str | os.PathLike) -> str:
         return _UNIT_NAMES[_find_events(f, path).per_second]
 
 
-def _import_h5py(path):
+def _import_h5py(path: str | os.PathLike):
     try:
         import h5py
     except ImportError as err:
@@ -595,7 +595,7 @@ class _ChunkReader:
     time order checked across calls (in increasing ranges). The sensor size is the file's, else
     ``sensor_size``, else 240 x 180; ``warn``: say so when the file's differs from the one asked."""
 
-    def __init__(self, source: _EventSource, sensor_size, *, sort: bool, warn: bool) -> None:
+    def __init__(self, source: _EventSource, sensor_size: tuple[int, int] | None, *, sort: bool, warn: bool) -> None:
         self.source, self.sort = source, sort
         asked = None if sensor_size is None else columns.check_sensor_size(sensor_size)
         declared = _declared_sensor_size(source)

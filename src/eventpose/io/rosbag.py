@@ -224,7 +224,7 @@ def read_bag_events(
     return contents.events, contents.sensor_size
 
 
-def _check_time_origin(time_origin) -> None:
+def _check_time_origin(time_origin: str) -> None:
     if time_origin not in TIME_ORIGINS:
         raise ValueError(f"time_origin must be one of {', '.join(TIME_ORIGINS)}, got {time_origin!r}")
 
@@ -258,7 +258,7 @@ class EventLayout:
     sec: str
     nsec: str | None
 
-    def parse(self, data) -> tuple[np.ndarray, int, int]:
+    def parse(self, data: bytes | memoryview) -> tuple[np.ndarray, int, int]:
         """``(records (count,), width, height)`` of one message's bytes; width and height are 0
         where the type has none. The records are a read-only view of ``data``."""
         off, width, height = 0, 0, 0
@@ -365,7 +365,7 @@ class _Plan:
     camera_info: object  # a connection, or None
 
 
-def _import_rosbags(path):
+def _import_rosbags(path: Path):
     try:
         from rosbags.rosbag1 import Reader, ReaderError
         from rosbags.typesys import Stores, get_types_from_msg, get_typestore
@@ -643,7 +643,7 @@ class _EventReading:
                               f"{self.declared[1]}")
         return self.size
 
-    def add(self, data) -> None:
+    def add(self, data: bytes | memoryview) -> None:
         self.num_messages += 1
         layout = self.layout
         records, width, height = layout.parse(data)
@@ -715,7 +715,7 @@ def _to_seconds(t: np.ndarray, base_sec: int, origin_ns: int | None) -> np.ndarr
     return t
 
 
-def _parse_pose(data, child: bool) -> tuple[int, tuple]:
+def _parse_pose(data: bytes | memoryview, child: bool) -> tuple[int, tuple]:
     """(stamp ns, (px, py, pz, qx, qy, qz, qw)) of a serialized pose message: a header, a string
     for the types that have a child_frame_id, then seven float64."""
     sec, nsec = _STAMP.unpack_from(data, 4)
@@ -727,7 +727,8 @@ def _parse_pose(data, child: bool) -> tuple[int, tuple]:
     return sec * _NS + nsec, _POSE.unpack_from(data, off)
 
 
-def _pose_array(path, topic, stamps, values, base_sec, origin) -> PoseArray | None:
+def _pose_array(path: Path, topic: str, stamps: list[int], values: list[tuple], base_sec: int | None,
+                origin: int | None) -> PoseArray | None:
     """The ground truth, validated as :func:`eventpose.io.read_groundtruth` does it (finite,
     quaternion norm within 1 %, strictly increasing stamps), normalised and canonical."""
     if not stamps:

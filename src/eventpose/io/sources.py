@@ -29,14 +29,14 @@ from eventpose.types import EventArray, Sequence
 _TEXT_BYTES_PER_EVENT = 26
 
 
-def _is_bag(path) -> bool:
+def _is_bag(path: str | os.PathLike | BinaryIO) -> bool:
     """A ROS bag, 1 or 2 (:func:`eventpose.io.rosbag.bag_kind`), unless it is a sequence folder
     that also holds a metadata.yaml."""
     kind = rosbag.bag_kind(path)
     return kind is not None and not (kind == "ros2" and ecd.is_sequence_folder(path))
 
 
-def _folder_hdf5_events(path) -> Path | None:
+def _folder_hdf5_events(path: str | os.PathLike | BinaryIO) -> Path | None:
     """A sequence folder's ``events.h5`` (or ``events.hdf5``) when it has no events.txt, else None
     (also for anything that is not a folder: a zip's events come from its events.txt)."""
     if hasattr(path, "readinto") or hasattr(path, "read") or not Path(path).is_dir() or ecd.is_sequence_folder(path):

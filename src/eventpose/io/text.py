@@ -222,7 +222,7 @@ class ColumnSpec:
     def is_float(self) -> tuple[bool, ...]:
         return tuple(pa.types.is_floating(t) for t in self.types)
 
-    def arrow_read(self, data, *, lenient: bool) -> pa.Table:
+    def arrow_read(self, data: bytes | memoryview, *, lenient: bool) -> pa.Table:
         return pcsv.read_csv(_arrow_owned(data), read_options=self._read,
                              parse_options=_PARSE_LENIENT if lenient else _PARSE_STRICT,
                              convert_options=self._convert)

@@ -25,6 +25,7 @@ import zlib
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import BinaryIO
 
 from eventpose.errors import InputError
 
@@ -131,10 +132,10 @@ def member_size(info: zipfile.ZipInfo) -> int:
 class MemberStream:
     """A zip member's data, read through: a damaged member is an InputError naming it."""
 
-    def __init__(self, stream, name: str) -> None:
+    def __init__(self, stream: BinaryIO, name: str) -> None:
         self._stream, self.name = stream, name
 
-    def readinto(self, buffer) -> int:
+    def readinto(self, buffer: bytearray | memoryview) -> int:
         try:
             return self._stream.readinto(buffer)
         except _DATA_ERRORS as err:
