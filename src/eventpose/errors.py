@@ -62,3 +62,13 @@ def printable(text: str) -> str:
     if text.isprintable():
         return text
     return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in text)
+
+
+def one_line(err: BaseException) -> str:
+    """What ``err`` says, on one line (white space folded), for a message quoting it; its type's
+    name when it says nothing.
+
+    >>> one_line(OSError("bad\\n  header"))
+    'bad header'
+    """
+    return " ".join(str(err).split()) or type(err).__name__

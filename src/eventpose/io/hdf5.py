@@ -46,7 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from eventpose.atomic import atomic_path
-from eventpose.errors import InputError
+from eventpose.errors import InputError, one_line
 from eventpose.io import cache, columns
 from eventpose.io.columns import ReadOptions
 from eventpose.types import Calibration, EventArray, PoseArray, Sequence
@@ -363,7 +363,7 @@ def _open_file(h5py, path):
     try:
         f = h5py.File(path, "r")
     except OSError as err:
-        raise InputError(f"cannot open the HDF5 file ({_one_line(err)})", path=path) from None
+        raise InputError(f"cannot open the HDF5 file ({one_line(err)})", path=path) from None
     with f:
         yield f
 
@@ -578,7 +578,7 @@ def _size_attribute(path, owner, name: str, where: str):
     try:
         value = owner.attrs[name]
     except (OSError, TypeError, ValueError) as err:  # a type h5py cannot convert
-        raise InputError(f"{where}: {name} cannot be read", path=path, value=_one_line(err)) from None
+        raise InputError(f"{where}: {name} cannot be read", path=path, value=one_line(err)) from None
     if isinstance(value, sys.modules["h5py"].Empty):
         raise InputError(f"{where}: {name} is empty", path=path)
     return _scalar(value)
@@ -644,7 +644,7 @@ class _ChunkReader:
                             if code == 0x8ECF else " (install its plugin and point HDF5_PLUGIN_PATH at it)")
                     return InputError(f"{_name(ds)} is compressed with HDF5 filter {code} ({label}), which is not "
                                       f"installed here{hint}", path=self.source.path)
-        return InputError(f"cannot read {_name(self.source.obj)} ({_one_line(err)})", path=self.source.path)
+        return InputError(f"cannot read {_name(self.source.obj)} ({one_line(err)})", path=self.source.path)
 
     def store(self, start: int, stop: int, outputs: list[np.ndarray], at: int) -> None:
         """Events ``start:stop`` into ``outputs`` (t, x, y, p columns) from index ``at``."""
@@ -832,10 +832,6 @@ class _MsIndex:
 
 
 # ---------------------------------------------------------------------------------- helpers
-def _one_line(err: BaseException) -> str:
-    return " ".join(str(err).split()) or type(err).__name__
-
-
 def _progress_bar(total: int, path):
     from tqdm import tqdm
 

@@ -57,7 +57,7 @@ from pathlib import Path
 
 import numpy as np
 
-from eventpose.errors import InputError
+from eventpose.errors import InputError, one_line
 from eventpose.io import cache, columns
 from eventpose.io.columns import ReadOptions
 from eventpose.types import Calibration, EventArray, PoseArray, Sequence
@@ -391,7 +391,7 @@ def _open_bag(path: Path):
     except PermissionError:
         raise
     except (ReaderError, *_DAMAGE) as err:
-        raise InputError(f"not a readable ROS 1 bag ({_one_line(err)})", path=path) from None
+        raise InputError(f"not a readable ROS 1 bag ({one_line(err)})", path=path) from None
     try:
         yield reader
     finally:
@@ -445,7 +445,7 @@ def _read(path: Path, *, options: ReadOptions, events_topic: str | None, pose_to
         except InputError:
             raise
         except (ReaderError, *_DAMAGE, ValueError) as err:
-            raise InputError(f"the bag is damaged near a {topic} message ({_one_line(err)})", path=path) from None
+            raise InputError(f"the bag is damaged near a {topic} message ({one_line(err)})", path=path) from None
         finally:
             if bar is not None:
                 bar.close()
@@ -541,7 +541,7 @@ def _choose_events(topics: _Topics, events_topic: str | None, get_types_from_msg
                          f"{err}", path=path) from None
     except Exception as err:  # rosbags' parser on a definition it cannot parse
         raise InputError(f"{events_topic}: cannot parse the message definition stored in the bag "
-                         f"({_one_line(err)})", path=path) from None
+                         f"({one_line(err)})", path=path) from None
     return events_topic, layout
 
 
@@ -599,7 +599,7 @@ def _check_standard(conn, store, get_types_from_msg, path) -> None:
         types = get_types_from_msg(definition, conn.msgtype)
     except Exception as err:
         raise InputError(f"{conn.topic}: cannot parse the message definition stored in the bag "
-                         f"({_one_line(err)})", path=path) from None
+                         f"({one_line(err)})", path=path) from None
     known = getattr(store, "fielddefs", None) or store.FIELDDEFS  # rosbags 0.10 spells it FIELDDEFS
     for name, (_, fields) in types.items():
         have = known.get(name)
@@ -760,7 +760,7 @@ def _read_camera_info(reader, conn, store, path, reader_error) -> tuple[Calibrat
     except StopIteration:
         return None, None
     except (reader_error, *_DAMAGE, ValueError) as err:
-        raise InputError(f"{conn.topic} message 1: unreadable ({_one_line(err)})", path=path) from None
+        raise InputError(f"{conn.topic} message 1: unreadable ({one_line(err)})", path=path) from None
     finally:
         messages.close()
     size = (int(msg.width), int(msg.height)) if msg.width > 0 and msg.height > 0 else None
@@ -801,10 +801,6 @@ def _stamp_text(ns: int) -> str:
     sign = "-" if ns < 0 else ""
     ns = abs(int(ns))
     return f"{sign}{ns // _NS}.{ns % _NS:09d}"
-
-
-def _one_line(err: BaseException) -> str:
-    return " ".join(str(err).split()) or type(err).__name__
 
 
 def _progress_bar(total: int, path: Path):

@@ -27,7 +27,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import BinaryIO
 
-from eventpose.errors import InputError
+from eventpose.errors import InputError, one_line
 
 try:
     from lzma import LZMAError
@@ -92,7 +92,7 @@ def _damaged_archive(path, f, err: BaseException) -> InputError:
         # of the file as text would have echoed
         return InputError("a damaged zip: it begins with the zip signature but has no central directory, as a "
                           "truncated or partly copied zip", path=path, line=1, value=head.decode("latin-1"))
-    return InputError("a damaged zip: its central directory cannot be read", path=path, value=_one_line(err))
+    return InputError("a damaged zip: its central directory cannot be read", path=path, value=one_line(err))
 
 
 @contextmanager
@@ -113,7 +113,7 @@ def open_member(zf: zipfile.ZipFile, member: str, *, name: str) -> Iterator["Mem
     try:
         f = zf.open(info)
     except _ARCHIVE_ERRORS + (RuntimeError,) as err:
-        raise InputError("a damaged zip: the member's header cannot be read", path=name, value=_one_line(err)) from None
+        raise InputError("a damaged zip: the member's header cannot be read", path=name, value=one_line(err)) from None
     with f:
         yield MemberStream(f, name)
 
@@ -153,8 +153,4 @@ def _damaged_member(name: str, err: BaseException) -> InputError:
         return InputError("a damaged zip: the member's data fail their CRC-32 check", path=name)
     if isinstance(err, EOFError):
         return InputError("a damaged zip: the member's compressed data end early (a truncated zip?)", path=name)
-    return InputError("a damaged zip: the member's data cannot be decompressed", path=name, value=_one_line(err))
-
-
-def _one_line(err: BaseException) -> str:
-    return " ".join(str(err).split()) or type(err).__name__
+    return InputError("a damaged zip: the member's data cannot be decompressed", path=name, value=one_line(err))
