@@ -63,9 +63,10 @@ class ReadOptions:
     require_groundtruth: bool = True
     progress: bool = False
 
-    def checked_sensor_size(self, *, path: str | os.PathLike | None = None) -> tuple[int, int] | None:
-        """``sensor_size`` as :func:`check_sensor_size` reads it, or None."""
-        return None if self.sensor_size is None else check_sensor_size(self.sensor_size, path=path)
+    def checked_sensor_size(self) -> tuple[int, int] | None:
+        """``sensor_size`` as :func:`check_sensor_size` reads it (InputError when it is no size),
+        or None."""
+        return None if self.sensor_size is None else check_sensor_size(self.sensor_size)
 
 
 # ---------------------------------------------------------------------------------- columns
