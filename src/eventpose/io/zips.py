@@ -25,8 +25,9 @@ import zlib
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import BinaryIO
 
-from eventpose.errors import InputError
+from eventpose.errors import InputError, one_line
 
 try:
     from lzma import LZMAError
@@ -91,7 +92,7 @@ def _damaged_archive(path, f, err: BaseException) -> InputError:
         # of the file as text would have echoed
         return InputError("a damaged zip: it begins with the zip signature but has no central directory, as a "
                           "truncated or partly copied zip", path=path, line=1, value=head.decode("latin-1"))
-    return InputError("a damaged zip: its central directory cannot be read", path=path, value=_one_line(err))
+    return InputError("a damaged zip: its central directory cannot be read", path=path, value=one_line(err))
 
 
 @contextmanager
@@ -112,7 +113,7 @@ def open_member(zf: zipfile.ZipFile, member: str, *, name: str) -> Iterator["Mem
     try:
         f = zf.open(info)
     except _ARCHIVE_ERRORS + (RuntimeError,) as err:
-        raise InputError("a damaged zip: the member's header cannot be read", path=name, value=_one_line(err)) from None
+        raise InputError("a damaged zip: the member's header cannot be read", path=name, value=one_line(err)) from None
     with f:
         yield MemberStream(f, name)
 
@@ -131,10 +132,10 @@ def member_size(info: zipfile.ZipInfo) -> int:
 class MemberStream:
     """A zip member's data, read through: a damaged member is an InputError naming it."""
 
-    def __init__(self, stream, name: str) -> None:
+    def __init__(self, stream: BinaryIO, name: str) -> None:
         self._stream, self.name = stream, name
 
-    def readinto(self, buffer) -> int:
+    def readinto(self, buffer: bytearray | memoryview) -> int:
         try:
             return self._stream.readinto(buffer)
         except _DATA_ERRORS as err:
@@ -152,8 +153,4 @@ def _damaged_member(name: str, err: BaseException) -> InputError:
         return InputError("a damaged zip: the member's data fail their CRC-32 check", path=name)
     if isinstance(err, EOFError):
         return InputError("a damaged zip: the member's compressed data end early (a truncated zip?)", path=name)
-    return InputError("a damaged zip: the member's data cannot be decompressed", path=name, value=_one_line(err))
-
-
-def _one_line(err: BaseException) -> str:
-    return " ".join(str(err).split()) or type(err).__name__
+    return InputError("a damaged zip: the member's data cannot be decompressed", path=name, value=one_line(err))
