@@ -191,3 +191,18 @@ def test_training_and_evaluating_on_a_missing_device_is_one_line(resized_run, ti
     assert err == ["eventpose: error: not a torch device (cpu, cuda, cuda:1, mps, ...) (nosuch)"]
     with pytest.raises(InputError, match="no cuda device here"):
         train(load_config(None, SMALL + ["device=cuda"]), [tiny_sequence], tmp_path / "r", progress=False)
+
+
+def test_the_two_branch_model_of_the_novel_recipe_exports_and_relocalizes(tiny_sequence, tmp_path, capsys):
+    """branches=2 (configs/novel.toml): the exported graph gives the checkpoint's poses."""
+    run = _train(tiny_sequence, tmp_path / "run", "model.options.branches=2", "model.options.input_size=[9, 12]",
+                 "model.options.num_rows=8", "model.options.hidden_size=16", "model.options.fc_dim=32")
+    out = tmp_path / "two.onnx"
+    report = export_onnx(run, out, check_samples=3)
+    assert report.checked and report.max_position_diff_m <= export_module.POSITION_TOLERANCE_M
+    assert report.max_orientation_diff_deg <= export_module.ORIENTATION_TOLERANCE_DEG
+    dataset, expected = _dataset_poses(run, tiny_sequence)
+    sensor = EventWindowDataset(tiny_sequence, dataset.windows)  # sensor size: the graph resizes to 9 x 12
+    got = OnnxPredictor(out).predict(sensor.images(np.arange(len(sensor))).numpy())
+    np.testing.assert_allclose(got[:, :3], expected[:, :3], atol=1e-5)
+    assert quaternion_angle_deg(got[:, 3:], expected[:, 3:]).max() < 1e-2
