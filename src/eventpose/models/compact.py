@@ -3,8 +3,8 @@ on a CPU): a small strided CNN with BatchNorm, then either the SP-LSTM head (``s
 or the plain FC head (``posenet-compact``) on the same feature, so the LSTM's contribution is
 measured on equal footing.
 
-Backbone: ``len(channels)`` blocks of conv 3x3 stride 2 + BatchNorm + ReLU (channels scaled by
-``width``), each but the first followed by a conv 3x3 stride 1 block when ``depth`` is 2; the last
+Backbone: ``len(channels)`` blocks of conv 3x3 stride 2 + BatchNorm (or GroupNorm: ``norm``) + ReLU
+(channels scaled by ``width``), each but the first followed by a conv 3x3 stride 1 block when ``depth`` is 2; the last
 map (``ceil(H / 2^n)`` x ``ceil(W / 2^n)``, 6 x 8 at 180 x 240 with 5 blocks) is flattened, so the
 feature keeps where things are in the image, and an FC + ReLU maps it to ``feature_dim``.
 """
@@ -22,10 +22,15 @@ from eventpose.models.splstm import FCPoseHead, PoseRegressor, SpatialLSTMHead
 DEFAULT_CHANNELS = (16, 32, 64, 64, 128)
 
 
-def _conv_bn_relu(cin: int, cout: int, stride: int) -> nn.Sequential:
-    return nn.Sequential(
-        nn.Conv2d(cin, cout, 3, stride, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True)
-    )
+#: the normalisation after each conv: BatchNorm (statistics of the batch, per process under
+#: torchrun unless sync_batchnorm) or GroupNorm (of each image alone, in groups of channels:
+#: the same whatever the batch and the number of processes)
+NORMS = ("batch", "group")
+
+
+def _conv_bn_relu(cin: int, cout: int, stride: int, norm: str = "batch") -> nn.Sequential:
+    layer = nn.BatchNorm2d(cout) if norm == "batch" else nn.GroupNorm(math.gcd(cout, 8), cout)
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, padding=1, bias=False), layer, nn.ReLU(inplace=True))
 
 
 class CompactBackbone(nn.Module):
@@ -39,18 +44,21 @@ class CompactBackbone(nn.Module):
         width: float = 1.0,
         depth: int = 1,
         feature_dim: int = 512,
+        norm: str = "batch",
     ) -> None:
         super().__init__()
         if depth not in (1, 2):
             raise ValueError(f"depth must be 1 or 2, got {depth}")
+        if norm not in NORMS:
+            raise ValueError(f"norm must be one of {', '.join(NORMS)}, got {norm!r}")
         widths = [max(4, int(round(c * width))) for c in channels]
         layers: list[nn.Module] = []
         cin = in_channels
         h, w = input_size
         for i, cout in enumerate(widths):
-            layers.append(_conv_bn_relu(cin, cout, 2))
+            layers.append(_conv_bn_relu(cin, cout, 2, norm))
             if depth == 2 and i > 0:
-                layers.append(_conv_bn_relu(cout, cout, 1))
+                layers.append(_conv_bn_relu(cout, cout, 1, norm))
             cin = cout
             h, w = math.ceil(h / 2), math.ceil(w / 2)
         self.features = nn.Sequential(*layers)
@@ -82,13 +90,15 @@ def splstm_compact(
     num_layers: int = 2,
     fc_dim: int = 256,
     dropout: float = 0.2,
+    norm: str = "batch",
 ) -> nn.Module:
     """SP-LSTM head on a small strided CNN at native 180 x 240: real time on a CPU.
 
     ``(B, in_channels, 180, 240)`` -> ``(B, 7)``; the feature (``feature_dim``) is read as
-    ``num_rows`` sentences of ``feature_dim // num_rows`` words.
+    ``num_rows`` sentences of ``feature_dim // num_rows`` words. ``norm``: "batch" or "group"
+    (:data:`NORMS`).
     """
-    backbone = CompactBackbone(in_channels, input_size, tuple(channels), width, depth, feature_dim)
+    backbone = CompactBackbone(in_channels, input_size, tuple(channels), width, depth, feature_dim, norm)
     head = SpatialLSTMHead(feature_dim, num_rows, hidden_size, num_layers, fc_dim, dropout)
     return PoseRegressor(backbone, head, input_size)
 
@@ -103,11 +113,12 @@ def posenet_compact(
     feature_dim: int = 512,
     fc_dim: int = 256,
     dropout: float = 0.2,
+    norm: str = "batch",
 ) -> nn.Module:
     """The splstm-compact backbone with a plain FC head (no LSTM): the LSTM's ablation.
 
-    ``(B, in_channels, 180, 240)`` -> ``(B, 7)``.
+    ``(B, in_channels, 180, 240)`` -> ``(B, 7)``; ``norm`` as in splstm-compact.
     """
-    backbone = CompactBackbone(in_channels, input_size, tuple(channels), width, depth, feature_dim)
+    backbone = CompactBackbone(in_channels, input_size, tuple(channels), width, depth, feature_dim, norm)
     head = FCPoseHead(feature_dim, fc_dim, dropout)
     return PoseRegressor(backbone, head, input_size)
