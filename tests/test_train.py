@@ -91,7 +91,7 @@ def test_bad_config_value_names_the_key():
 
 
 def test_batch_count_matches_the_batches_and_skips_a_tail_of_one():
-    from eventpose.train import _batches, _num_batches
+    from eventpose.batches import StepBatches, global_batches, num_batches
 
     class Sized:
         def __init__(self, n):
@@ -102,12 +102,13 @@ def test_batch_count_matches_the_batches_and_skips_a_tail_of_one():
 
     for n in (1, 2, 5, 32, 33, 34, 65):
         for batch_size in (1, 2, 4, 32):
-            batches = list(_batches([Sized(n)], batch_size, np.random.default_rng(0)))
-            assert len(batches) == _num_batches(n, batch_size)
-            sizes = [sum(len(p) for _, p in b) for b in batches]
+            batches = global_batches(n, batch_size, np.random.default_rng(0))
+            assert len(batches) == num_batches(n, batch_size)
+            sizes = [len(b) for b in batches]
             assert 1 not in sizes or batch_size == 1 or n == 1
     # two datasets share batches; every sample appears at most once per epoch
-    batches = list(_batches([Sized(5), Sized(7)], 4, np.random.default_rng(1)))
+    steps = StepBatches([Sized(5), Sized(7)], seed=0)
+    batches = [steps.parts(b) for b in global_batches(len(steps), 4, np.random.default_rng(1))]
     seen = [(i, int(p)) for b in batches for i, pos in b for p in pos]
     assert len(seen) == len(set(seen)) == 12
 

@@ -69,6 +69,11 @@ class TrainConfig:
     threads: int | None = None       # torch intra-op threads (None: torch's default)
     amp: bool = False                # bfloat16 autocast (on a GPU)
     eval_every: int = 1              # validate every N epochs
+    channels_last: bool = False      # channels-last memory format for the model and its batches (a GPU's)
+    compile: bool = False            # torch.compile the model and its loss (CUDA only)
+    sync_batchnorm: bool = False     # under torchrun on CUDA: BatchNorm statistics over all processes
+    num_workers: int = 0             # DataLoader worker processes making the batches (pinned memory on CUDA)
+    world_size: int = 1              # recorded, not set: how many processes trained (torchrun's WORLD_SIZE)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -154,7 +159,8 @@ def _flatten(d: dict, prefix: str = "") -> dict:
 
 
 #: the settings a resumed run may change: they do not change what the run's state means
-RESUMABLE_KEYS = ("optim.epochs", "device", "threads", "amp", "eval_every")
+RESUMABLE_KEYS = ("optim.epochs", "device", "threads", "amp", "eval_every", "channels_last", "compile",
+                  "sync_batchnorm", "num_workers", "world_size")
 
 
 def resumed_config(recorded: TrainConfig, requested: TrainConfig, keys: list[str] | None = None, *,

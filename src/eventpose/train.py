@@ -18,13 +18,15 @@ normaliser and the evaluation's floors are fitted on those.
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import dataclasses
 import json
 import logging
 import math
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -32,10 +34,12 @@ import numpy as np
 import torch
 
 from eventpose.atomic import atomic_write_text
+from eventpose.batches import GlobalBatchSampler, StepBatches
 from eventpose.checkpoint import load_checkpoint, save_checkpoint
 from eventpose.config import TrainConfig, resumed_config, save_config
 from eventpose.data import EventWindowDataset, PoseNormalizer
 from eventpose.device import torch_device
+from eventpose.distributed import ProcessGroup, broadcast_buffers, process_device, process_group
 from eventpose.errors import InputError
 from eventpose.metrics import pose_errors, summarize_errors
 from eventpose.predict import outputs_to_poses
@@ -139,43 +143,75 @@ def build_optimizer(config: TrainConfig, params, steps_per_epoch: int):
     return opt, sched
 
 
-def _num_batches(num: int, batch_size: int) -> int:
-    """How many batches :func:`_batches` yields for ``num`` samples."""
-    full, rest = divmod(num, batch_size)
-    return full + (1 if rest > 1 or (rest == 1 and full == 0) else 0)
-
-
-def _batches(datasets: list[EventWindowDataset], batch_size: int, rng: np.random.Generator):
-    """Shuffled batches over several datasets: lists of (dataset index, positions)."""
-    owner = np.concatenate([np.full(len(d), i) for i, d in enumerate(datasets)])
-    position = np.concatenate([np.arange(len(d)) for d in datasets])
-    order = rng.permutation(len(owner))
-    for start in range(0, len(order), batch_size):
-        pick = order[start:start + batch_size]
-        if len(pick) == 1 and batch_size > 1 and len(order) > 1:
-            continue  # a ragged tail of one breaks BatchNorm: skip it
-        yield [(int(i), position[pick][owner[pick] == i]) for i in np.unique(owner[pick])]
-
-
-def _batch_tensors(datasets, parts, device, rng: np.random.Generator | None = None):
-    x = torch.cat([datasets[i].images(pos, rng) for i, pos in parts]).to(device, non_blocking=True)
-    y = torch.cat([datasets[i].targets(pos) for i, pos in parts]).to(device, non_blocking=True)
-    return x, y
-
-
 @torch.no_grad()
-def validate(model: torch.nn.Module, datasets: list[EventWindowDataset], *, device="cpu", batch_size: int = 64) -> dict:
-    """Median/mean errors (m, deg) of ``model`` on ``datasets``' windows (deterministic pass)."""
+def validate(model: torch.nn.Module, datasets: list[EventWindowDataset], *, device="cpu", batch_size: int = 64,
+             group: ProcessGroup | None = None) -> dict:
+    """Median/mean errors (m, deg) of ``model`` on ``datasets``' windows (deterministic pass).
+
+    Under a ``group`` of several processes each evaluates every ``world_size``-th window and the
+    errors are gathered, in window order, on every process: the same figures as one process
+    computing them all (give every process the same model: :func:`broadcast_buffers`)."""
+    group = group or ProcessGroup()
     model.eval()
-    pos, ori = [], []
-    for ds in datasets:
-        for start in range(0, len(ds), batch_size):
-            p = np.arange(start, min(start + batch_size, len(ds)))
+    offsets = np.cumsum([0] + [len(ds) for ds in datasets])
+    mine = np.arange(offsets[-1])[group.rank::group.world_size]
+    ids, pos, ori = [np.zeros(0, np.int64)], [np.zeros(0)], [np.zeros(0)]
+    for ds, first in zip(datasets, offsets):
+        local = mine[(mine >= first) & (mine < first + len(ds))] - first
+        for start in range(0, len(local), batch_size):
+            p = local[start:start + batch_size]
             out = model(ds.images(p).to(device)).float().cpu().numpy()
             e_p, e_o = pose_errors(outputs_to_poses(out, ds.normalizer), ds.poses[p])
+            ids.append(p + first)
             pos.append(e_p)
             ori.append(e_o)
-    return summarize_errors(np.concatenate(pos), np.concatenate(ori))
+    gathered = group.all_gather((np.concatenate(ids), np.concatenate(pos), np.concatenate(ori)))
+    order = np.argsort(np.concatenate([g[0] for g in gathered]), kind="stable")
+    return summarize_errors(np.concatenate([g[1] for g in gathered])[order],
+                            np.concatenate([g[2] for g in gathered])[order])
+
+
+class Objective(torch.nn.Module):
+    """The model and its loss as one module, ``(images, targets) -> loss``: the module
+    DistributedDataParallel wraps, so it averages the gradients of both (the learned loss has
+    weights of its own)."""
+
+    def __init__(self, model: torch.nn.Module, loss_fn: torch.nn.Module) -> None:
+        super().__init__()
+        self.model = model
+        self.loss_fn = loss_fn
+
+    def forward(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        return self.loss_fn(self.model(x), y)
+
+
+@dataclass
+class Training:
+    """What the epochs of a run work on: made by :func:`restore_or_start`, advanced by
+    :func:`train_epoch`, saved by :func:`checkpoint_dict`. ``model`` is the bare model (its
+    state_dict is what checkpoints hold); ``objective`` the model and loss as trained (wrapped in
+    DistributedDataParallel under torchrun, compiled when asked)."""
+
+    config: TrainConfig
+    group: ProcessGroup
+    device: torch.device
+    model: torch.nn.Module
+    loss_fn: torch.nn.Module
+    objective: torch.nn.Module
+    params: list
+    optimizer: torch.optim.Optimizer
+    scheduler: object
+    data: TrainData
+    sampler: GlobalBatchSampler
+    loader: torch.utils.data.DataLoader
+    start_epoch: int = 0
+    best: float = math.inf
+    row: dict = field(default_factory=dict)
+    changes: list[str] = field(default_factory=list)
+
+    @property
+    def steps_per_epoch(self) -> int:
+        return len(self.sampler)
 
 
 def train(
@@ -196,143 +232,278 @@ def train(
     the arguments, except the settings of ``config`` named in ``resume_keys`` (the ones the user
     set explicitly; None: all of them) that differ and that a resumed run may change
     (:data:`eventpose.config.RESUMABLE_KEYS`, such as more ``optim.epochs``; another one is an
-    InputError); the result's ``changes`` lists them. ``init`` starts from another
-    checkpoint's weights (matching names and shapes; the rest stay initialised). ``on_epoch``
-    receives each metrics row. Returns the last metrics row plus the checkpoint paths.
+    InputError); the result's ``changes`` lists them, and another number of processes than the
+    run had. ``init`` starts from another checkpoint's weights (matching names and shapes; the
+    rest stay initialised). ``on_epoch`` receives each metrics row. Returns the last metrics row
+    plus the checkpoint paths.
 
     The run folder is locked while the training writes it (:func:`eventpose.runs.locked_run`: a
     second training on it is an InputError naming the holder). Without ``resume``, a folder that
     holds a run already is an InputError unless ``force``, which starts it over.
+
+    Under torchrun (``RANK``, ``WORLD_SIZE``, ``LOCAL_RANK`` in the environment) this is one
+    process of one DistributedDataParallel training (:mod:`eventpose.distributed`): every
+    process computes its part of each global batch of ``optim.batch_size`` samples
+    (:mod:`eventpose.batches`), validation is shared out and gathered, and rank 0 alone holds
+    the lock and writes the folder, the progress bar and TensorBoard; ``on_epoch`` runs on
+    every process with the same row. The run records ``world_size``.
     """
-    with locked_run(out):
-        if not resume:
-            start_run(out, force=force)
-        return _train_run(config, sequences, Path(out), resume=resume, init=init, progress=progress,
-                          on_epoch=on_epoch, resume_keys=resume_keys)
+    out = Path(out)
+    with process_group() as group, _run_folder(out, group, resume=resume, force=force):
+        with torch.random.fork_rng(devices=[]):
+            training = restore_or_start(config, sequences, out, group, resume=resume, init=init,
+                                        resume_keys=resume_keys)
+            result = _run_epochs(training, sequences, out, progress=progress, on_epoch=on_epoch)
+        group.barrier()  # when train returns on any process, rank 0 has written the folder
+    return result
 
 
-def _train_run(config: TrainConfig, sequences: list[Sequence], out: Path, *, resume: bool,
-               init: str | os.PathLike | None, progress: bool, on_epoch: Callable[[dict], None] | None,
-               resume_keys: list[str] | None) -> dict:
-    """:func:`train`, in the locked folder."""
+@contextlib.contextmanager
+def _run_folder(out: Path, group: ProcessGroup, *, resume: bool, force: bool):
+    """Rank 0 holds the run folder's lock for the block (and starts a new run in it); a
+    failure to (a folder in use, a run there already) stops every process."""
+    with contextlib.ExitStack() as stack:
+        def take() -> None:
+            stack.enter_context(locked_run(out))
+            if not resume:
+                start_run(out, force=force)
+
+        group.on_main(take)
+        yield
+
+
+def restore_or_start(config: TrainConfig, sequences: list[Sequence], out: Path, group: ProcessGroup, *,
+                     resume: bool, init: str | os.PathLike | None, resume_keys: list[str] | None) -> Training:
+    """The :class:`Training` of a new run (rank 0 writes its config.toml, split.json and an
+    empty metrics.csv) or of the run in ``out`` restored from its last.pt (model, optimiser,
+    schedule and loss state, the position in the schedule, each process's RNG). Call it in a
+    forked RNG scope: it seeds torch's global generator."""
     ckpt_dir = out / "checkpoints"
-    last_path, best_path = ckpt_dir / "last.pt", ckpt_dir / "best.pt"
+    last_path = ckpt_dir / "last.pt"
     state, changes = None, []
     if resume:
         if not last_path.exists():
             raise InputError("no checkpoint to resume from", path=last_path)
         state = load_checkpoint(last_path)
         config, changes = _resumed_config(state, config, resume_keys, last_path)
+    recorded_world = config.world_size if state is not None else group.world_size
+    config = dataclasses.replace(config, world_size=group.world_size)
+    if recorded_world != group.world_size:
+        changes.append(f"world_size {recorded_world} -> {group.world_size}")
+        if group.is_main:
+            log.info("resuming %s with %d processes (it had %d): same global batch %d, %.4g per process",
+                     last_path, group.world_size, recorded_world, config.optim.batch_size,
+                     config.optim.batch_size / group.world_size)
+    _check_options(config, group)
     if config.threads:
         torch.set_num_threads(int(config.threads))
-    device = torch_device(config.device)
-    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    device = process_device(group, torch_device(config.device))
 
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(config.seed)
-        from eventpose.representations import num_channels
+    torch.manual_seed(config.seed)
+    from eventpose.representations import num_channels
 
-        model = build_model(config, num_channels(config.data.representation, **config.data.representation_options))
-        if init is not None:
-            _load_matching_weights(model, load_checkpoint(init))
-        splits = normalizer = None
-        if state is not None:
-            model.load_state_dict(state["model_state"])
-            splits = [Split.from_dict(s["split"]) for s in state["sequences"]]
-            normalizer = PoseNormalizer.from_dict(state["normalizer"])
-        data = prepare_data(config, sequences, model, splits, normalizer)
-        model.to(device)
+    model = build_model(config, num_channels(config.data.representation, **config.data.representation_options))
+    if init is not None:
+        _load_matching_weights(model, load_checkpoint(init))
+    splits = normalizer = None
+    if state is not None:
+        model.load_state_dict(state["model_state"])
+        splits = [Split.from_dict(s["split"]) for s in state["sequences"]]
+        normalizer = PoseNormalizer.from_dict(state["normalizer"])
+    data = prepare_data(config, sequences, model, splits, normalizer)
+    if config.sync_batchnorm and group.distributed:
+        model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
+    model.to(device)
+    if config.channels_last:
+        model.to(memory_format=torch.channels_last)
 
-        from eventpose.losses import build_loss
+    from eventpose.losses import build_loss
 
-        # the learned weighting has no beta: it learns the balance itself
-        loss_options = {"beta": config.loss.beta} if config.loss.beta is not None and config.loss.name != "learned" else {}
-        loss_fn = build_loss(config.loss.name, **loss_options).to(device)
-        params = list(model.parameters()) + list(loss_fn.parameters())
-        steps_per_epoch = max(1, _num_batches(sum(len(d) for d in data.train), config.optim.batch_size))
-        optimizer, scheduler = build_optimizer(config, params, steps_per_epoch)
-        start_epoch, best = 0, math.inf
-        if state is not None:
-            optimizer.load_state_dict(state["optimizer_state"])
-            scheduler.load_state_dict(state["scheduler_state"])
-            if state.get("loss_state"):
-                loss_fn.load_state_dict(state["loss_state"])
-            torch.set_rng_state(state["rng_state"])
-            start_epoch, best = int(state["epoch"]), _reconcile_best(state, best_path)
-            _truncate_metrics(out / "metrics.csv", start_epoch)
-        else:
-            save_config(config, out / "config.toml")
-            split_doc = {"sequences": [_sequence_entry(s, sp, config) for s, sp in zip(sequences, data.splits)]}
-            atomic_write_text(out / "split.json", json.dumps(split_doc))
-            _reset_metrics(out / "metrics.csv")
+    # the learned weighting has no beta: it learns the balance itself
+    loss_options = {"beta": config.loss.beta} if config.loss.beta is not None and config.loss.name != "learned" else {}
+    loss_fn = build_loss(config.loss.name, **loss_options).to(device)
+    params = list(model.parameters()) + list(loss_fn.parameters())
+    num_train = sum(len(d) for d in data.train)
+    sampler = GlobalBatchSampler(num_train, config.optim.batch_size, config.seed, rank=group.rank,
+                                 world_size=group.world_size)
+    optimizer, scheduler = build_optimizer(config, params, max(1, len(sampler)))
+    training = Training(config, group, device, model, loss_fn, _objective(model, loss_fn, config, group, device),
+                        params, optimizer, scheduler, data, sampler, _loader(data, config, sampler, device),
+                        changes=changes)
+    if state is not None:
+        optimizer.load_state_dict(state["optimizer_state"])
+        scheduler.load_state_dict(state["scheduler_state"])
+        if state.get("loss_state"):
+            loss_fn.load_state_dict(state["loss_state"])
+        _restore_rng(state, config, group)
+        training.start_epoch = int(state["epoch"])
+        training.best = group.broadcast(group.on_main(lambda: _reconcile_best(state, ckpt_dir / "best.pt")))
+        training.row = dict(state.get("metrics") or {})
+        group.on_main(lambda: _resumed_files(out, training, changes))
+    else:
+        if group.rank > 0:  # rank 0 goes on with the model's stream; the others draw their own dropout
+            torch.manual_seed(_rank_seed(config.seed, group.rank))
+        group.on_main(lambda: _new_run_files(out, config, sequences, data))
+    return training
 
-        row: dict = dict(state.get("metrics") or {}) if state is not None else {}
-        board = _tensorboard(out)
-        # one bar for the whole run, so its ETA is the run's
-        bar = _progress(steps_per_epoch * (config.optim.epochs - start_epoch), progress)
-        t_run = time.perf_counter()
-        for epoch in range(start_epoch + 1, config.optim.epochs + 1):
-            model.train()
-            rng = np.random.default_rng([config.seed, epoch])
-            batches = list(_batches(data.train, config.optim.batch_size, rng))
-            augment_rng = np.random.default_rng([config.seed, epoch, 1])  # its own stream: batches stay as before
-            total_loss, seen, t0 = 0.0, 0, time.perf_counter()
-            if bar is not None:
-                bar.set_description(f"epoch {epoch}/{config.optim.epochs}")
-            for parts in batches:
-                x, y = _batch_tensors(data.train, parts, device, augment_rng)
-                with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=config.amp):
-                    loss = loss_fn(model(x), y)
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                if config.optim.grad_clip:
-                    torch.nn.utils.clip_grad_norm_(params, config.optim.grad_clip)
-                optimizer.step()
-                if scheduler.last_epoch < getattr(scheduler, "total_steps", math.inf):
-                    scheduler.step()  # a resumed one-cycle run that was given more epochs holds its last lr
-                total_loss += loss.item() * len(x)
-                seen += len(x)
-                if bar is not None:
-                    bar.update(1)
-                    bar.set_postfix(loss=f"{total_loss / seen:.4f}", img_s=f"{seen / (time.perf_counter() - t0):.0f}",
-                                    refresh=False)
-            elapsed = time.perf_counter() - t0
-            row = {"epoch": epoch, "train_loss": total_loss / max(seen, 1), "lr": optimizer.param_groups[0]["lr"],
-                   "images_per_s": seen / max(elapsed, 1e-9), "elapsed_s": time.perf_counter() - t_run}
-            is_best = False
-            if data.val and (epoch % config.eval_every == 0 or epoch == config.optim.epochs):
-                summary = validate(model, data.val, device=device)
-                score = validation_score(summary)
-                row.update({f"val_{k}": v for k, v in summary.items()}, val_score=score)
-                is_best = score < best
-                best = min(best, score)
-            elif not data.val:
-                is_best = True  # nothing to choose on: the latest is the best we know
+
+def _check_options(config: TrainConfig, group: ProcessGroup) -> None:
+    """InputError for GPU options where they cannot work, and for a bad number of workers."""
+    device_type = torch_device(config.device).type
+    if config.compile and device_type != "cuda":
+        raise InputError("compile = true needs a CUDA device (torch.compile is not used on a CPU here)",
+                         path="config", value=config.device)
+    if config.sync_batchnorm and group.distributed and device_type != "cuda":
+        raise InputError("sync_batchnorm = true needs CUDA (torch's SyncBatchNorm has no CPU kernel); on a CPU "
+                         "BatchNorm statistics are per process", path="config", value=config.device)
+    if config.num_workers < 0:
+        raise InputError("num_workers must be 0 or more", path="config", value=config.num_workers)
+
+
+def _rank_seed(seed: int, rank: int, epoch: int = 0) -> int:
+    """The torch seed of process ``rank`` > 0 (its dropout), from the model's seed."""
+    return int(np.random.SeedSequence([seed, rank, epoch]).generate_state(1)[0])
+
+
+def _restore_rng(state: dict, config: TrainConfig, group: ProcessGroup) -> None:
+    """Each process's torch RNG as the checkpoint left it; a process the run did not have
+    (more processes than before) draws a fresh stream from the seed, the rank and the epoch."""
+    states = state.get("rng_states") or [state["rng_state"]]
+    if group.rank < len(states):
+        torch.set_rng_state(states[group.rank])
+    else:
+        torch.manual_seed(_rank_seed(config.seed, group.rank, int(state["epoch"])))
+
+
+def _objective(model, loss_fn, config: TrainConfig, group: ProcessGroup, device: torch.device) -> torch.nn.Module:
+    objective: torch.nn.Module = Objective(model, loss_fn)
+    if group.distributed:
+        from torch.nn.parallel import DistributedDataParallel
+
+        device_ids = [device.index] if device.type == "cuda" else None
+        objective = DistributedDataParallel(objective, device_ids=device_ids)
+    if config.compile:
+        objective = torch.compile(objective)
+    return objective
+
+
+def _loader(data: TrainData, config: TrainConfig, sampler: GlobalBatchSampler,
+            device: torch.device) -> torch.utils.data.DataLoader:
+    """The batches of each epoch, made by ``config.num_workers`` worker processes (0: here),
+    in pinned memory on CUDA."""
+    workers = int(config.num_workers)
+    return torch.utils.data.DataLoader(StepBatches(data.train, config.seed), batch_size=None, sampler=sampler,
+                                       num_workers=workers, pin_memory=device.type == "cuda",
+                                       persistent_workers=workers > 0)
+
+
+def _new_run_files(out: Path, config: TrainConfig, sequences: list[Sequence], data: TrainData) -> None:
+    save_config(config, out / "config.toml")
+    split_doc = {"sequences": [_sequence_entry(s, sp, config) for s, sp in zip(sequences, data.splits)]}
+    atomic_write_text(out / "split.json", json.dumps(split_doc))
+    _reset_metrics(out / "metrics.csv")
+
+
+def _resumed_files(out: Path, training: Training, changes: list[str]) -> None:
+    _truncate_metrics(out / "metrics.csv", training.start_epoch)
+    if changes:  # config.toml is the config the run goes on with
+        save_config(training.config, out / "config.toml")
+
+
+def train_epoch(training: Training, epoch: int, bar=None) -> dict:
+    """One epoch of ``training`` (its optimiser steps, in place); the metrics row's training
+    part: epoch, train_loss (mean over the epoch's samples, all processes), lr, images_per_s."""
+    config, objective = training.config, training.objective
+    objective.train()
+    training.sampler.set_epoch(epoch)
+    total_loss, seen, t0 = 0.0, 0, time.perf_counter()
+    scaled = training.group.distributed
+    for x, y, weight in training.loader:
+        x = x.to(training.device, non_blocking=True)
+        y = y.to(training.device, non_blocking=True)
+        if config.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        with torch.autocast(device_type=training.device.type, dtype=torch.bfloat16, enabled=config.amp):
+            loss = objective(x, y)
+        training.optimizer.zero_grad(set_to_none=True)
+        (loss * weight if scaled else loss).backward()
+        if config.optim.grad_clip:
+            torch.nn.utils.clip_grad_norm_(training.params, config.optim.grad_clip)
+        training.optimizer.step()
+        scheduler = training.scheduler
+        if scheduler.last_epoch < getattr(scheduler, "total_steps", math.inf):
+            scheduler.step()  # a resumed one-cycle run that was given more epochs holds its last lr
+        num = len(x) if weight > 0 else 0
+        total_loss += loss.item() * num
+        seen += num
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loss=f"{total_loss / max(seen, 1):.4f}",
+                            img_s=f"{seen / (time.perf_counter() - t0):.0f}", refresh=False)
+    total_loss, seen = training.group.sum([total_loss, seen])
+    return {"epoch": epoch, "train_loss": total_loss / max(seen, 1), "lr": training.optimizer.param_groups[0]["lr"],
+            "images_per_s": seen / max(time.perf_counter() - t0, 1e-9)}
+
+
+def checkpoint_dict(training: Training, sequences: list[Sequence], epoch: int, rng_states: list) -> dict:
+    """What last.pt and best.pt hold after ``epoch`` (see :mod:`eventpose.checkpoint`):
+    ``rng_state`` is rank 0's torch RNG, ``rng_states`` every process's."""
+    config = training.config
+    return {
+        "model_args": training.model.model_args, "model_state": training.model.state_dict(),
+        "config": config.to_dict(), "normalizer": training.data.normalizer.to_dict(),
+        "sequences": [_sequence_entry(s, sp, config) for s, sp in zip(sequences, training.data.splits)],
+        "epoch": epoch, "optimizer_state": training.optimizer.state_dict(),
+        "scheduler_state": training.scheduler.state_dict(), "loss_state": training.loss_fn.state_dict() or None,
+        "rng_state": rng_states[0], "rng_states": rng_states, "world_size": training.group.world_size,
+        "best_val": training.best, "metrics": training.row,
+    }
+
+
+def _run_epochs(training: Training, sequences: list[Sequence], out: Path, *, progress: bool,
+                on_epoch: Callable[[dict], None] | None) -> dict:
+    """The epochs left of ``training``: validation, metrics.csv, TensorBoard and checkpoints."""
+    config, group, data = training.config, training.group, training.data
+    last_path, best_path = out / "checkpoints" / "last.pt", out / "checkpoints" / "best.pt"
+    board = _tensorboard(out) if group.is_main else None
+    # one bar for the whole run, so its ETA is the run's
+    bar = _progress(training.steps_per_epoch * (config.optim.epochs - training.start_epoch), progress and group.is_main)
+    t_run = time.perf_counter()
+    for epoch in range(training.start_epoch + 1, config.optim.epochs + 1):
+        if bar is not None:
+            bar.set_description(f"epoch {epoch}/{config.optim.epochs}")
+        row = {**train_epoch(training, epoch, bar), "elapsed_s": time.perf_counter() - t_run}
+        is_best = False
+        if data.val and (epoch % config.eval_every == 0 or epoch == config.optim.epochs):
+            broadcast_buffers(training.model)  # every process validates the model rank 0 saves
+            summary = validate(training.model, data.val, device=training.device, group=group)
+            score = validation_score(summary)
+            row.update({f"val_{k}": v for k, v in summary.items()}, val_score=score)
+            is_best = score < training.best
+            training.best = min(training.best, score)
+        elif not data.val:
+            is_best = True  # nothing to choose on: the latest is the best we know
+        training.row = row
+        ckpt = checkpoint_dict(training, sequences, epoch, group.all_gather(torch.get_rng_state()))
+        if group.is_main:
             _append_metrics(out / "metrics.csv", row)
             if board is not None:
                 for key, value in row.items():
                     if key != "epoch":
                         board.add_scalar(key, value, epoch)
                 board.flush()
-            ckpt = {
-                "model_args": model.model_args, "model_state": model.state_dict(), "config": config.to_dict(),
-                "normalizer": data.normalizer.to_dict(),
-                "sequences": [_sequence_entry(s, sp, config) for s, sp in zip(sequences, data.splits)],
-                "epoch": epoch, "optimizer_state": optimizer.state_dict(), "scheduler_state": scheduler.state_dict(),
-                "loss_state": loss_fn.state_dict() or None, "rng_state": torch.get_rng_state(),
-                "best_val": best, "metrics": row,
-            }
             if is_best:  # best first: last.pt records this best only once best.pt holds it
                 save_checkpoint(ckpt, best_path)
             save_checkpoint(ckpt, last_path)
-            if on_epoch is not None:
-                on_epoch(row)
             log.info("epoch %d: %s", epoch, row)
-        if board is not None:
-            board.close()
-        if bar is not None:
-            bar.close()
-    return {**row, "run": str(out), "last": str(last_path), "best": str(best_path), "changes": changes}
+        if on_epoch is not None:
+            on_epoch(row)
+    if board is not None:
+        board.close()
+    if bar is not None:
+        bar.close()
+    return {**training.row, "run": str(out), "last": str(last_path), "best": str(best_path),
+            "changes": training.changes}
 
 
 def _resumed_config(state: dict, requested: TrainConfig, keys: list[str] | None, last_path: Path):
