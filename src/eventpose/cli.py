@@ -208,7 +208,8 @@ def _print_floors(table) -> None:
 
 
 def _say(message: str) -> None:
-    print(f"eventpose: {message}", file=sys.stderr, flush=True)
+    if _is_main_process():
+        print(f"eventpose: {message}", file=sys.stderr, flush=True)
 
 
 def add_models(sub) -> None:
@@ -277,10 +278,13 @@ def run_train(args) -> int:
         _say(f"--split novel: training with {config_path.name} (give --config to choose another)")
     config = load_config(config_path, overrides)
     sequences = [read_sequence(path, sensor_size=tuple(args.sensor_size) if args.sensor_size else None,
-                               sort=args.sort, use_cache=not args.no_cache, progress=sys.stderr.isatty())
+                               sort=args.sort, use_cache=not args.no_cache,
+                               progress=sys.stderr.isatty() and _is_main_process())
                  for path in args.data]
     result = train(config, sequences, args.out, resume=args.resume, init=args.init, progress=not args.no_progress,
                    resume_keys=explicit_keys(config_path, overrides), force=args.force)
+    if not _is_main_process():
+        return 0
     for change in result["changes"]:
         _say(f"resumed with {change}")
     print(f"trained {config.model.name} for {result.get('epoch', 0)} epochs: {args.out}")
@@ -630,7 +634,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+    main_process = _is_main_process()
+    logging.basicConfig(level=(logging.INFO if args.verbose else logging.WARNING) if main_process else logging.ERROR,
                         format="%(levelname)s: %(message)s")
     if args.command is None:
         parser.print_help()
@@ -639,7 +644,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(run(args) or 0)
     except InputError as err:
-        print(f"eventpose: error: {err}", file=sys.stderr)
+        if main_process:  # torchrun's other processes stop with the same error: rank 0 says it once
+            print(f"eventpose: error: {err}", file=sys.stderr)
         return 2
     except NotBuiltError as err:
         print(f"eventpose: {err}", file=sys.stderr)
@@ -659,11 +665,17 @@ def main(argv: list[str] | None = None) -> int:
         # fraction, events outside the sensor); with -v the traceback is shown as well
         if args.verbose:
             raise
-        print(f"eventpose: error: {err}", file=sys.stderr)
+        if main_process:
+            print(f"eventpose: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("eventpose: interrupted", file=sys.stderr)
         return 130
+
+
+def _is_main_process() -> bool:
+    """False in the processes torchrun starts beside rank 0: they train, and rank 0 speaks."""
+    return os.environ.get("RANK", "0") == "0"
 
 
 if __name__ == "__main__":
