@@ -49,3 +49,26 @@ def test_reproduce_quick_end_to_end(tmp_path, capsys):
     for split in ("random", "novel"):
         results = json.loads((tmp_path / "out" / f"table_{split}" / "results.json").read_text())
         assert [s["name"] for s in results["sequences"]] == ["shapes_rotation"]
+
+
+def test_reproduce_trains_its_runs_in_worker_processes_as_one_after_the_other(tiny_sequence, tmp_path):
+    import torch
+
+    from eventpose.checkpoint import load_checkpoint
+    from eventpose.config import load_config
+    from eventpose.io import write_sequence
+    from eventpose.reproduce import RunTask, train_runs
+    from test_distributed import EXACT
+
+    data = write_sequence(tmp_path / "tiny", tiny_sequence)
+    configs = [load_config(None, EXACT + ["optim.epochs=1", f"seed={seed}"]).to_dict() for seed in (0, 1)]
+    for jobs in (1, 2):
+        said = []
+        train_runs([RunTask(data, c, tmp_path / f"jobs{jobs}" / str(i)) for i, c in enumerate(configs)], jobs=jobs,
+                   progress=False, say=said.append)
+        assert jobs == 1 or said[0] == "training 2 runs in 2 worker processes"
+    for i in (0, 1):
+        a, b = (load_checkpoint(tmp_path / f"jobs{jobs}" / str(i) / "checkpoints" / "last.pt") for jobs in (1, 2))
+        assert a["config"]["seed"] == i and b["epoch"] == 1
+        for key, value in a["model_state"].items():
+            torch.testing.assert_close(b["model_state"][key], value, rtol=0, atol=1e-5)

@@ -180,6 +180,8 @@ def add_reproduce(sub) -> None:
     p.add_argument("--config", metavar="FILE", help="TOML config (default: paper.toml for splstm-vgg16, demo.toml otherwise)")
     p.add_argument("--split", choices=("random", "novel", "both"), default="both")
     p.add_argument("--quick", action="store_true", help="a few epochs per sequence: runnable on a CPU")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="trainings at once, one a worker process (with device=cuda: one a GPU, cuda:0, cuda:1, ...)")
     p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides")
     p.add_argument("--no-progress", action="store_true")
 
@@ -190,7 +192,7 @@ def run_reproduce(args) -> int:
 
     splits = ("random", "novel") if args.split == "both" else (args.split,)
     tables = reproduce(args.data, args.model, args.out, config=args.config, overrides=args.overrides,
-                       quick=args.quick, splits=splits, progress=not args.no_progress, say=_say)
+                       quick=args.quick, splits=splits, progress=not args.no_progress, say=_say, jobs=args.jobs)
     for split, results in tables.items():
         print(f"\n{'Table I' if split == 'random' else 'Table II'}: {args.model}, {split} split")
         print(format_text(results_table(results)))

@@ -91,35 +91,41 @@ def reproduce(
     splits: tuple[str, ...] = ("random", "novel"),
     progress: bool = True,
     say: Callable[[str], None] = lambda s: None,
+    jobs: int = 1,
 ) -> dict:
     """Train and evaluate one ``model`` per sequence and split; write ``out/<split>/<seq>/`` run
     folders and the two tables ``out/table_random.*`` and ``out/table_novel.*`` with plots.
     A run whose best checkpoint exists is evaluated again, not retrained (delete it to redo it).
+    ``jobs`` > 1 trains that many runs at once, one a worker process (:func:`train_runs`).
     Returns {"random": results, "novel": results} in results.json's schema."""
     from eventpose.checkpoint import load_checkpoint
     from eventpose.config import load_config
     from eventpose.demo import packaged_config
     from eventpose.evaluate import evaluate_checkpoint, find_checkpoint, merge_evaluations, write_evaluation
     from eventpose.io import read_sequence
-    from eventpose.train import train
 
+    if jobs < 1:
+        raise InputError("--jobs must be at least 1", value=jobs)
     out = Path(out)
     plan = plan_experiments(data_dir, splits)
     extra = (QUICK_OVERRIDES if quick else []) + list(overrides or []) + [f'model.name="{model}"']
+    runs: list[RunTask] = []
+    for exp in plan:
+        run = out / exp.split / exp.name
+        if (run / "checkpoints" / "best.pt").exists():
+            say(f"[{exp.split}] {exp.name}: trained already, evaluating {run}")
+            continue
+        config_path = config if config is not None else packaged_config(default_config_for(model, exp.split))
+        cfg = load_config(config_path, extra + [f'split="{exp.split}"'])
+        say(f"[{exp.split}] {exp.name}: training {model} ({cfg.optim.epochs} epochs) -> {run}")
+        runs.append(RunTask(exp.path, cfg.to_dict(), run))
+    train_runs(runs, jobs=jobs, progress=progress, say=say)
     results = {}
     for split in splits:
         evaluations = []
         for exp in (e for e in plan if e.split == split):
-            run = out / split / exp.name
             seq = read_sequence(exp.path, progress=progress)
-            if (run / "checkpoints" / "best.pt").exists():
-                say(f"[{split}] {exp.name}: trained already, evaluating {run}")
-            else:
-                config_path = config if config is not None else packaged_config(default_config_for(model, split))
-                cfg = load_config(config_path, extra + [f'split="{split}"'])
-                say(f"[{split}] {exp.name}: training {model} ({cfg.optim.epochs} epochs) -> {run}")
-                train(cfg, [seq], run, progress=progress, force=True)  # one that did not finish starts over
-            folder, ckpt_path = find_checkpoint(run)
+            folder, ckpt_path = find_checkpoint(out / split / exp.name)
             evaluation = evaluate_checkpoint(load_checkpoint(ckpt_path), [seq], progress=progress)
             evaluation.results["run"] = str(folder)
             write_evaluation(evaluation, folder / "eval", metrics_csv=folder / "metrics.csv")
@@ -129,3 +135,69 @@ def reproduce(
             files = write_evaluation(merged, out / f"table_{split}")
             results[split] = {**merged.results, "files": files, "eval_dir": str(out / f"table_{split}")}
     return results
+
+
+@dataclass(frozen=True)
+class RunTask:
+    """One training of the protocol: the sequence, the resolved config (a dict) and the run folder."""
+
+    sequence: Path
+    config: dict
+    run: Path
+
+
+def train_runs(runs: list[RunTask], *, jobs: int = 1, progress: bool = True,
+               say: Callable[[str], None] = lambda s: None) -> None:
+    """Train every run of ``runs`` (each started over: one that did not finish starts again).
+
+    ``jobs`` > 1 trains that many at once, one a spawned worker process: a worker of a CUDA
+    config takes the GPU ``cuda:(slot % GPUs)`` (slot: the worker's number), so ``jobs`` equal to
+    the number of GPUs puts one training on each; on a CPU each worker gets ``cores // jobs``
+    torch threads unless the config sets ``threads``. The runs are independent, so the result is
+    the same as one after the other (a run's randomness comes from its config's seeds)."""
+    if jobs <= 1 or len(runs) <= 1:
+        for task in runs:
+            _train_run(task, progress)
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    context = multiprocessing.get_context("spawn")
+    slots = context.Queue()
+    for slot in range(jobs):
+        slots.put(slot)
+    say(f"training {len(runs)} runs in {min(jobs, len(runs))} worker processes")
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=context, initializer=_start_worker,
+                             initargs=(slots, jobs)) as pool:
+        pending = {pool.submit(_train_run, task, False): task for task in runs}
+        for done in as_completed(pending):
+            done.result()  # a failed training fails the protocol, with its own error
+            say(f"trained {pending[done].run}")
+
+
+#: in a worker process of train_runs: its number (0 .. jobs - 1), which picks its GPU
+_worker_slot: int | None = None
+
+
+def _start_worker(slots, jobs: int) -> None:
+    import torch
+
+    global _worker_slot
+    _worker_slot = slots.get()
+    torch.set_num_threads(max(1, (os.cpu_count() or 1) // jobs))  # a config's threads, if set, wins in train
+
+
+def _train_run(task: RunTask, progress: bool) -> None:
+    import dataclasses
+
+    from eventpose.config import TrainConfig
+    from eventpose.io import read_sequence
+    from eventpose.train import train
+
+    cfg = TrainConfig.from_dict(task.config)
+    if _worker_slot is not None and cfg.device == "cuda":  # in a worker of train_runs: its own GPU
+        import torch
+
+        if torch.cuda.is_available():
+            cfg = dataclasses.replace(cfg, device=f"cuda:{_worker_slot % torch.cuda.device_count()}")
+    train(cfg, [read_sequence(task.sequence, progress=progress)], task.run, progress=progress, force=True)
