@@ -13,6 +13,8 @@ A checkpoint is a dict of plain types and tensors saved with ``torch.save`` and 
                       checkpoints lack split_seed and the split's thinning keys: read as defaults)
     epoch             last finished epoch (1-based; 0 before training)
     optimizer_state, scheduler_state, loss_state (learned loss weights, or None)
+    rng_state         rank 0's torch RNG state; rng_states: every process's (older: absent)
+    world_size        how many processes trained the last epoch (torchrun's; older: absent, 1)
     best_val          best validation score so far (lower is better), metrics (last epoch's row)
 """
 

@@ -14,6 +14,12 @@ continues exactly as an uninterrupted one would.
 The recorded split (split.json, each checkpoint's "sequences") holds in ``train`` exactly the
 windows that trained (after ``data.train_stride`` / ``data.max_train_images``); the target
 normaliser and the evaluation's floors are fitted on those.
+
+A run is :func:`restore_or_start` (a new run, or the one in the folder from its last.pt), then
+:func:`train_epoch` and :func:`checkpoint_dict` once an epoch. Under torchrun it is one
+DistributedDataParallel training (:mod:`eventpose.distributed`): the global batch is
+``optim.batch_size``, split across the processes (:mod:`eventpose.batches`), so the steps and
+the schedule do not depend on how many there are, and a run resumes on another number.
 """
 
 from __future__ import annotations
@@ -254,6 +260,7 @@ def train(
             training = restore_or_start(config, sequences, out, group, resume=resume, init=init,
                                         resume_keys=resume_keys)
             result = _run_epochs(training, sequences, out, progress=progress, on_epoch=on_epoch)
+            del training  # its DataLoader workers end before the lock goes
         group.barrier()  # when train returns on any process, rank 0 has written the folder
     return result
 
