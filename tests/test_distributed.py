@@ -69,7 +69,8 @@ def _torchrun(*args: str, nproc: int = 2, cwd: Path) -> subprocess.CompletedProc
     for key in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT"):
         env.pop(key, None)
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={nproc}", *args]
-    return subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=120)
+    # a generous limit: on a loaded machine a nice process may wait a minute to start
+    return subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
 
 
 def _assert_same_weights(a: dict, b: dict) -> None:
@@ -117,7 +118,7 @@ def test_two_gloo_processes_match_one_and_resume_on_another_count(tiny_sequence,
         assert float(row_two[key]) == pytest.approx(float(row_one[key]), rel=5e-5), key
 
     # 2 -> 1: resumed by one process, it ends where the uninterrupted run ended
-    result = train(load_config(None, TINY), [tiny_sequence], two, resume=True, resume_keys=[], progress=False)
+    result = train(config, [tiny_sequence], two, resume=True, progress=False)  # every key asked for again
     assert result["epoch"] == 3 and result["changes"] == ["world_size 2 -> 1"]
     resumed = load_checkpoint(two / "checkpoints" / "last.pt")
     assert resumed["world_size"] == 1 and "world_size = 1" in (two / "config.toml").read_text()

@@ -646,8 +646,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(run(args) or 0)
     except InputError as err:
-        if main_process:  # torchrun's other processes stop with the same error: rank 0 says it once
-            print(f"eventpose: error: {err}", file=sys.stderr)
+        from eventpose.distributed import RankZeroError
+
+        if isinstance(err, RankZeroError):
+            # rank 0's error, seen by another of torchrun's processes: rank 0 says it. Exit 0, so
+            # that torchrun does not stop rank 0 before it has (its exit status is torchrun's)
+            return 0
+        print(f"eventpose: error: {err}", file=sys.stderr)
         return 2
     except NotBuiltError as err:
         print(f"eventpose: {err}", file=sys.stderr)
@@ -667,8 +672,7 @@ def main(argv: list[str] | None = None) -> int:
         # fraction, events outside the sensor); with -v the traceback is shown as well
         if args.verbose:
             raise
-        if main_process:
-            print(f"eventpose: error: {err}", file=sys.stderr)
+        print(f"eventpose: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("eventpose: interrupted", file=sys.stderr)

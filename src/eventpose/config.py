@@ -160,7 +160,7 @@ def _flatten(d: dict, prefix: str = "") -> dict:
 
 #: the settings a resumed run may change: they do not change what the run's state means
 RESUMABLE_KEYS = ("optim.epochs", "device", "threads", "amp", "eval_every", "channels_last", "compile",
-                  "sync_batchnorm", "num_workers", "world_size")
+                  "sync_batchnorm", "num_workers")
 
 
 def resumed_config(recorded: TrainConfig, requested: TrainConfig, keys: list[str] | None = None, *,

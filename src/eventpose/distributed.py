@@ -85,8 +85,8 @@ class ProcessGroup:
 
     def on_main(self, fn: Callable[[], T]) -> T | None:
         """``fn()`` on rank 0 only (its result there; None elsewhere). An error it raises is
-        raised on every rank: the InputError with its own message, anything else as a
-        RuntimeError naming it, so that the other ranks stop instead of waiting."""
+        raised on every rank, so that the other ranks stop instead of waiting: an InputError as
+        a :class:`RankZeroError` with its message, anything else as a RuntimeError naming it."""
         if not self.distributed:
             return fn()
         result, failure = None, None
@@ -101,9 +101,14 @@ class ProcessGroup:
         if shared is not None:
             kind, fields = shared
             if kind == "input":
-                raise InputError(fields["message"], path=fields["path"], line=fields["line"], value=fields["value"])
+                raise RankZeroError(fields["message"], path=fields["path"], line=fields["line"], value=fields["value"])
             raise RuntimeError(f"rank 0 failed: {fields}")
         return result
+
+
+class RankZeroError(InputError):
+    """Rank 0's InputError, raised again on another process by :meth:`ProcessGroup.on_main`
+    (rank 0 reports it; the command line leaves it to rank 0)."""
 
 
 def _describe(err: Exception) -> tuple[str, Any]:

@@ -292,8 +292,11 @@ def restore_or_start(config: TrainConfig, sequences: list[Sequence], out: Path, 
         if not last_path.exists():
             raise InputError("no checkpoint to resume from", path=last_path)
         state = load_checkpoint(last_path)
-        config, changes = _resumed_config(state, config, resume_keys, last_path)
-    recorded_world = config.world_size if state is not None else group.world_size
+        recorded_world = int(state["config"].get("world_size", 1))  # a record, not a setting: never asked for
+        config, changes = _resumed_config(state, dataclasses.replace(config, world_size=recorded_world), resume_keys,
+                                          last_path)
+    else:
+        recorded_world = group.world_size
     config = dataclasses.replace(config, world_size=group.world_size)
     if recorded_world != group.world_size:
         changes.append(f"world_size {recorded_world} -> {group.world_size}")
