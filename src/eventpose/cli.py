@@ -172,6 +172,8 @@ def add_reproduce(sub) -> None:
     p.add_argument("--config", metavar="FILE", help="TOML config (default: paper.toml for splstm-vgg16, demo.toml otherwise)")
     p.add_argument("--split", choices=("random", "novel", "both"), default="both")
     p.add_argument("--quick", action="store_true", help="a few epochs per sequence: runnable on a CPU")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="trainings at once, one a worker process (with device=cuda: one a GPU, cuda:0, cuda:1, ...)")
     p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides")
     p.add_argument("--no-progress", action="store_true")
 
@@ -182,7 +184,7 @@ def run_reproduce(args) -> int:
 
     splits = ("random", "novel") if args.split == "both" else (args.split,)
     tables = reproduce(args.data, args.model, args.out, config=args.config, overrides=args.overrides,
-                       quick=args.quick, splits=splits, progress=not args.no_progress, say=_say)
+                       quick=args.quick, splits=splits, progress=not args.no_progress, say=_say, jobs=args.jobs)
     for split, results in tables.items():
         print(f"\n{'Table I' if split == 'random' else 'Table II'}: {args.model}, {split} split")
         print(format_text(results_table(results)))
@@ -200,7 +202,8 @@ def _print_floors(table) -> None:
 
 
 def _say(message: str) -> None:
-    print(f"eventpose: {message}", file=sys.stderr, flush=True)
+    if _is_main_process():
+        print(f"eventpose: {message}", file=sys.stderr, flush=True)
 
 
 def add_models(sub) -> None:
@@ -269,10 +272,13 @@ def run_train(args) -> int:
         _say(f"--split novel: training with {config_path.name} (give --config to choose another)")
     config = load_config(config_path, overrides)
     sequences = [read_sequence(path, sensor_size=tuple(args.sensor_size) if args.sensor_size else None,
-                               sort=args.sort, use_cache=not args.no_cache, progress=sys.stderr.isatty())
+                               sort=args.sort, use_cache=not args.no_cache,
+                               progress=sys.stderr.isatty() and _is_main_process())
                  for path in args.data]
     result = train(config, sequences, args.out, resume=args.resume, init=args.init, progress=not args.no_progress,
                    resume_keys=explicit_keys(config_path, overrides), force=args.force)
+    if not _is_main_process():
+        return 0
     for change in result["changes"]:
         _say(f"resumed with {change}")
     print(f"trained {config.model.name} for {result.get('epoch', 0)} epochs: {args.out}")
@@ -622,7 +628,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+    main_process = _is_main_process()
+    logging.basicConfig(level=(logging.INFO if args.verbose else logging.WARNING) if main_process else logging.ERROR,
                         format="%(levelname)s: %(message)s")
     if args.command is None:
         parser.print_help()
@@ -631,6 +638,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(run(args) or 0)
     except InputError as err:
+        from eventpose.distributed import RankZeroError
+
+        if isinstance(err, RankZeroError):
+            # rank 0's error, seen by another of torchrun's processes: rank 0 says it. Exit 0, so
+            # that torchrun does not stop rank 0 before it has (its exit status is torchrun's)
+            return 0
         print(f"eventpose: error: {err}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # the reader of our output went away (| head): stop quietly
@@ -653,6 +666,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("eventpose: interrupted", file=sys.stderr)
         return 130
+
+
+def _is_main_process() -> bool:
+    """False in the processes torchrun starts beside rank 0: they train, and rank 0 speaks."""
+    return os.environ.get("RANK", "0") == "0"
 
 
 if __name__ == "__main__":
