@@ -564,9 +564,10 @@ def _floor_lines(summary: dict, cells, plan: AccuracyPlan, split: str, sequences
     fitted = fitted_on_text([len(floors[s]["train"]) for s in sequences if s in floors],
                             train_stride=strides.pop() if len(strides) == 1 else None,
                             max_train_images=caps.pop() if len(caps) == 1 else None,
-                            who="every model" if exact else "the models (the union of their windows)")
+                            who="every model" if exact else "the models")
     if not exact:
-        fitted += "; a model with a coarser stride trained on a subset of them"
+        fitted += ("; where models thin the training part differently, the union of their windows: a model with a "
+                   "coarser stride trained on a subset of them")
     ratios = {s: {k: floors[s][k] for k in RATIO_KEYS} for s in sequences if s in floors}
     average = oracle_to_mean({m: {k: _average(cells, split, sequences, m, k) for k in FIGURES}
                               for m in ("mean pose", ORACLE_FLOOR)})

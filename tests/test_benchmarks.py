@@ -394,7 +394,7 @@ def test_accuracy_novel_recipe_and_floors_on_the_union(tmp_path):
     assert set(ablation["train"]) <= set(ours["train"]) and floors["train"] == ours["train"]
     assert len(ours["val_scores"]) == recipe.optim.epochs and ours["late_gain"] == acc.late_gain(ours["val_scores"])
     tables = acc.accuracy_tables(summary, plan)
-    for needed in ("the models (the union of their windows)", "a model with a coarser stride trained on a subset",
+    for needed in ("the union of their windows", "a model with a coarser stride trained on a subset",
                    "convergence, splstm-compact:", "convergence, posenet-compact: not measured", "configs/novel.toml"):
         assert needed in tables + summary["plan_text"], needed
     assert acc._done(plan, tmp_path, ("novel", "shapes_6dof", "splstm-compact", 0)) is not None
