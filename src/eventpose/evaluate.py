@@ -225,7 +225,7 @@ def evaluate_checkpoint(
     from eventpose.data import EventWindowDataset, PoseNormalizer
     from eventpose.predict import predict_poses, time_inference
     from eventpose.splits import Split, thin_training
-    from eventpose.summary import sequence_windows
+    from eventpose.windows import sequence_windows
 
     entries = ckpt["sequences"]
     if len(sequences) != len(entries):

@@ -12,14 +12,9 @@ import numpy as np
 from eventpose.atomic import atomic_path, atomic_write_bytes
 from eventpose.representations import num_channels, represent
 from eventpose.types import Sequence
-from eventpose.windows import Windows, select_fraction, window_labels, windows_between_stamps
+from eventpose.windows import max_gap_s, select_fraction, sequence_windows, window_labels
 
-
-def sequence_windows(seq: Sequence, *, max_gap_s: float | None = None) -> Windows:
-    """The paper's windows of ``seq`` (between ground-truth stamps); needs ground truth."""
-    if seq.poses is None:
-        raise ValueError(f"{seq.name} has no ground truth to cut windows between stamps")
-    return windows_between_stamps(seq.events.t, seq.poses.t, max_gap_s=max_gap_s)
+__all__ = ["draw_event_images", "sequence_windows", "summarize_sequence", "write_images_npz"]
 
 
 def summarize_sequence(seq: Sequence, *, motion: bool = True) -> dict:
@@ -41,7 +36,7 @@ def summarize_sequence(seq: Sequence, *, motion: bool = True) -> dict:
         "width": int(seq.width),
         "height": int(seq.height),
         "num_windows": 0 if poses is None else int(len(sequence_windows(seq))),
-        "max_gap_s": float(np.diff(poses.t).max()) if poses is not None and len(poses) > 1 else None,
+        "max_gap_s": max_gap_s(poses) if poses is not None and len(poses) > 1 else None,
         "event_rate_m_per_s": len(events) / span / 1e6 if span > 0 else None,
     }
     if motion:

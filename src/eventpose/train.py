@@ -51,8 +51,8 @@ from eventpose.metrics import pose_errors, summarize_errors
 from eventpose.predict import outputs_to_poses
 from eventpose.runs import locked_run, start_run
 from eventpose.splits import Split, make_split
-from eventpose.summary import sequence_windows
 from eventpose.types import Sequence
+from eventpose.windows import sequence_windows
 
 log = logging.getLogger(__name__)
 

@@ -9,15 +9,27 @@ a stream (see DESIGN.md, "Conventions"):
 - :func:`windows_fixed_duration` — (t0 + k d, t0 + (k+1) d] from the first event t0.
 - :func:`windows_fixed_count` — consecutive runs of ``count`` events.
 
-:func:`select_fraction` keeps the last floor(f n) events of each window (the paper's robustness
-study).
+:func:`sequence_windows` is the paper's rule applied to a :class:`~eventpose.types.Sequence`
+(what train, evaluate and ``inspect`` cut); :func:`num_fixed_duration_windows` and
+:func:`fixed_duration_range` are the fixed-duration rule in the pieces the streaming relocalizer
+reuses, window by window. :func:`groundtruth_gaps` and :func:`max_gap_s` find the holes in the
+ground truth that ``max_gap_s`` drops windows across. :func:`select_fraction` keeps the last
+floor(f n) events of each window (the paper's robustness study).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from eventpose.types import PoseArray, Sequence
+
+#: how close (in windows) the last event may fall short of a fixed-duration window's end and the
+#: window still exist: float noise in t0 + k d, not a missing event
+FIXED_DURATION_TOLERANCE = 1e-9
 
 
 @dataclass(frozen=True, eq=False)
@@ -88,10 +100,32 @@ def windows_fixed_duration(event_t: np.ndarray, duration_s: float, *, stamp_t: n
     if len(event_t) == 0:
         return _empty_windows()
     t0 = float(event_t[0])
-    num = int(np.floor((float(event_t[-1]) - t0) / duration_s + 1e-9))
-    edges = t0 + duration_s * np.arange(num + 1, dtype=np.float64)
-    idx = np.searchsorted(event_t, edges, side="right").astype(np.int64)
-    return Windows(idx[:-1], idx[1:], edges[:-1], edges[1:], np.full(num, -1, dtype=np.int64))
+    return fixed_duration_range(event_t, t0, duration_s, 0, num_fixed_duration_windows(t0, float(event_t[-1]), duration_s))
+
+
+def num_fixed_duration_windows(t_first: float, t_last: float, duration_s: float) -> int:
+    """How many fixed-duration windows (t_first + k d, t_first + (k+1) d] end at or before
+    ``t_last`` (s), up to :data:`FIXED_DURATION_TOLERANCE` of a window.
+
+    >>> num_fixed_duration_windows(1.0, 1.3, 0.1), num_fixed_duration_windows(1.0, 1.29, 0.1)
+    (3, 2)
+    """
+    return int(np.floor((t_last - t_first) / duration_s + FIXED_DURATION_TOLERANCE))
+
+
+def fixed_duration_range(event_t: np.ndarray, t_first: float, duration_s: float, first: int, stop: int) -> Windows:
+    """Fixed-duration windows ``first .. stop - 1`` from ``t_first`` (s) as index ranges into
+    ``event_t`` (N,) float64 s, non-decreasing: any run of the stream that holds those windows'
+    events. The edges t_first + k d are computed the same way whatever ``first`` is, so windows
+    cut piece by piece are bit for bit those cut at once.
+
+    >>> w = fixed_duration_range(np.array([0.05, 0.15, 0.25]), 0.0, 0.1, 1, 3)
+    >>> w.start.tolist(), w.stop.tolist(), w.t_end.tolist()
+    ([1, 2], [2, 3], [0.2, 0.30000000000000004])
+    """
+    edges = t_first + duration_s * np.arange(first, max(stop, first) + 1, dtype=np.float64)
+    index = np.searchsorted(event_t, edges, side="right").astype(np.int64)
+    return Windows(index[:-1], index[1:], edges[:-1], edges[1:], np.full(len(edges) - 1, -1, dtype=np.int64))
 
 
 def windows_fixed_count(event_t: np.ndarray, count: int) -> Windows:
@@ -128,6 +162,14 @@ def select_fraction(windows: Windows, fraction: float) -> Windows:
     return Windows(windows.stop - keep, windows.stop.copy(), windows.t_start, windows.t_end, windows.label_index)
 
 
+def sequence_windows(seq: Sequence, *, max_gap_s: float | None = None) -> Windows:
+    """The paper's windows of ``seq`` (:func:`windows_between_stamps` of its events and
+    ground-truth stamps; ``max_gap_s`` as there); ValueError when it has no ground truth."""
+    if seq.poses is None:
+        raise ValueError(f"{seq.name} has no ground truth to cut windows between stamps")
+    return windows_between_stamps(seq.events.t, seq.poses.t, max_gap_s=max_gap_s)
+
+
 def window_labels(windows: Windows, poses) -> "object":
     """The ground-truth pose of each window as a PoseArray: the stamp pose for between-stamp
     windows, otherwise the pose interpolated at ``t_end`` (linear position, slerp rotation)."""
@@ -136,6 +178,38 @@ def window_labels(windows: Windows, poses) -> "object":
     if len(windows) and np.all(windows.label_index >= 0):
         return poses.take(windows.label_index)
     return interpolate_poses(poses, windows.t_end)
+
+
+class Gap(NamedTuple):
+    """An interval between consecutive ground-truth stamps: ``start_s`` < ``end_s``, in seconds."""
+
+    start_s: float
+    end_s: float
+
+    @property
+    def duration_s(self) -> float:
+        return self.end_s - self.start_s
+
+
+def groundtruth_gaps(t: np.ndarray | PoseArray, *, factor: float = 2.0) -> list[Gap]:
+    """The intervals between consecutive ground-truth stamps ``t`` (M,) s (or a PoseArray's) that
+    last more than ``factor`` times the median interval, in time order.
+
+    >>> groundtruth_gaps(np.array([0.0, 0.005, 0.010, 0.050, 0.055]))
+    [Gap(start_s=0.01, end_s=0.05)]
+    """
+    t = np.asarray(getattr(t, "t", t), dtype=np.float64)
+    if len(t) < 2:
+        return []
+    dt = np.diff(t)
+    limit = factor * float(np.median(dt))
+    return [Gap(float(t[i]), float(t[i + 1])) for i in np.flatnonzero(dt > limit)]
+
+
+def max_gap_s(t: np.ndarray | PoseArray) -> float:
+    """The longest interval in seconds between consecutive stamps ``t`` (M,) (0.0 for M < 2)."""
+    t = np.asarray(getattr(t, "t", t), dtype=np.float64)
+    return float(np.diff(t).max()) if len(t) >= 2 else 0.0
 
 
 def _empty_windows() -> Windows:
