@@ -42,15 +42,13 @@ from eventpose.errors import InputError
 from eventpose.io.sources import iter_event_chunks  # noqa: F401  (moved to io; importable from here as before)
 from eventpose.representations import represent
 from eventpose.types import DEFAULT_HEIGHT, DEFAULT_WIDTH, EventArray, PoseArray
-from eventpose.windows import Windows
+from eventpose.windows import Windows, fixed_duration_range, num_fixed_duration_windows
 
 #: the default window for a checkpoint that does not record its ground-truth interval: the
 #: Event Camera Dataset's 200 Hz motion capture
 DEFAULT_WINDOW_S = 0.005
 #: windows predicted at once
 DEFAULT_BATCH_SIZE = 16
-#: the tolerance of :func:`~eventpose.windows.windows_fixed_duration`, in windows
-_EDGE_TOLERANCE = 1e-9
 #: the largest jump between consecutive event times a stream may make (s): past it the times are
 #: an input error (an absurd stamp, microseconds in a stream of seconds), not a pause that owes
 #: millions of empty windows; a pause of up to this long owes max_gap_s / window_s of them
@@ -345,8 +343,8 @@ class Relocalizer:
 
     def _close_duration(self, source: EventArray, final: bool) -> Windows:
         t0, d = self.t_first, self.window_s
-        # as windows_fixed_duration: windows 0 .. num - 1 exist once the stream ends at t_last
-        num = int(np.floor((self.t_last - t0) / d + _EDGE_TOLERANCE))
+        # windows 0 .. num - 1 exist once the stream ends at t_last (windows_fixed_duration's rule)
+        num = num_fixed_duration_windows(t0, self.t_last, d)
         if not final:
             # ... but window k is complete only when an event after its end has arrived (at most
             # one step back: the times are resolved to far better than a window, see _first_bad_time)
@@ -354,10 +352,9 @@ class Relocalizer:
                 num -= 1
         if num <= self._next:
             return _no_windows()
-        edges = t0 + d * np.arange(self._next, num + 1, dtype=np.float64)  # the batch path's edges, bit for bit
-        index = np.searchsorted(source.t, edges, side="right").astype(np.int64)
+        windows = fixed_duration_range(source.t, t0, d, self._next, num)  # the batch path's edges, bit for bit
         self._next = num
-        return Windows(index[:-1], index[1:], edges[:-1], edges[1:], np.full(len(edges) - 1, -1, dtype=np.int64))
+        return windows
 
     def _close_count(self, source: EventArray) -> Windows:
         # as windows_fixed_count: t_start is the event before the window (the very first: its own)
