@@ -44,6 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
+from eventpose.checkpoint import find_checkpoint
 from eventpose.device import torch_device
 from eventpose.errors import InputError
 from eventpose.floors import (
@@ -132,22 +133,6 @@ class Evaluation:
 
 
 # ------------------------------------------------------------------------------------ locating
-def find_checkpoint(run: str | os.PathLike) -> tuple[Path, Path]:
-    """``(run folder, checkpoint file)`` for a run folder (its checkpoints/best.pt, else
-    last.pt) or a checkpoint file (its run folder is the one above ``checkpoints/``).
-    InputError naming the path when there is none."""
-    path = Path(run)
-    if path.is_file():
-        folder = path.parent.parent if path.parent.name == "checkpoints" else path.parent
-        return folder, path
-    if not path.exists():
-        raise InputError("no such run folder or checkpoint", path=path)
-    for candidate in (path / "checkpoints" / "best.pt", path / "checkpoints" / "last.pt", path / "best.pt"):
-        if candidate.is_file():
-            return path, candidate
-    raise InputError("not a run folder: no checkpoints/best.pt or checkpoints/last.pt", path=path)
-
-
 def _resolve_sequence_paths(ckpt: dict, data: list | None) -> list[Path]:
     """One path per checkpoint sequence: the checkpoint's own, or from ``data`` matched by name
     (a folder's name or a zip's stem), or positionally when the run has one sequence and ``data``
@@ -220,9 +205,8 @@ def evaluate_checkpoint(
     recordings whose thousands of test windows say no more than a few hundred. Numbers are in
     metres and degrees. No file is written.
     """
-    from eventpose.checkpoint import model_from_checkpoint
-    from eventpose.config import TrainConfig
-    from eventpose.data import EventWindowDataset, PoseNormalizer
+    from eventpose.checkpoint import pipeline_from_checkpoint
+    from eventpose.data import EventWindowDataset
     from eventpose.predict import predict_poses, time_inference
     from eventpose.splits import Split, thin_training
     from eventpose.windows import sequence_windows
@@ -234,12 +218,9 @@ def evaluate_checkpoint(
     for f in fractions:
         if not 0.0 < f <= 1.0:
             raise InputError("a fraction of events must lie in (0, 1]", value=f)
-    config = TrainConfig.from_dict(ckpt["config"], source=str(ckpt.get("path", "checkpoint")))
-    device = torch_device(device)
-    model = model_from_checkpoint(ckpt, device=device)
-    normalizer = PoseNormalizer.from_dict(ckpt["normalizer"])
-    channels = int(config.data.channels or ckpt["model_args"].get("in_channels", 1))
-    dc = config.data
+    pipeline = pipeline_from_checkpoint(ckpt, device=device)
+    device = torch_device(device)  # the model's device (a name the pipeline has checked)
+    model, config, dc = pipeline.model, pipeline.config, pipeline.config.data
 
     def predict(dataset):
         return predict_poses(model, dataset, batch_size=batch_size, device=device, mc_samples=mc_samples,
@@ -256,9 +237,10 @@ def evaluate_checkpoint(
         test = split.test if max_test_windows is None else thin_training(split.test, max_images=max_test_windows)
 
         def dataset(fraction: float):
-            return EventWindowDataset(seq, windows, test, representation=dc.representation,
-                                      representation_options=dc.representation_options, fraction=fraction,
-                                      input_size=model.input_size, normalizer=normalizer, channels=channels)
+            return EventWindowDataset(seq, windows, test, representation=pipeline.representation,
+                                      representation_options=pipeline.representation_options, fraction=fraction,
+                                      input_size=pipeline.input_size, normalizer=pipeline.normalizer,
+                                      channels=pipeline.channels)
 
         ds = dataset(1.0)
         pred = predict(ds)
@@ -289,7 +271,7 @@ def evaluate_checkpoint(
         "max_test_windows": max_test_windows,
         "sequences": summaries,
         "average": average_summaries(summaries),
-        "inference_ms_batch1": time_inference(model, (channels, *model.input_size), batch_size=1,
+        "inference_ms_batch1": time_inference(model, (pipeline.channels, *pipeline.input_size), batch_size=1,
                                               repeats=time_inference_repeats, device=device),
         "robustness": [
             {"fraction": f,

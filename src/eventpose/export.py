@@ -37,6 +37,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from eventpose.atomic import atomic_path
+from eventpose.checkpoint import DEFAULT_WINDOW_S
 from eventpose.errors import InputError
 
 FORMAT = "eventpose-onnx/1"
@@ -46,7 +47,6 @@ DEFAULT_OPSET = 18
 #: the oldest opset an export can have: torch's exporter builds the graph from torchlib's opset-18
 #: functions and cannot convert it down (asked for less, it keeps 18 and says so only in a log)
 MIN_OPSET = 18
-DEFAULT_WINDOW_S = 0.005  # the Event Camera Dataset's 200 Hz ground truth (for the check's images)
 
 # parity between ONNX Runtime and eager torch, on float32 graphs: far below any pose error
 POSITION_TOLERANCE_M = 1e-4
@@ -113,7 +113,7 @@ def describe_checkpoint(ckpt: dict) -> dict:
     """The facts an exported graph carries about its pipeline (all JSON-serialisable)."""
     from eventpose.config import TrainConfig
     from eventpose.representations import num_channels
-    from eventpose.stream import checkpoint_sensor_shape, checkpoint_window_s
+    from eventpose.checkpoint import checkpoint_sensor_shape, checkpoint_window_s
 
     config = TrainConfig.from_dict(ckpt["config"], source=str(ckpt.get("path", "checkpoint")))
     dc = config.data

@@ -37,6 +37,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from eventpose.checkpoint import DEFAULT_WINDOW_S, checkpoint_sensor_shape, checkpoint_window_s
 from eventpose.device import torch_device
 from eventpose.errors import InputError
 from eventpose.io.sources import iter_event_chunks  # noqa: F401  (moved to io; importable from here as before)
@@ -44,9 +45,6 @@ from eventpose.representations import represent
 from eventpose.types import DEFAULT_HEIGHT, DEFAULT_WIDTH, EventArray, PoseArray
 from eventpose.windows import Windows, fixed_duration_range, num_fixed_duration_windows
 
-#: the default window for a checkpoint that does not record its ground-truth interval: the
-#: Event Camera Dataset's 200 Hz motion capture
-DEFAULT_WINDOW_S = 0.005
 #: windows predicted at once
 DEFAULT_BATCH_SIZE = 16
 #: the largest jump between consecutive event times a stream may make (s): past it the times are
@@ -71,33 +69,6 @@ class Predictor(Protocol):
         ...
 
 
-# ------------------------------------------------------------------------------ checkpoints
-def checkpoint_window_s(ckpt: dict) -> float:
-    """The window length in seconds a checkpoint was trained on: the median of its sequences'
-    ground-truth intervals (recorded as ``window_s`` since training records it), else
-    :data:`DEFAULT_WINDOW_S`.
-
-    >>> checkpoint_window_s({"sequences": [{"window_s": 0.004}, {"window_s": 0.006}, {}]})
-    0.005
-    >>> checkpoint_window_s({"sequences": [{"name": "older"}]})
-    0.005
-    """
-    values = [float(e["window_s"]) for e in ckpt.get("sequences") or [] if e.get("window_s")]
-    values = [v for v in values if math.isfinite(v) and v > 0]
-    return float(np.median(values)) if values else DEFAULT_WINDOW_S
-
-
-def checkpoint_sensor_shape(ckpt: dict) -> tuple[int, int]:
-    """(height, width) of the sensor a checkpoint's sequences came from (240 x 180 when it does
-    not say); InputError when they differ (one model, one image size)."""
-    shapes = {(int(e["height"]), int(e["width"])) for e in ckpt.get("sequences") or []
-              if e.get("height") and e.get("width")}
-    if len(shapes) > 1:
-        raise InputError(f"the run's sequences have different sensor sizes {sorted(shapes)}",
-                         path=ckpt.get("path"))
-    return shapes.pop() if shapes else (DEFAULT_HEIGHT, DEFAULT_WIDTH)
-
-
 class TorchPredictor:
     """A checkpoint's model as a predictor: what ``evaluate`` does to a window's image, nothing
     else (nearest-neighbour resize to the model's ``input_size``, channel replication to its
@@ -112,24 +83,20 @@ class TorchPredictor:
     """
 
     def __init__(self, checkpoint, *, device: str = "cpu", mc_samples: int = 0, seed: int = 0) -> None:
-        import torch
-
-        from eventpose.checkpoint import load_checkpoint, model_from_checkpoint
-        from eventpose.config import TrainConfig
-        from eventpose.data import PoseNormalizer
+        from eventpose.checkpoint import load_checkpoint, pipeline_from_checkpoint
         from eventpose.predict import has_mc_dropout
 
         ckpt = checkpoint if isinstance(checkpoint, dict) else load_checkpoint(checkpoint)
-        config = TrainConfig.from_dict(ckpt["config"], source=str(ckpt.get("path", "checkpoint")))
+        pipeline = pipeline_from_checkpoint(ckpt, device=device)
         self.path = ckpt.get("path")
         self.model_name = ckpt["model_args"]["name"]
         self.device = torch_device(device)
-        self.model = model_from_checkpoint(ckpt, device=self.device)
-        self.input_size = tuple(self.model.input_size)
-        self.channels = int(config.data.channels or ckpt["model_args"].get("in_channels", 1))
-        self.normalizer = PoseNormalizer.from_dict(ckpt["normalizer"])
-        self.representation = config.data.representation
-        self.representation_options = dict(config.data.representation_options)
+        self.model = pipeline.model
+        self.input_size = pipeline.input_size
+        self.channels = pipeline.channels
+        self.normalizer = pipeline.normalizer
+        self.representation = pipeline.representation
+        self.representation_options = pipeline.representation_options
         self.sensor_shape = checkpoint_sensor_shape(ckpt)
         self.window_s = checkpoint_window_s(ckpt)
         mc_samples = int(mc_samples or 0)
