@@ -71,6 +71,17 @@ def resize_nearest(images: torch.Tensor, size: tuple[int, int] | None) -> torch.
     return F.interpolate(images, size=tuple(size), mode="nearest")
 
 
+def model_input(images: torch.Tensor, input_size: tuple[int, int] | None, channels: int) -> torch.Tensor:
+    """Event images (B, C, H, W) as a model takes them: resized nearest-neighbour to
+    ``input_size`` (H', W') (:func:`resize_nearest`) and a one-channel image replicated to
+    ``channels`` -> (B, channels, H', W'), contiguous. What training, evaluation and the
+    torch predictor all do to an image."""
+    x = resize_nearest(images, input_size)
+    if x.shape[1] != channels:
+        x = x.expand(-1, channels, -1, -1).contiguous()
+    return x
+
+
 class EventWindowDataset(torch.utils.data.Dataset):
     """Samples (image (C, H, W) float32, pose (7,) float32) for chosen windows of one sequence.
 
@@ -139,10 +150,7 @@ class EventWindowDataset(torch.utils.data.Dataset):
         else:
             x = represent(self.representation, self.sequence.events, self.windows.take(positions),
                           self.sequence.shape, **self.representation_options)
-        x = resize_nearest(torch.from_numpy(np.ascontiguousarray(x)), self.input_size)
-        if self.channels != x.shape[1]:
-            x = x.expand(-1, self.channels, -1, -1).contiguous()
-        return x
+        return model_input(torch.from_numpy(np.ascontiguousarray(x)), self.input_size, self.channels)
 
     def targets(self, positions) -> torch.Tensor:
         """(B, 7) float32 normalised targets."""

@@ -1,4 +1,4 @@
-"""ONNX export of a trained checkpoint, checked against eager torch, and an ONNX Runtime predictor.
+"""ONNX export of a trained checkpoint, checked against eager torch.
 
 The exported graph is the whole pose pipeline after the event image, so a robot needs only ONNX
 Runtime and the event images::
@@ -15,9 +15,10 @@ Runtime and the event images::
 The batch axis is dynamic. Dropout is off (eval mode): a Bayesian PoseNet exports its
 deterministic pass; Monte-Carlo sampling stays a torch feature. The file carries its own
 description in ONNX metadata (``eventpose.*`` keys: the model, representation, sensor size,
-window length, normalisation), which :class:`OnnxPredictor` reads back.
+window length, normalisation), which :class:`eventpose.predictors.OnnxPredictor` reads back
+(``OnnxPredictor`` and ``read_onnx_metadata`` are importable from here as before).
 
-Exporting needs the ``onnx`` extra (onnx, onnxscript, onnxruntime), imported only here.
+Exporting needs the ``onnx`` extra (onnx, onnxscript, onnxruntime), imported only when used.
 """
 
 from __future__ import annotations
@@ -37,12 +38,29 @@ import torch.nn.functional as F
 from torch import nn
 
 from eventpose.atomic import atomic_path
-from eventpose.checkpoint import DEFAULT_WINDOW_S
+from eventpose.checkpoint import (
+    DEFAULT_WINDOW_S,
+    Pipeline,
+    checkpoint_sensor_shape,
+    checkpoint_window_s,
+    load_checkpoint,
+    pipeline_from_checkpoint,
+)
 from eventpose.errors import InputError
+from eventpose.predictors import (  # the reading side of the format (re-exported: it was defined here)
+    INPUT_NAME,
+    ONNX_FORMAT,
+    OUTPUT_NAME,
+    OnnxPredictor,
+    read_onnx_metadata,
+    require_onnx,
+)
 
-FORMAT = "eventpose-onnx/1"
-INPUT_NAME = "event_images"
-OUTPUT_NAME = "poses"
+__all__ = ["DEFAULT_OPSET", "FORMAT", "INPUT_NAME", "MIN_OPSET", "OUTPUT_NAME", "ExportReport", "OnnxPredictor",
+           "PoseGraph", "describe_checkpoint", "export_onnx", "pose_graph", "read_onnx_metadata", "sample_event_images",
+           "supported_opsets"]
+
+FORMAT = ONNX_FORMAT
 DEFAULT_OPSET = 18
 #: the oldest opset an export can have: torch's exporter builds the graph from torchlib's opset-18
 #: functions and cannot convert it down (asked for less, it keeps 18 and says so only in a log)
@@ -51,15 +69,6 @@ MIN_OPSET = 18
 # parity between ONNX Runtime and eager torch, on float32 graphs: far below any pose error
 POSITION_TOLERANCE_M = 1e-4
 ORIENTATION_TOLERANCE_DEG = 0.01
-
-
-def _require_onnx():
-    try:
-        import onnx
-        import onnxruntime
-    except ImportError as err:
-        raise ImportError(f"ONNX export needs the onnx extra: pip install 'eventpose[onnx]' ({err})") from None
-    return onnx, onnxruntime
 
 
 class PoseGraph(nn.Module):
@@ -109,40 +118,37 @@ class ExportReport:
         return asdict(self)
 
 
-def describe_checkpoint(ckpt: dict) -> dict:
-    """The facts an exported graph carries about its pipeline (all JSON-serialisable)."""
-    from eventpose.config import TrainConfig
+def describe_checkpoint(ckpt: dict, pipeline: Pipeline | None = None) -> dict:
+    """The facts an exported graph carries about its pipeline (all JSON-serialisable);
+    ``pipeline``: the checkpoint's (:func:`~eventpose.checkpoint.pipeline_from_checkpoint`),
+    rebuilt here when not given."""
     from eventpose.representations import num_channels
-    from eventpose.checkpoint import checkpoint_sensor_shape, checkpoint_window_s
 
-    config = TrainConfig.from_dict(ckpt["config"], source=str(ckpt.get("path", "checkpoint")))
-    dc = config.data
+    pipeline = pipeline_from_checkpoint(ckpt) if pipeline is None else pipeline
     entries = ckpt.get("sequences") or []
     height, width = checkpoint_sensor_shape(ckpt)
     return {
         "format": FORMAT,
         "model_args": ckpt["model_args"],
-        "representation": dc.representation,
-        "representation_options": dict(dc.representation_options),
+        "representation": pipeline.representation,
+        "representation_options": dict(pipeline.representation_options),
         "sensor_shape": [height, width],
-        "channels": num_channels(dc.representation, **dc.representation_options),
-        "model_channels": int(dc.channels or ckpt["model_args"].get("in_channels", 1)),
+        "channels": num_channels(pipeline.representation, **pipeline.representation_options),
+        "model_channels": pipeline.channels,
         "window_s": checkpoint_window_s(ckpt),
         "normalizer": ckpt["normalizer"],
         "epoch": ckpt.get("epoch"),
         "sequences": [e.get("name") for e in entries],
-        "split": config.split,
+        "split": pipeline.config.split,
     }
 
 
 def pose_graph(ckpt: dict) -> tuple[PoseGraph, dict]:
     """The checkpoint's model wrapped into the exported pipeline, in eval mode, and its description."""
-    from eventpose.checkpoint import model_from_checkpoint
-
-    info = describe_checkpoint(ckpt)
-    model = model_from_checkpoint(ckpt)
-    norm = info["normalizer"]
-    graph = PoseGraph(model, norm["position_mean"], norm["position_std"], info["model_channels"]).eval()
+    pipeline = pipeline_from_checkpoint(ckpt)
+    info = describe_checkpoint(ckpt, pipeline)
+    norm = pipeline.normalizer
+    graph = PoseGraph(pipeline.model, norm.position_mean, norm.position_std, pipeline.channels).eval()
     return graph, info
 
 
@@ -189,13 +195,13 @@ def _quiet_exporter():
 def supported_opsets() -> range:
     """The ONNX opsets :func:`export_onnx` writes: :data:`MIN_OPSET` up to the newest the installed
     onnx knows (torch's exporter converts its opset-18 graph up with onnx's version converter)."""
-    onnx, _ = _require_onnx()
+    onnx, _ = require_onnx()
     return range(MIN_OPSET, int(onnx.defs.onnx_opset_version()) + 1)
 
 
 def _check_opset(opset) -> int:
     """``opset`` as an int; InputError naming the supported range when the exporter cannot write it."""
-    onnx, _ = _require_onnx()
+    onnx, _ = require_onnx()
     opsets = supported_opsets()
     if isinstance(opset, bool) or not isinstance(opset, (int, np.integer)) or int(opset) not in opsets:
         raise InputError(f"the ONNX opset must be {opsets.start} to {opsets.stop - 1}: torch's exporter writes "
@@ -228,9 +234,7 @@ def export_onnx(
     ``opset`` must be one of :func:`supported_opsets` (InputError before anything is read, else);
     a graph the converter leaves at another opset is an InputError too, and writes nothing.
     """
-    from eventpose.checkpoint import load_checkpoint
-
-    onnx, _ = _require_onnx()
+    onnx, _ = require_onnx()
     opset = _check_opset(opset)
     ckpt = checkpoint if isinstance(checkpoint, dict) else load_checkpoint(checkpoint)
     path = Path(path)
@@ -284,16 +288,14 @@ def export_onnx(
 def _check_parity(graph: PoseGraph, ckpt: dict, info: dict, onnx_path, samples: int, seed: int,
                   report: ExportReport) -> None:
     """Fill the parity fields of ``report``; RuntimeError if ONNX Runtime and torch disagree."""
-    from eventpose.data import PoseNormalizer, resize_nearest
+    from eventpose.data import PoseNormalizer, model_input
     from eventpose.geometry import quaternion_angle_deg
     from eventpose.predict import outputs_to_poses, time_inference
 
     images = sample_event_images(info, samples, seed=seed + 1)
     # eager torch the way evaluation runs it (float64 denormalisation, numpy canonicalisation)
     with torch.no_grad():
-        x = resize_nearest(torch.from_numpy(images), graph.input_size)
-        if x.shape[1] != graph.channels:
-            x = x.expand(-1, graph.channels, -1, -1).contiguous()
+        x = model_input(torch.from_numpy(images), graph.input_size, graph.channels)
         expected = outputs_to_poses(graph.model(x).float().numpy(), PoseNormalizer.from_dict(info["normalizer"]))
     predictor = OnnxPredictor(onnx_path, threads=1)
     got = np.concatenate([predictor.predict(images[:1]), predictor.predict(images[1:]) if samples > 1
@@ -309,85 +311,3 @@ def _check_parity(graph: PoseGraph, ckpt: dict, info: dict, onnx_path, samples: 
         raise RuntimeError(f"ONNX Runtime disagrees with torch on {samples} event images: position "
                            f"{pos:.3g} m (tolerance {POSITION_TOLERANCE_M:g}), orientation {ori:.3g} deg "
                            f"(tolerance {ORIENTATION_TOLERANCE_DEG:g}); nothing was written")
-
-
-def read_onnx_metadata(path: str | os.PathLike) -> dict:
-    """The ``eventpose.*`` metadata of an exported file as plain values (keys without the prefix)."""
-    _, ort = _require_onnx()
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(2, "No such file or directory", os.fspath(path))
-    try:
-        session = ort.InferenceSession(os.fspath(path), providers=["CPUExecutionProvider"])
-    except Exception as err:  # onnxruntime raises its own exception types for unreadable files
-        raise InputError(f"not a readable ONNX file: {err.__class__.__name__}", path=path) from None
-    return _metadata(session, path)
-
-
-def _metadata(session, path) -> dict:
-    props = session.get_modelmeta().custom_metadata_map
-    if props.get("eventpose.format") != json.dumps(FORMAT):
-        raise InputError(f"not an eventpose ONNX export (metadata eventpose.format = {FORMAT!r} expected)", path=path)
-    return {key[len("eventpose."):]: json.loads(value) for key, value in props.items() if key.startswith("eventpose.")}
-
-
-class OnnxPredictor:
-    """Poses from event images with ONNX Runtime, for a file written by :func:`export_onnx`.
-
-    Follows the relocalizer's predictor protocol (:mod:`eventpose.stream`): ``representation``,
-    ``representation_options``, ``sensor_shape`` (H, W), ``window_s`` and ``predict(images)``,
-    (B, C, H, W) float32 event images at sensor size -> (B, 7) float64 poses with unit
-    canonical quaternions. ``threads`` sets ONNX Runtime's intra-op threads (None: its default).
-    """
-
-    def __init__(self, path: str | os.PathLike, *, threads: int | None = None, providers: list[str] | None = None) -> None:
-        _, ort = _require_onnx()
-        self.path = Path(path)
-        if not self.path.exists():
-            raise FileNotFoundError(2, "No such file or directory", os.fspath(self.path))
-        options = ort.SessionOptions()
-        if threads is not None:
-            options.intra_op_num_threads = int(threads)
-            options.inter_op_num_threads = 1
-        try:
-            self.session = ort.InferenceSession(os.fspath(self.path), options,
-                                                providers=providers or ["CPUExecutionProvider"])
-        except Exception as err:  # onnxruntime raises its own exception types for unreadable files
-            raise InputError(f"not a readable ONNX file: {err.__class__.__name__}", path=self.path) from None
-        self.metadata = _metadata(self.session, self.path)
-        self.model = self.metadata["model_args"]["name"]
-        self.representation = self.metadata["representation"]
-        self.representation_options = dict(self.metadata["representation_options"])
-        self.sensor_shape = tuple(int(v) for v in self.metadata["sensor_shape"])
-        self.channels = int(self.metadata["channels"])
-        self.window_s = float(self.metadata["window_s"])
-
-    @property
-    def input_shape(self) -> tuple[int, int, int]:
-        return (self.channels, *self.sensor_shape)
-
-    def predict(self, images: np.ndarray) -> np.ndarray:
-        from eventpose.geometry import canonicalize_quaternion, normalize_quaternion
-
-        images = np.ascontiguousarray(images, dtype=np.float32)
-        if images.ndim == 3:
-            images = images[:, None]
-        if images.shape[1:] != self.input_shape:
-            raise ValueError(f"{self.path}: event images of shape {self.input_shape} expected, got {images.shape[1:]}")
-        if len(images) == 0:
-            return np.zeros((0, 7))
-        poses = self.session.run([OUTPUT_NAME], {INPUT_NAME: images})[0].astype(np.float64)
-        poses[:, 3:] = canonicalize_quaternion(normalize_quaternion(poses[:, 3:]))
-        return poses
-
-    def time_inference(self, *, batch_size: int = 1, repeats: int = 20, warmup: int = 3) -> float:
-        """Median milliseconds per ``session.run`` of a (batch_size, C, H, W) all-0.5 input."""
-        x = np.full((batch_size, *self.input_shape), 0.5, dtype=np.float32)
-        for _ in range(warmup):
-            self.session.run([OUTPUT_NAME], {INPUT_NAME: x})
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            self.session.run([OUTPUT_NAME], {INPUT_NAME: x})
-            times.append(time.perf_counter() - t0)
-        return float(np.median(times) * 1e3)

@@ -8,17 +8,13 @@ of events. Poses are identical however the stream is chunked and identical to th
 (:func:`~eventpose.windows.windows_fixed_duration` + :func:`~eventpose.representations.represent`
 over the whole array). Memory is bounded: events of closed windows are dropped.
 
-Poses come from a *predictor*, any object with
-
-- ``representation`` (str) and ``representation_options`` (dict): how event images are made;
-- ``sensor_shape`` (H, W): the size of the images it takes;
-- ``window_s`` (float): the window length it was trained on (the default window);
-- ``predict(images)``: (B, C, H, W) float32 event images at sensor size, with the
-  representation's own channels -> (B, 7) float64 poses [p (m), unit quaternion qx qy qz qw,
-  qw >= 0].
-
-:class:`TorchPredictor` runs a checkpoint; ``eventpose.export.OnnxPredictor`` an exported ONNX
-file; :func:`load_predictor` picks one by the path. For example::
+Poses come from a *predictor* (:class:`eventpose.predictors.Predictor`: ``representation``,
+``representation_options``, ``sensor_shape`` (H, W), ``window_s`` and ``predict(images)``):
+:class:`~eventpose.predictors.TorchPredictor` runs a checkpoint,
+:class:`~eventpose.predictors.OnnxPredictor` an exported ONNX file, and
+:func:`~eventpose.predictors.load_predictor` picks one by the path (these, and the
+checkpoint's ``DEFAULT_WINDOW_S`` / ``checkpoint_window_s`` / ``checkpoint_sensor_shape``, are
+importable from here as before). For example::
 
     predictor = load_predictor("runs/shapes/checkpoints/best.pt")
     relocalizer = Relocalizer(predictor)            # windows of predictor.window_s
@@ -33,17 +29,20 @@ import math
 import os
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from eventpose.checkpoint import DEFAULT_WINDOW_S, checkpoint_sensor_shape, checkpoint_window_s
-from eventpose.device import torch_device
 from eventpose.errors import InputError
-from eventpose.io.sources import iter_event_chunks  # noqa: F401  (moved to io; importable from here as before)
+from eventpose.io.sources import iter_event_chunks  # moved to io; importable from here as before
+from eventpose.predictors import OnnxPredictor, Predictor, TorchPredictor, load_predictor
 from eventpose.representations import represent
-from eventpose.types import DEFAULT_HEIGHT, DEFAULT_WIDTH, EventArray, PoseArray
+from eventpose.types import EventArray, PoseArray
 from eventpose.windows import Windows, fixed_duration_range, num_fixed_duration_windows
+
+__all__ = ["DEFAULT_BATCH_SIZE", "DEFAULT_MAX_GAP_S", "DEFAULT_WINDOW_S", "OnnxPredictor", "Predictor", "Relocalizer",
+           "TorchPredictor", "checkpoint_sensor_shape", "checkpoint_window_s", "iter_event_chunks", "load_predictor",
+           "relocalize_chunks"]
 
 #: windows predicted at once
 DEFAULT_BATCH_SIZE = 16
@@ -53,110 +52,6 @@ DEFAULT_BATCH_SIZE = 16
 DEFAULT_MAX_GAP_S = 60.0
 #: a time whose float64 resolution is coarser than this fraction of a window cannot be windowed
 _RESOLUTION_FRACTION = 1e-3
-
-
-@runtime_checkable
-class Predictor(Protocol):
-    """What the relocalizer needs of a model (see the module docstring)."""
-
-    representation: str
-    representation_options: dict
-    sensor_shape: tuple[int, int]
-    window_s: float
-
-    def predict(self, images: np.ndarray) -> np.ndarray:
-        """(B, C, H, W) float32 event images -> (B, 7) float64 poses (m, unit canonical q)."""
-        ...
-
-
-class TorchPredictor:
-    """A checkpoint's model as a predictor: what ``evaluate`` does to a window's image, nothing
-    else (nearest-neighbour resize to the model's ``input_size``, channel replication to its
-    input channels, forward pass, denormalisation with the checkpoint's PoseNormalizer, unit
-    canonical quaternion).
-
-    ``checkpoint``: a checkpoint dict (:func:`eventpose.checkpoint.load_checkpoint`), a ``.pt``
-    file or a run folder. A model with Monte-Carlo dropout (``bayesian-posenet``) makes one
-    deterministic pass unless ``mc_samples`` >= 2: then the mean of that many sampled passes,
-    the k-th image this predictor sees sampled with seed ``seed + k``, so a stream's poses do not
-    depend on how it was batched.
-    """
-
-    def __init__(self, checkpoint, *, device: str = "cpu", mc_samples: int = 0, seed: int = 0) -> None:
-        from eventpose.checkpoint import load_checkpoint, pipeline_from_checkpoint
-        from eventpose.predict import has_mc_dropout
-
-        ckpt = checkpoint if isinstance(checkpoint, dict) else load_checkpoint(checkpoint)
-        pipeline = pipeline_from_checkpoint(ckpt, device=device)
-        self.path = ckpt.get("path")
-        self.model_name = ckpt["model_args"]["name"]
-        self.device = torch_device(device)
-        self.model = pipeline.model
-        self.input_size = pipeline.input_size
-        self.channels = pipeline.channels
-        self.normalizer = pipeline.normalizer
-        self.representation = pipeline.representation
-        self.representation_options = pipeline.representation_options
-        self.sensor_shape = checkpoint_sensor_shape(ckpt)
-        self.window_s = checkpoint_window_s(ckpt)
-        mc_samples = int(mc_samples or 0)
-        if mc_samples:
-            if mc_samples < 2:
-                raise ValueError(f"Monte-Carlo sampling needs at least 2 samples ({mc_samples}); "
-                                 "0 is one deterministic pass")
-            if not has_mc_dropout(self.model):
-                raise ValueError(f"{self.model_name} has no Monte-Carlo dropout to sample (bayesian-posenet has)")
-        self.mc_samples = mc_samples
-        self.seed = int(seed)
-        self.num_predicted = 0
-
-    def predict(self, images: np.ndarray) -> np.ndarray:
-        """(B, C, H, W) float32 event images at ``sensor_shape`` -> (B, 7) float64 poses."""
-        import torch
-
-        from eventpose.data import resize_nearest
-        from eventpose.models import predict_mc
-        from eventpose.predict import outputs_to_poses
-
-        images = np.asarray(images, dtype=np.float32)
-        if images.ndim != 4 or tuple(images.shape[2:]) != tuple(self.sensor_shape):
-            raise ValueError(f"event images of shape (B, C, {self.sensor_shape[0]}, {self.sensor_shape[1]}) "
-                             f"expected, got {images.shape}")
-        if len(images) == 0:
-            return np.zeros((0, 7))
-        with torch.no_grad():
-            x = resize_nearest(torch.from_numpy(np.ascontiguousarray(images)), self.input_size)
-            if x.shape[1] != self.channels:
-                x = x.expand(-1, self.channels, -1, -1).contiguous()
-            x = x.to(self.device)
-            if self.mc_samples:
-                out = torch.cat([predict_mc(self.model, x[i:i + 1], num_samples=self.mc_samples,
-                                            seed=self.seed + self.num_predicted + i).pose
-                                 for i in range(len(x))])
-            else:
-                out = self.model(x)
-        self.num_predicted += len(images)
-        return outputs_to_poses(out.float().cpu().numpy(), self.normalizer)
-
-
-def load_predictor(path: str | os.PathLike, *, device: str = "cpu", threads: int | None = None,
-                   mc_samples: int = 0) -> Predictor:
-    """The predictor for ``path``: an exported ``.onnx`` file (ONNX Runtime, ``threads``
-    intra-op threads) or a checkpoint / run folder (torch on ``device``; ``threads`` sets
-    torch's intra-op threads for the process; ``mc_samples`` as in :class:`TorchPredictor`)."""
-    if Path(path).suffix.lower() == ".onnx":
-        if mc_samples:
-            raise InputError("Monte-Carlo sampling needs the checkpoint, not its ONNX export", path=path)
-        if device != "cpu":
-            raise InputError(f"an ONNX model runs on the CPU here (device {device!r} asked for)", path=path)
-        from eventpose.export import OnnxPredictor
-
-        return OnnxPredictor(path, threads=threads)
-    if threads:
-        import torch
-
-        torch.set_num_threads(int(threads))
-    return TorchPredictor(path, device=device, mc_samples=mc_samples)
 
 
 # ------------------------------------------------------------------------------- relocalizer
