@@ -103,3 +103,11 @@ def test_the_stream_and_the_predictors_import_no_torch():
     code = ("import sys; import eventpose.stream, eventpose.predictors, eventpose.checkpoint; "
             "assert 'torch' not in sys.modules, 'torch imported'")
     subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+
+
+def test_a_sensor_is_a_height_by_width_shape_inside_and_a_width_by_height_size_at_the_edge():
+    from eventpose.types import Sequence, shape_to_size, size_to_shape
+
+    assert size_to_shape((240, 180)) == (180, 240) == Sequence("s", None, width=240, height=180).shape
+    assert shape_to_size((180, 240)) == (240, 180)
+    assert shape_to_size(size_to_shape([346, 260])) == (346, 260)  # a list from the command line too

@@ -412,6 +412,7 @@ def run_relocalize(args) -> int:
 
     from eventpose.io.text import format_float_lines
     from eventpose.stream import Relocalizer, iter_event_chunks, load_predictor, relocalize_chunks
+    from eventpose.types import shape_to_size, size_to_shape
 
     for flag, value, low in (("--window-ms", args.window_ms, 0.0), ("--window-events", args.window_events, 0),
                              ("--batch", args.batch, 0), ("--threads", args.threads, 0),
@@ -423,8 +424,9 @@ def run_relocalize(args) -> int:
     relocalizer = Relocalizer(predictor, window_s=None if args.window_ms is None else args.window_ms / 1e3,
                               window_events=args.window_events, batch_size=args.batch,
                               **({} if args.max_gap_s is None else {"max_gap_s": args.max_gap_s}))
-    height, width = predictor.sensor_shape
-    if args.sensor_size and tuple(args.sensor_size) != (width, height):
+    # the sensor is a (height, width) shape inside; --sensor-size and the readers say (width, height)
+    width, height = shape_to_size(predictor.sensor_shape)
+    if args.sensor_size and size_to_shape(args.sensor_size) != tuple(predictor.sensor_shape):
         raise InputError(f"the model takes events of a {width} x {height} sensor", path="--sensor-size",
                          value=" ".join(map(str, args.sensor_size)))
     from_stdin = args.events == "-"

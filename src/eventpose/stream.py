@@ -37,7 +37,7 @@ from eventpose.errors import InputError
 from eventpose.io.sources import iter_event_chunks  # moved to io; importable from here as before
 from eventpose.predictors import OnnxPredictor, Predictor, TorchPredictor, load_predictor
 from eventpose.representations import represent
-from eventpose.types import EventArray, PoseArray
+from eventpose.types import EventArray, PoseArray, shape_to_size, size_to_shape
 from eventpose.windows import Windows, fixed_duration_range, num_fixed_duration_windows
 
 __all__ = ["DEFAULT_BATCH_SIZE", "DEFAULT_MAX_GAP_S", "DEFAULT_WINDOW_S", "OnnxPredictor", "Predictor", "Relocalizer",
@@ -267,11 +267,14 @@ def _concat_poses(parts: list[PoseArray]) -> PoseArray:
 # ----------------------------------------------------------------------------------- sources
 def relocalize_chunks(relocalizer: Relocalizer, chunks, *, name: str | os.PathLike = "events") -> Iterator[PoseArray]:
     """The poses of a stream, a batch at a time as windows close: ``chunks`` yields
-    ``(events, (width, height))`` (as :func:`iter_event_chunks` does); the stream is flushed at
-    its end. InputError naming ``name`` when the events' sensor is not the predictor's."""
-    height, width = relocalizer.predictor.sensor_shape
+    ``(events, (width, height))`` (as :func:`iter_event_chunks` and the readers of
+    :mod:`eventpose.io` do: the size is converted to a (height, width) shape here, once); the
+    stream is flushed at its end. InputError naming ``name`` when the events' sensor is not the
+    predictor's."""
+    shape = tuple(relocalizer.predictor.sensor_shape)
     for events, size in chunks:
-        if tuple(size) != (width, height):
+        if size_to_shape(size) != shape:
+            width, height = shape_to_size(shape)
             raise InputError(f"the events come from a {size[0]} x {size[1]} sensor, the model takes {width} x {height} "
                              "(the events' 'width height' first line or --sensor-size)", path=name)
         try:

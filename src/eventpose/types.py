@@ -2,7 +2,9 @@
 
 - Time is in seconds, float64.
 - Pixel ``x`` is the column, ``y`` the row; images are ``(height, width)``, ``(180, 240)`` for
-  the DAVIS240C that the Event Camera Dataset uses.
+  the DAVIS240C that the Event Camera Dataset uses. A sensor's size inside the library is that
+  same *shape* (height, width); files and the command line say *size* (width, height), and
+  :func:`size_to_shape` / :func:`shape_to_size` convert at that edge.
 - Polarity is int8 in {-1, +1}.
 - A pose is a position (x, y, z) in metres plus a unit quaternion (qx, qy, qz, qw), scalar last
   as in the dataset's groundtruth.txt and scipy; canonical form has qw >= 0 (see
@@ -22,6 +24,29 @@ import numpy as np
 
 DEFAULT_WIDTH = 240
 DEFAULT_HEIGHT = 180
+
+
+
+def size_to_shape(size: tuple[int, int]) -> tuple[int, int]:
+    """A sensor's (height, width) from its (width, height), the order files and the CLI use.
+
+    >>> size_to_shape((240, 180))
+    (180, 240)
+    """
+    width, height = size
+    return (int(height), int(width))
+
+
+def shape_to_size(shape: tuple[int, int]) -> tuple[int, int]:
+    """A sensor's (width, height), for a file, a reader's ``sensor_size`` or a message, from its
+    (height, width) shape.
+
+    >>> shape_to_size((180, 240))
+    (240, 180)
+    """
+    height, width = shape
+    return (int(width), int(height))
+
 
 #: dtypes of the event columns
 T_DTYPE = np.float64
