@@ -98,10 +98,10 @@ def reproduce(
     A run whose best checkpoint exists is evaluated again, not retrained (delete it to redo it).
     ``jobs`` > 1 trains that many runs at once, one a worker process (:func:`train_runs`).
     Returns {"random": results, "novel": results} in results.json's schema."""
-    from eventpose.checkpoint import load_checkpoint
+    from eventpose.checkpoint import find_checkpoint, load_checkpoint
     from eventpose.config import load_config
     from eventpose.demo import packaged_config
-    from eventpose.evaluate import evaluate_checkpoint, find_checkpoint, merge_evaluations, write_evaluation
+    from eventpose.evaluate import evaluate_checkpoint, merge_evaluations, write_evaluation
     from eventpose.io import read_sequence
 
     if jobs < 1:
