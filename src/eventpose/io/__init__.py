@@ -9,7 +9,8 @@
 - :func:`iter_events`: an events.txt (a file, a pipe, stdin) in validated chunks, as it arrives;
   :func:`iter_event_chunks`: any source in chunks, ``"-"`` for stdin;
 - :func:`write_sequence`: the same layout, fast enough for a simulator's tens of millions of events;
-- :func:`groundtruth_gaps`, :func:`max_gap_s`: holes in the ground truth.
+- :func:`groundtruth_gaps`, :func:`max_gap_s`: holes in the ground truth (a windowing rule,
+  :mod:`eventpose.windows`'; importable from here as before).
 
 Which reader a path goes to is :mod:`eventpose.io.sources`' choice; the rules every reader shares
 (options, checks, the sensor-size rule, the sort by time) are :mod:`eventpose.io.columns`'. The
@@ -17,14 +18,7 @@ fast text parser lives in :mod:`eventpose.io.text`. Nothing here imports torch.
 """
 
 from eventpose.io.columns import ReadOptions
-from eventpose.io.ecd import (
-    Gap,
-    groundtruth_gaps,
-    max_gap_s,
-    read_calibration,
-    read_groundtruth,
-    write_sequence,
-)
+from eventpose.io.ecd import read_calibration, read_groundtruth, write_sequence
 from eventpose.io.hdf5 import read_hdf5_events, write_hdf5_events
 from eventpose.io.rosbag import read_bag
 from eventpose.io.sources import (
@@ -35,6 +29,7 @@ from eventpose.io.sources import (
     read_events,
     read_sequence,
 )
+from eventpose.windows import Gap, groundtruth_gaps, max_gap_s
 
 __all__ = [
     "Conversion",

@@ -23,7 +23,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO, NamedTuple
+from typing import BinaryIO
 
 import numpy as np
 import pyarrow as pa
@@ -340,38 +340,6 @@ def _validate_poses(table: np.ndarray, parsed: text.ParsedBlock, name: str, prev
         raise InputError(message, path=name, line=line, value=value)
 
     columns.check_poses(table[:, 0], table[:, 1:], fail, prev_t=prev_t)
-
-
-class Gap(NamedTuple):
-    """An interval between consecutive ground-truth stamps: ``start_s`` < ``end_s``, in seconds."""
-
-    start_s: float
-    end_s: float
-
-    @property
-    def duration_s(self) -> float:
-        return self.end_s - self.start_s
-
-
-def groundtruth_gaps(t: np.ndarray | PoseArray, *, factor: float = 2.0) -> list[Gap]:
-    """The intervals between consecutive ground-truth stamps ``t`` (M,) s (or a PoseArray's) that
-    last more than ``factor`` times the median interval, in time order.
-
-    >>> groundtruth_gaps(np.array([0.0, 0.005, 0.010, 0.050, 0.055]))
-    [Gap(start_s=0.01, end_s=0.05)]
-    """
-    t = np.asarray(getattr(t, "t", t), dtype=np.float64)
-    if len(t) < 2:
-        return []
-    dt = np.diff(t)
-    limit = factor * float(np.median(dt))
-    return [Gap(float(t[i]), float(t[i + 1])) for i in np.flatnonzero(dt > limit)]
-
-
-def max_gap_s(t: np.ndarray | PoseArray) -> float:
-    """The longest interval in seconds between consecutive stamps ``t`` (M,) (0.0 for M < 2)."""
-    t = np.asarray(getattr(t, "t", t), dtype=np.float64)
-    return float(np.diff(t).max()) if len(t) >= 2 else 0.0
 
 
 # ------------------------------------------------------------------------------- calibration
