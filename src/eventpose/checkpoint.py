@@ -192,6 +192,12 @@ class Pipeline:
         return tuple(self.model.input_size)
 
 
+def input_channels(data_channels: int | None, model_args: dict) -> int:
+    """The channels of the images a model reads: the config's ``data.channels`` (a one-channel
+    representation replicated), else the model's ``in_channels`` (1 when unrecorded)."""
+    return int(data_channels or model_args.get("in_channels", 1))
+
+
 def pipeline_from_checkpoint(ckpt: dict, *, device: str | torch.device = "cpu") -> Pipeline:
     """The :class:`Pipeline` of a loaded checkpoint (:func:`load_checkpoint`), its model on
     ``device`` (a name as :func:`eventpose.device.torch_device` takes, or a torch.device).
@@ -210,7 +216,7 @@ def pipeline_from_checkpoint(ckpt: dict, *, device: str | torch.device = "cpu") 
     return Pipeline(model=model, normalizer=PoseNormalizer.from_dict(ckpt["normalizer"]),
                     representation=config.data.representation,
                     representation_options=dict(config.data.representation_options),
-                    channels=int(config.data.channels or ckpt["model_args"].get("in_channels", 1)),
+                    channels=input_channels(config.data.channels, ckpt["model_args"]),
                     config=config)
 
 

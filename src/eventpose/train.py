@@ -41,7 +41,7 @@ import torch
 
 from eventpose.atomic import atomic_write_text
 from eventpose.batches import GlobalBatchSampler, StepBatches
-from eventpose.checkpoint import load_checkpoint, save_checkpoint
+from eventpose.checkpoint import input_channels, load_checkpoint, save_checkpoint
 from eventpose.config import TrainConfig, resumed_config, save_config
 from eventpose.data import EventWindowDataset, PoseNormalizer
 from eventpose.device import torch_device
@@ -107,7 +107,7 @@ def prepare_data(config: TrainConfig, sequences: list[Sequence], model: torch.nn
         else:
             normalizer = PoseNormalizer.identity()
     common = dict(representation=dc.representation, representation_options=dc.representation_options,
-                  input_size=model.input_size, normalizer=normalizer, channels=_input_channels(config, model))
+                  input_size=model.input_size, normalizer=normalizer, channels=input_channels(config.data.channels, model.model_args))
     from eventpose.augment import Augmentation
 
     augmentation = Augmentation.from_dict(dc.augment)
@@ -115,10 +115,6 @@ def prepare_data(config: TrainConfig, sequences: list[Sequence], model: torch.nn
              for seq, w, s in zip(sequences, windows, splits)]
     val = [EventWindowDataset(seq, w, s.val, **common) for seq, w, s in zip(sequences, windows, splits) if len(s.val)]
     return TrainData(sequences, splits, normalizer, train, val)
-
-
-def _input_channels(config: TrainConfig, model: torch.nn.Module) -> int:
-    return int(config.data.channels or model.model_args.get("in_channels", 1))
 
 
 def build_model(config: TrainConfig, sequences_channels: int) -> torch.nn.Module:
