@@ -577,7 +577,7 @@ def _floor_lines(summary: dict, cells, plan: AccuracyPlan, split: str, sequences
              f"- oracle / mean pose (median errors, position, orientation): {per_sequence}; average "
              f"{average['oracle_to_mean_position']:.2f}, {average['oracle_to_mean_orientation']:.2f} (the oracle "
              "reads the test labels: it says how solvable the split is)"]
-    note = extrapolation_note(split, ratios)
+    note = extrapolation_note(split, ratios, {s: floors[s]["mean pose"] for s in ratios})
     if note is not None:
         lines.append(f"- {note}")
     shares = []

@@ -242,7 +242,9 @@ def test_accuracy_floors_once_per_split_on_the_models_windows(tmp_path):
                    f"floors fitted on exactly the {len(floors['train'])} windows every model trained on "
                    "(validation excluded; every 2nd training window)", "split seed 0"):
         assert needed in tables, needed
-    extrapolates = max(floors["oracle_to_mean_position"], floors["oracle_to_mean_orientation"]) > 0.25
+    moving = {"oracle_to_mean_position": floors["mean pose"]["median_position_m"] >= 0.05,
+              "oracle_to_mean_orientation": floors["mean pose"]["median_orientation_deg"] >= 5.0}
+    extrapolates = any(moving[k] and floors[k] > 0.25 for k in moving)
     assert ("this split tests extrapolation rather than relocalization" in tables) == extrapolates
     # a result stored under another protocol (or before the training windows were recorded) is redone
     task = ("novel", "shapes_6dof", "splstm-compact", 0)

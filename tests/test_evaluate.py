@@ -473,3 +473,21 @@ def test_gap_closed_is_the_models_share_between_mean_pose_and_oracle(tiny):
         expected = (mean[figure] - model[figure]) / gap if gap > 0 else None
         assert entry[key] == pytest.approx(expected) if expected is not None else entry[key] is None
     assert "of the gap between the mean pose and the oracle" in (run / "eval" / "table.md").read_text()
+
+
+def test_the_extrapolation_rule_skips_figures_a_sequence_barely_moves_in():
+    """A rotation whose camera centre stays within 5 cm of its mean has no position to relocalize:
+    its position ratio near 1 is not counted; one that moves is; the note names what was left out."""
+    from eventpose.floors import extrapolation_note
+
+    ratios = {"rot": {"oracle_to_mean_position": 0.93, "oracle_to_mean_orientation": 0.13},
+              "six": {"oracle_to_mean_position": 0.40, "oracle_to_mean_orientation": 0.31}}
+    still = {"median_position_m": 0.044, "median_orientation_deg": 19.3}
+    moving = {"median_position_m": 0.234, "median_orientation_deg": 13.1}
+    assert extrapolation_note("novel", {"rot": ratios["rot"]}, {"rot": still}) is None
+    assert extrapolation_note("novel", {"rot": ratios["rot"]}, {"rot": moving}) is not None
+    assert extrapolation_note("novel", {"rot": ratios["rot"]}) is not None  # without the mean pose: every figure
+    note = extrapolation_note("novel", ratios, {"rot": still, "six": moving})
+    assert "six (0.40 in position" in note and "rot (" not in note
+    assert "not counted: rot's position, where the mean pose is within 5 cm / 5 deg" in note
+    assert extrapolation_note("random", ratios, {"rot": moving, "six": moving}) is None

@@ -296,7 +296,7 @@ def floors_results(evaluations: list[SequenceEvaluation], split: str) -> dict:
         entries = [{"name": e.name, "num_test": int(len(e.t)), **e.floors[name]} for e in scored]
         floors[name] = {"oracle": name == ORACLE_FLOOR, "sequences": entries, "average": average_summaries(entries)}
     ratios = {e.name: oracle_to_mean(e.floors) for e in scored}
-    note = extrapolation_note(split, ratios)
+    note = extrapolation_note(split, ratios, {e.name: e.floors["mean pose"] for e in scored})
     splits = [e.split for e in scored]
     thinning = {(s.train_stride, s.max_train_images) for s in splits}
     stride, maximum = thinning.pop() if len(thinning) == 1 else (None, None)

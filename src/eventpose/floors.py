@@ -44,6 +44,10 @@ NEAREST_IMAGE_FACTOR = 4
 EXTRAPOLATION_RATIO = 0.25
 #: the keys of :func:`oracle_to_mean`
 RATIO_KEYS = ("oracle_to_mean_position", "oracle_to_mean_orientation")
+#: a figure a sequence barely moves in (the mean pose's median error below these: the 5 cm / 5 deg
+#: of a revisit) has nothing to relocalize, and the extrapolation rule does not count its ratio
+STATIC_POSITION_M = 0.05
+STATIC_ORIENTATION_DEG = 5.0
 
 #: windows turned into images at a time by :func:`floor_images` (bounds the uint8 temporary)
 _CHUNK_WINDOWS = 512
@@ -130,20 +134,47 @@ def _ratio(a: float, b: float) -> float:
     return float(a) / float(b) if b > 0 else math.nan
 
 
-def extrapolation_note(split: str, ratios: dict[str, dict[str, float]]) -> str | None:
+def extrapolation_note(split: str, ratios: dict[str, dict[str, float]],
+                       mean_errors: dict[str, dict[str, float]] | None = None) -> str | None:
     """The sentence a table carries when a novel split tests extrapolation: ``ratios`` maps
-    sequence names to their :func:`oracle_to_mean`; None unless ``split`` is "novel" and either
-    ratio exceeds :data:`EXTRAPOLATION_RATIO` on some sequence."""
+    sequence names to their :func:`oracle_to_mean`; None unless ``split`` is "novel" and a ratio
+    exceeds :data:`EXTRAPOLATION_RATIO` on some sequence. With ``mean_errors`` (sequence name ->
+    the mean pose's figures), a figure whose mean-pose median error is below
+    :data:`STATIC_POSITION_M` / :data:`STATIC_ORIENTATION_DEG` is not counted (the sequence barely
+    moves in it), and the sentence names those left out.
+
+    >>> ratios = {"rot": {"oracle_to_mean_position": 0.9, "oracle_to_mean_orientation": 0.1}}
+    >>> extrapolation_note("novel", ratios, {"rot": {"median_position_m": 0.04, "median_orientation_deg": 17.0}})
+    >>> extrapolation_note("novel", ratios) is not None
+    True
+    """
     if split != "novel":
         return None
-    over = [f"{name} ({r['oracle_to_mean_position']:.2f} in position, {r['oracle_to_mean_orientation']:.2f} in "
-            "orientation)" for name, r in ratios.items()
-            if any(r[k] > EXTRAPOLATION_RATIO for k in RATIO_KEYS)]  # NaN compares False
+    over, still = [], []
+    for name, r in ratios.items():
+        counted = _moving_figures(mean_errors.get(name) if mean_errors else None)
+        still += [f"{name}'s {label}" for key, label in zip(RATIO_KEYS, ("position", "orientation"))
+                  if not counted[key]]
+        if any(counted[k] and r[k] > EXTRAPOLATION_RATIO for k in RATIO_KEYS):  # NaN compares False
+            over.append(f"{name} ({r['oracle_to_mean_position']:.2f} in position, {r['oracle_to_mean_orientation']:.2f} "
+                        "in orientation)")
     if not over:
         return None
-    return (f"this split tests extrapolation rather than relocalization: the oracle nearest training pose is above "
+    text = (f"this split tests extrapolation rather than relocalization: the oracle nearest training pose is above "
             f"{EXTRAPOLATION_RATIO:g} of the mean pose's median error on {', '.join(over)}, so the test asks for "
             "poses that no training window had")
+    if still:
+        text += (f" (not counted: {', '.join(still)}, where the mean pose is within {100 * STATIC_POSITION_M:g} cm / "
+                 f"{STATIC_ORIENTATION_DEG:g} deg and there is nothing to relocalize)")
+    return text
+
+
+def _moving_figures(mean: dict[str, float] | None) -> dict[str, bool]:
+    """Per ratio key, whether the sequence moves in that figure (True without the mean pose's figures)."""
+    if mean is None:
+        return {key: True for key in RATIO_KEYS}
+    return {RATIO_KEYS[0]: not float(mean["median_position_m"]) < STATIC_POSITION_M,
+            RATIO_KEYS[1]: not float(mean["median_orientation_deg"]) < STATIC_ORIENTATION_DEG}
 
 
 def fitted_on_text(num_train: list[int], *, train_stride: int | None = 1, max_train_images: int | None = None,
