@@ -30,6 +30,7 @@ def add_inspect(sub) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--png", metavar="FILE", help="also draw a few event images into FILE")
     _add_reader_options(p)
+    _add_groundtruth_option(p)
 
 
 def run_inspect(args) -> int:
@@ -66,6 +67,7 @@ def add_images(sub) -> None:
     p.add_argument("--fraction", type=float, default=1.0, help="keep the last F of each window's events")
     p.add_argument("--representation", default="polarity", choices=sorted(REPRESENTATIONS))
     _add_reader_options(p)
+    _add_groundtruth_option(p)
 
 
 def run_images(args) -> int:
@@ -252,6 +254,7 @@ def add_train(sub) -> None:
     p.add_argument("--init", metavar="CKPT", help="start from another checkpoint's weights (fine-tuning)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_reader_options(p)
+    _add_groundtruth_option(p, several="--data")
 
 
 def run_train(args) -> int:
@@ -271,10 +274,11 @@ def run_train(args) -> int:
         config_path = packaged_config("novel")  # the novel-split recipe (configs/novel.toml)
         _say(f"--split novel: training with {config_path.name} (give --config to choose another)")
     config = load_config(config_path, overrides)
+    truths = _paired_groundtruth(args.groundtruth, args.data, "--data")
     sequences = [read_sequence(path, sensor_size=tuple(args.sensor_size) if args.sensor_size else None,
                                sort=args.sort, use_cache=not args.no_cache,
-                               progress=sys.stderr.isatty() and _is_main_process())
-                 for path in args.data]
+                               progress=sys.stderr.isatty() and _is_main_process(), groundtruth=gt)
+                 for path, gt in zip(args.data, truths)]
     result = train(config, sequences, args.out, resume=args.resume, init=args.init, progress=not args.no_progress,
                    resume_keys=explicit_keys(config_path, overrides), force=args.force)
     if not _is_main_process():
@@ -314,6 +318,10 @@ def add_evaluate(sub) -> None:
                    help="score at most N test windows per sequence, evenly spaced (model and floors alike)")
     p.add_argument("--out", metavar="DIR", help="also write the side-by-side table as DIR/comparison.md and .csv")
     p.add_argument("--progress", action="store_true", help="show a progress bar")
+    p.add_argument("--groundtruth", nargs="+", metavar="GT.txt",
+                   help="separate ground-truth files (TUM: t px py pz qx qy qz qw), one per --data path in its "
+                        "order (without --data: one per sequence of the run); a run trained with --groundtruth "
+                        "reads its files again without it")
 
 
 def _parse_fractions(text: str | None):
@@ -336,7 +344,7 @@ def run_evaluate(args) -> int:
     fractions = _parse_fractions(args.fractions)
     results = [evaluate_run(run, data=args.data, fractions=fractions, device=args.device,
                             mc_samples=args.mc_samples, batch_size=args.batch_size, plots=not args.no_plots,
-                            progress=args.progress, max_test_windows=args.max_test)
+                            progress=args.progress, max_test_windows=args.max_test, groundtruth=args.groundtruth)
                for run in args.runs]
     table = compare_runs(results)
     floors = floors_table(results)
@@ -511,6 +519,7 @@ def add_convert(sub) -> None:
                         "(largest, fastest to read)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_reader_options(p)
+    _add_groundtruth_option(p)
 
 
 def run_convert(args) -> int:
@@ -521,7 +530,7 @@ def run_convert(args) -> int:
     t_start = time.perf_counter()
     result = convert_to_hdf5(args.source, args.out, sensor_size=tuple(args.sensor_size) if args.sensor_size else None,
                              sort=args.sort, use_cache=not args.no_cache, compression=args.compression,
-                             progress=not args.no_progress and sys.stderr.isatty())
+                             progress=not args.no_progress and sys.stderr.isatty(), groundtruth=args.groundtruth)
     poses = f", {result.num_poses} poses" if result.num_poses else ""
     print(f"wrote {result.num_events} events ({result.width} x {result.height}, t in {result.time_unit}){poses} to "
           f"{result.path}: {result.size_bytes / 2**20:.1f} MiB, {args.compression}, "
@@ -603,6 +612,26 @@ def _add_reader_options(p) -> None:
     p.add_argument("--no-cache", action="store_true", help="do not read or write the binary event cache")
 
 
+def _add_groundtruth_option(p, *, several: str | None = None) -> None:
+    """``--groundtruth``: a separate ground-truth file for the sequence, or with ``several`` (the
+    option that names the sequences) one per sequence, in its order."""
+    what = "separate ground-truth file" + ("s, one per " + several + " path in its order" if several else "")
+    p.add_argument("--groundtruth", nargs="+" if several else None, metavar="GT.txt", default=None,
+                   help=f"{what}: a TUM trajectory 't px py pz qx qy qz qw' (groundtruth.txt's columns), seconds on "
+                        "the events' clock; its poses replace the source's own (for event-only recordings: "
+                        "HDF5, bags without poses, events.txt)")
+
+
+def _paired_groundtruth(groundtruth: list | None, sources: list, flag: str) -> list:
+    """One ground-truth file (or None) per source: ``groundtruth`` must have one per source."""
+    if not groundtruth:
+        return [None] * len(sources)
+    if len(groundtruth) != len(sources):
+        raise InputError(f"--groundtruth needs one file per {flag} path ({len(sources)}), got {len(groundtruth)}",
+                         path="command line", value=" ".join(groundtruth))
+    return list(groundtruth)
+
+
 def _read_sequence(args):
     from eventpose.io import read_sequence
 
@@ -612,6 +641,7 @@ def _read_sequence(args):
         sort=args.sort,
         use_cache=not args.no_cache,
         progress=sys.stderr.isatty(),
+        groundtruth=args.groundtruth,
     )
 
 

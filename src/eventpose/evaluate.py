@@ -166,6 +166,24 @@ def _resolve_sequence_paths(ckpt: dict, data: list | None) -> list[Path]:
     return paths
 
 
+def _resolve_groundtruth_paths(ckpt: dict, data: list | None, paths: list[Path],
+                               groundtruth: list | None) -> list[Path | None]:
+    """One separate ground-truth file (or None: the sequence's own) per resolved sequence path:
+    ``groundtruth[i]`` for ``data[i]`` (or for run sequence i without ``data``), else the one the
+    checkpoint records for that sequence."""
+    entries = ckpt["sequences"]
+    recorded = [Path(e["groundtruth"]) if e.get("groundtruth") else None for e in entries]
+    if not groundtruth:
+        return recorded
+    given = list(data) if data else [str(p) for p in paths]
+    if len(groundtruth) != len(given):
+        raise InputError(f"--groundtruth needs one file per {'--data path' if data else 'sequence of the run'} "
+                         f"({len(given)}), got {len(groundtruth)}", path="command line",
+                         value=" ".join(map(str, groundtruth)))
+    chosen = {Path(d): Path(g) for d, g in zip(given, groundtruth)}
+    return [chosen.get(Path(p), r) for p, r in zip(paths, recorded)]
+
+
 # ---------------------------------------------------------------------------------- evaluating
 def _check_split(seq, windows, split, name: str) -> None:
     """The run's split must have been made for ``windows``: the window count it records (or, in an
@@ -432,11 +450,15 @@ def evaluate_run(
     plots: bool = True,
     progress: bool = False,
     max_test_windows: int | None = None,
+    groundtruth: list | None = None,
 ) -> dict:
     """Evaluate the run folder (or checkpoint file) ``run`` on its test split (at most
     ``max_test_windows`` of its windows, evenly spaced, when given); results.json's
     dict (see the module docstring). ``data`` overrides the checkpoint's sequence paths (matched
-    by name; positionally for a one-sequence run). With ``write``, RUN/eval/ is written and the
+    by name; positionally for a one-sequence run). A sequence trained with a separate
+    ground-truth file reads that file again (the checkpoint records it); ``groundtruth`` names
+    others, one per ``data`` path in its order (without ``data``: one per run sequence). With
+    ``write``, RUN/eval/ is written and the
     dict gains "files" (relative to RUN/eval) and "eval_dir". InputError for a run without a
     checkpoint or data that does not match the run."""
     from eventpose.checkpoint import load_checkpoint
@@ -445,8 +467,10 @@ def evaluate_run(
     folder, ckpt_path = find_checkpoint(run)
     ckpt = load_checkpoint(ckpt_path)
     paths = _resolve_sequence_paths(ckpt, data)
+    truths = _resolve_groundtruth_paths(ckpt, data, paths, groundtruth)
     sizes = [(e.get("width"), e.get("height")) for e in ckpt["sequences"]]
-    sequences = [read_sequence(p, sensor_size=size if None not in size else None) for p, size in zip(paths, sizes)]
+    sequences = [read_sequence(p, sensor_size=size if None not in size else None, groundtruth=gt)
+                 for p, size, gt in zip(paths, sizes, truths)]
     evaluation = evaluate_checkpoint(ckpt, sequences, fractions=fractions, device=device, mc_samples=mc_samples,
                                      batch_size=batch_size, progress=progress, max_test_windows=max_test_windows)
     evaluation.results["run"] = str(folder)

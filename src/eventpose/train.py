@@ -553,12 +553,16 @@ def _sequence_entry(seq: Sequence, split: Split, config: TrainConfig) -> dict:
     ground-truth interval ``window_s`` (the median, s; the relocalizer's default window), the
     run's ``split_seed`` and the split (with the windows that trained and the thinning)."""
     path = None if seq.path is None else str(Path(seq.path).resolve())
+    groundtruth = None if seq.groundtruth_path is None else str(Path(seq.groundtruth_path).resolve())
     window_s = None
     if seq.poses is not None and len(seq.poses) > 1:
         # to the nanosecond: the float noise of the stamps would make 0.005 into 0.0050000000000000044
         window_s = round(float(np.median(np.diff(seq.poses.t))), 9)
-    return {"name": seq.name, "path": path, "width": seq.width, "height": seq.height, "window_s": window_s,
-            "split_seed": config.split_seed, "split": split.to_dict()}
+    entry = {"name": seq.name, "path": path, "width": seq.width, "height": seq.height, "window_s": window_s,
+             "split_seed": config.split_seed, "split": split.to_dict()}
+    if groundtruth is not None:
+        entry["groundtruth"] = groundtruth  # a separate file (--groundtruth): evaluate reads it again
+    return entry
 
 
 def _load_matching_weights(model: torch.nn.Module, ckpt: dict) -> None:

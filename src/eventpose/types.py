@@ -159,7 +159,10 @@ class Calibration:
 
 @dataclass(frozen=True, eq=False)
 class Sequence:
-    """One recording: events, optional ground truth and calibration, sensor size (width, height)."""
+    """One recording: events, optional ground truth and calibration, sensor size (width, height).
+
+    ``path`` is where it was read from; ``groundtruth_path`` the separate file its poses came from
+    (``--groundtruth``), None when they came with the recording."""
 
     name: str
     events: EventArray
@@ -168,6 +171,7 @@ class Sequence:
     width: int = DEFAULT_WIDTH
     height: int = DEFAULT_HEIGHT
     path: Path | None = field(default=None)
+    groundtruth_path: Path | None = field(default=None)
 
     @property
     def shape(self) -> tuple[int, int]:

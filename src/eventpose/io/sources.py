@@ -15,6 +15,8 @@ take the same keyword options as ever; a sequence reader gets them as one
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import os
 import sys
 from collections.abc import Iterator
@@ -22,8 +24,11 @@ from pathlib import Path
 from typing import BinaryIO, NamedTuple
 
 from eventpose.io import ecd, hdf5, rosbag, text, zips
+from eventpose.errors import InputError
 from eventpose.io.columns import ReadOptions
 from eventpose.types import EventArray, Sequence
+
+log = logging.getLogger(__name__)
 
 #: bytes of events.txt per event, about: chunks of a whole source are ``block_size // 26`` events
 _TEXT_BYTES_PER_EVENT = 26
@@ -54,9 +59,14 @@ def read_sequence(
     cache_dir: str | os.PathLike | None = None,
     require_groundtruth: bool = True,
     progress: bool = False,
+    groundtruth: str | os.PathLike | None = None,
 ) -> Sequence:
     """Read a sequence folder or ``.zip`` (files at its top level or inside one folder), a ROS 1
     ``.bag`` or an HDF5 file.
+
+    ``groundtruth`` names a separate ground-truth file (:func:`pair_groundtruth`): a TUM
+    trajectory, ``t px py pz qx qy qz qw`` per line as groundtruth.txt has them, on the events'
+    clock. Its poses replace any the source holds, and the source need not hold any.
 
     Events come from the binary cache when it is fresh (see :mod:`eventpose.io.cache`; memory-
     mapped, read-only), else from events.txt, after which the cache is written. Ground truth is
@@ -71,7 +81,13 @@ def read_sequence(
     (:func:`eventpose.io.hdf5.read_hdf5_events`); both are cached as events.txt is.
     """
     options = ReadOptions(sensor_size=sensor_size, sort=sort, use_cache=use_cache, cache_dir=cache_dir,
-                          require_groundtruth=require_groundtruth, progress=progress)
+                          require_groundtruth=require_groundtruth and groundtruth is None, progress=progress)
+    seq = _read_source(path, options)
+    return seq if groundtruth is None else pair_groundtruth(seq, groundtruth)
+
+
+def _read_source(path: str | os.PathLike, options: ReadOptions) -> Sequence:
+    """The sequence at ``path`` from the reader of its format."""
     if _is_bag(path):
         return rosbag.read_bag_sequence(path, options)
     if hdf5.is_hdf5_file(path):
@@ -80,6 +96,25 @@ def read_sequence(
     if h5_events is not None:
         return ecd.read_ecd_sequence(path, options, events=lambda: hdf5.read_hdf5_events_cached(h5_events, options))
     return ecd.read_ecd_sequence(path, options, other_event_files=hdf5.EVENTS_FILES)
+
+
+def pair_groundtruth(seq: Sequence, groundtruth: str | os.PathLike) -> Sequence:
+    """``seq`` with the poses of the file ``groundtruth`` (read and checked as groundtruth.txt
+    is: :func:`eventpose.io.ecd.read_groundtruth`; a TUM trajectory has the same columns and
+    ``#`` comments) instead of its own, and ``groundtruth_path`` set. The times must be on the
+    events' clock (seconds); no shift is guessed. InputError naming the file when its poses
+    and the events do not overlap in time (another clock: a TUM file of absolute stamps beside
+    events from zero, say)."""
+    poses = ecd.read_groundtruth(groundtruth)
+    events = seq.events
+    if len(events) and (poses.t[-1] < events.t[0] or poses.t[0] > events.t[-1]):
+        raise InputError(f"the ground truth spans {poses.t[0]!r} to {poses.t[-1]!r} s and the events of {seq.name} "
+                         f"{float(events.t[0])!r} to {float(events.t[-1])!r} s: no overlap (are both in seconds on "
+                         "one clock?)", path=groundtruth)
+    if seq.poses is not None:
+        log.warning("%s: its own ground truth (%d poses) is replaced by %s's (%d poses)", seq.path or seq.name,
+                    len(seq.poses), groundtruth, len(poses))
+    return dataclasses.replace(seq, poses=poses, groundtruth_path=Path(groundtruth))
 
 
 # ----------------------------------------------------------------------------------- events
@@ -236,24 +271,35 @@ def convert_to_hdf5(
     use_cache: bool = True,
     compression: str = hdf5.DEFAULT_COMPRESSION,
     progress: bool = False,
+    groundtruth: str | os.PathLike | None = None,
 ) -> Conversion:
     """Write the events of ``source`` into the HDF5 file ``out``
     (:func:`eventpose.io.hdf5.write_hdf5_events`).
 
     ``source`` is a sequence (a folder, a .zip, a ROS .bag or an HDF5 file, read by
     :func:`read_sequence` without requiring ground truth; its poses and calibration are written
-    too) or an events file (events.txt, read by :func:`read_events`). The whole source is read
-    before ``out`` is written, so ``out`` may replace it.
+    too) or an events file (events.txt, read by :func:`read_events`); ``groundtruth``, a
+    separate ground-truth file whose poses are written instead (:func:`pair_groundtruth`). The
+    whole source is read before ``out`` is written, so ``out`` may replace it.
     """
+    seq = _read_for_conversion(source, sensor_size=sensor_size, sort=sort, use_cache=use_cache, progress=progress,
+                               groundtruth=groundtruth)
+    path = hdf5.write_hdf5_events(out, seq.events, (seq.width, seq.height), poses=seq.poses,
+                                  calibration=seq.calibration, compression=compression, progress=progress)
+    return Conversion(path, len(seq.events), 0 if seq.poses is None else len(seq.poses), seq.width, seq.height,
+                      hdf5.events_time_unit(path), os.path.getsize(path))
+
+
+def _read_for_conversion(source: str | os.PathLike, *, sensor_size, sort: bool, use_cache: bool, progress: bool,
+                         groundtruth: str | os.PathLike | None) -> Sequence:
+    """What a conversion writes: a sequence source read as a sequence (ground truth optional),
+    an events file as a sequence of its events alone (named by its stem); then paired with
+    ``groundtruth`` when given."""
     source_path = Path(source)
-    poses = calibration = None
     if source_path.is_dir() or hdf5.is_hdf5_file(source_path) or _is_bag(source_path) or zips.is_zip(source_path):
         seq = read_sequence(source_path, sensor_size=sensor_size, sort=sort, use_cache=use_cache,
                             require_groundtruth=False, progress=progress)
-        events, size, poses, calibration = seq.events, (seq.width, seq.height), seq.poses, seq.calibration
     else:
-        events, size = read_events(source_path, sensor_size=sensor_size, sort=sort, progress=progress)
-    path = hdf5.write_hdf5_events(out, events, size, poses=poses, calibration=calibration, compression=compression,
-                                  progress=progress)
-    return Conversion(path, len(events), 0 if poses is None else len(poses), size[0], size[1],
-                      hdf5.events_time_unit(path), os.path.getsize(path))
+        events, (width, height) = read_events(source_path, sensor_size=sensor_size, sort=sort, progress=progress)
+        seq = Sequence(source_path.stem, events, None, None, width, height, source_path)
+    return seq if groundtruth is None else pair_groundtruth(seq, groundtruth)
