@@ -401,7 +401,7 @@ def test_unreadable_bags(tmp_path, monkeypatch, recording):
     ros2 = tmp_path / "ros2bag"
     ros2.mkdir()
     (ros2 / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
-    expect(lambda: read_sequence(ros2), "a ROS 2 bag", "rosbags-convert --src")
+    expect(lambda: read_sequence(ros2), str(ros2), "not a readable ROS 2 bag")  # ROS 2 bags: test_io_rosbag2.py
     # a truncated event message
     rec = Recording(num_messages=2, per_message=20)
     msgs = messages_of(rec, info=False, sensors=False)

@@ -1,9 +1,11 @@
-"""ROS 1 bags of event cameras: the Event Camera Dataset's ``.bag`` files and recordings made with
-the rpg_dvs_ros driver, read into a :class:`~eventpose.types.Sequence`.
+"""ROS bags of event cameras: the Event Camera Dataset's ``.bag`` files, recordings made with the
+rpg_dvs_ros driver (ROS 1) and ROS 2 bags of the same messages, read into a
+:class:`~eventpose.types.Sequence`.
 
-Only ROS 1 bags (format 2.0, what ``rosbag record`` writes) are read. A ROS 2 bag (a folder with
-metadata.yaml, a .db3 or an .mcap) is an InputError that says how to convert it
-(``rosbags-convert --src BAG --dst BAG.bag``). Reading needs the ``ros`` extra
+ROS 1 bags (format 2.0, what ``rosbag record`` writes) and ROS 2 bags (a folder with
+metadata.yaml, or its .db3 or .mcap file alone; sqlite3 or MCAP storage, what ``ros2 bag record``
+writes) are read with the same topic choices and the same checks; ROS 2 messages are CDR
+(:mod:`eventpose.io.cdr` parses the event arrays). Reading needs the ``ros`` extra
 (``pip install 'eventpose[ros]'``: the pure-Python ``rosbags``), imported only when a bag is read.
 
 Topics (each can be named instead):
@@ -22,7 +24,8 @@ bytes with numpy, following a layout compiled from the message definition stored
 (for ``dvs_msgs/EventArray``: Header, uint32 height, uint32 width, then a uint32 count and packed
 13-byte events ``uint16 x, uint16 y, uint32 sec, uint32 nsec, uint8 polarity``), straight into
 preallocated columns. The events are cached like a sequence folder's (:mod:`eventpose.io.cache`),
-together with the poses and the calibration, so a second read only memory-maps them.
+together with the poses and the calibration, so a second read only memory-maps them (a ROS 2
+bag folder is keyed by its one storage file; one split over several files is not cached).
 
 Time origin: the dataset's text files were written from these bags by rpg_dvs_ros's
 ``extract_davis_bag_files.py --reset_time``, which subtracts the earliest of: the first event's
@@ -46,6 +49,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import sqlite3
 import json
 import logging
 import os
@@ -58,7 +62,7 @@ from pathlib import Path
 import numpy as np
 
 from eventpose.errors import InputError, one_line
-from eventpose.io import cache, columns
+from eventpose.io import cache, cdr, columns
 from eventpose.io.columns import ReadOptions
 from eventpose.types import Calibration, EventArray, PoseArray, Sequence
 
@@ -87,6 +91,12 @@ DVS_EVENT_ARRAY_MSG = ("std_msgs/Header header\nuint32 height\nuint32 width\ndvs
                        "MSG: std_msgs/Header\nuint32 seq\ntime stamp\nstring frame_id\n"
                        "================================================================================\n"
                        "MSG: dvs_msgs/Event\n" + DVS_EVENT_MSG)
+#: the same, as a ROS 2 port of the driver declares them (ROS 2's Header has no seq)
+DVS_EVENT_ARRAY_MSG_ROS2 = ("std_msgs/Header header\nuint32 height\nuint32 width\ndvs_msgs/Event[] events\n"
+                            "================================================================================\n"
+                            "MSG: dvs_msgs/Event\nuint16 x\nuint16 y\nbuiltin_interfaces/Time ts\nbool polarity\n")
+#: a ROS 2 bag's storage files
+ROS2_STORAGE_SUFFIXES = (".db3", ".mcap")
 
 _NS = 1_000_000_000
 _CACHE_VERSION = "rosbag-2"  # 2: the poses and calibration inside the cache entry
@@ -145,7 +155,8 @@ def read_bag(
     require_groundtruth: bool = True,
     progress: bool = False,
 ) -> Sequence:
-    """Read a ROS 1 bag into a :class:`Sequence` named by the bag's stem.
+    """Read a ROS 1 or ROS 2 bag into a :class:`Sequence` named by the bag's stem (a ROS 2
+    bag: its folder, or its .db3 or .mcap file).
 
     Events: ``t`` float64 s from ``time_origin`` (see the module doc: by default the same times
     as the dataset's txt files), ``x``/``y`` uint16, ``p`` int8 ±1 (the message's bool polarity).
@@ -162,7 +173,7 @@ def read_bag(
     on that topic, the event in it and the value: a pixel outside the sensor, a time going
     backwards, a quaternion more than 1 % off unit, a truncated message; also for no event topic
     (listing the bag's topics), no ground-truth topic when ``require_groundtruth``, a topic named
-    that is missing or of another type, an empty or damaged bag, a ROS 2 bag, or rosbags missing.
+    that is missing or of another type, an empty or damaged bag, or rosbags missing.
 
     >>> seq = read_bag("shapes_6dof.bag")                       # doctest: +SKIP
     >>> seq.shape, seq.calibration is not None                 # doctest: +SKIP
@@ -197,7 +208,9 @@ def read_bag_sequence(
         return _read(path, options=options, events_topic=events_topic, pose_topic=pose_topic,
                      camera_info_topic=camera_info_topic, time_origin=time_origin, poses=True, warn_sensor_size=True)
 
-    entry = cache.read_through(path, key, read, use_cache=options.use_cache, cache_dir=options.cache_dir,
+    source = _cache_source(path)
+    entry = cache.read_through(source or path, key, read, use_cache=options.use_cache and source is not None,
+                               cache_dir=options.cache_dir,
                                accept=lambda e: e.poses is not None or not options.require_groundtruth)
     width, height = entry.sensor_size
     return Sequence(path.stem, entry.events, entry.poses, entry.calibration, width, height, path)
@@ -213,7 +226,7 @@ def read_bag_events(
     progress: bool = False,
     warn_sensor_size: bool = True,
 ) -> tuple[EventArray, tuple[int, int]]:
-    """The events of a ROS 1 bag and the sensor size ``(width, height)``, as :func:`read_bag`
+    """The events of a ROS bag and the sensor size ``(width, height)``, as :func:`read_bag`
     reads them (same topics, time origin, validation and errors), without the ground truth,
     calibration or cache. ``warn_sensor_size=False`` lets the bag's size win silently."""
     _check_time_origin(time_origin)
@@ -257,10 +270,17 @@ class EventLayout:
     polarity: str
     sec: str
     nsec: str | None
+    cdr: cdr.CdrEventLayout | None = None  # a ROS 2 message's layout (then ``prefix`` is its ops)
 
-    def parse(self, data: bytes | memoryview) -> tuple[np.ndarray, int, int]:
+    def parse(self, data: bytes | memoryview) -> tuple[np.ndarray | dict, int, int]:
         """``(records (count,), width, height)`` of one message's bytes; width and height are 0
-        where the type has none. The records are a read-only view of ``data``."""
+        where the type has none. The records are a read-only view of ``data`` (a ROS 2 one: a
+        dict of columns, :meth:`eventpose.io.cdr.CdrEventLayout.parse`)."""
+        if self.cdr is not None:
+            try:
+                return self.cdr.parse(data)
+            except cdr.BadCdrMessage as err:
+                raise _BadMessage(str(err)) from None
         off, width, height = 0, 0, 0
         try:
             for op in self.prefix:
@@ -290,12 +310,13 @@ class EventLayout:
         return np.frombuffer(data, self.record, count, off), width, height
 
 
-def compile_event_layout(types: dict, msgtype: str) -> EventLayout:
+def compile_event_layout(types: dict, msgtype: str, *, ros2: bool = False) -> EventLayout:
     """The :class:`EventLayout` of ``msgtype`` from parse trees (``{name: (constants, fields)}``,
     as ``rosbags.typesys.get_types_from_msg`` gives for a bag's stored definition). Supported:
     fixed-size fields, strings and a std_msgs/Header before one sequence of events whose fields
     are all fixed-size, with x, y, a polarity and a time stamp (``time`` or integer nanoseconds).
-    Raises _Unsupported otherwise."""
+    ``ros2``: the message is ROS 2's (its Header has no seq; CDR serialization). Raises
+    _Unsupported otherwise."""
     if msgtype not in types:
         raise _Unsupported(f"no definition of {_ros1_name(msgtype)}")
     prefix = []
@@ -304,27 +325,32 @@ def compile_event_layout(types: dict, msgtype: str) -> EventLayout:
             (element_kind, element), _ = info
             if element_kind != _NAME or element not in types:
                 raise _Unsupported(f"the sequence {name} does not hold messages")
-            return _compile_record(types, msgtype, tuple(prefix), element)
+            return _compile_record(types, msgtype, tuple(prefix), element, ros2)
         if kind == _NAME and info == _HEADER:
             header = types.get(_HEADER)
-            if header is not None and [(n, d) for n, d in header[1]] != [
-                    ("seq", (_BASE, ("uint32", 0))), ("stamp", (_NAME, _TIME)), ("frame_id", (_BASE, ("string", 0)))]:
-                raise _Unsupported("its std_msgs/Header is not ROS 1's (seq, stamp, frame_id)")
+            expected = _ROS2_HEADER if ros2 else [("seq", (_BASE, ("uint32", 0))), *_ROS2_HEADER]
+            if header is not None and [(n, d) for n, d in header[1]] != expected:
+                raise _Unsupported(f"its std_msgs/Header is not ROS {2 if ros2 else 1}'s "
+                                   f"({', '.join(n for n, _ in expected)})")
             prefix.append(("header",))
         elif kind == _NAME and info in (_TIME, _DURATION):
-            prefix.append(("skip", 8))
+            prefix.append(("skip", 8, 4))
         elif kind == _BASE and info[0] == "string":
             prefix.append(("string",))
         elif kind == _BASE and info[0] in _FIXED:
             prefix.append(("field", name, struct.Struct("<" + _FIXED[info[0]][0])))
         elif kind == _ARRAY and info[0][0] == _BASE and info[0][1][0] in _FIXED:
-            prefix.append(("skip", np.dtype(_FIXED[info[0][1][0]][1]).itemsize * info[1]))
+            size = np.dtype(_FIXED[info[0][1][0]][1]).itemsize
+            prefix.append(("skip", size * info[1], size))
         else:
             raise _Unsupported(f"the field {name} before the events is not a fixed-size value, string or header")
     raise _Unsupported("no sequence of events")
 
 
-def _compile_record(types, msgtype, prefix, element) -> EventLayout:
+_ROS2_HEADER = [("stamp", (_NAME, _TIME)), ("frame_id", (_BASE, ("string", 0)))]
+
+
+def _compile_record(types, msgtype, prefix, element, ros2: bool) -> EventLayout:
     names, formats, time = [], [], None
     for name, (kind, info) in types[element][1]:
         if kind == _BASE and info[0] in _FIXED:
@@ -332,7 +358,7 @@ def _compile_record(types, msgtype, prefix, element) -> EventLayout:
             formats.append(_FIXED[info[0]][1])
         elif kind == _NAME and info in (_TIME, _DURATION):
             names += [f"{name}.sec", f"{name}.nsec"]
-            formats += ["<u4" if info == _TIME else "<i4", "<u4"]
+            formats += ["<u4" if info == _TIME and not ros2 else "<i4", "<u4"]  # ROS 2's sec is int32
             if info == _TIME and time is None:
                 time = (f"{name}.sec", f"{name}.nsec")
         else:
@@ -348,7 +374,8 @@ def _compile_record(types, msgtype, prefix, element) -> EventLayout:
     for field, label in (("x", "x"), ("y", "y"), (polarity, "polarity")):
         if field is None or record[field].kind not in "biu":
             raise _Unsupported(f"the events have no integer or bool {label}")
-    return EventLayout(msgtype, prefix, record, "x", "y", polarity, time[0], time[1])
+    layout = cdr.CdrEventLayout(prefix, tuple(zip(names, formats))) if ros2 else None
+    return EventLayout(msgtype, prefix, record, "x", "y", polarity, time[0], time[1], layout)
 
 
 # ---------------------------------------------------------------------------- reading a bag
@@ -365,33 +392,61 @@ class _Plan:
     camera_info: object  # a connection, or None
 
 
-def _import_rosbags(path: Path):
+@dataclass(frozen=True)
+class _Dialect:
+    """What differs between a ROS 1 and a ROS 2 bag: the reader, its error, the typestore of the
+    standard messages, how a stored definition is parsed and a message deserialized."""
+
+    ros2: bool
+    reader: type
+    reader_error: type
+    store: object
+    get_types_from_msg: object
+    get_types_from_idl: object
+
+    @property
+    def label(self) -> str:
+        return "ROS 2" if self.ros2 else "ROS 1"
+
+    def types_of(self, definition: str, msgtype: str, *, idl: bool = False) -> dict:
+        return (self.get_types_from_idl(definition) if idl else self.get_types_from_msg(definition, msgtype))
+
+    def deserialize(self, data, msgtype: str):
+        return (self.store.deserialize_cdr(data, msgtype) if self.ros2
+                else self.store.deserialize_ros1(data, msgtype))
+
+
+def _import_rosbags(path: Path, *, ros2: bool = False) -> _Dialect:
     try:
-        from rosbags.rosbag1 import Reader, ReaderError
-        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+        if ros2:
+            from rosbags.rosbag2 import Reader, ReaderError
+        else:
+            from rosbags.rosbag1 import Reader, ReaderError
+        from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
     except ImportError as err:
         raise InputError(f"reading ROS bags needs the rosbags package: {INSTALL_HINT} ({err})", path=path) from None
-    return Reader, ReaderError, Stores, get_types_from_msg, get_typestore
+    store = get_typestore(Stores.ROS2_HUMBLE if ros2 else Stores.ROS1_NOETIC)
+    return _Dialect(ros2, Reader, ReaderError, store, get_types_from_msg, get_types_from_idl)
 
 
-#: what a damaged bag raises from inside rosbags besides its ReaderError
-_DAMAGE = (struct.error, AssertionError, EOFError, KeyError, IndexError, OSError, RuntimeError)
+#: what a damaged bag raises from inside rosbags besides its ReaderError (sqlite3's for a
+#: damaged .db3; the MCAP reader's struct, zstd and lz4 errors are among these or ValueError)
+_DAMAGE = (struct.error, AssertionError, EOFError, KeyError, IndexError, OSError, RuntimeError, sqlite3.Error)
 
 
 @contextmanager
-def _open_bag(path: Path):
-    Reader, ReaderError, *_ = _import_rosbags(path)
-    if path.is_dir():
+def _open_bag(path: Path, dialect: _Dialect):
+    if path.is_dir() and not dialect.ros2:
         raise InputError("is a folder, not a ROS 1 bag", path=path)
     if not path.exists():
         raise InputError("no such file", path=path)
-    reader = Reader(path)
     try:
+        reader = dialect.reader(path)
         reader.open()
     except PermissionError:
         raise
-    except (ReaderError, *_DAMAGE) as err:
-        raise InputError(f"not a readable ROS 1 bag ({one_line(err)})", path=path) from None
+    except (dialect.reader_error, *_DAMAGE, ValueError, TypeError) as err:
+        raise InputError(f"not a readable {dialect.label} bag ({one_line(err)})", path=path) from None
     try:
         yield reader
     finally:
@@ -402,19 +457,16 @@ def _read(path: Path, *, options: ReadOptions, events_topic: str | None, pose_to
           camera_info_topic: str | None, time_origin: str, poses: bool, warn_sensor_size: bool) -> cache.CacheEntry:
     """The events (and with ``poses``, the ground truth and calibration) of the bag ``path``;
     ``options``' sensor size is checked already."""
-    if bag_kind(path) == "ros2":
-        raise InputError("a ROS 2 bag: eventpose reads ROS 1 bags; convert it first with "
-                         f"'rosbags-convert --src {path} --dst {path.with_suffix('').name}.bag'", path=path)
-    _, ReaderError, Stores, get_types_from_msg, get_typestore = _import_rosbags(path)
+    dialect = _import_rosbags(path, ros2=bag_kind(path) == "ros2")
+    ReaderError = dialect.reader_error
     require_poses = options.require_groundtruth
-    with _open_bag(path) as reader:
-        store = get_typestore(Stores.ROS1_NOETIC)
-        plan = _plan(reader, path, store, get_types_from_msg, events_topic=events_topic, pose_topic=pose_topic,
+    with _open_bag(path, dialect) as reader:
+        plan = _plan(reader, path, dialect, events_topic=events_topic, pose_topic=pose_topic,
                      camera_info_topic=camera_info_topic, poses=poses, require_poses=require_poses,
                      sensor_origin=time_origin == "dataset")
         calibration, info_size = None, None
         if plan.camera_info is not None:
-            calibration, info_size = _read_camera_info(reader, plan.camera_info, store, path, ReaderError)
+            calibration, info_size = _read_camera_info(reader, plan.camera_info, dialect, path)
         reading = _EventReading(path, plan, options.sensor_size, info_size, options.sort, warn_sensor_size)
         pose_ns, pose_values = [], []
         origin_ns = None
@@ -431,10 +483,11 @@ def _read(path: Path, *, options: ReadOptions, events_topic: str | None, pose_to
                     continue
                 try:
                     if conn.id in plan.pose_ids:
-                        stamp, values = _parse_pose(data, plan.pose_child)
+                        stamp, values = _parse_pose(data, plan.pose_child, cdr=dialect.ros2)
                         pose_ns.append(stamp)
                         pose_values.append(values)
-                    else:  # a sensor header stamp, for the dataset's origin
+                    else:  # a sensor header stamp, for the dataset's origin (at byte 4 in both:
+                        # after ROS 1's seq, after ROS 2's encapsulation header)
                         sec, nsec = _STAMP.unpack_from(data, 4)
                         stamp = sec * _NS + nsec
                         origin_ns = stamp if origin_ns is None else min(origin_ns, stamp)
@@ -445,7 +498,8 @@ def _read(path: Path, *, options: ReadOptions, events_topic: str | None, pose_to
         except InputError:
             raise
         except (ReaderError, *_DAMAGE, ValueError) as err:
-            raise InputError(f"the bag is damaged near a {topic} message ({one_line(err)})", path=path) from None
+            raise InputError(f"the bag is damaged after message {numbers.get(topic, 0)} of {topic} "
+                             f"({sum(numbers.values())} messages read; {one_line(err)})", path=path) from None
         finally:
             if bar is not None:
                 bar.close()
@@ -465,21 +519,21 @@ def _read(path: Path, *, options: ReadOptions, events_topic: str | None, pose_to
     return cache.CacheEntry(events, size, pose_array, calibration)
 
 
-def _plan(reader, path: Path, store, get_types_from_msg, *, events_topic: str | None, pose_topic: str | None,
+def _plan(reader, path: Path, dialect: _Dialect, *, events_topic: str | None, pose_topic: str | None,
           camera_info_topic: str | None, poses: bool, require_poses: bool, sensor_origin: bool) -> _Plan:
     """Choose the topics (see the module doc: :func:`_choose_events`, :func:`_choose_pose`,
     :func:`_choose_camera_info`) and compile the events' layout; with ``sensor_origin``, also
     read the image and IMU stamps of the dataset's time origin."""
     topics = _Topics(reader, path)
-    events_topic, layout = _choose_events(topics, events_topic, get_types_from_msg)
+    events_topic, layout = _choose_events(topics, events_topic, dialect)
     chosen_pose = _choose_pose(topics, pose_topic, require_poses) if poses else None
     if chosen_pose is not None:
         for c in topics.by_topic[chosen_pose]:
-            _check_standard(c, store, get_types_from_msg, path)
+            _check_standard(c, dialect, path)
     namespace = events_topic.rsplit("/", 1)[0] + "/"
     info = _choose_camera_info(topics, camera_info_topic, namespace, events_only=not poses)
     if info is not None and poses:
-        _check_standard(info, store, get_types_from_msg, path)
+        _check_standard(info, dialect, path)
     # the dataset's time origin: sensor messages under the events' namespace
     origin = [c for t, conns in topics.by_topic.items() if sensor_origin and t.startswith(namespace)
               and topics.kind_of[t] in ORIGIN_TYPES for c in conns]
@@ -517,7 +571,7 @@ class _Topics:
         return [t for t, m in self.kind_of.items() if m == msgtype]
 
 
-def _choose_events(topics: _Topics, events_topic: str | None, get_types_from_msg) -> tuple[str, EventLayout]:
+def _choose_events(topics: _Topics, events_topic: str | None, dialect: _Dialect) -> tuple[str, EventLayout]:
     """The events topic (``events_topic``, else the first ``dvs_msgs/EventArray`` one, else the
     first of another ``*/EventArray``) and the layout compiled from its stored definition."""
     path = topics.path
@@ -533,9 +587,10 @@ def _choose_events(topics: _Topics, events_topic: str | None, get_types_from_msg
     conn = topics.by_topic[events_topic][0]
     definition = _definition(conn)
     if not definition.strip() and conn.msgtype == EVENT_ARRAY_TYPE:
-        definition = DVS_EVENT_ARRAY_MSG
+        definition = DVS_EVENT_ARRAY_MSG_ROS2 if dialect.ros2 else DVS_EVENT_ARRAY_MSG
     try:
-        layout = compile_event_layout(get_types_from_msg(definition, conn.msgtype), conn.msgtype)
+        types = dialect.types_of(definition, conn.msgtype, idl=_is_idl(conn))
+        layout = compile_event_layout(types, conn.msgtype, ros2=dialect.ros2)
     except _Unsupported as err:
         raise InputError(f"{events_topic} ({_ros1_name(conn.msgtype)}) is not an event array eventpose can read: "
                          f"{err}", path=path) from None
@@ -589,14 +644,20 @@ def _definition(conn) -> str:
     return getattr(msgdef, "data", msgdef) or ""
 
 
-def _check_standard(conn, store, get_types_from_msg, path) -> None:
-    """InputError unless ``conn``'s stored definition is the standard ROS 1 one (empty: trusted),
-    which the fixed layouts of the pose and CameraInfo parsers assume."""
+def _is_idl(conn) -> bool:
+    """Whether a ROS 2 connection stores its definition as IDL (else .msg text)."""
+    return getattr(getattr(conn.msgdef, "format", None), "name", "") == "IDL"
+
+
+def _check_standard(conn, dialect: _Dialect, path) -> None:
+    """InputError unless ``conn``'s stored definition is the standard ROS 1 (or 2) one (empty:
+    trusted), which the fixed layouts of the pose and CameraInfo parsers assume."""
+    store = dialect.store
     definition = _definition(conn)
     if not definition.strip():
         return
     try:
-        types = get_types_from_msg(definition, conn.msgtype)
+        types = dialect.types_of(definition, conn.msgtype, idl=_is_idl(conn))
     except Exception as err:
         raise InputError(f"{conn.topic}: cannot parse the message definition stored in the bag "
                          f"({one_line(err)})", path=path) from None
@@ -604,8 +665,8 @@ def _check_standard(conn, store, get_types_from_msg, path) -> None:
     for name, (_, fields) in types.items():
         have = known.get(name)
         if have is not None and [(n.lower(), d) for n, d in have[1]] != [(n.lower(), d) for n, d in fields]:
-            raise InputError(f"{conn.topic}: the bag's {_ros1_name(name)} is not the standard ROS 1 message",
-                             path=path)
+            raise InputError(f"{conn.topic}: the bag's {_ros1_name(name)} is not the standard {dialect.label} "
+                             "message", path=path)
 
 
 class _EventReading:
@@ -624,7 +685,7 @@ class _EventReading:
         self.base_sec: int | None = None
         self.first_ns: int | None = None  # the smallest first-event stamp of a message
         self.prev = -np.inf  # the last event's time, ns from base
-        capacity = max(os.stat(path).st_size // plan.layout.record.itemsize, 1) + 1024  # an upper bound, unless compressed
+        capacity = max(_bag_size(path) // plan.layout.record.itemsize, 1) + 1024  # an upper bound, unless compressed
         try:
             self.columns = columns.EventColumns(capacity, populate=False)
         except MemoryError:
@@ -648,7 +709,7 @@ class _EventReading:
         layout = self.layout
         records, width, height = layout.parse(data)
         width, height = self._sensor(width, height)
-        n = len(records)
+        n = len(records[layout.x])
         if n == 0:
             return
         x, y, polarity = records[layout.x], records[layout.y], records[layout.polarity]
@@ -715,16 +776,27 @@ def _to_seconds(t: np.ndarray, base_sec: int, origin_ns: int | None) -> np.ndarr
     return t
 
 
-def _parse_pose(data: bytes | memoryview, child: bool) -> tuple[int, tuple]:
+def _parse_pose(data: bytes | memoryview, child: bool, *, cdr: bool = False) -> tuple[int, tuple]:
     """(stamp ns, (px, py, pz, qx, qy, qz, qw)) of a serialized pose message: a header, a string
-    for the types that have a child_frame_id, then seven float64."""
+    for the types that have a child_frame_id, then seven float64. ROS 1: a header of seq, stamp
+    and frame_id, nothing aligned. ``cdr`` (ROS 2): a 4-byte encapsulation header, then a
+    header of stamp and frame_id, strings aligned to 4 and the floats to 8 from byte 4."""
     sec, nsec = _STAMP.unpack_from(data, 4)
     (length,) = _U32.unpack_from(data, 12)
     off = 16 + length
     if child:
+        if cdr:
+            off += -(off - 4) % 4
         (length,) = _U32.unpack_from(data, off)
         off += 4 + length
+    if cdr:
+        if bytes(data[:2]) not in _CDR_LE:
+            raise _BadMessage("is not little-endian CDR")
+        off += -(off - 4) % 8
     return sec * _NS + nsec, _POSE.unpack_from(data, off)
+
+
+_CDR_LE = cdr.CDR_LE
 
 
 def _pose_array(path: Path, topic: str, stamps: list[int], values: list[tuple], base_sec: int | None,
@@ -751,23 +823,23 @@ def _pose_array(path: Path, topic: str, stamps: list[int], values: list[tuple], 
     return columns.canonical_poses(t, table[:, :3], table[:, 3:])
 
 
-def _read_camera_info(reader, conn, store, path, reader_error) -> tuple[Calibration | None, tuple[int, int] | None]:
+def _read_camera_info(reader, conn, dialect: _Dialect, path) -> tuple[Calibration | None, tuple[int, int] | None]:
     """(calibration or None when K is all zeros, (width, height) or None) of the first message."""
     messages = reader.messages(connections=[conn])
     try:
         _, _, data = next(messages)
-        msg = store.deserialize_ros1(data, CAMERA_INFO_TYPE)
+        msg = dialect.deserialize(data, CAMERA_INFO_TYPE)
     except StopIteration:
         return None, None
-    except (reader_error, *_DAMAGE, ValueError) as err:
+    except (dialect.reader_error, *_DAMAGE, ValueError) as err:
         raise InputError(f"{conn.topic} message 1: unreadable ({one_line(err)})", path=path) from None
     finally:
         messages.close()
     size = (int(msg.width), int(msg.height)) if msg.width > 0 and msg.height > 0 else None
-    k = np.asarray(msg.K, dtype=np.float64)
+    k = np.asarray(msg.K if hasattr(msg, "K") else msg.k, dtype=np.float64)  # ROS 2 spells them k, d
     if not np.any(k):
         return None, size
-    d = [float(v) for v in np.asarray(msg.D, dtype=np.float64)]
+    d = [float(v) for v in np.asarray(msg.D if hasattr(msg, "D") else msg.d, dtype=np.float64)]
     if len(d) > 5 or msg.distortion_model not in ("plumb_bob", "rational_polynomial", ""):
         log.warning("%s: %s's distortion model %r (%d coefficients) is kept as its first five", path, conn.topic,
                     msg.distortion_model, len(d))
@@ -792,6 +864,31 @@ class _BagCacheOptions(cache.CacheOptions):
 
 
 # ---------------------------------------------------------------------------------- helpers
+def _storage_files(path: Path) -> list[Path]:
+    """A ROS 2 bag folder's storage files (.db3, .mcap), else ``[path]``."""
+    if not path.is_dir():
+        return [path]
+    return sorted(p for p in path.iterdir() if p.suffix.lower() in ROS2_STORAGE_SUFFIXES and p.is_file())
+
+
+def _cache_source(path: Path) -> Path | None:
+    """The file whose fingerprint keys a bag's cache entry: the bag, or a ROS 2 bag folder's one
+    storage file; None (not cached) for a folder split over several."""
+    files = _storage_files(path)
+    if len(files) != 1:
+        log.info("%s: %d storage files; its events are not cached", path, len(files))
+        return None
+    return files[0]
+
+
+def _bag_size(path: Path) -> int:
+    """Bytes of a bag's storage (0 when it cannot be read)."""
+    try:
+        return sum(os.stat(p).st_size for p in _storage_files(path))
+    except OSError:
+        return 0
+
+
 def _ros1_name(msgtype: str | None) -> str:
     """``dvs_msgs/msg/EventArray`` -> ``dvs_msgs/EventArray``, as ROS 1 tools write it."""
     return (msgtype or "?").replace("/msg/", "/")

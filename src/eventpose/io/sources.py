@@ -3,7 +3,8 @@
 - a folder or ``.zip`` in the Event Camera Dataset layout, an ``events.txt`` or a stream of one:
   :mod:`eventpose.io.ecd`; a folder whose events are an ``events.h5`` (no events.txt) reads them
   with :mod:`eventpose.io.hdf5` and the rest of the folder as a sequence folder;
-- a ROS 1 ``.bag`` (a ROS 2 one is refused with how to convert it): :mod:`eventpose.io.rosbag`;
+- a ROS 1 ``.bag`` or a ROS 2 bag (a folder with metadata.yaml, a .db3 or an .mcap):
+  :mod:`eventpose.io.rosbag`;
 - an HDF5 file: :mod:`eventpose.io.hdf5`.
 
 The readers share their rules (:mod:`eventpose.io.columns`) and the event cache
@@ -62,7 +63,7 @@ def read_sequence(
     groundtruth: str | os.PathLike | None = None,
 ) -> Sequence:
     """Read a sequence folder or ``.zip`` (files at its top level or inside one folder), a ROS 1
-    ``.bag`` or an HDF5 file.
+    ``.bag``, a ROS 2 bag (folder, .db3 or .mcap) or an HDF5 file.
 
     ``groundtruth`` names a separate ground-truth file (:func:`pair_groundtruth`): a TUM
     trajectory, ``t px py pz qx qy qz qw`` per line as groundtruth.txt has them, on the events'
@@ -74,7 +75,7 @@ def read_sequence(
     is optional. The name is the folder's name or the zip's stem. Raises InputError for a missing
     events.txt (always) or groundtruth.txt (when required) and for any bad line.
 
-    A ROS 1 ``.bag`` is read by :func:`eventpose.io.rosbag.read_bag` with its default topics and
+    A ROS bag (1 or 2) is read by :func:`eventpose.io.rosbag.read_bag` with its default topics and
     time origin (the dataset's text files' zero), cached the same way. An HDF5 file is read by
     :func:`eventpose.io.hdf5.read_hdf5_sequence` (its ``poses`` dataset is the ground truth). A
     folder with an events.h5 (or events.hdf5) and no events.txt reads its events from that file
