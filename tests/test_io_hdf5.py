@@ -164,7 +164,7 @@ def test_table_layout_like_events_txt(tmp_path):
     rec = Recording(n=500, seed=3)
     table = np.column_stack([rec.seconds(1_000_000), rec.x, rec.y, np.where(rec.p01 > 0, 1.0, -1.0)])
     with h5py.File(tmp_path / "table.h5", "w") as f:
-        f.create_dataset("events", data=table)
+        f.create_dataset("events", data=table).attrs["columns"] = "t x y p"
     events, _ = read_hdf5_events(tmp_path / "table.h5")
     assert_events(events, table[:, 0], rec.x, rec.y, rec.p01)
 
@@ -377,7 +377,7 @@ def test_pixel_outside_the_sensor(tmp_path):
     assert "--sensor-size" not in text
     table = np.array([[0.0, 1.0, 2.0, 1.0], [0.1, 1.5, 2.0, 0.0]])
     with h5py.File(tmp_path / "t.h5", "w") as f:
-        f.create_dataset("events", data=table)
+        f.create_dataset("events", data=table).attrs["columns"] = "t x y p"
     expect(lambda: read_hdf5_events(tmp_path / "t.h5"), "events[1, 1]: pixel x (column) must be a whole number (1.5)")
     # the CLI: one line, exit 2
     assert main(["inspect", str(tmp_path / "x.h5")]) == 2
@@ -385,11 +385,11 @@ def test_pixel_outside_the_sensor(tmp_path):
 
 def test_no_events_layout_lists_the_datasets(tmp_path):
     with h5py.File(tmp_path / "other.h5", "w") as f:
-        f.create_dataset("davis/left/events", data=np.zeros((3, 4)))
+        f.create_dataset("davis/left/events", data=np.zeros((3, 5)))  # not MVSEC's (N, 4)
         f.create_dataset("events/ts", data=np.zeros(3))
         f.create_dataset("events/xs", data=np.zeros(3))
     expect(lambda: read_hdf5_events(tmp_path / "other.h5"), "no events found: expected 1-D datasets t, x, y, p",
-           "the file has davis/left/events (float64, (3, 4)), events/ts (float64, (3,)), events/xs (float64, (3,))")
+           "the file has davis/left/events (float64, (3, 5)), events/ts (float64, (3,)), events/xs (float64, (3,))")
     with h5py.File(tmp_path / "empty.h5", "w") as f:
         for name in "txyp":
             f.create_dataset(f"events/{name}", shape=(0,), dtype=np.int64)

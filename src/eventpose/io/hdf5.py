@@ -9,7 +9,12 @@ Layouts, detected from the file's structure (the first that fits, in this order)
 - **compound**: a dataset ``events`` or ``CD/events`` of records with fields ``x``, ``y``, ``p``
   and ``t`` in any order (Prophesee's layout; their files are compressed with the ECF codec,
   which h5py reads only once Prophesee's ``hdf5_ecf`` plugin is on ``HDF5_PLUGIN_PATH``);
-- **table**: a dataset ``events`` of shape (N, 4) with the columns ``t x y p`` of events.txt.
+- **table**: a dataset ``events`` of shape (N, 4) whose attribute ``columns`` names the order of
+  its columns (``"t x y p"``, events.txt's, or any other order of the four letters): without it
+  the order is not guessed, it is an error that says how to name it;
+- **MVSEC**: ``davis/left/events`` (else ``davis/right/events``), (N, 4) float64 ``x y t p`` (not
+  events.txt's order: recognised from where it is), times in seconds as recorded, polarity -1/+1;
+  the sensor is MVSEC's DAVIS 346, 346 x 260, unless ``sensor_size`` says otherwise.
 
 Times: a float ``t`` is in seconds, an integer one in microseconds (DSEC's and Prophesee's unit),
 unless the dataset (or, for columns, their group) has an attribute ``units`` or ``time_unit``
@@ -26,7 +31,10 @@ sensor is 640 x 480): pass it (``--sensor-size 640 480``).
 A file may also hold a sequence's ground truth, ``poses`` (M, 8) float ``t px py pz qx qy qz qw``
 (seconds on the events' clock, metres, unit quaternion), validated as groundtruth.txt is, and
 ``calibration`` (4 to 9 floats ``fx fy cx cy k1 k2 p1 p2 k3``), as :func:`write_hdf5_events`
-writes them.
+writes them; or MVSEC's ground truth (its ``*_gt.hdf5``): ``davis/left/pose`` (M, 4, 4) camera
+poses as homogeneous matrices and ``davis/left/pose_ts`` (M,) seconds, each rotation checked
+(orthonormal within 1 %, determinant +1, last row 0 0 0 1). :func:`read_hdf5_poses` reads
+either alone (for ``--groundtruth``).
 
 Reading needs the ``hdf5`` extra (``pip install 'eventpose[hdf5]'``), imported only when an HDF5
 file is read. As sequences (an HDF5 file, or a folder's events.h5) the events are cached like
@@ -45,6 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
+from eventpose import geometry
 from eventpose.atomic import atomic_path
 from eventpose.errors import InputError, one_line
 from eventpose.io import cache, columns
@@ -67,7 +76,15 @@ COMPRESSIONS = ("lzf", "gzip", "none")
 DEFAULT_COMPRESSION = "lzf"
 
 #: where the events may be, in the order they are looked for
-EVENT_LOCATIONS = ("events", "CD/events", "/")
+EVENT_LOCATIONS = ("events", "CD/events", "/", "davis/left/events", "davis/right/events")
+#: MVSEC's event tables: where they are, their column order, the sensor (DAVIS 346)
+MVSEC_LOCATIONS = ("davis/left/events", "davis/right/events")
+MVSEC_COLUMNS = {"x": 0, "y": 1, "t": 2, "p": 3}
+MVSEC_SENSOR_SIZE = (346, 260)
+#: MVSEC's ground truth: camera poses (M, 4, 4) and their times (M,)
+MVSEC_POSES = ("davis/left/pose", "davis/left/pose_ts")
+#: the attribute of an (N, 4) table that names its columns' order
+TABLE_COLUMNS_ATTRIBUTE = "columns"
 #: the names each column may have
 COLUMN_NAMES = {
     "t": ("t", "ts", "timestamp", "timestamps"),
@@ -75,7 +92,6 @@ COLUMN_NAMES = {
     "y": ("y", "ys"),
     "p": ("p", "ps", "polarity", "polarities"),
 }
-TABLE_COLUMNS = {"t": 0, "x": 1, "y": 2, "p": 3}
 #: unit names -> units per second
 TIME_UNITS = {
     "s": 1, "sec": 1, "second": 1, "seconds": 1,
@@ -210,7 +226,8 @@ def read_hdf5_sequence(path: str | os.PathLike, options: ReadOptions = ReadOptio
         poses = _read_poses(f, path)
         if poses is None and options.require_groundtruth:
             raise InputError(f"no ground truth: no dataset {POSES_DATASET} (M, 8) 't px py pz qx qy qz qw' "
-                             "(require_groundtruth=False reads events only)", path=path)
+                             "(require_groundtruth=False reads events only; MVSEC keeps its poses in its "
+                             "*_gt.hdf5: pass it with --groundtruth)", path=path)
         calibration = _read_calibration(f, path)
     events, (width, height) = read_hdf5_events_cached(path, options)
     return Sequence(Path(path).stem, events, poses, calibration, width, height, Path(path))
@@ -381,6 +398,7 @@ class _EventSource:
     num_events: int
     per_second: int  # time units per second
     t_offset: int | float
+    default_size: tuple[int, int] | None = None  # the layout's sensor when the file records none (MVSEC's)
 
     def dataset(self, field):
         return self.obj[self.fields[field]] if self.kind == "columns" else self.obj
@@ -428,15 +446,40 @@ def _find_events(f, path) -> _EventSource:
             source.per_second = _time_unit(path, obj, [obj], is_int=obj.dtype[found["t"]].kind in "iu")
             source.t_offset = _t_offset(path, [obj.parent, f])
             return _nonempty(source, path)
-        if (isinstance(obj, h5py.Dataset) and location == "events" and len(obj.shape) == 2 and obj.shape[1] == 4
-                and obj.dtype.kind in "iuf"):
-            source = _EventSource(Path(path), "table", obj, dict(TABLE_COLUMNS), obj.shape[0], 0, 0)
+        if (isinstance(obj, h5py.Dataset) and location in ("events", *MVSEC_LOCATIONS) and len(obj.shape) == 2
+                and obj.shape[1] == 4 and obj.dtype.kind in "iuf"):
+            mvsec = location in MVSEC_LOCATIONS
+            order = _table_columns(obj, path, default=MVSEC_COLUMNS if mvsec else None)
+            source = _EventSource(Path(path), "table", obj, order, obj.shape[0], 0, 0,
+                                  MVSEC_SENSOR_SIZE if mvsec else None)
             source.per_second = _time_unit(path, obj, [obj])
             source.t_offset = _t_offset(path, [f])
             return _nonempty(source, path)
     raise InputError("no events found: expected 1-D datasets t, x, y, p in a group events or CD/events or at the "
-                     "root, a dataset events or CD/events of records with fields t, x, y, p, or an (N, 4) dataset "
-                     f"events of columns t x y p; the file has {_listing(f)}", path=path)
+                     "root, a dataset events or CD/events of records with fields t, x, y, p, an (N, 4) dataset "
+                     f"events with an attribute columns, or MVSEC's davis/left/events; the file has {_listing(f)}",
+                     path=path)
+
+
+def _table_columns(ds, path, *, default: dict | None) -> dict:
+    """Which column of an (N, 4) table is t, x, y and p: its ``columns`` attribute (the four
+    letters in some order, spaces or commas between), else ``default`` (a layout known by its
+    place: MVSEC's x y t p); InputError when neither says (the order is never guessed)."""
+    if TABLE_COLUMNS_ATTRIBUTE not in ds.attrs:
+        if default is not None:
+            return dict(default)
+        raise InputError(f"{_name(ds)} is an (N, 4) table that does not say the order of its columns: name it in "
+                         f"an attribute {TABLE_COLUMNS_ATTRIBUTE}, 't x y p' for events.txt's order or 'x y t p' "
+                         f"for MVSEC's (h5py: f['{_name(ds)}'].attrs['{TABLE_COLUMNS_ATTRIBUTE}'] = 't x y p')",
+                         path=path, value=f"{ds.dtype}, {ds.shape}")
+    value = ds.attrs[TABLE_COLUMNS_ATTRIBUTE]
+    items = ([_attr_text(v) for v in np.ravel(value)] if np.ndim(value) and np.size(value) > 1
+             else _attr_text(value).replace(",", " ").split())
+    names = [v.lower() for v in items]
+    if sorted(names) != ["p", "t", "x", "y"]:
+        raise InputError(f"{_name(ds)}: attribute {TABLE_COLUMNS_ATTRIBUTE} must name the four columns t, x, y, p "
+                         "in their order", path=path, value=" ".join(items))
+    return {name: k for k, name in enumerate(names)}
 
 
 def _nonempty(source: _EventSource, path) -> _EventSource:
@@ -599,8 +642,9 @@ class _ChunkReader:
         self.source, self.sort = source, sort
         asked = None if sensor_size is None else columns.check_sensor_size(sensor_size)
         declared = _declared_sensor_size(source)
-        self.declared = declared is not None
-        self.sensor_size = columns.choose_sensor_size(declared, asked, name=source.path, whose="the file's", warn=warn)
+        self.declared = declared is not None or (asked is None and source.default_size is not None)
+        self.sensor_size = columns.choose_sensor_size(declared, asked or source.default_size, name=source.path,
+                                                      whose="the file's", warn=warn)
         self.prev_t = -np.inf
         self.num_backwards = 0
         self._scratch: dict[str, np.ndarray] = {}
@@ -741,12 +785,27 @@ def _number(value: np.generic) -> int | float | bool:
 
 
 # ------------------------------------------------------------------------- poses, calibration
+def read_hdf5_poses(path: str | os.PathLike) -> PoseArray:
+    """The ground truth of an HDF5 file alone: its ``poses`` dataset, or MVSEC's
+    ``davis/left/pose`` and ``pose_ts`` (its ``*_gt.hdf5``), validated (see the module doc),
+    normalised and canonical. InputError naming the file when it has neither."""
+    h5py = _import_h5py(path)
+    with _open_file(h5py, path) as f:
+        poses = _read_poses(f, path)
+        if poses is None:
+            raise InputError(f"no ground truth: no dataset {POSES_DATASET} (M, 8) 't px py pz qx qy qz qw' nor "
+                             f"MVSEC's {MVSEC_POSES[0]} (M, 4, 4) with {MVSEC_POSES[1]}; the file has {_listing(f)}",
+                             path=path)
+    return poses
+
+
 def _read_poses(f, path) -> PoseArray | None:
     """The ``poses`` dataset (M, 8) validated as :func:`eventpose.io.read_groundtruth` validates
-    groundtruth.txt, normalised and canonical; None when the file has none."""
+    groundtruth.txt, normalised and canonical (else MVSEC's, :func:`_read_mvsec_poses`); None
+    when the file has none."""
     ds = f.get(POSES_DATASET)
     if ds is None:
-        return None
+        return _read_mvsec_poses(f, path)
     if not hasattr(ds, "dtype") or len(ds.shape) != 2 or ds.shape[1] != 8 or ds.dtype.kind not in "iuf":
         raise InputError(f"{POSES_DATASET} must be an (M, 8) array of numbers 't px py pz qx qy qz qw'", path=path,
                          value=getattr(ds, "shape", "a group"))
@@ -764,6 +823,56 @@ def _read_poses(f, path) -> PoseArray | None:
 
     columns.check_poses(table[:, 0], table[:, 1:], fail)
     return columns.canonical_poses(table[:, 0], table[:, 1:4], table[:, 4:])
+
+
+#: how far a pose matrix's rotation may be from orthonormal (max |R^T R - I|), as quaternions' 1 %
+_ROTATION_TOLERANCE = 0.01
+
+
+def _read_mvsec_poses(f, path) -> PoseArray | None:
+    """MVSEC's ``davis/left/pose`` (M, 4, 4) camera-to-world matrices at ``pose_ts`` (M,)
+    seconds: each a rigid transform (last row 0 0 0 1, rotation orthonormal within 1 % with
+    determinant +1), then checked as groundtruth.txt is; None when the file has neither."""
+    h5py = sys.modules["h5py"]
+    pose_name, ts_name = MVSEC_POSES
+    ds, ts = f.get(pose_name), f.get(ts_name)
+    if ds is None and ts is None:
+        return None
+    if not isinstance(ds, h5py.Dataset) or not isinstance(ts, h5py.Dataset):
+        raise InputError(f"MVSEC's ground truth needs both {pose_name} and {ts_name}", path=path,
+                         value=_listing(f))
+    if ds.ndim != 3 or ds.shape[1:] != (4, 4) or ds.dtype.kind not in "iuf":
+        raise InputError(f"{pose_name} must be (M, 4, 4) numbers: homogeneous camera poses", path=path,
+                         value=f"{ds.dtype}, {ds.shape}")
+    if ts.shape != (ds.shape[0],) or ts.dtype.kind not in "iuf":
+        raise InputError(f"{ts_name} must be (M,) numbers, one time per pose of {pose_name} {ds.shape}", path=path,
+                         value=f"{ts.dtype}, {ts.shape}")
+    matrices, t = ds[()].astype(np.float64), ts[()].astype(np.float64)
+    if len(t) == 0:
+        raise InputError(f"no poses ({pose_name} is empty)", path=path)
+    finite = np.isfinite(matrices).all(axis=(1, 2))
+    if not finite.all():
+        row = int(np.flatnonzero(~finite)[0])
+        raise InputError(f"{pose_name}[{row}]: a value is not finite", path=path, value=matrices[row].tolist())
+    rotation = matrices[:, :3, :3]
+    off = np.abs(np.einsum("nji,njk->nik", rotation, rotation) - np.eye(3)).max(axis=(1, 2))
+    bad = (off > _ROTATION_TOLERANCE) | (np.linalg.det(rotation) < 0) | (
+        np.abs(matrices[:, 3] - [0.0, 0.0, 0.0, 1.0]).max(axis=1) > 1e-9)
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0])
+        raise InputError(f"{pose_name}[{row}]: not a rigid transform (rotation orthonormal within "
+                         f"{_ROTATION_TOLERANCE:.0%}, determinant +1, last row 0 0 0 1)", path=path,
+                         value=matrices[row].round(6).tolist())
+    q = geometry.matrix_to_quaternion(rotation)
+    values = np.column_stack([matrices[:, :3, 3], q])
+
+    def fail(row, field, message):
+        name = ts_name if field == "t" else pose_name
+        raise InputError(f"{name}[{row}]: {message}", path=path,
+                         value=repr(float(t[row])) if field == "t" else matrices[row].round(6).tolist())
+
+    columns.check_poses(t, values, fail)
+    return columns.canonical_poses(t, values[:, :3], values[:, 3:])
 
 
 def _read_calibration(f, path) -> Calibration | None:

@@ -103,10 +103,12 @@ def pair_groundtruth(seq: Sequence, groundtruth: str | os.PathLike) -> Sequence:
     """``seq`` with the poses of the file ``groundtruth`` (read and checked as groundtruth.txt
     is: :func:`eventpose.io.ecd.read_groundtruth`; a TUM trajectory has the same columns and
     ``#`` comments) instead of its own, and ``groundtruth_path`` set. The times must be on the
-    events' clock (seconds); no shift is guessed. InputError naming the file when its poses
-    and the events do not overlap in time (another clock: a TUM file of absolute stamps beside
-    events from zero, say)."""
-    poses = ecd.read_groundtruth(groundtruth)
+    events' clock (seconds); no shift is guessed. An HDF5 file gives its poses
+    (:func:`eventpose.io.hdf5.read_hdf5_poses`: a ``poses`` dataset, or MVSEC's
+    ``davis/left/pose`` of its ``*_gt.hdf5``). InputError naming the file when its poses and the
+    events do not overlap in time (another clock: a TUM file of absolute stamps beside events
+    from zero, say)."""
+    poses = hdf5.read_hdf5_poses(groundtruth) if hdf5.is_hdf5_file(groundtruth) else ecd.read_groundtruth(groundtruth)
     events = seq.events
     if len(events) and (poses.t[-1] < events.t[0] or poses.t[0] > events.t[-1]):
         raise InputError(f"the ground truth spans {poses.t[0]!r} to {poses.t[-1]!r} s and the events of {seq.name} "
