@@ -508,15 +508,17 @@ def run_export(args) -> int:
 
 # --------------------------------------------------------------------------------------- convert
 def add_convert(sub) -> None:
-    p = sub.add_parser("convert", help="convert events (and a sequence's ground truth) into an HDF5 file, "
-                                       "DSEC's layout")
+    p = sub.add_parser("convert", help="convert events (and a sequence's ground truth and calibration) into an HDF5 "
+                                       "file (DSEC's layout) or a folder in the dataset's text layout")
     p.add_argument("source", metavar="SEQ|events.txt",
-                   help="a sequence folder, .zip, ROS .bag or HDF5 file, or an events.txt")
-    p.add_argument("--out", required=True, metavar="FILE.h5",
-                   help="the HDF5 file to write (a sequence folder's events.h5 is read when it has no events.txt)")
+                   help="a sequence folder, .zip, ROS bag or HDF5 file, or an events.txt")
+    p.add_argument("--out", required=True, metavar="FILE.h5|DIR",
+                   help="an .h5 file: HDF5 (a sequence folder's events.h5 is read when it has no events.txt); "
+                        "anything else: a folder of events.txt (with a 'width height' first line), groundtruth.txt "
+                        "and calib.txt")
     p.add_argument("--compression", choices=("lzf", "gzip", "none"), default="lzf",
-                   help="lzf (default: fast, about a third of none's size), gzip (a little smaller, slower) or none "
-                        "(largest, fastest to read)")
+                   help="HDF5 only: lzf (default: fast, about a third of none's size), gzip (a little smaller, "
+                        "slower) or none (largest, fastest to read)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_reader_options(p)
     _add_groundtruth_option(p)
@@ -525,16 +527,17 @@ def add_convert(sub) -> None:
 def run_convert(args) -> int:
     import time
 
-    from eventpose.io import convert_to_hdf5
+    from eventpose.io import convert
+    from eventpose.io.hdf5 import HDF5_SUFFIXES
 
     t_start = time.perf_counter()
-    result = convert_to_hdf5(args.source, args.out, sensor_size=tuple(args.sensor_size) if args.sensor_size else None,
-                             sort=args.sort, use_cache=not args.no_cache, compression=args.compression,
-                             progress=not args.no_progress and sys.stderr.isatty(), groundtruth=args.groundtruth)
+    result = convert(args.source, args.out, sensor_size=tuple(args.sensor_size) if args.sensor_size else None,
+                     sort=args.sort, use_cache=not args.no_cache, compression=args.compression,
+                     progress=not args.no_progress and sys.stderr.isatty(), groundtruth=args.groundtruth)
     poses = f", {result.num_poses} poses" if result.num_poses else ""
+    form = args.compression if result.path.suffix.lower() in HDF5_SUFFIXES else "text"
     print(f"wrote {result.num_events} events ({result.width} x {result.height}, t in {result.time_unit}){poses} to "
-          f"{result.path}: {result.size_bytes / 2**20:.1f} MiB, {args.compression}, "
-          f"{time.perf_counter() - t_start:.1f} s")
+          f"{result.path}: {result.size_bytes / 2**20:.1f} MiB, {form}, {time.perf_counter() - t_start:.1f} s")
     return 0
 
 

@@ -4,7 +4,8 @@
   ``.bag`` (:func:`read_bag`, :mod:`eventpose.io.rosbag`) or an HDF5 file
   (:mod:`eventpose.io.hdf5`), with a binary cache of their events (:mod:`eventpose.io.cache`);
 - :func:`read_hdf5_events`, :func:`write_hdf5_events`: HDF5 event files (DSEC, Prophesee,
-  column or (N, 4) layouts; written in DSEC's); :func:`convert_to_hdf5`: any source into one;
+  column, (N, 4) and MVSEC layouts; written in DSEC's); :func:`convert`: any source into one
+  (:func:`convert_to_hdf5`) or into the dataset's text layout (:func:`convert_to_text`);
 - :func:`read_events`, :func:`read_groundtruth`, :func:`read_calibration`: one file each;
 - :func:`iter_events`: an events.txt (a file, a pipe, stdin) in validated chunks, as it arrives;
   :func:`iter_event_chunks`: any source in chunks, ``"-"`` for stdin;
@@ -23,7 +24,9 @@ from eventpose.io.hdf5 import read_hdf5_events, write_hdf5_events
 from eventpose.io.rosbag import read_bag
 from eventpose.io.sources import (
     Conversion,
+    convert,
     convert_to_hdf5,
+    convert_to_text,
     iter_event_chunks,
     iter_events,
     read_events,
@@ -34,8 +37,10 @@ from eventpose.windows import Gap, groundtruth_gaps, max_gap_s
 __all__ = [
     "Conversion",
     "Gap",
+    "convert",
     "ReadOptions",
     "convert_to_hdf5",
+    "convert_to_text",
     "groundtruth_gaps",
     "iter_event_chunks",
     "iter_events",

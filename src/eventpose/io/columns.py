@@ -41,6 +41,8 @@ MAX_POSITION_M = 1e9
 #: the largest |time| of a ground-truth stamp, in seconds (about 31,700 years): a time since
 #: 1970 in seconds is well inside, one in microseconds or nanoseconds is past it
 MAX_POSE_TIME_S = 1e12
+#: a quaternion's norm this many float64 epsilons from 1 is unit already (:func:`canonical_poses`)
+UNIT_NORM_ULPS = 4
 #: the columns of a pose, as groundtruth.txt has them
 POSE_FIELDS = ("t", "px", "py", "pz", "qx", "qy", "qz", "qw")
 PIXEL_LABELS = {"x": "pixel x (column)", "y": "pixel y (row)"}
@@ -281,6 +283,12 @@ def check_poses(t: np.ndarray, values: np.ndarray, fail: Fail, *, prev_t: float 
 
 def canonical_poses(t: np.ndarray, position: np.ndarray, quaternion: np.ndarray) -> PoseArray:
     """A :class:`PoseArray` of checked poses (:func:`check_poses`): quaternions normalised and
-    canonical (qw >= 0), since mocap flips q / -q between samples; contiguous columns."""
-    q = geometry.canonicalize_quaternion(geometry.normalize_quaternion(quaternion))
+    canonical (qw >= 0), since mocap flips q / -q between samples; contiguous columns. A
+    quaternion whose norm is 1 to within UNIT_NORM_ULPS units in the last place is kept as it is:
+    dividing by such a norm only moves its last bits, so a pose written and read again (a
+    conversion's round trip) comes back exactly."""
+    quaternion = np.asarray(quaternion, dtype=np.float64)
+    norm = np.linalg.norm(quaternion, axis=-1, keepdims=True)
+    unit = np.abs(norm - 1.0) <= UNIT_NORM_ULPS * np.finfo(np.float64).eps
+    q = geometry.canonicalize_quaternion(np.where(unit, quaternion, geometry.normalize_quaternion(quaternion)))
     return PoseArray(np.ascontiguousarray(t), np.ascontiguousarray(position), np.ascontiguousarray(q))

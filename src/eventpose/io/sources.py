@@ -24,6 +24,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import BinaryIO, NamedTuple
 
+import numpy as np
+
 from eventpose.io import ecd, hdf5, rosbag, text, zips
 from eventpose.errors import InputError
 from eventpose.io.columns import ReadOptions
@@ -254,7 +256,8 @@ def _enlarge_pipe(fd: int, size: int = 1 << 20) -> None:
 
 # ------------------------------------------------------------------------------- converting
 class Conversion(NamedTuple):
-    """What :func:`convert_to_hdf5` wrote."""
+    """What :func:`convert_to_hdf5` or :func:`convert_to_text` wrote (``path``: the file or
+    folder)."""
 
     path: Path
     num_events: int
@@ -291,6 +294,83 @@ def convert_to_hdf5(
                                   calibration=seq.calibration, compression=compression, progress=progress)
     return Conversion(path, len(seq.events), 0 if seq.poses is None else len(seq.poses), seq.width, seq.height,
                       hdf5.events_time_unit(path), os.path.getsize(path))
+
+
+#: the decimals of the times in the text layout's events.txt and groundtruth.txt
+TEXT_TIME_DECIMALS = 9
+
+
+def convert(source: str | os.PathLike, out: str | os.PathLike, **options) -> Conversion:
+    """:func:`convert_to_hdf5` when ``out`` ends in .h5/.hdf5/.he5/.hdf, else
+    :func:`convert_to_text` (``out`` a folder); ``options`` are theirs (``compression`` is
+    HDF5's alone)."""
+    if Path(out).suffix.lower() in hdf5.HDF5_SUFFIXES:
+        return convert_to_hdf5(source, out, **options)
+    if options.pop("compression", hdf5.DEFAULT_COMPRESSION) != hdf5.DEFAULT_COMPRESSION:
+        raise InputError("--compression applies to HDF5 output (an .h5 file) only", path=out)
+    return convert_to_text(source, out, **options)
+
+
+def convert_to_text(
+    source: str | os.PathLike,
+    out: str | os.PathLike,
+    *,
+    sensor_size: tuple[int, int] | None = None,
+    sort: bool = False,
+    use_cache: bool = True,
+    progress: bool = False,
+    groundtruth: str | os.PathLike | None = None,
+) -> Conversion:
+    """Write ``source`` (as :func:`convert_to_hdf5` reads it) into the folder ``out`` in the
+    Event Camera Dataset's text layout (:func:`eventpose.io.ecd.write_sequence`): events.txt
+    with a ``width height`` first line (so the sensor size comes back), groundtruth.txt when
+    there are poses, calib.txt when there is a calibration.
+
+    Exact: reading ``out`` gives back the same float64 times, pixels, polarities, poses and
+    calibration. events.txt and groundtruth.txt hold times with 9 decimals, so a time that no
+    9-decimal number gives back (float seconds finer than a nanosecond) is an InputError naming
+    the first (convert to HDF5 instead, which keeps any float64)."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError("--out must be a folder (the text layout) or an .h5 file (HDF5)", path=out)
+    seq = _read_for_conversion(source, sensor_size=sensor_size, sort=sort, use_cache=use_cache, progress=progress,
+                               groundtruth=groundtruth)
+    _check_text_exact(seq.events.t, source, "event")
+    if seq.poses is not None:
+        _check_text_exact(seq.poses.t, groundtruth or source, "pose")
+    files = {ecd.EVENTS_FILE: True, ecd.GROUNDTRUTH_FILE: seq.poses is not None,
+             ecd.CALIBRATION_FILE: seq.calibration is not None}
+    for name, written in files.items():
+        if not written and (out / name).exists():  # it would be read back as this sequence's
+            raise InputError(f"holds a {name} and the source has none to write over it: remove it or choose "
+                             "another folder", path=out)
+    ecd.write_sequence(out, seq, write_header=True)
+    size = sum(os.path.getsize(out / name) for name, written in files.items() if written)
+    return Conversion(out, len(seq.events), 0 if seq.poses is None else len(seq.poses), seq.width, seq.height,
+                      f"s, {TEXT_TIME_DECIMALS} decimals", size)
+
+
+def _check_text_exact(t, source, what: str, chunk: int = 1 << 22) -> None:
+    """InputError at the first time of ``t`` that its text (9 decimals) does not give back:
+    each is written as its writer writes it (events: :func:`eventpose.io.text.format_nanoseconds`;
+    poses: :func:`eventpose.io.text.format_float_lines`) and parsed again, correctly rounded as
+    the readers parse it."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    for start in range(0, len(t), chunk):
+        part = np.asarray(t[start:start + chunk], dtype=np.float64)
+        if what == "event":
+            written = text.format_nanoseconds(text.time_nanoseconds(part))
+            back = pc.cast(written, pa.float64()).to_numpy(zero_copy_only=False)
+        else:
+            back = np.array([float(f"{v:.{TEXT_TIME_DECIMALS}f}") for v in part.tolist()])
+        bad = back != part
+        if bad.any():
+            j = start + int(np.flatnonzero(bad)[0])
+            raise InputError(f"{what} {j} has a time that {TEXT_TIME_DECIMALS} decimals do not give back exactly "
+                             "(finer than a nanosecond): convert to HDF5 (--out FILE.h5), which keeps it",
+                             path=source, value=repr(float(t[j])))
 
 
 def _read_for_conversion(source: str | os.PathLike, *, sensor_size, sort: bool, use_cache: bool, progress: bool,

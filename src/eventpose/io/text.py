@@ -531,27 +531,42 @@ def first_data_line(data: memoryview, *, max_lines: int = 10_000) -> tuple[int, 
 MAX_WRITTEN_TIME_S = float(np.iinfo(np.int64).max // 1_000_000_000)
 
 def format_event_lines(t: np.ndarray, x: np.ndarray, y: np.ndarray, p: np.ndarray) -> memoryview:
-    """The text ``t x y p\\n`` per event: t with 9 decimals (nanoseconds, rounded), x and y as
-    integers, p as 0/1 (``p > 0`` is 1). Vectorised with pyarrow; returns a view of the bytes."""
+    """The text ``t x y p\n`` per event: t with 9 decimals (nanoseconds, rounded:
+    :func:`time_nanoseconds`), x and y as integers, p as 0/1 (``p > 0`` is 1). Vectorised with
+    pyarrow; returns a view of the bytes."""
+    stamp = format_nanoseconds(time_nanoseconds(t))
+    xs = pc.cast(pa.array(np.asarray(x)), pa.string())
+    ys = pc.cast(pa.array(np.asarray(y)), pa.string())
+    ps = pa.array(["0\n", "1\n"]).take(pa.array((np.asarray(p) > 0).astype(np.int8)))
+    lines = pc.binary_join_element_wise(stamp, xs, ys, ps, " ")
+    return _string_array_bytes(lines)
+
+
+def time_nanoseconds(t: np.ndarray) -> np.ndarray:
+    """The whole nanoseconds (int64) nearest to each time ``t`` in seconds, as 9 decimals write
+    it: the whole seconds and the fraction apart (``t * 1e9`` would be rounded to float64's
+    256 ns at 1.5e9 s, an absolute stamp). ValueError for a time that is not finite or past
+    +-MAX_WRITTEN_TIME_S."""
     t = np.asarray(t, dtype=np.float64)
     if not np.all(np.isfinite(t)):
         raise ValueError("event times must be finite to be written")
     if len(t) and not np.abs(t).max() < MAX_WRITTEN_TIME_S:  # before the cast: numpy would wrap, and warn
         raise ValueError(f"event times must be within +-{MAX_WRITTEN_TIME_S:.3g} s to be written with 9 decimals "
                          f"(whole nanoseconds in int64), got {float(t[np.argmax(np.abs(t))])!r}")
-    tn = np.rint(t * 1e9).astype(np.int64)
+    seconds = np.floor(t)
+    return seconds.astype(np.int64) * 1_000_000_000 + np.rint((t - seconds) * 1e9).astype(np.int64)  # t - floor: exact
+
+
+def format_nanoseconds(tn: np.ndarray) -> pa.Array:
+    """Whole nanoseconds ``tn`` (int64) as seconds with 9 decimals (``-0.250000000``), a
+    pyarrow string array."""
     negative = tn < 0
     tn = np.abs(tn)
     seconds = pc.cast(pa.array(tn // 1_000_000_000), pa.string())
     if negative.any():
         seconds = pc.if_else(pa.array(negative), pc.binary_join_element_wise("-", seconds, ""), seconds)
     nanos = pc.ascii_lpad(pc.cast(pa.array(tn % 1_000_000_000), pa.string()), 9, "0")
-    stamp = pc.binary_join_element_wise(seconds, nanos, ".")
-    xs = pc.cast(pa.array(np.asarray(x)), pa.string())
-    ys = pc.cast(pa.array(np.asarray(y)), pa.string())
-    ps = pa.array(["0\n", "1\n"]).take(pa.array((np.asarray(p) > 0).astype(np.int8)))
-    lines = pc.binary_join_element_wise(stamp, xs, ys, ps, " ")
-    return _string_array_bytes(lines)
+    return pc.binary_join_element_wise(seconds, nanos, ".")
 
 
 def format_float_lines(columns: list[np.ndarray], *, first_decimals: int | None = 9) -> bytes:
