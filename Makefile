@@ -12,7 +12,7 @@ $(BIN)/python:
 
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[test,bench,onnx,ros,hdf5]'
+	$(BIN)/pip install -q -e '.[test,bench,onnx,ros,hdf5,camera]'
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -5,7 +5,8 @@
   with :mod:`eventpose.io.hdf5` and the rest of the folder as a sequence folder;
 - a ROS 1 ``.bag`` or a ROS 2 bag (a folder with metadata.yaml, a .db3 or an .mcap):
   :mod:`eventpose.io.rosbag`;
-- an HDF5 file: :mod:`eventpose.io.hdf5`.
+- an HDF5 file: :mod:`eventpose.io.hdf5`;
+- a camera's own file, aedat4, Prophesee RAW or DAT: :mod:`eventpose.io.camera` (through faery).
 
 The readers share their rules (:mod:`eventpose.io.columns`) and the event cache
 (:mod:`eventpose.io.cache`) and know nothing of each other. :func:`read_sequence`,
@@ -26,7 +27,7 @@ from typing import BinaryIO, NamedTuple
 
 import numpy as np
 
-from eventpose.io import ecd, hdf5, rosbag, text, zips
+from eventpose.io import camera, ecd, hdf5, rosbag, text, zips
 from eventpose.errors import InputError
 from eventpose.io.columns import ReadOptions
 from eventpose.types import EventArray, Sequence
@@ -95,6 +96,8 @@ def _read_source(path: str | os.PathLike, options: ReadOptions) -> Sequence:
         return rosbag.read_bag_sequence(path, options)
     if hdf5.is_hdf5_file(path):
         return hdf5.read_hdf5_sequence(path, options)
+    if camera.is_camera_file(path):
+        return camera.read_camera_sequence(path, options)
     h5_events = _folder_hdf5_events(path)
     if h5_events is not None:
         return ecd.read_ecd_sequence(path, options, events=lambda: hdf5.read_hdf5_events_cached(h5_events, options))
@@ -153,6 +156,8 @@ def read_events(
     if hdf5.is_hdf5_file(path):
         return hdf5.read_hdf5_events(path, sensor_size=sensor_size, sort=sort, progress=progress)
     options = ReadOptions(sensor_size=sensor_size, sort=sort, progress=progress)
+    if camera.is_camera_file(path):
+        return camera.read_camera_events(path, options)
     return ecd.read_text_events(path, options, block_size=block_size)
 
 
@@ -196,6 +201,9 @@ def iter_events(
                                                 warn_sensor_size=False)
         for start in range(0, len(events), chunk_events):
             yield events.slice(start, start + chunk_events), sensor
+        return
+    if camera.is_camera_file(path):  # packet by packet, as faery decodes them
+        yield from camera.iter_camera_events(path, sensor_size=sensor_size, progress=progress)
         return
     h5_path = path if hdf5.is_hdf5_file(path) else _folder_hdf5_events(path)
     if h5_path is not None:
@@ -379,7 +387,8 @@ def _read_for_conversion(source: str | os.PathLike, *, sensor_size, sort: bool, 
     an events file as a sequence of its events alone (named by its stem); then paired with
     ``groundtruth`` when given."""
     source_path = Path(source)
-    if source_path.is_dir() or hdf5.is_hdf5_file(source_path) or _is_bag(source_path) or zips.is_zip(source_path):
+    if (source_path.is_dir() or hdf5.is_hdf5_file(source_path) or _is_bag(source_path) or zips.is_zip(source_path)
+            or camera.is_camera_file(source_path)):
         seq = read_sequence(source_path, sensor_size=sensor_size, sort=sort, use_cache=use_cache,
                             require_groundtruth=False, progress=progress)
     else:
