@@ -26,7 +26,8 @@ log = logging.getLogger("eventpose")
 # --------------------------------------------------------------------------------------- inspect
 def add_inspect(sub) -> None:
     p = sub.add_parser("inspect", help="summarise a sequence (events, ground truth, windows)")
-    p.add_argument("seq", help="sequence folder or .zip in the Event Camera Dataset layout, its ROS .bag, or an HDF5 file")
+    p.add_argument("seq", help="sequence folder or .zip in the Event Camera Dataset layout, a ROS 1 or 2 bag, an HDF5 "
+                                "file (DSEC, Prophesee, MVSEC, ...), or an aedat4, Prophesee RAW or DAT file")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--png", metavar="FILE", help="also draw a few event images into FILE")
     _add_reader_options(p)
