@@ -133,6 +133,10 @@ class Evaluation:
 
 
 # ------------------------------------------------------------------------------------ locating
+#: the sources that are files, named by their stem (a folder, a ROS 2 bag's included, by its name)
+_FILE_SOURCE_SUFFIXES = (".zip", ".bag", ".db3", ".mcap", ".h5", ".hdf5", ".he5", ".hdf", ".aedat4", ".raw", ".dat")
+
+
 def _resolve_sequence_paths(ckpt: dict, data: list | None) -> list[Path]:
     """One path per checkpoint sequence: the checkpoint's own, or from ``data`` matched by name
     (a folder's name or a zip's stem), or positionally when the run has one sequence and ``data``
@@ -151,7 +155,7 @@ def _resolve_sequence_paths(ckpt: dict, data: list | None) -> list[Path]:
         return data
     by_name = {}
     for p in data:
-        name = p.stem if p.suffix.lower() in (".zip", ".bag", ".h5", ".hdf5") else p.name
+        name = p.stem if p.suffix.lower() in _FILE_SOURCE_SUFFIXES and not p.is_dir() else p.name
         by_name[name] = p
     unknown = sorted(set(by_name) - {e["name"] for e in entries})
     if unknown:
