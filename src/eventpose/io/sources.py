@@ -3,8 +3,10 @@
 - a folder or ``.zip`` in the Event Camera Dataset layout, an ``events.txt`` or a stream of one:
   :mod:`eventpose.io.ecd`; a folder whose events are an ``events.h5`` (no events.txt) reads them
   with :mod:`eventpose.io.hdf5` and the rest of the folder as a sequence folder;
-- a ROS 1 ``.bag`` (a ROS 2 one is refused with how to convert it): :mod:`eventpose.io.rosbag`;
-- an HDF5 file: :mod:`eventpose.io.hdf5`.
+- a ROS 1 ``.bag`` or a ROS 2 bag (a folder with metadata.yaml, a .db3 or an .mcap):
+  :mod:`eventpose.io.rosbag`;
+- an HDF5 file: :mod:`eventpose.io.hdf5`;
+- a camera's own file, aedat4, Prophesee RAW or DAT: :mod:`eventpose.io.camera` (through faery).
 
 The readers share their rules (:mod:`eventpose.io.columns`) and the event cache
 (:mod:`eventpose.io.cache`) and know nothing of each other. :func:`read_sequence`,
@@ -15,15 +17,22 @@ take the same keyword options as ever; a sequence reader gets them as one
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import os
 import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import BinaryIO, NamedTuple
 
-from eventpose.io import ecd, hdf5, rosbag, text, zips
+import numpy as np
+
+from eventpose.io import camera, ecd, hdf5, rosbag, text, zips
+from eventpose.errors import InputError
 from eventpose.io.columns import ReadOptions
 from eventpose.types import EventArray, Sequence
+
+log = logging.getLogger(__name__)
 
 #: bytes of events.txt per event, about: chunks of a whole source are ``block_size // 26`` events
 _TEXT_BYTES_PER_EVENT = 26
@@ -54,9 +63,14 @@ def read_sequence(
     cache_dir: str | os.PathLike | None = None,
     require_groundtruth: bool = True,
     progress: bool = False,
+    groundtruth: str | os.PathLike | None = None,
 ) -> Sequence:
     """Read a sequence folder or ``.zip`` (files at its top level or inside one folder), a ROS 1
-    ``.bag`` or an HDF5 file.
+    ``.bag``, a ROS 2 bag (folder, .db3 or .mcap) or an HDF5 file.
+
+    ``groundtruth`` names a separate ground-truth file (:func:`pair_groundtruth`): a TUM
+    trajectory, ``t px py pz qx qy qz qw`` per line as groundtruth.txt has them, on the events'
+    clock. Its poses replace any the source holds, and the source need not hold any.
 
     Events come from the binary cache when it is fresh (see :mod:`eventpose.io.cache`; memory-
     mapped, read-only), else from events.txt, after which the cache is written. Ground truth is
@@ -64,22 +78,51 @@ def read_sequence(
     is optional. The name is the folder's name or the zip's stem. Raises InputError for a missing
     events.txt (always) or groundtruth.txt (when required) and for any bad line.
 
-    A ROS 1 ``.bag`` is read by :func:`eventpose.io.rosbag.read_bag` with its default topics and
+    A ROS bag (1 or 2) is read by :func:`eventpose.io.rosbag.read_bag` with its default topics and
     time origin (the dataset's text files' zero), cached the same way. An HDF5 file is read by
     :func:`eventpose.io.hdf5.read_hdf5_sequence` (its ``poses`` dataset is the ground truth). A
     folder with an events.h5 (or events.hdf5) and no events.txt reads its events from that file
     (:func:`eventpose.io.hdf5.read_hdf5_events`); both are cached as events.txt is.
     """
     options = ReadOptions(sensor_size=sensor_size, sort=sort, use_cache=use_cache, cache_dir=cache_dir,
-                          require_groundtruth=require_groundtruth, progress=progress)
+                          require_groundtruth=require_groundtruth and groundtruth is None, progress=progress)
+    seq = _read_source(path, options)
+    return seq if groundtruth is None else pair_groundtruth(seq, groundtruth)
+
+
+def _read_source(path: str | os.PathLike, options: ReadOptions) -> Sequence:
+    """The sequence at ``path`` from the reader of its format."""
     if _is_bag(path):
         return rosbag.read_bag_sequence(path, options)
     if hdf5.is_hdf5_file(path):
         return hdf5.read_hdf5_sequence(path, options)
+    if camera.is_camera_file(path):
+        return camera.read_camera_sequence(path, options)
     h5_events = _folder_hdf5_events(path)
     if h5_events is not None:
         return ecd.read_ecd_sequence(path, options, events=lambda: hdf5.read_hdf5_events_cached(h5_events, options))
     return ecd.read_ecd_sequence(path, options, other_event_files=hdf5.EVENTS_FILES)
+
+
+def pair_groundtruth(seq: Sequence, groundtruth: str | os.PathLike) -> Sequence:
+    """``seq`` with the poses of the file ``groundtruth`` (read and checked as groundtruth.txt
+    is: :func:`eventpose.io.ecd.read_groundtruth`; a TUM trajectory has the same columns and
+    ``#`` comments) instead of its own, and ``groundtruth_path`` set. The times must be on the
+    events' clock (seconds); no shift is guessed. An HDF5 file gives its poses
+    (:func:`eventpose.io.hdf5.read_hdf5_poses`: a ``poses`` dataset, or MVSEC's
+    ``davis/left/pose`` of its ``*_gt.hdf5``). InputError naming the file when its poses and the
+    events do not overlap in time (another clock: a TUM file of absolute stamps beside events
+    from zero, say)."""
+    poses = hdf5.read_hdf5_poses(groundtruth) if hdf5.is_hdf5_file(groundtruth) else ecd.read_groundtruth(groundtruth)
+    events = seq.events
+    if len(events) and (poses.t[-1] < events.t[0] or poses.t[0] > events.t[-1]):
+        raise InputError(f"the ground truth spans {poses.t[0]!r} to {poses.t[-1]!r} s and the events of {seq.name} "
+                         f"{float(events.t[0])!r} to {float(events.t[-1])!r} s: no overlap (are both in seconds on "
+                         "one clock?)", path=groundtruth)
+    if seq.poses is not None:
+        log.warning("%s: its own ground truth (%d poses) is replaced by %s's (%d poses)", seq.path or seq.name,
+                    len(seq.poses), groundtruth, len(poses))
+    return dataclasses.replace(seq, poses=poses, groundtruth_path=Path(groundtruth))
 
 
 # ----------------------------------------------------------------------------------- events
@@ -113,6 +156,8 @@ def read_events(
     if hdf5.is_hdf5_file(path):
         return hdf5.read_hdf5_events(path, sensor_size=sensor_size, sort=sort, progress=progress)
     options = ReadOptions(sensor_size=sensor_size, sort=sort, progress=progress)
+    if camera.is_camera_file(path):
+        return camera.read_camera_events(path, options)
     return ecd.read_text_events(path, options, block_size=block_size)
 
 
@@ -156,6 +201,9 @@ def iter_events(
                                                 warn_sensor_size=False)
         for start in range(0, len(events), chunk_events):
             yield events.slice(start, start + chunk_events), sensor
+        return
+    if camera.is_camera_file(path):  # packet by packet, as faery decodes them
+        yield from camera.iter_camera_events(path, sensor_size=sensor_size, progress=progress)
         return
     h5_path = path if hdf5.is_hdf5_file(path) else _folder_hdf5_events(path)
     if h5_path is not None:
@@ -216,7 +264,8 @@ def _enlarge_pipe(fd: int, size: int = 1 << 20) -> None:
 
 # ------------------------------------------------------------------------------- converting
 class Conversion(NamedTuple):
-    """What :func:`convert_to_hdf5` wrote."""
+    """What :func:`convert_to_hdf5` or :func:`convert_to_text` wrote (``path``: the file or
+    folder)."""
 
     path: Path
     num_events: int
@@ -236,24 +285,113 @@ def convert_to_hdf5(
     use_cache: bool = True,
     compression: str = hdf5.DEFAULT_COMPRESSION,
     progress: bool = False,
+    groundtruth: str | os.PathLike | None = None,
 ) -> Conversion:
     """Write the events of ``source`` into the HDF5 file ``out``
     (:func:`eventpose.io.hdf5.write_hdf5_events`).
 
     ``source`` is a sequence (a folder, a .zip, a ROS .bag or an HDF5 file, read by
     :func:`read_sequence` without requiring ground truth; its poses and calibration are written
-    too) or an events file (events.txt, read by :func:`read_events`). The whole source is read
-    before ``out`` is written, so ``out`` may replace it.
+    too) or an events file (events.txt, read by :func:`read_events`); ``groundtruth``, a
+    separate ground-truth file whose poses are written instead (:func:`pair_groundtruth`). The
+    whole source is read before ``out`` is written, so ``out`` may replace it.
     """
+    seq = _read_for_conversion(source, sensor_size=sensor_size, sort=sort, use_cache=use_cache, progress=progress,
+                               groundtruth=groundtruth)
+    path = hdf5.write_hdf5_events(out, seq.events, (seq.width, seq.height), poses=seq.poses,
+                                  calibration=seq.calibration, compression=compression, progress=progress)
+    return Conversion(path, len(seq.events), 0 if seq.poses is None else len(seq.poses), seq.width, seq.height,
+                      hdf5.events_time_unit(path), os.path.getsize(path))
+
+
+#: the decimals of the times in the text layout's events.txt and groundtruth.txt
+TEXT_TIME_DECIMALS = 9
+
+
+def convert(source: str | os.PathLike, out: str | os.PathLike, **options) -> Conversion:
+    """:func:`convert_to_hdf5` when ``out`` ends in .h5/.hdf5/.he5/.hdf, else
+    :func:`convert_to_text` (``out`` a folder); ``options`` are theirs (``compression`` is
+    HDF5's alone)."""
+    if Path(out).suffix.lower() in hdf5.HDF5_SUFFIXES:
+        return convert_to_hdf5(source, out, **options)
+    if options.pop("compression", hdf5.DEFAULT_COMPRESSION) != hdf5.DEFAULT_COMPRESSION:
+        raise InputError("--compression applies to HDF5 output (an .h5 file) only", path=out)
+    return convert_to_text(source, out, **options)
+
+
+def convert_to_text(
+    source: str | os.PathLike,
+    out: str | os.PathLike,
+    *,
+    sensor_size: tuple[int, int] | None = None,
+    sort: bool = False,
+    use_cache: bool = True,
+    progress: bool = False,
+    groundtruth: str | os.PathLike | None = None,
+) -> Conversion:
+    """Write ``source`` (as :func:`convert_to_hdf5` reads it) into the folder ``out`` in the
+    Event Camera Dataset's text layout (:func:`eventpose.io.ecd.write_sequence`): events.txt
+    with a ``width height`` first line (so the sensor size comes back), groundtruth.txt when
+    there are poses, calib.txt when there is a calibration.
+
+    Exact: reading ``out`` gives back the same float64 times, pixels, polarities, poses and
+    calibration. events.txt and groundtruth.txt hold times with 9 decimals, so a time that no
+    9-decimal number gives back (float seconds finer than a nanosecond) is an InputError naming
+    the first (convert to HDF5 instead, which keeps any float64)."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError("--out must be a folder (the text layout) or an .h5 file (HDF5)", path=out)
+    seq = _read_for_conversion(source, sensor_size=sensor_size, sort=sort, use_cache=use_cache, progress=progress,
+                               groundtruth=groundtruth)
+    _check_text_exact(seq.events.t, source, "event")
+    if seq.poses is not None:
+        _check_text_exact(seq.poses.t, groundtruth or source, "pose")
+    files = {ecd.EVENTS_FILE: True, ecd.GROUNDTRUTH_FILE: seq.poses is not None,
+             ecd.CALIBRATION_FILE: seq.calibration is not None}
+    for name, written in files.items():
+        if not written and (out / name).exists():  # it would be read back as this sequence's
+            raise InputError(f"holds a {name} and the source has none to write over it: remove it or choose "
+                             "another folder", path=out)
+    ecd.write_sequence(out, seq, write_header=True)
+    size = sum(os.path.getsize(out / name) for name, written in files.items() if written)
+    return Conversion(out, len(seq.events), 0 if seq.poses is None else len(seq.poses), seq.width, seq.height,
+                      f"s, {TEXT_TIME_DECIMALS} decimals", size)
+
+
+def _check_text_exact(t, source, what: str, chunk: int = 1 << 22) -> None:
+    """InputError at the first time of ``t`` that its text (9 decimals) does not give back:
+    each is written as its writer writes it (events: :func:`eventpose.io.text.format_nanoseconds`;
+    poses: :func:`eventpose.io.text.format_float_lines`) and parsed again, correctly rounded as
+    the readers parse it."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    for start in range(0, len(t), chunk):
+        part = np.asarray(t[start:start + chunk], dtype=np.float64)
+        if what == "event":
+            written = text.format_nanoseconds(text.time_nanoseconds(part))
+            back = pc.cast(written, pa.float64()).to_numpy(zero_copy_only=False)
+        else:
+            back = np.array([float(f"{v:.{TEXT_TIME_DECIMALS}f}") for v in part.tolist()])
+        bad = back != part
+        if bad.any():
+            j = start + int(np.flatnonzero(bad)[0])
+            raise InputError(f"{what} {j} has a time that {TEXT_TIME_DECIMALS} decimals do not give back exactly "
+                             "(finer than a nanosecond): convert to HDF5 (--out FILE.h5), which keeps it",
+                             path=source, value=repr(float(t[j])))
+
+
+def _read_for_conversion(source: str | os.PathLike, *, sensor_size, sort: bool, use_cache: bool, progress: bool,
+                         groundtruth: str | os.PathLike | None) -> Sequence:
+    """What a conversion writes: a sequence source read as a sequence (ground truth optional),
+    an events file as a sequence of its events alone (named by its stem); then paired with
+    ``groundtruth`` when given."""
     source_path = Path(source)
-    poses = calibration = None
-    if source_path.is_dir() or hdf5.is_hdf5_file(source_path) or _is_bag(source_path) or zips.is_zip(source_path):
+    if (source_path.is_dir() or hdf5.is_hdf5_file(source_path) or _is_bag(source_path) or zips.is_zip(source_path)
+            or camera.is_camera_file(source_path)):
         seq = read_sequence(source_path, sensor_size=sensor_size, sort=sort, use_cache=use_cache,
                             require_groundtruth=False, progress=progress)
-        events, size, poses, calibration = seq.events, (seq.width, seq.height), seq.poses, seq.calibration
     else:
-        events, size = read_events(source_path, sensor_size=sensor_size, sort=sort, progress=progress)
-    path = hdf5.write_hdf5_events(out, events, size, poses=poses, calibration=calibration, compression=compression,
-                                  progress=progress)
-    return Conversion(path, len(events), 0 if poses is None else len(poses), size[0], size[1],
-                      hdf5.events_time_unit(path), os.path.getsize(path))
+        events, (width, height) = read_events(source_path, sensor_size=sensor_size, sort=sort, progress=progress)
+        seq = Sequence(source_path.stem, events, None, None, width, height, source_path)
+    return seq if groundtruth is None else pair_groundtruth(seq, groundtruth)
