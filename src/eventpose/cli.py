@@ -256,7 +256,6 @@ def add_train(sub) -> None:
 
 def run_train(args) -> int:
     from eventpose.config import explicit_keys, load_config
-    from eventpose.io import read_sequence
     from eventpose.train import train
 
     flags = {"split": args.split, "model.name": args.model, "optim.epochs": args.epochs,
@@ -271,10 +270,7 @@ def run_train(args) -> int:
         config_path = packaged_config("novel")  # the novel-split recipe (configs/novel.toml)
         _say(f"--split novel: training with {config_path.name} (give --config to choose another)")
     config = load_config(config_path, overrides)
-    sequences = [read_sequence(path, sensor_size=tuple(args.sensor_size) if args.sensor_size else None,
-                               sort=args.sort, use_cache=not args.no_cache,
-                               progress=sys.stderr.isatty() and _is_main_process())
-                 for path in args.data]
+    sequences = _read_sequences(args)
     result = train(config, sequences, args.out, resume=args.resume, init=args.init, progress=not args.no_progress,
                    resume_keys=explicit_keys(config_path, overrides), force=args.force)
     if not _is_main_process():
@@ -286,6 +282,34 @@ def run_train(args) -> int:
         print(f"validation median error: {result['val_median_position_m']:.4f} m, "
               f"{result['val_median_orientation_deg']:.3f} deg")
     print(f"best checkpoint: {result['best']}")
+    return 0
+
+
+def add_prepare(sub) -> None:
+    p = sub.add_parser("prepare", help="prepare the memory-mapped image shards a training with data.shards reads")
+    p.add_argument("--data", nargs="+", required=True, metavar="SEQ", help="sequence folders, .zip, ROS .bag or HDF5 files")
+    p.add_argument("--config", metavar="FILE", help="the training's TOML config (its data section decides the shards)")
+    p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides, e.g. data.representation=\"voxel\"")
+    p.add_argument("--jobs", type=int, metavar="N", help="processes preparing the shards (default: data.shard_jobs, 1)")
+    p.add_argument("--shards-dir", metavar="DIR",
+                   help="where (default: data.shards_dir, else $EVENTPOSE_CACHE_DIR/shards, else ~/.cache/eventpose/shards)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_reader_options(p)
+
+
+def run_prepare(args) -> int:
+    from eventpose.config import load_config
+    from eventpose.train import training_shards
+
+    flags = {"data.shard_jobs": args.jobs, "data.shards_dir": args.shards_dir}
+    overrides = list(args.overrides) + [f"{k}={_toml_literal(v)}" for k, v in flags.items() if v is not None]
+    config = load_config(args.config, overrides)
+    if config.data.shard_jobs < 1:
+        raise InputError("the number of jobs must be at least 1", path="command line", value=config.data.shard_jobs)
+    train_shards, val_shards = training_shards(config, _read_sequences(args), progress=not args.no_progress)
+    paths = sorted({str(p) for p in [*train_shards, *val_shards] if p is not None})
+    print(f"{len(paths)} shards ready for {len(args.data)} sequences in {Path(paths[0]).parent if paths else '-'}"
+          " (train with data.shards=true and the same data settings)")
     return 0
 
 
@@ -585,6 +609,7 @@ COMMANDS = {
     "demo": (add_demo, run_demo),
     "models": (add_models, run_models),
     "train": (add_train, run_train),
+    "prepare": (add_prepare, run_prepare),
     "reproduce": (add_reproduce, run_reproduce),
     "evaluate": (add_evaluate, run_evaluate),
     "score": (add_score, run_score),
@@ -601,6 +626,15 @@ def _add_reader_options(p) -> None:
                    help="sensor size if events.txt has no 'width height' first line (default 240 180)")
     p.add_argument("--sort", action="store_true", help="sort events whose timestamps go backwards instead of failing")
     p.add_argument("--no-cache", action="store_true", help="do not read or write the binary event cache")
+
+
+def _read_sequences(args) -> list:
+    """The sequences of ``args.data``, read with the reader options (a bar on the main process)."""
+    from eventpose.io import read_sequence
+
+    return [read_sequence(path, sensor_size=tuple(args.sensor_size) if args.sensor_size else None, sort=args.sort,
+                          use_cache=not args.no_cache, progress=sys.stderr.isatty() and _is_main_process())
+            for path in args.data]
 
 
 def _read_sequence(args):

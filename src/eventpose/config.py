@@ -29,6 +29,9 @@ class DataConfig:
     max_gap_s: float | None = None   # drop windows across a ground-truth gap longer than this
     channels: int | None = None      # replicate a one-channel image (None: the representation's)
     augment: dict = field(default_factory=dict)  # training augmentations (eventpose.augment.Augmentation)
+    shards: bool = False             # read images from prepared memory-mapped shards (eventpose.shards)
+    shards_dir: str | None = None    # where (None: $EVENTPOSE_CACHE_DIR/shards, else ~/.cache/eventpose/shards)
+    shard_jobs: int = 1              # processes preparing the missing shards
 
 
 @dataclass
@@ -160,7 +163,7 @@ def _flatten(d: dict, prefix: str = "") -> dict:
 
 #: the settings a resumed run may change: they do not change what the run's state means
 RESUMABLE_KEYS = ("optim.epochs", "device", "threads", "amp", "eval_every", "channels_last", "compile",
-                  "sync_batchnorm", "num_workers")
+                  "sync_batchnorm", "num_workers", "data.shards", "data.shards_dir", "data.shard_jobs")
 
 
 def resumed_config(recorded: TrainConfig, requested: TrainConfig, keys: list[str] | None = None, *,

@@ -8,7 +8,9 @@ representation the images of a dataset are kept as uint8 codes (1 byte a pixel) 
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -16,6 +18,7 @@ import torch.nn.functional as F
 
 from eventpose.augment import Augmentation, augment_windows
 from eventpose.representations import codes_to_image, num_channels, polarity_codes, represent
+from eventpose.shards import ShardSpec, open_shard, shard_images
 from eventpose.types import PoseArray, Sequence
 from eventpose.windows import Windows, select_fraction, window_labels
 
@@ -91,6 +94,10 @@ class EventWindowDataset(torch.utils.data.Dataset):
     neighbour; ``channels`` replicates a one-channel representation (e.g. 3 for an RGB-shaped
     network). ``augmentation`` (:class:`~eventpose.augment.Augmentation`) applies to
     :meth:`images` called with a generator (training); the labels never change.
+    ``shard`` is the path of a prepared shard of all of ``windows`` for this representation and
+    fraction (:func:`eventpose.shards.prepare_shards`): images without augmentation are then
+    read from it, memory-mapped (opened in each process that reads it, never pickled), instead
+    of being formed from the events.
     ``__getitems__`` builds a whole batch at once (the DataLoader uses it).
     """
 
@@ -108,8 +115,10 @@ class EventWindowDataset(torch.utils.data.Dataset):
         channels: int | None = None,
         max_cache_bytes: int = 1 << 30,
         augmentation: Augmentation | None = None,
+        shard: str | os.PathLike | None = None,
     ) -> None:
         self.sequence = sequence
+        self.num_all_windows = len(windows)
         self.indices = np.arange(len(windows), dtype=np.int64) if indices is None else np.asarray(indices, dtype=np.int64)
         self.windows = select_fraction(windows.take(self.indices), fraction)
         self.representation = representation
@@ -130,12 +139,27 @@ class EventWindowDataset(torch.utils.data.Dataset):
             self.t = labels.t
         self._targets = torch.from_numpy(self.normalizer.normalize(self.poses).astype(np.float32))
         self._codes = None
+        self.shard = None if shard is None else Path(shard)
+        self._shard_spec = ShardSpec(representation, self.representation_options, fraction)
+        self._store = None
         size = len(self.windows) * sequence.height * sequence.width
-        if representation == "polarity" and size <= max_cache_bytes:
+        if self.shard is not None:
+            self._shard_store()  # fails here, not in a worker, when it does not fit
+        elif representation == "polarity" and size <= max_cache_bytes:
             self._codes = torch.from_numpy(polarity_codes(sequence.events, self.windows, sequence.shape))
 
     def __len__(self) -> int:
         return len(self.windows)
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_store"] = None  # a worker maps the shard itself
+        return state
+
+    def _shard_store(self) -> np.ndarray:
+        if self._store is None:
+            self._store = open_shard(self.shard, self.num_all_windows, spec=self._shard_spec, shape=self.sequence.shape)
+        return self._store
 
     def images(self, positions, rng: np.random.Generator | None = None) -> torch.Tensor:
         """(B, C, H', W') float32 images of dataset positions ``positions``; with ``rng`` and an
@@ -145,6 +169,8 @@ class EventWindowDataset(torch.utils.data.Dataset):
             events, windows = augment_windows(self.sequence.events, self.windows.take(positions), self.sequence.shape,
                                               self.augmentation, rng)
             x = represent(self.representation, events, windows, self.sequence.shape, **self.representation_options)
+        elif self.shard is not None:
+            x = shard_images(self._shard_store(), self.indices[positions])
         elif self._codes is not None:
             x = codes_to_image(self._codes[torch.from_numpy(positions)].numpy())[:, None]
         else:

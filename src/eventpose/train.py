@@ -89,9 +89,12 @@ def run_split(config: TrainConfig, num_windows: int, position: int = 0) -> Split
 
 
 def prepare_data(config: TrainConfig, sequences: list[Sequence], model: torch.nn.Module,
-                 splits: list[Split] | None = None, normalizer: PoseNormalizer | None = None) -> TrainData:
+                 splits: list[Split] | None = None, normalizer: PoseNormalizer | None = None,
+                 group: ProcessGroup | None = None) -> TrainData:
     """Splits (made by :func:`run_split` unless given), the normaliser (fitted on the windows
-    that train only, unless given) and the train/val datasets shaped for ``model``."""
+    that train only, unless given) and the train/val datasets shaped for ``model``. With
+    ``data.shards`` the datasets read prepared shards (:func:`training_shards`; ``group``: the
+    training's processes): validation always, training where it is not augmented."""
     dc = config.data
     windows = [sequence_windows(seq, max_gap_s=dc.max_gap_s) for seq in sequences]
     if splits is None:
@@ -111,10 +114,48 @@ def prepare_data(config: TrainConfig, sequences: list[Sequence], model: torch.nn
     from eventpose.augment import Augmentation
 
     augmentation = Augmentation.from_dict(dc.augment)
-    train = [EventWindowDataset(seq, w, s.train, fraction=dc.fraction, augmentation=augmentation, **common)
-             for seq, w, s in zip(sequences, windows, splits)]
-    val = [EventWindowDataset(seq, w, s.val, **common) for seq, w, s in zip(sequences, windows, splits) if len(s.val)]
+    train_shards = val_shards = [None] * len(sequences)
+    if dc.shards:
+        train_shards, val_shards = training_shards(config, sequences, windows, group)
+    train = [EventWindowDataset(seq, w, s.train, fraction=dc.fraction, augmentation=augmentation, shard=shard, **common)
+             for seq, w, s, shard in zip(sequences, windows, splits, train_shards)]
+    val = [EventWindowDataset(seq, w, s.val, shard=shard, **common)
+           for seq, w, s, shard in zip(sequences, windows, splits, val_shards) if len(s.val)]
     return TrainData(sequences, splits, normalizer, train, val)
+
+
+def training_shards(config: TrainConfig, sequences: list[Sequence], windows: list | None = None,
+                    group: ProcessGroup | None = None, *, progress: bool = False) -> tuple[list, list]:
+    """The shards (:func:`eventpose.shards.prepare_shards`) a training with ``config`` reads of
+    ``sequences`` (their windows: ``windows``, else cut by the data section's rule), prepared
+    where missing in ``data.shards_dir`` with ``data.shard_jobs`` processes: ``(train, val)``,
+    a path (or None) per sequence. Validation reads whole windows; training reads
+    ``data.fraction`` of them, and no shard at all when it is augmented (its windows are drawn
+    anew from the events every time). Under several processes (``group``) rank 0 prepares them
+    first; the others then find them (or, on a machine that does not share the folder, prepare
+    their own). ``progress``: a bar on rank 0."""
+    from eventpose.augment import Augmentation
+    from eventpose.shards import ShardSpec, prepare_shards
+
+    dc = config.data
+    if windows is None:
+        windows = [sequence_windows(seq, max_gap_s=dc.max_gap_s) for seq in sequences]
+    items = list(zip(sequences, windows))
+    group = group or ProcessGroup()
+
+    def prepare(fraction: float, show: bool) -> list[Path]:
+        spec = ShardSpec(dc.representation, dict(dc.representation_options), fraction)
+        return prepare_shards(items, spec, shards_dir=dc.shards_dir, jobs=dc.shard_jobs, progress=show)
+
+    augmented = Augmentation.from_dict(dc.augment).active
+    fractions = {1.0} if augmented else {1.0, dc.fraction}
+
+    def prepare_all(show: bool) -> dict[float, list[Path]]:
+        return {f: prepare(f, show) for f in sorted(fractions, reverse=True)}
+
+    group.on_main(lambda: prepare_all(progress))
+    found = prepare_all(False)  # rank 0's, or this machine's own
+    return ([None] * len(sequences) if augmented else found[dc.fraction]), found[1.0]
 
 
 def build_model(config: TrainConfig, sequences_channels: int) -> torch.nn.Module:
@@ -316,7 +357,7 @@ def restore_or_start(config: TrainConfig, sequences: list[Sequence], out: Path, 
         model.load_state_dict(state["model_state"])
         splits = [Split.from_dict(s["split"]) for s in state["sequences"]]
         normalizer = PoseNormalizer.from_dict(state["normalizer"])
-    data = prepare_data(config, sequences, model, splits, normalizer)
+    data = prepare_data(config, sequences, model, splits, normalizer, group)
     if config.sync_batchnorm and group.distributed:
         model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
     model.to(device)
