@@ -220,3 +220,20 @@ def test_workers_and_channels_last_train_the_same_model(tiny_sequence, tmp_path)
     a = load_checkpoint(tmp_path / "plain" / "checkpoints" / "last.pt")["model_state"]
     b = load_checkpoint(tmp_path / "workers" / "checkpoints" / "last.pt")["model_state"]
     _assert_same_weights(a, b)
+
+
+def test_two_processes_and_their_workers_read_one_set_of_shards(tiny_sequence, tmp_path):
+    from eventpose.io import read_sequence, write_sequence
+
+    data = write_sequence(tmp_path / "tiny", tiny_sequence)
+    train(load_config(None, EXACT), [read_sequence(data, use_cache=False)], tmp_path / "one", progress=False)
+    shards = tmp_path / "shards"
+    done = _torchrun("-m", "eventpose", "train", "--data", str(data), "--out", str(tmp_path / "two"), "--no-progress",
+                     "--no-cache", *EXACT, "data.shards=true", f'data.shards_dir="{shards}"', "num_workers=1",
+                     cwd=tmp_path)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert len(os.listdir(shards)) == 1  # prepared once, by rank 0, read by both ranks' workers
+    _assert_same_weights(load_checkpoint(tmp_path / "one" / "checkpoints" / "last.pt")["model_state"],
+                         load_checkpoint(tmp_path / "two" / "checkpoints" / "last.pt")["model_state"])
+    for a, b in zip(_metrics(tmp_path / "one"), _metrics(tmp_path / "two")):
+        assert float(b["train_loss"]) == pytest.approx(float(a["train_loss"]), rel=5e-5)
