@@ -156,3 +156,24 @@ def test_cli_prepare_then_reuse(tiny_sequence, tmp_path, capsys):
     assert main(args[:-1] + ["0"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("eventpose: error:") and err.count("\n") == 1
+
+
+def test_evaluation_reads_the_shards_training_prepared_and_scores_the_same(tiny_sequence, tmp_path, monkeypatch):
+    from eventpose import data
+    from eventpose.checkpoint import load_checkpoint
+    from eventpose.evaluate import evaluate_checkpoint
+
+    shards_dir = tmp_path / "shards"
+    train(tiny_config("optim.epochs=1", "data.shards=true", f"data.shards_dir=\"{shards_dir}\""), [tiny_sequence],
+          tmp_path / "run", progress=False)
+    ckpt = load_checkpoint(tmp_path / "run")
+    opened = []
+    monkeypatch.setattr(data, "open_shard", lambda path, *a, **kw: opened.append(path) or open_shard(path, *a, **kw))
+    kw = dict(fractions=(0.5, 1.0), floors=False, time_inference_repeats=1)
+    with_shards = evaluate_checkpoint(ckpt, [tiny_sequence], **kw).results
+    assert opened and set(opened) == set(shards_dir.iterdir())  # whole windows from the shard; halves from events
+    for path in shards_dir.iterdir():
+        path.unlink()
+    without = evaluate_checkpoint(ckpt, [tiny_sequence], **kw).results
+    for key in ("sequences", "robustness"):
+        assert with_shards[key] == without[key]

@@ -203,11 +203,14 @@ def evaluate_checkpoint(
     read). ``max_test_windows``: score at most that many test windows per sequence, evenly spaced
     over the test split (the model and the floors alike; results.json records it), for long
     recordings whose thousands of test windows say no more than a few hundred. Numbers are in
-    metres and degrees. No file is written.
+    metres and degrees. No file is written. A run trained with ``data.shards`` reads the test
+    windows from the shards its training prepared (whole windows; a fraction's where one exists),
+    the others from the events: the same figures either way.
     """
     from eventpose.checkpoint import pipeline_from_checkpoint
     from eventpose.data import EventWindowDataset
     from eventpose.predict import predict_poses, time_inference
+    from eventpose.shards import ShardSpec, existing_shard
     from eventpose.splits import Split, thin_training
     from eventpose.windows import sequence_windows
 
@@ -237,10 +240,12 @@ def evaluate_checkpoint(
         test = split.test if max_test_windows is None else thin_training(split.test, max_images=max_test_windows)
 
         def dataset(fraction: float):
+            spec = ShardSpec(pipeline.representation, pipeline.representation_options, fraction)
+            shard = existing_shard(seq, windows, spec, dc.shards_dir) if dc.shards else None
             return EventWindowDataset(seq, windows, test, representation=pipeline.representation,
                                       representation_options=pipeline.representation_options, fraction=fraction,
                                       input_size=pipeline.input_size, normalizer=pipeline.normalizer,
-                                      channels=pipeline.channels)
+                                      channels=pipeline.channels, shard=shard)
 
         ds = dataset(1.0)
         pred = predict(ds)

@@ -54,7 +54,7 @@ from eventpose.windows import Windows, select_fraction
 
 FORMAT_VERSION = 1
 #: a chunk of prepared windows (one task of the process pool) holds at most this many bytes
-CHUNK_BYTES = 32 << 20
+CHUNK_BYTES = 8 << 20
 SHARDS_DIR_NAME = "shards"
 
 
@@ -142,6 +142,14 @@ def shard_path(sequence: Sequence, windows: Windows, spec: ShardSpec,
     folder = Path(shards_dir).expanduser() if shards_dir is not None else default_shards_dir()
     name = f"{key_part(sequence.name)}-{key_part(spec.representation)}-{shard_key(sequence, windows, spec)}.npy"
     return folder / name
+
+
+def existing_shard(sequence: Sequence, windows: Windows, spec: ShardSpec,
+                   shards_dir: str | os.PathLike | None = None) -> Path | None:
+    """The path of the fresh shard of ``windows`` of ``sequence`` for ``spec`` where one has been
+    prepared, else None (nothing is built)."""
+    path = shard_path(sequence, windows, spec, shards_dir)
+    return path if path.is_file() else None
 
 
 def open_shard(path: str | os.PathLike, num_windows: int | None = None, *, spec: ShardSpec | None = None,

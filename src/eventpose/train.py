@@ -90,11 +90,12 @@ def run_split(config: TrainConfig, num_windows: int, position: int = 0) -> Split
 
 def prepare_data(config: TrainConfig, sequences: list[Sequence], model: torch.nn.Module,
                  splits: list[Split] | None = None, normalizer: PoseNormalizer | None = None,
-                 group: ProcessGroup | None = None) -> TrainData:
+                 group: ProcessGroup | None = None, *, progress: bool = False) -> TrainData:
     """Splits (made by :func:`run_split` unless given), the normaliser (fitted on the windows
     that train only, unless given) and the train/val datasets shaped for ``model``. With
     ``data.shards`` the datasets read prepared shards (:func:`training_shards`; ``group``: the
-    training's processes): validation always, training where it is not augmented."""
+    training's processes; ``progress``: a bar while any are prepared): validation always,
+    training where it is not augmented."""
     dc = config.data
     windows = [sequence_windows(seq, max_gap_s=dc.max_gap_s) for seq in sequences]
     if splits is None:
@@ -116,7 +117,7 @@ def prepare_data(config: TrainConfig, sequences: list[Sequence], model: torch.nn
     augmentation = Augmentation.from_dict(dc.augment)
     train_shards = val_shards = [None] * len(sequences)
     if dc.shards:
-        train_shards, val_shards = training_shards(config, sequences, windows, group)
+        train_shards, val_shards = training_shards(config, sequences, windows, group, progress=progress)
     train = [EventWindowDataset(seq, w, s.train, fraction=dc.fraction, augmentation=augmentation, shard=shard, **common)
              for seq, w, s, shard in zip(sequences, windows, splits, train_shards)]
     val = [EventWindowDataset(seq, w, s.val, shard=shard, **common)
@@ -295,7 +296,7 @@ def train(
     with process_group() as group, _run_folder(out, group, resume=resume, force=force):
         with torch.random.fork_rng(devices=[]):
             training = restore_or_start(config, sequences, out, group, resume=resume, init=init,
-                                        resume_keys=resume_keys)
+                                        resume_keys=resume_keys, progress=progress)
             result = _run_epochs(training, sequences, out, progress=progress, on_epoch=on_epoch)
             del training  # its DataLoader workers end before the lock goes
         group.barrier()  # when train returns on any process, rank 0 has written the folder
@@ -317,7 +318,8 @@ def _run_folder(out: Path, group: ProcessGroup, *, resume: bool, force: bool):
 
 
 def restore_or_start(config: TrainConfig, sequences: list[Sequence], out: Path, group: ProcessGroup, *,
-                     resume: bool, init: str | os.PathLike | None, resume_keys: list[str] | None) -> Training:
+                     resume: bool, init: str | os.PathLike | None, resume_keys: list[str] | None,
+                     progress: bool = False) -> Training:
     """The :class:`Training` of a new run (rank 0 writes its config.toml, split.json and an
     empty metrics.csv) or of the run in ``out`` restored from its last.pt (model, optimiser,
     schedule and loss state, the position in the schedule, each process's RNG). Call it in a
@@ -357,7 +359,7 @@ def restore_or_start(config: TrainConfig, sequences: list[Sequence], out: Path, 
         model.load_state_dict(state["model_state"])
         splits = [Split.from_dict(s["split"]) for s in state["sequences"]]
         normalizer = PoseNormalizer.from_dict(state["normalizer"])
-    data = prepare_data(config, sequences, model, splits, normalizer, group)
+    data = prepare_data(config, sequences, model, splits, normalizer, group, progress=progress)
     if config.sync_batchnorm and group.distributed:
         model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
     model.to(device)
