@@ -170,6 +170,16 @@ def test_bench_stream_rows():
     assert rows[2].baseline == rows[0].value
 
 
+def test_bench_shards_rows():
+    from benchmarks.bench_shards import bench_shards
+
+    rows = bench_shards(duration_s=0.3, processes=2, representations=("polarity",))
+    _check_rows(rows)
+    assert [r.unit for r in rows] == ["windows/s"] * 2 + ["images/s"] * 3
+    assert all(r.value > 0 for r in rows) and rows[1].baseline == rows[0].value
+    assert "MB/s" in rows[0].note and "2 processes" in rows[1].name
+
+
 def test_busy_core_is_ended():
     import os
 
