@@ -177,3 +177,21 @@ def test_evaluation_reads_the_shards_training_prepared_and_scores_the_same(tiny_
     without = evaluate_checkpoint(ckpt, [tiny_sequence], **kw).results
     for key in ("sequences", "robustness"):
         assert with_shards[key] == without[key]
+
+
+def test_a_worker_that_fails_fails_the_preparation(tmp_path, monkeypatch):
+    monkeypatch.setattr(shards, "CHUNK_BYTES", 1000)
+    calls = []
+    real = shards._fill
+
+    def sometimes(events, windows, shape, spec):
+        calls.append(1)
+        if len(calls) == 3:  # in a forked worker: its own count
+            raise RuntimeError("worker failed")
+        return real(events, windows, shape, spec)
+
+    monkeypatch.setattr(shards, "_fill", sometimes)
+    with pytest.raises(RuntimeError, match="worker failed"):
+        prepare_shards([(make_sequence(seed=5), sequence_windows(make_sequence(seed=5)))], ShardSpec("counts"),
+                       shards_dir=tmp_path, jobs=2)
+    assert os.listdir(tmp_path) == []

@@ -37,10 +37,12 @@ batch, and shards serve its validation windows only (see :func:`eventpose.train.
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import json
 import multiprocessing
 import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -245,9 +247,25 @@ def prepare_shards(
             cut = select_fraction(w, spec.fraction)
             np.lib.format.open_memmap(temporary, mode="w+", dtype=spec.dtype,
                                       shape=(len(cut), *spec.row_shape(seq.shape))).flush()
+            _reserve(temporary, path)
             built.append(_Job(seq, cut, spec, temporary))
         _run(built, jobs, progress)
     return paths
+
+
+def _reserve(path: Path, name: Path) -> None:
+    """Allocate the whole of the temporary file ``path`` on disk now, so that a full disk is an
+    OSError (naming the shard ``name``) here rather than a SIGBUS in a process writing through
+    the memory map."""
+    if hasattr(os, "posix_fallocate"):
+        with open(path, "r+b") as f:
+            size = os.fstat(f.fileno()).st_size
+            if size:
+                try:
+                    os.posix_fallocate(f.fileno(), 0, size)
+                except OSError as err:
+                    if err.errno not in (errno.EOPNOTSUPP, errno.EINVAL):  # a file system that cannot: go on
+                        raise OSError(err.errno, err.strerror, str(name)) from None
 
 
 def _run(jobs_list: list[_Job], jobs: int, progress: bool) -> None:
@@ -262,10 +280,16 @@ def _run(jobs_list: list[_Job], jobs: int, progress: bool) -> None:
     _JOBS[:] = jobs_list
     try:
         if jobs > 1 and len(tasks) > 1 and "fork" in multiprocessing.get_all_start_methods():
-            with multiprocessing.get_context("fork").Pool(min(jobs, len(tasks))) as pool:
-                for done in pool.imap_unordered(_fill_chunk, tasks):
-                    if bar is not None:
-                        bar.update(done)
+            # an executor, not a Pool: a worker that dies (killed, out of memory) is an error, not a hang
+            with ProcessPoolExecutor(min(jobs, len(tasks)), mp_context=multiprocessing.get_context("fork")) as pool:
+                try:
+                    for future in as_completed([pool.submit(_fill_chunk, task) for task in tasks]):
+                        done = future.result()
+                        if bar is not None:
+                            bar.update(done)
+                except BaseException:
+                    pool.shutdown(cancel_futures=True)  # the temporaries go: stop filling them
+                    raise
         else:
             for task in tasks:
                 done = _fill_chunk(task)
