@@ -1,4 +1,5 @@
 import csv
+import dataclasses
 import os
 import pickle
 import tracemalloc
@@ -58,6 +59,11 @@ def test_reused_when_nothing_changed_and_rebuilt_when_anything_did(tiny_sequence
     others = {prepare_shards([(seq, windows)], spec, shards_dir=tmp_path / "shards")[0]
               for spec in (ShardSpec(fraction=0.5), ShardSpec("voxel"), ShardSpec("voxel", {"num_bins": 3}))}
     others.add(prepare_shards([(seq, windows.take(slice(1, None)))], ShardSpec(), shards_dir=tmp_path / "shards")[0])
+    # events changed in memory after the read (the files unchanged)
+    p = np.array(seq.events.p)
+    p[0] = -p[0]
+    changed = dataclasses.replace(seq, events=dataclasses.replace(seq.events, p=p))
+    others.add(prepare_shards([(changed, windows)], ShardSpec(), shards_dir=tmp_path / "shards")[0])
     # an edit of events.txt (one polarity: the same size)
     text = (folder / "events.txt").read_text().splitlines()
     last = text[-1].split()
@@ -65,7 +71,7 @@ def test_reused_when_nothing_changed_and_rebuilt_when_anything_did(tiny_sequence
     (folder / "events.txt").write_text("\n".join(text) + "\n")
     edited = read_sequence(folder, use_cache=False)
     others.add(prepare_shards([(edited, sequence_windows(edited))], ShardSpec(), shards_dir=tmp_path / "shards")[0])
-    assert path not in others and len(others) == 5
+    assert path not in others and len(others) == 6
 
 
 def test_a_failed_preparation_leaves_nothing_behind(tiny_sequence, tmp_path, monkeypatch):

@@ -11,8 +11,8 @@ its memory does not grow with the number or the length of the sequences.
 Keys and freshness: a shard's file name holds a hash (:func:`shard_key`) of everything its
 content depends on: the sequence's fingerprint (:func:`sequence_fingerprint`: the
 :func:`~eventpose.io.cache.source_fingerprint` of each file of the sequence's folder or of its
-file, the number of events and the sensor size; for a sequence with no path, a hash of its
-event columns), the windows (their index ranges and times, hashed whole), the representation,
+file and a hash of sampled events, the number of events and the sensor size; for a sequence
+with no path, a hash of all its event columns), the windows (their index ranges and times, hashed whole), the representation,
 its options and the fraction. A file with that name is fresh; anything changed gives another
 name, and the shard is built again. Shards left by older keys are not removed (delete the
 folder to reclaim them).
@@ -109,30 +109,45 @@ def _source_files(path: Path | None) -> list[Path]:
 def sequence_fingerprint(sequence: Sequence) -> dict:
     """What tells a shard of ``sequence`` is stale: each source file's
     :func:`~eventpose.io.cache.source_fingerprint` (the sequence's folder or file; cheap: about
-    200 KiB read a file), the number of events and the sensor size; for a sequence with no file
-    behind it (simulated in memory), a blake2b hash of its event columns instead."""
+    200 KiB read a file) and a hash of 17 blocks of 4096 events spread over the stream, the
+    number of events and the sensor size; for a sequence with no file behind it (simulated in
+    memory), a blake2b hash of all its event columns instead."""
     files = _source_files(sequence.path)
-    found = {"num_events": len(sequence.events), "shape": list(sequence.shape)}
+    events = sequence.events
+    found = {"num_events": len(events), "shape": list(sequence.shape)}
     if files:
         found["files"] = [[p.name, *source_fingerprint(p)] for p in files]
+        # and sampled events (about 1 MB read): an edit in memory after the read shows where it
+        # touches a sampled block or changes the number of events
+        index = _sampled_events(len(events))
+        found["sampled_events"] = _digest(getattr(events, name)[index] for name in ("t", "x", "y", "p"))
     else:
-        digest = hashlib.blake2b(digest_size=16)
-        for name in ("t", "x", "y", "p"):
-            digest.update(np.ascontiguousarray(getattr(sequence.events, name)).data)
-        found["events"] = digest.hexdigest()
+        found["events"] = _digest(getattr(events, name) for name in ("t", "x", "y", "p"))
     return found
 
 
-def _windows_digest(windows: Windows) -> str:
+#: events a fingerprint samples of a sequence with files: blocks of this many, evenly spread
+_SAMPLE_EVENTS, _SAMPLED_BLOCKS = 4096, 17
+
+
+def _sampled_events(num: int) -> np.ndarray | slice:
+    if num <= _SAMPLE_EVENTS * _SAMPLED_BLOCKS:
+        return slice(None)
+    starts = np.linspace(0, num - _SAMPLE_EVENTS, _SAMPLED_BLOCKS).astype(np.int64)
+    return (starts[:, None] + np.arange(_SAMPLE_EVENTS)).reshape(-1)
+
+
+def _digest(arrays) -> str:
     digest = hashlib.blake2b(digest_size=16)
-    for column in (windows.start, windows.stop, windows.t_start, windows.t_end):
-        digest.update(np.ascontiguousarray(column).data)
+    for a in arrays:
+        digest.update(np.ascontiguousarray(a).data)
     return digest.hexdigest()
 
 
 def shard_key(sequence: Sequence, windows: Windows, spec: ShardSpec) -> str:
     """The hash (32 hex digits) of everything a shard of ``windows`` of ``sequence`` depends on."""
-    doc = {"format": FORMAT_VERSION, "sequence": sequence_fingerprint(sequence), "windows": _windows_digest(windows),
+    doc = {"format": FORMAT_VERSION, "sequence": sequence_fingerprint(sequence),
+           "windows": _digest([windows.start, windows.stop, windows.t_start, windows.t_end]),
            "num_windows": len(windows), "representation": spec.representation,
            "options": spec.representation_options, "fraction": float(spec.fraction)}
     return hashlib.blake2b(json.dumps(doc, sort_keys=True).encode(), digest_size=16).hexdigest()
