@@ -260,7 +260,6 @@ def add_train(sub) -> None:
 
 def run_train(args) -> int:
     from eventpose.config import explicit_keys, load_config
-    from eventpose.io import read_sequence
     from eventpose.train import train
 
     flags = {"split": args.split, "model.name": args.model, "optim.epochs": args.epochs,
@@ -275,11 +274,7 @@ def run_train(args) -> int:
         config_path = packaged_config("novel")  # the novel-split recipe (configs/novel.toml)
         _say(f"--split novel: training with {config_path.name} (give --config to choose another)")
     config = load_config(config_path, overrides)
-    truths = _paired_groundtruth(args.groundtruth, args.data, "--data")
-    sequences = [read_sequence(path, sensor_size=tuple(args.sensor_size) if args.sensor_size else None,
-                               sort=args.sort, use_cache=not args.no_cache,
-                               progress=sys.stderr.isatty() and _is_main_process(), groundtruth=gt)
-                 for path, gt in zip(args.data, truths)]
+    sequences = _read_sequences(args)
     result = train(config, sequences, args.out, resume=args.resume, init=args.init, progress=not args.no_progress,
                    resume_keys=explicit_keys(config_path, overrides), force=args.force)
     if not _is_main_process():
@@ -291,6 +286,34 @@ def run_train(args) -> int:
         print(f"validation median error: {result['val_median_position_m']:.4f} m, "
               f"{result['val_median_orientation_deg']:.3f} deg")
     print(f"best checkpoint: {result['best']}")
+    return 0
+
+
+def add_prepare(sub) -> None:
+    p = sub.add_parser("prepare", help="prepare the memory-mapped image shards a training with data.shards reads")
+    p.add_argument("--data", nargs="+", required=True, metavar="SEQ", help="sequence folders, .zip, ROS .bag or HDF5 files")
+    p.add_argument("--config", metavar="FILE", help="the training's TOML config (its data section decides the shards)")
+    p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides, e.g. data.representation=\"voxel\"")
+    p.add_argument("--jobs", type=int, metavar="N", help="processes preparing the shards (default: data.shard_jobs, 1)")
+    p.add_argument("--shards-dir", metavar="DIR",
+                   help="where (default: data.shards_dir, else $EVENTPOSE_CACHE_DIR/shards, else ~/.cache/eventpose/shards)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_reader_options(p)
+
+
+def run_prepare(args) -> int:
+    from eventpose.config import load_config
+    from eventpose.train import training_shards
+
+    flags = {"data.shard_jobs": args.jobs, "data.shards_dir": args.shards_dir}
+    overrides = list(args.overrides) + [f"{k}={_toml_literal(v)}" for k, v in flags.items() if v is not None]
+    config = load_config(args.config, overrides)
+    if config.data.shard_jobs < 1:
+        raise InputError("the number of jobs must be at least 1", path="command line", value=config.data.shard_jobs)
+    train_shards, val_shards = training_shards(config, _read_sequences(args), progress=not args.no_progress)
+    paths = sorted({str(p) for p in [*train_shards, *val_shards] if p is not None})
+    print(f"{len(paths)} shards ready for {len(args.data)} sequences in {Path(paths[0]).parent if paths else '-'}"
+          " (train with data.shards=true and the same data settings)")
     return 0
 
 
@@ -598,6 +621,7 @@ COMMANDS = {
     "demo": (add_demo, run_demo),
     "models": (add_models, run_models),
     "train": (add_train, run_train),
+    "prepare": (add_prepare, run_prepare),
     "reproduce": (add_reproduce, run_reproduce),
     "evaluate": (add_evaluate, run_evaluate),
     "score": (add_score, run_score),
@@ -634,6 +658,18 @@ def _paired_groundtruth(groundtruth: list | None, sources: list, flag: str) -> l
         raise InputError(f"--groundtruth needs one file per {flag} path ({len(sources)}), got {len(groundtruth)}",
                          path="command line", value=" ".join(groundtruth))
     return list(groundtruth)
+
+
+def _read_sequences(args) -> list:
+    """The sequences of ``args.data``, read with the reader options (a bar on the main process),
+    each paired with its ``--groundtruth`` file where the subcommand has that option."""
+    from eventpose.io import read_sequence
+
+    truths = _paired_groundtruth(getattr(args, "groundtruth", None), args.data, "--data")
+    return [read_sequence(path, sensor_size=tuple(args.sensor_size) if args.sensor_size else None, sort=args.sort,
+                          use_cache=not args.no_cache, progress=sys.stderr.isatty() and _is_main_process(),
+                          groundtruth=gt)
+            for path, gt in zip(args.data, truths)]
 
 
 def _read_sequence(args):
