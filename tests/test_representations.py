@@ -8,6 +8,7 @@ from eventpose.representations import (
     polarity_codes,
     polarity_image,
     represent,
+    sample_size,
     time_surface,
     voxel_grid,
 )
@@ -78,7 +79,7 @@ def test_every_representation_has_the_stated_channels():
     w = windows_between_stamps(ev.t, np.linspace(0, 1, 6))
     for name in REPRESENTATIONS:
         out = represent(name, ev, w, (3, 4))
-        assert out.shape == (len(w), num_channels(name), 3, 4) and out.dtype == np.float32
+        assert out.shape == (len(w), num_channels(name), *sample_size(name, (3, 4))) and out.dtype == np.float32
     assert represent("voxel", ev, w, (3, 4), num_bins=7).shape[1] == num_channels("voxel", num_bins=7) == 7
 
 

@@ -15,7 +15,14 @@ import torch
 import torch.nn.functional as F
 
 from eventpose.augment import Augmentation, augment_windows
-from eventpose.representations import codes_to_image, num_channels, polarity_codes, represent
+from eventpose.representations import (
+    codes_to_image,
+    is_point_representation,
+    num_channels,
+    polarity_codes,
+    represent,
+    sample_size,
+)
 from eventpose.types import PoseArray, Sequence
 from eventpose.windows import Windows, select_fraction, window_labels
 
@@ -65,8 +72,9 @@ class PoseNormalizer:
 
 
 def resize_nearest(images: torch.Tensor, size: tuple[int, int] | None) -> torch.Tensor:
-    """(B, C, H, W) -> (B, C, *size) by nearest neighbour, so values stay in the input's set."""
-    if size is None or tuple(images.shape[-2:]) == tuple(size):
+    """(B, C, H, W) -> (B, C, *size) by nearest neighbour, so values stay in the input's set.
+    Point sets (B, C, N) are not images: they pass unchanged."""
+    if size is None or images.dim() != 4 or tuple(images.shape[-2:]) == tuple(size):
         return images
     return F.interpolate(images, size=tuple(size), mode="nearest")
 
@@ -81,6 +89,12 @@ class EventWindowDataset(torch.utils.data.Dataset):
     network). ``augmentation`` (:class:`~eventpose.augment.Augmentation`) applies to
     :meth:`images` called with a generator (training); the labels never change.
     ``__getitems__`` builds a whole batch at once (the DataLoader uses it).
+
+    A point representation (``"points"``: samples (C, N)) is neither resized nor replicated:
+    the model's ``input_size`` must be ``(N,)``, the representation's ``num_points``. Called
+    with a generator (training), its windows are drawn afresh each time (the representation's
+    ``seed`` option drawn from ``rng``), so every epoch sees other events of a window; without
+    one (validation, evaluation) the draw is the representation's fixed one.
     """
 
     def __init__(
@@ -108,8 +122,16 @@ class EventWindowDataset(torch.utils.data.Dataset):
         self.augmentation = augmentation if augmentation is not None and augmentation.active else None
         self.base_channels = num_channels(representation, **self.representation_options)
         self.channels = self.base_channels if channels is None else int(channels)
-        if self.channels != self.base_channels and self.base_channels != 1:
+        self.points = is_point_representation(representation)
+        if self.channels != self.base_channels and (self.base_channels != 1 or self.points):
             raise ValueError(f"{representation} has {self.base_channels} channels; cannot make {self.channels}")
+        sample = sample_size(representation, sequence.shape, **self.representation_options)
+        if self.input_size is not None and self.points != (len(self.input_size) == 1):
+            what = "point sets (data.representation = \"points\")" if len(self.input_size) == 1 else "event images"
+            raise ValueError(f"the model reads {what}; representation {representation!r} gives samples of shape {sample}")
+        if self.points and self.input_size is not None and self.input_size != sample:
+            raise ValueError(f"the model reads {self.input_size[0]} points a window; representation {representation!r} "
+                             f"gives {sample[0]} (data.representation_options num_points)")
         if sequence.poses is None:
             self.poses = np.full((len(self.windows), 7), np.nan)
             self.t = self.windows.t_end.copy()
@@ -127,19 +149,24 @@ class EventWindowDataset(torch.utils.data.Dataset):
         return len(self.windows)
 
     def images(self, positions, rng: np.random.Generator | None = None) -> torch.Tensor:
-        """(B, C, H', W') float32 images of dataset positions ``positions``; with ``rng`` and an
-        augmentation, of the augmented events drawn from ``rng``."""
+        """(B, C, H', W') float32 images (point sets: (B, C, N)) of dataset positions ``positions``;
+        with ``rng`` and an augmentation, of the augmented events drawn from ``rng``."""
         positions = np.asarray(positions, dtype=np.int64).reshape(-1)
+        options = self.representation_options
+        if rng is not None and self.points:
+            options = {**options, "seed": int(rng.integers(2**62))}
         if rng is not None and self.augmentation is not None:
             events, windows = augment_windows(self.sequence.events, self.windows.take(positions), self.sequence.shape,
                                               self.augmentation, rng)
-            x = represent(self.representation, events, windows, self.sequence.shape, **self.representation_options)
+            x = represent(self.representation, events, windows, self.sequence.shape, **options)
         elif self._codes is not None:
             x = codes_to_image(self._codes[torch.from_numpy(positions)].numpy())[:, None]
         else:
             x = represent(self.representation, self.sequence.events, self.windows.take(positions),
-                          self.sequence.shape, **self.representation_options)
+                          self.sequence.shape, **options)
         x = resize_nearest(torch.from_numpy(np.ascontiguousarray(x)), self.input_size)
+        if self.points:
+            return x
         if self.channels != x.shape[1]:
             x = x.expand(-1, self.channels, -1, -1).contiguous()
         return x

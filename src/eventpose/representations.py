@@ -2,7 +2,9 @@
 
 Every representation takes the same input — an :class:`~eventpose.types.EventArray`, a
 :class:`~eventpose.windows.Windows` and the sensor ``(height, width)`` — and returns float32
-``(K, C, H, W)`` (``(K, H, W)`` for the paper's one-channel image via :func:`polarity_image`).
+``(K, C, H, W)`` (``(K, H, W)`` for the paper's one-channel image via :func:`polarity_image`),
+or, for the point representation (:func:`event_points`, kind "points"), ``(K, C, N)``: N events
+of each window as a point set. :func:`sample_size` says which: ``(H, W)`` or ``(N,)``.
 No Python loop runs per window: the events of all windows are gathered with one index
 computation and scattered into the output at once.
 
@@ -187,14 +189,101 @@ def voxel_grid(events: EventArray, windows: Windows, shape: tuple[int, int], *, 
     return _per_chunk(_voxel_kernel, events, windows, shape, num_bins, np.float32, 0.0, num_bins=num_bins)
 
 
+#: the feature rows of :func:`event_points`, in order (the last only with ``polarity``)
+POINT_FEATURES = ("x", "y", "t", "p")
+#: points per window of :func:`event_points` unless told
+DEFAULT_NUM_POINTS = 1024
+
+
+def _mix64(v: np.ndarray) -> np.ndarray:
+    """splitmix64's finaliser on uint64 (wrapping arithmetic): a fast, well-mixed hash."""
+    v = (v ^ (v >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    v = (v ^ (v >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return v ^ (v >> np.uint64(31))
+
+
+def _points_kernel(g: _Gathered, windows: Windows, out: np.ndarray, shape, num_points, polarity, seed) -> None:
+    """Fill ``out`` (k, C, N) with the sampled points of a chunk of windows (see event_points)."""
+    height, width = shape
+    lengths = (windows.stop - windows.start).astype(np.int64)
+    first = np.cumsum(lengths) - lengths  # each window's first event in the chunk
+    index = np.zeros((len(windows), num_points), dtype=np.int64)
+    many = lengths >= num_points
+    if many.any():
+        # the N events of least key, the key hashed from the seed, the window's end and the offset
+        offset = np.arange(len(g.t), dtype=np.int64) - first[g.window]
+        salt = _mix64(windows.t_end.astype(np.float64).view(np.uint64) ^ _mix64(np.array([seed % 2**64], dtype=np.uint64)))
+        with np.errstate(over="ignore"):
+            key = _mix64(salt[g.window] + offset.astype(np.uint64))
+        order = np.lexsort((key, g.window))
+        rank = np.arange(len(order), dtype=np.int64) - first[g.window[order]]
+        chosen = order[(rank < num_points) & many[g.window[order]]]
+        index[many] = np.sort(chosen.reshape(-1, num_points), axis=1)  # back in time order
+    few = (lengths > 0) & ~many
+    if few.any():  # every event, each floor(N / n) or ceil(N / n) times, in time order
+        j = np.arange(num_points, dtype=np.int64)
+        index[few] = first[few, None] + (j[None] * lengths[few, None]) // num_points
+    has = lengths > 0
+    pick = index[has]
+    w = np.flatnonzero(has)
+    span = np.maximum(windows.t_end - windows.t_start, 1e-12)
+    pixel = g.pixel[pick]
+    out[has, 0] = (pixel % width) / np.float32(width)
+    out[has, 1] = (pixel // width) / np.float32(height)
+    out[has, 2] = np.clip((g.t[pick] - windows.t_start[w, None]) / span[w, None], 0.0, 1.0)
+    if polarity:
+        out[has, 3] = g.p[pick]
+
+
+def event_points(events: EventArray, windows: Windows, shape: tuple[int, int], *, num_points: int = DEFAULT_NUM_POINTS,
+                 polarity: bool = True, seed: int = 0) -> np.ndarray:
+    """Each window's events as a point set: float32 (K, C, N), N = ``num_points``, channels
+    first (a Conv1d's layout) with the rows x / W, y / H (in [0, 1)), (t - t_start) /
+    (t_end - t_start) (in [0, 1]) and, with ``polarity``, the polarity (-1 or +1): C = 4, else 3.
+
+    The rule, the same in every path (dataset, streaming, export check):
+
+    - a window of n >= N events keeps N of them drawn uniformly without replacement: the N whose
+      hash of (``seed``, the window's ``t_end`` bits, the event's offset in the window) is least,
+      so a window gives the same points however the stream was chunked or batched, and another
+      ``seed`` gives another draw;
+    - a window of 0 < n < N events repeats them: point j is event floor(j n / N), so each event
+      appears floor(N / n) or ceil(N / n) times;
+    - an empty window gives N points at the sensor's centre (x = y = 0.5), t = 0.5, polarity 0;
+    - the points keep the events' time order (so the first N / M points are the window's first
+      M-th in time).
+
+    >>> from eventpose.windows import Windows
+    >>> ev = EventArray.from_columns([0.25, 0.5], [1, 3], [0, 1], [1, 0])
+    >>> w = Windows(np.array([0, 2]), np.array([2, 2]), np.zeros(2), np.ones(2), np.array([1, 2]))
+    >>> event_points(ev, w, (2, 4), num_points=4)[0].tolist()
+    [[0.25, 0.25, 0.75, 0.75], [0.0, 0.0, 0.5, 0.5], [0.25, 0.25, 0.5, 0.5], [1.0, 1.0, -1.0, -1.0]]
+    >>> event_points(ev, w, (2, 4), num_points=2)[1, :, 0].tolist()
+    [0.5, 0.5, 0.5, 0.0]
+    """
+    num_points = int(num_points)
+    if num_points < 1:
+        raise ValueError(f"num_points must be >= 1 ({num_points})")
+    channels = 4 if polarity else 3
+    out = np.full((len(windows), channels, num_points), 0.5, dtype=np.float32)
+    if polarity:
+        out[:, 3] = 0.0
+    for chunk in _window_chunks(windows):
+        sub = windows.take(chunk)
+        _points_kernel(_gather(events, sub, shape), sub, out[chunk], shape, num_points, polarity, int(seed))
+    return out
+
+
 @dataclass(frozen=True)
 class Representation:
-    """A named representation: the function and how many channels it yields for given options."""
+    """A named representation: the function, how many channels it yields for given options, and
+    its kind: "image" ((K, C, H, W) at the sensor's size) or "points" ((K, C, N))."""
 
     name: str
     function: Callable[..., np.ndarray]
     channels: Callable[..., int]
     description: str
+    kind: str = "image"
 
 
 def _polarity_nchw(events, windows, shape):
@@ -209,6 +298,9 @@ REPRESENTATIONS: dict[str, Representation] = {
                                    "exponentially decaying time of the last event, per polarity"),
     "voxel": Representation("voxel", voxel_grid, lambda num_bins=5, **kw: int(num_bins),
                             "polarity summed into B time bins, bilinear in time"),
+    "points": Representation("points", event_points, lambda polarity=True, **kw: 4 if polarity else 3,
+                             "N events per window as a point set (x, y, t[, p]), sampled reproducibly",
+                             kind="points"),
 }
 
 
@@ -220,8 +312,26 @@ def get_representation(name: str) -> Representation:
 
 
 def represent(name: str, events: EventArray, windows: Windows, shape: tuple[int, int], **options) -> np.ndarray:
-    """Representation ``name`` of ``windows`` as float32 (K, C, H, W)."""
+    """Representation ``name`` of ``windows`` as float32 (K, C, *sample_size(name, shape, ...)):
+    (K, C, H, W) for an image, (K, C, N) for a point set."""
     return get_representation(name).function(events, windows, shape, **options)
+
+
+def is_point_representation(name: str) -> bool:
+    """Whether ``name`` yields point sets (K, C, N) rather than images (K, C, H, W)."""
+    return get_representation(name).kind == "points"
+
+
+def sample_size(name: str, shape: tuple[int, int], **options) -> tuple[int, ...]:
+    """The trailing shape of one sample of ``name`` for a sensor of ``shape`` (H, W): ``(H, W)``
+    for an image, ``(num_points,)`` for a point set.
+
+    >>> sample_size("polarity", (180, 240)), sample_size("points", (180, 240), num_points=512)
+    ((180, 240), (512,))
+    """
+    if is_point_representation(name):
+        return (int(options.get("num_points", DEFAULT_NUM_POINTS)),)
+    return tuple(int(v) for v in shape)
 
 
 def num_channels(name: str, **options) -> int:
