@@ -4,7 +4,8 @@ The exported graph is the whole pose pipeline after the event image, so a robot 
 Runtime and the event images::
 
     event_images (B, C, H, W) float32   the representation at sensor size (the paper's: C = 1,
-                                        180 x 240, values in {0, 0.5, 1})
+                                        180 x 240, values in {0, 0.5, 1}); for a point model
+                                        (B, C, N) point sets of the "points" representation
       -> nearest-neighbour resize to the model's input (224 x 224 for PoseNet) and channel
          replication, as training did
       -> the network
@@ -75,7 +76,7 @@ class PoseGraph(nn.Module):
         self.register_buffer("identity", torch.tensor([0.0, 0.0, 0.0, 1.0]))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if tuple(x.shape[-2:]) != self.input_size:
+        if x.dim() == 4 and tuple(x.shape[-2:]) != self.input_size:  # point sets (B, C, N) pass as they are
             x = F.interpolate(x, size=self.input_size, mode="nearest")
         if x.shape[1] != self.channels:
             x = x.expand(-1, self.channels, -1, -1)
@@ -94,7 +95,7 @@ class ExportReport:
 
     path: str
     model: str
-    input_shape: tuple[int, int, int]  # (C, H, W) of one event image
+    input_shape: tuple[int, ...]  # (C, H, W) of one event image, (C, N) of one point set
     opset: int
     size_bytes: int
     export_s: float
@@ -264,15 +265,19 @@ def export_onnx(
 
     meta["eventpose.version"] = json.dumps(eventpose.__version__)
     onnx.helper.set_model_props(proto, meta)
-    proto.doc_string = (f"eventpose {info['model_args']['name']}: {INPUT_NAME} (batch, {info['channels']}, "
-                        f"{info['sensor_shape'][0]}, {info['sensor_shape'][1]}) -> {OUTPUT_NAME} (batch, 7) "
-                        "[px py pz (m), qx qy qz qw]")
+    from eventpose.representations import sample_size
+
+    # (C, H, W) of an event image, (C, N) of a point set
+    input_shape = (info["channels"], *sample_size(info["representation"], info["sensor_shape"],
+                                                  **info["representation_options"]))
+    proto.doc_string = (f"eventpose {info['model_args']['name']}: {INPUT_NAME} (batch, "
+                        f"{', '.join(map(str, input_shape))}) -> {OUTPUT_NAME} (batch, 7) [px py pz (m), qx qy qz qw]")
     with atomic_path(path) as tmp:
         onnx.save_model(proto, os.fspath(tmp))
         export_s = time.perf_counter() - t0
         step_done("write")
-        report = ExportReport(str(path), info["model_args"]["name"], (info["channels"], *info["sensor_shape"]),
-                              opset, Path(tmp).stat().st_size, export_s, check)
+        report = ExportReport(str(path), info["model_args"]["name"], input_shape, opset, Path(tmp).stat().st_size,
+                              export_s, check)
         if check:
             _check_parity(graph, ckpt, info, tmp, check_samples, seed, report)
             step_done("check against torch")
@@ -363,14 +368,17 @@ class OnnxPredictor:
         self.window_s = float(self.metadata["window_s"])
 
     @property
-    def input_shape(self) -> tuple[int, int, int]:
-        return (self.channels, *self.sensor_shape)
+    def input_shape(self) -> tuple[int, ...]:
+        """(C, H, W) of one event image, (C, N) of one point set."""
+        from eventpose.representations import sample_size
+
+        return (self.channels, *sample_size(self.representation, self.sensor_shape, **self.representation_options))
 
     def predict(self, images: np.ndarray) -> np.ndarray:
         from eventpose.geometry import canonicalize_quaternion, normalize_quaternion
 
         images = np.ascontiguousarray(images, dtype=np.float32)
-        if images.ndim == 3:
+        if images.ndim == 3 and len(self.input_shape) == 3:  # (N, H, W) one-channel images
             images = images[:, None]
         if images.shape[1:] != self.input_shape:
             raise ValueError(f"{self.path}: event images of shape {self.input_shape} expected, got {images.shape[1:]}")

@@ -14,8 +14,8 @@ Poses come from a *predictor*, any object with
 - ``sensor_shape`` (H, W): the size of the images it takes;
 - ``window_s`` (float): the window length it was trained on (the default window);
 - ``predict(images)``: (B, C, H, W) float32 event images at sensor size, with the
-  representation's own channels -> (B, 7) float64 poses [p (m), unit quaternion qx qy qz qw,
-  qw >= 0].
+  representation's own channels (for the "points" representation: (B, C, N) point sets) ->
+  (B, 7) float64 poses [p (m), unit quaternion qx qy qz qw, qw >= 0].
 
 :class:`TorchPredictor` runs a checkpoint; ``eventpose.export.OnnxPredictor`` an exported ONNX
 file; :func:`load_predictor` picks one by the path. For example::
@@ -153,10 +153,12 @@ class TorchPredictor:
         from eventpose.models import predict_mc
         from eventpose.predict import outputs_to_poses
 
+        from eventpose.representations import sample_size
+
         images = np.asarray(images, dtype=np.float32)
-        if images.ndim != 4 or tuple(images.shape[2:]) != tuple(self.sensor_shape):
-            raise ValueError(f"event images of shape (B, C, {self.sensor_shape[0]}, {self.sensor_shape[1]}) "
-                             f"expected, got {images.shape}")
+        size = sample_size(self.representation, self.sensor_shape, **self.representation_options)  # (H, W) or (N,)
+        if images.ndim != 2 + len(size) or tuple(images.shape[2:]) != size:
+            raise ValueError(f"event images of shape (B, C, {', '.join(map(str, size))}) expected, got {images.shape}")
         if len(images) == 0:
             return np.zeros((0, 7))
         with torch.no_grad():

@@ -3,10 +3,12 @@
 Every model maps ``(B, C, H, W)`` float event images to ``(B, 7)`` = [p (3, m), q (4, qx qy qz
 qw, unnormalised)] and has ``input_size`` (H, W) and ``model_args`` (rebuild with
 ``create_model(**model_args)``). Registered: ``splstm-vgg16`` (the paper), ``posenet``,
-``bayesian-posenet`` (with :func:`predict_mc`), ``splstm-compact`` and ``posenet-compact``.
+``bayesian-posenet`` (with :func:`predict_mc`), ``splstm-compact`` and ``posenet-compact``; and
+the point models ``pep-compact`` and ``pep-tiny`` (:mod:`eventpose.models.points`), which map
+``(B, C, N)`` point sets (the "points" representation) to ``(B, 7)`` and have ``input_size`` (N,).
 """
 
-from eventpose.models import compact, posenet, vgg  # noqa: F401  (registers the builders)
+from eventpose.models import compact, points, posenet, vgg  # noqa: F401  (registers the builders)
 from eventpose.models.mc_dropout import MCDropout, MCPrediction, mean_quaternion, predict_mc
 from eventpose.models.registry import (
     count_parameters,

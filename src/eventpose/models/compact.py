@@ -21,16 +21,9 @@ import torch
 from torch import nn
 
 from eventpose.models.registry import register_model
-from eventpose.models.splstm import FCPoseHead, PoseRegressor, SpatialLSTMHead, TwoBranchRegressor
+from eventpose.models.splstm import FCPoseHead, PoseRegressor, SpatialLSTMHead, build_branches
 
 DEFAULT_CHANNELS = (16, 32, 64, 64, 128)
-
-
-def _branches(build, branches: int) -> nn.Module:
-    """One network (``branches`` 1) or a position and an orientation network (2)."""
-    if branches not in (1, 2):
-        raise ValueError(f"branches must be 1 or 2, got {branches}")
-    return build() if branches == 1 else TwoBranchRegressor(build(), build())
 
 
 #: the normalisation after each conv: BatchNorm (statistics of the batch, per process under
@@ -114,7 +107,7 @@ def splstm_compact(
         backbone = CompactBackbone(in_channels, input_size, tuple(channels), width, depth, feature_dim, norm)
         head = SpatialLSTMHead(feature_dim, num_rows, hidden_size, num_layers, fc_dim, dropout)
         return PoseRegressor(backbone, head, input_size)
-    return _branches(build, branches)
+    return build_branches(build, branches)
 
 
 @register_model("posenet-compact")
@@ -138,4 +131,4 @@ def posenet_compact(
         backbone = CompactBackbone(in_channels, input_size, tuple(channels), width, depth, feature_dim, norm)
         head = FCPoseHead(feature_dim, fc_dim, dropout)
         return PoseRegressor(backbone, head, input_size)
-    return _branches(build, branches)
+    return build_branches(build, branches)

@@ -9,6 +9,8 @@ LSTM, so the LSTM's contribution can be measured on equal footing.
 
 from __future__ import annotations
 
+from typing import Callable
+
 import torch
 from torch import nn
 
@@ -87,6 +89,8 @@ class PoseRegressor(nn.Module):
     """``backbone`` ((B, C, H, W) -> (B, F)) followed by ``head`` ((B, F) -> (B, 7)).
 
     ``input_size`` (H, W) is the image size the model expects; the data pipeline resizes to it.
+    A point model's is ``(N,)``: it reads (B, C, N) point sets, and its backbone may hand the
+    head any feature shape the head takes.
     """
 
     def __init__(self, backbone: nn.Module, head: nn.Module, input_size: tuple[int, int]) -> None:
@@ -117,3 +121,11 @@ class TwoBranchRegressor(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``x`` (B, C, H, W) float -> (B, 7) = [p (3), q (4, unnormalised)]."""
         return torch.cat([self.position(x)[:, :3], self.orientation(x)[:, 3:]], dim=1)
+
+
+def build_branches(build: Callable[[], PoseRegressor], branches: int) -> nn.Module:
+    """One network ``build()`` (``branches`` 1) or a position and an orientation network (2,
+    :class:`TwoBranchRegressor`)."""
+    if branches not in (1, 2):
+        raise ValueError(f"branches must be 1 or 2, got {branches}")
+    return build() if branches == 1 else TwoBranchRegressor(build(), build())
