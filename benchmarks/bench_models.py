@@ -2,7 +2,8 @@
 
 Inference: milliseconds per pose at batch 1 and batched (8), each at 1 and 2 torch intra-op
 threads (``torch.set_num_threads``), eval mode under ``torch.inference_mode``, on an input of the
-model's own ``input_size`` with event-image values (0 / 0.5 / 1). ``bayesian-posenet`` is also
+model's own ``input_size`` with event-image values (0 / 0.5 / 1), or for a point model
+(``pep-compact``, ``pep-tiny``: input_size (N,)) N random points in the representation's ranges. ``bayesian-posenet`` is also
 timed with Monte-Carlo dropout (``predict_mc``, ``mc_samples`` passes, the deterministic prefix
 run once), which is how it predicts. The paper reports about 5 ms per image for SP-LSTM on a
 Tesla P100; that figure is quoted, not measured here, and each batch-1 row says where the model
@@ -57,8 +58,22 @@ def event_image_batch(batch: int, channels: int, size: tuple[int, int], seed: in
     return torch.from_numpy(codes.astype(np.float32) * 0.5).expand(-1, channels, -1, -1).contiguous()
 
 
+def point_batch(batch: int, channels: int, num_points: int, seed: int = 0) -> torch.Tensor:
+    """(batch, channels, num_points) float32 like the "points" representation: x, y uniform in
+    [0, 1), t sorted in [0, 1], polarity -1 or +1."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(0.0, 1.0, size=(batch, channels, num_points)).astype(np.float32)
+    x[:, 2] = np.sort(x[:, 2], axis=1)
+    if channels > 3:
+        x[:, 3] = np.where(x[:, 3] < 0.5, -1.0, 1.0)
+    return torch.from_numpy(x)
+
+
 def _input(model: torch.nn.Module, batch: int) -> torch.Tensor:
-    return event_image_batch(batch, int(model.model_args.get("in_channels", 1)), tuple(model.input_size))
+    channels = int(model.model_args.get("in_channels", 1))
+    if len(model.input_size) == 1:  # a point model: (B, C, N) point sets
+        return point_batch(batch, channels, int(model.input_size[0]))
+    return event_image_batch(batch, channels, tuple(model.input_size))
 
 
 def inference_ms(model: torch.nn.Module, batch: int, *, repeats: int, warmup: int = 2, mc_samples: int = 0):
@@ -103,12 +118,19 @@ def training_rates(model: torch.nn.Module, batch: int, *, steps: int, warmup: in
 
 def _bench_checkpoint(model: torch.nn.Module) -> dict:
     """A checkpoint dict for an untrained ``model`` (speed does not depend on the weights) whose
-    'sensor' is the model's own input size, so the exported graph resizes nothing."""
+    'sensor' is the model's own input size, so the exported graph resizes nothing (a point model:
+    the "points" representation of its N points, on a 240 x 180 sensor)."""
     from eventpose.config import TrainConfig
     from eventpose.data import PoseNormalizer
 
-    height, width = model.input_size
-    return {"model_args": model.model_args, "model_state": model.state_dict(), "config": TrainConfig().to_dict(),
+    config = TrainConfig()
+    if len(model.input_size) == 1:  # a point model reads the "points" representation at any sensor size
+        height, width = 180, 240
+        config.data.representation = "points"
+        config.data.representation_options = {"num_points": int(model.input_size[0])}
+    else:
+        height, width = model.input_size
+    return {"model_args": model.model_args, "model_state": model.state_dict(), "config": config.to_dict(),
             "normalizer": PoseNormalizer.identity().to_dict(), "epoch": 0,
             "sequences": [{"name": "bench", "width": int(width), "height": int(height)}]}
 

@@ -149,6 +149,16 @@ def test_bench_models_rows():
     assert rows[2].value > 0 and "export parity" in rows[2].note
 
 
+def test_bench_models_rows_of_a_point_model():
+    from benchmarks.bench_models import bench_models
+
+    rows = bench_models(("pep-tiny",), repeats=1, train_steps=1, batched=2, threads=(1,), train_batch={"pep-tiny": 2})
+    _check_rows(rows)
+    assert [r.name for r in rows][2:4] == ["pep-tiny inference, ONNX Runtime, batch 1, 1 thread",
+                                           "pep-tiny inference, ONNX Runtime, batch 2, 1 thread"]
+    assert "input 1024" in rows[0].note and "export parity" in rows[2].note
+
+
 def test_bench_contention_rows():
     from benchmarks.bench_models import bench_contention
 

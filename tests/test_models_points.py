@@ -209,3 +209,12 @@ def test_export_parity_and_onnx_relocalize(point_run, tmp_path, name):
     from_torch = Relocalizer(load_predictor(run)).push(seq.events)
     np.testing.assert_array_equal(from_onnx.t, from_torch.t)
     np.testing.assert_allclose(from_onnx.as_array(), from_torch.as_array(), atol=1e-4)
+
+
+def test_the_points_recipe_builds_its_model():
+    from eventpose.demo import packaged_config
+
+    recipe = load_config(packaged_config("points-novel"))
+    assert recipe.data.representation == "points" and recipe.split == "novel"
+    model = create_model(recipe.model.name, **recipe.model.options)
+    assert model.input_size == (recipe.data.representation_options["num_points"],)

@@ -104,3 +104,37 @@ def test_bad_options_and_events_are_rejected():
         event_points(ev, w, (4, 4), num_points=0)
     with pytest.raises(ValueError, match="outside"):
         event_points(ev, w, (4, 4), num_points=4)
+
+
+class RecordingPredictor:
+    """Records the point sets the relocalizer builds; poses from their means."""
+
+    representation, representation_options, sensor_shape, window_s = "points", {"num_points": 16}, (18, 24), 0.004
+
+    def __init__(self):
+        self.seen = []
+
+    def predict(self, points):
+        assert points.dtype == np.float32 and points.shape[1:] == (4, 16)
+        self.seen.append(points.copy())
+        poses = np.zeros((len(points), 7))
+        poses[:, :3], poses[:, 6] = points.mean(axis=2)[:, :3], 1.0
+        return poses
+
+
+def test_any_chunking_of_a_stream_gives_the_batch_paths_points_exactly():
+    from test_stream import awkward_events, random_chunks, stream
+
+    from eventpose.stream import Relocalizer
+
+    events = awkward_events()
+    windows = windows_fixed_duration(events.t, RecordingPredictor.window_s)
+    expected = represent("points", events, windows, (18, 24), num_points=16)
+    assert (windows.num_events == 0).sum() >= 5 and (windows.num_events > 16).sum() >= 5
+    rng = np.random.default_rng(1)
+    for chunking in range(4):
+        predictor = RecordingPredictor()
+        chunks = [events] if chunking == 0 else random_chunks(events, rng)
+        t, _ = stream(Relocalizer(predictor, batch_size=int(rng.integers(1, 9))), chunks)
+        np.testing.assert_array_equal(t, windows.t_end)
+        np.testing.assert_array_equal(np.concatenate(predictor.seen), expected)
