@@ -57,6 +57,8 @@ def test_images_npz_contract(seq_dir, tmp_path, tiny_sequence):
     np.testing.assert_allclose(z["t"], tiny_sequence.poses.t[1:])
     assert main(["images", str(seq_dir), "--out", str(out), "--representation", "voxel"]) == 0
     assert np.load(out)["images"].shape == (40, 5, 18, 24)
+    assert main(["images", str(seq_dir), "--out", str(out), "--representation", "points"]) == 0
+    assert np.load(out)["images"].shape == (40, 4, 1024)
 
 
 def test_bad_input_is_one_line_and_exit_2(seq_dir, capsys):

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from eventpose.atomic import atomic_path, atomic_write_bytes
-from eventpose.representations import num_channels, represent
+from eventpose.representations import num_channels, represent, sample_size
 from eventpose.types import Sequence
 from eventpose.windows import Windows, select_fraction, window_labels, windows_between_stamps
 
@@ -84,13 +84,14 @@ def write_images_npz(
     **options,
 ) -> int:
     """Write all event images of ``seq`` to an .npz: ``images`` float32 (N, H, W) for
-    one-channel representations, (N, C, H, W) otherwise; ``poses`` (N, 7) float64 canonical;
-    ``t`` (N,) float64 label timestamps. Streams the images in chunks, so memory stays bounded
+    one-channel representations, (N, C, H, W) otherwise, (N, C, P) for the point sets of
+    "points" (P points a window); ``poses`` (N, 7) float64 canonical; ``t`` (N,) float64 label timestamps. Streams the images in chunks, so memory stays bounded
     whatever the sequence's length; the file appears only when complete. Returns N."""
     windows = select_fraction(sequence_windows(seq), fraction)
     labels = window_labels(windows, seq.poses)
     channels = num_channels(representation, **options)
-    shape = (len(windows), seq.height, seq.width) if channels == 1 else (len(windows), channels, seq.height, seq.width)
+    size = sample_size(representation, seq.shape, **options)  # (H, W), or (N,) for point sets
+    shape = (len(windows), *size) if channels == 1 else (len(windows), channels, *size)
     with atomic_path(path) as tmp:
         with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
             with zf.open("images.npy", "w", force_zip64=True) as f:
