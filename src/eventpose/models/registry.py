@@ -7,7 +7,8 @@ stores the result, with the name, as ``model.model_args``; so a checkpoint that 
 
 Every registered model maps ``(B, C, H, W)`` float images to ``(B, 7)`` = [p (3, metres),
 q (4, qx qy qz qw, not normalised)] and has an ``input_size`` attribute ``(H, W)``: the size the
-data pipeline must resize its images to.
+data pipeline must resize its images to. A point model (``pep-compact``, ``pep-tiny``) maps
+``(B, C, N)`` point sets instead and has ``input_size`` ``(N,)``: the points a window it reads.
 
 >>> from eventpose.models import create_model
 >>> model = create_model("splstm-compact", hidden_size=64)
