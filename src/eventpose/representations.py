@@ -215,7 +215,8 @@ def _points_kernel(g: _Gathered, windows: Windows, out: np.ndarray, shape, num_p
         salt = _mix64(windows.t_end.astype(np.float64).view(np.uint64) ^ _mix64(np.array([seed % 2**64], dtype=np.uint64)))
         with np.errstate(over="ignore"):
             key = _mix64(salt[g.window] + offset.astype(np.uint64))
-        order = np.lexsort((key, g.window))
+        # by window, then by key (its top 40 bits; a tie keeps the offsets' order): one stable sort
+        order = np.argsort((g.window.astype(np.uint64) << np.uint64(40)) | (key >> np.uint64(24)), kind="stable")
         rank = np.arange(len(order), dtype=np.int64) - first[g.window[order]]
         chosen = order[(rank < num_points) & many[g.window[order]]]
         index[many] = np.sort(chosen.reshape(-1, num_points), axis=1)  # back in time order
