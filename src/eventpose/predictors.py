@@ -54,7 +54,8 @@ class Predictor(Protocol):
     window_s: float
 
     def predict(self, images: np.ndarray) -> np.ndarray:
-        """(B, C, H, W) float32 event images -> (B, 7) float64 poses (m, unit canonical q)."""
+        """(B, C, H, W) float32 event images (point sets: (B, C, N)) -> (B, 7) float64 poses
+        (m, unit canonical q)."""
         ...
 
 
@@ -99,17 +100,19 @@ class TorchPredictor:
         self.num_predicted = 0
 
     def predict(self, images: np.ndarray) -> np.ndarray:
-        """(B, C, H, W) float32 event images at ``sensor_shape`` -> (B, 7) float64 poses."""
+        """(B, C, H, W) float32 event images at ``sensor_shape`` (point sets: (B, C, N)) -> (B, 7)
+        float64 poses."""
         import torch
 
         from eventpose.data import model_input
         from eventpose.models import predict_mc
         from eventpose.predict import outputs_to_poses
+        from eventpose.representations import sample_size
 
         images = np.asarray(images, dtype=np.float32)
-        if images.ndim != 4 or tuple(images.shape[2:]) != tuple(self.sensor_shape):
-            raise ValueError(f"event images of shape (B, C, {self.sensor_shape[0]}, {self.sensor_shape[1]}) "
-                             f"expected, got {images.shape}")
+        size = sample_size(self.representation, self.sensor_shape, **self.representation_options)  # (H, W) or (N,)
+        if images.ndim != 2 + len(size) or tuple(images.shape[2:]) != size:
+            raise ValueError(f"event images of shape (B, C, {', '.join(map(str, size))}) expected, got {images.shape}")
         if len(images) == 0:
             return np.zeros((0, 7))
         with torch.no_grad():
@@ -188,14 +191,17 @@ class OnnxPredictor:
         self.window_s = float(self.metadata["window_s"])
 
     @property
-    def input_shape(self) -> tuple[int, int, int]:
-        return (self.channels, *self.sensor_shape)
+    def input_shape(self) -> tuple[int, ...]:
+        """(C, H, W) of one event image, (C, N) of one point set."""
+        from eventpose.representations import sample_size
+
+        return (self.channels, *sample_size(self.representation, self.sensor_shape, **self.representation_options))
 
     def predict(self, images: np.ndarray) -> np.ndarray:
         from eventpose.geometry import canonicalize_quaternion, normalize_quaternion
 
         images = np.ascontiguousarray(images, dtype=np.float32)
-        if images.ndim == 3:
+        if images.ndim == 3 and len(self.input_shape) == 3:  # (N, H, W) one-channel images
             images = images[:, None]
         if images.shape[1:] != self.input_shape:
             raise ValueError(f"{self.path}: event images of shape {self.input_shape} expected, got {images.shape[1:]}")
