@@ -293,3 +293,20 @@ def test_the_novel_recipe_loads_and_trains_with_its_augmentations(tiny_sequence,
     recorded = load_checkpoint(tmp_path / "cli")["config"]
     assert recorded["split"] == "novel" and recorded["data"]["augment"] == config.data.augment
     assert "[data.augment]" in (tmp_path / "cli" / "config.toml").read_text()
+
+
+def test_train_split_novel_picks_the_points_recipe_for_a_point_model(tiny_sequence, tmp_path, capsys):
+    from eventpose.cli import main
+    from eventpose.io import write_sequence
+    from eventpose.reproduce import default_config_for
+
+    assert [default_config_for(m, "novel") for m in ("splstm-compact", "pep-tiny", "splstm-vgg16")] == \
+        ["novel", "points-novel", "paper"]
+    assert default_config_for("pep-tiny", "random") == "demo"
+    folder = write_sequence(tmp_path / "tiny", tiny_sequence)
+    assert main(["train", "--data", str(folder), "--split", "novel", "--model", "pep-tiny", "--out",
+                 str(tmp_path / "run"), "--epochs", "1", "--no-progress", "data.representation_options.num_points=256", "model.options.num_points=256",
+                 "optim.batch_size=8"]) == 0
+    assert "points-novel.toml" in capsys.readouterr().err
+    recorded = load_checkpoint(tmp_path / "run")["config"]
+    assert recorded["model"]["name"] == "pep-tiny" and recorded["data"]["representation"] == "points"

@@ -270,8 +270,10 @@ def run_train(args) -> int:
     config_path = args.config
     if config_path is None and args.split == "novel" and not args.resume:
         from eventpose.demo import packaged_config
+        from eventpose.reproduce import default_config_for
 
-        config_path = packaged_config("novel")  # the novel-split recipe (configs/novel.toml)
+        # the novel-split recipe: configs/novel.toml (configs/points-novel.toml for a point model)
+        config_path = packaged_config(default_config_for(args.model or "splstm-compact", "novel"))
         _say(f"--split novel: training with {config_path.name} (give --config to choose another)")
     config = load_config(config_path, overrides)
     sequences = _read_sequences(args)

@@ -74,10 +74,15 @@ def plan_experiments(data_dir: str | os.PathLike, splits: tuple[str, ...] = ("ra
 
 def default_config_for(model: str, split: str = "random") -> str:
     """The faithful models take the paper's recipe; the others the CPU recipe of the split
-    (configs/demo.toml for the random split, configs/novel.toml for the novel one)."""
+    (configs/demo.toml for the random split, configs/novel.toml for the novel one, and
+    configs/points-novel.toml for a point model's novel split)."""
+    from eventpose.models.points import POINT_MODELS
+
     if model in ("splstm-vgg16",):
         return "paper"
-    return "novel" if split == "novel" else "demo"
+    if split == "novel":
+        return "points-novel" if model in POINT_MODELS else "novel"
+    return "demo"
 
 
 def reproduce(

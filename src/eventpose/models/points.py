@@ -46,6 +46,8 @@ from eventpose.representations import DEFAULT_NUM_POINTS
 
 #: how a set abstraction level picks its centroids
 SAMPLINGS = ("fps", "stride")
+#: the registered point models (they read the "points" representation; configs/points-novel.toml)
+POINT_MODELS = ("pep-compact", "pep-tiny")
 
 
 def square_distances(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
