@@ -165,6 +165,11 @@ def reduce_plan(plan: AccuracyPlan, *, models: tuple[str, ...] | None = None, se
 
 
 # ------------------------------------------------------------------------------------ the runs
+def _recipe(budget: Budget, split: str) -> str:
+    """The packaged config a run of ``budget`` trains ``split`` with: "novel" or "demo"."""
+    return "novel" if budget.novel_recipe and split == "novel" else "demo"
+
+
 def _config(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: str):
     """The training config of one run: the demo recipe with the model's budget and the plan's
     protocol, or on the novel split for a budget with ``novel_recipe`` configs/novel.toml as it
@@ -175,17 +180,13 @@ def _config(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: st
     common = [f"seed={seed}", f"split_seed={plan.split_seed}", f'split="{split}"', f'model.name="{model}"']
     if plan.threads:
         common.append(f"threads={plan.threads}")
-    if budget.novel_recipe and split == "novel":
+    if _recipe(budget, split) == "novel":
         return load_config(packaged_config("novel"), common)
     overrides = [f"optim.epochs={budget.epochs}", f"optim.batch_size={budget.batch_size}",
                  f"data.train_stride={plan.train_stride}"] + common
     if plan.max_train_images is not None:
         overrides.append(f"data.max_train_images={plan.max_train_images}")
     return load_config(packaged_config("demo"), overrides)
-
-
-def _recipe(budget: Budget, split: str) -> str:
-    return "novel" if budget.novel_recipe and split == "novel" else "demo"
 
 
 def _protocol(plan: AccuracyPlan, config) -> dict:
