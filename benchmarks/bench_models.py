@@ -13,6 +13,10 @@ On a shared 2-core machine two threads can be far slower than one: when the othe
 torch's intra-op threads wait on each other at every op (we have seen 462 ms instead of 3 ms per
 image). Both are measured, one after the other, and each row notes the load average.
 
+FLOPs: one forward pass at batch 1 under ``torch.utils.flop_counter.FlopCounterMode`` (2 FLOPs
+per multiply-add, the usual convention; ops it has no formula for, such as the point models'
+k-nearest-neighbour sort and gathers, are not counted), in each model's first row.
+
 Training: images per second of a full step (forward, the paper's loss, backward, AdamW step) at
 a model-sized batch (32 for the compact models, 8 for PoseNet, 2 for VGG16), against the
 forward pass alone at the same batch (train mode, no gradient) measured in the same run.
@@ -50,6 +54,21 @@ def _seeded_model(name: str):
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(0)
         return create_model(name)
+
+def forward_flops(model: torch.nn.Module) -> float:
+    """FLOPs of one forward pass of ``model`` at batch 1 in eval mode (2 per multiply-add; the ops
+    torch's flop counter knows: convolutions, matrix products, attention)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    was_training = model.training
+    model.eval()
+    try:
+        with torch.inference_mode(), FlopCounterMode(display=False) as counter:
+            model(_input(model, 1))
+    finally:
+        model.train(was_training)
+    return float(counter.get_total_flops())
+
 
 def event_image_batch(batch: int, channels: int, size: tuple[int, int], seed: int = 0) -> torch.Tensor:
     """(batch, channels, *size) float32 with values in {0, 0.5, 1}, mostly 0.5 like an event image."""
@@ -185,6 +204,7 @@ def bench_models(models: tuple[str, ...] | None = None, *, repeats: int = 10, tr
             model = _seeded_model(name)
             params = count_parameters(model)
             size = "x".join(map(str, model.input_size))
+            flops = forward_flops(model)
             big = params > 20_000_000
             reps = max(1, repeats // 3) if big else repeats
             per_pose: dict[tuple[int, int], float] = {}
@@ -199,7 +219,7 @@ def bench_models(models: tuple[str, ...] | None = None, *, repeats: int = 10, tr
                     note = f"{params / 1e6:.1f} M parameters, input {size}; {timing.spread()} per batch; {_load(load)}"
                     if batch == 1 and n == threads[0]:
                         stand = ms / PAPER_MS_PER_IMAGE
-                        note += (f"; {1e3 / ms:.0f} poses/s on {n} core{'s' if n > 1 else ''}; "
+                        note += (f"; {flops / 1e9:.3g} GFLOPs per pose; {1e3 / ms:.0f} poses/s on {n} core{'s' if n > 1 else ''}; "
                                  f"{'slower' if stand > 1 else 'faster'} than the paper's P100 figure (x{stand:.2f})")
                         rows.append(Row(what, ms, "ms/pose", PAPER_MS_PER_IMAGE,
                                         "paper: SP-LSTM on a Tesla P100, quoted, not measured", note=note))

@@ -157,6 +157,28 @@ def test_bench_models_rows_of_a_point_model():
     assert [r.name for r in rows][2:4] == ["pep-tiny inference, ONNX Runtime, batch 1, 1 thread",
                                            "pep-tiny inference, ONNX Runtime, batch 2, 1 thread"]
     assert "input 1024" in rows[0].note and "export parity" in rows[2].note
+    assert "GFLOPs per pose" in rows[0].note
+
+
+def test_forward_flops_counts_two_per_multiply_add():
+    import torch
+
+    from benchmarks.bench_models import forward_flops
+
+    class Linear(torch.nn.Module):
+        input_size = (4, 5)  # a (1, 1, 4, 5) image, flattened to 20 inputs
+        model_args = {"in_channels": 1}
+
+        def __init__(self):
+            super().__init__()
+            self.fc = torch.nn.Linear(20, 7, bias=False)
+
+        def forward(self, x):
+            return self.fc(x.flatten(1))
+
+    model = Linear().train()
+    assert forward_flops(model) == 2 * 20 * 7
+    assert model.training  # left as it was
 
 
 def test_bench_contention_rows():
