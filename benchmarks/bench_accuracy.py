@@ -4,8 +4,10 @@ Table I: one model per sequence on the random split of the six random-split arch
 II: one model per sequence on the novel split of the three shapes archetypes (the paper's
 experiments, :data:`eventpose.simulate.PAPER_RANDOM_SPLIT` / ``PAPER_NOVEL_SPLIT``), simulated by
 :func:`eventpose.simulate.simulate_suite`. For each of ``splstm-compact``, ``posenet-compact``,
-``posenet`` and ``bayesian-posenet`` under one fixed training budget per model (epochs, batch;
-the demo recipe otherwise: AdamW, one-cycle, positions normalised on the training split), each
+the point models ``pep-compact`` and ``pep-tiny``, ``posenet`` and ``bayesian-posenet`` under one
+fixed training budget per model (epochs, batch; the demo recipe otherwise: AdamW, one-cycle,
+positions normalised on the training split; configs/points.toml, the same on 1024-event point
+sets, for a point model), each
 model is trained with :func:`eventpose.train.train` and scored on the test split with
 :func:`eventpose.evaluate.evaluate_checkpoint`: median and mean errors, and the robustness curve
 (median errors when only the last fraction of each window's events is used).
@@ -26,7 +28,8 @@ Every run's figures go to ``OUT/runs/<split>/<sequence>/<model>/seed<N>/result.j
 whose result exists is not redone, so an interrupted run resumes. ``--accuracy-jobs N`` runs the
 trainings in N spawned worker processes (each with the plan's one torch thread). The full plan
 (:data:`FULL`, 60 s sequences: every 15th training window, 300 test windows per sequence; the
-compact models train the novel split with configs/novel.toml as it stands) is
+compact models train the novel split with configs/novel.toml as it stands, the point models with
+configs/points-novel.toml) is
 sized for <= 2 h on a 2-core CPU with ``--accuracy-jobs 2``; BENCHMARKS.md states what it took. ``--quick``
 (:data:`QUICK`) runs in a few minutes.
 
@@ -110,7 +113,8 @@ class AccuracyPlan:
                             f"seed{'s' if len(b.seeds) > 1 else ''} {', '.join(map(str, b.seeds))}"
                             + (f", robustness at {', '.join(f'{f:g}' for f in b.fractions)}" if b.fractions else "")
                             + (f", only on {', '.join(f'{n} ({sp})' for sp, n in b.experiments)}" if b.experiments else "")
-                            + (" (random split; the novel split with configs/novel.toml as it stands)" if b.novel_recipe else "")
+                            + (f" (random split; the novel split with configs/{_recipe(b, 'novel', m)}.toml as it stands)"
+                               if b.novel_recipe else "")
                             for m, b in self.budgets.items())
         thinning = "".join([f", data.train_stride {self.train_stride}" if self.train_stride > 1 else "",
                             f", data.max_train_images {self.max_train_images}" if self.max_train_images else ""])
@@ -119,13 +123,12 @@ class AccuracyPlan:
                 f"(ground truth at 200 Hz: {int(self.duration_s * 200)} windows, 70 % train of which 10 % "
                 f"validation{thinning}, 30 % test{testing}; split seed {self.split_seed} for every model seed); {budgets}; "
                 f"demo recipe otherwise (AdamW, one-cycle, lr 2e-3, "
-                f"normalised positions); {self.threads or 'default'} torch thread(s); bayesian-posenet scored "
+                f"normalised positions; configs/points.toml for a point model: the same with 1024 events a window); {self.threads or 'default'} torch thread(s); bayesian-posenet scored "
                 f"with {self.mc_samples} MC samples (the paper: 40); robustness otherwise at fractions "
                 f"{', '.join(f'{f:g}' for f in self.fractions)}; nearest image: L1 on the paper's image "
                 f"averaged over {self.nn_factor} x {self.nn_factor} blocks")
 
 
-COMPACT = ("splstm-compact", "posenet-compact")
 #: where the full plan runs the PoseNets (10 min a run on this CPU at 60 s): all of Table II, and
 #: shapes_rotation of Table I
 SLOW_EXPERIMENTS = (("random", "shapes_rotation"),) + tuple(("novel", s) for s in PAPER_NOVEL_SPLIT)
@@ -133,6 +136,8 @@ FULL = AccuracyPlan(
     "full", 60.0, PAPER_RANDOM_SPLIT, PAPER_NOVEL_SPLIT,
     {"splstm-compact": Budget(8, 32, (0, 1, 2), novel_recipe=True),
      "posenet-compact": Budget(8, 32, (0, 1, 2), novel_recipe=True),
+     "pep-compact": Budget(8, 32, (0, 1, 2), novel_recipe=True),
+     "pep-tiny": Budget(8, 32, (0,), novel_recipe=True),
      "posenet": Budget(2, 16, fractions=(0.1, 1.0), experiments=SLOW_EXPERIMENTS),
      "bayesian-posenet": Budget(2, 16, fractions=(0.1, 1.0), experiments=SLOW_EXPERIMENTS)},
     mc_samples=4, train_stride=15, max_test_windows=300)
@@ -165,28 +170,36 @@ def reduce_plan(plan: AccuracyPlan, *, models: tuple[str, ...] | None = None, se
 
 
 # ------------------------------------------------------------------------------------ the runs
-def _recipe(budget: Budget, split: str) -> str:
-    """The packaged config a run of ``budget`` trains ``split`` with: "novel" or "demo"."""
-    return "novel" if budget.novel_recipe and split == "novel" else "demo"
+def _recipe(budget: Budget, split: str, model: str) -> str:
+    """The packaged config a run of ``model`` under ``budget`` trains ``split`` with: on the novel
+    split with ``novel_recipe`` the model's novel recipe as it stands ("novel", "points-novel"),
+    otherwise the random-split CPU recipe ("demo", or "points" for a point model) under the
+    plan's budget."""
+    from eventpose.reproduce import default_config_for
+
+    if budget.novel_recipe and split == "novel":
+        return default_config_for(model, "novel")
+    return default_config_for(model, "random")
 
 
 def _config(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: str):
-    """The training config of one run: the demo recipe with the model's budget and the plan's
-    protocol, or on the novel split for a budget with ``novel_recipe`` configs/novel.toml as it
-    stands; the seeds, split, model and threads always from the plan."""
+    """The training config of one run: the random-split recipe with the model's budget and the
+    plan's protocol, or on the novel split for a budget with ``novel_recipe`` the model's novel
+    recipe as it stands; the seeds, split, model and threads always from the plan."""
     from eventpose.config import load_config
     from eventpose.demo import packaged_config
 
+    recipe = _recipe(budget, split, model)
     common = [f"seed={seed}", f"split_seed={plan.split_seed}", f'split="{split}"', f'model.name="{model}"']
     if plan.threads:
         common.append(f"threads={plan.threads}")
-    if _recipe(budget, split) == "novel":
-        return load_config(packaged_config("novel"), common)
+    if budget.novel_recipe and split == "novel":
+        return load_config(packaged_config(recipe), common)
     overrides = [f"optim.epochs={budget.epochs}", f"optim.batch_size={budget.batch_size}",
                  f"data.train_stride={plan.train_stride}"] + common
     if plan.max_train_images is not None:
         overrides.append(f"data.max_train_images={plan.max_train_images}")
-    return load_config(packaged_config("demo"), overrides)
+    return load_config(packaged_config(recipe), overrides)
 
 
 def _protocol(plan: AccuracyPlan, config) -> dict:
@@ -239,7 +252,7 @@ def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, 
                                      time_inference_repeats=3, floors=False, max_test_windows=plan.max_test_windows)
     recorded = ckpt["sequences"][0]["split"]
     result = {
-        "model": model, "seed": seed, "split": split, "sequence": seq.name, "recipe": _recipe(budget, split),
+        "model": model, "seed": seed, "split": split, "sequence": seq.name, "recipe": _recipe(budget, split, model),
         "epochs": config.optim.epochs, "batch_size": config.optim.batch_size, "train_s": train_s,
         "eval_s": time.perf_counter() - t0, **_protocol(plan, config),
         "val_scores": val_scores, "late_gain": late_gain(val_scores),
@@ -301,7 +314,7 @@ def _done(plan: AccuracyPlan, out: Path, task) -> dict | None:
     budget = plan.budgets[model]
     config = _config(plan, model, budget, seed, split)
     if (result.get("epochs") != config.optim.epochs or result.get("batch_size") != config.optim.batch_size
-            or result.get("recipe", "demo") != _recipe(budget, split)):
+            or result.get("recipe", "demo") != _recipe(budget, split, model)):
         return None
     if "train" not in result or any(result.get(k) != v for k, v in _protocol(plan, config).items()):
         return None  # from before the split seed and the recorded training windows, or another protocol
@@ -330,7 +343,7 @@ def _run_tasks(plan: AccuracyPlan, out: Path, tasks: list, jobs: int, say: Calla
     if jobs <= 1 or len(tasks) <= 1:
         for task in tasks:
             split, name, model, seed = task
-            say(f"[{split}] {name} {model} seed {seed}: training ({_recipe(plan.budgets[model], split)} recipe)")
+            say(f"[{split}] {name} {model} seed {seed}: training ({_recipe(plan.budgets[model], split, model)} recipe)")
             report(task, _run_task(plan, out, task))
         return
     import multiprocessing
@@ -345,8 +358,8 @@ def _run_tasks(plan: AccuracyPlan, out: Path, tasks: list, jobs: int, say: Calla
 
 
 #: relative time per epoch, for ordering the work of parallel workers (from the training speed rows)
-SLOWNESS = {"splstm-compact": 1.0, "posenet-compact": 1.0, "posenet": 25.0, "bayesian-posenet": 25.0,
-            "splstm-vgg16": 300.0}
+SLOWNESS = {"splstm-compact": 1.0, "posenet-compact": 1.0, "pep-compact": 2.0, "pep-tiny": 1.0, "posenet": 25.0,
+            "bayesian-posenet": 25.0, "splstm-vgg16": 300.0}
 
 
 def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], None] = lambda s: None,
@@ -511,6 +524,7 @@ def accuracy_tables(summary: dict, plan: AccuracyPlan) -> str:
                     ratios.append(f"- {theirs} : {ours} (average median errors): position x{rp:.2f}, orientation "
                                   f"x{ro:.2f}" + ("  (the paper, PoseNet : SP-LSTM: about x6 and x3)" if theirs == "posenet" else
                                                   "  (the LSTM's ablation)"))
+        ratios += _point_lines(cells, plan, split, sequences)
         if ratios:
             parts.append("\n".join(ratios))
         rob = [f"**Robustness ({split} split)**: average over sequences of the median errors when only the last "
@@ -525,6 +539,26 @@ def accuracy_tables(summary: dict, plan: AccuracyPlan) -> str:
             rob.append(f"| {f:g} | " + " | ".join(row) + " |")
         parts.append("\n".join(rob))
     return "\n\n".join(parts) + "\n"
+
+
+def _point_lines(cells, plan: AccuracyPlan, split: str, sequences, image: str = "splstm-compact") -> list[str]:
+    """For each point model of the plan, how it stands against the image model ``image``: the
+    ratios of the average median errors and the sequences where it is lower on both."""
+    from eventpose.models.points import POINT_MODELS
+
+    lines = []
+    for m in (m for m in plan.budgets if m in POINT_MODELS and image in plan.budgets):
+        rp = _ratio(cells, split, sequences, m, image, "median_position_m")
+        ro = _ratio(cells, split, sequences, m, image, "median_orientation_deg")
+        if rp is None:
+            continue
+        both = [s for s in sequences if all(cells[(split, s, m)].values[k] < cells[(split, s, image)].values[k]
+                                            for k in ("median_position_m", "median_orientation_deg"))]
+        verdict = ("beats" if rp < 1 and ro < 1 else "does NOT beat") + f" {image} on the average median errors"
+        lines.append(f"- {m} : {image} (average median errors): position x{rp:.2f}, orientation x{ro:.2f}; {m} "
+                     f"{verdict}, and is lower on both on {len(both)} of {len(sequences)} sequences"
+                     + (f" ({', '.join(both)})" if both else "") + "  (events as points against the event image)")
+    return lines
 
 
 def _convergence_lines(summary: dict, plan: AccuracyPlan, split: str) -> list[str]:

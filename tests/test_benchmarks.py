@@ -445,3 +445,22 @@ def test_accuracy_novel_recipe_and_floors_on_the_union(tmp_path):
     plain = replace(plan, budgets={**plan.budgets, "splstm-compact": replace(plan.budgets["splstm-compact"],
                                                                              novel_recipe=False)})
     assert acc._done(plain, tmp_path, ("novel", "shapes_6dof", "splstm-compact", 0)) is None
+
+
+def test_accuracy_point_models_take_their_recipes(tmp_path):
+    """A point model trains the random split with configs/points.toml under the plan's budget and
+    the novel split with configs/points-novel.toml as it stands; the tables hold it against
+    splstm-compact."""
+    from dataclasses import replace
+
+    from benchmarks import bench_accuracy as acc
+
+    plan = acc.reduce_plan(acc.QUICK, models=("splstm-compact",), duration_s=0.5)
+    plan = replace(plan, budgets={**plan.budgets, "pep-tiny": acc.Budget(1, 8, novel_recipe=True)})
+    summary = acc.run_accuracy(plan, tmp_path)
+    recipes = {(r["model"], r["split"]): (r["recipe"], r["epochs"]) for r in summary["runs"]}
+    assert recipes[("pep-tiny", "random")] == ("points", 1)
+    assert recipes[("pep-tiny", "novel")][0] == "points-novel" and recipes[("splstm-compact", "novel")][0] == "demo"
+    tables = acc.accuracy_tables(summary, plan)
+    assert tables.count("- pep-tiny : splstm-compact (average median errors)") == 2
+    assert "configs/points-novel.toml" in summary["plan_text"]

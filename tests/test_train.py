@@ -295,18 +295,26 @@ def test_the_novel_recipe_loads_and_trains_with_its_augmentations(tiny_sequence,
     assert "[data.augment]" in (tmp_path / "cli" / "config.toml").read_text()
 
 
-def test_train_split_novel_picks_the_points_recipe_for_a_point_model(tiny_sequence, tmp_path, capsys):
+def test_train_picks_the_points_recipes_for_a_point_model(tiny_sequence, tmp_path, capsys):
     from eventpose.cli import main
     from eventpose.io import write_sequence
     from eventpose.reproduce import default_config_for
 
     assert [default_config_for(m, "novel") for m in ("splstm-compact", "pep-tiny", "splstm-vgg16")] == \
         ["novel", "points-novel", "paper"]
-    assert default_config_for("pep-tiny", "random") == "demo"
+    assert [default_config_for(m, "random") for m in ("splstm-compact", "pep-tiny")] == ["demo", "points"]
     folder = write_sequence(tmp_path / "tiny", tiny_sequence)
-    assert main(["train", "--data", str(folder), "--split", "novel", "--model", "pep-tiny", "--out",
-                 str(tmp_path / "run"), "--epochs", "1", "--no-progress", "data.representation_options.num_points=256", "model.options.num_points=256",
-                 "optim.batch_size=8"]) == 0
-    assert "points-novel.toml" in capsys.readouterr().err
-    recorded = load_checkpoint(tmp_path / "run")["config"]
-    assert recorded["model"]["name"] == "pep-tiny" and recorded["data"]["representation"] == "points"
+    small = ["--epochs", "1", "--no-progress", "data.representation_options.num_points=256",
+             "model.options.num_points=256", "optim.batch_size=8"]
+    for split, recipe in (("novel", "points-novel.toml"), ("random", "points.toml")):
+        run = tmp_path / split
+        assert main(["train", "--data", str(folder), "--split", split, "--model", "pep-tiny", "--out", str(run),
+                     *small]) == 0
+        assert f"training with {recipe}" in capsys.readouterr().err
+        recorded = load_checkpoint(run)["config"]
+        assert (recorded["model"]["name"], recorded["split"]) == ("pep-tiny", split)
+        assert recorded["data"]["representation"] == "points"
+    # an image model on the random split keeps the built-in defaults
+    assert main(["train", "--data", str(folder), "--out", str(tmp_path / "image"), "--epochs", "1", "--no-progress",
+                 *TINY]) == 0
+    assert "training with" not in capsys.readouterr().err

@@ -268,13 +268,16 @@ def run_train(args) -> int:
              "device": args.device}
     overrides = list(args.overrides) + [f"{k}={_toml_literal(v)}" for k, v in flags.items() if v is not None]
     config_path = args.config
-    if config_path is None and args.split == "novel" and not args.resume:
+    if config_path is None and not args.resume:
         from eventpose.demo import packaged_config
         from eventpose.reproduce import default_config_for
 
-        # the novel-split recipe: configs/novel.toml (configs/points-novel.toml for a point model)
-        config_path = packaged_config(default_config_for(args.model or "splstm-compact", "novel"))
-        _say(f"--split novel: training with {config_path.name} (give --config to choose another)")
+        # the novel-split recipe (configs/novel.toml), and a point model's own recipes
+        # (configs/points.toml, configs/points-novel.toml); the built-in defaults otherwise
+        name = default_config_for(args.model or "splstm-compact", args.split or "random")
+        if name not in ("demo", "paper"):
+            config_path = packaged_config(name)
+            _say(f"--split {args.split or 'random'}: training with {config_path.name} (give --config to choose another)")
     config = load_config(config_path, overrides)
     sequences = _read_sequences(args)
     result = train(config, sequences, args.out, resume=args.resume, init=args.init, progress=not args.no_progress,

@@ -73,16 +73,22 @@ def plan_experiments(data_dir: str | os.PathLike, splits: tuple[str, ...] = ("ra
 
 
 def default_config_for(model: str, split: str = "random") -> str:
-    """The faithful models take the paper's recipe; the others the CPU recipe of the split
-    (configs/demo.toml for the random split, configs/novel.toml for the novel one, and
-    configs/points-novel.toml for a point model's novel split)."""
+    """The packaged config a model trains ``split`` with by default: the faithful models the
+    paper's recipe; the others the CPU recipe of the split (configs/demo.toml for the random
+    split, configs/novel.toml for the novel one) or, for a point model, its own
+    (configs/points.toml, configs/points-novel.toml).
+
+    >>> default_config_for("pep-tiny", "random"), default_config_for("splstm-compact", "novel")
+    ('points', 'novel')
+    """
     from eventpose.models.points import POINT_MODELS
 
     if model in ("splstm-vgg16",):
         return "paper"
+    points = model in POINT_MODELS
     if split == "novel":
-        return "points-novel" if model in POINT_MODELS else "novel"
-    return "demo"
+        return "points-novel" if points else "novel"
+    return "points" if points else "demo"
 
 
 def reproduce(
