@@ -511,8 +511,10 @@ def accuracy_tables(summary: dict, plan: AccuracyPlan) -> str:
                 verdict = ("beats" if len(beats) == len(ran) else "does NOT beat" if not beats
                            else "beats only on " + ", ".join(beats) + ":")
                 what = "the nearest training image" if sanity == "nearest image" else "the mean training pose"
+                misses = "; ".join(f"{s}: {_misses(cells, split, s, m, sanity)}" for s in ran if s not in beats)
                 verdicts.append(f"- {m} {verdict} {what} ({len(beats)} of {len(ran)} sequences lower on both "
-                                f"median errors{'' if len(ran) == len(sequences) else '; run on ' + ', '.join(ran)})")
+                                f"median errors{'' if len(ran) == len(sequences) else '; run on ' + ', '.join(ran)}"
+                                + (f"; missed by {misses}" if misses else "") + ")")
         parts.append("\n".join(verdicts + _convergence_lines(summary, plan, split)
                                 + _floor_lines(summary, cells, plan, split, sequences)))
         ratios = []
@@ -639,6 +641,19 @@ def _beats(cells, split: str, sequence: str, model: str, sanity: str) -> bool:
         return False
     a, b = cells[(split, sequence, model)].values, cells[(split, sequence, sanity)].values
     return a["median_position_m"] < b["median_position_m"] and a["median_orientation_deg"] < b["median_orientation_deg"]
+
+
+def _misses(cells, split: str, sequence: str, model: str, sanity: str) -> str:
+    """The median errors where ``model`` is not below the sanity row on ``sequence``, with the
+    sanity row's figure and the ratio, e.g. "orientation 4.05° against 3.14° (x1.29)"."""
+    a, b = cells[(split, sequence, model)].values, cells[(split, sequence, sanity)].values
+    parts = []
+    for key, label, fmt in (("median_position_m", "position", lambda v: f"{_num(v)} m"),
+                            ("median_orientation_deg", "orientation", lambda v: f"{v:.2f}°")):
+        if not a[key] < b[key]:
+            parts.append(f"{label} {fmt(a[key])} against {fmt(b[key])} (x{a[key] / b[key]:.2f})" if b[key]
+                         else f"{label} {fmt(a[key])} against {fmt(b[key])}")
+    return ", ".join(parts)
 
 
 def _ratio(cells, split, sequences, num, den, key) -> float | None:

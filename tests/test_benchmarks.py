@@ -464,3 +464,17 @@ def test_accuracy_point_models_take_their_recipes(tmp_path):
     tables = acc.accuracy_tables(summary, plan)
     assert tables.count("- pep-tiny : splstm-compact (average median errors)") == 2
     assert "configs/points-novel.toml" in summary["plan_text"]
+
+
+def test_verdict_says_by_how_much_a_floor_was_missed():
+    from benchmarks import bench_accuracy as acc
+
+    def cell(p, o):
+        values = {"median_position_m": p, "median_orientation_deg": o}
+        return acc.Cell(values, values, values, 1)
+
+    cells = {("novel", "a", "m"): cell(0.10, 4.05), ("novel", "a", "mean pose"): cell(0.20, 3.14),
+             ("novel", "b", "m"): cell(0.30, 1.0), ("novel", "b", "mean pose"): cell(0.20, 2.0)}
+    assert acc._misses(cells, "novel", "a", "m", "mean pose") == "orientation 4.05° against 3.14° (x1.29)"
+    assert acc._misses(cells, "novel", "b", "m", "mean pose") == "position 0.300 m against 0.200 m (x1.50)"
+    assert not acc._beats(cells, "novel", "a", "m", "mean pose")
