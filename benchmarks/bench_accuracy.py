@@ -371,7 +371,7 @@ def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], No
     import torch
 
     from eventpose.io import read_sequence
-    from eventpose.simulate import simulate_suite
+    from eventpose.simulate import GENERATOR_VERSION, simulate_suite, simulation_stamp
     from eventpose.summary import sequence_windows
 
     out = Path(out)
@@ -382,6 +382,13 @@ def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], No
     if missing:
         say(f"simulating {', '.join(missing)} ({plan.duration_s:g} s each) into {data}")
         simulate_suite(data, plan.duration_s, seed=plan.suite_seed, names=missing)
+    for name in names:
+        stamp = simulation_stamp(data / name)
+        version = 1 if stamp is None else stamp["generator_version"]
+        if version != GENERATOR_VERSION:
+            raise RuntimeError(f"{data / name} was simulated by version {version} of the simulator, this is version "
+                               f"{GENERATOR_VERSION}: its sequences and runs are another suite's; remove {out} or "
+                               "choose another --accuracy-out")
     threads_before = torch.get_num_threads()
     sanity, pending, order = [], [], []
     try:

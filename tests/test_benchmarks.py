@@ -478,3 +478,21 @@ def test_verdict_says_by_how_much_a_floor_was_missed():
     assert acc._misses(cells, "novel", "a", "m", "mean pose") == "orientation 4.05° against 3.14° (x1.29)"
     assert acc._misses(cells, "novel", "b", "m", "mean pose") == "position 0.300 m against 0.200 m (x1.50)"
     assert not acc._beats(cells, "novel", "a", "m", "mean pose")
+
+
+def test_accuracy_refuses_a_suite_of_another_simulator_version(tmp_path):
+    import json
+
+    from benchmarks import bench_accuracy as acc
+
+    plan = acc.reduce_plan(acc.QUICK, models=("splstm-compact",), sequences=("shapes_6dof",), duration_s=0.2)
+    plan = acc.replace(plan, budgets={"splstm-compact": acc.Budget(1, 8)})
+    acc.run_accuracy(plan, tmp_path)  # simulates and stamps the suite
+    stamp = tmp_path / "data" / "shapes_6dof" / "simulation.json"
+    old = json.loads(stamp.read_text())
+    stamp.write_text(json.dumps({**old, "generator_version": old["generator_version"] - 1}))
+    with pytest.raises(RuntimeError, match="simulated by version"):
+        acc.run_accuracy(plan, tmp_path)
+    stamp.unlink()  # a folder from before the stamps is version 1
+    with pytest.raises(RuntimeError, match="version 1 of the simulator"):
+        acc.run_accuracy(plan, tmp_path)

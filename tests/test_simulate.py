@@ -92,7 +92,7 @@ def test_polarity_sum_matches_rendered_log_change(shapes_scene):
     """One pixel of a rendered scene (and in fact all of them): sum(p * C) tracks the change of
     rendered log intensity between start and end to within one threshold."""
     cal = default_calibration(W, H)
-    traj = make_trajectory("6dof", 0.3, np.random.default_rng(2))
+    traj = make_trajectory("rotation", 0.3, np.random.default_rng(2))  # quick from the start
     renderer = SceneRenderer(shapes_scene, cal, W, H)
 
     def render_log(t):
@@ -252,7 +252,7 @@ def test_trajectory_meets_its_targets(motion):
     assert distance_to_wall.min() >= 0.35
     assert np.all(poses.quaternion[:, 3] >= 0)
     np.testing.assert_allclose(np.linalg.norm(poses.quaternion, axis=1), 1.0, atol=1e-12)
-    assert stats["revisit_share"] > (0.3 if motion == "rotation" else 0.02)
+    assert stats["revisit_share"] > (0.3 if motion == "rotation" else 0.01)
 
 
 def test_trajectory_is_seeded_and_not_periodic():
@@ -268,12 +268,57 @@ def test_trajectory_is_seeded_and_not_periodic():
     assert np.all(off.std(axis=0) > 0)
 
 
-def test_short_trajectory_is_the_start_of_a_long_one():
-    short = make_trajectory("rotation", 2.0, np.random.default_rng(5))
-    long = make_trajectory("rotation", 20.0, np.random.default_rng(5))
+@pytest.mark.parametrize("motion", MOTIONS)
+def test_short_trajectory_is_the_start_of_a_long_one(motion):
+    short = make_trajectory(motion, 2.0, np.random.default_rng(5))
+    long = make_trajectory(motion, 20.0, np.random.default_rng(5))
     t = np.linspace(0, 2, 201)
     np.testing.assert_allclose(short.poses(t).as_array(), long.poses(t).as_array(), atol=1e-12)
     assert short.duration_s == 2.0
+
+
+def _speed_stats(spec, seed: int = 21, duration: float = 30.0) -> dict:
+    from eventpose.motion import motion_statistics
+
+    traj = make_trajectory("6dof", duration, np.random.default_rng(seed), spec=spec)
+    return motion_statistics(traj.poses(np.arange(0.0, duration + 1e-9, 0.005)))
+
+
+def test_speed_evenness_thins_the_speed_tail():
+    """Pacing the phase by the path's own speed (evenness a) leaves the calibrated median and
+    thins the tail: the 95th percentile and the maximum come nearer the median."""
+    from dataclasses import replace
+
+    spec = replace(MOTION_SPECS["translation"], speed_evenness=(0.0, 0.0))
+    plain = _speed_stats(spec)["linear_speed_m_s"]
+    even = _speed_stats(replace(spec, speed_evenness=(0.0, 0.8)))["linear_speed_m_s"]
+    assert even["median"] == pytest.approx(plain["median"], rel=0.15)
+    assert even["p95"] / even["median"] < 0.9 * plain["p95"] / plain["median"]
+    assert even["max"] / even["median"] < 0.9 * plain["max"] / plain["median"]
+
+
+def test_envelope_pacing_makes_the_wide_swings_the_quick_ones():
+    """With envelope pacing the rotation's phase runs faster while its envelope is wide: for the
+    same median angle, the median angular speed falls against its 95th percentile."""
+    from dataclasses import replace
+
+    spec = replace(MOTION_SPECS["6dof"], envelope_pacing=(0.0, 0.0))
+    plain = _speed_stats(spec)["angular_speed_deg_s"]
+    paced = _speed_stats(replace(spec, envelope_pacing=(1.5, 0.0)))["angular_speed_deg_s"]
+    assert paced["p95"] / paced["median"] > 1.2 * plain["p95"] / plain["median"]
+
+
+def test_envelope_limit_bounds_the_log_envelope():
+    from dataclasses import replace
+
+    spec = replace(MOTION_SPECS["6dof"], envelope_limit=1.5)
+    traj = make_trajectory("6dof", 20.0, np.random.default_rng(3), spec=spec)
+    t = np.linspace(0.0, 20.0, 4001)
+    log_env = traj.log_envelope(np.broadcast_to(t[:, None], (len(t), 6)))
+    assert np.all(np.abs(log_env) <= 1.5 * traj.envelope_sigma + 1e-12)
+    free = replace(traj, envelope_limit=None).log_envelope(np.broadcast_to(t[:, None], (len(t), 6)))
+    small = np.abs(free) < 0.3 * traj.envelope_sigma  # near zero the soft limit is the identity
+    np.testing.assert_allclose(log_env[small], free[small], rtol=0.05, atol=1e-9)
 
 
 def test_pose_matrix_matches_poses():

@@ -115,6 +115,19 @@ def test_suite_names_and_layout(tmp_path):
         simulate_suite(tmp_path, 0.03, names=("shapes_wobble",))
 
 
+def test_simulated_folders_carry_the_generator_version(tmp_path):
+    from eventpose.simulate import GENERATOR_VERSION, simulation_stamp
+
+    (folder,) = simulate_suite(tmp_path, 0.03, seed=1, names=("shapes_6dof",), **SMALL)
+    stamp = simulation_stamp(folder)
+    assert stamp["generator_version"] == GENERATOR_VERSION and (stamp["scene"], stamp["motion"]) == ("shapes", "6dof")
+    assert stamp["duration_s"] == 0.03 and stamp["seed"] != 1  # the member's own seed, drawn from the suite's
+    assert simulation_stamp(tmp_path) is None  # no stamp: not simulated, or before stamps
+    (tmp_path / "simulation.json").write_text("[1, 2]")
+    with pytest.raises(InputError, match="generator_version"):
+        simulation_stamp(tmp_path)
+
+
 def test_cli_simulate(tmp_path, capsys):
     out = tmp_path / "sim"
     rc = main(["simulate", str(out), "--scene", "shapes", "--motion", "6dof", "--duration", "0.03", "--seed", "3",

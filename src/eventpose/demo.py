@@ -49,13 +49,14 @@ def run_demo(
     from eventpose.config import load_config
     from eventpose.evaluate import evaluate_run
     from eventpose.io import read_sequence, write_sequence
-    from eventpose.simulate import simulate_sequence
+    from eventpose.simulate import GENERATOR_VERSION, simulate_sequence
     from eventpose.train import train
 
     out = Path(out)
     seq_dir = out / "data" / f"{DEMO_SCENE}_{DEMO_MOTION}"
     stamp = seq_dir / "simulation.txt"
-    settings = f"scene={DEMO_SCENE} motion={DEMO_MOTION} duration_s={duration_s} seed={seed}\n"
+    settings = (f"scene={DEMO_SCENE} motion={DEMO_MOTION} duration_s={duration_s} seed={seed} "
+                f"generator={GENERATOR_VERSION}\n")
     timings = {}
     t0 = time.perf_counter()
     if not (stamp.exists() and stamp.read_text() == settings):

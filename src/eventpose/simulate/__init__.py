@@ -8,10 +8,12 @@ Camera Dataset layout; ``simulate_suite(out, ...)`` writes the paper's experimen
 from eventpose.simulate.esim import EventSimulatorConfig, sample_contrast_thresholds, simulate_events
 from eventpose.simulate.scene import SCENES, build_scene
 from eventpose.simulate.sequence import (
+    GENERATOR_VERSION,
     SUITE,
     default_calibration,
     simulate_sequence,
     simulate_suite,
+    simulation_stamp,
     write_frames,
     write_simulated_sequence,
 )
@@ -24,7 +26,7 @@ PAPER_RANDOM_SPLIT = ("shapes_rotation", "boxes_translation", "shapes_translatio
 PAPER_NOVEL_SPLIT = ("shapes_rotation", "shapes_translation", "shapes_6dof")
 
 __all__ = [
-    "MOTIONS", "PAPER_NOVEL_SPLIT", "PAPER_RANDOM_SPLIT", "SCENES", "SUITE", "EventSimulatorConfig",
+    "GENERATOR_VERSION", "MOTIONS", "PAPER_NOVEL_SPLIT", "PAPER_RANDOM_SPLIT", "SCENES", "SUITE", "EventSimulatorConfig",
     "build_scene", "default_calibration", "make_trajectory", "sample_contrast_thresholds",
-    "simulate_events", "simulate_sequence", "simulate_suite", "write_frames", "write_simulated_sequence",
+    "simulate_events", "simulate_sequence", "simulate_suite", "simulation_stamp", "write_frames", "write_simulated_sequence",
 ]

@@ -19,6 +19,13 @@ from eventpose.types import DEFAULT_HEIGHT, DEFAULT_WIDTH, Calibration, Sequence
 
 log = logging.getLogger(__name__)
 
+#: the simulator's version: raised whenever a seed's sequence changes, so a folder simulated by
+#: an older one is not taken for this one's (2: the trajectories' speed evenness, envelope pacing
+#: and envelope limit; 1: before them, and folders without a stamp)
+GENERATOR_VERSION = 2
+#: the stamp a simulated folder carries: the version and the settings it was simulated with
+SIMULATION_STAMP = "simulation.json"
+
 #: (scene, motion) of each suite sequence, by the dataset's folder names
 SUITE = {
     "shapes_rotation": ("shapes", "rotation"),
@@ -128,11 +135,41 @@ def write_simulated_sequence(out: str | os.PathLike, scene: str, motion: str, du
     # events.txt carries no sensor size; a non-default one goes into a "width height" first line
     header = (seq.width, seq.height) != (DEFAULT_WIDTH, DEFAULT_HEIGHT)
     path = Path(write_sequence(out, seq, write_header=header))
+    _write_stamp(path, {"scene": scene, "motion": motion, "duration_s": float(duration_s), "seed": int(seed),
+                        "rate_hz": float(rate_hz), "scene_seed": kwargs.get("scene_seed"),
+                        "width": seq.width, "height": seq.height})
     if frames_hz is not None:
         write_frames(path, scene, motion, duration_s, seed, frames_hz, width=seq.width, height=seq.height,
                      calibration=seq.calibration, scene_seed=kwargs.get("scene_seed"))
     log.info("wrote %s: %d events, %d poses", path, len(seq.events), len(seq.poses))
     return path
+
+
+def _write_stamp(folder: Path, settings: dict) -> None:
+    """``folder/simulation.json``: GENERATOR_VERSION and ``settings`` (a temporary file, renamed)."""
+    import json
+
+    tmp = folder / (SIMULATION_STAMP + ".tmp")
+    tmp.write_text(json.dumps({"generator_version": GENERATOR_VERSION, **settings}, indent=1) + "\n")
+    os.replace(tmp, folder / SIMULATION_STAMP)
+
+
+def simulation_stamp(folder: str | os.PathLike) -> dict | None:
+    """The stamp of a simulated folder (``generator_version`` and the settings), or None for a
+    folder without one (a recording, or simulated before stamps: version 1)."""
+    import json
+
+    path = Path(folder) / SIMULATION_STAMP
+    if not path.exists():
+        return None
+    try:
+        stamp = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise InputError(f"unreadable simulation stamp ({err})", path=path) from err
+    if not isinstance(stamp, dict) or not isinstance(stamp.get("generator_version"), int):
+        raise InputError("a simulation stamp must be a JSON object with an integer generator_version", path=path,
+                         value=str(stamp)[:80])
+    return stamp
 
 
 def write_frames(folder: str | os.PathLike, scene: str, motion: str, duration_s: float, seed: int,

@@ -16,7 +16,10 @@ in the home camera frame: x right, y down, z forward towards the wall) is a smoo
   it gives the angle distribution the heavy tail the real recordings have;
 - ``phi(t)`` is a phase whose rate grows linearly from :data:`START_RATE_FRACTION` of its final
   value to its final value (the dataset's sequences start slowly and end fast: the median speed of
-  their last 30 % is about twice that of their first 70 %).
+  their last 30 % is about twice that of their first 70 %); per archetype it is paced further
+  (:class:`MotionSpec`): by the path's own speed (``speed_evenness``: a hand moves more evenly
+  than a sum of sinusoids at a steady rate, so the speeds' tails are thinner) and by the envelope
+  (``envelope_pacing``: the wide swings are the quick ones), through tabulated warps.
 
 A hand rotating about the wrist also translates the camera: the rotation turns about a pivot a
 ``lever_arm_m`` behind the camera, so the camera centre moves by ``R_home (R(r) - I) L``, plus the
@@ -85,6 +88,10 @@ CALIBRATION_RATE_HZ = 100.0
 SWING_DAMPING = 0.7
 #: what the generator measures speeds over (s), as motion_statistics does
 SPEED_LAG_S = 0.05
+#: the phase step of the speed-evenness tables (phase units; the jitter band's shortest cycle is 0.2)
+EVEN_STEP = 1.0 / 128.0
+#: the time step of the envelope-pacing tables (s; the envelopes change over seconds)
+PACE_STEP_S = 0.005
 
 
 @dataclass(frozen=True)
@@ -103,7 +110,18 @@ class MotionSpec:
     frequency; ``lever_arm_m`` (camera frame) from the pivot to the camera centre;
     ``gaze``, how much the camera keeps looking at the point the home view looks at (the wall's
     point straight ahead): 0 not at all, 1 fully (a person filming a poster re-aims the camera at
-    it while moving; the rotation offsets come on top).
+    it while moving; the rotation offsets come on top); ``speed_evenness`` (rotation,
+    translation), how evenly a hand paces its motion: 0, the phase advances at the ramp's rate
+    whatever the path; a, it slows where the path is fast per unit phase, so the speed goes as
+    (path speed per unit phase) ** (1 - a) (1: constant speed along the path, up to the ramp
+    and the envelope). The real recordings' speeds have thinner tails than a sum of sinusoids
+    run at a steady rate (95th percentile about 2.2 times the median, maximum about 3);
+    ``envelope_pacing`` (rotation, translation), b: each group's phase rate goes as its
+    envelope's gain ** b (the geometric mean over its axes, normalised to a mean rate of 1), so
+    with b > 0 the wide swings are also the quick ones and the small ones slow (the 6-DoF
+    recording's angular speed: median 72 deg/s, 95th percentile 520); ``envelope_limit``, L:
+    each log envelope is softly limited to L of its standard deviations (L tanh(x / L)); None,
+    not at all (a log-normal envelope's rare peaks spin a 6-DoF camera round).
     """
 
     reference: str
@@ -118,6 +136,9 @@ class MotionSpec:
     envelope_hz: float = 0.05
     lever_arm_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     gaze: float = 0.0
+    speed_evenness: tuple[float, float] = (0.0, 0.0)
+    envelope_pacing: tuple[float, float] = (0.0, 0.0)
+    envelope_limit: float | None = None
 
 
 #: the archetypes, each calibrated to the real recording it names (motion statistics of the
@@ -129,11 +150,15 @@ MOTION_SPECS = {
                            lever_arm_m=(0.0, 0.02, 0.05)),
     # the 6-DoF poster recording's translation with a few degrees of rotation (poster_translation-like)
     "translation": MotionSpec("poster_6dof (translation only)", 3.0, 0.6, 20.0, (0.175, 0.223, 0.159), 0.6, 0.90,
-                              rotation_weights=(1.0, 1.0, 0.6), envelope_sigma=(0.4, 0.3), envelope_hz=0.1),
-    # the 6-DoF poster recording: the camera keeps aiming at the poster while it moves
+                              rotation_weights=(1.0, 1.0, 0.6), envelope_sigma=(0.4, 0.3), envelope_hz=0.1,
+                              speed_evenness=(0.0, 0.5)),
+    # the 6-DoF poster recording: the camera keeps aiming at the poster while it moves; its
+    # rotation is slow most of the time and quick in its wide swings (envelope pacing), with a
+    # heavy but bounded tail (a wide, limited envelope)
     "6dof": MotionSpec("poster_6dof", 15.1, 1.1, 72.0, (0.175, 0.223, 0.159), 0.6, 0.90,
-                       rotation_weights=(1.0, 1.0, 0.6), envelope_sigma=(0.9, 0.3), envelope_hz=0.1,
-                       lever_arm_m=(0.0, 0.02, 0.05), gaze=1.0),
+                       rotation_weights=(1.0, 1.0, 0.6), envelope_sigma=(1.1, 0.3), envelope_hz=0.1,
+                       lever_arm_m=(0.0, 0.02, 0.05), gaze=1.0, speed_evenness=(0.7, 0.5),
+                       envelope_pacing=(1.0, 0.0), envelope_limit=2.0),
 }
 
 
@@ -179,7 +204,11 @@ class Trajectory:
     axis; ``rate`` (6,) the final phase rate per axis (phase units per second); ``lever_arm_m``
     (3,) camera frame; the bands hold the random sinusoids; ``envelope_sigma`` (6,) and the envelope
     band the slow envelopes (their arguments are seconds); ``ramp_s`` the time over which the
-    speed ramps up (None: ``duration_s``; a short trajectory is the start of a longer one).
+    speed ramps up (None: ``duration_s``; a short trajectory is the start of a longer one);
+    ``evenness`` (2,) the speed evenness and ``pacing`` (2,) the envelope pacing of the
+    rotation and the translation axes (:class:`MotionSpec`; each group's phase goes through
+    tabulated warps); ``envelope_limit`` the soft limit of the log envelopes, in standard
+    deviations (None: none).
     """
 
     duration_s: float
@@ -193,6 +222,9 @@ class Trajectory:
     envelope_sigma: np.ndarray
     gaze: float = 0.0
     ramp_s: float | None = None
+    evenness: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    pacing: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    envelope_limit: float | None = None
     home_position: np.ndarray = field(default_factory=HOME_POSITION.copy)
     home_rotation: np.ndarray = field(default_factory=HOME_ROTATION.copy)
 
@@ -206,9 +238,23 @@ class Trajectory:
         """(N, 6): rotation vector (rad, home camera frame) then translation (m, home camera frame)."""
         t = np.asarray(t, dtype=np.float64).reshape(-1, 1)
         phi = self.warp(t) * self.rate
-        gain = np.exp(self.envelope_sigma * self.envelope.at(np.broadcast_to(t, (len(t), 6)))
-                      - 0.5 * self.envelope_sigma**2)
+        for group, (paced, table) in enumerate(zip(self._paced, self._tables)):
+            axes = slice(3 * group, 3 * group + 3)
+            if paced is not None:
+                phi[:, axes] = _interp_extended(t, *paced) * self.rate[axes]
+            if table is not None:
+                phi[:, axes] = _interp_extended(phi[:, axes], *table)
+        gain = np.exp(self.log_envelope(np.broadcast_to(t, (len(t), 6))) - 0.5 * self.envelope_sigma**2)
         return self.amplitude * gain * (self.main.at(phi) + self.jitter * self.shake.at(phi))
+
+    def log_envelope(self, t: np.ndarray) -> np.ndarray:
+        """(N, 6) each axis's log envelope (before the -sigma^2 / 2 that makes its mean gain 1) at
+        times ``t`` (N, 6) s, softly limited to ``envelope_limit`` standard deviations."""
+        x = self.envelope_sigma * self.envelope.at(t)
+        if self.envelope_limit is None:
+            return x
+        limit = self.envelope_limit * self.envelope_sigma
+        return limit * np.tanh(x / np.where(limit > 0, limit, 1.0))
 
     def poses(self, t) -> PoseArray:
         """Camera poses in the world at times ``t`` (N,) s; canonical quaternions."""
@@ -243,15 +289,65 @@ class Trajectory:
                       float(self.envelope_sigma[a]), self.main.terms(a),
                       self.shake.terms(a), self.envelope.terms(a)) for a in range(6))
         object.__setattr__(self, "_axes", axes)
+        object.__setattr__(self, "_paced", tuple(self._paced_warp(g) for g in range(2)))
+        object.__setattr__(self, "_tables", tuple(self._even_table(g) for g in range(2)))
+
+    def _paced_warp(self, group: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """(t (K,), warp (K,)) of one group with envelope pacing b: the integral of the ramp's
+        rate times G ** b / mean(G ** b), G the geometric mean of the group's envelope gains;
+        None where b is 0 (the plain :meth:`warp`)."""
+        pacing = float(np.asarray(self.pacing, dtype=np.float64)[group])
+        if pacing == 0.0:
+            return None
+        ramp_s = self.duration_s if self.ramp_s is None else self.ramp_s
+        t = np.arange(0.0, max(self.duration_s, ramp_s) + PACE_STEP_S, PACE_STEP_S)
+        axes = slice(3 * group, 3 * group + 3)
+        log_gain = self.log_envelope(np.broadcast_to(t[:, None], (len(t), 6)))[:, axes]
+        # saturated beyond one standard deviation of the log gain: the widest swings are quick,
+        # not without bound
+        width = max(float(self.envelope_sigma[axes].mean()), 1e-6)
+        factor = np.exp(pacing * width * np.tanh(log_gain.mean(axis=1) / width))
+        rate = (START_RATE_FRACTION + (1.0 - START_RATE_FRACTION) * t / ramp_s) * factor / factor.mean()
+        return t, np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * PACE_STEP_S)])
+
+    def _even_table(self, group: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """(paced phase T (K,), phase u (K,)) of one group (0: rotation, 1: translation) for its
+        speed evenness a: T(u) = int_0^u rho / mean(rho), rho = (s + eps) ** a with s the group's
+        path speed per unit phase (the envelope left out; it is slow); the phase at paced phase
+        T is u. None where a is 0 (no warp)."""
+        evenness = float(np.asarray(self.evenness, dtype=np.float64)[group])
+        if evenness == 0.0:
+            return None
+        axes = slice(3 * group, 3 * group + 3)
+        ramp_s = self.duration_s if self.ramp_s is None else self.ramp_s
+        end = max(self.duration_s, ramp_s)
+        paced = self._paced[group]
+        top = float(np.max(self.rate[axes])) * float(self.warp(end) if paced is None else paced[1][-1])
+        u = np.arange(0.0, 1.5 * top + 20.0, EVEN_STEP)
+        speed = np.zeros(len(u))
+        for a in range(3 * group, 3 * group + 3):
+            derivative = (_band_derivative(self.main, a, u) + self.jitter[a] * _band_derivative(self.shake, a, u))
+            speed += (self.amplitude[a] * derivative) ** 2
+        speed = np.sqrt(speed)
+        rho = (speed + 1e-3 * max(float(speed.mean()), 1e-12)) ** evenness
+        rho = rho / rho.mean()
+        paced = np.concatenate([[0.0], np.cumsum(0.5 * (rho[1:] + rho[:-1]) * EVEN_STEP)])
+        return paced, u
 
     def pose_matrix(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(R (3, 3) camera-to-world, c (3,) m) at one time ``t`` s; the renderer's fast path
         (the same pose as :meth:`poses`, in plain floats: numpy is slow on arrays of six)."""
         warp = self.warp(t)
         off = []
-        for rate, amplitude, jitter, sigma, main, shake, envelope in self._axes:
-            phi = warp * rate
-            gain = math.exp(sigma * sum(w * math.sin(f * t + p) for f, w, p in envelope) - 0.5 * sigma * sigma)
+        for a, (rate, amplitude, jitter, sigma, main, shake, envelope) in enumerate(self._axes):
+            paced, table = self._paced[a // 3], self._tables[a // 3]
+            phi = (warp if paced is None else float(_interp_extended(np.array([t]), *paced)[0])) * rate
+            if table is not None:
+                phi = float(_interp_extended(np.array([phi]), *table)[0])
+            log_gain = sigma * sum(w * math.sin(f * t + p) for f, w, p in envelope)
+            if self.envelope_limit is not None and sigma > 0:
+                log_gain = self.envelope_limit * sigma * math.tanh(log_gain / (self.envelope_limit * sigma))
+            gain = math.exp(log_gain - 0.5 * sigma * sigma)
             value = sum(w * math.sin(f * phi + p) for f, w, p in main)
             value += jitter * sum(w * math.sin(f * phi + p) for f, w, p in shake)
             off.append(amplitude * gain * value)
@@ -263,6 +359,22 @@ class Trajectory:
             gaze, _ = cv2.Rodrigues(self.gaze_rotvec(position[None])[0])
             rot = gaze @ rot
         return self.home_rotation @ rot, position
+
+
+def _band_derivative(band: _Band, axis: int, u: np.ndarray) -> np.ndarray:
+    """d/du of one axis's sum of sinusoids at phases ``u`` (K,)."""
+    omega = 2 * np.pi * band.frequency[axis]
+    return (np.cos(omega[None] * u[:, None] + band.phase[axis][None]) * (omega * band.weight[axis])[None]).sum(axis=1)
+
+
+def _interp_extended(x: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
+    """np.interp, continued beyond the table's end with its last slope."""
+    out = np.interp(x, xp, fp)
+    beyond = x > xp[-1]
+    if np.any(beyond):
+        slope = (fp[-1] - fp[-2]) / max(xp[-1] - xp[-2], 1e-12)
+        out = np.where(beyond, fp[-1] + (x - xp[-1]) * slope, out)
+    return out
 
 
 def _rotation_matrices(rotvec: np.ndarray) -> np.ndarray:
@@ -323,7 +435,10 @@ def _calibrate(spec: MotionSpec, duration_s: float, main: _Band, shake: _Band, e
     def build() -> Trajectory:
         amplitude = np.concatenate([rot_scale * weights, translation])
         return Trajectory(duration_s, amplitude, jitter.copy(), rate.copy(), lever, main, shake, envelope,
-                          np.repeat(np.asarray(spec.envelope_sigma, dtype=np.float64), 3), spec.gaze)
+                          np.repeat(np.asarray(spec.envelope_sigma, dtype=np.float64), 3), spec.gaze,
+                          evenness=np.asarray(spec.speed_evenness, dtype=np.float64),
+                          pacing=np.asarray(spec.envelope_pacing, dtype=np.float64),
+                          envelope_limit=spec.envelope_limit)
 
     def measure(traj: Trajectory) -> dict:
         poses = traj.poses(t)
