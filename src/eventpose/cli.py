@@ -345,7 +345,8 @@ def add_evaluate(sub) -> None:
     p.add_argument("--out", metavar="DIR", help="also write the side-by-side table as DIR/comparison.md and .csv")
     p.add_argument("--progress", action="store_true", help="show a progress bar")
     p.add_argument("--groundtruth", nargs="+", metavar="GT.txt",
-                   help="separate ground-truth files (TUM: t px py pz qx qy qz qw), one per --data path in its "
+                   help="separate ground-truth files (TUM: t px py pz qx qy qz qw; an HDF5 file's poses; a ROS bag's "
+                        "pose topic), one per --data path in its "
                         "order (without --data: one per sequence of the run); a run trained with --groundtruth "
                         "reads its files again without it")
 
@@ -648,8 +649,10 @@ def _add_groundtruth_option(p, *, several: str | None = None) -> None:
     what = "separate ground-truth file" + ("s, one per " + several + " path in its order" if several else "")
     p.add_argument("--groundtruth", nargs="+" if several else None, metavar="GT.txt", default=None,
                    help=f"{what}: a TUM trajectory 't px py pz qx qy qz qw' (groundtruth.txt's columns), seconds on "
-                        "the events' clock; its poses replace the source's own (for event-only recordings: "
-                        "HDF5, bags without poses, events.txt)")
+                        "the events' clock; an HDF5 file's poses (MVSEC's *_gt.hdf5, M3ED's *_pose_gt.h5); or a "
+                        "ROS 1/2 bag's pose topic (chosen as for a bag's own ground truth; absolute ROS stamps); its "
+                        "poses replace the source's own (for event-only recordings: camera files, HDF5, bags "
+                        "without poses, events.txt)")
 
 
 def _paired_groundtruth(groundtruth: list | None, sources: list, flag: str) -> list:

@@ -19,6 +19,9 @@ Topics (each can be named instead):
   ``sensor_msgs/CameraInfo``: K and the first five of D (k1 k2 p1 p2 k3), as calib.txt has them;
 - images, IMU: used only for the time origin; everything else is ignored.
 
+A bag of poses alone (mocap recorded apart from the events) gives its ground truth through
+:func:`read_bag_poses` (``--groundtruth mocap.bag``): the same topic choice, absolute stamps.
+
 Speed: event messages are not deserialized into objects. Each one is parsed from its serialized
 bytes with numpy, following a layout compiled from the message definition stored in the bag
 (for ``dvs_msgs/EventArray``: Header, uint32 height, uint32 width, then a uint32 count and packed
@@ -235,6 +238,47 @@ def read_bag_events(
     contents = _read(Path(path), options=options, events_topic=events_topic, pose_topic=None, camera_info_topic=None,
                      time_origin=time_origin, poses=False, warn_sensor_size=warn_sensor_size)
     return contents.events, contents.sensor_size
+
+
+def read_bag_poses(path: str | os.PathLike, *, pose_topic: str | None = None) -> PoseArray:
+    """The ground truth of a ROS 1 or ROS 2 bag alone, for a recording whose events come from
+    elsewhere (``--groundtruth mocap.bag`` beside an aedat4 or RAW file): the pose topic chosen
+    as :func:`read_bag` chooses it (``pose_topic``, else ``/optitrack/davis``, else the first
+    PoseStamped, PoseWithCovarianceStamped, Odometry or TransformStamped topic), validated and
+    canonical as :func:`read_bag`'s poses. The bag need hold no events (none are read).
+
+    Times: the header stamps in absolute seconds (since 1970, as ROS stamps them; float64
+    resolves them to about 0.2 µs). The time origins of :func:`read_bag` need the bag's events,
+    so none is applied: the poses pair with events on the same absolute clock (a DV aedat4's,
+    a bag's read with ``time_origin="absolute"``).
+
+    Raises InputError naming the bag: no pose topic (listing the bag's topics), a topic named
+    that is missing or no pose, no poses on it, a truncated message (the topic and the 1-based
+    message number), a quaternion more than 1 % off unit, stamps not strictly increasing, a
+    damaged bag, or rosbags missing.
+    """
+    path = Path(path)
+    dialect = _import_rosbags(path, ros2=bag_kind(path) == "ros2")
+    with _open_bag(path, dialect) as reader:
+        topics = _Topics(reader, path)
+        topic = _choose_pose(topics, pose_topic, True, hint="--groundtruth needs one")
+        connections = topics.by_topic[topic]
+        for conn in connections:
+            _check_standard(conn, dialect, path)
+        child = POSE_TYPES[topics.kind_of[topic]]
+        stamps, values = [], []
+        count = _MessageCount(topic)
+        with _bag_errors(path, dialect, count):
+            for conn, _, data in reader.messages(connections=connections):
+                count.add(conn.topic)
+                stamp, value = _parse_pose(data, child, cdr=dialect.ros2)
+                stamps.append(stamp)
+                values.append(value)
+    poses = _pose_array(path, topic, stamps, values, None, None)
+    if poses is None:
+        raise InputError(f"no poses on {topic}", path=path)
+    log.info("%s: %d poses on %s (absolute stamps)", path, len(poses), topic)
+    return poses
 
 
 def _check_time_origin(time_origin: str) -> None:
@@ -458,7 +502,6 @@ def _read(path: Path, *, options: ReadOptions, events_topic: str | None, pose_to
     """The events (and with ``poses``, the ground truth and calibration) of the bag ``path``;
     ``options``' sensor size is checked already."""
     dialect = _import_rosbags(path, ros2=bag_kind(path) == "ros2")
-    ReaderError = dialect.reader_error
     require_poses = options.require_groundtruth
     with _open_bag(path, dialect) as reader:
         plan = _plan(reader, path, dialect, events_topic=events_topic, pose_topic=pose_topic,
@@ -470,36 +513,25 @@ def _read(path: Path, *, options: ReadOptions, events_topic: str | None, pose_to
         reading = _EventReading(path, plan, options.sensor_size, info_size, options.sort, warn_sensor_size)
         pose_ns, pose_values = [], []
         origin_ns = None
-        topic, numbers = plan.events_topic, {}  # messages read so far per topic
+        count = _MessageCount(plan.events_topic)
         bar = _progress_bar(sum(c.msgcount for c in plan.connections), path) if options.progress else None
         try:
-            for conn, _, data in reader.messages(connections=plan.connections):
-                if bar is not None:
-                    bar.update(1)
-                topic = conn.topic
-                numbers[topic] = numbers.get(topic, 0) + 1
-                if conn.id in plan.event_ids:
-                    reading.add(data)
-                    continue
-                try:
-                    if conn.id in plan.pose_ids:
+            with _bag_errors(path, dialect, count):
+                for conn, _, data in reader.messages(connections=plan.connections):
+                    if bar is not None:
+                        bar.update(1)
+                    count.add(conn.topic)
+                    if conn.id in plan.event_ids:
+                        reading.add(data)
+                    elif conn.id in plan.pose_ids:
                         stamp, values = _parse_pose(data, plan.pose_child, cdr=dialect.ros2)
                         pose_ns.append(stamp)
                         pose_values.append(values)
                     else:  # a sensor header stamp, for the dataset's origin (at byte 4 in both:
                         # after ROS 1's seq, after ROS 2's encapsulation header)
-                        sec, nsec = _STAMP.unpack_from(data, 4)
+                        sec, nsec = _unpack(_STAMP, data, 4)
                         stamp = sec * _NS + nsec
                         origin_ns = stamp if origin_ns is None else min(origin_ns, stamp)
-                except struct.error:
-                    raise _BadMessage(f"truncated ({len(data)} bytes)") from None
-        except _BadMessage as err:
-            raise InputError(f"{topic} message {numbers.get(topic, 0)}: {err}", path=path) from None
-        except InputError:
-            raise
-        except (ReaderError, *_DAMAGE, ValueError) as err:
-            raise InputError(f"the bag is damaged after message {numbers.get(topic, 0)} of {topic} "
-                             f"({sum(numbers.values())} messages read; {one_line(err)})", path=path) from None
         finally:
             if bar is not None:
                 bar.close()
@@ -517,6 +549,46 @@ def _read(path: Path, *, options: ReadOptions, events_topic: str | None, pose_to
         if pose_array is None and require_poses:
             raise InputError(f"no poses on {plan.pose_topic} (require_groundtruth=False reads events only)", path=path)
     return cache.CacheEntry(events, size, pose_array, calibration)
+
+
+class _MessageCount:
+    """The messages read so far on each topic, and the topic of the last: where a bag went
+    wrong, for the messages of :func:`_bag_errors`."""
+
+    def __init__(self, topic: str) -> None:
+        self.topic = topic
+        self.numbers: dict[str, int] = {}
+
+    def add(self, topic: str) -> None:
+        self.topic = topic
+        self.numbers[topic] = self.numbers.get(topic, 0) + 1
+
+    @property
+    def here(self) -> int:
+        return self.numbers.get(self.topic, 0)
+
+
+@contextmanager
+def _bag_errors(path: Path, dialect: _Dialect, count: _MessageCount):
+    """One-line InputErrors for what reading a bag's messages raises: a message that does not fit
+    its layout (``topic message n: what``), a damaged bag (after which message of which topic)."""
+    try:
+        yield
+    except _BadMessage as err:
+        raise InputError(f"{count.topic} message {count.here}: {err}", path=path) from None
+    except InputError:
+        raise
+    except (dialect.reader_error, *_DAMAGE, ValueError) as err:
+        raise InputError(f"the bag is damaged after message {count.here} of {count.topic} "
+                         f"({sum(count.numbers.values())} messages read; {one_line(err)})", path=path) from None
+
+
+def _unpack(layout: struct.Struct, data, offset: int) -> tuple:
+    """``layout.unpack_from(data, offset)``; a message too short for it is a _BadMessage."""
+    try:
+        return layout.unpack_from(data, offset)
+    except struct.error:
+        raise _BadMessage(f"truncated ({len(data)} bytes)") from None
 
 
 def _plan(reader, path: Path, dialect: _Dialect, *, events_topic: str | None, pose_topic: str | None,
@@ -600,10 +672,11 @@ def _choose_events(topics: _Topics, events_topic: str | None, dialect: _Dialect)
     return events_topic, layout
 
 
-def _choose_pose(topics: _Topics, pose_topic: str | None, require_poses: bool) -> str | None:
+def _choose_pose(topics: _Topics, pose_topic: str | None, require_poses: bool, *,
+                 hint: str = "require_groundtruth=False reads events only") -> str | None:
     """The ground-truth topic: ``pose_topic`` (which must be a pose), else PREFERRED_POSE_TOPIC
     when it is a pose, else the first topic of the first of POSE_TYPES the bag has; None when
-    there is none (InputError when ``require_poses``)."""
+    there is none (InputError when ``require_poses``, ``hint`` in its brackets)."""
     path = topics.path
     if pose_topic is not None:
         topics.named(pose_topic)
@@ -615,8 +688,7 @@ def _choose_pose(topics: _Topics, pose_topic: str | None, require_poses: bool) -
     ranked = sorted(pose_like, key=lambda t: (t != PREFERRED_POSE_TOPIC, list(POSE_TYPES).index(topics.kind_of[t])))
     if not ranked and require_poses:
         raise InputError("no ground-truth topic (" + ", ".join(map(_ros1_name, POSE_TYPES))
-                         + f"; require_groundtruth=False reads events only); the bag has {topics.listing()}",
-                         path=path)
+                         + f"; {hint}); the bag has {topics.listing()}", path=path)
     return ranked[0] if ranked else None
 
 
@@ -780,20 +852,21 @@ def _parse_pose(data: bytes | memoryview, child: bool, *, cdr: bool = False) -> 
     """(stamp ns, (px, py, pz, qx, qy, qz, qw)) of a serialized pose message: a header, a string
     for the types that have a child_frame_id, then seven float64. ROS 1: a header of seq, stamp
     and frame_id, nothing aligned. ``cdr`` (ROS 2): a 4-byte encapsulation header, then a
-    header of stamp and frame_id, strings aligned to 4 and the floats to 8 from byte 4."""
-    sec, nsec = _STAMP.unpack_from(data, 4)
-    (length,) = _U32.unpack_from(data, 12)
+    header of stamp and frame_id, strings aligned to 4 and the floats to 8 from byte 4. A
+    message too short for it is a _BadMessage."""
+    sec, nsec = _unpack(_STAMP, data, 4)
+    (length,) = _unpack(_U32, data, 12)
     off = 16 + length
     if child:
         if cdr:
             off += -(off - 4) % 4
-        (length,) = _U32.unpack_from(data, off)
+        (length,) = _unpack(_U32, data, off)
         off += 4 + length
     if cdr:
         if bytes(data[:2]) not in _CDR_LE:
             raise _BadMessage("is not little-endian CDR")
         off += -(off - 4) % 8
-    return sec * _NS + nsec, _POSE.unpack_from(data, off)
+    return sec * _NS + nsec, _unpack(_POSE, data, off)
 
 
 _CDR_LE = cdr.CDR_LE

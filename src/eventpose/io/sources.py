@@ -30,7 +30,7 @@ import numpy as np
 from eventpose.io import camera, ecd, hdf5, rosbag, text, zips
 from eventpose.errors import InputError
 from eventpose.io.columns import ReadOptions
-from eventpose.types import EventArray, Sequence
+from eventpose.types import EventArray, PoseArray, Sequence
 
 log = logging.getLogger(__name__)
 
@@ -64,13 +64,16 @@ def read_sequence(
     require_groundtruth: bool = True,
     progress: bool = False,
     groundtruth: str | os.PathLike | None = None,
+    groundtruth_topic: str | None = None,
 ) -> Sequence:
     """Read a sequence folder or ``.zip`` (files at its top level or inside one folder), a ROS 1
     ``.bag``, a ROS 2 bag (folder, .db3 or .mcap) or an HDF5 file.
 
     ``groundtruth`` names a separate ground-truth file (:func:`pair_groundtruth`): a TUM
     trajectory, ``t px py pz qx qy qz qw`` per line as groundtruth.txt has them, on the events'
-    clock. Its poses replace any the source holds, and the source need not hold any.
+    clock, an HDF5 file's poses (MVSEC's, M3ED's) or a ROS bag's pose topic (``groundtruth_topic``
+    names it; absolute stamps). Its poses replace any the source holds, and the source need not
+    hold any.
 
     Events come from the binary cache when it is fresh (see :mod:`eventpose.io.cache`; memory-
     mapped, read-only), else from events.txt, after which the cache is written. Ground truth is
@@ -84,10 +87,12 @@ def read_sequence(
     folder with an events.h5 (or events.hdf5) and no events.txt reads its events from that file
     (:func:`eventpose.io.hdf5.read_hdf5_events`); both are cached as events.txt is.
     """
+    if groundtruth_topic is not None and groundtruth is None:
+        raise ValueError(f"groundtruth_topic ({groundtruth_topic!r}) names a topic of a groundtruth bag; none given")
     options = ReadOptions(sensor_size=sensor_size, sort=sort, use_cache=use_cache, cache_dir=cache_dir,
                           require_groundtruth=require_groundtruth and groundtruth is None, progress=progress)
     seq = _read_source(path, options)
-    return seq if groundtruth is None else pair_groundtruth(seq, groundtruth)
+    return seq if groundtruth is None else pair_groundtruth(seq, groundtruth, pose_topic=groundtruth_topic)
 
 
 def _read_source(path: str | os.PathLike, options: ReadOptions) -> Sequence:
@@ -104,21 +109,37 @@ def _read_source(path: str | os.PathLike, options: ReadOptions) -> Sequence:
     return ecd.read_ecd_sequence(path, options, other_event_files=hdf5.EVENTS_FILES)
 
 
-def pair_groundtruth(seq: Sequence, groundtruth: str | os.PathLike) -> Sequence:
-    """``seq`` with the poses of the file ``groundtruth`` (read and checked as groundtruth.txt
-    is: :func:`eventpose.io.ecd.read_groundtruth`; a TUM trajectory has the same columns and
-    ``#`` comments) instead of its own, and ``groundtruth_path`` set. The times must be on the
-    events' clock (seconds); no shift is guessed. An HDF5 file gives its poses
-    (:func:`eventpose.io.hdf5.read_hdf5_poses`: a ``poses`` dataset, or MVSEC's
-    ``davis/left/pose`` of its ``*_gt.hdf5``). InputError naming the file when its poses and the
-    events do not overlap in time (another clock: a TUM file of absolute stamps beside events
-    from zero, say)."""
-    poses = hdf5.read_hdf5_poses(groundtruth) if hdf5.is_hdf5_file(groundtruth) else ecd.read_groundtruth(groundtruth)
+def read_poses(groundtruth: str | os.PathLike, *, pose_topic: str | None = None) -> PoseArray:
+    """The poses of a ground-truth file alone, by its format: a ROS 1 or 2 bag's pose topic
+    (:func:`eventpose.io.rosbag.read_bag_poses`, ``pose_topic`` or the bag readers' choice;
+    absolute stamps), an HDF5 file's (:func:`eventpose.io.hdf5.read_hdf5_poses`: a ``poses``
+    dataset, MVSEC's ``davis/left/pose`` of its ``*_gt.hdf5``, M3ED's ``Cn_T_C0`` of its
+    ``*_pose_gt.h5``), else a TUM trajectory or groundtruth.txt
+    (:func:`eventpose.io.ecd.read_groundtruth`). ``pose_topic`` for anything but a bag is an
+    InputError."""
+    if _is_bag(groundtruth):
+        return rosbag.read_bag_poses(groundtruth, pose_topic=pose_topic)
+    if pose_topic is not None:
+        raise InputError("a pose topic applies to a ROS bag only", path=groundtruth, value=pose_topic)
+    if hdf5.is_hdf5_file(groundtruth):
+        return hdf5.read_hdf5_poses(groundtruth)
+    return ecd.read_groundtruth(groundtruth)
+
+
+def pair_groundtruth(seq: Sequence, groundtruth: str | os.PathLike, *, pose_topic: str | None = None) -> Sequence:
+    """``seq`` with the poses of the file ``groundtruth`` (:func:`read_poses`: a TUM trajectory
+    or groundtruth.txt, an HDF5 file's poses, a ROS bag's pose topic, ``pose_topic`` naming it)
+    instead of its own, and ``groundtruth_path`` set. The times must be on the events' clock
+    (seconds); no shift is guessed. InputError naming the file when its poses and the events do
+    not overlap in time (another clock: a TUM file of absolute stamps beside events from zero, or
+    a bag's absolute stamps beside a RAW file's camera clock, say)."""
+    poses = read_poses(groundtruth, pose_topic=pose_topic)
     events = seq.events
     if len(events) and (poses.t[-1] < events.t[0] or poses.t[0] > events.t[-1]):
+        clock = "; a bag's poses keep its absolute ROS stamps" if _is_bag(groundtruth) else ""
         raise InputError(f"the ground truth spans {poses.t[0]!r} to {poses.t[-1]!r} s and the events of {seq.name} "
                          f"{float(events.t[0])!r} to {float(events.t[-1])!r} s: no overlap (are both in seconds on "
-                         "one clock?)", path=groundtruth)
+                         f"one clock?{clock})", path=groundtruth)
     if seq.poses is not None:
         log.warning("%s: its own ground truth (%d poses) is replaced by %s's (%d poses)", seq.path or seq.name,
                     len(seq.poses), groundtruth, len(poses))
