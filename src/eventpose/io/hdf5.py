@@ -14,7 +14,12 @@ Layouts, detected from the file's structure (the first that fits, in this order)
   the order is not guessed, it is an error that says how to name it;
 - **MVSEC**: ``davis/left/events`` (else ``davis/right/events``), (N, 4) float64 ``x y t p`` (not
   events.txt's order: recognised from where it is), times in seconds as recorded, polarity -1/+1;
-  the sensor is MVSEC's DAVIS 346, 346 x 260, unless ``sensor_size`` says otherwise.
+  the sensor is MVSEC's DAVIS 346, 346 x 260, unless ``sensor_size`` says otherwise;
+- **M3ED**: ``prophesee/left`` (else ``prophesee/right``) columns ``x``, ``y`` uint16, ``t`` int64
+  microseconds, ``p`` int8 0/1, recognised by that place together with the group's
+  ``ms_map_idx`` (a group there without it is an error, not a guess); the sensor is
+  ``prophesee/left/calib/resolution`` (width, height) when the file has it, else the EVK4's
+  1280 x 720; the calibration is ``calib/intrinsics`` (fx fy cx cy) with ``distortion_coeffs``.
 
 Times: a float ``t`` is in seconds, an integer one in microseconds (DSEC's and Prophesee's unit),
 unless the dataset (or, for columns, their group) has an attribute ``units`` or ``time_unit``
@@ -34,7 +39,18 @@ A file may also hold a sequence's ground truth, ``poses`` (M, 8) float ``t px py
 writes them; or MVSEC's ground truth (its ``*_gt.hdf5``): ``davis/left/pose`` (M, 4, 4) camera
 poses as homogeneous matrices and ``davis/left/pose_ts`` (M,) seconds, each rotation checked
 (orthonormal within 1 %, determinant +1, last row 0 0 0 1). :func:`read_hdf5_poses` reads
-either alone (for ``--groundtruth``).
+either alone (for ``--groundtruth``), or M3ED's (its ``*_pose_gt.h5`` or ``*_depth_gt.h5``):
+``Cn_T_C0`` (M, 4, 4), the transform from the first camera frame C0 to the camera at ``ts``
+(M,) int64 microseconds, on the events' clock; the pose is its inverse ``C0_T_Cn`` (the camera
+in C0, as groundtruth.txt's camera-in-world), each checked as MVSEC's.
+
+M3ED's layout follows its published build code (github.com/daniilidis-group/m3ed, commit
+df739f2 of March 2025: ``build_system/bag_processing/rosbag2hdf5.py`` writes the events and
+``ms_map_idx``, ``build_system/lidar_depth/fasterlio_gt.py`` the ``Cn_T_C0``/``ts`` pose file),
+not a downloaded M3ED file: what a real file holds beyond that code (NaN poses where the lidar
+odometry has none, calibration keys other than kalibr's, files of another version) is not
+verified here. Its ``gt2evo.py`` writes the rotation of ``Cn_T_C0`` beside the translation of its
+inverse; eventpose takes both from the inverse, one rigid transform.
 
 Reading needs the ``hdf5`` extra (``pip install 'eventpose[hdf5]'``), imported only when an HDF5
 file is read. As sequences (an HDF5 file, or a folder's events.h5) the events are cached like
@@ -44,6 +60,7 @@ with lzf (parsing their events.txt 0.85 s), reopening the cache 1 ms.
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
 from collections.abc import Iterator
@@ -59,6 +76,8 @@ from eventpose.errors import InputError, one_line
 from eventpose.io import cache, columns
 from eventpose.io.columns import ReadOptions
 from eventpose.types import Calibration, EventArray, PoseArray, Sequence
+
+log = logging.getLogger(__name__)
 
 INSTALL_HINT = "pip install 'eventpose[hdf5]'"
 HDF5_SUFFIXES = (".h5", ".hdf5", ".he5", ".hdf")
@@ -76,13 +95,21 @@ COMPRESSIONS = ("lzf", "gzip", "none")
 DEFAULT_COMPRESSION = "lzf"
 
 #: where the events may be, in the order they are looked for
-EVENT_LOCATIONS = ("events", "CD/events", "/", "davis/left/events", "davis/right/events")
+EVENT_LOCATIONS = ("events", "CD/events", "/", "davis/left/events", "davis/right/events", "prophesee/left",
+                   "prophesee/right")
 #: MVSEC's event tables: where they are, their column order, the sensor (DAVIS 346)
 MVSEC_LOCATIONS = ("davis/left/events", "davis/right/events")
 MVSEC_COLUMNS = {"x": 0, "y": 1, "t": 2, "p": 3}
 MVSEC_SENSOR_SIZE = (346, 260)
 #: MVSEC's ground truth: camera poses (M, 4, 4) and their times (M,)
 MVSEC_POSES = ("davis/left/pose", "davis/left/pose_ts")
+#: M3ED's event groups, the index that marks them, its sensor (Prophesee EVK4 HD) and calibration
+M3ED_LOCATIONS = ("prophesee/left", "prophesee/right")
+M3ED_INDEX = "ms_map_idx"
+M3ED_SENSOR_SIZE = (1280, 720)
+M3ED_CALIBRATION = "calib"
+#: M3ED's ground truth: C0 -> Cn transforms (M, 4, 4) and their times (M,) in microseconds
+M3ED_POSES = ("Cn_T_C0", "ts")
 #: the attribute of an (N, 4) table that names its columns' order
 TABLE_COLUMNS_ATTRIBUTE = "columns"
 #: the names each column may have
@@ -226,8 +253,8 @@ def read_hdf5_sequence(path: str | os.PathLike, options: ReadOptions = ReadOptio
         poses = _read_poses(f, path)
         if poses is None and options.require_groundtruth:
             raise InputError(f"no ground truth: no dataset {POSES_DATASET} (M, 8) 't px py pz qx qy qz qw' "
-                             "(require_groundtruth=False reads events only; MVSEC keeps its poses in its "
-                             "*_gt.hdf5: pass it with --groundtruth)", path=path)
+                             "(require_groundtruth=False reads events only; MVSEC keeps its poses in its *_gt.hdf5, "
+                             "M3ED in its *_pose_gt.h5: pass it with --groundtruth)", path=path)
         calibration = _read_calibration(f, path)
     events, (width, height) = read_hdf5_events_cached(path, options)
     return Sequence(Path(path).stem, events, poses, calibration, width, height, Path(path))
@@ -399,6 +426,7 @@ class _EventSource:
     per_second: int  # time units per second
     t_offset: int | float
     default_size: tuple[int, int] | None = None  # the layout's sensor when the file records none (MVSEC's)
+    recorded_size: tuple[int, int] | None = None  # a size the layout records outside attributes (M3ED's)
 
     def dataset(self, field):
         return self.obj[self.fields[field]] if self.kind == "columns" else self.obj
@@ -433,6 +461,8 @@ def _find_events(f, path) -> _EventSource:
             n = lengths["t"][0]
             t = obj[found["t"]]
             source = _EventSource(Path(path), "columns", obj, found, n, 0, 0)
+            if location in M3ED_LOCATIONS:
+                _m3ed_source(source, path)
             _check_numeric(source, path)
             source.per_second = _time_unit(path, t, [t, obj])
             source.t_offset = _t_offset(path, [obj, f])
@@ -457,8 +487,30 @@ def _find_events(f, path) -> _EventSource:
             return _nonempty(source, path)
     raise InputError("no events found: expected 1-D datasets t, x, y, p in a group events or CD/events or at the "
                      "root, a dataset events or CD/events of records with fields t, x, y, p, an (N, 4) dataset "
-                     f"events with an attribute columns, or MVSEC's davis/left/events; the file has {_listing(f)}",
+                     f"events with an attribute columns, MVSEC's davis/left/events or M3ED's prophesee/left; the file has "
+                     f"{_listing(f)}",
                      path=path)
+
+
+def _m3ed_source(source: _EventSource, path) -> None:
+    """Mark an M3ED event group (``prophesee/left``): InputError unless it has its 1-D integer
+    ``ms_map_idx`` (the layout is recognised, never assumed); its sensor is the calibration's
+    ``resolution`` (width, height), else M3ED_SENSOR_SIZE."""
+    group = source.obj
+    index = group.get(M3ED_INDEX)
+    if index is None or not hasattr(index, "dtype") or index.ndim != 1 or index.dtype.kind not in "iu":
+        raise InputError(f"{_name(group)} holds event columns where M3ED keeps them but no 1-D integer "
+                         f"{M3ED_INDEX}: not M3ED's layout (move the columns to a group events)", path=path,
+                         value=f"{_name(group)}: " + ", ".join(sorted(group.keys())))
+    source.default_size = M3ED_SENSOR_SIZE
+    resolution = group.get(f"{M3ED_CALIBRATION}/resolution")
+    if resolution is not None:
+        where = f"{path}: {_name(resolution)} (width, height)"
+        h5py = sys.modules["h5py"]
+        value = np.ravel(resolution[()]) if isinstance(resolution, h5py.Dataset) else np.zeros(0)
+        if len(value) != 2:
+            raise InputError("must be two values (width, height)", path=where, value=list(value))
+        source.recorded_size = columns.check_sensor_size(tuple(value.tolist()), path=where)
 
 
 def _table_columns(ds, path, *, default: dict | None) -> dict:
@@ -641,7 +693,7 @@ class _ChunkReader:
     def __init__(self, source: _EventSource, sensor_size: tuple[int, int] | None, *, sort: bool, warn: bool) -> None:
         self.source, self.sort = source, sort
         asked = None if sensor_size is None else columns.check_sensor_size(sensor_size)
-        declared = _declared_sensor_size(source)
+        declared = _declared_sensor_size(source) or source.recorded_size
         self.declared = declared is not None or (asked is None and source.default_size is not None)
         self.sensor_size = columns.choose_sensor_size(declared, asked or source.default_size, name=source.path,
                                                       whose="the file's", warn=warn)
@@ -786,15 +838,17 @@ def _number(value: np.generic) -> int | float | bool:
 
 # ------------------------------------------------------------------------- poses, calibration
 def read_hdf5_poses(path: str | os.PathLike) -> PoseArray:
-    """The ground truth of an HDF5 file alone: its ``poses`` dataset, or MVSEC's
-    ``davis/left/pose`` and ``pose_ts`` (its ``*_gt.hdf5``), validated (see the module doc),
-    normalised and canonical. InputError naming the file when it has neither."""
+    """The ground truth of an HDF5 file alone: its ``poses`` dataset, MVSEC's
+    ``davis/left/pose`` and ``pose_ts`` (its ``*_gt.hdf5``) or M3ED's ``Cn_T_C0`` and ``ts`` (its
+    ``*_pose_gt.h5``), validated (see the module doc), normalised and canonical. InputError
+    naming the file when it has none."""
     h5py = _import_h5py(path)
     with _open_file(h5py, path) as f:
         poses = _read_poses(f, path)
         if poses is None:
             raise InputError(f"no ground truth: no dataset {POSES_DATASET} (M, 8) 't px py pz qx qy qz qw' nor "
-                             f"MVSEC's {MVSEC_POSES[0]} (M, 4, 4) with {MVSEC_POSES[1]}; the file has {_listing(f)}",
+                             f"MVSEC's {MVSEC_POSES[0]} (M, 4, 4) with {MVSEC_POSES[1]} nor M3ED's {M3ED_POSES[0]} "
+                             f"with {M3ED_POSES[1]}; the file has {_listing(f)}",
                              path=path)
     return poses
 
@@ -831,23 +885,46 @@ _ROTATION_TOLERANCE = 0.01
 
 def _read_mvsec_poses(f, path) -> PoseArray | None:
     """MVSEC's ``davis/left/pose`` (M, 4, 4) camera-to-world matrices at ``pose_ts`` (M,)
-    seconds: each a rigid transform (last row 0 0 0 1, rotation orthonormal within 1 % with
-    determinant +1), then checked as groundtruth.txt is; None when the file has neither."""
+    seconds (:func:`_read_matrix_poses`), else M3ED's (:func:`_read_m3ed_poses`); None when the
+    file has neither."""
+    poses = _read_matrix_poses(f, path, MVSEC_POSES, layout="MVSEC's", per_second=None, inverse=False)
+    return poses if poses is not None else _read_m3ed_poses(f, path)
+
+
+def _read_m3ed_poses(f, path) -> PoseArray | None:
+    """M3ED's ``Cn_T_C0`` (M, 4, 4) at ``ts`` (M,) integer microseconds: the camera's pose is
+    each matrix's inverse (see the module doc); None when the file has no ``Cn_T_C0`` (a ``ts``
+    alone is another layout's: event_utils' root columns)."""
+    if M3ED_POSES[0] not in f:
+        return None
+    return _read_matrix_poses(f, path, M3ED_POSES, layout="M3ED's", per_second=1_000_000, inverse=True)
+
+
+def _read_matrix_poses(f, path, names: tuple[str, str], *, layout: str, per_second: int | None,
+                       inverse: bool) -> PoseArray | None:
+    """Poses from homogeneous matrices: ``names`` = (the (M, 4, 4) dataset, its (M,) times),
+    times in seconds (``per_second`` None: floats as they are) or integer ticks of
+    ``per_second``; each matrix a rigid transform (last row 0 0 0 1, rotation orthonormal within
+    1 % with determinant +1), inverted first with ``inverse``, then checked as groundtruth.txt
+    is; None when the file has neither dataset."""
     h5py = sys.modules["h5py"]
-    pose_name, ts_name = MVSEC_POSES
+    pose_name, ts_name = names
     ds, ts = f.get(pose_name), f.get(ts_name)
     if ds is None and ts is None:
         return None
     if not isinstance(ds, h5py.Dataset) or not isinstance(ts, h5py.Dataset):
-        raise InputError(f"MVSEC's ground truth needs both {pose_name} and {ts_name}", path=path,
+        raise InputError(f"{layout} ground truth needs both {pose_name} and {ts_name}", path=path,
                          value=_listing(f))
     if ds.ndim != 3 or ds.shape[1:] != (4, 4) or ds.dtype.kind not in "iuf":
         raise InputError(f"{pose_name} must be (M, 4, 4) numbers: homogeneous camera poses", path=path,
                          value=f"{ds.dtype}, {ds.shape}")
-    if ts.shape != (ds.shape[0],) or ts.dtype.kind not in "iuf":
-        raise InputError(f"{ts_name} must be (M,) numbers, one time per pose of {pose_name} {ds.shape}", path=path,
+    kinds = "iuf" if per_second is None else "iu"
+    if ts.shape != (ds.shape[0],) or ts.dtype.kind not in kinds:
+        what = "numbers" if per_second is None else f"integers ({_UNIT_NAMES[per_second]})"
+        raise InputError(f"{ts_name} must be (M,) {what}, one time per pose of {pose_name} {ds.shape}", path=path,
                          value=f"{ts.dtype}, {ts.shape}")
-    matrices, t = ds[()].astype(np.float64), ts[()].astype(np.float64)
+    matrices = ds[()].astype(np.float64)
+    t = ts[()].astype(np.float64) if per_second is None else ts[()].astype(np.int64) / per_second
     if len(t) == 0:
         raise InputError(f"no poses ({pose_name} is empty)", path=path)
     finite = np.isfinite(matrices).all(axis=(1, 2))
@@ -863,8 +940,13 @@ def _read_mvsec_poses(f, path) -> PoseArray | None:
         raise InputError(f"{pose_name}[{row}]: not a rigid transform (rotation orthonormal within "
                          f"{_ROTATION_TOLERANCE:.0%}, determinant +1, last row 0 0 0 1)", path=path,
                          value=matrices[row].round(6).tolist())
+    if inverse:  # a rigid transform's inverse: R^T, -R^T p
+        rotation = np.swapaxes(rotation, 1, 2)
+        translation = -np.einsum("nij,nj->ni", rotation, matrices[:, :3, 3])
+    else:
+        translation = matrices[:, :3, 3]
     q = geometry.matrix_to_quaternion(rotation)
-    values = np.column_stack([matrices[:, :3, 3], q])
+    values = np.column_stack([translation, q])
 
     def fail(row, field, message):
         name = ts_name if field == "t" else pose_name
@@ -876,9 +958,11 @@ def _read_mvsec_poses(f, path) -> PoseArray | None:
 
 
 def _read_calibration(f, path) -> Calibration | None:
+    """The ``calibration`` dataset (see the module doc), else M3ED's
+    (:func:`_read_m3ed_calibration`), else None."""
     ds = f.get(CALIBRATION_DATASET)
     if ds is None:
-        return None
+        return _read_m3ed_calibration(f, path)
     values = np.asarray(ds[()] if hasattr(ds, "dtype") else [], dtype=np.float64).ravel() \
         if getattr(ds, "dtype", np.dtype("O")).kind in "iuf" else np.zeros(0)
     if not 4 <= len(values) <= 9 or not np.isfinite(values).all():
@@ -886,6 +970,37 @@ def _read_calibration(f, path) -> Calibration | None:
                          path=path, value=values.tolist() if len(values) <= 9 else f"{len(values)} values")
     v = values.tolist()
     return Calibration(*v[:4], distortion=tuple(v[4:]) + (0.0,) * (9 - len(v)))
+
+
+#: kalibr's names of the plumb-bob (radial-tangential) model, whose k1 k2 p1 p2 calib.txt keeps
+_RADTAN_MODELS = ("radtan", "plumb_bob", "radial-tangential")
+
+
+def _read_m3ed_calibration(f, path) -> Calibration | None:
+    """M3ED's ``prophesee/left/calib`` (else right's; kalibr's camchain keys): ``intrinsics``
+    fx fy cx cy, and ``distortion_coeffs`` k1 k2 p1 p2 when ``distortion_model`` is radtan; any
+    other model (equidistant) keeps the intrinsics alone, with a warning. None when the file has
+    no such group. InputError naming the dataset for intrinsics that are not 4 finite numbers."""
+    h5py = sys.modules["h5py"]
+    group = next((f[g] for g in (f"{loc}/{M3ED_CALIBRATION}" for loc in M3ED_LOCATIONS)
+                  if isinstance(f.get(g), h5py.Group)), None)
+    if group is None or not isinstance(group.get("intrinsics"), h5py.Dataset):
+        return None
+    intrinsics = np.ravel(group["intrinsics"][()]).astype(np.float64) if group["intrinsics"].dtype.kind in "iuf" \
+        else np.zeros(0)
+    if len(intrinsics) != 4 or not np.isfinite(intrinsics).all():
+        raise InputError(f"{_name(group['intrinsics'])} must be 4 finite numbers 'fx fy cx cy'", path=path,
+                         value=intrinsics.tolist())
+    model = _attr_text(group["distortion_model"][()]) if "distortion_model" in group else ""
+    coeffs = group.get("distortion_coeffs")
+    distortion = np.ravel(coeffs[()]).astype(np.float64) if isinstance(coeffs, h5py.Dataset) else np.zeros(0)
+    if model.lower() not in _RADTAN_MODELS or len(distortion) not in (4, 5) or not np.isfinite(distortion).all():
+        if len(distortion):
+            log.warning("%s: %s's distortion model %r (%d coefficients) is not radtan: its intrinsics are kept, its "
+                        "distortion is not", path, _name(group), model, len(distortion))
+        distortion = np.zeros(0)
+    values = distortion.tolist() + [0.0] * (5 - len(distortion))
+    return Calibration(*intrinsics.tolist(), distortion=tuple(values))
 
 
 # ------------------------------------------------------------------------------------ writing
