@@ -154,10 +154,14 @@ def test_a_point_model_on_an_image_representation_is_one_line(tiny_sequence, tmp
     from eventpose.io import write_sequence
 
     data = write_sequence(tmp_path / "tiny", tiny_sequence)
+    # without --config a point model takes configs/points.toml; an image representation asked for
+    # explicitly is refused
     code = main(["train", "--data", str(data), "--split", "random", "--model", "pep-tiny", "--out",
-                 str(tmp_path / "run"), "optim.epochs=1"])
-    err = capsys.readouterr().err.strip()
-    assert code == 2 and len(err.splitlines()) == 1 and 'data.representation = "points"' in err, repr(err)
+                 str(tmp_path / "run"), "optim.epochs=1", 'data.representation="polarity"'])
+    lines = capsys.readouterr().err.strip().splitlines()
+    errors = [line for line in lines if "error" in line]
+    assert code == 2 and len(errors) == 1 and 'data.representation = "points"' in errors[0], lines
+    assert lines[0].endswith("training with points.toml (give --config to choose another)")
 
 
 def test_relocalize_streams_the_batch_path(point_run):
