@@ -11,8 +11,10 @@ gives them on that absolute clock), read as seconds ``t / 1e6``: the float64 nea
 HDF5's microseconds are read. Polarity (a bool, or DAT's 0/1 payload) becomes -1/+1.
 
 Streamed: faery decodes a file packet by packet, each checked as it comes (pixels inside the
-sensor, times that do not go back unless ``sort``); :func:`read_camera_events` fills growing
-columns (memory: the result and one packet), :func:`iter_camera_events` hands on each packet.
+sensor, times that do not go back unless ``sort``) and stored in one pass over its packed
+records (:func:`eventpose.io.columns.store_records`, the C extension's; column by column where
+it is not built); :func:`read_camera_events` fills growing columns (memory: the result and one
+packet), :func:`iter_camera_events` hands on each packet.
 As sequences they are cached as every source is (:mod:`eventpose.io.cache`). They hold no
 ground truth: pass one with ``--groundtruth`` (:func:`eventpose.io.sources.pair_groundtruth`).
 
@@ -61,9 +63,9 @@ def _import_faery(path):
 
 
 class _Decoding:
-    """A file's packets as faery decodes them, checked: ``(t µs int64, x, y, p raw)`` per packet,
-    with the sensor size; every failure of faery an InputError naming the file and the events
-    read so far."""
+    """A file's packets as faery decodes them: ``(records, name of the polarity field, sensor
+    size)`` per packet, the records faery's packed ``t`` (µs), ``x``, ``y``, polarity; every
+    failure of faery an InputError naming the file and the events read so far."""
 
     def __init__(self, path: Path, asked: tuple[int, int] | None, *, warn: bool) -> None:
         self.path, self.asked, self.warn = path, asked, warn
@@ -81,7 +83,7 @@ class _Decoding:
         return InputError(f"a damaged or truncated {self.label}: faery stops {where}", path=self.path,
                           value=one_line(err) or type(err).__name__)
 
-    def packets(self) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, tuple[int, int]]]:
+    def packets(self) -> Iterator[tuple[np.ndarray, str, tuple[int, int]]]:
         faery = _import_faery(self.path)
         try:
             decoder, events_of, declared = self._open(faery)
@@ -106,8 +108,7 @@ class _Decoding:
                 packet = events_of(item)
                 if packet is None or len(packet) == 0:
                     continue
-                polarity = packet["payload"] if "payload" in packet.dtype.names else packet["p"]
-                yield packet["t"], packet["x"], packet["y"], polarity, size
+                yield packet, "payload" if "payload" in packet.dtype.names else "p", size
                 self.num_events += len(packet)
                 self.last_us = int(packet["t"][-1])
 
@@ -136,11 +137,17 @@ class _Decoding:
         return None if dims is None else columns.check_sensor_size(dims, path=self.path)
 
 
-def _store(t_us, x, y, polarity, size, outputs, at: int, path: Path, first_index: int, prev_us: float,
-           sort: bool) -> int:
-    """One packet into ``outputs`` (t, x, y, p) from ``at``: checked (the fail names the event's
-    index in the file and its time), t in seconds; returns the times that go back (``sort``)."""
-    n = len(t_us)
+def _store(packet: np.ndarray, polarity_field: str, size, outputs, path: Path, first_index: int, prev_us: int,
+           sort: bool) -> tuple[int, int]:
+    """One packet of records into ``outputs`` (t, x, y, p; each the packet's length), checked
+    (the fail names the event's index in the file and its time), t in seconds: in one pass
+    (:func:`eventpose.io.columns.store_records`), else column by column, which also names what
+    is wrong. Returns the times that go back (``sort``) and the time the next packet must not
+    go back from."""
+    stored = columns.store_records(packet, ("t", "x", "y", polarity_field), size, outputs, prev_us, sort=sort)
+    if stored is not None:
+        return stored
+    t_us, x, y, polarity = packet["t"], packet["x"], packet["y"], packet[polarity_field]
 
     def fail(j, field, message):
         value = {"t": f"{int(t_us[j])} us", "x": int(x[j]), "y": int(y[j]), "p": int(polarity[j])}[field]
@@ -153,12 +160,12 @@ def _store(t_us, x, y, polarity, size, outputs, at: int, path: Path, first_index
     ticks = t_us.astype(np.int64)
     backwards = columns.check_time_order(ticks, prev_us, sort=sort, fail=fail,
                                          stamp=lambda v: f"{int(v) / US_PER_SECOND!r}")
-    t_out, x_out, y_out, p_out = (a[at:at + n] for a in outputs)
+    t_out, x_out, y_out, p_out = outputs
     np.divide(ticks, US_PER_SECOND, out=t_out)
     x_out[:] = x
     y_out[:] = y
     columns.signed_polarity(polarity, p_out)
-    return backwards
+    return backwards, int(columns.last_time(ticks, prev_us, sort=sort))
 
 
 def read_camera_events(path: str | os.PathLike, options: ReadOptions = ReadOptions(), *,
@@ -171,13 +178,14 @@ def read_camera_events(path: str | os.PathLike, options: ReadOptions = ReadOptio
     decoding = _Decoding(path, options.checked_sensor_size(), warn=warn_sensor_size)
     capacity = max(os.path.getsize(path) // 2, 1) if path.is_file() else 1 << 20  # EVT3: about 2 bytes an event
     out = columns.EventColumns(capacity, populate=False)
-    prev_us, num_backwards, size = -np.inf, 0, None
-    for t_us, x, y, polarity, size in decoding.packets():
-        out.reserve(len(t_us))
-        num_backwards += _store(t_us, x, y, polarity, size, [out.t, out.x, out.y, out.p], out.n, path, out.n,
-                                prev_us, options.sort)
-        prev_us = columns.last_time(t_us.astype(np.int64), prev_us, sort=options.sort)
-        out.n += len(t_us)
+    prev_us, num_backwards, size = columns.NO_TICKS, 0, None
+    for packet, polarity_field, size in decoding.packets():
+        n = len(packet)
+        out.reserve(n)
+        backwards, prev_us = _store(packet, polarity_field, size, [a[out.n:out.n + n] for a in (out.t, out.x, out.y, out.p)],
+                                    path, out.n, prev_us, options.sort)
+        num_backwards += backwards
+        out.n += n
     if out.n == 0:
         raise InputError("no events", path=path)
     events = out.trim()
@@ -194,12 +202,11 @@ def iter_camera_events(path: str | os.PathLike, *, sensor_size: tuple[int, int] 
     path = Path(path)
     asked = None if sensor_size is None else columns.check_sensor_size(sensor_size)
     decoding = _Decoding(path, asked, warn=False)
-    prev_us, num_events = -np.inf, 0
-    for t_us, x, y, polarity, size in decoding.packets():
-        arrays = columns.empty_columns(len(t_us))
-        _store(t_us, x, y, polarity, size, arrays, 0, path, num_events, prev_us, False)
-        prev_us = int(t_us[-1])
-        num_events += len(t_us)
+    prev_us, num_events = columns.NO_TICKS, 0
+    for packet, polarity_field, size in decoding.packets():
+        arrays = columns.empty_columns(len(packet))
+        _, prev_us = _store(packet, polarity_field, size, arrays, path, num_events, prev_us, False)
+        num_events += len(packet)
         yield EventArray(*arrays), size
     if num_events == 0:
         raise InputError("no events", path=path)
