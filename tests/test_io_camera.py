@@ -134,18 +134,11 @@ def faerys_own_decode(path):
     return ev["t"], ev["x"], ev["y"], ev["payload"] if "payload" in ev.dtype.names else ev["p"]
 
 
-@pytest.mark.parametrize("one_pass", [True, False], ids=["one pass (C)", "column by column (numpy)"])
 @pytest.mark.parametrize("name, kwargs", [("rec.aedat4", {}), ("rec.raw", {}), ("rec2.raw", {"version": "evt2"}),
                                           ("rec.dat", {})])
-def test_values_are_faerys_own_decode(tmp_path, monkeypatch, name, kwargs, one_pass):
-    """Every event as faery decodes the same file (several packets), whichever store fills the
-    columns: t / 1e6 s exactly, x, y, polarity -1/+1; streamed packets the same."""
-    from eventpose.io import columns
-
-    if one_pass and columns._store_records_c is None:
-        pytest.skip("the C extension is not built")
-    if not one_pass:
-        monkeypatch.setattr(columns, "_store_records_c", None)
+def test_values_are_faerys_own_decode(tmp_path, name, kwargs):
+    """Every event as faery decodes the same file (several packets): t / 1e6 s exactly, x, y,
+    polarity -1/+1, sorted or not; streamed packets the same."""
     path = write(tmp_path / name, recording(60_000, seed=3), **kwargs)
     t_us, x, y, p = faerys_own_decode(path)
     for sort in (False, True):
@@ -159,44 +152,3 @@ def test_values_are_faerys_own_decode(tmp_path, monkeypatch, name, kwargs, one_p
     assert len(chunks) > 1
     np.testing.assert_array_equal(np.concatenate([c.t for c in chunks]), events.t)
     np.testing.assert_array_equal(np.concatenate([c.p for c in chunks]), events.p)
-
-
-def packed(t, x, y, p, polarity=("p", "?")):
-    records = np.zeros(len(t), [("t", "<u8"), ("x", "<u2"), ("y", "<u2"), polarity])
-    records["t"], records["x"], records["y"], records[polarity[0]] = t, x, y, p
-    return records
-
-
-def test_the_one_pass_store_checks_what_the_columns_check():
-    """store_records writes what the column-by-column rules write, counts the times that go back
-    as check_time_order does (with sort), and hands every bad record (or a layout it does not
-    take) back to the caller (None) to be named there."""
-    from eventpose.io import columns
-
-    if columns._store_records_c is None:
-        pytest.skip("the C extension is not built")
-    t = np.array([10, 20, 20, 35, 40])
-    good = packed(t, [0, 639, 5, 6, 7], [0, 479, 1, 2, 3], [True, False, True, True, False])
-    out = columns.empty_columns(5)
-    assert columns.store_records(good, ("t", "x", "y", "p"), (640, 480), out, columns.NO_TICKS, sort=False) == (0, 40)
-    np.testing.assert_array_equal(out[0], t / 1e6)
-    np.testing.assert_array_equal(out[3], [1, -1, 1, 1, -1])
-    # 0/1 bytes (DAT's payload) as bools; a later packet's first time against the one before
-    dat = packed(t, [1] * 5, [2] * 5, [1, 0, 0, 1, 1], polarity=("payload", "u1"))
-    assert columns.store_records(dat, ("t", "x", "y", "payload"), (640, 480), out, 10, sort=False) == (0, 40)
-    np.testing.assert_array_equal(out[3], [1, -1, -1, 1, 1])
-    for bad in (dict(x=640), dict(y=480), dict(p=2), dict(t=19)):
-        cols = {"t": t.copy(), "x": np.ones(5), "y": np.ones(5), "p": np.ones(5)}
-        field, value = next(iter(bad.items()))
-        cols[field][3] = value
-        records = packed(cols["t"], cols["x"], cols["y"], cols["p"], polarity=("p", "u1"))
-        assert columns.store_records(records, ("t", "x", "y", "p"), (640, 480), out, columns.NO_TICKS,
-                                     sort=False) is None, bad
-    assert columns.store_records(dat, ("t", "x", "y", "payload"), (640, 480), out, 11, sort=False) is None
-    back = np.array([30, 5, 6, 50, 1])
-    counted = columns.check_time_order(back, 40, sort=True, fail=None)
-    stored = columns.store_records(packed(back, [1] * 5, [1] * 5, [True] * 5), ("t", "x", "y", "p"), (640, 480), out,
-                                   40, sort=True)
-    assert stored == (counted, columns.last_time(back, 40, sort=True)) == (3, 50)
-    other = np.zeros(3, [("t", "<f8"), ("x", "<u2"), ("y", "<u2"), ("p", "?")])
-    assert columns.store_records(other, ("t", "x", "y", "p"), (640, 480), out, 0, sort=False) is None

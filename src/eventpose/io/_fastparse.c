@@ -25,21 +25,6 @@
  *      the polarity convention is applied in one place, eventpose.io.ecd).
  *
  * The parse runs without the GIL, so Python threads can parse parts of a block at once.
- *
- * store_records(records, itemsize, offsets, width, height, prev_t, sort, t, x, y, p)
- *   -> (code, index, num_backwards, last_t)
- *
- *   records: a C-contiguous bytes-like of packed records of `itemsize` bytes, as a camera
- *     decoder hands them (faery's: t uint64 at 0, x uint16 at 8, y uint16 at 10, p bool or a 0/1
- *     byte at 12); offsets: (t, x, y, p) byte offsets of the fields in a record;
- *   t, x, y, p: outputs as parse_events' (float64, uint16, uint16, int8), room for every record;
- *   one pass: each record is checked (x < width, y < height, p 0 or 1, t not below the time
- *   before it, prev_t for the first) and written as t / 1e6 (t read as int64: the float64
- *   nearest to its seconds), x, y and p as -1/+1. With sort, a time going back is counted
- *   (num_backwards) instead of refused, and prev_t and last_t are the greatest time so far;
- *   without, last_t is the last record's time.
- *   code: 0, or STORE_BAD_X / _Y / _P / _T at the 0-based record index, where the pass stopped:
- *     the caller then checks the records the slow way, which names what is wrong.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -343,140 +328,49 @@ static int get_output(PyObject *obj, Py_buffer *view, Py_ssize_t itemsize, char 
     return 0;
 }
 
-/* The outputs t, x, y, p (float64, uint16, uint16, int8 buffers) of objs into views; on failure
- * none is held. */
-static int get_columns(PyObject *const objs[4], Py_buffer views[4]) {
-    static const struct { Py_ssize_t itemsize; char format; const char *name; } spec[4] = {
-        {8, 'd', "t"}, {2, 'H', "x"}, {2, 'H', "y"}, {1, 'b', "p"}};
-    for (int k = 0; k < 4; k++) {
-        if (get_output(objs[k], &views[k], spec[k].itemsize, spec[k].format, spec[k].name) < 0) {
-            while (k--)
-                PyBuffer_Release(&views[k]);
-            return -1;
-        }
-    }
-    return 0;
-}
-
-static void release_columns(Py_buffer views[4]) {
-    for (int k = 0; k < 4; k++)
-        PyBuffer_Release(&views[k]);
-}
-
-/* The rows all four columns have room for. */
-static Py_ssize_t columns_capacity(const Py_buffer views[4]) {
-    Py_ssize_t capacity = views[0].len / 8;
-    for (int k = 1; k < 4; k++)
-        if (views[k].len / views[k].itemsize < capacity)
-            capacity = views[k].len / views[k].itemsize;
-    return capacity;
-}
-
 static PyObject *parse_events(PyObject *self, PyObject *args) {
-    PyObject *objs[4];
-    Py_buffer data, cols[4];
-    if (!PyArg_ParseTuple(args, "y*OOOO:parse_events", &data, &objs[0], &objs[1], &objs[2], &objs[3]))
+    PyObject *t_obj, *x_obj, *y_obj, *p_obj;
+    Py_buffer data, t, x, y, p;
+    if (!PyArg_ParseTuple(args, "y*OOOO:parse_events", &data, &t_obj, &x_obj, &y_obj, &p_obj))
         return NULL;
     PyObject *result = NULL;
-    if (get_columns(objs, cols) == 0) {
-        Py_ssize_t capacity = columns_capacity(cols);
-        const unsigned char *start = (const unsigned char *)data.buf;
-        ParseResult r;
-        Py_BEGIN_ALLOW_THREADS
-        r = parse(start, start + data.len, (double *)cols[0].buf, (uint16_t *)cols[1].buf, (uint16_t *)cols[2].buf,
-                  (int8_t *)cols[3].buf, capacity);
-        Py_END_ALLOW_THREADS
-        result = Py_BuildValue("(nnin)", r.num_rows, r.num_lines, r.code, r.code ? r.num_lines : (Py_ssize_t)-1);
-        release_columns(cols);
-    }
-    PyBuffer_Release(&data);
-    return result;
-}
-
-enum { STORE_OK = 0, STORE_BAD_T = 1, STORE_BAD_X = 2, STORE_BAD_Y = 3, STORE_BAD_P = 4 };
-
-typedef struct {
-    int code;
-    Py_ssize_t index, num_backwards;
-    int64_t last_t;
-} StoreResult;
-
-static StoreResult store(const unsigned char *r, Py_ssize_t n, Py_ssize_t itemsize, const Py_ssize_t *offsets,
-                         long width, long height, int64_t prev_t, int sort, double *t, uint16_t *x, uint16_t *y,
-                         int8_t *p) {
-    StoreResult out = {STORE_OK, -1, 0, prev_t};
-    int64_t before = prev_t, greatest = prev_t;
-    for (Py_ssize_t i = 0; i < n; i++, r += itemsize) {
-        int64_t ti;
-        uint16_t xi, yi;
-        memcpy(&ti, r + offsets[0], 8);
-        memcpy(&xi, r + offsets[1], 2);
-        memcpy(&yi, r + offsets[2], 2);
-        unsigned char pi = r[offsets[3]];
-        int code = xi >= width ? STORE_BAD_X : yi >= height ? STORE_BAD_Y : pi > 1 ? STORE_BAD_P : STORE_OK;
-        if (code == STORE_OK && ti < before) {
-            if (sort)
-                out.num_backwards++;
-            else
-                code = STORE_BAD_T;
-        }
-        if (code != STORE_OK) {
-            out.code = code;
-            out.index = i;
-            return out;
-        }
-        before = ti;
-        if (ti > greatest)
-            greatest = ti;
-        t[i] = (double)ti / 1e6;
-        x[i] = xi;
-        y[i] = yi;
-        p[i] = pi ? 1 : -1;
-    }
-    out.last_t = sort ? greatest : before;
-    return out;
-}
-
-static PyObject *store_records(PyObject *self, PyObject *args) {
-    PyObject *objs[4];
-    Py_buffer data, cols[4];
-    Py_ssize_t itemsize, offsets[4];
-    long width, height;
-    long long prev_t;
-    int sort;
-    if (!PyArg_ParseTuple(args, "y*n(nnnn)llLpOOOO:store_records", &data, &itemsize, &offsets[0], &offsets[1],
-                          &offsets[2], &offsets[3], &width, &height, &prev_t, &sort, &objs[0], &objs[1], &objs[2],
-                          &objs[3]))
-        return NULL;
-    PyObject *result = NULL;
-    static const Py_ssize_t sizes[4] = {8, 2, 2, 1};
-    if (itemsize < 1 || data.len % itemsize) {
-        PyErr_Format(PyExc_ValueError, "records of %zd bytes are not a whole number of %zd-byte records", data.len,
-                     itemsize);
+    int have_t = 0, have_x = 0, have_y = 0, have_p = 0;
+    if (get_output(t_obj, &t, 8, 'd', "t") < 0)
         goto done;
-    }
-    for (int k = 0; k < 4; k++) {
-        if (offsets[k] < 0 || offsets[k] + sizes[k] > itemsize) {
-            PyErr_Format(PyExc_ValueError, "field %d at offset %zd does not fit a %zd-byte record", k, offsets[k],
-                         itemsize);
-            goto done;
-        }
-    }
-    if (get_columns(objs, cols) < 0)
+    have_t = 1;
+    if (get_output(x_obj, &x, 2, 'H', "x") < 0)
         goto done;
-    Py_ssize_t n = data.len / itemsize;
-    if (columns_capacity(cols) < n) {
-        PyErr_Format(PyExc_ValueError, "the outputs have room for fewer than the %zd records", n);
-    } else {
-        StoreResult r;
-        Py_BEGIN_ALLOW_THREADS
-        r = store((const unsigned char *)data.buf, n, itemsize, offsets, width, height, (int64_t)prev_t, sort,
-                  (double *)cols[0].buf, (uint16_t *)cols[1].buf, (uint16_t *)cols[2].buf, (int8_t *)cols[3].buf);
-        Py_END_ALLOW_THREADS
-        result = Py_BuildValue("(innL)", r.code, r.index, r.num_backwards, (long long)r.last_t);
-    }
-    release_columns(cols);
+    have_x = 1;
+    if (get_output(y_obj, &y, 2, 'H', "y") < 0)
+        goto done;
+    have_y = 1;
+    if (get_output(p_obj, &p, 1, 'b', "p") < 0)
+        goto done;
+    have_p = 1;
+
+    Py_ssize_t capacity = t.len / 8;
+    if (x.len / 2 < capacity)
+        capacity = x.len / 2;
+    if (y.len / 2 < capacity)
+        capacity = y.len / 2;
+    if (p.len < capacity)
+        capacity = p.len;
+    const unsigned char *start = (const unsigned char *)data.buf;
+    ParseResult r;
+    Py_BEGIN_ALLOW_THREADS
+    r = parse(start, start + data.len, (double *)t.buf, (uint16_t *)x.buf, (uint16_t *)y.buf,
+              (int8_t *)p.buf, capacity);
+    Py_END_ALLOW_THREADS
+    result = Py_BuildValue("(nnin)", r.num_rows, r.num_lines, r.code, r.code ? r.num_lines : (Py_ssize_t)-1);
 done:
+    if (have_p)
+        PyBuffer_Release(&p);
+    if (have_y)
+        PyBuffer_Release(&y);
+    if (have_x)
+        PyBuffer_Release(&x);
+    if (have_t)
+        PyBuffer_Release(&t);
     PyBuffer_Release(&data);
     return result;
 }
@@ -486,17 +380,12 @@ static PyMethodDef methods[] = {
      "parse_events(data, t, x, y, p) -> (num_rows, num_lines, code, bad_line): parse 't x y p' lines "
      "of the bytes-like data into float64 / uint16 / uint16 / int8 buffers; code 0 on success, "
      "else the reason the 0-based line bad_line was refused. Releases the GIL."},
-    {"store_records", store_records, METH_VARARGS,
-     "store_records(records, itemsize, offsets, width, height, prev_t, sort, t, x, y, p) -> (code, index, "
-     "num_backwards, last_t): check packed camera records and write them into float64 s / uint16 / uint16 / "
-     "int8 buffers in one pass; code 0 on success, else why record index stopped it. Releases the GIL."},
     {NULL, NULL, 0, NULL},
 };
 
 static struct PyModuleDef module = {
     PyModuleDef_HEAD_INIT, "_fastparse",
-    "A dedicated C parser for events.txt lines 't x y p' (see eventpose.io.text), and the one-pass store "
-    "of a camera's packed records (eventpose.io.columns).", -1, methods,
+    "A dedicated C parser for events.txt lines 't x y p' (see eventpose.io.text).", -1, methods,
 };
 
 PyMODINIT_FUNC PyInit__fastparse(void) {
@@ -510,8 +399,7 @@ PyMODINIT_FUNC PyInit__fastparse(void) {
     static const struct { const char *name; int value; } codes[] = {
         {"PARSE_OK", PARSE_OK}, {"PARSE_BAD_T", PARSE_BAD_T}, {"PARSE_BAD_X", PARSE_BAD_X},
         {"PARSE_BAD_Y", PARSE_BAD_Y}, {"PARSE_BAD_P", PARSE_BAD_P}, {"PARSE_FIELDS", PARSE_FIELDS},
-        {"PARSE_CAPACITY", PARSE_CAPACITY}, {"STORE_OK", STORE_OK}, {"STORE_BAD_T", STORE_BAD_T},
-        {"STORE_BAD_X", STORE_BAD_X}, {"STORE_BAD_Y", STORE_BAD_Y}, {"STORE_BAD_P", STORE_BAD_P},
+        {"PARSE_CAPACITY", PARSE_CAPACITY},
     };
     for (size_t i = 0; i < sizeof codes / sizeof codes[0]; i++) {
         if (PyModule_AddIntConstant(m, codes[i].name, codes[i].value) < 0) {

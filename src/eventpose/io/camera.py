@@ -11,10 +11,10 @@ gives them on that absolute clock), read as seconds ``t / 1e6``: the float64 nea
 HDF5's microseconds are read. Polarity (a bool, or DAT's 0/1 payload) becomes -1/+1.
 
 Streamed: faery decodes a file packet by packet, each checked as it comes (pixels inside the
-sensor, times that do not go back unless ``sort``) and stored in one pass over its packed
-records (:func:`eventpose.io.columns.store_records`, the C extension's; column by column where
-it is not built); :func:`read_camera_events` fills growing columns (memory: the result and one
-packet), :func:`iter_camera_events` hands on each packet.
+sensor, times that do not go back unless ``sort``); :func:`read_camera_events` fills growing
+columns (memory: the result and one packet), :func:`iter_camera_events` hands on each packet.
+(A one-pass C store of faery's packed records measured no faster than numpy's passes over a
+packet that is still in the cache: the time is the output's fresh pages.)
 As sequences they are cached as every source is (:mod:`eventpose.io.cache`). They hold no
 ground truth: pass one with ``--groundtruth`` (:func:`eventpose.io.sources.pair_groundtruth`).
 
@@ -137,16 +137,11 @@ class _Decoding:
         return None if dims is None else columns.check_sensor_size(dims, path=self.path)
 
 
-def _store(packet: np.ndarray, polarity_field: str, size, outputs, path: Path, first_index: int, prev_us: int,
-           sort: bool) -> tuple[int, int]:
+def _store(packet: np.ndarray, polarity_field: str, size, outputs, path: Path, first_index: int, prev_us: float,
+           sort: bool) -> tuple[int, float]:
     """One packet of records into ``outputs`` (t, x, y, p; each the packet's length), checked
-    (the fail names the event's index in the file and its time), t in seconds: in one pass
-    (:func:`eventpose.io.columns.store_records`), else column by column, which also names what
-    is wrong. Returns the times that go back (``sort``) and the time the next packet must not
-    go back from."""
-    stored = columns.store_records(packet, ("t", "x", "y", polarity_field), size, outputs, prev_us, sort=sort)
-    if stored is not None:
-        return stored
+    (the fail names the event's index in the file and its time), t in seconds. Returns the
+    times that go back (``sort``) and the time the next packet must not go back from."""
     t_us, x, y, polarity = packet["t"], packet["x"], packet["y"], packet[polarity_field]
 
     def fail(j, field, message):
@@ -165,7 +160,7 @@ def _store(packet: np.ndarray, polarity_field: str, size, outputs, path: Path, f
     x_out[:] = x
     y_out[:] = y
     columns.signed_polarity(polarity, p_out)
-    return backwards, int(columns.last_time(ticks, prev_us, sort=sort))
+    return backwards, columns.last_time(ticks, prev_us, sort=sort)
 
 
 def read_camera_events(path: str | os.PathLike, options: ReadOptions = ReadOptions(), *,
@@ -178,7 +173,7 @@ def read_camera_events(path: str | os.PathLike, options: ReadOptions = ReadOptio
     decoding = _Decoding(path, options.checked_sensor_size(), warn=warn_sensor_size)
     capacity = max(os.path.getsize(path) // 2, 1) if path.is_file() else 1 << 20  # EVT3: about 2 bytes an event
     out = columns.EventColumns(capacity, populate=False)
-    prev_us, num_backwards, size = columns.NO_TICKS, 0, None
+    prev_us, num_backwards, size = -np.inf, 0, None
     for packet, polarity_field, size in decoding.packets():
         n = len(packet)
         out.reserve(n)
@@ -202,7 +197,7 @@ def iter_camera_events(path: str | os.PathLike, *, sensor_size: tuple[int, int] 
     path = Path(path)
     asked = None if sensor_size is None else columns.check_sensor_size(sensor_size)
     decoding = _Decoding(path, asked, warn=False)
-    prev_us, num_events = columns.NO_TICKS, 0
+    prev_us, num_events = -np.inf, 0
     for packet, polarity_field, size in decoding.packets():
         arrays = columns.empty_columns(len(packet))
         _, prev_us = _store(packet, polarity_field, size, arrays, path, num_events, prev_us, False)

@@ -31,11 +31,6 @@ from eventpose.types import DEFAULT_HEIGHT, DEFAULT_WIDTH, P_DTYPE, T_DTYPE, XY_
 
 log = logging.getLogger(__name__)
 
-try:  # the one-pass store of packed records (built with the text parser; absent: numpy's passes)
-    from eventpose.io._fastparse import store_records as _store_records_c
-except ImportError:  # not compiled, or an older build without it
-    _store_records_c = None
-
 #: a check's way to say what is wrong at row ``index`` of column ``field``: it raises
 Fail = Callable[[int, "str | None", str], NoReturn]
 
@@ -84,7 +79,7 @@ class EventColumns:
     than parsing them), grown by copying when the estimate was short, and trimmed at the end by
     handing the unused tail's pages back (MADV_DONTNEED). With ``populate=False`` pages are made
     as they are first written: for a generous upper bound (a ROS bag's or a camera file's size)
-    of which only a part will be used. (Huge pages, MADV_HUGEPAGE, fault a third faster on
+    of which only a part will be used. (Huge pages, MADV_HUGEPAGE, faulted a third faster on
     average but stalled a first read for 0.2 s compacting memory on a busy machine: not used.)"""
 
     def __init__(self, capacity: int, *, populate: bool = True) -> None:
@@ -186,7 +181,7 @@ def check_pixels(values: np.ndarray, field: str, sensor_size: tuple[int, int], f
     ``(width, height)`` sensor; ``hint`` ends the message."""
     width, height = sensor_size
     limit = width if field == "x" else height
-    if len(values) and (values.min() < 0 or values.max() >= limit):
+    if len(values) and ((values.dtype.kind != "u" and values.min() < 0) or values.max() >= limit):
         fail(_first((values < 0) | (values >= limit)), field,
              f"{PIXEL_LABELS[field]} is outside the {width} x {height} sensor{hint}")
 
@@ -202,41 +197,6 @@ def signed_polarity(raw: np.ndarray, out: np.ndarray) -> None:
     np.greater(raw, 0, out=out.view(np.bool_))
     out *= 2
     out -= 1
-
-
-#: the time before any: the ``prev_t`` of a first block of integer ticks (:func:`store_records`)
-NO_TICKS = -(1 << 63)
-#: the dtypes :func:`store_records` takes for the fields t, x, y, p
-_RECORD_DTYPES = ((np.dtype(np.uint64), np.dtype(np.int64)), (np.dtype(np.uint16),), (np.dtype(np.uint16),),
-                  (np.dtype(np.bool_), np.dtype(np.uint8)))
-
-
-def store_records(records: np.ndarray, fields: tuple[str, str, str, str], sensor_size: tuple[int, int],
-                  outputs: list[np.ndarray], prev_ticks: int, *, sort: bool) -> tuple[int, int] | None:
-    """A packet of packed ``records`` (a structured array, as a camera decoder hands them) checked
-    and written into ``outputs`` ``[t, x, y, p]`` (each ``len(records)`` long) in one pass of
-    the C extension: its ``fields`` (names of t: integer microseconds, uint64 or int64 read as
-    int64; x, y: uint16; p: bool or a 0/1 uint8) as t / 1e6 s (the float64 nearest, as numpy's
-    division of the int64 gives), x, y, and p as -1/+1 (:func:`signed_polarity`'s rule).
-
-    The checks are the ones each column's own function makes (:func:`check_pixels` against the
-    ``(width, height)`` sensor, :func:`check_polarity`, :func:`check_time_order` after
-    ``prev_ticks``, :data:`NO_TICKS` for none, counting the times that go back with ``sort``).
-    Returns ``(num_backwards, last_ticks)`` (:func:`last_time`'s), or None when this pass cannot
-    be made (the extension is not built, another layout) or stopped at a bad record: the caller
-    then checks and stores the columns one by one, which names what is wrong."""
-    if _store_records_c is None or not records.flags.c_contiguous:
-        return None
-    offsets = []
-    for name, dtypes in zip(fields, _RECORD_DTYPES):
-        spec = (records.dtype.fields or {}).get(name)
-        if spec is None or spec[0] not in dtypes:
-            return None
-        offsets.append(spec[1])
-    width, height = sensor_size
-    code, _, num_backwards, last_ticks = _store_records_c(records, records.dtype.itemsize, tuple(offsets), width,
-                                                          height, int(prev_ticks), bool(sort), *outputs)
-    return None if code else (num_backwards, last_ticks)
 
 
 def _seconds_text(t) -> str:
