@@ -8,6 +8,9 @@ real figures.
 
 - ``read``: parsing events.txt (eventpose vs pandas, numpy, evlib), peak memory, the cache
   (:mod:`benchmarks.bench_read`);
+- ``formats``: aedat4, Prophesee RAW EVT 2 / 3 and DAT, ROS 2 bags (sqlite3, MCAP), MVSEC and
+  M3ED HDF5 read by eventpose against each format's own library, and the streaming reader's peak
+  memory on a 20 M-event file (:mod:`benchmarks.bench_formats`);
 - ``simulate``: simulated seconds per wall second per scene (:mod:`benchmarks.bench_simulate`);
 - ``motion``: the simulated suite's motion statistics against the real recordings'
   (:mod:`benchmarks.bench_motion`);
@@ -34,6 +37,7 @@ from typing import Callable
 #: name -> (section title, part of the default run)
 BENCHMARKS = {
     "read": ("Reading events.txt and the cache", True),
+    "formats": ("Reading the cameras' and datasets' own formats", True),
     "simulate": ("Simulation", True),
     "motion": ("The simulated suite's motion against the real recordings", True),
     "images": ("Event images", True),
@@ -58,6 +62,25 @@ def _read(quick: bool, options: dict):
     intro = (f"{num / 1e6:g} M generated events (uniform random pixels, sorted times over 60 s), {repeats} round(s) "
              "of every method, each in a fresh process. bench_read reports the best run as the figure and the "
              "medians (and the median within-round ratio) in the notes.")
+    return rows, intro
+
+
+def _formats(quick: bool, options: dict):
+    from benchmarks.bench_formats import MEMORY_FORMATS, bench_formats
+    from benchmarks.common import Row
+
+    num, bag, memory, repeats = (20_000, 10_000, 50_000, 1) if quick else (2_000_000, 1_000_000, 20_000_000, 3)
+    rows = [Row(d["name"], d["value"], d["unit"], d["baseline"], d["baseline_name"], note=d["note"])
+            for d in bench_formats(num, bag, memory, repeats, say=options.get("say", lambda s: None))]
+    intro = (f"Files written by each format's own writer (faery; rosbags' Writer with dvs_msgs EventArray messages of "
+             f"5,000 events; h5py) from generated events: uniform random pixels, sorted microsecond times at "
+             f"1 M events/s. Read speed: {num / 1e6:g} M events per camera and HDF5 file, {bag / 1e6:g} M per bag; "
+             f"`eventpose.io.read_events` (all checks included) against the format's own library reading into numpy "
+             f"in the same run, each read in a fresh process (imports not timed, the file in the page cache), "
+             f"{repeats} round(s) round-robin, the best run as the figure. Peak memory (the worker's ru_maxrss): "
+             f"{memory / 1e6:g} M-event files ({', '.join(MEMORY_FORMATS)}), the streaming "
+             "`iter_event_chunks` and the whole `read_events`, against the events' arrays (13 bytes an event). ROS "
+             "bags are read whole even when streamed (their time origin needs every message): no streaming row.")
     return rows, intro
 
 
@@ -167,7 +190,7 @@ def _accuracy(quick: bool, options: dict):
     return rows, intro, section
 
 
-RUNNERS = {"read": _read, "simulate": _simulate, "motion": _motion, "images": _images, "models": _models, "contention": _contention,
+RUNNERS = {"read": _read, "formats": _formats, "simulate": _simulate, "motion": _motion, "images": _images, "models": _models, "contention": _contention,
            "stream": _stream, "accuracy": _accuracy}
 
 

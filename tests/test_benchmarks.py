@@ -131,6 +131,31 @@ def test_bench_images_rows_and_reference_agrees():
     assert "target 30 M events/s" in rows[0].note
 
 
+# ------------------------------------------------------------------------------------ formats
+def test_bench_formats_quick_rows(tmp_path):
+    """--quick: a speed row per format against its own library, then the peak-memory rows, in
+    their own section."""
+    for module in ("faery", "rosbags", "h5py"):
+        pytest.importorskip(module)
+    from benchmarks import run_benchmarks
+    from benchmarks.bench_formats import FORMATS, MEMORY_FORMATS
+
+    out = tmp_path / "B.md"
+    rows = run_benchmarks(["formats"], quick=True, out=out, command="python -m benchmarks --only formats --quick")["formats"]
+    _check_rows(rows)
+    speed, memory = rows[:len(FORMATS)], rows[len(FORMATS):]
+    assert [r.name for r in speed] == [f"read_events, {label}" for _, label, _ in FORMATS.values()]
+    assert [r.baseline_name for r in speed] == [own for _, _, own in FORMATS.values()]
+    assert all(r.unit == "events/s" and r.value > 0 and r.baseline > 0 and "errors" not in r.note for r in speed)
+    assert "0.02 M events" in speed[0].note and "0.01 M events" in speed[4].note  # the bags are smaller
+    assert [r.name for r in memory] == [f"{reader} peak RSS, {FORMATS[fmt][1]}" for fmt in MEMORY_FORMATS
+                                        for reader in ("iter_event_chunks", "read_events")]
+    assert all(r.unit == "MiB" and r.value > 0 and r.baseline == pytest.approx(50_000 * 13 / 2**20) for r in memory)
+    assert all("error" not in r.note and "floor" in r.note for r in memory)
+    cells = _table_rows(out.read_text()[out.read_text().index("<!-- bench:formats:start -->"):])
+    assert len(cells) == len(rows) and "Quick run" in out.read_text()
+
+
 # ------------------------------------------------------------------------------------- models
 def test_bench_models_rows():
     from benchmarks.bench_models import bench_models
