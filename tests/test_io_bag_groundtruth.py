@@ -196,3 +196,71 @@ def test_train_records_the_bag_and_evaluate_reads_it_again(tmp_path, mocap, caps
     np.testing.assert_array_equal(seq.poses.position, mocap[0])
     with pytest.raises(ValueError, match="groundtruth_topic"):
         read_sequence(h5, groundtruth_topic="/vicon/davis")
+
+
+# ------------------------------------------------------------------------- --groundtruth-topic
+@pytest.fixture
+def two_topic_bag(tmp_path, mocap):
+    """A ROS 2 bag (sqlite3) with two pose topics: /vicon/davis (``mocap``) and the preferred
+    /optitrack/davis (another trajectory)."""
+    other = trajectory(seed=5)
+    msgs = (mocap_messages(*mocap, topic="/vicon/davis", store=STORE2, ros2=True)
+            + mocap_messages(*other, topic="/optitrack/davis", store=STORE2, ros2=True)[:-1])
+    return write_bag2(tmp_path / "two_topics", msgs, "sqlite3"), other
+
+
+def events_h5(tmp_path):
+    pytest.importorskip("h5py")
+    t_us, x, y, p = events_on_the_bags_clock(n=6000, width=24, height=18)
+    return write_hdf5_events(tmp_path / "rec.h5", EventArray.from_columns(t_us / 1e6, x, y, p), (24, 18))
+
+
+def test_cli_groundtruth_topic_chooses_the_pose_topic(tmp_path, mocap, two_topic_bag, capsys):
+    bag, other = two_topic_bag
+    h5 = events_h5(tmp_path)
+    for topic, expected in ((None, other), ("/vicon/davis", mocap)):
+        out = tmp_path / f"out{topic is None}.h5"
+        flags = [] if topic is None else ["--groundtruth-topic", topic]
+        assert main(["convert", str(h5), "--groundtruth", str(bag), *flags, "--out", str(out), "--no-progress"]) == 0
+        np.testing.assert_array_equal(read_sequence(out, use_cache=False).poses.position, expected[0])
+    capsys.readouterr()
+    assert main(["inspect", str(h5), "--groundtruth", str(bag), "--groundtruth-topic", "/vicon/davis", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["num_poses"] == NUM_POSES
+    for argv, start in ((["--groundtruth", str(bag), "--groundtruth-topic", "/nothing"], f"{bag}: no topic /nothing"),
+                        (["--groundtruth-topic", "/vicon/davis"], "command line: --groundtruth-topic names the pose "
+                                                                  "topic of a --groundtruth bag")):
+        assert main(["inspect", str(h5), *argv]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith(f"eventpose: error: {start}"), err
+
+
+def test_train_records_the_topic_and_evaluate_reads_it_again(tmp_path, mocap, two_topic_bag, capsys, monkeypatch):
+    bag, _ = two_topic_bag
+    h5 = events_h5(tmp_path)
+    run = tmp_path / "run"
+    assert main(["train", "--data", str(h5), "--groundtruth", str(bag), "--groundtruth-topic", "/vicon/davis",
+                 "--out", str(run), "--epochs", "1", "--no-progress", *TINY]) == 0
+    from eventpose.checkpoint import load_checkpoint
+
+    entry = load_checkpoint(run / "checkpoints" / "best.pt")["sequences"][0]
+    assert (entry["groundtruth"], entry["groundtruth_topic"]) == (str(bag.resolve()), "/vicon/davis")
+    asked = []
+    read_bag_poses = rosbag.read_bag_poses
+    monkeypatch.setattr(rosbag, "read_bag_poses", lambda path, **kw: asked.append(kw["pose_topic"])
+                        or read_bag_poses(path, **kw))
+    capsys.readouterr()
+    evaluate = ["evaluate", str(run), "--json", "--no-plots", "--fractions", "none"]
+    assert main(evaluate) == 0 and asked == ["/vicon/davis"]  # the recorded topic
+    assert json.loads(capsys.readouterr().out)["sequences"][0]["num_test"] > 0
+    assert main([*evaluate, "--groundtruth-topic", "/optitrack/davis"]) == 0 and asked[-1] == "/optitrack/davis"
+    assert main([*evaluate, "--groundtruth", str(bag)]) == 0 and asked[-1] is None  # a file given anew: its default
+    capsys.readouterr()
+    plain = tmp_path / "plain"
+    write_sequence(plain, read_sequence(h5, groundtruth=bag, use_cache=False), write_header=True)
+    assert main(["train", "--data", str(plain), "--out", str(tmp_path / "run2"), "--epochs", "1", "--no-progress",
+                 *TINY]) == 0
+    assert "groundtruth_topic" not in load_checkpoint(tmp_path / "run2" / "checkpoints" / "best.pt")["sequences"][0]
+    capsys.readouterr()
+    assert main(["evaluate", str(tmp_path / "run2"), "--groundtruth-topic", "/vicon/davis", "--no-plots"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--groundtruth-topic names the pose topic of a ground-truth bag" in err[0], err

@@ -11,8 +11,9 @@ A checkpoint is a dict of plain types and tensors saved with ``torch.save`` and 
     sequences         one per training sequence: {"name", "path" (absolute, or None), "width",
                       "height" (the sensor, pixels), "window_s" (the median ground-truth interval,
                       s, or None), "split_seed", "split": Split.to_dict(), and "groundtruth"
-                      (absolute) when its poses came from a separate file}; the split's "train"
-                      holds the windows that trained (older checkpoints lack width, height,
+                      (absolute) when its poses came from a separate file, with
+                      "groundtruth_topic" when a pose topic of that bag was asked for};
+                      the split's "train" holds the windows that trained (older checkpoints lack width, height,
                       window_s, split_seed and the split's thinning keys: read as defaults)
     epoch             last finished epoch (1-based; 0 before training)
     optimizer_state, scheduler_state, loss_state (learned loss weights, or None)

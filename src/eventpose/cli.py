@@ -352,6 +352,7 @@ def add_evaluate(sub) -> None:
                         "pose topic), one per --data path in its "
                         "order (without --data: one per sequence of the run); a run trained with --groundtruth "
                         "reads its files again without it")
+    _add_groundtruth_topic_option(p, recorded=True)
 
 
 def _parse_fractions(text: str | None):
@@ -374,7 +375,8 @@ def run_evaluate(args) -> int:
     fractions = _parse_fractions(args.fractions)
     results = [evaluate_run(run, data=args.data, fractions=fractions, device=args.device,
                             mc_samples=args.mc_samples, batch_size=args.batch_size, plots=not args.no_plots,
-                            progress=args.progress, max_test_windows=args.max_test, groundtruth=args.groundtruth)
+                            progress=args.progress, max_test_windows=args.max_test, groundtruth=args.groundtruth,
+                            groundtruth_topic=args.groundtruth_topic)
                for run in args.runs]
     table = compare_runs(results)
     floors = floors_table(results)
@@ -563,7 +565,8 @@ def run_convert(args) -> int:
     t_start = time.perf_counter()
     result = convert(args.source, args.out, sensor_size=tuple(args.sensor_size) if args.sensor_size else None,
                      sort=args.sort, use_cache=not args.no_cache, compression=args.compression,
-                     progress=not args.no_progress and sys.stderr.isatty(), groundtruth=args.groundtruth)
+                     progress=not args.no_progress and sys.stderr.isatty(), groundtruth=args.groundtruth,
+                     groundtruth_topic=_groundtruth_topic(args))
     poses = f", {result.num_poses} poses" if result.num_poses else ""
     form = args.compression if result.path.suffix.lower() in HDF5_SUFFIXES else "text"
     print(f"wrote {result.num_events} events ({result.width} x {result.height}, t in {result.time_unit}){poses} to "
@@ -656,6 +659,27 @@ def _add_groundtruth_option(p, *, several: str | None = None) -> None:
                         "ROS 1/2 bag's pose topic (chosen as for a bag's own ground truth; absolute ROS stamps); its "
                         "poses replace the source's own (for event-only recordings: camera files, HDF5, bags "
                         "without poses, events.txt)")
+    _add_groundtruth_topic_option(p)
+
+
+def _add_groundtruth_topic_option(p, *, recorded: bool = False) -> None:
+    """``--groundtruth-topic``: the pose topic of the ``--groundtruth`` bag(s)."""
+    p.add_argument("--groundtruth-topic", metavar="TOPIC", default=None,
+                   help="the pose topic of the --groundtruth ROS bag (of every one, for several), e.g. /vicon/davis "
+                        "(default: /optitrack/davis, else the first pose topic, as for a bag's own ground truth); "
+                        "recorded in the run, so evaluate reads it again"
+                        + ("; without --groundtruth, the topic to read the run's recorded ground-truth bags with"
+                           if recorded else ""))
+
+
+def _groundtruth_topic(args) -> str | None:
+    """``--groundtruth-topic`` of a subcommand that reads sequences: InputError without a
+    ``--groundtruth`` file for it to name a topic of."""
+    topic = getattr(args, "groundtruth_topic", None)
+    if topic is not None and not getattr(args, "groundtruth", None):
+        raise InputError("--groundtruth-topic names the pose topic of a --groundtruth bag: give the bag with "
+                         "--groundtruth", path="command line", value=topic)
+    return topic
 
 
 def _paired_groundtruth(groundtruth: list | None, sources: list, flag: str) -> list:
@@ -674,9 +698,10 @@ def _read_sequences(args) -> list:
     from eventpose.io import read_sequence
 
     truths = _paired_groundtruth(getattr(args, "groundtruth", None), args.data, "--data")
+    topic = _groundtruth_topic(args)
     return [read_sequence(path, sensor_size=tuple(args.sensor_size) if args.sensor_size else None, sort=args.sort,
                           use_cache=not args.no_cache, progress=sys.stderr.isatty() and _is_main_process(),
-                          groundtruth=gt)
+                          groundtruth=gt, groundtruth_topic=topic)
             for path, gt in zip(args.data, truths)]
 
 
@@ -690,6 +715,7 @@ def _read_sequence(args):
         use_cache=not args.no_cache,
         progress=sys.stderr.isatty(),
         groundtruth=args.groundtruth,
+        groundtruth_topic=_groundtruth_topic(args),
     )
 
 

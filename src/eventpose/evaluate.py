@@ -170,22 +170,29 @@ def _resolve_sequence_paths(ckpt: dict, data: list | None) -> list[Path]:
     return paths
 
 
-def _resolve_groundtruth_paths(ckpt: dict, data: list | None, paths: list[Path],
-                               groundtruth: list | None) -> list[Path | None]:
-    """One separate ground-truth file (or None: the sequence's own) per resolved sequence path:
-    ``groundtruth[i]`` for ``data[i]`` (or for run sequence i without ``data``), else the one the
-    checkpoint records for that sequence."""
+def _resolve_groundtruth_paths(ckpt: dict, data: list | None, paths: list[Path], groundtruth: list | None,
+                               groundtruth_topic: str | None = None) -> list[tuple[Path | None, str | None]]:
+    """One separate ground-truth file (or None: the sequence's own) and its pose topic (None:
+    the bag readers' choice) per resolved sequence path: ``groundtruth[i]`` for ``data[i]`` (or
+    for run sequence i without ``data``), else the file and topic the checkpoint records for
+    that sequence; ``groundtruth_topic``, when given, is the topic of every such file."""
     entries = ckpt["sequences"]
-    recorded = [Path(e["groundtruth"]) if e.get("groundtruth") else None for e in entries]
-    if not groundtruth:
+    recorded = [(Path(e["groundtruth"]), e.get("groundtruth_topic")) if e.get("groundtruth") else (None, None)
+                for e in entries]
+    if groundtruth:
+        given = list(data) if data else [str(p) for p in paths]
+        if len(groundtruth) != len(given):
+            raise InputError(f"--groundtruth needs one file per {'--data path' if data else 'sequence of the run'} "
+                             f"({len(given)}), got {len(groundtruth)}", path="command line",
+                             value=" ".join(map(str, groundtruth)))
+        chosen = {Path(d): (Path(g), None) for d, g in zip(given, groundtruth)}
+        recorded = [chosen.get(Path(p), r) for p, r in zip(paths, recorded)]
+    if groundtruth_topic is None:
         return recorded
-    given = list(data) if data else [str(p) for p in paths]
-    if len(groundtruth) != len(given):
-        raise InputError(f"--groundtruth needs one file per {'--data path' if data else 'sequence of the run'} "
-                         f"({len(given)}), got {len(groundtruth)}", path="command line",
-                         value=" ".join(map(str, groundtruth)))
-    chosen = {Path(d): Path(g) for d, g in zip(given, groundtruth)}
-    return [chosen.get(Path(p), r) for p, r in zip(paths, recorded)]
+    if all(gt is None for gt, _ in recorded):
+        raise InputError("--groundtruth-topic names the pose topic of a ground-truth bag: give one with --groundtruth "
+                         "(this run recorded none)", path="command line", value=groundtruth_topic)
+    return [(gt, None if gt is None else groundtruth_topic) for gt, _ in recorded]
 
 
 # ---------------------------------------------------------------------------------- evaluating
@@ -460,13 +467,16 @@ def evaluate_run(
     progress: bool = False,
     max_test_windows: int | None = None,
     groundtruth: list | None = None,
+    groundtruth_topic: str | None = None,
 ) -> dict:
     """Evaluate the run folder (or checkpoint file) ``run`` on its test split (at most
     ``max_test_windows`` of its windows, evenly spaced, when given); results.json's
     dict (see the module docstring). ``data`` overrides the checkpoint's sequence paths (matched
     by name; positionally for a one-sequence run). A sequence trained with a separate
-    ground-truth file reads that file again (the checkpoint records it); ``groundtruth`` names
-    others, one per ``data`` path in its order (without ``data``: one per run sequence). With
+    ground-truth file reads that file again, with the pose topic it was read with (the checkpoint
+    records both); ``groundtruth`` names others, one per ``data`` path in its order (without
+    ``data``: one per run sequence), and ``groundtruth_topic`` the pose topic of every
+    ground-truth bag, given or recorded. With
     ``write``, RUN/eval/ is written and the
     dict gains "files" (relative to RUN/eval) and "eval_dir". InputError for a run without a
     checkpoint or data that does not match the run."""
@@ -476,10 +486,10 @@ def evaluate_run(
     folder, ckpt_path = find_checkpoint(run)
     ckpt = load_checkpoint(ckpt_path)
     paths = _resolve_sequence_paths(ckpt, data)
-    truths = _resolve_groundtruth_paths(ckpt, data, paths, groundtruth)
+    truths = _resolve_groundtruth_paths(ckpt, data, paths, groundtruth, groundtruth_topic)
     sizes = [(e.get("width"), e.get("height")) for e in ckpt["sequences"]]
-    sequences = [read_sequence(p, sensor_size=size if None not in size else None, groundtruth=gt)
-                 for p, size, gt in zip(paths, sizes, truths)]
+    sequences = [read_sequence(p, sensor_size=size if None not in size else None, groundtruth=gt,
+                               groundtruth_topic=topic) for p, size, (gt, topic) in zip(paths, sizes, truths)]
     evaluation = evaluate_checkpoint(ckpt, sequences, fractions=fractions, device=device, mc_samples=mc_samples,
                                      batch_size=batch_size, progress=progress, max_test_windows=max_test_windows)
     evaluation.results["run"] = str(folder)

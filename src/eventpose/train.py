@@ -605,6 +605,8 @@ def _sequence_entry(seq: Sequence, split: Split, config: TrainConfig) -> dict:
              "split_seed": config.split_seed, "split": split.to_dict()}
     if groundtruth is not None:
         entry["groundtruth"] = groundtruth  # a separate file (--groundtruth): evaluate reads it again
+        if seq.groundtruth_topic is not None:
+            entry["groundtruth_topic"] = seq.groundtruth_topic  # its pose topic (--groundtruth-topic)
     return entry
 
 

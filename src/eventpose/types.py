@@ -162,7 +162,9 @@ class Sequence:
     """One recording: events, optional ground truth and calibration, sensor size (width, height).
 
     ``path`` is where it was read from; ``groundtruth_path`` the separate file its poses came from
-    (``--groundtruth``), None when they came with the recording."""
+    (``--groundtruth``), None when they came with the recording; ``groundtruth_topic`` the pose
+    topic asked of that file when it is a ROS bag (``--groundtruth-topic``), None for the bag
+    readers' own choice."""
 
     name: str
     events: EventArray
@@ -172,6 +174,7 @@ class Sequence:
     height: int = DEFAULT_HEIGHT
     path: Path | None = field(default=None)
     groundtruth_path: Path | None = field(default=None)
+    groundtruth_topic: str | None = field(default=None)
 
     @property
     def shape(self) -> tuple[int, int]:

@@ -87,12 +87,17 @@ def read_sequence(
     folder with an events.h5 (or events.hdf5) and no events.txt reads its events from that file
     (:func:`eventpose.io.hdf5.read_hdf5_events`); both are cached as events.txt is.
     """
-    if groundtruth_topic is not None and groundtruth is None:
-        raise ValueError(f"groundtruth_topic ({groundtruth_topic!r}) names a topic of a groundtruth bag; none given")
+    _check_groundtruth_topic(groundtruth, groundtruth_topic)
     options = ReadOptions(sensor_size=sensor_size, sort=sort, use_cache=use_cache, cache_dir=cache_dir,
                           require_groundtruth=require_groundtruth and groundtruth is None, progress=progress)
     seq = _read_source(path, options)
     return seq if groundtruth is None else pair_groundtruth(seq, groundtruth, pose_topic=groundtruth_topic)
+
+
+def _check_groundtruth_topic(groundtruth, groundtruth_topic: str | None) -> None:
+    """A pose topic names a topic of a ground-truth bag: ValueError when there is no such file."""
+    if groundtruth_topic is not None and groundtruth is None:
+        raise ValueError(f"groundtruth_topic ({groundtruth_topic!r}) names a topic of a groundtruth bag; none given")
 
 
 def _read_source(path: str | os.PathLike, options: ReadOptions) -> Sequence:
@@ -129,10 +134,11 @@ def read_poses(groundtruth: str | os.PathLike, *, pose_topic: str | None = None)
 def pair_groundtruth(seq: Sequence, groundtruth: str | os.PathLike, *, pose_topic: str | None = None) -> Sequence:
     """``seq`` with the poses of the file ``groundtruth`` (:func:`read_poses`: a TUM trajectory
     or groundtruth.txt, an HDF5 file's poses, a ROS bag's pose topic, ``pose_topic`` naming it)
-    instead of its own, and ``groundtruth_path`` set. The times must be on the events' clock
-    (seconds); no shift is guessed. InputError naming the file when its poses and the events do
-    not overlap in time (another clock: a TUM file of absolute stamps beside events from zero, or
-    a bag's absolute stamps beside a RAW file's camera clock, say)."""
+    instead of its own, with ``groundtruth_path`` and ``groundtruth_topic`` (``pose_topic``)
+    set. The times must be on the events' clock (seconds); no shift is guessed. InputError
+    naming the file when its poses and the events do not overlap in time (another clock: a TUM
+    file of absolute stamps beside events from zero, or a bag's absolute stamps beside a RAW
+    file's camera clock, say)."""
     poses = read_poses(groundtruth, pose_topic=pose_topic)
     events = seq.events
     if len(events) and (poses.t[-1] < events.t[0] or poses.t[0] > events.t[-1]):
@@ -143,7 +149,7 @@ def pair_groundtruth(seq: Sequence, groundtruth: str | os.PathLike, *, pose_topi
     if seq.poses is not None:
         log.warning("%s: its own ground truth (%d poses) is replaced by %s's (%d poses)", seq.path or seq.name,
                     len(seq.poses), groundtruth, len(poses))
-    return dataclasses.replace(seq, poses=poses, groundtruth_path=Path(groundtruth))
+    return dataclasses.replace(seq, poses=poses, groundtruth_path=Path(groundtruth), groundtruth_topic=pose_topic)
 
 
 # ----------------------------------------------------------------------------------- events
@@ -307,6 +313,7 @@ def convert_to_hdf5(
     compression: str = hdf5.DEFAULT_COMPRESSION,
     progress: bool = False,
     groundtruth: str | os.PathLike | None = None,
+    groundtruth_topic: str | None = None,
 ) -> Conversion:
     """Write the events of ``source`` into the HDF5 file ``out``
     (:func:`eventpose.io.hdf5.write_hdf5_events`).
@@ -314,11 +321,12 @@ def convert_to_hdf5(
     ``source`` is a sequence (a folder, a .zip, a ROS .bag or an HDF5 file, read by
     :func:`read_sequence` without requiring ground truth; its poses and calibration are written
     too) or an events file (events.txt, read by :func:`read_events`); ``groundtruth``, a
-    separate ground-truth file whose poses are written instead (:func:`pair_groundtruth`). The
-    whole source is read before ``out`` is written, so ``out`` may replace it.
+    separate ground-truth file whose poses are written instead (:func:`pair_groundtruth`;
+    ``groundtruth_topic``, the pose topic of a ground-truth bag). The whole source is read
+    before ``out`` is written, so ``out`` may replace it.
     """
     seq = _read_for_conversion(source, sensor_size=sensor_size, sort=sort, use_cache=use_cache, progress=progress,
-                               groundtruth=groundtruth)
+                               groundtruth=groundtruth, groundtruth_topic=groundtruth_topic)
     path = hdf5.write_hdf5_events(out, seq.events, (seq.width, seq.height), poses=seq.poses,
                                   calibration=seq.calibration, compression=compression, progress=progress)
     return Conversion(path, len(seq.events), 0 if seq.poses is None else len(seq.poses), seq.width, seq.height,
@@ -349,6 +357,7 @@ def convert_to_text(
     use_cache: bool = True,
     progress: bool = False,
     groundtruth: str | os.PathLike | None = None,
+    groundtruth_topic: str | None = None,
 ) -> Conversion:
     """Write ``source`` (as :func:`convert_to_hdf5` reads it) into the folder ``out`` in the
     Event Camera Dataset's text layout (:func:`eventpose.io.ecd.write_sequence`): events.txt
@@ -363,7 +372,7 @@ def convert_to_text(
     if out.exists() and not out.is_dir():
         raise InputError("--out must be a folder (the text layout) or an .h5 file (HDF5)", path=out)
     seq = _read_for_conversion(source, sensor_size=sensor_size, sort=sort, use_cache=use_cache, progress=progress,
-                               groundtruth=groundtruth)
+                               groundtruth=groundtruth, groundtruth_topic=groundtruth_topic)
     _check_text_exact(seq.events.t, source, "event")
     if seq.poses is not None:
         _check_text_exact(seq.poses.t, groundtruth or source, "pose")
@@ -403,10 +412,11 @@ def _check_text_exact(t, source, what: str, chunk: int = 1 << 22) -> None:
 
 
 def _read_for_conversion(source: str | os.PathLike, *, sensor_size, sort: bool, use_cache: bool, progress: bool,
-                         groundtruth: str | os.PathLike | None) -> Sequence:
+                         groundtruth: str | os.PathLike | None, groundtruth_topic: str | None = None) -> Sequence:
     """What a conversion writes: a sequence source read as a sequence (ground truth optional),
     an events file as a sequence of its events alone (named by its stem); then paired with
-    ``groundtruth`` when given."""
+    ``groundtruth`` (its pose topic ``groundtruth_topic``) when given."""
+    _check_groundtruth_topic(groundtruth, groundtruth_topic)
     source_path = Path(source)
     if (source_path.is_dir() or hdf5.is_hdf5_file(source_path) or _is_bag(source_path) or zips.is_zip(source_path)
             or camera.is_camera_file(source_path)):
@@ -415,4 +425,4 @@ def _read_for_conversion(source: str | os.PathLike, *, sensor_size, sort: bool, 
     else:
         events, (width, height) = read_events(source_path, sensor_size=sensor_size, sort=sort, progress=progress)
         seq = Sequence(source_path.stem, events, None, None, width, height, source_path)
-    return seq if groundtruth is None else pair_groundtruth(seq, groundtruth)
+    return seq if groundtruth is None else pair_groundtruth(seq, groundtruth, pose_topic=groundtruth_topic)
