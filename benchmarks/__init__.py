@@ -77,8 +77,8 @@ def _formats(quick: bool, options: dict):
              f"1 M events/s. Read speed: {num / 1e6:g} M events per camera and HDF5 file, {bag / 1e6:g} M per bag; "
              f"`eventpose.io.read_events` (all checks included) against the format's own library reading into numpy "
              f"in the same run, each read in a fresh process (imports not timed, the file in the page cache), "
-             f"{repeats} round(s) round-robin, the best run as the figure. Peak memory (the worker's ru_maxrss): "
-             f"{memory / 1e6:g} M-event files ({', '.join(MEMORY_FORMATS)}), the streaming "
+             f"{repeats} round(s) round-robin, the best run as the figure. Peak memory (the worker's VmHWM, its own "
+             f"high-water RSS): {memory / 1e6:g} M-event files ({', '.join(MEMORY_FORMATS)}), the streaming "
              "`iter_event_chunks` and the whole `read_events`, against the events' arrays (13 bytes an event). ROS "
              "bags are read whole even when streamed (their time origin needs every message): no streaming row.")
     return rows, intro
@@ -190,7 +190,8 @@ def _accuracy(quick: bool, options: dict):
     return rows, intro, section
 
 
-RUNNERS = {"read": _read, "formats": _formats, "simulate": _simulate, "motion": _motion, "images": _images, "models": _models, "contention": _contention,
+RUNNERS = {"read": _read, "formats": _formats, "simulate": _simulate, "motion": _motion, "images": _images,
+           "models": _models, "contention": _contention,
            "stream": _stream, "accuracy": _accuracy}
 
 

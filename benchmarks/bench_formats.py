@@ -18,7 +18,7 @@ figure is the best run and its note the medians. Read speed: ``eventpose.io.read
 check included) against the format's own library in the same run: faery's decoder loop with its
 packets concatenated into one numpy array; rosbags' Reader with ``deserialize_cdr`` per message
 and the events gathered into numpy arrays; h5py reading the datasets whole. Peak memory
-(``ru_maxrss`` of the worker at its end) of ``eventpose.io.iter_event_chunks`` (the streaming
+(the worker's VmHWM at its end) of ``eventpose.io.iter_event_chunks`` (the streaming
 reader ``relocalize`` uses) and of ``read_events`` on a file of ``memory_events`` events, against
 the events' in-memory arrays (13 bytes an event), with the file's size and the floor (a worker
 that imports everything and reads a tiny file) in the notes. ROS bags are read whole even when
@@ -75,7 +75,8 @@ def _events(num_events: int, seed: int = 0, size: tuple[int, int] = (WIDTH, HEIG
 
     rng = np.random.default_rng(seed)
     t = T0_US + np.sort(rng.integers(0, max(num_events, 1), num_events))
-    return t, rng.integers(0, size[0], num_events), rng.integers(0, size[1], num_events), rng.integers(0, 2, num_events) > 0
+    x, y = rng.integers(0, size[0], num_events), rng.integers(0, size[1], num_events)
+    return t, x, y, rng.integers(0, 2, num_events) > 0
 
 
 def write_camera_file(path: Path, fmt: str, num_events: int) -> Path:
@@ -206,8 +207,6 @@ def _own_library_read(fmt: str, path: Path) -> int:
 
 
 def _worker(method: str, fmt: str, path: Path) -> dict:
-    import resource
-
     import numpy as np  # noqa: F401  (imported before the clock starts, as the readers' modules)
 
     from eventpose.io import iter_event_chunks, read_events
@@ -228,7 +227,23 @@ def _worker(method: str, fmt: str, path: Path) -> dict:
     else:
         raise ValueError(f"unknown method {method}")
     seconds = time.perf_counter() - start
-    return {"seconds": seconds, "num_events": n, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+    return {"seconds": seconds, "num_events": n, "peak_rss_mb": _peak_rss_mb()}
+
+
+def _peak_rss_mb() -> float:
+    """This process's peak resident memory, MiB: Linux's VmHWM, the high-water mark of this
+    program's own memory (ru_maxrss keeps, across exec, the forked parent's pages: a bench
+    parent holding a 20 M-event array would be counted in every worker); ru_maxrss elsewhere."""
+    import resource
+
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def _run_worker(method: str, fmt: str, path: Path) -> dict:

@@ -177,8 +177,8 @@ def read_camera_events(path: str | os.PathLike, options: ReadOptions = ReadOptio
     for packet, polarity_field, size in decoding.packets():
         n = len(packet)
         out.reserve(n)
-        backwards, prev_us = _store(packet, polarity_field, size, [a[out.n:out.n + n] for a in (out.t, out.x, out.y, out.p)],
-                                    path, out.n, prev_us, options.sort)
+        outputs = [a[out.n:out.n + n] for a in (out.t, out.x, out.y, out.p)]
+        backwards, prev_us = _store(packet, polarity_field, size, outputs, path, out.n, prev_us, options.sort)
         num_backwards += backwards
         out.n += n
     if out.n == 0:
