@@ -16,7 +16,8 @@ Each read runs in a fresh subprocess (imports not timed; the file is in the page
 these are decode speeds, not disk speeds), methods round-robin, ``repeats`` rounds; a row's
 figure is the best run and its note the medians. Read speed: ``eventpose.io.read_events`` (every
 check included) against the format's own library in the same run: faery's decoder loop with its
-packets concatenated into one numpy array; rosbags' Reader with ``deserialize_cdr`` per message
+packets concatenated into one numpy array (and, in the note, the loop alone with each packet
+dropped: no reader through faery is faster); rosbags' Reader with ``deserialize_cdr`` per message
 and the events gathered into numpy arrays; h5py reading the datasets whole. Peak memory
 (the worker's VmHWM at its end) of ``eventpose.io.iter_event_chunks`` (the streaming
 reader ``relocalize`` uses) and of ``read_events`` on a file of ``memory_events`` events, against
@@ -169,22 +170,25 @@ def write_file(folder: Path, fmt: str, num_events: int, suffix: str = "") -> Pat
 
 
 # -------------------------------------------------------------------------------- the workers
+def _faery_packets(fmt: str, path: Path):
+    """faery's decoder loop over a camera file: its packets of events, as numpy records."""
+    import faery
+
+    module = {"aedat4": "aedat", "dat": "dat"}.get(fmt, "evt")
+    decoder = faery.aedat.Decoder(path) if module == "aedat" else getattr(faery, module).Decoder(path, None, None)
+    with decoder:
+        for item in decoder:
+            packet = item[1] if module == "aedat" else item.get("events") if module == "evt" else item
+            if packet is not None:
+                yield packet
+
+
 def _own_library_read(fmt: str, path: Path) -> int:
     """The format's own library reads the file's events into numpy arrays; returns how many."""
     import numpy as np
 
     if fmt in CAMERA:
-        import faery
-
-        module = {"aedat4": "aedat", "dat": "dat"}.get(fmt, "evt")
-        decoder = faery.aedat.Decoder(path) if module == "aedat" else getattr(faery, module).Decoder(path, None, None)
-        packets = []
-        with decoder:
-            for item in decoder:
-                packet = item[1] if module == "aedat" else item.get("events") if module == "evt" else item
-                if packet is not None:
-                    packets.append(packet)
-        return len(np.concatenate(packets))
+        return len(np.concatenate(list(_faery_packets(fmt, path))))
     if fmt in BAGS:
         from rosbags.rosbag2 import Reader
 
@@ -222,6 +226,8 @@ def _worker(method: str, fmt: str, path: Path) -> dict:
         n = len(read_events(path)[0])
     elif method == "own":
         n = _own_library_read(fmt, path)
+    elif method == "decode":  # faery's loop alone, each packet dropped: the bound of any reader through it
+        n = sum(len(packet) for packet in _faery_packets(fmt, path))
     elif method == "stream":
         n = sum(len(chunk) for chunk, _ in iter_event_chunks(path, use_cache=False))
     else:
@@ -272,13 +278,14 @@ def bench_formats(num_events: int = 2_000_000, bag_events: int = 1_000_000, memo
         runs: dict[tuple[str, str], list[dict]] = {}
         for _ in range(repeats):
             for fmt in FORMATS:
-                for method in ("eventpose", "own"):
+                for method in ("eventpose", "own") + (("decode",) if fmt in CAMERA else ()):
                     result = _run_worker(method, fmt, paths[fmt])
                     result["load"] = load_average()
                     runs.setdefault((fmt, method), []).append(result)
         for fmt, (_, label, own_name) in FORMATS.items():
             rows.append(_speed_row(fmt, label, own_name, runs[(fmt, "eventpose")], runs[(fmt, "own")],
-                                   os.path.getsize(paths[fmt]) if paths[fmt].is_file() else _folder_size(paths[fmt])))
+                                   os.path.getsize(paths[fmt]) if paths[fmt].is_file() else _folder_size(paths[fmt]),
+                                   runs.get((fmt, "decode"), [])))
         for fmt in MEMORY_FORMATS:
             floor = _run_worker("eventpose", fmt, write_file(folder, fmt, 1000, "_tiny"))
             t0 = time.perf_counter()
@@ -295,7 +302,8 @@ def _folder_size(path: Path) -> int:
     return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
 
 
-def _speed_row(fmt: str, label: str, own_name: str, ours: list[dict], own: list[dict], size_bytes: int) -> dict:
+def _speed_row(fmt: str, label: str, own_name: str, ours: list[dict], own: list[dict], size_bytes: int,
+               decode: list[dict]) -> dict:
     def rates(runs):
         return [r["num_events"] / r["seconds"] for r in runs if "error" not in r]
 
@@ -305,10 +313,12 @@ def _speed_row(fmt: str, label: str, own_name: str, ours: list[dict], own: list[
               if "error" not in x and "error" not in y]
     n = next((r["num_events"] for r in ours + own if "error" not in r), 0)
     loads = [r["load"] for r in ours if r.get("load") is not None]
+    bound = rates(decode)
     note = (f"{n / 1e6:g} M events, {size_bytes / 2**20:.1f} MiB ({size_bytes / max(n, 1):.1f} bytes/event); "
             f"best of {len(a)}; medians {_fmt(statistics.median(a)) if a else 'n/a'} vs "
             f"{_fmt(statistics.median(b)) if b else 'n/a'} events/s"
             + (f", median ratio within a round x{statistics.median(paired):.3g}" if paired else "")
+            + (f"; faery's loop alone (packets dropped, no output) {_fmt(max(bound))} events/s" if bound else "")
             + (f"; 1-min load average {min(loads):.1f}-{max(loads):.1f}" if loads else "")
             + (f"; errors: {errors[0]}" if errors else ""))
     return {"name": f"read_events, {label}", "value": max(a) if a else None, "unit": "events/s",
