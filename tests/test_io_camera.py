@@ -121,3 +121,34 @@ def test_no_faery_says_how_to_install_it(tmp_path, monkeypatch):
     path = write(tmp_path / "rec.raw", recording(100))
     monkeypatch.setitem(sys.modules, "faery", None)
     expect(lambda: read_events(path), "Prophesee RAW files need faery: pip install 'eventpose[camera]'")
+
+
+def faerys_own_decode(path):
+    """The file's events as faery's decoder alone gives them: its packets, concatenated."""
+    decoder = {".aedat4": lambda: faery.aedat.Decoder(path), ".raw": lambda: faery.evt.Decoder(path, None, None),
+               ".dat": lambda: faery.dat.Decoder(path, None, None)}[path.suffix]()
+    unpack = {".aedat4": lambda item: item[1], ".raw": lambda item: item.get("events"), ".dat": lambda item: item}
+    with decoder:
+        packets = [p for p in map(unpack[path.suffix], decoder) if p is not None]
+    ev = np.concatenate(packets)
+    return ev["t"], ev["x"], ev["y"], ev["payload"] if "payload" in ev.dtype.names else ev["p"]
+
+
+@pytest.mark.parametrize("name, kwargs", [("rec.aedat4", {}), ("rec.raw", {}), ("rec2.raw", {"version": "evt2"}),
+                                          ("rec.dat", {})])
+def test_values_are_faerys_own_decode(tmp_path, name, kwargs):
+    """Every event as faery decodes the same file (several packets): t / 1e6 s exactly, x, y,
+    polarity -1/+1, sorted or not; streamed packets the same."""
+    path = write(tmp_path / name, recording(60_000, seed=3), **kwargs)
+    t_us, x, y, p = faerys_own_decode(path)
+    for sort in (False, True):
+        events, _ = read_events(path, sort=sort)
+        np.testing.assert_array_equal(events.t, t_us.astype(np.int64) / 1e6)
+        np.testing.assert_array_equal(events.x, x)
+        np.testing.assert_array_equal(events.y, y)
+        np.testing.assert_array_equal(events.p, np.where(p > 0, 1, -1).astype(np.int8))
+        assert events.t.dtype == np.float64 and events.x.dtype == np.uint16 and events.p.dtype == np.int8
+    chunks = [c for c, _ in iter_events(path)]
+    assert len(chunks) > 1
+    np.testing.assert_array_equal(np.concatenate([c.t for c in chunks]), events.t)
+    np.testing.assert_array_equal(np.concatenate([c.p for c in chunks]), events.p)

@@ -78,8 +78,9 @@ class EventColumns:
     Prefaulted by the kernel (MAP_POPULATE: touching fresh pages one fault at a time costs more
     than parsing them), grown by copying when the estimate was short, and trimmed at the end by
     handing the unused tail's pages back (MADV_DONTNEED). With ``populate=False`` pages are made
-    as they are first written: for a generous upper bound (a ROS bag's size) of which only a
-    part will be used."""
+    as they are first written: for a generous upper bound (a ROS bag's or a camera file's size)
+    of which only a part will be used. (Huge pages, MADV_HUGEPAGE, faulted a third faster on
+    average but stalled a first read for 0.2 s compacting memory on a busy machine: not used.)"""
 
     def __init__(self, capacity: int, *, populate: bool = True) -> None:
         self.n = 0
@@ -180,7 +181,7 @@ def check_pixels(values: np.ndarray, field: str, sensor_size: tuple[int, int], f
     ``(width, height)`` sensor; ``hint`` ends the message."""
     width, height = sensor_size
     limit = width if field == "x" else height
-    if len(values) and (values.min() < 0 or values.max() >= limit):
+    if len(values) and ((values.dtype.kind != "u" and values.min() < 0) or values.max() >= limit):
         fail(_first((values < 0) | (values >= limit)), field,
              f"{PIXEL_LABELS[field]} is outside the {width} x {height} sensor{hint}")
 
