@@ -559,8 +559,15 @@ def _point_lines(cells, plan: AccuracyPlan, split: str, sequences, image: str = 
         verdict = ("beats" if rp < 1 and ro < 1 else "does NOT beat") + f" {image} on the average median errors"
         lines.append(f"- {m} : {image} (average median errors): position x{rp:.2f}, orientation x{ro:.2f}; {m} "
                      f"{verdict}, and is lower on both on {len(both)} of {len(sequences)} sequences"
-                     + (f" ({', '.join(both)})" if both else "") + "  (events as points against the event image)")
+                     + (f" ({', '.join(both)})" if both else "") + "  (events as points against the event image; "
+                     f"PEPNet : SP-LSTM on the real dataset, quoted: {PEPNET_RATIOS[split]})")
     return lines
+
+
+#: PEPNet's figures against SP-LSTM's on the real dataset (Ren et al., CVPR 2024, Tables 1 and 2;
+#: quoted, not measured): average median errors 0.013 m / 0.90 deg against 0.036 / 2.34 (random),
+#: 0.029 / 2.13 against 0.065 / 5.01 (novel)
+PEPNET_RATIOS = {"random": "position x0.36, orientation x0.38", "novel": "position x0.45, orientation x0.43"}
 
 
 def _convergence_lines(summary: dict, plan: AccuracyPlan, split: str) -> list[str]:
