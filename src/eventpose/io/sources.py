@@ -30,7 +30,7 @@ import numpy as np
 from eventpose.io import camera, ecd, hdf5, rosbag, text, zips
 from eventpose.errors import InputError
 from eventpose.io.columns import ReadOptions
-from eventpose.types import EventArray, Sequence
+from eventpose.types import EventArray, PoseArray, Sequence
 
 log = logging.getLogger(__name__)
 
@@ -64,13 +64,16 @@ def read_sequence(
     require_groundtruth: bool = True,
     progress: bool = False,
     groundtruth: str | os.PathLike | None = None,
+    groundtruth_topic: str | None = None,
 ) -> Sequence:
     """Read a sequence folder or ``.zip`` (files at its top level or inside one folder), a ROS 1
     ``.bag``, a ROS 2 bag (folder, .db3 or .mcap) or an HDF5 file.
 
     ``groundtruth`` names a separate ground-truth file (:func:`pair_groundtruth`): a TUM
     trajectory, ``t px py pz qx qy qz qw`` per line as groundtruth.txt has them, on the events'
-    clock. Its poses replace any the source holds, and the source need not hold any.
+    clock, an HDF5 file's poses (MVSEC's, M3ED's) or a ROS bag's pose topic (``groundtruth_topic``
+    names it; absolute stamps). Its poses replace any the source holds, and the source need not
+    hold any.
 
     Events come from the binary cache when it is fresh (see :mod:`eventpose.io.cache`; memory-
     mapped, read-only), else from events.txt, after which the cache is written. Ground truth is
@@ -84,10 +87,17 @@ def read_sequence(
     folder with an events.h5 (or events.hdf5) and no events.txt reads its events from that file
     (:func:`eventpose.io.hdf5.read_hdf5_events`); both are cached as events.txt is.
     """
+    _check_groundtruth_topic(groundtruth, groundtruth_topic)
     options = ReadOptions(sensor_size=sensor_size, sort=sort, use_cache=use_cache, cache_dir=cache_dir,
                           require_groundtruth=require_groundtruth and groundtruth is None, progress=progress)
     seq = _read_source(path, options)
-    return seq if groundtruth is None else pair_groundtruth(seq, groundtruth)
+    return seq if groundtruth is None else pair_groundtruth(seq, groundtruth, pose_topic=groundtruth_topic)
+
+
+def _check_groundtruth_topic(groundtruth, groundtruth_topic: str | None) -> None:
+    """A pose topic names a topic of a ground-truth bag: ValueError when there is no such file."""
+    if groundtruth_topic is not None and groundtruth is None:
+        raise ValueError(f"groundtruth_topic ({groundtruth_topic!r}) names a topic of a groundtruth bag; none given")
 
 
 def _read_source(path: str | os.PathLike, options: ReadOptions) -> Sequence:
@@ -104,25 +114,42 @@ def _read_source(path: str | os.PathLike, options: ReadOptions) -> Sequence:
     return ecd.read_ecd_sequence(path, options, other_event_files=hdf5.EVENTS_FILES)
 
 
-def pair_groundtruth(seq: Sequence, groundtruth: str | os.PathLike) -> Sequence:
-    """``seq`` with the poses of the file ``groundtruth`` (read and checked as groundtruth.txt
-    is: :func:`eventpose.io.ecd.read_groundtruth`; a TUM trajectory has the same columns and
-    ``#`` comments) instead of its own, and ``groundtruth_path`` set. The times must be on the
-    events' clock (seconds); no shift is guessed. An HDF5 file gives its poses
-    (:func:`eventpose.io.hdf5.read_hdf5_poses`: a ``poses`` dataset, or MVSEC's
-    ``davis/left/pose`` of its ``*_gt.hdf5``). InputError naming the file when its poses and the
-    events do not overlap in time (another clock: a TUM file of absolute stamps beside events
-    from zero, say)."""
-    poses = hdf5.read_hdf5_poses(groundtruth) if hdf5.is_hdf5_file(groundtruth) else ecd.read_groundtruth(groundtruth)
+def read_poses(groundtruth: str | os.PathLike, *, pose_topic: str | None = None) -> PoseArray:
+    """The poses of a ground-truth file alone, by its format: a ROS 1 or 2 bag's pose topic
+    (:func:`eventpose.io.rosbag.read_bag_poses`, ``pose_topic`` or the bag readers' choice;
+    absolute stamps), an HDF5 file's (:func:`eventpose.io.hdf5.read_hdf5_poses`: a ``poses``
+    dataset, MVSEC's ``davis/left/pose`` of its ``*_gt.hdf5``, M3ED's ``Cn_T_C0`` of its
+    ``*_pose_gt.h5``), else a TUM trajectory or groundtruth.txt
+    (:func:`eventpose.io.ecd.read_groundtruth`). ``pose_topic`` for anything but a bag is an
+    InputError."""
+    if _is_bag(groundtruth):
+        return rosbag.read_bag_poses(groundtruth, pose_topic=pose_topic)
+    if pose_topic is not None:
+        raise InputError("a pose topic applies to a ROS bag only", path=groundtruth, value=pose_topic)
+    if hdf5.is_hdf5_file(groundtruth):
+        return hdf5.read_hdf5_poses(groundtruth)
+    return ecd.read_groundtruth(groundtruth)
+
+
+def pair_groundtruth(seq: Sequence, groundtruth: str | os.PathLike, *, pose_topic: str | None = None) -> Sequence:
+    """``seq`` with the poses of the file ``groundtruth`` (:func:`read_poses`: a TUM trajectory
+    or groundtruth.txt, an HDF5 file's poses, a ROS bag's pose topic, ``pose_topic`` naming it)
+    instead of its own, with ``groundtruth_path`` and ``groundtruth_topic`` (``pose_topic``)
+    set. The times must be on the events' clock (seconds); no shift is guessed. InputError
+    naming the file when its poses and the events do not overlap in time (another clock: a TUM
+    file of absolute stamps beside events from zero, or a bag's absolute stamps beside a RAW
+    file's camera clock, say)."""
+    poses = read_poses(groundtruth, pose_topic=pose_topic)
     events = seq.events
     if len(events) and (poses.t[-1] < events.t[0] or poses.t[0] > events.t[-1]):
+        clock = "; a bag's poses keep its absolute ROS stamps" if _is_bag(groundtruth) else ""
         raise InputError(f"the ground truth spans {poses.t[0]!r} to {poses.t[-1]!r} s and the events of {seq.name} "
                          f"{float(events.t[0])!r} to {float(events.t[-1])!r} s: no overlap (are both in seconds on "
-                         "one clock?)", path=groundtruth)
+                         f"one clock?{clock})", path=groundtruth)
     if seq.poses is not None:
         log.warning("%s: its own ground truth (%d poses) is replaced by %s's (%d poses)", seq.path or seq.name,
                     len(seq.poses), groundtruth, len(poses))
-    return dataclasses.replace(seq, poses=poses, groundtruth_path=Path(groundtruth))
+    return dataclasses.replace(seq, poses=poses, groundtruth_path=Path(groundtruth), groundtruth_topic=pose_topic)
 
 
 # ----------------------------------------------------------------------------------- events
@@ -286,6 +313,7 @@ def convert_to_hdf5(
     compression: str = hdf5.DEFAULT_COMPRESSION,
     progress: bool = False,
     groundtruth: str | os.PathLike | None = None,
+    groundtruth_topic: str | None = None,
 ) -> Conversion:
     """Write the events of ``source`` into the HDF5 file ``out``
     (:func:`eventpose.io.hdf5.write_hdf5_events`).
@@ -293,11 +321,12 @@ def convert_to_hdf5(
     ``source`` is a sequence (a folder, a .zip, a ROS .bag or an HDF5 file, read by
     :func:`read_sequence` without requiring ground truth; its poses and calibration are written
     too) or an events file (events.txt, read by :func:`read_events`); ``groundtruth``, a
-    separate ground-truth file whose poses are written instead (:func:`pair_groundtruth`). The
-    whole source is read before ``out`` is written, so ``out`` may replace it.
+    separate ground-truth file whose poses are written instead (:func:`pair_groundtruth`;
+    ``groundtruth_topic``, the pose topic of a ground-truth bag). The whole source is read
+    before ``out`` is written, so ``out`` may replace it.
     """
     seq = _read_for_conversion(source, sensor_size=sensor_size, sort=sort, use_cache=use_cache, progress=progress,
-                               groundtruth=groundtruth)
+                               groundtruth=groundtruth, groundtruth_topic=groundtruth_topic)
     path = hdf5.write_hdf5_events(out, seq.events, (seq.width, seq.height), poses=seq.poses,
                                   calibration=seq.calibration, compression=compression, progress=progress)
     return Conversion(path, len(seq.events), 0 if seq.poses is None else len(seq.poses), seq.width, seq.height,
@@ -328,6 +357,7 @@ def convert_to_text(
     use_cache: bool = True,
     progress: bool = False,
     groundtruth: str | os.PathLike | None = None,
+    groundtruth_topic: str | None = None,
 ) -> Conversion:
     """Write ``source`` (as :func:`convert_to_hdf5` reads it) into the folder ``out`` in the
     Event Camera Dataset's text layout (:func:`eventpose.io.ecd.write_sequence`): events.txt
@@ -342,7 +372,7 @@ def convert_to_text(
     if out.exists() and not out.is_dir():
         raise InputError("--out must be a folder (the text layout) or an .h5 file (HDF5)", path=out)
     seq = _read_for_conversion(source, sensor_size=sensor_size, sort=sort, use_cache=use_cache, progress=progress,
-                               groundtruth=groundtruth)
+                               groundtruth=groundtruth, groundtruth_topic=groundtruth_topic)
     _check_text_exact(seq.events.t, source, "event")
     if seq.poses is not None:
         _check_text_exact(seq.poses.t, groundtruth or source, "pose")
@@ -382,10 +412,11 @@ def _check_text_exact(t, source, what: str, chunk: int = 1 << 22) -> None:
 
 
 def _read_for_conversion(source: str | os.PathLike, *, sensor_size, sort: bool, use_cache: bool, progress: bool,
-                         groundtruth: str | os.PathLike | None) -> Sequence:
+                         groundtruth: str | os.PathLike | None, groundtruth_topic: str | None = None) -> Sequence:
     """What a conversion writes: a sequence source read as a sequence (ground truth optional),
     an events file as a sequence of its events alone (named by its stem); then paired with
-    ``groundtruth`` when given."""
+    ``groundtruth`` (its pose topic ``groundtruth_topic``) when given."""
+    _check_groundtruth_topic(groundtruth, groundtruth_topic)
     source_path = Path(source)
     if (source_path.is_dir() or hdf5.is_hdf5_file(source_path) or _is_bag(source_path) or zips.is_zip(source_path)
             or camera.is_camera_file(source_path)):
@@ -394,4 +425,4 @@ def _read_for_conversion(source: str | os.PathLike, *, sensor_size, sort: bool, 
     else:
         events, (width, height) = read_events(source_path, sensor_size=sensor_size, sort=sort, progress=progress)
         seq = Sequence(source_path.stem, events, None, None, width, height, source_path)
-    return seq if groundtruth is None else pair_groundtruth(seq, groundtruth)
+    return seq if groundtruth is None else pair_groundtruth(seq, groundtruth, pose_topic=groundtruth_topic)
