@@ -132,3 +132,84 @@ def _reorder(table, order):
     """``table`` (columns t x y p) with column k holding field ``order``'s k-th: ``order[k]``
     is the index in t x y p of the field in column k."""
     return table[:, order]
+
+
+def _read_both_ways(path, monkeypatch, **kwargs):
+    """``read_hdf5_events(path)`` through the table's fast path and through the field-by-field
+    checks alone (the fast path turned off): (events or the error's text) for each."""
+    from eventpose.errors import InputError
+    from eventpose.io import hdf5
+
+    results = []
+    for fast in (True, False):
+        with monkeypatch.context() as m:
+            if not fast:
+                m.setattr(hdf5._ChunkReader, "_store_table", lambda *args: False)
+            try:
+                results.append(read_hdf5_events(path, **kwargs))
+            except InputError as err:
+                results.append(str(err))
+    return results
+
+
+def test_the_tables_fast_path_reads_and_fails_as_the_field_by_field_checks(tmp_path, monkeypatch):
+    """The (N, 4) table's fast path (small blocks, cast and compared back) gives the same events,
+    and for anything wrong the same error (the first by the field-by-field order: times over the
+    whole chunk before pixels) as the checks it stands in for."""
+    from eventpose.io import hdf5
+
+    monkeypatch.setattr(hdf5, "TABLE_READ_EVENTS", 700)
+    monkeypatch.setattr(hdf5, "TABLE_BLOCK_EVENTS", 128)
+    rec = Mvsec(n=3000)
+    clean = np.column_stack([rec.x, rec.y, rec.t, rec.p])
+    cases = [
+        [], [(5, 0, np.nan)], [(2999, 1, np.inf)], [(1000, 0, -1.0)], [(1000, 0, -0.0)], [(17, 0, 1.5)],
+        [(300, 0, 346.0)], [(300, 1, 260.0)], [(301, 0, 70000.0)], [(302, 1, 1e300)], [(303, 1, -np.inf)],
+        [(800, 3, 2.0)], [(801, 3, 0.5)], [(802, 3, np.nan)], [(803, 3, 0.0)], [(804, 3, -0.0)], [(805, 3, 300.0)],
+        [(900, 2, np.nan)], [(901, 2, T0 - 1)], [(128, 2, T0 - 1)], [(700, 2, T0 - 1)],
+        [(500, 2, T0 - 1), (2000, 0, 400.0)], [(100, 0, 1.5), (2500, 2, np.nan)], [(100, 3, 2.0), (2600, 1, 999.0)],
+    ]
+    for changes in cases:
+        table = clean.copy()
+        for row, col, value in changes:
+            table[row, col] = value
+        with h5py.File(tmp_path / "m.hdf5", "w") as f:
+            f.create_dataset("davis/left/events", data=table)
+        fast, slow = _read_both_ways(tmp_path / "m.hdf5", monkeypatch)
+        if isinstance(slow, str):
+            assert fast == slow, changes
+            continue
+        for name in "txyp":
+            np.testing.assert_array_equal(getattr(fast[0], name), getattr(slow[0], name), err_msg=str(changes))
+        assert fast[1] == slow[1]
+    # sorted, with times going back across blocks: the same events, the same count in the warning
+    table = clean.copy()
+    table[[130, 131, 1400], 2] = table[[131, 130, 10], 2]
+    with h5py.File(tmp_path / "m.hdf5", "w") as f:
+        f.create_dataset("davis/left/events", data=table)
+    fast, slow = _read_both_ways(tmp_path / "m.hdf5", monkeypatch, sort=True)
+    np.testing.assert_array_equal(fast[0].t, slow[0].t)
+    # streamed in chunks that are not whole blocks: the same chunks, the time order kept across them
+    table = clean.copy()
+    with h5py.File(tmp_path / "m.hdf5", "w") as f:
+        f.create_dataset("davis/left/events", data=table)
+    chunks = list(hdf5.iter_hdf5_events(tmp_path / "m.hdf5", chunk_events=333))
+    np.testing.assert_array_equal(np.concatenate([c.t for c, _ in chunks]), table[:, 2])
+    table[1665, 2] = table[1664, 2] - 1e-6  # back across the 5th and 6th chunks
+    with h5py.File(tmp_path / "m.hdf5", "w") as f:
+        f.create_dataset("davis/left/events", data=table)
+    expect(lambda: list(hdf5.iter_hdf5_events(tmp_path / "m.hdf5", chunk_events=333)),
+           "davis/left/events[1665, 2]: time goes backwards")
+    # an integer table with its columns named, and a t_offset
+    ticks = np.column_stack([np.arange(3000) * 7, rec.x, rec.y, (rec.p > 0)]).astype(np.int64)
+    ticks[2000, 1] = -3
+    for bad in (False, True):
+        with h5py.File(tmp_path / "i.h5", "w") as f:
+            f.create_dataset("events", data=ticks if bad else np.abs(ticks)).attrs["columns"] = "t x y p"
+            f.attrs["t_offset"] = 10**6
+        fast, slow = _read_both_ways(tmp_path / "i.h5", monkeypatch, sensor_size=(346, 260))
+        if bad:
+            assert fast == slow and "events[2000, 1]: pixel x (column) is outside the 346 x 260 sensor" in fast
+        else:
+            np.testing.assert_array_equal(fast[0].t, slow[0].t)
+            np.testing.assert_array_equal(fast[0].p, slow[0].p)

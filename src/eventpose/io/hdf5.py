@@ -89,6 +89,11 @@ CALIBRATION_DATASET = "calibration"
 
 #: events read per h5py call by :func:`read_hdf5_events` (about 60 MB of raw columns)
 READ_CHUNK_EVENTS = 1 << 22
+#: rows of an (N, 4) table (MVSEC's) read per h5py call (8 MiB of float64), and checked at a time
+#: (1 MiB: each column's passes find the rows still in the CPU's cache, where passes over a
+#: whole chunk's strided columns went to memory each time)
+TABLE_READ_EVENTS = 1 << 18
+TABLE_BLOCK_EVENTS = 1 << 15
 #: events per HDF5 chunk written by :func:`write_hdf5_events`
 WRITE_CHUNK_EVENTS = 1 << 18
 COMPRESSIONS = ("lzf", "gzip", "none")
@@ -744,6 +749,8 @@ class _ChunkReader:
 
     def store(self, start: int, stop: int, outputs: list[np.ndarray], at: int) -> None:
         """Events ``start:stop`` into ``outputs`` (t, x, y, p columns) from index ``at``."""
+        if self.source.kind == "table" and self._store_table(start, stop, outputs, at):
+            return
         raw = self._read(start, stop)
         n = stop - start
         out_t, out_x, out_y, out_p = (a[at:at + n] for a in outputs)
@@ -752,6 +759,82 @@ class _ChunkReader:
             self._store_pixel(field, raw[field], out, start)
         self._store_polarity(raw["p"], out_p, start)
         self._check_order(out_t, start)
+
+    def _store_table(self, start: int, stop: int, outputs: list[np.ndarray], at: int) -> bool:
+        """The fast path of an (N, 4) table: TABLE_READ_EVENTS rows read contiguously at a time
+        into one scratch block, whose columns, TABLE_BLOCK_EVENTS rows at a time (still in the
+        CPU's cache), are each copied out once contiguous, converted once into their output and
+        checked against it (:meth:`_pixels_fit`, :meth:`_polarity_fits`), the times' order looked
+        at as they are stored. False (outputs partly written, no state changed) at the first block
+        with anything wrong: :meth:`store` then reads the range again, checks it field by field
+        and names the first bad event with its usual message. Times going backwards (or ``sort``)
+        are left to :meth:`_check_order` over the whole range, after every other check, as
+        :meth:`store` does."""
+        s = self.source
+        n = stop - start
+        out_t, out_x, out_y, out_p = (a[at:at + n] for a in outputs)
+        t, x, y, p = (s.fields[field] for field in "txyp")
+        backwards, prev = False, self.prev_t
+        with np.errstate(invalid="ignore"):  # casts of what is not a pixel or polarity: rejected after
+            for first in range(0, n, TABLE_READ_EVENTS):
+                last = min(first + TABLE_READ_EVENTS, n)
+                table = self._buffer("table", (last - first, 4), s.obj.dtype)
+                try:
+                    s.obj.read_direct(table, np.s_[start + first:start + last], np.s_[0:last - first])
+                except OSError as err:
+                    raise self._read_error(err) from None
+                for begin in range(first, last, TABLE_BLOCK_EVENTS):
+                    end = min(begin + TABLE_BLOCK_EVENTS, last)
+                    block, times = table[begin - first:end - first], out_t[begin:end]
+                    try:
+                        self._store_time(block[:, t], times, start + begin)
+                    except InputError:
+                        return False
+                    if not (self._pixels_fit("x", block[:, x], out_x[begin:end])
+                            and self._pixels_fit("y", block[:, y], out_y[begin:end])
+                            and self._polarity_fits(block[:, p], out_p[begin:end])):
+                        return False
+                    if not backwards:
+                        order = self._buffer("order", (end - begin - 1,), np.bool_)
+                        backwards = bool(times[0] < prev or np.less(times[1:], times[:-1], out=order).any())
+                        prev = times[-1]
+        if backwards or self.sort or not n:
+            self._check_order(out_t, start)
+        else:  # what _check_order leaves when no time goes back
+            self.prev_t = float(out_t[-1])
+        return True
+
+    def _contiguous(self, raw: np.ndarray) -> np.ndarray:
+        """A column of the table's block copied into a contiguous scratch buffer (a copy
+        and contiguous passes over it are faster than the passes over the strided column)."""
+        column = self._buffer("column", raw.shape, raw.dtype)
+        np.copyto(column, raw)
+        return column
+
+    def _pixels_fit(self, field: str, raw: np.ndarray, out: np.ndarray) -> bool:
+        """``raw`` pixels (any numbers) into ``out`` (uint16) in one cast; True when each is a whole
+        number inside the sensor: the cast gives back the value itself (NaN, infinities, fractions,
+        negatives and values past uint16 never do: numpy's invalid-cast warning is the caller's to
+        silence) and is below the sensor's side."""
+        limit = self.sensor_size[0 if field == "x" else 1]
+        raw = self._contiguous(raw)
+        np.copyto(out, raw, casting="unsafe")
+        same = self._buffer("same", raw.shape, np.bool_)
+        np.equal(out, raw, out=same)
+        return bool(same.all()) and int(out.max()) < limit
+
+    def _polarity_fits(self, raw: np.ndarray, out: np.ndarray) -> bool:
+        """``raw`` polarities (any numbers) into ``out`` as -1/+1; True when each is -1, 0 or 1 (a
+        cast to int8 that gives back the value itself, between -1 and 1)."""
+        raw = self._contiguous(raw)
+        q = self._buffer("polarity", raw.shape, np.int8)
+        np.copyto(q, raw, casting="unsafe")
+        same = self._buffer("same", raw.shape, np.bool_)
+        np.equal(q, raw, out=same)
+        if not (same.all() and int(q.min()) >= -1 and int(q.max()) <= 1):
+            return False
+        columns.signed_polarity(q, out)
+        return True
 
     def _fail(self, field: str, index: int, message: str, value) -> None:
         raise InputError(f"{self.source.where(field, index)}: {message}", path=self.source.path, value=value)
