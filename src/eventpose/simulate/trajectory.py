@@ -338,10 +338,13 @@ class Trajectory:
         """(R (3, 3) camera-to-world, c (3,) m) at one time ``t`` s; the renderer's fast path
         (the same pose as :meth:`poses`, in plain floats: numpy is slow on arrays of six)."""
         warp = self.warp(t)
+        # the paced clock of each group of three axes (one lookup a group, not one an axis)
+        clocks = [warp if paced is None else float(_interp_extended(np.array([t]), *paced)[0])
+                  for paced in self._paced]
         off = []
         for a, (rate, amplitude, jitter, sigma, main, shake, envelope) in enumerate(self._axes):
-            paced, table = self._paced[a // 3], self._tables[a // 3]
-            phi = (warp if paced is None else float(_interp_extended(np.array([t]), *paced)[0])) * rate
+            table = self._tables[a // 3]
+            phi = clocks[a // 3] * rate
             if table is not None:
                 phi = float(_interp_extended(np.array([phi]), *table)[0])
             log_gain = sigma * sum(w * math.sin(f * t + p) for f, w, p in envelope)
