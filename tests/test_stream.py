@@ -574,3 +574,14 @@ def test_cli_names_the_stream_and_the_event_of_a_time_jump(trained, tmp_path, ca
     assert len(err) == 1 and err[0].startswith(f"eventpose: error: {events}: event 800: time jumps by 1e+06 s"), err
     assert main(argv + ["--max-gap-s", "-3"]) == 2
     assert "--max-gap-s must be positive" in capsys.readouterr().err
+
+
+def test_point_draws_are_refused_for_an_image_model(trained, tmp_path, capsys):
+    run, seq = trained["run"], trained["seq"]
+    out = tmp_path / "poses.txt"
+    code = main(["relocalize", "--checkpoint", str(run), "--events", str(seq), "--out", str(out), "--point-draws", "2"])
+    err = capsys.readouterr().err
+    assert code != 0 and "--point-draws is for a point model" in err and not out.exists()
+    code = main(["evaluate", str(run), "--data", str(seq), "--point-draws", "2", "--fractions", "none", "--no-plots"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code != 0 and len(err) == 1 and "point draws are for a point model" in err[0] and "best.pt" in err[0], err

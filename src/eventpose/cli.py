@@ -341,6 +341,8 @@ def add_evaluate(sub) -> None:
     p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
     p.add_argument("--mc-samples", type=int, default=None, metavar="N",
                    help="Monte-Carlo passes for bayesian-posenet (default 40; 0: one deterministic pass)")
+    p.add_argument("--point-draws", type=int, default=1, metavar="D",
+                   help="a point model: the mean pose of D independent draws of each window's points (default 1)")
     p.add_argument("--batch-size", type=int, default=64)
     p.add_argument("--no-plots", action="store_true", help="write the tables and results.json only")
     p.add_argument("--max-test", type=int, default=None, metavar="N",
@@ -376,7 +378,7 @@ def run_evaluate(args) -> int:
     results = [evaluate_run(run, data=args.data, fractions=fractions, device=args.device,
                             mc_samples=args.mc_samples, batch_size=args.batch_size, plots=not args.no_plots,
                             progress=args.progress, max_test_windows=args.max_test, groundtruth=args.groundtruth,
-                            groundtruth_topic=args.groundtruth_topic)
+                            groundtruth_topic=args.groundtruth_topic, point_draws=args.point_draws)
                for run in args.runs]
     table = compare_runs(results)
     floors = floors_table(results)
@@ -443,6 +445,8 @@ def add_relocalize(sub) -> None:
     p.add_argument("--threads", type=int, default=None, metavar="N", help="intra-op threads of torch or ONNX Runtime")
     p.add_argument("--mc-samples", type=int, default=0, metavar="N",
                    help="Monte-Carlo passes for bayesian-posenet (default 0: one deterministic pass)")
+    p.add_argument("--point-draws", type=int, default=1, metavar="D",
+                   help="a point model: the mean pose of D independent draws of each window's points (default 1)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_reader_options(p)
 
@@ -451,18 +455,23 @@ def run_relocalize(args) -> int:
     import time
 
     from eventpose.io.text import format_float_lines
+    from eventpose.representations import is_point_representation
     from eventpose.stream import Relocalizer, iter_event_chunks, load_predictor, relocalize_chunks
     from eventpose.types import shape_to_size, size_to_shape
 
     for flag, value, low in (("--window-ms", args.window_ms, 0.0), ("--window-events", args.window_events, 0),
                              ("--batch", args.batch, 0), ("--threads", args.threads, 0),
-                             ("--max-gap-s", args.max_gap_s, 0.0), ("--mc-samples", args.mc_samples, -1)):
+                             ("--max-gap-s", args.max_gap_s, 0.0), ("--mc-samples", args.mc_samples, -1),
+                             ("--point-draws", args.point_draws, 0)):
         if value is not None and not value > low:
             raise InputError(f"{flag} must be {'positive' if low == 0 else 'at least 0'}", path="command line",
                              value=value)
     predictor = load_predictor(args.checkpoint, device=args.device, threads=args.threads, mc_samples=args.mc_samples)
+    if args.point_draws > 1 and not is_point_representation(predictor.representation):
+        raise InputError(f"--point-draws is for a point model; this one reads {predictor.representation!r} images",
+                         path=args.checkpoint, value=args.point_draws)
     relocalizer = Relocalizer(predictor, window_s=None if args.window_ms is None else args.window_ms / 1e3,
-                              window_events=args.window_events, batch_size=args.batch,
+                              window_events=args.window_events, batch_size=args.batch, point_draws=args.point_draws,
                               **({} if args.max_gap_s is None else {"max_gap_s": args.max_gap_s}))
     # the sensor is a (height, width) shape inside; --sensor-size and the readers say (width, height)
     width, height = shape_to_size(predictor.sensor_shape)

@@ -221,6 +221,7 @@ def evaluate_checkpoint(
     time_inference_repeats: int = 20,
     floors: bool = True,
     max_test_windows: int | None = None,
+    point_draws: int = 1,
 ) -> Evaluation:
     """Evaluate a loaded checkpoint on ``sequences`` (:class:`~eventpose.types.Sequence`, one per
     ``ckpt["sequences"]`` entry, in that order) over each one's test split.
@@ -234,11 +235,16 @@ def evaluate_checkpoint(
     recordings whose thousands of test windows say no more than a few hundred. Numbers are in
     metres and degrees. No file is written. A run trained with ``data.shards`` reads the test
     windows from the shards its training prepared (whole windows; a fraction's where one exists),
-    the others from the events: the same figures either way.
+    the others from the events: the same figures either way. ``point_draws``: for a point model,
+    the mean pose of that many independent draws of each window's points
+    (:func:`~eventpose.representations.draw_options`, :func:`~eventpose.geometry.mean_poses`);
+    its inference time is then that of a batch of ``point_draws`` point sets, one pose.
     """
     from eventpose.checkpoint import pipeline_from_checkpoint
     from eventpose.data import EventWindowDataset
+    from eventpose.geometry import mean_poses
     from eventpose.predict import predict_poses, time_inference
+    from eventpose.representations import draw_options
     from eventpose.shards import ShardSpec, existing_shard
     from eventpose.splits import Split, thin_training
     from eventpose.windows import sequence_windows
@@ -254,9 +260,14 @@ def evaluate_checkpoint(
     device = torch_device(device)  # the model's device (a name the pipeline has checked)
     model, config, dc = pipeline.model, pipeline.config, pipeline.config.data
 
-    def predict(dataset):
-        return predict_poses(model, dataset, batch_size=batch_size, device=device, mc_samples=mc_samples,
-                             seed=config.seed, progress=progress)
+    draws = draw_options(pipeline.representation, pipeline.representation_options, point_draws)
+
+    def predict(datasets):
+        """The first draw's Prediction (with the MC spread, where there is one) and the poses
+        (the mean over the draws)."""
+        preds = [predict_poses(model, ds, batch_size=batch_size, device=device, mc_samples=mc_samples,
+                               seed=config.seed, progress=progress) for ds in datasets]
+        return preds[0], preds[0].poses if len(preds) == 1 else mean_poses(np.stack([p.poses for p in preds]))
 
     evaluations = []
     for entry, seq in zip(entries, sequences):
@@ -268,29 +279,33 @@ def evaluate_checkpoint(
             raise InputError(f"the run's split of {name!r} has no test windows", path=ckpt.get("path"))
         test = split.test if max_test_windows is None else thin_training(split.test, max_images=max_test_windows)
 
-        def dataset(fraction: float):
-            spec = ShardSpec(pipeline.representation, pipeline.representation_options, fraction)
-            shard = existing_shard(seq, windows, spec, dc.shards_dir) if dc.shards else None
-            return EventWindowDataset(seq, windows, test, representation=pipeline.representation,
-                                      representation_options=pipeline.representation_options, fraction=fraction,
-                                      input_size=pipeline.input_size, normalizer=pipeline.normalizer,
-                                      channels=pipeline.channels, shard=shard)
+        def datasets(fraction: float):
+            out = []
+            for options in draws:
+                spec = ShardSpec(pipeline.representation, options, fraction)
+                shard = existing_shard(seq, windows, spec, dc.shards_dir) if dc.shards else None
+                out.append(EventWindowDataset(seq, windows, test, representation=pipeline.representation,
+                                              representation_options=options, fraction=fraction,
+                                              input_size=pipeline.input_size, normalizer=pipeline.normalizer,
+                                              channels=pipeline.channels, shard=shard))
+            return out
 
-        ds = dataset(1.0)
-        pred = predict(ds)
-        pos_err, ori_err = pose_errors(pred.poses, ds.poses)
+        dss = datasets(1.0)
+        ds = dss[0]
+        pred, predicted = predict(dss)
+        pos_err, ori_err = pose_errors(predicted, ds.poses)
         robustness = {}
         for f in fractions:
             if f == 1.0:
                 robustness[f] = summarize_errors(pos_err, ori_err)
             else:
-                sub = dataset(f)
-                robustness[f] = summarize_errors(*pose_errors(predict(sub).poses, sub.poses))
+                subs = datasets(f)
+                robustness[f] = summarize_errors(*pose_errors(predict(subs)[1], subs[0].poses))
         floor_figures = {}
         if floors:
             floor_figures = score_sequence_floors(seq, windows, split.train, test,
                                                   train_fraction=dc.fraction)[1.0]
-        evaluations.append(SequenceEvaluation(name, ds.t.copy(), pred.poses, ds.poses.copy(), pos_err, ori_err,
+        evaluations.append(SequenceEvaluation(name, ds.t.copy(), predicted, ds.poses.copy(), pos_err, ori_err,
                                               pred.position_std_m, pred.orientation_std_deg, robustness,
                                               floor_figures, split))
         log.info("%s: %d test windows, median %.3f m %.2f deg", name, len(ds), np.median(pos_err), np.median(ori_err))
@@ -303,9 +318,10 @@ def evaluate_checkpoint(
         "checkpoint": ckpt.get("path"),
         "epoch": ckpt.get("epoch"),
         "max_test_windows": max_test_windows,
+        "point_draws": len(draws),
         "sequences": summaries,
         "average": average_summaries(summaries),
-        "inference_ms_batch1": time_inference(model, (pipeline.channels, *pipeline.input_size), batch_size=1,
+        "inference_ms_batch1": time_inference(model, (pipeline.channels, *pipeline.input_size), batch_size=len(draws),
                                               repeats=time_inference_repeats, device=device),
         "robustness": [
             {"fraction": f,
@@ -468,6 +484,7 @@ def evaluate_run(
     max_test_windows: int | None = None,
     groundtruth: list | None = None,
     groundtruth_topic: str | None = None,
+    point_draws: int = 1,
 ) -> dict:
     """Evaluate the run folder (or checkpoint file) ``run`` on its test split (at most
     ``max_test_windows`` of its windows, evenly spaced, when given); results.json's
@@ -476,22 +493,29 @@ def evaluate_run(
     ground-truth file reads that file again, with the pose topic it was read with (the checkpoint
     records both); ``groundtruth`` names others, one per ``data`` path in its order (without
     ``data``: one per run sequence), and ``groundtruth_topic`` the pose topic of every
-    ground-truth bag, given or recorded. With
+    ground-truth bag, given or recorded. ``point_draws``: as in :func:`evaluate_checkpoint`. With
     ``write``, RUN/eval/ is written and the
     dict gains "files" (relative to RUN/eval) and "eval_dir". InputError for a run without a
     checkpoint or data that does not match the run."""
     from eventpose.checkpoint import load_checkpoint
     from eventpose.io import read_sequence
+    from eventpose.representations import draw_options
 
     folder, ckpt_path = find_checkpoint(run)
     ckpt = load_checkpoint(ckpt_path)
+    if point_draws != 1:
+        try:
+            draw_options(ckpt["config"]["data"]["representation"], {}, point_draws)
+        except ValueError as err:
+            raise InputError(str(err), path=ckpt_path) from None
     paths = _resolve_sequence_paths(ckpt, data)
     truths = _resolve_groundtruth_paths(ckpt, data, paths, groundtruth, groundtruth_topic)
     sizes = [(e.get("width"), e.get("height")) for e in ckpt["sequences"]]
     sequences = [read_sequence(p, sensor_size=size if None not in size else None, groundtruth=gt,
                                groundtruth_topic=topic) for p, size, (gt, topic) in zip(paths, sizes, truths)]
     evaluation = evaluate_checkpoint(ckpt, sequences, fractions=fractions, device=device, mc_samples=mc_samples,
-                                     batch_size=batch_size, progress=progress, max_test_windows=max_test_windows)
+                                     batch_size=batch_size, progress=progress, max_test_windows=max_test_windows,
+                                     point_draws=point_draws)
     evaluation.results["run"] = str(folder)
     results = dict(evaluation.results)
     if write:

@@ -73,6 +73,22 @@ def mean_quaternion(q: np.ndarray) -> np.ndarray:
     return canonicalize_quaternion(vectors[:, -1])
 
 
+def mean_poses(poses: np.ndarray) -> np.ndarray:
+    """The mean of D estimates of K poses: ``poses`` (D, K, 7) [p, q] -> (K, 7) float64, the
+    mean position and the mean rotation (:func:`mean_quaternion`'s rule, per pose: invariant to
+    each estimate's quaternion sign), unit canonical quaternions.
+
+    >>> mean_poses(np.array([[[0.0, 0, 0, 0, 0, 0, 1]], [[2.0, 0, 0, 0, 0, 0, -1]]])).tolist()
+    [[1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]]
+    """
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.ndim != 3 or poses.shape[2] != 7 or len(poses) == 0:
+        raise ValueError(f"poses (D, K, 7) with D >= 1 expected, got {poses.shape}")
+    q = normalize_quaternion(poses[..., 3:])
+    _, vectors = np.linalg.eigh(np.einsum("dki,dkj->kij", q, q) / len(q))
+    return np.concatenate([poses[..., :3].mean(0), canonicalize_quaternion(vectors[..., -1])], axis=-1)
+
+
 def quaternion_conjugate(q: np.ndarray) -> np.ndarray:
     """(*, 4) conjugate, the inverse of a unit quaternion."""
     q = np.asarray(q, dtype=np.float64)

@@ -323,6 +323,23 @@ def is_point_representation(name: str) -> bool:
     return get_representation(name).kind == "points"
 
 
+def draw_options(name: str, options: dict, draws: int) -> list[dict]:
+    """The representation options of ``draws`` independent point draws of each window: draw d
+    samples with ``seed`` = the options' seed (0 when unset) + d, so the first draw is the
+    single-draw path's points. ValueError for ``draws`` < 1, or > 1 with an image
+    representation (an image uses every event: there is nothing to redraw).
+
+    >>> [o["seed"] for o in draw_options("points", {"num_points": 64, "seed": 5}, 3)]
+    [5, 6, 7]
+    """
+    if int(draws) != draws or draws < 1:
+        raise ValueError(f"point draws must be a positive integer ({draws})")
+    if draws > 1 and not is_point_representation(name):
+        raise ValueError(f"point draws are for a point model; the {name!r} representation is an image of every event")
+    seed = int(options.get("seed", 0))
+    return [{**options, "seed": seed + d} for d in range(int(draws))] if is_point_representation(name) else [options]
+
+
 def sample_size(name: str, shape: tuple[int, int], **options) -> tuple[int, ...]:
     """The trailing shape of one sample of ``name`` for a sensor of ``shape`` (H, W): ``(H, W)``
     for an image, ``(num_points,)`` for a point set.

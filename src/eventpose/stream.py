@@ -35,7 +35,8 @@ from eventpose.checkpoint import DEFAULT_WINDOW_S, checkpoint_sensor_shape, chec
 from eventpose.errors import InputError
 from eventpose.io.sources import iter_event_chunks  # moved to io; importable from here as before
 from eventpose.predictors import OnnxPredictor, Predictor, TorchPredictor, load_predictor
-from eventpose.representations import represent
+from eventpose.geometry import mean_poses
+from eventpose.representations import draw_options, represent
 from eventpose.types import EventArray, PoseArray, shape_to_size, size_to_shape
 from eventpose.windows import Windows, fixed_duration_range, num_fixed_duration_windows
 
@@ -72,11 +73,14 @@ class Relocalizer:
     window closes when an event after its end arrives; empty windows (a gap in the stream) get
     the representation's empty image (all 0.5 for the paper's). Counters ``num_events``,
     ``num_windows``, ``num_buffered`` and ``duration_s`` (last event's time - first's) describe
-    the stream so far.
+    the stream so far. ``point_draws``: for a point model, each pose is the mean of that many
+    independent draws of the window's points (as ``evaluate --point-draws``; one ``predict``
+    call of ``point_draws`` times the batch).
     """
 
     def __init__(self, predictor: Predictor, *, window_s: float | None = None, window_events: int | None = None,
-                 batch_size: int = DEFAULT_BATCH_SIZE, max_gap_s: float = DEFAULT_MAX_GAP_S) -> None:
+                 batch_size: int = DEFAULT_BATCH_SIZE, max_gap_s: float = DEFAULT_MAX_GAP_S,
+                 point_draws: int = 1) -> None:
         if window_s is not None and window_events is not None:
             raise ValueError("give a window duration or a number of events per window, not both")
         if window_events is not None:
@@ -92,6 +96,7 @@ class Relocalizer:
         if not (math.isfinite(max_gap_s) and max_gap_s > 0):
             raise ValueError(f"the largest gap between events must be positive ({max_gap_s})")
         self.max_gap_s = float(max_gap_s)
+        self.draws = draw_options(predictor.representation, predictor.representation_options, point_draws)
         self.predictor = predictor
         self.window_s = None if window_events is not None else window_s
         self.window_events = window_events
@@ -235,11 +240,13 @@ class Relocalizer:
         predictor = self.predictor
         for i in range(0, len(windows), self.batch_size):
             batch = windows.take(slice(i, i + self.batch_size))
-            images = represent(predictor.representation, source, batch, tuple(predictor.sensor_shape),
-                               **predictor.representation_options)
+            images = np.concatenate([represent(predictor.representation, source, batch, tuple(predictor.sensor_shape),
+                                               **options) for options in self.draws])
             poses = np.asarray(predictor.predict(images), dtype=np.float64)
-            if poses.shape != (len(batch), 7):
-                raise ValueError(f"the predictor returned poses of shape {poses.shape} for {len(batch)} images")
+            if poses.shape != (len(images), 7):
+                raise ValueError(f"the predictor returned poses of shape {poses.shape} for {len(images)} images")
+            if len(self.draws) > 1:
+                poses = mean_poses(poses.reshape(len(self.draws), len(batch), 7))
             self.num_windows += len(batch)
             yield PoseArray.from_array(batch.t_end.copy(), poses)
 
