@@ -56,6 +56,12 @@ def test_shapes_and_registry():
         assert model(points_batch(2, 64, 3)).shape == (2, 7)
     rebuilt = create_model(**model.model_args)
     assert sum(p.numel() for p in rebuilt.parameters()) == sum(p.numel() for p in model.parameters())
+    # local_norm: offsets in units of each set's RMS offset, a learned affine of 6 numbers a level
+    normed = create_model("pep-compact", **SMALL_MODEL, local_norm=True).eval()
+    plain = create_model("pep-compact", **SMALL_MODEL).eval()
+    assert sum(p.numel() for p in normed.parameters()) == sum(p.numel() for p in plain.parameters()) + 2 * 6
+    with torch.no_grad():
+        assert normed(points_batch(2, 64)).shape == (2, 7)
     with pytest.raises(ValueError, match="multiple of num_subwindows"):
         create_model("pep-tiny", num_points=100, num_subwindows=8)
     with pytest.raises(ValueError, match="sampling"):
@@ -72,9 +78,10 @@ def test_distances_and_sampling_by_hand():
     assert stride_sample(16, 4).tolist() == [2, 6, 10, 14]
 
 
-def test_fps_encoder_is_invariant_to_the_order_of_its_points():
+@pytest.mark.parametrize("local_norm", [False, True])
+def test_fps_encoder_is_invariant_to_the_order_of_its_points(local_norm):
     torch.manual_seed(0)
-    encoder = PointSetEncoder(4, ((8, 4, (8, 16)), (3, 2, (16,))), (32,), "fps").eval()
+    encoder = PointSetEncoder(4, ((8, 4, (8, 16)), (3, 2, (16,))), (32,), "fps", local_norm=local_norm).eval()
     x = points_batch(5, 40).transpose(1, 2)  # (S, P, C)
     shuffled = x[:, torch.randperm(40)]
     with torch.no_grad():
@@ -192,7 +199,7 @@ def test_relocalize_streams_the_batch_path(point_run):
         predictor.predict(np.zeros((1, 4, 18, 24), np.float32))
 
 
-@pytest.mark.parametrize("name", ["pep-compact", "pep-tiny"])
+@pytest.mark.parametrize("name", ["pep-compact", "pep-tiny", "pep-compact local_norm"])
 def test_export_parity_and_onnx_relocalize(point_run, tmp_path, name):
     pytest.importorskip("onnxruntime")
     pytest.importorskip("onnxscript")
@@ -203,6 +210,10 @@ def test_export_parity_and_onnx_relocalize(point_run, tmp_path, name):
     if name == "pep-tiny":
         run = tmp_path / "tiny"
         train(config("pep-tiny", "optim.epochs=1"), [make_sequence()], run, progress=False)
+    elif name.endswith("local_norm"):
+        run = tmp_path / "normed"
+        train(config("pep-compact", "optim.epochs=1", "model.options.local_norm=true"), [make_sequence()], run,
+              progress=False)
     report = export_onnx(run, tmp_path / "m.onnx", check_samples=3)
     assert report.checked and report.input_shape == (4, 64)
     assert report.max_position_diff_m <= 1e-4 and report.max_orientation_diff_deg <= 0.01
@@ -222,3 +233,83 @@ def test_the_points_recipe_builds_its_model():
     assert recipe.data.representation == "points" and recipe.split == "novel"
     model = create_model(recipe.model.name, **recipe.model.options)
     assert model.input_size == (recipe.data.representation_options["num_points"],)
+
+
+def test_point_draws_rule_and_mean_poses():
+    from eventpose.geometry import mean_poses
+    from eventpose.representations import draw_options
+
+    assert draw_options("points", {"num_points": 64}, 1) == [{"num_points": 64, "seed": 0}]
+    assert [o["seed"] for o in draw_options("points", {"seed": 7}, 3)] == [7, 8, 9]
+    assert draw_options("polarity", {"x": 1}, 1) == [{"x": 1}]
+    with pytest.raises(ValueError, match="point model"):
+        draw_options("polarity", {}, 2)
+    with pytest.raises(ValueError, match="positive integer"):
+        draw_options("points", {}, 0)
+    # the mean ignores each estimate's quaternion sign; one estimate is itself, made unit canonical
+    half = np.sqrt(0.5)
+    poses = np.array([[[0.0, 0, 0, 0, 0, half, half], [1, 1, 1, 0, 0, 0, 2]],
+                      [[2.0, 0, 0, 0, 0, -half, -half], [3, 1, 1, 0, 0, 0, -1]]])
+    np.testing.assert_allclose(mean_poses(poses), [[1, 0, 0, 0, 0, half, half], [2, 1, 1, 0, 0, 0, 1]], atol=1e-12)
+    np.testing.assert_allclose(mean_poses(poses[:1]), [[0, 0, 0, 0, 0, half, half], [1, 1, 1, 0, 0, 0, 1]],
+                               atol=1e-12)
+    # two rotations about z by +-10 deg average to none
+    c, s = np.cos(np.radians(5)), np.sin(np.radians(5))
+    np.testing.assert_allclose(mean_poses(np.array([[[0.0, 0, 0, 0, 0, s, c]], [[0.0, 0, 0, 0, 0, -s, c]]]))[0, 3:],
+                               [0, 0, 0, 1], atol=1e-12)
+    with pytest.raises(ValueError, match=r"\(D, K, 7\)"):
+        mean_poses(np.zeros((2, 7)))
+
+
+def test_point_draws_in_evaluate_and_relocalize_agree(point_run):
+    from test_stream import random_chunks, stream
+
+    from eventpose.checkpoint import load_checkpoint
+    from eventpose.evaluate import evaluate_checkpoint
+    from eventpose.geometry import mean_poses
+    from eventpose.stream import Relocalizer, load_predictor
+    from eventpose.windows import windows_fixed_duration
+
+    seq = make_sequence(events_per_window=200)
+    ckpt = load_checkpoint(point_run)
+    one = evaluate_checkpoint(ckpt, [seq], fractions=(), floors=False, time_inference_repeats=1)
+    assert one.results["point_draws"] == 1
+    three = evaluate_checkpoint(ckpt, [seq], fractions=(0.5,), floors=False, time_inference_repeats=1,
+                                point_draws=3)
+    assert three.results["point_draws"] == 3
+    # 200 events a window, 64 points: the draws differ, and their mean is another pose
+    assert not np.allclose(three.sequences[0].predicted, one.sequences[0].predicted, atol=1e-6)
+    # the streaming path draws the same points: its mean of 3 draws is evaluate's, and the first draw alone
+    # is the one-draw path
+    predictor = load_predictor(point_run)
+    windows = windows_fixed_duration(seq.events.t, 0.005)
+    draws = [predictor.predict(represent("points", seq.events, windows, seq.shape, num_points=64, seed=d))
+             for d in range(3)]
+    t, poses = stream(Relocalizer(predictor, batch_size=5, point_draws=3), random_chunks(seq.events, np.random.default_rng(1)))
+    np.testing.assert_array_equal(t, windows.t_end)
+    np.testing.assert_allclose(poses, mean_poses(np.stack(draws)), atol=1e-5)
+    t1, poses1 = stream(Relocalizer(predictor, batch_size=5), random_chunks(seq.events, np.random.default_rng(1)))
+    np.testing.assert_allclose(poses1, draws[0], atol=1e-5)
+    test_t = three.sequences[0].t
+    where = np.searchsorted(windows.t_end, test_t)
+    np.testing.assert_array_equal(windows.t_end[where], test_t)
+    np.testing.assert_allclose(three.sequences[0].predicted, poses[where], atol=1e-5)
+    with pytest.raises(ValueError, match="point model"):
+        Relocalizer(type("P", (), {"representation": "polarity", "representation_options": {}, "window_s": 0.005,
+                                   "sensor_shape": (18, 24)})(), point_draws=2)
+
+
+def test_point_draws_on_the_command_line(point_run, tmp_path, capsys):
+    from eventpose.cli import main
+    from eventpose.io import write_sequence
+
+    data = write_sequence(tmp_path / "seq", make_sequence())
+    code = main(["evaluate", str(point_run), "--data", str(data), "--point-draws", "2", "--fractions", "none",
+                 "--no-plots", "--json"])
+    out = capsys.readouterr().out
+    assert code == 0 and '"point_draws": 2' in out
+    code = main(["relocalize", "--checkpoint", str(point_run), "--events", str(data), "--out",
+                 str(tmp_path / "poses.txt"), "--point-draws", "0"])
+    err = capsys.readouterr().err
+    assert code != 0 and "--point-draws must be positive" in err
+    assert not (tmp_path / "poses.txt").exists()

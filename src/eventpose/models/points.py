@@ -105,13 +105,17 @@ class SetAbstraction(nn.Module):
     (see the module docstring, step 2)."""
 
     def __init__(self, in_features: int, centroids: int, neighbours: int, widths: tuple[int, ...],
-                 sampling: str = "fps") -> None:
+                 sampling: str = "fps", local_norm: bool = False) -> None:
         super().__init__()
         if sampling not in SAMPLINGS:
             raise ValueError(f"sampling must be one of {', '.join(SAMPLINGS)}, got {sampling!r}")
         self.centroids, self.neighbours, self.sampling = int(centroids), int(neighbours), sampling
         self.mlp = _mlp(in_features + 3, tuple(widths))
         self.out_features = int(widths[-1])
+        self.local_norm = bool(local_norm)
+        if self.local_norm:
+            self.offset_scale = nn.Parameter(torch.ones(3))
+            self.offset_shift = nn.Parameter(torch.zeros(3))
 
     def forward(self, xyz: torch.Tensor, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         num_points = xyz.shape[1]
@@ -124,6 +128,9 @@ class SetAbstraction(nn.Module):
             centre = xyz[:, stride_sample(num_points, self.centroids)]
         near = square_distances(centre, xyz).topk(self.neighbours, dim=2, largest=False).indices  # (S, Q, K)
         offset = gather_points(xyz, near) - centre.unsqueeze(2)
+        if self.local_norm:  # offsets in units of the set's own RMS offset, then a learned affine
+            rms = offset.pow(2).mean(dim=(1, 2, 3), keepdim=True).add(1e-12).sqrt()
+            offset = self.offset_scale * offset / rms + self.offset_shift
         grouped = torch.cat([offset, gather_points(features, near)], dim=-1)  # (S, Q, K, 3 + F)
         out = self.mlp(grouped.permute(0, 3, 1, 2)).amax(dim=3)  # (S, F', Q)
         return centre, out.transpose(1, 2)
@@ -134,14 +141,14 @@ class PointSetEncoder(nn.Module):
     ``(S, P, C)`` (rows x, y, t[, p]) -> ``(S, feature_dim)``."""
 
     def __init__(self, in_channels: int, levels: tuple[tuple[int, int, tuple[int, ...]], ...],
-                 global_widths: tuple[int, ...], sampling: str = "fps") -> None:
+                 global_widths: tuple[int, ...], sampling: str = "fps", local_norm: bool = False) -> None:
         super().__init__()
         if in_channels < 3:
             raise ValueError(f"a point model reads point sets of 3 or 4 rows x, y, t[, p], not {in_channels}: "
                              'set data.representation = "points"')
         layers, features = [], in_channels
         for centroids, neighbours, widths in levels:
-            layers.append(SetAbstraction(features, centroids, neighbours, tuple(widths), sampling))
+            layers.append(SetAbstraction(features, centroids, neighbours, tuple(widths), sampling, local_norm))
             features = layers[-1].out_features
         self.levels = nn.ModuleList(layers)
         self.head = _mlp(features + 3, tuple(global_widths))
@@ -199,11 +206,11 @@ class AttentiveBiLSTMHead(nn.Module):
 
 
 def _point_model(in_channels, num_points, num_subwindows, levels, global_widths, sampling, hidden_size, fc_dim,
-                 dropout, branches) -> nn.Module:
+                 dropout, branches, local_norm) -> nn.Module:
     levels = tuple((int(q), int(k), tuple(int(v) for v in widths)) for q, k, widths in levels)
 
     def build() -> PoseRegressor:
-        encoder = PointSetEncoder(in_channels, levels, tuple(global_widths), sampling)
+        encoder = PointSetEncoder(in_channels, levels, tuple(global_widths), sampling, local_norm)
         backbone = SubwindowEncoder(encoder, num_points, num_subwindows)
         head = AttentiveBiLSTMHead(encoder.feature_dim, hidden_size, fc_dim, dropout)
         return PoseRegressor(backbone, head, (int(num_points),))
@@ -223,6 +230,7 @@ def pep_compact(
     fc_dim: int = 256,
     dropout: float = 0.2,
     branches: int = 1,
+    local_norm: bool = False,
 ) -> nn.Module:
     """Point model on raw events (PEPNet-style): set abstraction per sub-window, attentive Bi-LSTM.
 
@@ -232,7 +240,7 @@ def pep_compact(
     network for the position, one for the orientation.
     """
     return _point_model(in_channels, num_points, num_subwindows, levels, global_widths, sampling, hidden_size,
-                        fc_dim, dropout, branches)
+                        fc_dim, dropout, branches, local_norm)
 
 
 @register_model("pep-tiny")
@@ -247,10 +255,11 @@ def pep_tiny(
     fc_dim: int = 128,
     dropout: float = 0.2,
     branches: int = 1,
+    local_norm: bool = False,
 ) -> nn.Module:
     """The pep-compact design, small and with stride sampling: under 2 ms a pose on one core.
 
     ``(B, in_channels, num_points)`` -> ``(B, 7)``; the arguments as for pep-compact.
     """
     return _point_model(in_channels, num_points, num_subwindows, levels, global_widths, sampling, hidden_size,
-                        fc_dim, dropout, branches)
+                        fc_dim, dropout, branches, local_norm)
