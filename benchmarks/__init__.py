@@ -174,7 +174,8 @@ def _accuracy(quick: bool, options: dict):
 
     plan = acc.QUICK if quick else acc.FULL
     plan = acc.reduce_plan(plan, models=options.get("accuracy_models"), sequences=options.get("accuracy_sequences"),
-                           num_seeds=options.get("accuracy_seeds"), duration_s=options.get("accuracy_duration"))
+                           num_seeds=options.get("accuracy_seeds"), duration_s=options.get("accuracy_duration"),
+                           splits=options.get("accuracy_splits"))
     out = options.get("accuracy_out")
     say = options.get("say", lambda s: None)
     if out is None:
@@ -199,7 +200,7 @@ def run_benchmarks(names: list[str] | None = None, *, quick: bool = False, out: 
                    command: str | None = None, say: Callable[[str], None] = lambda s: None, **options) -> dict:
     """Run benchmarks ``names`` (default: those of the default run) and, when ``out`` is given,
     replace their sections of that markdown file. Returns {name: [Row, ...]}. ``options``:
-    read_events, simulate_duration, models (names), accuracy_models, accuracy_sequences,
+    read_events, simulate_duration, models (names), accuracy_models, accuracy_sequences, accuracy_splits,
     accuracy_seeds, accuracy_duration, accuracy_out, accuracy_jobs."""
     from benchmarks.common import finish_rows, load_average, machine_label, section_text, write_section
 

@@ -34,6 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="accuracy: keep the simulated suite and the runs here (and resume from them)")
     parser.add_argument("--accuracy-models", nargs="+", metavar="MODEL", help="accuracy: only these models")
     parser.add_argument("--accuracy-sequences", nargs="+", metavar="SEQ", help="accuracy: only these sequences")
+    parser.add_argument("--accuracy-splits", nargs="+", choices=("random", "novel"), metavar="SPLIT",
+                        help="accuracy: only these splits (random, novel)")
     parser.add_argument("--accuracy-seeds", type=int, metavar="N", help="accuracy: only the first N seeds")
     parser.add_argument("--accuracy-duration", type=float, metavar="S", help="accuracy: seconds per sequence")
     parser.add_argument("--accuracy-jobs", type=int, metavar="N",
@@ -46,6 +48,7 @@ def run_from_args(args, *, command: str | None = None) -> int:
         "models": args.models, "accuracy_out": args.accuracy_out,
         "accuracy_models": tuple(args.accuracy_models) if args.accuracy_models else None,
         "accuracy_sequences": tuple(args.accuracy_sequences) if args.accuracy_sequences else None,
+        "accuracy_splits": tuple(args.accuracy_splits) if args.accuracy_splits else None,
         "accuracy_seeds": args.accuracy_seeds, "accuracy_duration": args.accuracy_duration,
         "accuracy_jobs": args.accuracy_jobs}.items() if v is not None}
     results = run_benchmarks(args.only, quick=args.quick, out=out, command=command,

@@ -70,6 +70,9 @@ class Budget:
     #: on the novel split, train with configs/novel.toml as it stands (its epochs, batch, window
     #: stride, augmentations and loss); ``epochs`` and ``batch_size`` are then the random split's
     novel_recipe: bool = False
+    #: a point model: score the mean pose of this many draws of each window's points
+    #: (``evaluate --point-draws``); 1 for every other model
+    point_draws: int = 1
 
     def runs(self, split: str, sequence: str) -> bool:
         return self.experiments is None or (split, sequence) in self.experiments
@@ -115,6 +118,8 @@ class AccuracyPlan:
                             + (f", only on {', '.join(f'{n} ({sp})' for sp, n in b.experiments)}" if b.experiments else "")
                             + (f" (random split; the novel split with configs/{_recipe(b, 'novel', m)}.toml as it stands)"
                                if b.novel_recipe else "")
+                            + (f", scored as the mean of {b.point_draws} draws of each window's points"
+                               if b.point_draws > 1 else "")
                             for m, b in self.budgets.items())
         thinning = "".join([f", data.train_stride {self.train_stride}" if self.train_stride > 1 else "",
                             f", data.max_train_images {self.max_train_images}" if self.max_train_images else ""])
@@ -136,7 +141,7 @@ FULL = AccuracyPlan(
     "full", 60.0, PAPER_RANDOM_SPLIT, PAPER_NOVEL_SPLIT,
     {"splstm-compact": Budget(8, 32, (0, 1, 2), novel_recipe=True),
      "posenet-compact": Budget(8, 32, (0, 1, 2), novel_recipe=True),
-     "pep-compact": Budget(8, 32, (0, 1, 2), novel_recipe=True),
+     "pep-compact": Budget(8, 32, (0, 1, 2), novel_recipe=True, point_draws=4),
      "pep-tiny": Budget(8, 32, (0,), novel_recipe=True),
      "posenet": Budget(2, 16, fractions=(0.1, 1.0), experiments=SLOW_EXPERIMENTS),
      "bayesian-posenet": Budget(2, 16, fractions=(0.1, 1.0), experiments=SLOW_EXPERIMENTS)},
@@ -149,18 +154,25 @@ QUICK = AccuracyPlan(
 
 
 def reduce_plan(plan: AccuracyPlan, *, models: tuple[str, ...] | None = None, sequences: tuple[str, ...] | None = None,
-                num_seeds: int | None = None, duration_s: float | None = None) -> AccuracyPlan:
-    """``plan`` restricted to some models / sequences / the first seeds, or shorter sequences;
-    named "<plan> reduced" when anything changed."""
+                num_seeds: int | None = None, duration_s: float | None = None,
+                splits: tuple[str, ...] | None = None) -> AccuracyPlan:
+    """``plan`` restricted to some models / sequences / splits ("random", "novel") / the first
+    seeds, or shorter sequences; named "<plan> reduced" when anything changed."""
+    if splits is not None and not set(splits) <= {"random", "novel"}:
+        raise ValueError(f"splits are random and novel, not {', '.join(sorted(set(splits) - {'random', 'novel'}))}")
     budgets = {m: b for m, b in plan.budgets.items() if models is None or m in models}
     unknown = set(models or ()) - set(plan.budgets)
     if unknown:
         raise ValueError(f"no budget for {', '.join(sorted(unknown))}; known: {', '.join(plan.budgets)}")
     if num_seeds is not None:
         budgets = {m: replace(b, seeds=b.seeds[:max(1, num_seeds)]) for m, b in budgets.items()}
-    keep = (lambda names: tuple(n for n in names if sequences is None or n in sequences))
-    new = replace(plan, budgets=budgets, random_sequences=keep(plan.random_sequences),
-                  novel_sequences=keep(plan.novel_sequences),
+    def keep(names: tuple[str, ...], split: str) -> tuple[str, ...]:
+        if splits is not None and split not in splits:
+            return ()
+        return tuple(n for n in names if sequences is None or n in sequences)
+
+    new = replace(plan, budgets=budgets, random_sequences=keep(plan.random_sequences, "random"),
+                  novel_sequences=keep(plan.novel_sequences, "novel"),
                   duration_s=plan.duration_s if duration_s is None else duration_s)
     if new != plan:
         new = replace(new, name=f"{plan.name}, reduced")
@@ -249,11 +261,13 @@ def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, 
     t0 = time.perf_counter()
     # the floors are computed once per (split, sequence) by run_accuracy, not per seed
     evaluation = evaluate_checkpoint(ckpt, [seq], fractions=plan.fractions_of(model), mc_samples=plan.mc_samples,
-                                     time_inference_repeats=3, floors=False, max_test_windows=plan.max_test_windows)
+                                     time_inference_repeats=3, floors=False, max_test_windows=plan.max_test_windows,
+                                     point_draws=budget.point_draws)
     recorded = ckpt["sequences"][0]["split"]
     result = {
         "model": model, "seed": seed, "split": split, "sequence": seq.name, "recipe": _recipe(budget, split, model),
-        "epochs": config.optim.epochs, "batch_size": config.optim.batch_size, "train_s": train_s,
+        "epochs": config.optim.epochs, "batch_size": config.optim.batch_size, "point_draws": budget.point_draws,
+        "train_s": train_s,
         "eval_s": time.perf_counter() - t0, **_protocol(plan, config),
         "val_scores": val_scores, "late_gain": late_gain(val_scores),
         "train": [int(i) for i in recorded["train"]], "test": _scored_test(plan, recorded["test"]),
@@ -314,7 +328,8 @@ def _done(plan: AccuracyPlan, out: Path, task) -> dict | None:
     budget = plan.budgets[model]
     config = _config(plan, model, budget, seed, split)
     if (result.get("epochs") != config.optim.epochs or result.get("batch_size") != config.optim.batch_size
-            or result.get("recipe", "demo") != _recipe(budget, split, model)):
+            or result.get("recipe", "demo") != _recipe(budget, split, model)
+            or result.get("point_draws", 1) != budget.point_draws):
         return None
     if "train" not in result or any(result.get(k) != v for k, v in _protocol(plan, config).items()):
         return None  # from before the split seed and the recorded training windows, or another protocol

@@ -346,6 +346,11 @@ def test_reduce_plan_errors():
     reduced = acc.reduce_plan(acc.FULL, sequences=("shapes_rotation",), num_seeds=1)
     assert reduced.experiments() == [("random", "shapes_rotation"), ("novel", "shapes_rotation")]
     assert all(len(b.seeds) == 1 for b in reduced.budgets.values())
+    novel = acc.reduce_plan(acc.FULL, models=("pep-compact",), splits=("novel",))
+    assert novel.experiments() == [("novel", s) for s in acc.FULL.novel_sequences] and "reduced" in novel.name
+    assert novel.budgets["pep-compact"].point_draws == 4 and "mean of 4 draws" in novel.describe()
+    with pytest.raises(ValueError, match="splits are random and novel"):
+        acc.reduce_plan(acc.FULL, splits=("test",))
 
 
 def test_estimate_seconds_grows_with_the_plan():
