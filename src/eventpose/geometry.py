@@ -68,9 +68,14 @@ def mean_quaternion(q: np.ndarray) -> np.ndarray:
     >>> mean_quaternion(np.array([[0.0, 0, 0, 1], [0.0, 0, 0, -1]])).tolist()
     [0.0, 0.0, 0.0, 1.0]
     """
-    q = normalize_quaternion(np.asarray(q, dtype=np.float64).reshape(-1, 4))
-    _, vectors = np.linalg.eigh(q.T @ q / len(q))
-    return canonicalize_quaternion(vectors[:, -1])
+    return _mean_rotations(np.asarray(q, dtype=np.float64).reshape(-1, 1, 4))[0]
+
+
+def _mean_rotations(q: np.ndarray) -> np.ndarray:
+    """(D, K, 4) quaternions -> (K, 4): each of the K columns' mean rotation (Markley's rule)."""
+    q = normalize_quaternion(q)
+    _, vectors = np.linalg.eigh(np.einsum("dki,dkj->kij", q, q) / len(q))
+    return canonicalize_quaternion(vectors[..., -1])
 
 
 def mean_poses(poses: np.ndarray) -> np.ndarray:
@@ -84,9 +89,7 @@ def mean_poses(poses: np.ndarray) -> np.ndarray:
     poses = np.asarray(poses, dtype=np.float64)
     if poses.ndim != 3 or poses.shape[2] != 7 or len(poses) == 0:
         raise ValueError(f"poses (D, K, 7) with D >= 1 expected, got {poses.shape}")
-    q = normalize_quaternion(poses[..., 3:])
-    _, vectors = np.linalg.eigh(np.einsum("dki,dkj->kij", q, q) / len(q))
-    return np.concatenate([poses[..., :3].mean(0), canonicalize_quaternion(vectors[..., -1])], axis=-1)
+    return np.concatenate([poses[..., :3].mean(0), _mean_rotations(poses[..., 3:])], axis=-1)
 
 
 def quaternion_conjugate(q: np.ndarray) -> np.ndarray:
