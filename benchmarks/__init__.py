@@ -107,7 +107,7 @@ def _motion(quick: bool, options: dict):
     rows, table = bench_motion(duration, names=names)
     intro = (f"The ground truth of `eventpose simulate-suite` ({duration:g} s per sequence, seed 0: the trajectories "
              "alone, computed as the simulator draws them) against the real recordings' motion statistics, measured "
-             "with the same definitions (`eventpose.motion`; `eventpose inspect` prints them for any recording). "
+             "with the same definitions (`eventpose.evaluation.motion`; `eventpose inspect` prints them for any recording). "
              "Rotation archetypes follow shapes_rotation, 6-DoF ones the 6-DoF poster recording, translation ones "
              f"the poster's translation with a few degrees of rotation; target: each within +-{TOLERANCE:.0%}. "
              "The generator calibrates the medians, swings and position spreads of each path to the real figures; "
@@ -202,7 +202,13 @@ def run_benchmarks(names: list[str] | None = None, *, quick: bool = False, out: 
     replace their sections of that markdown file. Returns {name: [Row, ...]}. ``options``:
     read_events, simulate_duration, models (names), accuracy_models, accuracy_sequences, accuracy_splits,
     accuracy_seeds, accuracy_duration, accuracy_out, accuracy_jobs."""
-    from benchmarks.common import finish_rows, load_average, machine_label, section_text, write_section
+    from benchmarks.common import (
+        finish_rows,
+        load_average,
+        machine_label,
+        section_text,
+        write_section,
+    )
 
     names = list(names or [n for n, (_, default) in BENCHMARKS.items() if default])
     unknown = [n for n in names if n not in BENCHMARKS]

@@ -8,12 +8,12 @@ the point models ``pep-compact`` and ``pep-tiny``, ``posenet`` and ``bayesian-po
 fixed training budget per model (epochs, batch; the demo recipe otherwise: AdamW, one-cycle,
 positions normalised on the training split; configs/points.toml, the same on 1024-event point
 sets, for a point model), each
-model is trained with :func:`eventpose.train.train` and scored on the test split with
-:func:`eventpose.evaluate.evaluate_checkpoint`: median and mean errors, and the robustness curve
+model is trained with :func:`eventpose.training.train.train` and scored on the test split with
+:func:`eventpose.evaluation.evaluate.evaluate_checkpoint`: median and mean errors, and the robustness curve
 (median errors when only the last fraction of each window's events is used).
 
 Three floors, on the same test windows and fitted on the windows the models trained on
-(:mod:`eventpose.floors`: validation excluded, the thinning applied; where models thin
+(:mod:`eventpose.evaluation.floors`: validation excluded, the thinning applied; where models thin
 differently, the union, of which each model's windows are a subset): the mean training
 pose, the pose of the nearest training image (L1 on the paper's image block-averaged 4 x 4), and
 the oracle nearest training pose (an oracle: it reads the test labels; it says how solvable the
@@ -48,7 +48,7 @@ from typing import Callable
 import numpy as np
 
 from benchmarks.common import Row
-from eventpose.floors import FLOOR_LABELS, FLOORS, ORACLE_FLOOR, RATIO_KEYS
+from eventpose.evaluation.floors import FLOOR_LABELS, FLOORS, ORACLE_FLOOR, RATIO_KEYS
 from eventpose.simulate import PAPER_NOVEL_SPLIT, PAPER_RANDOM_SPLIT
 
 FIGURES = ("median_position_m", "median_orientation_deg", "mean_position_m", "mean_orientation_deg")
@@ -187,7 +187,7 @@ def _recipe(budget: Budget, split: str, model: str) -> str:
     split with ``novel_recipe`` the model's novel recipe as it stands ("novel", "points-novel"),
     otherwise the random-split CPU recipe ("demo", or "points" for a point model) under the
     plan's budget."""
-    from eventpose.reproduce import default_config_for
+    from eventpose.workflows.reproduce import default_config_for
 
     if budget.novel_recipe and split == "novel":
         return default_config_for(model, "novel")
@@ -199,7 +199,7 @@ def _config(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: st
     plan's protocol, or on the novel split for a budget with ``novel_recipe`` the model's novel
     recipe as it stands; the seeds, split, model and threads always from the plan."""
     from eventpose.config import load_config
-    from eventpose.demo import packaged_config
+    from eventpose.workflows.demo import packaged_config
 
     recipe = _recipe(budget, split, model)
     common = [f"seed={seed}", f"split_seed={plan.split_seed}", f'split="{split}"', f'model.name="{model}"']
@@ -248,9 +248,9 @@ def _val_scores(run: Path) -> list[float]:
 
 
 def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: str, seq, run: Path) -> dict:
-    from eventpose.checkpoint import load_checkpoint
-    from eventpose.evaluate import evaluate_checkpoint, find_checkpoint
-    from eventpose.train import train
+    from eventpose.evaluation.evaluate import evaluate_checkpoint
+    from eventpose.runs.checkpoint import find_checkpoint, load_checkpoint
+    from eventpose.training.train import train
 
     config = _config(plan, model, budget, seed, split)
     t0 = time.perf_counter()
@@ -284,8 +284,8 @@ def _floors(plan: AccuracyPlan, seq, windows, split_kind: str) -> dict:
     part; with a plan's stride and the novel recipe's, each model's windows are a subset of the
     union, so no model saw a window the floors did not), with the robustness fractions (only the
     nearest image depends on them) and the ratios oracle / mean."""
-    from eventpose.floors import oracle_to_mean, score_sequence_floors
-    from eventpose.train import run_split
+    from eventpose.evaluation.floors import oracle_to_mean, score_sequence_floors
+    from eventpose.training.train import run_split
 
     configs = [_config(plan, model, budget, 0, split_kind) for model, budget in plan.budgets.items()
                if budget.runs(split_kind, seq.name)] or [_config(plan, *next(iter(plan.budgets.items())), 0, split_kind)]
@@ -305,7 +305,7 @@ def _floors(plan: AccuracyPlan, seq, windows, split_kind: str) -> dict:
 
 def _scored_test(plan: AccuracyPlan, test) -> list[int]:
     """The test windows a run is scored on: all, or the plan's evenly spaced subset."""
-    from eventpose.splits import thin_training
+    from eventpose.data.splits import thin_training
 
     test = np.asarray(test, dtype=np.int64)
     if plan.max_test_windows is not None:
@@ -385,9 +385,9 @@ def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], No
     RuntimeError when a run did not train or test on the windows its floors were fitted on."""
     import torch
 
+    from eventpose.evaluation.summary import sequence_windows
     from eventpose.io import read_sequence
     from eventpose.simulate import GENERATOR_VERSION, simulate_suite, simulation_stamp
-    from eventpose.summary import sequence_windows
 
     out = Path(out)
     t_start = time.perf_counter()
@@ -618,7 +618,12 @@ def _floor_lines(summary: dict, cells, plan: AccuracyPlan, split: str, sequences
     """The lines under a split's verdicts: what the floors were fitted on, the ratio oracle / mean
     pose (per sequence and on average), the extrapolation sentence where it applies, and each
     model's share of the mean-pose-to-oracle gap (average median errors)."""
-    from eventpose.floors import extrapolation_note, fitted_on_text, gap_closed, oracle_to_mean
+    from eventpose.evaluation.floors import (
+        extrapolation_note,
+        fitted_on_text,
+        gap_closed,
+        oracle_to_mean,
+    )
 
     floors = {s["sequence"]: s for s in summary["sanity"] if s["split"] == split and s["sequence"] in sequences}
     if not floors:

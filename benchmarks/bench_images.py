@@ -6,7 +6,7 @@ events clustered along a few moving, rotating lines (edges), about a pixel eithe
 leading side positive, plus 5 % uniform noise: so a window touches a few thousand pixels, many
 of them several times, as a real one does (uniform random pixels would flatter neither method).
 
-Each representation of :mod:`eventpose.representations` (``polarity_codes``, the stored uint8 form
+Each representation of :mod:`eventpose.data.representations` (``polarity_codes``, the stored uint8 form
 of the paper's image, ``polarity_image``, ``event_counts``, ``time_surface``, ``voxel_grid``) is
 timed against the straightforward reference: a Python loop over windows that slices each
 window's events and makes its image with numpy fancy assignment (``np.add.at`` for sums). Both
@@ -23,9 +23,9 @@ from __future__ import annotations
 import numpy as np
 
 from benchmarks.common import Row, time_call
-from eventpose import representations as rep
+from eventpose.data.datasets import representations as rep
+from eventpose.data.windows import Windows, windows_between_stamps
 from eventpose.types import EventArray
-from eventpose.windows import Windows, windows_between_stamps
 
 SHAPE = (180, 240)
 #: the issue's target for the paper's image

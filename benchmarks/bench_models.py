@@ -21,7 +21,7 @@ Training: images per second of a full step (forward, the paper's loss, backward,
 a model-sized batch (32 for the compact models, 8 for PoseNet, 2 for VGG16), against the
 forward pass alone at the same batch (train mode, no gradient) measured in the same run.
 
-ONNX Runtime: each model goes through ``eventpose.export.export_onnx`` (the exported pipeline:
+ONNX Runtime: each model goes through ``eventpose.deploy.export.export_onnx`` (the exported pipeline:
 the network plus the denormalisation and quaternion normalisation after it; its input is given at
 the model's own size, so no resize is timed) and ``OnnxPredictor`` sessions with 1 and 2 intra-op
 threads are timed at batch 1 and batched, against eager torch at the same threads and batch,
@@ -111,7 +111,7 @@ def inference_ms(model: torch.nn.Module, batch: int, *, repeats: int, warmup: in
 
 def training_rates(model: torch.nn.Module, batch: int, *, steps: int, warmup: int = 1):
     """(step timing, forward-only timing) at ``batch`` in train mode."""
-    from eventpose.losses import build_loss
+    from eventpose.training.losses import build_loss
 
     model.train()
     x = _input(model, batch)
@@ -140,7 +140,7 @@ def _bench_checkpoint(model: torch.nn.Module) -> dict:
     'sensor' is the model's own input size, so the exported graph resizes nothing (a point model:
     the "points" representation of its N points, on a 240 x 180 sensor)."""
     from eventpose.config import TrainConfig
-    from eventpose.data import PoseNormalizer
+    from eventpose.data.datasets import PoseNormalizer
 
     config = TrainConfig()
     if len(model.input_size) == 1:  # a point model reads the "points" representation at any sensor size
@@ -159,7 +159,8 @@ def onnx_rows(name: str, model: torch.nn.Module, eager_ms: dict[tuple[int, int],
     """ONNX Runtime rows for ``model`` against ``eager_ms[(threads, batch)]`` (eager torch, same run)."""
     import tempfile
 
-    from eventpose.export import OnnxPredictor, export_onnx
+    from eventpose.deploy.export import export_onnx
+    from eventpose.deploy.predictors import OnnxPredictor
 
     try:
         import onnxruntime  # noqa: F401

@@ -1,7 +1,7 @@
 """Benchmark: does the simulated suite move like the real recordings?
 
 For each sequence of :func:`eventpose.simulate.simulate_suite` (its ground truth: the trajectory
-alone, no rendering, so this takes seconds) the motion statistics of :mod:`eventpose.motion`,
+alone, no rendering, so this takes seconds) the motion statistics of :mod:`eventpose.evaluation.motion`,
 held against those of the real Event Camera Dataset recording its archetype follows:
 ``shapes_rotation`` for the rotation archetypes, the 6-DoF ``poster`` recording for the 6-DoF
 ones, and the poster's translation (with only a few degrees of rotation) for the translation
@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from benchmarks.common import Row
 
-#: the real recordings' statistics (measured as eventpose.motion does, 60 s each; speeds over 50 ms)
+#: the real recordings' statistics (measured as eventpose.evaluation.motion does, 60 s each; speeds over 50 ms)
 REAL = {
     "shapes_rotation": {
         "position_std_m": (0.035, 0.031, 0.024), "angle_to_mean_deg": (17.8, 40.8, 62.4),
@@ -45,8 +45,13 @@ SPREAD = ("median", "p95", "max")
 def suite_statistics(duration_s: float = 60.0, seed: int = 0, names: tuple[str, ...] | None = None) -> dict:
     """{name: motion statistics} of the suite's ground truth (``simulate_suite(.., duration_s,
     seed)``), from the trajectories alone."""
-    from eventpose.motion import motion_statistics
-    from eventpose.simulate.sequence import SUITE, ground_truth_times, simulation_streams, suite_seed
+    from eventpose.evaluation.motion import motion_statistics
+    from eventpose.simulate.sequence import (
+        SUITE,
+        ground_truth_times,
+        simulation_streams,
+        suite_seed,
+    )
     from eventpose.simulate.trajectory import make_trajectory
 
     out = {}

@@ -3,7 +3,7 @@ reading a batch costs from a shard, from the events, and from augmented events.
 
 A simulated sequence (``shapes`` under rotation, ``duration_s`` seconds, 200 Hz ground truth,
 240 x 180) is read once (the event cache memory-maps its columns), then its shards are prepared
-into fresh folders by :func:`eventpose.shards.prepare_shards` with 1 process and with
+into fresh folders by :func:`eventpose.data.shards.prepare_shards` with 1 process and with
 ``processes``: windows/s and MB/s of shard written (the file's bytes over the wall time, the
 atomic rename included). The reading rows time :meth:`EventWindowDataset.images` on shuffled
 batches of ``batch_size`` windows at the sensor's size: from the shard (memory-mapped, warm page
@@ -31,7 +31,7 @@ from benchmarks.common import Row, finish_rows, format_rows, load_average
 
 def _prepare_rate(items, spec, folder: Path, jobs: int) -> tuple[float, float, float]:
     """(windows/s, MB/s, seconds) of preparing the shards of ``items`` into the empty ``folder``."""
-    from eventpose.shards import prepare_shards
+    from eventpose.data.shards import prepare_shards
 
     t0 = time.perf_counter()
     paths = prepare_shards(items, spec, shards_dir=folder, jobs=jobs)
@@ -74,10 +74,10 @@ def bench_shards(duration_s: float = 10.0, processes: int = 2, representations: 
 
 def _representation_rows(seq, representation: str, tmp: Path, duration_s: float, processes: int,
                          batch_size: int) -> list[Row]:
-    from eventpose.augment import Augmentation
-    from eventpose.data import EventWindowDataset
-    from eventpose.shards import ShardSpec
-    from eventpose.windows import sequence_windows
+    from eventpose.data.augment import Augmentation
+    from eventpose.data.datasets import EventWindowDataset
+    from eventpose.data.shards import ShardSpec
+    from eventpose.data.windows import sequence_windows
 
     windows = sequence_windows(seq)
     spec = ShardSpec(representation)

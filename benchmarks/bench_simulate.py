@@ -18,7 +18,13 @@ import time
 
 import numpy as np
 
-from eventpose.simulate import SCENES, EventSimulatorConfig, build_scene, default_calibration, make_trajectory
+from eventpose.simulate import (
+    SCENES,
+    EventSimulatorConfig,
+    build_scene,
+    default_calibration,
+    make_trajectory,
+)
 from eventpose.simulate.esim import sample_contrast_thresholds, simulate_events
 from eventpose.simulate.render import SceneRenderer
 

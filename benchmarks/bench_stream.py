@@ -4,7 +4,7 @@ A simulated recording (shapes / 6dof, DAVIS240C, ``duration_s`` seconds) is writ
 events.txt; a model (untrained weights: speed does not depend on them) is saved as a checkpoint
 and exported to ONNX. For each backend the relocalizer runs what ``eventpose relocalize`` runs,
 in this process: :func:`eventpose.io.iter_event_chunks` reads and validates the file in
-blocks, :class:`~eventpose.stream.Relocalizer` closes 5 ms windows (the dataset's 200 Hz) and
+blocks, :class:`~eventpose.deploy.stream.Relocalizer` closes 5 ms windows (the dataset's 200 Hz) and
 predicts them in batches of 16, one intra-op thread. The figure is windows per second, with the
 real-time factor (seconds of events per wall second) in the note.
 
@@ -34,9 +34,9 @@ def _predictor(kind: str, name: str, folder: Path):
     import torch
 
     from benchmarks.bench_models import _bench_checkpoint, _seeded_model
-    from eventpose.checkpoint import save_checkpoint
-    from eventpose.export import OnnxPredictor, export_onnx
-    from eventpose.stream import TorchPredictor
+    from eventpose.deploy.export import export_onnx
+    from eventpose.deploy.predictors import OnnxPredictor, TorchPredictor
+    from eventpose.runs.checkpoint import save_checkpoint
 
     ckpt = _bench_checkpoint(_seeded_model(name))
     ckpt["sequences"] = [{"name": "bench", "width": 240, "height": 180, "window_s": WINDOW_S}]
@@ -52,7 +52,8 @@ def _predictor(kind: str, name: str, folder: Path):
 
 def _stream_once(predictor, events_txt: Path) -> tuple[float, int, float]:
     """(wall s, windows, seconds of events) of one relocalization of ``events_txt``."""
-    from eventpose.stream import Relocalizer, iter_event_chunks, relocalize_chunks
+    from eventpose.deploy.stream import Relocalizer, relocalize_chunks
+    from eventpose.io.sources import iter_event_chunks
 
     relocalizer = Relocalizer(predictor, window_s=WINDOW_S, batch_size=BATCH)
     t0 = time.perf_counter()
@@ -66,9 +67,9 @@ def _batch_once(predictor, events_txt: Path) -> tuple[float, int]:
     """(wall s, windows) of the batch path over the whole file."""
     import numpy as np
 
+    from eventpose.data.representations import represent
+    from eventpose.data.windows import windows_fixed_duration
     from eventpose.io import read_events
-    from eventpose.representations import represent
-    from eventpose.windows import windows_fixed_duration
 
     t0 = time.perf_counter()
     events, (width, height) = read_events(events_txt)

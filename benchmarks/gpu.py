@@ -39,9 +39,15 @@ if __package__ in (None, ""):  # run as a script: make `benchmarks` and `eventpo
 
 import torch  # noqa: E402
 
-from benchmarks.common import Row, command_line, finish_rows, section_text, write_section  # noqa: E402
-from eventpose.losses import build_loss  # noqa: E402
+from benchmarks.common import (  # noqa: E402
+    Row,
+    command_line,
+    finish_rows,
+    section_text,
+    write_section,
+)
 from eventpose.models import count_parameters, create_model  # noqa: E402
+from eventpose.training.losses import build_loss  # noqa: E402
 
 PAPER_MS_PER_IMAGE = 5.0
 MODEL = "splstm-vgg16"

@@ -35,7 +35,7 @@ def add_inspect(sub) -> None:
 
 
 def run_inspect(args) -> int:
-    from eventpose.summary import draw_event_images, summarize_sequence
+    from eventpose.evaluation.summary import draw_event_images, summarize_sequence
 
     seq = _read_sequence(args)
     summary = summarize_sequence(seq)
@@ -44,7 +44,7 @@ def run_inspect(args) -> int:
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
-        from eventpose.motion import format_statistics
+        from eventpose.evaluation.motion import format_statistics
 
         motion = summary.pop("motion", None)
         for key, value in summary.items():
@@ -60,7 +60,7 @@ def run_inspect(args) -> int:
 
 # ---------------------------------------------------------------------------------------- images
 def add_images(sub) -> None:
-    from eventpose.representations import REPRESENTATIONS
+    from eventpose.data.representations import REPRESENTATIONS
 
     p = sub.add_parser("images", help="write a sequence's event images to an .npz")
     p.add_argument("seq", help="sequence folder, .zip, ROS .bag or HDF5 file")
@@ -72,7 +72,7 @@ def add_images(sub) -> None:
 
 
 def run_images(args) -> int:
-    from eventpose.summary import write_images_npz
+    from eventpose.evaluation.summary import write_images_npz
 
     seq = _read_sequence(args)
     n = write_images_npz(seq, args.out, fraction=args.fraction, representation=args.representation)
@@ -135,8 +135,9 @@ def add_demo(sub) -> None:
 
 
 def run_demo(args) -> int:
-    from eventpose.demo import DEMO_DURATION_S, run_demo as demo
-    from eventpose.report import floors_table, format_text, results_table
+    from eventpose.evaluation.report import floors_table, format_text, results_table
+    from eventpose.workflows.demo import DEMO_DURATION_S
+    from eventpose.workflows.demo import run_demo as demo
 
     results = demo(args.out, duration_s=args.duration or DEMO_DURATION_S, seed=args.seed, overrides=args.overrides,
                    progress=not args.no_progress, say=_say)
@@ -182,8 +183,8 @@ def add_reproduce(sub) -> None:
 
 
 def run_reproduce(args) -> int:
-    from eventpose.report import floors_table, format_text, results_table
-    from eventpose.reproduce import reproduce
+    from eventpose.evaluation.report import floors_table, format_text, results_table
+    from eventpose.workflows.reproduce import reproduce
 
     splits = ("random", "novel") if args.split == "both" else (args.split,)
     tables = reproduce(args.data, args.model, args.out, config=args.config, overrides=args.overrides,
@@ -199,7 +200,7 @@ def run_reproduce(args) -> int:
 def _print_floors(table) -> None:
     """The floors table after a blank line, when there is one."""
     if table is not None:
-        from eventpose.report import format_text
+        from eventpose.evaluation.report import format_text
 
         print("\n" + format_text(table))
 
@@ -260,7 +261,7 @@ def add_train(sub) -> None:
 
 def run_train(args) -> int:
     from eventpose.config import explicit_keys, load_config
-    from eventpose.train import train
+    from eventpose.training.train import train
 
     flags = {"split": args.split, "model.name": args.model, "optim.epochs": args.epochs,
              "optim.batch_size": args.batch_size, "optim.lr": args.lr, "seed": args.seed, "split_seed": args.split_seed,
@@ -269,8 +270,8 @@ def run_train(args) -> int:
     overrides = list(args.overrides) + [f"{k}={_toml_literal(v)}" for k, v in flags.items() if v is not None]
     config_path = args.config
     if config_path is None and not args.resume:
-        from eventpose.demo import packaged_config
-        from eventpose.reproduce import default_config_for
+        from eventpose.workflows.demo import packaged_config
+        from eventpose.workflows.reproduce import default_config_for
 
         # the novel-split recipe (configs/novel.toml), and a point model's own recipes
         # (configs/points.toml, configs/points-novel.toml); the built-in defaults otherwise
@@ -308,7 +309,7 @@ def add_prepare(sub) -> None:
 
 def run_prepare(args) -> int:
     from eventpose.config import load_config
-    from eventpose.train import training_shards
+    from eventpose.training.train import training_shards
 
     flags = {"data.shard_jobs": args.jobs, "data.shards_dir": args.shards_dir}
     overrides = list(args.overrides) + [f"{k}={_toml_literal(v)}" for k, v in flags.items() if v is not None]
@@ -358,7 +359,7 @@ def add_evaluate(sub) -> None:
 
 
 def _parse_fractions(text: str | None):
-    from eventpose.evaluate import DEFAULT_FRACTIONS
+    from eventpose.evaluation.evaluate import DEFAULT_FRACTIONS
 
     if text is None:
         return DEFAULT_FRACTIONS
@@ -371,8 +372,13 @@ def _parse_fractions(text: str | None):
 
 
 def run_evaluate(args) -> int:
-    from eventpose.evaluate import compare_runs, evaluate_run
-    from eventpose.report import floors_table, format_text, write_table
+    from eventpose.evaluation.evaluate import evaluate_run
+    from eventpose.evaluation.report import (
+        compare_runs,
+        floors_table,
+        format_text,
+        write_table,
+    )
 
     fractions = _parse_fractions(args.fractions)
     results = [evaluate_run(run, data=args.data, fractions=fractions, device=args.device,
@@ -410,7 +416,7 @@ def add_score(sub) -> None:
 
 
 def run_score(args) -> int:
-    from eventpose.evaluate import score_poses
+    from eventpose.evaluation.evaluate import score_poses
 
     result = score_poses(args.poses, args.groundtruth)
     if args.json:
@@ -454,9 +460,11 @@ def add_relocalize(sub) -> None:
 def run_relocalize(args) -> int:
     import time
 
+    from eventpose.data.representations import is_point_representation
+    from eventpose.deploy.predictors import load_predictor
+    from eventpose.deploy.stream import Relocalizer, relocalize_chunks
+    from eventpose.io.sources import iter_event_chunks
     from eventpose.io.text import format_float_lines
-    from eventpose.representations import is_point_representation
-    from eventpose.stream import Relocalizer, iter_event_chunks, load_predictor, relocalize_chunks
     from eventpose.types import shape_to_size, size_to_shape
 
     for flag, value, low in (("--window-ms", args.window_ms, 0.0), ("--window-events", args.window_events, 0),
@@ -527,7 +535,7 @@ def add_export(sub) -> None:
 
 
 def run_export(args) -> int:
-    from eventpose.export import DEFAULT_OPSET, export_onnx
+    from eventpose.deploy.export import DEFAULT_OPSET, export_onnx
 
     if args.check_samples < 1:
         raise InputError("--check-samples must be at least 1", value=args.check_samples)
@@ -753,7 +761,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(run(args) or 0)
     except InputError as err:
-        from eventpose.distributed import RankZeroError
+        from eventpose.training.distributed import RankZeroError
 
         if isinstance(err, RankZeroError):
             # rank 0's error, seen by another of torchrun's processes: rank 0 says it. Exit 0, so

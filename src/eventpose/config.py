@@ -28,8 +28,8 @@ class DataConfig:
     max_train_images: int | None = None  # then at most N of them, evenly spaced (None: all)
     max_gap_s: float | None = None   # drop windows across a ground-truth gap longer than this
     channels: int | None = None      # replicate a one-channel image (None: the representation's)
-    augment: dict = field(default_factory=dict)  # training augmentations (eventpose.augment.Augmentation)
-    shards: bool = False             # read images from prepared memory-mapped shards (eventpose.shards)
+    augment: dict = field(default_factory=dict)  # training augmentations (eventpose.data.augment.Augmentation)
+    shards: bool = False             # read images from prepared memory-mapped shards (eventpose.data.shards)
     shards_dir: str | None = None    # where (None: $EVENTPOSE_CACHE_DIR/shards, else ~/.cache/eventpose/shards)
     shard_jobs: int = 1              # processes preparing the missing shards
 

@@ -10,8 +10,6 @@
 - :func:`iter_events`: an events.txt (a file, a pipe, stdin) in validated chunks, as it arrives;
   :func:`iter_event_chunks`: any source in chunks, ``"-"`` for stdin;
 - :func:`write_sequence`: the same layout, fast enough for a simulator's tens of millions of events;
-- :func:`groundtruth_gaps`, :func:`max_gap_s`: holes in the ground truth (a windowing rule,
-  :mod:`eventpose.windows`'; importable from here as before).
 
 Which reader a path goes to is :mod:`eventpose.io.sources`' choice; the rules every reader shares
 (options, checks, the sensor-size rule, the sort by time) are :mod:`eventpose.io.columns`'. The
@@ -32,19 +30,15 @@ from eventpose.io.sources import (
     read_events,
     read_sequence,
 )
-from eventpose.windows import Gap, groundtruth_gaps, max_gap_s
 
 __all__ = [
     "Conversion",
-    "Gap",
     "convert",
     "ReadOptions",
     "convert_to_hdf5",
     "convert_to_text",
-    "groundtruth_gaps",
     "iter_event_chunks",
     "iter_events",
-    "max_gap_s",
     "read_bag",
     "read_calibration",
     "read_events",

@@ -42,7 +42,14 @@ from typing import NamedTuple
 import numpy as np
 
 from eventpose.atomic import atomic_write_text
-from eventpose.types import P_DTYPE, T_DTYPE, XY_DTYPE, Calibration, EventArray, PoseArray
+from eventpose.types import (
+    P_DTYPE,
+    T_DTYPE,
+    XY_DTYPE,
+    Calibration,
+    EventArray,
+    PoseArray,
+)
 
 log = logging.getLogger(__name__)
 

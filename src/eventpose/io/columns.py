@@ -27,7 +27,15 @@ import numpy as np
 
 from eventpose import geometry
 from eventpose.errors import InputError
-from eventpose.types import DEFAULT_HEIGHT, DEFAULT_WIDTH, P_DTYPE, T_DTYPE, XY_DTYPE, EventArray, PoseArray
+from eventpose.types import (
+    DEFAULT_HEIGHT,
+    DEFAULT_WIDTH,
+    P_DTYPE,
+    T_DTYPE,
+    XY_DTYPE,
+    EventArray,
+    PoseArray,
+)
 
 log = logging.getLogger(__name__)
 

@@ -52,10 +52,10 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import sqlite3
 import json
 import logging
 import os
+import sqlite3
 import struct
 import sys
 from contextlib import contextmanager
@@ -466,7 +466,12 @@ def _import_rosbags(path: Path, *, ros2: bool = False) -> _Dialect:
             from rosbags.rosbag2 import Reader, ReaderError
         else:
             from rosbags.rosbag1 import Reader, ReaderError
-        from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
+        from rosbags.typesys import (
+            Stores,
+            get_types_from_idl,
+            get_types_from_msg,
+            get_typestore,
+        )
     except ImportError as err:
         raise InputError(f"reading ROS bags needs the rosbags package: {INSTALL_HINT} ({err})", path=path) from None
     store = get_typestore(Stores.ROS2_HUMBLE if ros2 else Stores.ROS1_NOETIC)

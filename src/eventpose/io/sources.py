@@ -27,8 +27,8 @@ from typing import BinaryIO, NamedTuple
 
 import numpy as np
 
-from eventpose.io import camera, ecd, hdf5, rosbag, text, zips
 from eventpose.errors import InputError
+from eventpose.io import camera, ecd, hdf5, rosbag, text, zips
 from eventpose.io.columns import ReadOptions
 from eventpose.types import EventArray, PoseArray, Sequence
 

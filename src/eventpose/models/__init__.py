@@ -9,7 +9,12 @@ the point models ``pep-compact`` and ``pep-tiny`` (:mod:`eventpose.models.points
 """
 
 from eventpose.models import compact, points, posenet, vgg  # noqa: F401  (registers the builders)
-from eventpose.models.mc_dropout import MCDropout, MCPrediction, mean_quaternion, predict_mc
+from eventpose.models.mc_dropout import (
+    MCDropout,
+    MCPrediction,
+    mean_quaternion,
+    predict_mc,
+)
 from eventpose.models.registry import (
     count_parameters,
     create_model,

@@ -21,7 +21,12 @@ import torch
 from torch import nn
 
 from eventpose.models.registry import register_model
-from eventpose.models.splstm import FCPoseHead, PoseRegressor, SpatialLSTMHead, build_branches
+from eventpose.models.splstm import (
+    FCPoseHead,
+    PoseRegressor,
+    SpatialLSTMHead,
+    build_branches,
+)
 
 DEFAULT_CHANNELS = (16, 32, 64, 64, 128)
 

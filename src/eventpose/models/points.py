@@ -6,7 +6,7 @@ attentive bidirectional LSTM over the window's sub-windows in time. The code is 
 torch with no custom kernels, so it trains on a CPU and exports to ONNX.
 
 Input ``(B, C, N)`` float32 from the ``"points"`` representation
-(:func:`~eventpose.representations.event_points`): N points of one window in time order, rows
+(:func:`~eventpose.data.representations.event_points`): N points of one window in time order, rows
 x / W, y / H, normalised t and, with C = 4, the polarity. Output ``(B, 7)`` = [p (3), q (4,
 unnormalised)], as every eventpose model. ``input_size`` is ``(N,)``.
 
@@ -40,9 +40,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from eventpose.data.representations import DEFAULT_NUM_POINTS
 from eventpose.models.registry import register_model
 from eventpose.models.splstm import POSE_DIM, PoseRegressor, build_branches, init_lstm_
-from eventpose.representations import DEFAULT_NUM_POINTS
 
 #: how a set abstraction level picks its centroids
 SAMPLINGS = ("fps", "stride")

@@ -12,7 +12,7 @@ and FC 4 (quaternion), concatenated to (B, 7). With ``aux_heads=True`` the two a
 regressors of PoseNet (after 4a and 4d: avg-pool 5x5/3 -> conv 1x1 128 -> FC 1024 + ReLU ->
 dropout 0.7 -> FC 3 and FC 4) are built too, and **in training mode only** ``forward`` returns
 the tuple ``(main, aux1, aux2)``, each (B, 7); in ``eval()`` it always returns ``main`` alone.
-:mod:`eventpose.losses` accepts both (aux weight 0.3 each, as in PoseNet).
+:mod:`eventpose.training.losses` accepts both (aux weight 0.3 each, as in PoseNet).
 
 PoseNet was fine-tuned from ImageNet/Places weights; eventpose has no pretrained weights to load,
 so these models train from scratch: Kaiming (fan-in) init for convs, which keeps the activations

@@ -5,7 +5,11 @@
 Camera Dataset layout; ``simulate_suite(out, ...)`` writes the paper's experiment archetypes.
 """
 
-from eventpose.simulate.esim import EventSimulatorConfig, sample_contrast_thresholds, simulate_events
+from eventpose.simulate.esim import (
+    EventSimulatorConfig,
+    sample_contrast_thresholds,
+    simulate_events,
+)
 from eventpose.simulate.scene import SCENES, build_scene
 from eventpose.simulate.sequence import (
     GENERATOR_VERSION,

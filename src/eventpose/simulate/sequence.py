@@ -11,7 +11,11 @@ from pathlib import Path
 import numpy as np
 
 from eventpose.errors import InputError
-from eventpose.simulate.esim import EventSimulatorConfig, sample_contrast_thresholds, simulate_events
+from eventpose.simulate.esim import (
+    EventSimulatorConfig,
+    sample_contrast_thresholds,
+    simulate_events,
+)
 from eventpose.simulate.render import SceneRenderer
 from eventpose.simulate.scene import SCENES, Scene, build_scene
 from eventpose.simulate.trajectory import MOTIONS, Trajectory, make_trajectory
@@ -90,7 +94,7 @@ def simulate_sequence(scene: str, motion: str, duration_s: float, seed: int, rat
     can share it. ``progress`` shows a tqdm bar on stderr.
 
     >>> seq = simulate_sequence("shapes", "6dof", 0.01, seed=0, width=48, height=36)
-    >>> seq.shape, seq.poses.t[-1]
+    >>> seq.shape, float(seq.poses.t[-1])
     ((36, 48), 0.01)
     """
     _check(scene, motion, duration_s, rate_hz)

@@ -142,7 +142,7 @@ class MotionSpec:
 
 
 #: the archetypes, each calibrated to the real recording it names (motion statistics of the
-#: Event Camera Dataset, measured as eventpose.motion does: see BENCHMARKS.md)
+#: Event Camera Dataset, measured as eventpose.evaluation.motion does: see BENCHMARKS.md)
 MOTION_SPECS = {
     # shapes_rotation (hand-held, rotating about the wrist; the camera centre moves a few cm)
     "rotation": MotionSpec("shapes_rotation", 17.8, 2.2, 196.0, (0.035, 0.031, 0.024), None, 0.17,
@@ -418,8 +418,13 @@ def make_trajectory(motion: str, duration_s: float, rng: np.random.Generator, *,
 def _calibrate(spec: MotionSpec, duration_s: float, main: _Band, shake: _Band, envelope: _Band) -> Trajectory:
     """Solve amplitudes, phase rates and jitter weights so the path's statistics meet ``spec``'s
     targets (fixed-point steps; each target moves mostly with one unknown)."""
+    from eventpose.evaluation.motion import (
+        count_swings,
+        first_component,
+        lagged_speeds,
+        rotation_vectors,
+    )
     from eventpose.geometry import mean_quaternion
-    from eventpose.motion import count_swings, first_component, lagged_speeds, rotation_vectors
 
     t = np.linspace(0.0, duration_s, max(int(duration_s * CALIBRATION_RATE_HZ), 400) + 1)
     first = t <= TRAIN_FRACTION * duration_s

@@ -1,0 +1,148 @@
+"""Training augmentations of event windows that keep the pose a window shows.
+
+Every augmentation changes which events make a window's image, never the camera's geometry: no
+flip, crop or rotation of the image (each would show another pose than the label). All take the
+events and a batch of windows and return a new, small :class:`~eventpose.types.EventArray` with
+the batch's windows re-indexed into it, so any representation can be built from them unchanged.
+The window's end ``t_end`` (the label's time) stays where it is.
+
+- ``fraction_min``: keep the last f of each window's events, f uniform in [fraction_min, 1]
+  (the robustness study's cut, drawn at random: fewer events, same end).
+- ``drop_max``: drop each event with a probability drawn per window, uniform in [0, drop_max]
+  (a sparser sensor, a higher threshold).
+- ``duration_jitter``: the window reaches back d * u before t_end, u uniform in
+  [1 - duration_jitter, 1 + duration_jitter] (events of the previous window come in, or some of
+  this one's stay out), clipped to the stream.
+- ``noise_events``: on average that many background-activity events per window (Poisson), at
+  uniform pixels and times within the window, random polarity.
+- ``hot_pixels``: that many pixels per window firing at least ``hot_pixel_events`` events of one
+  polarity each (a defective pixel).
+
+Randomness comes only from the ``rng`` passed in: the same generator state gives the same
+events, so a training run stays reproducible from its seed.
+
+>>> import numpy as np
+>>> from eventpose.types import EventArray
+>>> from eventpose.data.windows import Windows
+>>> ev = EventArray.from_columns(np.arange(10) / 10, np.arange(10), np.zeros(10), np.ones(10))
+>>> w = Windows(np.array([0]), np.array([10]), np.array([0.0]), np.array([0.95]), np.array([1]))
+>>> out, ow = augment_windows(ev, w, (2, 10), Augmentation(fraction_min=0.5), np.random.default_rng(0))
+>>> 5 <= len(out) <= 10 and out.t[-1] == ev.t[-1] and ow.t_end.tolist() == [0.95]
+True
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+
+from eventpose.data.windows import Windows
+from eventpose.errors import InputError
+from eventpose.types import EventArray
+
+
+@dataclass(frozen=True)
+class Augmentation:
+    """The parameters of :func:`augment_windows` (module docstring); the defaults do nothing."""
+
+    fraction_min: float = 1.0
+    drop_max: float = 0.0
+    duration_jitter: float = 0.0
+    noise_events: float = 0.0
+    hot_pixels: int = 0
+    hot_pixel_events: int = 3
+
+    def __post_init__(self) -> None:
+        checks = (("fraction_min", 0.0 < self.fraction_min <= 1.0, "in (0, 1]"),
+                  ("drop_max", 0.0 <= self.drop_max < 1.0, "in [0, 1)"),
+                  ("duration_jitter", 0.0 <= self.duration_jitter < 1.0, "in [0, 1)"),
+                  ("noise_events", self.noise_events >= 0.0, ">= 0"),
+                  ("hot_pixels", self.hot_pixels >= 0, ">= 0"),
+                  ("hot_pixel_events", self.hot_pixel_events >= 1, ">= 1"))
+        for name, ok, rule in checks:
+            if not ok:
+                raise InputError(f"augment.{name} must be {rule}", path="config", value=getattr(self, name))
+
+    @property
+    def active(self) -> bool:
+        """Whether any augmentation is on."""
+        return self != Augmentation()
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> "Augmentation":
+        """From a config table; an unknown key is an InputError naming the known ones."""
+        d = dict(d or {})
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise InputError(f"unknown augmentation {unknown[0]!r}; known: {', '.join(sorted(known))}", path="config")
+        return cls(**d)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def augment_windows(events: EventArray, windows: Windows, shape: tuple[int, int], augmentation: Augmentation,
+                    rng: np.random.Generator) -> tuple[EventArray, Windows]:
+    """``(events', windows')``: the events that make each of ``windows`` under ``augmentation``,
+    drawn from ``rng``; ``windows'`` index ``events'`` and keep ``t_end`` and ``label_index``.
+    ``shape`` (height, width) bounds the noise and hot pixels. Neither input is modified."""
+    height, width = shape
+    num = len(windows)
+    start, stop = windows.start.copy(), windows.stop.copy()
+    if augmentation.duration_jitter > 0 and num:
+        duration = windows.t_end - windows.t_start
+        scale = rng.uniform(1.0 - augmentation.duration_jitter, 1.0 + augmentation.duration_jitter, num)
+        start = np.searchsorted(events.t, windows.t_end - duration * scale, side="right").astype(np.int64)
+        start = np.minimum(start, stop)
+    if augmentation.fraction_min < 1.0 and num:
+        keep = np.floor(rng.uniform(augmentation.fraction_min, 1.0, num) * (stop - start) + 1e-9).astype(np.int64)
+        start = stop - keep
+    counts = stop - start
+    index = np.repeat(stop - np.cumsum(counts), counts) + np.arange(int(counts.sum()))
+    owner = np.repeat(np.arange(num), counts)
+    if augmentation.drop_max > 0 and len(index):
+        p_drop = rng.uniform(0.0, augmentation.drop_max, num)[owner]
+        kept = rng.random(len(index)) >= p_drop
+        index, owner = index[kept], owner[kept]
+    t, x, y, p = events.t[index], events.x[index], events.y[index], events.p[index]
+    extra = _extra_events(windows, (height, width), augmentation, rng)
+    if extra is not None:
+        et, ex, ey, ep, eo = extra
+        t, x, y, p = (np.concatenate([a, b]) for a, b in ((t, et), (x, ex), (y, ey), (p, ep)))
+        owner = np.concatenate([owner, eo])
+    # window by window, in time order within each (stable: file order breaks ties, last wins)
+    order = np.lexsort((t, owner))
+    t, x, y, p, owner = t[order], x[order], y[order], p[order], owner[order]
+    bounds = np.searchsorted(owner, np.arange(num + 1))
+    out = EventArray(np.ascontiguousarray(t), np.ascontiguousarray(x), np.ascontiguousarray(y), np.ascontiguousarray(p))
+    return out, Windows(bounds[:-1].astype(np.int64), bounds[1:].astype(np.int64), windows.t_start.copy(),
+                        windows.t_end.copy(), windows.label_index.copy())
+
+
+def _extra_events(windows: Windows, shape: tuple[int, int], augmentation: Augmentation, rng: np.random.Generator):
+    """Noise and hot-pixel events (t, x, y, p, owner) inside each window's span, or None."""
+    height, width = shape
+    num = len(windows)
+    parts = []
+    if augmentation.noise_events > 0 and num:
+        n = rng.poisson(augmentation.noise_events, num)
+        owner = np.repeat(np.arange(num), n)
+        parts.append((owner, rng.integers(0, width, len(owner)), rng.integers(0, height, len(owner)),
+                      rng.choice(np.array([-1, 1], dtype=np.int8), len(owner))))
+    if augmentation.hot_pixels > 0 and num:
+        owner = np.repeat(np.arange(num), augmentation.hot_pixels)
+        px, py = rng.integers(0, width, len(owner)), rng.integers(0, height, len(owner))
+        pol = rng.choice(np.array([-1, 1], dtype=np.int8), len(owner))
+        reps = augmentation.hot_pixel_events
+        parts.append((np.repeat(owner, reps), np.repeat(px, reps), np.repeat(py, reps), np.repeat(pol, reps)))
+    if not parts:
+        return None
+    owner = np.concatenate([a[0] for a in parts])
+    t0, t1 = windows.t_start[owner], windows.t_end[owner]
+    t = t0 + (t1 - t0) * rng.uniform(0.0, 1.0, len(owner))
+    t = np.where(t > t0, t, t1)  # inside (t_start, t_end]
+    return (t.astype(np.float64), np.concatenate([a[1] for a in parts]).astype(np.uint16),
+            np.concatenate([a[2] for a in parts]).astype(np.uint16), np.concatenate([a[3] for a in parts]).astype(np.int8),
+            owner)

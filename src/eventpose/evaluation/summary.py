@@ -1,0 +1,105 @@
+"""What `eventpose inspect` and `eventpose images` compute: a sequence's summary, a picture of a
+few event images, and all of its event images written to an .npz (numpy + cv2, no torch)."""
+
+from __future__ import annotations
+
+import os
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from eventpose.atomic import atomic_path, atomic_write_bytes
+from eventpose.data.representations import num_channels, represent, sample_size
+from eventpose.data.windows import (
+    max_gap_s,
+    select_fraction,
+    sequence_windows,
+    window_labels,
+)
+from eventpose.types import Sequence
+
+__all__ = ["draw_event_images", "sequence_windows", "summarize_sequence", "write_images_npz"]
+
+
+def summarize_sequence(seq: Sequence, *, motion: bool = True) -> dict:
+    """num_events, num_poses, t_start and t_end (of the events, s), width, height, num_windows,
+    max_gap_s (largest gap between ground-truth stamps, s), event_rate_m_per_s (mean, millions of
+    events per second); with ``motion`` and ground truth, "motion": the ground truth's
+    :func:`eventpose.evaluation.motion.motion_statistics` (None without ground truth)."""
+    from eventpose.evaluation.motion import motion_statistics
+
+    events = seq.events
+    poses = seq.poses
+    span = float(events.t[-1] - events.t[0]) if len(events) > 1 else 0.0
+    summary = {
+        "name": seq.name,
+        "num_events": int(len(events)),
+        "num_poses": 0 if poses is None else int(len(poses)),
+        "t_start": float(events.t[0]) if len(events) else None,
+        "t_end": float(events.t[-1]) if len(events) else None,
+        "width": int(seq.width),
+        "height": int(seq.height),
+        "num_windows": 0 if poses is None else int(len(sequence_windows(seq))),
+        "max_gap_s": max_gap_s(poses) if poses is not None and len(poses) > 1 else None,
+        "event_rate_m_per_s": len(events) / span / 1e6 if span > 0 else None,
+    }
+    if motion:
+        summary["motion"] = motion_statistics(poses) if poses is not None and len(poses) > 1 else None
+    return summary
+
+
+def draw_event_images(seq: Sequence, path: str | os.PathLike, *, num_images: int = 6, scale: int = 2) -> Path:
+    """Draw ``num_images`` evenly spaced event images of ``seq`` side by side into a PNG
+    (white: positive, black: negative, grey: no event), each labelled with its time."""
+    import cv2
+
+    windows = sequence_windows(seq)
+    if len(windows) == 0:
+        raise ValueError(f"{seq.name} has no windows to draw")
+    pick = np.unique(np.linspace(0, len(windows) - 1, num_images).round().astype(np.int64))
+    images = represent("polarity", seq.events, windows.take(pick), seq.shape)[:, 0]
+    tiles = []
+    for image, t in zip(images, windows.t_end[pick]):
+        tile = (image * 255).astype(np.uint8)
+        tile = cv2.resize(tile, (seq.width * scale, seq.height * scale), interpolation=cv2.INTER_NEAREST)
+        tile = cv2.cvtColor(tile, cv2.COLOR_GRAY2BGR)
+        cv2.putText(tile, f"t = {t:.3f} s", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (40, 40, 220), 1, cv2.LINE_AA)
+        tiles.append(np.pad(tile, ((2, 2), (2, 2), (0, 0)), constant_values=255))
+    path = Path(path)
+    ok, png = cv2.imencode(".png", np.concatenate(tiles, axis=1))
+    if not ok:
+        raise ValueError(f"could not encode {path}")
+    atomic_write_bytes(path, png.tobytes())
+    return path
+
+
+def write_images_npz(
+    seq: Sequence,
+    path: str | os.PathLike,
+    *,
+    fraction: float = 1.0,
+    representation: str = "polarity",
+    chunk_windows: int = 512,
+    **options,
+) -> int:
+    """Write all event images of ``seq`` to an .npz: ``images`` float32 (N, H, W) for
+    one-channel representations, (N, C, H, W) otherwise, (N, C, P) for the point sets of
+    "points" (P points a window); ``poses`` (N, 7) float64 canonical; ``t`` (N,) float64 label timestamps. Streams the images in chunks, so memory stays bounded
+    whatever the sequence's length; the file appears only when complete. Returns N."""
+    windows = select_fraction(sequence_windows(seq), fraction)
+    labels = window_labels(windows, seq.poses)
+    channels = num_channels(representation, **options)
+    size = sample_size(representation, seq.shape, **options)  # (H, W), or (N,) for point sets
+    shape = (len(windows), *size) if channels == 1 else (len(windows), channels, *size)
+    with atomic_path(path) as tmp:
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
+            with zf.open("images.npy", "w", force_zip64=True) as f:
+                np.lib.format.write_array_header_2_0(f, {"descr": "<f4", "fortran_order": False, "shape": shape})
+                for i in range(0, len(windows), chunk_windows):
+                    block = represent(representation, seq.events, windows.take(slice(i, i + chunk_windows)), seq.shape, **options)
+                    f.write(np.ascontiguousarray(block, dtype="<f4").tobytes())
+            for name, array in (("poses", labels.as_array()), ("t", labels.t)):
+                with zf.open(f"{name}.npy", "w", force_zip64=True) as f:
+                    np.lib.format.write_array(f, np.ascontiguousarray(array, dtype=np.float64))
+    return len(windows)

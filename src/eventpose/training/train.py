@@ -1,0 +1,663 @@
+"""Training: one model on the training split of one or more sequences, checkpoints chosen on
+the validation part, resumable.
+
+``train(config, sequences, out)`` writes the run folder of DESIGN.md::
+
+    RUN/config.toml  RUN/split.json  RUN/metrics.csv  RUN/checkpoints/{last,best}.pt
+
+The split comes from ``config.split_seed`` (:func:`run_split`) and the model's randomness
+(initialisation, dropout, shuffling) from ``config.seed``, so runs that differ only in ``seed``
+train and test on the same windows. The model's randomness runs inside a forked RNG scope, so the
+caller's global RNG is untouched, and the RNG state goes into every checkpoint: a resumed run
+continues exactly as an uninterrupted one would.
+
+The recorded split (split.json, each checkpoint's "sequences") holds in ``train`` exactly the
+windows that trained (after ``data.train_stride`` / ``data.max_train_images``); the target
+normaliser and the evaluation's floors are fitted on those.
+
+A run is :func:`restore_or_start` (a new run, or the one in the folder from its last.pt), then
+:func:`train_epoch` and :func:`checkpoint_dict` once an epoch. Under torchrun it is one
+DistributedDataParallel training (:mod:`eventpose.training.distributed`): the global batch is
+``optim.batch_size``, split across the processes (:mod:`eventpose.training.batches`), so the steps and
+the schedule do not depend on how many there are, and a run resumes on another number.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import dataclasses
+import json
+import logging
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from eventpose.atomic import atomic_write_text
+from eventpose.config import TrainConfig, resumed_config, save_config
+from eventpose.data.datasets import EventWindowDataset, PoseNormalizer
+from eventpose.data.splits import Split, make_split
+from eventpose.data.windows import sequence_windows
+from eventpose.device import torch_device
+from eventpose.errors import InputError
+from eventpose.evaluation.metrics import pose_errors, summarize_errors
+from eventpose.models.inference import outputs_to_poses
+from eventpose.runs.checkpoint import input_channels, load_checkpoint, save_checkpoint
+from eventpose.runs.folder import locked_run, start_run
+from eventpose.training.batches import GlobalBatchSampler, StepBatches
+from eventpose.training.distributed import (
+    ProcessGroup,
+    broadcast_buffers,
+    process_device,
+    process_group,
+)
+from eventpose.types import Sequence
+
+log = logging.getLogger(__name__)
+
+METRICS_FIELDS = ["epoch", "train_loss", "val_median_position_m", "val_median_orientation_deg",
+                  "val_mean_position_m", "val_mean_orientation_deg", "val_score", "lr",
+                  "images_per_s", "elapsed_s"]
+
+
+@dataclass
+class TrainData:
+    """Per-sequence splits and datasets of a run."""
+
+    sequences: list[Sequence]
+    splits: list[Split]
+    normalizer: PoseNormalizer
+    train: list[EventWindowDataset]
+    val: list[EventWindowDataset]
+
+
+def validation_score(summary: dict) -> float:
+    """What the best checkpoint minimises: median position error (m) + median orientation
+    error (rad), so 0.05 m weighs like 2.9 degrees."""
+    return summary["median_position_m"] + math.radians(summary["median_orientation_deg"])
+
+
+def run_split(config: TrainConfig, num_windows: int, position: int = 0) -> Split:
+    """The split a run with ``config`` makes of its ``position``-th sequence (``num_windows``
+    windows): kind ``config.split``, seed ``config.split_seed + position``, the data section's
+    fractions and thinning. The model's seed plays no part."""
+    dc = config.data
+    return make_split(num_windows, config.split, seed=config.split_seed + position, train_fraction=dc.train_fraction,
+                      val_fraction=dc.val_fraction, train_stride=dc.train_stride,
+                      max_train_images=dc.max_train_images)
+
+
+def prepare_data(config: TrainConfig, sequences: list[Sequence], model: torch.nn.Module,
+                 splits: list[Split] | None = None, normalizer: PoseNormalizer | None = None,
+                 group: ProcessGroup | None = None, *, progress: bool = False) -> TrainData:
+    """Splits (made by :func:`run_split` unless given), the normaliser (fitted on the windows
+    that train only, unless given) and the train/val datasets shaped for ``model``. With
+    ``data.shards`` the datasets read prepared shards (:func:`training_shards`; ``group``: the
+    training's processes; ``progress``: a bar while any are prepared): validation always,
+    training where it is not augmented."""
+    dc = config.data
+    windows = [sequence_windows(seq, max_gap_s=dc.max_gap_s) for seq in sequences]
+    if splits is None:
+        splits = [run_split(config, len(w), i) for i, w in enumerate(windows)]
+    for seq, w, split in zip(sequences, windows, splits):
+        if len(split.train) == 0:
+            raise InputError(f"no training windows ({len(w)} windows in all)", path=seq.path or seq.name)
+    if normalizer is None:
+        if config.loss.normalize_targets:
+            train_poses = np.concatenate([seq.poses.as_array()[w.label_index[s.train]]
+                                          for seq, w, s in zip(sequences, windows, splits)])
+            normalizer = PoseNormalizer.fit(train_poses)
+        else:
+            normalizer = PoseNormalizer.identity()
+    common = dict(representation=dc.representation, representation_options=dc.representation_options,
+                  input_size=model.input_size, normalizer=normalizer, channels=input_channels(config.data.channels, model.model_args))
+    from eventpose.data.augment import Augmentation
+
+    augmentation = Augmentation.from_dict(dc.augment)
+    train_shards = val_shards = [None] * len(sequences)
+    if dc.shards:
+        train_shards, val_shards = training_shards(config, sequences, windows, group, progress=progress)
+    train = [EventWindowDataset(seq, w, s.train, fraction=dc.fraction, augmentation=augmentation, shard=shard, **common)
+             for seq, w, s, shard in zip(sequences, windows, splits, train_shards)]
+    val = [EventWindowDataset(seq, w, s.val, shard=shard, **common)
+           for seq, w, s, shard in zip(sequences, windows, splits, val_shards) if len(s.val)]
+    return TrainData(sequences, splits, normalizer, train, val)
+
+
+def training_shards(config: TrainConfig, sequences: list[Sequence], windows: list | None = None,
+                    group: ProcessGroup | None = None, *, progress: bool = False) -> tuple[list, list]:
+    """The shards (:func:`eventpose.data.shards.prepare_shards`) a training with ``config`` reads of
+    ``sequences`` (their windows: ``windows``, else cut by the data section's rule), prepared
+    where missing in ``data.shards_dir`` with ``data.shard_jobs`` processes: ``(train, val)``,
+    a path (or None) per sequence. Validation reads whole windows; training reads
+    ``data.fraction`` of them, and no shard at all when it is augmented (its windows are drawn
+    anew from the events every time). Under several processes (``group``) rank 0 prepares them
+    first; the others then find them (or, on a machine that does not share the folder, prepare
+    their own). ``progress``: a bar on rank 0."""
+    from eventpose.data.augment import Augmentation
+    from eventpose.data.shards import ShardSpec, prepare_shards
+
+    dc = config.data
+    if windows is None:
+        windows = [sequence_windows(seq, max_gap_s=dc.max_gap_s) for seq in sequences]
+    items = list(zip(sequences, windows))
+    group = group or ProcessGroup()
+
+    def prepare(fraction: float, show: bool) -> list[Path]:
+        spec = ShardSpec(dc.representation, dict(dc.representation_options), fraction)
+        return prepare_shards(items, spec, shards_dir=dc.shards_dir, jobs=dc.shard_jobs, progress=show)
+
+    augmented = Augmentation.from_dict(dc.augment).active
+    fractions = {1.0} if augmented else {1.0, dc.fraction}
+
+    def prepare_all(show: bool) -> dict[float, list[Path]]:
+        return {f: prepare(f, show) for f in sorted(fractions, reverse=True)}
+
+    group.on_main(lambda: prepare_all(progress))
+    found = prepare_all(False)  # rank 0's, or this machine's own
+    return ([None] * len(sequences) if augmented else found[dc.fraction]), found[1.0]
+
+
+def build_model(config: TrainConfig, sequences_channels: int) -> torch.nn.Module:
+    from eventpose.models import create_model
+
+    options = dict(config.model.options)
+    options.setdefault("in_channels", config.data.channels or sequences_channels)
+    return create_model(config.model.name, **options)
+
+
+def build_optimizer(config: TrainConfig, params, steps_per_epoch: int):
+    oc = config.optim
+    if oc.optimizer == "adamw":
+        opt = torch.optim.AdamW(params, lr=oc.lr, weight_decay=oc.weight_decay)
+    elif oc.optimizer == "sgd":
+        opt = torch.optim.SGD(params, lr=oc.lr, momentum=oc.momentum, weight_decay=oc.weight_decay)
+    else:
+        raise InputError(f"unknown optimizer {oc.optimizer!r}; known: adamw, sgd", path="config")
+    total = max(1, oc.epochs * steps_per_epoch)
+    if oc.schedule == "onecycle":
+        sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=oc.lr, total_steps=total, pct_start=0.15)
+    elif oc.schedule == "cosine":
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=total)
+    elif oc.schedule == "constant":
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda step: 1.0)
+    else:
+        raise InputError(f"unknown schedule {oc.schedule!r}; known: onecycle, cosine, constant", path="config")
+    return opt, sched
+
+
+@torch.no_grad()
+def validate(model: torch.nn.Module, datasets: list[EventWindowDataset], *, device="cpu", batch_size: int = 64,
+             group: ProcessGroup | None = None) -> dict:
+    """Median/mean errors (m, deg) of ``model`` on ``datasets``' windows (deterministic pass).
+
+    Under a ``group`` of several processes each evaluates every ``world_size``-th window and the
+    errors are gathered, in window order, on every process: the same figures as one process
+    computing them all (give every process the same model: :func:`broadcast_buffers`)."""
+    group = group or ProcessGroup()
+    model.eval()
+    offsets = np.cumsum([0] + [len(ds) for ds in datasets])
+    mine = np.arange(offsets[-1])[group.rank::group.world_size]
+    ids, pos, ori = [np.zeros(0, np.int64)], [np.zeros(0)], [np.zeros(0)]
+    for ds, first in zip(datasets, offsets):
+        local = mine[(mine >= first) & (mine < first + len(ds))] - first
+        for start in range(0, len(local), batch_size):
+            p = local[start:start + batch_size]
+            out = model(ds.images(p).to(device)).float().cpu().numpy()
+            e_p, e_o = pose_errors(outputs_to_poses(out, ds.normalizer), ds.poses[p])
+            ids.append(p + first)
+            pos.append(e_p)
+            ori.append(e_o)
+    gathered = group.all_gather((np.concatenate(ids), np.concatenate(pos), np.concatenate(ori)))
+    order = np.argsort(np.concatenate([g[0] for g in gathered]), kind="stable")
+    return summarize_errors(np.concatenate([g[1] for g in gathered])[order],
+                            np.concatenate([g[2] for g in gathered])[order])
+
+
+class Objective(torch.nn.Module):
+    """The model and its loss as one module, ``(images, targets) -> loss``: the module
+    DistributedDataParallel wraps, so it averages the gradients of both (the learned loss has
+    weights of its own)."""
+
+    def __init__(self, model: torch.nn.Module, loss_fn: torch.nn.Module) -> None:
+        super().__init__()
+        self.model = model
+        self.loss_fn = loss_fn
+
+    def forward(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        return self.loss_fn(self.model(x), y)
+
+
+@dataclass
+class Training:
+    """What the epochs of a run work on: made by :func:`restore_or_start`, advanced by
+    :func:`train_epoch`, saved by :func:`checkpoint_dict`. ``model`` is the bare model (its
+    state_dict is what checkpoints hold); ``objective`` the model and loss as trained (wrapped in
+    DistributedDataParallel under torchrun, compiled when asked)."""
+
+    config: TrainConfig
+    group: ProcessGroup
+    device: torch.device
+    model: torch.nn.Module
+    loss_fn: torch.nn.Module
+    objective: torch.nn.Module
+    params: list
+    optimizer: torch.optim.Optimizer
+    scheduler: object
+    data: TrainData
+    sampler: GlobalBatchSampler
+    loader: torch.utils.data.DataLoader
+    start_epoch: int = 0
+    best: float = math.inf
+    row: dict = field(default_factory=dict)
+    changes: list[str] = field(default_factory=list)
+
+    @property
+    def steps_per_epoch(self) -> int:
+        return len(self.sampler)
+
+
+def train(
+    config: TrainConfig,
+    sequences: list[Sequence],
+    out: str | os.PathLike,
+    *,
+    resume: bool = False,
+    init: str | os.PathLike | None = None,
+    progress: bool = True,
+    on_epoch: Callable[[dict], None] | None = None,
+    resume_keys: list[str] | None = None,
+    force: bool = False,
+) -> dict:
+    """Train ``config.model`` on ``sequences`` and write the run folder ``out``.
+
+    ``resume`` continues from ``out/checkpoints/last.pt``: its config, split and state win over
+    the arguments, except the settings of ``config`` named in ``resume_keys`` (the ones the user
+    set explicitly; None: all of them) that differ and that a resumed run may change
+    (:data:`eventpose.config.RESUMABLE_KEYS`, such as more ``optim.epochs``; another one is an
+    InputError); the result's ``changes`` lists them, and another number of processes than the
+    run had. ``init`` starts from another checkpoint's weights (matching names and shapes; the
+    rest stay initialised). ``on_epoch`` receives each metrics row. Returns the last metrics row
+    plus the checkpoint paths.
+
+    The run folder is locked while the training writes it (:func:`eventpose.runs.folder.locked_run`: a
+    second training on it is an InputError naming the holder). Without ``resume``, a folder that
+    holds a run already is an InputError unless ``force``, which starts it over.
+
+    Under torchrun (``RANK``, ``WORLD_SIZE``, ``LOCAL_RANK`` in the environment) this is one
+    process of one DistributedDataParallel training (:mod:`eventpose.training.distributed`): every
+    process computes its part of each global batch of ``optim.batch_size`` samples
+    (:mod:`eventpose.training.batches`), validation is shared out and gathered, and rank 0 alone holds
+    the lock and writes the folder, the progress bar and TensorBoard; ``on_epoch`` runs on
+    every process with the same row. The run records ``world_size``.
+    """
+    out = Path(out)
+    with process_group() as group, _run_folder(out, group, resume=resume, force=force):
+        with torch.random.fork_rng(devices=[]):
+            training = restore_or_start(config, sequences, out, group, resume=resume, init=init,
+                                        resume_keys=resume_keys, progress=progress)
+            result = _run_epochs(training, sequences, out, progress=progress, on_epoch=on_epoch)
+            del training  # its DataLoader workers end before the lock goes
+        group.barrier()  # when train returns on any process, rank 0 has written the folder
+    return result
+
+
+@contextlib.contextmanager
+def _run_folder(out: Path, group: ProcessGroup, *, resume: bool, force: bool):
+    """Rank 0 holds the run folder's lock for the block (and starts a new run in it); a
+    failure to (a folder in use, a run there already) stops every process."""
+    with contextlib.ExitStack() as stack:
+        def take() -> None:
+            stack.enter_context(locked_run(out))
+            if not resume:
+                start_run(out, force=force)
+
+        group.on_main(take)
+        yield
+
+
+def restore_or_start(config: TrainConfig, sequences: list[Sequence], out: Path, group: ProcessGroup, *,
+                     resume: bool, init: str | os.PathLike | None, resume_keys: list[str] | None,
+                     progress: bool = False) -> Training:
+    """The :class:`Training` of a new run (rank 0 writes its config.toml, split.json and an
+    empty metrics.csv) or of the run in ``out`` restored from its last.pt (model, optimiser,
+    schedule and loss state, the position in the schedule, each process's RNG). Call it in a
+    forked RNG scope: it seeds torch's global generator."""
+    ckpt_dir = out / "checkpoints"
+    last_path = ckpt_dir / "last.pt"
+    state, changes = None, []
+    if resume:
+        if not last_path.exists():
+            raise InputError("no checkpoint to resume from", path=last_path)
+        state = load_checkpoint(last_path)
+        recorded_world = int(state["config"].get("world_size", 1))  # a record, not a setting: never asked for
+        config, changes = _resumed_config(state, dataclasses.replace(config, world_size=recorded_world), resume_keys,
+                                          last_path)
+    else:
+        recorded_world = group.world_size
+    config = dataclasses.replace(config, world_size=group.world_size)
+    if recorded_world != group.world_size:
+        changes.append(f"world_size {recorded_world} -> {group.world_size}")
+        if group.is_main:
+            log.info("resuming %s with %d processes (it had %d): same global batch %d, %.4g per process",
+                     last_path, group.world_size, recorded_world, config.optim.batch_size,
+                     config.optim.batch_size / group.world_size)
+    _check_options(config, group)
+    if config.threads:
+        torch.set_num_threads(int(config.threads))
+    device = process_device(group, torch_device(config.device))
+
+    torch.manual_seed(config.seed)
+    from eventpose.data.representations import num_channels
+
+    model = build_model(config, num_channels(config.data.representation, **config.data.representation_options))
+    if init is not None:
+        _load_matching_weights(model, load_checkpoint(init))
+    splits = normalizer = None
+    if state is not None:
+        model.load_state_dict(state["model_state"])
+        splits = [Split.from_dict(s["split"]) for s in state["sequences"]]
+        normalizer = PoseNormalizer.from_dict(state["normalizer"])
+    data = prepare_data(config, sequences, model, splits, normalizer, group, progress=progress)
+    if config.sync_batchnorm and group.distributed:
+        model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
+    model.to(device)
+    if config.channels_last:
+        model.to(memory_format=torch.channels_last)
+
+    from eventpose.training.losses import build_loss
+
+    # the learned weighting has no beta: it learns the balance itself
+    loss_options = {"beta": config.loss.beta} if config.loss.beta is not None and config.loss.name != "learned" else {}
+    loss_fn = build_loss(config.loss.name, **loss_options).to(device)
+    params = list(model.parameters()) + list(loss_fn.parameters())
+    num_train = sum(len(d) for d in data.train)
+    sampler = GlobalBatchSampler(num_train, config.optim.batch_size, config.seed, rank=group.rank,
+                                 world_size=group.world_size)
+    optimizer, scheduler = build_optimizer(config, params, max(1, len(sampler)))
+    training = Training(config, group, device, model, loss_fn, _objective(model, loss_fn, config, group, device),
+                        params, optimizer, scheduler, data, sampler, _loader(data, config, sampler, device),
+                        changes=changes)
+    if state is not None:
+        optimizer.load_state_dict(state["optimizer_state"])
+        scheduler.load_state_dict(state["scheduler_state"])
+        if state.get("loss_state"):
+            loss_fn.load_state_dict(state["loss_state"])
+        _restore_rng(state, config, group)
+        training.start_epoch = int(state["epoch"])
+        training.best = group.broadcast(group.on_main(lambda: _reconcile_best(state, ckpt_dir / "best.pt")))
+        training.row = dict(state.get("metrics") or {})
+        group.on_main(lambda: _resumed_files(out, training, changes))
+    else:
+        if group.rank > 0:  # rank 0 goes on with the model's stream; the others draw their own dropout
+            torch.manual_seed(_rank_seed(config.seed, group.rank))
+        group.on_main(lambda: _new_run_files(out, config, sequences, data))
+    return training
+
+
+def _check_options(config: TrainConfig, group: ProcessGroup) -> None:
+    """InputError for GPU options where they cannot work, and for a bad number of workers."""
+    device_type = torch_device(config.device).type
+    if config.compile and device_type != "cuda":
+        raise InputError("compile = true needs a CUDA device (torch.compile is not used on a CPU here)",
+                         path="config", value=config.device)
+    if config.sync_batchnorm and group.distributed and device_type != "cuda":
+        raise InputError("sync_batchnorm = true needs CUDA (torch's SyncBatchNorm has no CPU kernel); on a CPU "
+                         "BatchNorm statistics are per process", path="config", value=config.device)
+    if config.num_workers < 0:
+        raise InputError("num_workers must be 0 or more", path="config", value=config.num_workers)
+
+
+def _rank_seed(seed: int, rank: int, epoch: int = 0) -> int:
+    """The torch seed of process ``rank`` > 0 (its dropout), from the model's seed."""
+    return int(np.random.SeedSequence([seed, rank, epoch]).generate_state(1)[0])
+
+
+def _restore_rng(state: dict, config: TrainConfig, group: ProcessGroup) -> None:
+    """Each process's torch RNG as the checkpoint left it; a process the run did not have
+    (more processes than before) draws a fresh stream from the seed, the rank and the epoch."""
+    states = state.get("rng_states") or [state["rng_state"]]
+    if group.rank < len(states):
+        torch.set_rng_state(states[group.rank])
+    else:
+        torch.manual_seed(_rank_seed(config.seed, group.rank, int(state["epoch"])))
+
+
+def _objective(model, loss_fn, config: TrainConfig, group: ProcessGroup, device: torch.device) -> torch.nn.Module:
+    objective: torch.nn.Module = Objective(model, loss_fn)
+    if group.distributed:
+        from torch.nn.parallel import DistributedDataParallel
+
+        device_ids = [device.index] if device.type == "cuda" else None
+        objective = DistributedDataParallel(objective, device_ids=device_ids)
+    if config.compile:
+        objective = torch.compile(objective)
+    return objective
+
+
+def _loader(data: TrainData, config: TrainConfig, sampler: GlobalBatchSampler,
+            device: torch.device) -> torch.utils.data.DataLoader:
+    """The batches of each epoch, made by ``config.num_workers`` worker processes (0: here),
+    in pinned memory on CUDA."""
+    workers = int(config.num_workers)
+    return torch.utils.data.DataLoader(StepBatches(data.train, config.seed), batch_size=None, sampler=sampler,
+                                       num_workers=workers, pin_memory=device.type == "cuda",
+                                       persistent_workers=workers > 0)
+
+
+def _new_run_files(out: Path, config: TrainConfig, sequences: list[Sequence], data: TrainData) -> None:
+    save_config(config, out / "config.toml")
+    split_doc = {"sequences": [_sequence_entry(s, sp, config) for s, sp in zip(sequences, data.splits)]}
+    atomic_write_text(out / "split.json", json.dumps(split_doc))
+    _reset_metrics(out / "metrics.csv")
+
+
+def _resumed_files(out: Path, training: Training, changes: list[str]) -> None:
+    _truncate_metrics(out / "metrics.csv", training.start_epoch)
+    if changes:  # config.toml is the config the run goes on with
+        save_config(training.config, out / "config.toml")
+
+
+def train_epoch(training: Training, epoch: int, bar=None) -> dict:
+    """One epoch of ``training`` (its optimiser steps, in place); the metrics row's training
+    part: epoch, train_loss (mean over the epoch's samples, all processes), lr, images_per_s."""
+    config, objective = training.config, training.objective
+    objective.train()
+    training.sampler.set_epoch(epoch)
+    total_loss, seen, t0 = 0.0, 0, time.perf_counter()
+    scaled = training.group.distributed
+    for x, y, weight in training.loader:
+        x = x.to(training.device, non_blocking=True)
+        y = y.to(training.device, non_blocking=True)
+        if config.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        with torch.autocast(device_type=training.device.type, dtype=torch.bfloat16, enabled=config.amp):
+            loss = objective(x, y)
+        training.optimizer.zero_grad(set_to_none=True)
+        (loss * weight if scaled else loss).backward()
+        if config.optim.grad_clip:
+            torch.nn.utils.clip_grad_norm_(training.params, config.optim.grad_clip)
+        training.optimizer.step()
+        scheduler = training.scheduler
+        if scheduler.last_epoch < getattr(scheduler, "total_steps", math.inf):
+            scheduler.step()  # a resumed one-cycle run that was given more epochs holds its last lr
+        num = len(x) if weight > 0 else 0
+        total_loss += loss.item() * num
+        seen += num
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loss=f"{total_loss / max(seen, 1):.4f}",
+                            img_s=f"{seen / (time.perf_counter() - t0):.0f}", refresh=False)
+    total_loss, seen = training.group.sum([total_loss, seen])
+    return {"epoch": epoch, "train_loss": total_loss / max(seen, 1), "lr": training.optimizer.param_groups[0]["lr"],
+            "images_per_s": seen / max(time.perf_counter() - t0, 1e-9)}
+
+
+def checkpoint_dict(training: Training, sequences: list[Sequence], epoch: int, rng_states: list) -> dict:
+    """What last.pt and best.pt hold after ``epoch`` (see :mod:`eventpose.runs.checkpoint`):
+    ``rng_state`` is rank 0's torch RNG, ``rng_states`` every process's."""
+    config = training.config
+    return {
+        "model_args": training.model.model_args, "model_state": training.model.state_dict(),
+        "config": config.to_dict(), "normalizer": training.data.normalizer.to_dict(),
+        "sequences": [_sequence_entry(s, sp, config) for s, sp in zip(sequences, training.data.splits)],
+        "epoch": epoch, "optimizer_state": training.optimizer.state_dict(),
+        "scheduler_state": training.scheduler.state_dict(), "loss_state": training.loss_fn.state_dict() or None,
+        "rng_state": rng_states[0], "rng_states": rng_states, "world_size": training.group.world_size,
+        "best_val": training.best, "metrics": training.row,
+    }
+
+
+def _run_epochs(training: Training, sequences: list[Sequence], out: Path, *, progress: bool,
+                on_epoch: Callable[[dict], None] | None) -> dict:
+    """The epochs left of ``training``: validation, metrics.csv, TensorBoard and checkpoints."""
+    config, group, data = training.config, training.group, training.data
+    last_path, best_path = out / "checkpoints" / "last.pt", out / "checkpoints" / "best.pt"
+    board = _tensorboard(out) if group.is_main else None
+    # one bar for the whole run, so its ETA is the run's
+    bar = _progress(training.steps_per_epoch * (config.optim.epochs - training.start_epoch), progress and group.is_main)
+    t_run = time.perf_counter()
+    for epoch in range(training.start_epoch + 1, config.optim.epochs + 1):
+        if bar is not None:
+            bar.set_description(f"epoch {epoch}/{config.optim.epochs}")
+        row = {**train_epoch(training, epoch, bar), "elapsed_s": time.perf_counter() - t_run}
+        is_best = False
+        if data.val and (epoch % config.eval_every == 0 or epoch == config.optim.epochs):
+            broadcast_buffers(training.model)  # every process validates the model rank 0 saves
+            summary = validate(training.model, data.val, device=training.device, group=group)
+            score = validation_score(summary)
+            row.update({f"val_{k}": v for k, v in summary.items()}, val_score=score)
+            is_best = score < training.best
+            training.best = min(training.best, score)
+        elif not data.val:
+            is_best = True  # nothing to choose on: the latest is the best we know
+        training.row = row
+        ckpt = checkpoint_dict(training, sequences, epoch, group.all_gather(torch.get_rng_state()))
+        if group.is_main:
+            _append_metrics(out / "metrics.csv", row)
+            if board is not None:
+                for key, value in row.items():
+                    if key != "epoch":
+                        board.add_scalar(key, value, epoch)
+                board.flush()
+            if is_best:  # best first: last.pt records this best only once best.pt holds it
+                save_checkpoint(ckpt, best_path)
+            save_checkpoint(ckpt, last_path)
+            log.info("epoch %d: %s", epoch, row)
+        if on_epoch is not None:
+            on_epoch(row)
+    if board is not None:
+        board.close()
+    if bar is not None:
+        bar.close()
+    return {**training.row, "run": str(out), "last": str(last_path), "best": str(best_path),
+            "changes": training.changes}
+
+
+def _resumed_config(state: dict, requested: TrainConfig, keys: list[str] | None, last_path: Path):
+    """(config, changes) of a resumed run (see :func:`eventpose.config.resumed_config`); more
+    epochs than the run has finished, or as many (nothing left to train)."""
+    recorded = TrainConfig.from_dict(state["config"], source=str(last_path))
+    config, changes = resumed_config(recorded, requested, keys, source=str(last_path))
+    if config.optim.epochs < int(state["epoch"]):
+        raise InputError(f"the run has finished {state['epoch']} epochs already; optim.epochs must be at least that",
+                         path=last_path, value=config.optim.epochs)
+    for change in changes:
+        log.info("resuming %s with %s", last_path, change)
+    return config, changes
+
+
+def _reconcile_best(state: dict, best_path: Path) -> float:
+    """The best validation score a resumed run goes on from: last.pt's record of it, checked
+    against what best.pt holds (its own ``best_val``). A run killed while best.pt was written
+    (by an older eventpose that wrote last.pt first) records a best that best.pt lacks: when
+    last.pt is that best, it becomes best.pt again; otherwise the score of the best.pt there is
+    (none: infinity) is the one to beat, so the next better epoch writes best.pt."""
+    recorded = float(state["best_val"])
+    try:
+        on_disk = float(load_checkpoint(best_path).get("best_val", math.inf)) if best_path.exists() else math.inf
+    except InputError:
+        on_disk = math.inf
+    if on_disk <= recorded or not math.isfinite(recorded):
+        return recorded
+    metrics = state.get("metrics") or {}
+    if metrics.get("val_score") is not None and float(metrics["val_score"]) == recorded:
+        log.warning("%s lacks the best model last.pt records (epoch %s); writing it again", best_path, state["epoch"])
+        save_checkpoint({k: v for k, v in state.items() if k not in ("format", "path")}, best_path)
+        return recorded
+    log.warning("%s lacks the best model last.pt records (score %.6g); the next better epoch replaces it",
+                best_path, recorded)
+    return on_disk
+
+
+def _sequence_entry(seq: Sequence, split: Split, config: TrainConfig) -> dict:
+    """What a run records of a training sequence: enough to read it again the same way, its
+    ground-truth interval ``window_s`` (the median, s; the relocalizer's default window), the
+    run's ``split_seed`` and the split (with the windows that trained and the thinning)."""
+    path = None if seq.path is None else str(Path(seq.path).resolve())
+    groundtruth = None if seq.groundtruth_path is None else str(Path(seq.groundtruth_path).resolve())
+    window_s = None
+    if seq.poses is not None and len(seq.poses) > 1:
+        # to the nanosecond: the float noise of the stamps would make 0.005 into 0.0050000000000000044
+        window_s = round(float(np.median(np.diff(seq.poses.t))), 9)
+    entry = {"name": seq.name, "path": path, "width": seq.width, "height": seq.height, "window_s": window_s,
+             "split_seed": config.split_seed, "split": split.to_dict()}
+    if groundtruth is not None:
+        entry["groundtruth"] = groundtruth  # a separate file (--groundtruth): evaluate reads it again
+        if seq.groundtruth_topic is not None:
+            entry["groundtruth_topic"] = seq.groundtruth_topic  # its pose topic (--groundtruth-topic)
+    return entry
+
+
+def _load_matching_weights(model: torch.nn.Module, ckpt: dict) -> None:
+    own = model.state_dict()
+    take = {k: v for k, v in ckpt["model_state"].items() if k in own and own[k].shape == v.shape}
+    skipped = sorted(set(own) - set(take))
+    if not take:
+        raise InputError("no weights match this model", path=ckpt.get("path"))
+    if skipped:
+        log.warning("--init: %d of %d tensors not taken from %s (names or shapes differ)", len(skipped), len(own), ckpt.get("path"))
+    model.load_state_dict({**own, **take})
+
+
+def _tensorboard(out: Path):
+    """A TensorBoard writer into RUN/tensorboard when the tensorboard package is installed."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        return None
+    return SummaryWriter(log_dir=str(out / "tensorboard"))
+
+
+def _progress(total_steps: int, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total_steps, unit="batch", dynamic_ncols=True)
+
+
+def _reset_metrics(path: Path) -> None:
+    atomic_write_text(path, ",".join(METRICS_FIELDS) + "\n")
+
+
+def _truncate_metrics(path: Path, last_epoch: int) -> None:
+    """Drop rows after ``last_epoch`` (written by a run killed before its checkpoint)."""
+    if not path.exists():
+        return _reset_metrics(path)
+    with open(path, newline="") as f:
+        rows = [r for r in csv.DictReader(f) if int(r["epoch"]) <= last_epoch]
+    _reset_metrics(path)
+    for r in rows:
+        _append_metrics(path, r)
+
+
+def _append_metrics(path: Path, row: dict) -> None:
+    with open(path, "a", newline="") as f:
+        csv.DictWriter(f, METRICS_FIELDS, extrasaction="ignore").writerow(row)

@@ -1,0 +1,136 @@
+"""The command line as a user meets it: contracts of DESIGN.md, errors, start-up cost."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from eventpose.cli import COMMANDS, main
+from eventpose.io import write_sequence
+
+
+@pytest.fixture
+def seq_dir(tiny_sequence, tmp_path):
+    folder = tmp_path / "tiny"
+    write_sequence(folder, tiny_sequence, write_header=True)
+    return folder
+
+
+def test_inspect_json_has_the_contract_keys(seq_dir, capsys):
+    assert main(["inspect", str(seq_dir), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    for key in ("num_events", "num_poses", "t_start", "t_end", "width", "height", "num_windows", "max_gap_s"):
+        assert key in info
+    assert info["num_poses"] == 41 and info["num_windows"] == 40 and (info["width"], info["height"]) == (24, 18)
+    assert info["max_gap_s"] == pytest.approx(0.005)
+
+
+def test_inspect_reports_motion_statistics(seq_dir, capsys):
+    from eventpose.evaluation.motion import STATISTICS, motion_statistics
+    from eventpose.io import read_groundtruth
+
+    assert main(["inspect", str(seq_dir), "--json"]) == 0
+    motion = json.loads(capsys.readouterr().out)["motion"]
+    assert set(motion) == set(STATISTICS)
+    expected = motion_statistics(read_groundtruth(seq_dir / "groundtruth.txt"))
+    assert motion["linear_speed_m_s"]["median"] == pytest.approx(expected["linear_speed_m_s"]["median"])
+    assert motion["position_std_m"] == pytest.approx(expected["position_std_m"])
+    assert main(["inspect", str(seq_dir)]) == 0
+    text = capsys.readouterr().out
+    assert "angular speed med/p95/max (deg/s)" in text and "swings/s" in text and "oracle nearest pose" in text
+
+
+def test_inspect_png(seq_dir, tmp_path):
+    assert main(["inspect", str(seq_dir), "--png", str(tmp_path / "v.png")]) == 0
+    assert (tmp_path / "v.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_images_npz_contract(seq_dir, tmp_path, tiny_sequence):
+    out = tmp_path / "im.npz"
+    assert main(["images", str(seq_dir), "--out", str(out), "--fraction", "0.5"]) == 0
+    z = np.load(out)
+    assert z["images"].dtype == np.float32 and z["images"].shape == (40, 18, 24)
+    assert set(np.unique(z["images"])) <= {0.0, 0.5, 1.0}
+    assert z["poses"].shape == (40, 7) and (z["poses"][:, 6] >= 0).all()
+    np.testing.assert_allclose(z["t"], tiny_sequence.poses.t[1:])
+    assert main(["images", str(seq_dir), "--out", str(out), "--representation", "voxel"]) == 0
+    assert np.load(out)["images"].shape == (40, 5, 18, 24)
+    assert main(["images", str(seq_dir), "--out", str(out), "--representation", "points"]) == 0
+    assert np.load(out)["images"].shape == (40, 4, 1024)
+
+
+def test_bad_input_is_one_line_and_exit_2(seq_dir, capsys):
+    lines = (seq_dir / "events.txt").read_text().splitlines()
+    lines[3] = "0.001 3 4 7"
+    (seq_dir / "events.txt").write_text("\n".join(lines) + "\n")
+    assert main(["inspect", str(seq_dir), "--no-cache"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("eventpose: error: ") and "events.txt:4" in err[0] and "(7)" in err[0]
+
+
+def test_missing_sequence_is_exit_2(tmp_path, capsys):
+    assert main(["inspect", str(tmp_path / "nothing")]) == 2
+    assert "eventpose: error:" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_every_subcommand_has_help(command, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main([command, "--help"])
+    assert exit_info.value.code == 0
+    assert "usage: eventpose" in capsys.readouterr().out
+
+
+def test_help_inspect_and_images_do_not_import_torch(seq_dir):
+    code = ("import sys; from eventpose.cli import main; "
+            f"main(['inspect', {str(seq_dir)!r}, '--json']); "
+            "assert 'torch' not in sys.modules, 'torch imported'")
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+    code = "import sys; from eventpose.cli import build_parser; build_parser(); assert 'torch' not in sys.modules"
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+
+
+def test_a_value_the_library_refuses_is_one_line_and_exit_2(seq_dir, tmp_path, capsys):
+    assert main(["images", str(seq_dir), "--out", str(tmp_path / "x.npz"), "--fraction", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["eventpose: error: fraction must lie in [0, 1] (2.0)"]
+    assert not (tmp_path / "x.npz").exists()
+    assert main(["train", "--data", str(seq_dir), "--model", "nosuch", "--out", str(tmp_path / "r")]) == 2
+    assert "unknown model 'nosuch'" in capsys.readouterr().err
+
+
+GOOD_EVENTS = "0.001 1 2 1\n0.006 3 2 0\n0.012 1 2 0\n"
+GOOD_GROUNDTRUTH = "".join(f"{0.005 * k:.3f} 0.1 0.2 0.3 0 0 0 1\n" for k in range(4))
+
+
+@pytest.mark.parametrize("events, groundtruth, line", [
+    # was a traceback (OverflowError: Python int too large to convert to C long)
+    ("0.001 1 2 1\n0.006 99999999999999999999999 2 0\n", None,
+     "events.txt:2: x is an integer out of range (99999999999999999999999)"),
+    # were numpy "overflow encountered" warnings from the motion statistics, then figures of inf
+    (None, "0.0 1e308 0 0 0 0 0 1\n0.005 -1e308 0 0 0 0 0 1\n", "groundtruth.txt:1: px is past +-1e+09 m"),
+    (None, "-1e308 0 0 0 0 0 0 1\n1e308 0 0 0 0 0 0 1\n", "groundtruth.txt:1: t is past +-1e+12 s"),
+    # was a warning before its line
+    (None, "0.0 0 0 0 0 0 0 1\n0.005 0 0 0 0 0 1e200 1\n", "groundtruth.txt:2: quaternion norm inf is off"),
+    # stamps a subnormal step apart: was a traceback (cannot convert float infinity to integer)
+    (None, "0.0 0 0 0 0 0 0 1\n5e-324 0 0 0 0 0 0 1\n1e-323 0 0 0 0 0 0 1\n", None),
+])
+def test_absurd_numbers_are_one_line_on_stderr_and_never_a_numpy_warning(tmp_path, events, groundtruth, line):
+    """Run as a user runs it (a process of its own, warnings shown as Python shows them): stderr
+    is exactly the one error line, or nothing when the input is valid."""
+    import os
+
+    seq = tmp_path / "seq"
+    seq.mkdir()
+    (seq / "events.txt").write_text(events or GOOD_EVENTS)
+    (seq / "groundtruth.txt").write_text(groundtruth or GOOD_GROUNDTRUTH)
+    env = {**os.environ, "PYTHONWARNINGS": "default"}
+    for args in (["inspect", str(seq)], ["inspect", str(seq), "--json"]):
+        proc = subprocess.run([sys.executable, "-m", "eventpose", *args], capture_output=True, text=True, env=env)
+        if line is None:
+            assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+            continue
+        assert proc.returncode == 2, proc.stderr
+        assert proc.stderr.count("\n") == 1 and proc.stderr.startswith(f"eventpose: error: {seq}/{line}"), proc.stderr

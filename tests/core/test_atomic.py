@@ -1,0 +1,85 @@
+"""Atomic writes: the temporary files of interrupted writes are removed by the next write."""
+
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+
+from eventpose import atomic
+from eventpose.atomic import atomic_path, atomic_write_text, remove_stale_temporaries
+
+
+def _dead_pid() -> int:
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+def test_a_killed_write_leaves_a_temporary_that_the_next_write_removes(tmp_path, monkeypatch):
+    monkeypatch.setattr(atomic, "_swept", set())
+    host = atomic._HOST
+    dead = tmp_path / f".last.pt.{_dead_pid()}-{host}.k3j2h1g0.tmp"  # a writer killed mid-write
+    live = tmp_path / f".best.pt.{os.getpid()}-{host}.a1b2c3d4.tmp"  # a write still going on
+    elsewhere = tmp_path / ".metrics.csv.4242-0123abcd.x9y8z7w6.tmp"  # another host's, cannot tell: by age
+    legacy_old = tmp_path / ".events.txt.tmp-4242-deadbeef"  # text.py's older naming
+    legacy_young = tmp_path / ".config.toml.ab12cd34.tmp"  # mkstemp's older naming, recent
+    unrelated = tmp_path / ".notes.tmp.txt"
+    for p in (dead, live, elsewhere, legacy_old, legacy_young, unrelated):
+        p.write_bytes(b"partial")
+    old = time.time() - 2 * atomic.STALE_TEMPORARY_AGE_S
+    for p in (elsewhere, legacy_old, unrelated):
+        os.utime(p, (old, old))
+    atomic_write_text(tmp_path / "a.txt", "new\n")
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert left == sorted(["a.txt", live.name, legacy_young.name, unrelated.name])
+    assert remove_stale_temporaries(tmp_path) == []  # nothing more to take
+
+
+def test_the_temporary_is_named_for_its_writer_and_removed_on_error(tmp_path):
+    with pytest.raises(RuntimeError):
+        with atomic_path(tmp_path / "x.bin") as tmp:
+            assert tmp.name.startswith(f".x.bin.{os.getpid()}-{atomic._HOST}.") and tmp.name.endswith(".tmp")
+            tmp.write_bytes(b"half")
+            raise RuntimeError("killed")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_errors_name_the_file_being_written_not_the_temporary(tmp_path, monkeypatch):
+
+    (tmp_path / "eval").write_text("a file where the output folder should be")
+    with pytest.raises(NotADirectoryError) as err:
+        atomic_write_text(tmp_path / "eval" / "table.md", "x")
+    assert err.value.filename == str(tmp_path / "eval") and err.value.strerror == "is a file, not a folder"
+    (tmp_path / "out.txt").mkdir()
+    with pytest.raises(IsADirectoryError) as err:
+        atomic_write_text(tmp_path / "out.txt", "x")
+    assert err.value.filename == str(tmp_path / "out.txt")
+
+    def refused(*args, **kwargs):
+        raise PermissionError(13, "Permission denied", str(tmp_path / ".x.txt.123-abc.q1w2e3.tmp"))
+
+    monkeypatch.setattr(atomic.tempfile, "mkstemp", refused)
+    with pytest.raises(PermissionError) as err:
+        atomic_write_text(tmp_path / "x.txt", "x")
+    assert err.value.filename == str(tmp_path / "x.txt")
+
+
+def test_cli_output_errors_and_a_closed_pipe_are_one_line_or_quiet(tmp_path, capsys, monkeypatch):
+    import eventpose.cli as cli
+
+    loop = tmp_path / "loop"
+    os.symlink(loop, loop)
+    for argv, name in ((["score", str(loop), "--groundtruth", str(loop)], str(loop)),
+                       (["images", str(loop), "--out", str(tmp_path / "x.npz")], str(loop))):
+        assert cli.main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and name in err[0], err
+
+    def floods(args):
+        raise BrokenPipeError(32, "Broken pipe")  # as print() into a closed | head does
+
+    monkeypatch.setitem(cli.COMMANDS, "models", (cli.add_models, floods))
+    assert cli.main(["models"]) == 0
+    assert capsys.readouterr().err == ""

@@ -1,0 +1,65 @@
+import numpy as np
+import pytest
+
+from eventpose.data.splits import Split, make_split, novel_split, random_split
+
+
+def test_random_split_is_seeded_disjoint_and_complete():
+    a_train, a_test = random_split(100, seed=5)
+    b_train, b_test = random_split(100, seed=5)
+    np.testing.assert_array_equal(a_train, b_train)
+    assert len(a_train) == 70 and len(a_test) == 30
+    assert np.intersect1d(a_train, a_test).size == 0
+    assert np.union1d(a_train, a_test).tolist() == list(range(100))
+    assert not np.array_equal(random_split(100, seed=6)[0], a_train)
+
+
+def test_novel_split_is_in_time_order():
+    train, test = novel_split(10)
+    assert train.tolist() == list(range(7)) and test.tolist() == [7, 8, 9]
+
+
+def test_validation_comes_from_the_training_part_only():
+    for kind in ("random", "novel"):
+        s = make_split(200, kind, seed=1)
+        assert len(s.test) == 60 and len(s.val) == 14 and len(s.train) == 126
+        assert np.intersect1d(s.val, s.test).size == 0 and np.intersect1d(s.val, s.train).size == 0
+    novel = make_split(200, "novel")
+    assert novel.val.max() < novel.test.min() and novel.train.max() < novel.val.min()
+    s2 = Split.from_dict(make_split(50, "random", seed=2).to_dict())
+    np.testing.assert_array_equal(s2.test, make_split(50, "random", seed=2).test)
+    with pytest.raises(ValueError):
+        make_split(10, "sideways")
+
+
+def test_thin_training_golden_and_errors():
+    from eventpose.data.splits import thin_training
+    from eventpose.errors import InputError
+
+    train = np.array([3, 4, 7, 9, 10, 12, 15], dtype=np.int64)
+    assert thin_training(train).tolist() == train.tolist()
+    assert thin_training(train, stride=3).tolist() == [3, 9, 15]
+    # 7 positions, 3 kept evenly spaced: positions 0, 3, 6
+    assert thin_training(train, max_images=3).tolist() == [3, 9, 15]
+    assert thin_training(train, max_images=2).tolist() == [3, 15]
+    assert thin_training(train, stride=2, max_images=10).tolist() == [3, 7, 10, 15]
+    assert thin_training(train, stride=2, max_images=3).tolist() == [3, 10, 15]
+    for bad in ({"stride": 0}, {"stride": 1.5}, {"stride": True}, {"max_images": 0}, {"max_images": "5"}):
+        with pytest.raises(InputError):
+            thin_training(train, **bad)
+
+
+def test_make_split_thins_the_training_part_only_and_records_it():
+    full = make_split(200, "random", seed=3)
+    thin = make_split(200, "random", seed=3, train_stride=4, max_train_images=20)
+    np.testing.assert_array_equal(thin.val, full.val)
+    np.testing.assert_array_equal(thin.test, full.test)
+    assert len(thin.train) == 20 and np.isin(thin.train, full.train[::4]).all()
+    d = thin.to_dict()
+    assert (d["num_windows"], d["seed"], d["train_stride"], d["max_train_images"]) == (200, 3, 4, 20)
+    back = Split.from_dict(d)
+    np.testing.assert_array_equal(back.train, thin.train)
+    assert (back.num_windows, back.train_stride, back.max_train_images) == (200, 4, 20)
+    # a split written before the thinning keys existed reads as unthinned
+    old = Split.from_dict({"kind": "novel", "train": [0, 1], "val": [2], "test": [3]})
+    assert (old.num_windows, old.seed, old.train_stride, old.max_train_images) == (None, None, 1, None)

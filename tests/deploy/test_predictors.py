@@ -1,0 +1,107 @@
+"""Predictors: a checkpoint (torch) or an export (ONNX Runtime) behind one protocol, picked by the
+path; the old import paths still hand out the same objects."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from conftest import expect_input_error as expect
+from conftest import make_sequence
+
+from eventpose.config import load_config
+from eventpose.data.datasets import PoseNormalizer, model_input
+from eventpose.data.representations import represent
+from eventpose.data.windows import windows_fixed_duration
+from eventpose.deploy.predictors import (
+    OnnxPredictor,
+    Predictor,
+    TorchPredictor,
+    load_predictor,
+)
+from eventpose.models import create_model
+from eventpose.runs.checkpoint import save_checkpoint
+
+SHAPE = (18, 24)  # (height, width) of conftest's sequences
+TINY = dict(input_size=[20, 22], channels=[8, 8, 16], feature_dim=64, num_rows=8, hidden_size=16, fc_dim=32)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    """A run folder whose checkpoint is an untrained tiny splstm-compact (input 20 x 22, not the
+    sensor's 18 x 24; 3 replicated channels) with a normaliser that moves positions."""
+    torch.manual_seed(0)
+    model = create_model("splstm-compact", **TINY, in_channels=3)
+    config = load_config().to_dict()
+    config["data"]["channels"] = 3
+    folder = tmp_path_factory.mktemp("predictors") / "run"
+    save_checkpoint({"model_args": model.model_args, "model_state": model.state_dict(), "config": config,
+                     "normalizer": PoseNormalizer((1.0, 2.0, 3.0), (0.5, 0.25, 2.0)).to_dict(),
+                     "sequences": [{"name": "tiny", "width": SHAPE[1], "height": SHAPE[0], "window_s": 0.004}],
+                     "epoch": 0}, folder / "checkpoints" / "best.pt")
+    return folder
+
+
+def _images():
+    seq = make_sequence()
+    return represent("polarity", seq.events, windows_fixed_duration(seq.events.t, 0.004), SHAPE)
+
+
+def test_load_predictor_of_a_checkpoint_is_the_torch_pipeline(run):
+    predictor = load_predictor(run)
+    assert isinstance(predictor, TorchPredictor) and isinstance(predictor, Predictor)
+    assert predictor.sensor_shape == SHAPE and predictor.window_s == 0.004  # (H, W), from the checkpoint
+    assert predictor.representation == "polarity" and predictor.input_size == (20, 22) and predictor.channels == 3
+    images = _images()
+    poses = predictor.predict(images)
+    # by hand: resize nearest to the model's input, replicate to 3 channels, denormalise
+    x = torch.nn.functional.interpolate(torch.from_numpy(images), size=(20, 22), mode="nearest").expand(-1, 3, -1, -1)
+    with torch.no_grad():
+        raw = predictor.model(x.contiguous()).numpy().astype(np.float64)
+    np.testing.assert_allclose(poses[:, :3], raw[:, :3] * [0.5, 0.25, 2.0] + [1.0, 2.0, 3.0], atol=1e-6)
+    q = raw[:, 3:] / np.linalg.norm(raw[:, 3:], axis=1, keepdims=True)
+    q = np.where(q[:, 3:] < 0, -q, q)
+    np.testing.assert_allclose(poses[:, 3:], q, atol=1e-6)
+    with pytest.raises(ValueError, match=r"event images of shape \(B, C, 18, 24\) expected"):
+        predictor.predict(images[:, :, :10])
+    assert predictor.predict(images[:0]).shape == (0, 7)
+
+
+def test_model_input_resizes_nearest_and_replicates_channels():
+    images = torch.tensor([[[[0.0, 0.5], [1.0, 0.5]]]])  # (1, 1, 2, 2)
+    x = model_input(images, (4, 4), 3)
+    assert x.shape == (1, 3, 4, 4) and x.is_contiguous()
+    assert x[0, 2].tolist() == [[0.0, 0.0, 0.5, 0.5], [0.0, 0.0, 0.5, 0.5], [1.0, 1.0, 0.5, 0.5], [1.0, 1.0, 0.5, 0.5]]
+    assert model_input(images, None, 1) is images  # nothing to do: the very tensor
+
+
+def test_load_predictor_of_an_export_is_onnx_runtime_and_agrees(run, tmp_path):
+    pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnxscript")
+    from eventpose.deploy.export import export_onnx
+
+    path = tmp_path / "tiny.onnx"
+    export_onnx(run, path, check=False)
+    predictor = load_predictor(path, threads=1)
+    assert isinstance(predictor, OnnxPredictor) and isinstance(predictor, Predictor)
+    assert predictor.sensor_shape == SHAPE and predictor.window_s == 0.004 and predictor.representation == "polarity"
+    images = _images()
+    np.testing.assert_allclose(predictor.predict(images), TorchPredictor(run).predict(images), atol=1e-5)
+    expect(lambda: load_predictor(path, mc_samples=4), str(path), "Monte-Carlo sampling needs the checkpoint")
+    expect(lambda: load_predictor(path, device="cuda"), str(path), "runs on the CPU here (device 'cuda' asked for)")
+
+
+def test_the_stream_and_the_predictors_import_no_torch():
+    # an ONNX export relocalizes without torch: only TorchPredictor and the checkpoint's I/O import it
+    code = ("import sys; import eventpose.deploy.stream, eventpose.deploy.predictors, eventpose.runs.checkpoint; "
+            "assert 'torch' not in sys.modules, 'torch imported'")
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+
+
+def test_a_sensor_is_a_height_by_width_shape_inside_and_a_width_by_height_size_at_the_edge():
+    from eventpose.types import Sequence, shape_to_size, size_to_shape
+
+    assert size_to_shape((240, 180)) == (180, 240) == Sequence("s", None, width=240, height=180).shape
+    assert shape_to_size((180, 240)) == (240, 180)
+    assert shape_to_size(size_to_shape([346, 260])) == (346, 260)  # a list from the command line too

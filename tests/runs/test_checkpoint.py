@@ -1,0 +1,119 @@
+"""Checkpoints: what is refused (code to run, missing keys, weights of another shape) is one line."""
+
+import os
+
+import pytest
+import torch
+from conftest import expect_input_error as expect
+
+from eventpose.config import load_config
+from eventpose.models import create_model
+from eventpose.runs.checkpoint import (
+    load_checkpoint,
+    model_from_checkpoint,
+    save_checkpoint,
+)
+
+TINY = dict(input_size=[18, 24], channels=[8, 8, 16], feature_dim=64, num_rows=8, hidden_size=16, fc_dim=32)
+
+
+def tiny_state():
+    model = create_model("splstm-compact", **TINY)
+    return {"model_args": model.model_args, "model_state": model.state_dict(), "config": load_config().to_dict(),
+            "normalizer": {"kind": "identity"}, "sequences": [], "epoch": 0, "best_val": 1.0}
+
+
+class RunsCode:
+    def __reduce__(self):
+        return (os.system, ("echo this should never run",))
+
+
+def test_a_pickle_that_asks_to_run_code_is_refused_and_the_global_named(tmp_path, capfd):
+    path = tmp_path / "evil.pt"
+    torch.save({"format": "eventpose-checkpoint/1", "x": RunsCode()}, path)
+    text = expect(lambda: load_checkpoint(path), str(path), "asks to run code", "refused", "system")
+    assert "PyTorch 2.6" not in text and "weights_only` set to `False`" not in text
+    assert "should never run" not in capfd.readouterr().out
+
+
+def test_a_checkpoint_that_lacks_keys_is_one_line_naming_them(tmp_path):
+    state = tiny_state()
+    del state["normalizer"], state["sequences"]
+    path = save_checkpoint(state, tmp_path / "old.pt")
+    expect(lambda: load_checkpoint(path), str(path), "lacks", "normalizer, sequences")
+
+
+def test_weights_that_do_not_fit_the_model_are_one_line_saying_what_differs(tmp_path):
+    state = tiny_state()
+    state["model_args"] = {**state["model_args"], "hidden_size": 32}  # the weights are of hidden_size 16
+    path = save_checkpoint(state, tmp_path / "other.pt")
+    ckpt = load_checkpoint(path)
+    expect(lambda: model_from_checkpoint(ckpt), str(path), "weights do not fit its model splstm-compact",
+           "of other shapes")
+    state = tiny_state()
+    state["model_state"] = {k: v for k, v in state["model_state"].items() if "lstm" not in k}
+    ckpt = load_checkpoint(save_checkpoint(state, tmp_path / "cut.pt"))
+    expect(lambda: model_from_checkpoint(ckpt), "missing")
+    state = tiny_state()
+    state["model_args"] = {**state["model_args"], "no_such_option": 3}
+    ckpt = load_checkpoint(save_checkpoint(state, tmp_path / "args.pt"))
+    expect(lambda: model_from_checkpoint(ckpt), "cannot be built")
+
+
+def test_find_checkpoint_prefers_the_best_then_the_last_then_a_checkpoints_folder(tmp_path):
+    from eventpose.runs.checkpoint import find_checkpoint
+
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    expect(lambda: find_checkpoint(run), str(run), "not a run folder: no checkpoints/best.pt or checkpoints/last.pt")
+    expect(lambda: load_checkpoint(run), str(run), "not a run folder")  # one rule for both
+    expect(lambda: find_checkpoint(tmp_path / "nowhere"), "no such run folder or checkpoint")
+    state = tiny_state()
+    last = save_checkpoint({**state, "epoch": 2}, run / "checkpoints" / "last.pt")
+    (run / "best.pt").write_bytes(last.read_bytes())  # a stray copy beside the checkpoints folder loses to it
+    assert find_checkpoint(run) == (run, last)
+    best = save_checkpoint({**state, "epoch": 1}, run / "checkpoints" / "best.pt")
+    assert find_checkpoint(run) == (run, best)
+    assert load_checkpoint(run)["epoch"] == 1 and load_checkpoint(run)["path"] == str(best)
+    # the checkpoints folder itself, and a file (its run is the folder above checkpoints/)
+    assert find_checkpoint(run / "checkpoints") == (run / "checkpoints", run / "checkpoints" / "best.pt")
+    assert find_checkpoint(last) == (run, last)
+    assert find_checkpoint(run / "best.pt") == (run, run / "best.pt")
+    with pytest.raises(FileNotFoundError):
+        load_checkpoint(tmp_path / "nowhere.pt")
+
+
+def test_pipeline_from_checkpoint_rebuilds_what_was_saved(tmp_path):
+    from eventpose.data.datasets import PoseNormalizer
+    from eventpose.runs.checkpoint import Pipeline, pipeline_from_checkpoint
+
+    torch.manual_seed(0)
+    model = create_model("splstm-compact", **TINY, in_channels=2)
+    config = load_config().to_dict()
+    config["data"].update(representation="voxel", representation_options={"num_bins": 2})
+    normalizer = PoseNormalizer((1.0, -2.0, 0.5), (0.1, 0.2, 0.3))
+    state = {**tiny_state(), "model_args": model.model_args, "model_state": model.state_dict(), "config": config,
+             "normalizer": normalizer.to_dict()}
+    ckpt = load_checkpoint(save_checkpoint(state, tmp_path / "run" / "checkpoints" / "best.pt"))
+    pipeline = pipeline_from_checkpoint(ckpt)
+    assert isinstance(pipeline, Pipeline) and not pipeline.model.training
+    assert pipeline.input_size == (18, 24) and pipeline.channels == 2  # config.data.channels unset: the model's
+    assert pipeline.representation == "voxel" and pipeline.representation_options == {"num_bins": 2}
+    assert pipeline.normalizer == normalizer and pipeline.config.data.representation == "voxel"
+    x = torch.rand(3, 2, 18, 24)
+    with torch.no_grad():
+        torch.testing.assert_close(pipeline.model(x), model.eval()(x), rtol=0, atol=0)
+    config["data"]["channels"] = 3  # the config's, when it says (images replicated to 3 channels)
+    assert pipeline_from_checkpoint({**ckpt, "config": config}).channels == 3
+    expect(lambda: pipeline_from_checkpoint(ckpt, device="nosuch"), "not a torch device", "nosuch")
+
+
+def test_the_sensor_a_checkpoint_takes_is_height_by_width_and_one_size():
+    from eventpose.runs.checkpoint import checkpoint_sensor_shape
+
+    assert checkpoint_sensor_shape({"sequences": [{"width": 346, "height": 260}, {"width": 346, "height": 260}]}) \
+        == (260, 346)
+    assert checkpoint_sensor_shape({"sequences": [{"name": "older"}]}) == (180, 240)  # DAVIS240C
+    expect(lambda: checkpoint_sensor_shape({"path": "x.pt", "sequences": [{"width": 346, "height": 260},
+                                                                           {"width": 240, "height": 180}]}),
+           "x.pt", "different sensor sizes [(180, 240), (260, 346)]")
