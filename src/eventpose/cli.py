@@ -18,7 +18,11 @@ import os
 import sys
 from pathlib import Path
 
-from eventpose.errors import InputError
+from eventpose.atomic import atomic_path
+from eventpose.config import explicit_keys, load_config
+from eventpose.data.representations import REPRESENTATIONS, is_point_representation
+from eventpose.errors import InputError, printable
+from eventpose.types import shape_to_size, size_to_shape
 
 log = logging.getLogger("eventpose")
 
@@ -60,7 +64,6 @@ def run_inspect(args) -> int:
 
 # ---------------------------------------------------------------------------------------- images
 def add_images(sub) -> None:
-    from eventpose.data.representations import REPRESENTATIONS
 
     p = sub.add_parser("images", help="write a sequence's event images to an .npz")
     p.add_argument("seq", help="sequence folder, .zip, ROS .bag or HDF5 file")
@@ -260,7 +263,6 @@ def add_train(sub) -> None:
 
 
 def run_train(args) -> int:
-    from eventpose.config import explicit_keys, load_config
     from eventpose.training.train import train
 
     flags = {"split": args.split, "model.name": args.model, "optim.epochs": args.epochs,
@@ -308,7 +310,6 @@ def add_prepare(sub) -> None:
 
 
 def run_prepare(args) -> int:
-    from eventpose.config import load_config
     from eventpose.training.train import training_shards
 
     flags = {"data.shard_jobs": args.jobs, "data.shards_dir": args.shards_dir}
@@ -460,12 +461,10 @@ def add_relocalize(sub) -> None:
 def run_relocalize(args) -> int:
     import time
 
-    from eventpose.data.representations import is_point_representation
     from eventpose.deploy.predictors import load_predictor
     from eventpose.deploy.stream import Relocalizer, relocalize_chunks
     from eventpose.io.sources import iter_event_chunks
     from eventpose.io.text import format_float_lines
-    from eventpose.types import shape_to_size, size_to_shape
 
     for flag, value, low in (("--window-ms", args.window_ms, 0.0), ("--window-events", args.window_events, 0),
                              ("--batch", args.batch, 0), ("--threads", args.threads, 0),
@@ -509,7 +508,6 @@ def run_relocalize(args) -> int:
 def _poses_output(path: str):
     """A binary file to write poses to: stdout for "-", else a temporary file that replaces
     ``path`` only when all went well (no partial file after an error)."""
-    from eventpose.atomic import atomic_path
 
     if path == "-":
         try:
@@ -774,7 +772,6 @@ def main(argv: list[str] | None = None) -> int:
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     except OSError as err:  # a missing file, a folder where a file should be, permissions, a symlink loop, ...
-        from eventpose.errors import printable
 
         name = err.filename if getattr(err, "filename", None) else ""
         print(printable(f"eventpose: error: {name}: {err.strerror or err}"), file=sys.stderr)

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from eventpose.atomic import atomic_write_text
 from eventpose.errors import InputError
 
 
@@ -230,6 +231,5 @@ def _toml_value(v: Any) -> str:
 
 
 def save_config(config: TrainConfig, path: str | os.PathLike) -> Path:
-    from eventpose.atomic import atomic_write_text
 
     return atomic_write_text(path, dump_toml(config.to_dict()))

@@ -24,6 +24,8 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
+from eventpose.geometry import interpolate_poses
+
 if TYPE_CHECKING:
     from eventpose.types import PoseArray, Sequence
 
@@ -173,7 +175,6 @@ def sequence_windows(seq: Sequence, *, max_gap_s: float | None = None) -> Window
 def window_labels(windows: Windows, poses) -> "object":
     """The ground-truth pose of each window as a PoseArray: the stamp pose for between-stamp
     windows, otherwise the pose interpolated at ``t_end`` (linear position, slerp rotation)."""
-    from eventpose.geometry import interpolate_poses
 
     if len(windows) and np.all(windows.label_index >= 0):
         return poses.take(windows.label_index)

@@ -38,6 +38,9 @@ import torch.nn.functional as F
 from torch import nn
 
 from eventpose.atomic import atomic_path
+from eventpose.data.datasets import PoseNormalizer, model_input
+from eventpose.data.representations import num_channels, represent, sample_size
+from eventpose.data.windows import windows_fixed_count
 from eventpose.deploy.predictors import (  # the reading side of the format
     INPUT_NAME,
     ONNX_FORMAT,
@@ -46,6 +49,8 @@ from eventpose.deploy.predictors import (  # the reading side of the format
     require_onnx,
 )
 from eventpose.errors import InputError
+from eventpose.geometry import quaternion_angle_deg
+from eventpose.models.inference import outputs_to_poses, time_inference
 from eventpose.runs.checkpoint import (
     DEFAULT_WINDOW_S,
     Pipeline,
@@ -54,6 +59,7 @@ from eventpose.runs.checkpoint import (
     load_checkpoint,
     pipeline_from_checkpoint,
 )
+from eventpose.types import EventArray
 
 __all__ = ["DEFAULT_OPSET", "FORMAT", "INPUT_NAME", "MIN_OPSET", "OUTPUT_NAME", "ExportReport",
            "PoseGraph", "describe_checkpoint", "export_onnx", "pose_graph", "sample_event_images",
@@ -121,7 +127,6 @@ def describe_checkpoint(ckpt: dict, pipeline: Pipeline | None = None) -> dict:
     """The facts an exported graph carries about its pipeline (all JSON-serialisable);
     ``pipeline``: the checkpoint's (:func:`~eventpose.runs.checkpoint.pipeline_from_checkpoint`),
     rebuilt here when not given."""
-    from eventpose.data.representations import num_channels
 
     pipeline = pipeline_from_checkpoint(ckpt) if pipeline is None else pipeline
     entries = ckpt.get("sequences") or []
@@ -154,9 +159,6 @@ def pose_graph(ckpt: dict) -> tuple[PoseGraph, dict]:
 def sample_event_images(info: dict, count: int, *, seed: int = 0, events_per_image: int = 2000) -> np.ndarray:
     """``count`` event images (count, C, H, W) float32 of the graph's representation, made from
     random events (uniform pixels, random polarity): real inputs, not random pixel values."""
-    from eventpose.data.representations import represent
-    from eventpose.data.windows import windows_fixed_count
-    from eventpose.types import EventArray
 
     rng = np.random.default_rng(seed)
     height, width = info["sensor_shape"]
@@ -267,7 +269,6 @@ def export_onnx(
 
     meta["eventpose.version"] = json.dumps(eventpose.__version__)
     onnx.helper.set_model_props(proto, meta)
-    from eventpose.data.representations import sample_size
 
     # (C, H, W) of an event image, (C, N) of a point set
     input_shape = (info["channels"], *sample_size(info["representation"], info["sensor_shape"],
@@ -291,9 +292,6 @@ def export_onnx(
 def _check_parity(graph: PoseGraph, ckpt: dict, info: dict, onnx_path, samples: int, seed: int,
                   report: ExportReport) -> None:
     """Fill the parity fields of ``report``; RuntimeError if ONNX Runtime and torch disagree."""
-    from eventpose.data.datasets import PoseNormalizer, model_input
-    from eventpose.geometry import quaternion_angle_deg
-    from eventpose.models.inference import outputs_to_poses, time_inference
 
     images = sample_event_images(info, samples, seed=seed + 1)
     # eager torch the way evaluation runs it (float64 denormalisation, numpy canonicalisation)

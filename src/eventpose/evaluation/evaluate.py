@@ -44,9 +44,15 @@ from pathlib import Path
 
 import numpy as np
 
-from eventpose.data.splits import Split
+from eventpose.atomic import atomic_write_text
+from eventpose.data.datasets import EventWindowDataset
+from eventpose.data.representations import draw_options
+from eventpose.data.shards import ShardSpec, existing_shard
+from eventpose.data.splits import Split, thin_training
+from eventpose.data.windows import sequence_windows
 from eventpose.device import torch_device
 from eventpose.errors import InputError
+from eventpose.evaluation import plots
 from eventpose.evaluation.floors import (
     EXTRAPOLATION_RATIO,
     FLOORS,
@@ -67,7 +73,14 @@ from eventpose.evaluation.report import (
     robustness_table,
     write_json,
 )
-from eventpose.runs.checkpoint import find_checkpoint
+from eventpose.geometry import interpolate_poses, mean_poses
+from eventpose.io import read_groundtruth, read_sequence, text
+from eventpose.models.inference import predict_poses, time_inference
+from eventpose.runs.checkpoint import (
+    find_checkpoint,
+    load_checkpoint,
+    pipeline_from_checkpoint,
+)
 
 log = logging.getLogger(__name__)
 
@@ -237,14 +250,6 @@ def evaluate_checkpoint(
     (:func:`~eventpose.data.representations.draw_options`, :func:`~eventpose.geometry.mean_poses`);
     its inference time is then that of a batch of ``point_draws`` point sets, one pose.
     """
-    from eventpose.data.datasets import EventWindowDataset
-    from eventpose.data.representations import draw_options
-    from eventpose.data.shards import ShardSpec, existing_shard
-    from eventpose.data.splits import Split, thin_training
-    from eventpose.data.windows import sequence_windows
-    from eventpose.geometry import mean_poses
-    from eventpose.models.inference import predict_poses, time_inference
-    from eventpose.runs.checkpoint import pipeline_from_checkpoint
 
     entries = ckpt["sequences"]
     if len(sequences) != len(entries):
@@ -396,7 +401,6 @@ def _file_stem(name: str) -> str:
 def write_poses(path: str | os.PathLike, t: np.ndarray, poses: np.ndarray) -> Path:
     """Poses (N, 7) at times ``t`` (N,) s, in groundtruth.txt format (``t px py pz qx qy qz qw``,
     t with 9 decimals, the rest exact), atomically."""
-    from eventpose.io import text
 
     poses = np.asarray(poses, dtype=np.float64)
     return text.write_atomic(path, [text.format_float_lines([np.asarray(t, dtype=np.float64), *poses.T])])
@@ -407,7 +411,6 @@ def write_evaluation(evaluation: Evaluation, out_dir: str | os.PathLike, *, plot
     """Write an evaluation's files into ``out_dir`` (see the module docstring); returns
     ``{"results_json", "table_md", "table_csv", "robustness_csv", "predictions": {seq: file},
     "plots": [files]}``, file names relative to ``out_dir``."""
-    from eventpose.atomic import atomic_write_text
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -438,7 +441,6 @@ def write_evaluation(evaluation: Evaluation, out_dir: str | os.PathLike, *, plot
 
 
 def _write_plots(evaluation: Evaluation, out: Path, stems: dict, metrics_csv) -> list[str]:
-    from eventpose.evaluation import plots
     results = evaluation.results
     label = f"{results['model']}, {results['split']} split"
     written = []
@@ -493,9 +495,6 @@ def evaluate_run(
     ``write``, RUN/eval/ is written and the
     dict gains "files" (relative to RUN/eval) and "eval_dir". InputError for a run without a
     checkpoint or data that does not match the run."""
-    from eventpose.data.representations import draw_options
-    from eventpose.io import read_sequence
-    from eventpose.runs.checkpoint import load_checkpoint
 
     folder, ckpt_path = find_checkpoint(run)
     ckpt = load_checkpoint(ckpt_path)
@@ -527,8 +526,6 @@ def score_poses(poses_path: str | os.PathLike, gt_path: str | os.PathLike) -> di
     times (linear position, slerp rotation). Poses outside the ground truth's time span are
     dropped and counted. Returns {"poses", "groundtruth", "num_poses", "num_scored",
     "num_dropped", the four figures (m, deg)}; InputError when no pose can be scored."""
-    from eventpose.geometry import interpolate_poses
-    from eventpose.io import read_groundtruth
 
     poses = read_groundtruth(poses_path)
     gt = read_groundtruth(gt_path)

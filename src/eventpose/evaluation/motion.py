@@ -45,7 +45,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from eventpose.evaluation.baselines import mean_pose, oracle_nearest_poses
 from eventpose.geometry import (
+    mean_quaternion,
     quaternion_angle_deg,
     quaternion_conjugate,
     quaternion_multiply,
@@ -125,7 +127,6 @@ def novel_split_solvability(poses: PoseArray, *, train_fraction: float = 0.7, re
     """``revisit_share``, ``oracle_to_mean_position``, ``oracle_to_mean_orientation`` of the novel
     split of ``poses`` (the first ``train_fraction`` of the poses in time train); see the module
     docstring. None when either part is empty."""
-    from eventpose.evaluation.baselines import mean_pose, oracle_nearest_poses
 
     num_train = int(round(train_fraction * len(poses)))
     if num_train == 0 or num_train == len(poses):
@@ -156,7 +157,6 @@ def motion_statistics(poses: PoseArray, *, lag_s: float = 0.05, train_fraction: 
     :data:`STATISTICS`; spreads are {"median", "p95", "max"}, ``position_std_m`` a list of 3.
     A figure that cannot be computed (fewer than 2 poses, an empty part, no motion) is None, so
     the dict is plain JSON."""
-    from eventpose.geometry import mean_quaternion
 
     if len(poses) < 2:
         empty = spread(np.empty(0))

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from eventpose.atomic import atomic_path
+from eventpose.evaluation.metrics import orientation_error_deg
 
 _POSITION_LABEL = "position error (m)"
 _ORIENTATION_LABEL = "orientation error (deg)"
@@ -98,7 +99,6 @@ def plot_trajectory(t: np.ndarray, pred: np.ndarray, gt: np.ndarray, path: str |
     """Predicted vs ground-truth trajectory over time: x, y, z (m) in three stacked panels (the
     truth as a line, the predictions as dots), and the orientation error (deg) below.
     ``t`` (N,) s; ``pred``, ``gt`` (N, 7) [p (m), q (qx qy qz qw)] at those times."""
-    from eventpose.evaluation.metrics import orientation_error_deg
 
     t = np.asarray(t, dtype=np.float64).reshape(-1)
     pred = np.asarray(pred, dtype=np.float64)

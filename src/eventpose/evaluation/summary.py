@@ -17,6 +17,7 @@ from eventpose.data.windows import (
     sequence_windows,
     window_labels,
 )
+from eventpose.evaluation.motion import motion_statistics
 from eventpose.types import Sequence
 
 __all__ = ["draw_event_images", "sequence_windows", "summarize_sequence", "write_images_npz"]
@@ -27,7 +28,6 @@ def summarize_sequence(seq: Sequence, *, motion: bool = True) -> dict:
     max_gap_s (largest gap between ground-truth stamps, s), event_rate_m_per_s (mean, millions of
     events per second); with ``motion`` and ground truth, "motion": the ground truth's
     :func:`eventpose.evaluation.motion.motion_statistics` (None without ground truth)."""
-    from eventpose.evaluation.motion import motion_statistics
 
     events = seq.events
     poses = seq.poses

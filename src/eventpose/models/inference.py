@@ -10,6 +10,7 @@ import torch
 
 from eventpose.data.datasets import EventWindowDataset, PoseNormalizer
 from eventpose.geometry import canonicalize_quaternion, normalize_quaternion
+from eventpose.models import MCDropout, predict_mc
 
 
 @dataclass(frozen=True)
@@ -23,7 +24,6 @@ class Prediction:
 
 
 def has_mc_dropout(model: torch.nn.Module) -> bool:
-    from eventpose.models import MCDropout
 
     return any(isinstance(m, MCDropout) for m in model.modules())
 
@@ -53,7 +53,6 @@ def predict_poses(
     A model with Monte-Carlo dropout (``bayesian-posenet``) is sampled ``mc_samples`` times
     (40 when None; 0 means a deterministic pass) and the mean pose returned with its spread.
     """
-    from eventpose.models import predict_mc
 
     model = model.to(device).eval()
     use_mc = has_mc_dropout(model) and (mc_samples is None or mc_samples > 0)

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from eventpose.errors import InputError
+from eventpose.io import write_sequence
 from eventpose.simulate.esim import (
     EventSimulatorConfig,
     sample_contrast_thresholds,
@@ -133,7 +134,6 @@ def write_simulated_sequence(out: str | os.PathLike, scene: str, motion: str, du
     calib.txt, via :func:`eventpose.io.write_sequence`); with ``frames_hz`` also intensity frames
     like the DAVIS's APS (images.txt ``t images/frame_XXXXXXXX.png``, 8-bit gamma-encoded PNGs).
     ``kwargs`` go to :func:`simulate_sequence`. Returns the folder."""
-    from eventpose.io import write_sequence
 
     seq = simulate_sequence(scene, motion, duration_s, seed, rate_hz, progress=progress, **kwargs)
     # events.txt carries no sensor size; a non-default one goes into a "width height" first line

@@ -49,10 +49,17 @@ import cv2
 import numpy as np
 
 from eventpose.errors import InputError
+from eventpose.evaluation.motion import (
+    count_swings,
+    first_component,
+    lagged_speeds,
+    rotation_vectors,
+)
 from eventpose.geometry import (
     axis_angle_to_quaternion,
     canonicalize_quaternion,
     matrix_to_quaternion,
+    mean_quaternion,
     quaternion_angle_deg,
     quaternion_multiply,
 )
@@ -418,13 +425,6 @@ def make_trajectory(motion: str, duration_s: float, rng: np.random.Generator, *,
 def _calibrate(spec: MotionSpec, duration_s: float, main: _Band, shake: _Band, envelope: _Band) -> Trajectory:
     """Solve amplitudes, phase rates and jitter weights so the path's statistics meet ``spec``'s
     targets (fixed-point steps; each target moves mostly with one unknown)."""
-    from eventpose.evaluation.motion import (
-        count_swings,
-        first_component,
-        lagged_speeds,
-        rotation_vectors,
-    )
-    from eventpose.geometry import mean_quaternion
 
     t = np.linspace(0.0, duration_s, max(int(duration_s * CALIBRATION_RATE_HZ), 400) + 1)
     first = t <= TRAIN_FRACTION * duration_s

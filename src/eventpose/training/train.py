@@ -41,12 +41,16 @@ import torch
 
 from eventpose.atomic import atomic_write_text
 from eventpose.config import TrainConfig, resumed_config, save_config
+from eventpose.data.augment import Augmentation
 from eventpose.data.datasets import EventWindowDataset, PoseNormalizer
+from eventpose.data.representations import num_channels
+from eventpose.data.shards import ShardSpec, prepare_shards
 from eventpose.data.splits import Split, make_split
 from eventpose.data.windows import sequence_windows
 from eventpose.device import torch_device
 from eventpose.errors import InputError
 from eventpose.evaluation.metrics import pose_errors, summarize_errors
+from eventpose.models import create_model
 from eventpose.models.inference import outputs_to_poses
 from eventpose.runs.checkpoint import input_channels, load_checkpoint, save_checkpoint
 from eventpose.runs.folder import locked_run, start_run
@@ -57,6 +61,7 @@ from eventpose.training.distributed import (
     process_device,
     process_group,
 )
+from eventpose.training.losses import build_loss
 from eventpose.types import Sequence
 
 log = logging.getLogger(__name__)
@@ -117,7 +122,6 @@ def prepare_data(config: TrainConfig, sequences: list[Sequence], model: torch.nn
             normalizer = PoseNormalizer.identity()
     common = dict(representation=dc.representation, representation_options=dc.representation_options,
                   input_size=model.input_size, normalizer=normalizer, channels=input_channels(config.data.channels, model.model_args))
-    from eventpose.data.augment import Augmentation
 
     augmentation = Augmentation.from_dict(dc.augment)
     train_shards = val_shards = [None] * len(sequences)
@@ -140,8 +144,6 @@ def training_shards(config: TrainConfig, sequences: list[Sequence], windows: lis
     anew from the events every time). Under several processes (``group``) rank 0 prepares them
     first; the others then find them (or, on a machine that does not share the folder, prepare
     their own). ``progress``: a bar on rank 0."""
-    from eventpose.data.augment import Augmentation
-    from eventpose.data.shards import ShardSpec, prepare_shards
 
     dc = config.data
     if windows is None:
@@ -165,7 +167,6 @@ def training_shards(config: TrainConfig, sequences: list[Sequence], windows: lis
 
 
 def build_model(config: TrainConfig, sequences_channels: int) -> torch.nn.Module:
-    from eventpose.models import create_model
 
     options = dict(config.model.options)
     options.setdefault("in_channels", config.data.channels or sequences_channels)
@@ -354,7 +355,6 @@ def restore_or_start(config: TrainConfig, sequences: list[Sequence], out: Path, 
     device = process_device(group, torch_device(config.device))
 
     torch.manual_seed(config.seed)
-    from eventpose.data.representations import num_channels
 
     model = build_model(config, num_channels(config.data.representation, **config.data.representation_options))
     if init is not None:
@@ -371,7 +371,6 @@ def restore_or_start(config: TrainConfig, sequences: list[Sequence], out: Path, 
     if config.channels_last:
         model.to(memory_format=torch.channels_last)
 
-    from eventpose.training.losses import build_loss
 
     # the learned weighting has no beta: it learns the balance itself
     loss_options = {"beta": config.loss.beta} if config.loss.beta is not None and config.loss.name != "learned" else {}

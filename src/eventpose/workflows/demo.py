@@ -17,6 +17,12 @@ from importlib import resources
 from pathlib import Path
 from typing import Callable
 
+from eventpose.config import load_config
+from eventpose.evaluation.evaluate import evaluate_run
+from eventpose.io import read_sequence, write_sequence
+from eventpose.simulate import GENERATOR_VERSION, simulate_sequence
+from eventpose.training.train import train
+
 log = logging.getLogger(__name__)
 
 DEMO_SCENE, DEMO_MOTION = "shapes", "rotation"
@@ -46,11 +52,6 @@ def run_demo(
     """Simulate, train, evaluate. Writes ``out/data/shapes_6dof`` (the simulated sequence, kept
     and reused if it is already there with the same settings), ``out/run`` (the run folder) and
     ``out/run/eval`` (table and plots). Returns evaluate's results plus timings."""
-    from eventpose.config import load_config
-    from eventpose.evaluation.evaluate import evaluate_run
-    from eventpose.io import read_sequence, write_sequence
-    from eventpose.simulate import GENERATOR_VERSION, simulate_sequence
-    from eventpose.training.train import train
 
     out = Path(out)
     seq_dir = out / "data" / f"{DEMO_SCENE}_{DEMO_MOTION}"

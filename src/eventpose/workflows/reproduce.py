@@ -16,8 +16,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from eventpose.config import TrainConfig, load_config
 from eventpose.errors import InputError
+from eventpose.evaluation.evaluate import (
+    evaluate_checkpoint,
+    merge_evaluations,
+    write_evaluation,
+)
+from eventpose.io import read_sequence
+from eventpose.models.points import POINT_MODELS
+from eventpose.runs.checkpoint import find_checkpoint, load_checkpoint
 from eventpose.simulate import PAPER_NOVEL_SPLIT, PAPER_RANDOM_SPLIT
+from eventpose.training.train import train
+from eventpose.workflows.demo import packaged_config
 
 log = logging.getLogger(__name__)
 
@@ -81,7 +92,6 @@ def default_config_for(model: str, split: str = "random") -> str:
     >>> default_config_for("pep-tiny", "random"), default_config_for("splstm-compact", "novel")
     ('points', 'novel')
     """
-    from eventpose.models.points import POINT_MODELS
 
     if model in ("splstm-vgg16",):
         return "paper"
@@ -109,15 +119,6 @@ def reproduce(
     A run whose best checkpoint exists is evaluated again, not retrained (delete it to redo it).
     ``jobs`` > 1 trains that many runs at once, one a worker process (:func:`train_runs`).
     Returns {"random": results, "novel": results} in results.json's schema."""
-    from eventpose.config import load_config
-    from eventpose.evaluation.evaluate import (
-        evaluate_checkpoint,
-        merge_evaluations,
-        write_evaluation,
-    )
-    from eventpose.io import read_sequence
-    from eventpose.runs.checkpoint import find_checkpoint, load_checkpoint
-    from eventpose.workflows.demo import packaged_config
 
     if jobs < 1:
         raise InputError("--jobs must be at least 1", value=jobs)
@@ -205,9 +206,6 @@ def _start_worker(slots, jobs: int) -> None:
 def _train_run(task: RunTask, progress: bool) -> None:
     import dataclasses
 
-    from eventpose.config import TrainConfig
-    from eventpose.io import read_sequence
-    from eventpose.training.train import train
 
     cfg = TrainConfig.from_dict(task.config)
     if _worker_slot is not None and cfg.device == "cuda":  # in a worker of train_runs: its own GPU
