@@ -18,11 +18,9 @@ import os
 import sys
 from pathlib import Path
 
-from eventpose.atomic import atomic_path
 from eventpose.config import explicit_keys, load_config
-from eventpose.data.representations import REPRESENTATIONS, is_point_representation
+from eventpose.data.representations import REPRESENTATIONS
 from eventpose.errors import InputError, printable
-from eventpose.types import shape_to_size, size_to_shape
 
 log = logging.getLogger("eventpose")
 
@@ -459,12 +457,7 @@ def add_relocalize(sub) -> None:
 
 
 def run_relocalize(args) -> int:
-    import time
-
-    from eventpose.deploy.predictors import load_predictor
-    from eventpose.deploy.stream import Relocalizer, relocalize_chunks
-    from eventpose.io.sources import iter_event_chunks
-    from eventpose.io.text import format_float_lines
+    from eventpose.deploy.stream import DEFAULT_MAX_GAP_S, relocalize_stream
 
     for flag, value, low in (("--window-ms", args.window_ms, 0.0), ("--window-events", args.window_events, 0),
                              ("--batch", args.batch, 0), ("--threads", args.threads, 0),
@@ -473,51 +466,33 @@ def run_relocalize(args) -> int:
         if value is not None and not value > low:
             raise InputError(f"{flag} must be {'positive' if low == 0 else 'at least 0'}", path="command line",
                              value=value)
-    predictor = load_predictor(args.checkpoint, device=args.device, threads=args.threads, mc_samples=args.mc_samples)
-    if args.point_draws > 1 and not is_point_representation(predictor.representation):
-        raise InputError(f"--point-draws is for a point model; this one reads {predictor.representation!r} images",
-                         path=args.checkpoint, value=args.point_draws)
-    relocalizer = Relocalizer(predictor, window_s=None if args.window_ms is None else args.window_ms / 1e3,
-                              window_events=args.window_events, batch_size=args.batch, point_draws=args.point_draws,
-                              **({} if args.max_gap_s is None else {"max_gap_s": args.max_gap_s}))
-    # the sensor is a (height, width) shape inside; --sensor-size and the readers say (width, height)
-    width, height = shape_to_size(predictor.sensor_shape)
-    if args.sensor_size and size_to_shape(args.sensor_size) != tuple(predictor.sensor_shape):
-        raise InputError(f"the model takes events of a {width} x {height} sensor", path="--sensor-size",
-                         value=" ".join(map(str, args.sensor_size)))
-    from_stdin = args.events == "-"
-    # events without a 'width height' first line are taken to come from the model's sensor
-    chunks = iter_event_chunks(args.events, sensor_size=(width, height), sort=args.sort, use_cache=not args.no_cache,
-                               progress=not (from_stdin or args.no_progress) and sys.stderr.isatty())
-    t_start = time.perf_counter()
     with _poses_output(args.out) as out:
-        for poses in relocalize_chunks(relocalizer, chunks, name="<stdin>" if from_stdin else args.events):
-            out.write(format_float_lines([poses.t, *poses.position.T, *poses.quaternion.T]))
-            if args.out == "-":
-                out.flush()
-    wall_s = max(time.perf_counter() - t_start, 1e-9)
-    r = relocalizer
-    window = f"{r.window_events} events" if r.window_events else f"{r.window_s * 1e3:g} ms"
-    _say(f"{r.num_windows} windows ({window}) from {r.num_events} events in {wall_s:.2f} s: "
-         f"{r.num_windows / wall_s:.1f} windows/s, real-time factor {r.duration_s / wall_s:.2f} "
-         f"({r.duration_s:.3f} s of events)")
+        report = relocalize_stream(
+            args.checkpoint, args.events, out, window_s=None if args.window_ms is None else args.window_ms / 1e3,
+            window_events=args.window_events, batch_size=args.batch,
+            max_gap_s=DEFAULT_MAX_GAP_S if args.max_gap_s is None else args.max_gap_s, device=args.device,
+            threads=args.threads, mc_samples=args.mc_samples, point_draws=args.point_draws,
+            sensor_size=tuple(args.sensor_size) if args.sensor_size else None, sort=args.sort,
+            use_cache=not args.no_cache, progress=not args.no_progress and sys.stderr.isatty())
+    _say(f"{report.num_windows} windows ({report.window}) from {report.num_events} events in {report.wall_s:.2f} s: "
+         f"{report.windows_per_s:.1f} windows/s, real-time factor {report.real_time_factor:.2f} "
+         f"({report.duration_s:.3f} s of events)")
     return 0
 
 
 @contextlib.contextmanager
 def _poses_output(path: str):
-    """A binary file to write poses to: stdout for "-", else a temporary file that replaces
-    ``path`` only when all went well (no partial file after an error)."""
-
-    if path == "-":
-        try:
-            yield sys.stdout.buffer
-            sys.stdout.buffer.flush()
-        except BrokenPipeError:  # the reader went away (| head): stop quietly
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    """Where relocalize writes: stdout's binary stream for "-" (a reader that goes away, as
+    ``| head`` does, ends the command quietly), else the path itself (written atomically by the
+    library)."""
+    if path != "-":
+        yield path
         return
-    with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        yield f
+    try:
+        yield sys.stdout.buffer
+        sys.stdout.buffer.flush()
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
 
 
 # ---------------------------------------------------------------------------------------- export
@@ -591,50 +566,22 @@ def run_convert(args) -> int:
 
 # ----------------------------------------------------------------------------------------- bench
 def add_bench(sub) -> None:
+    from eventpose.workflows.bench import benchmarks_main, source_checkout
+
     help_text = "run the benchmarks and write their BENCHMARKS.md rows (from a source checkout)"
-    repo = _find_benchmarks()
-    if repo is None:
+    root = source_checkout()
+    if root is None:
         # no benchmarks/ to take the options from: accept anything, and run_bench says why it cannot run
         p = sub.add_parser("bench", help=help_text, prefix_chars="\0", add_help=False)
         p.add_argument("rest", nargs="*", help=argparse.SUPPRESS)
         return
-    p = sub.add_parser("bench", help=help_text)
-    _import_benchmarks(repo)
-    from benchmarks.__main__ import add_arguments
-
-    add_arguments(p)
-
-
-def _find_benchmarks() -> Path | None:
-    """The source checkout holding benchmarks/ (it is not part of the installed package): the
-    checkout an editable install points into, else the current folder or one above it, when it is
-    eventpose's (its pyproject.toml names eventpose)."""
-    import eventpose
-
-    candidates = [Path(eventpose.__file__).resolve().parents[2], Path.cwd(), *Path.cwd().parents]
-    for root in candidates:
-        pyproject = root / "pyproject.toml"
-        if ((root / "benchmarks" / "__init__.py").is_file() and pyproject.is_file()
-                and 'name = "eventpose"' in pyproject.read_text(errors="replace")):
-            return root
-    return None
-
-
-def _import_benchmarks(root: Path) -> None:
-    if str(root) not in sys.path:
-        sys.path.insert(0, str(root))
+    benchmarks_main(root).add_arguments(sub.add_parser("bench", help=help_text))
 
 
 def run_bench(args) -> int:
-    root = _find_benchmarks()
-    if root is None:
-        raise InputError("'eventpose bench' runs from a source checkout of eventpose: no benchmarks/ here, "
-                         "above, or beside the installed package (clone the repository and run it there)",
-                         path=Path.cwd())
-    _import_benchmarks(root)
-    from benchmarks.__main__ import run_from_args
+    from eventpose.workflows.bench import benchmarks_main
 
-    return run_from_args(args)
+    return benchmarks_main().run_from_args(args)
 
 
 COMMANDS = {

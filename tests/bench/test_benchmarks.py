@@ -416,8 +416,9 @@ def test_gpu_script_quick_on_cpu(tmp_path, monkeypatch):
 
 def test_cli_bench_without_a_checkout(monkeypatch, capsys):
     from eventpose import cli
+    from eventpose.workflows import bench
 
-    monkeypatch.setattr(cli, "_find_benchmarks", lambda: None)
+    monkeypatch.setattr(bench, "source_checkout", lambda: None)
     assert cli.main(["bench", "--quick"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("eventpose: error: ") and "source checkout" in err[0]

@@ -576,7 +576,7 @@ def test_point_draws_are_refused_for_an_image_model(trained, tmp_path, capsys):
     out = tmp_path / "poses.txt"
     code = main(["relocalize", "--checkpoint", str(run), "--events", str(seq), "--out", str(out), "--point-draws", "2"])
     err = capsys.readouterr().err
-    assert code != 0 and "--point-draws is for a point model" in err and not out.exists()
+    assert code != 0 and "point draws are for a point model" in err and not out.exists()
     code = main(["evaluate", str(run), "--data", str(seq), "--point-draws", "2", "--fractions", "none", "--no-plots"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code != 0 and len(err) == 1 and "point draws are for a point model" in err[0] and "best.pt" in err[0], err

@@ -25,24 +25,29 @@ from __future__ import annotations
 
 import math
 import os
+import time
 from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import BinaryIO
 
 import numpy as np
 
+from eventpose.atomic import atomic_path
 from eventpose.data.representations import draw_options, represent
 from eventpose.data.windows import (
     Windows,
     fixed_duration_range,
     num_fixed_duration_windows,
 )
-from eventpose.deploy.predictors import (
-    Predictor,
-)
+from eventpose.deploy.predictors import Predictor, load_predictor
 from eventpose.errors import InputError
 from eventpose.geometry import mean_poses
+from eventpose.io.ecd import format_pose_lines
+from eventpose.io.sources import iter_event_chunks
 from eventpose.types import EventArray, PoseArray, shape_to_size, size_to_shape
 
-__all__ = ["DEFAULT_BATCH_SIZE", "DEFAULT_MAX_GAP_S", "Relocalizer", "relocalize_chunks"]
+__all__ = ["DEFAULT_BATCH_SIZE", "DEFAULT_MAX_GAP_S", "Relocalizer", "StreamReport", "relocalize_chunks",
+           "relocalize_stream"]
 
 #: windows predicted at once
 DEFAULT_BATCH_SIZE = 16
@@ -290,3 +295,73 @@ def relocalize_chunks(relocalizer: Relocalizer, chunks, *, name: str | os.PathLi
                 raise InputError(err.message, path=name, value=err.value) from None
             raise
     yield from relocalizer.iter_flush()
+
+
+@dataclass(frozen=True)
+class StreamReport:
+    """What a :func:`relocalize_stream` did: ``num_windows`` poses written, from ``num_events``
+    events spanning ``duration_s`` of stream, in ``wall_s`` seconds; ``window`` says the windows
+    (``"5 ms"`` or ``"2000 events"``)."""
+
+    num_windows: int
+    num_events: int
+    duration_s: float
+    wall_s: float
+    window: str
+
+    @property
+    def windows_per_s(self) -> float:
+        return self.num_windows / max(self.wall_s, 1e-9)
+
+    @property
+    def real_time_factor(self) -> float:
+        """Seconds of stream relocalized per second of wall time (above 1: faster than real time)."""
+        return self.duration_s / max(self.wall_s, 1e-9)
+
+
+def relocalize_stream(model: str | os.PathLike, events: str | os.PathLike, out: str | os.PathLike | BinaryIO, *,
+                      window_s: float | None = None, window_events: int | None = None,
+                      batch_size: int = DEFAULT_BATCH_SIZE, max_gap_s: float = DEFAULT_MAX_GAP_S,
+                      device: str = "cpu", threads: int | None = None, mc_samples: int = 0, point_draws: int = 1,
+                      sensor_size: tuple[int, int] | None = None, sort: bool = False, use_cache: bool = True,
+                      progress: bool = False) -> StreamReport:
+    """The poses of an event stream, written as its windows close: what ``eventpose relocalize``
+    does.
+
+    ``model``: a checkpoint, a run folder or an exported ``.onnx`` (:func:`load_predictor`);
+    ``events``: any source :func:`~eventpose.io.sources.iter_event_chunks` reads (``"-"``:
+    stdin, read as it arrives); events without a ``width height`` first line are taken to come
+    from the model's sensor. ``out``: a path (written to a temporary file that replaces it only
+    when the whole stream went well) or a binary stream (written and flushed after every batch,
+    e.g. stdout). The pose lines are groundtruth.txt's (:func:`~eventpose.io.ecd.format_pose_lines`),
+    stamped at the window ends. ``sensor_size`` (width, height): the sensor the events come from,
+    checked against the model's. The rest as :class:`Relocalizer` takes them. InputError for a
+    point-draw count with an image model, a sensor the model does not take, or bad events.
+    """
+    predictor = load_predictor(model, device=device, threads=threads, mc_samples=mc_samples)
+    try:
+        relocalizer = Relocalizer(predictor, window_s=window_s, window_events=window_events, batch_size=batch_size,
+                                  max_gap_s=max_gap_s, point_draws=point_draws)
+    except ValueError as err:
+        raise InputError(str(err), path=model) from None
+    # the sensor is a (height, width) shape inside; sizes at the edge are (width, height)
+    width, height = shape_to_size(predictor.sensor_shape)
+    if sensor_size is not None and size_to_shape(sensor_size) != tuple(predictor.sensor_shape):
+        raise InputError(f"the model takes events of a {width} x {height} sensor", path="--sensor-size",
+                         value=" ".join(map(str, sensor_size)))
+    from_stdin = os.fspath(events) == "-"
+    chunks = iter_event_chunks(events, sensor_size=(width, height), sort=sort, use_cache=use_cache,
+                               progress=progress and not from_stdin)
+    t_start = time.perf_counter()
+    poses = relocalize_chunks(relocalizer, chunks, name="<stdin>" if from_stdin else events)
+    if isinstance(out, (str, os.PathLike)):
+        with atomic_path(out) as tmp, open(tmp, "wb") as f:
+            for batch in poses:
+                f.write(format_pose_lines(batch))
+    else:
+        for batch in poses:
+            out.write(format_pose_lines(batch))
+            out.flush()
+    r = relocalizer
+    return StreamReport(r.num_windows, r.num_events, r.duration_s, time.perf_counter() - t_start,
+                        f"{r.window_events} events" if r.window_events else f"{r.window_s * 1e3:g} ms")

@@ -75,12 +75,14 @@ from eventpose.evaluation.report import (
 )
 from eventpose.geometry import interpolate_poses, mean_poses
 from eventpose.io import read_groundtruth, read_sequence, text
+from eventpose.io.ecd import format_pose_lines
 from eventpose.models.inference import predict_poses, time_inference
 from eventpose.runs.checkpoint import (
     find_checkpoint,
     load_checkpoint,
     pipeline_from_checkpoint,
 )
+from eventpose.types import PoseArray
 
 log = logging.getLogger(__name__)
 
@@ -401,9 +403,7 @@ def _file_stem(name: str) -> str:
 def write_poses(path: str | os.PathLike, t: np.ndarray, poses: np.ndarray) -> Path:
     """Poses (N, 7) at times ``t`` (N,) s, in groundtruth.txt format (``t px py pz qx qy qz qw``,
     t with 9 decimals, the rest exact), atomically."""
-
-    poses = np.asarray(poses, dtype=np.float64)
-    return text.write_atomic(path, [text.format_float_lines([np.asarray(t, dtype=np.float64), *poses.T])])
+    return text.write_atomic(path, [format_pose_lines(PoseArray.from_array(t, poses))])
 
 
 def write_evaluation(evaluation: Evaluation, out_dir: str | os.PathLike, *, plots: bool = True,

@@ -518,6 +518,17 @@ class _Named:
 WRITE_CHUNK_EVENTS = 1 << 20
 
 
+def format_pose_lines(poses: PoseArray) -> bytes:
+    """Poses as groundtruth.txt lines, ``t px py pz qx qy qz qw``: t (s) with 9 decimals, the
+    rest in the shortest form that reads back exactly. The one writer of the pose format (the
+    dataset's ground truth, evaluate's predictions, relocalize's stream).
+
+    >>> format_pose_lines(PoseArray.from_array(np.array([0.5]), np.array([[1.0, 2, 3, 0, 0, 0, 1]])))
+    b'0.500000000 1.0 2.0 3.0 0.0 0.0 0.0 1.0\\n'
+    """
+    return text.format_float_lines([poses.t, *poses.position.T, *poses.quaternion.T])
+
+
 def write_sequence(folder: str | os.PathLike, seq: Sequence, *, write_header: bool = False) -> Path:
     """Write ``seq`` in the Event Camera Dataset layout into ``folder`` (created if needed):
     events.txt (``t x y p``, t with 9 decimals, p as 0/1; a first line ``width height`` when
@@ -540,9 +551,7 @@ def write_sequence(folder: str | os.PathLike, seq: Sequence, *, write_header: bo
 
     atomic_write_pieces(folder / EVENTS_FILE, event_pieces())
     if seq.poses is not None:
-        poses = seq.poses
-        pose_columns = [poses.t, *poses.position.T, *poses.quaternion.T]
-        atomic_write_pieces(folder / GROUNDTRUTH_FILE, [text.format_float_lines(pose_columns)])
+        atomic_write_pieces(folder / GROUNDTRUTH_FILE, [format_pose_lines(seq.poses)])
     if seq.calibration is not None:
         c = seq.calibration
         line = " ".join(repr(float(v)) for v in (c.fx, c.fy, c.cx, c.cy, *c.distortion)) + "\n"
