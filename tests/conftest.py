@@ -1,12 +1,25 @@
-"""Shared fixtures: tiny hand-made sequences (no downloads)."""
+"""Shared fixtures: tiny hand-made sequences (no downloads).
+
+The tests are grouped by layer (core, io, simulate, data, models, runs, training, evaluation,
+deploy, workflows, cli, bench), one folder each. Some take a helper from another layer's test
+module (``from test_train import tiny_config``), so every layer folder is on ``sys.path``
+from the start, whatever the order pytest collects them in.
+"""
 
 from __future__ import annotations
+
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from eventpose.errors import InputError
 from eventpose.types import EventArray, PoseArray, Sequence
+
+for _layer in sorted(p for p in Path(__file__).parent.iterdir() if p.is_dir() and not p.name.startswith((".", "_"))):
+    if str(_layer) not in sys.path:
+        sys.path.append(str(_layer))
 
 
 def make_sequence(num_poses: int = 41, rate_hz: float = 200.0, events_per_window: int = 50, *,
