@@ -1,1 +1,1 @@
-"""Layer 2, the pipeline from a sequence to training samples: windows, representations, augmentations, splits, datasets, shards."""
+"""The pipeline from a sequence to training samples: windows, representations, augmentations, splits, datasets, shards."""

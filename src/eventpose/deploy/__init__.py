@@ -1,1 +1,1 @@
-"""Layer 6, deployment: predictors, the streaming relocalizer and ONNX export."""
+"""Deployment: predictors, the streaming relocalizer and ONNX export."""

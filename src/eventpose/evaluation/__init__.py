@@ -1,1 +1,1 @@
-"""Layer 5, evaluation: metrics, floors, baselines, tables, plots and the evaluation of a run."""
+"""Evaluation: metrics, floors, baselines, tables, plots and the evaluation of a run."""

@@ -1,1 +1,1 @@
-"""Layer 4, the run contract: checkpoints and the run folder."""
+"""The run contract: checkpoints and the run folder."""

@@ -1,1 +1,1 @@
-"""Layer 5, training: the loop, its losses, its batches and its processes."""
+"""Training: the loop, its losses, its batches and its processes."""

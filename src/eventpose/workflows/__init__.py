@@ -1,1 +1,1 @@
-"""Layer 7, whole workflows: the demo and the paper's protocol."""
+"""Whole workflows: the demo and the paper's protocol."""
