@@ -385,7 +385,7 @@ def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], No
     RuntimeError when a run did not train or test on the windows its floors were fitted on."""
     import torch
 
-    from eventpose.evaluation.summary import sequence_windows
+    from eventpose.data.windows import sequence_windows
     from eventpose.io import read_sequence
     from eventpose.simulate import GENERATOR_VERSION, simulate_suite, simulation_stamp
 

@@ -287,7 +287,7 @@ def test_accuracy_floors_once_per_split_on_the_models_windows(tmp_path):
     from dataclasses import replace
 
     from benchmarks import bench_accuracy as acc
-    from eventpose.evaluation.summary import sequence_windows
+    from eventpose.data.windows import sequence_windows
     from eventpose.io import read_sequence
     from eventpose.training.train import run_split
 

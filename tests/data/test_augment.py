@@ -9,9 +9,8 @@ from conftest import make_sequence
 
 from eventpose.data.augment import Augmentation, augment_windows
 from eventpose.data.datasets import EventWindowDataset
-from eventpose.data.windows import Windows
+from eventpose.data.windows import Windows, sequence_windows
 from eventpose.errors import InputError
-from eventpose.evaluation.summary import sequence_windows
 from eventpose.types import EventArray
 
 SHAPE = (18, 24)

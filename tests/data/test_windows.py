@@ -116,9 +116,6 @@ def test_sequence_windows_are_the_papers_and_need_ground_truth():
 
     with pytest.raises(ValueError, match="tiny has no ground truth"):
         sequence_windows(replace(seq, poses=None))
-    # the summary module still hands it out (train and evaluate used to import it from there)
-    from eventpose.evaluation import summary
-    assert summary.sequence_windows is sequence_windows
 
 
 def test_groundtruth_gaps_and_the_longest_interval():

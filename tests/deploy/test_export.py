@@ -11,11 +11,11 @@ pytest.importorskip("onnxscript")
 from eventpose.cli import main  # noqa: E402
 from eventpose.config import load_config  # noqa: E402
 from eventpose.data.datasets import EventWindowDataset, PoseNormalizer  # noqa: E402
+from eventpose.data.windows import sequence_windows
 from eventpose.deploy import export as export_module  # noqa: E402
 from eventpose.deploy.export import export_onnx
 from eventpose.deploy.predictors import OnnxPredictor, read_onnx_metadata
 from eventpose.errors import InputError  # noqa: E402
-from eventpose.evaluation.summary import sequence_windows  # noqa: E402
 from eventpose.geometry import quaternion_angle_deg  # noqa: E402
 from eventpose.models.inference import predict_poses  # noqa: E402
 from eventpose.runs.checkpoint import load_checkpoint, model_from_checkpoint  # noqa: E402

@@ -15,11 +15,11 @@ from eventpose.cli import main
 from eventpose.config import TrainConfig
 from eventpose.data.datasets import EventWindowDataset, PoseNormalizer
 from eventpose.data.splits import make_split
+from eventpose.data.windows import sequence_windows
 from eventpose.errors import InputError
 from eventpose.evaluation.evaluate import evaluate_run, score_poses
 from eventpose.evaluation.metrics import pose_errors, summarize_errors
 from eventpose.evaluation.report import SUMMARY_KEYS, compare_runs, format_text
-from eventpose.evaluation.summary import sequence_windows
 from eventpose.io import read_groundtruth, read_sequence, write_sequence
 from eventpose.models import create_model
 from eventpose.models.inference import predict_poses

@@ -141,7 +141,7 @@ def test_train_and_evaluate_end_to_end(point_run):
 
 def test_training_draws_new_points_each_step_and_evaluation_does_not(tiny_sequence):
     from eventpose.data.datasets import EventWindowDataset
-    from eventpose.evaluation.summary import sequence_windows
+    from eventpose.data.windows import sequence_windows
 
     windows = sequence_windows(make_sequence(events_per_window=200))
     ds = EventWindowDataset(make_sequence(events_per_window=200), windows, representation="points",

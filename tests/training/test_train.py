@@ -237,7 +237,7 @@ def test_split_seed_is_separate_from_the_model_seed():
 def test_train_stride_and_max_images_are_applied_and_recorded(tiny_sequence, tmp_path):
     from eventpose.data.datasets import PoseNormalizer
     from eventpose.data.splits import thin_training
-    from eventpose.evaluation.summary import sequence_windows
+    from eventpose.data.windows import sequence_windows
     from eventpose.training.train import build_model, prepare_data, run_split
 
     cfg = tiny_config("optim.epochs=1", "split_seed=2", "data.train_stride=2", "data.max_train_images=10")

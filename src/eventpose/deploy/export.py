@@ -61,7 +61,7 @@ from eventpose.runs.checkpoint import (
 )
 from eventpose.types import EventArray
 
-__all__ = ["DEFAULT_OPSET", "FORMAT", "INPUT_NAME", "MIN_OPSET", "OUTPUT_NAME", "ExportReport",
+__all__ = ["DEFAULT_OPSET", "FORMAT", "MIN_OPSET", "ExportReport",
            "PoseGraph", "describe_checkpoint", "export_onnx", "pose_graph", "sample_event_images",
            "supported_opsets"]
 

@@ -20,7 +20,7 @@ from eventpose.data.windows import (
 from eventpose.evaluation.motion import motion_statistics
 from eventpose.types import Sequence
 
-__all__ = ["draw_event_images", "sequence_windows", "summarize_sequence", "write_images_npz"]
+__all__ = ["draw_event_images", "summarize_sequence", "write_images_npz"]
 
 
 def summarize_sequence(seq: Sequence, *, motion: bool = True) -> dict:
