@@ -1,10 +1,13 @@
 """Quaternion and pose maths in numpy. Quaternions are (*, 4) arrays (qx, qy, qz, qw), scalar last.
 
 Every function is pure and vectorised over leading dimensions. Angles are in degrees where the
-name says ``_deg``, radians otherwise.
+name says ``_deg``, radians otherwise. :func:`canonicalize_quaternion` also takes torch tensors,
+so the qw >= 0 rule is written once for numpy and torch.
 """
 
 from __future__ import annotations
+
+import sys
 
 import numpy as np
 
@@ -27,21 +30,26 @@ def normalize_quaternion(q: np.ndarray) -> np.ndarray:
     return q / norm
 
 
-def canonicalize_quaternion(q: np.ndarray) -> np.ndarray:
+def canonicalize_quaternion(q):
     """Sign-canonical quaternions (*, 4): qw >= 0; where qw == 0, the first non-zero of
     (qx, qy, qz) is positive. q and -q are the same rotation, so this only picks one of the two.
+
+    The one place this rule lives: a torch tensor stays a tensor of its dtype and device (the
+    exported ONNX graph and Monte-Carlo sampling run it so), anything else becomes float64 numpy.
 
     >>> canonicalize_quaternion(np.array([0.0, 0.0, -1.0, -0.0])).tolist()
     [0.0, 0.0, 1.0, 0.0]
     """
-    q = np.asarray(q, dtype=np.float64)
-    w = q[..., 3]
+    torch = sys.modules.get("torch")  # a tensor means torch is loaded; geometry never imports it
+    if torch is not None and isinstance(q, torch.Tensor):
+        where = torch.where
+    else:
+        q, where = np.asarray(q, dtype=np.float64), np.where
     # sign decided by the first non-zero component in the order qw, qx, qy, qz
-    key = w.copy()
+    key = q[..., 3]
     for i in (0, 1, 2):
-        key = np.where(key == 0, q[..., i], key)
-    sign = np.where(key < 0, -1.0, 1.0)
-    return q * sign[..., None] + 0.0  # + 0.0 turns -0.0 into 0.0
+        key = where(key == 0, q[..., i], key)
+    return where((key < 0)[..., None], -q, q) + 0.0  # + 0.0 turns -0.0 into 0.0
 
 
 def quaternion_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -51,6 +51,26 @@ def test_canonical_form():
         normalize_quaternion(np.zeros(4))
 
 
+def test_canonical_tie_break_at_qw_zero():
+    # qw = 0: the first non-zero of (qx, qy, qz) decides; -0.0 comes out as 0.0
+    ties = np.array([[-1.0, 2, 3, 0], [0, -2.0, 3, 0], [0, 0, -3.0, -0.0], [1.0, -2, 0, 0], [0.0, 0, 0, 0]])
+    expected = [[1.0, -2, -3, 0], [0, 2.0, -3, 0], [0, 0, 3.0, 0], [1.0, -2, 0, 0], [0.0, 0, 0, 0]]
+    c = canonicalize_quaternion(ties)
+    np.testing.assert_array_equal(c, expected)
+    assert not np.signbit(c[2]).any() and not np.signbit(c[4]).any()  # no -0.0 left
+    np.testing.assert_array_equal(canonicalize_quaternion(c), c)  # idempotent
+    np.testing.assert_array_equal(canonicalize_quaternion(-c), c)  # q and -q meet
+
+
+def test_canonical_form_on_torch_tensors_is_the_same_rule():
+    torch = pytest.importorskip("torch")
+    q = np.concatenate([random_quaternions(50, seed=4), [[-1.0, 2, 3, 0], [0, 0, -3.0, -0.0]]])
+    for dtype in (torch.float32, torch.float64):
+        out = canonicalize_quaternion(torch.as_tensor(q, dtype=dtype))
+        assert isinstance(out, torch.Tensor) and out.dtype == dtype
+        np.testing.assert_allclose(out.numpy(), canonicalize_quaternion(q.astype(out.numpy().dtype)), rtol=0, atol=0)
+
+
 def test_round_trips():
     q = canonicalize_quaternion(random_quaternions(200, seed=2))
     np.testing.assert_allclose(matrix_to_quaternion(quaternion_to_matrix(q)), q, atol=1e-10)

@@ -49,7 +49,7 @@ from eventpose.deploy.predictors import (  # the reading side of the format
     require_onnx,
 )
 from eventpose.errors import InputError
-from eventpose.geometry import quaternion_angle_deg
+from eventpose.geometry import canonicalize_quaternion, quaternion_angle_deg
 from eventpose.models.inference import outputs_to_poses, time_inference
 from eventpose.runs.checkpoint import (
     DEFAULT_WINDOW_S,
@@ -98,7 +98,7 @@ class PoseGraph(nn.Module):
         q = y[:, 3:]
         norm = torch.linalg.vector_norm(q, dim=1, keepdim=True)
         q = torch.where(norm > 0, q / norm.clamp_min(1e-12), self.identity)  # zero output: no rotation
-        q = torch.where(q[:, 3:] < 0, -q, q)
+        q = canonicalize_quaternion(q)
         return torch.cat([position, q], dim=1)
 
 

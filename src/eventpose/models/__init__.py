@@ -12,7 +12,6 @@ from eventpose.models import compact, points, posenet, vgg  # noqa: F401  (regis
 from eventpose.models.mc_dropout import (
     MCDropout,
     MCPrediction,
-    mean_quaternion,
     predict_mc,
 )
 from eventpose.models.registry import (
@@ -33,7 +32,6 @@ __all__ = [
     "describe_models",
     "get_model_entry",
     "list_models",
-    "mean_quaternion",
     "predict_mc",
     "register_model",
     "resolve_model_args",

@@ -12,9 +12,12 @@ from __future__ import annotations
 from contextlib import contextmanager
 from typing import NamedTuple
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from eventpose.geometry import mean_poses, quaternion_angle_deg
 
 
 class MCDropout(nn.Module):
@@ -70,19 +73,6 @@ def _sampling(modules: list[MCDropout], generator: torch.Generator):
             m.generator = None
 
 
-def mean_quaternion(q: torch.Tensor) -> torch.Tensor:
-    """Mean rotation of samples ``q`` (S, B, 4) (any norm, any sign) -> (B, 4) unit, qw >= 0.
-
-    The principal eigenvector of the average outer product (Markley et al. 2007), which is
-    invariant to the sign of each sample.
-    """
-    q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    outer = torch.einsum("sbi,sbj->bij", q, q) / q.shape[0]
-    _, vectors = torch.linalg.eigh(outer.double())
-    mean = vectors[..., -1].to(q.dtype)
-    return torch.where(mean[:, 3:] < 0, -mean, mean)
-
-
 @torch.no_grad()
 def predict_mc(
     model: nn.Module,
@@ -125,11 +115,17 @@ def predict_mc(
         samples = torch.cat(chunks, 0)  # (S, B, 7)
     finally:
         model.train(was_training)
-    position = samples[..., :3].mean(0)
-    position_std = (samples[..., :3] - position).pow(2).sum(-1).mean(0).sqrt()
-    quaternion = mean_quaternion(samples[..., 3:])
-    unit = samples[..., 3:] / samples[..., 3:].norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    cos_half = (unit * quaternion).sum(-1).abs().clamp(0.0, 1.0)
-    angle_deg = torch.rad2deg(2.0 * torch.acos(cos_half))  # (S, B)
-    orientation_std = angle_deg.pow(2).mean(0).sqrt()
-    return MCPrediction(torch.cat([position, quaternion], -1), position_std, orientation_std, samples)
+    return _summarize_samples(samples)
+
+
+def _summarize_samples(samples: torch.Tensor) -> MCPrediction:
+    """The mean pose of ``samples`` (S, B, 7) (:func:`eventpose.geometry.mean_poses`: the mean
+    position and Markley's mean rotation, unit, canonical) and their spread, as tensors of the
+    samples' dtype and device."""
+    s = samples.detach().cpu().double().numpy()
+    pose = mean_poses(s)  # (B, 7)
+    position_std = np.sqrt(np.square(s[..., :3] - pose[:, :3]).sum(-1).mean(0))
+    orientation_std = np.sqrt(np.square(quaternion_angle_deg(s[..., 3:], pose[:, 3:])).mean(0))  # over (S, B)
+    pose_t, position_std_t, orientation_std_t = (torch.from_numpy(a).to(samples)
+                                                 for a in (pose, position_std, orientation_std))
+    return MCPrediction(pose_t, position_std_t, orientation_std_t, samples)
