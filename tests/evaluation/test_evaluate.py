@@ -495,3 +495,16 @@ def test_the_extrapolation_rule_skips_figures_a_sequence_barely_moves_in():
     assert "six (0.40 in position" in note and "rot (" not in note
     assert "not counted: rot's position, where the mean pose is within 5 cm / 5 deg" in note
     assert extrapolation_note("random", ratios, {"rot": moving, "six": moving}) is None
+
+
+def test_a_ratio_with_nothing_to_compare_is_none_and_not_counted():
+    """A mean pose with no error gives no ratio (None, plain JSON), which no note counts or trips on."""
+    from eventpose.evaluation.floors import extrapolation_note, gap_closed, oracle_to_mean
+
+    still = {"median_position_m": 0.0, "median_orientation_deg": 10.0, "mean_position_m": 0.0,
+             "mean_orientation_deg": 10.0}
+    ratios = oracle_to_mean({"mean pose": still, "oracle nearest pose": {**still, "median_orientation_deg": 9.0}})
+    assert ratios == {"oracle_to_mean_position": None, "oracle_to_mean_orientation": 0.9}
+    assert "rot (- in position, 0.90 in orientation)" in extrapolation_note("novel", {"rot": ratios})
+    assert extrapolation_note("novel", {"rot": {**ratios, "oracle_to_mean_orientation": None}}) is None
+    assert gap_closed(1.0, 0.5, 1.0) is None and gap_closed(float("nan"), 0.5, 0.0) is None

@@ -7,6 +7,7 @@ from eventpose.evaluation.metrics import (
     orientation_error_deg,
     pose_errors,
     position_error_m,
+    ratio,
     summarize_errors,
 )
 
@@ -75,3 +76,23 @@ def test_summarize_errors_keys_and_values():
 def test_bad_shapes_raise(call):
     with pytest.raises(ValueError):
         call()
+
+
+@pytest.mark.parametrize(
+    "numerator, denominator, expected",
+    [
+        (1.0, 4.0, 0.25),
+        (0.0, 2.0, 0.0),
+        (np.float64(3.0), np.float64(2.0), 1.5),
+        (1.0, 0.0, None),  # nothing to compare with: no error, no motion, no gap
+        (0.0, 0.0, None),
+        (1.0, -2.0, None),  # a negative gap is no gap
+        (float("nan"), 2.0, None),
+        (1.0, float("nan"), None),
+        (float("inf"), 2.0, None),
+        (1.0, float("inf"), None),
+    ],
+)
+def test_ratio_edge_cases(numerator, denominator, expected):
+    got = ratio(numerator, denominator)
+    assert got == expected and (got is None or type(got) is float)

@@ -18,8 +18,6 @@ Pure numpy: poses are (N, 7) float64 [px, py, pz (m), qx, qy, qz, qw]; errors in
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from eventpose.data.representations import codes_to_image, polarity_codes
@@ -30,7 +28,7 @@ from eventpose.evaluation.baselines import (
     oracle_nearest_poses,
     predict_mean_pose,
 )
-from eventpose.evaluation.metrics import pose_errors, summarize_errors
+from eventpose.evaluation.metrics import pose_errors, ratio, summarize_errors
 
 #: the floors, in the order tables show them
 FLOORS = ("mean pose", "nearest image", "oracle nearest pose")
@@ -116,25 +114,21 @@ def score_sequence_floors(sequence, windows: Windows, train: np.ndarray, test: n
     return {float(f): score_floors(train_images, train_poses, images(test_windows, f), test_poses) for f in fractions}
 
 
-def oracle_to_mean(figures: dict[str, dict[str, float]]) -> dict[str, float]:
+def oracle_to_mean(figures: dict[str, dict[str, float]]) -> dict[str, float | None]:
     """``{"oracle_to_mean_position", "oracle_to_mean_orientation"}``: the oracle's median errors
-    over the mean pose's (``figures`` maps floor names to four figures). NaN where the mean pose's
-    error is 0.
+    over the mean pose's (``figures`` maps floor names to four figures): :func:`ratio`'s, None
+    where the mean pose's error is 0.
 
     >>> oracle_to_mean({"mean pose": {"median_position_m": 0.2, "median_orientation_deg": 10.0},
     ...                 "oracle nearest pose": {"median_position_m": 0.05, "median_orientation_deg": 4.0}})
     {'oracle_to_mean_position': 0.25, 'oracle_to_mean_orientation': 0.4}
     """
     mean, oracle = figures["mean pose"], figures[ORACLE_FLOOR]
-    return {key: _ratio(oracle[figure], mean[figure])
+    return {key: ratio(oracle[figure], mean[figure])
             for key, figure in zip(RATIO_KEYS, ("median_position_m", "median_orientation_deg"))}
 
 
-def _ratio(a: float, b: float) -> float:
-    return float(a) / float(b) if b > 0 else math.nan
-
-
-def extrapolation_note(split: str, ratios: dict[str, dict[str, float]],
+def extrapolation_note(split: str, ratios: dict[str, dict[str, float | None]],
                        mean_errors: dict[str, dict[str, float]] | None = None) -> str | None:
     """The sentence a table carries when a novel split tests extrapolation: ``ratios`` maps
     sequence names to their :func:`oracle_to_mean`; None unless ``split`` is "novel" and a ratio
@@ -155,9 +149,9 @@ def extrapolation_note(split: str, ratios: dict[str, dict[str, float]],
         counted = _moving_figures(mean_errors.get(name) if mean_errors else None)
         still += [f"{name}'s {label}" for key, label in zip(RATIO_KEYS, ("position", "orientation"))
                   if not counted[key]]
-        if any(counted[k] and r[k] > EXTRAPOLATION_RATIO for k in RATIO_KEYS):  # NaN compares False
-            over.append(f"{name} ({r['oracle_to_mean_position']:.2f} in position, {r['oracle_to_mean_orientation']:.2f} "
-                        "in orientation)")
+        if any(counted[k] and r[k] is not None and r[k] > EXTRAPOLATION_RATIO for k in RATIO_KEYS):
+            position, orientation = ("-" if r[k] is None else f"{r[k]:.2f}" for k in RATIO_KEYS)
+            over.append(f"{name} ({position} in position, {orientation} in orientation)")
     if not over:
         return None
     text = (f"this split tests extrapolation rather than relocalization: the oracle nearest training pose is above "
@@ -226,5 +220,4 @@ def gap_closed(mean: float, model: float, oracle: float) -> float | None:
     >>> gap_closed(1.0, 0.75, 0.5)
     0.5
     """
-    gap = float(mean) - float(oracle)
-    return (float(mean) - float(model)) / gap if gap > 0 else None
+    return ratio(float(mean) - float(model), float(mean) - float(oracle))

@@ -14,6 +14,8 @@ q vs -q counts as the same rotation (see :func:`eventpose.geometry.quaternion_an
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from eventpose.geometry import quaternion_angle_deg
@@ -63,3 +65,15 @@ def summarize_errors(position_err_m: np.ndarray, orientation_err_deg: np.ndarray
         "mean_position_m": float(np.mean(pos)),
         "mean_orientation_deg": float(np.mean(ori)),
     }
+
+
+def ratio(numerator: float, denominator: float) -> float | None:
+    """``numerator / denominator`` as a plain float; None where it says nothing: a denominator
+    that is not above 0 (no error, no motion, no gap to compare with) or either one not finite
+    (NaN, inf). None, not NaN, so a dict of ratios is plain JSON and reads back the same.
+
+    >>> ratio(1.0, 4.0), ratio(1.0, 0.0), ratio(0.0, 0.0), ratio(float("nan"), 2.0), ratio(1.0, -2.0)
+    (0.25, None, None, None, None)
+    """
+    a, b = float(numerator), float(denominator)
+    return a / b if math.isfinite(a) and math.isfinite(b) and b > 0 else None

@@ -46,6 +46,7 @@ from __future__ import annotations
 import numpy as np
 
 from eventpose.evaluation.baselines import mean_pose, oracle_nearest_poses
+from eventpose.evaluation.metrics import ratio
 from eventpose.geometry import (
     mean_quaternion,
     quaternion_angle_deg,
@@ -141,13 +142,9 @@ def novel_split_solvability(poses: PoseArray, *, train_fraction: float = 0.7, re
     m_ori = quaternion_angle_deg(np.broadcast_to(mean[3:], test.quaternion.shape), test.quaternion)
     return {
         "revisit_share": float(np.mean((d_pos <= revisit_position_m) & (d_ori <= revisit_orientation_deg))),
-        "oracle_to_mean_position": _ratio(np.median(d_pos), np.median(m_pos)),
-        "oracle_to_mean_orientation": _ratio(np.median(d_ori), np.median(m_ori)),
+        "oracle_to_mean_position": ratio(np.median(d_pos), np.median(m_pos)),
+        "oracle_to_mean_orientation": ratio(np.median(d_ori), np.median(m_ori)),
     }
-
-
-def _ratio(a: float, b: float) -> float | None:
-    return float(a / b) if b > 0 else None
 
 
 def motion_statistics(poses: PoseArray, *, lag_s: float = 0.05, train_fraction: float = 0.7,
@@ -179,7 +176,7 @@ def motion_statistics(poses: PoseArray, *, lag_s: float = 0.05, train_fraction: 
     def late_over_early(speed: np.ndarray) -> float:
         if not early.any() or not late.any():
             return None
-        return _ratio(np.median(speed[late]), np.median(speed[early]))
+        return ratio(np.median(speed[late]), np.median(speed[early]))
 
     return {
         "position_std_m": [float(v) for v in poses.position.std(axis=0)],
