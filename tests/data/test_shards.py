@@ -11,7 +11,8 @@ from conftest import make_sequence
 from test_train import tiny_config
 
 from eventpose.cli import main
-from eventpose.data.datasets import EventWindowDataset, shards
+from eventpose.data import shards
+from eventpose.data.datasets import EventWindowDataset
 from eventpose.data.shards import ShardSpec, open_shard, prepare_shards, shard_images
 from eventpose.data.windows import sequence_windows
 from eventpose.io import read_sequence, write_sequence
@@ -164,7 +165,7 @@ def test_cli_prepare_then_reuse(tiny_sequence, tmp_path, capsys):
 
 
 def test_evaluation_reads_the_shards_training_prepared_and_scores_the_same(tiny_sequence, tmp_path, monkeypatch):
-    from eventpose.data.datasets import datasets as data
+    from eventpose.data import datasets as data
     from eventpose.evaluation.evaluate import evaluate_checkpoint
     from eventpose.runs.checkpoint import load_checkpoint
 

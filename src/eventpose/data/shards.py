@@ -57,6 +57,7 @@ from eventpose.data.representations import (
 )
 from eventpose.data.windows import Windows, select_fraction
 from eventpose.io.cache import ENV_VAR, key_part, source_fingerprint
+from eventpose.progress import progress_bar
 from eventpose.types import Sequence
 
 FORMAT_VERSION = 1
@@ -291,12 +292,8 @@ def _reserve(path: Path, name: Path) -> None:
 def _run(jobs_list: list[_Job], jobs: int, progress: bool) -> None:
     """Fill every job's temporary file, chunk by chunk, with ``jobs`` forked processes."""
     tasks = _tasks(jobs_list)
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=sum(len(j.windows) for j in jobs_list), unit="window", desc="preparing shards",
-                   dynamic_ncols=True)
+    bar = progress_bar(sum(len(j.windows) for j in jobs_list), unit="window", desc="preparing shards",
+                       enabled=progress, leave=True)
     _JOBS[:] = jobs_list
     try:
         if jobs > 1 and len(tasks) > 1 and "fork" in multiprocessing.get_all_start_methods():

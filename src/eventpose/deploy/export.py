@@ -51,6 +51,7 @@ from eventpose.deploy.predictors import (  # the reading side of the format
 from eventpose.errors import InputError
 from eventpose.geometry import canonicalize_quaternion, quaternion_angle_deg
 from eventpose.models.inference import outputs_to_poses, time_inference
+from eventpose.progress import progress_bar
 from eventpose.runs.checkpoint import (
     DEFAULT_WINDOW_S,
     Pipeline,
@@ -240,11 +241,7 @@ def export_onnx(
     ckpt = checkpoint if isinstance(checkpoint, dict) else load_checkpoint(checkpoint)
     path = Path(path)
     steps = ["trace and convert", "write", "check against torch"] if check else ["trace and convert", "write"]
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(steps), desc="export", unit="step", leave=False)
+    bar = progress_bar(len(steps), unit="step", desc="export", enabled=progress)
 
     def step_done(name: str) -> None:
         if bar is not None:

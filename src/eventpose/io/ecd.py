@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import os
 import stat
-import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -32,6 +31,7 @@ from eventpose.atomic import atomic_write_pieces
 from eventpose.errors import InputError
 from eventpose.io import cache, columns, text, zips
 from eventpose.io.columns import ReadOptions
+from eventpose.progress import progress_bar
 from eventpose.types import Calibration, EventArray, PoseArray, Sequence
 
 EVENTS_FILE = "events.txt"
@@ -93,7 +93,7 @@ def _read_events_stream(stream: BinaryIO, name: str, options: ReadOptions, *, si
                         block_size: int) -> tuple[EventArray, tuple[int, int]]:
     sort = options.sort
     asked = options.checked_sensor_size()
-    bar = _progress_bar(size, name) if options.progress else None
+    bar = progress_bar(size, unit="B", unit_scale=True, desc=Path(name).name, enabled=options.progress)
     out: columns.EventColumns | None = None
     prev_t = -np.inf
     num_backwards = 0
@@ -139,7 +139,7 @@ def iter_text_events(
     """
     with _open_events_source(path) as (stream, name, size):
         asked = options.checked_sensor_size()
-        bar = _progress_bar(size, name) if options.progress else None
+        bar = progress_bar(size, unit="B", unit_scale=True, desc=Path(name).name, enabled=options.progress)
         prev_t = -np.inf
         num_events = 0
         current: list = []  # the block being read and its sensor size, for the events before a bad line
@@ -291,13 +291,6 @@ def _validate_events(cols: list[np.ndarray], parsed: text.ParsedBlock, name: str
     columns.check_pixels(y, "y", sensor_size, fail)
     columns.check_polarity(p, fail)
     return columns.check_time_order(t, prev_t, sort=sort, fail=fail)
-
-
-def _progress_bar(total: int | None, name: str):
-    from tqdm import tqdm
-
-    return tqdm(total=total, unit="B", unit_scale=True, unit_divisor=1024, desc=Path(name).name,
-                file=sys.stderr, leave=False)
 
 
 # ------------------------------------------------------------------------------ ground truth

@@ -75,6 +75,7 @@ from eventpose.atomic import atomic_path
 from eventpose.errors import InputError, one_line
 from eventpose.io import cache, columns
 from eventpose.io.columns import ReadOptions
+from eventpose.progress import progress_bar
 from eventpose.types import Calibration, EventArray, PoseArray, Sequence
 
 log = logging.getLogger(__name__)
@@ -198,7 +199,7 @@ def _read_all_events(f, path: str | os.PathLike, options: ReadOptions, *, warn_s
     source = _find_events(f, path)
     reader = _ChunkReader(source, options.sensor_size, sort=sort, warn=warn_sensor_size)
     out = columns.EventColumns(source.num_events)
-    bar = _progress_bar(source.num_events, path) if options.progress else None
+    bar = progress_bar(source.num_events, unit="ev", unit_scale=True, desc=Path(path).name, enabled=options.progress)
     try:
         for start in range(0, source.num_events, READ_CHUNK_EVENTS):
             stop = min(start + READ_CHUNK_EVENTS, source.num_events)
@@ -233,7 +234,7 @@ def iter_hdf5_events(
         source = _find_events(f, path)
         reader = _ChunkReader(source, sensor_size, sort=False, warn=False)
         size = reader.sensor_size
-        bar = _progress_bar(source.num_events, path) if progress else None
+        bar = progress_bar(source.num_events, unit="ev", unit_scale=True, desc=Path(path).name, enabled=progress)
         try:
             for start in range(0, source.num_events, int(chunk_events)):
                 stop = min(start + int(chunk_events), source.num_events)
@@ -343,7 +344,7 @@ def write_hdf5_events(
                          f"(from {float(events.t[0])!r} to {float(events.t[-1])!r}): their ms_to_idx would need more "
                          f"than {MAX_MS_INDEX_FACTOR} entries an event; are the times in seconds?")
     ms_index = _MsIndex(events.t, per_second, offset) if per_second is not None else None
-    bar = _progress_bar(n, path) if progress else None
+    bar = progress_bar(n, unit="ev", unit_scale=True, desc=Path(path).name, enabled=progress)
     try:
         with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
             f.attrs["width"] = width
@@ -1139,7 +1140,3 @@ class _MsIndex:
 
 
 # ---------------------------------------------------------------------------------- helpers
-def _progress_bar(total: int, path):
-    from tqdm import tqdm
-
-    return tqdm(total=total, unit="ev", unit_scale=True, desc=Path(path).name, file=sys.stderr, leave=False)

@@ -57,7 +57,6 @@ import logging
 import os
 import sqlite3
 import struct
-import sys
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -67,6 +66,7 @@ import numpy as np
 from eventpose.errors import InputError, one_line
 from eventpose.io import cache, cdr, columns
 from eventpose.io.columns import ReadOptions
+from eventpose.progress import progress_bar
 from eventpose.types import Calibration, EventArray, PoseArray, Sequence
 
 log = logging.getLogger(__name__)
@@ -519,7 +519,8 @@ def _read(path: Path, *, options: ReadOptions, events_topic: str | None, pose_to
         pose_ns, pose_values = [], []
         origin_ns = None
         count = _MessageCount(plan.events_topic)
-        bar = _progress_bar(sum(c.msgcount for c in plan.connections), path) if options.progress else None
+        bar = progress_bar(sum(c.msgcount for c in plan.connections), unit="msg", unit_scale=True, desc=path.name,
+                           enabled=options.progress)
         try:
             with _bag_errors(path, dialect, count):
                 for conn, _, data in reader.messages(connections=plan.connections):
@@ -978,7 +979,3 @@ def _stamp_text(ns: int) -> str:
     return f"{sign}{ns // _NS}.{ns % _NS:09d}"
 
 
-def _progress_bar(total: int, path: Path):
-    from tqdm import tqdm
-
-    return tqdm(total=total, unit="msg", unit_scale=True, desc=path.name, file=sys.stderr, leave=False)

@@ -11,6 +11,7 @@ import torch
 from eventpose.data.datasets import EventWindowDataset, PoseNormalizer
 from eventpose.geometry import canonicalize_quaternion, normalize_quaternion
 from eventpose.models import MCDropout, predict_mc
+from eventpose.progress import progress_bar
 
 
 @dataclass(frozen=True)
@@ -59,10 +60,7 @@ def predict_poses(
     num_samples = 40 if mc_samples is None else mc_samples
     outputs, pos_std, ori_std = [], [], []
     starts = range(0, len(dataset), batch_size)
-    if progress:
-        from tqdm.auto import tqdm
-
-        starts = tqdm(starts, desc="predict", unit="batch", leave=False)
+    bar = progress_bar(len(starts), unit="batch", desc="predict", enabled=progress)
     for start in starts:
         positions = np.arange(start, min(start + batch_size, len(dataset)))
         x = dataset.images(positions).to(device)
@@ -74,6 +72,10 @@ def predict_poses(
         else:
             out = model(x)
             outputs.append(out.float().cpu().numpy())
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
     raw = np.concatenate(outputs) if outputs else np.zeros((0, 7))
     poses = outputs_to_poses(raw, dataset.normalizer)
     if use_mc:

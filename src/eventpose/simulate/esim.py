@@ -28,6 +28,7 @@ from typing import Callable
 import cv2
 import numpy as np
 
+from eventpose.progress import progress_bar
 from eventpose.types import EventArray
 
 log = logging.getLogger(__name__)
@@ -210,10 +211,8 @@ def simulate_events(render_log: Callable[[float], np.ndarray], t_start_s: float,
     num_samples = 0
     wall_start = time.perf_counter()
 
-    from tqdm import tqdm
-
-    bar = tqdm(total=round(t_end_s - t_start_s, 6), unit="s", unit_scale=False, disable=not progress,
-               desc="simulating", leave=False, bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} s [{elapsed}<{remaining}]")
+    bar = progress_bar(round(t_end_s - t_start_s, 6), unit="s", desc="simulating", enabled=progress,
+                       bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} s [{elapsed}<{remaining}]")
     pending = 0.0
     while t_prev < t_end_s:
         t_new = min(t_prev + dt, t_end_s)
@@ -249,12 +248,13 @@ def simulate_events(render_log: Callable[[float], np.ndarray], t_start_s: float,
         rate = cv2.norm(log_new, log_prev, cv2.NORM_INF) / (t_new - t_prev)
         dt = config.max_dt_s if rate <= 0 else min(max(step_limit / rate, config.min_dt_s), config.max_dt_s)
         pending += t_new - t_prev
-        if pending > 0.01:
+        if pending > 0.01 and bar is not None:
             bar.update(pending)
             pending = 0.0
         t_prev, log_prev = t_new, log_new
-    bar.update(pending)
-    bar.close()
+    if bar is not None:
+        bar.update(pending)
+        bar.close()
 
     if chunks_t:
         ticks = np.concatenate(chunks_t)

@@ -52,6 +52,7 @@ from eventpose.errors import InputError
 from eventpose.evaluation.metrics import pose_errors, summarize_errors
 from eventpose.models import create_model
 from eventpose.models.inference import outputs_to_poses
+from eventpose.progress import progress_bar
 from eventpose.runs.checkpoint import input_channels, load_checkpoint, save_checkpoint
 from eventpose.runs.folder import locked_run, start_run
 from eventpose.training.batches import GlobalBatchSampler, StepBatches
@@ -520,7 +521,8 @@ def _run_epochs(training: Training, sequences: list[Sequence], out: Path, *, pro
     last_path, best_path = out / "checkpoints" / "last.pt", out / "checkpoints" / "best.pt"
     board = _tensorboard(out) if group.is_main else None
     # one bar for the whole run, so its ETA is the run's
-    bar = _progress(training.steps_per_epoch * (config.optim.epochs - training.start_epoch), progress and group.is_main)
+    bar = progress_bar(training.steps_per_epoch * (config.optim.epochs - training.start_epoch), unit="batch",
+                       enabled=progress and group.is_main, leave=True)
     t_run = time.perf_counter()
     for epoch in range(training.start_epoch + 1, config.optim.epochs + 1):
         if bar is not None:
@@ -632,14 +634,6 @@ def _tensorboard(out: Path):
     except ImportError:
         return None
     return SummaryWriter(log_dir=str(out / "tensorboard"))
-
-
-def _progress(total_steps: int, enabled: bool):
-    if not enabled:
-        return None
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total_steps, unit="batch", dynamic_ncols=True)
 
 
 def _reset_metrics(path: Path) -> None:
