@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from benchmarks import BENCHMARKS, run_benchmarks
+from eventpose.data.splits import SPLIT_KINDS
 
 #: the repository's BENCHMARKS.md, wherever the command runs from
 DEFAULT_OUT = Path(__file__).resolve().parent.parent / "BENCHMARKS.md"
@@ -33,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="accuracy: keep the simulated suite and the runs here (and resume from them)")
     parser.add_argument("--accuracy-models", nargs="+", metavar="MODEL", help="accuracy: only these models")
     parser.add_argument("--accuracy-sequences", nargs="+", metavar="SEQ", help="accuracy: only these sequences")
-    parser.add_argument("--accuracy-splits", nargs="+", choices=("random", "novel"), metavar="SPLIT",
+    parser.add_argument("--accuracy-splits", nargs="+", choices=SPLIT_KINDS, metavar="SPLIT",
                         help="accuracy: only these splits (random, novel)")
     parser.add_argument("--accuracy-seeds", type=int, metavar="N", help="accuracy: only the first N seeds")
     parser.add_argument("--accuracy-duration", type=float, metavar="S", help="accuracy: seconds per sequence")

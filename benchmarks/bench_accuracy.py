@@ -48,6 +48,7 @@ from typing import Callable
 import numpy as np
 
 from benchmarks.common import Row
+from eventpose.data.splits import SPLIT_KINDS
 from eventpose.evaluation.floors import FLOOR_LABELS, FLOORS, ORACLE_FLOOR, RATIO_KEYS
 from eventpose.simulate import PAPER_NOVEL_SPLIT, PAPER_RANDOM_SPLIT
 
@@ -158,8 +159,8 @@ def reduce_plan(plan: AccuracyPlan, *, models: tuple[str, ...] | None = None, se
                 splits: tuple[str, ...] | None = None) -> AccuracyPlan:
     """``plan`` restricted to some models / sequences / splits ("random", "novel") / the first
     seeds, or shorter sequences; named "<plan> reduced" when anything changed."""
-    if splits is not None and not set(splits) <= {"random", "novel"}:
-        raise ValueError(f"splits are random and novel, not {', '.join(sorted(set(splits) - {'random', 'novel'}))}")
+    if splits is not None and not set(splits) <= set(SPLIT_KINDS):
+        raise ValueError(f"splits are {' and '.join(SPLIT_KINDS)}, not {', '.join(sorted(set(splits) - set(SPLIT_KINDS)))}")
     budgets = {m: b for m, b in plan.budgets.items() if models is None or m in models}
     unknown = set(models or ()) - set(plan.budgets)
     if unknown:

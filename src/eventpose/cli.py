@@ -21,6 +21,7 @@ from pathlib import Path
 from eventpose.atomic import atomic_path
 from eventpose.config import explicit_keys, load_config
 from eventpose.data.representations import REPRESENTATIONS, is_point_representation
+from eventpose.data.splits import SPLIT_KINDS
 from eventpose.errors import InputError, printable
 from eventpose.types import shape_to_size, size_to_shape
 
@@ -177,7 +178,7 @@ def add_reproduce(sub) -> None:
     p.add_argument("--model", default="splstm-compact", help="model name (see 'eventpose models')")
     p.add_argument("--out", default="runs/reproduce", metavar="DIR")
     p.add_argument("--config", metavar="FILE", help="TOML config (default: paper.toml for splstm-vgg16, demo.toml otherwise)")
-    p.add_argument("--split", choices=("random", "novel", "both"), default="both")
+    p.add_argument("--split", choices=(*SPLIT_KINDS, "both"), default="both")
     p.add_argument("--quick", action="store_true", help="a few epochs per sequence: runnable on a CPU")
     p.add_argument("--jobs", type=int, default=1,
                    help="trainings at once, one a worker process (with device=cuda: one a GPU, cuda:0, cuda:1, ...)")
@@ -189,7 +190,7 @@ def run_reproduce(args) -> int:
     from eventpose.evaluation.report import floors_table, format_text, results_table
     from eventpose.workflows.reproduce import reproduce
 
-    splits = ("random", "novel") if args.split == "both" else (args.split,)
+    splits = SPLIT_KINDS if args.split == "both" else (args.split,)
     tables = reproduce(args.data, args.model, args.out, config=args.config, overrides=args.overrides,
                        quick=args.quick, splits=splits, progress=not args.no_progress, say=_say, jobs=args.jobs)
     for split, results in tables.items():
@@ -235,7 +236,7 @@ def run_models(args) -> int:
 def add_train(sub) -> None:
     p = sub.add_parser("train", help="train a model on the training split of one or more sequences")
     p.add_argument("--data", nargs="+", required=True, metavar="SEQ", help="sequence folders, .zip, ROS .bag or HDF5 files")
-    p.add_argument("--split", choices=("random", "novel"), default=None, help="random (default) or novel")
+    p.add_argument("--split", choices=SPLIT_KINDS, default=None, help="random (default) or novel")
     p.add_argument("--model", default=None, help="model name (see 'eventpose models'); default splstm-compact")
     p.add_argument("--out", required=True, metavar="RUN", help="run folder to write")
     p.add_argument("--config", metavar="FILE", help="TOML config (e.g. configs/paper.toml)")

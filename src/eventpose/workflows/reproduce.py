@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Callable
 
 from eventpose.config import TrainConfig, load_config
+from eventpose.data.splits import SPLIT_KINDS
 from eventpose.errors import InputError
 from eventpose.evaluation.evaluate import (
     evaluate_checkpoint,
@@ -62,7 +63,7 @@ def find_sequence(data_dir: Path, name: str) -> Path | None:
     return None
 
 
-def plan_experiments(data_dir: str | os.PathLike, splits: tuple[str, ...] = ("random", "novel")) -> list[Experiment]:
+def plan_experiments(data_dir: str | os.PathLike, splits: tuple[str, ...] = SPLIT_KINDS) -> list[Experiment]:
     """The experiments whose sequences are in ``data_dir``; InputError if there are none."""
     data_dir = Path(data_dir)
     if not data_dir.is_dir():
@@ -109,7 +110,7 @@ def reproduce(
     config: str | os.PathLike | None = None,
     overrides: list[str] | None = None,
     quick: bool = False,
-    splits: tuple[str, ...] = ("random", "novel"),
+    splits: tuple[str, ...] = SPLIT_KINDS,
     progress: bool = True,
     say: Callable[[str], None] = lambda s: None,
     jobs: int = 1,
