@@ -479,6 +479,22 @@ def test_reproduce_finds_hdf5_folders_and_files(tmp_path):
     assert find_sequence(tmp_path, "poster_6dof") is None
 
 
+@pytest.mark.parametrize("source", ["shapes_rotation.zip", "shapes_rotation.bag", "shapes_rotation.db3",
+                                    "shapes_rotation.mcap", "shapes_rotation.hdf5", "shapes_rotation.aedat4",
+                                    "shapes_rotation.raw", "shapes_rotation.dat", "shapes_rotation/metadata.yaml",
+                                    "shapes_rotation/events.txt"])
+def test_reproduce_finds_every_kind_of_source_and_names_it_by_its_stem(tmp_path, source):
+    """ROS 2 bags (a folder or its storage file) and camera files too: io.sources' one suffix list."""
+    from eventpose.io import source_name
+    from eventpose.workflows.reproduce import find_sequence
+
+    (tmp_path / source).parent.mkdir(exist_ok=True)
+    (tmp_path / source).write_bytes(b"")
+    found = find_sequence(tmp_path, "shapes_rotation")
+    assert found == tmp_path / source.split("/")[0] and source_name(found) == "shapes_rotation"
+    assert find_sequence(tmp_path, "boxes_6dof") is None
+
+
 # ---------------------------------------------------------------------- times near int64's end
 def test_integer_times_that_overflow_with_t_offset_are_an_error_not_wrapped(tmp_path):
     rec = Recording(1000)

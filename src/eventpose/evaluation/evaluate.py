@@ -74,7 +74,7 @@ from eventpose.evaluation.report import (
     write_json,
 )
 from eventpose.geometry import interpolate_poses, mean_poses
-from eventpose.io import read_groundtruth, read_sequence, text
+from eventpose.io import read_groundtruth, read_sequence, source_name, text
 from eventpose.models.inference import predict_poses, time_inference
 from eventpose.runs.checkpoint import (
     find_checkpoint,
@@ -143,10 +143,6 @@ class Evaluation:
 
 
 # ------------------------------------------------------------------------------------ locating
-#: the sources that are files, named by their stem (a folder, a ROS 2 bag's included, by its name)
-_FILE_SOURCE_SUFFIXES = (".zip", ".bag", ".db3", ".mcap", ".h5", ".hdf5", ".he5", ".hdf", ".aedat4", ".raw", ".dat")
-
-
 def _resolve_sequence_paths(ckpt: dict, data: list | None) -> list[Path]:
     """One path per checkpoint sequence: the checkpoint's own, or from ``data`` matched by name
     (a folder's name or a zip's stem), or positionally when the run has one sequence and ``data``
@@ -165,8 +161,7 @@ def _resolve_sequence_paths(ckpt: dict, data: list | None) -> list[Path]:
         return data
     by_name = {}
     for p in data:
-        name = p.stem if p.suffix.lower() in _FILE_SOURCE_SUFFIXES and not p.is_dir() else p.name
-        by_name[name] = p
+        by_name[source_name(p)] = p
     unknown = sorted(set(by_name) - {e["name"] for e in entries})
     if unknown:
         raise InputError(f"not a sequence of this run (it has {', '.join(e['name'] for e in entries)})",

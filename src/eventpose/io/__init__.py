@@ -25,10 +25,12 @@ from eventpose.io.sources import (
     convert,
     convert_to_hdf5,
     convert_to_text,
+    find_source,
     iter_event_chunks,
     iter_events,
     read_events,
     read_sequence,
+    source_name,
 )
 
 __all__ = [
@@ -37,6 +39,7 @@ __all__ = [
     "ReadOptions",
     "convert_to_hdf5",
     "convert_to_text",
+    "find_source",
     "iter_event_chunks",
     "iter_events",
     "read_bag",
@@ -45,6 +48,7 @@ __all__ = [
     "read_groundtruth",
     "read_hdf5_events",
     "read_sequence",
+    "source_name",
     "write_hdf5_events",
     "write_sequence",
 ]

@@ -42,6 +42,7 @@ from typing import NamedTuple
 import numpy as np
 
 from eventpose.atomic import atomic_write_text
+from eventpose.io.zips import ZIP_SUFFIX
 from eventpose.types import (
     P_DTYPE,
     T_DTYPE,
@@ -124,7 +125,7 @@ def candidate_dirs(source: str | os.PathLike, cache_dir: str | os.PathLike | Non
     if base is not None:
         return [Path(base).expanduser() / _tag(source)]
     local = source.parent / LOCAL_DIR_NAME
-    if source.suffix.lower() == ".zip":
+    if source.suffix.lower() == ZIP_SUFFIX:
         local = local / source.name
     xdg = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return [local, Path(xdg) / "eventpose" / _tag(source)]

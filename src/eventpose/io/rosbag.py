@@ -98,6 +98,8 @@ DVS_EVENT_ARRAY_MSG = ("std_msgs/Header header\nuint32 height\nuint32 width\ndvs
 DVS_EVENT_ARRAY_MSG_ROS2 = ("std_msgs/Header header\nuint32 height\nuint32 width\ndvs_msgs/Event[] events\n"
                             "================================================================================\n"
                             "MSG: dvs_msgs/Event\nuint16 x\nuint16 y\nbuiltin_interfaces/Time ts\nbool polarity\n")
+#: a ROS 1 bag's file
+ROS1_SUFFIX = ".bag"
 #: a ROS 2 bag's storage files
 ROS2_STORAGE_SUFFIXES = (".db3", ".mcap")
 
@@ -131,9 +133,9 @@ def bag_kind(path: str | os.PathLike | object) -> str | None:
     if p.is_dir():
         return "ros2" if (p / "metadata.yaml").is_file() else None
     suffix = p.suffix.lower()
-    if suffix in (".db3", ".mcap"):
+    if suffix in ROS2_STORAGE_SUFFIXES:
         return "ros2"
-    if suffix == ".bag":
+    if suffix == ROS1_SUFFIX:
         return "ros1"
     if not p.is_file():
         return None

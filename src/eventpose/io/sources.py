@@ -36,6 +36,10 @@ log = logging.getLogger(__name__)
 
 #: bytes of events.txt per event, about: chunks of a whole source are ``block_size // 26`` events
 _TEXT_BYTES_PER_EVENT = 26
+#: the sources that are one file, by suffix: a zip of a sequence folder, a ROS 1 bag, a ROS 2 bag's
+#: storage file, an HDF5 file, a camera's file (a folder is a source by what it holds)
+FILE_SOURCE_SUFFIXES = (zips.ZIP_SUFFIX, rosbag.ROS1_SUFFIX, *rosbag.ROS2_STORAGE_SUFFIXES, *hdf5.HDF5_SUFFIXES,
+                        *camera.KINDS)
 
 
 def _is_bag(path: str | os.PathLike | BinaryIO) -> bool:
@@ -51,6 +55,27 @@ def _folder_hdf5_events(path: str | os.PathLike | BinaryIO) -> Path | None:
     if hasattr(path, "readinto") or hasattr(path, "read") or not Path(path).is_dir() or ecd.is_sequence_folder(path):
         return None
     return next((Path(path) / name for name in hdf5.EVENTS_FILES if (Path(path) / name).is_file()), None)
+
+
+def source_name(path: str | os.PathLike) -> str:
+    """A sequence's name from its path, as the readers name it: a file source's stem, anything
+    else's (a folder's, a ROS 2 bag folder's) name.
+
+    >>> source_name("data/shapes_rotation.bag"), source_name("data/shapes_rotation"), source_name("a/b.aedat4")
+    ('shapes_rotation', 'shapes_rotation', 'b')
+    """
+    p = Path(path)
+    return p.stem if p.suffix.lower() in FILE_SOURCE_SUFFIXES and not p.is_dir() else p.name
+
+
+def find_source(folder: str | os.PathLike, name: str) -> Path | None:
+    """The source named ``name`` in ``folder``, None when there is none: ``folder/name`` when it is
+    a sequence folder (an events.txt, or an events.h5 without one) or a ROS 2 bag folder, else
+    the first ``folder/name<suffix>`` that exists, in :data:`FILE_SOURCE_SUFFIXES`' order."""
+    path = Path(folder) / name
+    if path.is_dir() and (ecd.is_sequence_folder(path) or _folder_hdf5_events(path) is not None or _is_bag(path)):
+        return path
+    return next((p for p in (Path(folder) / f"{name}{suffix}" for suffix in FILE_SOURCE_SUFFIXES) if p.exists()), None)
 
 
 # -------------------------------------------------------------------------------- sequences

@@ -34,6 +34,8 @@ try:
 except ImportError:  # a Python built without lzma, whose zipfile reads no lzma member either
     LZMAError = zlib.error
 
+#: a zip's file name ends so (what is read as a zip is decided by its first bytes)
+ZIP_SUFFIX = ".zip"
 #: how a zip begins: a local file header, or the end record of an empty archive
 SIGNATURES = (b"PK\x03\x04", b"PK\x05\x06")
 #: the compression methods zipfile reads, by number

@@ -24,7 +24,7 @@ from eventpose.evaluation.evaluate import (
     merge_evaluations,
     write_evaluation,
 )
-from eventpose.io import read_sequence
+from eventpose.io import find_source, read_sequence
 from eventpose.models.points import POINT_MODELS
 from eventpose.runs.checkpoint import find_checkpoint, load_checkpoint
 from eventpose.simulate import PAPER_NOVEL_SPLIT, PAPER_RANDOM_SPLIT
@@ -51,16 +51,9 @@ class Experiment:
 
 
 def find_sequence(data_dir: Path, name: str) -> Path | None:
-    """``data_dir/name`` (a folder with events.txt or events.h5), ``data_dir/name.zip``,
-    ``name.bag`` (the dataset's ROS bag) or ``name.h5``, or the same for an alias."""
-    for candidate in (name, *ALIASES.get(name, ())):
-        folder = data_dir / candidate
-        if any((folder / events).exists() for events in ("events.txt", "events.h5", "events.hdf5")):
-            return folder
-        for suffix in (".zip", ".bag", ".h5", ".hdf5"):
-            if (data_dir / f"{candidate}{suffix}").exists():
-                return data_dir / f"{candidate}{suffix}"
-    return None
+    """The source of sequence ``name`` in ``data_dir`` (:func:`eventpose.io.find_source`: a
+    sequence or ROS 2 bag folder, a .zip, a ROS bag, an HDF5 or a camera file), or of an alias."""
+    return next(filter(None, (find_source(data_dir, c) for c in (name, *ALIASES.get(name, ())))), None)
 
 
 def plan_experiments(data_dir: str | os.PathLike, splits: tuple[str, ...] = SPLIT_KINDS) -> list[Experiment]:
