@@ -50,9 +50,9 @@ import numpy as np
 from benchmarks.common import Row
 from eventpose.data.splits import SPLIT_KINDS
 from eventpose.evaluation.floors import FLOOR_LABELS, FLOORS, ORACLE_FLOOR, RATIO_KEYS
+from eventpose.evaluation.metrics import MEDIAN_KEYS, SUMMARY_KEYS
 from eventpose.simulate import PAPER_NOVEL_SPLIT, PAPER_RANDOM_SPLIT
 
-FIGURES = ("median_position_m", "median_orientation_deg", "mean_position_m", "mean_orientation_deg")
 #: the floors a model's verdict lines are against
 SANITY = ("nearest image", "mean pose")
 
@@ -272,8 +272,8 @@ def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, 
         "eval_s": time.perf_counter() - t0, **_protocol(plan, config),
         "val_scores": val_scores, "late_gain": late_gain(val_scores),
         "train": [int(i) for i in recorded["train"]], "test": _scored_test(plan, recorded["test"]),
-        **{k: evaluation.results["sequences"][0][k] for k in FIGURES},
-        "robustness": {str(r["fraction"]): {k: r["sequences"][0][k] for k in FIGURES}
+        **{k: evaluation.results["sequences"][0][k] for k in SUMMARY_KEYS},
+        "robustness": {str(r["fraction"]): {k: r["sequences"][0][k] for k in SUMMARY_KEYS}
                        for r in evaluation.results["robustness"]},
     }
     return result
@@ -466,9 +466,9 @@ def _cells(summary: dict, plan: AccuracyPlan) -> dict[tuple[str, str, str], Cell
             groups.setdefault((s["split"], s["sequence"], method), []).append(s[method])
     cells = {}
     for key, items in groups.items():
-        stats = {k: [it[k] for it in items] for k in FIGURES}
+        stats = {k: [it[k] for it in items] for k in SUMMARY_KEYS}
         for f in items[0]["robustness"]:
-            for fig in ("median_position_m", "median_orientation_deg"):
+            for fig in MEDIAN_KEYS:
                 stats[f"r{float(f)}:{fig}"] = [it["robustness"][f][fig] for it in items]
         cells[key] = Cell({k: float(np.median(v)) for k, v in stats.items()}, {k: float(np.min(v)) for k, v in stats.items()},
                           {k: float(np.max(v)) for k, v in stats.items()}, len(items))
@@ -578,7 +578,7 @@ def _point_lines(cells, plan: AccuracyPlan, split: str, sequences, image: str = 
         if rp is None:
             continue
         both = [s for s in sequences if all(cells[(split, s, m)].values[k] < cells[(split, s, image)].values[k]
-                                            for k in ("median_position_m", "median_orientation_deg"))]
+                                            for k in MEDIAN_KEYS)]
         verdict = ("beats" if rp < 1 and ro < 1 else "does NOT beat") + f" {image} on the average median errors"
         lines.append(f"- {m} : {image} (average median errors): position x{rp:.2f}, orientation x{ro:.2f}; {m} "
                      f"{verdict}, and is lower on both on {len(both)} of {len(sequences)} sequences"
@@ -641,7 +641,7 @@ def _floor_lines(summary: dict, cells, plan: AccuracyPlan, split: str, sequences
         fitted += ("; where models thin the training part differently, the union of their windows: a model with a "
                    "coarser stride trained on a subset of them")
     ratios = {s: {k: floors[s][k] for k in RATIO_KEYS} for s in sequences if s in floors}
-    average = oracle_to_mean({m: {k: _average(cells, split, sequences, m, k) for k in FIGURES}
+    average = oracle_to_mean({m: {k: _average(cells, split, sequences, m, k) for k in SUMMARY_KEYS}
                               for m in ("mean pose", ORACLE_FLOOR)})
     per_sequence = "; ".join(f"{s} {r['oracle_to_mean_position']:.2f}, {r['oracle_to_mean_orientation']:.2f}"
                              for s, r in ratios.items())
@@ -655,7 +655,7 @@ def _floor_lines(summary: dict, cells, plan: AccuracyPlan, split: str, sequences
     shares = []
     for m in plan.budgets:
         figures = [[_average(cells, split, sequences, method, key) for method in ("mean pose", m, ORACLE_FLOOR)]
-                   for key in ("median_position_m", "median_orientation_deg")]
+                   for key in MEDIAN_KEYS]
         if any(None in f for f in figures):
             continue  # the model lacks a sequence
         position, orientation = (gap_closed(*f) for f in figures)

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from benchmarks.common import Row, time_call
-from eventpose.data.datasets import representations as rep
+from eventpose.data import representations as rep
 from eventpose.data.windows import Windows, windows_between_stamps
 from eventpose.types import EventArray
 

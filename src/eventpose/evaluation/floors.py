@@ -28,7 +28,12 @@ from eventpose.evaluation.baselines import (
     oracle_nearest_poses,
     predict_mean_pose,
 )
-from eventpose.evaluation.metrics import pose_errors, ratio, summarize_errors
+from eventpose.evaluation.metrics import (
+    MEDIAN_KEYS,
+    pose_errors,
+    ratio,
+    summarize_errors,
+)
 
 #: the floors, in the order tables show them
 FLOORS = ("mean pose", "nearest image", "oracle nearest pose")
@@ -125,7 +130,7 @@ def oracle_to_mean(figures: dict[str, dict[str, float]]) -> dict[str, float | No
     """
     mean, oracle = figures["mean pose"], figures[ORACLE_FLOOR]
     return {key: ratio(oracle[figure], mean[figure])
-            for key, figure in zip(RATIO_KEYS, ("median_position_m", "median_orientation_deg"))}
+            for key, figure in zip(RATIO_KEYS, MEDIAN_KEYS)}
 
 
 def extrapolation_note(split: str, ratios: dict[str, dict[str, float | None]],
@@ -209,7 +214,7 @@ def gap_closed_shares(model: dict[str, float], floors: dict[str, dict[str, float
     (``floors``: floor name -> four figures)."""
     mean, oracle = floors["mean pose"], floors[ORACLE_FLOOR]
     return {key: gap_closed(mean[figure], model[figure], oracle[figure])
-            for key, figure in zip(GAP_KEYS, ("median_position_m", "median_orientation_deg"))}
+            for key, figure in zip(GAP_KEYS, MEDIAN_KEYS)}
 
 
 def gap_closed(mean: float, model: float, oracle: float) -> float | None:

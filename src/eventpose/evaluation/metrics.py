@@ -20,6 +20,11 @@ import numpy as np
 
 from eventpose.geometry import quaternion_angle_deg
 
+#: the four figures the paper reports, in its column order: the keys of :func:`summarize_errors`
+SUMMARY_KEYS = ("median_position_m", "median_orientation_deg", "mean_position_m", "mean_orientation_deg")
+#: the two medians among them, position then orientation (what the ratios and the robustness table use)
+MEDIAN_KEYS = SUMMARY_KEYS[:2]
+
 
 def _as_rows(a, width: int, name: str) -> np.ndarray:
     a = np.asarray(a, dtype=np.float64)
@@ -53,18 +58,15 @@ def pose_errors(pred: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 def summarize_errors(position_err_m: np.ndarray, orientation_err_deg: np.ndarray) -> dict[str, float]:
-    """Plain floats: median_position_m, median_orientation_deg, mean_position_m,
-    mean_orientation_deg. Raises ValueError on empty or mismatched inputs."""
+    """The four figures (:data:`SUMMARY_KEYS`) as plain floats: median_position_m,
+    median_orientation_deg, mean_position_m, mean_orientation_deg. Raises ValueError on empty or
+    mismatched inputs."""
     pos = np.asarray(position_err_m, dtype=np.float64).reshape(-1)
     ori = np.asarray(orientation_err_deg, dtype=np.float64).reshape(-1)
     if len(pos) == 0 or len(pos) != len(ori):
         raise ValueError(f"need as many position as orientation errors, at least one; got {len(pos)} and {len(ori)}")
-    return {
-        "median_position_m": float(np.median(pos)),
-        "median_orientation_deg": float(np.median(ori)),
-        "mean_position_m": float(np.mean(pos)),
-        "mean_orientation_deg": float(np.mean(ori)),
-    }
+    figures = (np.median(pos), np.median(ori), np.mean(pos), np.mean(ori))
+    return {key: float(value) for key, value in zip(SUMMARY_KEYS, figures)}
 
 
 def ratio(numerator: float, denominator: float) -> float | None:

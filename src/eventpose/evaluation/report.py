@@ -38,9 +38,7 @@ from eventpose.evaluation.floors import (
     ORACLE_FLOOR,
     RATIO_KEYS,
 )
-
-#: the four figures the paper reports, in its column order (the keys of metrics.summarize_errors)
-SUMMARY_KEYS = ("median_position_m", "median_orientation_deg", "mean_position_m", "mean_orientation_deg")
+from eventpose.evaluation.metrics import MEDIAN_KEYS, SUMMARY_KEYS
 
 #: column labels and decimals of each figure in text and markdown
 _LABELS = {
@@ -227,7 +225,7 @@ def robustness_table(results: dict) -> Table:
     average."""
     entries = results.get("robustness") or []
     names = [s["name"] for s in results["sequences"]]
-    keys = ("median_position_m", "median_orientation_deg")
+    keys = MEDIAN_KEYS
     groups = names + [AVERAGE_ROW] if len(names) > 1 else names
     columns = tuple(_column(k, name) for name in groups for k in keys)
     rows = []
