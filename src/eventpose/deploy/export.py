@@ -49,8 +49,9 @@ from eventpose.deploy.predictors import (  # the reading side of the format
     require_onnx,
 )
 from eventpose.errors import InputError
-from eventpose.geometry import quaternion_angle_deg
+from eventpose.geometry import canonicalize_quaternion, quaternion_angle_deg
 from eventpose.models.inference import outputs_to_poses, time_inference
+from eventpose.progress import progress_bar
 from eventpose.runs.checkpoint import (
     DEFAULT_WINDOW_S,
     Pipeline,
@@ -98,7 +99,7 @@ class PoseGraph(nn.Module):
         q = y[:, 3:]
         norm = torch.linalg.vector_norm(q, dim=1, keepdim=True)
         q = torch.where(norm > 0, q / norm.clamp_min(1e-12), self.identity)  # zero output: no rotation
-        q = torch.where(q[:, 3:] < 0, -q, q)
+        q = canonicalize_quaternion(q)
         return torch.cat([position, q], dim=1)
 
 
@@ -240,11 +241,7 @@ def export_onnx(
     ckpt = checkpoint if isinstance(checkpoint, dict) else load_checkpoint(checkpoint)
     path = Path(path)
     steps = ["trace and convert", "write", "check against torch"] if check else ["trace and convert", "write"]
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(steps), desc="export", unit="step", leave=False)
+    bar = progress_bar(len(steps), unit="step", desc="export", enabled=progress)
 
     def step_done(name: str) -> None:
         if bar is not None:

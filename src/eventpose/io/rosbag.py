@@ -57,7 +57,6 @@ import logging
 import os
 import sqlite3
 import struct
-import sys
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -67,6 +66,7 @@ import numpy as np
 from eventpose.errors import InputError, one_line
 from eventpose.io import cache, cdr, columns
 from eventpose.io.columns import ReadOptions
+from eventpose.progress import progress_bar
 from eventpose.types import Calibration, EventArray, PoseArray, Sequence
 
 log = logging.getLogger(__name__)
@@ -98,6 +98,8 @@ DVS_EVENT_ARRAY_MSG = ("std_msgs/Header header\nuint32 height\nuint32 width\ndvs
 DVS_EVENT_ARRAY_MSG_ROS2 = ("std_msgs/Header header\nuint32 height\nuint32 width\ndvs_msgs/Event[] events\n"
                             "================================================================================\n"
                             "MSG: dvs_msgs/Event\nuint16 x\nuint16 y\nbuiltin_interfaces/Time ts\nbool polarity\n")
+#: a ROS 1 bag's file
+ROS1_SUFFIX = ".bag"
 #: a ROS 2 bag's storage files
 ROS2_STORAGE_SUFFIXES = (".db3", ".mcap")
 
@@ -131,9 +133,9 @@ def bag_kind(path: str | os.PathLike | object) -> str | None:
     if p.is_dir():
         return "ros2" if (p / "metadata.yaml").is_file() else None
     suffix = p.suffix.lower()
-    if suffix in (".db3", ".mcap"):
+    if suffix in ROS2_STORAGE_SUFFIXES:
         return "ros2"
-    if suffix == ".bag":
+    if suffix == ROS1_SUFFIX:
         return "ros1"
     if not p.is_file():
         return None
@@ -519,7 +521,8 @@ def _read(path: Path, *, options: ReadOptions, events_topic: str | None, pose_to
         pose_ns, pose_values = [], []
         origin_ns = None
         count = _MessageCount(plan.events_topic)
-        bar = _progress_bar(sum(c.msgcount for c in plan.connections), path) if options.progress else None
+        bar = progress_bar(sum(c.msgcount for c in plan.connections), unit="msg", unit_scale=True, desc=path.name,
+                           enabled=options.progress)
         try:
             with _bag_errors(path, dialect, count):
                 for conn, _, data in reader.messages(connections=plan.connections):
@@ -978,7 +981,3 @@ def _stamp_text(ns: int) -> str:
     return f"{sign}{ns // _NS}.{ns % _NS:09d}"
 
 
-def _progress_bar(total: int, path: Path):
-    from tqdm import tqdm
-
-    return tqdm(total=total, unit="msg", unit_scale=True, desc=path.name, file=sys.stderr, leave=False)
