@@ -5,7 +5,7 @@ II: one model per sequence on the novel split of the three shapes archetypes (th
 experiments, :data:`eventpose.simulate.PAPER_RANDOM_SPLIT` / ``PAPER_NOVEL_SPLIT``), simulated by
 :func:`eventpose.simulate.simulate_suite`. For each of ``splstm-compact``, ``posenet-compact``,
 the point models ``pep-compact`` and ``pep-tiny``, ``posenet`` and ``bayesian-posenet`` under one
-fixed training budget per model (epochs, batch; the demo recipe otherwise: AdamW, one-cycle,
+fixed training budget per model (epochs, batch; the random recipe otherwise: AdamW, one-cycle,
 positions normalised on the training split; configs/points.toml, the same on 1024-event point
 sets, for a point model), each
 model is trained with :func:`eventpose.training.train.train` and scored on the test split with
@@ -127,7 +127,7 @@ class AccuracyPlan:
         return (f"plan **{self.name}**: simulated suite (seed {self.suite_seed}), {self.duration_s:g} s per sequence "
                 f"(ground truth at 200 Hz: {int(self.duration_s * 200)} windows, 70 % train of which 10 % "
                 f"validation{thinning}, 30 % test{testing}; split seed {self.split_seed} for every model seed); {budgets}; "
-                f"demo recipe otherwise (AdamW, one-cycle, lr 2e-3, "
+                f"random recipe (configs/random.toml) otherwise (AdamW, one-cycle, lr 2e-3, "
                 f"normalised positions; configs/points.toml for a point model: the same with 1024 events a window); {self.threads or 'default'} torch thread(s); bayesian-posenet scored "
                 f"with {self.mc_samples} MC samples (the paper: 40); robustness otherwise at fractions "
                 f"{', '.join(f'{f:g}' for f in self.fractions)}; nearest image: L1 on the paper's image "
@@ -182,16 +182,20 @@ def reduce_plan(plan: AccuracyPlan, *, models: tuple[str, ...] | None = None, se
 
 
 # ------------------------------------------------------------------------------------ the runs
+#: a stored result's recipe under its name of today (configs/demo.toml became configs/random.toml, unchanged)
+_RENAMED_RECIPES = {"demo": "random"}
+
+
 def _recipe(budget: Budget, split: str, model: str) -> str:
     """The packaged config a run of ``model`` under ``budget`` trains ``split`` with: on the novel
     split with ``novel_recipe`` the model's novel recipe as it stands ("novel", "points-novel"),
-    otherwise the random-split CPU recipe ("demo", or "points" for a point model) under the
+    otherwise the random-split CPU recipe ("random", or "points" for a point model) under the
     plan's budget."""
-    from eventpose.workflows.reproduce import default_config_for
+    from eventpose.config import default_recipe
 
     if budget.novel_recipe and split == "novel":
-        return default_config_for(model, "novel")
-    return default_config_for(model, "random")
+        return default_recipe(model, "novel")
+    return default_recipe(model, "random")
 
 
 def _config(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: str):
@@ -199,19 +203,18 @@ def _config(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: st
     plan's protocol, or on the novel split for a budget with ``novel_recipe`` the model's novel
     recipe as it stands; the seeds, split, model and threads always from the plan."""
     from eventpose.config import load_config
-    from eventpose.workflows.demo import packaged_config
 
     recipe = _recipe(budget, split, model)
     common = [f"seed={seed}", f"split_seed={plan.split_seed}", f'split="{split}"', f'model.name="{model}"']
     if plan.threads:
         common.append(f"threads={plan.threads}")
     if budget.novel_recipe and split == "novel":
-        return load_config(packaged_config(recipe), common)
+        return load_config(recipe, common)
     overrides = [f"optim.epochs={budget.epochs}", f"optim.batch_size={budget.batch_size}",
                  f"data.train_stride={plan.train_stride}"] + common
     if plan.max_train_images is not None:
         overrides.append(f"data.max_train_images={plan.max_train_images}")
-    return load_config(packaged_config(recipe), overrides)
+    return load_config(recipe, overrides)
 
 
 def _protocol(plan: AccuracyPlan, config) -> dict:
@@ -328,7 +331,7 @@ def _done(plan: AccuracyPlan, out: Path, task) -> dict | None:
     budget = plan.budgets[model]
     config = _config(plan, model, budget, seed, split)
     if (result.get("epochs") != config.optim.epochs or result.get("batch_size") != config.optim.batch_size
-            or result.get("recipe", "demo") != _recipe(budget, split, model)
+            or _RENAMED_RECIPES.get(result.get("recipe", "demo"), result.get("recipe")) != _recipe(budget, split, model)
             or result.get("point_draws", 1) != budget.point_draws):
         return None
     if "train" not in result or any(result.get(k) != v for k, v in _protocol(plan, config).items()):

@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 from eventpose.atomic import atomic_path
-from eventpose.config import explicit_keys, load_config
+from eventpose.config import default_recipe, explicit_keys, list_recipes, load_config, resolve_config
 from eventpose.data.representations import REPRESENTATIONS, is_point_representation
 from eventpose.errors import InputError, printable
 from eventpose.types import shape_to_size, size_to_shape
@@ -176,7 +176,8 @@ def add_reproduce(sub) -> None:
     p.add_argument("--data", required=True, metavar="DIR", help="the Event Camera Dataset unpacked, or a simulated suite")
     p.add_argument("--model", default="splstm-compact", help="model name (see 'eventpose models')")
     p.add_argument("--out", default="runs/reproduce", metavar="DIR")
-    p.add_argument("--config", metavar="FILE", help="TOML config (default: paper.toml for splstm-vgg16, demo.toml otherwise)")
+    p.add_argument("--config", metavar="NAME|FILE", help="a shipped recipe's name (see 'eventpose configs') or a TOML "
+                                                          "file, for every run (default: the model's recipe for each split)")
     p.add_argument("--split", choices=("random", "novel", "both"), default="both")
     p.add_argument("--quick", action="store_true", help="a few epochs per sequence: runnable on a CPU")
     p.add_argument("--jobs", type=int, default=1,
@@ -232,13 +233,34 @@ def run_models(args) -> int:
     return 0
 
 
+def add_configs(sub) -> None:
+    p = sub.add_parser("configs", help="list the shipped training recipes (give one to --config by name), or print one")
+    p.add_argument("name", nargs="?", help="a recipe to print whole")
+    p.add_argument("--json", action="store_true", help="print the list as JSON")
+
+
+def run_configs(args) -> int:
+    if args.name is not None:
+        sys.stdout.write(resolve_config(args.name).read_text())
+        return 0
+    recipes = list_recipes()
+    if args.json:
+        print(json.dumps([{"name": r.name, "summary": r.summary, "path": str(r.path)} for r in recipes], indent=2))
+        return 0
+    width = max(len(r.name) for r in recipes)
+    for r in recipes:
+        print(f"{r.name:<{width}}  {r.summary}\n{'':<{width}}  {r.path}")
+    return 0
+
+
 def add_train(sub) -> None:
     p = sub.add_parser("train", help="train a model on the training split of one or more sequences")
     p.add_argument("--data", nargs="+", required=True, metavar="SEQ", help="sequence folders, .zip, ROS .bag or HDF5 files")
     p.add_argument("--split", choices=("random", "novel"), default=None, help="random (default) or novel")
     p.add_argument("--model", default=None, help="model name (see 'eventpose models'); default splstm-compact")
     p.add_argument("--out", required=True, metavar="RUN", help="run folder to write")
-    p.add_argument("--config", metavar="FILE", help="TOML config (e.g. configs/paper.toml)")
+    p.add_argument("--config", metavar="NAME|FILE", help="a shipped recipe's name (see 'eventpose configs': novel, "
+                                                          "paper, ...) or a TOML file (default: the model's recipe for the split)")
     p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides, e.g. optim.lr=3e-4")
     p.add_argument("--epochs", type=int)
     p.add_argument("--batch-size", type=int)
@@ -270,18 +292,19 @@ def run_train(args) -> int:
              "data.train_stride": args.train_stride, "data.max_train_images": args.max_train_images,
              "device": args.device}
     overrides = list(args.overrides) + [f"{k}={_toml_literal(v)}" for k, v in flags.items() if v is not None]
-    config_path = args.config
-    if config_path is None and not args.resume:
-        from eventpose.workflows.demo import packaged_config
-        from eventpose.workflows.reproduce import default_config_for
+    from eventpose.training.train import check_model
 
-        # the novel-split recipe (configs/novel.toml), and a point model's own recipes
-        # (configs/points.toml, configs/points-novel.toml); the built-in defaults otherwise
-        name = default_config_for(args.model or "splstm-compact", args.split or "random")
-        if name not in ("demo", "paper"):
-            config_path = packaged_config(name)
-            _say(f"--split {args.split or 'random'}: training with {config_path.name} (give --config to choose another)")
+    config_path = args.config
+    if config_path is None and not args.resume:  # the recipe reproduce trains this model and split with
+        config_path = default_recipe(args.model, args.split)
+        _say(f"{args.model or 'splstm-compact'}, {args.split or 'random'} split: training with {config_path}.toml "
+             "(give --config to choose another)")
     config = load_config(config_path, overrides)
+    if any(o.startswith("model.") for o in overrides):  # the model is checked before any data is read
+        source = "command line"
+    else:
+        source = "config" if config_path is None else os.fspath(resolve_config(config_path))
+    check_model(config, source=source)
     sequences = _read_sequences(args)
     result = train(config, sequences, args.out, resume=args.resume, init=args.init, progress=not args.no_progress,
                    resume_keys=explicit_keys(config_path, overrides), force=args.force)
@@ -300,7 +323,8 @@ def run_train(args) -> int:
 def add_prepare(sub) -> None:
     p = sub.add_parser("prepare", help="prepare the memory-mapped image shards a training with data.shards reads")
     p.add_argument("--data", nargs="+", required=True, metavar="SEQ", help="sequence folders, .zip, ROS .bag or HDF5 files")
-    p.add_argument("--config", metavar="FILE", help="the training's TOML config (its data section decides the shards)")
+    p.add_argument("--config", metavar="NAME|FILE", help="the training's recipe (see 'eventpose configs') or TOML file "
+                                                          "(its data section decides the shards)")
     p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides, e.g. data.representation=\"voxel\"")
     p.add_argument("--jobs", type=int, metavar="N", help="processes preparing the shards (default: data.shard_jobs, 1)")
     p.add_argument("--shards-dir", metavar="DIR",
@@ -644,6 +668,7 @@ COMMANDS = {
     "simulate-suite": (add_simulate_suite, run_simulate_suite),
     "demo": (add_demo, run_demo),
     "models": (add_models, run_models),
+    "configs": (add_configs, run_configs),
     "train": (add_train, run_train),
     "prepare": (add_prepare, run_prepare),
     "reproduce": (add_reproduce, run_reproduce),

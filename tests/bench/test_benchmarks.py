@@ -451,18 +451,17 @@ def test_accuracy_novel_recipe_and_floors_on_the_union(tmp_path):
 
     from benchmarks import bench_accuracy as acc
     from eventpose.config import load_config
-    from eventpose.workflows.demo import packaged_config
 
     plan = acc.reduce_plan(acc.QUICK, models=("splstm-compact", "posenet-compact"), sequences=("shapes_6dof",),
                            duration_s=0.5)
-    recipe = load_config(packaged_config("novel"))
+    recipe = load_config("novel")
     plan = replace(plan, train_stride=2 * recipe.data.train_stride, budgets={
         "splstm-compact": replace(plan.budgets["splstm-compact"], novel_recipe=True),
         "posenet-compact": plan.budgets["posenet-compact"]})
     summary = acc.run_accuracy(plan, tmp_path)
     (floors,) = summary["sanity"]
     ours, ablation = summary["runs"]
-    assert (ours["model"], ours["recipe"], ablation["recipe"]) == ("splstm-compact", "novel", "demo")
+    assert (ours["model"], ours["recipe"], ablation["recipe"]) == ("splstm-compact", "novel", "random")
     assert (ours["epochs"], ours["train_stride"]) == (recipe.optim.epochs, recipe.data.train_stride)
     assert ablation["train_stride"] == plan.train_stride and len(ablation["train"]) < len(ours["train"])
     assert set(ablation["train"]) <= set(ours["train"]) and floors["train"] == ours["train"]
@@ -490,7 +489,7 @@ def test_accuracy_point_models_take_their_recipes(tmp_path):
     summary = acc.run_accuracy(plan, tmp_path)
     recipes = {(r["model"], r["split"]): (r["recipe"], r["epochs"]) for r in summary["runs"]}
     assert recipes[("pep-tiny", "random")] == ("points", 1)
-    assert recipes[("pep-tiny", "novel")][0] == "points-novel" and recipes[("splstm-compact", "novel")][0] == "demo"
+    assert recipes[("pep-tiny", "novel")][0] == "points-novel" and recipes[("splstm-compact", "novel")][0] == "random"
     tables = acc.accuracy_tables(summary, plan)
     assert tables.count("- pep-tiny : splstm-compact (average median errors)") == 2
     assert "configs/points-novel.toml" in summary["plan_text"]

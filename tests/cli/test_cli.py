@@ -134,3 +134,86 @@ def test_absurd_numbers_are_one_line_on_stderr_and_never_a_numpy_warning(tmp_pat
             continue
         assert proc.returncode == 2, proc.stderr
         assert proc.stderr.count("\n") == 1 and proc.stderr.startswith(f"eventpose: error: {seq}/{line}"), proc.stderr
+
+
+# ------------------------------------------------------------------------------- recipes by name
+def test_configs_lists_the_recipes_and_prints_one(tmp_path, monkeypatch, capsys):
+    from eventpose.config import list_recipes
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["configs"]) == 0
+    out = capsys.readouterr().out
+    for recipe in list_recipes():
+        assert f"{recipe.name}  " in out and recipe.summary in out and str(recipe.path) in out
+    assert main(["configs", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert {r["name"] for r in rows} == {"random", "novel", "points", "points-novel", "paper"}
+    assert main(["configs", "novel"]) == 0
+    assert 'split = "novel"' in capsys.readouterr().out
+    assert main(["configs", "nvel"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no recipe 'nvel'" in err[0] and "points-novel" in err[0]
+
+
+@pytest.fixture
+def trained(monkeypatch):
+    """What `train` would train with: the config of each call to training.train.train (none runs)."""
+    from eventpose.training import train as module
+
+    calls = []
+
+    def record(config, sequences, out, **kwargs):
+        calls.append(config)
+        return {"changes": [], "best": str(out), "epoch": 0}
+
+    monkeypatch.setattr(module, "train", record)
+    return calls
+
+
+def test_train_takes_a_recipe_by_name_from_any_folder(seq_dir, tmp_path, monkeypatch, trained, capsys):
+    from eventpose.config import load_config
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["train", "--data", str(seq_dir), "--config", "novel", "--out", "run", "--epochs", "2"]) == 0
+    assert trained[-1] == load_config("novel", ["optim.epochs=2"])
+    assert main(["train", "--data", str(seq_dir), "--config", "nvel", "--out", "run"]) == 2
+    assert "no recipe 'nvel'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("model, split, recipe", [
+    ("splstm-vgg16", None, "paper"), ("splstm-vgg16", "novel", "paper"), (None, None, "random"),
+    (None, "novel", "novel"), ("pep-tiny", "random", "points"), ("pep-compact", "novel", "points-novel"),
+])
+def test_train_without_a_config_takes_the_recipe_reproduce_takes(seq_dir, tmp_path, trained, capsys, model, split,
+                                                                  recipe):
+    from eventpose.config import load_config
+
+    args = ["train", "--data", str(seq_dir), "--out", str(tmp_path / "run")]
+    args += ["--model", model] if model else []
+    args += ["--split", split] if split else []
+    assert main(args) == 0
+    assert f"training with {recipe}.toml" in capsys.readouterr().err
+    flags = ([f'model.name="{model}"'] if model else []) + ([f'split="{split}"'] if split else [])
+    assert trained[-1] == load_config(recipe, flags)
+    if model == "splstm-vgg16":  # the paper's optimiser and epochs, as under reproduce
+        assert (trained[-1].optim.optimizer, trained[-1].optim.epochs) == ("sgd", 1400)
+
+
+@pytest.mark.parametrize("override, message", [
+    ('optim.optimizer="adam"', "command line: optim.optimizer must be one of adamw, sgd"),
+    ('model.name="nope"', "command line: model.name: unknown model 'nope'"),
+    ("model.options.zzz=1", "command line: model.options:"),
+])
+def test_a_bad_optimiser_or_model_is_refused_before_any_data_is_read(tmp_path, trained, capsys, override, message):
+    missing = tmp_path / "no-such-sequence"
+    assert main(["train", "--data", str(missing), "--out", str(tmp_path / "run"), "--config", "novel", override]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith(f"eventpose: error: {message}") and str(missing) not in err[-1], err
+    assert not trained
+
+
+def test_a_bad_value_in_a_config_file_names_the_file(seq_dir, tmp_path, trained, capsys):
+    path = tmp_path / "mine.toml"
+    path.write_text("threads = \"x\"\n")
+    assert main(["train", "--data", str(seq_dir), "--out", str(tmp_path / "run"), "--config", str(path)]) == 2
+    assert capsys.readouterr().err.strip() == f'eventpose: error: {path}: threads must be an integer or left out ("x")'

@@ -166,14 +166,17 @@ def test_a_point_model_on_an_image_representation_is_one_line(tiny_sequence, tmp
     from eventpose.io import write_sequence
 
     data = write_sequence(tmp_path / "tiny", tiny_sequence)
-    # without --config a point model takes configs/points.toml; an image representation asked for
-    # explicitly is refused
-    code = main(["train", "--data", str(data), "--split", "random", "--model", "pep-tiny", "--out",
-                 str(tmp_path / "run"), "optim.epochs=1", 'data.representation="polarity"'])
-    lines = capsys.readouterr().err.strip().splitlines()
-    errors = [line for line in lines if "error" in line]
-    assert code == 2 and len(errors) == 1 and 'data.representation = "points"' in errors[0], lines
-    assert lines[0].endswith("training with points.toml (give --config to choose another)")
+    # without --config a point model takes the points recipe; an image representation asked for
+    # explicitly is refused: with the recipe's point options, when the config loads
+    args = ["train", "--data", str(data), "--split", "random", "--model", "pep-tiny", "--out", str(tmp_path / "run"),
+            "optim.epochs=1", 'data.representation="polarity"']
+    for extra, says in (([], "'data.representation_options.num_points' for the 'polarity' representation"),
+                        (["data.representation_options={}"], 'data.representation = "points"')):
+        code = main(args + extra)
+        lines = capsys.readouterr().err.strip().splitlines()
+        errors = [line for line in lines if "error" in line]
+        assert code == 2 and len(errors) == 1 and says in errors[0], lines
+        assert lines[0].endswith("training with points.toml (give --config to choose another)")
 
 
 def test_relocalize_streams_the_batch_path(point_run):
@@ -234,9 +237,7 @@ def test_export_parity_and_onnx_relocalize(point_run, tmp_path, name):
 
 
 def test_the_points_recipe_builds_its_model():
-    from eventpose.workflows.demo import packaged_config
-
-    recipe = load_config(packaged_config("points-novel"))
+    recipe = load_config("points-novel")
     assert recipe.data.representation == "points" and recipe.split == "novel"
     model = create_model(recipe.model.name, **recipe.model.options)
     assert model.input_size == (recipe.data.representation_options["num_points"],)

@@ -273,15 +273,13 @@ def test_cli_train_split_and_thinning_flags(tiny_sequence, tmp_path, capsys):
     split = ckpt["sequences"][0]["split"]
     assert (split["train_stride"], split["max_train_images"], len(split["train"])) == (3, 5, 5)
     assert main(args[:-len(TINY)] + ["--train-stride", "0", "--out", str(tmp_path / "bad"), *TINY]) == 2
-    assert "train_stride must be a whole number" in capsys.readouterr().err
+    assert "command line: data.train_stride must be at least 1 (0)" in capsys.readouterr().err
 
 
 def test_the_novel_recipe_loads_and_trains_with_its_augmentations(tiny_sequence, tmp_path, capsys):
     from eventpose.cli import main
     from eventpose.io import write_sequence
-    from eventpose.workflows.demo import packaged_config
-
-    config = load_config(packaged_config("novel"), TINY + ["optim.epochs=1", "data.train_stride=2"])
+    config = load_config("novel", TINY + ["optim.epochs=1", "data.train_stride=2"])
     assert config.split == "novel" and config.data.augment["drop_max"] > 0
     result = train(config, [tiny_sequence], tmp_path / "lib", progress=False)
     assert np.isfinite(result["train_loss"])
@@ -298,11 +296,7 @@ def test_the_novel_recipe_loads_and_trains_with_its_augmentations(tiny_sequence,
 def test_train_picks_the_points_recipes_for_a_point_model(tiny_sequence, tmp_path, capsys):
     from eventpose.cli import main
     from eventpose.io import write_sequence
-    from eventpose.workflows.reproduce import default_config_for
 
-    assert [default_config_for(m, "novel") for m in ("splstm-compact", "pep-tiny", "splstm-vgg16")] == \
-        ["novel", "points-novel", "paper"]
-    assert [default_config_for(m, "random") for m in ("splstm-compact", "pep-tiny")] == ["demo", "points"]
     folder = write_sequence(tmp_path / "tiny", tiny_sequence)
     small = ["--epochs", "1", "--no-progress", "data.representation_options.num_points=256",
              "model.options.num_points=256", "optim.batch_size=8"]
@@ -314,7 +308,7 @@ def test_train_picks_the_points_recipes_for_a_point_model(tiny_sequence, tmp_pat
         recorded = load_checkpoint(run)["config"]
         assert (recorded["model"]["name"], recorded["split"]) == ("pep-tiny", split)
         assert recorded["data"]["representation"] == "points"
-    # an image model on the random split keeps the built-in defaults
+    # an image model on the random split takes the random recipe, as reproduce does
     assert main(["train", "--data", str(folder), "--out", str(tmp_path / "image"), "--epochs", "1", "--no-progress",
                  *TINY]) == 0
-    assert "training with" not in capsys.readouterr().err
+    assert "training with random.toml" in capsys.readouterr().err

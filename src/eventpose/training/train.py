@@ -50,7 +50,7 @@ from eventpose.data.windows import sequence_windows
 from eventpose.device import torch_device
 from eventpose.errors import InputError
 from eventpose.evaluation.metrics import pose_errors, summarize_errors
-from eventpose.models import create_model
+from eventpose.models import create_model, list_models, resolve_model_args
 from eventpose.models.inference import outputs_to_poses
 from eventpose.runs.checkpoint import input_channels, load_checkpoint, save_checkpoint
 from eventpose.runs.folder import locked_run, start_run
@@ -164,6 +164,17 @@ def training_shards(config: TrainConfig, sequences: list[Sequence], windows: lis
     group.on_main(lambda: prepare_all(progress))
     found = prepare_all(False)  # rank 0's, or this machine's own
     return ([None] * len(sequences) if augmented else found[dc.fraction]), found[1.0]
+
+
+def check_model(config: TrainConfig, *, source: str = "config") -> None:
+    """InputError naming ``source`` and ``model.name`` (or ``model.options``) when the registry
+    has no such model or its builder does not take those options: the part of the config that
+    :func:`eventpose.config.load_config` cannot check without torch, checked before any data is read."""
+    try:
+        resolve_model_args(config.model.name, **config.model.options)
+    except ValueError as err:
+        key = "model.name" if config.model.name not in list_models() else "model.options"
+        raise InputError(f"{key}: {err}", path=source) from None
 
 
 def build_model(config: TrainConfig, sequences_channels: int) -> torch.nn.Module:
@@ -298,6 +309,8 @@ def train(
     the lock and writes the folder, the progress bar and TensorBoard; ``on_epoch`` runs on
     every process with the same row. The run records ``world_size``.
     """
+    TrainConfig.from_dict(config.to_dict())  # a config made in code is checked as a loaded one is
+    check_model(config)
     out = Path(out)
     with process_group() as group, _run_folder(out, group, resume=resume, force=force):
         with torch.random.fork_rng(devices=[]):

@@ -2,7 +2,7 @@
 
 Simulate 60 s of the shapes scene under hand-held rotation that moves like the dataset's
 shapes_rotation, train ``splstm-compact`` on its first 70 % in time (the novel split, with the
-recipe of configs/novel.toml), evaluate on the last 30 %: poses the model has not seen in order,
+model's default recipe for it, :func:`eventpose.config.default_recipe`: ``novel``), evaluate on the last 30 %: poses the model has not seen in order,
 beside the three floors (mean pose, nearest training image, oracle nearest pose) and the share of
 the mean-pose-to-oracle gap the model closes. Returns the results with the paths of the table
 and plots.
@@ -13,11 +13,10 @@ from __future__ import annotations
 import logging
 import os
 import time
-from importlib import resources
 from pathlib import Path
 from typing import Callable
 
-from eventpose.config import load_config
+from eventpose.config import default_recipe, load_config
 from eventpose.evaluation.evaluate import evaluate_run
 from eventpose.io import read_sequence, write_sequence
 from eventpose.simulate import GENERATOR_VERSION, simulate_sequence
@@ -28,16 +27,8 @@ log = logging.getLogger(__name__)
 DEMO_SCENE, DEMO_MOTION = "shapes", "rotation"
 DEMO_DURATION_S = 60.0
 DEMO_SEED = 0
-#: the packaged recipe the demo trains with
-DEMO_CONFIG = "novel"
-
-
-def packaged_config(name: str) -> Path:
-    """Path of a config shipped with eventpose (``demo``, ``paper``)."""
-    path = resources.files("eventpose") / "configs" / f"{name}.toml"
-    if not path.is_file():
-        raise FileNotFoundError(f"no packaged config {name!r}")
-    return Path(str(path))
+#: the model the demo trains, on the novel split
+DEMO_MODEL, DEMO_SPLIT = "splstm-compact", "novel"
 
 
 def run_demo(
@@ -72,7 +63,7 @@ def run_demo(
     say(f"{len(seq.events):,} events, {len(seq.poses):,} poses")
 
     t0 = time.perf_counter()
-    config = load_config(packaged_config(DEMO_CONFIG), overrides)
+    config = load_config(default_recipe(DEMO_MODEL, DEMO_SPLIT), overrides)
     say(f"training {config.model.name} on the first 70 % in time ({config.split} split, {config.optim.epochs} epochs)")
     train(config, [seq], out / "run", progress=progress, force=True)  # a demo run starts over
     timings["train_s"] = time.perf_counter() - t0

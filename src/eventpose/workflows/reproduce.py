@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from eventpose.config import TrainConfig, load_config
+from eventpose.config import TrainConfig, default_recipe, load_config
 from eventpose.errors import InputError
 from eventpose.evaluation.evaluate import (
     evaluate_checkpoint,
@@ -24,11 +24,9 @@ from eventpose.evaluation.evaluate import (
     write_evaluation,
 )
 from eventpose.io import read_sequence
-from eventpose.models.points import POINT_MODELS
 from eventpose.runs.checkpoint import find_checkpoint, load_checkpoint
 from eventpose.simulate import PAPER_NOVEL_SPLIT, PAPER_RANDOM_SPLIT
 from eventpose.training.train import train
-from eventpose.workflows.demo import packaged_config
 
 log = logging.getLogger(__name__)
 
@@ -83,24 +81,6 @@ def plan_experiments(data_dir: str | os.PathLike, splits: tuple[str, ...] = ("ra
     return plan
 
 
-def default_config_for(model: str, split: str = "random") -> str:
-    """The packaged config a model trains ``split`` with by default: the faithful models the
-    paper's recipe; the others the CPU recipe of the split (configs/demo.toml for the random
-    split, configs/novel.toml for the novel one) or, for a point model, its own
-    (configs/points.toml, configs/points-novel.toml).
-
-    >>> default_config_for("pep-tiny", "random"), default_config_for("splstm-compact", "novel")
-    ('points', 'novel')
-    """
-
-    if model in ("splstm-vgg16",):
-        return "paper"
-    points = model in POINT_MODELS
-    if split == "novel":
-        return "points-novel" if points else "novel"
-    return "points" if points else "demo"
-
-
 def reproduce(
     data_dir: str | os.PathLike,
     model: str,
@@ -117,6 +97,8 @@ def reproduce(
     """Train and evaluate one ``model`` per sequence and split; write ``out/<split>/<seq>/`` run
     folders and the two tables ``out/table_random.*`` and ``out/table_novel.*`` with plots.
     A run whose best checkpoint exists is evaluated again, not retrained (delete it to redo it).
+    ``config`` (a recipe's name or a TOML file) trains every run; without it each split takes
+    the model's default recipe (:func:`eventpose.config.default_recipe`), as ``train`` does.
     ``jobs`` > 1 trains that many runs at once, one a worker process (:func:`train_runs`).
     Returns {"random": results, "novel": results} in results.json's schema."""
 
@@ -131,8 +113,8 @@ def reproduce(
         if (run / "checkpoints" / "best.pt").exists():
             say(f"[{exp.split}] {exp.name}: trained already, evaluating {run}")
             continue
-        config_path = config if config is not None else packaged_config(default_config_for(model, exp.split))
-        cfg = load_config(config_path, extra + [f'split="{exp.split}"'])
+        recipe = config if config is not None else default_recipe(model, exp.split)
+        cfg = load_config(recipe, extra + [f'split="{exp.split}"'])
         say(f"[{exp.split}] {exp.name}: training {model} ({cfg.optim.epochs} epochs) -> {run}")
         runs.append(RunTask(exp.path, cfg.to_dict(), run))
     train_runs(runs, jobs=jobs, progress=progress, say=say)
