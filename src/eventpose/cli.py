@@ -285,15 +285,13 @@ def add_train(sub) -> None:
 
 
 def run_train(args) -> int:
-    from eventpose.training.train import train
+    from eventpose.training.train import check_model, train
 
     flags = {"split": args.split, "model.name": args.model, "optim.epochs": args.epochs,
              "optim.batch_size": args.batch_size, "optim.lr": args.lr, "seed": args.seed, "split_seed": args.split_seed,
              "data.train_stride": args.train_stride, "data.max_train_images": args.max_train_images,
              "device": args.device}
     overrides = list(args.overrides) + [f"{k}={_toml_literal(v)}" for k, v in flags.items() if v is not None]
-    from eventpose.training.train import check_model
-
     config_path = args.config
     if config_path is None and not args.resume:  # the recipe reproduce trains this model and split with
         config_path = default_recipe(args.model, args.split)
@@ -338,9 +336,7 @@ def run_prepare(args) -> int:
 
     flags = {"data.shard_jobs": args.jobs, "data.shards_dir": args.shards_dir}
     overrides = list(args.overrides) + [f"{k}={_toml_literal(v)}" for k, v in flags.items() if v is not None]
-    config = load_config(args.config, overrides)
-    if config.data.shard_jobs < 1:
-        raise InputError("the number of jobs must be at least 1", path="command line", value=config.data.shard_jobs)
+    config = load_config(args.config, overrides)  # data.shard_jobs (--jobs) at least 1, as every key, checked
     train_shards, val_shards = training_shards(config, _read_sequences(args), progress=not args.no_progress)
     paths = sorted({str(p) for p in [*train_shards, *val_shards] if p is not None})
     print(f"{len(paths)} shards ready for {len(args.data)} sequences in {Path(paths[0]).parent if paths else '-'}"

@@ -207,7 +207,7 @@ def test_gpu_options_on_a_cpu_are_clear_errors(tiny_sequence, tmp_path):
     expect_input_error(lambda: train(load_config(None, TINY + ["compile=true"]), [tiny_sequence], tmp_path / "a",
                                      progress=False), "compile = true needs a CUDA device")
     expect_input_error(lambda: train(load_config(None, TINY + ["num_workers=-1"]), [tiny_sequence], tmp_path / "b",
-                                     progress=False), "num_workers must be 0 or more")
+                                     progress=False), "num_workers must be at least 0")
 
 
 def test_workers_and_channels_last_train_the_same_model(tiny_sequence, tmp_path):
