@@ -11,7 +11,7 @@ import eventpose
 SRC = Path(eventpose.__file__).parent
 #: bottom to top, as docs/ARCHITECTURE.md draws them; a name is a top-level module or a package
 LAYERS = (
-    ("types", "errors", "geometry", "atomic", "device", "__init__"),
+    ("types", "errors", "geometry", "atomic", "device", "progress", "__init__"),
     ("io",),
     ("data",),
     ("models",),
