@@ -330,8 +330,9 @@ def _done(plan: AccuracyPlan, out: Path, task) -> dict | None:
     split, _, model, seed = task
     budget = plan.budgets[model]
     config = _config(plan, model, budget, seed, split)
+    recipe = result.get("recipe", "demo")  # a result from before the recipe was recorded: the demo recipe's
     if (result.get("epochs") != config.optim.epochs or result.get("batch_size") != config.optim.batch_size
-            or _RENAMED_RECIPES.get(result.get("recipe", "demo"), result.get("recipe")) != _recipe(budget, split, model)
+            or _RENAMED_RECIPES.get(recipe, recipe) != _recipe(budget, split, model)
             or result.get("point_draws", 1) != budget.point_draws):
         return None
     if "train" not in result or any(result.get(k) != v for k, v in _protocol(plan, config).items()):
