@@ -27,7 +27,7 @@ from eventpose.evaluation.evaluate import (
 from eventpose.io import find_source, read_sequence
 from eventpose.runs.checkpoint import find_checkpoint, load_checkpoint
 from eventpose.simulate import PAPER_NOVEL_SPLIT, PAPER_RANDOM_SPLIT
-from eventpose.training.train import train
+from eventpose.training.train import check_model, train
 
 log = logging.getLogger(__name__)
 
@@ -109,6 +109,7 @@ def reproduce(
             continue
         recipe = config if config is not None else default_recipe(model, exp.split)
         cfg = load_config(recipe, extra + [f'split="{exp.split}"'])
+        check_model(cfg, source=str(recipe))  # a bad model name or option: before any sequence is read
         say(f"[{exp.split}] {exp.name}: training {model} ({cfg.optim.epochs} epochs) -> {run}")
         runs.append(RunTask(exp.path, cfg.to_dict(), run))
     train_runs(runs, jobs=jobs, progress=progress, say=say)
