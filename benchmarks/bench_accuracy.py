@@ -241,15 +241,15 @@ def late_gain(val_scores: list[float]) -> float | None:
 
 
 def _val_scores(run: Path) -> list[float]:
-    import csv
+    from eventpose.runs.folder import RunFolder, read_metrics
 
-    with open(run / "metrics.csv", newline="") as f:
-        return [float(r["val_score"]) if r.get("val_score") not in (None, "") else float("nan") for r in csv.DictReader(f)]
+    return [float(v) for v in read_metrics(RunFolder.of(run).metrics)["val_score"]]
 
 
 def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: str, seq, run: Path) -> dict:
     from eventpose.evaluation.evaluate import evaluate_checkpoint
-    from eventpose.runs.checkpoint import find_checkpoint, load_checkpoint
+    from eventpose.runs.checkpoint import load_checkpoint
+    from eventpose.runs.folder import find_checkpoint
     from eventpose.training.train import train
 
     config = _config(plan, model, budget, seed, split)
@@ -263,17 +263,17 @@ def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, 
     evaluation = evaluate_checkpoint(ckpt, [seq], fractions=plan.fractions_of(model), mc_samples=plan.mc_samples,
                                      time_inference_repeats=3, floors=False, max_test_windows=plan.max_test_windows,
                                      point_draws=budget.point_draws)
-    recorded = ckpt["sequences"][0]["split"]
+    recorded = ckpt.sequences[0].split
     result = {
         "model": model, "seed": seed, "split": split, "sequence": seq.name, "recipe": _recipe(budget, split, model),
         "epochs": config.optim.epochs, "batch_size": config.optim.batch_size, "point_draws": budget.point_draws,
         "train_s": train_s,
         "eval_s": time.perf_counter() - t0, **_protocol(plan, config),
         "val_scores": val_scores, "late_gain": late_gain(val_scores),
-        "train": [int(i) for i in recorded["train"]], "test": _scored_test(plan, recorded["test"]),
-        **{k: evaluation.results["sequences"][0][k] for k in FIGURES},
+        "train": [int(i) for i in recorded.train], "test": _scored_test(plan, recorded.test),
+        **{k: evaluation.results.sequences[0][k] for k in FIGURES},
         "robustness": {str(r["fraction"]): {k: r["sequences"][0][k] for k in FIGURES}
-                       for r in evaluation.results["robustness"]},
+                       for r in evaluation.results.robustness},
     }
     return result
 

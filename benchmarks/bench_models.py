@@ -39,6 +39,7 @@ import torch
 
 from benchmarks.common import Row, busy_core, load_average, time_call
 from eventpose.models import count_parameters, create_model, list_models, predict_mc
+from eventpose.runs.records import Checkpoint, SequenceEntry
 
 #: the paper's SP-LSTM inference time per image on a Tesla P100 (ms), quoted
 PAPER_MS_PER_IMAGE = 5.0
@@ -135,8 +136,8 @@ def training_rates(model: torch.nn.Module, batch: int, *, steps: int, warmup: in
     return step_timing, forward_timing
 
 
-def _bench_checkpoint(model: torch.nn.Module) -> dict:
-    """A checkpoint dict for an untrained ``model`` (speed does not depend on the weights) whose
+def _bench_checkpoint(model: torch.nn.Module) -> Checkpoint:
+    """A checkpoint for an untrained ``model`` (speed does not depend on the weights) whose
     'sensor' is the model's own input size, so the exported graph resizes nothing (a point model:
     the "points" representation of its N points, on a 240 x 180 sensor)."""
     from eventpose.config import TrainConfig
@@ -149,9 +150,9 @@ def _bench_checkpoint(model: torch.nn.Module) -> dict:
         config.data.representation_options = {"num_points": int(model.input_size[0])}
     else:
         height, width = model.input_size
-    return {"model_args": model.model_args, "model_state": model.state_dict(), "config": config.to_dict(),
-            "normalizer": PoseNormalizer.identity().to_dict(), "epoch": 0,
-            "sequences": [{"name": "bench", "width": int(width), "height": int(height)}]}
+    return Checkpoint(model_args=model.model_args, model_state=model.state_dict(), config=config,
+                      normalizer=PoseNormalizer.identity().to_dict(),
+                      sequences=(SequenceEntry("bench", width=int(width), height=int(height)),))
 
 
 def onnx_rows(name: str, model: torch.nn.Module, eager_ms: dict[tuple[int, int], float], *, threads: tuple[int, ...],

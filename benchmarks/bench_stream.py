@@ -31,15 +31,18 @@ BATCH = 16
 
 def _predictor(kind: str, name: str, folder: Path):
     """A predictor for model ``name`` with seeded, untrained weights: torch or ONNX Runtime."""
+    import dataclasses
+
     import torch
 
     from benchmarks.bench_models import _bench_checkpoint, _seeded_model
     from eventpose.deploy.export import export_onnx
     from eventpose.deploy.predictors import OnnxPredictor, TorchPredictor
     from eventpose.runs.checkpoint import save_checkpoint
+    from eventpose.runs.records import SequenceEntry
 
-    ckpt = _bench_checkpoint(_seeded_model(name))
-    ckpt["sequences"] = [{"name": "bench", "width": 240, "height": 180, "window_s": WINDOW_S}]
+    ckpt = dataclasses.replace(_bench_checkpoint(_seeded_model(name)),
+                               sequences=(SequenceEntry("bench", width=240, height=180, window_s=WINDOW_S),))
     if kind == "torch":
         torch.set_num_threads(1)
         path = save_checkpoint(ckpt, folder / f"{name}.pt")

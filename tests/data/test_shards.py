@@ -175,11 +175,11 @@ def test_evaluation_reads_the_shards_training_prepared_and_scores_the_same(tiny_
     opened = []
     monkeypatch.setattr(data, "open_shard", lambda path, *a, **kw: opened.append(path) or open_shard(path, *a, **kw))
     kw = dict(fractions=(0.5, 1.0), floors=False, time_inference_repeats=1)
-    with_shards = evaluate_checkpoint(ckpt, [tiny_sequence], **kw).results
+    with_shards = evaluate_checkpoint(ckpt, [tiny_sequence], **kw).results.to_dict()
     assert opened and set(opened) == set(shards_dir.iterdir())  # whole windows from the shard; halves from events
     for path in shards_dir.iterdir():
         path.unlink()
-    without = evaluate_checkpoint(ckpt, [tiny_sequence], **kw).results
+    without = evaluate_checkpoint(ckpt, [tiny_sequence], **kw).results.to_dict()
     for key in ("sequences", "robustness"):
         assert with_shards[key] == without[key]
 

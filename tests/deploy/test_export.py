@@ -47,9 +47,9 @@ def _dataset_poses(run, sequence):
     ckpt = load_checkpoint(run)
     model = model_from_checkpoint(ckpt)
     windows = sequence_windows(sequence)
-    channels = ckpt["config"]["data"]["channels"] or ckpt["model_args"]["in_channels"]
+    channels = ckpt.config.data.channels or ckpt.model_args["in_channels"]
     dataset = EventWindowDataset(sequence, windows, input_size=model.input_size, channels=channels,
-                                 normalizer=PoseNormalizer.from_dict(ckpt["normalizer"]))
+                                 normalizer=PoseNormalizer.from_dict(ckpt.normalizer))
     return dataset, predict_poses(model, dataset).poses
 
 
@@ -83,7 +83,7 @@ def test_metadata_describes_the_pipeline(resized_run, tmp_path):
     assert meta["model_args"]["name"] == "splstm-compact" and meta["model_args"]["input_size"] == [22, 20]
     assert meta["representation"] == "polarity" and meta["sensor_shape"] == [18, 24]
     assert meta["channels"] == 1 and meta["model_channels"] == 3
-    assert meta["normalizer"] == ckpt["normalizer"] and meta["sequences"] == ["tiny"]
+    assert meta["normalizer"] == ckpt.normalizer and meta["sequences"] == ["tiny"]
     assert meta["window_s"] == pytest.approx(0.005)
     predictor = OnnxPredictor(out)
     assert predictor.sensor_shape == (18, 24) and predictor.input_shape == (1, 18, 24)

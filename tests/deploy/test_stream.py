@@ -2,6 +2,7 @@
 checkpoint predictor, and ``eventpose relocalize`` end to end (file, folder, stdin, streaming,
 bad input)."""
 
+import dataclasses
 import json
 import os
 import queue
@@ -21,6 +22,7 @@ from eventpose.deploy.stream import Relocalizer
 from eventpose.errors import InputError
 from eventpose.io import read_groundtruth, write_sequence
 from eventpose.runs.checkpoint import DEFAULT_WINDOW_S, checkpoint_window_s
+from eventpose.runs.records import Checkpoint, SequenceEntry
 from eventpose.types import EventArray
 
 SHAPE = (18, 24)  # (height, width) of conftest's sequences
@@ -279,13 +281,15 @@ def test_checkpoints_record_the_ground_truth_interval(trained):
     from eventpose.runs.checkpoint import load_checkpoint
 
     ckpt = load_checkpoint(trained["run"])
-    assert ckpt["sequences"][0]["window_s"] == 0.005  # to the nanosecond: no float noise of the stamps
+    assert ckpt.sequences[0].window_s == 0.005  # to the nanosecond: no float noise of the stamps
     split = json.loads((trained["run"] / "split.json").read_text())
     assert split["sequences"][0]["window_s"] == pytest.approx(0.005)
     # the median over sequences; an older checkpoint (no window_s) gets 200 Hz
-    assert checkpoint_window_s({"sequences": [{"window_s": 0.01}, {"window_s": 0.002}, {"window_s": 0.004}]}) == 0.004
-    assert checkpoint_window_s({"sequences": [{"name": "old", "width": 240, "height": 180}]}) == DEFAULT_WINDOW_S == 0.005
-    old = dict(ckpt, sequences=[{k: v for k, v in e.items() if k != "window_s"} for e in ckpt["sequences"]])
+    windows = (SequenceEntry("a", window_s=0.01), SequenceEntry("b", window_s=0.002), SequenceEntry("c", window_s=0.004))
+    assert checkpoint_window_s(Checkpoint(sequences=windows)) == 0.004
+    old = Checkpoint(sequences=(SequenceEntry("old", width=240, height=180),))
+    assert checkpoint_window_s(old) == DEFAULT_WINDOW_S == 0.005
+    old = dataclasses.replace(ckpt, sequences=tuple(dataclasses.replace(e, window_s=None) for e in ckpt.sequences))
     assert TorchPredictor(old).window_s == 0.005
 
 
@@ -300,7 +304,7 @@ def test_torch_predictor_does_what_evaluate_does(trained):
     assert isinstance(predictor, Predictor) and predictor.sensor_shape == SHAPE and predictor.window_s == 0.005
     windows = windows_fixed_duration(seq.events.t, 0.005)
     dataset = EventWindowDataset(seq, windows, input_size=predictor.input_size,
-                                 normalizer=PoseNormalizer.from_dict(ckpt["normalizer"]))
+                                 normalizer=PoseNormalizer.from_dict(ckpt.normalizer))
     expected = predict_poses(model_from_checkpoint(ckpt), dataset, batch_size=len(windows)).poses
     poses = predictor.predict(represent("polarity", seq.events, windows, SHAPE))
     np.testing.assert_allclose(poses, expected, rtol=0, atol=1e-12)

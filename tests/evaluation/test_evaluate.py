@@ -3,6 +3,7 @@ the test split only, robustness, data overrides, compare_runs and the CLI."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -14,7 +15,7 @@ from conftest import make_sequence
 from eventpose.cli import main
 from eventpose.config import TrainConfig
 from eventpose.data.datasets import EventWindowDataset, PoseNormalizer
-from eventpose.data.splits import make_split
+from eventpose.data.splits import Split, make_split
 from eventpose.errors import InputError
 from eventpose.evaluation.evaluate import evaluate_run, score_poses
 from eventpose.evaluation.metrics import pose_errors, summarize_errors
@@ -72,9 +73,9 @@ def direct_errors(run: Path, seq_folder: Path, fraction: float = 1.0):
     model = model_from_checkpoint(ckpt)
     seq = read_sequence(seq_folder)
     windows = sequence_windows(seq)
-    test = np.asarray(ckpt["sequences"][0]["split"]["test"])
+    test = np.asarray(ckpt.sequences[0].split.test)
     ds = EventWindowDataset(seq, windows, test, fraction=fraction, input_size=model.input_size,
-                            normalizer=PoseNormalizer.from_dict(ckpt["normalizer"]), channels=1)
+                            normalizer=PoseNormalizer.from_dict(ckpt.normalizer), channels=1)
     pred = predict_poses(model, ds)
     return ds, pred, pose_errors(pred.poses, ds.poses)
 
@@ -123,7 +124,7 @@ def test_predictions_file_holds_only_test_windows(tiny):
     ckpt = load_checkpoint(run)
     seq = read_sequence(seq_folder)
     windows = sequence_windows(seq)
-    split = ckpt["sequences"][0]["split"]
+    split = ckpt.sequences[0].split.to_dict()
     written = read_groundtruth(run / "eval" / "tiny_poses.txt")
     expected_t = seq.poses.t[windows.label_index[split["test"]]]
     np.testing.assert_allclose(written.t, expected_t, atol=1e-9)
@@ -250,7 +251,7 @@ def test_floors_in_results_json_and_tables(tiny):
     on_disk = json.loads((run / "eval" / "results.json").read_text())
     from eventpose.runs.checkpoint import load_checkpoint
 
-    split = load_checkpoint(run)["sequences"][0]["split"]
+    split = load_checkpoint(run).sequences[0].split.to_dict()
     expected = direct_floors(seq_folder, np.asarray(split["train"]), np.asarray(split["test"]))
     assert list(on_disk["floors"]) == list(FLOOR_NAMES)
     for name in FLOOR_NAMES:
@@ -296,7 +297,7 @@ def test_floors_fit_on_the_windows_the_model_trained_on(tmp_path, monkeypatch):
     config = load_config(None, overrides)
     train(config, [seq], tmp_path / "run", progress=False)
     model_windows = prepare_data(config, [seq], build_model(config, 1)).train[0].indices
-    recorded = load_checkpoint(tmp_path / "run")["sequences"][0]["split"]
+    recorded = load_checkpoint(tmp_path / "run").sequences[0].split.to_dict()
     np.testing.assert_array_equal(model_windows, recorded["train"])
     assert recorded["train_stride"] == 3 and len(model_windows) == 13  # 38 after validation, every 3rd
 
@@ -373,9 +374,9 @@ def test_merge_evaluations_merges_the_floors(tmp_path):
         run = build_run(tmp_path, folder, name=f"run-{name}", split_kind="novel")
         evaluations.append(evaluate_checkpoint(load_checkpoint(run), [read_sequence(folder)], fractions=(),
                                                time_inference_repeats=1))
-    merged = merge_evaluations(evaluations).results
+    merged = merge_evaluations(evaluations).results.to_dict()
     for floor in FLOOR_NAMES:
-        parts = [ev.results["floors"][floor]["sequences"][0] for ev in evaluations]
+        parts = [ev.results.floors[floor]["sequences"][0] for ev in evaluations]
         assert merged["floors"][floor]["sequences"] == parts
         for key in SUMMARY_KEYS:
             assert merged["floors"][floor]["average"][key] == pytest.approx(np.mean([p[key] for p in parts]))
@@ -390,19 +391,20 @@ def test_evaluate_without_floors_and_a_thinned_split_is_valid(tiny, tmp_path):
     _, seq_folder, run, _ = tiny
     ckpt = load_checkpoint(run)
     bare = evaluate_checkpoint(ckpt, [read_sequence(seq_folder)], fractions=(), floors=False,
-                               time_inference_repeats=1).results
+                               time_inference_repeats=1).results.to_dict()
     assert "floors" not in bare and "solvability" not in bare
     # a thinned split leaves windows unused: still the run's sequence
-    entry = ckpt["sequences"][0]
+    entry = ckpt.sequences[0]
     split = make_split(60, "random", seed=0, train_stride=4)
-    thinned = dict(ckpt, sequences=[dict(entry, split=split.to_dict())])
+    thinned = dataclasses.replace(ckpt, sequences=(dataclasses.replace(entry, split=split),))
     results = evaluate_checkpoint(thinned, [read_sequence(seq_folder)], fractions=(), time_inference_repeats=1).results
-    assert results["solvability"]["sequences"][0]["num_train"] == len(split.train) < 38
+    assert results.solvability["sequences"][0]["num_train"] == len(split.train) < 38
     # an old split (no num_windows) whose indices exceed the sequence's windows is the wrong sequence
     old = {k: v for k, v in split.to_dict().items() if k in ("kind", "train", "val", "test")}
     old["test"] = old["test"] + [60]
     with pytest.raises(InputError, match="has 60 windows but the run's split of 'tiny' covers"):
-        evaluate_checkpoint(dict(ckpt, sequences=[dict(entry, split=old)]), [read_sequence(seq_folder)], fractions=())
+        evaluate_checkpoint(dataclasses.replace(ckpt, sequences=(dataclasses.replace(entry, split=Split.from_dict(old)),)),
+                            [read_sequence(seq_folder)], fractions=())
 
 
 def test_cli_evaluate_prints_the_floors_and_writes_them_beside_the_comparison(tiny, tmp_path, capsys):
@@ -420,12 +422,12 @@ def test_an_old_checkpoint_without_split_seed_or_thinning_keys_evaluates(tiny, t
 
     _, seq_folder, run, results = tiny
     ckpt = load_checkpoint(run)
-    config = {k: v for k, v in ckpt["config"].items() if k != "split_seed"}
+    config = {k: v for k, v in ckpt.config.to_dict().items() if k != "split_seed"}
     config["data"] = {k: v for k, v in config["data"].items() if k not in ("train_stride", "max_train_images")}
-    (entry,) = ckpt["sequences"]
-    split = {k: entry["split"][k] for k in ("kind", "train", "val", "test")}
-    old = {k: v for k, v in ckpt.items() if k != "path"}
-    old.update(config=config, sequences=[{"name": entry["name"], "path": entry["path"], "split": split}])
+    (entry,) = ckpt.sequences
+    split = {k: entry.split.to_dict()[k] for k in ("kind", "train", "val", "test")}
+    old = ckpt.to_dict()
+    old.update(config=config, sequences=[{"name": entry.name, "path": entry.path, "split": split}])
     save_checkpoint(old, tmp_path / "old" / "checkpoints" / "best.pt")
     again = evaluate_run(tmp_path / "old", fractions=(), write=False)
     assert again["sequences"] == results["sequences"]
@@ -445,7 +447,8 @@ def test_max_test_windows_scores_an_evenly_spaced_subset_for_model_and_floors(ti
 
     from eventpose.data.splits import thin_training
     from eventpose.evaluation.evaluate import evaluate_checkpoint
-    from eventpose.runs.checkpoint import find_checkpoint, load_checkpoint
+    from eventpose.runs.checkpoint import load_checkpoint
+    from eventpose.runs.folder import find_checkpoint
 
     _, seq_folder, run, full = tiny
     sub = evaluate_run(run, fractions=(1.0,), write=False, max_test_windows=5)
@@ -456,7 +459,7 @@ def test_max_test_windows_scores_an_evenly_spaced_subset_for_model_and_floors(ti
     # the windows are the evenly spaced ones of the recorded test split: the errors equal those
     # of the full evaluation at those windows
     ckpt = load_checkpoint(find_checkpoint(run)[1])
-    test = np.asarray(ckpt["sequences"][0]["split"]["test"])
+    test = np.asarray(ckpt.sequences[0].split.test)
     pick = thin_training(test, max_images=5)
     position = np.searchsorted(test, pick)
     poses_full = np.loadtxt(run / "eval" / "tiny_poses.txt")

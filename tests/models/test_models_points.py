@@ -130,13 +130,13 @@ def test_train_and_evaluate_end_to_end(point_run):
     assert [int(r["epoch"]) for r in rows] == [1, 2] and float(rows[-1]["val_median_position_m"]) >= 0
     ckpt = load_checkpoint(point_run)
     evaluation = evaluate_checkpoint(ckpt, [make_sequence()], fractions=(0.5, 1.0), time_inference_repeats=2)
-    results = evaluation.results
+    results = evaluation.results.to_dict()
     assert results["model"] == "pep-compact" and results["sequences"][0]["num_test"] > 0
     assert results["inference_ms_batch1"] > 0 and "oracle nearest pose" in results["floors"]
     files = write_evaluation(evaluation, point_run / "eval", plots=False)
     assert (point_run / "eval" / files["table_md"]).exists()
     again = evaluate_checkpoint(ckpt, [make_sequence()], fractions=(), floors=False, time_inference_repeats=1)
-    assert again.results["average"] == results["average"]  # the same points at every evaluation
+    assert again.results.average == results["average"]  # the same points at every evaluation
 
 
 def test_training_draws_new_points_each_step_and_evaluation_does_not(tiny_sequence):
@@ -192,7 +192,7 @@ def test_relocalize_streams_the_batch_path(point_run):
     assert predictor.representation == "points" and predictor.window_s == 0.005
     windows = windows_fixed_duration(seq.events.t, 0.005)
     dataset = EventWindowDataset(seq, windows, representation="points", representation_options={"num_points": 64},
-                                 input_size=(64,), normalizer=PoseNormalizer.from_dict(ckpt["normalizer"]))
+                                 input_size=(64,), normalizer=PoseNormalizer.from_dict(ckpt.normalizer))
     expected = predict_poses(model_from_checkpoint(ckpt), dataset, batch_size=len(windows)).poses
     images = represent("points", seq.events, windows, seq.shape, num_points=64)
     np.testing.assert_allclose(predictor.predict(images), expected, atol=1e-12)
@@ -281,10 +281,10 @@ def test_point_draws_in_evaluate_and_relocalize_agree(point_run):
     seq = make_sequence(events_per_window=200)
     ckpt = load_checkpoint(point_run)
     one = evaluate_checkpoint(ckpt, [seq], fractions=(), floors=False, time_inference_repeats=1)
-    assert one.results["point_draws"] == 1
+    assert one.results.point_draws == 1
     three = evaluate_checkpoint(ckpt, [seq], fractions=(0.5,), floors=False, time_inference_repeats=1,
                                 point_draws=3)
-    assert three.results["point_draws"] == 3
+    assert three.results.point_draws == 3
     # 200 events a window, 64 points: the draws differ, and their mean is another pose
     assert not np.allclose(three.sequences[0].predicted, one.sequences[0].predicted, atol=1e-6)
     # the streaming path draws the same points: its mean of 3 draws is evaluate's, and the first draw alone

@@ -1,18 +1,20 @@
 """Checkpoints: what is refused (code to run, missing keys, weights of another shape) is one line."""
 
+import dataclasses
 import os
 
 import pytest
 import torch
 from conftest import expect_input_error as expect
 
-from eventpose.config import load_config
+from eventpose.config import TrainConfig, load_config
 from eventpose.models import create_model
 from eventpose.runs.checkpoint import (
     load_checkpoint,
     model_from_checkpoint,
     save_checkpoint,
 )
+from eventpose.runs.records import Checkpoint, SequenceEntry
 
 TINY = dict(input_size=[18, 24], channels=[8, 8, 16], feature_dim=64, num_rows=8, hidden_size=16, fc_dim=32)
 
@@ -61,7 +63,7 @@ def test_weights_that_do_not_fit_the_model_are_one_line_saying_what_differs(tmp_
 
 
 def test_find_checkpoint_prefers_the_best_then_the_last_then_a_checkpoints_folder(tmp_path):
-    from eventpose.runs.checkpoint import find_checkpoint
+    from eventpose.runs.folder import find_checkpoint
 
     run = tmp_path / "run"
     (run / "checkpoints").mkdir(parents=True)
@@ -74,7 +76,7 @@ def test_find_checkpoint_prefers_the_best_then_the_last_then_a_checkpoints_folde
     assert find_checkpoint(run) == (run, last)
     best = save_checkpoint({**state, "epoch": 1}, run / "checkpoints" / "best.pt")
     assert find_checkpoint(run) == (run, best)
-    assert load_checkpoint(run)["epoch"] == 1 and load_checkpoint(run)["path"] == str(best)
+    assert load_checkpoint(run).epoch == 1 and load_checkpoint(run).path == str(best)
     # the checkpoints folder itself, and a file (its run is the folder above checkpoints/)
     assert find_checkpoint(run / "checkpoints") == (run / "checkpoints", run / "checkpoints" / "best.pt")
     assert find_checkpoint(last) == (run, last)
@@ -104,16 +106,18 @@ def test_pipeline_from_checkpoint_rebuilds_what_was_saved(tmp_path):
     with torch.no_grad():
         torch.testing.assert_close(pipeline.model(x), model.eval()(x), rtol=0, atol=0)
     config["data"]["channels"] = 3  # the config's, when it says (images replicated to 3 channels)
-    assert pipeline_from_checkpoint({**ckpt, "config": config}).channels == 3
+    assert pipeline_from_checkpoint(dataclasses.replace(ckpt, config=TrainConfig.from_dict(config))).channels == 3
     expect(lambda: pipeline_from_checkpoint(ckpt, device="nosuch"), "not a torch device", "nosuch")
 
 
 def test_the_sensor_a_checkpoint_takes_is_height_by_width_and_one_size():
     from eventpose.runs.checkpoint import checkpoint_sensor_shape
 
-    assert checkpoint_sensor_shape({"sequences": [{"width": 346, "height": 260}, {"width": 346, "height": 260}]}) \
-        == (260, 346)
-    assert checkpoint_sensor_shape({"sequences": [{"name": "older"}]}) == (180, 240)  # DAVIS240C
-    expect(lambda: checkpoint_sensor_shape({"path": "x.pt", "sequences": [{"width": 346, "height": 260},
-                                                                           {"width": 240, "height": 180}]}),
+    def sized(*sizes, path=None):
+        return Checkpoint(sequences=tuple(SequenceEntry(f"s{i}", width=w, height=h) for i, (w, h) in enumerate(sizes)),
+                          path=path)
+
+    assert checkpoint_sensor_shape(sized((346, 260), (346, 260))) == (260, 346)
+    assert checkpoint_sensor_shape(Checkpoint(sequences=(SequenceEntry("older"),))) == (180, 240)  # DAVIS240C
+    expect(lambda: checkpoint_sensor_shape(sized((346, 260), (240, 180), path="x.pt")),
            "x.pt", "different sensor sizes [(180, 240), (260, 346)]")

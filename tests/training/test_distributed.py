@@ -106,11 +106,11 @@ def test_two_gloo_processes_match_one_and_resume_on_another_count(tiny_sequence,
                      "split.json"], files  # no lock left, no temporaries, nothing written twice
     assert [int(r["epoch"]) for r in _metrics(two)] == [1]
     two_first = load_checkpoint(two / "checkpoints" / "last.pt")
-    assert two_first["epoch"] == 1 and two_first["world_size"] == 2 and len(two_first["rng_states"]) == 2
-    assert two_first["config"]["world_size"] == 2 and "world_size = 2" in (two / "config.toml").read_text()
-    assert two_first["config"]["optim"]["batch_size"] == 8  # the global batch, not the per-process one
-    _assert_same_weights(one_first["model_state"], two_first["model_state"])
-    assert two_first["scheduler_state"]["last_epoch"] == one_first["scheduler_state"]["last_epoch"]
+    assert two_first.epoch == 1 and two_first.world_size == 2 and len(two_first.rng_states) == 2
+    assert two_first.config.world_size == 2 and "world_size = 2" in (two / "config.toml").read_text()
+    assert two_first.config.optim.batch_size == 8  # the global batch, not the per-process one
+    _assert_same_weights(one_first.model_state, two_first.model_state)
+    assert two_first.scheduler_state["last_epoch"] == one_first.scheduler_state["last_epoch"]
     row_one, row_two = _metrics(tmp_path / "one")[0], _metrics(two)[0]
     for key in ("train_loss", "val_score", "val_median_position_m", "lr"):
         assert float(row_two[key]) == pytest.approx(float(row_one[key]), rel=5e-5), key
@@ -119,9 +119,9 @@ def test_two_gloo_processes_match_one_and_resume_on_another_count(tiny_sequence,
     result = train(config, [tiny_sequence], two, resume=True, progress=False)  # every key asked for again
     assert result["epoch"] == 3 and result["changes"] == ["world_size 2 -> 1"]
     resumed = load_checkpoint(two / "checkpoints" / "last.pt")
-    assert resumed["world_size"] == 1 and "world_size = 1" in (two / "config.toml").read_text()
-    _assert_same_weights(one["model_state"], resumed["model_state"])
-    assert resumed["scheduler_state"]["last_epoch"] == one["scheduler_state"]["last_epoch"]
+    assert resumed.world_size == 1 and "world_size = 1" in (two / "config.toml").read_text()
+    _assert_same_weights(one.model_state, resumed.model_state)
+    assert resumed.scheduler_state["last_epoch"] == one.scheduler_state["last_epoch"]
     assert [int(r["epoch"]) for r in _metrics(two)] == [1, 2, 3]
 
     # 1 -> 2: `torchrun -m eventpose train --resume` goes on with two processes
@@ -132,8 +132,8 @@ def test_two_gloo_processes_match_one_and_resume_on_another_count(tiny_sequence,
     assert done.stdout.count("trained splstm-compact for 3 epochs") == 1  # rank 0 speaks, once
     assert done.stderr.count("resumed with world_size 1 -> 2") == 1
     resumed = load_checkpoint(run / "checkpoints" / "last.pt")
-    assert resumed["world_size"] == 2
-    _assert_same_weights(one["model_state"], resumed["model_state"])
+    assert resumed.world_size == 2
+    _assert_same_weights(one.model_state, resumed.model_state)
     assert [int(r["epoch"]) for r in _metrics(run)] == [1, 2, 3]
     assert float(_metrics(run)[-1]["val_score"]) == pytest.approx(float(_metrics(tmp_path / "one")[-1]["val_score"]),
                                                                   rel=5e-5)
@@ -215,8 +215,8 @@ def test_workers_and_channels_last_train_the_same_model(tiny_sequence, tmp_path)
     train(load_config(None, base), [tiny_sequence], tmp_path / "plain", progress=False)
     train(load_config(None, base + ["num_workers=2", "channels_last=true"]), [tiny_sequence], tmp_path / "workers",
           progress=False)
-    a = load_checkpoint(tmp_path / "plain" / "checkpoints" / "last.pt")["model_state"]
-    b = load_checkpoint(tmp_path / "workers" / "checkpoints" / "last.pt")["model_state"]
+    a = load_checkpoint(tmp_path / "plain" / "checkpoints" / "last.pt").model_state
+    b = load_checkpoint(tmp_path / "workers" / "checkpoints" / "last.pt").model_state
     _assert_same_weights(a, b)
 
 
@@ -231,7 +231,7 @@ def test_two_processes_and_their_workers_read_one_set_of_shards(tiny_sequence, t
                      cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-3000:]
     assert len(os.listdir(shards)) == 1  # prepared once, by rank 0, read by both ranks' workers
-    _assert_same_weights(load_checkpoint(tmp_path / "one" / "checkpoints" / "last.pt")["model_state"],
-                         load_checkpoint(tmp_path / "two" / "checkpoints" / "last.pt")["model_state"])
+    _assert_same_weights(load_checkpoint(tmp_path / "one" / "checkpoints" / "last.pt").model_state,
+                         load_checkpoint(tmp_path / "two" / "checkpoints" / "last.pt").model_state)
     for a, b in zip(_metrics(tmp_path / "one"), _metrics(tmp_path / "two")):
         assert float(b["train_loss"]) == pytest.approx(float(a["train_loss"]), rel=5e-5)

@@ -30,7 +30,7 @@ def test_run_folder_and_checkpoint(tiny_sequence, tmp_path):
     split = json.loads((run / "split.json").read_text())["sequences"][0]["split"]
     assert split["kind"] == "random" and len(split["test"]) == 12  # 30 % of 40 windows
     ckpt = load_checkpoint(run)  # weights_only=True inside
-    assert ckpt["epoch"] in (1, 2) and ckpt["model_args"]["name"] == "splstm-compact"
+    assert ckpt.epoch in (1, 2) and ckpt.model_name == "splstm-compact"
     model = model_from_checkpoint(ckpt)
     assert model(torch.zeros(1, 1, 18, 24)).shape == (1, 7)
     assert result["epoch"] == 2
@@ -49,8 +49,8 @@ def test_resume_matches_an_uninterrupted_run(tiny_sequence, tmp_path):
     with pytest.raises(_Stop):
         train(cfg, [tiny_sequence], tmp_path / "part", progress=False, on_epoch=_stop_after(1))
     train(tiny_config("optim.epochs=3"), [tiny_sequence], tmp_path / "part", resume=True, progress=False)
-    a = load_checkpoint(tmp_path / "full" / "checkpoints" / "last.pt")["model_state"]
-    b = load_checkpoint(tmp_path / "part" / "checkpoints" / "last.pt")["model_state"]
+    a = load_checkpoint(tmp_path / "full" / "checkpoints" / "last.pt").model_state
+    b = load_checkpoint(tmp_path / "part" / "checkpoints" / "last.pt").model_state
     for k in a:
         torch.testing.assert_close(a[k], b[k], rtol=0, atol=0)
     rows = list(csv.DictReader(open(tmp_path / "part" / "metrics.csv")))
@@ -122,7 +122,7 @@ def _die_at_write(monkeypatch, name, epoch):
     real = train_module.save_checkpoint
 
     def save(state, path):
-        if path.name == name and state["epoch"] == epoch:
+        if path.name == name and state.epoch == epoch:
             raise _Stop
         return real(state, path)
 
@@ -135,14 +135,14 @@ def test_a_kill_while_best_is_written_keeps_the_best_model(tiny_sequence, tmp_pa
     for name in ("best.pt", "last.pt"):
         run = tmp_path / name
         with monkeypatch.context() as m:
-            _die_at_write(m, name, best_full["epoch"])  # at the epoch whose model is the best
+            _die_at_write(m, name, best_full.epoch)  # at the epoch whose model is the best
             with pytest.raises(_Stop):
                 train(tiny_config("optim.epochs=2"), [tiny_sequence], run, progress=False)
         train(tiny_config("optim.epochs=2"), [tiny_sequence], run, resume=True, progress=False)
         best = load_checkpoint(run / "checkpoints" / "best.pt")
-        assert best["epoch"] == best_full["epoch"] and best["best_val"] == best_full["best_val"]
-        for k, v in best_full["model_state"].items():
-            torch.testing.assert_close(best["model_state"][k], v, rtol=0, atol=0)
+        assert best.epoch == best_full.epoch and best.best_val == best_full.best_val
+        for k, v in best_full.model_state.items():
+            torch.testing.assert_close(best.model_state[k], v, rtol=0, atol=0)
 
 
 def test_resume_restores_a_best_checkpoint_that_last_records_but_that_is_missing(tiny_sequence, tmp_path):
@@ -153,9 +153,9 @@ def test_resume_restores_a_best_checkpoint_that_last_records_but_that_is_missing
     result = train(tiny_config("optim.epochs=1"), [tiny_sequence], run, resume=True, progress=False)
     assert result["epoch"] == 1 and result["changes"] == []  # nothing left to train
     best = load_checkpoint(run / "checkpoints" / "best.pt")
-    assert best["epoch"] == 1 and best["best_val"] == last["best_val"]
-    for k, v in last["model_state"].items():
-        torch.testing.assert_close(best["model_state"][k], v, rtol=0, atol=0)
+    assert best.epoch == 1 and best.best_val == last.best_val
+    for k, v in last.model_state.items():
+        torch.testing.assert_close(best.model_state[k], v, rtol=0, atol=0)
 
 
 def test_cli_resume_keeps_the_recorded_settings_and_says_what_it_changed(tiny_sequence, tmp_path, capsys):
@@ -173,7 +173,7 @@ def test_cli_resume_keeps_the_recorded_settings_and_says_what_it_changed(tiny_se
     assert "resumed with" not in capsys.readouterr().err
     assert main(base + ["--resume", "--epochs", "2"]) == 0
     assert "resumed with optim.epochs 1 -> 2" in capsys.readouterr().err
-    assert load_checkpoint(run / "checkpoints" / "last.pt")["epoch"] == 2
+    assert load_checkpoint(run / "checkpoints" / "last.pt").epoch == 2
     assert [int(r["epoch"]) for r in csv.DictReader(open(run / "metrics.csv"))] == [1, 2]
     assert main(base + ["--resume", "--lr", "0.5"]) == 2  # not a setting a resumed run may change
     err = capsys.readouterr().err.strip().splitlines()
@@ -193,7 +193,7 @@ def test_an_existing_run_is_never_overwritten_without_resume_or_force(tiny_seque
     assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
     train(tiny_config("optim.epochs=1", "seed=5"), [tiny_sequence], run, progress=False, force=True)
     assert [int(r["epoch"]) for r in csv.DictReader(open(run / "metrics.csv"))] == [1]
-    assert load_checkpoint(run / "checkpoints" / "best.pt")["config"]["seed"] == 5
+    assert load_checkpoint(run / "checkpoints" / "best.pt").config.seed == 5
     assert not (run / "eval").exists()  # the old model's evaluation went with it
     (tmp_path / "file").write_text("x")
     with pytest.raises(InputError, match="is a file, not a run folder"):
@@ -251,13 +251,13 @@ def test_train_stride_and_max_images_are_applied_and_recorded(tiny_sequence, tmp
     assert len(split["train"]) == 10 and np.isin(split["train"], full.train[::2]).all()
     assert split["val"] == full.val.tolist() and split["test"] == full.test.tolist()
     ckpt = load_checkpoint(tmp_path / "run")
-    assert ckpt["sequences"][0]["split"] == split and ckpt["config"]["split_seed"] == 2
+    assert ckpt.sequences[0].split.to_dict() == split and ckpt.config.split_seed == 2
     # the model trained on exactly those windows, and the normaliser was fitted on them
     data = prepare_data(cfg, [tiny_sequence], build_model(cfg, 1))
     np.testing.assert_array_equal(data.train[0].indices, split["train"])
     windows = sequence_windows(tiny_sequence)
     expected = PoseNormalizer.fit(tiny_sequence.poses.as_array()[windows.label_index[split["train"]]])
-    assert ckpt["normalizer"] == expected.to_dict()
+    assert ckpt.normalizer == expected.to_dict()
 
 
 def test_cli_train_split_and_thinning_flags(tiny_sequence, tmp_path, capsys):
@@ -269,8 +269,8 @@ def test_cli_train_split_and_thinning_flags(tiny_sequence, tmp_path, capsys):
             "--seed", "3", "--split-seed", "4", "--train-stride", "3", "--max-train-images", "5", *TINY]
     assert main(args) == 0
     ckpt = load_checkpoint(tmp_path / "run")
-    assert (ckpt["config"]["seed"], ckpt["config"]["split_seed"]) == (3, 4)
-    split = ckpt["sequences"][0]["split"]
+    assert (ckpt.config.seed, ckpt.config.split_seed) == (3, 4)
+    split = ckpt.sequences[0].split.to_dict()
     assert (split["train_stride"], split["max_train_images"], len(split["train"])) == (3, 5, 5)
     assert main(args[:-len(TINY)] + ["--train-stride", "0", "--out", str(tmp_path / "bad"), *TINY]) == 2
     assert "train_stride must be a whole number" in capsys.readouterr().err
@@ -290,7 +290,7 @@ def test_the_novel_recipe_loads_and_trains_with_its_augmentations(tiny_sequence,
     assert main(["train", "--data", str(folder), "--split", "novel", "--out", str(tmp_path / "cli"), "--epochs", "1",
                  "--train-stride", "2", "--no-progress", *TINY]) == 0
     assert "novel.toml" in capsys.readouterr().err
-    recorded = load_checkpoint(tmp_path / "cli")["config"]
+    recorded = load_checkpoint(tmp_path / "cli").config.to_dict()
     assert recorded["split"] == "novel" and recorded["data"]["augment"] == config.data.augment
     assert "[data.augment]" in (tmp_path / "cli" / "config.toml").read_text()
 
@@ -311,7 +311,7 @@ def test_train_picks_the_points_recipes_for_a_point_model(tiny_sequence, tmp_pat
         assert main(["train", "--data", str(folder), "--split", split, "--model", "pep-tiny", "--out", str(run),
                      *small]) == 0
         assert f"training with {recipe}" in capsys.readouterr().err
-        recorded = load_checkpoint(run)["config"]
+        recorded = load_checkpoint(run).config.to_dict()
         assert (recorded["model"]["name"], recorded["split"]) == ("pep-tiny", split)
         assert recorded["data"]["representation"] == "points"
     # an image model on the random split keeps the built-in defaults

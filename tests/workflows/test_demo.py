@@ -69,6 +69,6 @@ def test_reproduce_trains_its_runs_in_worker_processes_as_one_after_the_other(ti
         assert jobs == 1 or said[0] == "training 2 runs in 2 worker processes"
     for i in (0, 1):
         a, b = (load_checkpoint(tmp_path / f"jobs{jobs}" / str(i) / "checkpoints" / "last.pt") for jobs in (1, 2))
-        assert a["config"]["seed"] == i and b["epoch"] == 1
-        for key, value in a["model_state"].items():
-            torch.testing.assert_close(b["model_state"][key], value, rtol=0, atol=1e-5)
+        assert a.config.seed == i and b.epoch == 1
+        for key, value in a.model_state.items():
+            torch.testing.assert_close(b.model_state[key], value, rtol=0, atol=1e-5)

@@ -59,6 +59,7 @@ from eventpose.runs.checkpoint import (
     load_checkpoint,
     pipeline_from_checkpoint,
 )
+from eventpose.runs.records import Checkpoint
 from eventpose.types import EventArray
 
 __all__ = ["DEFAULT_OPSET", "FORMAT", "INPUT_NAME", "MIN_OPSET", "OUTPUT_NAME", "ExportReport",
@@ -123,31 +124,30 @@ class ExportReport:
         return asdict(self)
 
 
-def describe_checkpoint(ckpt: dict, pipeline: Pipeline | None = None) -> dict:
+def describe_checkpoint(ckpt: Checkpoint, pipeline: Pipeline | None = None) -> dict:
     """The facts an exported graph carries about its pipeline (all JSON-serialisable);
     ``pipeline``: the checkpoint's (:func:`~eventpose.runs.checkpoint.pipeline_from_checkpoint`),
     rebuilt here when not given."""
 
     pipeline = pipeline_from_checkpoint(ckpt) if pipeline is None else pipeline
-    entries = ckpt.get("sequences") or []
     height, width = checkpoint_sensor_shape(ckpt)
     return {
         "format": FORMAT,
-        "model_args": ckpt["model_args"],
+        "model_args": dict(ckpt.model_args),
         "representation": pipeline.representation,
         "representation_options": dict(pipeline.representation_options),
         "sensor_shape": [height, width],
         "channels": num_channels(pipeline.representation, **pipeline.representation_options),
         "model_channels": pipeline.channels,
         "window_s": checkpoint_window_s(ckpt),
-        "normalizer": ckpt["normalizer"],
-        "epoch": ckpt.get("epoch"),
-        "sequences": [e.get("name") for e in entries],
+        "normalizer": dict(ckpt.normalizer),
+        "epoch": ckpt.epoch,
+        "sequences": [e.name for e in ckpt.sequences],
         "split": pipeline.config.split,
     }
 
 
-def pose_graph(ckpt: dict) -> tuple[PoseGraph, dict]:
+def pose_graph(ckpt: Checkpoint) -> tuple[PoseGraph, dict]:
     """The checkpoint's model wrapped into the exported pipeline, in eval mode, and its description."""
     pipeline = pipeline_from_checkpoint(ckpt)
     info = describe_checkpoint(ckpt, pipeline)
@@ -226,7 +226,7 @@ def export_onnx(
     seed: int = 0,
     progress: bool = False,
 ) -> ExportReport:
-    """Export ``checkpoint`` (a file, a run folder or a loaded dict) to the ONNX file ``path``.
+    """Export ``checkpoint`` (a file, a run folder or a loaded :class:`~eventpose.runs.records.Checkpoint`) to the ONNX file ``path``.
 
     The file is written atomically, with the pipeline's description in its metadata. With
     ``check`` (the default), ONNX Runtime runs ``check_samples`` event images at batch sizes 1
@@ -237,7 +237,7 @@ def export_onnx(
     """
     onnx, _ = require_onnx()
     opset = _check_opset(opset)
-    ckpt = checkpoint if isinstance(checkpoint, dict) else load_checkpoint(checkpoint)
+    ckpt = checkpoint if isinstance(checkpoint, Checkpoint) else load_checkpoint(checkpoint)
     path = Path(path)
     steps = ["trace and convert", "write", "check against torch"] if check else ["trace and convert", "write"]
     bar = None

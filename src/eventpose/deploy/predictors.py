@@ -39,6 +39,7 @@ from eventpose.runs.checkpoint import (
     load_checkpoint,
     pipeline_from_checkpoint,
 )
+from eventpose.runs.records import Checkpoint
 
 __all__ = ["INPUT_NAME", "ONNX_FORMAT", "OUTPUT_NAME", "OnnxPredictor", "Predictor", "TorchPredictor",
            "load_predictor", "read_onnx_metadata", "require_onnx"]
@@ -70,8 +71,8 @@ class TorchPredictor:
     input channels, forward pass, denormalisation with the checkpoint's PoseNormalizer, unit
     canonical quaternion).
 
-    ``checkpoint``: a checkpoint dict (:func:`eventpose.runs.checkpoint.load_checkpoint`), a ``.pt``
-    file or a run folder. A model with Monte-Carlo dropout (``bayesian-posenet``) makes one
+    ``checkpoint``: a :class:`~eventpose.runs.records.Checkpoint`
+    (:func:`eventpose.runs.checkpoint.load_checkpoint`), a ``.pt`` file or a run folder. A model with Monte-Carlo dropout (``bayesian-posenet``) makes one
     deterministic pass unless ``mc_samples`` >= 2: then the mean of that many sampled passes,
     the k-th image this predictor sees sampled with seed ``seed + k``, so a stream's poses do not
     depend on how it was batched.
@@ -80,10 +81,10 @@ class TorchPredictor:
     def __init__(self, checkpoint, *, device: str = "cpu", mc_samples: int = 0, seed: int = 0) -> None:
         from eventpose.models.inference import has_mc_dropout
 
-        ckpt = checkpoint if isinstance(checkpoint, dict) else load_checkpoint(checkpoint)
+        ckpt = checkpoint if isinstance(checkpoint, Checkpoint) else load_checkpoint(checkpoint)
         pipeline = pipeline_from_checkpoint(ckpt, device=device)
-        self.path = ckpt.get("path")
-        self.model_name = ckpt["model_args"]["name"]
+        self.path = ckpt.path
+        self.model_name = ckpt.model_name
         self.device = torch_device(device)
         self.model = pipeline.model
         self.input_size = pipeline.input_size

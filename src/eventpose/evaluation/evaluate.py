@@ -14,12 +14,15 @@ RUN/eval/ (DESIGN.md, "Runs, checkpoints and reports")::
     <seq>_trajectory.png  predicted vs true x, y, z and the orientation error over time
     training_curves.png   from RUN/metrics.csv, when there is one
 
-results.json: {"model", "split", "run", "checkpoint", "epoch", "sequences": [{"name",
-"num_test", "median_position_m", "median_orientation_deg", "mean_position_m",
-"mean_orientation_deg"[, "mean_position_std_m", "mean_orientation_std_deg"]}], "average": {the
-four figures, each the mean over sequences}, "inference_ms_batch1", "robustness": [{"fraction",
+results.json (:class:`eventpose.runs.records.Results`, made by :func:`build_results` for one
+run and for merged runs alike): {"model", "split", "run", "checkpoint", "epoch" (merged: one per
+run), "max_test_windows", "point_draws" (one run's settings; merged results have neither),
+"sequences": [{"name", "num_test", "median_position_m", "median_orientation_deg",
+"mean_position_m", "mean_orientation_deg"[, "mean_position_std_m", "mean_orientation_std_deg"]}],
+"average": {the four figures, each the mean over sequences}, "inference_ms_batch1", "robustness": [{"fraction",
 "sequences": [{"name", the four figures}], "average"}], "floors", "solvability", "notes",
-"files": {paths relative to RUN/eval}}.
+"files": {paths relative to RUN/eval}}; "floors", "solvability" and "notes" only where
+the floors were computed.
 
 The floors (:mod:`eventpose.evaluation.floors`) are fitted per sequence on exactly the windows the model
 trained on (the split's "train": validation excluded, thinning applied) and scored on the same
@@ -36,6 +39,7 @@ ground truth interpolated at the pose times: the same four figures.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import re
@@ -76,11 +80,9 @@ from eventpose.evaluation.report import (
 from eventpose.geometry import interpolate_poses, mean_poses
 from eventpose.io import read_groundtruth, read_sequence, text
 from eventpose.models.inference import predict_poses, time_inference
-from eventpose.runs.checkpoint import (
-    find_checkpoint,
-    load_checkpoint,
-    pipeline_from_checkpoint,
-)
+from eventpose.runs.checkpoint import load_checkpoint, pipeline_from_checkpoint
+from eventpose.runs.folder import RunFolder, find_checkpoint
+from eventpose.runs.records import Checkpoint, Results
 
 log = logging.getLogger(__name__)
 
@@ -88,6 +90,7 @@ __all__ = [
     "DEFAULT_FRACTIONS",
     "Evaluation",
     "SequenceEvaluation",
+    "build_results",
     "evaluate_checkpoint",
     "evaluate_run",
     "floors_results",
@@ -136,9 +139,10 @@ class SequenceEvaluation:
 
 @dataclass(frozen=True, eq=False)
 class Evaluation:
-    """``results`` (results.json's dict, without "files") and the per-sequence arrays."""
+    """``results`` (results.json's record, without "files": :func:`build_results`) and the
+    per-sequence arrays."""
 
-    results: dict
+    results: Results
     sequences: list[SequenceEvaluation]
 
 
@@ -147,18 +151,18 @@ class Evaluation:
 _FILE_SOURCE_SUFFIXES = (".zip", ".bag", ".db3", ".mcap", ".h5", ".hdf5", ".he5", ".hdf", ".aedat4", ".raw", ".dat")
 
 
-def _resolve_sequence_paths(ckpt: dict, data: list | None) -> list[Path]:
+def _resolve_sequence_paths(ckpt: Checkpoint, data: list | None) -> list[Path]:
     """One path per checkpoint sequence: the checkpoint's own, or from ``data`` matched by name
     (a folder's name or a zip's stem), or positionally when the run has one sequence and ``data``
     one path."""
-    entries = ckpt["sequences"]
+    entries = ckpt.sequences
     if not data:
         paths = []
         for e in entries:
-            if not e.get("path"):
-                raise InputError(f"the checkpoint does not record where sequence {e['name']!r} is; "
-                                 "give it with --data", path=ckpt.get("path"))
-            paths.append(Path(e["path"]))
+            if not e.path:
+                raise InputError(f"the checkpoint does not record where sequence {e.name!r} is; "
+                                 "give it with --data", path=ckpt.path)
+            paths.append(Path(e.path))
         return paths
     data = [Path(p) for p in data]
     if len(entries) == 1 and len(data) == 1:
@@ -167,28 +171,27 @@ def _resolve_sequence_paths(ckpt: dict, data: list | None) -> list[Path]:
     for p in data:
         name = p.stem if p.suffix.lower() in _FILE_SOURCE_SUFFIXES and not p.is_dir() else p.name
         by_name[name] = p
-    unknown = sorted(set(by_name) - {e["name"] for e in entries})
+    unknown = sorted(set(by_name) - {e.name for e in entries})
     if unknown:
-        raise InputError(f"not a sequence of this run (it has {', '.join(e['name'] for e in entries)})",
+        raise InputError(f"not a sequence of this run (it has {', '.join(e.name for e in entries)})",
                          path=by_name[unknown[0]])
     paths = []
     for e in entries:
-        path = by_name.get(e["name"]) or (Path(e["path"]) if e.get("path") else None)
+        path = by_name.get(e.name) or (Path(e.path) if e.path else None)
         if path is None:
-            raise InputError(f"no path for sequence {e['name']!r}: give it with --data", path=ckpt.get("path"))
+            raise InputError(f"no path for sequence {e.name!r}: give it with --data", path=ckpt.path)
         paths.append(path)
     return paths
 
 
-def _resolve_groundtruth_paths(ckpt: dict, data: list | None, paths: list[Path], groundtruth: list | None,
+def _resolve_groundtruth_paths(ckpt: Checkpoint, data: list | None, paths: list[Path], groundtruth: list | None,
                                groundtruth_topic: str | None = None) -> list[tuple[Path | None, str | None]]:
     """One separate ground-truth file (or None: the sequence's own) and its pose topic (None:
     the bag readers' choice) per resolved sequence path: ``groundtruth[i]`` for ``data[i]`` (or
     for run sequence i without ``data``), else the file and topic the checkpoint records for
     that sequence; ``groundtruth_topic``, when given, is the topic of every such file."""
-    entries = ckpt["sequences"]
-    recorded = [(Path(e["groundtruth"]), e.get("groundtruth_topic")) if e.get("groundtruth") else (None, None)
-                for e in entries]
+    recorded = [(Path(e.groundtruth), e.groundtruth_topic) if e.groundtruth else (None, None)
+                for e in ckpt.sequences]
     if groundtruth:
         given = list(data) if data else [str(p) for p in paths]
         if len(groundtruth) != len(given):
@@ -220,7 +223,7 @@ def _check_split(seq, windows, split, name: str) -> None:
 
 
 def evaluate_checkpoint(
-    ckpt: dict,
+    ckpt: Checkpoint,
     sequences: list,
     *,
     fractions=DEFAULT_FRACTIONS,
@@ -234,7 +237,7 @@ def evaluate_checkpoint(
     point_draws: int = 1,
 ) -> Evaluation:
     """Evaluate a loaded checkpoint on ``sequences`` (:class:`~eventpose.types.Sequence`, one per
-    ``ckpt["sequences"]`` entry, in that order) over each one's test split.
+    ``ckpt.sequences`` entry, in that order) over each one's test split.
 
     ``fractions``: the robustness study (each in (0, 1]; empty to skip it); 1.0 reuses the main
     prediction. ``mc_samples``: Monte-Carlo passes for a model with MC dropout (None: 40, 0: one
@@ -251,7 +254,7 @@ def evaluate_checkpoint(
     its inference time is then that of a batch of ``point_draws`` point sets, one pose.
     """
 
-    entries = ckpt["sequences"]
+    entries = ckpt.sequences
     if len(sequences) != len(entries):
         raise ValueError(f"{len(sequences)} sequences for a run of {len(entries)}")
     fractions = sorted({float(f) for f in fractions})
@@ -273,12 +276,13 @@ def evaluate_checkpoint(
 
     evaluations = []
     for entry, seq in zip(entries, sequences):
-        name = entry["name"]
-        split = Split.from_dict(entry["split"])
+        name, split = entry.name, entry.split
+        if split is None:
+            raise InputError(f"the checkpoint does not record the split of sequence {name!r}", path=ckpt.path)
         windows = sequence_windows(seq, max_gap_s=dc.max_gap_s)
         _check_split(seq, windows, split, name)
         if len(split.test) == 0:
-            raise InputError(f"the run's split of {name!r} has no test windows", path=ckpt.get("path"))
+            raise InputError(f"the run's split of {name!r} has no test windows", path=ckpt.path)
         test = split.test if max_test_windows is None else thin_training(split.test, max_images=max_test_windows)
 
         def datasets(fraction: float):
@@ -312,28 +316,29 @@ def evaluate_checkpoint(
                                               floor_figures, split))
         log.info("%s: %d test windows, median %.3f m %.2f deg", name, len(ds), np.median(pos_err), np.median(ori_err))
 
-    summaries = [e.summary() for e in evaluations]
-    results = {
-        "model": ckpt["model_args"]["name"],
-        "split": config.split,
-        "run": None,
-        "checkpoint": ckpt.get("path"),
-        "epoch": ckpt.get("epoch"),
-        "max_test_windows": max_test_windows,
-        "point_draws": len(draws),
-        "sequences": summaries,
-        "average": average_summaries(summaries),
-        "inference_ms_batch1": time_inference(model, (pipeline.channels, *pipeline.input_size), batch_size=len(draws),
-                                              repeats=time_inference_repeats, device=device),
-        "robustness": [
-            {"fraction": f,
-             "sequences": [{"name": e.name, **e.robustness[f]} for e in evaluations],
-             "average": average_summaries([e.robustness[f] for e in evaluations])}
-            for f in fractions
-        ],
-        **floors_results(evaluations, config.split),
-    }
+    inference_ms = time_inference(model, (pipeline.channels, *pipeline.input_size), batch_size=len(draws),
+                                  repeats=time_inference_repeats, device=device)
+    results = build_results(evaluations, model=ckpt.model_name, split=config.split, checkpoint=ckpt.path,
+                            epoch=ckpt.epoch, inference_ms_batch1=inference_ms, fractions=fractions,
+                            max_test_windows=max_test_windows, point_draws=len(draws))
     return Evaluation(results, evaluations)
+
+
+def build_results(evaluations: list[SequenceEvaluation], *, model: str, split: str, checkpoint, epoch,
+                  inference_ms_batch1: float, fractions, run: str | None = None,
+                  max_test_windows: int | None = None, point_draws: int | None = None) -> Results:
+    """results.json's record (module docstring; no "files" yet) of the sequences' evaluations:
+    their summaries and average, the robustness study at ``fractions`` (each sequence must
+    have them all), the floors where the sequences have them. ``checkpoint`` and ``epoch``:
+    the run's (or one per run, merged); ``max_test_windows`` and ``point_draws``: one run's
+    evaluation settings (None: a merged evaluation, which records neither)."""
+    summaries = [e.summary() for e in evaluations]
+    robustness = [{"fraction": f, "sequences": [{"name": e.name, **e.robustness[f]} for e in evaluations],
+                   "average": average_summaries([e.robustness[f] for e in evaluations])} for f in fractions]
+    return Results(model=model, split=split, run=run, checkpoint=checkpoint, epoch=epoch,
+                   max_test_windows=max_test_windows, point_draws=point_draws, sequences=summaries,
+                   average=average_summaries(summaries), inference_ms_batch1=inference_ms_batch1,
+                   robustness=robustness, **floors_results(evaluations, split))
 
 
 def floors_results(evaluations: list[SequenceEvaluation], split: str) -> dict:
@@ -375,21 +380,11 @@ def merge_evaluations(evaluations: list[Evaluation]) -> Evaluation:
         raise ValueError("no evaluations to merge")
     first = evaluations[0].results
     sequences = [e for ev in evaluations for e in ev.sequences]
-    summaries = [s for ev in evaluations for s in ev.results["sequences"]]
-    fractions = [r["fraction"] for r in first.get("robustness", [])]
-    results = {
-        "model": first["model"], "split": first["split"], "run": None,
-        "checkpoint": [ev.results.get("checkpoint") for ev in evaluations],
-        "epoch": [ev.results.get("epoch") for ev in evaluations],
-        "sequences": summaries, "average": average_summaries(summaries),
-        "inference_ms_batch1": float(np.median([ev.results["inference_ms_batch1"] for ev in evaluations])),
-        "robustness": [
-            {"fraction": f, "sequences": [{"name": e.name, **e.robustness[f]} for e in sequences],
-             "average": average_summaries([e.robustness[f] for e in sequences])}
-            for f in fractions
-        ],
-        **floors_results(sequences, first["split"]),
-    }
+    results = build_results(
+        sequences, model=first.model, split=first.split, checkpoint=[ev.results.checkpoint for ev in evaluations],
+        epoch=[ev.results.epoch for ev in evaluations],
+        inference_ms_batch1=float(np.median([ev.results.inference_ms_batch1 for ev in evaluations])),
+        fractions=[r["fraction"] for r in first.robustness])
     return Evaluation(results, sequences)
 
 
@@ -414,7 +409,7 @@ def write_evaluation(evaluation: Evaluation, out_dir: str | os.PathLike, *, plot
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    results = evaluation.results
+    results = evaluation.results.to_dict()
     files: dict = {"results_json": "results.json", "table_md": "table.md", "table_csv": "table.csv",
                    "predictions": {}, "plots": []}
     stems = {e.name: _file_stem(e.name) for e in evaluation.sequences}
@@ -436,18 +431,18 @@ def write_evaluation(evaluation: Evaluation, out_dir: str | os.PathLike, *, plot
     atomic_write_text(out / "table.csv", format_csv(results_table(results, floors=True)))
     if plots:
         files["plots"] = _write_plots(evaluation, out, stems, metrics_csv)
-    write_json({**results, "files": files}, out / "results.json")
+    write_json(dataclasses.replace(evaluation.results, files=files).to_dict(), out / "results.json")
     return files
 
 
 def _write_plots(evaluation: Evaluation, out: Path, stems: dict, metrics_csv) -> list[str]:
     results = evaluation.results
-    label = f"{results['model']}, {results['split']} split"
+    label = f"{results.model}, {results.split} split"
     written = []
     errors = {e.name: (e.position_error_m, e.orientation_error_deg) for e in evaluation.sequences}
     plots.plot_error_boxplots(errors, out / "errors_boxplot.png", title=f"test errors: {label}")
     written.append("errors_boxplot.png")
-    fractions = [r["fraction"] for r in results.get("robustness", [])]
+    fractions = [r["fraction"] for r in results.robustness]
     if fractions:
         medians = {e.name: (np.array([e.robustness[f]["median_position_m"] for f in fractions]),
                             np.array([e.robustness[f]["median_orientation_deg"] for f in fractions]))
@@ -500,23 +495,23 @@ def evaluate_run(
     ckpt = load_checkpoint(ckpt_path)
     if point_draws != 1:
         try:
-            draw_options(ckpt["config"]["data"]["representation"], {}, point_draws)
+            draw_options(ckpt.config.data.representation, {}, point_draws)
         except ValueError as err:
             raise InputError(str(err), path=ckpt_path) from None
     paths = _resolve_sequence_paths(ckpt, data)
     truths = _resolve_groundtruth_paths(ckpt, data, paths, groundtruth, groundtruth_topic)
-    sizes = [(e.get("width"), e.get("height")) for e in ckpt["sequences"]]
+    sizes = [(e.width, e.height) for e in ckpt.sequences]
     sequences = [read_sequence(p, sensor_size=size if None not in size else None, groundtruth=gt,
                                groundtruth_topic=topic) for p, size, (gt, topic) in zip(paths, sizes, truths)]
     evaluation = evaluate_checkpoint(ckpt, sequences, fractions=fractions, device=device, mc_samples=mc_samples,
                                      batch_size=batch_size, progress=progress, max_test_windows=max_test_windows,
                                      point_draws=point_draws)
-    evaluation.results["run"] = str(folder)
-    results = dict(evaluation.results)
+    evaluation = dataclasses.replace(evaluation, results=dataclasses.replace(evaluation.results, run=str(folder)))
+    results = evaluation.results.to_dict()
     if write:
-        out = folder / "eval"
-        results["files"] = write_evaluation(evaluation, out, plots=plots, metrics_csv=folder / "metrics.csv")
-        results["eval_dir"] = str(out)
+        paths = RunFolder.of(folder)
+        results["files"] = write_evaluation(evaluation, paths.eval, plots=plots, metrics_csv=paths.metrics)
+        results["eval_dir"] = str(paths.eval)
     return results
 
 

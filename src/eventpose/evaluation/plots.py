@@ -8,8 +8,6 @@ figure registry to leak, nothing shown. Each file is written atomically.
 
 from __future__ import annotations
 
-import csv
-import math
 import os
 from pathlib import Path
 
@@ -17,6 +15,7 @@ import numpy as np
 
 from eventpose.atomic import atomic_path
 from eventpose.evaluation.metrics import orientation_error_deg
+from eventpose.runs.folder import read_metrics
 
 _POSITION_LABEL = "position error (m)"
 _ORIENTATION_LABEL = "orientation error (deg)"
@@ -126,30 +125,13 @@ def plot_trajectory(t: np.ndarray, pred: np.ndarray, gt: np.ndarray, path: str |
     return _save(fig, path)
 
 
-def read_metrics_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """The columns of a metrics.csv as float arrays (empty or non-numeric cells become NaN)."""
-    with open(path, newline="", encoding="utf-8") as f:
-        rows = list(csv.DictReader(f))
-    columns: dict[str, list[float]] = {}
-    for row in rows:
-        for key, value in row.items():
-            if key is None:
-                continue
-            try:
-                number = float(value)
-            except (TypeError, ValueError):
-                number = math.nan
-            columns.setdefault(key, []).append(number)
-    return {k: np.asarray(v, dtype=np.float64) for k, v in columns.items()}
-
-
 def plot_training_curves(metrics_csv: str | os.PathLike, path: str | os.PathLike,
                          title: str | None = None) -> Path:
     """Training curves from a run's metrics.csv (one row per epoch): the losses (every column
     whose name holds "loss", log scale), then the validation position and orientation errors
     (columns holding "position" / "orientation"), against the "epoch" column (else the row
     number). Epochs without validation (empty cells) are skipped, not drawn as zero."""
-    columns = read_metrics_csv(metrics_csv)
+    columns = read_metrics(metrics_csv)
     if not columns or not len(next(iter(columns.values()))):
         raise ValueError(f"{metrics_csv} has no rows to plot")
     num_rows = len(next(iter(columns.values())))

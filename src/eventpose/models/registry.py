@@ -3,7 +3,7 @@
 A builder is a function whose keyword arguments are the model's whole configuration. The
 registry binds the caller's keywords against the builder's signature, fills in the defaults and
 stores the result, with the name, as ``model.model_args``; so a checkpoint that holds
-``model.model_args`` rebuilds the same architecture with ``create_model(**ckpt["model_args"])``.
+``model.model_args`` rebuilds the same architecture with ``create_model(**ckpt.model_args)``.
 
 Every registered model maps ``(B, C, H, W)`` float images to ``(B, 7)`` = [p (3, metres),
 q (4, qx qy qz qw, not normalised)] and has an ``input_size`` attribute ``(H, W)``: the size the

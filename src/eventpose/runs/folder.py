@@ -1,4 +1,14 @@
-"""Run folders: one training writes a folder at a time, and a new run never overwrites an old one.
+"""Run folders: the files a run keeps, one training writing a folder at a time, and a new run
+never overwriting an old one.
+
+A run folder (:class:`RunFolder` names each file)::
+
+    RUN/config.toml           the resolved config the run trains with
+    RUN/split.json            {"sequences": [entry, ...]} (:class:`~eventpose.runs.records.SequenceEntry`)
+    RUN/metrics.csv           one row per epoch (:data:`METRICS_FIELDS`)
+    RUN/checkpoints/last.pt   the last epoch's checkpoint; best.pt the one chosen on validation
+    RUN/eval/                 what evaluate writes (results.json, tables, plots)
+    RUN/tensorboard/          TensorBoard's events, when it is installed
 
 The lock is ``RUN/.train.lock``, held with ``flock`` for as long as a training writes the folder
 and holding ``pid host`` of its holder. The kernel lets go of a dead process's lock, so a lock
@@ -13,24 +23,128 @@ between never leaves old checkpoints beside a new config.
 from __future__ import annotations
 
 import contextlib
+import csv
 import errno
 import fcntl
+import json
 import logging
+import math
 import os
 import shutil
 import socket
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
+from eventpose.atomic import atomic_write_text
 from eventpose.errors import InputError
 
 log = logging.getLogger(__name__)
 
 LOCK_NAME = ".train.lock"
+CONFIG_NAME, SPLIT_NAME, METRICS_NAME = "config.toml", "split.json", "metrics.csv"
+CHECKPOINTS_DIR, EVAL_DIR, TENSORBOARD_DIR = "checkpoints", "eval", "tensorboard"
+LAST_NAME, BEST_NAME = "last.pt", "best.pt"
 #: what makes a folder a run, checkpoints first (the order they are removed in)
-RUN_FILES = ("checkpoints/last.pt", "checkpoints/best.pt", "metrics.csv", "split.json", "config.toml")
+RUN_FILES = (f"{CHECKPOINTS_DIR}/{LAST_NAME}", f"{CHECKPOINTS_DIR}/{BEST_NAME}", METRICS_NAME, SPLIT_NAME, CONFIG_NAME)
 #: folders of a run's outputs that describe its models (removed when it starts over)
-RUN_FOLDERS = ("checkpoints", "eval", "tensorboard")
+RUN_FOLDERS = (CHECKPOINTS_DIR, EVAL_DIR, TENSORBOARD_DIR)
+#: where a run folder keeps its checkpoint, in the order tried: the one chosen on validation, else
+#: the last one; then the folder as a checkpoints/ folder itself
+CHECKPOINT_CANDIDATES = (f"{CHECKPOINTS_DIR}/{BEST_NAME}", f"{CHECKPOINTS_DIR}/{LAST_NAME}", BEST_NAME)
+#: metrics.csv's columns, one row per epoch
+METRICS_FIELDS = ["epoch", "train_loss", "val_median_position_m", "val_median_orientation_deg",
+                  "val_mean_position_m", "val_mean_orientation_deg", "val_score", "lr",
+                  "images_per_s", "elapsed_s"]
+
+
+@dataclass(frozen=True)
+class RunFolder:
+    """The paths of a run folder (the module doc's layout), :meth:`of` its root.
+
+    >>> RunFolder.of("runs/demo").best.as_posix()
+    'runs/demo/checkpoints/best.pt'
+    """
+
+    root: Path
+    config: Path
+    split: Path
+    metrics: Path
+    checkpoints: Path
+    last: Path
+    best: Path
+    eval: Path
+    tensorboard: Path
+
+    @classmethod
+    def of(cls, root: str | os.PathLike) -> RunFolder:
+        root = Path(root)
+        checkpoints = root / CHECKPOINTS_DIR
+        return cls(root, root / CONFIG_NAME, root / SPLIT_NAME, root / METRICS_NAME, checkpoints,
+                   checkpoints / LAST_NAME, checkpoints / BEST_NAME, root / EVAL_DIR, root / TENSORBOARD_DIR)
+
+
+def find_checkpoint(run: str | os.PathLike) -> tuple[Path, Path]:
+    """``(run folder, checkpoint file)`` for a run folder (the first of
+    :data:`CHECKPOINT_CANDIDATES` in it) or a checkpoint file (its run folder is the one above
+    ``checkpoints/``). InputError naming the path when there is none."""
+    path = Path(run)
+    if path.is_file():
+        folder = path.parent.parent if path.parent.name == CHECKPOINTS_DIR else path.parent
+        return folder, path
+    if not path.exists():
+        raise InputError("no such run folder or checkpoint", path=path)
+    for candidate in CHECKPOINT_CANDIDATES:
+        if (path / candidate).is_file():
+            return path, path / candidate
+    raise InputError("not a run folder: no checkpoints/best.pt or checkpoints/last.pt", path=path)
+
+
+def write_split(path: str | os.PathLike, entries: Iterable) -> None:
+    """split.json: ``{"sequences": [entry.to_dict(), ...]}`` of the run's sequence entries, atomically."""
+    atomic_write_text(path, json.dumps({"sequences": [e.to_dict() for e in entries]}))
+
+
+def reset_metrics(path: str | os.PathLike) -> None:
+    """metrics.csv with its header and no rows."""
+    atomic_write_text(path, ",".join(METRICS_FIELDS) + "\n")
+
+
+def truncate_metrics(path: str | os.PathLike, last_epoch: int) -> None:
+    """Drop the rows after ``last_epoch`` (written by a run killed before its checkpoint)."""
+    path = Path(path)
+    if not path.exists():
+        return reset_metrics(path)
+    with open(path, newline="") as f:
+        rows = [r for r in csv.DictReader(f) if int(r["epoch"]) <= last_epoch]
+    reset_metrics(path)
+    for r in rows:
+        append_metrics(path, r)
+
+
+def append_metrics(path: str | os.PathLike, row: dict) -> None:
+    """One epoch's row (keys outside :data:`METRICS_FIELDS` are left out)."""
+    with open(path, "a", newline="") as f:
+        csv.DictWriter(f, METRICS_FIELDS, extrasaction="ignore").writerow(row)
+
+
+def read_metrics(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """The columns of a metrics.csv as float arrays (empty or non-numeric cells become NaN)."""
+    with open(path, newline="", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    columns: dict[str, list[float]] = {}
+    for row in rows:
+        for key, value in row.items():
+            if key is None:
+                continue
+            try:
+                number = float(value)
+            except (TypeError, ValueError):
+                number = math.nan
+            columns.setdefault(key, []).append(number)
+    return {k: np.asarray(v, dtype=np.float64) for k, v in columns.items()}
 
 
 @contextlib.contextmanager

@@ -1,7 +1,7 @@
 """Training: one model on the training split of one or more sequences, checkpoints chosen on
 the validation part, resumable.
 
-``train(config, sequences, out)`` writes the run folder of DESIGN.md::
+``train(config, sequences, out)`` writes the run folder (:mod:`eventpose.runs.folder`)::
 
     RUN/config.toml  RUN/split.json  RUN/metrics.csv  RUN/checkpoints/{last,best}.pt
 
@@ -16,7 +16,7 @@ windows that trained (after ``data.train_stride`` / ``data.max_train_images``); 
 normaliser and the evaluation's floors are fitted on those.
 
 A run is :func:`restore_or_start` (a new run, or the one in the folder from its last.pt), then
-:func:`train_epoch` and :func:`checkpoint_dict` once an epoch. Under torchrun it is one
+:func:`train_epoch` and :func:`make_checkpoint` once an epoch. Under torchrun it is one
 DistributedDataParallel training (:mod:`eventpose.training.distributed`): the global batch is
 ``optim.batch_size``, split across the processes (:mod:`eventpose.training.batches`), so the steps and
 the schedule do not depend on how many there are, and a run resumes on another number.
@@ -25,9 +25,7 @@ the schedule do not depend on how many there are, and a run resumes on another n
 from __future__ import annotations
 
 import contextlib
-import csv
 import dataclasses
-import json
 import logging
 import math
 import os
@@ -39,7 +37,6 @@ from typing import Callable
 import numpy as np
 import torch
 
-from eventpose.atomic import atomic_write_text
 from eventpose.config import TrainConfig, resumed_config, save_config
 from eventpose.data.augment import Augmentation
 from eventpose.data.datasets import EventWindowDataset, PoseNormalizer
@@ -53,7 +50,16 @@ from eventpose.evaluation.metrics import pose_errors, summarize_errors
 from eventpose.models import create_model
 from eventpose.models.inference import outputs_to_poses
 from eventpose.runs.checkpoint import input_channels, load_checkpoint, save_checkpoint
-from eventpose.runs.folder import locked_run, start_run
+from eventpose.runs.folder import (
+    RunFolder,
+    append_metrics,
+    locked_run,
+    reset_metrics,
+    start_run,
+    truncate_metrics,
+    write_split,
+)
+from eventpose.runs.records import Checkpoint, SequenceEntry
 from eventpose.training.batches import GlobalBatchSampler, StepBatches
 from eventpose.training.distributed import (
     ProcessGroup,
@@ -65,11 +71,6 @@ from eventpose.training.losses import build_loss
 from eventpose.types import Sequence
 
 log = logging.getLogger(__name__)
-
-METRICS_FIELDS = ["epoch", "train_loss", "val_median_position_m", "val_median_orientation_deg",
-                  "val_mean_position_m", "val_mean_orientation_deg", "val_score", "lr",
-                  "images_per_s", "elapsed_s"]
-
 
 @dataclass
 class TrainData:
@@ -238,7 +239,7 @@ class Objective(torch.nn.Module):
 @dataclass
 class Training:
     """What the epochs of a run work on: made by :func:`restore_or_start`, advanced by
-    :func:`train_epoch`, saved by :func:`checkpoint_dict`. ``model`` is the bare model (its
+    :func:`train_epoch`, saved by :func:`make_checkpoint`. ``model`` is the bare model (its
     state_dict is what checkpoints hold); ``objective`` the model and loss as trained (wrapped in
     DistributedDataParallel under torchrun, compiled when asked)."""
 
@@ -330,14 +331,14 @@ def restore_or_start(config: TrainConfig, sequences: list[Sequence], out: Path, 
     empty metrics.csv) or of the run in ``out`` restored from its last.pt (model, optimiser,
     schedule and loss state, the position in the schedule, each process's RNG). Call it in a
     forked RNG scope: it seeds torch's global generator."""
-    ckpt_dir = out / "checkpoints"
-    last_path = ckpt_dir / "last.pt"
+    folder = RunFolder.of(out)
+    last_path = folder.last
     state, changes = None, []
     if resume:
         if not last_path.exists():
             raise InputError("no checkpoint to resume from", path=last_path)
         state = load_checkpoint(last_path)
-        recorded_world = int(state["config"].get("world_size", 1))  # a record, not a setting: never asked for
+        recorded_world = state.world_size  # a record, not a setting: never asked for
         config, changes = _resumed_config(state, dataclasses.replace(config, world_size=recorded_world), resume_keys,
                                           last_path)
     else:
@@ -361,9 +362,9 @@ def restore_or_start(config: TrainConfig, sequences: list[Sequence], out: Path, 
         _load_matching_weights(model, load_checkpoint(init))
     splits = normalizer = None
     if state is not None:
-        model.load_state_dict(state["model_state"])
-        splits = [Split.from_dict(s["split"]) for s in state["sequences"]]
-        normalizer = PoseNormalizer.from_dict(state["normalizer"])
+        model.load_state_dict(state.model_state)
+        splits = [_recorded_split(e, state) for e in state.sequences]
+        normalizer = PoseNormalizer.from_dict(state.normalizer)
     data = prepare_data(config, sequences, model, splits, normalizer, group, progress=progress)
     if config.sync_batchnorm and group.distributed:
         model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
@@ -384,14 +385,14 @@ def restore_or_start(config: TrainConfig, sequences: list[Sequence], out: Path, 
                         params, optimizer, scheduler, data, sampler, _loader(data, config, sampler, device),
                         changes=changes)
     if state is not None:
-        optimizer.load_state_dict(state["optimizer_state"])
-        scheduler.load_state_dict(state["scheduler_state"])
-        if state.get("loss_state"):
-            loss_fn.load_state_dict(state["loss_state"])
+        optimizer.load_state_dict(state.optimizer_state)
+        scheduler.load_state_dict(state.scheduler_state)
+        if state.loss_state:
+            loss_fn.load_state_dict(state.loss_state)
         _restore_rng(state, config, group)
-        training.start_epoch = int(state["epoch"])
-        training.best = group.broadcast(group.on_main(lambda: _reconcile_best(state, ckpt_dir / "best.pt")))
-        training.row = dict(state.get("metrics") or {})
+        training.start_epoch = state.epoch
+        training.best = group.broadcast(group.on_main(lambda: _reconcile_best(state, folder.best)))
+        training.row = dict(state.metrics)
         group.on_main(lambda: _resumed_files(out, training, changes))
     else:
         if group.rank > 0:  # rank 0 goes on with the model's stream; the others draw their own dropout
@@ -418,14 +419,19 @@ def _rank_seed(seed: int, rank: int, epoch: int = 0) -> int:
     return int(np.random.SeedSequence([seed, rank, epoch]).generate_state(1)[0])
 
 
-def _restore_rng(state: dict, config: TrainConfig, group: ProcessGroup) -> None:
+def _recorded_split(entry: SequenceEntry, state: Checkpoint) -> Split:
+    if entry.split is None:
+        raise InputError(f"the checkpoint does not record the split of sequence {entry.name!r}", path=state.path)
+    return entry.split
+
+
+def _restore_rng(state: Checkpoint, config: TrainConfig, group: ProcessGroup) -> None:
     """Each process's torch RNG as the checkpoint left it; a process the run did not have
     (more processes than before) draws a fresh stream from the seed, the rank and the epoch."""
-    states = state.get("rng_states") or [state["rng_state"]]
-    if group.rank < len(states):
-        torch.set_rng_state(states[group.rank])
+    if group.rank < len(state.rng_states):
+        torch.set_rng_state(state.rng_states[group.rank])
     else:
-        torch.manual_seed(_rank_seed(config.seed, group.rank, int(state["epoch"])))
+        torch.manual_seed(_rank_seed(config.seed, group.rank, state.epoch))
 
 
 def _objective(model, loss_fn, config: TrainConfig, group: ProcessGroup, device: torch.device) -> torch.nn.Module:
@@ -451,16 +457,17 @@ def _loader(data: TrainData, config: TrainConfig, sampler: GlobalBatchSampler,
 
 
 def _new_run_files(out: Path, config: TrainConfig, sequences: list[Sequence], data: TrainData) -> None:
-    save_config(config, out / "config.toml")
-    split_doc = {"sequences": [_sequence_entry(s, sp, config) for s, sp in zip(sequences, data.splits)]}
-    atomic_write_text(out / "split.json", json.dumps(split_doc))
-    _reset_metrics(out / "metrics.csv")
+    folder = RunFolder.of(out)
+    save_config(config, folder.config)
+    write_split(folder.split, _sequence_entries(sequences, data.splits, config))
+    reset_metrics(folder.metrics)
 
 
 def _resumed_files(out: Path, training: Training, changes: list[str]) -> None:
-    _truncate_metrics(out / "metrics.csv", training.start_epoch)
+    folder = RunFolder.of(out)
+    truncate_metrics(folder.metrics, training.start_epoch)
     if changes:  # config.toml is the config the run goes on with
-        save_config(training.config, out / "config.toml")
+        save_config(training.config, folder.config)
 
 
 def train_epoch(training: Training, epoch: int, bar=None) -> dict:
@@ -498,26 +505,26 @@ def train_epoch(training: Training, epoch: int, bar=None) -> dict:
             "images_per_s": seen / max(time.perf_counter() - t0, 1e-9)}
 
 
-def checkpoint_dict(training: Training, sequences: list[Sequence], epoch: int, rng_states: list) -> dict:
-    """What last.pt and best.pt hold after ``epoch`` (see :mod:`eventpose.runs.checkpoint`):
-    ``rng_state`` is rank 0's torch RNG, ``rng_states`` every process's."""
+def make_checkpoint(training: Training, sequences: list[Sequence], epoch: int, rng_states: list) -> Checkpoint:
+    """What last.pt and best.pt hold after ``epoch`` (see :mod:`eventpose.runs.records`):
+    ``rng_states`` every process's torch RNG, rank 0's first."""
     config = training.config
-    return {
-        "model_args": training.model.model_args, "model_state": training.model.state_dict(),
-        "config": config.to_dict(), "normalizer": training.data.normalizer.to_dict(),
-        "sequences": [_sequence_entry(s, sp, config) for s, sp in zip(sequences, training.data.splits)],
-        "epoch": epoch, "optimizer_state": training.optimizer.state_dict(),
-        "scheduler_state": training.scheduler.state_dict(), "loss_state": training.loss_fn.state_dict() or None,
-        "rng_state": rng_states[0], "rng_states": rng_states, "world_size": training.group.world_size,
-        "best_val": training.best, "metrics": training.row,
-    }
+    return Checkpoint(
+        model_args=training.model.model_args, model_state=training.model.state_dict(), config=config,
+        normalizer=training.data.normalizer.to_dict(),
+        sequences=_sequence_entries(sequences, training.data.splits, config), epoch=epoch,
+        optimizer_state=training.optimizer.state_dict(), scheduler_state=training.scheduler.state_dict(),
+        loss_state=training.loss_fn.state_dict() or None, rng_states=tuple(rng_states), best_val=training.best,
+        metrics=dict(training.row),
+    )
 
 
 def _run_epochs(training: Training, sequences: list[Sequence], out: Path, *, progress: bool,
                 on_epoch: Callable[[dict], None] | None) -> dict:
     """The epochs left of ``training``: validation, metrics.csv, TensorBoard and checkpoints."""
     config, group, data = training.config, training.group, training.data
-    last_path, best_path = out / "checkpoints" / "last.pt", out / "checkpoints" / "best.pt"
+    folder = RunFolder.of(out)
+    last_path, best_path = folder.last, folder.best
     board = _tensorboard(out) if group.is_main else None
     # one bar for the whole run, so its ETA is the run's
     bar = _progress(training.steps_per_epoch * (config.optim.epochs - training.start_epoch), progress and group.is_main)
@@ -537,9 +544,9 @@ def _run_epochs(training: Training, sequences: list[Sequence], out: Path, *, pro
         elif not data.val:
             is_best = True  # nothing to choose on: the latest is the best we know
         training.row = row
-        ckpt = checkpoint_dict(training, sequences, epoch, group.all_gather(torch.get_rng_state()))
+        ckpt = make_checkpoint(training, sequences, epoch, group.all_gather(torch.get_rng_state()))
         if group.is_main:
-            _append_metrics(out / "metrics.csv", row)
+            append_metrics(folder.metrics, row)
             if board is not None:
                 for key, value in row.items():
                     if key != "epoch":
@@ -559,69 +566,54 @@ def _run_epochs(training: Training, sequences: list[Sequence], out: Path, *, pro
             "changes": training.changes}
 
 
-def _resumed_config(state: dict, requested: TrainConfig, keys: list[str] | None, last_path: Path):
+def _resumed_config(state: Checkpoint, requested: TrainConfig, keys: list[str] | None, last_path: Path):
     """(config, changes) of a resumed run (see :func:`eventpose.config.resumed_config`); more
     epochs than the run has finished, or as many (nothing left to train)."""
-    recorded = TrainConfig.from_dict(state["config"], source=str(last_path))
-    config, changes = resumed_config(recorded, requested, keys, source=str(last_path))
-    if config.optim.epochs < int(state["epoch"]):
-        raise InputError(f"the run has finished {state['epoch']} epochs already; optim.epochs must be at least that",
+    config, changes = resumed_config(state.config, requested, keys, source=str(last_path))
+    if config.optim.epochs < state.epoch:
+        raise InputError(f"the run has finished {state.epoch} epochs already; optim.epochs must be at least that",
                          path=last_path, value=config.optim.epochs)
     for change in changes:
         log.info("resuming %s with %s", last_path, change)
     return config, changes
 
 
-def _reconcile_best(state: dict, best_path: Path) -> float:
+def _reconcile_best(state: Checkpoint, best_path: Path) -> float:
     """The best validation score a resumed run goes on from: last.pt's record of it, checked
     against what best.pt holds (its own ``best_val``). A run killed while best.pt was written
     (by an older eventpose that wrote last.pt first) records a best that best.pt lacks: when
     last.pt is that best, it becomes best.pt again; otherwise the score of the best.pt there is
     (none: infinity) is the one to beat, so the next better epoch writes best.pt."""
-    recorded = float(state["best_val"])
+    recorded = state.best_val
     try:
-        on_disk = float(load_checkpoint(best_path).get("best_val", math.inf)) if best_path.exists() else math.inf
+        on_disk = load_checkpoint(best_path).best_val if best_path.exists() else math.inf
     except InputError:
         on_disk = math.inf
     if on_disk <= recorded or not math.isfinite(recorded):
         return recorded
-    metrics = state.get("metrics") or {}
-    if metrics.get("val_score") is not None and float(metrics["val_score"]) == recorded:
-        log.warning("%s lacks the best model last.pt records (epoch %s); writing it again", best_path, state["epoch"])
-        save_checkpoint({k: v for k, v in state.items() if k not in ("format", "path")}, best_path)
+    if state.metrics.get("val_score") is not None and float(state.metrics["val_score"]) == recorded:
+        log.warning("%s lacks the best model last.pt records (epoch %s); writing it again", best_path, state.epoch)
+        save_checkpoint(state, best_path)
         return recorded
     log.warning("%s lacks the best model last.pt records (score %.6g); the next better epoch replaces it",
                 best_path, recorded)
     return on_disk
 
 
-def _sequence_entry(seq: Sequence, split: Split, config: TrainConfig) -> dict:
-    """What a run records of a training sequence: enough to read it again the same way, its
-    ground-truth interval ``window_s`` (the median, s; the relocalizer's default window), the
-    run's ``split_seed`` and the split (with the windows that trained and the thinning)."""
-    path = None if seq.path is None else str(Path(seq.path).resolve())
-    groundtruth = None if seq.groundtruth_path is None else str(Path(seq.groundtruth_path).resolve())
-    window_s = None
-    if seq.poses is not None and len(seq.poses) > 1:
-        # to the nanosecond: the float noise of the stamps would make 0.005 into 0.0050000000000000044
-        window_s = round(float(np.median(np.diff(seq.poses.t))), 9)
-    entry = {"name": seq.name, "path": path, "width": seq.width, "height": seq.height, "window_s": window_s,
-             "split_seed": config.split_seed, "split": split.to_dict()}
-    if groundtruth is not None:
-        entry["groundtruth"] = groundtruth  # a separate file (--groundtruth): evaluate reads it again
-        if seq.groundtruth_topic is not None:
-            entry["groundtruth_topic"] = seq.groundtruth_topic  # its pose topic (--groundtruth-topic)
-    return entry
+def _sequence_entries(sequences: list[Sequence], splits: list[Split], config: TrainConfig) -> tuple[SequenceEntry, ...]:
+    """What a run records of its training sequences (:meth:`SequenceEntry.from_sequence`): the
+    run's ``split_seed`` and each one's split (with the windows that trained and the thinning)."""
+    return tuple(SequenceEntry.from_sequence(s, sp, config.split_seed) for s, sp in zip(sequences, splits))
 
 
-def _load_matching_weights(model: torch.nn.Module, ckpt: dict) -> None:
+def _load_matching_weights(model: torch.nn.Module, ckpt: Checkpoint) -> None:
     own = model.state_dict()
-    take = {k: v for k, v in ckpt["model_state"].items() if k in own and own[k].shape == v.shape}
+    take = {k: v for k, v in ckpt.model_state.items() if k in own and own[k].shape == v.shape}
     skipped = sorted(set(own) - set(take))
     if not take:
-        raise InputError("no weights match this model", path=ckpt.get("path"))
+        raise InputError("no weights match this model", path=ckpt.path)
     if skipped:
-        log.warning("--init: %d of %d tensors not taken from %s (names or shapes differ)", len(skipped), len(own), ckpt.get("path"))
+        log.warning("--init: %d of %d tensors not taken from %s (names or shapes differ)", len(skipped), len(own), ckpt.path)
     model.load_state_dict({**own, **take})
 
 
@@ -631,7 +623,7 @@ def _tensorboard(out: Path):
         from torch.utils.tensorboard import SummaryWriter
     except ImportError:
         return None
-    return SummaryWriter(log_dir=str(out / "tensorboard"))
+    return SummaryWriter(log_dir=str(RunFolder.of(out).tensorboard))
 
 
 def _progress(total_steps: int, enabled: bool):
@@ -640,23 +632,3 @@ def _progress(total_steps: int, enabled: bool):
     from tqdm.auto import tqdm
 
     return tqdm(total=total_steps, unit="batch", dynamic_ncols=True)
-
-
-def _reset_metrics(path: Path) -> None:
-    atomic_write_text(path, ",".join(METRICS_FIELDS) + "\n")
-
-
-def _truncate_metrics(path: Path, last_epoch: int) -> None:
-    """Drop rows after ``last_epoch`` (written by a run killed before its checkpoint)."""
-    if not path.exists():
-        return _reset_metrics(path)
-    with open(path, newline="") as f:
-        rows = [r for r in csv.DictReader(f) if int(r["epoch"]) <= last_epoch]
-    _reset_metrics(path)
-    for r in rows:
-        _append_metrics(path, r)
-
-
-def _append_metrics(path: Path, row: dict) -> None:
-    with open(path, "a", newline="") as f:
-        csv.DictWriter(f, METRICS_FIELDS, extrasaction="ignore").writerow(row)

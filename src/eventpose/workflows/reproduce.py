@@ -10,6 +10,7 @@ said so.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 from dataclasses import dataclass
@@ -25,7 +26,8 @@ from eventpose.evaluation.evaluate import (
 )
 from eventpose.io import read_sequence
 from eventpose.models.points import POINT_MODELS
-from eventpose.runs.checkpoint import find_checkpoint, load_checkpoint
+from eventpose.runs.checkpoint import load_checkpoint
+from eventpose.runs.folder import RunFolder, find_checkpoint
 from eventpose.simulate import PAPER_NOVEL_SPLIT, PAPER_RANDOM_SPLIT
 from eventpose.training.train import train
 from eventpose.workflows.demo import packaged_config
@@ -128,7 +130,7 @@ def reproduce(
     runs: list[RunTask] = []
     for exp in plan:
         run = out / exp.split / exp.name
-        if (run / "checkpoints" / "best.pt").exists():
+        if RunFolder.of(run).best.exists():
             say(f"[{exp.split}] {exp.name}: trained already, evaluating {run}")
             continue
         config_path = config if config is not None else packaged_config(default_config_for(model, exp.split))
@@ -143,13 +145,15 @@ def reproduce(
             seq = read_sequence(exp.path, progress=progress)
             folder, ckpt_path = find_checkpoint(out / split / exp.name)
             evaluation = evaluate_checkpoint(load_checkpoint(ckpt_path), [seq], progress=progress)
-            evaluation.results["run"] = str(folder)
-            write_evaluation(evaluation, folder / "eval", metrics_csv=folder / "metrics.csv")
+            evaluation = dataclasses.replace(evaluation, results=dataclasses.replace(evaluation.results, run=str(folder)))
+            paths = RunFolder.of(folder)
+            write_evaluation(evaluation, paths.eval, metrics_csv=paths.metrics)
             evaluations.append(evaluation)
         if evaluations:
             merged = merge_evaluations(evaluations)
             files = write_evaluation(merged, out / f"table_{split}")
-            results[split] = {**merged.results, "files": files, "eval_dir": str(out / f"table_{split}")}
+            results[split] = {**dataclasses.replace(merged.results, files=files).to_dict(),
+                              "eval_dir": str(out / f"table_{split}")}
     return results
 
 
@@ -204,9 +208,6 @@ def _start_worker(slots, jobs: int) -> None:
 
 
 def _train_run(task: RunTask, progress: bool) -> None:
-    import dataclasses
-
-
     cfg = TrainConfig.from_dict(task.config)
     if _worker_slot is not None and cfg.device == "cuda":  # in a worker of train_runs: its own GPU
         import torch
