@@ -15,7 +15,7 @@ from conftest import make_sequence
 from eventpose.cli import main
 from eventpose.config import TrainConfig
 from eventpose.data.datasets import EventWindowDataset, PoseNormalizer
-from eventpose.data.splits import Split, make_split
+from eventpose.data.splits import make_split
 from eventpose.errors import InputError
 from eventpose.evaluation.evaluate import evaluate_run, score_poses
 from eventpose.evaluation.metrics import pose_errors, summarize_errors
@@ -25,6 +25,7 @@ from eventpose.io import read_groundtruth, read_sequence, write_sequence
 from eventpose.models import create_model
 from eventpose.models.inference import predict_poses
 from eventpose.runs.checkpoint import save_checkpoint
+from eventpose.runs.records import Checkpoint
 
 FRACTIONS = (0.5, 1.0)
 TINY_MODEL = dict(input_size=(18, 24), channels=(4, 8), feature_dim=16, fc_dim=16)
@@ -403,8 +404,8 @@ def test_evaluate_without_floors_and_a_thinned_split_is_valid(tiny, tmp_path):
     old = {k: v for k, v in split.to_dict().items() if k in ("kind", "train", "val", "test")}
     old["test"] = old["test"] + [60]
     with pytest.raises(InputError, match="has 60 windows but the run's split of 'tiny' covers"):
-        evaluate_checkpoint(dataclasses.replace(ckpt, sequences=(dataclasses.replace(entry, split=Split.from_dict(old)),)),
-                            [read_sequence(seq_folder)], fractions=())
+        older = Checkpoint.from_dict({**ckpt.to_dict(), "sequences": [{**entry.to_dict(), "split": old}]})
+        evaluate_checkpoint(older, [read_sequence(seq_folder)], fractions=())
 
 
 def test_cli_evaluate_prints_the_floors_and_writes_them_beside_the_comparison(tiny, tmp_path, capsys):

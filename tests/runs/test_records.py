@@ -97,7 +97,9 @@ def test_an_older_checkpoint_is_upgraded_in_one_place(tmp_path):
     old = {k: v for k, v in current.items() if k not in ("rng_states", "world_size", "best_val", "metrics",
                                                           "loss_state", "epoch")}
     old["config"] = {k: v for k, v in current["config"].items() if k != "world_size"}
-    old["sequences"] = [{"name": e["name"], "path": e["path"], "split": e["split"]} for e in current["sequences"]]
+    old["sequences"] = [{"name": e["name"], "path": e["path"],
+                         "split": {k: e["split"][k] for k in ("kind", "train", "val", "test")}}
+                        for e in current["sequences"]]
     before = json.dumps({k: v for k, v in old.items() if "state" not in k}, sort_keys=True, default=str)
     up = upgrade_checkpoint(old, path="old.pt")
     assert json.dumps({k: v for k, v in old.items() if "state" not in k}, sort_keys=True, default=str) == before
@@ -106,6 +108,8 @@ def test_an_older_checkpoint_is_upgraded_in_one_place(tmp_path):
     assert (up["epoch"], up["best_val"], up["metrics"], up["loss_state"]) == (0, math.inf, {}, None)
     for e in up["sequences"]:
         assert (e["width"], e["height"], e["window_s"], e["split_seed"]) == (None, None, None, None)
+        parts = [e["split"][k] for k in ("train", "val", "test")]
+        assert e["split"]["num_windows"] == sum(map(len, parts)) < 40  # what an unthinned split would cover
     # a world_size recorded only beside the config (as the first distributed runs wrote it) is the run's
     ckpt = Checkpoint.from_dict({**old, "world_size": 2})
     assert ckpt.world_size == ckpt.config.world_size == 2 and ckpt.to_dict()["world_size"] == 2
@@ -175,3 +179,9 @@ def test_the_run_folder_names_every_file_a_training_writes(evaluated):
     entries = json.loads(folder.split.read_text())["sequences"]
     assert [SequenceEntry.from_dict(e).to_dict() for e in entries] == entries
     assert np.array_equal(load_checkpoint(folder.last).sequences[0].split.test, entries[0]["split"]["test"])
+
+
+def test_a_record_that_does_not_say_has_the_identity_normaliser():
+    from eventpose.data.datasets import PoseNormalizer
+
+    assert Checkpoint().normalizer == PoseNormalizer.identity().to_dict()

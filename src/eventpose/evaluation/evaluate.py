@@ -210,12 +210,10 @@ def _resolve_groundtruth_paths(ckpt: Checkpoint, data: list | None, paths: list[
 
 # ---------------------------------------------------------------------------------- evaluating
 def _check_split(seq, windows, split, name: str) -> None:
-    """The run's split must have been made for ``windows``: the window count it records (or, in an
-    older split, the windows train + val + test cover) and no index beyond the last window. A
-    split that leaves windows unused (a thinned training part) is valid."""
+    """The run's split must have been made for ``windows``: the window count it records (an older
+    split's: :func:`eventpose.runs.records.upgrade_checkpoint`) and no index beyond the last
+    window. A split that leaves windows unused (a thinned training part) is valid."""
     covered = split.num_windows
-    if covered is None:
-        covered = len(split.train) + len(split.val) + len(split.test)
     highest = max((int(part.max()) for part in (split.train, split.val, split.test) if len(part)), default=-1)
     if covered != len(windows) or highest >= len(windows):
         raise InputError(f"has {len(windows)} windows but the run's split of {name!r} covers {covered}: "

@@ -23,9 +23,10 @@ Split.to_dict(), and "groundtruth" (absolute) when its poses came from a separat
 "groundtruth_topic" when a pose topic of that bag was asked for}; the split's "train" holds the
 windows that trained. split.json is ``{"sequences": [entry, ...]}``.
 
-Older checkpoints lack the sequences' width, height, window_s and split_seed, every process's
-rng_states and the world_size: :func:`upgrade_checkpoint` reads them as None, ``[rng_state]``
-and 1. A checkpoint of a newer format than this eventpose reads is refused.
+Older checkpoints lack the sequences' width, height, window_s and split_seed, their splits'
+num_windows, every process's rng_states and the world_size: :func:`upgrade_checkpoint` reads
+them as None, the windows train + val + test cover (a split made before thinning existed uses
+them all), ``[rng_state]`` and 1. A checkpoint of a newer format than this eventpose reads is refused.
 
 results.json is :class:`Results` (its keys: :mod:`eventpose.evaluation.evaluate`).
 
@@ -58,6 +59,9 @@ CHECKPOINT_FORMAT = f"eventpose-checkpoint/{CHECKPOINT_VERSION}"
 #: the results.json schema (the file carries no version key: its key set is the contract;
 #: a dict with a "schema" other than this one is refused)
 RESULTS_VERSION = 1
+#: PoseNormalizer.identity().to_dict() (positions left in metres), the normaliser of a record
+#: that does not say (the datasets module that holds PoseNormalizer imports torch)
+IDENTITY_NORMALIZER = {"position_mean": [0.0, 0.0, 0.0], "position_std": [1.0, 1.0, 1.0]}
 #: what every checkpoint holds (see the module doc)
 REQUIRED_KEYS = ("model_args", "model_state", "config", "normalizer", "sequences")
 
@@ -129,7 +133,7 @@ class Checkpoint:
     model_args: dict = field(default_factory=dict)
     model_state: dict = field(default_factory=dict)
     config: TrainConfig = field(default_factory=TrainConfig)
-    normalizer: dict = field(default_factory=lambda: {"kind": "identity"})
+    normalizer: dict = field(default_factory=lambda: dict(IDENTITY_NORMALIZER))
     sequences: tuple[SequenceEntry, ...] = ()
     epoch: int = 0
     optimizer_state: dict | None = None
@@ -185,7 +189,8 @@ def upgrade_checkpoint(d: Any, *, path: str | os.PathLike | None = None) -> dict
     dict; ``d`` is not changed): every key of the module doc present, what an older checkpoint
     lacks filled with what it meant (a sequence's width, height, window_s, split_seed: None;
     ``rng_states``: ``[rng_state]``; ``world_size``: 1; ``epoch`` 0, ``best_val`` inf,
-    ``metrics`` {}). The one place that knows older checkpoints. InputError naming ``path``
+    ``metrics`` {}; a split's ``num_windows``: the windows its parts cover). The one place that
+    knows older checkpoints. InputError naming ``path``
     for a dict that is not an eventpose checkpoint, one of a newer format, or one that lacks
     what rebuilds its model and data (:data:`REQUIRED_KEYS`).
 
@@ -216,6 +221,11 @@ def upgrade_checkpoint(d: Any, *, path: str | os.PathLike | None = None) -> dict
     config["world_size"] = world_size
     keys = ("name", "path", "width", "height", "window_s", "split_seed")
     sequences = [{**{k: e.get(k) for k in keys}, **e} for e in entries]
+    for e in sequences:
+        split = e.get("split")
+        if isinstance(split, dict) and split.get("num_windows") is None:
+            # a split of before the thinning: its parts cover every window of the sequence
+            e["split"] = {**split, "num_windows": sum(len(split.get(k, ())) for k in ("train", "val", "test"))}
     return {**d, "format": CHECKPOINT_FORMAT, "config": config, "sequences": sequences,
             "epoch": int(d.get("epoch") or 0), "optimizer_state": d.get("optimizer_state"),
             "scheduler_state": d.get("scheduler_state"), "loss_state": d.get("loss_state") or None,
