@@ -185,3 +185,7 @@ def test_a_record_that_does_not_say_has_the_identity_normaliser():
     from eventpose.data.datasets import PoseNormalizer
 
     assert Checkpoint().normalizer == PoseNormalizer.identity().to_dict()
+
+
+def test_an_entry_without_a_split_says_so_when_its_split_is_needed():
+    expect(lambda: SequenceEntry("old").recorded_split("x.pt"), "x.pt", "does not record the split of sequence 'old'")

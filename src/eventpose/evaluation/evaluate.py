@@ -274,9 +274,7 @@ def evaluate_checkpoint(
 
     evaluations = []
     for entry, seq in zip(entries, sequences):
-        name, split = entry.name, entry.split
-        if split is None:
-            raise InputError(f"the checkpoint does not record the split of sequence {name!r}", path=ckpt.path)
+        name, split = entry.name, entry.recorded_split(ckpt.path)
         windows = sequence_windows(seq, max_gap_s=dc.max_gap_s)
         _check_split(seq, windows, split, name)
         if len(split.test) == 0:

@@ -1,1 +1,1 @@
-"""Layer 4, the run contract: checkpoints and the run folder."""
+"""Layer 4, the run contract: its records (checkpoint, sequence entry, results), checkpoints and the run folder."""

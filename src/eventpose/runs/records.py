@@ -97,6 +97,13 @@ class SequenceEntry:
                    width=seq.width, height=seq.height, window_s=window_s, split_seed=split_seed, split=split,
                    groundtruth=groundtruth, groundtruth_topic=None if groundtruth is None else seq.groundtruth_topic)
 
+    def recorded_split(self, path: str | os.PathLike | None = None) -> Split:
+        """The run's split of this sequence; InputError naming ``path`` (the checkpoint) when it
+        records none."""
+        if self.split is None:
+            raise InputError(f"the checkpoint does not record the split of sequence {self.name!r}", path=path)
+        return self.split
+
     def to_dict(self) -> dict:
         entry = {"name": self.name, "path": self.path, "width": self.width, "height": self.height,
                  "window_s": self.window_s, "split_seed": self.split_seed}

@@ -363,7 +363,7 @@ def restore_or_start(config: TrainConfig, sequences: list[Sequence], out: Path, 
     splits = normalizer = None
     if state is not None:
         model.load_state_dict(state.model_state)
-        splits = [_recorded_split(e, state) for e in state.sequences]
+        splits = [e.recorded_split(state.path) for e in state.sequences]
         normalizer = PoseNormalizer.from_dict(state.normalizer)
     data = prepare_data(config, sequences, model, splits, normalizer, group, progress=progress)
     if config.sync_batchnorm and group.distributed:
@@ -417,12 +417,6 @@ def _check_options(config: TrainConfig, group: ProcessGroup) -> None:
 def _rank_seed(seed: int, rank: int, epoch: int = 0) -> int:
     """The torch seed of process ``rank`` > 0 (its dropout), from the model's seed."""
     return int(np.random.SeedSequence([seed, rank, epoch]).generate_state(1)[0])
-
-
-def _recorded_split(entry: SequenceEntry, state: Checkpoint) -> Split:
-    if entry.split is None:
-        raise InputError(f"the checkpoint does not record the split of sequence {entry.name!r}", path=state.path)
-    return entry.split
 
 
 def _restore_rng(state: Checkpoint, config: TrainConfig, group: ProcessGroup) -> None:
