@@ -241,9 +241,9 @@ def late_gain(val_scores: list[float]) -> float | None:
 
 
 def _val_scores(run: Path) -> list[float]:
-    from eventpose.runs.folder import RunFolder, read_metrics
+    from eventpose.runs.folder import RunFolder, read_metrics_csv
 
-    return [float(v) for v in read_metrics(RunFolder.of(run).metrics)["val_score"]]
+    return [float(v) for v in read_metrics_csv(RunFolder.of(run).metrics)["val_score"]]
 
 
 def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: str, seq, run: Path) -> dict:

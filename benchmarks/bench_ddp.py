@@ -25,7 +25,7 @@ import tempfile
 from pathlib import Path
 
 from benchmarks.common import Row, finish_rows, format_rows, load_average
-from eventpose.runs.folder import RunFolder, read_metrics
+from eventpose.runs.folder import RunFolder, read_metrics_csv
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 
@@ -43,7 +43,7 @@ def _train(data: Path, out: Path, processes: int, threads: int, overrides: list[
     done = subprocess.run(cmd, env=env, capture_output=True, text=True)
     if done.returncode != 0:
         raise RuntimeError(f"training failed ({' '.join(cmd)}):\n{done.stderr[-2000:]}")
-    return float(read_metrics(RunFolder.of(out).metrics)["images_per_s"][-1])
+    return float(read_metrics_csv(RunFolder.of(out).metrics)["images_per_s"][-1])
 
 
 def bench_ddp(duration_s: float = 3.0, batch_size: int = 32, epochs: int = 2, processes: int = 2,

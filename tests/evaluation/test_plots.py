@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from eventpose.evaluation import plots
-from eventpose.runs.folder import read_metrics
+from eventpose.runs.folder import read_metrics_csv
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -65,7 +65,7 @@ def test_training_curves(tmp_path):
     csv = tmp_path / "metrics.csv"
     csv.write_text("epoch,train_loss,val_median_position_m,val_median_orientation_deg,val_score,lr\n"
                    "1,2.0,0.5,20,0.8,0.001\n2,1.0,,,,0.001\n3,0.5,0.3,10,0.5,0.0005\n")
-    assert np.isnan(read_metrics(csv)["val_median_position_m"][1])  # an epoch without validation
+    assert np.isnan(read_metrics_csv(csv)["val_median_position_m"][1])  # an epoch without validation
     assert_png(plots.plot_training_curves(csv, tmp_path / "curves.png"))
     header_only = tmp_path / "empty.csv"
     header_only.write_text("epoch,train_loss\n")

@@ -15,7 +15,7 @@ import numpy as np
 
 from eventpose.atomic import atomic_path
 from eventpose.evaluation.metrics import orientation_error_deg
-from eventpose.runs.folder import read_metrics
+from eventpose.runs.folder import read_metrics_csv
 
 _POSITION_LABEL = "position error (m)"
 _ORIENTATION_LABEL = "orientation error (deg)"
@@ -131,7 +131,7 @@ def plot_training_curves(metrics_csv: str | os.PathLike, path: str | os.PathLike
     whose name holds "loss", log scale), then the validation position and orientation errors
     (columns holding "position" / "orientation"), against the "epoch" column (else the row
     number). Epochs without validation (empty cells) are skipped, not drawn as zero."""
-    columns = read_metrics(metrics_csv)
+    columns = read_metrics_csv(metrics_csv)
     if not columns or not len(next(iter(columns.values()))):
         raise ValueError(f"{metrics_csv} has no rows to plot")
     num_rows = len(next(iter(columns.values())))

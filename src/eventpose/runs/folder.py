@@ -130,7 +130,7 @@ def append_metrics(path: str | os.PathLike, row: dict) -> None:
         csv.DictWriter(f, METRICS_FIELDS, extrasaction="ignore").writerow(row)
 
 
-def read_metrics(path: str | os.PathLike) -> dict[str, np.ndarray]:
+def read_metrics_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """The columns of a metrics.csv as float arrays (empty or non-numeric cells become NaN)."""
     with open(path, newline="", encoding="utf-8") as f:
         rows = list(csv.DictReader(f))
