@@ -8,8 +8,6 @@ figure registry to leak, nothing shown. Each file is written atomically.
 
 from __future__ import annotations
 
-import csv
-import math
 import os
 from pathlib import Path
 
@@ -17,6 +15,7 @@ import numpy as np
 
 from eventpose.atomic import atomic_path
 from eventpose.evaluation.metrics import orientation_error_deg
+from eventpose.runs.folder import read_metrics_csv
 
 _POSITION_LABEL = "position error (m)"
 _ORIENTATION_LABEL = "orientation error (deg)"
@@ -124,23 +123,6 @@ def plot_trajectory(t: np.ndarray, pred: np.ndarray, gt: np.ndarray, path: str |
     axes[3].grid(alpha=0.3)
     fig.suptitle(title or "predicted vs ground-truth pose on the test split")
     return _save(fig, path)
-
-
-def read_metrics_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """The columns of a metrics.csv as float arrays (empty or non-numeric cells become NaN)."""
-    with open(path, newline="", encoding="utf-8") as f:
-        rows = list(csv.DictReader(f))
-    columns: dict[str, list[float]] = {}
-    for row in rows:
-        for key, value in row.items():
-            if key is None:
-                continue
-            try:
-                number = float(value)
-            except (TypeError, ValueError):
-                number = math.nan
-            columns.setdefault(key, []).append(number)
-    return {k: np.asarray(v, dtype=np.float64) for k, v in columns.items()}
 
 
 def plot_training_curves(metrics_csv: str | os.PathLike, path: str | os.PathLike,

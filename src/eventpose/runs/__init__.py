@@ -1,1 +1,1 @@
-"""The run contract: checkpoints and the run folder."""
+"""The run contract: its records (checkpoint, sequence entry, results), checkpoints and the run folder."""
