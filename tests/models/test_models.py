@@ -243,3 +243,16 @@ def test_predict_mc_uncertainty_and_seed(bayesian):
 def test_predict_mc_needs_mc_dropout():
     with pytest.raises(ValueError, match="MCDropout"):
         predict_mc(create_model("posenet-compact"), torch.rand(1, 1, 180, 240))
+
+
+def test_a_variant_is_its_base_builder_with_other_defaults():
+    from eventpose.models.registry import get_model_entry, register_variant, resolve_model_args
+
+    tiny, compact = resolve_model_args("pep-tiny"), resolve_model_args("pep-compact")
+    assert set(tiny) == set(compact) and tiny["sampling"] == "stride" and compact["sampling"] == "fps"
+    bayesian, plain = resolve_model_args("bayesian-posenet"), resolve_model_args("posenet")
+    assert bayesian["mc_dropout_after"] == ("4c", "5b") and plain["mc_dropout_after"] == ()
+    assert {k: v for k, v in bayesian.items() if k not in ("name", "mc_dropout_after")} == \
+        {k: v for k, v in plain.items() if k not in ("name", "mc_dropout_after")}
+    with pytest.raises(ValueError, match="takes no depth"):
+        register_variant("posenet-deep", get_model_entry("posenet").builder, "x", depth=2)

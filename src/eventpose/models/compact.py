@@ -16,6 +16,7 @@ longer compete for one backbone's features.
 from __future__ import annotations
 
 import math
+from typing import Callable
 
 import torch
 from torch import nn
@@ -45,16 +46,8 @@ def _conv_bn_relu(cin: int, cout: int, stride: int, norm: str = "batch") -> nn.S
 class CompactBackbone(nn.Module):
     """``(B, in_channels, H, W)`` -> ``(B, feature_dim)``; see the module docstring."""
 
-    def __init__(
-        self,
-        in_channels: int = 1,
-        input_size: tuple[int, int] = (180, 240),
-        channels: tuple[int, ...] = DEFAULT_CHANNELS,
-        width: float = 1.0,
-        depth: int = 1,
-        feature_dim: int = 512,
-        norm: str = "batch",
-    ) -> None:
+    def __init__(self, in_channels: int, input_size: tuple[int, int], channels: tuple[int, ...], width: float,
+                 depth: int, feature_dim: int, norm: str) -> None:
         super().__init__()
         if depth not in (1, 2):
             raise ValueError(f"depth must be 1 or 2, got {depth}")
@@ -86,6 +79,16 @@ class CompactBackbone(nn.Module):
         return self.fc(torch.flatten(self.features(x), 1))
 
 
+def _compact_model(make_head: Callable[[], nn.Module], in_channels, input_size, channels, width, depth, feature_dim,
+                   norm, branches) -> nn.Module:
+    """The compact backbone under the head ``make_head`` builds: the one network both compact
+    models are, so they differ in the head alone (``branches`` 2: two of them)."""
+    def build() -> PoseRegressor:
+        backbone = CompactBackbone(in_channels, input_size, tuple(channels), width, depth, feature_dim, norm)
+        return PoseRegressor(backbone, make_head(), input_size)
+    return build_branches(build, branches)
+
+
 @register_model("splstm-compact")
 def splstm_compact(
     in_channels: int = 1,
@@ -108,11 +111,8 @@ def splstm_compact(
     ``num_rows`` sentences of ``feature_dim // num_rows`` words; ``branches`` 2: one network for
     the position, one for the orientation. ``norm``: "batch" or "group" (:data:`NORMS`).
     """
-    def build() -> PoseRegressor:
-        backbone = CompactBackbone(in_channels, input_size, tuple(channels), width, depth, feature_dim, norm)
-        head = SpatialLSTMHead(feature_dim, num_rows, hidden_size, num_layers, fc_dim, dropout)
-        return PoseRegressor(backbone, head, input_size)
-    return build_branches(build, branches)
+    return _compact_model(lambda: SpatialLSTMHead(feature_dim, num_rows, hidden_size, num_layers, fc_dim, dropout),
+                          in_channels, input_size, channels, width, depth, feature_dim, norm, branches)
 
 
 @register_model("posenet-compact")
@@ -132,8 +132,5 @@ def posenet_compact(
 
     ``(B, in_channels, 180, 240)`` -> ``(B, 7)``; ``branches`` and ``norm`` as for splstm-compact.
     """
-    def build() -> PoseRegressor:
-        backbone = CompactBackbone(in_channels, input_size, tuple(channels), width, depth, feature_dim, norm)
-        head = FCPoseHead(feature_dim, fc_dim, dropout)
-        return PoseRegressor(backbone, head, input_size)
-    return build_branches(build, branches)
+    return _compact_model(lambda: FCPoseHead(feature_dim, fc_dim, dropout),
+                          in_channels, input_size, channels, width, depth, feature_dim, norm, branches)

@@ -41,7 +41,7 @@ import torch
 from torch import nn
 
 from eventpose.data.representations import DEFAULT_NUM_POINTS
-from eventpose.models.registry import register_model
+from eventpose.models.registry import register_model, register_variant
 from eventpose.models.splstm import POSE_DIM, PoseRegressor, build_branches, init_lstm_
 
 #: how a set abstraction level picks its centroids
@@ -187,7 +187,7 @@ class AttentiveBiLSTMHead(nn.Module):
     """``(B, M, F)`` -> ``(B, 7)``: a bidirectional LSTM over the M steps, attention pooling
     (linear score, softmax over M), dropout, FC ``fc_dim`` + ReLU, FC 7."""
 
-    def __init__(self, feature_dim: int, hidden_size: int = 128, fc_dim: int = 256, dropout: float = 0.2) -> None:
+    def __init__(self, feature_dim: int, hidden_size: int, fc_dim: int, dropout: float) -> None:
         super().__init__()
         self.lstm = nn.LSTM(feature_dim, hidden_size, batch_first=True, bidirectional=True)
         self.score = nn.Linear(2 * hidden_size, 1)
@@ -243,23 +243,10 @@ def pep_compact(
                         fc_dim, dropout, branches, local_norm)
 
 
-@register_model("pep-tiny")
-def pep_tiny(
-    in_channels: int = 4,
-    num_points: int = DEFAULT_NUM_POINTS,
-    num_subwindows: int = 8,
-    levels: tuple = ((16, 8, (16, 32)), (4, 4, (64,))),
-    global_widths: tuple[int, ...] = (128,),
-    sampling: str = "stride",
-    hidden_size: int = 64,
-    fc_dim: int = 128,
-    dropout: float = 0.2,
-    branches: int = 1,
-    local_norm: bool = False,
-) -> nn.Module:
+pep_tiny = register_variant(
+    "pep-tiny", pep_compact,
     """The pep-compact design, small and with stride sampling: under 2 ms a pose on one core.
 
     ``(B, in_channels, num_points)`` -> ``(B, 7)``; the arguments as for pep-compact.
-    """
-    return _point_model(in_channels, num_points, num_subwindows, levels, global_widths, sampling, hidden_size,
-                        fc_dim, dropout, branches, local_norm)
+    """,
+    levels=((16, 8, (16, 32)), (4, 4, (64,))), global_widths=(128,), sampling="stride", hidden_size=64, fc_dim=128)

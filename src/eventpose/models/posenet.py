@@ -28,7 +28,7 @@ import torch
 from torch import nn
 
 from eventpose.models.mc_dropout import MCDropout
-from eventpose.models.registry import register_model
+from eventpose.models.registry import register_model, register_variant
 
 #: Szegedy et al. 2015, Table 1: in, #1x1, #3x3 reduce, #3x3, #5x5 reduce, #5x5, pool proj
 INCEPTION_V1 = OrderedDict(
@@ -120,16 +120,8 @@ class PoseNet(nn.Module):
     MCDropout too, and :func:`eventpose.models.predict_mc` samples all of them.
     """
 
-    def __init__(
-        self,
-        in_channels: int = 1,
-        input_size: tuple[int, int] = (224, 224),
-        fc_dim: int = 2048,
-        dropout: float = 0.5,
-        aux_heads: bool = False,
-        lrn: bool = True,
-        mc_dropout_after: tuple[str, ...] = (),
-    ) -> None:
+    def __init__(self, in_channels: int, input_size: tuple[int, int], fc_dim: int, dropout: float, aux_heads: bool,
+                 lrn: bool, mc_dropout_after: tuple[str, ...]) -> None:
         super().__init__()
         unknown = set(mc_dropout_after) - set(INCEPTION_V1)
         if unknown:
@@ -212,26 +204,20 @@ def posenet(
     dropout: float = 0.5,
     aux_heads: bool = False,
     lrn: bool = True,
+    mc_dropout_after: tuple[str, ...] = (),
 ) -> nn.Module:
     """PoseNet (Kendall 2015): GoogLeNet -> FC 2048 -> dropout -> FC 3 | FC 4; aux heads optional.
 
     ``(B, in_channels, 224, 224)`` -> ``(B, 7)``; in training with ``aux_heads`` a tuple of three.
+    ``mc_dropout_after``: inception blocks followed by MC dropout (Bayesian PoseNet's).
     """
-    return PoseNet(in_channels, input_size, fc_dim, dropout, aux_heads, lrn)
+    return PoseNet(in_channels, input_size, fc_dim, dropout, aux_heads, lrn, tuple(mc_dropout_after))
 
 
-@register_model("bayesian-posenet")
-def bayesian_posenet(
-    in_channels: int = 1,
-    input_size: tuple[int, int] = (224, 224),
-    fc_dim: int = 2048,
-    dropout: float = 0.5,
-    aux_heads: bool = False,
-    lrn: bool = True,
-    mc_dropout_after: tuple[str, ...] = BAYESIAN_DROPOUT_AFTER,
-) -> nn.Module:
+bayesian_posenet = register_variant(
+    "bayesian-posenet", posenet,
     """Bayesian PoseNet (Kendall 2016): PoseNet + MC dropout after inception 4c, 5b and the FC; use predict_mc.
 
     ``(B, in_channels, 224, 224)`` -> ``(B, 7)``; deterministic (dropout off) in ``eval()``.
-    """
-    return PoseNet(in_channels, input_size, fc_dim, dropout, aux_heads, lrn, tuple(mc_dropout_after))
+    """,
+    mc_dropout_after=BAYESIAN_DROPOUT_AFTER)

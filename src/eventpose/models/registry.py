@@ -55,6 +55,27 @@ def register_model(name: str) -> Callable:
     return decorate
 
 
+def register_variant(name: str, base: Callable[..., nn.Module], doc: str, **defaults) -> Callable[..., nn.Module]:
+    """Register ``base`` again under ``name`` with other ``defaults`` (keywords of ``base``): one
+    builder, so a change to it changes both; the variant's signature, which its ``model_args``
+    record, is ``base``'s with those defaults, and ``doc`` its docstring (first line: the
+    description). Raises ValueError for a keyword ``base`` does not take.
+    """
+    signature = inspect.signature(base)
+    unknown = sorted(set(defaults) - set(signature.parameters))
+    if unknown:
+        raise ValueError(f"model {name!r}: {base.__name__} takes no {', '.join(unknown)}")
+
+    def variant(**kwargs) -> nn.Module:
+        return base(**kwargs)
+
+    variant.__signature__ = signature.replace(parameters=[p.replace(default=defaults.get(p.name, p.default))
+                                                          for p in signature.parameters.values()])
+    variant.__name__ = variant.__qualname__ = name.replace("-", "_")
+    variant.__doc__ = doc
+    return register_model(name)(variant)
+
+
 def list_models() -> list[str]:
     """Names of the registered models, sorted."""
     return sorted(_REGISTRY)

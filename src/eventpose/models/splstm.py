@@ -42,15 +42,8 @@ class SpatialLSTMHead(nn.Module):
     LSTM -> FC ``fc_dim`` + ReLU -> FC 7. The paper: feature 4096, 64 rows, 2 x 256, FC 512.
     """
 
-    def __init__(
-        self,
-        feature_dim: int = 4096,
-        num_rows: int = 64,
-        hidden_size: int = 256,
-        num_layers: int = 2,
-        fc_dim: int = 512,
-        dropout: float = 0.5,
-    ) -> None:
+    def __init__(self, feature_dim: int, num_rows: int, hidden_size: int, num_layers: int, fc_dim: int,
+                 dropout: float) -> None:
         super().__init__()
         if feature_dim % num_rows:
             raise ValueError(f"feature_dim {feature_dim} is not a multiple of num_rows {num_rows}")
@@ -73,7 +66,7 @@ class SpatialLSTMHead(nn.Module):
 class FCPoseHead(nn.Module):
     """Plain regression head: ``(B, feature_dim)`` -> dropout(p) -> FC ``fc_dim`` + ReLU -> FC 7."""
 
-    def __init__(self, feature_dim: int, fc_dim: int = 512, dropout: float = 0.5) -> None:
+    def __init__(self, feature_dim: int, fc_dim: int, dropout: float) -> None:
         super().__init__()
         self.dropout = nn.Dropout(dropout)
         self.fc = nn.Linear(feature_dim, fc_dim)

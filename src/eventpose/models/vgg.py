@@ -28,7 +28,7 @@ class VGG16Backbone(nn.Module):
     fc6 reads the flattened last pool, ``512 * (H // 32) * (W // 32)`` values: 25088 at 224 x 224.
     """
 
-    def __init__(self, in_channels: int = 1, input_size: tuple[int, int] = (224, 224), fc_dim: int = 4096) -> None:
+    def __init__(self, in_channels: int, input_size: tuple[int, int], fc_dim: int) -> None:
         super().__init__()
         layers: list[nn.Module] = []
         channels = in_channels
