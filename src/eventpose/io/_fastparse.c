@@ -184,46 +184,29 @@ static inline int parse_time(const unsigned char **pp, const unsigned char *end,
     return 1;
 }
 
-/* x or y at *pp: [+] digits, at most 65535. */
-static inline int parse_pixel(const unsigned char **pp, const unsigned char *end, uint16_t *out) {
-    const unsigned char *p = *pp;
-    if (p < end && *p == '+')
-        p++;
-    if (p == end || !is_digit(*p))
-        return 0;
-    uint32_t v = 0;
-    for (; p < end && is_digit(*p); p++) {
-        v = v * 10 + (uint32_t)(*p - '0');
-        if (v > 65535)
-            return 0;
-    }
-    if (!ends_field(p, end))
-        return 0;
-    *pp = p;
-    *out = (uint16_t)v;
-    return 1;
-}
-
-/* p at *pp: an integer 0, 1 or -1 (any sign, leading zeros), written as its value. */
-static inline int parse_polarity(const unsigned char **pp, const unsigned char *end, int8_t *out) {
+/* A small integer at *pp, ending its field: [+] digits (or [+|-] digits where `minus_ok`), at most
+   `max`, any leading zeros; written as its value (-0 is 0). x and y: at most 65535, no '-'; p: 0,
+   1 or -1. */
+static inline int parse_bounded(const unsigned char **pp, const unsigned char *end, uint32_t max, int minus_ok,
+                                int32_t *out) {
     const unsigned char *p = *pp;
     int negative = 0;
-    if (p < end && (*p == '+' || *p == '-')) {
+    if (p < end && (*p == '+' || (minus_ok && *p == '-'))) {
         negative = *p == '-';
         p++;
     }
     if (p == end || !is_digit(*p))
         return 0;
-    unsigned v = 0;
+    uint32_t v = 0;
     for (; p < end && is_digit(*p); p++) {
-        v = v * 10 + (unsigned)(*p - '0');
-        if (v > 1)
+        v = v * 10 + (uint32_t)(*p - '0');
+        if (v > max)
             return 0;
     }
     if (!ends_field(p, end))
         return 0;
     *pp = p;
-    *out = negative ? -(int8_t)v : (int8_t)v; /* -0 is 0 */
+    *out = negative ? -(int32_t)v : (int32_t)v;
     return 1;
 }
 
@@ -269,34 +252,24 @@ static ParseResult parse(const unsigned char *p, const unsigned char *end, doubl
             return r;
         }
         Py_ssize_t i = r.num_rows;
-        if (!parse_time(&p, end, &t[i])) {
-            r.code = PARSE_BAD_T;
-            return r;
-        }
-        if (!next_field(&p, end)) {
-            r.code = PARSE_FIELDS;
-            return r;
-        }
-        if (!parse_pixel(&p, end, &x[i])) {
-            r.code = PARSE_BAD_X;
-            return r;
-        }
-        if (!next_field(&p, end)) {
-            r.code = PARSE_FIELDS;
-            return r;
-        }
-        if (!parse_pixel(&p, end, &y[i])) {
-            r.code = PARSE_BAD_Y;
-            return r;
-        }
-        if (!next_field(&p, end)) {
-            r.code = PARSE_FIELDS;
-            return r;
-        }
-        if (!parse_polarity(&p, end, &pol[i])) {
-            r.code = PARSE_BAD_P;
-            return r;
-        }
+/* the line's fields in order, each one's failure its own code */
+#define FIELD_OR_FAIL(ok, failure) \
+    if (!(ok)) {                   \
+        r.code = (failure);        \
+        return r;                  \
+    }
+        FIELD_OR_FAIL(parse_time(&p, end, &t[i]), PARSE_BAD_T)
+        int32_t v;
+        FIELD_OR_FAIL(next_field(&p, end), PARSE_FIELDS)
+        FIELD_OR_FAIL(parse_bounded(&p, end, 65535, 0, &v), PARSE_BAD_X)
+        x[i] = (uint16_t)v;
+        FIELD_OR_FAIL(next_field(&p, end), PARSE_FIELDS)
+        FIELD_OR_FAIL(parse_bounded(&p, end, 65535, 0, &v), PARSE_BAD_Y)
+        y[i] = (uint16_t)v;
+        FIELD_OR_FAIL(next_field(&p, end), PARSE_FIELDS)
+        FIELD_OR_FAIL(parse_bounded(&p, end, 1, 1, &v), PARSE_BAD_P)
+        pol[i] = (int8_t)v;
+#undef FIELD_OR_FAIL
         while (p < end && is_blank(*p))
             p++;
         if (p < end) {
@@ -329,48 +302,34 @@ static int get_output(PyObject *obj, Py_buffer *view, Py_ssize_t itemsize, char 
 }
 
 static PyObject *parse_events(PyObject *self, PyObject *args) {
-    PyObject *t_obj, *x_obj, *y_obj, *p_obj;
-    Py_buffer data, t, x, y, p;
-    if (!PyArg_ParseTuple(args, "y*OOOO:parse_events", &data, &t_obj, &x_obj, &y_obj, &p_obj))
+    /* the output columns t, x, y, p: their buffers' item sizes and struct formats */
+    static const struct { Py_ssize_t itemsize; char format; const char *name; } columns[4] = {
+        {8, 'd', "t"}, {2, 'H', "x"}, {2, 'H', "y"}, {1, 'b', "p"},
+    };
+    PyObject *objs[4];
+    Py_buffer data, views[4];
+    if (!PyArg_ParseTuple(args, "y*OOOO:parse_events", &data, &objs[0], &objs[1], &objs[2], &objs[3]))
         return NULL;
     PyObject *result = NULL;
-    int have_t = 0, have_x = 0, have_y = 0, have_p = 0;
-    if (get_output(t_obj, &t, 8, 'd', "t") < 0)
-        goto done;
-    have_t = 1;
-    if (get_output(x_obj, &x, 2, 'H', "x") < 0)
-        goto done;
-    have_x = 1;
-    if (get_output(y_obj, &y, 2, 'H', "y") < 0)
-        goto done;
-    have_y = 1;
-    if (get_output(p_obj, &p, 1, 'b', "p") < 0)
-        goto done;
-    have_p = 1;
-
-    Py_ssize_t capacity = t.len / 8;
-    if (x.len / 2 < capacity)
-        capacity = x.len / 2;
-    if (y.len / 2 < capacity)
-        capacity = y.len / 2;
-    if (p.len < capacity)
-        capacity = p.len;
+    int num_views = 0;
+    Py_ssize_t capacity = PY_SSIZE_T_MAX; /* rows: what the shortest column holds */
+    for (; num_views < 4; num_views++) {
+        if (get_output(objs[num_views], &views[num_views], columns[num_views].itemsize, columns[num_views].format,
+                       columns[num_views].name) < 0)
+            goto done;
+        if (views[num_views].len / columns[num_views].itemsize < capacity)
+            capacity = views[num_views].len / columns[num_views].itemsize;
+    }
     const unsigned char *start = (const unsigned char *)data.buf;
     ParseResult r;
     Py_BEGIN_ALLOW_THREADS
-    r = parse(start, start + data.len, (double *)t.buf, (uint16_t *)x.buf, (uint16_t *)y.buf,
-              (int8_t *)p.buf, capacity);
+    r = parse(start, start + data.len, (double *)views[0].buf, (uint16_t *)views[1].buf, (uint16_t *)views[2].buf,
+              (int8_t *)views[3].buf, capacity);
     Py_END_ALLOW_THREADS
     result = Py_BuildValue("(nnin)", r.num_rows, r.num_lines, r.code, r.code ? r.num_lines : (Py_ssize_t)-1);
 done:
-    if (have_p)
-        PyBuffer_Release(&p);
-    if (have_y)
-        PyBuffer_Release(&y);
-    if (have_x)
-        PyBuffer_Release(&x);
-    if (have_t)
-        PyBuffer_Release(&t);
+    while (num_views > 0)
+        PyBuffer_Release(&views[--num_views]);
     PyBuffer_Release(&data);
     return result;
 }
