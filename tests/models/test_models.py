@@ -256,3 +256,14 @@ def test_a_variant_is_its_base_builder_with_other_defaults():
         {k: v for k, v in plain.items() if k not in ("name", "mc_dropout_after")}
     with pytest.raises(ValueError, match="takes no depth"):
         register_variant("posenet-deep", get_model_entry("posenet").builder, "x", depth=2)
+
+
+def test_the_compact_models_share_the_backbone_and_its_defaults():
+    """Equal footing: splstm-compact and posenet-compact differ in the head alone."""
+    from eventpose.models.registry import resolve_model_args
+
+    lstm, plain = resolve_model_args("splstm-compact"), resolve_model_args("posenet-compact")
+    shared = (set(lstm) & set(plain)) - {"name"}
+    assert shared == {"in_channels", "input_size", "channels", "width", "depth", "feature_dim", "fc_dim", "dropout",
+                      "branches", "norm"} == set(plain) - {"name"}
+    assert {k: lstm[k] for k in shared} == {k: plain[k] for k in shared}
