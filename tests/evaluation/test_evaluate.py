@@ -20,7 +20,8 @@ from eventpose.data.windows import sequence_windows
 from eventpose.errors import InputError
 from eventpose.evaluation.evaluate import evaluate_run, score_poses
 from eventpose.evaluation.metrics import pose_errors, summarize_errors
-from eventpose.evaluation.report import SUMMARY_KEYS, compare_runs, format_text
+from eventpose.evaluation.metrics import SUMMARY_KEYS
+from eventpose.evaluation.report import compare_runs, format_text
 from eventpose.io import read_groundtruth, read_sequence, write_sequence
 from eventpose.models import create_model
 from eventpose.models.inference import predict_poses
