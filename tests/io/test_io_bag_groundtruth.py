@@ -188,7 +188,7 @@ def test_train_records_the_bag_and_evaluate_reads_it_again(tmp_path, mocap, caps
                  "--no-progress", *TINY]) == 0
     from eventpose.runs.checkpoint import load_checkpoint
 
-    assert load_checkpoint(run / "checkpoints" / "best.pt")["sequences"][0]["groundtruth"] == str(folder.resolve())
+    assert load_checkpoint(run / "checkpoints" / "best.pt").sequences[0].groundtruth == str(folder.resolve())
     capsys.readouterr()
     assert main(["evaluate", str(run), "--json", "--no-plots", "--fractions", "none"]) == 0
     assert json.loads(capsys.readouterr().out)["sequences"][0]["num_test"] > 0
@@ -242,8 +242,8 @@ def test_train_records_the_topic_and_evaluate_reads_it_again(tmp_path, mocap, tw
                  "--out", str(run), "--epochs", "1", "--no-progress", *TINY]) == 0
     from eventpose.runs.checkpoint import load_checkpoint
 
-    entry = load_checkpoint(run / "checkpoints" / "best.pt")["sequences"][0]
-    assert (entry["groundtruth"], entry["groundtruth_topic"]) == (str(bag.resolve()), "/vicon/davis")
+    entry = load_checkpoint(run / "checkpoints" / "best.pt").sequences[0]
+    assert (entry.groundtruth, entry.groundtruth_topic) == (str(bag.resolve()), "/vicon/davis")
     asked = []
     read_bag_poses = rosbag.read_bag_poses
     monkeypatch.setattr(rosbag, "read_bag_poses", lambda path, **kw: asked.append(kw["pose_topic"])
@@ -259,7 +259,7 @@ def test_train_records_the_topic_and_evaluate_reads_it_again(tmp_path, mocap, tw
     write_sequence(plain, read_sequence(h5, groundtruth=bag, use_cache=False), write_header=True)
     assert main(["train", "--data", str(plain), "--out", str(tmp_path / "run2"), "--epochs", "1", "--no-progress",
                  *TINY]) == 0
-    assert "groundtruth_topic" not in load_checkpoint(tmp_path / "run2" / "checkpoints" / "best.pt")["sequences"][0]
+    assert load_checkpoint(tmp_path / "run2" / "checkpoints" / "best.pt").sequences[0].groundtruth_topic is None
     capsys.readouterr()
     assert main(["evaluate", str(tmp_path / "run2"), "--groundtruth-topic", "/vicon/davis", "--no-plots"]) == 2
     err = capsys.readouterr().err.strip().splitlines()

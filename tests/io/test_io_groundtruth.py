@@ -120,8 +120,8 @@ def test_train_records_the_file_and_evaluate_reads_it_again(events_only, tmp_pat
                  "--no-progress", *TINY]) == 0
     from eventpose.runs.checkpoint import load_checkpoint
 
-    entry = load_checkpoint(run / "checkpoints" / "best.pt")["sequences"][0]
-    assert entry["groundtruth"] == str(tum.resolve())
+    entry = load_checkpoint(run / "checkpoints" / "best.pt").sequences[0]
+    assert entry.groundtruth == str(tum.resolve())
     capsys.readouterr()
     assert main(["evaluate", str(run), "--json", "--no-plots", "--fractions", "none"]) == 0
     first = json.loads(capsys.readouterr().out)["sequences"][0]

@@ -488,7 +488,10 @@ def test_cli_inspect_json(bag, capsys, tmp_path):
 def test_reproduce_and_evaluate_find_bags_by_their_stem(bag, tmp_path):
     import shutil
 
+    from types import SimpleNamespace
+
     from eventpose.evaluation.evaluate import _resolve_sequence_paths
+    from eventpose.runs.records import SequenceEntry
     from eventpose.workflows.reproduce import find_sequence
 
     shutil.copy(bag, tmp_path / "shapes_rotation.bag")
@@ -496,6 +499,6 @@ def test_reproduce_and_evaluate_find_bags_by_their_stem(bag, tmp_path):
     assert find_sequence(tmp_path, "shapes_rotation") == tmp_path / "shapes_rotation.bag"
     assert read_sequence(tmp_path / "shapes_rotation.bag").name == "shapes_rotation"
     # a run of two sequences given their bags with --data: matched by the bags' stems
-    ckpt = {"sequences": [{"name": "boxes_6dof"}, {"name": "shapes_rotation"}]}
+    ckpt = SimpleNamespace(sequences=[SequenceEntry("boxes_6dof"), SequenceEntry("shapes_rotation")], path=None)
     paths = _resolve_sequence_paths(ckpt, [tmp_path / "shapes_rotation.bag", tmp_path / "boxes_6dof.bag"])
     assert paths == [tmp_path / "boxes_6dof.bag", tmp_path / "shapes_rotation.bag"]
