@@ -132,6 +132,7 @@ def test_bench_images_rows_and_reference_agrees():
 
 
 # ------------------------------------------------------------------------------------ formats
+@pytest.mark.slow
 def test_bench_formats_quick_rows(tmp_path):
     """--quick: a speed row per format against its own library, then the peak-memory rows, in
     their own section."""
@@ -157,6 +158,7 @@ def test_bench_formats_quick_rows(tmp_path):
 
 
 # ------------------------------------------------------------------------------------- models
+@pytest.mark.slow
 def test_bench_models_rows():
     from benchmarks.bench_models import bench_models
 
@@ -174,6 +176,7 @@ def test_bench_models_rows():
     assert rows[2].value > 0 and "export parity" in rows[2].note
 
 
+@pytest.mark.slow
 def test_bench_models_rows_of_a_point_model():
     from benchmarks.bench_models import bench_models
 
@@ -214,6 +217,7 @@ def test_bench_contention_rows():
     assert [r.baseline_name for r in rows] == ["1 thread, quiet machine", "1 thread, other core busy"]
 
 
+@pytest.mark.slow
 def test_bench_stream_rows():
     from benchmarks.bench_stream import bench_stream
 
@@ -227,6 +231,7 @@ def test_bench_stream_rows():
     assert rows[2].baseline == rows[0].value
 
 
+@pytest.mark.slow
 def test_bench_shards_rows():
     from benchmarks.bench_shards import bench_shards
 
@@ -247,6 +252,7 @@ def test_busy_core_is_ended():
 
 
 # ----------------------------------------------------------------------------------- accuracy
+@pytest.mark.slow
 def test_accuracy_quick(tmp_path):
     from benchmarks import bench_accuracy as acc
 
@@ -267,6 +273,7 @@ def test_accuracy_quick(tmp_path):
     assert [r["median_position_m"] for r in again["runs"]] == [r["median_position_m"] for r in summary["runs"]]
 
 
+@pytest.mark.slow
 def test_accuracy_in_worker_processes_matches_one_process(tmp_path):
     from benchmarks import bench_accuracy as acc
 
@@ -280,6 +287,7 @@ def test_accuracy_in_worker_processes_matches_one_process(tmp_path):
         assert b["median_orientation_deg"] == pytest.approx(a["median_orientation_deg"], rel=1e-4)
 
 
+@pytest.mark.slow
 def test_accuracy_floors_once_per_split_on_the_models_windows(tmp_path):
     """Two model seeds share split seed 0 and one set of floors, fitted on exactly the windows
     both trained on (here every 2nd); the tables carry the oracle, the ratio and the gap shares."""
@@ -363,6 +371,7 @@ def test_estimate_seconds_grows_with_the_plan():
 
 
 # ------------------------------------------------------------------------- runner and the CLI
+@pytest.mark.slow
 def test_run_benchmarks_writes_its_section_only(tmp_path):
     from benchmarks import run_benchmarks
 
@@ -389,6 +398,7 @@ def test_cli_bench(tmp_path, capsys):
 
 
 # ----------------------------------------------------------------------------------------- gpu
+@pytest.mark.slow
 def test_gpu_script_quick_on_cpu(tmp_path, monkeypatch):
     import torch
 
@@ -424,6 +434,7 @@ def test_cli_bench_without_a_checkout(monkeypatch, capsys):
     assert len(err) == 1 and err[0].startswith("eventpose: error: ") and "source checkout" in err[0]
 
 
+@pytest.mark.slow
 def test_motion_bench_holds_the_suite_against_the_real_recordings():
     from benchmarks.bench_motion import REAL, bench_motion, suite_statistics
     from eventpose.evaluation.motion import motion_statistics
@@ -444,6 +455,7 @@ def test_motion_bench_holds_the_suite_against_the_real_recordings():
     assert from_bench == motion_statistics(seq.poses)
 
 
+@pytest.mark.slow
 def test_accuracy_novel_recipe_and_floors_on_the_union(tmp_path):
     """A budget with novel_recipe trains the novel split with configs/novel.toml as it stands; the
     floors are fitted on the union of the models' windows (the coarser stride's are a subset), the
@@ -477,6 +489,7 @@ def test_accuracy_novel_recipe_and_floors_on_the_union(tmp_path):
     assert acc._done(plain, tmp_path, ("novel", "shapes_6dof", "splstm-compact", 0)) is None
 
 
+@pytest.mark.slow
 def test_accuracy_point_models_take_their_recipes(tmp_path):
     """A point model trains the random split with configs/points.toml under the plan's budget and
     the novel split with configs/points-novel.toml as it stands; the tables hold it against
@@ -510,6 +523,7 @@ def test_verdict_says_by_how_much_a_floor_was_missed():
     assert not acc._beats(cells, "novel", "a", "m", "mean pose")
 
 
+@pytest.mark.slow
 def test_accuracy_refuses_a_suite_of_another_simulator_version(tmp_path):
     import json
 

@@ -83,6 +83,7 @@ def test_every_subcommand_has_help(command, capsys):
     assert "usage: eventpose" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_help_inspect_and_images_do_not_import_torch(seq_dir):
     code = ("import sys; from eventpose.cli import main; "
             f"main(['inspect', {str(seq_dir)!r}, '--json']); "
@@ -105,6 +106,7 @@ GOOD_EVENTS = "0.001 1 2 1\n0.006 3 2 0\n0.012 1 2 0\n"
 GOOD_GROUNDTRUTH = "".join(f"{0.005 * k:.3f} 0.1 0.2 0.3 0 0 0 1\n" for k in range(4))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("events, groundtruth, line", [
     # was a traceback (OverflowError: Python int too large to convert to C long)
     ("0.001 1 2 1\n0.006 99999999999999999999999 2 0\n", None,

@@ -53,6 +53,7 @@ def _dataset_poses(run, sequence):
     return dataset, predict_poses(model, dataset).poses
 
 
+@pytest.mark.slow
 def test_exported_graph_gives_the_evaluation_poses(resized_run, tiny_sequence, tmp_path):
     out = tmp_path / "model.onnx"
     report = export_onnx(resized_run, out)
@@ -74,6 +75,7 @@ def test_exported_graph_gives_the_evaluation_poses(resized_run, tiny_sequence, t
     np.testing.assert_allclose(predictor.predict(raw[:1]), got[:1], atol=1e-6)
 
 
+@pytest.mark.slow
 def test_metadata_describes_the_pipeline(resized_run, tmp_path):
     out = tmp_path / "m.onnx"
     export_onnx(resized_run, out, check=False)
@@ -91,6 +93,7 @@ def test_metadata_describes_the_pipeline(resized_run, tmp_path):
         predictor.predict(np.zeros((2, 1, 24, 18), np.float32))
 
 
+@pytest.mark.slow
 def test_multichannel_representation_and_a_plain_head(tiny_sequence, tmp_path):
     run = _train(tiny_sequence, tmp_path / "run", "model.name=posenet-compact", "model.options.input_size=[18, 24]",
                  "model.options.fc_dim=32", "data.representation=voxel")
@@ -103,6 +106,7 @@ def test_multichannel_representation_and_a_plain_head(tiny_sequence, tmp_path):
     np.testing.assert_allclose(got[:, :3], expected[:, :3], atol=1e-5)
 
 
+@pytest.mark.slow
 def test_a_failed_parity_check_writes_nothing(resized_run, tmp_path, monkeypatch):
     out = tmp_path / "bad.onnx"
     out.write_bytes(b"an older export the user keeps")
@@ -113,6 +117,7 @@ def test_a_failed_parity_check_writes_nothing(resized_run, tmp_path, monkeypatch
     assert [p.name for p in tmp_path.iterdir()] == ["bad.onnx"]  # no temporary file left
 
 
+@pytest.mark.slow
 def test_cli_export_json(resized_run, tmp_path, capsys):
     out = tmp_path / "cli.onnx"
     assert main(["export", str(resized_run), "--onnx", str(out), "--json"]) == 0
@@ -165,6 +170,7 @@ def test_a_foreign_onnx_file_is_an_input_error(tmp_path):
         read_onnx_metadata(tmp_path / "junk.onnx")
 
 
+@pytest.mark.slow
 def test_relocalize_with_the_onnx_file_gives_the_checkpoints_poses(resized_run, tmp_path, capsys):
     from conftest import make_sequence
 
@@ -196,6 +202,7 @@ def test_training_and_evaluating_on_a_missing_device_is_one_line(resized_run, ti
         train(load_config(None, SMALL + ["device=cuda"]), [tiny_sequence], tmp_path / "r", progress=False)
 
 
+@pytest.mark.slow
 def test_the_two_branch_model_of_the_novel_recipe_exports_and_relocalizes(tiny_sequence, tmp_path, capsys):
     """branches=2 (configs/novel.toml): the exported graph gives the checkpoint's poses."""
     run = _train(tiny_sequence, tmp_path / "run", "model.options.branches=2", "model.options.input_size=[9, 12]",

@@ -76,6 +76,7 @@ def test_model_input_resizes_nearest_and_replicates_channels():
     assert model_input(images, None, 1) is images  # nothing to do: the very tensor
 
 
+@pytest.mark.slow
 def test_load_predictor_of_an_export_is_onnx_runtime_and_agrees(run, tmp_path):
     pytest.importorskip("onnxruntime")
     pytest.importorskip("onnxscript")

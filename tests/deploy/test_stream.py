@@ -367,6 +367,7 @@ def test_cli_relocalizes_a_file_and_a_folder_and_score_reads_it(trained, tmp_pat
     np.testing.assert_allclose(read_groundtruth(out_file).t, events_t[299::300][:6], atol=1e-9)
 
 
+@pytest.mark.slow
 def test_cli_streams_stdin_to_stdout_as_windows_close(trained, tmp_path):
     run, seq = trained["run"], trained["seq"]
     expected = tmp_path / "expected.txt"
@@ -410,6 +411,7 @@ def test_cli_streams_stdin_to_stdout_as_windows_close(trained, tmp_path):
     assert "40 windows" in (tmp_path / "stderr.txt").read_text()
 
 
+@pytest.mark.slow
 def test_bad_events_on_stdin_is_one_line_exit_2_and_no_output_file(trained, tmp_path):
     lines = (trained["seq"] / "events.txt").read_text().splitlines()
     lines[1500] = lines[1500].rsplit(" ", 1)[0] + " 7"  # polarity 7, on line 1501
@@ -510,6 +512,7 @@ def test_the_relocalizer_emits_every_pose_it_owes_before_the_error():
     np.testing.assert_array_equal(np.concatenate([p.as_array() for p in emitted]), expected.as_array())
 
 
+@pytest.mark.slow
 def test_cli_stdout_gets_the_poses_before_a_bad_line(trained, tmp_path):
     lines = (trained["seq"] / "events.txt").read_text().splitlines()
     lines[1500] = lines[1500].rsplit(" ", 1)[0] + " 7"  # polarity 7, on line 1501

@@ -141,6 +141,7 @@ def test_oracle_nearest_poses_golden():
         oracle_nearest_poses(train[:0], test)
 
 
+@pytest.mark.slow
 def test_nearest_neighbours_blocks_agree_with_brute_force_including_ties():
     rng = np.random.default_rng(3)
     # few levels and few elements: many exact ties, which must go to the lowest index

@@ -82,6 +82,7 @@ def direct_errors(run: Path, seq_folder: Path, fraction: float = 1.0):
     return ds, pred, pose_errors(pred.poses, ds.poses)
 
 
+@pytest.mark.slow
 def test_evaluate_writes_the_eval_folder(tiny):
     _, _, run, results = tiny
     out = run / "eval"
@@ -96,6 +97,7 @@ def test_evaluate_writes_the_eval_folder(tiny):
     assert header == ["sequence", "num_test", *SUMMARY_KEYS]
 
 
+@pytest.mark.slow
 def test_results_json_schema(tiny):
     _, _, run, results = tiny
     on_disk = json.loads((run / "eval" / "results.json").read_text())
@@ -110,6 +112,7 @@ def test_results_json_schema(tiny):
         assert on_disk[key] == results[key]
 
 
+@pytest.mark.slow
 def test_numbers_equal_a_direct_computation(tiny):
     _, seq_folder, run, results = tiny
     ds, _, (pos, ori) = direct_errors(run, seq_folder)
@@ -119,6 +122,7 @@ def test_numbers_equal_a_direct_computation(tiny):
         assert results["average"][key] == pytest.approx(expected[key], rel=1e-12)
 
 
+@pytest.mark.slow
 def test_predictions_file_holds_only_test_windows(tiny):
     _, seq_folder, run, _ = tiny
     from eventpose.runs.checkpoint import load_checkpoint
@@ -136,6 +140,7 @@ def test_predictions_file_holds_only_test_windows(tiny):
     np.testing.assert_allclose(written.as_array(), pred.poses, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_score_of_the_predictions_reproduces_evaluate(tiny):
     _, seq_folder, run, results = tiny
     scored = score_poses(run / "eval" / "tiny_poses.txt", seq_folder / "groundtruth.txt")
@@ -144,6 +149,7 @@ def test_score_of_the_predictions_reproduces_evaluate(tiny):
         assert scored[key] == pytest.approx(results["sequences"][0][key], abs=1e-9)
 
 
+@pytest.mark.slow
 def test_robustness_covers_the_fractions(tiny):
     _, seq_folder, run, results = tiny
     assert [r["fraction"] for r in results["robustness"]] == list(FRACTIONS)
@@ -157,6 +163,7 @@ def test_robustness_covers_the_fractions(tiny):
         assert full["average"][key] == results["average"][key]
 
 
+@pytest.mark.slow
 def test_data_override_positional_and_mismatch(tiny, tmp_path):
     root, seq_folder, run, results = tiny
     moved = write_sequence(tmp_path / "elsewhere", read_sequence(seq_folder))
@@ -175,6 +182,7 @@ def test_bad_run_is_an_input_error_naming_the_path(tmp_path):
         evaluate_run(tmp_path / "missing")
 
 
+@pytest.mark.slow
 def test_compare_runs_two_runs_side_by_side(tiny, tmp_path):
     root, seq_folder, run, results = tiny
     second = build_run(tmp_path, seq_folder, name="run-b", seed=1)
@@ -189,6 +197,7 @@ def test_compare_runs_two_runs_side_by_side(tiny, tmp_path):
     assert "posenet-compact (run-b)" in text and text.splitlines()[-1].startswith("Average")
 
 
+@pytest.mark.slow
 def test_cli_evaluate_json_and_table(tiny, tmp_path, capsys):
     _, seq_folder, run, results = tiny
     assert main(["evaluate", str(run), "--json", "--fractions", "none", "--no-plots"]) == 0
@@ -248,6 +257,7 @@ def direct_floors(seq_folder: Path, train: np.ndarray, test: np.ndarray) -> dict
     return {name: summarize_errors(*pose_errors(p, poses[test])) for name, p in predictions.items()}
 
 
+@pytest.mark.slow
 def test_floors_in_results_json_and_tables(tiny):
     _, seq_folder, run, results = tiny
     on_disk = json.loads((run / "eval" / "results.json").read_text())
@@ -386,6 +396,7 @@ def test_merge_evaluations_merges_the_floors(tmp_path):
     assert "each sequence's own (25, 25)" in merged["solvability"]["fitted_on"]
 
 
+@pytest.mark.slow
 def test_evaluate_without_floors_and_a_thinned_split_is_valid(tiny, tmp_path):
     from eventpose.evaluation.evaluate import evaluate_checkpoint
     from eventpose.runs.checkpoint import load_checkpoint
@@ -409,6 +420,7 @@ def test_evaluate_without_floors_and_a_thinned_split_is_valid(tiny, tmp_path):
         evaluate_checkpoint(older, [read_sequence(seq_folder)], fractions=())
 
 
+@pytest.mark.slow
 def test_cli_evaluate_prints_the_floors_and_writes_them_beside_the_comparison(tiny, tmp_path, capsys):
     _, _, run, results = tiny
     assert main(["evaluate", str(run), "--fractions", "none", "--no-plots", "--out", str(tmp_path / "cmp")]) == 0
@@ -419,6 +431,7 @@ def test_cli_evaluate_prints_the_floors_and_writes_them_beside_the_comparison(ti
     assert "posenet-compact median pos. (m)" in comparison and "tiny: nearest image (floor)" in comparison
 
 
+@pytest.mark.slow
 def test_an_old_checkpoint_without_split_seed_or_thinning_keys_evaluates(tiny, tmp_path):
     from eventpose.runs.checkpoint import load_checkpoint
 
@@ -436,6 +449,7 @@ def test_an_old_checkpoint_without_split_seed_or_thinning_keys_evaluates(tiny, t
     assert again["floors"] == results["floors"] and again["solvability"]["sequences"][0]["num_train"] == 38
 
 
+@pytest.mark.slow
 def test_cli_evaluate_json_carries_the_floors(tiny, capsys):
     _, _, run, results = tiny
     assert main(["evaluate", str(run), "--json", "--fractions", "none", "--no-plots"]) == 0
@@ -444,6 +458,7 @@ def test_cli_evaluate_json_carries_the_floors(tiny, capsys):
     assert printed["notes"] == []
 
 
+@pytest.mark.slow
 def test_max_test_windows_scores_an_evenly_spaced_subset_for_model_and_floors(tiny, tmp_path, capsys):
     import shutil
 
@@ -472,6 +487,7 @@ def test_max_test_windows_scores_an_evenly_spaced_subset_for_model_and_floors(ti
     assert json.loads(capsys.readouterr().out)["sequences"][0]["num_test"] == 5
 
 
+@pytest.mark.slow
 def test_gap_closed_is_the_models_share_between_mean_pose_and_oracle(tiny):
     _, _, run, results = tiny
     (entry,) = results["solvability"]["sequences"]

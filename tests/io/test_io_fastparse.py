@@ -90,6 +90,7 @@ def test_random_files_match_float_and_the_pyarrow_path(seed, monkeypatch):
     assert [fast.line_of_row(int(r)) for r in rows] == [slow.line_of_row(int(r)) for r in rows]
 
 
+@pytest.mark.slow
 @needs_c
 def test_times_are_bit_identical_to_float_on_many_values():
     rng = np.random.default_rng(42)

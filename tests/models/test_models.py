@@ -59,6 +59,7 @@ def test_splstm_vgg16_matches_the_paper_layer_list(vgg):
     assert vgg.head.dropout.p == 0.5
 
 
+@pytest.mark.slow
 def test_splstm_vgg16_forward_once():
     torch.manual_seed(0)
     vgg = create_model("splstm-vgg16").eval()

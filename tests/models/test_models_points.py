@@ -208,6 +208,7 @@ def test_relocalize_streams_the_batch_path(point_run):
         predictor.predict(np.zeros((1, 4, 18, 24), np.float32))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["pep-compact", "pep-tiny", "pep-compact local_norm"])
 def test_export_parity_and_onnx_relocalize(point_run, tmp_path, name):
     pytest.importorskip("onnxruntime")

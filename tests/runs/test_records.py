@@ -56,8 +56,6 @@ def assert_same_state(a: dict, b: dict) -> None:
                 torch.testing.assert_close(a[key][name], b[key][name], rtol=0, atol=0)
         elif key == "rng_states":
             assert all(torch.equal(x, y) for x, y in zip(a[key], b[key])) and len(a[key]) == len(b[key])
-        elif key == "rng_state":
-            assert torch.equal(a[key], b[key])
         else:
             assert a[key] == b[key], key
 
@@ -80,8 +78,8 @@ def test_a_checkpoint_round_trips_through_its_dict_and_its_file(tmp_path):
     ckpt = tiny_checkpoint()
     d = ckpt.to_dict()
     assert d["format"] == CHECKPOINT_FORMAT and "path" not in d
-    assert d["world_size"] == d["config"]["world_size"] == ckpt.world_size == 2  # one value, written where read
-    assert torch.equal(d["rng_state"], d["rng_states"][0]) and len(d["rng_states"]) == 2
+    assert d["config"]["world_size"] == ckpt.world_size == 2 and "world_size" not in d  # one value, in one place
+    assert "rng_state" not in d and len(d["rng_states"]) == 2
     again = Checkpoint.from_dict(d)
     assert_same_state(again.to_dict(), d)
     assert again.config == ckpt.config and again.sequences[1].groundtruth_topic == "/pose"
@@ -94,8 +92,8 @@ def test_a_checkpoint_round_trips_through_its_dict_and_its_file(tmp_path):
 
 def test_an_older_checkpoint_is_upgraded_in_one_place(tmp_path):
     current = tiny_checkpoint().to_dict()
-    old = {k: v for k, v in current.items() if k not in ("rng_states", "world_size", "best_val", "metrics",
-                                                          "loss_state", "epoch")}
+    old = {k: v for k, v in current.items() if k not in ("rng_states", "best_val", "metrics", "loss_state", "epoch")}
+    old["rng_state"] = current["rng_states"][0]  # as older checkpoints held rank 0's state
     old["config"] = {k: v for k, v in current["config"].items() if k != "world_size"}
     old["sequences"] = [{"name": e["name"], "path": e["path"],
                          "split": {k: e["split"][k] for k in ("kind", "train", "val", "test")}}
@@ -103,8 +101,8 @@ def test_an_older_checkpoint_is_upgraded_in_one_place(tmp_path):
     before = json.dumps({k: v for k, v in old.items() if "state" not in k}, sort_keys=True, default=str)
     up = upgrade_checkpoint(old, path="old.pt")
     assert json.dumps({k: v for k, v in old.items() if "state" not in k}, sort_keys=True, default=str) == before
-    assert [torch.equal(s, current["rng_state"]) for s in up["rng_states"]] == [True]
-    assert up["world_size"] == up["config"]["world_size"] == 1
+    assert [torch.equal(s, current["rng_states"][0]) for s in up["rng_states"]] == [True]
+    assert up["config"]["world_size"] == 1 and "world_size" not in up and "rng_state" not in up
     assert (up["epoch"], up["best_val"], up["metrics"], up["loss_state"]) == (0, math.inf, {}, None)
     for e in up["sequences"]:
         assert (e["width"], e["height"], e["window_s"], e["split_seed"]) == (None, None, None, None)
@@ -112,7 +110,7 @@ def test_an_older_checkpoint_is_upgraded_in_one_place(tmp_path):
         assert e["split"]["num_windows"] == sum(map(len, parts)) < 40  # what an unthinned split would cover
     # a world_size recorded only beside the config (as the first distributed runs wrote it) is the run's
     ckpt = Checkpoint.from_dict({**old, "world_size": 2})
-    assert ckpt.world_size == ckpt.config.world_size == 2 and ckpt.to_dict()["world_size"] == 2
+    assert ckpt.world_size == ckpt.config.world_size == 2 and ckpt.to_dict()["config"]["world_size"] == 2
     # and the file the same: loaded, it is the record of the upgraded dict
     loaded = load_checkpoint(save_checkpoint({k: v for k, v in old.items() if k != "format"}, tmp_path / "old.pt"))
     assert loaded.epoch == 0 and loaded.sequences[0].width is None and len(loaded.rng_states) == 1

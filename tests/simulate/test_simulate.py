@@ -168,6 +168,7 @@ def test_adaptive_step_bounds_change_per_sample(shapes_scene):
 
 
 # -------------------------------------------------------------------------------- rendering
+@pytest.mark.slow
 def test_reprojection_of_a_bright_dot():
     """A dot on the wall renders where K R^T (X - c) says, with R, c from the ground-truth poses."""
     rows, cols = 600, 800
@@ -211,6 +212,7 @@ def test_home_view_is_upright_and_centred():
     assert np.isclose(np.linalg.det(HOME_ROTATION), 1.0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SCENES)
 def test_scenes_render(name):
     scene = build_scene(name, np.random.default_rng(9))
@@ -226,6 +228,7 @@ def test_scenes_render(name):
 
 
 # ------------------------------------------------------------------------------ trajectories
+@pytest.mark.slow
 @pytest.mark.parametrize("motion", MOTIONS)
 def test_trajectory_meets_its_targets(motion):
     """Each archetype's calibrated statistics equal the real recording's (within the calibration's
@@ -257,6 +260,7 @@ def test_trajectory_meets_its_targets(motion):
     assert stats["revisit_share"] > (0.3 if motion == "rotation" else 0.01)
 
 
+@pytest.mark.slow
 def test_trajectory_is_seeded_and_not_periodic():
     a = make_trajectory("6dof", 4.0, np.random.default_rng(11))
     b = make_trajectory("6dof", 4.0, np.random.default_rng(11))
@@ -270,6 +274,7 @@ def test_trajectory_is_seeded_and_not_periodic():
     assert np.all(off.std(axis=0) > 0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("motion", MOTIONS)
 def test_short_trajectory_is_the_start_of_a_long_one(motion):
     short = make_trajectory(motion, 2.0, np.random.default_rng(5))
@@ -286,6 +291,7 @@ def _speed_stats(spec, seed: int = 21, duration: float = 30.0) -> dict:
     return motion_statistics(traj.poses(np.arange(0.0, duration + 1e-9, 0.005)))
 
 
+@pytest.mark.slow
 def test_speed_evenness_thins_the_speed_tail():
     """Pacing the phase by the path's own speed (evenness a) leaves the calibrated median and
     thins the tail: the 95th percentile and the maximum come nearer the median."""
@@ -299,6 +305,7 @@ def test_speed_evenness_thins_the_speed_tail():
     assert even["max"] / even["median"] < 0.9 * plain["max"] / plain["median"]
 
 
+@pytest.mark.slow
 def test_envelope_pacing_makes_the_wide_swings_the_quick_ones():
     """With envelope pacing the rotation's phase runs faster while its envelope is wide: for the
     same median angle, the median angular speed falls against its 95th percentile."""
@@ -310,6 +317,7 @@ def test_envelope_pacing_makes_the_wide_swings_the_quick_ones():
     assert paced["p95"] / paced["median"] > 1.2 * plain["p95"] / plain["median"]
 
 
+@pytest.mark.slow
 def test_envelope_limit_bounds_the_log_envelope():
     from dataclasses import replace
 
@@ -323,6 +331,7 @@ def test_envelope_limit_bounds_the_log_envelope():
     np.testing.assert_allclose(log_env[small], free[small], rtol=0.05, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_pose_matrix_matches_poses():
     traj = make_trajectory("6dof", 3.0, np.random.default_rng(13))
     for t in (0.0, 1.234, 3.0):
@@ -341,6 +350,7 @@ def test_bad_motion():
         make_trajectory("6dof", 0.0, np.random.default_rng(0))
 
 
+@pytest.mark.slow
 def test_render_is_finite_where_the_view_grazes_the_wall():
     """A view whose horizon runs through a pixel (here yaw 94.54 deg, pitch 0.3 deg from the home
     view) made warpPerspective return NaN there, and the event simulator wrote NaN times."""

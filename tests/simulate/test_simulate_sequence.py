@@ -32,6 +32,7 @@ def small_seq():
     return simulate_sequence("shapes", "6dof", 0.2, seed=5, **SMALL)
 
 
+@pytest.mark.slow
 def test_sequence_contents(small_seq):
     seq = small_seq
     assert seq.name == "shapes_6dof" and seq.shape == (36, 48)
@@ -53,6 +54,7 @@ def test_default_calibration_is_davis_like():
     assert cal.distortion == (0.0,) * 5
 
 
+@pytest.mark.slow
 def test_determinism_by_seed(small_seq):
     again = simulate_sequence("shapes", "6dof", 0.2, seed=5, **SMALL)
     for name in ("t", "x", "y", "p"):
@@ -63,11 +65,13 @@ def test_determinism_by_seed(small_seq):
     assert not np.allclose(other.poses.as_array(), small_seq.poses.as_array())
 
 
+@pytest.mark.slow
 def test_rate_option():
     seq = simulate_sequence("poster", "translation", 0.1, seed=0, rate_hz=50.0, **SMALL)
     np.testing.assert_allclose(seq.poses.t, np.arange(6) / 50.0)
 
 
+@pytest.mark.slow
 def test_round_trip_through_io_without_warnings(tmp_path, caplog):
     out = tmp_path / "shapes_rotation"
     config = EventSimulatorConfig(noise_rate_hz=1.0)
@@ -100,6 +104,7 @@ def test_bad_input():
         simulate_sequence("shapes", "6dof", 1.0, seed=0, rate_hz=0.0)
 
 
+@pytest.mark.slow
 def test_suite_names_and_layout(tmp_path):
     assert set(PAPER_RANDOM_SPLIT) | set(PAPER_NOVEL_SPLIT) == set(SUITE)
     assert PAPER_RANDOM_SPLIT == ("shapes_rotation", "boxes_translation", "shapes_translation", "dynamic_6dof",
@@ -115,6 +120,7 @@ def test_suite_names_and_layout(tmp_path):
         simulate_suite(tmp_path, 0.03, names=("shapes_wobble",))
 
 
+@pytest.mark.slow
 def test_simulated_folders_carry_the_generator_version(tmp_path):
     from eventpose.simulate import GENERATOR_VERSION, simulation_stamp
 
@@ -128,6 +134,7 @@ def test_simulated_folders_carry_the_generator_version(tmp_path):
         simulation_stamp(tmp_path)
 
 
+@pytest.mark.slow
 def test_cli_simulate(tmp_path, capsys):
     out = tmp_path / "sim"
     rc = main(["simulate", str(out), "--scene", "shapes", "--motion", "6dof", "--duration", "0.03", "--seed", "3",
@@ -146,6 +153,7 @@ def test_cli_bad_scene(tmp_path, capsys):
     assert err.startswith("eventpose: error:") and "forest" in err and "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_optional_frames(tmp_path):
     out = write_simulated_sequence(tmp_path / "f", "dynamic", "6dof", 0.1, seed=0, frames_hz=20.0, **SMALL)
     lines = (out / "images.txt").read_text().splitlines()

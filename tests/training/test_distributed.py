@@ -82,6 +82,7 @@ def _metrics(run: Path) -> list[dict]:
     return list(csv.DictReader(open(run / "metrics.csv")))
 
 
+@pytest.mark.slow
 def test_two_gloo_processes_match_one_and_resume_on_another_count(tiny_sequence, tmp_path):
     from eventpose.io import read_sequence, write_sequence
 
@@ -139,6 +140,7 @@ def test_two_gloo_processes_match_one_and_resume_on_another_count(tiny_sequence,
                                                                   rel=5e-5)
 
 
+@pytest.mark.slow
 def test_an_error_only_rank_0_sees_stops_every_process_with_one_line(tiny_sequence, tmp_path):
     from eventpose.io import write_sequence
 
@@ -220,6 +222,7 @@ def test_workers_and_channels_last_train_the_same_model(tiny_sequence, tmp_path)
     _assert_same_weights(a, b)
 
 
+@pytest.mark.slow
 def test_two_processes_and_their_workers_read_one_set_of_shards(tiny_sequence, tmp_path):
     from eventpose.io import read_sequence, write_sequence
 

@@ -1,3 +1,4 @@
+import pytest
 """End to end: simulate a tiny sequence, train a few steps, evaluate, plots written."""
 
 import json
@@ -6,6 +7,7 @@ from eventpose.cli import main
 from eventpose.workflows.reproduce import plan_experiments
 
 
+@pytest.mark.slow
 def test_demo_end_to_end_tiny(tmp_path, capsys):
     out = tmp_path / "demo"
     code = main(["demo", "--out", str(out), "--duration", "0.6", "--no-progress", "optim.epochs=1",
@@ -27,6 +29,7 @@ def test_demo_end_to_end_tiny(tmp_path, capsys):
     assert "reusing" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_reproduce_plans_only_what_is_there(tmp_path):
     from eventpose.simulate import simulate_suite
 
@@ -36,6 +39,7 @@ def test_reproduce_plans_only_what_is_there(tmp_path):
                                                  ("novel", "shapes_6dof")]
 
 
+@pytest.mark.slow
 def test_reproduce_quick_end_to_end(tmp_path, capsys):
     from eventpose.simulate import simulate_suite
 
@@ -51,6 +55,7 @@ def test_reproduce_quick_end_to_end(tmp_path, capsys):
         assert [s["name"] for s in results["sequences"]] == ["shapes_rotation"]
 
 
+@pytest.mark.slow
 def test_reproduce_trains_its_runs_in_worker_processes_as_one_after_the_other(tiny_sequence, tmp_path):
     import torch
     from test_distributed import EXACT

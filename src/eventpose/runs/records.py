@@ -13,8 +13,7 @@ types and tensors, so it loads with ``weights_only=True``)::
     sequences         one SequenceEntry.to_dict() per training sequence (below)
     epoch             last finished epoch (1-based; 0 before training)
     optimizer_state, scheduler_state, loss_state (learned loss weights, or None)
-    rng_state         rank 0's torch RNG state; rng_states: every process's
-    world_size        the config's world_size again, for readers of the file that look here
+    rng_states        every process's torch RNG state, rank 0's first
     best_val          best validation score so far (lower is better), metrics (last epoch's row)
 
 A sequence entry: {"name", "path" (absolute, or None), "width", "height" (the sensor, pixels),
@@ -24,9 +23,10 @@ Split.to_dict(), and "groundtruth" (absolute) when its poses came from a separat
 windows that trained. split.json is ``{"sequences": [entry, ...]}``.
 
 Older checkpoints lack the sequences' width, height, window_s and split_seed, their splits'
-num_windows, every process's rng_states and the world_size: :func:`upgrade_checkpoint` reads
-them as None, the windows train + val + test cover (a split made before thinning existed uses
-them all), ``[rng_state]`` and 1. A checkpoint of a newer format than this eventpose reads is refused.
+num_windows, every process's rng_states and the world_size, and hold rank 0's state as
+``rng_state`` and the world size beside the config: :func:`upgrade_checkpoint` reads them as
+None, the windows train + val + test cover (a split made before thinning existed uses them all),
+``[rng_state]`` and the top-level ``world_size`` (else 1), each then held once. A checkpoint of a newer format than this eventpose reads is refused.
 
 results.json is :class:`Results` (its keys: :mod:`eventpose.evaluation.evaluate`).
 
@@ -172,9 +172,7 @@ class Checkpoint:
                  "sequences": [e.to_dict() for e in self.sequences], "epoch": int(self.epoch),
                  "optimizer_state": self.optimizer_state, "scheduler_state": self.scheduler_state,
                  "loss_state": self.loss_state}
-        if self.rng_states:
-            state.update(rng_state=self.rng_states[0], rng_states=list(self.rng_states))
-        state.update(world_size=self.world_size, best_val=float(self.best_val), metrics=dict(self.metrics))
+        state.update(rng_states=list(self.rng_states), best_val=float(self.best_val), metrics=dict(self.metrics))
         return state
 
     @classmethod
@@ -204,8 +202,8 @@ def upgrade_checkpoint(d: Any, *, path: str | os.PathLike | None = None) -> dict
     >>> old = {"format": "eventpose-checkpoint/1", "model_args": {"name": "posenet-compact"}, "model_state": {},
     ...        "config": {}, "normalizer": {"kind": "identity"}, "sequences": [{"name": "a"}], "rng_state": "r0"}
     >>> new = upgrade_checkpoint(old)
-    >>> new["rng_states"], new["world_size"], new["config"]["world_size"], new["sequences"][0]["width"]
-    (['r0'], 1, 1, None)
+    >>> new["rng_states"], new["config"]["world_size"], new["sequences"][0]["width"], "rng_state" in new
+    (['r0'], 1, None, False)
     """
     fmt = d.get("format") if isinstance(d, dict) else None
     found = re.fullmatch(r"eventpose-checkpoint/(\d+)", fmt) if isinstance(fmt, str) else None
@@ -233,11 +231,11 @@ def upgrade_checkpoint(d: Any, *, path: str | os.PathLike | None = None) -> dict
         if isinstance(split, dict) and split.get("num_windows") is None:
             # a split of before the thinning: its parts cover every window of the sequence
             e["split"] = {**split, "num_windows": sum(len(split.get(k, ())) for k in ("train", "val", "test"))}
-    return {**d, "format": CHECKPOINT_FORMAT, "config": config, "sequences": sequences,
+    old = ("rng_state", "world_size")  # each held once now: in rng_states, in the config
+    return {**{k: v for k, v in d.items() if k not in old}, "format": CHECKPOINT_FORMAT, "config": config, "sequences": sequences,
             "epoch": int(d.get("epoch") or 0), "optimizer_state": d.get("optimizer_state"),
             "scheduler_state": d.get("scheduler_state"), "loss_state": d.get("loss_state") or None,
-            "rng_state": rng_states[0] if rng_states else None, "rng_states": list(rng_states),
-            "world_size": world_size, "best_val": float(d.get("best_val", math.inf)),
+            "rng_states": list(rng_states), "best_val": float(d.get("best_val", math.inf)),
             "metrics": dict(d.get("metrics") or {})}
 
 

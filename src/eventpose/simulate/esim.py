@@ -256,20 +256,18 @@ def simulate_events(render_log: Callable[[float], np.ndarray], t_start_s: float,
         bar.update(pending)
         bar.close()
 
-    if chunks_t:
-        ticks = np.concatenate(chunks_t)
-        pixel = np.concatenate(chunks_pix)
-        polarity = np.concatenate(chunks_pol)
-    else:
-        ticks = np.zeros(0, np.int64)
-        pixel = np.zeros(0, np.int32)
-        polarity = np.zeros(0, np.int8)
-    wall = time.perf_counter() - wall_start
+    events = _events_of_steps(chunks_t, chunks_pix, chunks_pol, res, width)
     log.info("simulated %.3f s in %.1f s wall: %d samples, %d events (%.2f M events/s)",
-             t_end_s - t_start_s, wall, num_samples, ticks.size, ticks.size / (t_end_s - t_start_s) / 1e6)
-    return EventArray(
-        ticks.astype(np.float64) * res,
-        (pixel % width).astype(np.uint16),
-        (pixel // width).astype(np.uint16),
-        polarity,
-    )
+             t_end_s - t_start_s, time.perf_counter() - wall_start, num_samples, len(events),
+             len(events) / (t_end_s - t_start_s) / 1e6)
+    return events
+
+
+def _events_of_steps(ticks: list, pixels: list, polarities: list, resolution_s: float, width: int) -> EventArray:
+    """The EventArray of the steps' events, each step's sorted by time already: times from ticks of
+    ``resolution_s``, x and y from the flat pixel index of a sensor ``width`` wide."""
+    tick = np.concatenate(ticks) if ticks else np.zeros(0, np.int64)
+    pixel = np.concatenate(pixels) if pixels else np.zeros(0, np.int32)
+    polarity = np.concatenate(polarities) if polarities else np.zeros(0, np.int8)
+    return EventArray(tick.astype(np.float64) * resolution_s, (pixel % width).astype(np.uint16),
+                      (pixel // width).astype(np.uint16), polarity)
