@@ -109,6 +109,7 @@ class TrainConfig:
     eval_every: int = setting(1, at_least=1)   # validate every N epochs
     channels_last: bool = False      # channels-last memory format for the model and its batches (a GPU's)
     compile: bool = False            # torch.compile the model and its loss (CUDA only)
+    deterministic: bool = False      # deterministic algorithms (cuDNN, cuBLAS), TF32 off: bit-for-bit on a GPU, slower
     sync_batchnorm: bool = False     # under torchrun on CUDA: BatchNorm statistics over all processes
     num_workers: int = setting(0, at_least=0)  # DataLoader worker processes making the batches (pinned memory on CUDA)
     world_size: int = setting(1, at_least=1)   # recorded, not set: how many processes trained (torchrun's WORLD_SIZE)
@@ -277,7 +278,7 @@ def _flatten(d: dict, prefix: str = "") -> dict:
 
 #: the settings a resumed run may change: they do not change what the run's state means
 RESUMABLE_KEYS = ("optim.epochs", "device", "threads", "amp", "eval_every", "channels_last", "compile",
-                  "sync_batchnorm", "num_workers", "data.shards", "data.shards_dir", "data.shard_jobs")
+                  "deterministic", "sync_batchnorm", "num_workers", "data.shards", "data.shards_dir", "data.shard_jobs")
 
 
 def resumed_config(recorded: TrainConfig, requested: TrainConfig, keys: list[str] | None = None, *,

@@ -1,12 +1,19 @@
-"""Turning a user's device name into a torch device, with one clear error when it cannot be."""
+"""Turning a user's device name into a torch device, with one clear error when it cannot be, and
+setting up the backends a training runs on (its GPU, cuDNN, determinism)."""
 
 from __future__ import annotations
 
+import os
+
 from eventpose.errors import InputError
+
+#: the cuBLAS workspace setting that makes cuBLAS deterministic (torch's reproducibility notes)
+CUBLAS_WORKSPACE = ":4096:8"
 
 
 def torch_device(name):
-    """``torch.device(name)``, or InputError for a name torch does not know or a GPU it lacks."""
+    """``torch.device(name)``, or InputError for a name torch does not know, a GPU kind it lacks,
+    or a CUDA index past the GPUs there are (``cuda:5`` on a machine with one)."""
     import torch
 
     if isinstance(name, torch.device):
@@ -19,4 +26,41 @@ def torch_device(name):
     available = {"cuda": torch.cuda.is_available, "mps": torch.backends.mps.is_available}.get(device.type)
     if available is not None and not available():
         raise InputError(f"no {device.type} device here", value=name)
+    if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
+        count = torch.cuda.device_count()
+        raise InputError(f"no such GPU: {count} here (cuda:0 .. cuda:{count - 1})", value=str(name))
     return device
+
+
+def configure_backends(device, *, deterministic: bool = False) -> dict:
+    """Set torch up for a training on ``device`` (a torch.device), process-wide: a CUDA device
+    with an index becomes the current device (so pinned memory and new tensors go to it, not
+    to GPU 0); ``deterministic`` selects deterministic algorithms (cuDNN's and torch's,
+    ``torch.use_deterministic_algorithms``, ``CUBLAS_WORKSPACE_CONFIG`` where unset, TF32 off)
+    and otherwise cuDNN's autotuner (``cudnn.benchmark``) is on for CUDA. Returns what holds:
+    ``{"deterministic", "cudnn_benchmark", "tf32_conv", "tf32_matmul"}``, the labels a
+    benchmark reports."""
+    import torch
+
+    if device.type == "cuda" and device.index is not None:
+        torch.cuda.set_device(device)
+    if deterministic:
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", CUBLAS_WORKSPACE)
+        torch.use_deterministic_algorithms(True)
+        torch.backends.cudnn.deterministic = True
+        torch.backends.cudnn.benchmark = False
+        torch.backends.cudnn.allow_tf32 = False
+        torch.backends.cuda.matmul.allow_tf32 = False
+    elif device.type == "cuda":
+        torch.backends.cudnn.benchmark = True
+    return backend_flags()
+
+
+def backend_flags() -> dict:
+    """The process's determinism and TF32 settings (see :func:`configure_backends`)."""
+    import torch
+
+    return {"deterministic": torch.are_deterministic_algorithms_enabled(),
+            "cudnn_benchmark": bool(torch.backends.cudnn.benchmark),
+            "tf32_conv": bool(torch.backends.cudnn.allow_tf32),
+            "tf32_matmul": bool(torch.backends.cuda.matmul.allow_tf32)}

@@ -268,3 +268,22 @@ def test_the_compact_models_share_the_backbone_and_its_defaults():
     assert shared == {"in_channels", "input_size", "channels", "width", "depth", "feature_dim", "fc_dim", "dropout",
                       "branches", "norm"} == set(plain) - {"name"}
     assert {k: lstm[k] for k in shared} == {k: plain[k] for k in shared}
+
+
+@pytest.mark.parametrize("name", ["splstm-compact", "pep-tiny"])
+def test_the_lstms_run_in_float32_under_bf16_autocast(name):
+    """Every model's LSTM runs outside autocast, in float32 (cuDNN's RNN autocast has cast to fp16
+    whatever dtype was asked), and its weights still get gradients; the model's output is finite."""
+    torch.manual_seed(0)
+    model = create_model(name)
+    lstms = [m for m in model.modules() if isinstance(m, torch.nn.LSTM)]
+    seen = []
+    hooks = [m.register_forward_hook(lambda mod, inp, out: seen.append(out[0].dtype)) for m in lstms]
+    x = torch.rand(2, model.model_args["in_channels"], *model.input_size)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = model(x)
+    for hook in hooks:
+        hook.remove()
+    assert lstms and seen == [torch.float32] * len(lstms)
+    out.float().sum().backward()
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for m in lstms for p in m.parameters())

@@ -33,6 +33,11 @@ TINY = ["model.options.input_size=[18, 24]", "model.options.channels=[8, 8, 16]"
         "optim.batch_size=8", "optim.epochs=1"]
 
 
+#: what two processes of a CUDA run record of their GPU generators: one state per GPU (a stub of
+#: torch.cuda.get_rng_state_all's ByteTensors; this machine may have no GPU)
+CUDA_STUB = ((torch.arange(16, dtype=torch.uint8),), (torch.arange(16, 32, dtype=torch.uint8),))
+
+
 def tiny_checkpoint(**changes) -> Checkpoint:
     torch.manual_seed(0)
     model = create_model("posenet-compact", input_size=(18, 24), channels=(4, 8), feature_dim=16, fc_dim=16)
@@ -42,7 +47,8 @@ def tiny_checkpoint(**changes) -> Checkpoint:
     config = dataclasses.replace(TrainConfig(), world_size=2)
     return Checkpoint(model_args=model.model_args, model_state=model.state_dict(), config=config,
                       normalizer={"kind": "identity"}, sequences=entries, epoch=4,
-                      rng_states=(torch.get_rng_state(), torch.get_rng_state()), best_val=0.25,
+                      rng_states=(torch.get_rng_state(), torch.get_rng_state()), cuda_rng_states=CUDA_STUB,
+                      best_val=0.25,
                       metrics={"epoch": 4, "val_score": 0.25}, **changes)
 
 
@@ -56,6 +62,8 @@ def assert_same_state(a: dict, b: dict) -> None:
                 torch.testing.assert_close(a[key][name], b[key][name], rtol=0, atol=0)
         elif key == "rng_states":
             assert all(torch.equal(x, y) for x, y in zip(a[key], b[key])) and len(a[key]) == len(b[key])
+        elif key == "cuda_rng_states":
+            assert [[s.tolist() for s in p] for p in a[key]] == [[s.tolist() for s in p] for p in b[key]]
         else:
             assert a[key] == b[key], key
 
@@ -80,6 +88,7 @@ def test_a_checkpoint_round_trips_through_its_dict_and_its_file(tmp_path):
     assert d["format"] == CHECKPOINT_FORMAT and "path" not in d
     assert d["config"]["world_size"] == ckpt.world_size == 2 and "world_size" not in d  # one value, in one place
     assert "rng_state" not in d and len(d["rng_states"]) == 2
+    assert [len(p) for p in d["cuda_rng_states"]] == [1, 1] and torch.equal(d["cuda_rng_states"][1][0], CUDA_STUB[1][0])
     again = Checkpoint.from_dict(d)
     assert_same_state(again.to_dict(), d)
     assert again.config == ckpt.config and again.sequences[1].groundtruth_topic == "/pose"
@@ -92,7 +101,8 @@ def test_a_checkpoint_round_trips_through_its_dict_and_its_file(tmp_path):
 
 def test_an_older_checkpoint_is_upgraded_in_one_place(tmp_path):
     current = tiny_checkpoint().to_dict()
-    old = {k: v for k, v in current.items() if k not in ("rng_states", "best_val", "metrics", "loss_state", "epoch")}
+    old = {k: v for k, v in current.items() if k not in ("rng_states", "cuda_rng_states", "best_val", "metrics",
+                                                      "loss_state", "epoch")}
     old["rng_state"] = current["rng_states"][0]  # as older checkpoints held rank 0's state
     old["config"] = {k: v for k, v in current["config"].items() if k != "world_size"}
     old["sequences"] = [{"name": e["name"], "path": e["path"],
@@ -103,6 +113,7 @@ def test_an_older_checkpoint_is_upgraded_in_one_place(tmp_path):
     assert json.dumps({k: v for k, v in old.items() if "state" not in k}, sort_keys=True, default=str) == before
     assert [torch.equal(s, current["rng_states"][0]) for s in up["rng_states"]] == [True]
     assert up["config"]["world_size"] == 1 and "world_size" not in up and "rng_state" not in up
+    assert up["cuda_rng_states"] == []  # no CUDA states recorded: a resume on CUDA draws from the seed
     assert (up["epoch"], up["best_val"], up["metrics"], up["loss_state"]) == (0, math.inf, {}, None)
     for e in up["sequences"]:
         assert (e["width"], e["height"], e["window_s"], e["split_seed"]) == (None, None, None, None)

@@ -210,6 +210,12 @@ def test_gpu_options_on_a_cpu_are_clear_errors(tiny_sequence, tmp_path):
                                      progress=False), "compile = true needs a CUDA device")
     expect_input_error(lambda: train(load_config(None, TINY + ["num_workers=-1"]), [tiny_sequence], tmp_path / "b",
                                      progress=False), "num_workers must be at least 0")
+    # channels_last is a format of 4-d images: a point model's (B, C, N) batches are refused, before any step
+    points = ["model.name=pep-tiny", "data.representation=points", "data.representation_options.num_points=256",
+              "model.options.num_points=256", "optim.batch_size=8", "channels_last=true"]
+    message = expect_input_error(lambda: train(load_config(None, points), [tiny_sequence], tmp_path / "c",
+                                               progress=False), "channels_last = true is a memory format of images")
+    assert "pep-tiny reads point sets" in message
 
 
 def test_workers_and_channels_last_train_the_same_model(tiny_sequence, tmp_path):

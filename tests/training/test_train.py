@@ -312,3 +312,31 @@ def test_train_picks_the_points_recipes_for_a_point_model(tiny_sequence, tmp_pat
     assert main(["train", "--data", str(folder), "--out", str(tmp_path / "image"), "--epochs", "1", "--no-progress",
                  *TINY]) == 0
     assert "training with random.toml" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_the_cuda_generators_are_saved_and_restored_beside_the_cpus(tiny_sequence, tmp_path, monkeypatch):
+    """A run on a CUDA machine records each GPU's generator state in its checkpoints, and a
+    resume puts it back (dropout on a GPU draws from it): torch.cuda stubbed, the run on the CPU."""
+    stub = [torch.arange(16, dtype=torch.uint8), torch.arange(16, 32, dtype=torch.uint8)]
+    restored, seeded = [], []
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 2)
+    monkeypatch.setattr(torch.cuda, "get_rng_state_all", lambda: [s.clone() for s in stub])
+    monkeypatch.setattr(torch.cuda, "set_rng_state", lambda state, device: restored.append((device, state.tolist())))
+    monkeypatch.setattr(torch.cuda, "manual_seed_all", seeded.append)
+    with pytest.raises(_Stop):
+        train(tiny_config("optim.epochs=2"), [tiny_sequence], tmp_path / "run", progress=False,
+              on_epoch=_stop_after(1))
+    ckpt = load_checkpoint(tmp_path / "run")
+    assert [[s.tolist() for s in gpus] for gpus in ckpt.cuda_rng_states] == [[s.tolist() for s in stub]]
+    seeded.clear()
+    train(tiny_config("optim.epochs=2"), [tiny_sequence], tmp_path / "run", resume=True, progress=False)
+    # torch.manual_seed(config.seed) seeds the GPUs too (0); the recorded states then replace that
+    assert restored == [(0, stub[0].tolist()), (1, stub[1].tolist())] and set(seeded) == {0}
+    # GPU generators that do not fit the GPUs here (or none recorded: an older file, a CPU run): a fresh stream
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 1)
+    restored.clear()
+    seeded.clear()
+    train(tiny_config("optim.epochs=3"), [tiny_sequence], tmp_path / "run", resume=True, progress=False)
+    assert restored == [] and seeded[0] == 0 and len(seeded) == 2 and seeded[1] != 0

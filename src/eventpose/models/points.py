@@ -42,7 +42,13 @@ from torch import nn
 
 from eventpose.data.representations import DEFAULT_NUM_POINTS
 from eventpose.models.registry import register_model, register_variant
-from eventpose.models.splstm import POSE_DIM, PoseRegressor, build_branches, init_lstm_
+from eventpose.models.splstm import (
+    POSE_DIM,
+    PoseRegressor,
+    build_branches,
+    init_lstm_,
+    run_lstm,
+)
 
 #: how a set abstraction level picks its centroids
 SAMPLINGS = ("fps", "stride")
@@ -199,7 +205,7 @@ class AttentiveBiLSTMHead(nn.Module):
 
     def forward(self, steps: torch.Tensor) -> torch.Tensor:
         """``steps`` (B, M, F) -> (B, 7)."""
-        hidden, _ = self.lstm(steps)  # (B, M, 2 H)
+        hidden = run_lstm(self.lstm, steps)  # (B, M, 2 H), float32
         weights = torch.softmax(self.score(hidden), dim=1)  # (B, M, 1)
         pooled = (weights * hidden).sum(1)
         return self.out(self.relu(self.fc(self.dropout(pooled))))

@@ -34,6 +34,23 @@ def init_lstm_(lstm: nn.LSTM, forget_bias: float = 1.0) -> None:
                 param.data[hidden:2 * hidden] = forget_bias
 
 
+def run_lstm(lstm: nn.LSTM, x: torch.Tensor) -> torch.Tensor:
+    """``lstm``'s output sequence for ``x`` ((B, T, F), batch first), computed in float32 with
+    autocast off, whatever autocast the caller runs under: cuDNN's RNN autocast path has cast to
+    float16 whatever dtype was asked for, and fp16 without loss scaling loses small gradients.
+    The output is float32 (the layers after it cast it as their autocast says); gradients flow
+    through the casts.
+
+    >>> lstm = nn.LSTM(4, 3, batch_first=True)
+    >>> with torch.autocast("cpu", dtype=torch.bfloat16):
+    ...     out = run_lstm(lstm, torch.zeros(2, 5, 4, dtype=torch.bfloat16))
+    >>> tuple(out.shape), out.dtype
+    ((2, 5, 3), torch.float32)
+    """
+    with torch.autocast(device_type=x.device.type, enabled=False):
+        return lstm(x.float())[0]
+
+
 class SpatialLSTMHead(nn.Module):
     """SP-LSTM head: ``(B, feature_dim)`` -> ``(B, 7)``.
 
@@ -59,7 +76,7 @@ class SpatialLSTMHead(nn.Module):
     def forward(self, feature: torch.Tensor) -> torch.Tensor:
         """``feature`` (B, feature_dim) -> (B, 7)."""
         rows = self.dropout(feature).reshape(feature.shape[0], self.num_rows, self.row_dim)
-        hidden, _ = self.lstm(rows)  # (B, num_rows, hidden_size)
+        hidden = run_lstm(self.lstm, rows)  # (B, num_rows, hidden_size), float32
         return self.out(self.relu(self.fc(hidden[:, -1])))
 
 

@@ -13,7 +13,8 @@ types and tensors, so it loads with ``weights_only=True``)::
     sequences         one SequenceEntry.to_dict() per training sequence (below)
     epoch             last finished epoch (1-based; 0 before training)
     optimizer_state, scheduler_state, loss_state (learned loss weights, or None)
-    rng_states        every process's torch RNG state, rank 0's first
+    rng_states        every process's torch RNG state (the CPU generator's), rank 0's first
+    cuda_rng_states   every process's CUDA generator states, one per GPU it saw ([] without CUDA)
     best_val          best validation score so far (lower is better), metrics (last epoch's row)
 
 A sequence entry: {"name", "path" (absolute, or None), "width", "height" (the sensor, pixels),
@@ -23,10 +24,11 @@ Split.to_dict(), and "groundtruth" (absolute) when its poses came from a separat
 windows that trained. split.json is ``{"sequences": [entry, ...]}``.
 
 Older checkpoints lack the sequences' width, height, window_s and split_seed, their splits'
-num_windows, every process's rng_states and the world_size, and hold rank 0's state as
+num_windows, every process's rng_states, the cuda_rng_states and the world_size, and hold rank 0's state as
 ``rng_state`` and the world size beside the config: :func:`upgrade_checkpoint` reads them as
 None, the windows train + val + test cover (a split made before thinning existed uses them all),
-``[rng_state]`` and the top-level ``world_size`` (else 1), each then held once. A checkpoint of a newer format than this eventpose reads is refused.
+``[rng_state]``, no CUDA states (a resume on CUDA then draws a fresh stream from the seed, the
+rank and the epoch) and the top-level ``world_size`` (else 1), each then held once. A checkpoint of a newer format than this eventpose reads is refused.
 
 results.json is :class:`Results` (its keys: :mod:`eventpose.evaluation.evaluate`).
 
@@ -133,7 +135,8 @@ class Checkpoint:
     ``optimizer_state``, ``scheduler_state``, ``loss_state``: state dicts (or None);
     ``config``: the run's TrainConfig, whose ``world_size`` is the number of processes that
     trained; ``normalizer``: PoseNormalizer.to_dict(); ``rng_states``: each process's torch RNG
-    state (rank 0's first); ``best_val``: the best validation score (inf: none yet);
+    state (rank 0's first); ``cuda_rng_states``: each process's CUDA generator states, a list
+    with one per GPU (empty without CUDA); ``best_val``: the best validation score (inf: none yet);
     ``metrics``: the last epoch's row; ``path``: the file it was read from (None for one made
     here). The defaults are those of a checkpoint that does not say."""
 
@@ -147,6 +150,7 @@ class Checkpoint:
     scheduler_state: dict | None = None
     loss_state: dict | None = None
     rng_states: tuple = ()
+    cuda_rng_states: tuple = ()
     best_val: float = math.inf
     metrics: dict = field(default_factory=dict)
     path: str | None = None
@@ -172,7 +176,8 @@ class Checkpoint:
                  "sequences": [e.to_dict() for e in self.sequences], "epoch": int(self.epoch),
                  "optimizer_state": self.optimizer_state, "scheduler_state": self.scheduler_state,
                  "loss_state": self.loss_state}
-        state.update(rng_states=list(self.rng_states), best_val=float(self.best_val), metrics=dict(self.metrics))
+        state.update(rng_states=list(self.rng_states), cuda_rng_states=[list(s) for s in self.cuda_rng_states],
+                     best_val=float(self.best_val), metrics=dict(self.metrics))
         return state
 
     @classmethod
@@ -185,7 +190,8 @@ class Checkpoint:
                    config=TrainConfig.from_dict(d["config"], source=where), normalizer=dict(d["normalizer"]),
                    sequences=tuple(SequenceEntry.from_dict(e) for e in d["sequences"]), epoch=int(d["epoch"]),
                    optimizer_state=d["optimizer_state"], scheduler_state=d["scheduler_state"],
-                   loss_state=d["loss_state"], rng_states=tuple(d["rng_states"]), best_val=float(d["best_val"]),
+                   loss_state=d["loss_state"], rng_states=tuple(d["rng_states"]),
+                   cuda_rng_states=tuple(tuple(s) for s in d["cuda_rng_states"]), best_val=float(d["best_val"]),
                    metrics=dict(d["metrics"]), path=None if path is None else os.fspath(path))
 
 
@@ -193,7 +199,7 @@ def upgrade_checkpoint(d: Any, *, path: str | os.PathLike | None = None) -> dict
     """A checkpoint dict of any version this eventpose reads, in the current schema (a new
     dict; ``d`` is not changed): every key of the module doc present, what an older checkpoint
     lacks filled with what it meant (a sequence's width, height, window_s, split_seed: None;
-    ``rng_states``: ``[rng_state]``; ``world_size``: 1; ``epoch`` 0, ``best_val`` inf,
+    ``rng_states``: ``[rng_state]``; ``cuda_rng_states``: []; ``world_size``: 1; ``epoch`` 0, ``best_val`` inf,
     ``metrics`` {}; a split's ``num_windows``: the windows its parts cover). The one place that
     knows older checkpoints. InputError naming ``path``
     for a dict that is not an eventpose checkpoint, one of a newer format, or one that lacks
@@ -202,8 +208,10 @@ def upgrade_checkpoint(d: Any, *, path: str | os.PathLike | None = None) -> dict
     >>> old = {"format": "eventpose-checkpoint/1", "model_args": {"name": "posenet-compact"}, "model_state": {},
     ...        "config": {}, "normalizer": {"kind": "identity"}, "sequences": [{"name": "a"}], "rng_state": "r0"}
     >>> new = upgrade_checkpoint(old)
-    >>> new["rng_states"], new["config"]["world_size"], new["sequences"][0]["width"], "rng_state" in new
-    (['r0'], 1, None, False)
+    >>> new["rng_states"], new["cuda_rng_states"], new["config"]["world_size"], new["sequences"][0]["width"]
+    (['r0'], [], 1, None)
+    >>> "rng_state" in new
+    False
     """
     fmt = d.get("format") if isinstance(d, dict) else None
     found = re.fullmatch(r"eventpose-checkpoint/(\d+)", fmt) if isinstance(fmt, str) else None
@@ -235,7 +243,8 @@ def upgrade_checkpoint(d: Any, *, path: str | os.PathLike | None = None) -> dict
     return {**{k: v for k, v in d.items() if k not in old}, "format": CHECKPOINT_FORMAT, "config": config, "sequences": sequences,
             "epoch": int(d.get("epoch") or 0), "optimizer_state": d.get("optimizer_state"),
             "scheduler_state": d.get("scheduler_state"), "loss_state": d.get("loss_state") or None,
-            "rng_states": list(rng_states), "best_val": float(d.get("best_val", math.inf)),
+            "rng_states": list(rng_states), "cuda_rng_states": [list(s) for s in d.get("cuda_rng_states") or []],
+            "best_val": float(d.get("best_val", math.inf)),
             "metrics": dict(d.get("metrics") or {})}
 
 

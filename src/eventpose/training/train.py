@@ -44,7 +44,7 @@ from eventpose.data.representations import num_channels
 from eventpose.data.shards import ShardSpec, prepare_shards
 from eventpose.data.splits import Split, make_split
 from eventpose.data.windows import sequence_windows
-from eventpose.device import torch_device
+from eventpose.device import configure_backends, torch_device
 from eventpose.errors import InputError
 from eventpose.evaluation.metrics import pose_errors, summarize_errors
 from eventpose.models import create_model, list_models, resolve_model_args
@@ -72,6 +72,9 @@ from eventpose.training.losses import build_loss
 from eventpose.types import Sequence
 
 log = logging.getLogger(__name__)
+
+#: the progress bar shows the epoch's running loss every this many steps (reading it syncs a GPU)
+BAR_LOSS_EVERY = 25
 
 @dataclass
 class TrainData:
@@ -368,10 +371,14 @@ def restore_or_start(config: TrainConfig, sequences: list[Sequence], out: Path, 
     if config.threads:
         torch.set_num_threads(int(config.threads))
     device = process_device(group, torch_device(config.device))
+    configure_backends(device, deterministic=config.deterministic)
 
     torch.manual_seed(config.seed)
 
     model = build_model(config, num_channels(config.data.representation, **config.data.representation_options))
+    if config.channels_last and len(model.input_size) != 2:
+        raise InputError(f"channels_last = true is a memory format of images (B, C, H, W); {config.model.name} reads "
+                         "point sets (B, C, N): leave channels_last false", path="config", value=config.channels_last)
     if init is not None:
         _load_matching_weights(model, load_checkpoint(init))
     splits = normalizer = None
@@ -433,13 +440,34 @@ def _rank_seed(seed: int, rank: int, epoch: int = 0) -> int:
     return int(np.random.SeedSequence([seed, rank, epoch]).generate_state(1)[0])
 
 
+def rng_snapshot() -> tuple:
+    """This process's random state: ``(CPU generator state, [CUDA generator state per GPU])``,
+    the list empty without CUDA (dropout and augmentation on a GPU draw from its generator)."""
+    cuda = torch.cuda.get_rng_state_all() if torch.cuda.is_available() else []
+    return torch.get_rng_state(), list(cuda)
+
+
 def _restore_rng(state: Checkpoint, config: TrainConfig, group: ProcessGroup) -> None:
-    """Each process's torch RNG as the checkpoint left it; a process the run did not have
-    (more processes than before) draws a fresh stream from the seed, the rank and the epoch."""
+    """Each process's torch RNGs (the CPU's and, on CUDA, each GPU's) as the checkpoint left
+    them; a process or GPU the run did not record (more processes than before, a run that
+    trained on a CPU, an older checkpoint) draws a fresh stream from the seed, the rank and the
+    epoch."""
+    fresh = _rank_seed(config.seed, group.rank, state.epoch)
     if group.rank < len(state.rng_states):
         torch.set_rng_state(state.rng_states[group.rank])
     else:
-        torch.manual_seed(_rank_seed(config.seed, group.rank, state.epoch))
+        torch.manual_seed(fresh)
+    if not torch.cuda.is_available():
+        return
+    recorded = state.cuda_rng_states[group.rank] if group.rank < len(state.cuda_rng_states) else ()
+    if len(recorded) == torch.cuda.device_count():
+        for index, gpu_state in enumerate(recorded):
+            torch.cuda.set_rng_state(gpu_state, index)
+    else:
+        if recorded:
+            log.warning("the checkpoint records %d GPU generators and there are %d GPUs here: they start from "
+                        "the seed", len(recorded), torch.cuda.device_count())
+        torch.cuda.manual_seed_all(fresh)
 
 
 def _objective(model, loss_fn, config: TrainConfig, group: ProcessGroup, device: torch.device) -> torch.nn.Module:
@@ -484,7 +512,10 @@ def train_epoch(training: Training, epoch: int, bar=None) -> dict:
     config, objective = training.config, training.objective
     objective.train()
     training.sampler.set_epoch(epoch)
-    total_loss, seen, t0 = 0.0, 0, time.perf_counter()
+    seen, t0 = 0, time.perf_counter()
+    # the loss is summed where it is computed: reading it every step would wait for the GPU
+    total_loss = torch.zeros((), dtype=torch.float32 if training.device.type == "mps" else torch.float64,
+                             device=training.device)
     scaled = training.group.distributed
     for x, y, weight in training.loader:
         x = x.to(training.device, non_blocking=True)
@@ -502,27 +533,29 @@ def train_epoch(training: Training, epoch: int, bar=None) -> dict:
         if scheduler.last_epoch < getattr(scheduler, "total_steps", math.inf):
             scheduler.step()  # a resumed one-cycle run that was given more epochs holds its last lr
         num = len(x) if weight > 0 else 0
-        total_loss += loss.item() * num
+        total_loss += loss.detach().to(total_loss.dtype) * num
         seen += num
         if bar is not None:
             bar.update(1)
-            bar.set_postfix(loss=f"{total_loss / max(seen, 1):.4f}",
-                            img_s=f"{seen / (time.perf_counter() - t0):.0f}", refresh=False)
-    total_loss, seen = training.group.sum([total_loss, seen])
+            if bar.n % BAR_LOSS_EVERY == 1:  # the loss shown waits for the GPU: now and then only
+                bar.set_postfix(loss=f"{total_loss.item() / max(seen, 1):.4f}",
+                                img_s=f"{seen / (time.perf_counter() - t0):.0f}", refresh=False)
+    total_loss, seen = training.group.sum([total_loss.item(), seen])
     return {"epoch": epoch, "train_loss": total_loss / max(seen, 1), "lr": training.optimizer.param_groups[0]["lr"],
             "images_per_s": seen / max(time.perf_counter() - t0, 1e-9)}
 
 
 def make_checkpoint(training: Training, sequences: list[Sequence], epoch: int, rng_states: list) -> Checkpoint:
     """What last.pt and best.pt hold after ``epoch`` (see :mod:`eventpose.runs.records`):
-    ``rng_states`` every process's torch RNG, rank 0's first."""
+    ``rng_states`` every process's :func:`rng_snapshot`, rank 0's first."""
     config = training.config
     return Checkpoint(
         model_args=training.model.model_args, model_state=training.model.state_dict(), config=config,
         normalizer=training.data.normalizer.to_dict(),
         sequences=_sequence_entries(sequences, training.data.splits, config), epoch=epoch,
         optimizer_state=training.optimizer.state_dict(), scheduler_state=training.scheduler.state_dict(),
-        loss_state=training.loss_fn.state_dict() or None, rng_states=tuple(rng_states), best_val=training.best,
+        loss_state=training.loss_fn.state_dict() or None, rng_states=tuple(cpu for cpu, _ in rng_states),
+        cuda_rng_states=tuple(tuple(cuda) for _, cuda in rng_states), best_val=training.best,
         metrics=dict(training.row),
     )
 
@@ -553,7 +586,7 @@ def _run_epochs(training: Training, sequences: list[Sequence], out: Path, *, pro
         elif not data.val:
             is_best = True  # nothing to choose on: the latest is the best we know
         training.row = row
-        ckpt = make_checkpoint(training, sequences, epoch, group.all_gather(torch.get_rng_state()))
+        ckpt = make_checkpoint(training, sequences, epoch, group.all_gather(rng_snapshot()))
         if group.is_main:
             append_metrics(folder.metrics, row)
             if board is not None:
