@@ -1,8 +1,12 @@
 #!/usr/bin/env bash
-# The prepared GPU run (at most 8 minutes on an H100): splstm-vgg16 training throughput (bf16
-# autocast, and fp32) and batch-1 inference latency against the paper's 5 ms on a Tesla P100.
+# The prepared GPU run (at most 8 minutes on an H100; benchmarks/gpu.py's module doc lists the
+# parts): layer dtypes under bf16 autocast, splstm-vgg16 latency and training throughput against
+# the paper's 5 ms on a Tesla P100, then every model family's GPU options (amp, channels_last,
+# pinned workers, deterministic resume, DistributedDataParallel under torchrun --standalone,
+# compile) in a few steps each. Every row is written to $OUT/gpu.json (or --json FILE) as soon as
+# it exists: a failing part leaves a failure row and the run goes on; a kill keeps the rows so far.
 # Needs python with a CUDA build of torch and numpy; eventpose is imported from src/ (no install).
-# Rows go to $OUT/gpu.json (or --json FILE); merge them here with
+# Merge the rows here with
 #   python -m benchmarks.gpu --merge gpu.json --out BENCHMARKS.md
 # On a CPU: bash benchmarks/gpu.sh --quick --device cpu
 set -euo pipefail
@@ -11,4 +15,8 @@ PYTHON=${PYTHON:-python3}
 export PYTHONPATH="$PWD/src:$PWD${PYTHONPATH:+:$PYTHONPATH}"
 "$PYTHON" -c 'import torch, numpy; print("torch", torch.__version__, "cuda", torch.cuda.is_available(), flush=True)'
 command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=name,memory.total,utilization.gpu --format=csv || true
-exec timeout 470 "$PYTHON" -m benchmarks.gpu "$@"
+# parts stop starting at 400 s; the hard limit leaves 70 s for the last one to end
+if [ -n "${OUT:-}" ]; then
+  exec timeout 470 "$PYTHON" -m benchmarks.gpu --budget-s 400 "$@" 2> >(tee "$OUT/gpu.log" >&2)
+fi
+exec timeout 470 "$PYTHON" -m benchmarks.gpu --budget-s 400 "$@"

@@ -400,28 +400,110 @@ def test_cli_bench(tmp_path, capsys):
 # ----------------------------------------------------------------------------------------- gpu
 @pytest.mark.slow
 def test_gpu_script_quick_on_cpu(tmp_path, monkeypatch):
+    """Every part of the prepared GPU run, tiny, on this CPU: its rows, the file they are written
+    to, and their merge into a markdown section (the CUDA-only parts say they were skipped)."""
+    import json
+
     import torch
 
     from benchmarks import gpu
 
     monkeypatch.delenv("OUT", raising=False)
     before = torch.get_num_threads()
+    path = tmp_path / "gpu.json"
     try:
-        rows = gpu.bench_gpu(device="cpu", quick=True, train_seconds=0.1, repeats=2, threads=1)
-        path = tmp_path / "gpu.json"
         assert gpu.main(["--quick", "--device", "cpu", "--train-seconds", "0.1", "--repeats", "2", "--threads", "1",
-                         "--json", str(path)]) == 0
+                         "--families", "splstm-compact,pep-tiny", "--json", str(path)]) == 0
     finally:
         torch.set_num_threads(before)
+    saved = json.loads(path.read_text())
+    assert saved["complete"] and saved["quick"]
+    rows = [Row(**d) for d in saved["rows"]]
     _check_rows(rows)
-    names = [r.name for r in rows]
-    assert names[0] == "splstm-vgg16 inference latency, batch 1, fp32" and rows[0].baseline == 5.0
-    bf16 = next(r for r in rows if "training throughput" in r.name and "bf16" in r.name)
+    named = {r.name: r for r in rows}
+    assert not [r.name for r in rows if r.note.startswith(("failed", "PROBLEM"))]
+    for family in ("splstm-compact", "pep-tiny"):  # the LSTMs ran in float32 under bf16 autocast
+        assert named[f"{family} layer dtypes under bf16 autocast"].extra["dtypes"]["lstm"] == ["float32"]
+        assert named[f"{family} resume after epoch 1 against 2 epochs, deterministic"].value == 0.0
+        assert named[f"{family} DistributedDataParallel, torchrun standalone, 1 process"].note.startswith("ok")
+        assert named[f"{family} training epoch: compile, amp"].note == "skipped: compile = true needs CUDA"
+    assert "lstm float32" in named["splstm-compact training epoch: amp, channels_last"].note
+    assert named["pep-tiny training: channels_last"].note.startswith("ok: refused")
+    latency = named["splstm-vgg16 inference latency, batch 1, fp32"]
+    assert latency.baseline == 5.0 and "lstm float32" in latency.note
+    bf16 = named["splstm-vgg16 training throughput, batch 2, bf16 autocast"]
     assert bf16.baseline_name == "fp32, same batch"
     # the JSON of a run merges into a markdown section
     out = tmp_path / "B.md"
     assert gpu.main(["--merge", str(path), "--out", str(out)]) == 0
     assert len(_table_rows(out.read_text())) == len(rows)
+
+
+@pytest.mark.slow
+def test_a_failing_gpu_part_leaves_a_failure_row_and_the_run_goes_on(tmp_path, monkeypatch):
+    """An out-of-memory error in one part: its row says so, the other parts still run, and the
+    file holds every row the moment each is made."""
+    import json
+
+    from benchmarks import gpu
+
+    real = gpu.family_dtypes
+    on_disk = []
+
+    def family_dtypes(family, device, quick):
+        on_disk.append(len(json.loads((tmp_path / "gpu.json").read_text())["rows"]) if on_disk else 0)
+        if family == "posenet":
+            raise RuntimeError("CUDA out of memory. Tried to allocate 2.00 GiB")
+        return real(family, device, quick)
+
+    monkeypatch.setattr(gpu, "family_dtypes", family_dtypes)
+    rows = gpu.bench_gpu(device="cpu", quick=True, parts=("dtypes",), families=("splstm-compact", "posenet",
+                                                                                  "pep-tiny"),
+                         json_path=tmp_path / "gpu.json", budget_s=600)
+    assert [r.note.split(":")[0] for r in rows] == ["ok", "failed", "ok"]
+    assert rows[1].note == "failed: RuntimeError: CUDA out of memory. Tried to allocate 2.00 GiB"
+    assert on_disk == [0, 1, 2]  # each row was in the file before the next part started
+    saved = json.loads((tmp_path / "gpu.json").read_text())
+    assert saved["complete"] and [d["name"] for d in saved["rows"]] == [r.name for r in rows]
+    # a part that would start past the budget leaves a skipped row instead
+    skipped = gpu.bench_gpu(device="cpu", quick=True, parts=("dtypes",), families=("pep-tiny",), budget_s=1)
+    assert skipped[0].value is None and skipped[0].note.startswith("skipped: it needs 10 s")
+
+
+@pytest.mark.slow
+def test_a_killed_gpu_run_keeps_the_rows_it_had_written(tmp_path):
+    """The run killed in the middle of a part (as ``timeout`` or the slot's end kills it): the
+    rows before it are in gpu.json, which says the run did not complete, and they merge."""
+    import json
+    import os
+    import signal
+    import subprocess
+    import time
+
+    path = tmp_path / "gpu.json"
+    script = ("import time, benchmarks.gpu as g\n"
+              "g.inference = lambda *a, **k: time.sleep(600)\n"  # the latency part never ends
+              f"g.main(['--quick', '--device', 'cpu', '--threads', '1', '--parts', 'dtypes,latency', "
+              f"'--families', 'splstm-compact', '--json', {str(path)!r}])\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), str(ROOT)]), "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen([sys.executable, "-c", script], env=env, cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not path.exists() and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.2)
+        assert path.exists(), proc.stderr.read() if proc.poll() is not None else "no gpu.json after 120 s"
+        time.sleep(0.5)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    saved = json.loads(path.read_text())
+    assert not saved["complete"]
+    assert [d["name"] for d in saved["rows"]] == ["splstm-compact layer dtypes under bf16 autocast"]
+    from benchmarks import gpu
+
+    out = tmp_path / "B.md"
+    assert gpu.main(["--merge", str(path), "--out", str(out)]) == 0
+    assert "The run stopped before its end" in out.read_text() and len(_table_rows(out.read_text())) == 1
 
 
 def test_cli_bench_without_a_checkout(monkeypatch, capsys):
