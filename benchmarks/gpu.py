@@ -332,7 +332,7 @@ def options_rows(family: str, sequence, tmp: Path, device: torch.device, quick: 
         settings.append("compile=true")
     t0 = time.perf_counter()
     result, seen = train_check(family, settings, sequence, tmp / f"{family}-options", device, quick)
-    label = "compile, amp" if compile_model else ", ".join(s.split("=")[0] for s in settings)
+    label = ", ".join(s.split("=")[0] for s in settings)
     rows = [Row(f"{family} training epoch: {label}", result["images_per_s"], "images/s",
                 note=f"a check, not a speed (first epoch, warm-up included; {time.perf_counter() - t0:.1f} s with "
                      f"validation); training steps ran: {describe_dtypes(seen)}; train_loss {result['train_loss']:.4g}",
@@ -347,9 +347,29 @@ def options_rows(family: str, sequence, tmp: Path, device: torch.device, quick: 
     return rows
 
 
+@contextlib.contextmanager
+def kept_backends():
+    """torch's determinism and TF32 settings as they were before the block (a deterministic
+    training sets them for the whole process)."""
+    flags = backend_flags()
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(flags["deterministic"])
+        torch.backends.cudnn.deterministic = flags["deterministic"]
+        torch.backends.cudnn.benchmark = flags["cudnn_benchmark"]
+        torch.backends.cudnn.allow_tf32 = flags["tf32_conv"]
+        torch.backends.cuda.matmul.allow_tf32 = flags["tf32_matmul"]
+
+
 def resume_row(family: str, sequence, tmp: Path, device: torch.device, quick: bool) -> Row:
     """``family`` with ``deterministic``: two epochs against one, a stop and a resume; the
     largest weight difference (0: bit for bit) and what the checkpoint saved of the RNGs."""
+    with kept_backends():
+        return _resume_row(family, sequence, tmp, device, quick)
+
+
+def _resume_row(family: str, sequence, tmp: Path, device: torch.device, quick: bool) -> Row:
     from eventpose.runs.checkpoint import load_checkpoint
 
     settings = ["deterministic=true"] + (["amp=true"] if device.type == "cuda" else [])
@@ -561,7 +581,7 @@ def bench_gpu(*, device: str | None = None, quick: bool = False, batch: int | No
                  lambda: log.add(*ddp_rows(list(families), tmp, quick, max(10.0, min(180.0, left() - 5)))), "ddp")
         if "compile" in parts:
             for family in families:
-                name = f"{family} training epoch: compile, amp"
+                name = f"{family} training epoch: compile and the GPU options"
                 if dev.type != "cuda":
                     log.add(Row(name, None, "images/s", note="skipped: compile = true needs CUDA"))
                     continue

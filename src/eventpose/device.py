@@ -36,8 +36,10 @@ def configure_backends(device, *, deterministic: bool = False) -> dict:
     """Set torch up for a training on ``device`` (a torch.device), process-wide: a CUDA device
     with an index becomes the current device (so pinned memory and new tensors go to it, not
     to GPU 0); ``deterministic`` selects deterministic algorithms (cuDNN's and torch's,
-    ``torch.use_deterministic_algorithms``, ``CUBLAS_WORKSPACE_CONFIG`` where unset, TF32 off)
-    and otherwise cuDNN's autotuner (``cudnn.benchmark``) is on for CUDA. Returns what holds:
+    ``torch.use_deterministic_algorithms`` in its warn-only mode: an op that has no deterministic
+    kernel warns, naming itself, and runs; ``CUBLAS_WORKSPACE_CONFIG`` where unset; TF32 off) and
+    otherwise cuDNN's autotuner (``cudnn.benchmark``) is on for CUDA. Nothing is turned off that
+    was on: a process that trains twice keeps the first one's choices. Returns what holds:
     ``{"deterministic", "cudnn_benchmark", "tf32_conv", "tf32_matmul"}``, the labels a
     benchmark reports."""
     import torch
@@ -46,7 +48,7 @@ def configure_backends(device, *, deterministic: bool = False) -> dict:
         torch.cuda.set_device(device)
     if deterministic:
         os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", CUBLAS_WORKSPACE)
-        torch.use_deterministic_algorithms(True)
+        torch.use_deterministic_algorithms(True, warn_only=True)  # an op without such a kernel warns
         torch.backends.cudnn.deterministic = True
         torch.backends.cudnn.benchmark = False
         torch.backends.cudnn.allow_tf32 = False

@@ -426,7 +426,8 @@ def test_gpu_script_quick_on_cpu(tmp_path, monkeypatch):
         assert named[f"{family} layer dtypes under bf16 autocast"].extra["dtypes"]["lstm"] == ["float32"]
         assert named[f"{family} resume after epoch 1 against 2 epochs, deterministic"].value == 0.0
         assert named[f"{family} DistributedDataParallel, torchrun standalone, 1 process"].note.startswith("ok")
-        assert named[f"{family} training epoch: compile, amp"].note == "skipped: compile = true needs CUDA"
+        assert named[f"{family} training epoch: compile and the GPU options"].note == \
+            "skipped: compile = true needs CUDA"
     assert "lstm float32" in named["splstm-compact training epoch: amp, channels_last"].note
     assert named["pep-tiny training: channels_last"].note.startswith("ok: refused")
     latency = named["splstm-vgg16 inference latency, batch 1, fp32"]
