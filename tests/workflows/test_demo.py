@@ -77,3 +77,36 @@ def test_reproduce_trains_its_runs_in_worker_processes_as_one_after_the_other(ti
         assert a.config.seed == i and b.epoch == 1
         for key, value in a.model_state.items():
             torch.testing.assert_close(b.model_state[key], value, rtol=0, atol=1e-5)
+
+
+@pytest.mark.slow
+def test_a_reproduce_worker_on_cuda_makes_its_own_gpu_the_current_one(tiny_sequence, tmp_path, monkeypatch):
+    """Worker 3 of ``reproduce --jobs`` on a machine with 2 GPUs trains on cuda:1 and makes it the
+    process's current GPU before anything reaches CUDA (pinned memory and new tensors then go to
+    it, not to GPU 0). torch.cuda stubbed; the training stops where the model would be built."""
+    import torch
+
+    from eventpose.config import load_config
+    from eventpose.io import write_sequence
+    from eventpose.training import train as training
+    from eventpose.workflows import reproduce
+
+    chosen = []
+
+    class Built(Exception):
+        pass
+
+    def build_model(config, channels):
+        raise Built(config.device)
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 2)
+    monkeypatch.setattr(torch.cuda, "set_device", chosen.append)
+    monkeypatch.setattr(torch.backends.cudnn, "benchmark", torch.backends.cudnn.benchmark)  # undone afterwards
+    monkeypatch.setattr(training, "build_model", build_model)
+    monkeypatch.setattr(reproduce, "_worker_slot", 3)
+    task = reproduce.RunTask(write_sequence(tmp_path / "tiny", tiny_sequence),
+                             load_config(None, ["device=cuda"]).to_dict(), tmp_path / "run")
+    with pytest.raises(Built, match="cuda:1"):
+        reproduce._train_run(task, False)
+    assert chosen == [torch.device("cuda", 1)]

@@ -8,8 +8,9 @@ the validation part, resumable.
 The split comes from ``config.split_seed`` (:func:`run_split`) and the model's randomness
 (initialisation, dropout, shuffling) from ``config.seed``, so runs that differ only in ``seed``
 train and test on the same windows. The model's randomness runs inside a forked RNG scope, so the
-caller's global RNG is untouched, and the RNG state goes into every checkpoint: a resumed run
-continues exactly as an uninterrupted one would.
+caller's global RNGs are untouched, and the RNG states (the CPU's and, on CUDA, each GPU's) go
+into every checkpoint: a resumed run continues exactly as an uninterrupted one would (on a GPU
+bit for bit with ``deterministic = true`` only: cuDNN's fastest kernels are not deterministic).
 
 The recorded split (split.json, each checkpoint's "sequences") holds in ``train`` exactly the
 windows that trained (after ``data.train_stride`` / ``data.max_train_images``); the target
@@ -318,7 +319,9 @@ def train(
     check_model(config)
     out = Path(out)
     with process_group() as group, _run_folder(out, group, resume=resume, force=force):
-        with torch.random.fork_rng(devices=[]):
+        # the caller's generators are kept: the CPU's, and the GPUs' where the caller has used CUDA
+        gpus = list(range(torch.cuda.device_count())) if torch.cuda.is_initialized() else []
+        with torch.random.fork_rng(devices=gpus):
             training = restore_or_start(config, sequences, out, group, resume=resume, init=init,
                                         resume_keys=resume_keys, progress=progress)
             result = _run_epochs(training, sequences, out, progress=progress, on_epoch=on_epoch)
