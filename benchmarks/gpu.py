@@ -189,7 +189,7 @@ def observed_dtypes(*, training_only: bool = False):
 
 def describe_dtypes(seen: dict) -> str:
     """'conv bfloat16, linear bfloat16, lstm float32, conv input channels_last' (what ran)."""
-    return ", ".join(f"{kind} {'/'.join(sorted(v))}" for kind, v in sorted(seen.items())) or "nothing observed"
+    return ", ".join(f"{kind} {'/'.join(sorted(v))}" for kind, v in sorted(seen.items())) or "not observed"
 
 
 def _images(batch: int, size, device) -> torch.Tensor:
@@ -297,9 +297,11 @@ class _Stop(Exception):
 
 
 def train_check(family: str, settings: list[str], sequence, out: Path, device: torch.device, quick: bool, *,
-                epochs: int = 1, stop_after: int | None = None, resume: bool = False) -> tuple[dict, dict]:
+                epochs: int = 1, stop_after: int | None = None, resume: bool = False,
+                observe: bool = True) -> tuple[dict, dict]:
     """A few steps of :func:`eventpose.training.train.train` of ``family`` with ``settings``:
-    (its result, what ran: :func:`observed_dtypes`). ``stop_after``: stop after that epoch."""
+    (its result, what ran: :func:`observed_dtypes`, or {} without ``observe``: a compiled
+    model's graphs are left without the hook). ``stop_after``: stop after that epoch."""
     from eventpose.config import load_config
     from eventpose.training.train import train
 
@@ -312,7 +314,7 @@ def train_check(family: str, settings: list[str], sequence, out: Path, device: t
         if stop_after is not None and row["epoch"] >= stop_after:
             raise _Stop
 
-    with observed_dtypes(training_only=True) as seen:
+    with observed_dtypes(training_only=True) if observe else contextlib.nullcontext({}) as seen:
         result = train(config, [sequence], out, progress=False, force=not resume, resume=resume, on_epoch=on_epoch)
     return result, seen
 
@@ -331,7 +333,8 @@ def options_rows(family: str, sequence, tmp: Path, device: torch.device, quick: 
     if compile_model:
         settings.append("compile=true")
     t0 = time.perf_counter()
-    result, seen = train_check(family, settings, sequence, tmp / f"{family}-options", device, quick)
+    result, seen = train_check(family, settings, sequence, tmp / f"{family}-options", device, quick,
+                               observe=not compile_model)
     label = ", ".join(s.split("=")[0] for s in settings)
     rows = [Row(f"{family} training epoch: {label}", result["images_per_s"], "images/s",
                 note=f"a check, not a speed (first epoch, warm-up included; {time.perf_counter() - t0:.1f} s with "
@@ -386,7 +389,7 @@ def _resume_row(family: str, sequence, tmp: Path, device: torch.device, quick: b
     verdict = "ok: bit for bit" if diff == 0 else "PROBLEM: the resumed weights differ"
     return Row(f"{family} resume after epoch 1 against 2 epochs, deterministic", diff, "max |w diff|",
                note=f"{verdict}; {', '.join(settings)}; the checkpoint saves {gpus} CUDA generator state(s); "
-                    f"{backend_flags()}")
+                    + ", ".join(f"{k} {v}" for k, v in backend_flags().items()))
 
 
 # ------------------------------------------------------------------------------------------ DDP
@@ -510,12 +513,20 @@ def bench_gpu(*, device: str | None = None, quick: bool = False, batch: int | No
     else:
         batch = batch or 32
         options, warmup = {}, 5 if dev.type == "cuda" else 1
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(0)
-        model = create_model(MODEL, **options).to(dev)
-    size = tuple(model.input_size)
-    setup = (f"{MODEL}, {count_parameters(model) / 1e6:.1f} M parameters, input {size[0]}x{size[1]}"
-             + (" (quick: a smaller model and input)" if quick else ""))
+    paper: dict = {}
+
+    def paper_model():
+        """The paper's model, its input size and its description, built at the first part that
+        needs it (so that a failure to build it is that part's row)."""
+        if not paper:
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(0)
+                model = create_model(MODEL, **options).to(dev)
+            size = tuple(model.input_size)
+            paper.update(model=model, size=size, setup=(
+                f"{MODEL}, {count_parameters(model) / 1e6:.1f} M parameters, input {size[0]}x{size[1]}"
+                + (" (quick: a smaller model and input)" if quick else "")))
+        return paper["model"], paper["size"], paper["setup"]
 
     if "dtypes" in parts:
         for family in families:
@@ -527,6 +538,7 @@ def bench_gpu(*, device: str | None = None, quick: bool = False, batch: int | No
             name = f"{MODEL} inference latency, batch 1, {'bf16 autocast' if bf16 else fp32_label(dev)}"
 
             def latency(bf16=bf16, name=name):
+                model, size, setup = paper_model()
                 r = inference(model, 1, size, dev, bf16=bf16, warmup=warmup * 4, repeats=repeats,
                               seconds=min(15.0, left() / 6))
                 lat[bf16] = r["ms"]
@@ -539,6 +551,7 @@ def bench_gpu(*, device: str | None = None, quick: bool = False, batch: int | No
         name = f"{MODEL} inference throughput, batch {batch}, bf16 autocast"
 
         def throughput():
+            model, size, setup = paper_model()
             r = inference(model, batch, size, dev, bf16=True, warmup=warmup, repeats=max(3, repeats // 4),
                           seconds=min(10.0, left() / 6))
             log.add(Row(name, batch * 1e3 / r["ms"], "images/s", 1e3 / lat[True] if True in lat else None,
@@ -553,6 +566,7 @@ def bench_gpu(*, device: str | None = None, quick: bool = False, batch: int | No
             name = f"{MODEL} training throughput, batch {batch}, {label}"
 
             def training(bf16=bf16, name=name):
+                model, size, setup = paper_model()
                 r = train_throughput(model, batch, size, dev, bf16=bf16, warmup=warmup,
                                      seconds=min(train_seconds, left() / 6), max_steps=1000)
                 speed[bf16] = r["images_per_s"]
@@ -562,20 +576,25 @@ def bench_gpu(*, device: str | None = None, quick: bool = False, batch: int | No
                                  f"steps of {r['median_step_s'] * 1e3:.1f} ms; ran: {describe_dtypes(r['dtypes'])}"))
 
             part(name, "images/s", training, "train")
-    model = None  # the paper model's memory goes before the training checks
+    paper.clear()  # the paper model's memory goes before the training checks
     with tempfile.TemporaryDirectory(prefix="eventpose-gpu-") as tmp:
         tmp = Path(tmp)
-        sequence = None
-        if {"options", "resume", "compile"} & set(parts):
-            sequence = _sequence(quick)
+        simulated: list = []
+
+        def sequence():
+            """The simulated sequence, made at the first part that trains (a failure: its row)."""
+            if not simulated:
+                simulated.append(_sequence(quick))
+            return simulated[0]
+
         if "options" in parts:
             for family in families:
                 part(f"{family} training epoch: amp and the GPU options", "images/s",
-                     lambda f=family: log.add(*options_rows(f, sequence, tmp, dev, quick)), "options")
+                     lambda f=family: log.add(*options_rows(f, sequence(), tmp, dev, quick)), "options")
         if "resume" in parts:
             for family in families:
                 part(f"{family} resume after epoch 1 against 2 epochs, deterministic", "max |w diff|",
-                     lambda f=family: log.add(resume_row(f, sequence, tmp, dev, quick)), "resume")
+                     lambda f=family: log.add(resume_row(f, sequence(), tmp, dev, quick)), "resume")
         if "ddp" in parts:
             part("DistributedDataParallel under torchrun", "s",
                  lambda: log.add(*ddp_rows(list(families), tmp, quick, max(10.0, min(180.0, left() - 5)))), "ddp")
@@ -586,7 +605,7 @@ def bench_gpu(*, device: str | None = None, quick: bool = False, batch: int | No
                     log.add(Row(name, None, "images/s", note="skipped: compile = true needs CUDA"))
                     continue
                 part(name, "images/s",
-                     lambda f=family: log.add(*options_rows(f, sequence, tmp, dev, quick, compile_model=True)),
+                     lambda f=family: log.add(*options_rows(f, sequence(), tmp, dev, quick, compile_model=True)),
                      "compile")
     if dev.type == "cuda":
         peak = torch.cuda.max_memory_allocated(dev) / 2**30

@@ -15,6 +15,10 @@ PYTHON=${PYTHON:-python3}
 export PYTHONPATH="$PWD/src:$PWD${PYTHONPATH:+:$PYTHONPATH}"
 "$PYTHON" -c 'import torch, numpy; print("torch", torch.__version__, "cuda", torch.cuda.is_available(), flush=True)'
 command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=name,memory.total,utilization.gpu --format=csv || true
+# cuBLAS reads its workspace setting when the process first uses it: set here, the resume
+# part's deterministic trainings can be bit for bit (eventpose's deterministic=true sets it too,
+# in time for a training that is a process of its own)
+export CUBLAS_WORKSPACE_CONFIG=${CUBLAS_WORKSPACE_CONFIG:-:4096:8}
 # parts stop starting at 400 s; the hard limit leaves 70 s for the last one to end
 if [ -n "${OUT:-}" ]; then
   exec timeout 470 "$PYTHON" -m benchmarks.gpu --budget-s 400 "$@" 2> >(tee "$OUT/gpu.log" >&2)
