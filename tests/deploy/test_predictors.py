@@ -106,3 +106,13 @@ def test_a_sensor_is_a_height_by_width_shape_inside_and_a_width_by_height_size_a
     assert size_to_shape((240, 180)) == (180, 240) == Sequence("s", None, width=240, height=180).shape
     assert shape_to_size((180, 240)) == (240, 180)
     assert shape_to_size(size_to_shape([346, 260])) == (346, 260)  # a list from the command line too
+
+
+@pytest.mark.parametrize("name, what", [("config.toml", "config"), ("split.json", "split"),
+                                        ("metrics.csv", "metrics")])
+def test_a_runs_other_files_are_refused_naming_what_to_give(tmp_path, name, what):
+    run = tmp_path / "RUN"
+    run.mkdir()
+    (run / name).write_text("seed = 0\n")
+    expect(lambda: load_predictor(run / name), f"{run / name}: a run's {what}, not a checkpoint: give the run "
+                                               f"folder {run} or {run / 'checkpoints' / 'best.pt'}")

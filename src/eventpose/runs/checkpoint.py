@@ -57,7 +57,7 @@ def load_checkpoint(path: str | os.PathLike, *, map_location: str | torch.device
     import torch
 
     path = Path(path)
-    if path.is_dir():
+    if path.exists():  # a run folder's checkpoint; a run's config.toml (or split, metrics) refused
         path = find_checkpoint(path)[1]
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)

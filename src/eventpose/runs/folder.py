@@ -8,7 +8,7 @@ A run folder (:class:`RunFolder` names each file)::
     RUN/metrics.csv           one row per epoch (:data:`METRICS_FIELDS`)
     RUN/checkpoints/last.pt   the last epoch's checkpoint; best.pt the one chosen on validation
     RUN/eval/                 what evaluate writes (results.json, tables, plots)
-    RUN/tensorboard/          TensorBoard's events, when it is installed
+    RUN/tensorboard/          TensorBoard's events, with tensorboard = true (the tensorboard extra)
 
 The lock is ``RUN/.train.lock``, held with ``flock`` for as long as a training writes the folder
 and holding ``pid host`` of its holder. The kernel lets go of a dead process's lock, so a lock
@@ -86,12 +86,20 @@ class RunFolder:
                    checkpoints / LAST_NAME, checkpoints / BEST_NAME, root / EVAL_DIR, root / TENSORBOARD_DIR)
 
 
+#: a run's files that are not checkpoints, and what each is
+_NOT_CHECKPOINTS = {CONFIG_NAME: "config", SPLIT_NAME: "split", METRICS_NAME: "metrics", LOCK_NAME: "lock file"}
+
+
 def find_checkpoint(run: str | os.PathLike) -> tuple[Path, Path]:
     """``(run folder, checkpoint file)`` for a run folder (the first of
     :data:`CHECKPOINT_CANDIDATES` in it) or a checkpoint file (its run folder is the one above
-    ``checkpoints/``). InputError naming the path when there is none."""
+    ``checkpoints/``). InputError naming the path when there is none, and when it is one of a
+    run's other files (its config.toml, split.json, metrics.csv), saying what to give instead."""
     path = Path(run)
     if path.is_file():
+        if path.name in _NOT_CHECKPOINTS:
+            raise InputError(f"a run's {_NOT_CHECKPOINTS[path.name]}, not a checkpoint: give the run folder "
+                             f"{path.parent} or {RunFolder.of(path.parent).best}", path=path)
         folder = path.parent.parent if path.parent.name == CHECKPOINTS_DIR else path.parent
         return folder, path
     if not path.exists():
