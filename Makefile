@@ -10,9 +10,11 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 
+# the tested torch first (the CPU build here), then eventpose with every extra: the package itself
+# asks for a torch range, so pip keeps the torch it finds
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[test,bench,onnx,ros,hdf5,camera]'
+	$(BIN)/pip install -q -e '.[test,bench,all]'
 	touch $(STAMP)
 
 install: $(STAMP)

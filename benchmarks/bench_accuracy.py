@@ -2,7 +2,7 @@
 
 Table I: one model per sequence on the random split of the six random-split archetypes; Table
 II: one model per sequence on the novel split of the three shapes archetypes (the paper's
-experiments, :data:`eventpose.simulate.PAPER_RANDOM_SPLIT` / ``PAPER_NOVEL_SPLIT``), simulated by
+experiments, :data:`eventpose.data.splits.PAPER_RANDOM_SPLIT` / ``PAPER_NOVEL_SPLIT``), simulated by
 :func:`eventpose.simulate.simulate_suite`. For each of ``splstm-compact``, ``posenet-compact``,
 the point models ``pep-compact`` and ``pep-tiny``, ``posenet`` and ``bayesian-posenet`` under one
 fixed training budget per model (epochs, batch; the random recipe otherwise: AdamW, one-cycle,
@@ -48,10 +48,9 @@ from typing import Callable
 import numpy as np
 
 from benchmarks.common import Row
-from eventpose.data.splits import SPLIT_KINDS
+from eventpose.data.splits import PAPER_NOVEL_SPLIT, PAPER_RANDOM_SPLIT, SPLIT_KINDS
 from eventpose.evaluation.floors import FLOOR_LABELS, FLOORS, ORACLE_FLOOR, RATIO_KEYS
 from eventpose.evaluation.metrics import MEDIAN_KEYS, SUMMARY_KEYS
-from eventpose.simulate import PAPER_NOVEL_SPLIT, PAPER_RANDOM_SPLIT
 
 #: the floors a model's verdict lines are against
 SANITY = ("nearest image", "mean pose")

@@ -111,6 +111,7 @@ class TrainConfig:
     compile: bool = False            # torch.compile the model and its loss (CUDA only)
     sync_batchnorm: bool = False     # under torchrun on CUDA: BatchNorm statistics over all processes
     num_workers: int = setting(0, at_least=0)  # DataLoader worker processes making the batches (pinned memory on CUDA)
+    tensorboard: bool = False        # log each epoch to RUN/tensorboard (the tensorboard extra)
     world_size: int = setting(1, at_least=1)   # recorded, not set: how many processes trained (torchrun's WORLD_SIZE)
 
     def to_dict(self) -> dict:
@@ -277,7 +278,7 @@ def _flatten(d: dict, prefix: str = "") -> dict:
 
 #: the settings a resumed run may change: they do not change what the run's state means
 RESUMABLE_KEYS = ("optim.epochs", "device", "threads", "amp", "eval_every", "channels_last", "compile",
-                  "sync_batchnorm", "num_workers", "data.shards", "data.shards_dir", "data.shard_jobs")
+                  "sync_batchnorm", "num_workers", "tensorboard", "data.shards", "data.shards_dir", "data.shard_jobs")
 
 
 def resumed_config(recorded: TrainConfig, requested: TrainConfig, keys: list[str] | None = None, *,

@@ -1,8 +1,11 @@
-"""The one exception type for bad input, carrying the file, the line and the value."""
+"""The one exception type for bad input, carrying the file, the line and the value; and the one
+message for an optional dependency that is not installed (:func:`require_extra`)."""
 
 from __future__ import annotations
 
+import importlib
 import os
+from types import ModuleType
 
 
 class InputError(ValueError):
@@ -72,3 +75,40 @@ def one_line(err: BaseException) -> str:
     'bad header'
     """
     return " ".join(str(err).split()) or type(err).__name__
+
+
+class MissingExtraError(InputError, ImportError):
+    """An optional dependency missing: one line naming the feature, the module and the extra
+    that installs it (``pip install 'eventpose[EXTRA]'``). An InputError, so the CLI prints the
+    line and exits 2, and an ImportError, so ``except ImportError`` still catches it; ``name`` is
+    the module, ``extra`` the extra."""
+
+    def __init__(self, feature: str, module: str, extra: str, *, path: str | os.PathLike | None = None,
+                 reason: str | None = None) -> None:
+        self.feature, self.extra = feature, extra
+        state = "not installed" if reason is None else "which fails to import"
+        super().__init__(f"{feature} needs {module} ({state}): pip install 'eventpose[{extra}]'",
+                         path=path, value=reason)
+        self.name = module
+
+
+def require_extra(module: str, extra: str, feature: str, *, path: str | os.PathLike | None = None) -> ModuleType:
+    """The module ``module`` (``"onnxruntime"``, ``"matplotlib.figure"``), imported; where it
+    cannot be, a :class:`MissingExtraError` saying that ``feature`` needs its package and that
+    ``pip install 'eventpose[extra]'`` installs it (with ``path``, the file being read, in front;
+    the import's own error in brackets when the module is there but fails to import).
+
+    >>> import sys
+    >>> sys.modules["some_optional"] = None  # what an absent package looks like to an import
+    >>> require_extra("some_optional", "onnx", "ONNX export")
+    Traceback (most recent call last):
+    ...
+    eventpose.errors.MissingExtraError: ONNX export needs some_optional (not installed): pip install 'eventpose[onnx]'
+    >>> del sys.modules["some_optional"]
+    """
+    try:
+        return importlib.import_module(module)
+    except ImportError as err:
+        absent = err.name is not None and (module == err.name or module.startswith(err.name + "."))
+        raise MissingExtraError(feature, module.partition(".")[0], extra, path=path,
+                                reason=None if absent else one_line(err)) from None

@@ -120,7 +120,7 @@ def test_no_faery_says_how_to_install_it(tmp_path, monkeypatch):
 
     path = write(tmp_path / "rec.raw", recording(100))
     monkeypatch.setitem(sys.modules, "faery", None)
-    expect(lambda: read_events(path), "Prophesee RAW files need faery: pip install 'eventpose[camera]'")
+    expect(lambda: read_events(path), "reading Prophesee RAW files needs faery (not installed): pip install 'eventpose[formats]'")
 
 
 def faerys_own_decode(path):

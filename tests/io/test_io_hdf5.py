@@ -435,7 +435,7 @@ def test_files_that_are_not_readable(tmp_path, monkeypatch, capsys):
     # h5py not installed
     write_dsec(tmp_path / "ok.h5", Recording(n=1000))
     monkeypatch.setitem(sys.modules, "h5py", None)
-    expect(lambda: read_events(tmp_path / "ok.h5"), "pip install 'eventpose[hdf5]'")
+    expect(lambda: read_events(tmp_path / "ok.h5"), "reading HDF5 files needs h5py (not installed): pip install 'eventpose[formats]'")
 
 
 def test_bad_poses(tmp_path):

@@ -421,7 +421,7 @@ def test_unreadable_bags(tmp_path, monkeypatch, recording):
     # rosbags not installed
     for name in [m for m in sys.modules if m == "rosbags" or m.startswith("rosbags.")]:
         monkeypatch.setitem(sys.modules, name, None)
-    expect(lambda: read_sequence(tmp_path / "x.bag"), "pip install 'eventpose[ros]'")
+    expect(lambda: read_sequence(tmp_path / "x.bag"), "reading ROS bags needs rosbags (not installed): pip install 'eventpose[formats]'")
 
 
 # -------------------------------------------------------------------------------------- cache

@@ -12,9 +12,8 @@ import pytest
 from eventpose.cli import main
 from eventpose.errors import InputError
 from eventpose.io import read_sequence
+from eventpose.data.splits import PAPER_NOVEL_SPLIT, PAPER_RANDOM_SPLIT
 from eventpose.simulate import (
-    PAPER_NOVEL_SPLIT,
-    PAPER_RANDOM_SPLIT,
     SUITE,
     EventSimulatorConfig,
     default_calibration,

@@ -19,6 +19,12 @@ import numpy as np
 from eventpose.errors import InputError
 
 SPLIT_KINDS = ("random", "novel")
+#: the Event Camera Dataset's sequences of the paper's random split (70 % / 30 % of the images
+#: drawn at random), by their folder names
+PAPER_RANDOM_SPLIT = ("shapes_rotation", "boxes_translation", "shapes_translation", "dynamic_6dof",
+                      "hdr_poster", "poster_translation")
+#: the sequences of the paper's novel split (first 70 % in time train, last 30 % test)
+PAPER_NOVEL_SPLIT = ("shapes_rotation", "shapes_translation", "shapes_6dof")
 
 
 @dataclass(frozen=True, eq=False)

@@ -18,7 +18,9 @@ deterministic pass; Monte-Carlo sampling stays a torch feature. The file carries
 description in ONNX metadata (``eventpose.*`` keys: the model, representation, sensor size,
 window length, normalisation), which :class:`eventpose.deploy.predictors.OnnxPredictor` reads back.
 
-Exporting needs the ``onnx`` extra (onnx, onnxscript, onnxruntime), imported only when used.
+Exporting needs the ``onnx`` extra (onnx, onnxscript: torch's exporter writes with it; onnxruntime
+for the check), imported only when used; without it, one
+:class:`~eventpose.errors.MissingExtraError` line naming the extra.
 """
 
 from __future__ import annotations
@@ -46,9 +48,8 @@ from eventpose.deploy.predictors import (  # the reading side of the format
     ONNX_FORMAT,
     OUTPUT_NAME,
     OnnxPredictor,
-    require_onnx,
 )
-from eventpose.errors import InputError
+from eventpose.errors import InputError, require_extra
 from eventpose.geometry import canonicalize_quaternion, quaternion_angle_deg
 from eventpose.models.inference import outputs_to_poses, time_inference
 from eventpose.progress import progress_bar
@@ -194,16 +195,26 @@ def _quiet_exporter():
             lg.setLevel(level)
 
 
+def _require_exporter(*, check: bool = False):
+    """The ``onnx`` module, once onnxscript (which torch's exporter imports) and, with ``check``,
+    onnxruntime are known to import; MissingExtraError naming the ``onnx`` extra else."""
+    onnx = require_extra("onnx", "onnx", "ONNX export")
+    require_extra("onnxscript", "onnx", "ONNX export")
+    if check:
+        require_extra("onnxruntime", "onnx", "checking an ONNX export against torch")
+    return onnx
+
+
 def supported_opsets() -> range:
     """The ONNX opsets :func:`export_onnx` writes: :data:`MIN_OPSET` up to the newest the installed
     onnx knows (torch's exporter converts its opset-18 graph up with onnx's version converter)."""
-    onnx, _ = require_onnx()
+    onnx = require_extra("onnx", "onnx", "ONNX export")
     return range(MIN_OPSET, int(onnx.defs.onnx_opset_version()) + 1)
 
 
 def _check_opset(opset) -> int:
     """``opset`` as an int; InputError naming the supported range when the exporter cannot write it."""
-    onnx, _ = require_onnx()
+    onnx = require_extra("onnx", "onnx", "ONNX export")
     opsets = supported_opsets()
     if isinstance(opset, bool) or not isinstance(opset, (int, np.integer)) or int(opset) not in opsets:
         raise InputError(f"the ONNX opset must be {opsets.start} to {opsets.stop - 1}: torch's exporter writes "
@@ -236,7 +247,7 @@ def export_onnx(
     ``opset`` must be one of :func:`supported_opsets` (InputError before anything is read, else);
     a graph the converter leaves at another opset is an InputError too, and writes nothing.
     """
-    onnx, _ = require_onnx()
+    onnx = _require_exporter(check=check)
     opset = _check_opset(opset)
     ckpt = checkpoint if isinstance(checkpoint, Checkpoint) else load_checkpoint(checkpoint)
     path = Path(path)

@@ -17,7 +17,8 @@ streaming relocalizer (:mod:`eventpose.deploy.stream`) takes either::
     predictor = load_predictor("runs/shapes/checkpoints/best.pt")   # or "shapes.onnx"
     poses = predictor.predict(images)                                # (B, 7)
 
-ONNX Runtime is imported only by :class:`OnnxPredictor` (the ``onnx`` extra), torch only by
+ONNX Runtime is imported only by :class:`OnnxPredictor` (the ``onnx`` extra: without it, one
+:class:`~eventpose.errors.MissingExtraError` line naming it), torch only by
 :class:`TorchPredictor`: relocalizing with an ONNX export needs no torch import.
 """
 
@@ -32,7 +33,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from eventpose.device import torch_device
-from eventpose.errors import InputError
+from eventpose.errors import InputError, require_extra
 from eventpose.runs.checkpoint import (
     checkpoint_sensor_shape,
     checkpoint_window_s,
@@ -42,7 +43,7 @@ from eventpose.runs.checkpoint import (
 from eventpose.runs.records import Checkpoint
 
 __all__ = ["INPUT_NAME", "ONNX_FORMAT", "OUTPUT_NAME", "OnnxPredictor", "Predictor", "TorchPredictor",
-           "load_predictor", "read_onnx_metadata", "require_onnx"]
+           "load_predictor", "read_onnx_metadata"]
 
 #: what an exported file's metadata says it is, and its graph's input and output names
 ONNX_FORMAT = "eventpose-onnx/1"
@@ -135,19 +136,14 @@ class TorchPredictor:
 
 
 # ------------------------------------------------------------------------------------ ONNX
-def require_onnx():
-    """The ``onnx`` and ``onnxruntime`` modules; ImportError naming the extra when they are missing."""
-    try:
-        import onnx
-        import onnxruntime
-    except ImportError as err:
-        raise ImportError(f"ONNX export needs the onnx extra: pip install 'eventpose[onnx]' ({err})") from None
-    return onnx, onnxruntime
+def _onnxruntime(path):
+    """The ``onnxruntime`` module; MissingExtraError naming ``path`` and the ``onnx`` extra without it."""
+    return require_extra("onnxruntime", "onnx", "running an ONNX model", path=path)
 
 
 def read_onnx_metadata(path: str | os.PathLike) -> dict:
     """The ``eventpose.*`` metadata of an exported file as plain values (keys without the prefix)."""
-    _, ort = require_onnx()
+    ort = _onnxruntime(path)
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(2, "No such file or directory", os.fspath(path))
@@ -175,7 +171,7 @@ class OnnxPredictor:
     """
 
     def __init__(self, path: str | os.PathLike, *, threads: int | None = None, providers: list[str] | None = None) -> None:
-        _, ort = require_onnx()
+        ort = _onnxruntime(path)
         self.path = Path(path)
         if not self.path.exists():
             raise FileNotFoundError(2, "No such file or directory", os.fspath(self.path))

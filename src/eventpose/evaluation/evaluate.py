@@ -13,6 +13,7 @@ RUN/eval/ (DESIGN.md, "Runs, checkpoints and reports")::
     robustness.png        median error vs % of events (Fig. 6)
     <seq>_trajectory.png  predicted vs true x, y, z and the orientation error over time
     training_curves.png   from RUN/metrics.csv, when there is one
+                          (the plots need matplotlib, the ``plots`` extra: without it a warning says so)
 
 results.json (:class:`eventpose.runs.records.Results`, made by :func:`build_results` for one
 run and for merged runs alike): {"model", "split", "run", "checkpoint", "epoch" (merged: one per
@@ -40,6 +41,7 @@ ground truth interpolated at the pose times: the same four figures.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import os
 import re
@@ -396,7 +398,8 @@ def write_evaluation(evaluation: Evaluation, out_dir: str | os.PathLike, *, plot
                      metrics_csv: str | os.PathLike | None = None) -> dict:
     """Write an evaluation's files into ``out_dir`` (see the module docstring); returns
     ``{"results_json", "table_md", "table_csv", "robustness_csv", "predictions": {seq: file},
-    "plots": [files]}``, file names relative to ``out_dir``."""
+    "plots": [files]}``, file names relative to ``out_dir``. Without matplotlib (the ``plots``
+    extra) there are no plots, and a warning says so once."""
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -420,10 +423,23 @@ def write_evaluation(evaluation: Evaluation, out_dir: str | os.PathLike, *, plot
     markdown += f"\ninference: {results['inference_ms_batch1']:.2f} ms per image (batch 1)\n"
     atomic_write_text(out / "table.md", markdown)
     atomic_write_text(out / "table.csv", format_csv(results_table(results, floors=True)))
-    if plots:
+    if plots and _can_plot():
         files["plots"] = _write_plots(evaluation, out, stems, metrics_csv)
     write_json(dataclasses.replace(evaluation.results, files=files).to_dict(), out / "results.json")
     return files
+
+
+def _can_plot() -> bool:
+    """True where matplotlib imports; else False, and a warning (once a process) naming the extra."""
+    missing = plots.missing_matplotlib()
+    if missing is not None:
+        _warn_once(f"{missing}; the tables are written without the plots")
+    return missing is None
+
+
+@functools.cache
+def _warn_once(message: str) -> None:
+    log.warning("%s", message)
 
 
 def _write_plots(evaluation: Evaluation, out: Path, stems: dict, metrics_csv) -> list[str]:

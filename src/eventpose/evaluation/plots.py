@@ -1,9 +1,11 @@
 """Figures of an evaluation, as PNG files: the paper's error box plots (Fig. 5) and robustness
 curves (Fig. 6), a predicted-vs-true trajectory, and training curves from RUN/metrics.csv.
 
-matplotlib is imported inside each function, and figures are built with
+matplotlib (the ``plots`` extra) is imported inside each function, and figures are built with
 ``matplotlib.figure.Figure`` (Agg canvas) rather than pyplot: no global backend switch, no
-figure registry to leak, nothing shown. Each file is written atomically.
+figure registry to leak, nothing shown. Each file is written atomically. Without matplotlib each
+function raises one :class:`~eventpose.errors.MissingExtraError` line naming the extra, and
+:func:`missing_matplotlib` says so beforehand (evaluate writes its tables without the plots).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from eventpose.atomic import atomic_path
+from eventpose.errors import MissingExtraError, require_extra
 from eventpose.evaluation.metrics import orientation_error_deg
 from eventpose.runs.folder import read_metrics_csv
 
@@ -21,8 +24,17 @@ _POSITION_LABEL = "position error (m)"
 _ORIENTATION_LABEL = "orientation error (deg)"
 
 
+def missing_matplotlib() -> MissingExtraError | None:
+    """None where matplotlib imports; else the error the plotting functions would raise."""
+    try:
+        require_extra("matplotlib.figure", "plots", "drawing plots")
+    except MissingExtraError as err:
+        return err
+    return None
+
+
 def _figure(width_in: float, height_in: float, **subplots):
-    from matplotlib.figure import Figure
+    Figure = require_extra("matplotlib.figure", "plots", "drawing plots").Figure
 
     fig = Figure(figsize=(width_in, height_in), layout="constrained")
     axes = fig.subplots(**subplots)

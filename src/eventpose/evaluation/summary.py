@@ -1,5 +1,5 @@
 """What `eventpose inspect` and `eventpose images` compute: a sequence's summary, a picture of a
-few event images, and all of its event images written to an .npz (numpy + cv2, no torch)."""
+few event images (OpenCV draws it), and all of its event images written to an .npz (numpy, no torch)."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from eventpose.atomic import atomic_path, atomic_write_bytes
+from eventpose.errors import require_extra
 from eventpose.data.representations import num_channels, represent, sample_size
 from eventpose.data.windows import (
     max_gap_s,
@@ -51,8 +52,9 @@ def summarize_sequence(seq: Sequence, *, motion: bool = True) -> dict:
 
 def draw_event_images(seq: Sequence, path: str | os.PathLike, *, num_images: int = 6, scale: int = 2) -> Path:
     """Draw ``num_images`` evenly spaced event images of ``seq`` side by side into a PNG
-    (white: positive, black: negative, grey: no event), each labelled with its time."""
-    import cv2
+    (white: positive, black: negative, grey: no event), each labelled with its time. Draws with
+    OpenCV (the ``simulate`` extra, or any OpenCV build): MissingExtraError without one."""
+    cv2 = require_extra("cv2", "simulate", "drawing event images", path=path)
 
     windows = sequence_windows(seq)
     if len(windows) == 0:

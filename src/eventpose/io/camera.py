@@ -1,5 +1,5 @@
-"""The event cameras' own files, decoded by faery (the ``camera`` extra, ``pip install
-'eventpose[camera]'``; LGPL-3.0, imported only when such a file is read):
+"""The event cameras' own files, decoded by faery (the ``formats`` extra, ``pip install
+'eventpose[formats]'``; LGPL-3.0, imported only when such a file is read):
 
 - **aedat4** (iniVation's DV software): the first events track; the sensor size is the track's;
 - **Prophesee RAW** (``.raw``, EVT 2.0, 2.1 and 3.0, as Metavision records): the header's
@@ -31,12 +31,11 @@ from pathlib import Path
 
 import numpy as np
 
-from eventpose.errors import InputError, one_line
+from eventpose.errors import InputError, one_line, require_extra
 from eventpose.io import cache, columns
 from eventpose.io.columns import ReadOptions
 from eventpose.types import EventArray, Sequence
 
-INSTALL_HINT = "pip install 'eventpose[camera]'"
 #: suffix -> (faery's module, what the file is called in messages)
 KINDS = {".aedat4": ("aedat", "aedat4 file"), ".raw": ("evt", "Prophesee RAW file"),
          ".dat": ("dat", "Prophesee DAT file")}
@@ -54,12 +53,7 @@ def is_camera_file(path: str | os.PathLike | object) -> bool:
 
 
 def _import_faery(path):
-    try:
-        import faery
-    except ImportError as err:
-        raise InputError(f"{KINDS[Path(path).suffix.lower()][1]}s need faery: {INSTALL_HINT} ({err})",
-                         path=path) from None
-    return faery
+    return require_extra("faery", "formats", f"reading {KINDS[Path(path).suffix.lower()][1]}s", path=path)
 
 
 class _Decoding:

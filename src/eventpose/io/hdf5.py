@@ -52,7 +52,7 @@ odometry has none, calibration keys other than kalibr's, files of another versio
 verified here. Its ``gt2evo.py`` writes the rotation of ``Cn_T_C0`` beside the translation of its
 inverse; eventpose takes both from the inverse, one rigid transform.
 
-Reading needs the ``hdf5`` extra (``pip install 'eventpose[hdf5]'``), imported only when an HDF5
+Reading needs h5py (the ``formats`` extra, ``pip install 'eventpose[formats]'``), imported only when an HDF5
 file is read. As sequences (an HDF5 file, or a folder's events.h5) the events are cached like
 events.txt's (:mod:`eventpose.io.cache`): reading 20 M events took 0.25 s uncompressed and 0.8 s
 with lzf (parsing their events.txt 0.85 s), reopening the cache 1 ms.
@@ -72,7 +72,7 @@ import numpy as np
 
 from eventpose import geometry
 from eventpose.atomic import atomic_path
-from eventpose.errors import InputError, one_line
+from eventpose.errors import InputError, one_line, require_extra
 from eventpose.io import cache, columns
 from eventpose.io.columns import ReadOptions
 from eventpose.progress import progress_bar
@@ -80,7 +80,6 @@ from eventpose.types import Calibration, EventArray, PoseArray, Sequence
 
 log = logging.getLogger(__name__)
 
-INSTALL_HINT = "pip install 'eventpose[hdf5]'"
 HDF5_SUFFIXES = (".h5", ".hdf5", ".he5", ".hdf")
 HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
 #: the names a sequence folder's HDF5 events file may have (used when it has no events.txt)
@@ -393,11 +392,7 @@ def events_time_unit(path: str | os.PathLike) -> str:
 
 
 def _import_h5py(path: str | os.PathLike):
-    try:
-        import h5py
-    except ImportError as err:
-        raise InputError(f"HDF5 files need h5py: {INSTALL_HINT} ({err})", path=path) from None
-    return h5py
+    return require_extra("h5py", "formats", "reading HDF5 files", path=path)
 
 
 @contextmanager

@@ -5,8 +5,8 @@ rpg_dvs_ros driver (ROS 1) and ROS 2 bags of the same messages, read into a
 ROS 1 bags (format 2.0, what ``rosbag record`` writes) and ROS 2 bags (a folder with
 metadata.yaml, or its .db3 or .mcap file alone; sqlite3 or MCAP storage, what ``ros2 bag record``
 writes) are read with the same topic choices and the same checks; ROS 2 messages are CDR
-(:mod:`eventpose.io.cdr` parses the event arrays). Reading needs the ``ros`` extra
-(``pip install 'eventpose[ros]'``: the pure-Python ``rosbags``), imported only when a bag is read.
+(:mod:`eventpose.io.cdr` parses the event arrays). Reading needs the pure-Python ``rosbags``
+(the ``formats`` extra, ``pip install 'eventpose[formats]'``), imported only when a bag is read.
 
 Topics (each can be named instead):
 
@@ -63,7 +63,7 @@ from pathlib import Path
 
 import numpy as np
 
-from eventpose.errors import InputError, one_line
+from eventpose.errors import InputError, one_line, require_extra
 from eventpose.io import cache, cdr, columns
 from eventpose.io.columns import ReadOptions
 from eventpose.progress import progress_bar
@@ -85,7 +85,6 @@ CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
 #: besides the events, the types whose header stamps set the dataset's time origin
 ORIGIN_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/Imu")
 TIME_ORIGINS = ("dataset", "first_event", "absolute")
-INSTALL_HINT = "pip install 'eventpose[ros]'"
 
 #: rpg_dvs_ros's definitions, for a bag that stores none
 DVS_EVENT_MSG = "uint16 x\nuint16 y\ntime ts\nbool polarity\n"
@@ -463,21 +462,10 @@ class _Dialect:
 
 
 def _import_rosbags(path: Path, *, ros2: bool = False) -> _Dialect:
-    try:
-        if ros2:
-            from rosbags.rosbag2 import Reader, ReaderError
-        else:
-            from rosbags.rosbag1 import Reader, ReaderError
-        from rosbags.typesys import (
-            Stores,
-            get_types_from_idl,
-            get_types_from_msg,
-            get_typestore,
-        )
-    except ImportError as err:
-        raise InputError(f"reading ROS bags needs the rosbags package: {INSTALL_HINT} ({err})", path=path) from None
-    store = get_typestore(Stores.ROS2_HUMBLE if ros2 else Stores.ROS1_NOETIC)
-    return _Dialect(ros2, Reader, ReaderError, store, get_types_from_msg, get_types_from_idl)
+    bags = require_extra("rosbags.rosbag2" if ros2 else "rosbags.rosbag1", "formats", "reading ROS bags", path=path)
+    typesys = require_extra("rosbags.typesys", "formats", "reading ROS bags", path=path)
+    store = typesys.get_typestore(typesys.Stores.ROS2_HUMBLE if ros2 else typesys.Stores.ROS1_NOETIC)
+    return _Dialect(ros2, bags.Reader, bags.ReaderError, store, typesys.get_types_from_msg, typesys.get_types_from_idl)
 
 
 #: what a damaged bag raises from inside rosbags besides its ReaderError (sqlite3's for a

@@ -45,7 +45,7 @@ from eventpose.data.shards import ShardSpec, prepare_shards
 from eventpose.data.splits import Split, make_split
 from eventpose.data.windows import sequence_windows
 from eventpose.device import torch_device
-from eventpose.errors import InputError
+from eventpose.errors import InputError, require_extra
 from eventpose.evaluation.metrics import pose_errors, summarize_errors
 from eventpose.models import create_model, list_models, resolve_model_args
 from eventpose.models.inference import outputs_to_poses
@@ -416,7 +416,8 @@ def restore_or_start(config: TrainConfig, sequences: list[Sequence], out: Path, 
 
 
 def _check_options(config: TrainConfig, group: ProcessGroup) -> None:
-    """InputError for GPU options where they cannot work, and for a bad number of workers."""
+    """InputError for GPU options where they cannot work, for a bad number of workers and for
+    tensorboard = true without the tensorboard package."""
     device_type = torch_device(config.device).type
     if config.compile and device_type != "cuda":
         raise InputError("compile = true needs a CUDA device (torch.compile is not used on a CPU here)",
@@ -426,6 +427,8 @@ def _check_options(config: TrainConfig, group: ProcessGroup) -> None:
                          "BatchNorm statistics are per process", path="config", value=config.device)
     if config.num_workers < 0:
         raise InputError("num_workers must be 0 or more", path="config", value=config.num_workers)
+    if config.tensorboard:
+        _summary_writer()  # before the first epoch: MissingExtraError naming the extra
 
 
 def _rank_seed(seed: int, rank: int, epoch: int = 0) -> int:
@@ -533,7 +536,7 @@ def _run_epochs(training: Training, sequences: list[Sequence], out: Path, *, pro
     config, group, data = training.config, training.group, training.data
     folder = RunFolder.of(out)
     last_path, best_path = folder.last, folder.best
-    board = _tensorboard(out) if group.is_main else None
+    board = _tensorboard(out) if config.tensorboard and group.is_main else None
     # one bar for the whole run, so its ETA is the run's
     bar = progress_bar(training.steps_per_epoch * (config.optim.epochs - training.start_epoch), unit="batch",
                        enabled=progress and group.is_main, leave=True)
@@ -626,12 +629,16 @@ def _load_matching_weights(model: torch.nn.Module, ckpt: Checkpoint) -> None:
     model.load_state_dict({**own, **take})
 
 
+def _summary_writer():
+    """torch's SummaryWriter class; MissingExtraError naming the ``tensorboard`` extra without the package."""
+    require_extra("tensorboard", "tensorboard", "tensorboard = true")
+    from torch.utils.tensorboard import SummaryWriter
+
+    return SummaryWriter
+
+
 def _tensorboard(out: Path):
-    """A TensorBoard writer into RUN/tensorboard when the tensorboard package is installed."""
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError:
-        return None
-    return SummaryWriter(log_dir=str(RunFolder.of(out).tensorboard))
+    """A TensorBoard writer into RUN/tensorboard (``tensorboard = true``)."""
+    return _summary_writer()(log_dir=str(RunFolder.of(out).tensorboard))
 
 

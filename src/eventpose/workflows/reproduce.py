@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Callable
 
 from eventpose.config import TrainConfig, default_recipe, load_config
-from eventpose.data.splits import SPLIT_KINDS
+from eventpose.data.splits import PAPER_NOVEL_SPLIT, PAPER_RANDOM_SPLIT, SPLIT_KINDS
 from eventpose.errors import InputError
 from eventpose.evaluation.evaluate import (
     evaluate_checkpoint,
@@ -28,7 +28,6 @@ from eventpose.evaluation.evaluate import (
 from eventpose.io import find_source, read_sequence
 from eventpose.runs.checkpoint import load_checkpoint
 from eventpose.runs.folder import RunFolder, find_checkpoint
-from eventpose.simulate import PAPER_NOVEL_SPLIT, PAPER_RANDOM_SPLIT
 from eventpose.training.train import check_model, train
 
 log = logging.getLogger(__name__)
