@@ -118,10 +118,9 @@ def test_plots_without_matplotlib(monkeypatch, tmp_path):
 
 
 def test_the_simulator_without_opencv(monkeypatch):
-    missing(monkeypatch, "cv2", "eventpose.simulate")
-    monkeypatch.delitem(sys.modules, "eventpose.simulate")
-    for loaded in [m for m in sys.modules if m.startswith("eventpose.simulate.")]:
-        monkeypatch.delitem(sys.modules, loaded)
+    missing(monkeypatch, "cv2")
+    for loaded in [m for m in sys.modules if m == "eventpose.simulate" or m.startswith("eventpose.simulate.")]:
+        monkeypatch.delitem(sys.modules, loaded)  # imported afresh here, put back afterwards
     expect_input_error(lambda: importlib.import_module("eventpose.simulate"),
                        "the event simulator needs cv2 (not installed): pip install 'eventpose[simulate]'")
 
