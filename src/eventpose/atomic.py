@@ -4,6 +4,12 @@ The temporary file is ``.NAME.PID-HOST.XXXXXXXX.tmp`` (HOST: a hash of the host 
 killed while it writes leaves one behind; the next atomic write into that folder (once per
 process and folder) removes those of processes of this host that have ended, and any other
 ``.NAME.*.tmp`` (an older naming, another host) untouched for :data:`STALE_TEMPORARY_AGE_S`.
+
+A command's output follows one rule (:func:`check_output`, :func:`atomic_folder`): an output
+that is there already (a file, a folder that holds anything) is refused, naming what it holds,
+unless ``force``; a folder is written whole into a temporary folder beside it (named as a
+temporary file is, swept the same way) and renamed, so it appears complete and replaces an old
+one whole: nothing of the old one is left beside the new.
 """
 
 from __future__ import annotations
@@ -14,11 +20,14 @@ import hashlib
 import logging
 import os
 import re
+import shutil
 import socket
 import tempfile
 import time
 from collections.abc import Iterable
 from pathlib import Path
+
+from eventpose.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -80,16 +89,19 @@ def remove_stale_temporaries(folder: str | os.PathLike, *, now: float | None = N
         return removed
     for entry in entries:
         name = entry.name
-        if not name.startswith(".") or not entry.is_file(follow_symlinks=False):
+        if not name.startswith("."):
             continue
         match = _TEMPORARY.match(name)
         try:
+            is_folder = entry.is_dir(follow_symlinks=False)
+            if not (entry.is_file(follow_symlinks=False) or (is_folder and match)):  # a folder: atomic_folder's
+                continue
             if match and match["host"] == _HOST:
                 stale = not _is_alive(int(match["pid"]))
             else:
                 stale = (match or _LEGACY_TEMPORARY.match(name)) and now - entry.stat().st_mtime > STALE_TEMPORARY_AGE_S
             if stale:
-                os.unlink(entry.path)
+                shutil.rmtree(entry.path) if is_folder else os.unlink(entry.path)
                 removed.append(Path(entry.path))
         except OSError:
             continue
@@ -143,3 +155,86 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     """Write ``text`` (UTF-8) to ``path`` atomically; returns ``path``."""
     return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+# -------------------------------------------------------------------------------- outputs
+def check_output(path: str | os.PathLike, *, force: bool = False, kind: str = "folder",
+                 flag: str = "--force") -> None:
+    """Refuse to write the output ``path`` over what is there: InputError naming ``path`` and what
+    it holds when it is a file or a folder that holds anything, unless ``force``. ``kind`` is
+    what the output is, "folder" or "file": a file output named like a folder (a trailing
+    ``/``, or a folder that exists) is an InputError, force or not; ``flag`` is the option the
+    message offers. Nothing is written or removed."""
+    text = os.fspath(path)
+    path = Path(path)
+    if kind == "file":
+        if text.endswith(("/", os.sep)) or path.is_dir():
+            raise InputError("is a folder: name the file to write", path=text)
+        if path.exists() and not force:
+            raise InputError(f"exists already: give {flag} to replace it, or choose another file", path=path)
+        return
+    if path.is_symlink() or (path.exists() and not path.is_dir()):
+        if not force:
+            raise InputError(f"is a file, not a folder: give {flag} to replace it, or choose another folder", path=path)
+        return
+    held = _contents(path)
+    if held and not force:
+        raise InputError(f"holds {held} already: give {flag} to replace the folder whole, or choose another",
+                         path=path)
+
+
+def _contents(folder: Path, shown: int = 4) -> str:
+    """What ``folder`` holds, a few names and a count ("" when empty or missing)."""
+    try:
+        names = sorted(os.listdir(folder))
+    except (FileNotFoundError, NotADirectoryError):
+        return ""
+    if len(names) > shown:
+        return ", ".join(names[:shown]) + f" and {len(names) - shown} more"
+    return ", ".join(names)
+
+
+@contextlib.contextmanager
+def atomic_folder(path: str | os.PathLike, *, force: bool = False, flag: str = "--force"):
+    """Yield an empty temporary folder beside the folder ``path``; on success it becomes
+    ``path``, whole, and what was there (with ``force``) is removed; on any error it is removed
+    and ``path`` is left as it was. ``path`` that holds anything already is refused first
+    (:func:`check_output`; ``flag`` in its message), and again if something appeared in it while
+    the folder was written."""
+    path = Path(path)
+    check_output(path, force=force, flag=flag)
+    with _naming(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+    _sweep_once(path.parent)
+    prefix = f".{path.name}.{os.getpid()}-{_HOST}."
+    with _naming(path):
+        tmp = Path(tempfile.mkdtemp(prefix=prefix, suffix=".tmp", dir=path.parent))
+    try:
+        os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700; give the folder the usual mode
+        yield tmp
+        with _naming(path):
+            _replace_folder(tmp, path, force=force, flag=flag, prefix=prefix)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _replace_folder(new: Path, path: Path, *, force: bool, flag: str, prefix: str) -> None:
+    """Rename the folder ``new`` to ``path``: an empty or missing ``path`` is replaced by the
+    rename itself; anything else, with ``force``, is renamed aside first, then removed."""
+    try:
+        os.rename(new, path)
+        return
+    except OSError as err:
+        if err.errno not in (errno.ENOTEMPTY, errno.EEXIST, errno.ENOTDIR, errno.EISDIR):
+            raise
+    if not force:  # it filled while the folder was written
+        check_output(path, flag=flag)
+    if path.is_symlink() or not path.is_dir():
+        path.unlink()
+        os.rename(new, path)
+        return
+    old = Path(tempfile.mkdtemp(prefix=prefix, suffix=".tmp", dir=path.parent))
+    os.replace(path, old)  # a folder onto an empty folder
+    os.rename(new, path)
+    shutil.rmtree(old, ignore_errors=True)

@@ -83,3 +83,52 @@ def test_cli_output_errors_and_a_closed_pipe_are_one_line_or_quiet(tmp_path, cap
     monkeypatch.setitem(cli.COMMANDS, "models", (cli.add_models, floods))
     assert cli.main(["models"]) == 0
     assert capsys.readouterr().err == ""
+
+
+def test_an_atomic_folder_appears_whole_refuses_a_full_target_and_replaces_it_whole(tmp_path, monkeypatch):
+    from eventpose.atomic import atomic_folder, check_output
+    from eventpose.errors import InputError
+
+    out = tmp_path / "out"
+    with atomic_folder(out) as tmp:
+        assert tmp.parent == tmp_path and tmp.name.startswith(f".out.{os.getpid()}-{atomic._HOST}.")
+        assert not out.exists()  # nothing there until it is complete
+        (tmp / "a.txt").write_text("1")
+        (tmp / "old.png").write_text("p")
+    assert sorted(p.name for p in out.iterdir()) == ["a.txt", "old.png"]
+    with pytest.raises(InputError, match=r"out: holds a.txt, old.png already: give --force"):
+        with atomic_folder(out):
+            pytest.fail("a full target is refused before anything is written")
+    with pytest.raises(RuntimeError):
+        with atomic_folder(out, force=True) as tmp:
+            (tmp / "a.txt").write_text("half")
+            raise RuntimeError("killed")
+    assert (out / "a.txt").read_text() == "1" and sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+    with atomic_folder(out, force=True) as tmp:
+        (tmp / "a.txt").write_text("2")
+    assert [p.name for p in out.iterdir()] == ["a.txt"] and (out / "a.txt").read_text() == "2"  # old.png gone
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+    (tmp_path / "empty").mkdir()
+    with atomic_folder(tmp_path / "empty") as tmp:  # an empty folder is no output to refuse
+        (tmp / "x").write_text("x")
+    assert (tmp_path / "empty" / "x").is_file()
+    # files: one that exists is refused, a name that is a folder always
+    (tmp_path / "f.npz").write_text("mine")
+    with pytest.raises(InputError, match="f.npz: exists already: give --force"):
+        check_output(tmp_path / "f.npz", kind="file")
+    check_output(tmp_path / "f.npz", kind="file", force=True)
+    for name in (f"{tmp_path / 'new'}/", str(out)):
+        with pytest.raises(InputError, match="is a folder: name the file to write"):
+            check_output(name, kind="file", force=True)
+
+
+def test_a_killed_folder_write_is_swept_by_the_next(tmp_path, monkeypatch):
+    from eventpose.atomic import atomic_folder
+
+    monkeypatch.setattr(atomic, "_swept", set())
+    dead = tmp_path / f".out.{_dead_pid()}-{atomic._HOST}.k3j2h1g0.tmp"
+    dead.mkdir()
+    (dead / "events.txt").write_text("partial")
+    with atomic_folder(tmp_path / "other") as tmp:
+        (tmp / "x").write_text("x")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["other"]

@@ -529,3 +529,31 @@ def test_a_ratio_with_nothing_to_compare_is_none_and_not_counted():
     assert "rot (- in position, 0.90 in orientation)" in extrapolation_note("novel", {"rot": ratios})
     assert extrapolation_note("novel", {"rot": {**ratios, "oracle_to_mean_orientation": None}}) is None
     assert gap_closed(1.0, 0.5, 1.0) is None and gap_closed(float("nan"), 0.5, 0.0) is None
+
+
+@pytest.mark.slow
+def test_a_re_evaluation_replaces_the_eval_folder_whole(tiny, tmp_path, capsys):
+    """evaluate A B --out cmp --max-test 50 left the full evaluation's plots and robustness.csv
+    beside the new tables: the folder is now replaced whole, and a --out folder that holds
+    anything is refused before any run is evaluated."""
+    import shutil
+
+    run = shutil.copytree(tiny[2], tmp_path / "run")
+    evaluate_run(run, fractions=FRACTIONS)  # the full evaluation (other tests rewrite the fixture's)
+    assert (run / "eval" / "robustness.csv").is_file() and (run / "eval" / "errors_boxplot.png").is_file()
+    (run / "eval" / "notes.txt").write_text("stale")
+    assert main(["evaluate", str(run), "--max-test", "5", "--fractions", "none", "--no-plots",
+                 "--out", str(tmp_path / "cmp")]) == 0
+    capsys.readouterr()
+    assert sorted(p.name for p in (run / "eval").iterdir()) == ["results.json", "table.csv", "table.md",
+                                                                 "tiny_poses.txt"]
+    assert json.loads((run / "eval" / "results.json").read_text())["max_test_windows"] == 5
+    assert not [p for p in run.iterdir() if p.name.startswith(".eval")]  # no temporary folder left
+    before = (run / "eval" / "results.json").read_bytes()
+    assert main(["evaluate", str(run), "--fractions", "none", "--no-plots", "--out", str(tmp_path / "cmp")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{tmp_path / 'cmp'}: holds comparison.csv, comparison.md already" in err[0]
+    assert "--force" in err[0] and (run / "eval" / "results.json").read_bytes() == before  # nothing evaluated
+    assert main(["evaluate", str(run), "--fractions", "none", "--no-plots", "--out", str(tmp_path / "cmp"),
+                 "--force"]) == 0
+    assert json.loads((run / "eval" / "results.json").read_text())["max_test_windows"] is None

@@ -20,6 +20,7 @@ from eventpose.simulate import (
     default_calibration,
     simulate_sequence,
     simulate_suite,
+    simulation_stamp,
     write_simulated_sequence,
 )
 from eventpose.types import Calibration
@@ -122,7 +123,7 @@ def test_suite_names_and_layout(tmp_path):
 
 @pytest.mark.slow
 def test_simulated_folders_carry_the_generator_version(tmp_path):
-    from eventpose.simulate import GENERATOR_VERSION, simulation_stamp
+    from eventpose.simulate import GENERATOR_VERSION
 
     (folder,) = simulate_suite(tmp_path, 0.03, seed=1, names=("shapes_6dof",), **SMALL)
     stamp = simulation_stamp(folder)
@@ -162,3 +163,18 @@ def test_optional_frames(tmp_path):
 
     frame = cv2.imread(str(out / "images" / "frame_00000002.png"), cv2.IMREAD_UNCHANGED)
     assert frame.shape == (36, 48) and frame.dtype == np.uint8 and frame.std() > 5
+
+
+@pytest.mark.slow
+def test_a_simulation_never_writes_over_a_folder_that_holds_anything(tmp_path):
+    (tmp_path / "rec").mkdir()
+    (tmp_path / "rec" / "events.txt").write_text("0.001 1 2 1\n")
+    with pytest.raises(InputError, match=r"rec: holds events.txt already: give --force"):
+        write_simulated_sequence(tmp_path / "rec", "shapes", "rotation", 0.03, seed=0, **SMALL)
+    assert (tmp_path / "rec" / "events.txt").read_text() == "0.001 1 2 1\n"
+    suite = simulate_suite(tmp_path / "suite", 0.03, names=("shapes_rotation",), **SMALL)
+    with pytest.raises(InputError, match="shapes_rotation: holds calib.txt, events.txt"):
+        simulate_suite(tmp_path / "suite", 0.03, names=("shapes_6dof", "shapes_rotation"), **SMALL)
+    assert sorted(p.name for p in (tmp_path / "suite").iterdir()) == ["shapes_rotation"]  # nothing simulated
+    again = simulate_suite(tmp_path / "suite", 0.03, names=("shapes_rotation",), force=True, **SMALL)
+    assert again == suite and simulation_stamp(suite[0])["duration_s"] == 0.03

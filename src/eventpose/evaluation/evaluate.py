@@ -48,7 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
-from eventpose.atomic import atomic_write_text
+from eventpose.atomic import atomic_folder, atomic_write_text
 from eventpose.data.datasets import EventWindowDataset
 from eventpose.data.representations import draw_options
 from eventpose.data.shards import ShardSpec, existing_shard
@@ -394,12 +394,18 @@ def write_poses(path: str | os.PathLike, t: np.ndarray, poses: np.ndarray) -> Pa
 
 def write_evaluation(evaluation: Evaluation, out_dir: str | os.PathLike, *, plots: bool = True,
                      metrics_csv: str | os.PathLike | None = None) -> dict:
-    """Write an evaluation's files into ``out_dir`` (see the module docstring); returns
-    ``{"results_json", "table_md", "table_csv", "robustness_csv", "predictions": {seq: file},
-    "plots": [files]}``, file names relative to ``out_dir``."""
+    """Write an evaluation's files into the folder ``out_dir`` (see the module docstring), which
+    appears whole when complete and replaces an earlier evaluation whole, so that no file of
+    the old one (plots, robustness.csv) is left beside the new
+    (:func:`eventpose.atomic.atomic_folder`); returns ``{"results_json", "table_md",
+    "table_csv", "robustness_csv", "predictions": {seq: file}, "plots": [files]}``, file names
+    relative to ``out_dir``."""
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    with atomic_folder(out_dir, force=True) as out:
+        return _write_evaluation_files(evaluation, out, plots=plots, metrics_csv=metrics_csv)
+
+
+def _write_evaluation_files(evaluation: Evaluation, out: Path, *, plots: bool, metrics_csv) -> dict:
     results = evaluation.results.to_dict()
     files: dict = {"results_json": "results.json", "table_md": "table.md", "table_csv": "table.csv",
                    "predictions": {}, "plots": []}

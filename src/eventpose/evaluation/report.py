@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from eventpose.atomic import atomic_write_text
+from eventpose.atomic import atomic_folder, atomic_write_text
 from eventpose.evaluation.floors import (
     FLOOR_LABELS,
     FLOORS,
@@ -320,6 +320,17 @@ def write_table(table: Table, *, markdown: str | os.PathLike | None = None,
     if csv_path is not None:
         written.append(atomic_write_text(csv_path, format_csv(table)))
     return written
+
+
+def write_comparison(results: list[dict], out: str | os.PathLike, *, force: bool = False) -> Path:
+    """The side-by-side table of ``results`` (:func:`compare_runs`, the floors after it in the
+    markdown) as ``out/comparison.md`` and ``out/comparison.csv``; the folder appears whole and
+    one that holds anything already is an InputError unless ``force``, which replaces it whole
+    (:func:`eventpose.atomic.atomic_folder`). Returns the markdown's path."""
+    with atomic_folder(out, force=force) as tmp:
+        write_table(compare_runs(results), markdown=tmp / "comparison.md", csv_path=tmp / "comparison.csv",
+                    more=(floors_table(results),))
+    return Path(out) / "comparison.md"
 
 
 def write_json(obj, path: str | os.PathLike) -> Path:

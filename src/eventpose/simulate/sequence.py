@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from eventpose.atomic import atomic_folder, check_output
 from eventpose.errors import InputError
 from eventpose.io import write_sequence
 from eventpose.simulate.esim import (
@@ -129,22 +130,28 @@ def simulate_scene_events(scene: Scene, trajectory: Trajectory, calibration: Cal
 
 def write_simulated_sequence(out: str | os.PathLike, scene: str, motion: str, duration_s: float, seed: int,
                              rate_hz: float = 200.0, *, frames_hz: float | None = None, progress: bool = False,
-                             **kwargs) -> Path:
+                             force: bool = False, **kwargs) -> Path:
     """:func:`simulate_sequence`, written to folder ``out`` (events.txt, groundtruth.txt,
     calib.txt, via :func:`eventpose.io.write_sequence`); with ``frames_hz`` also intensity frames
     like the DAVIS's APS (images.txt ``t images/frame_XXXXXXXX.png``, 8-bit gamma-encoded PNGs).
-    ``kwargs`` go to :func:`simulate_sequence`. Returns the folder."""
+    ``kwargs`` go to :func:`simulate_sequence`. Returns the folder.
 
-    seq = simulate_sequence(scene, motion, duration_s, seed, rate_hz, progress=progress, **kwargs)
-    # events.txt carries no sensor size; a non-default one goes into a "width height" first line
-    header = (seq.width, seq.height) != (DEFAULT_WIDTH, DEFAULT_HEIGHT)
-    path = Path(write_sequence(out, seq, write_header=header))
-    _write_stamp(path, {"scene": scene, "motion": motion, "duration_s": float(duration_s), "seed": int(seed),
-                        "rate_hz": float(rate_hz), "scene_seed": kwargs.get("scene_seed"),
-                        "width": seq.width, "height": seq.height})
-    if frames_hz is not None:
-        write_frames(path, scene, motion, duration_s, seed, frames_hz, width=seq.width, height=seq.height,
-                     calibration=seq.calibration, scene_seed=kwargs.get("scene_seed"))
+    The folder appears whole when it is complete (:func:`eventpose.atomic.atomic_folder`); one
+    that holds anything already (a recording, an earlier simulation) is an InputError before
+    anything is simulated, unless ``force``, which replaces it whole."""
+
+    with atomic_folder(out, force=force) as tmp:
+        seq = simulate_sequence(scene, motion, duration_s, seed, rate_hz, progress=progress, **kwargs)
+        # events.txt carries no sensor size; a non-default one goes into a "width height" first line
+        header = (seq.width, seq.height) != (DEFAULT_WIDTH, DEFAULT_HEIGHT)
+        write_sequence(tmp, seq, write_header=header)
+        _write_stamp(tmp, {"scene": scene, "motion": motion, "duration_s": float(duration_s), "seed": int(seed),
+                           "rate_hz": float(rate_hz), "scene_seed": kwargs.get("scene_seed"),
+                           "width": seq.width, "height": seq.height})
+        if frames_hz is not None:
+            write_frames(tmp, scene, motion, duration_s, seed, frames_hz, width=seq.width, height=seq.height,
+                         calibration=seq.calibration, scene_seed=kwargs.get("scene_seed"))
+    path = Path(out)
     log.info("wrote %s: %d events, %d poses", path, len(seq.events), len(seq.poses))
     return path
 
@@ -215,17 +222,22 @@ SUITE_DURATION_S = 60.0
 
 def simulate_suite(out: str | os.PathLike, duration_s: float = SUITE_DURATION_S, seed: int = 0,
                    progress: bool = False, names: tuple[str, ...] | None = None, jobs: int = 1,
-                   **kwargs) -> list[Path]:
+                   force: bool = False, **kwargs) -> list[Path]:
     """Write the archetypes of the paper's experiments (:data:`SUITE`, or the subset ``names``),
     each into ``out/NAME`` like the dataset's folders. Sequences of one scene share its textures
     (``scene_seed`` = ``seed``); their trajectories, thresholds and noise differ. ``jobs`` > 1
     simulates that many sequences at once in worker processes (the result is the same). Returns
-    the folders, in the order of ``names``."""
+    the folders, in the order of ``names``. A member's folder that holds anything already is an
+    InputError before any is simulated, unless ``force``, which replaces each whole
+    (:func:`write_simulated_sequence`)."""
     names = tuple(SUITE) if names is None else tuple(names)
     unknown = [n for n in names if n not in SUITE]
     if unknown:
         raise InputError(f"unknown suite sequence; choose from {', '.join(SUITE)}", value=unknown[0])
     tasks = [(Path(out) / name, *SUITE[name], duration_s, suite_seed(seed, name), seed, name) for name in names]
+    for task in tasks:
+        check_output(task[0], force=force)
+    kwargs["force"] = force
     if jobs <= 1 or len(tasks) <= 1:
         return [_simulate_suite_member(task, progress, kwargs) for task in tasks]
     import multiprocessing
