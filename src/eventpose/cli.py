@@ -4,8 +4,10 @@ Each subcommand has ``add_<name>(subparsers)`` that declares its arguments and a
 that makes the one library call and prints. Heavy modules (torch, matplotlib) are imported inside
 the ``run_`` functions, so ``eventpose --help``, ``inspect`` and ``images`` start fast.
 
-Bad input becomes one line on stderr, ``eventpose: error: FILE:LINE: what is wrong (value)``, and
-exit status 2; never a traceback.
+Bad input (:class:`~eventpose.errors.InputError`, an OSError of a file) becomes one line on
+stderr, ``eventpose: error: FILE:LINE: what is wrong (value)``, and exit status 2; never a
+traceback. Any other exception is a bug and says so, on one line, with exit status 1 (``-v``:
+its traceback).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from eventpose.config import (
 )
 from eventpose.data.representations import REPRESENTATIONS
 from eventpose.data.splits import SPLIT_KINDS
-from eventpose.errors import InputError, printable
+from eventpose.errors import InputError, one_line, printable
 
 log = logging.getLogger("eventpose")
 
@@ -38,7 +40,8 @@ def add_inspect(sub) -> None:
     p.add_argument("seq", help="sequence folder or .zip in the Event Camera Dataset layout, a ROS 1 or 2 bag, an HDF5 "
                                 "file (DSEC, Prophesee, MVSEC, ...), or an aedat4, Prophesee RAW or DAT file")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.add_argument("--png", metavar="FILE", help="also draw a few event images into FILE")
+    p.add_argument("--png", metavar="FILE", help="also draw a few event images into FILE (without ground truth: "
+                                                 "windows of 5 ms)")
     _add_reader_options(p)
     _add_groundtruth_option(p)
 
@@ -62,6 +65,8 @@ def run_inspect(args) -> int:
             print("motion (ground truth):")
             for label, text in format_statistics(motion):
                 print(f"  {label}: {text}")
+        if seq.poses is None:
+            print(f"{'ground truth':>18}: none (events only; --groundtruth FILE pairs a trajectory recorded apart)")
         if args.png:
             print(f"{'png':>18}: {args.png}")
     return 0
@@ -75,15 +80,24 @@ def add_images(sub) -> None:
     p.add_argument("--out", required=True, metavar="FILE.npz")
     p.add_argument("--fraction", type=float, default=1.0, help="keep the last F of each window's events")
     p.add_argument("--representation", default="polarity", choices=sorted(REPRESENTATIONS))
+    p.add_argument("--window-ms", type=float, metavar="MS",
+                   help="a sequence without ground truth (a camera's recording): windows of MS from its first event "
+                        "(with ground truth, the windows lie between its stamps)")
+    _add_force_option(p, "replace FILE.npz when it exists")
     _add_reader_options(p)
     _add_groundtruth_option(p)
 
 
 def run_images(args) -> int:
+    from eventpose.atomic import check_output
     from eventpose.evaluation.summary import write_images_npz
 
+    check_output(args.out, force=args.force, kind="file")  # before the sequence is read
+    if args.window_ms is not None and not args.window_ms > 0:
+        raise InputError("--window-ms must be positive", path="command line", value=args.window_ms)
     seq = _read_sequence(args)
-    n = write_images_npz(seq, args.out, fraction=args.fraction, representation=args.representation)
+    n = write_images_npz(seq, args.out, fraction=args.fraction, representation=args.representation,
+                         force=args.force, window_s=None if args.window_ms is None else args.window_ms / 1e3)
     print(f"wrote {n} images to {args.out}")
     return 0
 
@@ -100,6 +114,7 @@ def add_simulate(sub) -> None:
     p.add_argument("--rate", type=float, default=200.0, help="ground-truth rate in Hz")
     p.add_argument("--frames", type=float, default=None, metavar="HZ",
                    help="also write intensity frames at HZ (images.txt + images/)")
+    _add_force_option(p, "replace OUT whole when it holds anything (a recording, an earlier simulation)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -107,7 +122,7 @@ def run_simulate(args) -> int:
     from eventpose.simulate import write_simulated_sequence
 
     out = write_simulated_sequence(args.out, args.scene, args.motion, args.duration, args.seed, args.rate,
-                                   frames_hz=args.frames, progress=not args.no_progress)
+                                   frames_hz=args.frames, progress=not args.no_progress, force=args.force)
     print(f"wrote {args.scene}/{args.motion}, {args.duration:g} s: {out}")
     return 0
 
@@ -119,6 +134,7 @@ def add_simulate_suite(sub) -> None:
     p.add_argument("--duration", type=float, default=60.0, help="seconds per sequence (default 60, as the dataset)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--jobs", type=int, default=1, help="sequences simulated at once in worker processes")
+    _add_force_option(p, "replace each OUT/NAME whole when it holds anything (an earlier suite)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -128,7 +144,7 @@ def run_simulate_suite(args) -> int:
     if args.jobs < 1:
         raise InputError("--jobs must be at least 1", value=args.jobs)
     for folder in simulate_suite(args.out, args.duration, args.seed, progress=not args.no_progress and args.jobs == 1,
-                                 jobs=args.jobs):
+                                 jobs=args.jobs, force=args.force):
         print(f"wrote {folder}")
     return 0
 
@@ -374,7 +390,9 @@ def add_evaluate(sub) -> None:
     p.add_argument("--no-plots", action="store_true", help="write the tables and results.json only")
     p.add_argument("--max-test", type=int, default=None, metavar="N",
                    help="score at most N test windows per sequence, evenly spaced (model and floors alike)")
-    p.add_argument("--out", metavar="DIR", help="also write the side-by-side table as DIR/comparison.md and .csv")
+    p.add_argument("--out", metavar="DIR", help="also write the side-by-side table as DIR/comparison.md and .csv "
+                                                "(each run's evaluation replaces RUN/eval whole)")
+    _add_force_option(p, "replace --out DIR whole when it holds anything")
     p.add_argument("--progress", action="store_true", help="show a progress bar")
     p.add_argument("--groundtruth", nargs="+", metavar="GT.txt",
                    help="separate ground-truth files (TUM: t px py pz qx qy qz qw; an HDF5 file's poses; a ROS bag's "
@@ -398,14 +416,12 @@ def _parse_fractions(text: str | None):
 
 
 def run_evaluate(args) -> int:
+    from eventpose.atomic import check_output
     from eventpose.evaluation.evaluate import evaluate_run
-    from eventpose.evaluation.report import (
-        compare_runs,
-        floors_table,
-        format_text,
-        write_table,
-    )
+    from eventpose.evaluation.report import compare_runs, floors_table, format_text, write_comparison
 
+    if args.out:
+        check_output(args.out, force=args.force)  # before any run is evaluated
     fractions = _parse_fractions(args.fractions)
     results = [evaluate_run(run, data=args.data, fractions=fractions, device=args.device,
                             mc_samples=args.mc_samples, batch_size=args.batch_size, plots=not args.no_plots,
@@ -414,9 +430,7 @@ def run_evaluate(args) -> int:
                for run in args.runs]
     table = compare_runs(results)
     floors = floors_table(results)
-    if args.out:
-        out = Path(args.out)
-        write_table(table, markdown=out / "comparison.md", csv_path=out / "comparison.csv", more=(floors,))
+    comparison = write_comparison(results, args.out, force=args.force) if args.out else None
     if args.json:
         print(json.dumps(results[0] if len(results) == 1 else results, indent=2))
         return 0
@@ -429,8 +443,8 @@ def run_evaluate(args) -> int:
         print(f"  {eval_dir / 'results.json'}")
         for name in r["files"]["plots"]:
             print(f"  {eval_dir / name}")
-    if args.out:
-        print(f"\n{Path(args.out) / 'comparison.md'}")
+    if comparison is not None:
+        print(f"\n{comparison}")
     return 0
 
 
@@ -536,6 +550,7 @@ def add_export(sub) -> None:
 
 def run_export(args) -> int:
     from eventpose.deploy.export import DEFAULT_OPSET, export_onnx
+    from eventpose.deploy.predictors import INPUT_NAME, OUTPUT_NAME
 
     if args.check_samples < 1:
         raise InputError("--check-samples must be at least 1", value=args.check_samples)
@@ -545,11 +560,12 @@ def run_export(args) -> int:
     if args.json:
         print(json.dumps(report.to_dict(), indent=2))
         return 0
-    c, h, w = report.input_shape
+    shape = ", ".join(map(str, report.input_shape))  # (C, H, W) of an event image, (C, N) of a point set
+    samples = "point sets" if len(report.input_shape) == 2 else "event images"
     print(f"{report.path}: {report.model}, {report.size_bytes / 2**20:.1f} MiB, opset {report.opset}, "
-          f"input event_images (batch, {c}, {h}, {w}) -> poses (batch, 7), {report.export_s:.1f} s")
+          f"input {INPUT_NAME} (batch, {shape}) -> {OUTPUT_NAME} (batch, 7), {report.export_s:.1f} s")
     if report.checked:
-        print(f"parity on {report.check_samples} event images: position {report.max_position_diff_m:.2g} m, "
+        print(f"parity on {report.check_samples} {samples}: position {report.max_position_diff_m:.2g} m, "
               f"orientation {report.max_orientation_diff_deg:.2g} deg; batch 1: onnxruntime "
               f"{report.onnxruntime_ms:.2f} ms, torch {report.torch_ms:.2f} ms")
     return 0
@@ -568,6 +584,7 @@ def add_convert(sub) -> None:
     p.add_argument("--compression", choices=("lzf", "gzip", "none"), default="lzf",
                    help="HDF5 only: lzf (default: fast, about a third of none's size), gzip (a little smaller, "
                         "slower) or none (largest, fastest to read)")
+    _add_force_option(p, "replace --out when it exists (a folder: whole)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_reader_options(p)
     _add_groundtruth_option(p)
@@ -583,7 +600,7 @@ def run_convert(args) -> int:
     result = convert(args.source, args.out, sensor_size=tuple(args.sensor_size) if args.sensor_size else None,
                      sort=args.sort, use_cache=not args.no_cache, compression=args.compression,
                      progress=not args.no_progress and sys.stderr.isatty(), groundtruth=args.groundtruth,
-                     groundtruth_topic=_groundtruth_topic(args))
+                     groundtruth_topic=_groundtruth_topic(args), force=args.force)
     poses = f", {result.num_poses} poses" if result.num_poses else ""
     form = args.compression if result.path.suffix.lower() in HDF5_SUFFIXES else "text"
     print(f"wrote {result.num_events} events ({result.width} x {result.height}, t in {result.time_unit}){poses} to "
@@ -632,6 +649,11 @@ COMMANDS = {
 
 
 # ------------------------------------------------------------------------------------- plumbing
+def _add_force_option(p, what: str) -> None:
+    """``--force``: write over an output that is there already (see :func:`eventpose.atomic.check_output`)."""
+    p.add_argument("--force", action="store_true", help=what)
+
+
 def _add_reader_options(p) -> None:
     p.add_argument("--sensor-size", nargs=2, type=int, metavar=("WIDTH", "HEIGHT"), default=None,
                    help="sensor size if events.txt has no 'width height' first line (default 240 180)")
@@ -696,9 +718,11 @@ def _read_sequences(args) -> list:
 
 
 def _read_sequence(args):
-    from eventpose.io import read_sequence
+    """``args.seq`` read with the reader options, its ground truth optional (inspect and images
+    take a camera's recording or an events.txt alone)."""
+    from eventpose.io import read_event_source
 
-    return read_sequence(
+    return read_event_source(
         args.seq,
         sensor_size=tuple(args.sensor_size) if args.sensor_size else None,
         sort=args.sort,
@@ -751,16 +775,15 @@ def main(argv: list[str] | None = None) -> int:
         name = err.filename if getattr(err, "filename", None) else ""
         print(printable(f"eventpose: error: {name}: {err.strerror or err}"), file=sys.stderr)
         return 2
-    except ValueError as err:
-        # the library raises ValueError for values it cannot take (an unknown model, a bad
-        # fraction, events outside the sensor); with -v the traceback is shown as well
-        if args.verbose:
-            raise
-        print(f"eventpose: error: {err}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print("eventpose: interrupted", file=sys.stderr)
         return 130
+    except Exception as err:  # not bad input: a bug of eventpose's (or of a library beneath it)
+        if args.verbose:
+            raise
+        print(printable(f"eventpose: internal error (a bug, not bad input): {type(err).__name__}: {one_line(err)} "
+                        "(-v shows the traceback)"), file=sys.stderr)
+        return 1
 
 
 def _is_main_process() -> bool:

@@ -55,9 +55,9 @@ def test_images_npz_contract(seq_dir, tmp_path, tiny_sequence):
     assert set(np.unique(z["images"])) <= {0.0, 0.5, 1.0}
     assert z["poses"].shape == (40, 7) and (z["poses"][:, 6] >= 0).all()
     np.testing.assert_allclose(z["t"], tiny_sequence.poses.t[1:])
-    assert main(["images", str(seq_dir), "--out", str(out), "--representation", "voxel"]) == 0
+    assert main(["images", str(seq_dir), "--out", str(out), "--representation", "voxel", "--force"]) == 0
     assert np.load(out)["images"].shape == (40, 5, 18, 24)
-    assert main(["images", str(seq_dir), "--out", str(out), "--representation", "points"]) == 0
+    assert main(["images", str(seq_dir), "--out", str(out), "--representation", "points", "--force"]) == 0
     assert np.load(out)["images"].shape == (40, 4, 1024)
 
 
@@ -219,3 +219,137 @@ def test_a_bad_value_in_a_config_file_names_the_file(seq_dir, tmp_path, trained,
     path.write_text("threads = \"x\"\n")
     assert main(["train", "--data", str(seq_dir), "--out", str(tmp_path / "run"), "--config", str(path)]) == 2
     assert capsys.readouterr().err.strip() == f'eventpose: error: {path}: threads must be an integer or left out ("x")'
+
+
+# ----------------------------------------------------------------------- outputs that are there
+def _one_error_line(capsys) -> str:
+    """The one error line on stderr, the last (train says its recipe first)."""
+    err = capsys.readouterr().err.strip().splitlines()
+    assert [line for line in err if "error" in line] == err[-1:] and err[-1].startswith("eventpose: error: "), err
+    return err[-1]
+
+
+def test_simulate_onto_a_recording_is_refused_and_leaves_it_as_it_was(seq_dir, capsys):
+    before = {p.name: p.read_bytes() for p in seq_dir.iterdir()}
+    assert main(["simulate", str(seq_dir), "--duration", "0.03", "--no-progress"]) == 2
+    line = _one_error_line(capsys)
+    assert f"{seq_dir}: holds " in line and "events.txt" in line and "groundtruth.txt" in line and "--force" in line
+    assert {p.name: p.read_bytes() for p in seq_dir.iterdir()} == before
+
+
+def test_simulate_suite_onto_an_existing_suite_is_refused_before_simulating(tmp_path, capsys):
+    member = tmp_path / "suite" / "shapes_6dof"
+    member.mkdir(parents=True)
+    (member / "events.txt").write_text("0.001 1 2 1\n")
+    assert main(["simulate-suite", str(tmp_path / "suite"), "--duration", "0.03", "--no-progress"]) == 2
+    line = _one_error_line(capsys)
+    assert f"{member}: holds events.txt" in line and "--force" in line
+    assert sorted(p.name for p in (tmp_path / "suite").iterdir()) == ["shapes_6dof"]  # none simulated
+
+
+@pytest.mark.slow
+def test_simulate_force_replaces_the_folder_whole(seq_dir, capsys):
+    (seq_dir / "notes.txt").write_text("mine")
+    assert main(["simulate", str(seq_dir), "--duration", "0.03", "--no-progress", "--force"]) == 0
+    assert sorted(p.name for p in seq_dir.iterdir()) == ["calib.txt", "events.txt", "groundtruth.txt",
+                                                          "simulation.json"]
+    assert not [p for p in seq_dir.parent.iterdir() if p.name.startswith(".")]  # no temporary folder left
+
+
+def test_images_into_a_folder_or_over_a_file_is_refused(seq_dir, tmp_path, capsys):
+    folder = tmp_path / "out"
+    assert main(["images", str(seq_dir), "--out", f"{folder}/"]) == 2  # was a file named like the folder
+    assert f"{folder}/: is a folder: name the file to write" in _one_error_line(capsys)
+    assert not folder.exists()
+    folder.mkdir()
+    assert main(["images", str(seq_dir), "--out", str(folder)]) == 2
+    assert "is a folder" in _one_error_line(capsys)
+    out = tmp_path / "im.npz"
+    out.write_bytes(b"mine")
+    assert main(["images", str(seq_dir), "--out", str(out)]) == 2
+    assert f"{out}: exists already: give --force to replace it" in _one_error_line(capsys)
+    assert out.read_bytes() == b"mine"
+    assert main(["images", str(seq_dir), "--out", str(out), "--force"]) == 0
+    assert np.load(out)["images"].shape == (40, 18, 24)
+
+
+def test_convert_into_a_folder_that_holds_files_is_refused(seq_dir, tmp_path, capsys):
+    out = tmp_path / "text"
+    out.mkdir()
+    (out / "groundtruth.txt").write_text("0 0 0 0 0 0 0 1\n")
+    events_only = tmp_path / "events.txt"
+    events_only.write_text((seq_dir / "events.txt").read_text())
+    assert main(["convert", str(events_only), "--out", str(out), "--no-progress"]) == 2
+    assert f"{out}: holds groundtruth.txt already" in _one_error_line(capsys)
+    assert main(["convert", str(events_only), "--out", str(out), "--no-progress", "--force"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["events.txt"]  # the old ground truth went with the folder
+
+
+def test_zero_epochs_is_one_line(seq_dir, tmp_path, capsys):
+    assert main(["train", "--data", str(seq_dir), "--out", str(tmp_path / "run"), "--epochs", "0"]) == 2
+    assert _one_error_line(capsys).endswith("command line: optim.epochs must be at least 1 (0)")
+    assert not (tmp_path / "run").exists()
+
+
+# ----------------------------------------------------------------------------- events alone
+@pytest.fixture
+def events_only(seq_dir):
+    """The tiny sequence's folder without its ground truth (a camera's recording)."""
+    (seq_dir / "groundtruth.txt").unlink()
+    return seq_dir
+
+
+@pytest.mark.parametrize("bare", [False, True], ids=["folder", "events.txt"])
+def test_inspect_reads_events_alone(events_only, capsys, bare):
+    source = events_only / "events.txt" if bare else events_only
+    assert main(["inspect", str(source), "--json", "--no-cache"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["num_events"] == 40 * 50 and info["num_poses"] == 0 and info["motion"] is None
+    assert (info["width"], info["height"]) == (24, 18)
+    assert main(["inspect", str(source), "--no-cache"]) == 0
+    assert "ground truth: none (events only; --groundtruth FILE pairs a trajectory" in capsys.readouterr().out
+
+
+def test_inspect_png_of_events_alone(events_only, tmp_path):
+    assert main(["inspect", str(events_only), "--png", str(tmp_path / "v.png")]) == 0
+    assert (tmp_path / "v.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_images_of_events_alone_take_a_window_duration(events_only, tmp_path, capsys, tiny_sequence):
+    out = tmp_path / "im.npz"
+    assert main(["images", str(events_only), "--out", str(out)]) == 2
+    line = _one_error_line(capsys)
+    assert "no ground truth" in line and "--window-ms MS" in line and "--groundtruth FILE" in line
+    assert main(["images", str(events_only), "--out", str(out), "--window-ms", "10"]) == 0
+    z = np.load(out)
+    assert sorted(z.files) == ["images", "t"] and z["images"].shape == (20, 18, 24)  # 0.2 s of events, 10 ms each
+    np.testing.assert_allclose(z["t"], 0.01 * np.arange(1, 21))
+    assert main(["images", str(events_only), "--out", str(out), "--window-ms", "0", "--force"]) == 2
+    assert "--window-ms must be positive (0.0)" in _one_error_line(capsys)
+    (events_only / "groundtruth.txt").write_text("".join(
+        f"{float(t)!r} 0 0 0 0 0 0 1\n" for t in tiny_sequence.poses.t))
+    assert main(["images", str(events_only), "--out", str(out), "--window-ms", "10", "--force"]) == 2
+    assert "--window-ms cuts the windows of a sequence without ground truth" in _one_error_line(capsys)
+
+
+def test_train_on_events_alone_names_the_flag(events_only, tmp_path, trained, capsys):
+    assert main(["train", "--data", str(events_only), "--out", str(tmp_path / "run")]) == 2
+    line = _one_error_line(capsys)
+    assert "missing groundtruth.txt (--groundtruth FILE pairs a trajectory recorded apart)" in line
+    assert "require_groundtruth" not in line
+
+
+# ------------------------------------------------------------------------ internal errors
+def test_an_internal_error_says_it_is_one_and_v_shows_the_traceback(seq_dir, monkeypatch, capsys):
+    from eventpose.evaluation import summary
+
+    def broken(seq, **kwargs):
+        raise ValueError("not enough values to unpack (expected 3, got 2)")
+
+    monkeypatch.setattr(summary, "summarize_sequence", broken)
+    assert main(["inspect", str(seq_dir)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["eventpose: internal error (a bug, not bad input): ValueError: not enough values to unpack "
+                   "(expected 3, got 2) (-v shows the traceback)"]
+    with pytest.raises(ValueError, match="not enough values"):
+        main(["-v", "inspect", str(seq_dir)])

@@ -66,7 +66,7 @@ def test_as_a_sequence_with_groundtruth_cached_and_converted_exactly(tmp_path, c
     poses = seq.poses
     tum.write_text("".join(" ".join(repr(float(v)) for v in (t + 5.0, *p, *q)) + "\n"
                            for t, p, q in zip(poses.t, poses.position, poses.quaternion)))
-    expect(lambda: read_sequence(path), "no ground truth: a aedat4 file holds events only", "--groundtruth")
+    expect(lambda: read_sequence(path), "no ground truth: the aedat4 file holds events only", "--groundtruth")
     paired = read_sequence(path, groundtruth=tum)
     assert_events(paired.events, ev)
     assert len(paired.poses) == 41 and (paired.width, paired.height) == (640, 480)

@@ -100,7 +100,11 @@ def test_output_folder_checks(source, tmp_path, capsys):
     out = tmp_path / "stale"
     out.mkdir()
     (out / "groundtruth.txt").write_text("0 0 0 0 0 0 0 1\n")
-    expect(lambda: convert(events_only, out), str(out), "holds a groundtruth.txt and the source has none")
+    expect(lambda: convert(events_only, out), str(out), "holds groundtruth.txt already", "--force")
+    convert(events_only, out, force=True)  # replaced whole: no stale groundtruth.txt read back as the source's
+    assert sorted(p.name for p in out.iterdir()) == ["events.txt"]
+    assert read_sequence(out, require_groundtruth=False, use_cache=False).poses is None
+    expect(lambda: convert(path, tmp_path / "ev.h5"), "ev.h5: exists already", "--force")
     (tmp_path / "file").write_text("x")
     assert main(["convert", str(path), "--out", str(tmp_path / "file"), "--no-progress"]) == 2
     assert "--out must be a folder" in capsys.readouterr().err

@@ -215,7 +215,7 @@ def test_same_as_the_ecd_folder(tmp_path):
     assert from_h5.calibration is None
     # without poses it is an events-only sequence
     bare = write_ns_h5(tmp_path / "bare.h5", seq.events, (seq.width, seq.height))
-    expect(lambda: read_sequence(bare), "bare.h5: no ground truth: no dataset poses", "require_groundtruth=False")
+    expect(lambda: read_sequence(bare), "bare.h5: no ground truth: no dataset poses", "--groundtruth FILE")
     assert read_sequence(bare, require_groundtruth=False).poses is None
 
 

@@ -357,7 +357,7 @@ def test_topics(tmp_path, recording):
            "/optitrack/davis (geometry_msgs/PoseStamped)", "/dvs/camera_info (sensor_msgs/CameraInfo)")
     rec = Recording(num_messages=2, per_message=20)
     no_poses = write_bag(tmp_path / "events.bag", messages_of(rec, poses=False, sensors=False))
-    expect(lambda: read_sequence(no_poses), "no ground-truth topic", "require_groundtruth=False")
+    expect(lambda: read_sequence(no_poses), "no ground-truth topic", "--groundtruth FILE")
     seq = read_sequence(no_poses, require_groundtruth=False)
     assert seq.poses is None and len(seq.events) == 40
     both = write_bag(tmp_path / "both.bag", messages_of(rec, sensors=False))

@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
+from eventpose.errors import InputError
 from eventpose.geometry import interpolate_poses
 
 if TYPE_CHECKING:
@@ -97,7 +98,7 @@ def windows_fixed_duration(event_t: np.ndarray, duration_s: float, *, stamp_t: n
     """
     del stamp_t
     if duration_s <= 0:
-        raise ValueError(f"window duration must be positive ({duration_s})")
+        raise InputError("window duration must be positive", value=duration_s)
     event_t = np.asarray(event_t)
     if len(event_t) == 0:
         return _empty_windows()
@@ -137,7 +138,7 @@ def windows_fixed_count(event_t: np.ndarray, count: int) -> Windows:
     window), t_end the time of its last event; ``label_index`` is -1.
     """
     if count <= 0:
-        raise ValueError(f"events per window must be positive ({count})")
+        raise InputError("events per window must be positive", value=count)
     event_t = np.asarray(event_t)
     num = len(event_t) // count
     start = np.arange(num, dtype=np.int64) * count
@@ -155,7 +156,7 @@ def select_fraction(windows: Windows, fraction: float) -> Windows:
     [8, 13]
     """
     if not 0.0 <= fraction <= 1.0:
-        raise ValueError(f"fraction must lie in [0, 1] ({fraction})")
+        raise InputError("fraction must lie in [0, 1]", value=fraction)
     if fraction == 1.0:
         return windows
     n = windows.stop - windows.start

@@ -97,10 +97,11 @@ class TorchPredictor:
         mc_samples = int(mc_samples or 0)
         if mc_samples:
             if mc_samples < 2:
-                raise ValueError(f"Monte-Carlo sampling needs at least 2 samples ({mc_samples}); "
-                                 "0 is one deterministic pass")
+                raise InputError("Monte-Carlo sampling needs at least 2 samples; 0 is one deterministic pass",
+                                 value=mc_samples)
             if not has_mc_dropout(self.model):
-                raise ValueError(f"{self.model_name} has no Monte-Carlo dropout to sample (bayesian-posenet has)")
+                raise InputError(f"{self.model_name} has no Monte-Carlo dropout to sample (bayesian-posenet has)",
+                                 path=ckpt.path)
         self.mc_samples = mc_samples
         self.seed = int(seed)
         self.num_predicted = 0

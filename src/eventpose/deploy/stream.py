@@ -186,10 +186,10 @@ class Relocalizer:
         t = events.t
         if np.any(t[1:] < t[:-1]):
             row = int(np.flatnonzero(t[1:] < t[:-1])[0]) + 1
-            raise ValueError(f"event times go backwards within a chunk (event {row}: {float(t[row])!r} s "
+            raise InputError(f"event times go backwards within a chunk (event {row}: {float(t[row])!r} s "
                              f"after {float(t[row - 1])!r} s)")
         if self.t_last is not None and t[0] < self.t_last:
-            raise ValueError(f"event times go backwards across chunks ({float(t[0])!r} s after {self.t_last!r} s)")
+            raise InputError(f"event times go backwards across chunks ({float(t[0])!r} s after {self.t_last!r} s)")
         if self.t_first is None:
             self.t_first = float(t[0])
         self.t_last = float(t[-1])

@@ -1,5 +1,7 @@
 """What `eventpose inspect` and `eventpose images` compute: a sequence's summary, a picture of a
-few event images, and all of its event images written to an .npz (numpy + cv2, no torch)."""
+few event images, and all of its event images written to an .npz (numpy + cv2, no torch). A
+sequence without ground truth (a camera's recording) is summarised and drawn as well: its
+images are windows of a fixed duration."""
 
 from __future__ import annotations
 
@@ -9,18 +11,22 @@ from pathlib import Path
 
 import numpy as np
 
-from eventpose.atomic import atomic_path, atomic_write_bytes
+from eventpose.atomic import atomic_path, atomic_write_bytes, check_output
 from eventpose.data.representations import num_channels, represent, sample_size
 from eventpose.data.windows import (
+    Windows,
     max_gap_s,
     select_fraction,
     sequence_windows,
     window_labels,
+    windows_fixed_duration,
 )
+from eventpose.errors import InputError
 from eventpose.evaluation.motion import motion_statistics
+from eventpose.runs.checkpoint import DEFAULT_WINDOW_S
 from eventpose.types import Sequence
 
-__all__ = ["draw_event_images", "summarize_sequence", "write_images_npz"]
+__all__ = ["draw_event_images", "image_windows", "summarize_sequence", "write_images_npz"]
 
 
 def summarize_sequence(seq: Sequence, *, motion: bool = True) -> dict:
@@ -49,14 +55,33 @@ def summarize_sequence(seq: Sequence, *, motion: bool = True) -> dict:
     return summary
 
 
-def draw_event_images(seq: Sequence, path: str | os.PathLike, *, num_images: int = 6, scale: int = 2) -> Path:
+def image_windows(seq: Sequence, window_s: float | None = None, *, flag: str = "--window-ms") -> Windows:
+    """The windows of ``seq``'s event images: between its ground-truth stamps
+    (:func:`eventpose.data.windows.sequence_windows`), or, for a sequence without ground truth,
+    consecutive windows of ``window_s`` seconds from its first event. InputError for a sequence
+    without ground truth and no ``window_s`` (``flag``, the option that gives it, named), and for
+    ``window_s`` beside ground truth (its windows are the stamps')."""
+    if seq.poses is not None:
+        if window_s is not None:
+            raise InputError(f"{flag} cuts the windows of a sequence without ground truth; this one has ground truth "
+                             "(its windows lie between its stamps)", path=seq.path or seq.name)
+        return sequence_windows(seq)
+    if window_s is None:
+        raise InputError(f"no ground truth to cut windows between its stamps: give {flag} MS for windows of a fixed "
+                         "duration, or --groundtruth FILE", path=seq.path or seq.name)
+    return windows_fixed_duration(seq.events.t, window_s)
+
+
+def draw_event_images(seq: Sequence, path: str | os.PathLike, *, num_images: int = 6, scale: int = 2,
+                      window_s: float = DEFAULT_WINDOW_S) -> Path:
     """Draw ``num_images`` evenly spaced event images of ``seq`` side by side into a PNG
-    (white: positive, black: negative, grey: no event), each labelled with its time."""
+    (white: positive, black: negative, grey: no event), each labelled with its time: windows
+    between its ground-truth stamps, or, without ground truth, of ``window_s`` seconds."""
     import cv2
 
-    windows = sequence_windows(seq)
+    windows = image_windows(seq, window_s if seq.poses is None else None)
     if len(windows) == 0:
-        raise ValueError(f"{seq.name} has no windows to draw")
+        raise InputError("no windows to draw (too few events or stamps)", path=seq.path or seq.name)
     pick = np.unique(np.linspace(0, len(windows) - 1, num_images).round().astype(np.int64))
     images = represent("polarity", seq.events, windows.take(pick), seq.shape)[:, 0]
     tiles = []
@@ -81,14 +106,21 @@ def write_images_npz(
     fraction: float = 1.0,
     representation: str = "polarity",
     chunk_windows: int = 512,
+    force: bool = False,
+    window_s: float | None = None,
     **options,
 ) -> int:
     """Write all event images of ``seq`` to an .npz: ``images`` float32 (N, H, W) for
     one-channel representations, (N, C, H, W) otherwise, (N, C, P) for the point sets of
-    "points" (P points a window); ``poses`` (N, 7) float64 canonical; ``t`` (N,) float64 label timestamps. Streams the images in chunks, so memory stays bounded
-    whatever the sequence's length; the file appears only when complete. Returns N."""
-    windows = select_fraction(sequence_windows(seq), fraction)
-    labels = window_labels(windows, seq.poses)
+    "points" (P points a window); ``poses`` (N, 7) float64 canonical (only with ground truth);
+    ``t`` (N,) float64 label timestamps (the windows' ends). The windows are
+    :func:`image_windows`' (``window_s``: those of a sequence without ground truth). Streams the
+    images in chunks, so memory stays bounded whatever the sequence's length; the file appears
+    only when complete. Returns N. A ``path`` that exists is an InputError unless ``force``
+    (:func:`eventpose.atomic.check_output`), as is one that names a folder."""
+    check_output(path, force=force, kind="file")
+    windows = select_fraction(image_windows(seq, window_s), fraction)
+    labels = None if seq.poses is None else window_labels(windows, seq.poses)
     channels = num_channels(representation, **options)
     size = sample_size(representation, seq.shape, **options)  # (H, W), or (N,) for point sets
     shape = (len(windows), *size) if channels == 1 else (len(windows), channels, *size)
@@ -99,7 +131,8 @@ def write_images_npz(
                 for i in range(0, len(windows), chunk_windows):
                     block = represent(representation, seq.events, windows.take(slice(i, i + chunk_windows)), seq.shape, **options)
                     f.write(np.ascontiguousarray(block, dtype="<f4").tobytes())
-            for name, array in (("poses", labels.as_array()), ("t", labels.t)):
+            arrays = {"t": windows.t_end} if labels is None else {"poses": labels.as_array(), "t": labels.t}
+            for name, array in arrays.items():
                 with zf.open(f"{name}.npy", "w", force_zip64=True) as f:
                     np.lib.format.write_array(f, np.ascontiguousarray(array, dtype=np.float64))
     return len(windows)

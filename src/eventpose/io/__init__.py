@@ -6,6 +6,7 @@
 - :func:`read_hdf5_events`, :func:`write_hdf5_events`: HDF5 event files (DSEC, Prophesee,
   column, (N, 4) and MVSEC layouts; written in DSEC's); :func:`convert`: any source into one
   (:func:`convert_to_hdf5`) or into the dataset's text layout (:func:`convert_to_text`);
+- :func:`read_event_source`: any source, an events.txt too, its ground truth optional;
 - :func:`read_events`, :func:`read_groundtruth`, :func:`read_calibration`: one file each;
 - :func:`iter_events`: an events.txt (a file, a pipe, stdin) in validated chunks, as it arrives;
   :func:`iter_event_chunks`: any source in chunks, ``"-"`` for stdin;
@@ -28,6 +29,7 @@ from eventpose.io.sources import (
     find_source,
     iter_event_chunks,
     iter_events,
+    read_event_source,
     read_events,
     read_sequence,
     source_name,
@@ -44,6 +46,7 @@ __all__ = [
     "iter_events",
     "read_bag",
     "read_calibration",
+    "read_event_source",
     "read_events",
     "read_groundtruth",
     "read_hdf5_events",

@@ -225,9 +225,8 @@ def read_camera_sequence(path: str | os.PathLike, options: ReadOptions = ReadOpt
     ``--groundtruth``), no calibration."""
     path = Path(path)
     if options.require_groundtruth:
-        raise InputError(f"no ground truth: a {KINDS[path.suffix.lower()][1]} holds events only "
-                         "(--groundtruth FILE pairs a trajectory recorded apart; require_groundtruth=False reads "
-                         "events only)", path=path)
+        raise InputError(f"no ground truth: the {KINDS[path.suffix.lower()][1]} holds events only "
+                         f"({columns.GROUNDTRUTH_HINT})", path=path)
     key = _CameraCacheOptions(sort=bool(options.sort), sensor_size=options.checked_sensor_size(), file_name=path.name)
     entry = cache.read_through(path, key, lambda: cache.CacheEntry(*read_camera_events(path, options)),
                                use_cache=options.use_cache, cache_dir=options.cache_dir)

@@ -56,6 +56,11 @@ POSE_FIELDS = ("t", "px", "py", "pz", "qx", "qy", "qz", "qw")
 PIXEL_LABELS = {"x": "pixel x (column)", "y": "pixel y (row)"}
 
 
+#: what a reader's "no ground truth" error suggests (the commands that read events alone,
+#: inspect, images, relocalize and convert, do not ask for it)
+GROUNDTRUTH_HINT = "--groundtruth FILE pairs a trajectory recorded apart"
+
+
 @dataclass(frozen=True)
 class ReadOptions:
     """The options every reader of a sequence takes, in one value.
@@ -72,6 +77,7 @@ class ReadOptions:
     cache_dir: str | os.PathLike | None = None
     require_groundtruth: bool = True
     progress: bool = False
+
 
     def checked_sensor_size(self) -> tuple[int, int] | None:
         """``sensor_size`` as :func:`check_sensor_size` reads it (InputError when it is no size),

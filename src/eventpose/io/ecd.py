@@ -470,7 +470,7 @@ def read_ecd_sequence(
         raise InputError(f"missing {EVENTS_FILE}{also}", path=path)
     has_groundtruth = source.has(GROUNDTRUTH_FILE)
     if options.require_groundtruth and not has_groundtruth:
-        raise InputError(f"missing {GROUNDTRUTH_FILE} (require_groundtruth=False reads events only)", path=path)
+        raise InputError(f"missing {GROUNDTRUTH_FILE} ({columns.GROUNDTRUTH_HINT})", path=path)
     key = cache.CacheOptions(sort=bool(options.sort), sensor_size=options.checked_sensor_size())
     if events is not None:
         found, (width, height) = events()

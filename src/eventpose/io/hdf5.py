@@ -259,8 +259,8 @@ def read_hdf5_sequence(path: str | os.PathLike, options: ReadOptions = ReadOptio
         poses = _read_poses(f, path)
         if poses is None and options.require_groundtruth:
             raise InputError(f"no ground truth: no dataset {POSES_DATASET} (M, 8) 't px py pz qx qy qz qw' "
-                             "(require_groundtruth=False reads events only; MVSEC keeps its poses in its *_gt.hdf5, "
-                             "M3ED in its *_pose_gt.h5: pass it with --groundtruth)", path=path)
+                             f"({columns.GROUNDTRUTH_HINT}; MVSEC keeps its poses in its *_gt.hdf5, M3ED in its "
+                             "*_pose_gt.h5)", path=path)
         calibration = _read_calibration(f, path)
     events, (width, height) = read_hdf5_events_cached(path, options)
     return Sequence(Path(path).stem, events, poses, calibration, width, height, Path(path))

@@ -555,7 +555,7 @@ def _read(path: Path, *, options: ReadOptions, events_topic: str | None, pose_to
     if poses and plan.pose_topic is not None:
         pose_array = _pose_array(path, plan.pose_topic, pose_ns, pose_values, base_sec, origin)
         if pose_array is None and require_poses:
-            raise InputError(f"no poses on {plan.pose_topic} (require_groundtruth=False reads events only)", path=path)
+            raise InputError(f"no poses on {plan.pose_topic} ({columns.GROUNDTRUTH_HINT})", path=path)
     return cache.CacheEntry(events, size, pose_array, calibration)
 
 
@@ -681,7 +681,7 @@ def _choose_events(topics: _Topics, events_topic: str | None, dialect: _Dialect)
 
 
 def _choose_pose(topics: _Topics, pose_topic: str | None, require_poses: bool, *,
-                 hint: str = "require_groundtruth=False reads events only") -> str | None:
+                 hint: str = columns.GROUNDTRUTH_HINT) -> str | None:
     """The ground-truth topic: ``pose_topic`` (which must be a pose), else PREFERRED_POSE_TOPIC
     when it is a pose, else the first topic of the first of POSE_TYPES the bag has; None when
     there is none (InputError when ``require_poses``, ``hint`` in its brackets)."""

@@ -27,6 +27,7 @@ from typing import BinaryIO, NamedTuple
 
 import numpy as np
 
+from eventpose.atomic import atomic_folder, check_output
 from eventpose.errors import InputError
 from eventpose.io import camera, ecd, hdf5, rosbag, text, zips
 from eventpose.io.columns import ReadOptions
@@ -339,6 +340,7 @@ def convert_to_hdf5(
     progress: bool = False,
     groundtruth: str | os.PathLike | None = None,
     groundtruth_topic: str | None = None,
+    force: bool = False,
 ) -> Conversion:
     """Write the events of ``source`` into the HDF5 file ``out``
     (:func:`eventpose.io.hdf5.write_hdf5_events`).
@@ -347,11 +349,14 @@ def convert_to_hdf5(
     :func:`read_sequence` without requiring ground truth; its poses and calibration are written
     too) or an events file (events.txt, read by :func:`read_events`); ``groundtruth``, a
     separate ground-truth file whose poses are written instead (:func:`pair_groundtruth`;
-    ``groundtruth_topic``, the pose topic of a ground-truth bag). The whole source is read
-    before ``out`` is written, so ``out`` may replace it.
+    ``groundtruth_topic``, the pose topic of a ground-truth bag). An ``out`` that exists is an
+    InputError before anything is read, unless ``force``
+    (:func:`eventpose.atomic.check_output`); the whole source is read before ``out`` is
+    written, so ``out`` may replace it.
     """
-    seq = _read_for_conversion(source, sensor_size=sensor_size, sort=sort, use_cache=use_cache, progress=progress,
-                               groundtruth=groundtruth, groundtruth_topic=groundtruth_topic)
+    check_output(out, force=force, kind="file")
+    seq = read_event_source(source, sensor_size=sensor_size, sort=sort, use_cache=use_cache, progress=progress,
+                            groundtruth=groundtruth, groundtruth_topic=groundtruth_topic)
     path = hdf5.write_hdf5_events(out, seq.events, (seq.width, seq.height), poses=seq.poses,
                                   calibration=seq.calibration, compression=compression, progress=progress)
     return Conversion(path, len(seq.events), 0 if seq.poses is None else len(seq.poses), seq.width, seq.height,
@@ -383,6 +388,7 @@ def convert_to_text(
     progress: bool = False,
     groundtruth: str | os.PathLike | None = None,
     groundtruth_topic: str | None = None,
+    force: bool = False,
 ) -> Conversion:
     """Write ``source`` (as :func:`convert_to_hdf5` reads it) into the folder ``out`` in the
     Event Camera Dataset's text layout (:func:`eventpose.io.ecd.write_sequence`): events.txt
@@ -392,22 +398,24 @@ def convert_to_text(
     Exact: reading ``out`` gives back the same float64 times, pixels, polarities, poses and
     calibration. events.txt and groundtruth.txt hold times with 9 decimals, so a time that no
     9-decimal number gives back (float seconds finer than a nanosecond) is an InputError naming
-    the first (convert to HDF5 instead, which keeps any float64)."""
+    the first (convert to HDF5 instead, which keeps any float64).
+
+    ``out`` appears whole when complete (:func:`eventpose.atomic.atomic_folder`); one that holds
+    anything already is an InputError before anything is read, unless ``force``, which replaces
+    it whole (nothing of it is left to be read back as this sequence's)."""
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise InputError("--out must be a folder (the text layout) or an .h5 file (HDF5)", path=out)
-    seq = _read_for_conversion(source, sensor_size=sensor_size, sort=sort, use_cache=use_cache, progress=progress,
-                               groundtruth=groundtruth, groundtruth_topic=groundtruth_topic)
+    check_output(out, force=force)
+    seq = read_event_source(source, sensor_size=sensor_size, sort=sort, use_cache=use_cache, progress=progress,
+                            groundtruth=groundtruth, groundtruth_topic=groundtruth_topic)
     _check_text_exact(seq.events.t, source, "event")
     if seq.poses is not None:
         _check_text_exact(seq.poses.t, groundtruth or source, "pose")
     files = {ecd.EVENTS_FILE: True, ecd.GROUNDTRUTH_FILE: seq.poses is not None,
              ecd.CALIBRATION_FILE: seq.calibration is not None}
-    for name, written in files.items():
-        if not written and (out / name).exists():  # it would be read back as this sequence's
-            raise InputError(f"holds a {name} and the source has none to write over it: remove it or choose "
-                             "another folder", path=out)
-    ecd.write_sequence(out, seq, write_header=True)
+    with atomic_folder(out, force=force) as tmp:
+        ecd.write_sequence(tmp, seq, write_header=True)
     size = sum(os.path.getsize(out / name) for name, written in files.items() if written)
     return Conversion(out, len(seq.events), 0 if seq.poses is None else len(seq.poses), seq.width, seq.height,
                       f"s, {TEXT_TIME_DECIMALS} decimals", size)
@@ -436,11 +444,14 @@ def _check_text_exact(t, source, what: str, chunk: int = 1 << 22) -> None:
                              path=source, value=repr(float(t[j])))
 
 
-def _read_for_conversion(source: str | os.PathLike, *, sensor_size, sort: bool, use_cache: bool, progress: bool,
-                         groundtruth: str | os.PathLike | None, groundtruth_topic: str | None = None) -> Sequence:
-    """What a conversion writes: a sequence source read as a sequence (ground truth optional),
-    an events file as a sequence of its events alone (named by its stem); then paired with
-    ``groundtruth`` (its pose topic ``groundtruth_topic``) when given."""
+def read_event_source(source: str | os.PathLike, *, sensor_size: tuple[int, int] | None = None, sort: bool = False,
+                      use_cache: bool = True, progress: bool = False, groundtruth: str | os.PathLike | None = None,
+                      groundtruth_topic: str | None = None) -> Sequence:
+    """Any source of events as a :class:`Sequence`, its ground truth optional (what the commands
+    that need no poses read: inspect, images, convert): a sequence source (a folder, a .zip, a
+    bag, an HDF5 or camera file) read by :func:`read_sequence` without requiring ground truth,
+    an events file (events.txt) as a sequence of its events alone (named by its stem); then
+    paired with ``groundtruth`` (its pose topic ``groundtruth_topic``) when given."""
     _check_groundtruth_topic(groundtruth, groundtruth_topic)
     source_path = Path(source)
     if (source_path.is_dir() or hdf5.is_hdf5_file(source_path) or _is_bag(source_path) or zips.is_zip(source_path)
