@@ -216,3 +216,50 @@ def test_the_two_branch_model_of_the_novel_recipe_exports_and_relocalizes(tiny_s
     got = OnnxPredictor(out).predict(sensor.images(np.arange(len(sensor))).numpy())
     np.testing.assert_allclose(got[:, :3], expected[:, :3], atol=1e-5)
     assert quaternion_angle_deg(got[:, 3:], expected[:, 3:]).max() < 1e-2
+
+
+POINTS = ['data.representation="points"', "data.representation_options.num_points=64", "model.options.num_points=64",
+          "model.options.num_subwindows=4", "model.options.levels=[[8, 4, [8, 16]], [2, 2, [16]]]",
+          "model.options.global_widths=[32]", "model.options.hidden_size=16", "model.options.fc_dim=32"]
+#: small options of every registered model, so that each trains an epoch and exports in seconds
+FAMILIES = {
+    "splstm-compact": ["model.options.channels=[8, 8, 16]", "model.options.feature_dim=64", "model.options.num_rows=8",
+                       "model.options.hidden_size=16", "model.options.fc_dim=32"],
+    "splstm-vgg16": ["model.options.input_size=[32, 32]", "model.options.feature_dim=64", "model.options.num_rows=8",
+                     "model.options.hidden_size=16", "model.options.fc_dim=32"],
+    "posenet-compact": ["model.options.channels=[8, 8, 16]", "model.options.feature_dim=64",
+                        "model.options.fc_dim=32"],
+    "posenet": ["model.options.input_size=[64, 64]", "model.options.fc_dim=32"],
+    "bayesian-posenet": ["model.options.input_size=[64, 64]", "model.options.fc_dim=32"],
+    "pep-tiny": POINTS,
+    "pep-compact": POINTS,
+}
+
+
+def test_the_families_cover_every_registered_model():
+    from eventpose.models import describe_models
+
+    assert sorted(FAMILIES) == sorted(row["name"] for row in describe_models())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(FAMILIES))
+def test_every_model_exports_from_the_cli(name, tmp_path, capsys):
+    """A point model's export wrote its .onnx, then exited 2 with "not enough values to unpack
+    (expected 3, got 2)": the summary took every input for an image."""
+    from conftest import make_sequence
+
+    config = load_config(None, [f'model.name="{name}"', *FAMILIES[name], "optim.batch_size=8", "optim.epochs=1",
+                                "data.max_train_images=8"])
+    train(config, [make_sequence()], tmp_path / "run", progress=False)
+    capsys.readouterr()
+    out = tmp_path / "m.onnx"
+    assert main(["export", str(tmp_path / "run"), "--onnx", str(out), "--check-samples", "2"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    shape = "4, 64" if name.startswith("pep") else None
+    assert lines[0].startswith(f"{out}: {name}, ") and "-> poses (batch, 7)" in lines[0], lines
+    if shape:
+        assert f"input event_images (batch, {shape})" in lines[0] and lines[1].startswith("parity on 2 point sets")
+    else:
+        assert lines[1].startswith("parity on 2 event images")
+    assert read_onnx_metadata(out)["model_args"]["name"] == name

@@ -587,3 +587,31 @@ def test_point_draws_are_refused_for_an_image_model(trained, tmp_path, capsys):
     code = main(["evaluate", str(run), "--data", str(seq), "--point-draws", "2", "--fractions", "none", "--no-plots"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code != 0 and len(err) == 1 and "point draws are for a point model" in err[0] and "best.pt" in err[0], err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sort", [False, True], ids=["streamed", "sorted"])
+def test_relocalize_reads_events_alone(tmp_path, capsys, sort):
+    """A camera's recording has no ground truth: relocalize needs none, from a folder or a bare
+    events.txt, streamed or read whole (--sort)."""
+    import dataclasses
+
+    from conftest import make_sequence
+
+    from eventpose.config import load_config
+    from eventpose.training.train import train
+
+    seq = make_sequence()
+    run = tmp_path / "run"
+    train(load_config(None, ["model.options.channels=[8, 8, 16]", "model.options.feature_dim=64",
+                             "model.options.num_rows=8", "model.options.hidden_size=16", "model.options.fc_dim=32",
+                             "optim.epochs=1", "optim.batch_size=8", "data.max_train_images=8"]),
+          [seq], run, progress=False)
+    folder = write_sequence(tmp_path / "rec", dataclasses.replace(seq, poses=None), write_header=True)
+    assert sorted(p.name for p in folder.iterdir()) == ["events.txt"]
+    extra = ["--sort"] if sort else []
+    for name, source in (("folder", folder), ("file", folder / "events.txt")):
+        out = tmp_path / f"{name}.txt"
+        assert main(["relocalize", "--checkpoint", str(run), "--events", str(source), "--out", str(out),
+                     "--no-progress", "--no-cache", *extra]) == 0, capsys.readouterr().err
+        assert len(read_groundtruth(out).t) == 40  # 5 ms windows over 0.2 s
