@@ -114,7 +114,7 @@ def test_sequence_windows_are_the_papers_and_need_ground_truth():
     np.testing.assert_array_equal(w.stop, reference.stop)
     from dataclasses import replace
 
-    with pytest.raises(ValueError, match="tiny has no ground truth"):
+    with pytest.raises(ValueError, match="tiny: no ground truth to cut windows"):
         sequence_windows(replace(seq, poses=None))
 
 

@@ -27,6 +27,7 @@ from eventpose.data.representations import (
 )
 from eventpose.data.shards import ShardSpec, open_shard, shard_images
 from eventpose.data.windows import Windows, select_fraction, window_labels
+from eventpose.errors import InputError
 from eventpose.types import PoseArray, Sequence
 
 
@@ -146,13 +147,13 @@ class EventWindowDataset(torch.utils.data.Dataset):
         self.channels = self.base_channels if channels is None else int(channels)
         self.points = is_point_representation(representation)
         if self.channels != self.base_channels and (self.base_channels != 1 or self.points):
-            raise ValueError(f"{representation} has {self.base_channels} channels; cannot make {self.channels}")
+            raise InputError(f"{representation} has {self.base_channels} channels; cannot make {self.channels}")
         sample = sample_size(representation, sequence.shape, **self.representation_options)
         if self.input_size is not None and self.points != (len(self.input_size) == 1):
             what = "point sets (data.representation = \"points\")" if len(self.input_size) == 1 else "event images"
-            raise ValueError(f"the model reads {what}; representation {representation!r} gives samples of shape {sample}")
+            raise InputError(f"the model reads {what}; representation {representation!r} gives samples of shape {sample}")
         if self.points and self.input_size is not None and self.input_size != sample:
-            raise ValueError(f"the model reads {self.input_size[0]} points a window; representation {representation!r} "
+            raise InputError(f"the model reads {self.input_size[0]} points a window; representation {representation!r} "
                              f"gives {sample[0]} (data.representation_options num_points)")
         if sequence.poses is None:
             self.poses = np.full((len(self.windows), 7), np.nan)

@@ -21,6 +21,7 @@ from typing import Callable
 import numpy as np
 
 from eventpose.data.windows import Windows
+from eventpose.errors import InputError
 from eventpose.types import EventArray
 
 #: codes of :func:`polarity_codes`; the paper's image is code / 2
@@ -333,9 +334,9 @@ def draw_options(name: str, options: dict, draws: int) -> list[dict]:
     [5, 6, 7]
     """
     if int(draws) != draws or draws < 1:
-        raise ValueError(f"point draws must be a positive integer ({draws})")
+        raise InputError("point draws must be a positive integer", value=draws)
     if draws > 1 and not is_point_representation(name):
-        raise ValueError(f"point draws are for a point model; the {name!r} representation is an image of every event")
+        raise InputError(f"point draws are for a point model; the {name!r} representation is an image of every event")
     seed = int(options.get("seed", 0))
     return [{**options, "seed": seed + d} for d in range(int(draws))] if is_point_representation(name) else [options]
 

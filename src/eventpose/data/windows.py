@@ -167,9 +167,9 @@ def select_fraction(windows: Windows, fraction: float) -> Windows:
 
 def sequence_windows(seq: Sequence, *, max_gap_s: float | None = None) -> Windows:
     """The paper's windows of ``seq`` (:func:`windows_between_stamps` of its events and
-    ground-truth stamps; ``max_gap_s`` as there); ValueError when it has no ground truth."""
+    ground-truth stamps; ``max_gap_s`` as there); InputError when it has no ground truth."""
     if seq.poses is None:
-        raise ValueError(f"{seq.name} has no ground truth to cut windows between stamps")
+        raise InputError("no ground truth to cut windows between stamps", path=seq.path or seq.name)
     return windows_between_stamps(seq.events.t, seq.poses.t, max_gap_s=max_gap_s)
 
 

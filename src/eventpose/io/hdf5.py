@@ -323,7 +323,7 @@ def write_hdf5_events(
     with the shuffle filter: ``lzf`` (the default: 4.9 bytes per event for 20 M events of random
     pixels, against none's 13 and events.txt's 22, read at about 25 M events/s), ``gzip`` (level
     1: a little smaller, half as fast to write) or ``none`` (read at about 80 M events/s).
-    Raises ValueError for events outside the sensor or an unknown compression. Returns the path.
+    Raises InputError for events outside the sensor, ValueError for an unknown compression. Returns the path.
     """
     h5py = _import_h5py(path)
     if compression not in COMPRESSIONS:
@@ -332,7 +332,7 @@ def write_hdf5_events(
     n = len(events)
     x_max, y_max = (int(events.x.max()), int(events.y.max())) if n else (0, 0)
     if x_max >= width or y_max >= height:
-        raise ValueError(f"events up to pixel ({x_max}, {y_max}) do not fit the {width} x {height} sensor")
+        raise InputError(f"events up to pixel ({x_max}, {y_max}) do not fit the {width} x {height} sensor")
     per_second, offset = _time_encoding(events.t)
     unit = _UNIT_NAMES[per_second or 1]
     filters = {"lzf": {"compression": "lzf", "shuffle": True},
@@ -340,7 +340,7 @@ def write_hdf5_events(
                "none": {}}[compression]
     chunk = min(WRITE_CHUNK_EVENTS, max(n, 1))
     if per_second is not None and n and (float(events.t[-1]) - float(events.t[0])) * 1000 > MAX_MS_INDEX_FACTOR * n + 1e6:
-        raise ValueError(f"events of {n} span {float(events.t[-1]) - float(events.t[0]):.6g} s "
+        raise InputError(f"events of {n} span {float(events.t[-1]) - float(events.t[0]):.6g} s "
                          f"(from {float(events.t[0])!r} to {float(events.t[-1])!r}): their ms_to_idx would need more "
                          f"than {MAX_MS_INDEX_FACTOR} entries an event; are the times in seconds?")
     ms_index = _MsIndex(events.t, per_second, offset) if per_second is not None else None

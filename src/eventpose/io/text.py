@@ -545,13 +545,13 @@ def format_event_lines(t: np.ndarray, x: np.ndarray, y: np.ndarray, p: np.ndarra
 def time_nanoseconds(t: np.ndarray) -> np.ndarray:
     """The whole nanoseconds (int64) nearest to each time ``t`` in seconds, as 9 decimals write
     it: the whole seconds and the fraction apart (``t * 1e9`` would be rounded to float64's
-    256 ns at 1.5e9 s, an absolute stamp). ValueError for a time that is not finite or past
+    256 ns at 1.5e9 s, an absolute stamp). InputError for a time that is not finite or past
     +-MAX_WRITTEN_TIME_S."""
     t = np.asarray(t, dtype=np.float64)
     if not np.all(np.isfinite(t)):
-        raise ValueError("event times must be finite to be written")
+        raise InputError("event times must be finite to be written")
     if len(t) and not np.abs(t).max() < MAX_WRITTEN_TIME_S:  # before the cast: numpy would wrap, and warn
-        raise ValueError(f"event times must be within +-{MAX_WRITTEN_TIME_S:.3g} s to be written with 9 decimals "
+        raise InputError(f"event times must be within +-{MAX_WRITTEN_TIME_S:.3g} s to be written with 9 decimals "
                          f"(whole nanoseconds in int64), got {float(t[np.argmax(np.abs(t))])!r}")
     seconds = np.floor(t)
     return seconds.astype(np.int64) * 1_000_000_000 + np.rint((t - seconds) * 1e9).astype(np.int64)  # t - floor: exact

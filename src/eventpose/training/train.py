@@ -180,10 +180,14 @@ def check_model(config: TrainConfig, *, source: str = "config") -> None:
 
 
 def build_model(config: TrainConfig, sequences_channels: int) -> torch.nn.Module:
-
+    """The config's model, reading ``sequences_channels`` channels unless the config says;
+    InputError when its builder refuses the options with the data's (a point model on images)."""
     options = dict(config.model.options)
     options.setdefault("in_channels", config.data.channels or sequences_channels)
-    return create_model(config.model.name, **options)
+    try:
+        return create_model(config.model.name, **options)
+    except ValueError as err:
+        raise InputError(f"model {config.model.name}: {err}", path="config") from None
 
 
 def build_optimizer(config: TrainConfig, params, steps_per_epoch: int):
