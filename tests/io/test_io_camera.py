@@ -152,3 +152,22 @@ def test_values_are_faerys_own_decode(tmp_path, name, kwargs):
     assert len(chunks) > 1
     np.testing.assert_array_equal(np.concatenate([c.t for c in chunks]), events.t)
     np.testing.assert_array_equal(np.concatenate([c.p for c in chunks]), events.p)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, kwargs", [("rec.aedat4", {}), ("rec.raw", {}), ("rec.dat", {})])
+def test_a_recording_without_ground_truth_is_inspected_and_imaged(tmp_path, capsys, name, kwargs):
+    """inspect refused a camera's file ("no ground truth ... require_groundtruth=False reads
+    events only"); the commands that need no poses read it as it is."""
+    path = write(tmp_path / name, recording(), **kwargs)
+    assert main(["inspect", str(path), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert (info["num_events"], info["num_poses"], info["width"], info["height"]) == (5000, 0, 640, 480)
+    out = tmp_path / "im.npz"
+    assert main(["images", str(path), "--out", str(out), "--window-ms", "50", "--representation", "points"]) == 0
+    z = np.load(out)
+    assert sorted(z.files) == ["images", "t"] and z["images"].shape[:2] == (len(z["t"]), 4) and len(z["t"]) >= 3
+    assert main(["train", "--data", str(path), "--out", str(tmp_path / "run"), "--epochs", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "holds events only (--groundtruth FILE pairs a trajectory recorded apart)" in err
+    assert "require_groundtruth" not in err
