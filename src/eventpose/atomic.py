@@ -181,6 +181,9 @@ def check_output(path: str | os.PathLike, *, force: bool = False, kind: str = "f
     if held and not force:
         raise InputError(f"holds {held} already: give {flag} to replace the folder whole, or choose another",
                          path=path)
+    cwd = Path.cwd()
+    if held and (path.resolve() == cwd or path.resolve() in cwd.parents):
+        raise InputError(f"holds the working folder: {flag} does not replace it; choose another folder", path=path)
 
 
 def _contents(folder: Path, shown: int = 4) -> str:
@@ -200,9 +203,10 @@ def atomic_folder(path: str | os.PathLike, *, force: bool = False, flag: str = "
     ``path``, whole, and what was there (with ``force``) is removed; on any error it is removed
     and ``path`` is left as it was. ``path`` that holds anything already is refused first
     (:func:`check_output`; ``flag`` in its message), and again if something appeared in it while
-    the folder was written."""
-    path = Path(path)
+    the folder was written. An empty folder that exists is kept (it may be a mount point or the
+    working folder): the new entries are moved into it."""
     check_output(path, force=force, flag=flag)
+    path = Path(os.path.abspath(path))  # "." and "out/" have a name and a parent
     with _naming(path):
         path.parent.mkdir(parents=True, exist_ok=True)
     _sweep_once(path.parent)
@@ -220,14 +224,16 @@ def atomic_folder(path: str | os.PathLike, *, force: bool = False, flag: str = "
 
 
 def _replace_folder(new: Path, path: Path, *, force: bool, flag: str, prefix: str) -> None:
-    """Rename the folder ``new`` to ``path``: an empty or missing ``path`` is replaced by the
-    rename itself; anything else, with ``force``, is renamed aside first, then removed."""
-    try:
+    """Make the folder ``new`` ``path``: renamed to it when there is nothing there; its entries
+    moved into an empty folder; with ``force``, anything else renamed aside first, then removed."""
+    if not os.path.lexists(path):
         os.rename(new, path)
         return
-    except OSError as err:
-        if err.errno not in (errno.ENOTEMPTY, errno.EEXIST, errno.ENOTDIR, errno.EISDIR):
-            raise
+    if path.is_dir() and not path.is_symlink() and not _contents(path):
+        for name in os.listdir(new):
+            os.rename(new / name, path / name)
+        os.rmdir(new)
+        return
     if not force:  # it filled while the folder was written
         check_output(path, flag=flag)
     if path.is_symlink() or not path.is_dir():

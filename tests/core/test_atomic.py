@@ -120,6 +120,10 @@ def test_an_atomic_folder_appears_whole_refuses_a_full_target_and_replaces_it_wh
     for name in (f"{tmp_path / 'new'}/", str(out)):
         with pytest.raises(InputError, match="is a folder: name the file to write"):
             check_output(name, kind="file", force=True)
+    monkeypatch.chdir(out)
+    for name in (".", str(tmp_path)):  # --force never removes the working folder
+        with pytest.raises(InputError, match="holds the working folder"):
+            check_output(name, force=True)
 
 
 def test_a_killed_folder_write_is_swept_by_the_next(tmp_path, monkeypatch):
