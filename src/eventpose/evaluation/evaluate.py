@@ -2,7 +2,8 @@
 
 ``evaluate_run(RUN)`` rebuilds the model and data pipeline from the run's checkpoint, predicts
 the pose of every TEST window of each sequence (never a train or validation one), and writes
-RUN/eval/ (DESIGN.md, "Runs, checkpoints and reports")::
+RUN/eval/ (DESIGN.md, "Runs, checkpoints and reports"), whole: a re-evaluation replaces the folder,
+so nothing of an earlier one (its plots, its robustness.csv) is left beside the new files::
 
     results.json          the figures (schema below), robustness study, timing
     table.md, table.csv   the per-sequence table and the floors (table.md: the models beside the
