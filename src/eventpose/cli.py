@@ -42,13 +42,17 @@ def add_inspect(sub) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--png", metavar="FILE", help="also draw a few event images into FILE (without ground truth: "
                                                  "windows of 5 ms)")
+    _add_force_option(p, "replace the --png FILE when it exists")
     _add_reader_options(p)
     _add_groundtruth_option(p)
 
 
 def run_inspect(args) -> int:
+    from eventpose.atomic import check_output
     from eventpose.evaluation.summary import draw_event_images, summarize_sequence
 
+    if args.png:
+        check_output(args.png, force=args.force, kind="file")  # before the sequence is read
     seq = _read_sequence(args)
     summary = summarize_sequence(seq)
     if args.png:
@@ -159,6 +163,7 @@ def add_demo(sub) -> None:
 
 
 def run_demo(args) -> int:
+    from eventpose.evaluation.floors import gap_closed_sentence
     from eventpose.evaluation.report import floors_table, format_text, results_table
     from eventpose.workflows.demo import DEMO_DURATION_S
     from eventpose.workflows.demo import run_demo as demo
@@ -176,14 +181,11 @@ def run_demo(args) -> int:
     if floors:
         mean, oracle = floors["mean pose"]["average"], floors["oracle nearest pose"]["average"]
         near = floors["nearest image"]["average"]
-        gap = results["solvability"]["average"]
-        share = {k: "-" if gap.get(k) is None else f"{100 * gap[k]:.0f} %" for k in ("gap_closed_position",
-                                                                                     "gap_closed_orientation")}
         print(f"floors: mean pose {mean['median_position_m']:.4f} m, {mean['median_orientation_deg']:.2f} deg; "
               f"nearest training image {near['median_position_m']:.4f} m, {near['median_orientation_deg']:.2f} deg; "
               f"oracle nearest pose {oracle['median_position_m']:.4f} m, {oracle['median_orientation_deg']:.2f} deg")
-        print(f"the model closes {share['gap_closed_position']} of the mean-pose-to-oracle gap in position, "
-              f"{share['gap_closed_orientation']} in orientation")
+        print(gap_closed_sentence("the model", results["solvability"]["average"], mean,
+                                  gap="of the mean-pose-to-oracle gap"))
     print(f"time: simulate {t['simulate_s']:.0f} s, train {t['train_s']:.0f} s, evaluate {t['evaluate_s']:.0f} s")
     eval_dir = Path(results["eval_dir"])
     print(f"table:  {eval_dir / 'table.md'}")
@@ -418,7 +420,12 @@ def _parse_fractions(text: str | None):
 def run_evaluate(args) -> int:
     from eventpose.atomic import check_output
     from eventpose.evaluation.evaluate import evaluate_run
-    from eventpose.evaluation.report import compare_runs, floors_table, format_text, write_comparison
+    from eventpose.evaluation.report import (
+        compare_runs,
+        floors_table,
+        format_text,
+        write_comparison,
+    )
 
     if args.out:
         check_output(args.out, force=args.force)  # before any run is evaluated
@@ -494,6 +501,7 @@ def add_relocalize(sub) -> None:
     p.add_argument("--point-draws", type=int, default=1, metavar="D",
                    help="a point model: the mean pose of D independent draws of each window's points (default 1)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_force_option(p, "replace POSES.txt when it exists")
     _add_reader_options(p)
 
 
@@ -514,7 +522,7 @@ def run_relocalize(args) -> int:
             max_gap_s=DEFAULT_MAX_GAP_S if args.max_gap_s is None else args.max_gap_s, device=args.device,
             threads=args.threads, mc_samples=args.mc_samples, point_draws=args.point_draws,
             sensor_size=tuple(args.sensor_size) if args.sensor_size else None, sort=args.sort,
-            use_cache=not args.no_cache, progress=not args.no_progress and sys.stderr.isatty())
+            use_cache=not args.no_cache, progress=not args.no_progress and sys.stderr.isatty(), force=args.force)
     _say(f"{report.num_windows} windows ({report.window}) from {report.num_events} events in {report.wall_s:.2f} s: "
          f"{report.windows_per_s:.1f} windows/s, real-time factor {report.real_time_factor:.2f} "
          f"({report.duration_s:.3f} s of events)")
@@ -545,6 +553,7 @@ def add_export(sub) -> None:
                    help="ONNX opset (default 18; 18 up to the newest the installed onnx knows)")
     p.add_argument("--no-check", action="store_true", help="skip the ONNX Runtime vs torch parity check")
     p.add_argument("--check-samples", type=int, default=8, metavar="N", help="event images for the check (8)")
+    _add_force_option(p, "replace the ONNX file when it exists")
     p.add_argument("--json", action="store_true", help="print the export report as JSON")
 
 
@@ -556,7 +565,7 @@ def run_export(args) -> int:
         raise InputError("--check-samples must be at least 1", value=args.check_samples)
     opset = DEFAULT_OPSET if args.opset is None else args.opset
     report = export_onnx(args.checkpoint, args.onnx, opset=opset, check=not args.no_check,
-                         check_samples=args.check_samples, progress=sys.stderr.isatty())
+                         check_samples=args.check_samples, progress=sys.stderr.isatty(), force=args.force)
     if args.json:
         print(json.dumps(report.to_dict(), indent=2))
         return 0

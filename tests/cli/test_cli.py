@@ -256,6 +256,16 @@ def test_simulate_force_replaces_the_folder_whole(seq_dir, capsys):
     assert not [p for p in seq_dir.parent.iterdir() if p.name.startswith(".")]  # no temporary folder left
 
 
+def test_inspect_png_over_a_file_is_refused_before_reading(seq_dir, tmp_path, capsys):
+    png = tmp_path / "mine.png"
+    png.write_bytes(b"mine")
+    assert main(["inspect", str(seq_dir), "--png", str(png)]) == 2
+    assert f"{png}: exists already: give --force to replace it" in _one_error_line(capsys)
+    assert png.read_bytes() == b"mine"
+    assert main(["inspect", str(seq_dir), "--png", str(png), "--force"]) == 0
+    assert png.read_bytes().startswith(b"\x89PNG")
+
+
 def test_images_into_a_folder_or_over_a_file_is_refused(seq_dir, tmp_path, capsys):
     folder = tmp_path / "out"
     assert main(["images", str(seq_dir), "--out", f"{folder}/"]) == 2  # was a file named like the folder

@@ -112,7 +112,7 @@ def test_a_failed_parity_check_writes_nothing(resized_run, tmp_path, monkeypatch
     out.write_bytes(b"an older export the user keeps")
     monkeypatch.setattr(export_module, "POSITION_TOLERANCE_M", -1.0)
     with pytest.raises(RuntimeError, match="disagrees with torch"):
-        export_onnx(resized_run, out)
+        export_onnx(resized_run, out, force=True)  # replacing it, asked for: a failed check still keeps it
     assert out.read_bytes() == b"an older export the user keeps"
     assert [p.name for p in tmp_path.iterdir()] == ["bad.onnx"]  # no temporary file left
 
@@ -124,6 +124,17 @@ def test_cli_export_json(resized_run, tmp_path, capsys):
     report = json.loads(capsys.readouterr().out)
     assert report["path"] == str(out) and report["model"] == "splstm-compact" and out.exists()
     assert report["max_position_diff_m"] <= export_module.POSITION_TOLERANCE_M
+
+
+def test_cli_export_onto_an_existing_file_needs_force(resized_run, tmp_path, capsys):
+    out = tmp_path / "mine.onnx"
+    out.write_bytes(b"mine")
+    assert main(["export", str(resized_run), "--onnx", str(out), "--no-check"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{out}: exists already: give --force" in err[0]
+    assert out.read_bytes() == b"mine"  # refused before anything was read or written
+    assert main(["export", str(resized_run), "--onnx", str(out), "--no-check", "--force"]) == 0
+    assert out.read_bytes() != b"mine"
 
 
 def test_cli_export_bad_checkpoint_is_one_line(tmp_path, capsys):

@@ -363,7 +363,7 @@ def test_cli_relocalizes_a_file_and_a_folder_and_score_reads_it(trained, tmp_pat
         assert np.isfinite(score[key]) and score[key] >= 0
     # fixed-count windows: stamped at each window's last event
     assert main(["relocalize", "--checkpoint", str(run), "--events", str(seq), "--out", str(out_file),
-                 "--window-events", "300", "--batch", "2"]) == 0
+                 "--window-events", "300", "--batch", "2", "--force"]) == 0
     np.testing.assert_allclose(read_groundtruth(out_file).t, events_t[299::300][:6], atol=1e-9)
 
 
@@ -434,17 +434,20 @@ def test_bad_events_in_a_file_is_one_line_exit_2_and_no_output_file(trained, tmp
     out = tmp_path / "out" / "poses.txt"
     out.parent.mkdir()
     out.write_text("an older result\n")  # left as it was
-    assert main(["relocalize", "--checkpoint", str(trained["run"]), "--events", str(events), "--out", str(out)]) == 2
+    assert main(["relocalize", "--checkpoint", str(trained["run"]), "--events", str(events), "--out", str(out),
+                 "--force"]) == 2  # replacing it, asked for: the bad line still keeps it
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"eventpose: error: {events}:1201: y is not an integer (x)"]
     assert os.listdir(out.parent) == ["poses.txt"] and out.read_text() == "an older result\n"
     # events from another sensor size than the model's
     events.write_text("30 20\n0.0 1 1 1\n0.01 2 2 0\n")
-    assert main(["relocalize", "--checkpoint", str(trained["run"]), "--events", str(events), "--out", str(out)]) == 2
+    assert main(["relocalize", "--checkpoint", str(trained["run"]), "--events", str(events), "--out", str(out),
+                 "--force"]) == 2  # replacing it, asked for: the bad line still keeps it
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "30 x 20 sensor, the model takes 24 x 18" in err[0]
     events.write_text("0.0 1 1 1\n0.01 23 17 0\n0.02 24 2 0\n")  # no header: the model's 24 x 18 sensor
-    assert main(["relocalize", "--checkpoint", str(trained["run"]), "--events", str(events), "--out", str(out)]) == 2
+    assert main(["relocalize", "--checkpoint", str(trained["run"]), "--events", str(events), "--out", str(out),
+                 "--force"]) == 2  # replacing it, asked for: the bad line still keeps it
     assert f"{events}:3: pixel x (column) is outside the 24 x 18 sensor (24)" in capsys.readouterr().err
     assert main(["relocalize", "--checkpoint", str(trained["run"]), "--events", str(events), "--out", str(out),
                  "--window-ms", "-1"]) == 2
@@ -576,6 +579,17 @@ def test_cli_names_the_stream_and_the_event_of_a_time_jump(trained, tmp_path, ca
     assert len(err) == 1 and err[0].startswith(f"eventpose: error: {events}: event 800: time jumps by 1e+06 s"), err
     assert main(argv + ["--max-gap-s", "-3"]) == 2
     assert "--max-gap-s must be positive" in capsys.readouterr().err
+
+
+def test_relocalize_onto_an_existing_poses_file_needs_force(trained, tmp_path, capsys):
+    run, seq = trained["run"], trained["seq"]
+    out = tmp_path / "poses.txt"
+    out.write_text("mine\n")
+    argv = ["relocalize", "--checkpoint", str(run), "--events", str(seq), "--out", str(out), "--no-progress"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{out}: exists already: give --force" in err[0] and out.read_text() == "mine\n"
+    assert main([*argv, "--force"]) == 0 and len(read_groundtruth(out)) > 0
 
 
 def test_point_draws_are_refused_for_an_image_model(trained, tmp_path, capsys):

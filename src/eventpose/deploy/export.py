@@ -39,7 +39,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from eventpose.atomic import atomic_path
+from eventpose.atomic import atomic_path, check_output
 from eventpose.data.datasets import PoseNormalizer, model_input
 from eventpose.data.representations import num_channels, represent, sample_size
 from eventpose.data.windows import windows_fixed_count
@@ -237,6 +237,7 @@ def export_onnx(
     check_samples: int = 8,
     seed: int = 0,
     progress: bool = False,
+    force: bool = False,
 ) -> ExportReport:
     """Export ``checkpoint`` (a file, a run folder or a loaded :class:`~eventpose.runs.records.Checkpoint`) to the ONNX file ``path``.
 
@@ -245,8 +246,10 @@ def export_onnx(
     and ``check_samples`` and its poses are compared with eager torch's; a difference over
     POSITION_TOLERANCE_M or ORIENTATION_TOLERANCE_DEG raises RuntimeError and leaves no file.
     ``opset`` must be one of :func:`supported_opsets` (InputError before anything is read, else);
-    a graph the converter leaves at another opset is an InputError too, and writes nothing.
+    a graph the converter leaves at another opset is an InputError too, and writes nothing. An
+    existing file at ``path`` is an InputError unless ``force`` (checked before anything is read).
     """
+    check_output(path, force=force, kind="file")
     onnx = _require_exporter(check=check)
     opset = _check_opset(opset)
     ckpt = checkpoint if isinstance(checkpoint, Checkpoint) else load_checkpoint(checkpoint)

@@ -32,7 +32,7 @@ from typing import BinaryIO
 
 import numpy as np
 
-from eventpose.atomic import atomic_path
+from eventpose.atomic import atomic_path, check_output
 from eventpose.data.representations import draw_options, represent
 from eventpose.data.windows import (
     Windows,
@@ -324,7 +324,7 @@ def relocalize_stream(model: str | os.PathLike, events: str | os.PathLike, out: 
                       batch_size: int = DEFAULT_BATCH_SIZE, max_gap_s: float = DEFAULT_MAX_GAP_S,
                       device: str = "cpu", threads: int | None = None, mc_samples: int = 0, point_draws: int = 1,
                       sensor_size: tuple[int, int] | None = None, sort: bool = False, use_cache: bool = True,
-                      progress: bool = False) -> StreamReport:
+                      progress: bool = False, force: bool = False) -> StreamReport:
     """The poses of an event stream, written as its windows close: what ``eventpose relocalize``
     does.
 
@@ -336,8 +336,11 @@ def relocalize_stream(model: str | os.PathLike, events: str | os.PathLike, out: 
     e.g. stdout). The pose lines are groundtruth.txt's (:func:`~eventpose.io.ecd.format_pose_lines`),
     stamped at the window ends. ``sensor_size`` (width, height): the sensor the events come from,
     checked against the model's. The rest as :class:`Relocalizer` takes them. InputError for a
-    point-draw count with an image model, a sensor the model does not take, or bad events.
+    point-draw count with an image model, a sensor the model does not take, bad events, or an
+    ``out`` path that exists already without ``force`` (checked before anything is read).
     """
+    if isinstance(out, (str, os.PathLike)):
+        check_output(out, force=force, kind="file")
     predictor = load_predictor(model, device=device, threads=threads, mc_samples=mc_samples)
     try:
         relocalizer = Relocalizer(predictor, window_s=window_s, window_events=window_events, batch_size=batch_size,

@@ -217,6 +217,37 @@ def gap_closed_shares(model: dict[str, float], floors: dict[str, dict[str, float
             for key, figure in zip(GAP_KEYS, MEDIAN_KEYS)}
 
 
+def gap_closed_sentence(who: str, shares: dict[str, float | None], mean_pose: dict[str, float] | None = None, *,
+                        gap: str = "of the gap between the mean pose and the oracle") -> str:
+    """``who`` closes what share ``gap`` in each median figure (``shares``: :func:`gap_closed_shares`;
+    "-" where there is no gap), as the tables count it: with ``mean_pose`` (the mean pose's
+    figures), a figure the sequence barely moves in (:data:`STATIC_POSITION_M` /
+    :data:`STATIC_ORIENTATION_DEG`, as :func:`extrapolation_note` counts) is not counted.
+
+    >>> gap_closed_sentence("m", {"gap_closed_position": -0.28, "gap_closed_orientation": 0.94},
+    ...                     {"median_position_m": 0.045, "median_orientation_deg": 17.8})
+    'm closes 94 % of the gap between the mean pose and the oracle in orientation; position not counted (the mean pose is within 5 cm: nothing to relocalize)'
+    """
+    counted = _moving_figures(mean_pose)
+    shown, left = [], []
+    for key, ratio_key, label, within in zip(GAP_KEYS, RATIO_KEYS, ("position", "orientation"),
+                                             (f"{100 * STATIC_POSITION_M:g} cm", f"{STATIC_ORIENTATION_DEG:g} deg")):
+        if counted[ratio_key]:
+            value = shares.get(key)
+            shown.append(("-" if value is None else f"{100 * value:.0f} %", label))
+        else:
+            left.append((label, within))
+    if shown:
+        (share, label), rest = shown[0], shown[1:]
+        text = f"{who} closes {share} {gap} in {label}" + "".join(f", {s} in {lab}" for s, lab in rest)
+    else:
+        text = f"{who}: no figure to count"
+    if left:
+        text += (f"; {' and '.join(label for label, _ in left)} not counted (the mean pose is within "
+                 f"{' / '.join(within for _, within in left)}: nothing to relocalize)")
+    return text
+
+
 def gap_closed(mean: float, model: float, oracle: float) -> float | None:
     """The share of the mean-pose-to-oracle gap a model closes, (mean - model) / (mean - oracle):
     1 as good as the oracle, 0 no better than the mean pose, below 0 worse. None when the oracle

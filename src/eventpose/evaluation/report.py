@@ -37,6 +37,7 @@ from eventpose.evaluation.floors import (
     GAP_KEYS,
     ORACLE_FLOOR,
     RATIO_KEYS,
+    gap_closed_sentence,
 )
 from eventpose.evaluation.metrics import MEDIAN_KEYS, SUMMARY_KEYS
 
@@ -199,17 +200,13 @@ def floors_table(results: list[dict]) -> Table | None:
     for name, r in zip(names, results):
         average = (r.get("solvability") or {}).get("average") or {}
         if any(average.get(k) is not None for k in GAP_KEYS):
-            notes.append(f"{name} closes {_share(average.get(GAP_KEYS[0]))} of the gap between the mean pose and the "
-                         f"oracle in position, {_share(average.get(GAP_KEYS[1]))} in orientation (average median "
-                         "errors; 100 % would match the oracle, 0 % the mean pose, below 0 worse than the mean pose)")
+            mean_pose = (r.get("floors") or {}).get("mean pose", {}).get("average")
+            notes.append(gap_closed_sentence(name, average, mean_pose) + " (average median errors; 100 % would match "
+                         "the oracle, 0 % the mean pose, below 0 worse than the mean pose)")
     notes.append("the oracle reads the test labels: it is no method, it says how solvable the split is "
                  "(oracle/mean: its median errors over the mean pose's)")
     return Table(tuple(_column(k) for k in keys), tuple(rows), row_label="sequence: method",
                  title="the models beside the floors, on the same test windows", notes=tuple(notes))
-
-
-def _share(value: float | None) -> str:
-    return "-" if value is None else f"{100 * value:.0f} %"
 
 
 def _sequence_entry(entry: dict, name: str) -> dict | None:
