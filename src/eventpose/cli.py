@@ -20,6 +20,7 @@ import os
 import sys
 from pathlib import Path
 
+import eventpose
 from eventpose.config import (
     default_recipe,
     explicit_keys,
@@ -395,7 +396,7 @@ def add_evaluate(sub) -> None:
     p.add_argument("--out", metavar="DIR", help="also write the side-by-side table as DIR/comparison.md and .csv "
                                                 "(each run's evaluation replaces RUN/eval whole)")
     _add_force_option(p, "replace --out DIR whole when it holds anything")
-    p.add_argument("--progress", action="store_true", help="show a progress bar")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (default: one on a terminal)")
     p.add_argument("--groundtruth", nargs="+", metavar="GT.txt",
                    help="separate ground-truth files (TUM: t px py pz qx qy qz qw; an HDF5 file's poses; a ROS bag's "
                         "pose topic), one per --data path in its "
@@ -432,7 +433,7 @@ def run_evaluate(args) -> int:
     fractions = _parse_fractions(args.fractions)
     results = [evaluate_run(run, data=args.data, fractions=fractions, device=args.device,
                             mc_samples=args.mc_samples, batch_size=args.batch_size, plots=not args.no_plots,
-                            progress=args.progress, max_test_windows=args.max_test, groundtruth=args.groundtruth,
+                            progress=not args.no_progress and sys.stderr.isatty(), max_test_windows=args.max_test, groundtruth=args.groundtruth,
                             groundtruth_topic=args.groundtruth_topic, point_draws=args.point_draws)
                for run in args.runs]
     table = compare_runs(results)
@@ -748,6 +749,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="6-DoF pose relocalization for event cameras (SP-LSTM and baselines).",
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="log more")
+    parser.add_argument("--version", action="version", version=f"eventpose {eventpose.__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for add, _ in COMMANDS.values():
         add(sub)

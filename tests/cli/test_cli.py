@@ -363,3 +363,18 @@ def test_an_internal_error_says_it_is_one_and_v_shows_the_traceback(seq_dir, mon
                    "(expected 3, got 2) (-v shows the traceback)"]
     with pytest.raises(ValueError, match="not enough values"):
         main(["-v", "inspect", str(seq_dir)])
+
+
+def test_version_and_one_progress_flag(capsys):
+    import eventpose
+
+    with pytest.raises(SystemExit) as done:
+        main(["--version"])
+    assert done.value.code == 0 and capsys.readouterr().out.strip() == f"eventpose {eventpose.__version__}"
+    # every long command turns its bar off the same way: --no-progress (a bar is drawn on a terminal)
+    from eventpose.cli import build_parser
+
+    commands = build_parser()._subparsers._group_actions[0].choices
+    for name in ("simulate", "simulate-suite", "demo", "train", "evaluate", "relocalize", "convert"):
+        flags = {flag for action in commands[name]._actions for flag in action.option_strings}
+        assert "--no-progress" in flags and "--progress" not in flags, name
