@@ -31,7 +31,7 @@ from typing import Any
 from eventpose.atomic import atomic_write_text
 from eventpose.data.augment import Augmentation
 from eventpose.data.representations import REPRESENTATIONS
-from eventpose.data.splits import SPLIT_KINDS
+from eventpose.data.splits import SPLIT_KINDS, VALIDATION_KINDS
 from eventpose.errors import InputError
 
 #: the optimisers, learning-rate schedules and losses a config may name (eventpose.training)
@@ -59,6 +59,8 @@ class DataConfig:
     fraction: float = setting(1.0, above=0, at_most=1)        # fraction of each window's events used for training
     train_fraction: float = setting(0.7, above=0, below=1)    # the paper's 70 / 30
     val_fraction: float = setting(0.1, at_least=0, below=1)   # of the training part, for choosing the checkpoint
+    validation: str = setting("standard", choices=VALIDATION_KINDS)  # novel split: "matched" chooses the block as solvable as the test part
+    val_gap: float = setting(0.5, at_least=0, at_most=2)      # matched: the gap cut on each side, in block lengths
     train_stride: int = setting(1, at_least=1)                # train on every K-th remaining training window (after validation)
     max_train_images: int | None = setting(None, at_least=1)  # then at most N of them, evenly spaced (None: all)
     max_gap_s: float | None = setting(None, above=0)          # drop windows across a ground-truth gap longer than this

@@ -119,6 +119,28 @@ def quaternion_angle_deg(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
     return np.degrees(2.0 * np.arccos(np.clip(d, 0.0, 1.0)))
 
 
+def nearest_pose_index(reference: np.ndarray, queries: np.ndarray, *, max_elements: int = 1 << 22) -> np.ndarray:
+    """(Q,) int64: for each of the ``queries`` (Q, 7) the index of the ``reference`` pose (M, 7)
+    that minimises position error (m) + orientation error (rad, :func:`quaternion_angle_deg`:
+    sign-invariant in q); ties go to the lowest index. Poses are [px, py, pz, qx, qy, qz, qw];
+    chunked so that a chunk's (queries, M) block has at most ``max_elements`` elements.
+
+    >>> nearest_pose_index(np.array([[0.0, 0, 0, 0, 0, 0, 1], [1.0, 0, 0, 0, 0, 0, 1]]),
+    ...                    np.array([[0.8, 0, 0, 0, 0, 0, -1]])).tolist()
+    [1]
+    """
+    reference = np.asarray(reference, dtype=np.float64)
+    queries = np.asarray(queries, dtype=np.float64)
+    index = np.empty(len(queries), dtype=np.int64)
+    step = max(1, max_elements // max(1, len(reference)))
+    for i in range(0, len(queries), step):
+        chunk = queries[i:i + step]
+        position_m = np.linalg.norm(chunk[:, None, :3] - reference[None, :, :3], axis=2)
+        orientation_rad = np.radians(quaternion_angle_deg(chunk[:, None, 3:], reference[None, :, 3:]))
+        index[i:i + step] = np.argmin(position_m + orientation_rad, axis=1)
+    return index
+
+
 def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices (*, 3, 3) from quaternions (*, 4) (normalised first)."""
     x, y, z, w = np.moveaxis(normalize_quaternion(q), -1, 0)

@@ -63,3 +63,46 @@ def test_make_split_thins_the_training_part_only_and_records_it():
     # a split written before the thinning keys existed reads as unthinned
     old = Split.from_dict({"kind": "novel", "train": [0, 1], "val": [2], "test": [3]})
     assert (old.num_windows, old.seed, old.train_stride, old.max_train_images) == (None, None, 1, None)
+
+
+def _line_poses(x: np.ndarray) -> np.ndarray:
+    poses = np.zeros((len(x), 7))
+    poses[:, 0] = x
+    poses[:, 6] = 1.0
+    return poses
+
+
+def test_matched_validation_avoids_the_revisited_part():
+    """A training part whose last half revisits its own poses (a back-and-forth) and whose first
+    half moves on; the test part moves on. The standard validation (the last part) is revisited:
+    its oracle is near 0 while the test part's is not; the matched one is chosen from the part that
+    moves on, and its solvability is the test part's."""
+    from eventpose.data.splits import solvability
+
+    t = np.arange(400, dtype=np.float64)
+    x = np.where(t < 140, t, 140 + (t - 140) % 20)        # 0-139 moves on, 140-279 swings over 140-159
+    x = np.where(t >= 280, 1000 + 3 * (t - 280), x)       # test: new ground, far from the mean
+    poses = _line_poses(x)
+    standard = make_split(400, "novel", poses=poses)
+    matched = make_split(400, "novel", validation="matched", poses=poses)
+    assert matched.validation == "matched" and standard.validation == "standard"
+    test_ratio = solvability(poses[standard.train], poses[standard.test])[0]
+    standard_ratio = solvability(poses[standard.train], poses[standard.val])[0]
+    matched_ratio = solvability(poses[matched.train], poses[matched.val])[0]
+    assert standard_ratio < 0.05 < test_ratio
+    assert matched.val.max() < 140
+    assert abs(np.log(matched_ratio / test_ratio)) < abs(np.log(max(standard_ratio, 0.01) / test_ratio))
+    # the gaps: half the block on each side belongs to no part, and nothing is in two parts
+    parts = [set(matched.train), set(matched.val), set(matched.test)]
+    assert all(not (a & b) for i, a in enumerate(parts) for b in parts[i + 1:])
+    assert len(set().union(*parts)) == 400 - 2 * 14
+    assert Split.from_dict(matched.to_dict()).validation == "matched"
+
+
+def test_matched_validation_needs_the_poses_and_leaves_a_random_split_alone():
+    with pytest.raises(ValueError, match="label poses"):
+        make_split(100, "novel", validation="matched")
+    poses = _line_poses(np.arange(100.0))
+    random = make_split(100, "random", seed=4, validation="matched", poses=poses)
+    np.testing.assert_array_equal(random.val, make_split(100, "random", seed=4).val)
+    assert random.validation == "standard"

@@ -4,8 +4,13 @@
 - novel: the first 70 % in time train, the last 30 % test.
 
 The checkpoint is chosen on a validation part carved out of the training split, never on the
-test split: for a random split a random part of it, for a novel split its last part in time
-(the closest to the test conditions). What remains may then be thinned (:func:`thin_training`:
+test split: for a random split a random part of it (as solvable as the random test part, by
+construction), for a novel split a block of it in time: its last part (``validation="standard"``)
+or, with ``validation="matched"``, the block whose solvability is closest to the test part's
+(:func:`matched_validation`: the oracle / mean-pose ratios of the median errors, a time gap cut on
+both sides of the block so that no training window is a near-duplicate of a validation one). On a
+recording that revisits its poses the last part of the training part is revisited while the test
+part is not, and a checkpoint chosen there favours interpolators. What remains may then be thinned (:func:`thin_training`:
 every K-th window, at most N) so that training cost does not grow with a recording's duration;
 validation and test are never thinned, and the split's ``train`` holds the windows that train.
 """
@@ -17,8 +22,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from eventpose.errors import InputError
+from eventpose.geometry import mean_poses, nearest_pose_index, quaternion_angle_deg
 
 SPLIT_KINDS = ("random", "novel")
+#: how a split's validation part is chosen (:func:`make_split`)
+VALIDATION_KINDS = ("standard", "matched")
+#: a figure a sequence barely moves in (the mean pose's median error below these: the 5 cm / 5 deg
+#: of a revisit) has nothing to relocalize: its oracle / mean ratio says nothing about solvability
+STATIC_POSITION_M = 0.05
+STATIC_ORIENTATION_DEG = 5.0
 #: the Event Camera Dataset's sequences of the paper's random split (70 % / 30 % of the images
 #: drawn at random), by their folder names
 PAPER_RANDOM_SPLIT = ("shapes_rotation", "boxes_translation", "shapes_translation", "dynamic_6dof",
@@ -34,7 +46,9 @@ class Split:
 
     What made it: ``num_windows`` the sequence's window count (None in splits written before it
     was recorded: there train + val + test cover every window), ``seed`` the random split's seed,
-    ``train_stride`` and ``max_train_images`` the thinning (:func:`thin_training`).
+    ``train_stride`` and ``max_train_images`` the thinning (:func:`thin_training`), ``validation``
+    how the validation part was chosen (:data:`VALIDATION_KINDS`; with "matched" the windows of
+    the gaps around it are in none of the three parts).
     """
 
     kind: str
@@ -45,18 +59,19 @@ class Split:
     seed: int | None = None
     train_stride: int = 1
     max_train_images: int | None = None
+    validation: str = "standard"
 
     def to_dict(self) -> dict:
         return {"kind": self.kind, "train": self.train.tolist(), "val": self.val.tolist(), "test": self.test.tolist(),
                 "num_windows": self.num_windows, "seed": self.seed, "train_stride": self.train_stride,
-                "max_train_images": self.max_train_images}
+                "max_train_images": self.max_train_images, "validation": self.validation}
 
     @classmethod
     def from_dict(cls, d: dict) -> "Split":
         """The inverse of :meth:`to_dict`; a dict from before the thinning options reads as unthinned."""
         return cls(d["kind"], *(np.asarray(d[k], dtype=np.int64) for k in ("train", "val", "test")),
                    num_windows=d.get("num_windows"), seed=d.get("seed"), train_stride=int(d.get("train_stride", 1)),
-                   max_train_images=d.get("max_train_images"))
+                   max_train_images=d.get("max_train_images"), validation=d.get("validation", "standard"))
 
 
 def random_split(num: int, *, train_fraction: float = 0.7, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -102,11 +117,19 @@ def thin_training(train: np.ndarray, *, stride: int = 1, max_images: int | None 
 
 
 def make_split(num: int, kind: str, *, seed: int = 0, train_fraction: float = 0.7, val_fraction: float = 0.1,
-               train_stride: int = 1, max_train_images: int | None = None) -> Split:
+               train_stride: int = 1, max_train_images: int | None = None, validation: str = "standard",
+               val_gap: float = 0.5, poses: np.ndarray | None = None) -> Split:
     """A full split of ``num`` windows: test as the paper's, ``val_fraction`` of the training
     part held out for choosing the checkpoint, and the rest thinned by :func:`thin_training`
     (``train_stride``, ``max_train_images``; the defaults keep every window). ``seed`` draws the
-    random split (a novel split does not use it)."""
+    random split (a novel split does not use it). ``validation``: "standard" (a random split's
+    random part, a novel split's last part in time) or "matched" (a novel split's block chosen by
+    :func:`matched_validation` from the windows' label ``poses`` (num, 7), with a gap of
+    ``val_gap`` times the block's length cut on each side; a random split's random part, which
+    matches its test part by construction)."""
+    if validation not in VALIDATION_KINDS:
+        raise ValueError(f"unknown validation {validation!r}; known: {', '.join(VALIDATION_KINDS)}")
+    excluded = np.zeros(0, dtype=np.int64)
     if kind == "random":
         train, test = random_split(num, train_fraction=train_fraction, seed=seed)
         rng = np.random.default_rng([seed, 1])
@@ -116,13 +139,102 @@ def make_split(num: int, kind: str, *, seed: int = 0, train_fraction: float = 0.
         train, test = novel_split(num, train_fraction=train_fraction)
         is_val = np.zeros(len(train), dtype=bool)
         num_val = int(round(val_fraction * len(train)))
-        if num_val:
+        if num_val and validation == "matched":
+            if poses is None or len(poses) != num:
+                raise ValueError(f"a matched validation needs the {num} windows' label poses")
+            val, excluded = matched_validation(np.asarray(poses, dtype=np.float64), train, test, num_val, gap=val_gap)
+            is_val[val] = True
+        elif num_val:
             is_val[-num_val:] = True
     else:
         raise ValueError(f"unknown split {kind!r}; known: {', '.join(SPLIT_KINDS)}")
-    kept = thin_training(train[~is_val], stride=train_stride, max_images=max_train_images)
+    remaining = train[~is_val & ~np.isin(train, excluded)]
+    kept = thin_training(remaining, stride=train_stride, max_images=max_train_images)
     return Split(kind, kept, train[is_val], test, num_windows=int(num), seed=int(seed), train_stride=int(train_stride),
-                 max_train_images=None if max_train_images is None else int(max_train_images))
+                 max_train_images=None if max_train_images is None else int(max_train_images),
+                 validation=validation if kind == "novel" else "standard")
+
+
+def solvability(reference: np.ndarray, queries: np.ndarray) -> tuple[float | None, float | None]:
+    """How solvable ``queries`` (Q, 7) poses are from ``reference`` (M, 7) poses: the ratios
+    (position, orientation) of the median errors of the oracle nearest reference pose
+    (:func:`eventpose.geometry.nearest_pose_index`) over those of the mean reference pose; None
+    where the mean pose's median error is 0. Near 0 the queries revisit reference poses; near 1
+    they lie as far from every reference pose as from their mean.
+
+    >>> line = np.zeros((5, 7)); line[:, 0] = [0.0, 1, 3, 4, 10]; line[:, 6] = 1.0
+    >>> solvability(line, line[[1]])  # a revisit: the oracle is exact
+    (0.0, None)
+    >>> solvability(line[[0, 2, 3, 4]], line[[1]])  # oracle 1 m off, the mean (4.25) 3.25 m
+    (0.3076923076923077, None)
+    """
+    reference = np.asarray(reference, dtype=np.float64)
+    queries = np.asarray(queries, dtype=np.float64)
+    oracle = reference[nearest_pose_index(reference, queries)]
+    mean = mean_poses(reference[:, None])[0]
+    def medians(predicted: np.ndarray) -> tuple[float, float]:
+        return (float(np.median(np.linalg.norm(predicted[..., :3] - queries[:, :3], axis=-1))),
+                float(np.median(quaternion_angle_deg(predicted[..., 3:], queries[:, 3:]))))
+    (op, oo), (mp, mo) = medians(oracle), medians(np.broadcast_to(mean, queries.shape))
+    return (op / mp if mp > 0 else None), (oo / mo if mo > 0 else None)
+
+
+#: at most this many poses stand for a part when :func:`matched_validation` compares parts
+#: (evenly spaced; at 200 Hz neighbouring labels are near-duplicates)
+_MATCH_QUERIES = 400
+_MATCH_REFERENCE = 2000
+
+
+def matched_validation(poses: np.ndarray, train: np.ndarray, test: np.ndarray, num_val: int, *,
+                       gap: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """``(val, excluded)``: positions into ``train`` (a contiguous novel training part, sorted
+    window indices) of the validation block, and the window indices of the gaps around it.
+
+    Each candidate is a block of ``num_val`` consecutive training windows (starts a quarter block
+    apart, the last part included), with ``gap`` times its length cut on each side that touches
+    training windows. The chosen block's solvability (:func:`solvability` against the training
+    windows that remain) is closest to the test part's against the whole training part: the
+    smallest sum over the figures of |log(ratio_val / ratio_test)| (ratios floored at 0.01),
+    counting only the figures the sequence moves in (the mean pose's median error on the test part
+    at least :data:`STATIC_POSITION_M` / :data:`STATIC_ORIENTATION_DEG`; all figures if none is);
+    ties go to the later block.
+
+    >>> t = np.arange(100.0); poses = np.zeros((100, 7)); poses[:, 6] = 1
+    >>> poses[:, 0] = np.where(t < 35, t % 10, 20 + t)  # revisits in the first 35 windows only
+    >>> val, gaps = matched_validation(poses, np.arange(70), np.arange(70, 100), 7)
+    >>> bool(val.min() >= 35), len(gaps)
+    (True, 8)
+    """
+    train = np.asarray(train, dtype=np.int64)
+    test = np.asarray(test, dtype=np.int64)
+    n, num_val = len(train), int(num_val)
+    if not 0 < num_val < n:
+        raise ValueError(f"a validation block of {num_val} windows in a training part of {n}")
+    cut = int(round(gap * num_val))
+    def spaced(index: np.ndarray, most: int) -> np.ndarray:
+        return index if len(index) <= most else index[np.round(np.linspace(0, len(index) - 1, most)).astype(np.int64)]
+
+    target = solvability(poses[spaced(train, _MATCH_REFERENCE)], poses[spaced(test, _MATCH_QUERIES)])
+    mean = mean_poses(poses[spaced(train, _MATCH_REFERENCE)][:, None])[0]
+    moves = (float(np.median(np.linalg.norm(poses[test, :3] - mean[:3], axis=1))) >= STATIC_POSITION_M,
+             float(np.median(quaternion_angle_deg(poses[test, 3:], mean[3:]))) >= STATIC_ORIENTATION_DEG)
+    counted = [k for k in (0, 1) if moves[k] and target[k] is not None] or [k for k in (0, 1) if target[k] is not None]
+    step = max(1, num_val // 4)
+    starts = sorted({*range(0, n - num_val + 1, step), n - num_val})
+    best, best_score = n - num_val, np.inf
+    for start in starts:
+        lo, hi = max(0, start - cut), min(n, start + num_val + cut)
+        reference = np.concatenate([train[:lo], train[hi:]])
+        if len(reference) == 0:
+            continue
+        ratios = solvability(poses[spaced(reference, _MATCH_REFERENCE)],
+                             poses[spaced(train[start:start + num_val], _MATCH_QUERIES)])
+        score = sum(abs(np.log(max(ratios[k] or 0.0, 0.01) / max(target[k], 0.01))) for k in counted)
+        if score <= best_score:
+            best, best_score = start, score
+    lo, hi = max(0, best - cut), min(n, best + num_val + cut)
+    gaps = np.concatenate([train[lo:best], train[best + num_val:hi]])
+    return np.arange(best, best + num_val, dtype=np.int64), gaps
 
 
 def _check_fraction(fraction: float) -> None:

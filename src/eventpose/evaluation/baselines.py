@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 
-from eventpose.geometry import mean_quaternion, quaternion_angle_deg
+from eventpose.geometry import mean_quaternion, nearest_pose_index
 
 METRICS = ("l1", "hamming")
 #: elements of one block's temporaries in :func:`nearest_neighbours` (2 MiB of float32)
@@ -155,11 +155,5 @@ def oracle_nearest_poses(train_poses: np.ndarray, test_poses: np.ndarray, *,
     """
     train = _poses(train_poses, "train_poses")
     test = _poses(test_poses, "test_poses")
-    index = np.empty(len(test), dtype=np.int64)
-    step = max(1, max_elements // len(train))
-    for i in range(0, len(test), step):
-        chunk = test[i:i + step]
-        position_m = np.linalg.norm(chunk[:, None, :3] - train[None, :, :3], axis=2)
-        orientation_rad = np.radians(quaternion_angle_deg(chunk[:, None, 3:], train[None, :, 3:]))
-        index[i:i + step] = np.argmin(position_m + orientation_rad, axis=1)
+    index = nearest_pose_index(train, test, max_elements=max_elements)
     return train[index].copy(), index

@@ -31,7 +31,9 @@ trained on (the split's "train": validation excluded, thinning applied) and scor
 test windows: "floors": {"mean pose" | "nearest image" | "oracle nearest pose": {"oracle",
 "sequences": [{"name", "num_test", the four figures}], "average"}}; "solvability": {"fitted_on"
 (the line the tables print), "sequences": [{"name", "num_train", "oracle_to_mean_position",
-"oracle_to_mean_orientation"}], "average" (the ratios of the average figures),
+"oracle_to_mean_orientation", "validation" (how the validation part was chosen),
+"validation_oracle_to_mean_position", "validation_oracle_to_mean_orientation" (the validation
+part's ratios against the same training windows: as hard as the test part, or easier)}], "average" (the ratios of the average figures),
 "extrapolation_threshold", "extrapolation" (true on a novel split with a ratio above it)};
 "notes": sentences every table of these results prints (the extrapolation one).
 
@@ -55,8 +57,8 @@ from eventpose.atomic import atomic_folder, atomic_write_text
 from eventpose.data.datasets import EventWindowDataset
 from eventpose.data.representations import draw_options
 from eventpose.data.shards import ShardSpec, existing_shard
-from eventpose.data.splits import Split, thin_training
-from eventpose.data.windows import sequence_windows
+from eventpose.data.splits import Split, solvability, thin_training
+from eventpose.data.windows import sequence_windows, window_labels
 from eventpose.device import torch_device
 from eventpose.errors import InputError
 from eventpose.evaluation import plots
@@ -64,6 +66,7 @@ from eventpose.evaluation.floors import (
     EXTRAPOLATION_RATIO,
     FLOORS,
     ORACLE_FLOOR,
+    RATIO_KEYS,
     extrapolation_note,
     fitted_on_text,
     gap_closed_shares,
@@ -131,6 +134,9 @@ class SequenceEvaluation:
     robustness: dict[float, dict[str, float]] = field(default_factory=dict)
     floors: dict[str, dict[str, float]] = field(default_factory=dict)
     split: Split | None = None
+    #: the validation part's ratios oracle / mean pose (position, orientation) against the
+    #: training windows, as the test part's in the floors (:func:`eventpose.data.splits.solvability`)
+    val_solvability: tuple[float | None, float | None] | None = None
 
     def summary(self) -> dict:
         """The results.json entry: name, num_test, the four figures, MC spread means if any."""
@@ -303,13 +309,16 @@ def evaluate_checkpoint(
             else:
                 subs = datasets(f)
                 robustness[f] = summarize_errors(*pose_errors(predict(subs)[1], subs[0].poses))
-        floor_figures = {}
+        floor_figures, val_ratios = {}, None
         if floors:
             floor_figures = score_sequence_floors(seq, windows, split.train, test,
                                                   train_fraction=dc.fraction)[1.0]
+            if len(split.val) and len(split.train):
+                labels = window_labels(windows, seq.poses).as_array()
+                val_ratios = solvability(labels[split.train], labels[split.val])
         evaluations.append(SequenceEvaluation(name, ds.t.copy(), predicted, ds.poses.copy(), pos_err, ori_err,
                                               pred.position_std_m, pred.orientation_std_deg, robustness,
-                                              floor_figures, split))
+                                              floor_figures, split, val_ratios))
         log.info("%s: %d test windows, median %.3f m %.2f deg", name, len(ds), np.median(pos_err), np.median(ori_err))
 
     inference_ms = time_inference(model, (pipeline.channels, *pipeline.input_size), batch_size=len(draws),
@@ -359,12 +368,20 @@ def floors_results(evaluations: list[SequenceEvaluation], split: str) -> dict:
     solvability = {
         "fitted_on": fitted_on,
         "sequences": [{"name": e.name, "num_train": int(len(e.split.train)), **ratios[e.name],
-                       **gap_closed_shares(e.summary(), e.floors)} for e in scored],
+                       **_validation_ratios(e), **gap_closed_shares(e.summary(), e.floors)} for e in scored],
         "average": {**oracle_to_mean(average_floors), **gap_closed_shares(model_average, average_floors)},
         "extrapolation_threshold": EXTRAPOLATION_RATIO,
         "extrapolation": note is not None,
     }
     return {"floors": floors, "solvability": solvability, "notes": [] if note is None else [note]}
+
+
+def _validation_ratios(evaluation: SequenceEvaluation) -> dict:
+    """A solvability entry's "validation" (how the part was chosen) and its ratios oracle / mean
+    pose ("validation_oracle_to_mean_position", "..._orientation"), beside the test part's."""
+    ratios = evaluation.val_solvability or (None, None)
+    return {"validation": evaluation.split.validation,
+            **{f"validation_{key}": value for key, value in zip(RATIO_KEYS, ratios)}}
 
 
 def merge_evaluations(evaluations: list[Evaluation]) -> Evaluation:

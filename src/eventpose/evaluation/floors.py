@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from eventpose.data.representations import codes_to_image, polarity_codes
+from eventpose.data.splits import STATIC_ORIENTATION_DEG, STATIC_POSITION_M
 from eventpose.data.windows import Windows, select_fraction, window_labels
 from eventpose.evaluation.baselines import (
     downsample_images,
@@ -47,10 +48,6 @@ NEAREST_IMAGE_FACTOR = 4
 EXTRAPOLATION_RATIO = 0.25
 #: the keys of :func:`oracle_to_mean`
 RATIO_KEYS = ("oracle_to_mean_position", "oracle_to_mean_orientation")
-#: a figure a sequence barely moves in (the mean pose's median error below these: the 5 cm / 5 deg
-#: of a revisit) has nothing to relocalize, and the extrapolation rule does not count its ratio
-STATIC_POSITION_M = 0.05
-STATIC_ORIENTATION_DEG = 5.0
 
 #: windows turned into images at a time by :func:`floor_images` (bounds the uint8 temporary)
 _CHUNK_WINDOWS = 512
@@ -90,18 +87,27 @@ def predict_floors(train_images: np.ndarray, train_poses: np.ndarray, test_image
             "oracle nearest pose": oracle}
 
 
+def floor_errors(train_images: np.ndarray, train_poses: np.ndarray, test_images: np.ndarray,
+                 test_poses: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Each floor's per-window errors (position m (Q,), orientation degrees (Q,)) on the test
+    windows, by name; arguments as :func:`predict_floors`."""
+    predictions = predict_floors(train_images, train_poses, test_images, test_poses)
+    return {name: pose_errors(predictions[name], test_poses) for name in FLOORS}
+
+
 def score_floors(train_images: np.ndarray, train_poses: np.ndarray, test_images: np.ndarray,
                  test_poses: np.ndarray) -> dict[str, dict[str, float]]:
     """Each floor's four figures (:func:`eventpose.evaluation.metrics.summarize_errors`, m and degrees) on
     the test windows; arguments as :func:`predict_floors`."""
-    predictions = predict_floors(train_images, train_poses, test_images, test_poses)
-    return {name: summarize_errors(*pose_errors(predictions[name], test_poses)) for name in FLOORS}
+    errors = floor_errors(train_images, train_poses, test_images, test_poses)
+    return {name: summarize_errors(*errors[name]) for name in FLOORS}
 
 
-def score_sequence_floors(sequence, windows: Windows, train: np.ndarray, test: np.ndarray, *,
+def sequence_floor_errors(sequence, windows: Windows, train: np.ndarray, test: np.ndarray, *,
                           fractions=(1.0,), train_fraction: float = 1.0,
-                          factor: int = NEAREST_IMAGE_FACTOR) -> dict[float, dict[str, dict[str, float]]]:
-    """The floors of one sequence's split: ``{fraction: {floor: four figures}}``.
+                          factor: int = NEAREST_IMAGE_FACTOR) -> dict[float, dict[str, tuple[np.ndarray, np.ndarray]]]:
+    """The floors' per-window errors on one sequence's split: ``{fraction: {floor: (position m,
+    orientation deg)}}``, in the order of ``test``.
 
     ``train``, ``test`` index ``windows`` (the sequence's windows; labels from its ground truth):
     the windows a model trained on and its test windows. The training images keep the last
@@ -116,7 +122,17 @@ def score_sequence_floors(sequence, windows: Windows, train: np.ndarray, test: n
         return floor_images(sequence.events, select_fraction(w, fraction), sequence.shape, factor=factor)
 
     train_images = images(train_windows, train_fraction)
-    return {float(f): score_floors(train_images, train_poses, images(test_windows, f), test_poses) for f in fractions}
+    return {float(f): floor_errors(train_images, train_poses, images(test_windows, f), test_poses) for f in fractions}
+
+
+def score_sequence_floors(sequence, windows: Windows, train: np.ndarray, test: np.ndarray, *,
+                          fractions=(1.0,), train_fraction: float = 1.0,
+                          factor: int = NEAREST_IMAGE_FACTOR) -> dict[float, dict[str, dict[str, float]]]:
+    """The floors of one sequence's split: ``{fraction: {floor: four figures}}``; arguments as
+    :func:`sequence_floor_errors`."""
+    errors = sequence_floor_errors(sequence, windows, train, test, fractions=fractions, train_fraction=train_fraction,
+                                   factor=factor)
+    return {f: {name: summarize_errors(*e[name]) for name in FLOORS} for f, e in errors.items()}
 
 
 def oracle_to_mean(figures: dict[str, dict[str, float]]) -> dict[str, float | None]:

@@ -44,7 +44,7 @@ from eventpose.data.datasets import EventWindowDataset, PoseNormalizer
 from eventpose.data.representations import num_channels
 from eventpose.data.shards import ShardSpec, prepare_shards
 from eventpose.data.splits import Split, make_split
-from eventpose.data.windows import sequence_windows
+from eventpose.data.windows import sequence_windows, window_labels
 from eventpose.device import configure_backends, torch_device
 from eventpose.errors import InputError, require_extra
 from eventpose.evaluation.metrics import pose_errors, summarize_errors
@@ -94,14 +94,17 @@ def validation_score(summary: dict) -> float:
     return summary["median_position_m"] + math.radians(summary["median_orientation_deg"])
 
 
-def run_split(config: TrainConfig, num_windows: int, position: int = 0) -> Split:
+def run_split(config: TrainConfig, num_windows: int, position: int = 0, poses: np.ndarray | None = None) -> Split:
     """The split a run with ``config`` makes of its ``position``-th sequence (``num_windows``
     windows): kind ``config.split``, seed ``config.split_seed + position``, the data section's
-    fractions and thinning. The model's seed plays no part."""
+    fractions, validation choice and thinning; ``poses`` (num_windows, 7), the windows' labels,
+    is read by a matched validation (``data.validation = "matched"``) only. The model's seed plays
+    no part."""
     dc = config.data
     return make_split(num_windows, config.split, seed=config.split_seed + position, train_fraction=dc.train_fraction,
                       val_fraction=dc.val_fraction, train_stride=dc.train_stride,
-                      max_train_images=dc.max_train_images)
+                      max_train_images=dc.max_train_images, validation=dc.validation, val_gap=dc.val_gap,
+                      poses=poses)
 
 
 def prepare_data(config: TrainConfig, sequences: list[Sequence], model: torch.nn.Module,
@@ -115,7 +118,7 @@ def prepare_data(config: TrainConfig, sequences: list[Sequence], model: torch.nn
     dc = config.data
     windows = [sequence_windows(seq, max_gap_s=dc.max_gap_s) for seq in sequences]
     if splits is None:
-        splits = [run_split(config, len(w), i) for i, w in enumerate(windows)]
+        splits = [run_split(config, len(w), i, window_labels(w, seq.poses).as_array()) for i, (seq, w) in enumerate(zip(sequences, windows))]
     for seq, w, split in zip(sequences, windows, splits):
         if len(split.train) == 0:
             raise InputError(f"no training windows ({len(w)} windows in all)", path=seq.path or seq.name)
