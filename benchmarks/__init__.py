@@ -178,11 +178,16 @@ def _accuracy(quick: bool, options: dict):
                            splits=options.get("accuracy_splits"))
     out = options.get("accuracy_out")
     say = options.get("say", lambda s: None)
+    suite = options.get("accuracy_suite", "test")
+    # a quick run's records stay in its run folder: only the plan's runs go into the committed results
+    results = options.get("accuracy_results")
     if out is None:
         with tempfile.TemporaryDirectory(prefix="eventpose-accuracy-") as tmp:
-            summary = acc.run_accuracy(plan, tmp, say=say, jobs=options.get("accuracy_jobs", 1))
+            summary = acc.run_accuracy(plan, tmp, say=say, jobs=options.get("accuracy_jobs", 1), suite=suite,
+                                       results=results or (Path(tmp) / "results" if quick else None))
     else:
-        summary = acc.run_accuracy(plan, out, say=say, jobs=options.get("accuracy_jobs", 1))
+        summary = acc.run_accuracy(plan, out, say=say, jobs=options.get("accuracy_jobs", 1), suite=suite,
+                                   results=results or (Path(out) / "results" if quick else None))
     rows = acc.accuracy_rows(summary, plan)
     intro = (plan.describe() + f". Training and scoring took {summary['runs_s'] / 60:.1f} min when the runs ran "
              f"(this invocation: {summary['wall_s'] / 60:.1f} min wall, runs already done are reused).\n\n"

@@ -38,6 +38,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="accuracy: only these splits (random, novel)")
     parser.add_argument("--accuracy-seeds", type=int, metavar="N", help="accuracy: only the first N seeds")
     parser.add_argument("--accuracy-duration", type=float, metavar="S", help="accuracy: seconds per sequence")
+    parser.add_argument("--accuracy-suite", choices=("test", "dev"), metavar="SUITE",
+                        help="accuracy: the sealed test suite (default; every scoring goes into "
+                             "benchmarks/results/ledger.jsonl) or the dev suite, scored on its validation parts, where "
+                             "recipes and levers are chosen")
+    parser.add_argument("--accuracy-results", metavar="DIR",
+                        help="accuracy: keep the result records here (default: the committed benchmarks/results for "
+                             "the test suite, DIR/results of --accuracy-out for the dev suite and --quick)")
     parser.add_argument("--accuracy-jobs", type=int, metavar="N",
                         help="accuracy: run the trainings in N worker processes (1 torch thread each; 2 on 2 cores)")
 
@@ -50,7 +57,8 @@ def run_from_args(args, *, command: str | None = None) -> int:
         "accuracy_sequences": tuple(args.accuracy_sequences) if args.accuracy_sequences else None,
         "accuracy_splits": tuple(args.accuracy_splits) if args.accuracy_splits else None,
         "accuracy_seeds": args.accuracy_seeds, "accuracy_duration": args.accuracy_duration,
-        "accuracy_jobs": args.accuracy_jobs}.items() if v is not None}
+        "accuracy_jobs": args.accuracy_jobs, "accuracy_suite": args.accuracy_suite,
+        "accuracy_results": args.accuracy_results}.items() if v is not None}
     results = run_benchmarks(args.only, quick=args.quick, out=out, command=command,
                              say=lambda s: print(s, file=sys.stderr, flush=True), **options)
     from benchmarks.common import format_rows

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -73,6 +74,9 @@ class Budget:
     #: a point model: score the mean pose of this many draws of each window's points
     #: (``evaluate --point-draws``); 1 for every other model
     point_draws: int = 1
+    #: with ``novel_recipe``: train the novel recipe for this many epochs instead of its own (the
+    #: plan's equal budget: as many optimiser steps as the image models' novel recipe)
+    novel_epochs: int | None = None
 
     def runs(self, split: str, sequence: str) -> bool:
         return self.experiments is None or (split, sequence) in self.experiments
@@ -91,6 +95,7 @@ class AccuracyPlan:
     mc_samples: int = 8
     nn_factor: int = 4
     threads: int | None = 1
+    #: the sealed test suite's seed; the dev suite (:data:`DEV_SUITE_SEED`) is for choosing levers
     suite_seed: int = 0
     #: the one split seed of every run (model seeds vary the initialisation only)
     split_seed: int = 0
@@ -134,18 +139,21 @@ class AccuracyPlan:
                 f"averaged over {self.nn_factor} x {self.nn_factor} blocks")
 
 
-#: where the full plan runs the PoseNets (10 min a run on this CPU at 60 s): all of Table II, and
-#: shapes_rotation of Table I
-SLOW_EXPERIMENTS = (("random", "shapes_rotation"),) + tuple(("novel", s) for s in PAPER_NOVEL_SPLIT)
+#: where the full plan runs the PoseNets (VGG16: about 25 times a compact model's time per window):
+#: the novel split, where the paper compares them
+SLOW_EXPERIMENTS = tuple(("novel", s) for s in PAPER_NOVEL_SPLIT)
+#: the full plan: every compact model gets the same optimiser steps on a split (the random split:
+#: 8 epochs of every 15th training window at batch 32; the novel split: the novel recipe's 4
+#: epochs of every window, the point model's recipe cut from its 12 epochs to those 4), two seeds
+#: each; the PoseNets a labelled smaller budget; sized for <= 110 min on 2 cores with 2 jobs.
 FULL = AccuracyPlan(
     "full", 60.0, PAPER_RANDOM_SPLIT, PAPER_NOVEL_SPLIT,
-    {"splstm-compact": Budget(8, 32, (0, 1, 2), novel_recipe=True),
-     "posenet-compact": Budget(8, 32, (0, 1, 2), novel_recipe=True),
-     "pep-compact": Budget(8, 32, (0, 1, 2), novel_recipe=True, point_draws=4),
-     "pep-tiny": Budget(8, 32, (0,), novel_recipe=True),
+    {"splstm-compact": Budget(8, 32, (0, 1), novel_recipe=True),
+     "posenet-compact": Budget(8, 32, (0, 1), novel_recipe=True),
+     "pep-compact": Budget(8, 32, (0, 1), novel_recipe=True, novel_epochs=4),
      "posenet": Budget(2, 16, fractions=(0.1, 1.0), experiments=SLOW_EXPERIMENTS),
-     "bayesian-posenet": Budget(2, 16, fractions=(0.1, 1.0), experiments=SLOW_EXPERIMENTS)},
-    mc_samples=4, train_stride=15, max_test_windows=300)
+     "bayesian-posenet": Budget(2, 16, fractions=(1.0,), experiments=SLOW_EXPERIMENTS)},
+    fractions=(0.1, 0.2, 0.3, 0.5, 0.7, 1.0), mc_samples=40, train_stride=15, max_test_windows=300)
 QUICK = AccuracyPlan(
     "quick", 1.0, ("shapes_rotation",), ("shapes_6dof",),
     {"splstm-compact": Budget(1, 32), "posenet-compact": Budget(1, 32), "posenet": Budget(1, 8),
@@ -182,15 +190,17 @@ def reduce_plan(plan: AccuracyPlan, *, models: tuple[str, ...] | None = None, se
 
 
 # ------------------------------------------------------------------------------------ the runs
-#: a stored result's recipe under its name of today (configs/demo.toml became configs/random.toml, unchanged)
-_RENAMED_RECIPES = {"demo": "random"}
+#: the suites: "test" is sealed (scored by the plan alone, every scoring in the ledger); "dev" is
+#: where recipes and levers are chosen, on its validation parts (its runs score those, not its test
+#: parts). The dev suite's seed is the one the generator and the recipes were tuned on.
+SUITE_SEEDS = {"dev": 0, "test": 7}
+SUITES = tuple(SUITE_SEEDS)
 
 
 def _recipe(budget: Budget, split: str, model: str) -> str:
     """The packaged config a run of ``model`` under ``budget`` trains ``split`` with: on the novel
-    split with ``novel_recipe`` the model's novel recipe as it stands ("novel", "points-novel"),
-    otherwise the random-split CPU recipe ("random", or "points" for a point model) under the
-    plan's budget."""
+    split with ``novel_recipe`` the model's novel recipe ("novel", "points-novel"), otherwise the
+    random-split CPU recipe ("random", or "points" for a point model) under the plan's budget."""
     from eventpose.config import default_recipe
 
     if budget.novel_recipe and split == "novel":
@@ -201,14 +211,20 @@ def _recipe(budget: Budget, split: str, model: str) -> str:
 def _config(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: str):
     """The training config of one run: the random-split recipe with the model's budget and the
     plan's protocol, or on the novel split for a budget with ``novel_recipe`` the model's novel
-    recipe as it stands; the seeds, split, model and threads always from the plan."""
+    recipe (its epochs ``budget.novel_epochs`` where set); the seeds, split, model and threads
+    always from the plan, and on the novel split the matched validation
+    (:func:`eventpose.data.splits.matched_validation`) for every model."""
     from eventpose.config import load_config
 
     recipe = _recipe(budget, split, model)
     common = [f"seed={seed}", f"split_seed={plan.split_seed}", f'split="{split}"', f'model.name="{model}"']
+    if split == "novel":
+        common.append('data.validation="matched"')
     if plan.threads:
         common.append(f"threads={plan.threads}")
     if budget.novel_recipe and split == "novel":
+        if budget.novel_epochs is not None:
+            common.append(f"optim.epochs={budget.novel_epochs}")
         return load_config(recipe, common)
     overrides = [f"optim.epochs={budget.epochs}", f"optim.batch_size={budget.batch_size}",
                  f"data.train_stride={plan.train_stride}"] + common
@@ -217,10 +233,33 @@ def _config(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: st
     return load_config(recipe, overrides)
 
 
-def _protocol(plan: AccuracyPlan, config) -> dict:
-    """What a stored result must match to be reused: the windows it trained and tested on."""
-    return {"split_seed": config.split_seed, "train_stride": config.data.train_stride,
-            "max_train_images": config.data.max_train_images, "max_test_windows": plan.max_test_windows}
+def recipe_hash(config) -> str:
+    """A recipe version: the content hash of a run's resolved config without the model's seed (the
+    seeds of one recipe share it). A changed value is a new version; a changed comment is not."""
+    from benchmarks.evidence import content_hash
+
+    values = config.to_dict()
+    values.pop("seed", None)
+    return content_hash(values)
+
+
+def _protocol(plan: AccuracyPlan, model: str, suite: str) -> dict:
+    """How a run is scored, beyond its config: part of its key."""
+    budget = plan.budgets[model]
+    return {"suite": suite, "scored_part": "val" if suite == "dev" else "test",
+            "max_test_windows": plan.max_test_windows, "fractions": list(plan.fractions_of(model)),
+            "mc_samples": plan.mc_samples, "point_draws": budget.point_draws}
+
+
+def run_key(config, protocol: dict, data: dict, code: str) -> str:
+    """The key of a run: everything that changes its outcome (config, scoring protocol, data
+    fingerprint, code hash, torch's version)."""
+    import torch
+
+    from benchmarks.evidence import content_hash
+
+    return content_hash({"config": config.to_dict(), "protocol": protocol, "data": data, "code": code,
+                         "torch": torch.__version__})
 
 
 #: a run whose best validation score improved by less than this share in the last quarter of its
@@ -249,65 +288,120 @@ def _val_scores(run: Path) -> list[float]:
     return [float(v) for v in read_metrics_csv(RunFolder.of(run).metrics)["val_score"]]
 
 
-def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: str, seq, run: Path) -> dict:
+def _scored_part(split, suite: str):
+    """The split a run is scored on: the test suite's test part, the dev suite's validation part
+    (levers are chosen there: the dev suite's test parts are not looked at either)."""
+    return split if suite != "dev" else replace(split, test=split.val)
+
+
+def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: str, seq, run: Path,
+                     suite: str) -> dict:
+    from benchmarks.common import machine_info
+    from benchmarks.evidence import (
+        code_hash,
+        data_fingerprint,
+        git_commit,
+        imported_modules,
+        ranges,
+        round_list,
+        utc_now,
+    )
     from eventpose.evaluation.evaluate import evaluate_checkpoint
     from eventpose.runs.checkpoint import load_checkpoint
     from eventpose.runs.folder import find_checkpoint
+    from eventpose.training.batches import num_batches
     from eventpose.training.train import train
 
     config = _config(plan, model, budget, seed, split)
     t0 = time.perf_counter()
-    train(config, [seq], run, progress=False, force=True)  # one without its result starts over
+    train(config, [seq], run, progress=False, force=True)  # one without its record starts over
     train_s = time.perf_counter() - t0
     val_scores = _val_scores(run)
     ckpt = load_checkpoint(find_checkpoint(run)[1])
+    recorded = ckpt.sequences[0].split
+    scored = replace(ckpt, sequences=[replace(ckpt.sequences[0], split=_scored_part(recorded, suite))])
     t0 = time.perf_counter()
     # the floors are computed once per (split, sequence) by run_accuracy, not per seed
-    evaluation = evaluate_checkpoint(ckpt, [seq], fractions=plan.fractions_of(model), mc_samples=plan.mc_samples,
+    evaluation = evaluate_checkpoint(scored, [seq], fractions=plan.fractions_of(model), mc_samples=plan.mc_samples,
                                      time_inference_repeats=3, floors=False, max_test_windows=plan.max_test_windows,
                                      point_draws=budget.point_draws)
-    recorded = ckpt.sequences[0].split
-    result = {
+    eval_s = time.perf_counter() - t0
+    evaluated = evaluation.sequences[0]
+    modules = imported_modules()
+    code = code_hash(modules)
+    protocol = _protocol(plan, model, suite)
+    data = data_fingerprint(seq.path)
+    return {
+        "key": run_key(config, protocol, data, code), "recipe_hash": recipe_hash(config),
         "model": model, "seed": seed, "split": split, "sequence": seq.name, "recipe": _recipe(budget, split, model),
+        "suite": suite, "config": config.to_dict(), "protocol": protocol, "data": data, "code_hash": code,
+        "modules": modules, "commit": git_commit(), "machine": machine_info(), "scored_at": utc_now(),
         "epochs": config.optim.epochs, "batch_size": config.optim.batch_size, "point_draws": budget.point_draws,
-        "train_s": train_s,
-        "eval_s": time.perf_counter() - t0, **_protocol(plan, config),
-        "val_scores": val_scores, "late_gain": late_gain(val_scores),
-        "train": [int(i) for i in recorded.train], "test": _scored_test(plan, recorded.test),
+        "steps": config.optim.epochs * num_batches(len(recorded.train), config.optim.batch_size),
+        "train_s": round(train_s, 1), "eval_s": round(eval_s, 1),
+        "inference_ms_per_pose": round(float(evaluation.results.inference_ms_batch1), 3),
+        "val_scores": round_list(val_scores), "late_gain": late_gain(val_scores),
+        "num_train": int(len(recorded.train)), "train": ranges(recorded.train),
+        "test": _scored_test(plan, _scored_part(recorded, suite).test),
+        "errors": {"position_m": round_list(evaluated.position_error_m),
+                   "orientation_deg": round_list(evaluated.orientation_error_deg)},
         **{k: evaluation.results.sequences[0][k] for k in SUMMARY_KEYS},
         "robustness": {str(r["fraction"]): {k: r["sequences"][0][k] for k in SUMMARY_KEYS}
                        for r in evaluation.results.robustness},
     }
-    return result
 
 
-def _floors(plan: AccuracyPlan, seq, windows, split_kind: str) -> dict:
+def _floor_configs(plan: AccuracyPlan, name: str, split_kind: str) -> list:
+    return [_config(plan, model, budget, 0, split_kind) for model, budget in plan.budgets.items()
+            if budget.runs(split_kind, name)] or [_config(plan, *next(iter(plan.budgets.items())), 0, split_kind)]
+
+
+def _floors(plan: AccuracyPlan, seq, windows, split_kind: str, suite: str) -> dict:
     """The three floors of one (split, sequence), fitted on every window its models train on:
     the union of the splits train() makes from each model's config (the model seed plays no
     part; with a plan's stride and the novel recipe's, each model's windows are a subset of the
     union, so no model saw a window the floors did not), with the robustness fractions (only the
-    nearest image depends on them) and the ratios oracle / mean."""
-    from eventpose.evaluation.floors import oracle_to_mean, score_sequence_floors
+    nearest image depends on them), the per-window errors at every event, the ratios oracle / mean
+    pose of the scored part and of the validation part."""
+    from benchmarks.evidence import ranges, round_list
+    from eventpose.data.splits import solvability
+    from eventpose.data.windows import window_labels
+    from eventpose.evaluation.floors import sequence_floor_errors
+    from eventpose.evaluation.metrics import summarize_errors
     from eventpose.training.train import run_split
 
-    configs = [_config(plan, model, budget, 0, split_kind) for model, budget in plan.budgets.items()
-               if budget.runs(split_kind, seq.name)] or [_config(plan, *next(iter(plan.budgets.items())), 0, split_kind)]
-    splits = [run_split(config, len(windows)) for config in configs]
+    configs = _floor_configs(plan, seq.name, split_kind)
+    labels = window_labels(windows, seq.poses).as_array()
+    splits = [run_split(config, len(windows), poses=labels) for config in configs]
     train = np.unique(np.concatenate([s.train for s in splits]))
     strides = {c.data.train_stride for c in configs}
     caps = {c.data.max_train_images for c in configs}
     fractions = sorted({*plan.all_fractions(), 1.0})
-    test = np.asarray(_scored_test(plan, splits[0].test), dtype=np.int64)
-    scored = score_sequence_floors(seq, windows, train, test, fractions=fractions,
+    scored_part = _scored_part(splits[0], suite)
+    test = np.asarray(_scored_test(plan, scored_part.test), dtype=np.int64)
+    errors = sequence_floor_errors(seq, windows, train, test, fractions=fractions,
                                    train_fraction=configs[0].data.fraction, factor=plan.nn_factor)
-    out = {name: {**scored[1.0][name], "robustness": {str(f): scored[f][name] for f in fractions}} for name in FLOORS}
-    return {**out, **oracle_to_mean(scored[1.0]), "split_seed": plan.split_seed, "train_stride": min(strides),
+    scored = {f: {name: summarize_errors(*e[name]) for name in FLOORS} for f, e in errors.items()}
+    out = {name: {**scored[1.0][name], "robustness": {str(f): scored[f][name] for f in fractions},
+                  "errors": {"position_m": round_list(errors[1.0][name][0]),
+                             "orientation_deg": round_list(errors[1.0][name][1])}} for name in FLOORS}
+    parts = {"test": splits[0].test, "validation": splits[0].val}
+    ratios = {f"{part}_{key}": value for part, index in parts.items() if len(index)
+              for key, value in zip(RATIO_KEYS, solvability(labels[train], labels[index]))}
+    return {**out, **oracle_to_mean_of(scored[1.0]), **ratios, "validation": splits[0].validation,
+            "split_seed": plan.split_seed, "train_stride": min(strides),
             "max_train_images": None if None in caps else max(caps), "max_test_windows": plan.max_test_windows,
-            "train": train.tolist(), "test": test.tolist()}
+            "num_train": int(len(train)), "train": ranges(train), "test": test.tolist()}
+
+
+def oracle_to_mean_of(figures: dict) -> dict:
+    from eventpose.evaluation.floors import oracle_to_mean
+
+    return oracle_to_mean(figures)
 
 
 def _scored_test(plan: AccuracyPlan, test) -> list[int]:
-    """The test windows a run is scored on: all, or the plan's evenly spaced subset."""
+    """The windows a run is scored on: all, or the plan's evenly spaced subset."""
     from eventpose.data.splits import thin_training
 
     test = np.asarray(test, dtype=np.int64)
@@ -321,126 +415,230 @@ def _run_dir(out: Path, task: tuple[str, str, str, int]) -> Path:
     return out / "runs" / split / name / model / f"seed{seed}"
 
 
-def _done(plan: AccuracyPlan, out: Path, task) -> dict | None:
-    """The stored result of ``task`` if it was run under this plan's budget, else None."""
-    path = _run_dir(out, task) / "result.json"
-    if not path.exists():
-        return None
-    result = json.loads(path.read_text())
-    split, _, model, seed = task
-    budget = plan.budgets[model]
-    config = _config(plan, model, budget, seed, split)
-    recipe = result.get("recipe", "demo")  # a result from before the recipe was recorded: the demo recipe's
-    if (result.get("epochs") != config.optim.epochs or result.get("batch_size") != config.optim.batch_size
-            or _RENAMED_RECIPES.get(recipe, recipe) != _recipe(budget, split, model)
-            or result.get("point_draws", 1) != budget.point_draws):
-        return None
-    if "train" not in result or any(result.get(k) != v for k, v in _protocol(plan, config).items()):
-        return None  # from before the split seed and the recorded training windows, or another protocol
-    return result
+def _record_dir(results: Path, task) -> Path:
+    split, name, model, seed = task
+    return results / "runs" / split / name / model / f"seed{seed}"
 
 
-def _run_task(plan: AccuracyPlan, out: Path, task) -> dict:
-    """Train and score one (split, sequence, model, seed); writes its result.json (also in a worker)."""
+def _done(plan: AccuracyPlan, out: Path, task, results: Path | None = None, suite: str = "test") -> dict | None:
+    """The committed record of ``task`` whose key is the key the run would have now (its config
+    under this plan, the scoring protocol, the data, the code of the modules it imported), else
+    None. The earliest such record when several (a record is never overwritten)."""
+    from benchmarks.evidence import code_hash, data_fingerprint
+
+    results = _results_dir(results, out, suite)
+    folder = _record_dir(results, task)
+    if not folder.exists():
+        return None
+    split, name, model, seed = task
+    config = _config(plan, model, plan.budgets[model], seed, split)
+    protocol = _protocol(plan, model, suite)
+    data = data_fingerprint(out / "data" / name)
+    found = []
+    for path in sorted(folder.glob("*.json")):
+        record = json.loads(path.read_text())
+        if record.get("key") == run_key(config, protocol, data, code_hash(record.get("modules", []))):
+            found.append(record)
+    return min(found, key=lambda r: r["scored_at"]) if found else None
+
+
+def _results_dir(results: Path | None, out: Path, suite: str) -> Path:
+    """Where a suite's records go: the committed benchmarks/results/test for the test suite, the
+    run folder's results/dev for the dev suite (levers are chosen there; it is not committed)."""
+    from benchmarks.evidence import RESULTS_DIR
+
+    if results is not None:
+        return Path(results) / suite
+    return RESULTS_DIR / suite if suite == "test" else Path(out) / "results" / suite
+
+
+def _run_task(plan: AccuracyPlan, out: Path, task, results: Path, suite: str) -> dict:
+    """Train and score one (split, sequence, model, seed); writes its record (also in a worker)."""
+    from benchmarks.evidence import write_json
     from eventpose.io import read_sequence
 
     split, name, model, seed = task
     run = _run_dir(out, task)
-    result = _train_and_score(plan, model, plan.budgets[model], seed, split, read_sequence(out / "data" / name), run)
-    (run / "result.json").write_text(json.dumps(result))
-    return result
+    record = _train_and_score(plan, model, plan.budgets[model], seed, split, read_sequence(out / "data" / name), run,
+                              suite)
+    write_json(_record_dir(results, task) / f"{record['key']}.json", record)
+    return record
 
 
-def _run_tasks(plan: AccuracyPlan, out: Path, tasks: list, jobs: int, say: Callable[[str], None]) -> None:
+def _eta(done: int, total: int, elapsed_s: float) -> str:
+    """ "k of N runs done, about M min left" from the pace so far."""
+    if not done:
+        return f"0 of {total} runs done"
+    left = elapsed_s / done * (total - done)
+    return f"{done} of {total} runs done, {elapsed_s / 60:.0f} min so far, about {left / 60:.0f} min left"
+
+
+def _run_tasks(plan: AccuracyPlan, out: Path, tasks: list, jobs: int, say: Callable[[str], None],
+               results: Path, suite: str) -> list[dict]:
     """Run ``tasks``: in this process, or in ``jobs`` worker processes (spawned, one torch thread
-    each with the plan's ``threads``), the slowest models first so the workers finish together."""
+    each with the plan's ``threads``), the slowest models first so the workers finish together;
+    each finished run says how many are done and an estimate of the time left."""
+    from benchmarks.evidence import LEDGER_NAME, append_ledger, utc_now
+
+    t0 = time.perf_counter()
+    finished: list[dict] = []
+
+    invocation = f"{utc_now()} pid {os.getpid()}"
+
     def report(task, result):
+        finished.append(result)
+        if suite == "test":  # every scoring of the test suite, as it happens
+            append_ledger(results.parent / LEDGER_NAME, ledger_line(result, plan, invocation, jobs))
         split, name, model, seed = task
         say(f"[{split}] {name} {model} seed {seed}: median {result['median_position_m']:.3f} m, "
-            f"{result['median_orientation_deg']:.2f} deg (train {result['train_s']:.0f} s, eval {result['eval_s']:.0f} s)")
+            f"{result['median_orientation_deg']:.2f} deg (train {result['train_s']:.0f} s, eval {result['eval_s']:.0f} s); "
+            + _eta(len(finished), len(tasks), time.perf_counter() - t0))
 
     if jobs <= 1 or len(tasks) <= 1:
         for task in tasks:
             split, name, model, seed = task
             say(f"[{split}] {name} {model} seed {seed}: training ({_recipe(plan.budgets[model], split, model)} recipe)")
-            report(task, _run_task(plan, out, task))
-        return
+            report(task, _run_task(plan, out, task, results, suite))
+        return finished
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    slow_first = sorted(tasks, key=lambda t: -plan.budgets[t[2]].epochs * SLOWNESS.get(t[2], 1.0))
+    slow_first = sorted(tasks, key=lambda t: -_cost(plan, t))
     say(f"running {len(tasks)} runs in {jobs} worker processes")
     with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {pool.submit(_run_task, plan, out, task): task for task in slow_first}
+        futures = {pool.submit(_run_task, plan, out, task, results, suite): task for task in slow_first}
         for future in as_completed(futures):
             report(futures[future], future.result())
+    return finished
 
 
-#: relative time per epoch, for ordering the work of parallel workers (from the training speed rows)
+def ledger_line(record: dict, plan: AccuracyPlan, invocation: str, jobs: int) -> dict:
+    """The ledger's line for one scored run: when, which code, which plan and invocation, the
+    model's recipe version on its split, the run's key and its median errors."""
+    return {"time": record["scored_at"], "invocation": invocation, "commit": record["commit"], "plan": plan.name,
+            "suite": record["suite"], "suite_seed": plan.suite_seed, "jobs": jobs, "split": record["split"],
+            "sequence": record["sequence"], "model": record["model"], "seed": record["seed"],
+            "recipe": record["recipe"], "recipe_hash": record["recipe_hash"], "key": record["key"],
+            "median_position_m": round(record["median_position_m"], 5),
+            "median_orientation_deg": round(record["median_orientation_deg"], 4)}
+
+
+def _cost(plan: AccuracyPlan, task) -> float:
+    """A run's relative cost, for ordering the workers' queue: epochs times training windows times
+    the model's slowness."""
+    split, _, model, seed = task
+    config = _config(plan, model, plan.budgets[model], seed, split)
+    return config.optim.epochs * (0.63 / config.data.train_stride) * SLOWNESS.get(model, 1.0)
+
+
+#: relative time per training window, for ordering the work of parallel workers (from the training speed rows)
 SLOWNESS = {"splstm-compact": 1.0, "posenet-compact": 1.0, "pep-compact": 2.0, "pep-tiny": 1.0, "posenet": 25.0,
             "bayesian-posenet": 25.0, "splstm-vgg16": 300.0}
 
 
+def _floors_record(plan: AccuracyPlan, out: Path, results: Path, split: str, name: str, suite: str, seq) -> dict:
+    """The floors of (split, sequence): the committed record keyed by what they depend on (the
+    models' configs, which make the union of training windows, the protocol, the data, the code),
+    computed and written when there is none."""
+    from benchmarks.evidence import (
+        code_hash,
+        content_hash,
+        data_fingerprint,
+        imported_modules,
+        utc_now,
+        write_json,
+    )
+    from eventpose.data.windows import sequence_windows
+
+    folder = results / "floors" / split / name
+    data = data_fingerprint(out / "data" / name)
+    basis = {"configs": [c.to_dict() for c in _floor_configs(plan, name, split)], "fractions": list(plan.all_fractions()),
+             "nn_factor": plan.nn_factor, "max_test_windows": plan.max_test_windows, "suite": suite, "data": data}
+    for path in sorted(folder.glob("*.json")) if folder.exists() else ():
+        record = json.loads(path.read_text())
+        if record.get("key") == content_hash({**basis, "code": code_hash(record.get("modules", []))}):
+            return record
+    floors = _floors(plan, seq, sequence_windows(seq), split, suite)
+    modules = imported_modules()
+    record = {"key": content_hash({**basis, "code": code_hash(modules)}), "modules": modules, "split": split,
+              "sequence": name, "suite": suite, "data": data, "scored_at": utc_now(), **floors}
+    write_json(folder / f"{record['key']}.json", record)
+    return record
+
+
 def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], None] = lambda s: None,
-                 jobs: int = 1) -> dict:
-    """Simulate (or reuse) the suite in ``out/data``, run every experiment of ``plan`` (in ``jobs``
-    worker processes when > 1) and return ``{"plan", "runs": [result dicts], "sanity": [the
-    floors of each (split, sequence)], "wall_s"}`` (also written to ``out/accuracy.json``).
-    RuntimeError when a run did not train or test on the windows its floors were fitted on."""
+                 jobs: int = 1, suite: str = "test", results: str | Path | None = None) -> dict:
+    """Simulate (or reuse) ``suite``'s sequences in ``out/data`` (suite seed :data:`SUITE_SEEDS`),
+    run every experiment of ``plan`` whose record is not there yet (in ``jobs`` worker processes
+    when > 1; records under ``results``/``suite``, by default the committed benchmarks/results for
+    the test suite), append the invocation to the ledger when it scored the test suite, and return
+    ``{"plan", "plan_text", "suite", "runs": [records], "sanity": [floors records], "wall_s",
+    "runs_s"}`` (also written to ``out/accuracy.json``). RuntimeError when a run did not train or
+    test on the windows its floors were fitted on."""
     import torch
 
-    from eventpose.data.windows import sequence_windows
+    from benchmarks.evidence import from_ranges
     from eventpose.io import read_sequence
     from eventpose.simulate import GENERATOR_VERSION, simulate_suite, simulation_stamp
 
+    if suite not in SUITE_SEEDS:
+        raise ValueError(f"suites are {' and '.join(SUITES)}, not {suite!r}")
+    plan = replace(plan, suite_seed=SUITE_SEEDS[suite])
     out = Path(out)
+    results_dir = _results_dir(None if results is None else Path(results), out, suite)
     t_start = time.perf_counter()
     names = tuple(dict.fromkeys(s for _, s in plan.experiments()))
     data = out / "data"
     missing = tuple(n for n in names if not (data / n / "events.txt").exists())
     if missing:
-        say(f"simulating {', '.join(missing)} ({plan.duration_s:g} s each) into {data}")
-        simulate_suite(data, plan.duration_s, seed=plan.suite_seed, names=missing)
+        say(f"simulating {', '.join(missing)} ({plan.duration_s:g} s each, the {suite} suite: seed "
+            f"{plan.suite_seed}) into {data}")
+        simulate_suite(data, plan.duration_s, seed=plan.suite_seed, names=missing, jobs=max(1, jobs))
     for name in names:
         stamp = simulation_stamp(data / name)
         version = 1 if stamp is None else stamp["generator_version"]
-        if version != GENERATOR_VERSION:
-            raise RuntimeError(f"{data / name} was simulated by version {version} of the simulator, this is version "
-                               f"{GENERATOR_VERSION}: its sequences and runs are another suite's; remove {out} or "
-                               "choose another --accuracy-out")
+        if version != GENERATOR_VERSION or (stamp or {}).get("scene_seed", plan.suite_seed) != plan.suite_seed:
+            raise RuntimeError(f"{data / name} was simulated by version {version} of the simulator with suite seed "
+                               f"{(stamp or {}).get('scene_seed')}; this is version {GENERATOR_VERSION} and the {suite} "
+                               f"suite's seed is {plan.suite_seed}: remove {out} or choose another --accuracy-out")
     threads_before = torch.get_num_threads()
-    sanity, pending, order = [], [], []
+    sanity, pending, order, found = [], [], [], {}
     try:
         for split, name in plan.experiments():
             seq = read_sequence(data / name)
             if abs(float(seq.poses.t[-1] - seq.poses.t[0]) - plan.duration_s) > 0.01:
                 raise RuntimeError(f"{data / name} is {seq.poses.t[-1] - seq.poses.t[0]:.2f} s long, the plan wants "
                                    f"{plan.duration_s:g} s: remove {data} or choose another --accuracy-out")
-            sanity.append({"split": split, "sequence": name, **_floors(plan, seq, sequence_windows(seq), split)})
+            say(f"[{split}] {name}: floors")
+            sanity.append(_floors_record(plan, out, results_dir, split, name, suite, seq))
             for model, budget in plan.budgets.items():
                 if not budget.runs(split, name):
                     continue
                 for seed in budget.seeds:
                     task = (split, name, model, seed)
                     order.append(task)
-                    if _done(plan, out, task) is not None:
-                        say(f"[{split}] {name} {model} seed {seed}: done already")
+                    record = _done(plan, out, task, results_dir.parent, suite)
+                    if record is not None:
+                        say(f"[{split}] {name} {model} seed {seed}: recorded already")
+                        found[task] = record
                     else:
                         pending.append(task)
-        _run_tasks(plan, out, pending, jobs, say)
+        new = _run_tasks(plan, out, pending, jobs, say, results_dir, suite)
     finally:
         torch.set_num_threads(threads_before)
+    found.update({(r["split"], r["sequence"], r["model"], r["seed"]): r for r in new})
     runs = []
     for task in order:
-        result = _done(plan, out, task)
+        result = found[task]
         split, name, _, _ = task
         floors = next(s for s in sanity if (s["split"], s["sequence"]) == (split, name))
-        if not set(result["train"]) <= set(floors["train"]) or floors["test"] != result["test"]:
+        if not set(from_ranges(result["train"])) <= set(from_ranges(floors["train"])) or floors["test"] != result["test"]:
             raise RuntimeError(f"{_run_dir(out, task)}: the model trained on a window the floors were not fitted on, "
-                               "or tested on other windows")
+                               "or was scored on other windows")
         runs.append(result)
-    summary = {"plan": plan.name, "plan_text": plan.describe(), "runs": runs, "sanity": sanity,
-               "wall_s": time.perf_counter() - t_start,
+    wall_s = time.perf_counter() - t_start
+    summary = {"plan": plan.name, "plan_text": plan.describe(), "suite": suite, "runs": runs, "sanity": sanity,
+               "wall_s": wall_s,
                # what the runs took when they ran (a resumed invocation reuses them)
                "runs_s": float(sum(r["train_s"] + r["eval_s"] for r in runs))}
     (out / "accuracy.json").write_text(json.dumps(summary))

@@ -1,0 +1,178 @@
+"""What makes an accuracy figure trustworthy: content hashes, committed result records, the test ledger.
+
+- :func:`content_hash` of anything JSON can hold (sorted keys): the recipe's hash is that of the
+  resolved config's values (a comment in the TOML file changes nothing; a value does).
+- :func:`code_hash` of the modules a run imported (``eventpose.*``), each module's syntax tree
+  with its docstrings removed: a comment or a docstring changes nothing, code does.
+- :func:`data_fingerprint` of a simulated sequence: its stamp (generator version, suite seed,
+  settings), its ground truth's bytes and its events file's size.
+- A run's **key** hashes everything that changes its outcome (config, code, data, the scoring
+  protocol, torch's version): a record whose key matches is reused, anything else reruns.
+- Records are small JSON files under ``benchmarks/results/<suite>/`` (:data:`RESULTS_DIR`),
+  committed with the tables, one per run and key: a rerun adds a record, none is overwritten.
+- The **ledger** (``benchmarks/results/ledger.jsonl``) gets one line per run scored on the test
+  suite, as it finishes: time, invocation, commit, plan, the model's recipe hash on its split, the
+  run's key and figures. A recipe whose content changed is a new recipe version; tables quote
+  each version's first scoring and say how many scorings (invocations) the ledger holds for it.
+"""
+
+from __future__ import annotations
+
+import ast
+import hashlib
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+#: the repository's committed results
+RESULTS_DIR = Path(__file__).resolve().parent / "results"
+LEDGER_NAME = "ledger.jsonl"
+#: the eventpose source tree (code hashes are over paths relative to it)
+SOURCE_ROOT = Path(__file__).resolve().parent.parent / "src"
+
+
+def content_hash(value, length: int = 16) -> str:
+    """A hex digest of ``value``'s canonical JSON (sorted keys, no spaces).
+
+    >>> content_hash({"b": 1, "a": [1, 2]}) == content_hash({"a": [1, 2], "b": 1})
+    True
+    """
+    text = json.dumps(value, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:length]
+
+
+def _strip_docstrings(tree: ast.AST) -> ast.AST:
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
+            body = node.body
+            if body and isinstance(body[0], ast.Expr) and isinstance(getattr(body[0], "value", None), ast.Constant) \
+                    and isinstance(body[0].value.value, str):
+                node.body = body[1:] or [ast.Pass()]
+    return tree
+
+
+def source_digest(path: str | os.PathLike) -> str:
+    """A digest of one module: its syntax tree without docstrings (a .py file), else its bytes."""
+    path = Path(path)
+    data = path.read_bytes()
+    if path.suffix == ".py":
+        data = ast.dump(_strip_docstrings(ast.parse(data, filename=str(path)))).encode()
+    return hashlib.sha256(data).hexdigest()
+
+
+def imported_modules() -> list[str]:
+    """The eventpose modules this process imported, as paths relative to :data:`SOURCE_ROOT`."""
+    out = set()
+    for name, module in list(sys.modules.items()):
+        path = getattr(module, "__file__", None)
+        if (name == "eventpose" or name.startswith("eventpose.")) and path:
+            try:
+                out.add(Path(path).resolve().relative_to(SOURCE_ROOT).as_posix())
+            except ValueError:
+                out.add(Path(path).name)  # installed elsewhere: hashed by name, which always differs
+    return sorted(out)
+
+
+def code_hash(modules: list[str]) -> str:
+    """The hash of ``modules`` (paths relative to :data:`SOURCE_ROOT`) as they are now; a module
+    that no longer exists hashes as missing."""
+    digests = {}
+    for rel in modules:
+        path = SOURCE_ROOT / rel
+        digests[rel] = source_digest(path) if path.exists() else "missing"
+    return content_hash(digests)
+
+
+def data_fingerprint(folder: str | os.PathLike) -> dict:
+    """A simulated (or any) sequence folder's identity: its simulation stamp, the SHA-256 of its
+    groundtruth.txt and the size of its events.txt."""
+    folder = Path(folder)
+    stamp_path = folder / "simulation.json"
+    stamp = json.loads(stamp_path.read_text()) if stamp_path.exists() else None
+    gt = folder / "groundtruth.txt"
+    events = folder / "events.txt"
+    return {"stamp": stamp, "groundtruth_sha256": hashlib.sha256(gt.read_bytes()).hexdigest() if gt.exists() else None,
+            "events_bytes": events.stat().st_size if events.exists() else None}
+
+
+def git_commit() -> str:
+    """The checkout's commit, with "+dirty" when the source tree has uncommitted changes; "unknown"
+    outside a git checkout."""
+    root = SOURCE_ROOT.parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+                              check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "src", "benchmarks/bench_accuracy.py", "benchmarks/evidence.py"], cwd=root,
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("+dirty" if dirty else "")
+
+
+def utc_now() -> str:
+    return time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+
+
+def write_json(path: Path, value) -> None:
+    """Write ``value`` to ``path`` whole (a temporary file renamed over it)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(value, sort_keys=True, separators=(",", ":")) + "\n")
+    os.replace(tmp, path)
+
+
+def read_records(folder: Path) -> list[dict]:
+    """Every record (``*.json``) under ``folder``, sorted by path."""
+    return [json.loads(p.read_text()) for p in sorted(Path(folder).rglob("*.json"))] if Path(folder).exists() else []
+
+
+def ledger_entries(path: Path) -> list[dict]:
+    """The ledger's lines, oldest first ([] when there is none)."""
+    if not Path(path).exists():
+        return []
+    return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
+
+
+def append_ledger(path: Path, entry: dict) -> None:
+    """Append one line to the ledger (created if missing); earlier lines are never rewritten."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as f:
+        f.write(json.dumps(entry, sort_keys=True, separators=(",", ":")) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def scorings_of(entries: list[dict], model: str, split: str, recipe: str) -> list[str]:
+    """The invocations (oldest first) whose runs scored recipe version ``recipe`` of ``model`` on
+    ``split``: each is one scoring of that version."""
+    seen = [e["invocation"] for e in entries
+            if e.get("model") == model and e.get("split") == split and e.get("recipe_hash") == recipe]
+    return list(dict.fromkeys(seen))
+
+
+def round_list(values, digits: int = 5) -> list[float]:
+    """Floats rounded to ``digits`` significant digits, for compact records."""
+    return [float(f"{float(v):.{digits}g}") for v in values]
+
+
+def ranges(indices) -> list[list[int]]:
+    """Sorted integer indices as [start, stop) runs, compactly.
+
+    >>> ranges([1, 2, 3, 7, 9, 10])
+    [[1, 4], [7, 8], [9, 11]]
+    """
+    out: list[list[int]] = []
+    for i in sorted(int(v) for v in indices):
+        if out and out[-1][1] == i:
+            out[-1][1] = i + 1
+        else:
+            out.append([i, i + 1])
+    return out
+
+
+def from_ranges(runs: list[list[int]]) -> list[int]:
+    """The inverse of :func:`ranges`."""
+    return [i for start, stop in runs for i in range(start, stop)]
