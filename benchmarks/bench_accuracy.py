@@ -705,12 +705,13 @@ def accuracy_tables(summary: dict, plan: AccuracyPlan) -> str:
     """The markdown tables of a :func:`run_accuracy` summary."""
     cells = _cells(summary, plan)
     methods = list(plan.budgets) + list(FLOORS)
-    header = "| " + " | ".join(FLOOR_LABELS.get(m, m) for m in methods) + " |"
     parts = []
     for split, title, sequences in (("random", "Table I: random split", plan.random_sequences),
                                     ("novel", "Table II: novel split", plan.novel_sequences)):
         if not sequences:
             continue
+        labels = budget_labels(summary, plan, split)
+        header = "| " + " | ".join(labels.get(m) or FLOOR_LABELS.get(m, m) for m in methods) + " |"
         for kind in ("median", "mean"):
             pos, ori = f"{kind}_position_m", f"{kind}_orientation_deg"
             lines = [f"**{title}, {kind} errors** (position m, orientation °; models with several seeds: median "
@@ -753,6 +754,8 @@ def accuracy_tables(summary: dict, plan: AccuracyPlan) -> str:
         ratios += _point_lines(cells, plan, split, sequences)
         if ratios:
             parts.append("\n".join(ratios))
+        parts.append(interval_table(summary, plan, split, sequences))
+        parts.append("\n".join(_cost_lines(summary, plan, split) + _ledger_lines(summary, plan, split)))
         rob = [f"**Robustness ({split} split)**: average over sequences of the median errors when only the last "
                "fraction of each window's events is used", "",
                "| fraction " + header, "|---|" + "---|" * len(methods)]
@@ -832,9 +835,9 @@ def _floor_lines(summary: dict, cells, plan: AccuracyPlan, split: str, sequences
         return []
     strides = {floors[s].get("train_stride", plan.train_stride) for s in floors}
     caps = {floors[s].get("max_train_images", plan.max_train_images) for s in floors}
-    exact = all(len(r["train"]) == len(floors[r["sequence"]]["train"]) for r in summary["runs"]
+    exact = all(r["num_train"] == floors[r["sequence"]]["num_train"] for r in summary["runs"]
                 if r["split"] == split and r["sequence"] in floors)
-    fitted = fitted_on_text([len(floors[s]["train"]) for s in sequences if s in floors],
+    fitted = fitted_on_text([floors[s]["num_train"] for s in sequences if s in floors],
                             train_stride=strides.pop() if len(strides) == 1 else None,
                             max_train_images=caps.pop() if len(caps) == 1 else None,
                             who="every model" if exact else "the models")
@@ -850,6 +853,15 @@ def _floor_lines(summary: dict, cells, plan: AccuracyPlan, split: str, sequences
              f"- oracle / mean pose (median errors, position, orientation): {per_sequence}; average "
              f"{average['oracle_to_mean_position']:.2f}, {average['oracle_to_mean_orientation']:.2f} (the oracle "
              "reads the test labels: it says how solvable the split is)"]
+    validation = {floors[s].get("validation", "standard") for s in floors}
+    if all("validation_oracle_to_mean_position" in floors[s] for s in floors):
+        def both(entry: dict, part: str) -> str:
+            return ", ".join("n/a" if entry.get(f"{part}_{k}") is None else f"{entry[f'{part}_{k}']:.2f}" for k in RATIO_KEYS)
+
+        lines.append("- validation as hard as the test? oracle / mean pose of the poses alone (position, orientation), "
+                     f"validation part ({' and '.join(sorted(validation))} choice) against test part: "
+                     + "; ".join(f"{s} {both(floors[s], 'validation')} against {both(floors[s], 'test')}"
+                                 for s in sequences if s in floors))
     note = extrapolation_note(split, ratios, {s: floors[s]["mean pose"] for s in ratios})
     if note is not None:
         lines.append(f"- {note}")
@@ -895,6 +907,232 @@ def _misses(cells, split: str, sequence: str, model: str, sanity: str) -> str:
 def _ratio(cells, split, sequences, num, den, key) -> float | None:
     a, b = _average(cells, split, sequences, num, key), _average(cells, split, sequences, den, key)
     return a / b if a is not None and b else None
+
+
+def _runs_of(summary: dict, split: str, model: str | None = None) -> list[dict]:
+    return [r for r in summary["runs"] if r["split"] == split and (model is None or r["model"] == model)]
+
+
+def budget_labels(summary: dict, plan: AccuracyPlan, split: str) -> dict[str, str]:
+    """Each model's column header on ``split``: its name, and where its optimiser steps (the
+    median over its runs) fall short of the most any model of the table had, "budget-limited: N
+    steps against M"."""
+    steps = {m: float(np.median([r["steps"] for r in _runs_of(summary, split, m)]))
+             for m in plan.budgets if _runs_of(summary, split, m) and all("steps" in r for r in _runs_of(summary, split, m))}
+    most = max(steps.values(), default=0)
+    return {m: m + (f" (budget-limited: {steps[m]:.0f} steps against {most:.0f})" if steps.get(m, most) < most else "")
+            for m in plan.budgets}
+
+
+#: the model pairs each table holds against each other (A, B: the interval is of A - B), beside
+#: every model against the two floors that are methods
+PAIRS = (("posenet-compact", "splstm-compact", "the LSTM's ablation"),
+         ("pep-compact", "splstm-compact", "events as points against the event image"),
+         ("posenet", "splstm-compact", "the paper's comparison"),
+         ("bayesian-posenet", "splstm-compact", "the paper's comparison"),
+         ("bayesian-posenet", "posenet", "MC dropout"))
+
+
+def _errors(summary: dict, split: str, sequence: str, method: str) -> np.ndarray | None:
+    """(seeds, windows) per-window errors of a model's runs or a floor on one sequence, position
+    then orientation stacked on a first axis of 2; None when missing."""
+    if method in FLOORS:
+        floors = [f for f in summary["sanity"] if f["split"] == split and f["sequence"] == sequence]
+        if not floors or "errors" not in floors[0][method]:
+            return None
+        e = floors[0][method]["errors"]
+        return np.asarray([[e["position_m"]], [e["orientation_deg"]]])
+    runs = sorted((r for r in _runs_of(summary, split, method) if r["sequence"] == sequence), key=lambda r: r["seed"])
+    if not runs or any("errors" not in r for r in runs):
+        return None
+    return np.asarray([[r["errors"]["position_m"] for r in runs], [r["errors"]["orientation_deg"] for r in runs]])
+
+
+def comparisons(summary: dict, plan: AccuracyPlan, split: str, sequences) -> list[dict]:
+    """Every comparison of ``split``: each model against the mean pose and the nearest image, and
+    the :data:`PAIRS` the plan has, on the sequences both ran (A - B of the average median errors,
+    95 % intervals of :func:`benchmarks.evidence.paired_difference`)."""
+    from benchmarks.evidence import paired_difference
+
+    pairs = [(m, floor, "against a floor") for m in plan.budgets for floor in SANITY[::-1]]
+    pairs += [(a, b, why) for a, b, why in PAIRS if a in plan.budgets and b in plan.budgets]
+    out = []
+    for a, b, why in pairs:
+        shared = [s for s in sequences if _errors(summary, split, s, a) is not None
+                  and _errors(summary, split, s, b) is not None]
+        if not shared:
+            continue
+        ea = [_errors(summary, split, s, a) for s in shared]
+        eb = [_errors(summary, split, s, b) for s in shared]
+        figures = {label: paired_difference([e[k] for e in ea], [e[k] for e in eb])
+                   for k, label in enumerate(("position", "orientation"))}
+        out.append({"a": a, "b": b, "why": why, "sequences": shared, **figures})
+    return out
+
+
+def interval_table(summary: dict, plan: AccuracyPlan, split: str, sequences) -> str:
+    """The comparisons of ``split`` as a table with their intervals and verdicts: "lower" or
+    "higher" only where the 95 % interval excludes 0, otherwise "not distinguishable"."""
+    from benchmarks.evidence import BLOCK_ACF, BOOTSTRAP_REPLICATES, verdict
+
+    rows = comparisons(summary, plan, split, sequences)
+    if not rows:
+        return ""
+    blocks = [b for r in rows for k in ("position", "orientation") for b in r[k]["blocks"]]
+    seeds = sorted({len(plan.budgets[m].seeds) for m in plan.budgets})
+    lines = [f"**Comparisons ({split} split)**: A - B of the average over sequences of the median errors, with 95 % "
+             f"intervals from a paired block bootstrap over the test windows ({BOOTSTRAP_REPLICATES} replicates; per "
+             f"sequence the same blocks of windows for both, of the length at which the paired differences' "
+             f"autocorrelation falls below {BLOCK_ACF:g}: here {min(blocks)}-{max(blocks)} windows) combined with a "
+             f"resampling of each model's seeds ({' or '.join(map(str, seeds))} a model). \"lower\" / \"higher\" only "
+             "where the interval excludes 0.", "",
+             "| A - B | sequences | position Δ m [95 %] | orientation Δ ° [95 %] | A against B |", "|---|---|---|---|---|"]
+    for r in rows:
+        cells = []
+        verdicts = []
+        for k, unit in (("position", "m"), ("orientation", "°")):
+            c = r[k]
+            fmt = (lambda v: f"{v:+.3f}") if k == "position" else (lambda v: f"{v:+.2f}")
+            cells.append(f"{fmt(c['difference'])} [{fmt(c['low'])}, {fmt(c['high'])}]")
+            verdicts.append(f"{k} {verdict(c)}")
+        name_b = FLOOR_LABELS.get(r["b"], r["b"])
+        lines.append(f"| {r['a']} - {name_b} | {len(r['sequences'])} | {cells[0]} | {cells[1]} | {'; '.join(verdicts)} |")
+    return "\n".join(lines)
+
+
+def _cost_lines(summary: dict, plan: AccuracyPlan, split: str) -> list[str]:
+    """Each model's cost per pose beside its error: the median forward pass at batch 1 on one
+    thread (a point model scored with several draws: a batch of that many), and the draws or MC
+    samples its scoring used."""
+    parts = []
+    for m, budget in plan.budgets.items():
+        runs = [r for r in _runs_of(summary, split, m) if r.get("inference_ms_per_pose") is not None]
+        if not runs:
+            continue
+        ms = float(np.median([r["inference_ms_per_pose"] for r in runs]))
+        extra = (f", {budget.point_draws} draws a pose" if budget.point_draws > 1 else
+                 f", {plan.mc_samples} MC samples of its head after one pass of its backbone" if m == "bayesian-posenet"
+                 else "")
+        parts.append(f"{m} {ms:.1f} ms{extra}")
+    return ["- cost per pose (one forward pass, batch 1, one thread; median over runs): " + "; ".join(parts)] if parts else []
+
+
+def _ledger_lines(summary: dict, plan: AccuracyPlan, split: str) -> list[str]:
+    """How many scorings of each model's recipe version on ``split`` the ledger holds (a table
+    quotes the first)."""
+    from benchmarks.evidence import scorings_of
+
+    entries = summary.get("ledger") or []
+    if not entries:
+        return []
+    parts = []
+    for m in plan.budgets:
+        runs = _runs_of(summary, split, m)
+        if not runs:
+            continue
+        version = runs[0]["recipe_hash"]
+        scorings = scorings_of(entries, m, split, version)
+        parts.append(f"{m} {version[:8]} ({len(scorings)} scoring{'s' if len(scorings) != 1 else ''}"
+                     f"{', first ' + runs[0]['scored_at'][:10] if scorings else ''})")
+    return ["- test-suite ledger, recipe versions (content hash) and their scorings; the figures are each version's "
+            "first: " + "; ".join(parts)]
+
+
+def select_records(plan: AccuracyPlan, results: str | Path | None = None, suite: str = "test") -> dict:
+    """The summary of ``plan`` from committed records alone (no training): for each run, the
+    earliest record of the recipe version the plan's config has now (its resolved values without
+    the model seed) under the plan's scoring protocol; for each (split, sequence) the earliest
+    floors record fitted on windows that hold every selected run's, scored on the same windows.
+    Runs without a record are listed under "missing"."""
+    from benchmarks.evidence import (
+        LEDGER_NAME,
+        RESULTS_DIR,
+        from_ranges,
+        ledger_entries,
+        read_records,
+    )
+
+    plan = replace(plan, suite_seed=SUITE_SEEDS[suite])
+    root = Path(results) if results is not None else RESULTS_DIR
+    folder = root / suite
+    runs, sanity, missing = [], [], []
+    for split, name in plan.experiments():
+        chosen = []
+        for model, budget in plan.budgets.items():
+            if not budget.runs(split, name):
+                continue
+            for seed in budget.seeds:
+                task = (split, name, model, seed)
+                want = recipe_hash(_config(plan, model, budget, seed, split))
+                protocol = _protocol(plan, model, suite)
+                candidates = [r for r in read_records(_record_dir(folder, task))
+                              if r.get("recipe_hash") == want and r.get("protocol") == protocol]
+                if candidates:
+                    chosen.append(min(candidates, key=lambda r: (r["scored_at"], r["key"])))
+                else:
+                    missing.append(task)
+        fitting = []
+        for f in read_records(folder / "floors" / split / name):
+            train = set(from_ranges(f["train"]))
+            if all(r["test"] == f["test"] and set(from_ranges(r["train"])) <= train and r["data"] == f["data"]
+                   for r in chosen):
+                fitting.append(f)
+        if fitting:
+            sanity.append(min(fitting, key=lambda f: (f["scored_at"], f["key"])))
+            runs += chosen
+        else:
+            missing += [(r["split"], r["sequence"], r["model"], r["seed"]) for r in chosen]
+    invocations = sorted(read_records(folder / "invocations"), key=lambda i: i["started"])
+    used = {r["key"] for r in runs}
+    invocations = [i for i in invocations if used & set(i.get("keys", []))]
+    return {"plan": plan.name, "plan_text": plan.describe(), "suite": suite, "runs": runs, "sanity": sanity,
+            "missing": missing, "invocations": invocations,
+            "ledger": ledger_entries(root / LEDGER_NAME) if suite == "test" else [],
+            "runs_s": float(sum(r["train_s"] + r["eval_s"] for r in runs))}
+
+
+def write_invocation(results: Path, *, plan: AccuracyPlan, started: str, wall_s: float, jobs: int, keys: list[str],
+                     reused: int, load: float | None) -> Path:
+    """The record of one invocation of the plan (its timing line): when it started, its wall
+    time, its jobs, the keys of the runs it scored, how many it reused, the machine."""
+    from benchmarks.common import machine_label
+    from benchmarks.evidence import content_hash, write_json
+
+    record = {"plan": plan.name, "started": started, "wall_s": round(wall_s, 1), "jobs": jobs, "keys": sorted(keys),
+              "runs_scored": len(keys), "runs_reused": reused, "load_at_start": load, "machine": machine_label()}
+    path = Path(results) / "invocations" / f"{started[:16].replace(' ', 'T').replace(':', '')}-{content_hash(record, 8)}.json"
+    write_json(path, record)
+    return path
+
+
+def timing_lines(summary: dict) -> list[str]:
+    """The plan's timing: each invocation that scored the runs shown, and the runs' own time."""
+    lines = []
+    for inv in summary.get("invocations", []):
+        load = "" if inv.get("load_at_start") is None else f", load {inv['load_at_start']:.2f} at the start"
+        lines.append(f"- invocation of {inv['started']}: {inv['runs_scored']} runs scored, {inv['runs_reused']} reused, "
+                     f"{inv['wall_s'] / 60:.1f} min wall with {inv['jobs']} job{'s' if inv['jobs'] != 1 else ''}{load} "
+                     f"({inv['machine']})")
+    lines.append(f"- the runs shown took {summary['runs_s'] / 60:.1f} min of training and scoring (summed over runs)")
+    if summary.get("missing"):
+        lines.append(f"- **{len(summary['missing'])} runs of the plan have no record yet** (shown as -): "
+                     + ", ".join(f"{sp}/{n}/{m}/seed{k}" for sp, n, m, k in summary["missing"]))
+    return lines
+
+
+def accuracy_section(summary: dict, plan: AccuracyPlan) -> str:
+    """The whole accuracy section of BENCHMARKS.md from a :func:`select_records` summary: a pure
+    function of the committed records and the ledger (``--from-results`` rebuilds it byte for
+    byte)."""
+    machines = sorted({r["machine"]["cpu"] if isinstance(r.get("machine"), dict) else str(r.get("machine"))
+                       for r in summary["runs"]})
+    commits = sorted({r["commit"] for r in summary["runs"]})
+    head = [plan.describe() + ".",
+            f"Suite: **{summary['suite']}** (seed {SUITE_SEEDS[summary['suite']]}); records: benchmarks/results/"
+            f"{summary['suite']} ({len(summary['runs'])} runs, code {', '.join(c[:12] for c in commits) or '-'}; "
+            f"{'; '.join(machines) or '-'}). Regenerate with `python -m benchmarks --only accuracy --from-results`.",
+            "\n".join(timing_lines(summary))]
+    return "\n\n".join(head) + "\n\n" + accuracy_tables(summary, plan)
 
 
 def accuracy_rows(summary: dict, plan: AccuracyPlan) -> list[Row]:

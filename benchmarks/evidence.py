@@ -27,6 +27,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 #: the repository's committed results
 RESULTS_DIR = Path(__file__).resolve().parent / "results"
 LEDGER_NAME = "ledger.jsonl"
@@ -176,3 +178,96 @@ def ranges(indices) -> list[list[int]]:
 def from_ranges(runs: list[list[int]]) -> list[int]:
     """The inverse of :func:`ranges`."""
     return [i for start, stop in runs for i in range(start, stop)]
+
+
+# ------------------------------------------------------------------------------ intervals
+#: a block ends where the paired differences' autocorrelation falls below this
+BLOCK_ACF = 0.1
+BOOTSTRAP_REPLICATES = 2000
+
+
+def block_length(differences, *, threshold: float = BLOCK_ACF) -> int:
+    """The block length for a bootstrap of the series ``differences`` (n,): the first lag at which
+    its sample autocorrelation falls below ``threshold``, at least 1 and at most n // 5.
+
+    >>> block_length(np.random.default_rng(0).normal(size=400))
+    1
+    >>> block_length(np.repeat(np.random.default_rng(0).normal(size=40), 10)) >= 8
+    True
+    """
+    x = np.asarray(differences, dtype=np.float64)
+    n = len(x)
+    x = x - x.mean()
+    var = float(np.dot(x, x))
+    most = max(1, n // 5)
+    if var == 0 or n < 3:
+        return 1
+    for lag in range(1, most + 1):
+        if float(np.dot(x[:-lag], x[lag:])) / var < threshold:
+            return lag
+    return most
+
+
+def _block_indices(n: int, block: int, replicates: int, rng: np.random.Generator) -> np.ndarray:
+    """(replicates, n) indices of a circular moving-block bootstrap: blocks of ``block``
+    consecutive windows from random starts, wrapped around, cut to n."""
+    blocks = -(-n // block)
+    starts = rng.integers(0, n, size=(replicates, blocks))
+    return ((starts[:, :, None] + np.arange(block)[None, None, :]) % n).reshape(replicates, -1)[:, :n]
+
+
+def _medians(errors: np.ndarray, index: np.ndarray, seeds: np.ndarray) -> np.ndarray:
+    """(R,): per replicate, the median over the drawn seeds of each seed's median error over the
+    drawn windows; ``errors`` (S, n), ``index`` (R, n), ``seeds`` (R, S)."""
+    per_seed = np.median(errors[:, index], axis=2)                  # (S, R)
+    drawn = np.take_along_axis(per_seed.T, seeds, axis=1)           # (R, S)
+    return np.median(drawn, axis=1)
+
+
+def paired_difference(a: list, b: list, *, replicates: int = BOOTSTRAP_REPLICATES, seed: int = 0,
+                      level: float = 0.95) -> dict:
+    """The difference A - B of the mean over sequences of the median-over-seeds median error,
+    with its ``level`` interval from a paired block bootstrap combined with the seeds.
+
+    ``a``, ``b``: one array per sequence, (seeds, windows) per-window errors of the same windows
+    (a floor is one "seed"). Each replicate draws, per sequence, the same blocks of windows for
+    both methods (paired; :func:`block_length` of the seed-mean differences) and each method's
+    seeds with replacement. Returns ``{"difference", "low", "high", "blocks": [block length per
+    sequence]}``.
+
+    >>> rng = np.random.default_rng(1)
+    >>> base = rng.normal(size=(1, 300))
+    >>> out = paired_difference([base + 1.0], [base])
+    >>> out["difference"], out["low"], out["high"]
+    (1.0, 1.0, 1.0)
+    """
+    rng = np.random.default_rng(seed)
+    point = 0.0
+    total = np.zeros(replicates)
+    blocks = []
+    for ea, eb in zip(a, b):
+        ea, eb = np.atleast_2d(np.asarray(ea, dtype=np.float64)), np.atleast_2d(np.asarray(eb, dtype=np.float64))
+        if ea.shape[1] != eb.shape[1]:
+            raise ValueError(f"paired errors of {ea.shape[1]} and {eb.shape[1]} windows")
+        n = ea.shape[1]
+        block = block_length(ea.mean(0) - eb.mean(0))
+        blocks.append(block)
+        index = _block_indices(n, block, replicates, rng)
+        seeds_a = rng.integers(0, len(ea), size=(replicates, len(ea)))
+        seeds_b = rng.integers(0, len(eb), size=(replicates, len(eb)))
+        total += _medians(ea, index, seeds_a) - _medians(eb, index, seeds_b)
+        point += float(np.median(np.median(ea, axis=1)) - np.median(np.median(eb, axis=1)))
+    k = len(blocks)
+    tail = (1 - level) / 2
+    low, high = np.quantile(total / k, [tail, 1 - tail])
+    return {"difference": round(point / k, 10), "low": round(float(low), 10), "high": round(float(high), 10),
+            "blocks": blocks}
+
+
+def verdict(interval: dict) -> str:
+    """"lower" when the interval of A - B lies below 0, "higher" above it, else "not distinguishable"."""
+    if interval["high"] < 0:
+        return "lower"
+    if interval["low"] > 0:
+        return "higher"
+    return "not distinguishable"
