@@ -100,18 +100,35 @@ def _simulate(quick: bool, options: dict):
 
 
 def _motion(quick: bool, options: dict):
-    from benchmarks.bench_motion import TOLERANCE, bench_motion
+    from benchmarks.bench_motion import (
+        HELD_OUT_SEEDS,
+        TOLERANCE,
+        TUNED_SEED,
+        bench_motion,
+    )
 
-    duration = 20.0 if quick else options.get("motion_duration", 60.0)
+    duration = options.get("motion_duration", 20.0 if quick else 60.0)
     names = ("shapes_rotation", "shapes_6dof") if quick else None
-    rows, table = bench_motion(duration, names=names)
-    intro = (f"The ground truth of `eventpose simulate-suite` ({duration:g} s per sequence, seed 0: the trajectories "
+    real = options.get("real")
+    rows, table = bench_motion(duration, seeds=options.get("motion_seeds"), names=names, real=real,
+                               say=options.get("say", lambda s: None))
+    held_out = " and ".join(str(s) for s in HELD_OUT_SEEDS)
+    intro = (f"The ground truth of `eventpose simulate-suite` ({duration:g} s per sequence: the trajectories "
              "alone, computed as the simulator draws them) against the real recordings' motion statistics, measured "
              "with the same definitions (`eventpose.evaluation.motion`; `eventpose inspect` prints them for any recording). "
              "Rotation archetypes follow shapes_rotation, 6-DoF ones the 6-DoF poster recording, translation ones "
              f"the poster's translation with a few degrees of rotation; target: each within +-{TOLERANCE:.0%}. "
              "The generator calibrates the medians, swings and position spreads of each path to the real figures; "
-             "the tails (p95, max) follow from its shape parameters.\n\n" + table)
+             "the tails (p95, max) follow from its shape parameters. "
+             f"**Suite seed {TUNED_SEED} is the seed the generator was tuned on**; the band check is judged on seeds "
+             f"{held_out}, which it was not (the rows below are theirs; seed {TUNED_SEED} is counted beside them). "
+             "Apart from the fitted figures, each sequence's novel split (first 70 % in time trains) is held to the "
+             "real recording's oracle nearest pose / mean pose ratios (position, and orientation except for the "
+             "translation archetypes, whose reference has only a few degrees of rotation), marked "
+             "`[novel split, not fitted]`: nothing in the generator aims at them. The real figures are the `REAL` "
+             "constants of benchmarks/bench_motion.py; `python -m benchmarks --only motion --real GT.txt ...` "
+             "computes them from ground-truth files"
+             + (" (this run measured the files listed at the end)" if real else "") + ".\n\n" + table)
     return rows, intro
 
 
@@ -200,7 +217,8 @@ def run_benchmarks(names: list[str] | None = None, *, quick: bool = False, out: 
                    command: str | None = None, say: Callable[[str], None] = lambda s: None, **options) -> dict:
     """Run benchmarks ``names`` (default: those of the default run) and, when ``out`` is given,
     replace their sections of that markdown file. Returns {name: [Row, ...]}. ``options``:
-    read_events, simulate_duration, models (names), accuracy_models, accuracy_sequences, accuracy_splits,
+    read_events, simulate_duration, motion_duration, motion_seeds, real (motion:
+    ground-truth files to measure), models (names), accuracy_models, accuracy_sequences, accuracy_splits,
     accuracy_seeds, accuracy_duration, accuracy_out, accuracy_jobs."""
     from benchmarks.common import (
         finish_rows,

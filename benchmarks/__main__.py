@@ -40,6 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--accuracy-duration", type=float, metavar="S", help="accuracy: seconds per sequence")
     parser.add_argument("--accuracy-jobs", type=int, metavar="N",
                         help="accuracy: run the trainings in N worker processes (1 torch thread each; 2 on 2 cores)")
+    parser.add_argument("--real", nargs="+", metavar="GT.txt",
+                        help="motion: also measure these real ground-truth files (t px py pz qx qy qz qw a line)")
 
 
 def run_from_args(args, *, command: str | None = None) -> int:
@@ -50,7 +52,7 @@ def run_from_args(args, *, command: str | None = None) -> int:
         "accuracy_sequences": tuple(args.accuracy_sequences) if args.accuracy_sequences else None,
         "accuracy_splits": tuple(args.accuracy_splits) if args.accuracy_splits else None,
         "accuracy_seeds": args.accuracy_seeds, "accuracy_duration": args.accuracy_duration,
-        "accuracy_jobs": args.accuracy_jobs}.items() if v is not None}
+        "accuracy_jobs": args.accuracy_jobs, "real": args.real}.items() if v is not None}
     results = run_benchmarks(args.only, quick=args.quick, out=out, command=command,
                              say=lambda s: print(s, file=sys.stderr, flush=True), **options)
     from benchmarks.common import format_rows

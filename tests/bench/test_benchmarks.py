@@ -525,7 +525,7 @@ def test_motion_bench_holds_the_suite_against_the_real_recordings():
     from eventpose.simulate.sequence import suite_seed
 
     rows, table = bench_motion(20.0, names=("shapes_rotation",))
-    assert "| real shapes_rotation (60 s) |" in table and "| suite shapes_rotation (rotation) |" in table
+    assert "| real shapes_rotation (60 s) |" in table and "| suite shapes_rotation (rotation), seed 1 |" in table
     assert rows and all(r.baseline_name == "real shapes_rotation" for r in rows)
     median = next(r for r in rows if r.name.endswith("angle to mean deg median"))
     assert median.baseline == REAL["shapes_rotation"]["angle_to_mean_deg"][0]
