@@ -47,6 +47,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "the test suite, DIR/results of --accuracy-out for the dev suite and --quick)")
     parser.add_argument("--accuracy-jobs", type=int, metavar="N",
                         help="accuracy: run the trainings in N worker processes (1 torch thread each; 2 on 2 cores)")
+    parser.add_argument("--real", nargs="+", metavar="GT.txt",
+                        help="motion: also measure these real ground-truth files (t px py pz qx qy qz qw a line)")
 
 
 def run_from_args(args, *, command: str | None = None) -> int:
@@ -58,7 +60,7 @@ def run_from_args(args, *, command: str | None = None) -> int:
         "accuracy_splits": tuple(args.accuracy_splits) if args.accuracy_splits else None,
         "accuracy_seeds": args.accuracy_seeds, "accuracy_duration": args.accuracy_duration,
         "accuracy_jobs": args.accuracy_jobs, "accuracy_suite": args.accuracy_suite,
-        "accuracy_results": args.accuracy_results}.items() if v is not None}
+        "accuracy_results": args.accuracy_results, "real": args.real}.items() if v is not None}
     results = run_benchmarks(args.only, quick=args.quick, out=out, command=command,
                              say=lambda s: print(s, file=sys.stderr, flush=True), **options)
     from benchmarks.common import format_rows
