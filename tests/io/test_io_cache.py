@@ -193,14 +193,16 @@ def test_meta_write_is_atomic(tmp_path, monkeypatch):
     assert not [p for p in meta_path.parent.iterdir() if p.name.startswith(".")]
 
 
-@pytest.mark.parametrize("num_lines", [3, 40_000])  # hashed whole, and by head, tail and samples
+@pytest.mark.parametrize("num_lines", [3, 40_000])  # one block, and many (past any sampling)
 def test_a_same_size_edit_with_the_mtime_restored_is_seen(tmp_path, count_parses, num_lines):
     lines = [f"{k * 1e-5:.9f} {k % 200} {k % 150} {k % 2}" for k in range(num_lines)]
     folder = make_seq(tmp_path / "seq", "\n".join(lines) + "\n")
     events = folder / "events.txt"
     first = read_sequence(folder)
     st = os.stat(events)
-    for row in ((1, _row_in_first_sample(lines), num_lines - 2) if num_lines > 3 else (0, 1, 2)):  # head, sample, tail
+    # head, middle (between the blocks a sampled hash would read), a row at 3/7, tail
+    rows = (1, num_lines // 2, 3 * num_lines // 7, num_lines - 2) if num_lines > 3 else (0, 2, 1)
+    for row in rows:
         fields = lines[row].split()
         fields[3] = "0" if fields[3] == "1" else "1"  # one polarity flipped: same size
         lines[row] = " ".join(fields)
@@ -210,16 +212,55 @@ def test_a_same_size_edit_with_the_mtime_restored_is_seen(tmp_path, count_parses
         assert os.stat(events).st_size == st.st_size and os.stat(events).st_mtime_ns == st.st_mtime_ns
         seq = read_sequence(folder)
         assert int(seq.events.p[row]) == (1 if fields[3] == "1" else -1)
-    assert len(count_parses) == 4  # the first read and each edit: never the stale cache
+    assert len(count_parses) == 1 + len(rows)  # the first read and each edit: never the stale cache
     assert int(first.events.p[1]) != int(seq.events.p[1])  # the cache of the first read was not served
 
 
-def _row_in_first_sample(lines):
-    """The row whose line holds the first byte of the first sampled block of the fingerprint."""
-    size = sum(len(line) + 1 for line in lines)
-    offset = cache._EDGE_BYTES + (size - 2 * cache._EDGE_BYTES) // (cache._SAMPLED_BLOCKS + 1)
-    ends = np.cumsum([len(line) + 1 for line in lines])
-    return int(np.searchsorted(ends, offset, side="right"))
+def test_an_in_place_edit_is_seen_even_with_every_stat_field_kept(tmp_path, count_parses, monkeypatch):
+    """The content hash covers every byte: with the stat fields forged equal (as a filesystem
+    with coarse timestamps might show them), a flipped byte mid-file still misses the cache."""
+    lines = [f"{k * 1e-5:.9f} {k % 200} {k % 150} {k % 2}" for k in range(40_000)]
+    folder = make_seq(tmp_path / "seq", "\n".join(lines) + "\n")
+    events = folder / "events.txt"
+    size = os.stat(events).st_size
+    monkeypatch.setattr(cache, "_stat_fields", lambda st: (size, 1, 2, 3, 4))
+    read_sequence(folder)
+    cache._memo.clear()
+    read_sequence(folder)
+    assert len(count_parses) == 1  # the same bytes: served from the cache
+    row = 3 * len(lines) // 7
+    flipped = "0" if lines[row][-1] == "1" else "1"
+    lines[row] = lines[row][:-1] + flipped
+    events.write_text("\n".join(lines) + "\n")
+    assert int(read_sequence(folder).events.p[row]) == (1 if flipped == "1" else -1)
+    assert len(count_parses) == 2  # the edit was parsed, not served stale
+
+
+def test_an_unchanged_file_is_not_hashed_again(tmp_path, count_parses, monkeypatch):
+    monkeypatch.setattr(cache, "_RACY_NS", 0)
+    folder = make_seq(tmp_path / "seq")
+    read_sequence(folder)
+    hashes = []
+    real = cache._content_hash
+    monkeypatch.setattr(cache, "_content_hash", lambda fd, size: hashes.append(size) or real(fd, size))
+    cache._memo.clear()  # as a new process
+    read_sequence(folder)
+    read_sequence(folder)
+    assert hashes == [] and len(count_parses) == 1  # the stat fields stored with the hash vouch for it
+    os.chmod(folder / "events.txt", 0o644)  # the ctime moves: hashed again
+    read_sequence(folder)
+    assert len(hashes) == 1
+
+
+def test_a_hash_taken_right_after_a_write_is_not_trusted_on_stat_alone(tmp_path, monkeypatch):
+    folder = make_seq(tmp_path / "seq")
+    read_sequence(folder)
+    hashes = []
+    real = cache._content_hash
+    monkeypatch.setattr(cache, "_content_hash", lambda fd, size: hashes.append(size) or real(fd, size))
+    cache._memo.clear()
+    read_sequence(folder)  # the file's ctime is within _RACY_NS of its hash: hashed again
+    assert len(hashes) == 1
 
 
 def test_a_file_replaced_by_another_with_the_same_size_and_mtime_is_seen(tmp_path, count_parses):

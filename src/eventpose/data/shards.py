@@ -114,15 +114,15 @@ def _source_files(path: Path | None) -> list[Path]:
 
 def sequence_fingerprint(sequence: Sequence) -> dict:
     """What tells a shard of ``sequence`` is stale: each source file's
-    :func:`~eventpose.io.cache.source_fingerprint` (the sequence's folder or file; cheap: about
-    200 KiB read a file) and a hash of 17 blocks of 4096 events spread over the stream, the
+    :func:`~eventpose.io.cache.source_fingerprint` (the sequence's folder or file; the whole
+    file hashed, once a process or when a stat field moved) and a hash of 17 blocks of 4096 events spread over the stream, the
     number of events and the sensor size; for a sequence with no file behind it (simulated in
     memory), a blake2b hash of all its event columns instead."""
     files = _source_files(sequence.path)
     events = sequence.events
     found = {"num_events": len(events), "shape": list(sequence.shape)}
     if files:
-        found["files"] = [[p.name, *source_fingerprint(p)] for p in files]
+        found["files"] = [[p.name, *source_fingerprint(p)[:6]] for p in files]  # the time of hashing aside
         # and sampled events (about 1 MB read): an edit in memory after the read shows where it
         # touches a sampled block or changes the number of events
         index = _sampled_events(len(events))

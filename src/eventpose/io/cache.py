@@ -4,8 +4,9 @@ Every reader goes through it the same way, :func:`read_through`: the fresh entry
 else the reader's own read, then written. An entry is one ``.npy`` per column (``t`` float64,
 ``x`` uint16, ``y`` uint16, ``p`` int8) in a folder of its own (with ``extras.npz``, the poses
 and calibration, for a source that holds them: a ROS bag), plus a small JSON meta that names
-that folder, the source's fingerprint (size, ``mtime_ns``, inode and a hash of sampled content:
-:func:`source_fingerprint`, the one fingerprint of a source), the sensor size and the number of
+that folder, the source's fingerprint (size, ``mtime_ns``, ``ctime_ns``, inode, device and a
+blake2b hash of the whole file, re-hashed only when a stat field moves: :func:`source_fingerprint`,
+the one fingerprint of a source), the sensor size and the number of
 events. Reopening memory-maps the columns (``np.load(mmap_mode="r")``): no parsing, no copy,
 well under a second for any size.
 
@@ -54,7 +55,7 @@ from eventpose.types import (
 
 log = logging.getLogger(__name__)
 
-FORMAT_VERSION = 2  # 2: the fingerprint holds the inode and a content hash
+FORMAT_VERSION = 3  # 2: the fingerprint holds the inode and a content hash; 3: ctime, device, whole-file hash
 ENV_VAR = "EVENTPOSE_CACHE_DIR"
 LOCAL_DIR_NAME = ".eventpose-cache"
 COLUMNS = (("t", T_DTYPE), ("x", XY_DTYPE), ("y", XY_DTYPE), ("p", P_DTYPE))
@@ -83,33 +84,73 @@ def key_part(name: str) -> str:
     return "".join(c if c.isalnum() or c in "._-" else "_" for c in name)
 
 
-#: the content a fingerprint hashes: the whole of a small file, else its head, its tail and
-#: :data:`_SAMPLED_BLOCKS` blocks spread evenly between them
-_EDGE_BYTES = 64 << 10
-_SAMPLE_BYTES = 4 << 10
-_SAMPLED_BLOCKS = 16
+#: the whole file is hashed, in blocks of this size (blake2b: about 1 GB/s a core)
+_HASH_BLOCK = 1 << 20
+#: a hash taken less than this long after the file's last change (its ctime) is not trusted on
+#: the stat fields alone later: a write in the same timestamp tick would not show in them
+_RACY_NS = 2_000_000_000
+#: the stat fields and content hash of the files hashed in this process: path -> record
+_memo: dict[str, tuple[tuple[int, ...], int, int]] = {}
 
 
-def source_fingerprint(source: str | os.PathLike) -> tuple[int, int, int, int]:
-    """``(size, mtime_ns, inode, content hash)`` of a file: what tells a cache entry it is stale.
+def _stat_fields(st: os.stat_result) -> tuple[int, int, int, int, int]:
+    return st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino, st.st_dev
 
-    Size and mtime alone miss an edit that keeps the size and restores the mtime (``cp -p``,
-    ``touch -r``); the inode catches a file replaced by another, and the hash (blake2b of the
-    head, the tail and sampled blocks, at most 200 KiB read; a 63-bit integer) an edit in
-    place. Raises OSError when the file cannot be read."""
-    with open(source, "rb") as f:
+
+def _content_hash(fd: int, size: int) -> int:
+    """blake2b of the whole file (its size included), as a 63-bit integer."""
+    digest = hashlib.blake2b(digest_size=8)
+    digest.update(size.to_bytes(8, "little"))
+    offset = 0
+    while True:
+        block = os.pread(fd, _HASH_BLOCK, offset)
+        if not block:
+            break
+        digest.update(block)
+        offset += len(block)
+    return int.from_bytes(digest.digest(), "little") >> 1
+
+
+def source_fingerprint(source: str | os.PathLike, known: list | tuple | None = None) -> tuple[int, ...]:
+    """``(size, mtime_ns, ctime_ns, inode, device, content hash, hashed_at_ns)`` of a file: what
+    tells a cache entry it is stale (compare with :func:`same_source`).
+
+    The hash covers the whole file (blake2b in 1 MiB blocks). It is recomputed whenever any stat
+    field differs from the last hash's (``known``, a fingerprint stored with a cache entry, or this
+    process's last hash of the file), so an unchanged file is not read again, and any write (which
+    moves the ctime, which no user can set back) or replacement (the inode) is hashed anew; a hash
+    taken within :data:`_RACY_NS` of the file's ctime is never reused. Raises OSError when the file
+    cannot be read."""
+    path = os.path.abspath(source)
+    with open(path, "rb") as f:
         st = os.fstat(f.fileno())
-        digest = hashlib.blake2b(digest_size=8)
-        digest.update(st.st_size.to_bytes(8, "little"))
-        if st.st_size <= 2 * _EDGE_BYTES + _SAMPLED_BLOCKS * _SAMPLE_BYTES:
-            digest.update(f.read())
-        else:
-            step = (st.st_size - 2 * _EDGE_BYTES) // (_SAMPLED_BLOCKS + 1)
-            offsets = [0, *(_EDGE_BYTES + step * (k + 1) for k in range(_SAMPLED_BLOCKS)), st.st_size - _EDGE_BYTES]
-            sizes = [_EDGE_BYTES, *([_SAMPLE_BYTES] * _SAMPLED_BLOCKS), _EDGE_BYTES]
-            for offset, size in zip(offsets, sizes):
-                digest.update(os.pread(f.fileno(), size, offset))
-    return st.st_size, st.st_mtime_ns, st.st_ino, int.from_bytes(digest.digest(), "little") >> 1
+        fields = _stat_fields(st)
+        for record in (_memo.get(path), _as_record(known)):
+            if record is not None and record[0] == fields and record[2] - st.st_ctime_ns >= _RACY_NS:
+                _memo[path] = record
+                return (*fields, record[1], record[2])
+        hashed_at = time.time_ns()
+        value = _content_hash(f.fileno(), st.st_size)
+        if _stat_fields(os.fstat(f.fileno())) != fields:  # written while hashed: never reuse it
+            hashed_at = st.st_ctime_ns
+    _memo[path] = (fields, value, hashed_at)
+    return (*fields, value, hashed_at)
+
+
+def _as_record(fingerprint: list | tuple | None) -> tuple[tuple[int, ...], int, int] | None:
+    if fingerprint is None or len(fingerprint) != 7:
+        return None
+    try:
+        values = [int(v) for v in fingerprint]
+    except (TypeError, ValueError):
+        return None
+    return tuple(values[:5]), values[5], values[6]
+
+
+def same_source(a: list | tuple | None, b: list | tuple | None) -> bool:
+    """Whether two fingerprints name the same content: the stat fields and the hash (the time of
+    hashing aside)."""
+    return a is not None and b is not None and len(a) == len(b) == 7 and list(a[:6]) == list(b[:6])
 
 
 def _tag(source: Path) -> str:
@@ -162,16 +203,16 @@ def read_through(
     before = _fingerprint_or_none(source) if use_cache else None
     entry = read()
     if before is not None:
-        if _fingerprint_or_none(source) != before:
+        if not same_source(_fingerprint_or_none(source), before):
             log.warning("%s changed while it was read; not caching it", source)
         else:
             save_entry(source, entry, options, fingerprint=before, cache_dir=cache_dir)
     return entry
 
 
-def _fingerprint_or_none(source: Path) -> tuple[int, int, int, int] | None:
+def _fingerprint_or_none(source: Path, known: list | None = None) -> tuple[int, ...] | None:
     try:
-        return source_fingerprint(source)
+        return source_fingerprint(source, known)
     except OSError:  # missing or unreadable: the reader says what is wrong
         return None
 
@@ -186,16 +227,16 @@ def load_entry(
     ``(width, height)``, and the poses and calibration when they were saved; None when there is
     no fresh entry (missing, stale, or unreadable)."""
     source = Path(source)
-    current = _fingerprint_or_none(source)
-    if current is None:
+    if not source.is_file():
         return None
     for folder in candidate_dirs(source, cache_dir):
         meta_path = folder / f"{options.key}.json"
         try:
             meta = json.loads(meta_path.read_text())
-        except (OSError, ValueError):
+            stored = meta.get("source_fingerprint")
+        except (OSError, ValueError, AttributeError):
             continue
-        if meta.get("format") != FORMAT_VERSION or tuple(meta.get("source_fingerprint") or ()) != current:
+        if meta.get("format") != FORMAT_VERSION or not same_source(_fingerprint_or_none(source, stored), stored):
             log.info("cache %s is stale", meta_path)
             continue
         try:
