@@ -2,6 +2,7 @@
 writers (an independent encoder), read back by eventpose through faery's decoders."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from conftest import expect_input_error as expect  # noqa: E402
 from conftest import make_sequence  # noqa: E402
 
 from eventpose.cli import main  # noqa: E402
+from eventpose.errors import InputError  # noqa: E402
 from eventpose.io import cache, convert, iter_events, read_events, read_sequence  # noqa: E402
 
 T0_US = 5_000_000
@@ -100,6 +102,38 @@ def test_truncated_or_corrupted_is_one_line_exit_2(tmp_path, name, capsys):
             assert code == 2 and len(err) == 1 and err[0].startswith(f"eventpose: error: {broken}"), err
     # a format may read a cut file up to the cut: then it said nothing wrong; at least one is refused
     assert 2 in outcomes, outcomes
+
+
+@pytest.mark.parametrize("name, kwargs, word", [("rec.raw", {}, 2), ("rec2.raw", {"version": "evt2"}, 4),
+                                                ("rec.dat", {}, 8)])
+def test_a_file_cut_inside_a_word_is_truncated_after_n_events(tmp_path, capsys, name, kwargs, word):
+    """faery reads the whole words before a cut as if the file ended there: refused, saying how
+    many events came before the cut, in one line naming the file (and never cached)."""
+    ev = recording(3000)
+    data = write(tmp_path / name, ev, **kwargs).read_bytes()
+    for cut in sorted({1, word - 1, word + 1}):
+        broken = tmp_path / f"cut{cut}{Path(name).suffix}"
+        broken.write_bytes(data[:-cut])
+        with pytest.raises(InputError) as info:
+            read_events(broken)
+        message = str(info.value)
+        assert message.startswith(f"{broken}: ") and "truncated after " in message, message
+        num = int(message.split("truncated after ")[1].split()[0])
+        assert len(ev) - 2 <= num < len(ev), message
+        code = main(["convert", str(broken), "--out", str(tmp_path / f"o{cut}.h5"), "--no-progress"])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and f"{broken}: " in err[0] and "truncated after" in err[0], err
+        assert not (tmp_path / f"o{cut}.h5").exists()
+
+
+@pytest.mark.parametrize("t0", ["-5", "abc", "1e3", str(2**53)])
+@pytest.mark.parametrize("kwargs", [{}, {"version": "evt2"}])
+def test_an_absurd_t0_in_a_raw_header_is_refused(tmp_path, t0, kwargs):
+    path = write(tmp_path / "rec.raw", recording(500), **kwargs)
+    data = path.read_bytes()
+    line = next(raw for raw in data.split(b"\n")[:8] if raw.startswith(b"% t0 "))
+    path.write_bytes(data.replace(line, b"% t0 " + t0.encode(), 1))
+    expect(lambda: read_events(path), str(path), "t0 must be whole microseconds", f"({t0})")
 
 
 def test_a_pixel_outside_the_header_sensor_is_one_error_naming_the_file(tmp_path):

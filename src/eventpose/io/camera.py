@@ -19,7 +19,13 @@ As sequences they are cached as every source is (:mod:`eventpose.io.cache`). The
 ground truth: pass one with ``--groundtruth`` (:func:`eventpose.io.sources.pair_groundtruth`).
 
 A truncated or damaged file is an InputError naming it and how many events were read before
-the damage, never faery's own exception (a Rust panic included).
+the damage, never faery's own exception (a Rust panic included). faery reads a RAW or DAT file
+cut inside a word as the whole words before the cut, so the structure is checked here first
+(:func:`check_structure`): the data after the header must be a whole number of words (EVT 2.0:
+4 bytes, EVT 3.0: 2 bytes, DAT: the header's event size), else "truncated after N events"; a
+RAW header's ``t0`` (faery adds it to every time, and reads a bad one as 0) must be a whole
+number of microseconds in [0, 2**53). These formats hold no event count: a cut on a word
+boundary cannot be told from a shorter recording.
 """
 
 from __future__ import annotations
@@ -40,7 +46,74 @@ from eventpose.types import EventArray, Sequence
 KINDS = {".aedat4": ("aedat", "aedat4 file"), ".raw": ("evt", "Prophesee RAW file"),
          ".dat": ("dat", "Prophesee DAT file")}
 US_PER_SECOND = 1_000_000
-_CACHE_VERSION = "camera-1"
+_CACHE_VERSION = "camera-2"  # 2: truncated RAW/DAT files are refused
+#: the largest header t0 (us) whose times float64 seconds still resolve to the microsecond
+MAX_T0_US = 2**53
+#: the most header bytes read looking for the end of a RAW or DAT header
+_MAX_HEADER_BYTES = 1 << 20
+
+
+def _header(f) -> tuple[list[str], int]:
+    """The ``%`` lines at the start of a RAW or DAT file (without the ``%``) and their length."""
+    lines, length = [], 0
+    while length < _MAX_HEADER_BYTES:
+        if f.peek(1)[:1] != b"%":
+            break
+        raw = f.readline()
+        length += len(raw)
+        lines.append(raw.decode("latin-1").rstrip("\r\n")[1:].strip())
+        if lines[-1] == "end" or not raw.endswith(b"\n"):
+            break
+    return lines, length
+
+
+def check_structure(path: str | os.PathLike) -> str | None:
+    """What a RAW or DAT file's size and header say is wrong with it, read before decoding: a
+    tail that is not a whole word (returned, as the reason it is truncated: the caller knows
+    how many events came before); a RAW header's bad ``t0`` or a DAT header's bad event size
+    raise InputError. None for a sound file (and for other formats)."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".raw", ".dat"):
+        return None
+    with open(path, "rb", buffering=1 << 16) as f:
+        lines, length = _header(f)
+        size = os.fstat(f.fileno()).st_size
+        fields = {}
+        for line in lines:
+            key, _, value = line.partition(" ")
+            fields.setdefault(key.lower(), value.strip())
+        if suffix == ".dat":
+            kind_size = f.read(2)
+            if len(kind_size) < 2:
+                return None  # no events: faery's or the reader's "no events" says so
+            word, data = kind_size[1], size - length - 2
+            if word <= 0:
+                raise InputError("the DAT header's event size is 0", path=path, value=word)
+        else:
+            t0 = fields.get("t0")
+            if t0 is not None:
+                try:
+                    t0_us = int(t0)
+                except ValueError:
+                    t0_us = -1
+                if not 0 <= t0_us < MAX_T0_US:
+                    raise InputError("the RAW header's t0 must be whole microseconds in [0, 2**53)", path=path,
+                                     value=t0)
+            evt = fields.get("evt", "")
+            fmt = fields.get("format", "").split(";")[0].strip().upper()
+            if evt.startswith("3") or fmt == "EVT3":
+                word = 2
+            elif evt.startswith("2") or fmt.startswith("EVT2"):
+                word = 4  # EVT 2.1's 8-byte events are two such words
+            else:
+                return None  # a version faery names in its own error
+            data = size - length
+    if data % word:
+        extra = data % word
+        return f"{extra} byte{'s' if extra > 1 else ''} after the last whole {word}-byte word"
+    return None
+
 
 
 def is_camera_file(path: str | os.PathLike | object) -> bool:
@@ -77,8 +150,16 @@ class _Decoding:
         return InputError(f"a damaged or truncated {self.label}: faery stops {where}", path=self.path,
                           value=one_line(err) or type(err).__name__)
 
+    def _truncated(self, reason: str) -> InputError:
+        return InputError(f"a truncated {self.label}: truncated after {self.num_events} events", path=self.path,
+                          value=reason)
+
     def packets(self) -> Iterator[tuple[np.ndarray, str, tuple[int, int]]]:
         faery = _import_faery(self.path)
+        try:
+            truncated = check_structure(self.path)
+        except OSError as err:
+            raise InputError(f"cannot read the {self.label}: {err.strerror or err}", path=self.path) from None
         try:
             decoder, events_of, declared = self._open(faery)
         except InputError:
@@ -98,13 +179,15 @@ class _Decoding:
                 except (KeyboardInterrupt, SystemExit, GeneratorExit, MemoryError):
                     raise
                 except BaseException as err:
-                    raise self._damaged(err) from None
+                    raise (self._truncated(truncated) if truncated else self._damaged(err)) from None
                 packet = events_of(item)
                 if packet is None or len(packet) == 0:
                     continue
                 yield packet, "payload" if "payload" in packet.dtype.names else "p", size
                 self.num_events += len(packet)
                 self.last_us = int(packet["t"][-1])
+        if truncated:
+            raise self._truncated(truncated)
 
     def _open(self, faery):
         """(decoder, packet -> events array or None, declared sensor size or None)."""
