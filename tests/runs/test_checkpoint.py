@@ -121,3 +121,82 @@ def test_the_sensor_a_checkpoint_takes_is_height_by_width_and_one_size():
     assert checkpoint_sensor_shape(Checkpoint(sequences=(SequenceEntry("older"),))) == (180, 240)  # DAVIS240C
     expect(lambda: checkpoint_sensor_shape(sized((346, 260), (240, 180), path="x.pt")),
            "x.pt", "different sensor sizes [(180, 240), (260, 346)]")
+
+
+def flip_mid_tensor(path, num=64):
+    """Flip ``num`` bytes in the middle of the largest tensor's record, where torch reads them
+    without complaint (its zip records carry no checked CRC)."""
+    import zipfile
+
+    with zipfile.ZipFile(path) as z:
+        info = max((i for i in z.infolist() if "/data/" in i.filename), key=lambda i: i.file_size)
+    data = bytearray(path.read_bytes())
+    name_len, extra_len = int.from_bytes(data[info.header_offset + 26:info.header_offset + 28], "little"), \
+        int.from_bytes(data[info.header_offset + 28:info.header_offset + 30], "little")
+    start = info.header_offset + 30 + name_len + extra_len + info.file_size // 2 - num // 2
+    data[start:start + num] = bytes(b ^ 0xFF for b in data[start:start + num])
+    path.write_bytes(bytes(data))
+
+
+def test_a_checkpoint_with_bytes_flipped_mid_file_is_one_line_naming_it(tmp_path):
+    path = save_checkpoint(tiny_state(), tmp_path / "best.pt")
+    assert load_checkpoint(path).model_state  # sound: loads, hash checked
+    flip_mid_tensor(path)
+    torch.load(path, weights_only=True)  # torch itself reads the damaged file without a word
+    expect(lambda: load_checkpoint(path), str(path), "a damaged checkpoint", "does not match the hash")
+    expect(lambda: load_checkpoint(tmp_path), str(path), "a damaged checkpoint")  # a run folder's too
+
+
+def test_a_checkpoint_of_before_the_hash_still_loads(tmp_path):
+    path = tmp_path / "old.pt"
+    torch.save({"format": "eventpose-checkpoint/1", **tiny_state()}, path)
+    assert "content_hash" not in torch.load(path, weights_only=True)
+    ckpt = load_checkpoint(path)
+    assert ckpt.model_name == "splstm-compact" and ckpt.best_val == 1.0
+
+
+def test_the_hash_is_the_same_after_a_round_trip_of_every_kind_of_value(tmp_path):
+    from eventpose.runs.checkpoint import state_digest
+
+    state = {**tiny_state(), "rng_states": [torch.get_rng_state()], "metrics": {"a": float("inf"), "b": 1e-300},
+             "extra": (torch.arange(3)[::2], torch.zeros(0), torch.ones(2, dtype=torch.bool), torch.ones(2, dtype=torch.bfloat16),
+                       {1: "x"}, None, True, b"\x00")}
+    path = save_checkpoint(state, tmp_path / "all.pt")
+    loaded = torch.load(path, weights_only=False)
+    assert loaded.pop("content_hash") == state_digest({"format": "eventpose-checkpoint/1", **state})
+    load_checkpoint(path)
+
+
+def test_every_command_that_loads_a_damaged_checkpoint_says_so_in_one_line(tmp_path, capsys):
+    """evaluate, relocalize, export, train --init and train --resume all load through
+    load_checkpoint: each refuses a flipped checkpoint with exit 2 and one line naming it."""
+    from conftest import make_sequence
+
+    from eventpose.cli import main
+    from eventpose.io import write_sequence
+    from eventpose.training.train import train
+
+    tiny = ["model.options.input_size=[18, 24]", "model.options.channels=[8, 8, 16]", "model.options.feature_dim=64",
+            "model.options.num_rows=8", "model.options.hidden_size=16", "model.options.fc_dim=32", "optim.epochs=1",
+            "optim.batch_size=8"]
+    seq = make_sequence(num_poses=41, seed=3)
+    write_sequence(tmp_path / "tiny", seq)
+    run = tmp_path / "run"
+    train(load_config(None, tiny), [seq], run, progress=False)
+    for name in ("best.pt", "last.pt"):
+        flip_mid_tensor(run / "checkpoints" / name)
+    data = str(tmp_path / "tiny")
+    commands = {
+        "best.pt": [["evaluate", str(run), "--fractions", "none", "--no-plots"],
+                    ["relocalize", "--checkpoint", str(run), "--events", data, "--out", str(tmp_path / "p.txt")],
+                    ["export", str(run), "--onnx", str(tmp_path / "m.onnx")],
+                    ["train", "--data", data, "--out", str(tmp_path / "ft"), "--init", str(run / "checkpoints" / "best.pt"),
+                     "--no-progress", *tiny]],
+        "last.pt": [["train", "--data", data, "--out", str(run), "--resume", "--no-progress"]],
+    }
+    for name, argvs in commands.items():
+        for argv in argvs:
+            code = main(argv)
+            err = [line for line in capsys.readouterr().err.splitlines() if "error" in line or "Traceback" in line]
+            assert code == 2 and len(err) == 1 and err[0].startswith("eventpose: error: "), (argv[0], code, err)
+            assert str(run / "checkpoints" / name) in err[0] and "a damaged checkpoint" in err[0], (argv[0], err)

@@ -3,6 +3,10 @@
 A checkpoint is a :class:`~eventpose.runs.records.Checkpoint` (its keys and their upgrade from
 older files: :mod:`eventpose.runs.records`), saved with ``torch.save`` as plain types and tensors
 and loaded with ``torch.load(weights_only=True)``, so opening one never runs pickled code.
+It carries ``content_hash``, a blake2b digest of everything else it holds (:func:`state_digest`:
+every tensor's bytes, dtype and shape, every plain value), checked on load: a file damaged
+after it was written (flipped bytes that torch still reads) is one InputError naming it. A
+checkpoint of before the hash loads unchecked (:func:`~eventpose.runs.records.upgrade_checkpoint`).
 :func:`load_checkpoint` reads a file or a run folder's (:func:`eventpose.runs.folder.find_checkpoint`)
 into the record, with the path it read. Everything downstream of a checkpoint starts here:
 :func:`checkpoint_sensor_shape` and :func:`checkpoint_window_s` (the images and windows the
@@ -44,6 +48,8 @@ def save_checkpoint(ckpt: Checkpoint | dict, path: str | os.PathLike) -> Path:
     import torch
 
     state = ckpt.to_dict() if isinstance(ckpt, Checkpoint) else {"format": CHECKPOINT_FORMAT, **ckpt}
+    state = {k: v for k, v in state.items() if k != CONTENT_HASH_KEY}
+    state[CONTENT_HASH_KEY] = state_digest(state)
     with atomic_path(path) as tmp:
         torch.save(state, tmp)
     return Path(path)
@@ -70,7 +76,62 @@ def load_checkpoint(path: str | os.PathLike, *, map_location: str | torch.device
                              "the blocked global", path=path, value=blocked) from None
         reason = (str(err).strip().splitlines() or [""])[0][:200]  # torch's messages run to many lines
         raise InputError(f"not a readable eventpose checkpoint: {err.__class__.__name__}: {reason}", path=path) from None
+    if isinstance(state, dict) and CONTENT_HASH_KEY in state:
+        stored = state.pop(CONTENT_HASH_KEY)
+        try:
+            found = state_digest(state)
+        except Exception as err:  # a value no checkpoint holds: the damage turned it into another
+            found = f"unhashable {type(err).__name__}"
+        if stored != found:
+            raise InputError("a damaged checkpoint: its content does not match the hash it was saved with "
+                             "(the file changed after it was written)", path=path,
+                             value=f"{CONTENT_HASH_KEY} {str(stored)[:24]}, content {found[:24]}") from None
     return Checkpoint.from_dict(state, path=str(path))
+
+
+#: the key of a checkpoint's hash of the rest of its content
+CONTENT_HASH_KEY = "content_hash"
+
+
+def state_digest(state) -> str:
+    """``"blake2b:HEX"`` of a checkpoint's content, as saved and as loaded alike: dict keys in
+    order, lists and tuples, every tensor's dtype, shape and bytes (on the CPU), plain values by
+    their repr (floats exactly)."""
+    import hashlib
+
+    digest = hashlib.blake2b(digest_size=16)
+    _digest_into(digest, state)
+    return "blake2b:" + digest.hexdigest()
+
+
+def _digest_into(digest, value) -> None:
+    import numpy as np
+    import torch
+
+    if isinstance(value, torch.Tensor):
+        t = value.detach().cpu().contiguous()
+        digest.update(f"T{t.dtype}{tuple(t.shape)}:".encode())
+        if t.numel():
+            digest.update(t.reshape(-1).view(torch.uint8).numpy().data if t.dtype != torch.bool
+                          else t.to(torch.uint8).numpy().data)
+    elif isinstance(value, np.ndarray):
+        a = np.ascontiguousarray(value)
+        digest.update(f"A{a.dtype.str}{a.shape}:".encode())
+        digest.update(a.tobytes() if a.dtype.hasobject else a.data)
+    elif isinstance(value, dict):
+        digest.update(f"D{len(value)}:".encode())
+        for k, v in value.items():
+            _digest_into(digest, k)
+            _digest_into(digest, v)
+    elif isinstance(value, (list, tuple)):
+        digest.update(f"{'L' if isinstance(value, list) else 'U'}{len(value)}:".encode())
+        for v in value:
+            _digest_into(digest, v)
+    elif value is None or isinstance(value, (bool, int, float, complex, str, bytes, torch.dtype, torch.device)):
+        text = repr(value).encode()
+        digest.update(f"{type(value).__name__}{len(text)}:".encode() + text)
+    else:  # another type weights_only lets through: its name (its repr may hold an address)
+        digest.update(f"O{type(value).__qualname__};".encode())
 
 
 def _blocked_global(err: Exception) -> str | None:

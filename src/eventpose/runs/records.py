@@ -16,6 +16,7 @@ types and tensors, so it loads with ``weights_only=True``)::
     rng_states        every process's torch RNG state (the CPU generator's), rank 0's first
     cuda_rng_states   every process's CUDA generator states, one per GPU it saw ([] without CUDA)
     best_val          best validation score so far (lower is better), metrics (last epoch's row)
+    content_hash      blake2b of all the above, checked and removed by load_checkpoint
 
 A sequence entry: {"name", "path" (absolute, or None), "width", "height" (the sensor, pixels),
 "window_s" (the median ground-truth interval, s, or None), "split_seed", "split":
@@ -28,7 +29,9 @@ num_windows, every process's rng_states, the cuda_rng_states and the world_size,
 ``rng_state`` and the world size beside the config: :func:`upgrade_checkpoint` reads them as
 None, the windows train + val + test cover (a split made before thinning existed uses them all),
 ``[rng_state]``, no CUDA states (a resume on CUDA then draws a fresh stream from the seed, the
-rank and the epoch) and the top-level ``world_size`` (else 1), each then held once. A checkpoint of a newer format than this eventpose reads is refused.
+rank and the epoch) and the top-level ``world_size`` (else 1), each then held once. Older
+checkpoints hold no ``content_hash`` either: they load unchecked (the key, where present, is
+checked and removed before the upgrade). A checkpoint of a newer format than this eventpose reads is refused.
 
 results.json is :class:`Results` (its keys: :mod:`eventpose.evaluation.evaluate`).
 
@@ -239,7 +242,7 @@ def upgrade_checkpoint(d: Any, *, path: str | os.PathLike | None = None) -> dict
         if isinstance(split, dict) and split.get("num_windows") is None:
             # a split of before the thinning: its parts cover every window of the sequence
             e["split"] = {**split, "num_windows": sum(len(split.get(k, ())) for k in ("train", "val", "test"))}
-    old = ("rng_state", "world_size")  # each held once now: in rng_states, in the config
+    old = ("rng_state", "world_size", "content_hash")  # held once now: rng_states, the config; the hash: checked
     return {**{k: v for k, v in d.items() if k not in old}, "format": CHECKPOINT_FORMAT, "config": config, "sequences": sequences,
             "epoch": int(d.get("epoch") or 0), "optimizer_state": d.get("optimizer_state"),
             "scheduler_state": d.get("scheduler_state"), "loss_state": d.get("loss_state") or None,
