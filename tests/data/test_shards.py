@@ -13,7 +13,7 @@ from test_train import tiny_config
 from eventpose.cli import main
 from eventpose.data import shards
 from eventpose.data.datasets import EventWindowDataset
-from eventpose.data.shards import ShardSpec, open_shard, prepare_shards, shard_images
+from eventpose.data.shards import ShardSpec, existing_shard, open_shard, prepare_shards, shard_images
 from eventpose.data.windows import sequence_windows
 from eventpose.io import read_sequence, write_sequence
 from eventpose.training.train import train
@@ -72,6 +72,50 @@ def test_reused_when_nothing_changed_and_rebuilt_when_anything_did(tiny_sequence
     edited = read_sequence(folder, use_cache=False)
     others.add(prepare_shards([(edited, sequence_windows(edited))], ShardSpec(), shards_dir=tmp_path / "shards")[0])
     assert path not in others and len(others) == 6
+
+
+def test_a_damaged_shard_is_rebuilt_with_one_line_saying_so(tiny_sequence, tmp_path, caplog):
+    windows = sequence_windows(tiny_sequence)
+    items = [(tiny_sequence, windows)]
+    [path] = prepare_shards(items, ShardSpec(), shards_dir=tmp_path)
+    good = path.read_bytes()
+    assert existing_shard(tiny_sequence, windows, ShardSpec(), tmp_path) == path
+    st = os.stat(path)
+    rng = np.random.default_rng(0)
+    damaged = bytearray(good)
+    at = max(len(good) // 3, 256)  # past the .npy header: the header stays readable
+    num = min(5000, len(good) - at)
+    damaged[at:at + num] = rng.integers(0, 256, num, dtype=np.uint8).tobytes()
+    assert damaged != good
+    with open(path, "r+b") as f:  # in place, the mtime restored
+        f.write(bytes(damaged))
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
+    with caplog.at_level("WARNING", logger="eventpose.data.shards"):
+        assert existing_shard(tiny_sequence, windows, ShardSpec(), tmp_path) is None  # not offered to evaluate
+    assert [r.getMessage() for r in caplog.records if "damaged shard" in r.getMessage()][0].startswith(f"{path}: ")
+    caplog.clear()
+    damaged_again = tmp_path / "copy.npy"
+    damaged_again.write_bytes(bytes(damaged))
+    os.replace(damaged_again, path)  # the damaged bytes back, its hash gone with the first removal
+    with caplog.at_level("WARNING", logger="eventpose.data.shards"):
+        assert prepare_shards(items, ShardSpec(), shards_dir=tmp_path) == [path]
+    lines = [r.getMessage() for r in caplog.records if "damaged shard" in r.getMessage()]
+    assert len(lines) == 1 and str(path) in lines[0] and "building it again" in lines[0], lines
+    assert path.read_bytes() == good  # rebuilt, not used
+    caplog.clear()
+    assert prepare_shards(items, ShardSpec(), shards_dir=tmp_path) == [path] and not caplog.records
+
+
+def test_a_shard_with_bytes_changed_and_its_hash_kept_is_rebuilt(tiny_sequence, tmp_path, caplog):
+    windows = sequence_windows(tiny_sequence)
+    [path] = prepare_shards([(tiny_sequence, windows)], ShardSpec(), shards_dir=tmp_path)
+    good = path.read_bytes()
+    with open(path, "r+b") as f:
+        f.seek(len(good) // 2)
+        f.write(b"\xab" * 64)
+    with caplog.at_level("WARNING", logger="eventpose.data.shards"):
+        prepare_shards([(tiny_sequence, windows)], ShardSpec(), shards_dir=tmp_path)
+    assert "does not match the hash" in caplog.text and path.read_bytes() == good
 
 
 def test_a_failed_preparation_leaves_nothing_behind(tiny_sequence, tmp_path, monkeypatch):
@@ -137,7 +181,7 @@ def test_training_from_shards_is_training_from_events(tiny_sequence, tmp_path, e
     train(tiny_config(*settings), [tiny_sequence], tmp_path / "events", progress=False)
     train(tiny_config(*settings, "data.shards=true", f"data.shards_dir=\"{tmp_path / 'shards'}\""), [tiny_sequence],
           tmp_path / "shards-run", progress=False)
-    assert len(os.listdir(tmp_path / "shards")) == (2 if "data.fraction=0.5" in extra else 1)
+    assert len(list((tmp_path / "shards").glob("*.npy"))) == (2 if "data.fraction=0.5" in extra else 1)
     rows = [list(csv.DictReader(open(tmp_path / run / "metrics.csv"))) for run in ("events", "shards-run")]
     for a, b in zip(*rows):
         for key in ("train_loss", "val_median_position_m", "val_median_orientation_deg"):
@@ -154,7 +198,7 @@ def test_cli_prepare_then_reuse(tiny_sequence, tmp_path, capsys):
     args = ["prepare", "--data", str(folder), "--shards-dir", str(tmp_path / "s"), "--no-progress", "--jobs", "2"]
     assert main(args) == 0
     assert "1 shards ready for 1 sequences" in capsys.readouterr().out
-    [name] = os.listdir(tmp_path / "s")
+    [name] = [p.name for p in (tmp_path / "s").glob("*.npy")]
     before = os.stat(tmp_path / "s" / name).st_mtime_ns
     assert main(args + ["data.fraction=0.5"]) == 0  # training reads half windows, validation whole ones
     assert "2 shards ready" in capsys.readouterr().out
@@ -177,7 +221,7 @@ def test_evaluation_reads_the_shards_training_prepared_and_scores_the_same(tiny_
     monkeypatch.setattr(data, "open_shard", lambda path, *a, **kw: opened.append(path) or open_shard(path, *a, **kw))
     kw = dict(fractions=(0.5, 1.0), floors=False, time_inference_repeats=1)
     with_shards = evaluate_checkpoint(ckpt, [tiny_sequence], **kw).results.to_dict()
-    assert opened and set(opened) == set(shards_dir.iterdir())  # whole windows from the shard; halves from events
+    assert opened and set(opened) == set(shards_dir.glob("*.npy"))  # whole windows from the shard; halves from events
     for path in shards_dir.iterdir():
         path.unlink()
     without = evaluate_checkpoint(ckpt, [tiny_sequence], **kw).results.to_dict()

@@ -239,7 +239,7 @@ def test_two_processes_and_their_workers_read_one_set_of_shards(tiny_sequence, t
                      "--no-cache", *EXACT, "data.shards=true", f'data.shards_dir="{shards}"', "num_workers=1",
                      cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-3000:]
-    assert len(os.listdir(shards)) == 1  # prepared once, by rank 0, read by both ranks' workers
+    assert len(list(Path(shards).glob("*.npy"))) == 1  # prepared once, by rank 0, read by both ranks' workers
     _assert_same_weights(load_checkpoint(tmp_path / "one" / "checkpoints" / "last.pt").model_state,
                          load_checkpoint(tmp_path / "two" / "checkpoints" / "last.pt").model_state)
     for a, b in zip(_metrics(tmp_path / "one"), _metrics(tmp_path / "two")):

@@ -21,6 +21,13 @@ Atomicity: a shard is filled in a temporary file beside it and renamed when comp
 (:func:`eventpose.atomic.atomic_path`), so a reader never sees half of one and a killed
 preparation leaves nothing that looks fresh.
 
+Integrity: beside each shard, ``NAME.npy.hash.json`` holds its
+:func:`~eventpose.io.cache.source_fingerprint` (a blake2b of the whole file, with the stat
+fields it was taken at), written after the rename. A shard is used only when its content still
+has that hash (re-read only when a stat field moved): a damaged shard, or one without its hash
+(a killed preparation between the rename and the hash), is removed and built again by
+:func:`prepare_shards`, with one warning line naming it; :func:`existing_shard` does not offer it.
+
 Parallel: :func:`prepare_shards` cuts the windows of all the sequences that lack a shard into
 chunks of at most :data:`CHUNK_BYTES` of output and fills them with ``jobs`` forked processes,
 each writing its rows straight into the memory-mapped temporary file (no copy through the
@@ -40,6 +47,7 @@ import contextlib
 import errno
 import hashlib
 import json
+import logging
 import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -48,7 +56,7 @@ from pathlib import Path
 
 import numpy as np
 
-from eventpose.atomic import atomic_path
+from eventpose.atomic import atomic_path, atomic_write_text
 from eventpose.data.representations import (
     codes_to_image,
     num_channels,
@@ -58,9 +66,11 @@ from eventpose.data.representations import (
 from eventpose.data.windows import Windows, select_fraction
 from eventpose.io.cache import ENV_VAR, key_part, source_fingerprint
 from eventpose.progress import progress_bar
+
+log = logging.getLogger(__name__)
 from eventpose.types import Sequence
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: a shard carries its content hash beside it
 #: a chunk of prepared windows (one task of the process pool) holds at most this many bytes
 CHUNK_BYTES = 8 << 20
 SHARDS_DIR_NAME = "shards"
@@ -172,7 +182,56 @@ def existing_shard(sequence: Sequence, windows: Windows, spec: ShardSpec,
     """The path of the fresh shard of ``windows`` of ``sequence`` for ``spec`` where one has been
     prepared, else None (nothing is built)."""
     path = shard_path(sequence, windows, spec, shards_dir)
-    return path if path.is_file() else None
+    return path if _usable(path, "not used") else None
+
+
+#: the file beside a shard that holds its content hash
+HASH_SUFFIX = ".hash.json"
+
+
+def _hash_path(path: Path) -> Path:
+    return path.with_name(path.name + HASH_SUFFIX)
+
+
+def _record_hash(path: Path) -> None:
+    atomic_write_text(_hash_path(path), json.dumps(list(source_fingerprint(path))))
+
+
+def shard_damage(path: str | os.PathLike) -> str | None:
+    """What is wrong with the shard at ``path`` (an existing file): None when its content has
+    the hash recorded beside it, else why not."""
+    path = Path(path)
+    try:
+        stored = json.loads(_hash_path(path).read_text())
+        if not isinstance(stored, list) or len(stored) != 7:
+            raise ValueError("not a fingerprint")
+    except (OSError, ValueError):
+        return "it has no readable content hash beside it"
+    current = source_fingerprint(path, stored)
+    if current[5] != stored[5]:
+        return "its content does not match the hash it was written with"
+    if list(current[:5]) != list(stored[:5]):  # moved or touched, same content: vouch for it again
+        with contextlib.suppress(OSError):
+            atomic_write_text(_hash_path(path), json.dumps(list(current)))
+    return None
+
+
+def _usable(path: Path, then: str) -> bool:
+    """Whether the shard at ``path`` exists and is sound; a damaged one is removed, with a warning
+    naming it and ``then`` (what happens instead)."""
+    if not path.is_file():
+        return False
+    try:
+        damage = shard_damage(path)
+    except OSError as err:
+        damage = f"it cannot be read: {err.strerror or err}"
+    if damage is None:
+        return True
+    log.warning("%s: a damaged shard (%s): %s", path, damage, then)
+    for stale in (path, _hash_path(path)):
+        with contextlib.suppress(OSError):
+            stale.unlink()
+    return False
 
 
 def open_shard(path: str | os.PathLike, num_windows: int | None = None, *, spec: ShardSpec | None = None,
@@ -257,7 +316,7 @@ def prepare_shards(
     paths = [shard_path(seq, w, spec, shards_dir) for seq, w in items]
     todo = {}
     for (seq, w), path in zip(items, paths):
-        if path not in todo and not path.is_file():
+        if path not in todo and not _usable(path, "building it again"):
             todo[path] = (seq, w)
     if not todo:
         return paths
@@ -271,6 +330,8 @@ def prepare_shards(
             _reserve(temporary, path)
             built.append(_Job(seq, cut, spec, temporary))
         _run(built, jobs, progress)
+    for path in todo:  # renamed into place: their hashes beside them
+        _record_hash(path)
     return paths
 
 
