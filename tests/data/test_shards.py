@@ -13,7 +13,13 @@ from test_train import tiny_config
 from eventpose.cli import main
 from eventpose.data import shards
 from eventpose.data.datasets import EventWindowDataset
-from eventpose.data.shards import ShardSpec, existing_shard, open_shard, prepare_shards, shard_images
+from eventpose.data.shards import (
+    ShardSpec,
+    existing_shard,
+    open_shard,
+    prepare_shards,
+    shard_images,
+)
 from eventpose.data.windows import sequence_windows
 from eventpose.io import read_sequence, write_sequence
 from eventpose.training.train import train
