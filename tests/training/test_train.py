@@ -358,3 +358,42 @@ def test_a_matched_validation_is_chosen_from_the_labels_and_recorded(tiny_sequen
     assert split["validation"] == "matched" and split == expected.to_dict()
     assert len(split["train"]) + len(split["val"]) < round(0.7 * len(windows))  # the gaps
     assert load_checkpoint(tmp_path / "run").sequences[0].split.validation == "matched"
+
+
+def _full_disk_at_the_first_save(monkeypatch):
+    import errno
+
+    from eventpose.training import train as train_module
+
+    real = train_module.save_checkpoint
+
+    def full(ckpt, path):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    monkeypatch.setattr(train_module, "save_checkpoint", full)
+    return lambda: monkeypatch.setattr(train_module, "save_checkpoint", real)
+
+
+@pytest.mark.parametrize("failure", ["seed", "lr", "disk"])
+@pytest.mark.parametrize("folder_before", [False, True])
+def test_a_start_that_fails_before_its_first_checkpoint_leaves_no_run(tiny_sequence, tmp_path, monkeypatch,
+                                                                       failure, folder_before):
+    """A run folder is a resumable run or absent: what a failed start wrote goes (the folder too
+    when the start made it), so a new train into it works and --resume says there is no run."""
+    out = tmp_path / "run"
+    if folder_before:
+        out.mkdir()
+        (out / "notes.txt").write_text("mine\n")  # the user's own file stays
+    settings = {"seed": ["seed=-1"], "lr": ["optim.lr=1e308"], "disk": []}[failure]
+    restore = _full_disk_at_the_first_save(monkeypatch) if failure == "disk" else lambda: None
+    with pytest.raises((InputError, ValueError, RuntimeError, OSError, OverflowError)):
+        train(tiny_config("optim.epochs=1", *settings), [tiny_sequence], out, progress=False)
+    if folder_before:
+        assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+    else:
+        assert not out.exists()
+    restore()
+    with pytest.raises(InputError, match="no checkpoint"):
+        train(tiny_config("optim.epochs=1"), [tiny_sequence], out, resume=True, progress=False)
+    train(tiny_config("optim.epochs=1"), [tiny_sequence], out, progress=False)  # a new run starts
+    assert (out / "checkpoints" / "last.pt").exists()

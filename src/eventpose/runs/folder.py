@@ -216,6 +216,34 @@ def existing_run_files(out: str | os.PathLike) -> list[Path]:
     return [out / name for name in RUN_FILES if (out / name).exists()]
 
 
+def discard_unstarted_run(out: str | os.PathLike, *, made_folder: bool) -> bool:
+    """After a new run in ``out`` failed: when it has no ``checkpoints/last.pt`` (it cannot be
+    resumed), remove what it wrote (its files and folders; the whole of ``out`` when
+    ``made_folder``, the start having made it), so that ``out`` takes a new run or is gone, and
+    say so in one warning. Returns whether it removed anything; a run with a checkpoint is kept
+    (``--resume`` goes on from it)."""
+    out = Path(out)
+    folder = RunFolder.of(out)
+    if folder.last.exists() or not out.is_dir():
+        return False
+    if made_folder:
+        shutil.rmtree(out, ignore_errors=True)
+        log.warning("%s: removed the run folder: the training failed before its first checkpoint", out)
+        return True
+    found = [name for name in (*RUN_FILES, *RUN_FOLDERS) if (out / name).exists() or (out / name).is_symlink()]
+    for name in found:
+        path = out / name
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            with contextlib.suppress(OSError):
+                path.unlink()
+    if found:
+        log.warning("%s: removed what the failed start wrote (%s): the training failed before its first checkpoint",
+                    out, ", ".join(found))
+    return bool(found)
+
+
 def start_run(out: str | os.PathLike, *, force: bool = False) -> None:
     """Make ``out`` ready for a new run: refused with an InputError when it holds one, unless
     ``force``, which removes the old run's files and output folders first."""

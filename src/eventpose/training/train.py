@@ -55,6 +55,7 @@ from eventpose.runs.checkpoint import input_channels, load_checkpoint, save_chec
 from eventpose.runs.folder import (
     RunFolder,
     append_metrics,
+    discard_unstarted_run,
     locked_run,
     reset_metrics,
     start_run,
@@ -340,15 +341,28 @@ def train(
 @contextlib.contextmanager
 def _run_folder(out: Path, group: ProcessGroup, *, resume: bool, force: bool):
     """Rank 0 holds the run folder's lock for the block (and starts a new run in it); a
-    failure to (a folder in use, a run there already) stops every process."""
+    failure to (a folder in use, a run there already) stops every process. A new run that fails
+    before its first checkpoint (a bad seed, an overflowing learning rate, a full disk at the
+    first save, an interrupt) removes what it wrote, the folder too when it made it
+    (:func:`eventpose.runs.folder.discard_unstarted_run`): the folder is a resumable run or absent."""
     with contextlib.ExitStack() as stack:
+        started = []
+
         def take() -> None:
+            made_folder = not out.exists()
             stack.enter_context(locked_run(out))
             if not resume:
                 start_run(out, force=force)
+                started.append(made_folder)
 
         group.on_main(take)
-        yield
+        try:
+            yield
+        except BaseException:
+            if started:  # rank 0 of a new run, the lock still held
+                with contextlib.suppress(OSError):
+                    discard_unstarted_run(out, made_folder=started[0])
+            raise
 
 
 def restore_or_start(config: TrainConfig, sequences: list[Sequence], out: Path, group: ProcessGroup, *,
