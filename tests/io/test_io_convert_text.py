@@ -110,3 +110,24 @@ def test_output_folder_checks(source, tmp_path, capsys):
     assert "--out must be a folder" in capsys.readouterr().err
     assert main(["convert", str(path), "--out", str(tmp_path / "t2"), "--compression", "gzip"]) == 2
     assert "--compression applies to HDF5 output" in capsys.readouterr().err
+
+
+def test_a_conversion_never_writes_onto_its_own_source(source, tmp_path, capsys):
+    """The source itself, or a folder that holds it, is refused as --out, --force or not (a
+    forced replace would remove the source); the source is left as it was."""
+    path, reference = source
+    folder = tmp_path / "seq"
+    convert(path, folder)
+    before = {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()}
+    (tmp_path / "link").symlink_to(folder)
+    for src, out in [(folder, folder), (folder, tmp_path / "link"), (folder / "events.txt", folder),
+                     (path, path), (path, tmp_path), (folder, tmp_path)]:
+        for force in ([], ["--force"]):
+            code = main(["convert", str(src), "--out", str(out), "--no-progress", *force])
+            err = capsys.readouterr().err.strip().splitlines()
+            assert code == 2 and len(err) == 1 and f"error: {out}: " in err[0], (src, out, err)
+            assert "conversion's source" in err[0] or "conversion's own source" in err[0], err
+    assert {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()} == before
+    assert_same(read_sequence(path, use_cache=False), reference)
+    convert(folder, folder / "again")  # inside the source folder: nothing of the source is written
+    assert_same(read_sequence(folder / "again", use_cache=False), read_sequence(folder, use_cache=False))

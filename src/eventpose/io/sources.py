@@ -17,6 +17,7 @@ take the same keyword options as ever; a sequence reader gets them as one
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import os
@@ -352,8 +353,10 @@ def convert_to_hdf5(
     ``groundtruth_topic``, the pose topic of a ground-truth bag). An ``out`` that exists is an
     InputError before anything is read, unless ``force``
     (:func:`eventpose.atomic.check_output`); the whole source is read before ``out`` is
-    written, so ``out`` may replace it.
+    written. ``out`` that is the source (or the ground-truth file) itself, or a folder that holds
+    it, is an InputError, ``force`` or not (:func:`check_not_source`).
     """
+    check_not_source(out, source, groundtruth)
     check_output(out, force=force, kind="file")
     seq = read_event_source(source, sensor_size=sensor_size, sort=sort, use_cache=use_cache, progress=progress,
                             groundtruth=groundtruth, groundtruth_topic=groundtruth_topic)
@@ -402,8 +405,10 @@ def convert_to_text(
 
     ``out`` appears whole when complete (:func:`eventpose.atomic.atomic_folder`); one that holds
     anything already is an InputError before anything is read, unless ``force``, which replaces
-    it whole (nothing of it is left to be read back as this sequence's)."""
+    it whole (nothing of it is left to be read back as this sequence's). ``out`` that is the
+    source or holds it is an InputError, ``force`` or not (:func:`check_not_source`)."""
     out = Path(out)
+    check_not_source(out, source, groundtruth)
     if out.exists() and not out.is_dir():
         raise InputError("--out must be a folder (the text layout) or an .h5 file (HDF5)", path=out)
     check_output(out, force=force)
@@ -419,6 +424,30 @@ def convert_to_text(
     size = sum(os.path.getsize(out / name) for name, written in files.items() if written)
     return Conversion(out, len(seq.events), 0 if seq.poses is None else len(seq.poses), seq.width, seq.height,
                       f"s, {TEXT_TIME_DECIMALS} decimals", size)
+
+
+def check_not_source(out: str | os.PathLike, *sources: str | os.PathLike | None) -> None:
+    """Refuse an output ``out`` that would write onto what it is made from: InputError naming
+    ``out`` when it is one of ``sources`` (the same file or folder, through links too) or a
+    folder that holds one (replacing it whole would remove the source). Checked before anything
+    is read, ``--force`` or not; an output inside a source folder is fine (nothing of the
+    source is written)."""
+    target = Path(os.path.abspath(out))
+    resolved = target.resolve()
+    for source in sources:
+        if source is None or os.fspath(source) == "-":
+            continue
+        src = Path(os.path.abspath(source)).resolve()
+        same = resolved == src
+        if not same and target.exists() and src.exists():
+            with contextlib.suppress(OSError):
+                same = os.path.samefile(target, src)
+        if same:
+            raise InputError("is the conversion's own source: write it elsewhere (--force does not apply)",
+                             path=out)
+        if resolved in src.parents:
+            raise InputError("holds the conversion's source, which writing it would replace: write it elsewhere "
+                             "(--force does not apply)", path=out, value=os.fspath(source))
 
 
 def _check_text_exact(t, source, what: str, chunk: int = 1 << 22) -> None:
