@@ -22,7 +22,7 @@ Atomicity: a shard is filled in a temporary file beside it and renamed when comp
 preparation leaves nothing that looks fresh.
 
 Integrity: beside each shard, ``NAME.npy.hash.json`` holds its
-:func:`~eventpose.io.cache.source_fingerprint` (a blake2b of the whole file, with the stat
+:func:`~eventpose.io.cache.source_fingerprint` (a sha256 of the whole file, with the stat
 fields it was taken at), written after the rename. A shard is used only when its content still
 has that hash (re-read only when a stat field moved): a damaged shard, or one without its hash
 (a killed preparation between the rename and the hash), is removed and built again by
