@@ -384,7 +384,7 @@ def test_a_start_that_fails_before_its_first_checkpoint_leaves_no_run(tiny_seque
     if folder_before:
         out.mkdir()
         (out / "notes.txt").write_text("mine\n")  # the user's own file stays
-    settings = {"seed": ["seed=-1"], "lr": ["optim.lr=1e308"], "disk": []}[failure]
+    settings = {"seed": ["seed=100000000000000000000000"], "lr": ["optim.lr=1e308"], "disk": []}[failure]
     restore = _full_disk_at_the_first_save(monkeypatch) if failure == "disk" else lambda: None
     with pytest.raises((InputError, ValueError, RuntimeError, OSError, OverflowError)):
         train(tiny_config("optim.epochs=1", *settings), [tiny_sequence], out, progress=False)
