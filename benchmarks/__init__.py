@@ -28,6 +28,7 @@ real figures.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
 import time
@@ -193,24 +194,28 @@ def _accuracy(quick: bool, options: dict):
     plan = acc.reduce_plan(plan, models=options.get("accuracy_models"), sequences=options.get("accuracy_sequences"),
                            num_seeds=options.get("accuracy_seeds"), duration_s=options.get("accuracy_duration"),
                            splits=options.get("accuracy_splits"))
-    out = options.get("accuracy_out")
     say = options.get("say", lambda s: None)
     suite = options.get("accuracy_suite", "test")
-    # a quick run's records stay in its run folder: only the plan's runs go into the committed results
     results = options.get("accuracy_results")
-    if out is None:
-        with tempfile.TemporaryDirectory(prefix="eventpose-accuracy-") as tmp:
-            summary = acc.run_accuracy(plan, tmp, say=say, jobs=options.get("accuracy_jobs", 1), suite=suite,
-                                       results=results or (Path(tmp) / "results" if quick else None))
+    if not options.get("from_results"):
+        out = options.get("accuracy_out")
+        # a quick run's records stay in its run folder: only the plan's runs go into the committed results
+        with contextlib.ExitStack() as stack:
+            if out is None:
+                out = stack.enter_context(tempfile.TemporaryDirectory(prefix="eventpose-accuracy-"))
+            if results is None and quick:
+                results = Path(out) / "results"
+            acc.run_accuracy(plan, out, say=say, jobs=options.get("accuracy_jobs", 1), suite=suite, results=results)
+            summary = acc.select_records(plan, results, suite)
     else:
-        summary = acc.run_accuracy(plan, out, say=say, jobs=options.get("accuracy_jobs", 1), suite=suite,
-                                   results=results or (Path(out) / "results" if quick else None))
+        summary = acc.select_records(plan, results, suite)
+        say(f"accuracy: {len(summary['runs'])} recorded runs of plan {plan.name}, {len(summary['missing'])} missing")
     rows = acc.accuracy_rows(summary, plan)
-    intro = (plan.describe() + f". Training and scoring took {summary['runs_s'] / 60:.1f} min when the runs ran "
-             f"(this invocation: {summary['wall_s'] / 60:.1f} min wall, runs already done are reused).\n\n"
-             + acc.accuracy_tables(summary, plan))
+    text = acc.accuracy_section(summary, plan)
     section = "accuracy" if plan.name == "full" else "accuracy-" + plan.name.replace(", ", "-").replace(" ", "-")
-    return rows, intro, section
+    if suite == "dev":
+        section += "-dev"
+    return rows, text, section, text
 
 
 RUNNERS = {"read": _read, "formats": _formats, "simulate": _simulate, "motion": _motion, "images": _images,
@@ -246,14 +251,18 @@ def run_benchmarks(names: list[str] | None = None, *, quick: bool = False, out: 
         produced = RUNNERS[name](quick, {**options, "say": say})
         rows, intro = produced[0], produced[1]
         section = produced[2] if len(produced) > 2 else name
+        whole = produced[3] if len(produced) > 3 else None  # a section that is a pure function of committed records
         finish_rows(rows, machine=machine, command=command)
         results[name] = rows
         if quick:
-            intro = "**Quick run (tiny sizes): these figures say the code works, not how fast it is.** " + intro
+            quick_note = "**Quick run (tiny sizes): these figures say the code works, not how fast it is.** "
+            intro = quick_note + intro
+            whole = None if whole is None else quick_note + whole
         if out is not None:
             title = BENCHMARKS[name][0] + ("" if section == name else " (reduced run)" if "reduced" in section
                                            else f" ({section.split('-', 1)[1]})")
-            write_section(out, section, section_text(rows, intro=intro, load=load), title=title)
+            write_section(out, section, whole if whole is not None else section_text(rows, intro=intro, load=load),
+                          title=title)
         say(f"{name}: {len(rows)} rows in {time.perf_counter() - t0:.0f} s")
     return results
 

@@ -45,6 +45,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--accuracy-results", metavar="DIR",
                         help="accuracy: keep the result records here (default: the committed benchmarks/results for "
                              "the test suite, DIR/results of --accuracy-out for the dev suite and --quick)")
+    parser.add_argument("--from-results", action="store_true",
+                        help="accuracy: no training: rebuild the accuracy section from the committed records alone")
     parser.add_argument("--accuracy-jobs", type=int, metavar="N",
                         help="accuracy: run the trainings in N worker processes (1 torch thread each; 2 on 2 cores)")
     parser.add_argument("--real", nargs="+", metavar="GT.txt",
@@ -60,7 +62,8 @@ def run_from_args(args, *, command: str | None = None) -> int:
         "accuracy_splits": tuple(args.accuracy_splits) if args.accuracy_splits else None,
         "accuracy_seeds": args.accuracy_seeds, "accuracy_duration": args.accuracy_duration,
         "accuracy_jobs": args.accuracy_jobs, "accuracy_suite": args.accuracy_suite,
-        "accuracy_results": args.accuracy_results, "real": args.real}.items() if v is not None}
+        "accuracy_results": args.accuracy_results, "real": args.real,
+        "from_results": args.from_results or None}.items() if v is not None}
     results = run_benchmarks(args.only, quick=args.quick, out=out, command=command,
                              say=lambda s: print(s, file=sys.stderr, flush=True), **options)
     from benchmarks.common import format_rows

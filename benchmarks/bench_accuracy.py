@@ -121,7 +121,8 @@ class AccuracyPlan:
                             f"seed{'s' if len(b.seeds) > 1 else ''} {', '.join(map(str, b.seeds))}"
                             + (f", robustness at {', '.join(f'{f:g}' for f in b.fractions)}" if b.fractions else "")
                             + (f", only on {', '.join(f'{n} ({sp})' for sp, n in b.experiments)}" if b.experiments else "")
-                            + (f" (random split; the novel split with configs/{_recipe(b, 'novel', m)}.toml as it stands)"
+                            + (f" (random split; the novel split with configs/{_recipe(b, 'novel', m)}.toml"
+                               + (f" for {b.novel_epochs} epochs" if b.novel_epochs else " as it stands") + ")"
                                if b.novel_recipe else "")
                             + (f", scored as the mean of {b.point_draws} draws of each window's points"
                                if b.point_draws > 1 else "")
@@ -131,10 +132,11 @@ class AccuracyPlan:
         testing = (f" (scored on {self.max_test_windows} of them, evenly spaced)" if self.max_test_windows else "")
         return (f"plan **{self.name}**: simulated suite (seed {self.suite_seed}), {self.duration_s:g} s per sequence "
                 f"(ground truth at 200 Hz: {int(self.duration_s * 200)} windows, 70 % train of which 10 % "
-                f"validation{thinning}, 30 % test{testing}; split seed {self.split_seed} for every model seed); {budgets}; "
+                f"validation{thinning}, 30 % test{testing}; split seed {self.split_seed} for every model seed; on the novel split "
+                f"the validation block matched to the test part's solvability, data.validation \"matched\"); {budgets}; "
                 f"random recipe (configs/random.toml) otherwise (AdamW, one-cycle, lr 2e-3, "
                 f"normalised positions; configs/points.toml for a point model: the same with 1024 events a window); {self.threads or 'default'} torch thread(s); bayesian-posenet scored "
-                f"with {self.mc_samples} MC samples (the paper: 40); robustness otherwise at fractions "
+                f"with {self.mc_samples} MC samples{'' if self.mc_samples == 40 else ' (the paper: 40)'}; robustness otherwise at fractions "
                 f"{', '.join(f'{f:g}' for f in self.fractions)}; nearest image: L1 on the paper's image "
                 f"averaged over {self.nn_factor} x {self.nn_factor} blocks")
 
@@ -426,7 +428,7 @@ def _done(plan: AccuracyPlan, out: Path, task, results: Path | None = None, suit
     None. The earliest such record when several (a record is never overwritten)."""
     from benchmarks.evidence import code_hash, data_fingerprint
 
-    results = _results_dir(results, out, suite)
+    results = _results_dir(results, out, suite, plan)
     folder = _record_dir(results, task)
     if not folder.exists():
         return None
@@ -442,14 +444,17 @@ def _done(plan: AccuracyPlan, out: Path, task, results: Path | None = None, suit
     return min(found, key=lambda r: r["scored_at"]) if found else None
 
 
-def _results_dir(results: Path | None, out: Path, suite: str) -> Path:
-    """Where a suite's records go: the committed benchmarks/results/test for the test suite, the
-    run folder's results/dev for the dev suite (levers are chosen there; it is not committed)."""
+def _results_dir(results: Path | None, out: Path, suite: str, plan: AccuracyPlan | None = None) -> Path:
+    """Where a suite's records go: ``results``/suite when given; else the committed
+    benchmarks/results/test for the full plan (or a reduction of it) on the test suite, and the run
+    folder's results/<suite> for anything else (the dev suite, where levers are chosen, and the
+    quick plan are not committed)."""
     from benchmarks.evidence import RESULTS_DIR
 
     if results is not None:
         return Path(results) / suite
-    return RESULTS_DIR / suite if suite == "test" else Path(out) / "results" / suite
+    committed = suite == "test" and (plan is None or plan.name.split(",")[0] == FULL.name)
+    return RESULTS_DIR / suite if committed else Path(out) / "results" / suite
 
 
 def _run_task(plan: AccuracyPlan, out: Path, task, results: Path, suite: str) -> dict:
@@ -584,9 +589,12 @@ def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], No
     if suite not in SUITE_SEEDS:
         raise ValueError(f"suites are {' and '.join(SUITES)}, not {suite!r}")
     plan = replace(plan, suite_seed=SUITE_SEEDS[suite])
+    from benchmarks.common import load_average
+    from benchmarks.evidence import utc_now
+
     out = Path(out)
-    results_dir = _results_dir(None if results is None else Path(results), out, suite)
-    t_start = time.perf_counter()
+    results_dir = _results_dir(None if results is None else Path(results), out, suite, plan)
+    t_start, started, load = time.perf_counter(), utc_now(), load_average()
     names = tuple(dict.fromkeys(s for _, s in plan.experiments()))
     data = out / "data"
     missing = tuple(n for n in names if not (data / n / "events.txt").exists())
@@ -637,6 +645,9 @@ def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], No
                                "or was scored on other windows")
         runs.append(result)
     wall_s = time.perf_counter() - t_start
+    if new:
+        write_invocation(results_dir, plan=plan, started=started, wall_s=wall_s, jobs=jobs,
+                         keys=[r["key"] for r in new], reused=len(found) - len(new), load=load)
     summary = {"plan": plan.name, "plan_text": plan.describe(), "suite": suite, "runs": runs, "sanity": sanity,
                "wall_s": wall_s,
                # what the runs took when they ran (a resumed invocation reuses them)
@@ -726,20 +737,8 @@ def accuracy_tables(summary: dict, plan: AccuracyPlan) -> str:
                 avg.append("-" if p is None else _pair(p, o))
             lines.append("| **average** | " + " | ".join(avg) + " |")
             parts.append("\n".join(lines))
-        verdicts = []
-        for m in plan.budgets:
-            ran = [s for s in sequences if (split, s, m) in cells]  # the slow models run on some only
-            if not ran:
-                continue
-            for sanity in SANITY:
-                beats = [s for s in ran if _beats(cells, split, s, m, sanity)]
-                verdict = ("beats" if len(beats) == len(ran) else "does NOT beat" if not beats
-                           else "beats only on " + ", ".join(beats) + ":")
-                what = "the nearest training image" if sanity == "nearest image" else "the mean training pose"
-                misses = "; ".join(f"{s}: {_misses(cells, split, s, m, sanity)}" for s in ran if s not in beats)
-                verdicts.append(f"- {m} {verdict} {what} ({len(beats)} of {len(ran)} sequences lower on both "
-                                f"median errors{'' if len(ran) == len(sequences) else '; run on ' + ', '.join(ran)}"
-                                + (f"; missed by {misses}" if misses else "") + ")")
+        compared = comparisons(summary, plan, split, sequences)
+        verdicts = _verdict_lines(compared, plan, sequences)
         parts.append("\n".join(verdicts + _convergence_lines(summary, plan, split)
                                 + _floor_lines(summary, cells, plan, split, sequences)))
         ratios = []
@@ -754,7 +753,7 @@ def accuracy_tables(summary: dict, plan: AccuracyPlan) -> str:
         ratios += _point_lines(cells, plan, split, sequences)
         if ratios:
             parts.append("\n".join(ratios))
-        parts.append(interval_table(summary, plan, split, sequences))
+        parts.append(interval_table(compared, plan, split))
         parts.append("\n".join(_cost_lines(summary, plan, split) + _ledger_lines(summary, plan, split)))
         rob = [f"**Robustness ({split} split)**: average over sequences of the median errors when only the last "
                "fraction of each window's events is used", "",
@@ -783,11 +782,11 @@ def _point_lines(cells, plan: AccuracyPlan, split: str, sequences, image: str = 
             continue
         both = [s for s in sequences if all(cells[(split, s, m)].values[k] < cells[(split, s, image)].values[k]
                                             for k in MEDIAN_KEYS)]
-        verdict = ("beats" if rp < 1 and ro < 1 else "does NOT beat") + f" {image} on the average median errors"
-        lines.append(f"- {m} : {image} (average median errors): position x{rp:.2f}, orientation x{ro:.2f}; {m} "
-                     f"{verdict}, and is lower on both on {len(both)} of {len(sequences)} sequences"
+        lines.append(f"- {m} : {image} (average median errors): position x{rp:.2f}, orientation x{ro:.2f}; "
+                     f"lower on both on {len(both)} of {len(sequences)} sequences"
                      + (f" ({', '.join(both)})" if both else "") + "  (events as points against the event image; "
-                     f"PEPNet : SP-LSTM on the real dataset, quoted: {PEPNET_RATIOS[split]})")
+                     f"PEPNet : SP-LSTM on the real dataset, quoted: {PEPNET_RATIOS[split]}; whether the difference "
+                     "is real: Comparisons below)")
     return lines
 
 
@@ -970,12 +969,37 @@ def comparisons(summary: dict, plan: AccuracyPlan, split: str, sequences) -> lis
     return out
 
 
-def interval_table(summary: dict, plan: AccuracyPlan, split: str, sequences) -> str:
-    """The comparisons of ``split`` as a table with their intervals and verdicts: "lower" or
+def _verdict_lines(compared: list[dict], plan: AccuracyPlan, sequences) -> list[str]:
+    """Each model against the mean pose and the nearest image, as its intervals say: "beats" on a
+    figure only where the 95 % interval of model - floor lies below 0."""
+    from benchmarks.evidence import verdict
+
+    lines = []
+    for c in compared:
+        if c["b"] not in SANITY:
+            continue
+        what = "the nearest training image" if c["b"] == "nearest image" else "the mean training pose"
+        v = {k: verdict(c[k]) for k in ("position", "orientation")}
+        lower = [k for k in v if v[k] == "lower"]
+        higher = [k for k in v if v[k] == "higher"]
+        if len(lower) == 2:
+            text = f"beats {what} on both median errors"
+        elif lower:
+            text = f"beats {what} in {lower[0]} only"
+        else:
+            text = f"does NOT beat {what}"
+        rest = [f"{k} {'higher' if k in higher else 'not distinguishable'}" for k in v if k not in lower]
+        ran = "" if len(c["sequences"]) == len(sequences) else f"; run on {', '.join(c['sequences'])}"
+        lines.append(f"- {c['a']} {text}" + (f" ({'; '.join(rest)}{ran})" if rest or ran else "")
+                     + " (95 % intervals of the average median errors, Comparisons below)")
+    return lines
+
+
+def interval_table(rows: list[dict], plan: AccuracyPlan, split: str) -> str:
+    """:func:`comparisons` of ``split`` as a table with their intervals and verdicts: "lower" or
     "higher" only where the 95 % interval excludes 0, otherwise "not distinguishable"."""
     from benchmarks.evidence import BLOCK_ACF, BOOTSTRAP_REPLICATES, verdict
 
-    rows = comparisons(summary, plan, split, sequences)
     if not rows:
         return ""
     blocks = [b for r in rows for k in ("position", "orientation") for b in r[k]["blocks"]]
@@ -992,7 +1016,7 @@ def interval_table(summary: dict, plan: AccuracyPlan, split: str, sequences) -> 
         verdicts = []
         for k, unit in (("position", "m"), ("orientation", "°")):
             c = r[k]
-            fmt = (lambda v: f"{v:+.3f}") if k == "position" else (lambda v: f"{v:+.2f}")
+            fmt = (lambda v: f"{v:+.4f}") if k == "position" else (lambda v: f"{v:+.2f}")
             cells.append(f"{fmt(c['difference'])} [{fmt(c['low'])}, {fmt(c['high'])}]")
             verdicts.append(f"{k} {verdict(c)}")
         name_b = FLOOR_LABELS.get(r["b"], r["b"])
@@ -1127,7 +1151,7 @@ def accuracy_section(summary: dict, plan: AccuracyPlan) -> str:
     machines = sorted({r["machine"]["cpu"] if isinstance(r.get("machine"), dict) else str(r.get("machine"))
                        for r in summary["runs"]})
     commits = sorted({r["commit"] for r in summary["runs"]})
-    head = [plan.describe() + ".",
+    head = [replace(plan, suite_seed=SUITE_SEEDS[summary["suite"]]).describe() + ".",
             f"Suite: **{summary['suite']}** (seed {SUITE_SEEDS[summary['suite']]}); records: benchmarks/results/"
             f"{summary['suite']} ({len(summary['runs'])} runs, code {', '.join(c[:12] for c in commits) or '-'}; "
             f"{'; '.join(machines) or '-'}). Regenerate with `python -m benchmarks --only accuracy --from-results`.",

@@ -254,23 +254,40 @@ def test_busy_core_is_ended():
 # ----------------------------------------------------------------------------------- accuracy
 @pytest.mark.slow
 def test_accuracy_quick(tmp_path):
+    """A quick plan end to end: a record per run (under the run folder: only the full plan's go
+    into the committed results), a ledger line per test-suite scoring, the section from the records,
+    and a second invocation that reuses every record and scores nothing."""
+    import json
+
     from benchmarks import bench_accuracy as acc
+    from benchmarks.evidence import ledger_entries
 
     plan = acc.reduce_plan(acc.QUICK, models=("splstm-compact",), duration_s=0.5)
     assert plan.name == "quick, reduced"
     summary = acc.run_accuracy(plan, tmp_path)
     assert len(summary["runs"]) == 2 and len(summary["sanity"]) == 2
-    assert (tmp_path / "runs" / "random" / "shapes_rotation" / "splstm-compact" / "seed0" / "result.json").exists()
-    tables = acc.accuracy_tables(summary, plan)
+    (record,) = (tmp_path / "results" / "test" / "runs" / "random" / "shapes_rotation" / "splstm-compact"
+                 / "seed0").glob("*.json")
+    stored = json.loads(record.read_text())
+    assert stored["key"] == record.stem and len(stored["errors"]["position_m"]) == len(stored["test"])
+    assert stored["suite"] == "test" and stored["config"]["seed"] == 0 and stored["modules"]
+    ledger = tmp_path / "results" / "ledger.jsonl"
+    assert [e["key"] for e in ledger_entries(ledger)] == [r["key"] for r in summary["runs"]][::-1] or \
+        sorted(e["key"] for e in ledger_entries(ledger)) == sorted(r["key"] for r in summary["runs"])
+    selected = acc.select_records(plan, tmp_path / "results")
+    assert not selected["missing"] and [r["key"] for r in selected["runs"]] == [r["key"] for r in summary["runs"]]
+    text = acc.accuracy_section(selected, plan)
     for needed in ("Table I: random split, median errors", "Table II: novel split, mean errors", "nearest image",
-                   "mean pose", "nearest training image (", "Robustness (random split)"):
-        assert needed in tables
-    rows = acc.accuracy_rows(summary, plan)
+                   "mean pose", "nearest training image", "Robustness (random split)", "Comparisons (random split)",
+                   "test-suite ledger", "1 scoring, first", "invocation of", "cost per pose"):
+        assert needed in text, needed
+    rows = acc.accuracy_rows(selected, plan)
     _check_rows(rows)
     assert len(rows) == 4 and all(r.baseline_name == "nearest training image, same splits" for r in rows)
-    # resuming reuses the results instead of training again
+    # resuming reuses the records instead of training again, and scores nothing: the ledger stays
     again = acc.run_accuracy(plan, tmp_path)
-    assert [r["median_position_m"] for r in again["runs"]] == [r["median_position_m"] for r in summary["runs"]]
+    assert [r["key"] for r in again["runs"]] == [r["key"] for r in summary["runs"]]
+    assert len(ledger_entries(ledger)) == 2
 
 
 @pytest.mark.slow
@@ -295,7 +312,8 @@ def test_accuracy_floors_once_per_split_on_the_models_windows(tmp_path):
     from dataclasses import replace
 
     from benchmarks import bench_accuracy as acc
-    from eventpose.data.windows import sequence_windows
+    from benchmarks.evidence import from_ranges
+    from eventpose.data.windows import sequence_windows, window_labels
     from eventpose.io import read_sequence
     from eventpose.training.train import run_split
 
@@ -308,26 +326,34 @@ def test_accuracy_floors_once_per_split_on_the_models_windows(tmp_path):
     assert (one["seed"], two["seed"]) == (0, 1) and one["split_seed"] == two["split_seed"] == 0
     assert one["train"] == two["train"] == floors["train"] and one["test"] == two["test"] == floors["test"]
     config = acc._config(plan, "splstm-compact", plan.budgets["splstm-compact"], 0, "novel")
-    num_windows = len(sequence_windows(read_sequence(tmp_path / "data" / "shapes_6dof")))
-    unthinned = run_split(replace(config, data=replace(config.data, train_stride=1)), num_windows)
-    assert floors["train"] == run_split(config, num_windows).train.tolist() == unthinned.train[::2].tolist()
-    tables = acc.accuracy_tables(summary, plan)
+    assert config.data.validation == "matched"
+    seq = read_sequence(tmp_path / "data" / "shapes_6dof")
+    windows = sequence_windows(seq)
+    labels = window_labels(windows, seq.poses).as_array()
+    unthinned = run_split(replace(config, data=replace(config.data, train_stride=1)), len(windows), poses=labels)
+    assert from_ranges(floors["train"]) == run_split(config, len(windows), poses=labels).train.tolist() \
+        == unthinned.train[::2].tolist()
+    for part in ("test", "validation"):
+        assert f"{part}_oracle_to_mean_orientation" in floors
+    tables = acc.accuracy_tables(acc.select_records(plan, tmp_path / "results"), plan)
     for needed in ("oracle nearest pose (oracle: reads test labels)", "oracle / mean pose (median errors",
-                   "share of the mean-pose-to-oracle gap closed", "splstm-compact does NOT beat",
-                   f"floors fitted on exactly the {len(floors['train'])} windows every model trained on "
+                   "share of the mean-pose-to-oracle gap closed", "splstm-compact ",
+                   "validation as hard as the test?",
+                   f"floors fitted on exactly the {floors['num_train']} windows every model trained on "
                    "(validation excluded; every 2nd training window)", "split seed 0"):
         assert needed in tables, needed
     moving = {"oracle_to_mean_position": floors["mean pose"]["median_position_m"] >= 0.05,
               "oracle_to_mean_orientation": floors["mean pose"]["median_orientation_deg"] >= 5.0}
     extrapolates = any(moving[k] and floors[k] > 0.25 for k in moving)
     assert ("this split tests extrapolation rather than relocalization" in tables) == extrapolates
-    # a result stored under another protocol (or before the training windows were recorded) is redone
+    # a record of another protocol, or whose key no longer matches (its content changed), is redone
     task = ("novel", "shapes_6dof", "splstm-compact", 0)
     assert acc._done(plan, tmp_path, task) is not None
     assert acc._done(replace(plan, train_stride=3), tmp_path, task) is None
-    path = acc._run_dir(tmp_path, task) / "result.json"
+    assert acc._done(replace(plan, max_test_windows=10), tmp_path, task) is None
+    (path,) = (tmp_path / "results" / "test" / "runs" / "novel" / "shapes_6dof" / "splstm-compact" / "seed0").glob("*.json")
     stored = json.loads(path.read_text())
-    path.write_text(json.dumps({k: v for k, v in stored.items() if k != "train"}))
+    path.write_text(json.dumps({**stored, "key": "0" * 16}))
     assert acc._done(plan, tmp_path, task) is None
 
 
@@ -546,6 +572,7 @@ def test_accuracy_novel_recipe_and_floors_on_the_union(tmp_path):
     from dataclasses import replace
 
     from benchmarks import bench_accuracy as acc
+    from benchmarks.evidence import from_ranges
     from eventpose.config import load_config
 
     plan = acc.reduce_plan(acc.QUICK, models=("splstm-compact", "posenet-compact"), sequences=("shapes_6dof",),
@@ -558,9 +585,10 @@ def test_accuracy_novel_recipe_and_floors_on_the_union(tmp_path):
     (floors,) = summary["sanity"]
     ours, ablation = summary["runs"]
     assert (ours["model"], ours["recipe"], ablation["recipe"]) == ("splstm-compact", "novel", "random")
-    assert (ours["epochs"], ours["train_stride"]) == (recipe.optim.epochs, recipe.data.train_stride)
-    assert ablation["train_stride"] == plan.train_stride and len(ablation["train"]) < len(ours["train"])
-    assert set(ablation["train"]) <= set(ours["train"]) and floors["train"] == ours["train"]
+    stride = {r["model"]: r["config"]["data"]["train_stride"] for r in (ours, ablation)}
+    assert (ours["epochs"], stride["splstm-compact"]) == (recipe.optim.epochs, recipe.data.train_stride)
+    assert stride["posenet-compact"] == plan.train_stride and ablation["num_train"] < ours["num_train"]
+    assert set(from_ranges(ablation["train"])) <= set(from_ranges(ours["train"])) and floors["train"] == ours["train"]
     assert len(ours["val_scores"]) == recipe.optim.epochs and ours["late_gain"] == acc.late_gain(ours["val_scores"])
     tables = acc.accuracy_tables(summary, plan)
     for needed in ("the union of their windows", "a model with a coarser stride trained on a subset",

@@ -1,0 +1,149 @@
+"""The evidence protocol: content hashes and reuse, the ledger and the first-scoring rule, the
+paired block bootstrap, and the accuracy section rebuilt from committed records alone."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmarks import bench_accuracy as acc
+from benchmarks.evidence import (
+    append_ledger,
+    block_length,
+    content_hash,
+    ledger_entries,
+    paired_difference,
+    scorings_of,
+    source_digest,
+    verdict,
+)
+
+#: records of a quick plan (two models, 0.5 s sequences, the test suite's seed), committed with the
+#: section they make. After a change to the recipes or the tables, rebuild both with:
+#:   python -m benchmarks --only accuracy --quick --accuracy-models splstm-compact posenet-compact \
+#:       --accuracy-duration 0.5 --accuracy-out /tmp/q --out /tmp/q/B.md
+#:   then copy /tmp/q/results to FIXTURE/results and run this file with EVENTPOSE_REGENERATE=1
+FIXTURE = Path(__file__).parent / "fixtures" / "accuracy"
+FIXTURE_PLAN = acc.reduce_plan(acc.QUICK, models=("splstm-compact", "posenet-compact"), duration_s=0.5)
+
+
+# ------------------------------------------------------------------------------ hashes
+def test_a_recipe_comment_changes_nothing_and_a_value_changes_the_version(tmp_path):
+    from eventpose.config import load_config
+
+    base = 'split = "random"\n[optim]\nepochs = 3\n'
+    (tmp_path / "a.toml").write_text(base)
+    (tmp_path / "b.toml").write_text("# a comment the reader added\n" + base.replace("epochs = 3", "epochs = 3  # why"))
+    (tmp_path / "c.toml").write_text(base.replace("epochs = 3", "epochs = 4"))
+    a, b, c = (acc.recipe_hash(load_config(str(tmp_path / f"{n}.toml"))) for n in "abc")
+    assert a == b != c
+    # the model seed is not part of the recipe version; a run's key holds it
+    seeded = load_config(str(tmp_path / "a.toml"), ["seed=5"])
+    assert acc.recipe_hash(seeded) == a
+    assert acc.run_key(seeded, {}, {}, "code") != acc.run_key(load_config(str(tmp_path / "a.toml")), {}, {}, "code")
+
+
+def test_the_code_hash_ignores_docstrings_and_comments_not_code(tmp_path):
+    path = tmp_path / "m.py"
+    path.write_text('"""Module."""\n\ndef f(x):\n    """Doc."""\n    return x + 1  # add one\n')
+    first = source_digest(path)
+    path.write_text('"""Another module text."""\n\n# a new comment\ndef f(x):\n    """Other doc."""\n    return x + 1\n')
+    assert source_digest(path) == first
+    path.write_text('"""Module."""\n\ndef f(x):\n    """Doc."""\n    return x + 2\n')
+    assert source_digest(path) != first
+    assert content_hash({"a": 1, "b": [1, 2]}) == content_hash({"b": [1, 2], "a": 1}) != content_hash({"a": 2})
+
+
+# ------------------------------------------------------------------------------ bootstrap
+def test_the_bootstrap_gives_an_exact_shift_exactly():
+    base = np.random.default_rng(0).normal(size=(1, 300))
+    out = paired_difference([base + 0.5], [base])
+    assert (out["difference"], out["low"], out["high"]) == (0.5, 0.5, 0.5) and verdict(out) == "higher"
+
+
+def test_the_bootstrap_covers_no_difference_with_the_width_of_the_median():
+    """Two methods with independent errors from one distribution: the interval holds 0 and is as
+    wide as the median's sampling spread says (sd of a median of n normals ~ 1.2533 / sqrt(n); of
+    a difference of two, sqrt 2 times that: a 95 % half-width of about 0.2 at n = 300)."""
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(size=(1, 300)), rng.normal(size=(1, 300))
+    out = paired_difference([a], [b])
+    assert out["low"] < 0 < out["high"] and verdict(out) == "not distinguishable"
+    assert 0.12 < (out["high"] - out["low"]) / 2 < 0.3
+    assert out["blocks"] == [1]
+
+
+def test_autocorrelated_errors_get_long_blocks_and_wider_intervals():
+    """Errors constant over runs of 15 windows hold a third as much information as independent
+    ones: the block length follows, and the interval is wider than one that ignores it."""
+    rng = np.random.default_rng(4)
+    a = np.repeat(rng.normal(size=(1, 20)), 15, axis=1)
+    b = np.repeat(rng.normal(size=(1, 20)), 15, axis=1)
+    out = paired_difference([a], [b])
+    assert block_length(a[0] - b[0]) >= 10 and out["blocks"][0] >= 10
+    iid = paired_difference([rng.normal(size=(1, 300))], [rng.normal(size=(1, 300))])
+    assert out["high"] - out["low"] > 1.5 * (iid["high"] - iid["low"])
+
+
+def test_the_bootstrap_resamples_seeds():
+    """Two seeds far apart: the interval spans their spread, not just the windows'."""
+    rng = np.random.default_rng(5)
+    windows = rng.normal(scale=0.01, size=300)
+    a = np.stack([windows + 1.0, windows + 3.0])       # seeds at 1 and 3: median over seeds 2
+    out = paired_difference([a], [windows[None]])
+    assert out["difference"] == pytest.approx(2.0, abs=0.01)
+    assert out["low"] < 1.2 and out["high"] > 2.8
+    with pytest.raises(ValueError, match="paired errors"):
+        paired_difference([a], [windows[None, :10]])
+
+
+# ------------------------------------------------------------------------------ ledger and records
+def test_the_ledger_appends_and_counts_scorings_per_recipe_version(tmp_path):
+    path = tmp_path / "ledger.jsonl"
+    line = {"invocation": "one", "model": "m", "split": "novel", "recipe_hash": "v1"}
+    append_ledger(path, line)
+    append_ledger(path, {**line, "seed": 1})             # the same invocation: one scoring
+    append_ledger(path, {**line, "invocation": "two"})
+    append_ledger(path, {**line, "invocation": "three", "recipe_hash": "v2"})
+    assert len(ledger_entries(path)) == 4
+    assert scorings_of(ledger_entries(path), "m", "novel", "v1") == ["one", "two"]
+    assert scorings_of(ledger_entries(path), "m", "random", "v1") == []
+
+
+def test_from_results_rebuilds_the_committed_section_byte_for_byte():
+    summary = acc.select_records(FIXTURE_PLAN, FIXTURE / "results")
+    assert not summary["missing"], "the fixture's records are of other recipe versions: rebuild it (see FIXTURE)"
+    text = acc.accuracy_section(summary, FIXTURE_PLAN)
+    expected = FIXTURE / "section.md"
+    if __import__("os").environ.get("EVENTPOSE_REGENERATE"):
+        expected.write_text(text)
+    assert text == expected.read_text()
+
+
+def test_the_tables_quote_a_recipe_versions_first_scoring(tmp_path):
+    """A later scoring of the same recipe version (another invocation: a rerun after a code change)
+    adds a record and a ledger line; the tables keep the first figures and count two scorings. A
+    changed recipe value selects nothing of the old records."""
+    results = tmp_path / "results"
+    shutil.copytree(FIXTURE / "results", results)
+    first = acc.select_records(FIXTURE_PLAN, results)
+    record = next(r for r in first["runs"] if r["model"] == "splstm-compact" and r["split"] == "novel")
+    folder = next((results / "test" / "runs" / "novel").rglob(f"{record['key']}.json")).parent
+    later = {**record, "key": "f" * 16, "scored_at": "2099-01-01 00:00 UTC", "median_orientation_deg": 0.001}
+    (folder / f"{later['key']}.json").write_text(json.dumps(later))
+    append_ledger(results / "ledger.jsonl", {"invocation": "a later one", "model": "splstm-compact", "split": "novel",
+                                              "recipe_hash": record["recipe_hash"], "key": later["key"]})
+    again = acc.select_records(FIXTURE_PLAN, results)
+    chosen = next(r for r in again["runs"] if r["model"] == "splstm-compact" and r["split"] == "novel")
+    assert chosen["key"] == record["key"] and chosen["median_orientation_deg"] == record["median_orientation_deg"]
+    text = acc.accuracy_section(again, FIXTURE_PLAN)
+    assert f"splstm-compact {record['recipe_hash'][:8]} (2 scorings" in text
+    changed = replace(FIXTURE_PLAN, budgets={**FIXTURE_PLAN.budgets,
+                                             "splstm-compact": replace(FIXTURE_PLAN.budgets["splstm-compact"], epochs=2)})
+    missing = acc.select_records(changed, results)["missing"]
+    assert sorted(t[2] for t in missing) == ["splstm-compact", "splstm-compact"]
