@@ -147,3 +147,27 @@ def test_the_tables_quote_a_recipe_versions_first_scoring(tmp_path):
                                              "splstm-compact": replace(FIXTURE_PLAN.budgets["splstm-compact"], epochs=2)})
     missing = acc.select_records(changed, results)["missing"]
     assert sorted(t[2] for t in missing) == ["splstm-compact", "splstm-compact"]
+
+
+@pytest.mark.slow
+def test_the_dev_suite_is_scored_on_its_validation_parts_and_kept_out_of_the_ledger(tmp_path):
+    """The dev suite (seed 0) scores each run and its floors on the validation part, never the
+    test part, keeps its records in the run folder, and writes no ledger line."""
+    from eventpose.io import read_sequence
+    from eventpose.simulate import simulation_stamp
+
+    plan = acc.reduce_plan(acc.QUICK, models=("splstm-compact",), splits=("novel",), duration_s=0.5)
+    summary = acc.run_accuracy(plan, tmp_path, suite="dev")
+    (run,) = summary["runs"]
+    (floors,) = summary["sanity"]
+    assert simulation_stamp(tmp_path / "data" / "shapes_6dof")["scene_seed"] == acc.SUITE_SEEDS["dev"]
+    from eventpose.runs.checkpoint import load_checkpoint
+
+    split = load_checkpoint(tmp_path / "runs" / "novel" / "shapes_6dof" / "splstm-compact" / "seed0").sequences[0].split
+    assert run["test"] == floors["test"] == split.val.tolist() and not set(run["test"]) & set(split.test.tolist())
+    assert run["protocol"]["scored_part"] == "val" and split.validation == "matched"
+    assert list((tmp_path / "results" / "dev" / "runs").rglob("*.json"))
+    assert not (tmp_path / "results" / "ledger.jsonl").exists()
+    assert read_sequence(tmp_path / "data" / "shapes_6dof").name == "shapes_6dof"
+    with pytest.raises(RuntimeError, match="suite seed"):
+        acc.run_accuracy(plan, tmp_path, suite="test")  # the dev suite's sequences are not the test suite's
