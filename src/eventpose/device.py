@@ -7,6 +7,39 @@ import os
 
 from eventpose.errors import InputError
 
+
+def free_cores(sample_s: float = 0.5, *, stat_path: str = "/proc/stat") -> int:
+    """How many CPU cores are idle now: the idle share of all cores over ``sample_s`` seconds
+    (Linux's /proc/stat), times the cores this process may use, rounded, at least 1. Where it
+    cannot be read, the cores this process may use. torch's intra-op threads spin-wait: a thread
+    on a busy core slows the whole pool, so a long command sized to the free cores keeps its pace
+    beside another CPU-bound process (2 threads beside one: 30 images/s against 146-234 quiet)."""
+    import time
+
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+    def counters() -> tuple[int, int] | None:
+        try:
+            with open(stat_path) as f:
+                fields = [int(v) for v in f.readline().split()[1:]]
+        except (OSError, ValueError):
+            return None
+        if len(fields) < 5:
+            return None
+        return fields[3] + fields[4], sum(fields[:8])  # idle + iowait, total (no guest time twice)
+
+    first = counters()
+    if first is None:
+        return usable
+    time.sleep(sample_s)
+    second = counters()
+    if second is None or second[1] <= first[1]:
+        return usable
+    idle = (second[0] - first[0]) / (second[1] - first[1])
+    total = os.cpu_count() or usable
+    return max(1, min(usable, int(round(idle * total))))
+
+
 #: the cuBLAS workspace setting that makes cuBLAS deterministic (torch's reproducibility notes)
 CUBLAS_WORKSPACE = ":4096:8"
 

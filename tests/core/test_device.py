@@ -56,3 +56,27 @@ def test_deterministic_turns_on_deterministic_algorithms_and_off_tf32(monkeypatc
     assert flags == backend_flags() == {"deterministic": True, "cudnn_benchmark": False, "tf32_conv": False,
                                         "tf32_matmul": False}
     assert torch.backends.cudnn.deterministic and os.environ["CUBLAS_WORKSPACE_CONFIG"] == ":4096:8"
+
+
+def test_free_cores_counts_the_idle_share_of_the_cores(tmp_path, monkeypatch):
+    """Half the machine idle over the sample on 2 cores: 1 free core; all of it idle: both; none:
+    still 1; an unreadable /proc/stat: the cores this process may use."""
+    import os
+    import time
+
+    from eventpose.device import free_cores
+
+    stat = tmp_path / "stat"
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+
+    def measured(busy: int, idle: int) -> int:
+        stat.write_text("cpu  100 0 100 800 0 0 0 0 0 0\n")
+        monkeypatch.setattr(time, "sleep", lambda s: stat.write_text(
+            f"cpu  {100 + busy} 0 100 {800 + idle} 0 0 0 0 0 0\n"))
+        return free_cores(0.0, stat_path=str(stat))
+
+    assert measured(busy=500, idle=500) == 1
+    assert measured(busy=0, idle=1000) == 2
+    assert measured(busy=1000, idle=0) == 1
+    assert free_cores(0.0, stat_path=str(tmp_path / "missing")) == 2

@@ -10,6 +10,7 @@ and plots.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import time
@@ -17,6 +18,7 @@ from pathlib import Path
 from typing import Callable
 
 from eventpose.config import default_recipe, load_config
+from eventpose.device import free_cores
 from eventpose.evaluation.evaluate import evaluate_run
 from eventpose.io import read_sequence, write_sequence
 from eventpose.simulate import GENERATOR_VERSION, simulate_sequence
@@ -64,6 +66,10 @@ def run_demo(
 
     t0 = time.perf_counter()
     config = load_config(default_recipe(DEMO_MODEL, DEMO_SPLIT), overrides)
+    if config.threads is None and config.device == "cpu":
+        # torch's threads spin-wait: beside another busy process, as many as the cores are free
+        config = dataclasses.replace(config, threads=free_cores())
+        say(f"{config.threads} torch thread{'s' if config.threads > 1 else ''} (the free cores; threads=N to choose)")
     say(f"training {config.model.name} on the first 70 % in time ({config.split} split, {config.optim.epochs} epochs)")
     train(config, [seq], out / "run", progress=progress, force=True)  # a demo run starts over
     timings["train_s"] = time.perf_counter() - t0
