@@ -83,9 +83,10 @@ def add_images(sub) -> None:
     p = sub.add_parser("images", help="write a sequence's event images to an .npz")
     p.add_argument("seq", help="sequence folder, .zip, ROS .bag or HDF5 file")
     p.add_argument("--out", required=True, metavar="FILE.npz")
-    p.add_argument("--fraction", type=float, default=1.0, help="keep the last F of each window's events")
+    p.add_argument("--fraction", type=_fraction, default=1.0, metavar="F",
+                   help="keep the last F of each window's events (0 < F <= 1; default 1)")
     p.add_argument("--representation", default="polarity", choices=sorted(REPRESENTATIONS))
-    p.add_argument("--window-ms", type=float, metavar="MS",
+    p.add_argument("--window-ms", type=_positive_float, metavar="MS",
                    help="a sequence without ground truth (a camera's recording): windows of MS from its first event "
                         "(with ground truth, the windows lie between its stamps)")
     _add_force_option(p, "replace FILE.npz when it exists")
@@ -98,8 +99,6 @@ def run_images(args) -> int:
     from eventpose.evaluation.summary import write_images_npz
 
     check_output(args.out, force=args.force, kind="file")  # before the sequence is read
-    if args.window_ms is not None and not args.window_ms > 0:
-        raise InputError("--window-ms must be positive", path="command line", value=args.window_ms)
     seq = _read_sequence(args)
     n = write_images_npz(seq, args.out, fraction=args.fraction, representation=args.representation,
                          force=args.force, window_s=None if args.window_ms is None else args.window_ms / 1e3)
@@ -114,10 +113,10 @@ def add_simulate(sub) -> None:
     p.add_argument("out", help="output folder")
     p.add_argument("--scene", default="shapes", help="shapes, poster, boxes, dynamic or hdr (default shapes)")
     p.add_argument("--motion", default="6dof", help="rotation, translation or 6dof (default 6dof)")
-    p.add_argument("--duration", type=float, default=10.0, help="seconds")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--rate", type=float, default=200.0, help="ground-truth rate in Hz")
-    p.add_argument("--frames", type=float, default=None, metavar="HZ",
+    p.add_argument("--duration", type=_duration, default=10.0, metavar="S", help=f"seconds (default 10; {DURATION_BOUND})")
+    _add_seed_option(p)
+    p.add_argument("--rate", type=_positive_float, default=200.0, metavar="HZ", help="ground-truth rate in Hz (default 200)")
+    p.add_argument("--frames", type=_positive_float, default=None, metavar="HZ",
                    help="also write intensity frames at HZ (images.txt + images/)")
     _add_force_option(p, "replace OUT whole when it holds anything (a recording, an earlier simulation)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -136,9 +135,11 @@ def add_simulate_suite(sub) -> None:
     p = sub.add_parser("simulate-suite", help="simulate the archetypes of the paper's experiments "
                                               "(OUT/shapes_rotation, OUT/boxes_translation, ...)")
     p.add_argument("out", help="output folder")
-    p.add_argument("--duration", type=float, default=60.0, help="seconds per sequence (default 60, as the dataset)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--jobs", type=int, default=1, help="sequences simulated at once in worker processes")
+    p.add_argument("--duration", type=_duration, default=60.0, metavar="S",
+                   help=f"seconds per sequence (default 60, as the dataset; {DURATION_BOUND})")
+    _add_seed_option(p)
+    p.add_argument("--jobs", type=_positive_int, default=1, metavar="N",
+                   help="sequences simulated at once in worker processes (default 1)")
     _add_force_option(p, "replace each OUT/NAME whole when it holds anything (an earlier suite)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -146,8 +147,6 @@ def add_simulate_suite(sub) -> None:
 def run_simulate_suite(args) -> int:
     from eventpose.simulate import simulate_suite
 
-    if args.jobs < 1:
-        raise InputError("--jobs must be at least 1", value=args.jobs)
     for folder in simulate_suite(args.out, args.duration, args.seed, progress=not args.no_progress and args.jobs == 1,
                                  jobs=args.jobs, force=args.force):
         print(f"wrote {folder}")
@@ -157,8 +156,9 @@ def run_simulate_suite(args) -> int:
 def add_demo(sub) -> None:
     p = sub.add_parser("demo", help="the whole method on the built-in simulated default, no data needed")
     p.add_argument("--out", default="demo-out", help="output folder (default demo-out)")
-    p.add_argument("--duration", type=float, default=None, help="simulated seconds (default 60)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--duration", type=_duration, default=None, metavar="S",
+                   help=f"simulated seconds (default 60; {DURATION_BOUND})")
+    _add_seed_option(p)
     p.add_argument("overrides", nargs="*", metavar="key=value", help="training config overrides, e.g. optim.epochs=5")
     p.add_argument("--no-progress", action="store_true")
 
@@ -204,7 +204,7 @@ def add_reproduce(sub) -> None:
                                                           "file, for every run (default: the model's recipe for each split)")
     p.add_argument("--split", choices=(*SPLIT_KINDS, "both"), default="both")
     p.add_argument("--quick", action="store_true", help="a few epochs per sequence: runnable on a CPU")
-    p.add_argument("--jobs", type=int, default=1,
+    p.add_argument("--jobs", type=_positive_int, default=1, metavar="N",
                    help="trainings at once, one a worker process (with device=cuda: one a GPU, cuda:0, cuda:1, ...)")
     p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides")
     p.add_argument("--no-progress", action="store_true")
@@ -286,14 +286,16 @@ def add_train(sub) -> None:
     p.add_argument("--config", metavar="NAME|FILE", help="a shipped recipe's name (see 'eventpose configs': novel, "
                                                           "paper, ...) or a TOML file (default: the model's recipe for the split)")
     p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides, e.g. optim.lr=3e-4")
-    p.add_argument("--epochs", type=int)
-    p.add_argument("--batch-size", type=int)
-    p.add_argument("--lr", type=float)
-    p.add_argument("--seed", type=int, help="the model's seed: initialisation, shuffling, dropout (default 0)")
-    p.add_argument("--split-seed", type=int, metavar="N", help="the seed that draws a random split (default 0)")
-    p.add_argument("--train-stride", type=int, metavar="K",
+    p.add_argument("--epochs", type=_positive_int, metavar="N", help="epochs (optim.epochs)")
+    p.add_argument("--batch-size", type=_positive_int, metavar="N", help="windows per training batch (optim.batch_size)")
+    p.add_argument("--lr", type=_learning_rate, metavar="LR",
+                   help="learning rate (optim.lr; 0 < LR <= 10: a larger step diverges at once)")
+    _add_seed_option(p, "the model's seed: initialisation, shuffling, dropout", default=None)
+    p.add_argument("--split-seed", type=_seed, metavar="N",
+                   help=f"the seed that draws a random split (default 0; {SEED_BOUND})")
+    p.add_argument("--train-stride", type=_positive_int, metavar="K",
                    help="train on every K-th training window (after validation is carved out; default 1)")
-    p.add_argument("--max-train-images", type=int, metavar="N",
+    p.add_argument("--max-train-images", type=_positive_int, metavar="N",
                    help="train on at most N training windows, evenly spaced (default: all)")
     p.add_argument("--device", help="cpu, cuda, cuda:1, ...")
     start = p.add_mutually_exclusive_group()
@@ -348,7 +350,7 @@ def add_prepare(sub) -> None:
     p.add_argument("--config", metavar="NAME|FILE", help="the training's recipe (see 'eventpose configs') or TOML file "
                                                           "(its data section decides the shards)")
     p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides, e.g. data.representation=\"voxel\"")
-    p.add_argument("--jobs", type=int, metavar="N", help="processes preparing the shards (default: data.shard_jobs, 1)")
+    p.add_argument("--jobs", type=_positive_int, metavar="N", help="processes preparing the shards (default: data.shard_jobs, 1)")
     p.add_argument("--shards-dir", metavar="DIR",
                    help="where (default: data.shards_dir, else $EVENTPOSE_CACHE_DIR/shards, else ~/.cache/eventpose/shards)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -385,13 +387,14 @@ def add_evaluate(sub) -> None:
                    help="robustness study: fractions of each window's events (default 0.1,0.2,...,1.0; "
                         "'none' to skip it)")
     p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
-    p.add_argument("--mc-samples", type=int, default=None, metavar="N",
-                   help="Monte-Carlo passes for bayesian-posenet (default 40; 0: one deterministic pass)")
-    p.add_argument("--point-draws", type=int, default=1, metavar="D",
-                   help="a point model: the mean pose of D independent draws of each window's points (default 1)")
-    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--mc-samples", type=_non_negative_int, default=None, metavar="N",
+                   help="Monte-Carlo passes for bayesian-posenet (default 40, the paper's: evaluate measures the "
+                        "Bayesian model's accuracy, the mean of its passes; 0: one deterministic pass)")
+    _add_point_draws_option(p)
+    p.add_argument("--batch-size", type=_positive_int, default=64, metavar="N",
+                   help="windows per forward pass (default 64)")
     p.add_argument("--no-plots", action="store_true", help="write the tables and results.json only")
-    p.add_argument("--max-test", type=int, default=None, metavar="N",
+    p.add_argument("--max-test", type=_positive_int, default=None, metavar="N",
                    help="score at most N test windows per sequence, evenly spaced (model and floors alike)")
     p.add_argument("--out", metavar="DIR", help="also write the side-by-side table as DIR/comparison.md and .csv "
                                                 "(each run's evaluation replaces RUN/eval whole)")
@@ -487,20 +490,23 @@ def add_relocalize(sub) -> None:
                    help="poses in groundtruth.txt format (t px py pz qx qy qz qw, t the window's end); "
                         "- for stdout, flushed after every batch")
     window = p.add_mutually_exclusive_group()
-    window.add_argument("--window-ms", type=float, metavar="MS",
+    window.add_argument("--window-ms", type=_positive_float, metavar="MS",
                         help="window duration (default: the training data's ground-truth interval; 5 ms if the "
                              "checkpoint does not record it)")
-    window.add_argument("--window-events", type=int, metavar="N", help="windows of N events instead")
-    p.add_argument("--batch", type=int, default=16, metavar="N", help="windows per forward pass (default 16)")
-    p.add_argument("--max-gap-s", type=float, default=None, metavar="S",
+    window.add_argument("--window-events", type=_positive_int, metavar="N", help="windows of N events instead")
+    p.add_argument("--batch-size", type=_positive_int, default=16, metavar="N",
+                   help="windows per forward pass (default 16)")
+    _add_deprecated_alias(p, "--batch", "--batch-size", type=_positive_int)
+    p.add_argument("--max-gap-s", type=_positive_float, default=None, metavar="S",
                    help="the longest pause between two events (default 60): a larger jump in time is an error, "
                         "not a pause owing S / window empty windows")
     p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ... (torch checkpoints)")
-    p.add_argument("--threads", type=int, default=None, metavar="N", help="intra-op threads of torch or ONNX Runtime")
-    p.add_argument("--mc-samples", type=int, default=0, metavar="N",
-                   help="Monte-Carlo passes for bayesian-posenet (default 0: one deterministic pass)")
-    p.add_argument("--point-draws", type=int, default=1, metavar="D",
-                   help="a point model: the mean pose of D independent draws of each window's points (default 1)")
+    p.add_argument("--threads", type=_positive_int, default=None, metavar="N",
+                   help="intra-op threads of torch or ONNX Runtime")
+    p.add_argument("--mc-samples", type=_non_negative_int, default=0, metavar="N",
+                   help="Monte-Carlo passes for bayesian-posenet (default 0, one deterministic pass: a stream wants "
+                        "its poses at once, and N passes cost N times the time; evaluate's default is 40)")
+    _add_point_draws_option(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_force_option(p, "replace POSES.txt when it exists")
     _add_reader_options(p)
@@ -509,17 +515,10 @@ def add_relocalize(sub) -> None:
 def run_relocalize(args) -> int:
     from eventpose.deploy.stream import DEFAULT_MAX_GAP_S, relocalize_stream
 
-    for flag, value, low in (("--window-ms", args.window_ms, 0.0), ("--window-events", args.window_events, 0),
-                             ("--batch", args.batch, 0), ("--threads", args.threads, 0),
-                             ("--max-gap-s", args.max_gap_s, 0.0), ("--mc-samples", args.mc_samples, -1),
-                             ("--point-draws", args.point_draws, 0)):
-        if value is not None and not value > low:
-            raise InputError(f"{flag} must be {'positive' if low == 0 else 'at least 0'}", path="command line",
-                             value=value)
     with _poses_output(args.out) as out:
         report = relocalize_stream(
             args.checkpoint, args.events, out, window_s=None if args.window_ms is None else args.window_ms / 1e3,
-            window_events=args.window_events, batch_size=args.batch,
+            window_events=args.window_events, batch_size=args.batch_size,
             max_gap_s=DEFAULT_MAX_GAP_S if args.max_gap_s is None else args.max_gap_s, device=args.device,
             threads=args.threads, mc_samples=args.mc_samples, point_draws=args.point_draws,
             sensor_size=tuple(args.sensor_size) if args.sensor_size else None, sort=args.sort,
@@ -549,11 +548,15 @@ def _poses_output(path: str):
 def add_export(sub) -> None:
     p = sub.add_parser("export", help="export a trained model to ONNX, checked against torch")
     p.add_argument("checkpoint", metavar="CKPT", help="a checkpoint (.pt) or a run folder (its best.pt)")
-    p.add_argument("--onnx", required=True, metavar="FILE", help="the ONNX file to write")
-    p.add_argument("--opset", type=int, default=None,
+    p.add_argument("--out", required=True, metavar="FILE", help="the ONNX file to write")
+    _add_deprecated_alias(p, "--onnx", "--out")
+    p.add_argument("--opset", type=_int_between(-INT_MAX, INT_MAX, "an integer"), default=None, metavar="N",
                    help="ONNX opset (default 18; 18 up to the newest the installed onnx knows)")
     p.add_argument("--no-check", action="store_true", help="skip the ONNX Runtime vs torch parity check")
-    p.add_argument("--check-samples", type=int, default=8, metavar="N", help="event images for the check (8)")
+    p.add_argument("--check-samples", type=_int_between(1, CHECK_SAMPLES_MAX), default=8, metavar="N",
+                   help=f"event images (or point sets) for the parity check (default 8; 1 to {CHECK_SAMPLES_MAX}: "
+                        "at least one to compare, and each is run through torch and ONNX Runtime, a few hundred "
+                        "already show any difference)")
     _add_force_option(p, "replace the ONNX file when it exists")
     p.add_argument("--json", action="store_true", help="print the export report as JSON")
 
@@ -562,10 +565,8 @@ def run_export(args) -> int:
     from eventpose.deploy.export import DEFAULT_OPSET, export_onnx
     from eventpose.deploy.predictors import INPUT_NAME, OUTPUT_NAME
 
-    if args.check_samples < 1:
-        raise InputError("--check-samples must be at least 1", value=args.check_samples)
     opset = DEFAULT_OPSET if args.opset is None else args.opset
-    report = export_onnx(args.checkpoint, args.onnx, opset=opset, check=not args.no_check,
+    report = export_onnx(args.checkpoint, args.out, opset=opset, check=not args.no_check,
                          check_samples=args.check_samples, progress=sys.stderr.isatty(), force=args.force)
     if args.json:
         print(json.dumps(report.to_dict(), indent=2))
@@ -659,14 +660,130 @@ COMMANDS = {
 
 
 # ------------------------------------------------------------------------------------- plumbing
+# The numeric options' types: each checks its value as the command line is parsed, so a bad number
+# is one line naming the flag ("eventpose train: error: --seed must be ...") before anything runs.
+SEED_MAX = 2**32 - 1  # numpy's seeds
+SEED_BOUND = f"0 to {SEED_MAX}, numpy's seed range"
+INT_MAX = 2**31 - 1  # torch's and the C libraries' int
+DURATION_MAX_S = 3600.0
+DURATION_BOUND = "at most 3600: an hour of simulated events takes hours and tens of GB"
+LR_MAX = 10.0
+POINT_DRAWS_MAX = 64
+CHECK_SAMPLES_MAX = 256
+
+
+class _Bad(argparse.ArgumentTypeError):
+    """A value a type function refuses: "must be ...", which :meth:`_Parser.error` puts after the flag."""
+
+
+def _int_between(low: int, high: int, what: str | None = None):
+    """A type function: an integer from ``low`` to ``high`` (written in digits: 1e3 is refused)."""
+    what = what or (f"a positive integer (at most {high})" if low == 1 else
+                    f"an integer from {low} to {high}")
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text, 10)
+        except ValueError:
+            raise _Bad(f"must be {what}, got {text!r}") from None
+        if not low <= value <= high:
+            raise _Bad(f"must be {what}, got {text}")
+        return value
+
+    parse.__name__ = "integer"
+    return parse
+
+
+def _float_between(low: float, high: float, *, low_open: bool, what: str):
+    """A type function: a finite number in (low, high] (``low_open``) or [low, high]."""
+
+    def parse(text: str) -> float:
+        import math
+
+        try:
+            value = float(text)
+        except ValueError:
+            raise _Bad(f"must be {what}, got {text!r}") from None
+        if not math.isfinite(value) or not (value > low if low_open else value >= low) or value > high:
+            raise _Bad(f"must be {what}, got {text}")
+        return value
+
+    parse.__name__ = "number"
+    return parse
+
+
+_positive_int = _int_between(1, INT_MAX)
+_non_negative_int = _int_between(0, INT_MAX, f"a non-negative integer (at most {INT_MAX})")
+_seed = _int_between(0, SEED_MAX, f"an integer from 0 to {SEED_MAX} (numpy's seed range)")
+_positive_float = _float_between(0.0, 1e300, low_open=True, what="a finite positive number")
+_fraction = _float_between(0.0, 1.0, low_open=True, what="a fraction in (0, 1]")
+_duration = _float_between(0.0, DURATION_MAX_S, low_open=True,
+                           what=f"a positive number of seconds, at most {DURATION_MAX_S:g}")
+_learning_rate = _float_between(0.0, LR_MAX, low_open=True, what=f"a positive number, at most {LR_MAX:g}")
+
+
+def _add_seed_option(p, what: str = "the seed", *, default: int | None = 0) -> None:
+    p.add_argument("--seed", type=_seed, default=default, metavar="N", help=f"{what} (default 0; {SEED_BOUND})")
+
+
+def _add_point_draws_option(p) -> None:
+    p.add_argument("--point-draws", type=_int_between(1, POINT_DRAWS_MAX), default=1, metavar="D",
+                   help="a point model: the mean pose of D independent draws of each window's points (default 1; "
+                        f"1 to {POINT_DRAWS_MAX}: each draw is one more forward pass, D times the time, and the "
+                        f"mean of {POINT_DRAWS_MAX} draws no longer moves)")
+
+
+class _DeprecatedAlias(argparse.Action):
+    """A hidden old spelling of an option: stores into the new one's place and says the new name."""
+
+    def __init__(self, option_strings, dest, *, new: str, **kwargs):
+        self.new = new
+        super().__init__(option_strings, dest, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"eventpose: {option_string} is deprecated: use {self.new}", file=sys.stderr)
+        setattr(namespace, self.dest, values)
+
+
+def _add_deprecated_alias(p, old: str, new: str, **kwargs) -> None:
+    """``old`` as a hidden, deprecated alias of the option ``new`` (same value, same checks)."""
+    action = next(a for a in p._actions if new in a.option_strings)
+    if action.required:  # either spelling satisfies it: the check moves to _Parser.parse_known_args
+        action.required = False
+        p._required_either = getattr(p, "_required_either", []) + [(new, old, action.dest)]
+    p.add_argument(old, dest=action.dest, action=_DeprecatedAlias, new=new, metavar=action.metavar,
+                   help=argparse.SUPPRESS, default=argparse.SUPPRESS, **kwargs)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with the CLI's wording: a type function's "must be ..." follows its flag."""
+
+    def parse_known_args(self, args=None, namespace=None):
+        namespace, extras = super().parse_known_args(args, namespace)
+        for new, _, dest in getattr(self, "_required_either", []):
+            if getattr(namespace, dest, None) is None:
+                self.error(f"the following arguments are required: {new}")
+        return namespace, extras
+
+    def error(self, message: str):
+        import re
+
+        match = re.fullmatch(r"argument (\S+?)(?:/\S+)?: (must .*)", message, flags=re.S)
+        if match:
+            flag = match.group(1)
+            message = f"{flag} {match.group(2)}"
+        super().error(message)
+
+
 def _add_force_option(p, what: str) -> None:
     """``--force``: write over an output that is there already (see :func:`eventpose.atomic.check_output`)."""
     p.add_argument("--force", action="store_true", help=what)
 
 
 def _add_reader_options(p) -> None:
-    p.add_argument("--sensor-size", nargs=2, type=int, metavar=("WIDTH", "HEIGHT"), default=None,
-                   help="sensor size if events.txt has no 'width height' first line (default 240 180)")
+    p.add_argument("--sensor-size", nargs=2, type=_int_between(1, 65535), metavar=("WIDTH", "HEIGHT"), default=None,
+                   help="sensor size if events.txt has no 'width height' first line (default 240 180; 1 to 65535, "
+                        "as events store x and y in 16 bits)")
     p.add_argument("--sort", action="store_true", help="sort events whose timestamps go backwards instead of failing")
     p.add_argument("--no-cache", action="store_true", help="do not read or write the binary event cache")
 
@@ -744,7 +861,7 @@ def _read_sequence(args):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="eventpose",
         description="6-DoF pose relocalization for event cameras (SP-LSTM and baselines).",
     )
@@ -753,12 +870,20 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for add, _ in COMMANDS.values():
         add(sub)
+    for p in sub.choices.values():  # -v after the subcommand too (SUPPRESS: absent, the top level's stands)
+        with contextlib.suppress(argparse.ArgumentError, ValueError):
+            p.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS, help="log more")
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as done:  # --help and --version (0) end here; a bad argument is exit status 2, returned
+        if not done.code:
+            raise
+        return int(done.code) if isinstance(done.code, int) else 2
     main_process = _is_main_process()
     logging.basicConfig(level=(logging.INFO if args.verbose else logging.WARNING) if main_process else logging.ERROR,
                         format="%(levelname)s: %(message)s")

@@ -120,7 +120,7 @@ def test_a_failed_parity_check_writes_nothing(resized_run, tmp_path, monkeypatch
 @pytest.mark.slow
 def test_cli_export_json(resized_run, tmp_path, capsys):
     out = tmp_path / "cli.onnx"
-    assert main(["export", str(resized_run), "--onnx", str(out), "--json"]) == 0
+    assert main(["export", str(resized_run), "--out", str(out), "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["path"] == str(out) and report["model"] == "splstm-compact" and out.exists()
     assert report["max_position_diff_m"] <= export_module.POSITION_TOLERANCE_M
@@ -129,18 +129,18 @@ def test_cli_export_json(resized_run, tmp_path, capsys):
 def test_cli_export_onto_an_existing_file_needs_force(resized_run, tmp_path, capsys):
     out = tmp_path / "mine.onnx"
     out.write_bytes(b"mine")
-    assert main(["export", str(resized_run), "--onnx", str(out), "--no-check"]) == 2
+    assert main(["export", str(resized_run), "--out", str(out), "--no-check"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"{out}: exists already: give --force" in err[0]
     assert out.read_bytes() == b"mine"  # refused before anything was read or written
-    assert main(["export", str(resized_run), "--onnx", str(out), "--no-check", "--force"]) == 0
+    assert main(["export", str(resized_run), "--out", str(out), "--no-check", "--force"]) == 0
     assert out.read_bytes() != b"mine"
 
 
 def test_cli_export_bad_checkpoint_is_one_line(tmp_path, capsys):
     bad = tmp_path / "broken.pt"
     bad.write_bytes(b"not a checkpoint")
-    assert main(["export", str(bad), "--onnx", str(tmp_path / "x.onnx")]) == 2
+    assert main(["export", str(bad), "--out", str(tmp_path / "x.onnx")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("eventpose: error: ") and "broken.pt" in err[0]
     assert not (tmp_path / "x.onnx").exists()
@@ -154,7 +154,7 @@ def test_cli_export_an_opset_outside_the_exporters_is_one_line(resized_run, tmp_
 
     newest = onnx.defs.onnx_opset_version()
     out = tmp_path / "x.onnx"
-    assert main(["export", str(resized_run), "--onnx", str(out), "--opset", opset.replace("99", str(newest + 1))]) == 2
+    assert main(["export", str(resized_run), "--out", str(out), "--opset", opset.replace("99", str(newest + 1))]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("eventpose: error: "), err
     assert f"the ONNX opset must be 18 to {newest}" in err, err
@@ -265,7 +265,7 @@ def test_every_model_exports_from_the_cli(name, tmp_path, capsys):
     train(config, [make_sequence()], tmp_path / "run", progress=False)
     capsys.readouterr()
     out = tmp_path / "m.onnx"
-    assert main(["export", str(tmp_path / "run"), "--onnx", str(out), "--check-samples", "2"]) == 0
+    assert main(["export", str(tmp_path / "run"), "--out", str(out), "--check-samples", "2"]) == 0
     lines = capsys.readouterr().out.splitlines()
     shape = "4, 64" if name.startswith("pep") else None
     assert lines[0].startswith(f"{out}: {name}, ") and "-> poses (batch, 7)" in lines[0], lines

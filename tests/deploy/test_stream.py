@@ -363,7 +363,7 @@ def test_cli_relocalizes_a_file_and_a_folder_and_score_reads_it(trained, tmp_pat
         assert np.isfinite(score[key]) and score[key] >= 0
     # fixed-count windows: stamped at each window's last event
     assert main(["relocalize", "--checkpoint", str(run), "--events", str(seq), "--out", str(out_file),
-                 "--window-events", "300", "--batch", "2", "--force"]) == 0
+                 "--window-events", "300", "--batch-size", "2", "--force"]) == 0
     np.testing.assert_allclose(read_groundtruth(out_file).t, events_t[299::300][:6], atol=1e-9)
 
 
@@ -451,7 +451,7 @@ def test_bad_events_in_a_file_is_one_line_exit_2_and_no_output_file(trained, tmp
     assert f"{events}:3: pixel x (column) is outside the 24 x 18 sensor (24)" in capsys.readouterr().err
     assert main(["relocalize", "--checkpoint", str(trained["run"]), "--events", str(events), "--out", str(out),
                  "--window-ms", "-1"]) == 2
-    assert "--window-ms must be positive" in capsys.readouterr().err
+    assert "--window-ms must be a finite positive number, got -1" in capsys.readouterr().err
 
 
 def test_relocalize_help_does_not_import_torch():
@@ -578,7 +578,7 @@ def test_cli_names_the_stream_and_the_event_of_a_time_jump(trained, tmp_path, ca
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"eventpose: error: {events}: event 800: time jumps by 1e+06 s"), err
     assert main(argv + ["--max-gap-s", "-3"]) == 2
-    assert "--max-gap-s must be positive" in capsys.readouterr().err
+    assert "--max-gap-s must be a finite positive number, got -3" in capsys.readouterr().err
 
 
 def test_relocalize_onto_an_existing_poses_file_needs_force(trained, tmp_path, capsys):

@@ -321,5 +321,5 @@ def test_point_draws_on_the_command_line(point_run, tmp_path, capsys):
     code = main(["relocalize", "--checkpoint", str(point_run), "--events", str(data), "--out",
                  str(tmp_path / "poses.txt"), "--point-draws", "0"])
     err = capsys.readouterr().err
-    assert code != 0 and "--point-draws must be positive" in err
+    assert code != 0 and "--point-draws must be a positive integer (at most 64), got 0" in err
     assert not (tmp_path / "poses.txt").exists()

@@ -273,7 +273,7 @@ def test_cli_train_split_and_thinning_flags(tiny_sequence, tmp_path, capsys):
     split = ckpt.sequences[0].split.to_dict()
     assert (split["train_stride"], split["max_train_images"], len(split["train"])) == (3, 5, 5)
     assert main(args[:-len(TINY)] + ["--train-stride", "0", "--out", str(tmp_path / "bad"), *TINY]) == 2
-    assert "command line: data.train_stride must be at least 1 (0)" in capsys.readouterr().err
+    assert "--train-stride must be a positive integer (at most 2147483647), got 0" in capsys.readouterr().err
 
 
 def test_the_novel_recipe_loads_and_trains_with_its_augmentations(tiny_sequence, tmp_path, capsys):

@@ -1,0 +1,84 @@
+"""One flag vocabulary: the same names across subcommands, old spellings as hidden aliases, every
+number checked as the command line is parsed, with its flag named."""
+
+import pytest
+
+from eventpose.cli import build_parser, main
+
+
+def _parse(argv):
+    return build_parser().parse_args(argv)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["train", "--data", "x", "--out", "r", "--seed", "-1"], "--seed must be an integer from 0 to 4294967295"),
+    (["train", "--data", "x", "--out", "r", "--seed", "1e23"], "--seed must be an integer from 0"),
+    (["train", "--data", "x", "--out", "r", "--seed", "99999999999999999999999"], "--seed must be"),
+    (["train", "--data", "x", "--out", "r", "--split-seed", "-3"], "--split-seed must be"),
+    (["train", "--data", "x", "--out", "r", "--lr", "1e308"], "--lr must be a positive number, at most 10"),
+    (["train", "--data", "x", "--out", "r", "--lr", "nan"], "--lr must be"),
+    (["train", "--data", "x", "--out", "r", "--epochs", "0"], "--epochs must be a positive integer"),
+    (["train", "--data", "x", "--out", "r", "--batch-size", "0"], "--batch-size must be a positive integer"),
+    (["evaluate", "r", "--max-test", "0"], "--max-test must be a positive integer"),
+    (["evaluate", "r", "--mc-samples", "-1"], "--mc-samples must be a non-negative integer"),
+    (["evaluate", "r", "--point-draws", "65"], "--point-draws must be a positive integer (at most 64)"),
+    (["evaluate", "r", "--batch-size", "two"], "--batch-size must be a positive integer"),
+    (["relocalize", "--checkpoint", "c", "--events", "e", "--out", "o", "--batch-size", "0"], "--batch-size must be"),
+    (["relocalize", "--checkpoint", "c", "--events", "e", "--out", "o", "--batch", "0"], "--batch must be"),
+    (["relocalize", "--checkpoint", "c", "--events", "e", "--out", "o", "--window-ms", "inf"], "--window-ms must be"),
+    (["relocalize", "--checkpoint", "c", "--events", "e", "--out", "o", "--max-gap-s", "-1"], "--max-gap-s must be"),
+    (["export", "c", "--out", "m.onnx", "--check-samples", "0"], "--check-samples must be a positive integer (at most 256)"),
+    (["export", "c", "--out", "m.onnx", "--check-samples", "257"], "--check-samples must be"),
+    (["simulate", "o", "--duration", "1e308"], "--duration must be a positive number of seconds, at most 3600"),
+    (["simulate", "o", "--rate", "0"], "--rate must be a finite positive number"),
+    (["simulate-suite", "o", "--jobs", "0"], "--jobs must be a positive integer"),
+    (["images", "s", "--out", "x.npz", "--fraction", "1.5"], "--fraction must be a fraction in (0, 1]"),
+    (["inspect", "s", "--sensor-size", "0", "180"], "--sensor-size must be a positive integer (at most 65535)"),
+])
+def test_a_bad_number_is_refused_at_parse_time_naming_its_flag(argv, message, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"error: {message}" in err and "Traceback" not in err
+
+
+def test_relocalize_batch_size_and_its_old_spelling():
+    base = ["relocalize", "--checkpoint", "c", "--events", "e", "--out", "o"]
+    assert _parse(base).batch_size == 16
+    assert _parse([*base, "--batch-size", "4"]).batch_size == 4
+    assert _parse([*base, "--batch", "3"]).batch_size == 3
+
+
+def test_export_out_and_its_old_spelling(capsys):
+    assert _parse(["export", "c", "--out", "m.onnx"]).out == "m.onnx"
+    assert _parse(["export", "c", "--onnx", "old.onnx"]).out == "old.onnx"
+    assert "--onnx is deprecated: use --out" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        _parse(["export", "c"])
+    assert "required: --out" in capsys.readouterr().err
+
+
+def test_the_old_spellings_are_hidden_from_help(capsys):
+    for command, old, new in (("relocalize", "--batch ", "--batch-size"), ("export", "--onnx", "--out")):
+        with pytest.raises(SystemExit):
+            main([command, "--help"])
+        text = capsys.readouterr().out
+        assert new in text and old not in text
+
+
+@pytest.mark.parametrize("argv, verbose", [
+    (["models"], False), (["-v", "models"], True), (["models", "-v"], True), (["models", "--verbose"], True),
+    (["evaluate", "r", "-v"], True), (["relocalize", "--checkpoint", "c", "--events", "e", "--out", "o", "-v"], True),
+])
+def test_verbose_before_or_after_the_subcommand(argv, verbose):
+    assert _parse(argv).verbose is verbose
+
+
+def test_help_states_the_bounds_and_each_mc_samples_default(capsys):
+    texts = {}
+    for command in ("evaluate", "relocalize", "export"):
+        with pytest.raises(SystemExit):
+            main([command, "--help"])
+        texts[command] = " ".join(capsys.readouterr().out.split())
+    assert "1 to 64" in texts["evaluate"] and "1 to 64" in texts["relocalize"]
+    assert "1 to 256" in texts["export"]
+    assert "default 40" in texts["evaluate"] and "default 0" in texts["relocalize"]
