@@ -126,7 +126,7 @@ def run_simulate(args) -> int:
     from eventpose.simulate import write_simulated_sequence
 
     out = write_simulated_sequence(args.out, args.scene, args.motion, args.duration, args.seed, args.rate,
-                                   frames_hz=args.frames, progress=not args.no_progress, force=args.force)
+                                   frames_hz=args.frames, progress=_progress(args), force=args.force)
     print(f"wrote {args.scene}/{args.motion}, {args.duration:g} s: {out}")
     return 0
 
@@ -147,7 +147,7 @@ def add_simulate_suite(sub) -> None:
 def run_simulate_suite(args) -> int:
     from eventpose.simulate import simulate_suite
 
-    for folder in simulate_suite(args.out, args.duration, args.seed, progress=not args.no_progress and args.jobs == 1,
+    for folder in simulate_suite(args.out, args.duration, args.seed, progress=_progress(args),
                                  jobs=args.jobs, force=args.force):
         print(f"wrote {folder}")
     return 0
@@ -170,7 +170,7 @@ def run_demo(args) -> int:
     from eventpose.workflows.demo import run_demo as demo
 
     results = demo(args.out, duration_s=args.duration or DEMO_DURATION_S, seed=args.seed, overrides=args.overrides,
-                   progress=not args.no_progress, say=_say)
+                   progress=_progress(args), say=_say)
     print()
     print(format_text(results_table(results)))
     _print_floors(floors_table([results]))
@@ -216,7 +216,7 @@ def run_reproduce(args) -> int:
 
     splits = SPLIT_KINDS if args.split == "both" else (args.split,)
     tables = reproduce(args.data, args.model, args.out, config=args.config, overrides=args.overrides,
-                       quick=args.quick, splits=splits, progress=not args.no_progress, say=_say, jobs=args.jobs)
+                       quick=args.quick, splits=splits, progress=_progress(args), say=_say, jobs=args.jobs)
     for split, results in tables.items():
         print(f"\n{'Table I' if split == 'random' else 'Table II'}: {args.model}, {split} split")
         print(format_text(results_table(results)))
@@ -231,6 +231,12 @@ def _print_floors(table) -> None:
         from eventpose.evaluation.report import format_text
 
         print("\n" + format_text(table))
+
+
+def _progress(args) -> bool:
+    """Whether a command draws its progress bar: on a terminal (never into a log file or a pipe)
+    and without ``--no-progress``."""
+    return not args.no_progress and sys.stderr.isatty()
 
 
 def _say(message: str) -> None:
@@ -330,7 +336,7 @@ def run_train(args) -> int:
         source = "config" if config_path is None else os.fspath(resolve_config(config_path))
     check_model(config, source=source)
     sequences = _read_sequences(args)
-    result = train(config, sequences, args.out, resume=args.resume, init=args.init, progress=not args.no_progress,
+    result = train(config, sequences, args.out, resume=args.resume, init=args.init, progress=_progress(args),
                    resume_keys=explicit_keys(config_path, overrides), force=args.force)
     if not _is_main_process():
         return 0
@@ -363,7 +369,7 @@ def run_prepare(args) -> int:
     flags = {"data.shard_jobs": args.jobs, "data.shards_dir": args.shards_dir}
     overrides = list(args.overrides) + [f"{k}={_toml_literal(v)}" for k, v in flags.items() if v is not None]
     config = load_config(args.config, overrides)  # data.shard_jobs (--jobs) at least 1, as every key, checked
-    train_shards, val_shards = training_shards(config, _read_sequences(args), progress=not args.no_progress)
+    train_shards, val_shards = training_shards(config, _read_sequences(args), progress=_progress(args))
     paths = sorted({str(p) for p in [*train_shards, *val_shards] if p is not None})
     print(f"{len(paths)} shards ready for {len(args.data)} sequences in {Path(paths[0]).parent if paths else '-'}"
           " (train with data.shards=true and the same data settings)")
@@ -436,7 +442,7 @@ def run_evaluate(args) -> int:
     fractions = _parse_fractions(args.fractions)
     results = [evaluate_run(run, data=args.data, fractions=fractions, device=args.device,
                             mc_samples=args.mc_samples, batch_size=args.batch_size, plots=not args.no_plots,
-                            progress=not args.no_progress and sys.stderr.isatty(), max_test_windows=args.max_test, groundtruth=args.groundtruth,
+                            progress=_progress(args), max_test_windows=args.max_test, groundtruth=args.groundtruth,
                             groundtruth_topic=args.groundtruth_topic, point_draws=args.point_draws)
                for run in args.runs]
     table = compare_runs(results)
@@ -522,7 +528,7 @@ def run_relocalize(args) -> int:
             max_gap_s=DEFAULT_MAX_GAP_S if args.max_gap_s is None else args.max_gap_s, device=args.device,
             threads=args.threads, mc_samples=args.mc_samples, point_draws=args.point_draws,
             sensor_size=tuple(args.sensor_size) if args.sensor_size else None, sort=args.sort,
-            use_cache=not args.no_cache, progress=not args.no_progress and sys.stderr.isatty(), force=args.force)
+            use_cache=not args.no_cache, progress=_progress(args), force=args.force)
     _say(f"{report.num_windows} windows ({report.window}) from {report.num_events} events in {report.wall_s:.2f} s: "
          f"{report.windows_per_s:.1f} windows/s, real-time factor {report.real_time_factor:.2f} "
          f"({report.duration_s:.3f} s of events)")
@@ -559,6 +565,7 @@ def add_export(sub) -> None:
                         "already show any difference)")
     _add_force_option(p, "replace the ONNX file when it exists")
     p.add_argument("--json", action="store_true", help="print the export report as JSON")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def run_export(args) -> int:
@@ -567,7 +574,7 @@ def run_export(args) -> int:
 
     opset = DEFAULT_OPSET if args.opset is None else args.opset
     report = export_onnx(args.checkpoint, args.out, opset=opset, check=not args.no_check,
-                         check_samples=args.check_samples, progress=sys.stderr.isatty(), force=args.force)
+                         check_samples=args.check_samples, progress=_progress(args), force=args.force)
     if args.json:
         print(json.dumps(report.to_dict(), indent=2))
         return 0

@@ -20,6 +20,7 @@ data pipeline must resize its images to. A point model (``pep-compact``, ``pep-t
 from __future__ import annotations
 
 import inspect
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Callable
 
@@ -124,6 +125,26 @@ def create_model(name: str, **kwargs) -> nn.Module:
     return model
 
 
+@contextmanager
+def skipped_init():
+    """Within it, ``torch.nn.init``'s in-place initialisers (``normal_``, ``kaiming_uniform_``, ...)
+    return their tensor untouched: a model built inside has the right structure and parameter
+    shapes, and uninitialised values (for counting, or for loading weights into at once)."""
+    names = [n for n in dir(nn.init) if n.endswith("_") and not n.startswith("_") and callable(getattr(nn.init, n))]
+    saved = {n: getattr(nn.init, n) for n in names}
+
+    def untouched(tensor, *args, **kwargs):
+        return tensor
+
+    try:
+        for n in names:
+            setattr(nn.init, n, untouched)
+        yield
+    finally:
+        for n, fn in saved.items():
+            setattr(nn.init, n, fn)
+
+
 def count_parameters(model: nn.Module, trainable_only: bool = False) -> int:
     """Number of parameters (elements) of ``model``."""
     return sum(p.numel() for p in model.parameters() if p.requires_grad or not trainable_only)
@@ -131,13 +152,15 @@ def count_parameters(model: nn.Module, trainable_only: bool = False) -> int:
 
 def describe_models() -> list[dict]:
     """One dict per registered model, by name: name, num_parameters, input_size [H, W] and
-    description. Builds each model with its defaults on the meta device (no memory, no init
-    cost), so listing the 135 M-parameter VGG16 model is instant."""
+    description. Builds each model with its defaults on the meta device (no memory) with the
+    weight initialisers skipped (:func:`skipped_init`: on meta they run torch's Python reference
+    ops, whose first use imports torch._dynamo, seconds), so listing the 135 M-parameter VGG16
+    model and the rest takes a fraction of a second after torch's import."""
     import torch
 
     rows = []
     for name in list_models():
-        with torch.device("meta"):
+        with torch.device("meta"), skipped_init():
             model = create_model(name)
         rows.append({
             "name": name,

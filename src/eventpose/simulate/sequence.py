@@ -226,7 +226,8 @@ def simulate_suite(out: str | os.PathLike, duration_s: float = SUITE_DURATION_S,
     """Write the archetypes of the paper's experiments (:data:`SUITE`, or the subset ``names``),
     each into ``out/NAME`` like the dataset's folders. Sequences of one scene share its textures
     (``scene_seed`` = ``seed``); their trajectories, thresholds and noise differ. ``jobs`` > 1
-    simulates that many sequences at once in worker processes (the result is the same). Returns
+    simulates that many sequences at once in worker processes (the result is the same; ``progress``
+    then counts the sequences done instead of each one's frames). Returns
     the folders, in the order of ``names``. A member's folder that holds anything already is an
     InputError before any is simulated, unless ``force``, which replaces each whole
     (:func:`write_simulated_sequence`)."""
@@ -241,11 +242,25 @@ def simulate_suite(out: str | os.PathLike, duration_s: float = SUITE_DURATION_S,
     if jobs <= 1 or len(tasks) <= 1:
         return [_simulate_suite_member(task, progress, kwargs) for task in tasks]
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    from eventpose.progress import progress_bar
 
     log.info("simulating %d sequences in %d worker processes", len(tasks), jobs)
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-        return list(pool.map(_simulate_suite_member, tasks, [False] * len(tasks), [kwargs] * len(tasks)))
+    # the workers draw no bars of their own (they would overwrite each other): one bar counts the
+    # sequences done of all
+    bar = progress_bar(len(tasks), unit="seq", desc=f"simulate-suite ({jobs} jobs)", enabled=progress)
+    try:
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = [pool.submit(_simulate_suite_member, task, False, kwargs) for task in tasks]
+            for future in as_completed(futures):
+                future.result()  # a worker's error, at once
+                if bar is not None:
+                    bar.update(1)
+            return [future.result() for future in futures]
+    finally:
+        if bar is not None:
+            bar.close()
 
 
 def _simulate_suite_member(task: tuple, progress: bool, kwargs: dict) -> Path:
