@@ -18,6 +18,7 @@ import numpy as np
 from eventpose.atomic import atomic_path
 from eventpose.errors import MissingExtraError, require_extra
 from eventpose.evaluation.metrics import orientation_error_deg
+from eventpose.geometry import mean_quaternion
 from eventpose.runs.folder import read_metrics_csv
 
 _POSITION_LABEL = "position error (m)"
@@ -105,34 +106,89 @@ def plot_robustness(fractions, medians_by_sequence: dict[str, tuple[np.ndarray, 
     return _save(fig, path)
 
 
-def plot_trajectory(t: np.ndarray, pred: np.ndarray, gt: np.ndarray, path: str | os.PathLike,
-                    title: str | None = None) -> Path:
-    """Predicted vs ground-truth trajectory over time: x, y, z (m) in three stacked panels (the
-    truth as a line, the predictions as dots), and the orientation error (deg) below.
-    ``t`` (N,) s; ``pred``, ``gt`` (N, 7) [p (m), q (qx qy qz qw)] at those times."""
+def rotation_from_reference_deg(q: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """(N, 3) degrees: each rotation ``q`` (N, 4) (qx qy qz qw) as its rotation vector from
+    ``reference`` (4,), ``log(reference^-1 q)``, in the reference's axes: the rotation about x,
+    y and z away from it. Continuous while a rotation stays within 180 deg of the reference (no
+    gimbal lock or wrap of Euler angles), and 0 at the reference.
 
+    >>> s = np.sin(np.radians(15)); c = np.cos(np.radians(15))
+    >>> rotation_from_reference_deg(np.array([[0, 0, s, c]]), np.array([0.0, 0, 0, 1])).round(6).tolist()
+    [[0.0, 0.0, 30.0]]
+    """
+    q = np.asarray(q, dtype=np.float64).reshape(-1, 4)
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    r = np.asarray(reference, dtype=np.float64).reshape(4)
+    r = r / np.linalg.norm(r)
+    # reference^-1 * q, the Hamilton product with the conjugate (scalar last)
+    rv, rw = -r[:3], r[3]
+    v, w = q[:, :3], q[:, 3]
+    rel_w = rw * w - v @ rv
+    rel_v = rw * v + w[:, None] * rv + np.cross(np.broadcast_to(rv, v.shape), v)
+    sign = np.where(rel_w < 0, -1.0, 1.0)  # the shorter way round
+    rel_w, rel_v = rel_w * sign, rel_v * sign[:, None]
+    norm = np.linalg.norm(rel_v, axis=1)
+    angle = 2.0 * np.arctan2(norm, rel_w)
+    scale = np.where(norm > 1e-12, angle / np.maximum(norm, 1e-300), 2.0)
+    return np.degrees(rel_v * scale[:, None])
+
+
+def plot_trajectory(t: np.ndarray, pred: np.ndarray, gt: np.ndarray, path: str | os.PathLike,
+                    title: str | None = None, mean_pose: np.ndarray | None = None) -> Path:
+    """Predicted vs ground-truth pose over time, in seven stacked panels: x, y, z (m); the
+    orientation as the rotation about x, y and z (deg, :func:`rotation_from_reference_deg`) from
+    the mean pose's orientation (without ``mean_pose``: from the ground truth's mean orientation);
+    the truth as a line, the predictions as dots; and the orientation error (deg) below.
+    ``mean_pose`` (7,), the mean-pose floor (the mean training pose), is drawn as a dashed line in
+    every panel (0 in the orientation panels: their reference). ``t`` (N,) s; ``pred``, ``gt``
+    (N, 7) [p (m), q (qx qy qz qw)] at those times."""
     t = np.asarray(t, dtype=np.float64).reshape(-1)
     pred = np.asarray(pred, dtype=np.float64)
     gt = np.asarray(gt, dtype=np.float64)
     if pred.shape != (len(t), 7) or gt.shape != (len(t), 7):
         raise ValueError(f"pred and gt must be ({len(t)}, 7), got {pred.shape} and {gt.shape}")
+    if mean_pose is not None:
+        mean_pose = np.asarray(mean_pose, dtype=np.float64).reshape(-1)
+        if mean_pose.shape != (7,):
+            raise ValueError(f"mean_pose must be (7,), got {mean_pose.shape}")
     order = np.argsort(t, kind="stable")
     t, pred, gt = t[order], pred[order], gt[order]
-    fig, axes = _figure(9.0, 8.0, nrows=4, sharex=True)
-    for i, axis in enumerate("xyz"):
-        ax = axes[i]
-        ax.plot(t, gt[:, i], "-", color="0.2", linewidth=1.2, label="ground truth")
-        ax.plot(t, pred[:, i], ".", color="tab:blue", markersize=3, label="predicted")
-        ax.set_ylabel(f"{axis} (m)")
+    fig, axes = _figure(9.0, 13.0, nrows=7, sharex=True)
+    if mean_pose is not None:
+        reference, against = mean_pose[3:], "the mean pose"
+    elif len(t):
+        reference, against = mean_quaternion(gt[:, 3:]), "the mean ground truth"
+    else:
+        reference, against = np.array([0.0, 0.0, 0.0, 1.0]), "identity"
+    if len(t):
+        gt_rot, pred_rot = rotation_from_reference_deg(gt[:, 3:], reference), rotation_from_reference_deg(
+            pred[:, 3:], reference)
+    else:
+        gt_rot = pred_rot = np.zeros((0, 3))
+    panels = [(gt[:, i], pred[:, i], None if mean_pose is None else mean_pose[i], f"{axis} (m)")
+              for i, axis in enumerate("xyz")]
+    panels += [(gt_rot[:, i], pred_rot[:, i], None if mean_pose is None else 0.0, f"about {axis} (deg)")
+               for i, axis in enumerate("xyz")]
+    for ax, (truth, predicted, mean, label) in zip(axes, panels):
+        ax.plot(t, truth, "-", color="0.2", linewidth=1.2, label="ground truth")
+        ax.plot(t, predicted, ".", color="tab:blue", markersize=3, label="predicted")
+        if mean is not None:
+            ax.axhline(mean, linestyle="--", color="tab:orange", linewidth=1.0, label="mean pose (floor)")
+        ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize="small")
+    axes[3].set_title(f"orientation: rotation from {against}'s, about its axes", fontsize="small")
     if len(t):
         err = orientation_error_deg(pred[:, 3:], gt[:, 3:])
-        axes[3].plot(t, err, ".", color="tab:red", markersize=3)
-    axes[3].set_ylabel(_ORIENTATION_LABEL.replace(" error", "\nerror"))
-    axes[3].set_ylim(bottom=0)
-    axes[3].set_xlabel("time (s)")
-    axes[3].grid(alpha=0.3)
+        axes[6].plot(t, err, ".", color="tab:red", markersize=3, label="predicted")
+        if mean_pose is not None:
+            axes[6].plot(t, orientation_error_deg(np.repeat(mean_pose[None, 3:], len(t), axis=0), gt[:, 3:]),
+                         "--", color="tab:orange", linewidth=1.0, label="mean pose (floor)")
+            axes[6].legend(loc="upper right", fontsize="small")
+    axes[6].set_ylabel(_ORIENTATION_LABEL.replace(" error", "\nerror"))
+    axes[6].set_ylim(bottom=0)
+    axes[6].set_xlabel("time (s)")
+    axes[6].grid(alpha=0.3)
     fig.suptitle(title or "predicted vs ground-truth pose on the test split")
     return _save(fig, path)
 
