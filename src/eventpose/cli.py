@@ -295,7 +295,7 @@ def add_train(sub) -> None:
     p.add_argument("--epochs", type=_positive_int, metavar="N", help="epochs (optim.epochs)")
     p.add_argument("--batch-size", type=_positive_int, metavar="N", help="windows per training batch (optim.batch_size)")
     p.add_argument("--lr", type=_learning_rate, metavar="LR",
-                   help="learning rate (optim.lr; 0 < LR <= 10: a larger step diverges at once)")
+                   help="learning rate (optim.lr; 0 < LR <= 10, far above any recipe's 1e-5 to 2e-3)")
     _add_seed_option(p, "the model's seed: initialisation, shuffling, dropout", default=None)
     p.add_argument("--split-seed", type=_seed, metavar="N",
                    help=f"the seed that draws a random split (default 0; {SEED_BOUND})")
@@ -394,8 +394,8 @@ def add_evaluate(sub) -> None:
                         "'none' to skip it)")
     p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
     p.add_argument("--mc-samples", type=_non_negative_int, default=None, metavar="N",
-                   help="Monte-Carlo passes for bayesian-posenet (default 40, the paper's: evaluate measures the "
-                        "Bayesian model's accuracy, the mean of its passes; 0: one deterministic pass)")
+                   help="Monte-Carlo passes for bayesian-posenet (default 40, Bayesian PoseNet's: evaluate measures "
+                        "the Bayesian model by the mean of its passes; 0: one deterministic pass)")
     _add_point_draws_option(p)
     p.add_argument("--batch-size", type=_positive_int, default=64, metavar="N",
                    help="windows per forward pass (default 64)")
@@ -561,8 +561,7 @@ def add_export(sub) -> None:
     p.add_argument("--no-check", action="store_true", help="skip the ONNX Runtime vs torch parity check")
     p.add_argument("--check-samples", type=_int_between(1, CHECK_SAMPLES_MAX), default=8, metavar="N",
                    help=f"event images (or point sets) for the parity check (default 8; 1 to {CHECK_SAMPLES_MAX}: "
-                        "at least one to compare, and each is run through torch and ONNX Runtime, a few hundred "
-                        "already show any difference)")
+                        "at least one to compare, and each is one more pass through torch and ONNX Runtime)")
     _add_force_option(p, "replace the ONNX file when it exists")
     p.add_argument("--json", action="store_true", help="print the export report as JSON")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -673,7 +672,8 @@ SEED_MAX = 2**32 - 1  # numpy's seeds
 SEED_BOUND = f"0 to {SEED_MAX}, numpy's seed range"
 INT_MAX = 2**31 - 1  # torch's and the C libraries' int
 DURATION_MAX_S = 3600.0
-DURATION_BOUND = "at most 3600: an hour of simulated events takes hours and tens of GB"
+DURATION_BOUND = ("at most 3600: an hour takes about an hour and some 700 M events, BENCHMARKS.md's "
+                  "1 simulated s a wall s at 0.2 M events/s")
 LR_MAX = 10.0
 POINT_DRAWS_MAX = 64
 CHECK_SAMPLES_MAX = 256
@@ -736,8 +736,8 @@ def _add_seed_option(p, what: str = "the seed", *, default: int | None = 0) -> N
 def _add_point_draws_option(p) -> None:
     p.add_argument("--point-draws", type=_int_between(1, POINT_DRAWS_MAX), default=1, metavar="D",
                    help="a point model: the mean pose of D independent draws of each window's points (default 1; "
-                        f"1 to {POINT_DRAWS_MAX}: each draw is one more forward pass, D times the time, and the "
-                        f"mean of {POINT_DRAWS_MAX} draws no longer moves)")
+                        f"1 to {POINT_DRAWS_MAX}: each draw is one more forward pass, D times the time, and 8 "
+                        f"draws already gain most, see the README)")
 
 
 class _DeprecatedAlias(argparse.Action):
