@@ -763,7 +763,9 @@ def _add_deprecated_alias(p, old: str, new: str, **kwargs) -> None:
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with the CLI's wording: a type function's "must be ..." follows its flag."""
+    """argparse with the CLI's wording: a value a type function refuses is bad input, one line
+    like every other (``eventpose: error: --seed must be ...``, exit 2); a missing or unknown
+    argument keeps argparse's usage and message."""
 
     def parse_known_args(self, args=None, namespace=None):
         namespace, extras = super().parse_known_args(args, namespace)
@@ -776,9 +778,8 @@ class _Parser(argparse.ArgumentParser):
         import re
 
         match = re.fullmatch(r"argument (\S+?)(?:/\S+)?: (must .*)", message, flags=re.S)
-        if match:
-            flag = match.group(1)
-            message = f"{flag} {match.group(2)}"
+        if match:  # a bad value is bad input: one line, as every other (no usage to scroll past)
+            self.exit(2, printable(f"eventpose: error: {match.group(1)} {match.group(2)}") + "\n")
         super().error(message)
 
 

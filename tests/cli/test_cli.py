@@ -96,7 +96,7 @@ def test_help_inspect_and_images_do_not_import_torch(seq_dir):
 def test_a_value_the_library_refuses_is_one_line_and_exit_2(seq_dir, tmp_path, capsys):
     assert main(["images", str(seq_dir), "--out", str(tmp_path / "x.npz"), "--fraction", "2"]) == 2
     err = capsys.readouterr().err.strip().splitlines()  # refused as the command line is parsed, flag named
-    assert err[-1] == "eventpose images: error: --fraction must be a fraction in (0, 1], got 2"
+    assert err == ["eventpose: error: --fraction must be a fraction in (0, 1], got 2"]
     assert not (tmp_path / "x.npz").exists()
     assert main(["train", "--data", str(seq_dir), "--model", "nosuch", "--out", str(tmp_path / "r")]) == 2
     assert "unknown model 'nosuch'" in capsys.readouterr().err
@@ -297,8 +297,7 @@ def test_convert_into_a_folder_that_holds_files_is_refused(seq_dir, tmp_path, ca
 
 def test_zero_epochs_is_one_line(seq_dir, tmp_path, capsys):
     assert main(["train", "--data", str(seq_dir), "--out", str(tmp_path / "run"), "--epochs", "0"]) == 2
-    assert capsys.readouterr().err.strip().splitlines()[-1].endswith("--epochs must be a positive integer "
-                                                                     "(at most 2147483647), got 0")
+    assert _one_error_line(capsys).endswith("--epochs must be a positive integer (at most 2147483647), got 0")
     assert main(["train", "--data", str(seq_dir), "--out", str(tmp_path / "run"), "optim.epochs=0"]) == 2
     assert _one_error_line(capsys).endswith("command line: optim.epochs must be at least 1 (0)")
     assert not (tmp_path / "run").exists()
@@ -338,8 +337,7 @@ def test_images_of_events_alone_take_a_window_duration(events_only, tmp_path, ca
     assert sorted(z.files) == ["images", "t"] and z["images"].shape == (20, 18, 24)  # 0.2 s of events, 10 ms each
     np.testing.assert_allclose(z["t"], 0.01 * np.arange(1, 21))
     assert main(["images", str(events_only), "--out", str(out), "--window-ms", "0", "--force"]) == 2
-    assert capsys.readouterr().err.strip().splitlines()[-1].endswith("--window-ms must be a finite positive number, "
-                                                                     "got 0")
+    assert "--window-ms must be a finite positive number, got 0" in _one_error_line(capsys)
     (events_only / "groundtruth.txt").write_text("".join(
         f"{float(t)!r} 0 0 0 0 0 0 1\n" for t in tiny_sequence.poses.t))
     assert main(["images", str(events_only), "--out", str(out), "--window-ms", "10", "--force"]) == 2

@@ -38,7 +38,7 @@ def _parse(argv):
 def test_a_bad_number_is_refused_at_parse_time_naming_its_flag(argv, message, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
-    assert f"error: {message}" in err and "Traceback" not in err
+    assert err.startswith(f"eventpose: error: {message}") and err.count("\n") == 1, err  # one line, as bad input
 
 
 def test_relocalize_batch_size_and_its_old_spelling():
