@@ -21,10 +21,16 @@ def test_demo_draws_the_trajectory_with_the_mean_pose(tmp_path, monkeypatch, cap
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), "--duration", "0.6", "--no-progress", "optim.epochs=1",
                  "model.options.channels=[8, 8, 8, 16, 16]", "model.options.hidden_size=16"]) == 0
-    first, last = calls[0], calls[-1]
-    assert first["mean_pose"] is None and last["mean_pose"] is not None and last["mean_pose"].shape == (7,)
-    # the same test windows as evaluate's plot: the predictions read back from SEQ_poses.txt
-    np.testing.assert_allclose(np.sort(last["t"]), np.sort(first["t"]))
-    np.testing.assert_allclose(last["gt"][np.argsort(last["t"])], first["gt"][np.argsort(first["t"])], atol=1e-9)
+    (call,) = calls  # evaluate draws it once, with the mean pose of the windows the model trained on
+    assert call["mean_pose"] is not None and call["mean_pose"].shape == (7,)
+    from eventpose.data.windows import sequence_windows, window_labels
+    from eventpose.evaluation.baselines import mean_pose
+    from eventpose.io import read_sequence
+    from eventpose.runs.checkpoint import load_checkpoint
+
+    seq = read_sequence(out / "data" / "shapes_6dof")
+    split = load_checkpoint(out / "run").sequences[0].split
+    labels = window_labels(sequence_windows(seq), seq.poses).as_array()
+    np.testing.assert_allclose(call["mean_pose"], mean_pose(labels[split.train]))
     png = next((out / "run" / "eval").glob("*_trajectory.png"))
     assert png.stat().st_size > 1000

@@ -12,7 +12,7 @@ so nothing of an earlier one (its plots, its robustness.csv) is left beside the 
     <seq>_poses.txt       the test predictions in groundtruth.txt format (t px py pz qx qy qz qw)
     errors_boxplot.png    error distributions (the paper's Fig. 5)
     robustness.png        median error vs % of events (Fig. 6)
-    <seq>_trajectory.png  predicted vs true x, y, z and the orientation error over time
+    <seq>_trajectory.png  predicted vs true x, y, z and rotation about x, y, z over time, the mean pose (floor) dashed, and the orientation error
     training_curves.png   from RUN/metrics.csv, when there is one
                           (the plots need matplotlib, the ``plots`` extra: without it a warning says so)
 
@@ -62,6 +62,7 @@ from eventpose.data.windows import sequence_windows, window_labels
 from eventpose.device import torch_device
 from eventpose.errors import InputError
 from eventpose.evaluation import plots
+from eventpose.evaluation.baselines import mean_pose
 from eventpose.evaluation.floors import (
     EXTRAPOLATION_RATIO,
     FLOORS,
@@ -137,6 +138,8 @@ class SequenceEvaluation:
     #: the validation part's ratios oracle / mean pose (position, orientation) against the
     #: training windows, as the test part's in the floors (:func:`eventpose.data.splits.solvability`)
     val_solvability: tuple[float | None, float | None] | None = None
+    #: (7,) the mean pose of the windows the model trained on (the mean-pose floor's answer), or None
+    mean_pose: np.ndarray | None = None
 
     def summary(self) -> dict:
         """The results.json entry: name, num_test, the four figures, MC spread means if any."""
@@ -310,15 +313,16 @@ def evaluate_checkpoint(
                 subs = datasets(f)
                 robustness[f] = summarize_errors(*pose_errors(predict(subs)[1], subs[0].poses))
         floor_figures, val_ratios = {}, None
+        labels = window_labels(windows, seq.poses).as_array()
+        train_mean = mean_pose(labels[split.train]) if len(split.train) else None
         if floors:
             floor_figures = score_sequence_floors(seq, windows, split.train, test,
                                                   train_fraction=dc.fraction)[1.0]
             if len(split.val) and len(split.train):
-                labels = window_labels(windows, seq.poses).as_array()
                 val_ratios = solvability(labels[split.train], labels[split.val])
         evaluations.append(SequenceEvaluation(name, ds.t.copy(), predicted, ds.poses.copy(), pos_err, ori_err,
                                               pred.position_std_m, pred.orientation_std_deg, robustness,
-                                              floor_figures, split, val_ratios))
+                                              floor_figures, split, val_ratios, train_mean))
         log.info("%s: %d test windows, median %.3f m %.2f deg", name, len(ds), np.median(pos_err), np.median(ori_err))
 
     inference_ms = time_inference(model, (pipeline.channels, *pipeline.input_size), batch_size=len(draws),
@@ -482,8 +486,9 @@ def _write_plots(evaluation: Evaluation, out: Path, stems: dict, metrics_csv) ->
         written.append("robustness.png")
     for e in evaluation.sequences:
         name = f"{stems[e.name]}_trajectory.png"
-        plots.plot_trajectory(e.t, e.predicted, e.groundtruth, out / name,
-                              title=f"{e.name}: {label}, {len(e.t)} test windows")
+        plots.plot_trajectory(e.t, e.predicted, e.groundtruth, out / name, mean_pose=e.mean_pose,
+                              title=f"{e.name}: {label}, {len(e.t)} test windows"
+                                    + ("; the mean pose (floor) dashed" if e.mean_pose is not None else ""))
         written.append(name)
     if metrics_csv is not None and Path(metrics_csv).is_file():
         try:

@@ -77,37 +77,6 @@ def run_demo(
     t0 = time.perf_counter()
     say("evaluating on the last 30 %, beside the floors")
     results = evaluate_run(out / "run", progress=progress)
-    draw_trajectory_with_mean_pose(out / "run", seq, results)
     timings["evaluate_s"] = time.perf_counter() - t0
     results["timings"] = timings
     return results
-
-
-def draw_trajectory_with_mean_pose(run: str | os.PathLike, seq, results: dict) -> Path | None:
-    """Redraw the evaluation's trajectory plot of ``seq`` (RUN/eval/SEQ_trajectory.png) with the
-    mean-pose floor as a line in every panel (:func:`eventpose.evaluation.plots.plot_trajectory`:
-    position and orientation, predicted against ground truth): the predictions from
-    RUN/eval/SEQ_poses.txt, the ground truth at their times, the mean pose of the windows the
-    model trained on. None (nothing drawn) without the plot (``--no-plots``, no matplotlib)."""
-    from eventpose.data.windows import sequence_windows, window_labels
-    from eventpose.evaluation.baselines import mean_pose
-    from eventpose.evaluation.plots import plot_trajectory
-    from eventpose.geometry import interpolate_poses
-    from eventpose.io import read_groundtruth
-    from eventpose.runs.checkpoint import load_checkpoint
-
-    eval_dir = Path(results["eval_dir"])
-    names = [n for n in results["files"]["plots"] if n.endswith("_trajectory.png")]
-    poses_file = eval_dir / names[0].replace("_trajectory.png", "_poses.txt") if len(names) == 1 else None
-    if poses_file is None or not poses_file.is_file():
-        return None
-    ckpt = load_checkpoint(run)
-    entry = ckpt.sequences[0]
-    split = entry.recorded_split(ckpt.path)
-    windows = sequence_windows(seq, max_gap_s=ckpt.config.data.max_gap_s)
-    train_poses = window_labels(windows.take(split.train), seq.poses).as_array()
-    predicted = read_groundtruth(poses_file)
-    truth = interpolate_poses(seq.poses, predicted.t).as_array()
-    return plot_trajectory(predicted.t, predicted.as_array(), truth, eval_dir / names[0], mean_pose=mean_pose(train_poses),
-                           title=f"{entry.name}: {results['model']}, {results['split']} split, {len(predicted.t)} "
-                                 "test windows; the mean pose (floor) dashed")
