@@ -28,7 +28,8 @@ def test_demo_draws_the_trajectory_with_the_mean_pose(tmp_path, monkeypatch, cap
     from eventpose.io import read_sequence
     from eventpose.runs.checkpoint import load_checkpoint
 
-    seq = read_sequence(out / "data" / "shapes_6dof")
+    (folder,) = (out / "data").iterdir()
+    seq = read_sequence(folder)
     split = load_checkpoint(out / "run").sequences[0].split
     labels = window_labels(sequence_windows(seq), seq.poses).as_array()
     np.testing.assert_allclose(call["mean_pose"], mean_pose(labels[split.train]))
