@@ -93,8 +93,20 @@ def test_evaluate_writes_the_eval_folder(tiny):
     assert sorted(results["files"]["plots"]) == sorted(
         ["errors_boxplot.png", "robustness.png", "tiny_trajectory.png", "training_curves.png"])
     assert "| tiny |" in (out / "table.md").read_text()
-    header = (out / "table.csv").read_text().splitlines()[0].split(",")
-    assert header == ["sequence", "num_test", *SUMMARY_KEYS]
+    import pandas as pd
+
+    from eventpose.evaluation.report import ROBUSTNESS_COLUMNS, TIDY_COLUMNS
+
+    table = pd.read_csv(out / "table.csv")  # tidy: one row per method, sequence and figure
+    assert tuple(table.columns) == TIDY_COLUMNS and table["value"].dtype.kind == "f"
+    model = table[table["kind"] == "model"]
+    assert set(model["sequence"]) == {"tiny", "average"} and set(SUMMARY_KEYS) <= set(model["figure"])
+    figure = model[(model["sequence"] == "tiny") & (model["figure"] == "median_position_m")]["value"].item()
+    assert figure == pytest.approx(results["sequences"][0]["median_position_m"])
+    assert {"mean pose", "nearest image", "oracle nearest pose"} <= set(table["method"])
+    robustness = pd.read_csv(out / "robustness.csv")
+    assert tuple(robustness.columns) == ROBUSTNESS_COLUMNS and robustness["fraction"].dtype.kind == "f"
+    assert len(robustness.pivot_table(index=["sequence", "fraction"], columns="figure", values="value")) > 0
 
 
 @pytest.mark.slow
@@ -291,8 +303,8 @@ def test_floors_in_results_json_and_tables(tiny):
                   "tiny: oracle nearest pose (oracle: reads test labels)", "oracle/mean pos.", solv["fitted_on"]):
         assert label in table, label
     assert "extrapolation" not in table
-    rows = [line.split(",")[0] for line in (run / "eval" / "table.csv").read_text().splitlines()]
-    assert "tiny: oracle nearest pose (oracle: reads test labels)" in rows and "Average: mean pose (floor)" in rows
+    rows = {tuple(line.split(",")[:3]) for line in (run / "eval" / "table.csv").read_text().splitlines()}
+    assert ("oracle nearest pose", "oracle", "tiny") in rows and ("mean pose", "floor", "average") in rows
 
 
 def test_floors_fit_on_the_windows_the_model_trained_on(tmp_path, monkeypatch):

@@ -6,9 +6,10 @@ RUN/eval/ (DESIGN.md, "Runs, checkpoints and reports"), whole: a re-evaluation r
 so nothing of an earlier one (its plots, its robustness.csv) is left beside the new files::
 
     results.json          the figures (schema below), robustness study, timing
-    table.md, table.csv   the per-sequence table and the floors (table.md: the models beside the
+    table.md, table.csv   the per-sequence table and the floors (table.csv tidy: one row per
+                          method, sequence and figure, columns report.TIDY_COLUMNS; table.md: the models beside the
                           floors with the ratio oracle / mean pose, then the robustness table)
-    robustness.csv        median errors vs fraction of events used
+    robustness.csv        errors vs fraction of events used (tidy: report.ROBUSTNESS_COLUMNS)
     <seq>_poses.txt       the test predictions in groundtruth.txt format (t px py pz qx qy qz qw)
     errors_boxplot.png    error distributions (the paper's Fig. 5)
     robustness.png        median error vs % of events (Fig. 6)
@@ -76,12 +77,16 @@ from eventpose.evaluation.floors import (
 )
 from eventpose.evaluation.metrics import pose_errors, summarize_errors
 from eventpose.evaluation.report import (
+    ROBUSTNESS_COLUMNS,
+    TIDY_COLUMNS,
     average_summaries,
     floors_table,
-    format_csv,
     format_markdown,
+    format_tidy_csv,
     results_table,
     robustness_table,
+    tidy_results,
+    tidy_robustness,
     write_json,
 )
 from eventpose.geometry import interpolate_poses, mean_poses
@@ -446,11 +451,11 @@ def _write_evaluation_files(evaluation: Evaluation, out: Path, *, plots: bool, m
     if results.get("robustness"):
         rtable = robustness_table(results)
         markdown += "\n" + format_markdown(rtable)
-        atomic_write_text(out / "robustness.csv", format_csv(rtable))
+        atomic_write_text(out / "robustness.csv", format_tidy_csv(ROBUSTNESS_COLUMNS, tidy_robustness(results)))
         files["robustness_csv"] = "robustness.csv"
     markdown += f"\ninference: {results['inference_ms_batch1']:.2f} ms per image (batch 1)\n"
     atomic_write_text(out / "table.md", markdown)
-    atomic_write_text(out / "table.csv", format_csv(results_table(results, floors=True)))
+    atomic_write_text(out / "table.csv", format_tidy_csv(TIDY_COLUMNS, tidy_results(results)))
     if plots and _can_plot():
         files["plots"] = _write_plots(evaluation, out, stems, metrics_csv)
     write_json(dataclasses.replace(evaluation.results, files=files).to_dict(), out / "results.json")

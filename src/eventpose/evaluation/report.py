@@ -305,6 +305,66 @@ def format_csv(table: Table) -> str:
     return buf.getvalue()
 
 
+#: the columns of table.csv, tidy (long format): one row per method, sequence and figure
+TIDY_COLUMNS = ("method", "kind", "sequence", "figure", "value")
+#: the columns of robustness.csv: one row per method, sequence, fraction of events and figure
+ROBUSTNESS_COLUMNS = ("method", "sequence", "fraction", "figure", "value")
+_TIDY_FIGURES = ("num_test", *SUMMARY_KEYS, "mean_position_std_m", "mean_orientation_std_deg")
+
+
+def _entries(entry: dict) -> list[dict]:
+    """A results-like entry's sequences, then its average as sequence "average"."""
+    average = {"num_test": sum(int(s.get("num_test", 0)) for s in entry["sequences"]), **entry.get("average", {})}
+    return [*entry["sequences"], {**average, "name": "average"}]
+
+
+def tidy_results(results: dict) -> list[tuple]:
+    """table.csv's rows (:data:`TIDY_COLUMNS`): the model's figures per sequence and on average
+    (kind "model"), each floor's (kind "floor", the oracle "oracle"), and the solvability ratios
+    (oracle / mean pose of the test part and of the validation part, on the oracle's rows).
+
+    >>> tidy_results({"model": "m", "sequences": [{"name": "a", "num_test": 2, "median_position_m": 0.5}],
+    ...               "average": {"median_position_m": 0.5}})[:2]
+    [('m', 'model', 'a', 'num_test', 2), ('m', 'model', 'a', 'median_position_m', 0.5)]
+    """
+    rows = []
+
+    def add(method: str, kind: str, entry: dict, figures=_TIDY_FIGURES) -> None:
+        for s in _entries(entry):
+            rows.extend((method, kind, s["name"], k, s[k]) for k in figures if s.get(k) is not None)
+
+    add(results.get("model", "model"), "model", results)
+    for floor in FLOORS if results.get("floors") else ():
+        add(floor, "oracle" if floor == ORACLE_FLOOR else "floor", results["floors"][floor])
+    solvability = results.get("solvability") or {}
+    ratios = (*RATIO_KEYS, *(f"validation_{k}" for k in RATIO_KEYS))
+    if solvability.get("sequences"):
+        add(ORACLE_FLOOR, "oracle", {"sequences": solvability["sequences"], "average": solvability.get("average", {})},
+            figures=ratios)
+    return rows
+
+
+def tidy_robustness(results: dict) -> list[tuple]:
+    """robustness.csv's rows (:data:`ROBUSTNESS_COLUMNS`): the model's figures per sequence and on
+    average at each fraction of each window's events."""
+    model = results.get("model", "model")
+    rows = []
+    for e in results.get("robustness") or []:
+        for s in _entries(e):
+            rows.extend((model, s["name"], float(e["fraction"]), k, s[k]) for k in SUMMARY_KEYS if s.get(k) is not None)
+    return rows
+
+
+def format_tidy_csv(columns: tuple[str, ...], rows: list[tuple]) -> str:
+    """CSV of ``rows`` under ``columns``, numbers at full precision."""
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(columns)
+    for row in rows:
+        writer.writerow([repr(float(v)) if isinstance(v, (float, np.floating)) else v for v in row])
+    return buf.getvalue()
+
+
 # ------------------------------------------------------------------------------------- writing
 def write_table(table: Table, *, markdown: str | os.PathLike | None = None,
                 csv_path: str | os.PathLike | None = None, more: tuple[Table | None, ...] = ()) -> list[Path]:

@@ -12,7 +12,6 @@ from pathlib import Path
 import numpy as np
 
 from eventpose.atomic import atomic_path, atomic_write_bytes, check_output
-from eventpose.errors import require_extra
 from eventpose.data.representations import num_channels, represent, sample_size
 from eventpose.data.windows import (
     Windows,
@@ -22,7 +21,7 @@ from eventpose.data.windows import (
     window_labels,
     windows_fixed_duration,
 )
-from eventpose.errors import InputError
+from eventpose.errors import InputError, require_extra
 from eventpose.evaluation.motion import motion_statistics
 from eventpose.runs.checkpoint import DEFAULT_WINDOW_S
 from eventpose.types import Sequence
