@@ -470,11 +470,13 @@ def _run_task(plan: AccuracyPlan, out: Path, task, results: Path, suite: str) ->
     return record
 
 
-def _eta(done: int, total: int, elapsed_s: float) -> str:
-    """ "k of N runs done, about M min left" from the pace so far."""
+def _eta(done: int, total: int, elapsed_s: float, done_cost: float = 0.0, left_cost: float = 0.0) -> str:
+    """ "k of N runs done, about M min left" from the pace so far: the time per unit of
+    :func:`_cost` of the runs done times the cost of those left (the runs differ 50-fold), or per
+    run when no costs are given."""
     if not done:
         return f"0 of {total} runs done"
-    left = elapsed_s / done * (total - done)
+    left = elapsed_s * left_cost / done_cost if done_cost > 0 else elapsed_s / done * (total - done)
     return f"{done} of {total} runs done, {elapsed_s / 60:.0f} min so far, about {left / 60:.0f} min left"
 
 
@@ -490,14 +492,19 @@ def _run_tasks(plan: AccuracyPlan, out: Path, tasks: list, jobs: int, say: Calla
 
     invocation = f"{utc_now()} pid {os.getpid()}"
 
+    costs = {t: _cost(plan, t) for t in tasks}
+    completed: set = set()
+
     def report(task, result):
         finished.append(result)
+        completed.add(task)
         if suite == "test":  # every scoring of the test suite, as it happens
             append_ledger(results.parent / LEDGER_NAME, ledger_line(result, plan, invocation, jobs))
         split, name, model, seed = task
         say(f"[{split}] {name} {model} seed {seed}: median {result['median_position_m']:.3f} m, "
             f"{result['median_orientation_deg']:.2f} deg (train {result['train_s']:.0f} s, eval {result['eval_s']:.0f} s); "
-            + _eta(len(finished), len(tasks), time.perf_counter() - t0))
+            + _eta(len(finished), len(tasks), time.perf_counter() - t0, sum(costs[t] for t in completed),
+                   sum(costs[t] for t in tasks if t not in completed)))
 
     if jobs <= 1 or len(tasks) <= 1:
         for task in tasks:
