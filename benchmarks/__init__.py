@@ -45,7 +45,7 @@ BENCHMARKS = {
     "models": ("Models: inference and training speed", True),
     "contention": ("Models: 1 or 2 threads when the other core is busy", True),
     "stream": ("Streaming relocalization", True),
-    "accuracy": ("Accuracy: the paper's protocol on the simulated suite", False),
+    "accuracy": ("Accuracy: the paper's protocol on the sealed test suite", False),
 }
 
 
