@@ -108,11 +108,10 @@ def run_images(args) -> int:
 
 # ------------------------------------------------------------------------------- the other jobs
 def add_simulate(sub) -> None:
-    # names are checked by the library (importing it here would slow down every command's start)
     p = sub.add_parser("simulate", help="simulate a sequence in the Event Camera Dataset layout")
     p.add_argument("out", help="output folder")
-    p.add_argument("--scene", default="shapes", help="shapes, poster, boxes, dynamic or hdr (default shapes)")
-    p.add_argument("--motion", default="6dof", help="rotation, translation or 6dof (default 6dof)")
+    p.add_argument("--scene", default="shapes", choices=SCENE_NAMES, help="the scene (default shapes)")
+    p.add_argument("--motion", default="6dof", choices=MOTION_NAMES, help="the motion (default 6dof)")
     p.add_argument("--duration", type=_duration, default=10.0, metavar="S", help=f"seconds (default 10; {DURATION_BOUND})")
     _add_seed_option(p)
     p.add_argument("--rate", type=_positive_float, default=200.0, metavar="HZ", help="ground-truth rate in Hz (default 200)")
@@ -304,6 +303,13 @@ def add_train(sub) -> None:
     p.add_argument("--max-train-images", type=_positive_int, metavar="N",
                    help="train on at most N training windows, evenly spaced (default: all)")
     p.add_argument("--device", help="cpu, cuda, cuda:1, ...")
+    gpu = p.add_argument_group("GPU options (each also a config key)")
+    gpu.add_argument("--amp", action="store_true", default=None, help="bfloat16 autocast (amp=true)")
+    gpu.add_argument("--channels-last", action="store_true", default=None,
+                     help="channels-last memory format for the model and its batches (channels_last=true)")
+    gpu.add_argument("--compile", action="store_true", default=None, help="torch.compile, CUDA only (compile=true)")
+    gpu.add_argument("--num-workers", type=_non_negative_int, metavar="N",
+                     help="DataLoader worker processes making the batches (num_workers=N)")
     start = p.add_mutually_exclusive_group()
     start.add_argument("--resume", action="store_true",
                        help="continue RUN from its last checkpoint, with its recorded settings (those given "
@@ -322,7 +328,8 @@ def run_train(args) -> int:
     flags = {"split": args.split, "model.name": args.model, "optim.epochs": args.epochs,
              "optim.batch_size": args.batch_size, "optim.lr": args.lr, "seed": args.seed, "split_seed": args.split_seed,
              "data.train_stride": args.train_stride, "data.max_train_images": args.max_train_images,
-             "device": args.device}
+             "device": args.device, "amp": args.amp, "channels_last": args.channels_last, "compile": args.compile,
+             "num_workers": args.num_workers}
     overrides = list(args.overrides) + [f"{k}={_toml_literal(v)}" for k, v in flags.items() if v is not None]
     config_path = args.config
     if config_path is None and not args.resume:  # the recipe reproduce trains this model and split with
@@ -377,6 +384,8 @@ def run_prepare(args) -> int:
 
 
 def _toml_literal(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
     return f'"{value}"' if isinstance(value, str) else repr(value)
 
 
@@ -389,9 +398,9 @@ def add_evaluate(sub) -> None:
                         "(matched by name; positionally for a one-sequence run)")
     p.add_argument("--json", action="store_true",
                    help="print results.json's dict (a list of them for several runs)")
-    p.add_argument("--fractions", default=None, metavar="F,F,...",
-                   help="robustness study: fractions of each window's events (default 0.1,0.2,...,1.0; "
-                        "'none' to skip it)")
+    p.add_argument("--fractions", nargs="+", default=None, metavar="F",
+                   help="robustness study: fractions of each window's events, space-separated like every list "
+                        "(commas also read; default 0.1 0.2 ... 1.0; 'none' to skip it)")
     p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
     p.add_argument("--mc-samples", type=_non_negative_int, default=None, metavar="N",
                    help="Monte-Carlo passes for bayesian-posenet (default 40, Bayesian PoseNet's: evaluate measures "
@@ -414,17 +423,23 @@ def add_evaluate(sub) -> None:
     _add_groundtruth_topic_option(p, recorded=True)
 
 
-def _parse_fractions(text: str | None):
+def _parse_fractions(values: list[str] | str | None):
+    """--fractions' numbers: space-separated tokens (each may hold commas), or "none"."""
     from eventpose.evaluation.evaluate import DEFAULT_FRACTIONS
 
-    if text is None:
+    if values is None:
         return DEFAULT_FRACTIONS
-    if text.strip().lower() in ("", "none"):
+    tokens = [v for text in ([values] if isinstance(values, str) else values) for v in text.split(",") if v.strip()]
+    if not tokens or [t.strip().lower() for t in tokens] == ["none"]:
         return ()
-    try:
-        return tuple(float(v) for v in text.split(",") if v.strip())
-    except ValueError:
-        raise InputError("--fractions must be comma-separated numbers", path="command line", value=text) from None
+    out = []
+    for token in tokens:
+        try:
+            out.append(float(token))
+        except ValueError:
+            raise InputError("--fractions takes numbers in (0, 1], space- or comma-separated, or none (run folders "
+                             "go before it)", path="command line", value=token) from None
+    return tuple(out)
 
 
 def run_evaluate(args) -> int:
@@ -675,6 +690,10 @@ DURATION_MAX_S = 3600.0
 DURATION_BOUND = ("at most 3600: an hour takes about an hour and some 700 M events, BENCHMARKS.md's "
                   "1 simulated s a wall s at 0.2 M events/s")
 LR_MAX = 10.0
+#: the simulator's scenes and motions (eventpose.simulate.scene.SCENES, trajectory.MOTIONS; a test
+#: holds them equal), named here so that --help lists them without importing the simulator
+SCENE_NAMES = ("shapes", "poster", "boxes", "dynamic", "hdr")
+MOTION_NAMES = ("rotation", "translation", "6dof")
 POINT_DRAWS_MAX = 64
 CHECK_SAMPLES_MAX = 256
 

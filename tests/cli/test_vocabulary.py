@@ -82,3 +82,47 @@ def test_help_states_the_bounds_and_each_mc_samples_default(capsys):
     assert "1 to 64" in texts["evaluate"] and "1 to 64" in texts["relocalize"]
     assert "1 to 256" in texts["export"]
     assert "default 40" in texts["evaluate"] and "default 0" in texts["relocalize"]
+
+
+def test_the_simulator_names_are_the_libraries_and_refused_at_parse_time(capsys):
+    from eventpose.cli import MOTION_NAMES, SCENE_NAMES
+    from eventpose.simulate.scene import SCENES
+    from eventpose.simulate.trajectory import MOTIONS
+
+    assert SCENE_NAMES == tuple(SCENES) and MOTION_NAMES == tuple(MOTIONS)
+    assert main(["simulate", "/nonexistent/out", "--scene", "forest"]) == 2
+    assert "forest" in capsys.readouterr().err
+
+
+def test_fractions_are_space_separated_like_every_list_and_commas_still_read():
+    from eventpose.cli import _parse_fractions
+    from eventpose.errors import InputError
+
+    assert _parse_fractions(["0.1", "0.5", "1"]) == _parse_fractions(["0.1,0.5,1"]) == (0.1, 0.5, 1.0)
+    assert _parse_fractions(["none"]) == ()
+    with pytest.raises(InputError, match="run folders go before it"):
+        _parse_fractions(["0.5", "runs/a"])
+
+
+def test_the_gpu_options_are_flags_of_train_too(tmp_path, monkeypatch):
+    """--amp, --channels-last, --compile and --num-workers set the config keys of the same names."""
+    import eventpose.training.train as train_module
+
+    seen = {}
+
+    def fake_train(config, sequences, out, **kwargs):
+        seen.update(amp=config.amp, channels_last=config.channels_last, compile=config.compile,
+                    num_workers=config.num_workers)
+        raise SystemExit(0)
+
+    monkeypatch.setattr(train_module, "train", fake_train)
+    monkeypatch.setattr(train_module, "check_model", lambda *a, **k: None)
+    seq = tmp_path / "seq"
+    from eventpose.io import write_sequence
+    from eventpose.simulate import simulate_sequence
+
+    write_sequence(seq, simulate_sequence("shapes", "rotation", 0.1, 0))
+    with pytest.raises(SystemExit):
+        main(["train", "--data", str(seq), "--out", str(tmp_path / "run"), "--amp", "--channels-last",
+              "--num-workers", "2", "--no-progress"])
+    assert seen == {"amp": True, "channels_last": True, "compile": False, "num_workers": 2}
