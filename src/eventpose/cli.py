@@ -520,7 +520,8 @@ def add_relocalize(sub) -> None:
     _add_deprecated_alias(p, "--batch", "--batch-size", type=_positive_int)
     p.add_argument("--max-gap-s", type=_positive_float, default=None, metavar="S",
                    help="the longest pause between two events (default 60): a larger jump in time is an error, "
-                        "not a pause owing S / window empty windows")
+                        "not a pause owing S / window empty windows (emitted a batch at a time: the memory a pause "
+                        "takes does not grow with its length)")
     p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ... (torch checkpoints)")
     p.add_argument("--threads", type=_positive_int, default=None, metavar="N",
                    help="intra-op threads of torch or ONNX Runtime")

@@ -629,3 +629,50 @@ def test_relocalize_reads_events_alone(tmp_path, capsys, sort):
         assert main(["relocalize", "--checkpoint", str(run), "--events", str(source), "--out", str(out),
                      "--no-progress", "--no-cache", *extra]) == 0, capsys.readouterr().err
         assert len(read_groundtruth(out).t) == 40  # 5 ms windows over 0.2 s
+
+
+# ------------------------------------------------------------------------ memory per gap
+class ZeroPredictor:
+    """The cheapest predictor: the identity pose for every image."""
+
+    representation, representation_options, sensor_shape, window_s = "polarity", {}, SHAPE, 0.004
+
+    def predict(self, images):
+        return np.tile([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], (len(images), 1))
+
+
+def _peak_bytes_of_a_gap(num_windows, batch_size):
+    """tracemalloc's peak (numpy reports its buffers to it) while the windows of one pause of
+    ``num_windows`` windows are emitted by iter_push and dropped, batch by batch."""
+    import tracemalloc
+
+    d = 0.001
+    events = EventArray.from_columns([0.0, 0.0005, num_windows * d + 0.0005], [1, 2, 3], [1, 1, 1], [1, 0, 1])
+    relocalizer = Relocalizer(ZeroPredictor(), window_s=d, batch_size=batch_size, max_gap_s=1e9)
+    tracemalloc.start()
+    try:
+        emitted = sum(len(poses) for poses in relocalizer.iter_push(events))
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert emitted == num_windows
+    return peak
+
+
+def test_the_memory_a_gap_takes_does_not_grow_with_its_length():
+    batch = 256
+    one_batch = batch * SHAPE[0] * SHAPE[1] * 4  # its images, float32
+    short, long = _peak_bytes_of_a_gap(2_000, batch), _peak_bytes_of_a_gap(400_000, batch)
+    # all 400k windows at once would be 5 arrays x 8 bytes x 400k = 16 MB, 36 times a batch's images
+    assert long < 4 * one_batch
+    assert long < 1.5 * short + 100_000
+
+
+def test_a_gap_owing_more_windows_than_memory_holds_streams_its_first_poses_at_once():
+    # a window of 1e-12 s over a 1 s pause owes 1e12 windows (8 TB of window edges at once)
+    events = EventArray.from_columns([0.0, 1e-13, 1.0], [1, 2, 3], [1, 1, 1], [1, 0, 1])
+    relocalizer = Relocalizer(ZeroPredictor(), window_s=1e-12, batch_size=4, max_gap_s=1e12)
+    batches = relocalizer.iter_push(events)
+    first, second = next(batches), next(batches)
+    np.testing.assert_allclose(np.concatenate([first.t, second.t]), 1e-12 * np.arange(1, 9))
+    assert relocalizer.num_buffered == 1  # the windows are closed already: only the last event is held

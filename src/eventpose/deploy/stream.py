@@ -6,7 +6,10 @@ DESIGN.md's fixed-duration rule, (t0 + k d, t0 + (k+1) d] from the first event's
 window exists while its end is <= the last event's time), or consecutive runs of a fixed number
 of events. Poses are identical however the stream is chunked and identical to the batch path
 (:func:`~eventpose.data.windows.windows_fixed_duration` + :func:`~eventpose.data.representations.represent`
-over the whole array). Memory is bounded: events of closed windows are dropped.
+over the whole array). Memory is bounded: events of closed windows are dropped, and the windows
+a pause in the stream owes (up to ``max_gap_s / window_s`` empty ones) are cut, represented and
+predicted a batch at a time by ``iter_push``, so the memory a gap takes does not depend on its
+length (``push`` returns them together: one PoseArray of them all).
 
 Poses come from a *predictor* (:class:`eventpose.deploy.predictors.Predictor`: ``representation``,
 ``representation_options``, ``sensor_shape`` (H, W), ``window_s`` and ``predict(images)``):
@@ -135,7 +138,8 @@ class Relocalizer:
 
     def iter_push(self, events: EventArray) -> Iterator[PoseArray]:
         """:meth:`push`, one batch at a time. The chunk is taken in at once; consume the iterator
-        fully to get every pose (the windows it holds are closed already)."""
+        fully to get every pose (the windows it holds are closed already). The windows are cut
+        only as the iterator reaches them: a long pause costs time, not memory."""
         if self._finished:
             raise RuntimeError("the stream was flushed; start a new Relocalizer")
         bad = self._first_bad_time(events)
@@ -147,10 +151,10 @@ class Relocalizer:
         """:meth:`flush`, one batch at a time."""
         if self._finished:
             return iter(())
-        source, windows = self._close(final=True)
+        source, batches = self._close(final=True)
         self._finished = True
         self._buffer = EventArray.empty()
-        return self._predict_batches(source, windows)
+        return self._predict_batches(source, batches)
 
     # ------------------------------------------------------------------------------ internals
     def _first_bad_time(self, events: EventArray) -> int | None:
@@ -200,19 +204,30 @@ class Relocalizer:
             old = self._buffer
             self._buffer = EventArray(*(np.concatenate([getattr(old, c), getattr(events, c)]) for c in "txyp"))
 
-    def _close(self, *, final: bool) -> tuple[EventArray, Windows]:
-        """Windows that can close now, as index ranges into the returned events; the buffer keeps
-        the events from the next window's first one on."""
+    def _close(self, *, final: bool) -> tuple[EventArray, Iterator[Windows]]:
+        """The windows that can close now, as batches of index ranges into the returned events,
+        cut lazily (a gap of a million empty windows is never held at once: memory per gap does
+        not depend on its length); the buffer keeps the events from the next window's first one
+        on, and the counters move on at once, whether or not the batches are consumed."""
         source = self._buffer
         if self.t_first is None:
-            return source, _no_windows()
-        windows = self._close_count(source) if self.window_events else self._close_duration(source, final)
-        if len(windows):
-            keep_from = int(windows.stop[-1])
+            return source, iter(())
+        if self.window_events:
+            windows = self._close_count(source)
+            batches = (windows.take(slice(i, i + self.batch_size)) for i in range(0, len(windows), self.batch_size))
+            keep_from = int(windows.stop[-1]) if len(windows) else 0
+        else:
+            first, stop = self._close_duration(final)
+            batches = self._duration_batches(source.t, first, stop)
+            # the last closing window's stop: the batch path's edge, bit for bit
+            keep_from = int(fixed_duration_range(source.t, self.t_first, self.window_s, stop - 1, stop).stop[-1]) \
+                if stop > first else 0
+        if keep_from:
             self._buffer = source.slice(keep_from, len(source))
-        return source, windows
+        return source, batches
 
-    def _close_duration(self, source: EventArray, final: bool) -> Windows:
+    def _close_duration(self, final: bool) -> tuple[int, int]:
+        """The numbers ``first, stop`` of the fixed-duration windows that close now (none: equal)."""
         t0, d = self.t_first, self.window_s
         # windows 0 .. num - 1 exist once the stream ends at t_last (windows_fixed_duration's rule)
         num = num_fixed_duration_windows(t0, self.t_last, d)
@@ -221,11 +236,16 @@ class Relocalizer:
             # one step back: the times are resolved to far better than a window, see _first_bad_time)
             if num > self._next and t0 + d * num >= self.t_last:
                 num -= 1
-        if num <= self._next:
-            return _no_windows()
-        windows = fixed_duration_range(source.t, t0, d, self._next, num)  # the batch path's edges, bit for bit
+        first = self._next
+        if num <= first:
+            return first, first
         self._next = num
-        return windows
+        return first, num
+
+    def _duration_batches(self, event_t: np.ndarray, first: int, stop: int) -> Iterator[Windows]:
+        """Windows ``first .. stop - 1``, ``batch_size`` at a time (the batch path's edges, bit for bit)."""
+        for k in range(first, stop, self.batch_size):
+            yield fixed_duration_range(event_t, self.t_first, self.window_s, k, min(k + self.batch_size, stop))
 
     def _close_count(self, source: EventArray) -> Windows:
         # as windows_fixed_count: t_start is the event before the window (the very first: its own)
@@ -241,10 +261,9 @@ class Relocalizer:
         self._count_t_start = float(t_end[-1])
         return Windows(start, stop, t_start, t_end, np.full(num, -1, dtype=np.int64))
 
-    def _predict_batches(self, source: EventArray, windows: Windows) -> Iterator[PoseArray]:
+    def _predict_batches(self, source: EventArray, batches: Iterator[Windows]) -> Iterator[PoseArray]:
         predictor = self.predictor
-        for i in range(0, len(windows), self.batch_size):
-            batch = windows.take(slice(i, i + self.batch_size))
+        for batch in batches:
             images = np.concatenate([represent(predictor.representation, source, batch, tuple(predictor.sensor_shape),
                                                **options) for options in self.draws])
             poses = np.asarray(predictor.predict(images), dtype=np.float64)
