@@ -125,19 +125,128 @@ def nearest_pose_index(reference: np.ndarray, queries: np.ndarray, *, max_elemen
     sign-invariant in q); ties go to the lowest index. Poses are [px, py, pz, qx, qy, qz, qw];
     chunked so that a chunk's (queries, M) block has at most ``max_elements`` elements.
 
+    Exact, and in about n log n for large sets (a trajectory of 200k poses in seconds): past
+    :data:`NEAREST_BRUTE_FORCE_PAIRS` pairs both sets are cut into compact leaves of
+    :data:`NEAREST_LEAF_SIZE` poses (median splits), and a query leaf is compared, pose by pose,
+    only with the reference leaves whose lower bound (position box distance + twice the chord
+    between the quaternion boxes, at most the angle) can beat the best pose of its nearest leaf.
+    The distances are those of every pair (the same expression), so the answer, ties included,
+    is the one comparing every pair gives.
+
     >>> nearest_pose_index(np.array([[0.0, 0, 0, 0, 0, 0, 1], [1.0, 0, 0, 0, 0, 0, 1]]),
     ...                    np.array([[0.8, 0, 0, 0, 0, 0, -1]])).tolist()
     [1]
     """
     reference = np.asarray(reference, dtype=np.float64)
     queries = np.asarray(queries, dtype=np.float64)
+    if (len(reference) * len(queries) <= NEAREST_BRUTE_FORCE_PAIRS or len(reference) <= NEAREST_LEAF_SIZE
+            or not (np.isfinite(reference).all() and np.isfinite(queries).all())):
+        return _nearest_every_pair(reference, queries, max_elements)
+    return _nearest_by_leaves(reference, queries, max_elements)
+
+
+#: up to this many (query, reference) pairs, :func:`nearest_pose_index` compares every pair
+NEAREST_BRUTE_FORCE_PAIRS = 1 << 24
+#: poses a leaf of :func:`nearest_pose_index`'s median splits holds (at most), references and queries
+NEAREST_LEAF_SIZE = 32
+NEAREST_QUERY_LEAF_SIZE = 64
+#: the reference leaves nearest a query leaf whose poses give each query a first upper bound
+NEAREST_PROBE_LEAVES = 4
+
+
+def _pose_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Position error (m) + orientation error (rad) between poses ``a`` and ``b`` (*, 8), broadcast:
+    [px, py, pz, qx, qy, qz, qw] with the quaternion already unit (``_unit_quaternions``), then
+    the pose's number (unused here); the value :func:`quaternion_angle_deg` gives, operation for
+    operation, without normalising the same poses again for every pair."""
+    position_m = np.linalg.norm(a[..., :3] - b[..., :3], axis=-1)
+    dot = np.abs(np.sum(a[..., 3:7] * b[..., 3:7], axis=-1))
+    return position_m + np.radians(np.degrees(2.0 * np.arccos(np.clip(dot, 0.0, 1.0))))
+
+
+def _unit_quaternions(poses: np.ndarray) -> np.ndarray:
+    """(N, 8): ``poses`` (N, 7) with unit quaternions (as quaternion_angle_deg normalises them) and
+    a last column of zeros (a pad that keeps the rows 64 bytes)."""
+    return np.concatenate([poses[:, :3], normalize_quaternion(poses[:, 3:]), np.zeros((len(poses), 1))], axis=1)
+
+
+def _nearest_every_pair(reference: np.ndarray, queries: np.ndarray, max_elements: int) -> np.ndarray:
+    reference, queries = _unit_quaternions(reference), _unit_quaternions(queries)
     index = np.empty(len(queries), dtype=np.int64)
     step = max(1, max_elements // max(1, len(reference)))
     for i in range(0, len(queries), step):
-        chunk = queries[i:i + step]
-        position_m = np.linalg.norm(chunk[:, None, :3] - reference[None, :, :3], axis=2)
-        orientation_rad = np.radians(quaternion_angle_deg(chunk[:, None, 3:], reference[None, :, 3:]))
-        index[i:i + step] = np.argmin(position_m + orientation_rad, axis=1)
+        index[i:i + step] = np.argmin(_pose_distances(queries[i:i + step, None], reference[None]), axis=1)
+    return index
+
+
+def _leaves(points: np.ndarray, size: int) -> list[np.ndarray]:
+    """Median splits of ``points`` (N, D) along the widest axis until each part has at most
+    ``size`` points: the parts' indices, each sorted."""
+    done, todo = [], [np.arange(len(points))]
+    while todo:
+        part = todo.pop()
+        if len(part) <= size:
+            done.append(np.sort(part))
+            continue
+        values = points[part]
+        axis = int(np.argmax(values.max(axis=0) - values.min(axis=0)))
+        half = len(part) // 2
+        order = np.argpartition(values[:, axis], half)
+        todo += [part[order[:half]], part[order[half:]]]
+    return done
+
+
+def _box_gap(low_a: np.ndarray, high_a: np.ndarray, low_b: np.ndarray, high_b: np.ndarray) -> np.ndarray:
+    """The Euclidean distance between axis-aligned boxes [low, high] (*, D), broadcast (0 where they meet)."""
+    return np.sqrt((np.maximum(0.0, np.maximum(low_a - high_b, low_b - high_a)) ** 2).sum(axis=-1))
+
+
+def _pose_bound(low: np.ndarray, high: np.ndarray, ref_low: np.ndarray, ref_high: np.ndarray) -> np.ndarray:
+    """A lower bound of the pose distance between the poses of two boxes of embedded poses
+    (position, 2 x the canonical unit quaternion), broadcast: the position boxes' distance plus
+    the nearer of the quaternion boxes' distances for q and -q (one rotation), which is twice
+    the chord and at most the angle; less a margin for rounding (arccos near 1 loses 1e-8 rad)."""
+    position = _box_gap(low[..., :3], high[..., :3], ref_low[..., :3], ref_high[..., :3])
+    rotation = np.minimum(_box_gap(low[..., 3:], high[..., 3:], ref_low[..., 3:], ref_high[..., 3:]),
+                          _box_gap(-high[..., 3:], -low[..., 3:], ref_low[..., 3:], ref_high[..., 3:]))
+    return (position + rotation) * (1.0 - 1e-6) - 1e-6
+
+
+def _nearest_by_leaves(reference: np.ndarray, queries: np.ndarray, max_elements: int) -> np.ndarray:
+    def embed(poses):
+        q = normalize_quaternion(poses[:, 3:])
+        return np.concatenate([poses[:, :3], 2.0 * np.where(q[:, 3:] < 0, -q, q)], axis=1)
+
+    ref_points, query_points = embed(reference), embed(queries)
+    reference, queries = _unit_quaternions(reference), _unit_quaternions(queries)
+    ref_leaves = _leaves(ref_points, NEAREST_LEAF_SIZE)
+    ref_low = np.stack([ref_points[leaf].min(axis=0) for leaf in ref_leaves])
+    ref_high = np.stack([ref_points[leaf].max(axis=0) for leaf in ref_leaves])
+    # leaves padded to one size with their first (lowest) index: a pad repeats a real distance
+    padded = np.stack([np.pad(leaf, (0, NEAREST_LEAF_SIZE - len(leaf)), mode="edge") for leaf in ref_leaves])
+    padded_poses = reference[padded]  # (leaves, size, 7)
+    step = max(1, max_elements // NEAREST_LEAF_SIZE)
+    index = np.empty(len(queries), dtype=np.int64)
+    for leaf in _leaves(query_points, NEAREST_QUERY_LEAF_SIZE):
+        chunk, points = queries[leaf], query_points[leaf]
+        leaf_bound = _pose_bound(points.min(axis=0), points.max(axis=0), ref_low, ref_high)
+        # each query's upper bound: its nearest pose among the leaves nearest its own
+        probe = np.argsort(leaf_bound, kind="stable")[:NEAREST_PROBE_LEAVES]
+        upper = _pose_distances(chunk[:, None, None], padded_poses[probe][None]).min(axis=(1, 2))
+        candidates = np.flatnonzero(leaf_bound <= upper.max())
+        # then the pairs (query, reference leaf) whose bound can reach that query's upper bound
+        bound = _pose_bound(points[:, None], points[:, None], ref_low[candidates][None], ref_high[candidates][None])
+        rows, cols = np.nonzero(bound <= upper[:, None])
+        distance, nearest = np.empty(len(rows)), np.empty(len(rows), dtype=np.int64)
+        for i in range(0, len(rows), step):
+            r, c = rows[i:i + step], candidates[cols[i:i + step]]
+            d = _pose_distances(chunk[r, None], padded_poses[c])
+            at = np.argmin(d, axis=1)
+            distance[i:i + step], nearest[i:i + step] = d[np.arange(len(r)), at], padded[c, at]
+        # per query the least distance, ties to the lowest index
+        order = np.lexsort((nearest, distance, rows))
+        first = order[np.r_[True, rows[order][1:] != rows[order][:-1]]]
+        index[leaf[rows[first]]] = nearest[first]
     return index
 
 

@@ -99,3 +99,84 @@ def test_interpolate_poses_and_range_check():
     assert quaternion_angle_deg(mid.quaternion[0], np.array([0, 0, 0, 1.0])) == pytest.approx(22.5)
     with pytest.raises(ValueError, match="outside"):
         interpolate_poses(poses, np.array([1.5]))
+
+
+# ------------------------------------------------------------------ nearest_pose_index
+def every_pair_reference(reference, queries):
+    """nearest_pose_index as it was: every pair compared (the definition the fast path keeps)."""
+    index = []
+    for i in range(0, len(queries), 20):
+        chunk = queries[i:i + 20]
+        position_m = np.linalg.norm(chunk[:, None, :3] - reference[None, :, :3], axis=2)
+        orientation_rad = np.radians(quaternion_angle_deg(chunk[:, None, 3:], reference[None, :, 3:]))
+        index.append(np.argmin(position_m + orientation_rad, axis=1))
+    return np.concatenate(index)
+
+
+def revisiting_trajectory(n, seed=1):
+    """A hand-held-like trajectory over 100 s that revisits its poses (periods of 5, 10 and 20 s),
+    with 1 mm and 0.1 degree of noise and q, -q at random."""
+    r = np.random.default_rng(seed)
+    t, w = np.linspace(0, 100, n), 2 * np.pi
+    p = np.stack([0.3 * np.sin(w * t / 10), 0.2 * np.cos(w * t / 5), 0.1 * np.sin(w * t / 20)], 1)
+    a, b = 0.8 * np.sin(w * t / 10) + r.normal(0, 2e-3, n), 0.5 * np.cos(w * t / 20)
+    q = np.stack([np.sin(a / 2) * np.cos(b), np.sin(a / 2) * np.sin(b), 0.1 * np.sin(w * t / 5), np.cos(a / 2)], 1)
+    q = q / np.linalg.norm(q, axis=1, keepdims=True) * np.where(r.random(n) < 0.3, -1, 1)[:, None]
+    return np.concatenate([p + r.normal(0, 1e-3, (n, 3)), q], 1)
+
+
+@pytest.mark.parametrize("case", ["random", "trajectory", "ties", "one_place"])
+def test_the_leaf_search_finds_what_every_pair_finds_ties_included(monkeypatch, case):
+    import eventpose.geometry as geometry
+
+    monkeypatch.setattr(geometry, "NEAREST_BRUTE_FORCE_PAIRS", 0)  # the leaf search even for small sets
+    rng = np.random.default_rng(3)
+    if case == "trajectory":
+        poses = revisiting_trajectory(4000)
+        reference, queries = poses[:2800], poses[2800:]
+    else:
+        reference, queries = rng.normal(size=(3000, 7)), rng.normal(size=(1500, 7))
+        reference[:, :3] *= 0.1
+        if case == "ties":  # exact duplicates (the lowest index wins), queries on them, q and -q
+            reference[1000:1500] = reference[:500]
+            reference[1500:2000, :3], reference[1500:2000, 3:] = reference[:500, :3], -reference[:500, 3:]
+            queries[:400] = reference[100:500]
+        if case == "one_place":  # a camera that only turns: every position the same
+            reference[:, :3], queries[:, :3] = 0.0, 0.0
+    index = geometry.nearest_pose_index(reference, queries)
+    np.testing.assert_array_equal(index, every_pair_reference(reference, queries))
+
+
+def test_nearest_pose_index_is_not_quadratic(monkeypatch):
+    """inspect's revisit statistics on a long trajectory: the pairs compared grow with the poses,
+    not with their square (30k poses: under 2 % of the 190M pairs)."""
+    import eventpose.geometry as geometry
+
+    compared = []
+    distances = geometry._pose_distances
+
+    def counting(a, b):
+        d = distances(a, b)
+        compared.append(d.size)
+        return d
+
+    monkeypatch.setattr(geometry, "_pose_distances", counting)
+    poses = revisiting_trajectory(30_000)
+    reference, queries = poses[:21_000], poses[21_000:]
+    index = geometry.nearest_pose_index(reference, queries)
+    assert sum(compared) < 0.02 * len(reference) * len(queries)
+    sample = np.random.default_rng(0).choice(len(queries), 200, replace=False)
+    np.testing.assert_array_equal(index[sample], every_pair_reference(reference, queries[sample]))
+
+
+@pytest.mark.slow
+def test_nearest_pose_index_of_200k_poses():
+    """200k poses (140k references, 60k queries; every pair: 8.4e9): a few seconds, the sampled
+    answers those of every pair."""
+    import eventpose.geometry as geometry
+
+    poses = revisiting_trajectory(200_000)
+    reference, queries = poses[:140_000], poses[140_000:]
+    index = geometry.nearest_pose_index(reference, queries)
+    sample = np.random.default_rng(1).choice(len(queries), 300, replace=False)
+    np.testing.assert_array_equal(index[sample], every_pair_reference(reference, queries[sample]))
