@@ -537,6 +537,7 @@ def add_relocalize(sub) -> None:
 def run_relocalize(args) -> int:
     from eventpose.deploy.stream import DEFAULT_MAX_GAP_S, relocalize_stream
 
+    report = None
     with _poses_output(args.out) as out:
         report = relocalize_stream(
             args.checkpoint, args.events, out, window_s=None if args.window_ms is None else args.window_ms / 1e3,
@@ -545,6 +546,8 @@ def run_relocalize(args) -> int:
             threads=args.threads, mc_samples=args.mc_samples, point_draws=args.point_draws,
             sensor_size=tuple(args.sensor_size) if args.sensor_size else None, sort=args.sort,
             use_cache=not args.no_cache, progress=_progress(args), force=args.force)
+    if report is None:  # the reader of stdout went away (| head): stop quietly
+        return 0
     _say(f"{report.num_windows} windows ({report.window}) from {report.num_events} events in {report.wall_s:.2f} s: "
          f"{report.windows_per_s:.1f} windows/s, real-time factor {report.real_time_factor:.2f} "
          f"({report.duration_s:.3f} s of events)")
@@ -919,8 +922,11 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     _, run = COMMANDS[args.command]
+    stdout, sys.stdout = sys.stdout, _NamedStream(sys.stdout, "<stdout>")
     try:
-        return int(run(args) or 0)
+        status = int(run(args) or 0)
+        sys.stdout.flush()  # what is left of the output is written here, where a failure is reported
+        return status
     except InputError as err:
         from eventpose.training.distributed import RankZeroError
 
@@ -935,9 +941,11 @@ def main(argv: list[str] | None = None) -> int:
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     except OSError as err:  # a missing file, a folder where a file should be, permissions, a symlink loop, ...
-
-        name = err.filename if getattr(err, "filename", None) else ""
-        print(printable(f"eventpose: error: {name}: {err.strerror or err}"), file=sys.stderr)
+        name = err.filename if getattr(err, "filename", None) else None
+        if name == "<stdout>":  # drop what it could not take: the interpreter's flush at exit says nothing more
+            with contextlib.suppress(OSError):
+                os.dup2(os.open(os.devnull, os.O_WRONLY), stdout.fileno())
+        print(printable(f"eventpose: error: {f'{name}: ' if name else ''}{err.strerror or err}"), file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("eventpose: interrupted", file=sys.stderr)
@@ -948,6 +956,41 @@ def main(argv: list[str] | None = None) -> int:
         print(printable(f"eventpose: internal error (a bug, not bad input): {type(err).__name__}: {one_line(err)} "
                         "(-v shows the traceback)"), file=sys.stderr)
         return 1
+    finally:
+        if isinstance(sys.stdout, _NamedStream):
+            sys.stdout = stdout
+
+
+class _NamedStream:
+    """``stream`` (stdout, or its binary buffer) whose write and flush errors name it: an OSError
+    of a full disk, /dev/full or ``ulimit -f`` carries no file name of its own."""
+
+    def __init__(self, stream, name: str) -> None:
+        self._stream, self._name = stream, name
+
+    def write(self, data):
+        try:
+            return self._stream.write(data)
+        except OSError as err:
+            raise _named(err, self._name) from None
+
+    def flush(self) -> None:
+        try:
+            self._stream.flush()
+        except OSError as err:
+            raise _named(err, self._name) from None
+
+    @property
+    def buffer(self):
+        return _NamedStream(self._stream.buffer, self._name)
+
+    def __getattr__(self, name: str):
+        return getattr(self._stream, name)
+
+
+def _named(err: OSError, name: str) -> OSError:
+    """``err`` with ``name`` as its file name (the same subclass: BrokenPipeError stays one)."""
+    return err if err.filename else type(err)(err.errno, err.strerror, name)
 
 
 def _is_main_process() -> bool:

@@ -380,3 +380,22 @@ def test_version_and_one_progress_flag(capsys):
     for name in ("simulate", "simulate-suite", "demo", "train", "evaluate", "relocalize", "convert"):
         flags = {flag for action in commands[name]._actions for flag in action.option_strings}
         assert "--no-progress" in flags and "--progress" not in flags, name
+
+
+# ------------------------------------------------------------------------- a full stdout
+def test_a_full_stdout_is_named_on_one_line(seq_dir, monkeypatch, capsys):
+    """/dev/full (as a full disk or ``ulimit -f``): the OSError has no file name of its own."""
+    for argv in (["configs"], ["inspect", str(seq_dir), "--json"]):
+        with open("/dev/full", "w") as full:  # main points it at /dev/null once it failed
+            monkeypatch.setattr(sys, "stdout", full)
+            assert main(argv) == 2
+            assert capsys.readouterr().err == "eventpose: error: <stdout>: No space left on device\n"
+            assert sys.stdout is full  # put back
+
+
+@pytest.mark.slow
+def test_a_full_stdout_is_named_in_a_process(seq_dir):
+    with open("/dev/full", "w") as full:
+        p = subprocess.run([sys.executable, "-m", "eventpose", "inspect", str(seq_dir)], stdout=full,
+                           stderr=subprocess.PIPE, text=True)
+    assert (p.returncode, p.stderr) == (2, "eventpose: error: <stdout>: No space left on device\n")

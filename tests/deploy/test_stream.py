@@ -676,3 +676,34 @@ def test_a_gap_owing_more_windows_than_memory_holds_streams_its_first_poses_at_o
     first, second = next(batches), next(batches)
     np.testing.assert_allclose(np.concatenate([first.t, second.t]), 1e-12 * np.arange(1, 9))
     assert relocalizer.num_buffered == 1  # the windows are closed already: only the last event is held
+
+
+@pytest.mark.slow
+def test_cli_stops_quietly_when_the_reader_of_stdout_goes_away(trained, tmp_path, monkeypatch, capsys):
+    """``relocalize --out - | head -1``: exit 0 and nothing on stderr (it was an UnboundLocalError)."""
+
+    class GoneReader:  # stdout whose reader went away after the first line
+        def __init__(self):
+            self.file = open(tmp_path / "stdout.txt", "wb")  # noqa: SIM115 (main points it at /dev/null)
+            self.buffer = self
+
+        def write(self, data):
+            raise BrokenPipeError(32, "Broken pipe")
+
+        def flush(self):
+            pass
+
+        def fileno(self):
+            return self.file.fileno()
+
+        def isatty(self):
+            return False
+
+    gone = GoneReader()
+    monkeypatch.setattr(sys, "stdout", gone)
+    try:
+        assert main(["relocalize", "--checkpoint", str(trained["run"]), "--events", str(trained["seq"]),
+                     "--out", "-", "--threads", "1"]) == 0
+    finally:
+        gone.file.close()
+    assert capsys.readouterr().err == ""
