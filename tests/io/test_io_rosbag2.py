@@ -242,3 +242,17 @@ def test_cdr_layout_of_every_count_and_phase():
             assert records["polarity"].tolist() == [i % 2 for i in range(n)]
     with pytest.raises(cdr.BadCdrMessage, match="big-endian"):
         layout.cdr.parse(b"\x00\x00\x00\x00" + bytes(40))
+
+
+def test_a_bag_folder_that_lost_its_metadata_says_so(bag2, tmp_path, capsys):
+    folder = tmp_path / "lost"
+    shutil.copytree(bag2, folder)
+    (folder / "metadata.yaml").unlink()
+    storage = _storage_file(folder).name
+    expect(lambda: read_sequence(folder, use_cache=False), str(folder), "a ROS 2 bag folder without its metadata.yaml",
+           storage, "give the storage file itself")
+    assert main(["inspect", str(folder)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "without its metadata.yaml" in err and "events.txt" not in err
+    # as the message says: the storage file alone reads
+    assert len(read_sequence(folder / storage, use_cache=False).events) == len(read_sequence(bag2, use_cache=False).events)

@@ -138,7 +138,21 @@ def _read_source(path: str | os.PathLike, options: ReadOptions) -> Sequence:
     h5_events = _folder_hdf5_events(path)
     if h5_events is not None:
         return ecd.read_ecd_sequence(path, options, events=lambda: hdf5.read_hdf5_events_cached(h5_events, options))
+    _refuse_bag_without_metadata(path)
     return ecd.read_ecd_sequence(path, options, other_event_files=hdf5.EVENTS_FILES)
+
+
+def _refuse_bag_without_metadata(path: str | os.PathLike | BinaryIO) -> None:
+    """InputError for a folder that holds a ROS 2 bag's storage files (.db3, .mcap) but neither
+    its metadata.yaml nor an events.txt: it is a bag that lost its metadata, not a sequence
+    folder missing its events.txt."""
+    if hasattr(path, "read") or hasattr(path, "readinto") or not Path(path).is_dir() or ecd.is_sequence_folder(path):
+        return
+    storage = sorted(p.name for p in Path(path).iterdir() if p.suffix.lower() in rosbag.ROS2_STORAGE_SUFFIXES)
+    if storage:
+        raise InputError(f"a ROS 2 bag folder without its metadata.yaml (it holds {', '.join(storage[:3])}"
+                         f"{', ...' if len(storage) > 3 else ''}): give the storage file itself, or put the "
+                         "bag's metadata.yaml back", path=path)
 
 
 def read_poses(groundtruth: str | os.PathLike, *, pose_topic: str | None = None) -> PoseArray:
@@ -286,6 +300,8 @@ def iter_event_chunks(source: str | os.PathLike, *, sensor_size: tuple[int, int]
         stream.name = "<stdin>"
         _enlarge_pipe(stream.fileno())
     try:
+        if stream is None:
+            _refuse_bag_without_metadata(source)
         is_bag = stream is None and _is_bag(source)
         if not sort and not is_bag:
             yield from iter_events(stream or source, sensor_size=sensor_size, progress=progress)
