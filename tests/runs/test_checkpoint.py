@@ -200,3 +200,47 @@ def test_every_command_that_loads_a_damaged_checkpoint_says_so_in_one_line(tmp_p
             err = [line for line in capsys.readouterr().err.splitlines() if "error" in line or "Traceback" in line]
             assert code == 2 and len(err) == 1 and err[0].startswith("eventpose: error: "), (argv[0], code, err)
             assert str(run / "checkpoints" / name) in err[0] and "a damaged checkpoint" in err[0], (argv[0], err)
+
+
+@pytest.mark.parametrize("name,content,kind", [
+    ("events.txt", b"24 18\n0.001 1 2 1\n0.002 3 4 0\n", "a text file"),
+    ("raw.pkl", None, "a pickle, not torch.save's archive"),
+    ("model.onnx", b"\x08\x07\x12\x07pytorch" + bytes(64), "an ONNX export (relocalize runs one"),
+    ("arr.npy", None, "a numpy array file"),
+    ("empty.pt", b"", "an empty file"),
+])
+def test_a_file_that_is_no_checkpoint_says_what_it_is_without_torchs_advice(tmp_path, name, content, kind):
+    import pickle
+    import warnings
+
+    import numpy as np
+
+    path = tmp_path / name
+    if name == "raw.pkl":
+        path.write_bytes(pickle.dumps({"a": 1}, protocol=4))
+    elif name == "arr.npy":
+        np.save(path, np.zeros(3))
+    else:
+        path.write_bytes(content)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # torch's "Detected pickle protocol 4" UserWarning leaked
+        text = expect(lambda: load_checkpoint(path), str(path), f"not an eventpose checkpoint: {kind}")
+    assert "weights_only" not in text and "PyTorch 2.6" not in text
+
+
+def test_evaluate_on_an_onnx_file_is_one_line(tmp_path, capsys):
+    from eventpose.cli import main
+
+    path = tmp_path / "model.onnx"
+    path.write_bytes(b"\x08\x07\x12\x07pytorch" + bytes(64))
+    assert main(["evaluate", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err == f"eventpose: error: {path}: not an eventpose checkpoint: an ONNX export (relocalize runs one; " \
+                  "evaluate and export take a checkpoint or a run folder)\n"
+
+
+def test_a_damaged_pickle_is_refused_without_torchs_advice(tmp_path):
+    path = tmp_path / "junk.pt"
+    path.write_bytes(b"\x80\x02" + bytes(range(200, 256)) * 4)
+    text = expect(lambda: load_checkpoint(path), str(path), "not an eventpose checkpoint")
+    assert "weights_only" not in text

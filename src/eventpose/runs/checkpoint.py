@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import math
 import os
+import re
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -66,7 +68,9 @@ def load_checkpoint(path: str | os.PathLike, *, map_location: str | torch.device
     if path.exists():  # a run folder's checkpoint; a run's config.toml (or split, metrics) refused
         path = find_checkpoint(path)[1]
     try:
-        state = torch.load(path, map_location=map_location, weights_only=True)
+        with warnings.catch_warnings():  # "Detected pickle protocol 4": about a file that is no checkpoint
+            warnings.filterwarnings("ignore", category=UserWarning, module=r"torch\._weights_only_unpickler")
+            state = torch.load(path, map_location=map_location, weights_only=True)
     except FileNotFoundError:
         raise
     except Exception as err:  # torch raises many types for a bad file; all mean "not a checkpoint"
@@ -74,8 +78,14 @@ def load_checkpoint(path: str | os.PathLike, *, map_location: str | torch.device
         if blocked is not None:
             raise InputError("the file asks to run code when loaded, and is refused (only weights are loaded); "
                              "the blocked global", path=path, value=blocked) from None
-        reason = (str(err).strip().splitlines() or [""])[0][:200]  # torch's messages run to many lines
-        raise InputError(f"not a readable eventpose checkpoint: {err.__class__.__name__}: {reason}", path=path) from None
+        kind = _file_kind(path)
+        if kind is not None:
+            raise InputError(f"not an eventpose checkpoint: {kind}", path=path) from None
+        # torch's messages run to many lines and advise loading unsafely: its own reason only
+        found = re.search(r"WeightsUnpickler error:\s*(\S[^\n]*)", str(err))
+        reason = found.group(1) if found else (str(err).strip().splitlines() or [""])[0]
+        raise InputError(f"not a readable eventpose checkpoint: {err.__class__.__name__}: {reason[:200]}",
+                         path=path) from None
     if isinstance(state, dict) and CONTENT_HASH_KEY in state:
         stored = state.pop(CONTENT_HASH_KEY)
         try:
@@ -134,10 +144,30 @@ def _digest_into(digest, value) -> None:
         digest.update(f"O{type(value).__qualname__};".encode())
 
 
+def _file_kind(path: Path) -> str | None:
+    """What a file that torch could not load is, when it is plainly something else: an ONNX
+    export, a numpy array, a pickle (not torch.save's archive), text, nothing; else None."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(512)
+    except OSError:
+        return None
+    if path.suffix.lower() == ".onnx":
+        return "an ONNX export (relocalize runs one; evaluate and export take a checkpoint or a run folder)"
+    if not head:
+        return "an empty file"
+    if head.startswith(b"\x93NUMPY"):
+        return "a numpy array file"
+    if head.startswith(b"PK\x03\x04"):
+        return None  # an archive, as torch.save writes: torch's reason says what is wrong with it
+    if head[:1] == b"\x80" and head[1:2] in (b"\x02", b"\x03", b"\x04", b"\x05"):
+        return "a pickle, not torch.save's archive (it is not loaded: a pickle can run code)"
+    text = head.decode("utf-8", errors="replace")[:-3]  # the last character may be cut
+    return "a text file" if all(c.isprintable() or c in "\t\r\n" for c in text) and "\ufffd" not in text else None
+
+
 def _blocked_global(err: Exception) -> str | None:
     """The global a weights_only load refused (``posix.system``), when that is why it failed."""
-    import re
-
     found = re.search(r"unsupported GLOBAL ([\w.]+)|Unsupported global: GLOBAL ([\w.]+)", str(err))
     return None if found is None else next(g for g in found.groups() if g)
 
