@@ -244,3 +244,39 @@ def test_a_damaged_pickle_is_refused_without_torchs_advice(tmp_path):
     path.write_bytes(b"\x80\x02" + bytes(range(200, 256)) * 4)
     text = expect(lambda: load_checkpoint(path), str(path), "not an eventpose checkpoint")
     assert "weights_only" not in text
+
+
+ENTRY = {"name": "seq", "path": "/data/seq", "width": 24, "height": 18, "window_s": 0.005, "split_seed": 0,
+         "split": {"kind": "random", "train": [0, 1], "val": [2], "test": [3], "num_windows": 4}}
+
+
+@pytest.mark.parametrize("change,parts", [
+    ({"normalizer": [0.0, 1.0]}, ["normalizer is not a dict", "normalizer: list"]),
+    ({"normalizer": {"position_mean": "abc", "position_std": [1, 1, 1]}}, ["position_mean is not three finite"]),
+    ({"normalizer": {"position_mean": [0, 0, 0], "position_std": [1, 0, 1]}}, ["position_std is not three positive"]),
+    ({"sequences": [{**ENTRY, "width": "24"}]}, ["sequence entry 'seq' has a width", "width: '24'"]),
+    ({"sequences": [{**ENTRY, "window_s": -1.0}]}, ["has a window_s", "window_s: -1.0"]),
+    ({"sequences": [{**ENTRY, "name": 7}]}, ["sequence entry 7 has a name"]),
+    ({"sequences": [{**ENTRY, "split": "random"}]}, ["has a split of the wrong type", "split: 'random'"]),
+    ({"sequences": [{**ENTRY, "split": {**ENTRY["split"], "train": "abc"}}]}, ["a split that is not a kind and train"]),
+    ({"sequences": [{**ENTRY, "split": {**ENTRY["split"], "train": ["a"]}}]}, ["a split it cannot read: ValueError"]),
+    ({"config": "paper"}, ["config is not a table", "config: str"]),
+])
+def test_a_record_of_the_wrong_type_is_one_line_at_load_naming_the_field(tmp_path, change, parts):
+    state = {**tiny_state(), "sequences": [ENTRY], **change}
+    path = save_checkpoint(state, tmp_path / "odd.pt")
+    expect(lambda: load_checkpoint(path), str(path), *parts)
+
+
+def test_evaluate_relocalize_and_export_refuse_a_normalizer_of_the_wrong_type_in_one_line(tmp_path, capsys):
+    from eventpose.cli import main
+
+    path = save_checkpoint({**tiny_state(), "sequences": [ENTRY], "normalizer": "identity"}, tmp_path / "odd.pt")
+    events = tmp_path / "events.txt"
+    events.write_text("24 18\n0.001 1 2 1\n")
+    for argv in (["evaluate", str(path)], ["export", str(path), "--onnx", str(tmp_path / "m.onnx")],
+                 ["relocalize", "--checkpoint", str(path), "--events", str(events), "--out", str(tmp_path / "p.txt")]):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err == f"eventpose: error: {path}: a checkpoint whose normalizer is not a dict of position_mean and " \
+                      "position_std (normalizer: str)\n", argv

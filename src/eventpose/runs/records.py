@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import os
 import re
 from dataclasses import dataclass, field
@@ -231,6 +232,12 @@ def upgrade_checkpoint(d: Any, *, path: str | os.PathLike | None = None) -> dict
     if not isinstance(entries, (list, tuple)) or not all(isinstance(e, dict) and "name" in e for e in entries):
         raise InputError("a checkpoint whose sequences are not a list of entries with a name", path=path,
                          value="sequences")
+    _check_normalizer(d["normalizer"], path)
+    for e in entries:
+        _check_entry(e, path)
+    if not isinstance(d["config"], dict):
+        raise InputError("a checkpoint whose config is not a table of keys", path=path,
+                         value=f"config: {type(d['config']).__name__}")
     rng_states = d.get("rng_states") or ([d["rng_state"]] if d.get("rng_state") is not None else [])
     config = dict(d["config"])
     world_size = int(config.get("world_size", d.get("world_size", 1)))
@@ -249,6 +256,65 @@ def upgrade_checkpoint(d: Any, *, path: str | os.PathLike | None = None) -> dict
             "rng_states": list(rng_states), "cuda_rng_states": [list(s) for s in d.get("cuda_rng_states") or []],
             "best_val": float(d.get("best_val", math.inf)),
             "metrics": dict(d.get("metrics") or {})}
+
+
+def _check_normalizer(normalizer: Any, path) -> None:
+    """InputError naming ``path`` for a normaliser that is not PoseNormalizer.to_dict()'s: a dict
+    of ``position_mean`` and ``position_std``, three finite numbers each (the std's positive),
+    or a hand-made record's ``{"kind": "identity"}``."""
+    if isinstance(normalizer, dict) and set(normalizer) <= {"kind"} and normalizer.get("kind") == "identity":
+        return
+    if not isinstance(normalizer, dict):
+        raise InputError("a checkpoint whose normalizer is not a dict of position_mean and position_std", path=path,
+                         value=f"normalizer: {type(normalizer).__name__}")
+    for key in ("position_mean", "position_std"):
+        value = normalizer.get(key)
+        three = isinstance(value, (list, tuple)) and len(value) == 3 and all(
+            isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v) for v in value)
+        if not three or (key == "position_std" and not all(v > 0 for v in value)):
+            what = "three positive numbers" if key == "position_std" else "three finite numbers"
+            raise InputError(f"a checkpoint whose normalizer's {key} is not {what}", path=path,
+                             value=f"normalizer.{key}: {_short(value)}")
+
+
+#: a sequence entry's fields and the types they hold (None: not recorded)
+_ENTRY_TYPES = {"name": (str,), "path": (str,), "width": (numbers.Integral,), "height": (numbers.Integral,),
+                "window_s": (numbers.Real,), "split_seed": (numbers.Integral,), "split": (dict,),
+                "groundtruth": (str,), "groundtruth_topic": (str,)}
+
+
+def _check_entry(entry: dict, path) -> None:
+    """InputError naming ``path``, the sequence and the field for an entry field of the wrong type
+    (a sensor size or interval that is not a positive number, a split that is not a dict of
+    index lists)."""
+    name = entry.get("name")
+    for key, types in _ENTRY_TYPES.items():
+        value = entry.get(key)
+        if value is None and key != "name":
+            continue
+        bad = not isinstance(value, types) or isinstance(value, bool)
+        if not bad and key in ("width", "height", "window_s"):
+            bad = not (math.isfinite(value) and value > 0)
+        if bad:
+            raise InputError(f"a checkpoint whose sequence entry {_short(name)} has a {key} of the wrong type or value",
+                             path=path, value=f"{key}: {_short(value)}")
+    split = entry.get("split")
+    if split is not None:
+        parts_ok = all(isinstance(split.get(k), (list, tuple, np.ndarray)) for k in ("train", "val", "test"))
+        if not parts_ok or not isinstance(split.get("kind"), str):
+            raise InputError(f"a checkpoint whose sequence entry {_short(name)} has a split that is not a kind "
+                             "and train / val / test index lists", path=path, value="split")
+        try:
+            Split.from_dict(split)
+        except (TypeError, ValueError, KeyError, AttributeError, OverflowError) as err:
+            raise InputError(f"a checkpoint whose sequence entry {_short(name)} has a split it cannot read: "
+                             f"{type(err).__name__}: {err}", path=path, value="split") from None
+
+
+def _short(value: Any) -> str:
+    """A value for a message: its repr, cut to 60 characters."""
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 # ----------------------------------------------------------------------------------- results
