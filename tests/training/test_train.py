@@ -397,3 +397,22 @@ def test_a_start_that_fails_before_its_first_checkpoint_leaves_no_run(tiny_seque
         train(tiny_config("optim.epochs=1"), [tiny_sequence], out, resume=True, progress=False)
     train(tiny_config("optim.epochs=1"), [tiny_sequence], out, progress=False)  # a new run starts
     assert (out / "checkpoints" / "last.pt").exists()
+
+
+@pytest.mark.slow
+def test_resume_on_other_data_than_the_run_trained_on_is_one_line(tiny_sequence, tmp_path, capsys):
+    from conftest import make_sequence
+
+    from eventpose.cli import main
+    from eventpose.io import write_sequence
+
+    train(tiny_config("optim.epochs=1"), [tiny_sequence], tmp_path / "run", progress=False)
+    other = make_sequence(num_poses=81, seed=4)  # another recording: 80 windows, the split indexes 40
+    with pytest.raises(InputError, match=r"has 80 windows; the run's split of .* covers 40: resume with the data"):
+        train(tiny_config("optim.epochs=2"), [other], tmp_path / "run", resume=True, progress=False)
+    with pytest.raises(InputError, match=r"trained on 1 sequence\(s\) .* the data given has 2"):
+        train(tiny_config("optim.epochs=2"), [tiny_sequence, other], tmp_path / "run", resume=True, progress=False)
+    folder = write_sequence(tmp_path / "other", other)
+    assert main(["train", "--data", str(folder), "--out", str(tmp_path / "run"), "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "has 80 windows" in err and str(folder) in err

@@ -409,6 +409,7 @@ def restore_or_start(config: TrainConfig, sequences: list[Sequence], out: Path, 
     if state is not None:
         model.load_state_dict(state.model_state)
         splits = [e.recorded_split(state.path) for e in state.sequences]
+        _check_resumed_data(state, splits, sequences, config, last_path)
         normalizer = PoseNormalizer.from_dict(state.normalizer)
     data = prepare_data(config, sequences, model, splits, normalizer, group, progress=progress)
     if config.sync_batchnorm and group.distributed:
@@ -633,6 +634,25 @@ def _run_epochs(training: Training, sequences: list[Sequence], out: Path, *, pro
         bar.close()
     return {**training.row, "run": str(out), "last": str(last_path), "best": str(best_path),
             "changes": training.changes}
+
+
+def _check_resumed_data(state: Checkpoint, splits: list[Split], sequences: list[Sequence], config: TrainConfig,
+                        last_path: Path) -> None:
+    """InputError when the data a run resumes on is not the data it trained on: another number of
+    sequences, or a sequence whose windows are not those its recorded split indexes (another
+    recording, or the same one cut otherwise)."""
+    recorded = [e.name for e in state.sequences]
+    if len(sequences) != len(recorded):
+        raise InputError(f"the run trained on {len(recorded)} sequence(s) ({', '.join(recorded)}); the data given "
+                         f"has {len(sequences)}: resume with the data it trained on", path=last_path)
+    for seq, entry, split in zip(sequences, state.sequences, splits):
+        num = len(sequence_windows(seq, max_gap_s=config.data.max_gap_s))
+        parts = [np.asarray(p) for p in (split.train, split.val, split.test)]
+        largest = max((int(p.max()) for p in parts if len(p)), default=-1)
+        if (split.num_windows is not None and split.num_windows != num) or largest >= num:
+            covers = split.num_windows if split.num_windows is not None else f"more than {largest}"
+            raise InputError(f"sequence {seq.name!r} has {num} windows; the run's split of {entry.name!r} covers "
+                             f"{covers}: resume with the data it trained on", path=seq.path or seq.name)
 
 
 def _resumed_config(state: Checkpoint, requested: TrainConfig, keys: list[str] | None, last_path: Path):
