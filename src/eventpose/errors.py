@@ -45,7 +45,7 @@ class InputError(ValueError):
             where += ": "
         what = self.message
         if self.value is not None:
-            value = printable(str(self.value))
+            value = printable(str(plain(self.value)))
             if len(value) > MAX_VALUE_CHARS:
                 value = value[: MAX_VALUE_CHARS - 3] + "..."
             what += f" ({value})"
@@ -54,6 +54,25 @@ class InputError(ValueError):
 
 #: the longest value an error message quotes
 MAX_VALUE_CHARS = 120
+
+
+def plain(value: object) -> object:
+    """``value`` with numpy's scalars made Python's, inside tuples, lists and dicts too, so that a
+    message quotes ``0.0218``, not ``np.float64(0.0218)`` (numpy 2's repr, which a container's
+    str uses).
+
+    >>> import numpy as np
+    >>> str(plain((np.float64(0.0218), [np.int64(3)], {"k": np.bool_(True)})))
+    "(0.0218, [3], {'k': True})"
+    """
+    if isinstance(value, (tuple, list)):
+        return type(value)(plain(v) for v in value)
+    if isinstance(value, dict):
+        return {plain(k): plain(v) for k, v in value.items()}
+    item = getattr(value, "item", None)
+    if item is not None and type(value).__module__ == "numpy" and getattr(value, "ndim", None) == 0:
+        return item()
+    return value
 
 
 def printable(text: str) -> str:

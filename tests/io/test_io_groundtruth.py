@@ -134,3 +134,11 @@ def test_train_records_the_file_and_evaluate_reads_it_again(events_only, tmp_pat
     assert main(["train", "--data", str(folder), str(folder), "--groundtruth", str(tum), "--out",
                  str(tmp_path / "r2"), "--epochs", "1", "--no-progress", *TINY]) == 2
     assert "--groundtruth needs one file per --data path (2), got 1" in capsys.readouterr().err
+
+
+def test_the_no_overlap_message_quotes_plain_numbers(events_only):
+    folder, tum, want = events_only
+    shifted = want.poses.__class__(want.poses.t + 1.7e9, want.poses.position, want.poses.quaternion)
+    tum.write_text(_tum_text(shifted))
+    text = expect_input_error(lambda: read_sequence(folder, groundtruth=tum, use_cache=False), "no overlap")
+    assert "np." not in text and f"spans {float(shifted.t[0])!r} to" in text

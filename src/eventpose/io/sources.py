@@ -184,7 +184,7 @@ def pair_groundtruth(seq: Sequence, groundtruth: str | os.PathLike, *, pose_topi
     events = seq.events
     if len(events) and (poses.t[-1] < events.t[0] or poses.t[0] > events.t[-1]):
         clock = "; a bag's poses keep its absolute ROS stamps" if _is_bag(groundtruth) else ""
-        raise InputError(f"the ground truth spans {poses.t[0]!r} to {poses.t[-1]!r} s and the events of {seq.name} "
+        raise InputError(f"the ground truth spans {float(poses.t[0])!r} to {float(poses.t[-1])!r} s and the events of {seq.name} "
                          f"{float(events.t[0])!r} to {float(events.t[-1])!r} s: no overlap (are both in seconds on "
                          f"one clock?{clock})", path=groundtruth)
     if seq.poses is not None:
