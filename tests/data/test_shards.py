@@ -251,3 +251,22 @@ def test_a_worker_that_fails_fails_the_preparation(tmp_path, monkeypatch):
         prepare_shards([(make_sequence(seed=5), sequence_windows(make_sequence(seed=5)))], ShardSpec("counts"),
                        shards_dir=tmp_path, jobs=2)
     assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("content", ["pickle", "cut", "text", "npz"])
+def test_a_file_that_is_no_shard_is_one_line_naming_it_without_numpys_advice(tmp_path, content):
+    from conftest import expect_input_error
+
+    path = tmp_path / "shard.npy"
+    if content == "pickle":  # an .npy of Python objects: numpy would advise allow_pickle=True
+        np.save(path, np.array([{"x": 1}], dtype=object), allow_pickle=True)
+    elif content == "cut":
+        np.save(path, np.zeros((4, 18, 24), np.uint8))
+        path.write_bytes(path.read_bytes()[:40])
+    elif content == "text":
+        path.write_text("0.1 2 3 1\n")
+    else:
+        with open(path, "wb") as f:
+            np.savez(f, a=np.zeros(3))
+    text = expect_input_error(lambda: open_shard(path), str(path), "shard", "delete it: it is prepared again")
+    assert "allow_pickle" not in text

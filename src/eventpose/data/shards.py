@@ -65,6 +65,7 @@ from eventpose.data.representations import (
 )
 from eventpose.data.windows import Windows, select_fraction
 from eventpose.io.cache import ENV_VAR, key_part, source_fingerprint
+from eventpose.errors import InputError, one_line
 from eventpose.progress import progress_bar
 
 log = logging.getLogger(__name__)
@@ -238,8 +239,19 @@ def open_shard(path: str | os.PathLike, num_windows: int | None = None, *, spec:
                shape: tuple[int, int] | None = None) -> np.ndarray:
     """The shard at ``path``, memory-mapped read-only: (K, H, W) uint8 codes or (K, C, H, W)
     float32. ``num_windows``: the K it must have; ``spec`` and the sensor ``shape`` (height,
-    width): the rows and dtype it must have (a ValueError naming the file otherwise)."""
-    store = np.load(path, mmap_mode="r", allow_pickle=False)
+    width): the rows and dtype it must have (an InputError naming the file otherwise, and for a
+    file that is no shard: not an .npy, cut short, or Python objects, which are never loaded)."""
+    try:
+        store = np.load(path, mmap_mode="r", allow_pickle=False)
+    except FileNotFoundError:
+        raise
+    except (ValueError, OSError, EOFError) as err:
+        reason = ("it holds Python objects (a pickle), which a shard never does and which are not loaded"
+                  if "allow_pickle" in str(err) else one_line(err))  # not numpy's advice to load it unsafely
+        raise InputError(f"not a readable shard: {reason} (delete it: it is prepared again)", path=path) from None
+    if not isinstance(store, np.ndarray):
+        raise InputError("not a shard: an .npz archive, not one .npy array (delete it: it is prepared again)",
+                         path=path)
     expected = [num_windows if num_windows is not None else len(store)]
     if spec is not None and shape is not None:
         expected += spec.row_shape(shape)
@@ -247,7 +259,8 @@ def open_shard(path: str | os.PathLike, num_windows: int | None = None, *, spec:
         expected += store.shape[1:]
     if tuple(store.shape) != tuple(expected) or (spec is not None and store.dtype != spec.dtype):
         want = f"{tuple(expected)} {spec.dtype if spec is not None else store.dtype}"
-        raise ValueError(f"{path} holds {store.dtype} {tuple(store.shape)}, not the {want} of these windows")
+        raise InputError(f"the shard holds {store.dtype} {tuple(store.shape)}, not the {want} of these windows "
+                         "(delete it: it is prepared again)", path=path)
     return store
 
 
