@@ -274,7 +274,7 @@ def test_evaluate_relocalize_and_export_refuse_a_normalizer_of_the_wrong_type_in
     path = save_checkpoint({**tiny_state(), "sequences": [ENTRY], "normalizer": "identity"}, tmp_path / "odd.pt")
     events = tmp_path / "events.txt"
     events.write_text("24 18\n0.001 1 2 1\n")
-    for argv in (["evaluate", str(path)], ["export", str(path), "--onnx", str(tmp_path / "m.onnx")],
+    for argv in (["evaluate", str(path)], ["export", str(path), "--out", str(tmp_path / "m.onnx")],
                  ["relocalize", "--checkpoint", str(path), "--events", str(events), "--out", str(tmp_path / "p.txt")]):
         assert main(argv) == 2, argv
         err = capsys.readouterr().err
