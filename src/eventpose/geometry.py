@@ -225,7 +225,7 @@ def _nearest_by_leaves(reference: np.ndarray, queries: np.ndarray, max_elements:
     # leaves padded to one size with their first (lowest) index: a pad repeats a real distance
     padded = np.stack([np.pad(leaf, (0, NEAREST_LEAF_SIZE - len(leaf)), mode="edge") for leaf in ref_leaves])
     padded_poses = reference[padded]  # (leaves, size, 7)
-    step = max(1, max_elements // NEAREST_LEAF_SIZE)
+    step = max(1, max_elements // (8 * NEAREST_LEAF_SIZE))  # rows of a chunk: each pair gathers a pose of 8 floats
     index = np.empty(len(queries), dtype=np.int64)
     for leaf in _leaves(query_points, NEAREST_QUERY_LEAF_SIZE):
         chunk, points = queries[leaf], query_points[leaf]
