@@ -803,6 +803,11 @@ class _Parser(argparse.ArgumentParser):
         match = re.fullmatch(r"argument (\S+?)(?:/\S+)?: (must .*)", message, flags=re.S)
         if match:  # a bad value is bad input: one line, as every other (no usage to scroll past)
             self.exit(2, printable(f"eventpose: error: {match.group(1)} {match.group(2)}") + "\n")
+        match = re.fullmatch(r"argument (\S+?)(?:/\S+)?: invalid choice: (.*) \(choose from (.*)\)", message, flags=re.S)
+        if match:  # a name outside its set, likewise
+            choices = match.group(3).replace("'", "")
+            self.exit(2, printable(f"eventpose: error: {match.group(1)} must be one of {choices}, got "
+                                   f"{match.group(2)}") + "\n")
         super().error(message)
 
 

@@ -382,7 +382,7 @@ def test_reduce_plan_errors():
     assert all(len(b.seeds) == 1 for b in reduced.budgets.values())
     novel = acc.reduce_plan(acc.FULL, models=("pep-compact",), splits=("novel",))
     assert novel.experiments() == [("novel", s) for s in acc.FULL.novel_sequences] and "reduced" in novel.name
-    assert novel.budgets["pep-compact"].point_draws == 4 and "mean of 4 draws" in novel.describe()
+    assert novel.budgets["pep-compact"].novel_epochs == 4 and "points-novel.toml for 4 epochs" in novel.describe()
     with pytest.raises(ValueError, match="splits are random and novel"):
         acc.reduce_plan(acc.FULL, splits=("test",))
 
