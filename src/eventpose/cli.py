@@ -620,6 +620,10 @@ def add_convert(sub) -> None:
     p.add_argument("--compression", choices=("lzf", "gzip", "none"), default="lzf",
                    help="HDF5 only: lzf (default: fast, about a third of none's size), gzip (a little smaller, "
                         "slower) or none (largest, fastest to read)")
+    p.add_argument("--time-unit", choices=("us", "exact"), default="us",
+                   help="HDF5 only: us (default: whole microseconds, DSEC's unit, which its readers assume; finer "
+                        "times are rounded) or exact (the times back exactly: microseconds, nanoseconds or float "
+                        "seconds, as the units attribute says)")
     _add_force_option(p, "replace --out when it exists (a folder: whole)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_reader_options(p)
@@ -635,6 +639,7 @@ def run_convert(args) -> int:
     t_start = time.perf_counter()
     result = convert(args.source, args.out, sensor_size=tuple(args.sensor_size) if args.sensor_size else None,
                      sort=args.sort, use_cache=not args.no_cache, compression=args.compression,
+                     time_unit=args.time_unit,
                      progress=not args.no_progress and sys.stderr.isatty(), groundtruth=args.groundtruth,
                      groundtruth_topic=_groundtruth_topic(args), force=args.force)
     poses = f", {result.num_poses} poses" if result.num_poses else ""

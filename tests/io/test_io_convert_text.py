@@ -85,11 +85,11 @@ def test_ros2_bag_round_trips(tmp_path):
 
 def test_times_finer_than_a_nanosecond_are_refused_not_rounded(tmp_path, capsys):
     events = EventArray.from_columns(np.array([0.1, 0.2 + 1e-12, 0.3]), [1, 2, 3], [1, 1, 1], [0, 1, 1])
-    path = write_hdf5_events(tmp_path / "fine.h5", events, (8, 8))
+    path = write_hdf5_events(tmp_path / "fine.h5", events, (8, 8), time_unit="exact")
     expect(lambda: convert(path, tmp_path / "out"), str(path), "event 1 has a time that 9 decimals do not give back",
-           "--out FILE.h5", repr(0.2 + 1e-12))
+           "--out FILE.h5 --time-unit exact", repr(0.2 + 1e-12))
     assert not (tmp_path / "out" / "events.txt").exists()
-    convert(path, tmp_path / "fine2.h5")  # HDF5 keeps them
+    convert(path, tmp_path / "fine2.h5", time_unit="exact")  # HDF5 keeps them
     np.testing.assert_array_equal(read_sequence(tmp_path / "fine2.h5", require_groundtruth=False).events.t, events.t)
 
 

@@ -270,7 +270,7 @@ def test_write_chooses_an_exact_time_unit(tmp_path):
     for per_second, unit in ((1_000_000, "us"), (1_000_000_000, "ns")):
         t = rec.seconds(per_second, 5 * per_second)  # from 5 s on
         events = EventArray.from_columns(t, rec.x, rec.y, rec.p01)
-        path = write_hdf5_events(tmp_path / f"{unit}.h5", events, (240, 180))
+        path = write_hdf5_events(tmp_path / f"{unit}.h5", events, (240, 180), time_unit="exact")
         with h5py.File(path) as f:
             assert f["events/t"].attrs["units"] == unit and f["events/t"].dtype == np.int64
             assert f["t_offset"][()] == 5 * per_second and f["events/t"][0] == 0
@@ -282,12 +282,35 @@ def test_write_chooses_an_exact_time_unit(tmp_path):
     # times off the nanosecond grid: float64 seconds, still exact
     odd = EventArray.from_columns(np.sort(np.random.default_rng(0).uniform(0, 1, 100)), np.zeros(100), np.zeros(100),
                                   np.ones(100))
-    path = write_hdf5_events(tmp_path / "s.h5", odd, (240, 180), compression="none")
+    path = write_hdf5_events(tmp_path / "s.h5", odd, (240, 180), compression="none", time_unit="exact")
     with h5py.File(path) as f:
         assert f["events/t"].attrs["units"] == "s" and "ms_to_idx" not in f
     np.testing.assert_array_equal(read_hdf5_events(path)[0].t, odd.t)
     with pytest.raises(ValueError, match="do not fit the 10 x 10 sensor"):
         write_hdf5_events(tmp_path / "x.h5", EventArray.from_columns([0.0], [10], [0], [1]), (10, 10))
+
+
+def test_the_default_is_dses_whole_microseconds(tmp_path, capsys):
+    """DSEC's readers assume microseconds and ignore the units attribute: by default times finer
+    than a microsecond are rounded to the nearest, and a recording's whole microseconds are kept."""
+    rec = Recording(n=2000)
+    t = rec.seconds(1_000_000_000, 5 * 1_000_000_000)  # whole nanoseconds from 5 s on
+    events = EventArray.from_columns(t, rec.x, rec.y, rec.p01)
+    path = write_hdf5_events(tmp_path / "dsec.h5", events, (240, 180))
+    with h5py.File(path) as f:
+        assert f["events/t"].attrs["units"] == "us" and f["t_offset"][()] == 5_000_000
+        np.testing.assert_array_equal(f["events/t"][:] + f["t_offset"][()], np.rint(t * 1e6).astype(np.int64))
+    np.testing.assert_allclose(read_hdf5_events(path)[0].t, t, atol=0.5e-6, rtol=0)
+    whole = EventArray.from_columns(rec.seconds(1_000_000, 0), rec.x, rec.y, rec.p01)
+    np.testing.assert_array_equal(read_hdf5_events(write_hdf5_events(tmp_path / "us.h5", whole, (240, 180)))[0].t,
+                                  whole.t)
+    with pytest.raises(ValueError, match="time_unit must be one of us, exact"):
+        write_hdf5_events(tmp_path / "x.h5", whole, (240, 180), time_unit="fortnights")
+    folder = write_sequence(tmp_path / "tiny", ns_sequence(), write_header=True)
+    assert main(["convert", str(folder / "events.txt"), "--out", str(tmp_path / "c.h5")]) == 0
+    assert "t in us" in capsys.readouterr().out
+    assert main(["convert", str(folder), "--out", str(tmp_path / "txt"), "--time-unit", "exact"]) == 2
+    assert "--time-unit applies to HDF5 output" in capsys.readouterr().err
 
 
 def test_convert_round_trip(tmp_path, capsys):
@@ -296,14 +319,15 @@ def test_convert_round_trip(tmp_path, capsys):
     txt_events, size = read_events(folder / "events.txt")
     for compression in ("lzf", "gzip", "none"):
         out = tmp_path / f"{compression}.h5"
-        assert main(["convert", str(folder / "events.txt"), "--out", str(out), "--compression", compression]) == 0
+        assert main(["convert", str(folder / "events.txt"), "--out", str(out), "--compression", compression,
+                     "--time-unit", "exact"]) == 0
         assert f"wrote 2000 events (24 x 18, t in ns) to {out}" in capsys.readouterr().out
         events, got_size = read_events(out)
         assert got_size == size == (24, 18)
         for name in "txyp":
             np.testing.assert_array_equal(getattr(events, name), getattr(txt_events, name))
     # a whole sequence: its ground truth and calibration come along
-    assert main(["convert", str(folder), "--out", str(tmp_path / "seq.h5")]) == 0
+    assert main(["convert", str(folder), "--out", str(tmp_path / "seq.h5"), "--time-unit", "exact"]) == 0
     assert "41 poses" in capsys.readouterr().out
     back = read_sequence(tmp_path / "seq.h5")
     want = read_sequence(folder, use_cache=False)

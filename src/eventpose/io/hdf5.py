@@ -115,6 +115,8 @@ M3ED_SENSOR_SIZE = (1280, 720)
 M3ED_CALIBRATION = "calib"
 #: M3ED's ground truth: C0 -> Cn transforms (M, 4, 4) and their times (M,) in microseconds
 M3ED_POSES = ("Cn_T_C0", "ts")
+#: how :func:`write_hdf5_events` stores times: "us" (DSEC's whole microseconds, rounded) or "exact"
+WRITE_TIME_UNITS = ("us", "exact")
 #: the attribute of an (N, 4) table that names its columns' order
 TABLE_COLUMNS_ATTRIBUTE = "columns"
 #: the names each column may have
@@ -305,13 +307,17 @@ def write_hdf5_events(
     calibration: Calibration | None = None,
     compression: str = DEFAULT_COMPRESSION,
     progress: bool = False,
+    time_unit: str = "us",
 ) -> Path:
     """Write ``events`` into an HDF5 file in DSEC's layout, atomically (temporary file + rename):
 
-    - ``events/t`` int64 from ``t_offset`` (int64, root), in whole microseconds (DSEC's unit) when
-      every time is one, else in nanoseconds when every time is one, else ``events/t`` is float64
-      seconds; its ``units`` attribute (``us``, ``ns``, ``s``) says which. So reading the file
-      gives back exactly the same float64 times.
+    - ``events/t`` int64 from ``t_offset`` (int64, root). With ``time_unit`` "us" (the default)
+      in whole microseconds, DSEC's unit, which its readers assume (they ignore ``units``): times
+      finer than a microsecond are rounded to the nearest (a recording's are whole microseconds
+      already; a simulation's are not). With "exact": whole microseconds when every time is one,
+      else nanoseconds when every time is one, else ``events/t`` is float64 seconds, so reading
+      the file gives back exactly the same float64 times. The ``units`` attribute (``us``,
+      ``ns``, ``s``) says which.
     - ``events/x``, ``events/y`` uint16, ``events/p`` uint8 0/1;
     - ``ms_to_idx`` uint64 (integer times): entry k is the index of the first event at or after
       k ms from ``t_offset``, as DSEC has it;
@@ -332,7 +338,14 @@ def write_hdf5_events(
     x_max, y_max = (int(events.x.max()), int(events.y.max())) if n else (0, 0)
     if x_max >= width or y_max >= height:
         raise InputError(f"events up to pixel ({x_max}, {y_max}) do not fit the {width} x {height} sensor")
+    if time_unit not in WRITE_TIME_UNITS:
+        raise ValueError(f"time_unit must be one of {', '.join(WRITE_TIME_UNITS)}, got {time_unit!r}")
     per_second, offset = _time_encoding(events.t)
+    if time_unit == "us" and per_second != 1_000_000:
+        if n and not max(-float(events.t.min()), float(events.t.max())) * 1e6 < 2.0 ** 53:
+            raise InputError(f"event times up to {max(-float(events.t.min()), float(events.t.max())):.6g} s do not fit "
+                             "whole microseconds in an int64 exactly; use time_unit 'exact' (--time-unit exact)")
+        per_second, offset = 1_000_000, int(_to_ticks(events.t[:1], 1_000_000)[0]) if n else 0
     unit = _UNIT_NAMES[per_second or 1]
     filters = {"lzf": {"compression": "lzf", "shuffle": True},
                "gzip": {"compression": "gzip", "compression_opts": 1, "shuffle": True},

@@ -358,9 +358,11 @@ def convert_to_hdf5(
     groundtruth: str | os.PathLike | None = None,
     groundtruth_topic: str | None = None,
     force: bool = False,
+    time_unit: str = "us",
 ) -> Conversion:
     """Write the events of ``source`` into the HDF5 file ``out``
-    (:func:`eventpose.io.hdf5.write_hdf5_events`).
+    (:func:`eventpose.io.hdf5.write_hdf5_events`; ``time_unit`` "us", DSEC's whole microseconds, or
+    "exact").
 
     ``source`` is a sequence (a folder, a .zip, a ROS .bag or an HDF5 file, read by
     :func:`read_sequence` without requiring ground truth; its poses and calibration are written
@@ -377,7 +379,8 @@ def convert_to_hdf5(
     seq = read_event_source(source, sensor_size=sensor_size, sort=sort, use_cache=use_cache, progress=progress,
                             groundtruth=groundtruth, groundtruth_topic=groundtruth_topic)
     path = hdf5.write_hdf5_events(out, seq.events, (seq.width, seq.height), poses=seq.poses,
-                                  calibration=seq.calibration, compression=compression, progress=progress)
+                                  calibration=seq.calibration, compression=compression, progress=progress,
+                                  time_unit=time_unit)
     return Conversion(path, len(seq.events), 0 if seq.poses is None else len(seq.poses), seq.width, seq.height,
                       hdf5.events_time_unit(path), os.path.getsize(path))
 
@@ -394,6 +397,8 @@ def convert(source: str | os.PathLike, out: str | os.PathLike, **options) -> Con
         return convert_to_hdf5(source, out, **options)
     if options.pop("compression", hdf5.DEFAULT_COMPRESSION) != hdf5.DEFAULT_COMPRESSION:
         raise InputError("--compression applies to HDF5 output (an .h5 file) only", path=out)
+    if options.pop("time_unit", "us") != "us":
+        raise InputError("--time-unit applies to HDF5 output (an .h5 file) only", path=out)
     return convert_to_text(source, out, **options)
 
 
@@ -485,7 +490,7 @@ def _check_text_exact(t, source, what: str, chunk: int = 1 << 22) -> None:
         if bad.any():
             j = start + int(np.flatnonzero(bad)[0])
             raise InputError(f"{what} {j} has a time that {TEXT_TIME_DECIMALS} decimals do not give back exactly "
-                             "(finer than a nanosecond): convert to HDF5 (--out FILE.h5), which keeps it",
+                             "(finer than a nanosecond): convert to HDF5 (--out FILE.h5 --time-unit exact), which keeps it",
                              path=source, value=repr(float(t[j])))
 
 
