@@ -543,9 +543,12 @@ def _cost(plan: AccuracyPlan, task) -> float:
     return config.optim.epochs * (0.63 / config.data.train_stride) * SLOWNESS.get(model, 1.0)
 
 
-#: relative time per training window, for ordering the work of parallel workers (from the training speed rows)
-SLOWNESS = {"splstm-compact": 1.0, "posenet-compact": 1.0, "pep-compact": 2.0, "pep-tiny": 1.0, "posenet": 25.0,
-            "bayesian-posenet": 25.0, "splstm-vgg16": 300.0}
+#: relative time per epoch and training window, for ordering the work of parallel workers and the
+#: time left: measured in the full plan of 2026-12-21 (novel split, seconds per unit of cost:
+#: splstm-compact 52, pep-compact 60, posenet 220: a thinned VGG16 run's time goes to validating
+#: its unthinned validation part, which the cost does not count, hence 100 rather than 25)
+SLOWNESS = {"splstm-compact": 1.0, "posenet-compact": 1.0, "pep-compact": 2.3, "pep-tiny": 1.0, "posenet": 100.0,
+            "bayesian-posenet": 100.0, "splstm-vgg16": 300.0}
 
 
 def _floors_record(plan: AccuracyPlan, out: Path, results: Path, split: str, name: str, suite: str, seq) -> dict:
