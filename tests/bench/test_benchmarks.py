@@ -323,7 +323,7 @@ def test_accuracy_floors_once_per_split_on_the_models_windows(tmp_path):
     summary = acc.run_accuracy(plan, tmp_path)
     (floors,) = summary["sanity"]  # one (split, sequence), not one per seed
     one, two = summary["runs"]
-    assert (one["seed"], two["seed"]) == (0, 1) and one["split_seed"] == two["split_seed"] == 0
+    assert (one["seed"], two["seed"]) == (0, 1) and one["config"]["split_seed"] == two["config"]["split_seed"] == 0
     assert one["train"] == two["train"] == floors["train"] and one["test"] == two["test"] == floors["test"]
     config = acc._config(plan, "splstm-compact", plan.budgets["splstm-compact"], 0, "novel")
     assert config.data.validation == "matched"
@@ -589,7 +589,8 @@ def test_accuracy_novel_recipe_and_floors_on_the_union(tmp_path):
     assert (ours["epochs"], stride["splstm-compact"]) == (recipe.optim.epochs, recipe.data.train_stride)
     assert stride["posenet-compact"] == plan.train_stride and ablation["num_train"] < ours["num_train"]
     assert set(from_ranges(ablation["train"])) <= set(from_ranges(ours["train"])) and floors["train"] == ours["train"]
-    assert len(ours["val_scores"]) == recipe.optim.epochs and ours["late_gain"] == acc.late_gain(ours["val_scores"])
+    assert len(ours["val_scores"]) == recipe.optim.epochs  # stored to 5 digits, its late gain from the full ones
+    assert ours["late_gain"] == pytest.approx(acc.late_gain(ours["val_scores"]), abs=1e-3)
     tables = acc.accuracy_tables(summary, plan)
     for needed in ("the union of their windows", "a model with a coarser stride trained on a subset",
                    "convergence, splstm-compact:", "convergence, posenet-compact: not measured", "configs/novel.toml"):
