@@ -368,7 +368,7 @@ def _floors(plan: AccuracyPlan, seq, windows, split_kind: str, suite: str) -> di
     from benchmarks.evidence import ranges, round_list
     from eventpose.data.splits import solvability
     from eventpose.data.windows import window_labels
-    from eventpose.evaluation.floors import sequence_floor_errors
+    from eventpose.evaluation.floors import oracle_to_mean, sequence_floor_errors
     from eventpose.evaluation.metrics import summarize_errors
     from eventpose.training.train import run_split
 
@@ -390,16 +390,10 @@ def _floors(plan: AccuracyPlan, seq, windows, split_kind: str, suite: str) -> di
     parts = {"test": splits[0].test, "validation": splits[0].val}
     ratios = {f"{part}_{key}": value for part, index in parts.items() if len(index)
               for key, value in zip(RATIO_KEYS, solvability(labels[train], labels[index]))}
-    return {**out, **oracle_to_mean_of(scored[1.0]), **ratios, "validation": splits[0].validation,
+    return {**out, **oracle_to_mean(scored[1.0]), **ratios, "validation": splits[0].validation,
             "split_seed": plan.split_seed, "train_stride": min(strides),
             "max_train_images": None if None in caps else max(caps), "max_test_windows": plan.max_test_windows,
             "num_train": int(len(train)), "train": ranges(train), "test": test.tolist()}
-
-
-def oracle_to_mean_of(figures: dict) -> dict:
-    from eventpose.evaluation.floors import oracle_to_mean
-
-    return oracle_to_mean(figures)
 
 
 def _scored_test(plan: AccuracyPlan, test) -> list[int]:

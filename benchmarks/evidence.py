@@ -19,6 +19,7 @@
 from __future__ import annotations
 
 import ast
+import functools
 import hashlib
 import json
 import os
@@ -57,7 +58,15 @@ def _strip_docstrings(tree: ast.AST) -> ast.AST:
 
 
 def source_digest(path: str | os.PathLike) -> str:
-    """A digest of one module: its syntax tree without docstrings (a .py file), else its bytes."""
+    """A digest of one module: its syntax tree without docstrings (a .py file), else its bytes;
+    parsed once per version of the file in a process (every record's reuse check asks again)."""
+    path = Path(path)
+    stat = path.stat()
+    return _digest(str(path), stat.st_mtime_ns, stat.st_size)
+
+
+@functools.lru_cache(maxsize=1024)
+def _digest(path: str, mtime_ns: int, size: int) -> str:
     path = Path(path)
     data = path.read_bytes()
     if path.suffix == ".py":
