@@ -117,6 +117,7 @@ def add_simulate(sub) -> None:
     p.add_argument("--rate", type=_positive_float, default=200.0, metavar="HZ", help="ground-truth rate in Hz (default 200)")
     p.add_argument("--frames", type=_positive_float, default=None, metavar="HZ",
                    help="also write intensity frames at HZ (images.txt + images/)")
+    _add_mocap_options(p)
     _add_force_option(p, "replace OUT whole when it holds anything (a recording, an earlier simulation)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -125,7 +126,8 @@ def run_simulate(args) -> int:
     from eventpose.simulate import write_simulated_sequence
 
     out = write_simulated_sequence(args.out, args.scene, args.motion, args.duration, args.seed, args.rate,
-                                   frames_hz=args.frames, progress=_progress(args), force=args.force)
+                                   frames_hz=args.frames, progress=_progress(args), force=args.force,
+                                   mocap=_mocap_model(args))
     print(f"wrote {args.scene}/{args.motion}, {args.duration:g} s: {out}")
     return 0
 
@@ -139,6 +141,7 @@ def add_simulate_suite(sub) -> None:
     _add_seed_option(p)
     p.add_argument("--jobs", type=_positive_int, default=1, metavar="N",
                    help="sequences simulated at once in worker processes (default 1)")
+    _add_mocap_options(p)
     _add_force_option(p, "replace each OUT/NAME whole when it holds anything (an earlier suite)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -147,9 +150,58 @@ def run_simulate_suite(args) -> int:
     from eventpose.simulate import simulate_suite
 
     for folder in simulate_suite(args.out, args.duration, args.seed, progress=_progress(args),
-                                 jobs=args.jobs, force=args.force):
+                                 jobs=args.jobs, force=args.force, mocap=_mocap_model(args)):
         print(f"wrote {folder}")
     return 0
+
+
+#: the mocap model's bounds and defaults (eventpose.simulate.mocap.MocapModel; a test holds them
+#: equal), named here so that --help and the parsing need not import the simulator
+POSE_NOISE_MM_MAX, POSE_NOISE_DEG_MAX, POSE_OFFSET_MS_MAX, POSE_DROP_MAX = 100.0, 10.0, 1000.0, 0.5
+POSE_NOISE_MM_DEFAULT, POSE_NOISE_DEG_DEFAULT, POSE_OFFSET_MS_DEFAULT, POSE_DROP_DEFAULT = 1.0, 0.1, 3.0, 0.002
+#: each mocap option: its flag, its namespace name, the model's setting and the factor from the option's unit
+MOCAP_OPTIONS = (("--pose-noise-mm", "pose_noise_mm", "position_noise_m", 1e-3),
+                 ("--pose-noise-deg", "pose_noise_deg", "orientation_noise_deg", 1.0),
+                 ("--pose-offset-ms", "pose_offset_ms", "time_offset_s", 1e-3),
+                 ("--pose-drop", "pose_drop", "drop_rate", 1.0))
+
+
+def _add_mocap_options(p) -> None:
+    """The ground truth's motion-capture model (eventpose.simulate.mocap): each setting, or none."""
+    g = p.add_argument_group("ground truth like a motion capture (eventpose.simulate.mocap; each option not given "
+                             "keeps the model's default)")
+    g.add_argument("--pose-noise-mm", type=_float_between(0.0, POSE_NOISE_MM_MAX, low_open=False,
+                                                          what=f"a number of mm from 0 to {POSE_NOISE_MM_MAX:g}"),
+                   metavar="MM", help=f"position noise, std per axis (default {POSE_NOISE_MM_DEFAULT:g})")
+    g.add_argument("--pose-noise-deg", type=_float_between(0.0, POSE_NOISE_DEG_MAX, low_open=False,
+                                                           what=f"a number of degrees from 0 to {POSE_NOISE_DEG_MAX:g}"),
+                   metavar="DEG", help=f"orientation noise, std per axis of a rotation vector "
+                                       f"(default {POSE_NOISE_DEG_DEFAULT:g})")
+    g.add_argument("--pose-offset-ms", type=_float_between(-POSE_OFFSET_MS_MAX, POSE_OFFSET_MS_MAX, low_open=False,
+                                                           what=f"a number of ms from -{POSE_OFFSET_MS_MAX:g} to "
+                                                                f"{POSE_OFFSET_MS_MAX:g}"),
+                   metavar="MS", help=f"the poses' stamps shifted by MS, a mocap/camera clock offset "
+                                      f"(default {POSE_OFFSET_MS_DEFAULT:g})")
+    g.add_argument("--pose-drop", type=_float_between(0.0, POSE_DROP_MAX, low_open=False,
+                                                      what=f"a fraction from 0 to {POSE_DROP_MAX:g}"),
+                   metavar="F", help=f"share of poses dropped, never the first, the last or two in a row "
+                                     f"(default {POSE_DROP_DEFAULT:g})")
+    g.add_argument("--exact-groundtruth", action="store_true",
+                   help="the exact poses at exact stamps instead (no noise, offset or drops)")
+
+
+def _mocap_model(args):
+    """The MocapModel the mocap options ask for (None: --exact-groundtruth)."""
+    from eventpose.simulate.mocap import MocapModel
+
+    given = {setting: getattr(args, dest) * scale for _, dest, setting, scale in MOCAP_OPTIONS
+             if getattr(args, dest) is not None}
+    if args.exact_groundtruth:
+        if given:
+            flags = [flag for flag, dest, _, _ in MOCAP_OPTIONS if getattr(args, dest) is not None]
+            raise InputError("--exact-groundtruth takes no mocap settings", value=" ".join(flags))
+        return None
+    return MocapModel(**given)
 
 
 def add_demo(sub) -> None:

@@ -37,7 +37,9 @@ def test_sequence_contents(small_seq):
     seq = small_seq
     assert seq.name == "shapes_6dof" and seq.shape == (36, 48)
     assert seq.calibration == default_calibration(48, 36)
-    np.testing.assert_allclose(seq.poses.t, np.arange(41) / 200.0)
+    # the default mocap model's ground truth: 200 Hz stamps 3 ms late, a pose dropped now and then
+    assert np.all(np.isin(np.round(seq.poses.t - 0.003, 9), np.round(np.arange(41) / 200.0, 9)))
+    assert len(seq.poses) >= 39 and seq.poses.t[0] == 0.003
     ev = seq.events
     assert len(ev) > 1000
     assert np.all(np.diff(ev.t) >= 0) and ev.t[0] > 0 and ev.t[-1] <= 0.2
@@ -67,7 +69,7 @@ def test_determinism_by_seed(small_seq):
 
 @pytest.mark.slow
 def test_rate_option():
-    seq = simulate_sequence("poster", "translation", 0.1, seed=0, rate_hz=50.0, **SMALL)
+    seq = simulate_sequence("poster", "translation", 0.1, seed=0, rate_hz=50.0, mocap=None, **SMALL)
     np.testing.assert_allclose(seq.poses.t, np.arange(6) / 50.0)
 
 

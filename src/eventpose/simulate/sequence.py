@@ -18,6 +18,7 @@ from eventpose.simulate.esim import (
     sample_contrast_thresholds,
     simulate_events,
 )
+from eventpose.simulate.mocap import MocapModel, apply_mocap
 from eventpose.simulate.render import SceneRenderer
 from eventpose.simulate.scene import SCENES, Scene, build_scene
 from eventpose.simulate.trajectory import MOTIONS, Trajectory, make_trajectory
@@ -52,9 +53,10 @@ def default_calibration(width: int = DEFAULT_WIDTH, height: int = DEFAULT_HEIGHT
 
 
 def simulation_streams(seed: int, scene_seed: int | None = None) -> dict[str, np.random.Generator]:
-    """Independent generators per part ("scene", "trajectory", "thresholds", "noise") of the
-    simulation with ``seed`` (textures from ``scene_seed``, default ``seed``), so e.g. a longer
-    duration keeps the same textures, and the trajectory can be drawn without rendering."""
+    """Independent generators per part ("scene", "trajectory", "thresholds", "noise", "mocap") of
+    the simulation with ``seed`` (textures from ``scene_seed``, default ``seed``), so e.g. a longer
+    duration keeps the same textures, the trajectory can be drawn without rendering, and the
+    ground truth's mocap errors (:mod:`eventpose.simulate.mocap`) leave the events as they are."""
     scene_seq = np.random.SeedSequence([seed if scene_seed is None else scene_seed, 0])
     trajectory_seq, threshold_seq, noise_seq = np.random.SeedSequence([seed, 1]).spawn(3)
     return {
@@ -62,6 +64,8 @@ def simulation_streams(seed: int, scene_seed: int | None = None) -> dict[str, np
         "trajectory": np.random.default_rng(trajectory_seq),
         "thresholds": np.random.default_rng(threshold_seq),
         "noise": np.random.default_rng(noise_seq),
+        # its own root, so that no other stream moves with it (nor it with them)
+        "mocap": np.random.default_rng(np.random.SeedSequence([seed, zlib.crc32(b"mocap")])),
     }
 
 
@@ -85,17 +89,20 @@ def simulate_sequence(scene: str, motion: str, duration_s: float, seed: int, rat
                       width: int = DEFAULT_WIDTH, height: int = DEFAULT_HEIGHT,
                       calibration: Calibration | None = None, config: EventSimulatorConfig | None = None,
                       scene_seed: int | None = None, name: str | None = None,
-                      progress: bool = False) -> Sequence:
+                      mocap: MocapModel | None = MocapModel(), progress: bool = False) -> Sequence:
     """Simulate ``duration_s`` s of scene ``scene`` (see :data:`eventpose.simulate.SCENES`) seen
     along a ``motion`` trajectory (see :data:`eventpose.simulate.MOTIONS`).
 
     Returns a :class:`~eventpose.types.Sequence`: events in (0, duration_s] s, ground truth at
-    ``rate_hz`` (camera poses in the world from t = 0), ``calibration`` (default
-    :func:`default_calibration`), sensor ``width`` x ``height``. Deterministic for a given
+    ``rate_hz`` (camera poses in the world from t = 0) as the motion capture ``mocap`` records
+    them (default :class:`~eventpose.simulate.mocap.MocapModel`'s: noise, a clock offset, dropped
+    poses; None or ``MocapModel.exact()``: the exact poses at k / ``rate_hz``), ``calibration``
+    (default :func:`default_calibration`), sensor ``width`` x ``height``. Deterministic for a given
     ``seed``; ``scene_seed`` (default ``seed``) draws the textures alone, so sequences of one scene
-    can share it. ``progress`` shows a tqdm bar on stderr.
+    can share it; ``mocap`` draws from a stream of its own, so the events do not depend on it.
+    ``progress`` shows a tqdm bar on stderr.
 
-    >>> seq = simulate_sequence("shapes", "6dof", 0.01, seed=0, width=48, height=36)
+    >>> seq = simulate_sequence("shapes", "6dof", 0.01, seed=0, width=48, height=36, mocap=None)
     >>> seq.shape, float(seq.poses.t[-1])
     ((36, 48), 0.01)
     """
@@ -107,7 +114,7 @@ def simulate_sequence(scene: str, motion: str, duration_s: float, seed: int, rat
     config = config if config is not None else EventSimulatorConfig()
     events = simulate_scene_events(world, trajectory, calibration, width, height, config,
                                    streams["thresholds"], streams["noise"], progress=progress)
-    poses = trajectory.poses(ground_truth_times(duration_s, rate_hz))
+    poses = apply_mocap(trajectory.poses(ground_truth_times(duration_s, rate_hz)), mocap, streams["mocap"])
     return Sequence(name or f"{scene}_{motion}", events, poses, calibration, width, height)
 
 
@@ -134,7 +141,8 @@ def write_simulated_sequence(out: str | os.PathLike, scene: str, motion: str, du
     """:func:`simulate_sequence`, written to folder ``out`` (events.txt, groundtruth.txt,
     calib.txt, via :func:`eventpose.io.write_sequence`); with ``frames_hz`` also intensity frames
     like the DAVIS's APS (images.txt ``t images/frame_XXXXXXXX.png``, 8-bit gamma-encoded PNGs).
-    ``kwargs`` go to :func:`simulate_sequence`. Returns the folder.
+    ``kwargs`` go to :func:`simulate_sequence` (its ``mocap`` model too: the stamp records its
+    settings, ``"mocap": null`` for the exact poses). Returns the folder.
 
     The folder appears whole when it is complete (:func:`eventpose.atomic.atomic_folder`); one
     that holds anything already (a recording, an earlier simulation) is an InputError before
@@ -147,13 +155,20 @@ def write_simulated_sequence(out: str | os.PathLike, scene: str, motion: str, du
         write_sequence(tmp, seq, write_header=header)
         _write_stamp(tmp, {"scene": scene, "motion": motion, "duration_s": float(duration_s), "seed": int(seed),
                            "rate_hz": float(rate_hz), "scene_seed": kwargs.get("scene_seed"),
-                           "width": seq.width, "height": seq.height})
+                           "width": seq.width, "height": seq.height, "mocap": _mocap_settings(kwargs)})
         if frames_hz is not None:
             write_frames(tmp, scene, motion, duration_s, seed, frames_hz, width=seq.width, height=seq.height,
                          calibration=seq.calibration, scene_seed=kwargs.get("scene_seed"))
     path = Path(out)
     log.info("wrote %s: %d events, %d poses", path, len(seq.events), len(seq.poses))
     return path
+
+
+def _mocap_settings(kwargs: dict) -> dict | None:
+    """The stamp's record of the mocap model ``kwargs`` give :func:`simulate_sequence` (its
+    default when they give none): its settings, or None for the exact poses."""
+    model = kwargs.get("mocap", MocapModel())
+    return None if model is None or model.is_exact else model.to_dict()
 
 
 def _write_stamp(folder: Path, settings: dict) -> None:
