@@ -162,12 +162,20 @@ def _check_value(value: Any, kind: Any, rules: typing.Mapping, key: str, source:
     ``rules`` (:func:`setting`'s); an int is taken for a float. InputError if it does not fit."""
     args = typing.get_args(kind)
     optional = type(None) in args
-    base = next((a for a in args if a is not type(None)), kind) if args else kind
+    # ``float | tuple[float, float]``: a number, or a [low, high] pair of them (a ranged strength)
+    ranged = any(typing.get_origin(a) is tuple for a in args)
+    base = next((a for a in args if a is not type(None) and typing.get_origin(a) is not tuple), kind) if args else kind
     what = _KIND_NAMES[base] + (" or left out" if optional else "")
+    if ranged:
+        what += f", or a [low, high] pair of {'integers' if base is int else 'numbers'}"
     if value is None:
         if optional:
             return None
         raise InputError(f"{key} must be {what}", path=source, value="none")
+    if ranged and isinstance(value, (list, tuple)):
+        if len(value) != 2:
+            raise InputError(f"{key} must be {what}", path=source, value=_shown(value))
+        return [_check_value(v, base, {}, key, source) for v in value]
     if base is float and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
     if not isinstance(value, base) or (base is not bool and isinstance(value, bool)):

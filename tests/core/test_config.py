@@ -51,6 +51,11 @@ from eventpose.data.splits import SPLIT_KINDS
     ('data.representation="image"', "data.representation must be one of", '("image")'),
     ("data.augment.drop_max=1.5", "data.augment.drop_max must be in [0, 1)", "(1.5)"),
     ('data.augment.hot_pixels="2"', "data.augment.hot_pixels must be an integer", '("2")'),
+    ("data.augment.noise_events=[5]", "data.augment.noise_events must be a number, or a [low, high] pair of numbers",
+     "([5])"),
+    ("data.augment.noise_events=[40, 5]", "data.augment.noise_events must be a number >= 0, or a [low, high] pair",
+     "([40.0, 5.0])"),
+    ("data.augment.hot_pixels=[0, 2.5]", "data.augment.hot_pixels must be an integer", "(2.5)"),
     ("model.options=3", "model.options must be a table", "(3)"),
 ])
 def test_a_bad_override_names_the_command_line_and_the_key(override, key, shown):
@@ -92,6 +97,21 @@ def test_the_right_types_load_and_an_int_is_a_float():
     assert TrainConfig.from_dict({"threads": None, "loss": {"beta": None}}).threads is None
     expect_input_error(lambda: TrainConfig.from_dict({"optim": {"epochs": None}}, source="ckpt"),
                        "ckpt: optim.epochs must be an integer")
+
+
+def test_a_ranged_augmentation_loads_saves_and_loads_back(tmp_path):
+    from eventpose.config import save_config
+    from eventpose.data.augment import Augmentation
+
+    config = load_config("novel", ["data.augment.noise_events=[5, 60.5]", "data.augment.hot_pixels=[0, 4]"])
+    assert config.data.augment["noise_events"] == [5, 60.5] and config.data.augment["hot_pixels"] == [0, 4]
+    aug = Augmentation.from_dict(config.data.augment)
+    assert (aug.noise_events, aug.hot_pixels, aug.drop_max) == ((5, 60.5), (0, 4), 0.5)
+    save_config(config, tmp_path / "config.toml")
+    assert "noise_events = [5, 60.5]" in (tmp_path / "config.toml").read_text()
+    assert load_config(tmp_path / "config.toml") == config
+    # the shipped recipe's fixed strengths stay numbers
+    assert load_config("novel").data.augment["noise_events"] == 20.0
 
 
 def test_a_config_round_trips_through_its_dict():

@@ -99,6 +99,16 @@ def test_a_checkpoint_round_trips_through_its_dict_and_its_file(tmp_path):
     assert loaded.sequences[0].split.to_dict() == ckpt.sequences[0].split.to_dict()
 
 
+def test_a_checkpoint_holds_a_ranged_augmentation_and_an_older_fixed_one_loads(tmp_path):
+    ranged = load_config("novel", ["data.augment.noise_events=[5.0, 60.0]", "data.augment.hot_pixels=[0, 4]"])
+    save_checkpoint(dataclasses.replace(tiny_checkpoint(), config=ranged), tmp_path / "checkpoints" / "last.pt")
+    loaded = load_checkpoint(tmp_path)  # torch.load(weights_only=True): plain lists load
+    assert loaded.config == ranged and loaded.config.data.augment["hot_pixels"] == [0, 4]
+    # a checkpoint written before ranges holds numbers: read as they were
+    old = dataclasses.replace(tiny_checkpoint(), config=load_config("novel")).to_dict()
+    assert Checkpoint.from_dict(upgrade_checkpoint(old)).config.data.augment["noise_events"] == 20.0
+
+
 def test_an_older_checkpoint_is_upgraded_in_one_place(tmp_path):
     current = tiny_checkpoint().to_dict()
     old = {k: v for k, v in current.items() if k not in ("rng_states", "cuda_rng_states", "best_val", "metrics",

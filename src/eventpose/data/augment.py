@@ -15,8 +15,17 @@ The window's end ``t_end`` (the label's time) stays where it is.
   this one's stay out), clipped to the stream.
 - ``noise_events``: on average that many background-activity events per window (Poisson), at
   uniform pixels and times within the window, random polarity.
-- ``hot_pixels``: that many pixels per window firing at least ``hot_pixel_events`` events of one
+- ``hot_pixels``: that many pixels per window firing ``hot_pixel_events`` events of one
   polarity each (a defective pixel).
+
+``noise_events``, ``hot_pixels`` and ``hot_pixel_events`` each take a number (that strength in
+every window, as before ranges existed: the same draws, the same events for a seed) or a
+``[low, high]`` pair (TOML ``noise_events = [5.0, 60.0]``): the strength is then drawn per window,
+uniform in [low, high] for the noise's Poisson mean, a uniform integer from low to high inclusive
+for the hot pixels and their events. A range keeps a model from learning one noise level, in
+particular the simulator's own (its background rate, 0.1 Hz a pixel, is 20 events a 5 ms window
+of a DAVIS240C); which range a recipe uses is chosen on the dev suite's validation parts.
+``drop_max`` is the dropout: the share dropped is drawn per window from [0, drop_max].
 
 Randomness comes only from the ``rng`` passed in: the same generator state gives the same
 events, so a training run stays reproducible from its seed.
@@ -33,6 +42,7 @@ True
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
@@ -42,27 +52,36 @@ from eventpose.errors import InputError
 from eventpose.types import EventArray
 
 
+#: the strengths that take a number or a [low, high] range drawn per window (module docstring)
+RANGED = ("noise_events", "hot_pixels", "hot_pixel_events")
+
+
 @dataclass(frozen=True)
 class Augmentation:
-    """The parameters of :func:`augment_windows` (module docstring); the defaults do nothing."""
+    """The parameters of :func:`augment_windows` (module docstring); the defaults do nothing.
+    A ranged strength (:data:`RANGED`) given as a list is held as a tuple ``(low, high)``."""
 
     fraction_min: float = 1.0
     drop_max: float = 0.0
     duration_jitter: float = 0.0
-    noise_events: float = 0.0
-    hot_pixels: int = 0
-    hot_pixel_events: int = 3
+    noise_events: float | tuple[float, float] = 0.0
+    hot_pixels: int | tuple[int, int] = 0
+    hot_pixel_events: int | tuple[int, int] = 3
 
     def __post_init__(self) -> None:
+        for name in RANGED:
+            value = getattr(self, name)
+            if isinstance(value, (list, tuple)):
+                object.__setattr__(self, name, tuple(value))
         checks = (("fraction_min", 0.0 < self.fraction_min <= 1.0, "in (0, 1]"),
                   ("drop_max", 0.0 <= self.drop_max < 1.0, "in [0, 1)"),
-                  ("duration_jitter", 0.0 <= self.duration_jitter < 1.0, "in [0, 1)"),
-                  ("noise_events", self.noise_events >= 0.0, ">= 0"),
-                  ("hot_pixels", self.hot_pixels >= 0, ">= 0"),
-                  ("hot_pixel_events", self.hot_pixel_events >= 1, ">= 1"))
+                  ("duration_jitter", 0.0 <= self.duration_jitter < 1.0, "in [0, 1)"))
         for name, ok, rule in checks:
             if not ok:
                 raise InputError(f"augment.{name} must be {rule}", path="config", value=getattr(self, name))
+        for name, low, kind in (("noise_events", 0, numbers.Real), ("hot_pixels", 0, numbers.Integral),
+                                ("hot_pixel_events", 1, numbers.Integral)):
+            _check_strength(name, getattr(self, name), low, kind)
 
     @property
     def active(self) -> bool:
@@ -81,6 +100,34 @@ class Augmentation:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def _check_strength(name: str, value, low: float, kind: type) -> None:
+    """A strength ``value``: a ``kind`` number >= ``low``, or a (low, high) pair of them with low <= high."""
+    what = "an integer" if kind is numbers.Integral else "a number"
+    pair = value if isinstance(value, tuple) else None
+    items = pair if pair is not None else (value,)
+    ok = (len(items) == 2 if pair is not None else True) and all(
+        isinstance(v, kind) and not isinstance(v, bool) and np.isfinite(v) and v >= low for v in items)
+    if ok and pair is not None:
+        ok = pair[0] <= pair[1]
+    if not ok:
+        shown = list(pair) if pair is not None else value
+        raise InputError(f"augment.{name} must be {what} >= {low:g}, or a [low, high] pair of them with low <= high",
+                         path="config", value=shown)
+
+
+def _upper(strength) -> float:
+    """The largest value a strength (a number or a (low, high) pair) may take."""
+    return strength[1] if isinstance(strength, tuple) else strength
+
+
+def _draw_integers(strength, num: int, rng: np.random.Generator):
+    """A ranged integer strength per window: (num,) int64 uniform in low..high, or the fixed int
+    itself (no draw)."""
+    if isinstance(strength, tuple):
+        return rng.integers(strength[0], strength[1] + 1, num)
+    return strength
 
 
 def augment_windows(events: EventArray, windows: Windows, shape: tuple[int, int], augmentation: Augmentation,
@@ -126,16 +173,21 @@ def _extra_events(windows: Windows, shape: tuple[int, int], augmentation: Augmen
     height, width = shape
     num = len(windows)
     parts = []
-    if augmentation.noise_events > 0 and num:
-        n = rng.poisson(augmentation.noise_events, num)
+    if _upper(augmentation.noise_events) > 0 and num:
+        if isinstance(augmentation.noise_events, tuple):
+            n = rng.poisson(rng.uniform(*augmentation.noise_events, num))
+        else:
+            n = rng.poisson(augmentation.noise_events, num)
         owner = np.repeat(np.arange(num), n)
         parts.append((owner, rng.integers(0, width, len(owner)), rng.integers(0, height, len(owner)),
                       rng.choice(np.array([-1, 1], dtype=np.int8), len(owner))))
-    if augmentation.hot_pixels > 0 and num:
-        owner = np.repeat(np.arange(num), augmentation.hot_pixels)
+    if _upper(augmentation.hot_pixels) > 0 and num:
+        owner = np.repeat(np.arange(num), _draw_integers(augmentation.hot_pixels, num, rng))
         px, py = rng.integers(0, width, len(owner)), rng.integers(0, height, len(owner))
         pol = rng.choice(np.array([-1, 1], dtype=np.int8), len(owner))
-        reps = augmentation.hot_pixel_events
+        reps = _draw_integers(augmentation.hot_pixel_events, num, rng)
+        if not np.isscalar(reps):
+            reps = reps[owner]  # a window's count, for each of its hot pixels
         parts.append((np.repeat(owner, reps), np.repeat(px, reps), np.repeat(py, reps), np.repeat(pol, reps)))
     if not parts:
         return None
