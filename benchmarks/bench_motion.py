@@ -72,8 +72,9 @@ TRAIN_FRACTION = 0.7
 
 def suite_statistics(duration_s: float = 60.0, seed: int = 0, names: tuple[str, ...] | None = None) -> dict:
     """{name: motion statistics} of the suite's ground truth (``simulate_suite(.., duration_s,
-    seed)``), from the trajectories alone."""
+    seed)``: the default mocap model's poses), from the trajectories alone."""
     from eventpose.evaluation.motion import motion_statistics
+    from eventpose.simulate.mocap import MocapModel, apply_mocap
     from eventpose.simulate.sequence import (
         SUITE,
         ground_truth_times,
@@ -85,8 +86,10 @@ def suite_statistics(duration_s: float = 60.0, seed: int = 0, names: tuple[str, 
     out = {}
     for name in names or tuple(SUITE):
         _, motion = SUITE[name]
-        trajectory = make_trajectory(motion, duration_s, simulation_streams(suite_seed(seed, name), seed)["trajectory"])
-        out[name] = motion_statistics(trajectory.poses(ground_truth_times(duration_s, 200.0)))
+        streams = simulation_streams(suite_seed(seed, name), seed)
+        trajectory = make_trajectory(motion, duration_s, streams["trajectory"])
+        poses = apply_mocap(trajectory.poses(ground_truth_times(duration_s, 200.0)), MocapModel(), streams["mocap"])
+        out[name] = motion_statistics(poses)
     return out
 
 

@@ -10,10 +10,20 @@ import pytest
 
 from eventpose import cli
 from eventpose.errors import InputError
-from eventpose.geometry import quaternion_angle_deg, quaternion_conjugate, quaternion_multiply, quaternion_to_axis_angle
+from eventpose.geometry import (
+    quaternion_angle_deg,
+    quaternion_conjugate,
+    quaternion_multiply,
+    quaternion_to_axis_angle,
+)
 from eventpose.simulate import mocap as mocap_module
 from eventpose.simulate.mocap import MocapModel, apply_mocap
-from eventpose.simulate.sequence import simulate_sequence, simulation_stamp, simulation_streams, write_simulated_sequence
+from eventpose.simulate.sequence import (
+    simulate_sequence,
+    simulation_stamp,
+    simulation_streams,
+    write_simulated_sequence,
+)
 from eventpose.types import PoseArray
 
 SMALL = {"width": 48, "height": 36}

@@ -2,7 +2,9 @@
 
 ``simulate_sequence(scene, motion, duration_s, seed)`` returns a
 :class:`~eventpose.types.Sequence`; ``write_simulated_sequence(out, ...)`` writes it in the Event
-Camera Dataset layout; ``simulate_suite(out, ...)`` writes the paper's experiment archetypes.
+Camera Dataset layout; ``simulate_suite(out, ...)`` writes the paper's experiment archetypes. Their
+ground truth is what a motion capture would record (``MocapModel``: noise, a clock offset, dropped
+poses; ``mocap=None`` for the exact poses).
 
 The simulator draws with OpenCV (``cv2``: the ``simulate`` extra, or any OpenCV build already
 installed); importing it without one is one :class:`~eventpose.errors.MissingExtraError` line.
@@ -18,6 +20,7 @@ from eventpose.simulate.esim import (
     sample_contrast_thresholds,
     simulate_events,
 )
+from eventpose.simulate.mocap import MocapModel, apply_mocap
 from eventpose.simulate.scene import SCENES, build_scene
 from eventpose.simulate.sequence import (
     GENERATOR_VERSION,
@@ -32,7 +35,7 @@ from eventpose.simulate.sequence import (
 from eventpose.simulate.trajectory import MOTIONS, make_trajectory
 
 __all__ = [
-    "GENERATOR_VERSION", "MOTIONS", "SCENES", "SUITE", "EventSimulatorConfig",
+    "GENERATOR_VERSION", "MOTIONS", "SCENES", "SUITE", "EventSimulatorConfig", "MocapModel", "apply_mocap",
     "build_scene", "default_calibration", "make_trajectory", "sample_contrast_thresholds",
     "simulate_events", "simulate_sequence", "simulate_suite", "simulation_stamp", "write_frames", "write_simulated_sequence",
 ]

@@ -46,7 +46,12 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from eventpose.errors import InputError
-from eventpose.geometry import axis_angle_to_quaternion, canonicalize_quaternion, normalize_quaternion, quaternion_multiply
+from eventpose.geometry import (
+    axis_angle_to_quaternion,
+    canonicalize_quaternion,
+    normalize_quaternion,
+    quaternion_multiply,
+)
 from eventpose.types import PoseArray
 
 #: the largest value each setting may take (the CLI's options hold the same bounds; a test holds
