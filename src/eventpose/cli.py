@@ -63,12 +63,19 @@ def run_inspect(args) -> int:
     else:
         from eventpose.evaluation.motion import format_statistics
 
+        from eventpose.evaluation.sensor import format_figures
+
         motion = summary.pop("motion", None)
+        sensor = summary.pop("sensor", None)
         for key, value in summary.items():
             print(f"{key:>18}: {value}")
         if motion is not None:
             print("motion (ground truth):")
             for label, text in format_statistics(motion):
+                print(f"  {label}: {text}")
+        if sensor is not None:
+            print(f"sensor ({sensor['sample']}):")
+            for label, text in format_figures(sensor):
                 print(f"  {label}: {text}")
         if seq.poses is None:
             print(f"{'ground truth':>18}: none (events only; --groundtruth FILE pairs a trajectory recorded apart)")

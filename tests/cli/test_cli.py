@@ -42,6 +42,22 @@ def test_inspect_reports_motion_statistics(seq_dir, capsys):
     assert "angular speed med/p95/max (deg/s)" in text and "swings/s" in text and "oracle nearest pose" in text
 
 
+def test_inspect_reports_sensor_figures(seq_dir, capsys, tiny_sequence):
+    from eventpose.evaluation.sensor import FIGURES, sensor_figures
+
+    assert main(["inspect", str(seq_dir), "--json"]) == 0
+    sensor = json.loads(capsys.readouterr().out)["sensor"]
+    assert set(sensor) == {*FIGURES, "sample", "sample_start", "sample_stop"}
+    assert sensor["sample"] == "all 2,000 events" and (sensor["sample_start"], sensor["sample_stop"]) == (0, 2000)
+    expected = sensor_figures(tiny_sequence.events, 24, 18)
+    assert sensor["isolated_share"] == pytest.approx(expected["isolated_share"])
+    assert sensor["polarity_run"] == pytest.approx(expected["polarity_run"])
+    assert main(["inspect", str(seq_dir)]) == 0
+    text = capsys.readouterr().out
+    assert "sensor (all 2,000 events):" in text and "mean polarity run (events)" in text
+    assert "same-pixel interval p5/median (ms)" in text and "isolated events (none in 3x3, +-2 ms)" in text
+
+
 def test_inspect_png(seq_dir, tmp_path):
     assert main(["inspect", str(seq_dir), "--png", str(tmp_path / "v.png")]) == 0
     assert (tmp_path / "v.png").read_bytes()[:4] == b"\x89PNG"

@@ -2,9 +2,10 @@
 
 import numpy as np
 import pytest
-from conftest import expect_input_error
+from conftest import expect_input_error, make_sequence
 
-from eventpose.evaluation.sensor import FIGURES, sensor_figures
+from eventpose.evaluation.sensor import FIGURES, format_figures, middle_sample, sensor_figures
+from eventpose.evaluation.summary import summarize_sequence
 from eventpose.types import EventArray
 
 
@@ -118,3 +119,27 @@ def test_bad_input_is_named():
     expect_input_error(lambda: sensor_figures(events([0.0], [0], [3], [1]), 10, 3), "y = 3")
     expect_input_error(lambda: sensor_figures(events([0.0], [0], [0], [1]), 0, 3), "positive")
     expect_input_error(lambda: sensor_figures(events([0.0], [0], [0], [1]), 4, 4, isolation_s=0), "isolation_s")
+
+
+def test_middle_sample_bounds_a_long_stream():
+    assert middle_sample(10, 4) == (3, 7) and middle_sample(11, 4) == (3, 7) and middle_sample(4, 4) == (0, 4)
+    assert middle_sample(0, 4) == (0, 0)
+    expect_input_error(lambda: middle_sample(10, 0), "at least one event")
+
+
+def test_summary_takes_the_figures_of_the_middle_sample():
+    seq = make_sequence()  # 2,000 events
+    sensor = summarize_sequence(seq, sensor_max_events=500)["sensor"]
+    assert sensor["sample"] == "the middle 500 of 2,000 events"
+    assert (sensor["sample_start"], sensor["sample_stop"]) == (750, 1250)
+    expected = sensor_figures(seq.events.slice(750, 1250), seq.width, seq.height)
+    assert {k: sensor[k] for k in FIGURES} == pytest.approx(expected)
+    assert "sensor" not in summarize_sequence(seq, sensor=False)
+
+
+def test_format_figures_prints_none_as_a_dash():
+    lines = dict(format_figures(sensor_figures(EventArray.empty(), 4, 4)))
+    assert lines["ON share"] == "-" and lines["same-pixel interval p5/median (ms)"] == "-/-"
+    assert lines["events, duration (s), rate (M events/s)"] == "0, 0.000, -"
+    lines = dict(format_figures(sensor_figures(events([0.0, 0.001], [1, 1], [1, 1], [1, -1]), 4, 4)))
+    assert lines["isolated events (none in 3x3, +-2 ms)"] == "0.0 %" and lines["mean polarity run (events)"] == "1.00"

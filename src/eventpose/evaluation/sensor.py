@@ -57,11 +57,14 @@ import numpy as np
 from eventpose.errors import InputError
 from eventpose.types import EventArray
 
-__all__ = ["FIGURES", "sensor_figures"]
+__all__ = ["FIGURES", "MAX_SAMPLE_EVENTS", "format_figures", "middle_sample", "sensor_figures"]
 
 #: the figures' keys, in the order `eventpose inspect` prints them
 FIGURES = ("num_events", "duration_s", "event_rate_m_per_s", "on_share", "interval_p5_ms", "interval_median_ms",
            "polarity_run", "isolated_share", "hot_pixel_share")
+
+#: the most events :func:`middle_sample` keeps (``eventpose inspect``'s bound on a long stream)
+MAX_SAMPLE_EVENTS = 1_000_000
 
 #: the finest time tick of the isolation test's integer key, s
 _TICK_S = 1e-9
@@ -154,3 +157,38 @@ def sensor_figures(events: EventArray, width: int, height: int, *, isolation_s: 
     num_hot = max(1, int(math.ceil(hot_fraction * num_pixels)))
     figures["hot_pixel_share"] = float(np.partition(counts, num_pixels - num_hot)[num_pixels - num_hot:].sum()) / n
     return figures
+
+
+def middle_sample(num_events: int, max_events: int = MAX_SAMPLE_EVENTS) -> tuple[int, int]:
+    """The ``(start, stop)`` indices of the middle ``max_events`` of ``num_events`` (all of them
+    when there are no more): the bounded stretch whose figures stand for a long stream (its
+    middle, past a recording's start-up, where a camera is often still).
+
+    >>> middle_sample(10, 4), middle_sample(3, 4)
+    ((3, 7), (0, 3))
+    """
+    if max_events < 1:
+        raise InputError("the sample must hold at least one event", value=max_events)
+    if num_events <= max_events:
+        return 0, int(num_events)
+    start = (num_events - max_events) // 2
+    return int(start), int(start + max_events)
+
+
+def format_figures(figures: dict) -> list[tuple[str, str]]:
+    """``(label, text)`` lines of :func:`sensor_figures` for a terminal ("-" for None)."""
+    def num(v, digits: int, scale: float = 1.0) -> str:
+        return "-" if v is None else f"{scale * v:.{digits}f}"
+
+    return [
+        ("events, duration (s), rate (M events/s)",
+         f"{figures['num_events']:,}, {num(figures['duration_s'], 3)}, {num(figures['event_rate_m_per_s'], 3)}"),
+        ("ON share", num(figures["on_share"], 3)),
+        ("same-pixel interval p5/median (ms)",
+         f"{num(figures['interval_p5_ms'], 3)}/{num(figures['interval_median_ms'], 2)}"),
+        ("mean polarity run (events)", num(figures["polarity_run"], 2)),
+        ("isolated events (none in 3x3, +-2 ms)", "-" if figures["isolated_share"] is None
+         else f"{num(figures['isolated_share'], 1, 100)} %"),
+        ("events of the busiest 0.1 % of pixels", "-" if figures["hot_pixel_share"] is None
+         else f"{num(figures['hot_pixel_share'], 1, 100)} %"),
+    ]

@@ -23,17 +23,23 @@ from eventpose.data.windows import (
 )
 from eventpose.errors import InputError, require_extra
 from eventpose.evaluation.motion import motion_statistics
+from eventpose.evaluation.sensor import MAX_SAMPLE_EVENTS, middle_sample, sensor_figures
 from eventpose.runs.checkpoint import DEFAULT_WINDOW_S
 from eventpose.types import Sequence
 
 __all__ = ["draw_event_images", "image_windows", "summarize_sequence", "write_images_npz"]
 
 
-def summarize_sequence(seq: Sequence, *, motion: bool = True) -> dict:
+def summarize_sequence(seq: Sequence, *, motion: bool = True, sensor: bool = True,
+                       sensor_max_events: int = MAX_SAMPLE_EVENTS) -> dict:
     """num_events, num_poses, t_start and t_end (of the events, s), width, height, num_windows,
     max_gap_s (largest gap between ground-truth stamps, s), event_rate_m_per_s (mean, millions of
     events per second); with ``motion`` and ground truth, "motion": the ground truth's
-    :func:`eventpose.evaluation.motion.motion_statistics` (None without ground truth)."""
+    :func:`eventpose.evaluation.motion.motion_statistics` (None without ground truth); with
+    ``sensor``, "sensor": :func:`eventpose.evaluation.sensor.sensor_figures` of the events, all of
+    them or, past ``sensor_max_events``, the middle ``sensor_max_events``
+    (:func:`~eventpose.evaluation.sensor.middle_sample`), beside "sample" (which, in words),
+    "sample_start" and "sample_stop" (the stretch's event indices)."""
 
     events = seq.events
     poses = seq.poses
@@ -52,6 +58,12 @@ def summarize_sequence(seq: Sequence, *, motion: bool = True) -> dict:
     }
     if motion:
         summary["motion"] = motion_statistics(poses) if poses is not None and len(poses) > 1 else None
+    if sensor:
+        start, stop = middle_sample(len(events), sensor_max_events)
+        which = (f"all {len(events):,} events" if stop - start == len(events)
+                 else f"the middle {stop - start:,} of {len(events):,} events")
+        summary["sensor"] = {"sample": which, "sample_start": start, "sample_stop": stop,
+                             **sensor_figures(events.slice(start, stop), seq.width, seq.height)}
     return summary
 
 
