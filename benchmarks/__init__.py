@@ -14,6 +14,9 @@ real figures.
 - ``simulate``: simulated seconds per wall second per scene (:mod:`benchmarks.bench_simulate`);
 - ``motion``: the simulated suite's motion statistics against the real recordings'
   (:mod:`benchmarks.bench_motion`);
+- ``sensor``: the simulator's sensor figures (polarity runs, same-pixel intervals, isolated
+  events) against genuine Event Camera Dataset excerpts, skipped without them
+  (:mod:`benchmarks.bench_sensor`);
 - ``images``: event images of a whole sequence, each representation vs a per-window loop
   (:mod:`benchmarks.bench_images`);
 - ``models``: inference (batch 1 / 8, 1 / 2 threads) and training speed of every model
@@ -41,6 +44,7 @@ BENCHMARKS = {
     "formats": ("Reading the cameras' and datasets' own formats", True),
     "simulate": ("Simulation", True),
     "motion": ("The simulated suite's motion against the real recordings", True),
+    "sensor": ("The simulator's pixels against genuine excerpts", True),
     "images": ("Event images", True),
     "models": ("Models: inference and training speed", True),
     "contention": ("Models: 1 or 2 threads when the other core is busy", True),
@@ -133,6 +137,13 @@ def _motion(quick: bool, options: dict):
     return rows, intro
 
 
+def _sensor(quick: bool, options: dict):
+    from benchmarks.bench_sensor import bench_sensor
+
+    duration = options.get("sensor_duration", 1.0 if quick else 10.0)
+    return bench_sensor(options.get("excerpts"), duration_s=duration, say=options.get("say", lambda s: None))
+
+
 def _images(quick: bool, options: dict):
     from benchmarks.bench_images import bench_images
 
@@ -218,7 +229,8 @@ def _accuracy(quick: bool, options: dict):
     return rows, text, section, text
 
 
-RUNNERS = {"read": _read, "formats": _formats, "simulate": _simulate, "motion": _motion, "images": _images,
+RUNNERS = {"read": _read, "formats": _formats, "simulate": _simulate, "motion": _motion, "sensor": _sensor,
+           "images": _images,
            "models": _models, "contention": _contention,
            "stream": _stream, "accuracy": _accuracy}
 
@@ -228,7 +240,7 @@ def run_benchmarks(names: list[str] | None = None, *, quick: bool = False, out: 
     """Run benchmarks ``names`` (default: those of the default run) and, when ``out`` is given,
     replace their sections of that markdown file. Returns {name: [Row, ...]}. ``options``:
     read_events, simulate_duration, motion_duration, motion_seeds, real (motion:
-    ground-truth files to measure), models (names), accuracy_models, accuracy_sequences, accuracy_splits,
+    ground-truth files to measure), excerpts (sensor: the excerpts folder), sensor_duration, models (names), accuracy_models, accuracy_sequences, accuracy_splits,
     accuracy_seeds, accuracy_duration, accuracy_out, accuracy_jobs."""
     from benchmarks.common import (
         finish_rows,
@@ -250,6 +262,9 @@ def run_benchmarks(names: list[str] | None = None, *, quick: bool = False, out: 
         t0 = time.perf_counter()
         produced = RUNNERS[name](quick, {**options, "say": say})
         rows, intro = produced[0], produced[1]
+        if intro is None:  # nothing to measure here (the sensor section without its excerpts): skipped
+            say(f"{name}: skipped, nothing written")
+            continue
         section = produced[2] if len(produced) > 2 else name
         whole = produced[3] if len(produced) > 3 else None  # a section that is a pure function of committed records
         finish_rows(rows, machine=machine, command=command)

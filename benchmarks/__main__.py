@@ -51,6 +51,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="accuracy: run the trainings in N worker processes (1 torch thread each; 2 on 2 cores)")
     parser.add_argument("--real", nargs="+", metavar="GT.txt",
                         help="motion: also measure these real ground-truth files (t px py pz qx qy qz qw a line)")
+    parser.add_argument("--excerpts", metavar="DIR",
+                        help="sensor: the folder of the genuine Event Camera Dataset excerpts (default: "
+                             "$EVENTPOSE_ECD_EXCERPTS, else ../shared/ecd_excerpts beside the repository; the section "
+                             "is skipped without them)")
 
 
 def run_from_args(args, *, command: str | None = None) -> int:
@@ -62,7 +66,7 @@ def run_from_args(args, *, command: str | None = None) -> int:
         "accuracy_splits": tuple(args.accuracy_splits) if args.accuracy_splits else None,
         "accuracy_seeds": args.accuracy_seeds, "accuracy_duration": args.accuracy_duration,
         "accuracy_jobs": args.accuracy_jobs, "accuracy_suite": args.accuracy_suite,
-        "accuracy_results": args.accuracy_results, "real": args.real,
+        "accuracy_results": args.accuracy_results, "real": args.real, "excerpts": args.excerpts,
         "from_results": args.from_results or None}.items() if v is not None}
     results = run_benchmarks(args.only, quick=args.quick, out=out, command=command,
                              say=lambda s: print(s, file=sys.stderr, flush=True), **options)
@@ -71,7 +75,7 @@ def run_from_args(args, *, command: str | None = None) -> int:
     for name, rows in results.items():
         print(f"\n## {name}\n")
         print(format_rows(rows))
-    if out is not None:
+    if out is not None and results:
         print(f"wrote {', '.join(results)} into {out}")
     return 0
 

@@ -62,7 +62,6 @@ def run_inspect(args) -> int:
         print(json.dumps(summary, indent=2))
     else:
         from eventpose.evaluation.motion import format_statistics
-
         from eventpose.evaluation.sensor import format_figures
 
         motion = summary.pop("motion", None)

@@ -1,0 +1,205 @@
+"""Benchmark: do the simulator's pixels fire like a DAVIS240C's?
+
+For each genuine Event Camera Dataset excerpt (30,000 events each, read with eventpose's own
+reader from ``EXCERPTS_DIR/<name>/``; the files stay where they are), the sensor figures of
+:mod:`eventpose.evaluation.sensor`, held against those of the built-in simulator's matching scene
+and motion: ``duration_s`` simulated seconds, over which a window of the excerpt's event count
+slides, and the stretch whose event rate is closest to the excerpt's is measured (the rates
+differ through a recording, and most figures move with the rate; the target is the stretch's
+rate within +-25 % of the excerpt's, reported either way).
+
+Two excerpts are CALIBRATION excerpts (shapes_rotation, poster_translation: a simulator setting
+may be tuned to them) and two are CHECK excerpts (boxes_rotation, dynamic_translation: held
+out, never tuned on).
+
+    python -m benchmarks --only sensor [--excerpts DIR]
+
+The excerpts folder is ``--excerpts DIR``, else ``$EVENTPOSE_ECD_EXCERPTS``, else
+``../shared/ecd_excerpts`` beside the repository; when it is absent the section is skipped (and
+what BENCHMARKS.md holds stays). :func:`compare_to_excerpts` is the comparison as a function, with
+the simulator's config and duration as parameters, for tuning the simulator against it.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.common import Row
+
+#: excerpt -> (scene, motion, role) of the simulated stream it is held against
+EXCERPTS = {
+    "shapes_rotation": ("shapes", "rotation", "calibration"),
+    "poster_translation": ("poster", "translation", "calibration"),
+    "boxes_rotation": ("boxes", "rotation", "check"),
+    "dynamic_translation": ("dynamic", "translation", "check"),
+}
+#: the environment variable naming the excerpts folder
+ENV_VAR = "EVENTPOSE_ECD_EXCERPTS"
+#: the excerpts' default folder: ../shared/ecd_excerpts beside the repository
+DEFAULT_EXCERPTS_DIR = Path(__file__).resolve().parent.parent.parent / "shared" / "ecd_excerpts"
+#: the figures compared, with their units, in the table's order
+COMPARED = {"event_rate_m_per_s": "M events/s", "on_share": "share", "interval_p5_ms": "ms",
+            "interval_median_ms": "ms", "polarity_run": "events", "isolated_share": "share",
+            "hot_pixel_share": "share"}
+#: the rate-matched stretch's target: its rate within this share of the excerpt's
+RATE_TOLERANCE = 0.25
+#: the sensor of the excerpts (DAVIS240C) and of the simulated streams, (width, height)
+SENSOR_SIZE = (240, 180)
+#: simulated seconds: the trajectories speed up over their first seconds, and the fast stretches the
+#: excerpts were cut from (poster_translation 2.8, boxes_rotation 5.4 M events/s) need the later ones
+DEFAULT_DURATION_S = 10.0
+
+
+def resolve_excerpts_dir(path: str | os.PathLike | None = None) -> Path:
+    """The excerpts folder: ``path``, else ``$EVENTPOSE_ECD_EXCERPTS``, else :data:`DEFAULT_EXCERPTS_DIR`."""
+    return Path(path if path is not None else os.environ.get(ENV_VAR) or DEFAULT_EXCERPTS_DIR)
+
+
+def read_excerpt(folder: str | os.PathLike):
+    """The events of an excerpt folder (or its events.txt), read by
+    :func:`eventpose.io.read_sequence` on a 240 x 180 sensor, ground truth optional, no cache
+    written beside the files."""
+    from eventpose.io import read_sequence
+
+    return read_sequence(folder, sensor_size=SENSOR_SIZE, require_groundtruth=False, use_cache=False).events
+
+
+def window_rates(t: np.ndarray, num_events: int) -> np.ndarray:
+    """The event rate (M events/s) of every window of ``num_events`` consecutive events of the
+    sorted times ``t`` (s): ``num_events`` over its first-to-last span, as
+    :func:`eventpose.evaluation.sensor.sensor_figures` counts a rate (inf for a zero span);
+    (len(t) - num_events + 1,) float64, empty when there are fewer events."""
+    if num_events < 2 or len(t) < num_events:
+        return np.zeros(0)
+    span = t[num_events - 1:] - t[:len(t) - num_events + 1]
+    with np.errstate(divide="ignore"):
+        return num_events / span / 1e6
+
+
+def rate_matched_stretch(t: np.ndarray, num_events: int, target_m_per_s: float) -> tuple[int, int]:
+    """``(start, stop)`` of the window of ``num_events`` consecutive events of ``t`` whose rate
+    (:func:`window_rates`) is closest to ``target_m_per_s`` (the first such window); all of
+    ``t`` when it holds no more events than that.
+
+    >>> rate_matched_stretch(np.array([0.0, 1.0, 1.5, 1.75, 1.875]), 2, 8e-6)  # rates 2, 4, 8, 16 events/s
+    (2, 4)
+    """
+    rates = window_rates(t, num_events)
+    if len(rates) == 0:
+        return 0, len(t)
+    start = int(np.argmin(np.abs(rates - target_m_per_s)))
+    return start, start + num_events
+
+
+def compare_to_excerpts(config=None, excerpts_dir: str | os.PathLike | None = None, *,
+                        duration_s: float = DEFAULT_DURATION_S, seed: int = 0,
+                        names: tuple[str, ...] | None = None, say=lambda s: None) -> list[dict]:
+    """The sensor figures of each excerpt (``names``, default all of :data:`EXCERPTS` found in
+    the folder ``excerpts_dir``, :func:`resolve_excerpts_dir`) against the rate-matched stretch of ``duration_s`` s of the
+    simulator (``config``: an :class:`eventpose.simulate.esim.EventSimulatorConfig`, default
+    the simulator's; ``seed``) on its scene and motion.
+
+    Returns one dict per (excerpt, figure of :data:`COMPARED`): ``excerpt``, ``role``
+    ("calibration" or "check"), ``scene``, ``motion``, ``figure``, ``unit``, ``genuine``,
+    ``simulated``, ``ratio`` (simulated / genuine; None where either is None or genuine is 0),
+    and the stretch's ``stretch_start_s`` / ``stretch_end_s`` (simulated s), ``num_events``,
+    ``rate_within`` (the stretch's rate within :data:`RATE_TOLERANCE` of the excerpt's) and
+    ``simulated_events`` (the whole simulated stream's count). An excerpt named in ``names`` but
+    absent is an InputError."""
+    from eventpose.errors import InputError
+    from eventpose.evaluation.sensor import sensor_figures
+    from eventpose.simulate import simulate_sequence
+
+    folder = resolve_excerpts_dir(excerpts_dir)
+    wanted = tuple(names) if names is not None else tuple(n for n in EXCERPTS if (folder / n).is_dir())
+    width, height = SENSOR_SIZE
+    out = []
+    for name in wanted:
+        if name not in EXCERPTS:
+            raise InputError(f"no such excerpt; known: {', '.join(EXCERPTS)}", value=name)
+        if not (folder / name).exists():
+            raise InputError("excerpt folder not found", path=folder / name)
+        scene, motion, role = EXCERPTS[name]
+        genuine_events = read_excerpt(folder / name)
+        genuine = sensor_figures(genuine_events, width, height)
+        say(f"sensor: {name}: {len(genuine_events):,} genuine events at {genuine['event_rate_m_per_s']:.3f} M/s; "
+            f"simulating {scene}/{motion} for {duration_s:g} s")
+        simulated_events = simulate_sequence(scene, motion, duration_s, seed, width=width, height=height,
+                                             config=config).events
+        start, stop = rate_matched_stretch(simulated_events.t, len(genuine_events), genuine["event_rate_m_per_s"])
+        stretch = simulated_events.slice(start, stop)
+        simulated = sensor_figures(stretch, width, height)
+        within = (simulated["event_rate_m_per_s"] is not None and genuine["event_rate_m_per_s"]
+                  and abs(simulated["event_rate_m_per_s"] / genuine["event_rate_m_per_s"] - 1) <= RATE_TOLERANCE)
+        for figure, unit in COMPARED.items():
+            g, s = genuine[figure], simulated[figure]
+            out.append({"excerpt": name, "role": role, "scene": scene, "motion": motion, "figure": figure,
+                        "unit": unit, "genuine": g, "simulated": s,
+                        "ratio": s / g if g and s is not None else None,
+                        "stretch_start_s": float(stretch.t[0]) if len(stretch) else None,
+                        "stretch_end_s": float(stretch.t[-1]) if len(stretch) else None,
+                        "num_events": len(stretch), "rate_within": bool(within),
+                        "simulated_events": len(simulated_events)})
+    return out
+
+
+def sensor_rows(comparison: list[dict]) -> list[Row]:
+    """A BENCHMARKS.md row per :func:`compare_to_excerpts` entry: the simulated figure against the
+    genuine one (the baseline), the role in capitals."""
+    rows = []
+    for c in comparison:
+        note = f"{c['role'].upper()} excerpt; simulated {c['scene']}/{c['motion']}, stretch " + (
+            f"{c['stretch_start_s']:.3f}-{c['stretch_end_s']:.3f} s" if c["stretch_start_s"] is not None else "empty")
+        if c["figure"] == "event_rate_m_per_s":
+            note += (f"; rate {'within' if c['rate_within'] else 'OUTSIDE'} +-{RATE_TOLERANCE:.0%} of the excerpt's"
+                     + ("" if c["num_events"] == c["simulated_events"] or c["rate_within"]
+                        else " (the closest stretch of the simulated stream)"))
+        rows.append(Row(f"{c['excerpt']} [{c['role'].upper()}]: {c['figure']}", c["simulated"], c["unit"],
+                        c["genuine"], "genuine excerpt", ratio=c["ratio"], note=note))
+    return rows
+
+
+def stretch_table(comparison: list[dict]) -> str:
+    """One line per excerpt: its role, the genuine rate, the simulated stretch's rate and span."""
+    lines = ["| excerpt | role | simulated | genuine rate (M events/s) | simulated stretch rate (M events/s) | "
+             "stretch (simulated s) | rate within +-25 % |", "|---|---|---|---|---|---|---|"]
+    for c in comparison:
+        if c["figure"] != "event_rate_m_per_s":
+            continue
+        span = "-" if c["stretch_start_s"] is None else f"{c['stretch_start_s']:.3f}-{c['stretch_end_s']:.3f}"
+        rate = "-" if c["simulated"] is None else f"{c['simulated']:.3f}"
+        lines.append(f"| {c['excerpt']} | {c['role'].upper()} | {c['scene']}/{c['motion']} | {c['genuine']:.3f} | "
+                     f"{rate} | {span} | {'yes' if c['rate_within'] else 'NO'} |")
+    return "\n".join(lines)
+
+
+def bench_sensor(excerpts: str | os.PathLike | None = None, *, duration_s: float = DEFAULT_DURATION_S,
+                 config=None, seed: int = 0, say=lambda s: None) -> tuple[list[Row], str | None]:
+    """Rows and the intro of the section; ``(rows=[], None)`` when the excerpts folder is absent
+    (the section is skipped: nothing to write)."""
+    folder = resolve_excerpts_dir(excerpts)
+    if not any((folder / n).is_dir() for n in EXCERPTS):
+        say(f"sensor: no excerpts in {folder} (--excerpts DIR or ${ENV_VAR} names the folder): skipped")
+        return [], None
+    comparison = compare_to_excerpts(config, folder, duration_s=duration_s, seed=seed, say=say)
+    found = sorted({c["excerpt"] for c in comparison}, key=list(EXCERPTS).index)
+    intro = (f"The sensor figures (`eventpose.evaluation.sensor`; `eventpose inspect` prints them for any recording) "
+             f"of the genuine Event Camera Dataset excerpts ({', '.join(found)}: 30,000 events each, DAVIS240C, "
+             "read in place, never copied) against the built-in simulator's matching scene and motion: "
+             f"{duration_s:g} simulated s (seed {seed}, {'the default' if config is None else 'a given'} "
+             "EventSimulatorConfig, 240 x 180), over which a window of the excerpt's event count slides; the "
+             "stretch whose rate is closest to the excerpt's is measured (target: within +-25 %). The figure column "
+             "is the simulated stretch's, the baseline the genuine excerpt's, the ratio simulated / genuine. "
+             "CALIBRATION excerpts (shapes_rotation, poster_translation) may be tuned to; CHECK excerpts "
+             "(boxes_rotation, dynamic_translation) are held out. The excerpts last 5-110 ms, so the same-pixel "
+             "intervals are those of a short stretch (both sides alike: the stretch has the excerpt's count and "
+             "about its rate).\n\n" + stretch_table(comparison))
+    return sensor_rows(comparison), intro
+
+
+__all__ = ["COMPARED", "DEFAULT_EXCERPTS_DIR", "ENV_VAR", "EXCERPTS", "RATE_TOLERANCE", "bench_sensor",
+           "compare_to_excerpts", "rate_matched_stretch", "read_excerpt", "resolve_excerpts_dir",
+           "sensor_rows", "stretch_table", "window_rates"]

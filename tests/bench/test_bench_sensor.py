@@ -1,0 +1,102 @@
+"""benchmarks.bench_sensor: the rate-matched stretch, and the section on a tiny synthetic
+"excerpt" written here (never the genuine files), skipped cleanly without excerpts."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from benchmarks import bench_sensor as bs  # noqa: E402
+
+
+def test_rate_matched_stretch_picks_the_window_nearest_the_target_rate():
+    # 100 events 10 ms apart (100 events/s), then 100 events 1 ms apart (1,000/s), then 0.1 ms (10,000/s)
+    t = np.concatenate([np.arange(100) * 1e-2, 1.0 + np.arange(100) * 1e-3, 1.1 + np.arange(100) * 1e-4])
+    start, stop = bs.rate_matched_stretch(t, 50, 1000 * 50 / 49 / 1e6)  # 50 events spanning 49 ms
+    assert (start, stop) == (100, 150)
+    start, stop = bs.rate_matched_stretch(t, 50, 1.0)  # far above every rate: a window of the fastest part
+    assert 200 <= start <= 250 and stop == start + 50
+    assert bs.rate_matched_stretch(t[:10], 50, 1e-3) == (0, 10)  # fewer events than the window: all of them
+    rates = bs.window_rates(t, 50)
+    assert len(rates) == 251 and rates[0] == pytest.approx(50 / 0.49 / 1e6)
+
+
+def test_excerpts_dir_from_argument_environment_or_default(monkeypatch, tmp_path):
+    monkeypatch.delenv(bs.ENV_VAR, raising=False)
+    assert bs.resolve_excerpts_dir() == bs.DEFAULT_EXCERPTS_DIR
+    assert bs.DEFAULT_EXCERPTS_DIR == ROOT.parent / "shared" / "ecd_excerpts"
+    monkeypatch.setenv(bs.ENV_VAR, str(tmp_path))
+    assert bs.resolve_excerpts_dir() == tmp_path
+    assert bs.resolve_excerpts_dir(tmp_path / "x") == tmp_path / "x"
+
+
+def test_without_excerpts_the_section_is_skipped(tmp_path):
+    from benchmarks import run_benchmarks
+
+    said = []
+    assert bs.bench_sensor(tmp_path / "none", say=said.append) == ([], None)
+    assert "no excerpts in" in said[0] and "skipped" in said[0]
+    out = tmp_path / "B.md"
+    out.write_text("# Benchmarks\n\n<!-- bench:sensor:start -->\nearlier rows\n<!-- bench:sensor:end -->\n")
+    assert run_benchmarks(["sensor"], out=out, excerpts=str(tmp_path / "none")) == {}
+    assert "earlier rows" in out.read_text()
+
+
+def _write_excerpt(folder: Path, num_events: int, rate_m_per_s: float, seed: int = 0) -> Path:
+    """A made-up excerpt in the dataset's text layout: ``t x y p`` CRLF lines, p 0/1."""
+    rng = np.random.default_rng(seed)
+    t = 1.0 + np.sort(rng.uniform(0.0, num_events / rate_m_per_s / 1e6, num_events))
+    x, y, p = rng.integers(0, 240, num_events), rng.integers(0, 180, num_events), rng.integers(0, 2, num_events)
+    folder.mkdir(parents=True)
+    (folder / "events.txt").write_bytes("".join(f"{a:.9f} {b} {c} {d}\r\n" for a, b, c, d in zip(t, x, y, p)).encode())
+    return folder
+
+
+@pytest.mark.slow
+def test_the_section_runs_on_a_synthetic_excerpt_and_matches_its_rate(tmp_path, monkeypatch):
+    import eventpose.simulate as simulate
+    from benchmarks import run_benchmarks
+    from eventpose.evaluation.sensor import sensor_figures
+
+    excerpts = tmp_path / "excerpts"
+    _write_excerpt(excerpts / "shapes_rotation", 2000, 0.05)
+    simulated = []
+    original = simulate.simulate_sequence
+
+    def keep(*args, **kwargs):
+        simulated.append(original(*args, **kwargs))
+        return simulated[-1]
+
+    monkeypatch.setattr(simulate, "simulate_sequence", keep)
+    out = tmp_path / "B.md"
+    results = run_benchmarks(["sensor"], out=out, excerpts=str(excerpts), sensor_duration=0.5,
+                             command="python -m benchmarks --only sensor")
+    rows = results["sensor"]
+    assert len(rows) == len(bs.COMPARED) and all("[CALIBRATION]" in r.name for r in rows)
+    text = out.read_text()
+    assert "<!-- bench:sensor:start -->" in text and "| shapes_rotation | CALIBRATION | shapes/rotation |" in text
+
+    # the stretch measured is the simulated window of 2,000 events whose rate is nearest the excerpt's
+    (seq,) = simulated
+    genuine = sensor_figures(bs.read_excerpt(excerpts / "shapes_rotation"), 240, 180)
+    rates = np.array([2000 / (seq.events.t[i + 1999] - seq.events.t[i]) / 1e6 for i in range(len(seq.events) - 1999)])
+    best = int(np.argmin(np.abs(rates - genuine["event_rate_m_per_s"])))
+    rate_row = next(r for r in rows if r.name.endswith("event_rate_m_per_s"))
+    assert rate_row.value == pytest.approx(rates[best]) and rate_row.baseline == pytest.approx(genuine["event_rate_m_per_s"])
+    assert f"stretch {seq.events.t[best]:.3f}-{seq.events.t[best + 1999]:.3f} s" in rate_row.note
+    expected = sensor_figures(seq.events.slice(best, best + 2000), 240, 180)
+    isolated = next(r for r in rows if r.name.endswith("isolated_share"))
+    assert isolated.value == pytest.approx(expected["isolated_share"])
+    assert isolated.ratio == pytest.approx(expected["isolated_share"] / genuine["isolated_share"])
+
+    comparison = bs.compare_to_excerpts(excerpts_dir=excerpts, duration_s=0.2, names=("shapes_rotation",))
+    assert {c["figure"] for c in comparison} == set(bs.COMPARED) and comparison[0]["role"] == "calibration"
+    with pytest.raises(ValueError, match="no such excerpt"):
+        bs.compare_to_excerpts(excerpts_dir=excerpts, names=("nope",))
