@@ -46,6 +46,11 @@ COMPARED = {"event_rate_m_per_s": "M events/s", "on_share": "share", "interval_p
             "hot_pixel_share": "share"}
 #: the rate-matched stretch's target: its rate within this share of the excerpt's
 RATE_TOLERANCE = 0.25
+#: issue 28's targets, figure -> (kind, tolerance): "absolute" |simulated - genuine| <= tolerance,
+#: "relative" |simulated / genuine - 1| <= tolerance; the hot-pixel share has none
+TARGETS = {"event_rate_m_per_s": ("relative", RATE_TOLERANCE), "on_share": ("absolute", 0.02),
+           "interval_p5_ms": ("relative", 0.25), "interval_median_ms": ("relative", 0.25),
+           "polarity_run": ("relative", 0.25), "isolated_share": ("relative", 0.40)}
 #: the sensor of the excerpts (DAVIS240C) and of the simulated streams, (width, height)
 SENSOR_SIZE = (240, 180)
 #: simulated seconds: the trajectories speed up over their first seconds, and the fast stretches the
@@ -94,6 +99,29 @@ def rate_matched_stretch(t: np.ndarray, num_events: int, target_m_per_s: float) 
     return start, start + num_events
 
 
+def within_target(figure: str, genuine: float | None, simulated: float | None) -> bool | None:
+    """Whether ``simulated`` meets :data:`TARGETS`' band around ``genuine`` for ``figure``; None
+    for a figure without a target or a value missing.
+
+    >>> within_target("on_share", 0.42, 0.435), within_target("isolated_share", 0.05, 0.071)
+    (True, False)
+    """
+    if figure not in TARGETS or genuine is None or simulated is None:
+        return None
+    kind, tolerance = TARGETS[figure]
+    if kind == "absolute":
+        return abs(simulated - genuine) <= tolerance + 1e-12
+    return bool(genuine) and abs(simulated / genuine - 1.0) <= tolerance + 1e-12
+
+
+def target_text(figure: str) -> str:
+    """``figure``'s target in words ("" for none): "+-0.02", "+-25 %"."""
+    if figure not in TARGETS:
+        return ""
+    kind, tolerance = TARGETS[figure]
+    return f"+-{tolerance:g}" if kind == "absolute" else f"+-{tolerance:.0%}".replace("%", " %")
+
+
 def compare_to_excerpts(config=None, excerpts_dir: str | os.PathLike | None = None, *,
                         duration_s: float = DEFAULT_DURATION_S, seed: int = 0,
                         names: tuple[str, ...] | None = None, say=lambda s: None) -> list[dict]:
@@ -106,7 +134,8 @@ def compare_to_excerpts(config=None, excerpts_dir: str | os.PathLike | None = No
     ("calibration" or "check"), ``scene``, ``motion``, ``figure``, ``unit``, ``genuine``,
     ``simulated``, ``ratio`` (simulated / genuine; None where either is None or genuine is 0),
     and the stretch's ``stretch_start_s`` / ``stretch_end_s`` (simulated s), ``num_events``,
-    ``rate_within`` (the stretch's rate within :data:`RATE_TOLERANCE` of the excerpt's) and
+    ``rate_within`` (the stretch's rate within :data:`RATE_TOLERANCE` of the excerpt's),
+    ``within`` (the figure within its target, :func:`within_target`; None without one) and
     ``simulated_events`` (the whole simulated stream's count). An excerpt named in ``names`` but
     absent is an InputError."""
     from eventpose.errors import InputError
@@ -132,16 +161,16 @@ def compare_to_excerpts(config=None, excerpts_dir: str | os.PathLike | None = No
         start, stop = rate_matched_stretch(simulated_events.t, len(genuine_events), genuine["event_rate_m_per_s"])
         stretch = simulated_events.slice(start, stop)
         simulated = sensor_figures(stretch, width, height)
-        within = (simulated["event_rate_m_per_s"] is not None and genuine["event_rate_m_per_s"]
-                  and abs(simulated["event_rate_m_per_s"] / genuine["event_rate_m_per_s"] - 1) <= RATE_TOLERANCE)
+        rate_within = within_target("event_rate_m_per_s", genuine["event_rate_m_per_s"],
+                                    simulated["event_rate_m_per_s"])
         for figure, unit in COMPARED.items():
             g, s = genuine[figure], simulated[figure]
             out.append({"excerpt": name, "role": role, "scene": scene, "motion": motion, "figure": figure,
                         "unit": unit, "genuine": g, "simulated": s,
-                        "ratio": s / g if g and s is not None else None,
+                        "ratio": s / g if g and s is not None else None, "within": within_target(figure, g, s),
                         "stretch_start_s": float(stretch.t[0]) if len(stretch) else None,
                         "stretch_end_s": float(stretch.t[-1]) if len(stretch) else None,
-                        "num_events": len(stretch), "rate_within": bool(within),
+                        "num_events": len(stretch), "rate_within": bool(rate_within),
                         "simulated_events": len(simulated_events)})
     return out
 
@@ -153,10 +182,10 @@ def sensor_rows(comparison: list[dict]) -> list[Row]:
     for c in comparison:
         note = f"{c['role'].upper()} excerpt; simulated {c['scene']}/{c['motion']}, stretch " + (
             f"{c['stretch_start_s']:.3f}-{c['stretch_end_s']:.3f} s" if c["stretch_start_s"] is not None else "empty")
-        if c["figure"] == "event_rate_m_per_s":
-            note += (f"; rate {'within' if c['rate_within'] else 'OUTSIDE'} +-{RATE_TOLERANCE:.0%} of the excerpt's"
-                     + ("" if c["num_events"] == c["simulated_events"] or c["rate_within"]
-                        else " (the closest stretch of the simulated stream)"))
+        if c["within"] is not None:
+            note += f"; {'within' if c['within'] else 'OUTSIDE'} the target {target_text(c['figure'])}"
+        if c["figure"] == "event_rate_m_per_s" and not c["rate_within"]:
+            note += " (the closest stretch of the simulated stream)"
         rows.append(Row(f"{c['excerpt']} [{c['role'].upper()}]: {c['figure']}", c["simulated"], c["unit"],
                         c["genuine"], "genuine excerpt", ratio=c["ratio"], note=note))
     return rows
@@ -165,14 +194,19 @@ def sensor_rows(comparison: list[dict]) -> list[Row]:
 def stretch_table(comparison: list[dict]) -> str:
     """One line per excerpt: its role, the genuine rate, the simulated stretch's rate and span."""
     lines = ["| excerpt | role | simulated | genuine rate (M events/s) | simulated stretch rate (M events/s) | "
-             "stretch (simulated s) | rate within +-25 % |", "|---|---|---|---|---|---|---|"]
+             "stretch (simulated s) | rate within +-25 % | other figures within their targets |",
+             "|---|---|---|---|---|---|---|---|"]
     for c in comparison:
         if c["figure"] != "event_rate_m_per_s":
             continue
+        others = [o for o in comparison if o["excerpt"] == c["excerpt"] and o["figure"] != c["figure"]
+                  and o["within"] is not None]
+        outside = [o["figure"] for o in others if not o["within"]]
+        count = f"{len(others) - len(outside)} of {len(others)}" + (f" (outside: {', '.join(outside)})" if outside else "")
         span = "-" if c["stretch_start_s"] is None else f"{c['stretch_start_s']:.3f}-{c['stretch_end_s']:.3f}"
         rate = "-" if c["simulated"] is None else f"{c['simulated']:.3f}"
         lines.append(f"| {c['excerpt']} | {c['role'].upper()} | {c['scene']}/{c['motion']} | {c['genuine']:.3f} | "
-                     f"{rate} | {span} | {'yes' if c['rate_within'] else 'NO'} |")
+                     f"{rate} | {span} | {'yes' if c['rate_within'] else 'NO'} | {count} |")
     return "\n".join(lines)
 
 
@@ -191,7 +225,9 @@ def bench_sensor(excerpts: str | os.PathLike | None = None, *, duration_s: float
              "read in place, never copied) against the built-in simulator's matching scene and motion: "
              f"{duration_s:g} simulated s (seed {seed}, {'the default' if config is None else 'a given'} "
              "EventSimulatorConfig, 240 x 180), over which a window of the excerpt's event count slides; the "
-             "stretch whose rate is closest to the excerpt's is measured (target: within +-25 %). The figure column "
+             "stretch whose rate is closest to the excerpt's is measured (target: within +-25 %). Issue 28's targets: "
+             "the ON share within +-0.02 of the excerpt's, the same-pixel interval percentiles and the polarity run "
+             "within +-25 %, the isolated share within +-40 % (the hot-pixel share has none). The figure column "
              "is the simulated stretch's, the baseline the genuine excerpt's, the ratio simulated / genuine. "
              "CALIBRATION excerpts (shapes_rotation, poster_translation) may be tuned to; CHECK excerpts "
              "(boxes_rotation, dynamic_translation) are held out. The excerpts last 5-110 ms, so the same-pixel "
@@ -200,6 +236,6 @@ def bench_sensor(excerpts: str | os.PathLike | None = None, *, duration_s: float
     return sensor_rows(comparison), intro
 
 
-__all__ = ["COMPARED", "DEFAULT_EXCERPTS_DIR", "ENV_VAR", "EXCERPTS", "RATE_TOLERANCE", "bench_sensor",
+__all__ = ["COMPARED", "DEFAULT_EXCERPTS_DIR", "ENV_VAR", "EXCERPTS", "RATE_TOLERANCE", "TARGETS", "bench_sensor",
            "compare_to_excerpts", "rate_matched_stretch", "read_excerpt", "resolve_excerpts_dir",
-           "sensor_rows", "stretch_table", "window_rates"]
+           "sensor_rows", "stretch_table", "target_text", "window_rates", "within_target"]

@@ -28,6 +28,14 @@ def test_rate_matched_stretch_picks_the_window_nearest_the_target_rate():
     assert len(rates) == 251 and rates[0] == pytest.approx(50 / 0.49 / 1e6)
 
 
+def test_targets_are_issue_28s():
+    assert bs.within_target("on_share", 0.42, 0.44) and not bs.within_target("on_share", 0.42, 0.45)
+    assert bs.within_target("polarity_run", 2.0, 1.5) and not bs.within_target("polarity_run", 2.0, 1.49)
+    assert bs.within_target("isolated_share", 0.05, 0.07) and not bs.within_target("isolated_share", 0.05, 0.0299)
+    assert bs.within_target("hot_pixel_share", 0.01, 0.5) is None and bs.within_target("on_share", None, 0.5) is None
+    assert bs.target_text("on_share") == "+-0.02" and bs.target_text("interval_p5_ms") == "+-25 %"
+
+
 def test_excerpts_dir_from_argument_environment_or_default(monkeypatch, tmp_path):
     monkeypatch.delenv(bs.ENV_VAR, raising=False)
     assert bs.resolve_excerpts_dir() == bs.DEFAULT_EXCERPTS_DIR
@@ -98,5 +106,7 @@ def test_the_section_runs_on_a_synthetic_excerpt_and_matches_its_rate(tmp_path, 
 
     comparison = bs.compare_to_excerpts(excerpts_dir=excerpts, duration_s=0.2, names=("shapes_rotation",))
     assert {c["figure"] for c in comparison} == set(bs.COMPARED) and comparison[0]["role"] == "calibration"
+    for c in comparison:
+        assert c["within"] == bs.within_target(c["figure"], c["genuine"], c["simulated"])
     with pytest.raises(ValueError, match="no such excerpt"):
         bs.compare_to_excerpts(excerpts_dir=excerpts, names=("nope",))

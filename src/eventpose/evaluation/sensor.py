@@ -37,7 +37,7 @@ stream of one event has no interval (None), one run (``polarity_run`` 1.0), is i
 The work is two sorts and nine ``searchsorted`` passes: the events are ordered by one int64 key,
 pixel x stride + time in integer ticks (1 ns, coarser only where a long stream on a large sensor
 would overflow int64), so each pixel's events are one contiguous, time-sorted block; a
-neighbour pixel's block is found by shifting the key by whole pixels. About 1 s for 1 M events
+neighbour pixel's block is found by shifting the key by whole pixels. About 0.5 s for 1 M events
 on one core.
 
 >>> import numpy as np
