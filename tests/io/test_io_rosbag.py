@@ -15,6 +15,7 @@ from rosbags.rosbag1 import Reader, Writer  # noqa: E402
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore  # noqa: E402
 
 from eventpose.cli import main  # noqa: E402
+from eventpose.errors import InputError  # noqa: E402
 from eventpose.io import (  # noqa: E402
     cache,
     iter_events,  # noqa: E402
@@ -422,6 +423,34 @@ def test_unreadable_bags(tmp_path, monkeypatch, recording):
     for name in [m for m in sys.modules if m == "rosbags" or m.startswith("rosbags.")]:
         monkeypatch.setitem(sys.modules, name, None)
     expect(lambda: read_sequence(tmp_path / "x.bag"), "reading ROS bags needs rosbags (not installed): pip install 'eventpose[formats]'")
+
+
+def test_a_cut_or_a_damaged_record_length_of_a_ros1_bag_is_one_line(tmp_path, recording):
+    """Every record's header and data length set to 0, 2**31 - 1 or 2**32 - 1, and cuts: read
+    whole (a length rosbags does not use) or an InputError naming the bag as a ROS 1 bag."""
+    import struct
+
+    path = write_bag(tmp_path / "a.bag", messages_of(recording))
+    data = path.read_bytes()
+    fields, pos = [], len(b"#ROSBAG V2.0\n")
+    while pos + 4 <= len(data):  # records: uint32 header length, header, uint32 data length, data
+        fields.append(pos)
+        pos += 4 + struct.unpack_from("<I", data, pos)[0]
+    damaged = tmp_path / "damaged.bag"
+    trials = [data[:cut] for cut in range(1, len(data), max(1, len(data) // 30))]
+    for field in fields:
+        for value in (0, 2**31 - 1, 2**32 - 1):
+            trials.append(data[:field] + struct.pack("<I", value) + data[field + 4:])
+    refused = 0
+    for bytes_ in trials:
+        damaged.write_bytes(bytes_)
+        try:
+            read_sequence(damaged, use_cache=False)
+        except InputError as err:
+            refused += 1
+            assert "\n" not in str(err) and str(damaged) in str(err), err
+            assert "ROS 1 bag" in str(err) or "message" in str(err) or "no " in str(err), err
+    assert refused >= len(trials) // 2
 
 
 # -------------------------------------------------------------------------------------- cache

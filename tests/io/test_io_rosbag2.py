@@ -14,6 +14,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer  # noqa: E402
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore  # noqa: E402
 
 from eventpose.cli import main  # noqa: E402
+from eventpose.errors import InputError  # noqa: E402
 from eventpose.io import cache, cdr, read_events, read_sequence  # noqa: E402
 from eventpose.types import Calibration  # noqa: E402
 
@@ -196,6 +197,57 @@ def test_truncated_or_corrupted_storage_is_one_line_exit_2(tmp_path, recording, 
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith(f"eventpose: error: {folder}"), err
         assert "bag" in err[0] or "message" in err[0], err
+
+
+def _damaged_copy(bag, folder, data):
+    shutil.copytree(bag, folder)
+    _storage_file(folder).write_bytes(data)
+    return folder
+
+
+def test_rosbags_own_failures_on_a_damaged_bag_are_one_line(tmp_path, recording, capsys):
+    """What rosbags raises itself inside a damaged file (an OverflowError from a flipped MCAP
+    record length, apsw's CorruptError from a .db3 cut near its end) is an InputError naming the
+    bag and quoting rosbags, at the CLI one line and exit 2, not a traceback."""
+    mcap = write_bag2(tmp_path / "mcap", messages_of(recording), "mcap")
+    data = bytearray(_storage_file(mcap).read_bytes())
+    assert data[8] == 0x01  # the MCAP header record after the 8-byte magic: opcode, uint64 length
+    data[16] = 0xFF  # its length's top byte: 2**63 bytes and more
+    flipped = _damaged_copy(mcap, tmp_path / "flipped", bytes(data))
+    expect(lambda: read_sequence(flipped, use_cache=False), str(flipped), "not a readable ROS 2 bag: damaged",
+           "(rosbags: ")
+    db3 = write_bag2(tmp_path / "db3", messages_of(recording), "sqlite3")
+    data = _storage_file(db3).read_bytes()
+    cut = _damaged_copy(db3, tmp_path / "cut", data[: len(data) * 38 // 40])
+    expect(lambda: read_sequence(cut, use_cache=False), str(cut), "damaged or truncated ROS 2 bag after message",
+           "rosbags: database disk image is malformed")
+    for folder in (flipped, cut):
+        assert main(["inspect", str(folder), "--no-cache"]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and err.startswith(f"eventpose: error: {folder}") and "rosbags: " in err, err
+
+
+def test_no_truncation_or_byte_flip_of_a_bag_escapes_as_a_traceback(tmp_path, recording):
+    """A sweep: cuts and flipped bytes (1, 8 or 64 bits) of an MCAP and a .db3 bag, each read
+    whole or refused with an InputError (before the fix, a few of each ended in OverflowError,
+    MemoryError, SerdeError or apsw.CorruptError)."""
+    rng = np.random.default_rng(0)
+    for storage in ("mcap", "sqlite3"):
+        bag = write_bag2(tmp_path / storage, messages_of(recording), storage)
+        data = _storage_file(bag).read_bytes()
+        folder = _damaged_copy(bag, tmp_path / f"{storage}-damaged", data)
+        trials = [data[:c] for c in rng.integers(1, len(data), 25)]
+        for n in [1, 8, 64] * 10:
+            flipped = bytearray(data)
+            for i in rng.integers(0, len(data), n):
+                flipped[i] ^= 1 << int(rng.integers(8))
+            trials.append(bytes(flipped))
+        for damaged in trials:
+            _storage_file(folder).write_bytes(damaged)
+            try:
+                read_sequence(folder, use_cache=False)
+            except InputError as err:
+                assert "\n" not in str(err) and str(folder) in str(err)
 
 
 def test_a_message_cut_short_names_topic_and_message(tmp_path, recording):

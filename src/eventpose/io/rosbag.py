@@ -50,6 +50,7 @@ applies when the bag gives none.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -270,7 +271,7 @@ def read_bag_poses(path: str | os.PathLike, *, pose_topic: str | None = None) ->
         stamps, values = [], []
         count = _MessageCount(topic)
         with _bag_errors(path, dialect, count):
-            for conn, _, data in reader.messages(connections=connections):
+            for conn, _, data in _library_messages(reader, connections):
                 count.add(conn.topic)
                 stamp, value = _parse_pose(data, child, cdr=dialect.ros2)
                 stamps.append(stamp)
@@ -473,6 +474,38 @@ def _import_rosbags(path: Path, *, ros2: bool = False) -> _Dialect:
 _DAMAGE = (struct.error, AssertionError, EOFError, KeyError, IndexError, OSError, RuntimeError, sqlite3.Error)
 
 
+class _Damaged(Exception):
+    """A failure inside rosbags while it read a bag's records: the bag is damaged or truncated
+    (a flipped length field gives an OverflowError or a MemoryError, a cut MCAP chunk a
+    SerdeError, a cut .db3 apsw's CorruptError); ``str()`` is ``rosbags: <its reason>``."""
+
+    def __init__(self, err: BaseException) -> None:
+        super().__init__(f"rosbags: {one_line(err)}")
+
+
+def _library_messages(reader, connections):
+    """``reader.messages(connections=...)``, whose every failure inside rosbags (anything but a
+    PermissionError, which the CLI reports as such) is a :class:`_Damaged`: the reading
+    boundary, so that the parsing of eventpose's own, between two messages, is not covered."""
+    messages = iter(reader.messages(connections=connections))
+    try:
+        while True:
+            try:
+                item = next(messages)
+            except StopIteration:
+                return
+            except PermissionError:
+                raise
+            except Exception as err:  # rosbags' own reading of a damaged file: any type at all
+                raise _Damaged(err) from err
+            yield item
+    finally:
+        close = getattr(messages, "close", None)
+        if close is not None:
+            with contextlib.suppress(Exception):
+                close()
+
+
 @contextmanager
 def _open_bag(path: Path, dialect: _Dialect):
     if path.is_dir() and not dialect.ros2:
@@ -484,12 +517,14 @@ def _open_bag(path: Path, dialect: _Dialect):
         reader.open()
     except PermissionError:
         raise
-    except (dialect.reader_error, *_DAMAGE, ValueError, TypeError) as err:
-        raise InputError(f"not a readable {dialect.label} bag ({one_line(err)})", path=path) from None
+    except Exception as err:  # rosbags' reading of the header, index or metadata: any type when damaged
+        raise InputError(f"not a readable {dialect.label} bag: damaged, truncated or not a bag "
+                         f"(rosbags: {one_line(err)})", path=path) from None
     try:
         yield reader
     finally:
-        reader.close()
+        with contextlib.suppress(Exception):  # a damaged file's close must not hide what reading it said
+            reader.close()
 
 
 def _read(path: Path, *, options: ReadOptions, events_topic: str | None, pose_topic: str | None,
@@ -513,7 +548,7 @@ def _read(path: Path, *, options: ReadOptions, events_topic: str | None, pose_to
                            enabled=options.progress)
         try:
             with _bag_errors(path, dialect, count):
-                for conn, _, data in reader.messages(connections=plan.connections):
+                for conn, _, data in _library_messages(reader, plan.connections):
                     if bar is not None:
                         bar.update(1)
                     count.add(conn.topic)
@@ -574,9 +609,13 @@ def _bag_errors(path: Path, dialect: _Dialect, count: _MessageCount):
         raise InputError(f"{count.topic} message {count.here}: {err}", path=path) from None
     except InputError:
         raise
+    except _Damaged as err:
+        raise InputError(f"damaged or truncated {dialect.label} bag after message {count.here} of {count.topic} "
+                         f"({sum(count.numbers.values())} messages read; {err})", path=path) from None
     except (dialect.reader_error, *_DAMAGE, ValueError) as err:
-        raise InputError(f"the bag is damaged after message {count.here} of {count.topic} "
-                         f"({sum(count.numbers.values())} messages read; {one_line(err)})", path=path) from None
+        raise InputError(f"damaged or truncated {dialect.label} bag after message {count.here} of {count.topic} "
+                         f"({sum(count.numbers.values())} messages read; rosbags: {one_line(err)})",
+                         path=path) from None
 
 
 def _unpack(layout: struct.Struct, data, offset: int) -> tuple:
@@ -894,14 +933,18 @@ def _pose_array(path: Path, topic: str, stamps: list[int], values: list[tuple], 
 
 def _read_camera_info(reader, conn, dialect: _Dialect, path) -> tuple[Calibration | None, tuple[int, int] | None]:
     """(calibration or None when K is all zeros, (width, height) or None) of the first message."""
-    messages = reader.messages(connections=[conn])
+    messages = _library_messages(reader, [conn])
     try:
         _, _, data = next(messages)
         msg = dialect.deserialize(data, CAMERA_INFO_TYPE)
     except StopIteration:
         return None, None
-    except (dialect.reader_error, *_DAMAGE, ValueError) as err:
-        raise InputError(f"{conn.topic} message 1: unreadable ({one_line(err)})", path=path) from None
+    except PermissionError:
+        raise
+    except Exception as err:  # rosbags' reading or deserializing of a damaged record (_Damaged, SerdeError, ...)
+        reason = str(err) if isinstance(err, _Damaged) else f"rosbags: {one_line(err)}"
+        raise InputError(f"damaged or truncated {dialect.label} bag: {conn.topic} message 1 is unreadable ({reason})",
+                         path=path) from None
     finally:
         messages.close()
     size = (int(msg.width), int(msg.height)) if msg.width > 0 and msg.height > 0 else None
