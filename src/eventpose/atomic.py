@@ -54,12 +54,77 @@ def atomic_path(path: str | os.PathLike):
     os.close(fd)
     os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual mode
     try:
-        yield Path(tmp)
+        try:
+            yield Path(tmp)
+        except Exception as err:
+            _raise_if_full(err, path)
+            raise
         with _naming(path):
             os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+#: the errnos of a write that found no room: a full disk, a file-size limit (``ulimit -f``, with
+#: SIGXFSZ ignored as the CLI does), a quota
+FULL_ERRNOS = {errno.ENOSPC: "", errno.EFBIG: " (file too large: the file-size limit, ulimit -f)",
+               errno.EDQUOT: " (disk quota exceeded)"}
+_HDF5_ERRNO = re.compile(r"errno = (\d+)")
+
+
+def full_errno(err: BaseException) -> int | None:
+    """The errno of :data:`FULL_ERRNOS` behind ``err``, or None: an OSError's own, one in its
+    chain of causes (torch's ``inline_container.cc`` RuntimeError follows the OSError that the
+    file object raised), or one HDF5 quotes in its text (``errno = 28``), as h5py reports a
+    failed write.
+
+    >>> full_errno(RuntimeError("unexpected pos 576 vs 534"))
+    >>> full_errno(RuntimeError("Can't write data (file write failed: errno = 28, ...)"))
+    28
+    """
+    seen: set[int] = set()
+    while err is not None and id(err) not in seen:
+        seen.add(id(err))
+        if isinstance(err, OSError) and err.errno in FULL_ERRNOS:
+            return err.errno
+        for match in _HDF5_ERRNO.finditer(str(err)):
+            if int(match[1]) in FULL_ERRNOS:
+                return int(match[1])
+        err = err.__cause__ or err.__context__
+    return None
+
+
+class NoSpaceError(OSError):
+    """A write that found no room (:data:`FULL_ERRNOS`), naming the file it was writing; what the
+    file replaced is intact (the write went to a temporary file). ``str()`` reads ``no space
+    left on device while writing FILE``, the CLI's line.
+
+    >>> str(NoSpaceError(errno.ENOSPC, "run/last.pt"))
+    'no space left on device while writing run/last.pt'
+    """
+
+    def __init__(self, number: int, filename: str) -> None:
+        super().__init__(number, "no space left on device" + FULL_ERRNOS.get(number, ""), filename)
+
+    def __str__(self) -> str:
+        return f"no space left on device while writing {self.filename}{FULL_ERRNOS.get(self.errno, '')}"
+
+
+def _raise_if_full(err: Exception, path: Path, inside: Path | None = None) -> None:
+    """Raise a :class:`NoSpaceError` naming ``path`` (or, for a write into the temporary folder
+    ``inside``, ``path``'s entry the OSError names) when ``err`` is a write that found no room."""
+    if isinstance(err, NoSpaceError):
+        return
+    number = full_errno(err)
+    if number is None:
+        return
+    name = str(path)
+    filename = getattr(err, "filename", None)
+    if inside is not None and filename is not None:
+        with contextlib.suppress(ValueError):
+            name = str(path / Path(os.fspath(filename)).relative_to(inside))
+    raise NoSpaceError(number, name) from err
 
 
 @contextlib.contextmanager
@@ -215,7 +280,11 @@ def atomic_folder(path: str | os.PathLike, *, force: bool = False, flag: str = "
         tmp = Path(tempfile.mkdtemp(prefix=prefix, suffix=".tmp", dir=path.parent))
     try:
         os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700; give the folder the usual mode
-        yield tmp
+        try:
+            yield tmp
+        except Exception as err:
+            _raise_if_full(err, path, tmp)
+            raise
         with _naming(path):
             _replace_folder(tmp, path, force=force, flag=flag, prefix=prefix)
     except BaseException:

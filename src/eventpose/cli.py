@@ -17,10 +17,12 @@ import contextlib
 import json
 import logging
 import os
+import signal
 import sys
 from pathlib import Path
 
 import eventpose
+from eventpose.atomic import FULL_ERRNOS, NoSpaceError
 from eventpose.config import (
     default_recipe,
     explicit_keys,
@@ -932,6 +934,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     _, run = COMMANDS[args.command]
+    _ignore_file_size_signal()
     stdout, sys.stdout = sys.stdout, _NamedStream(sys.stdout, "<stdout>")
     try:
         status = int(run(args) or 0)
@@ -955,7 +958,11 @@ def main(argv: list[str] | None = None) -> int:
         if name == "<stdout>":  # drop what it could not take: the interpreter's flush at exit says nothing more
             with contextlib.suppress(OSError):
                 os.dup2(os.open(os.devnull, os.O_WRONLY), stdout.fileno())
-        print(printable(f"eventpose: error: {f'{name}: ' if name else ''}{err.strerror or err}"), file=sys.stderr)
+        if err.errno in FULL_ERRNOS and name:  # a full disk, ulimit -f (SIGXFSZ ignored), a quota
+            what = str(err if isinstance(err, NoSpaceError) else NoSpaceError(err.errno, name))
+        else:
+            what = f"{f'{name}: ' if name else ''}{err.strerror or err}"
+        print(printable(f"eventpose: error: {what}"), file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("eventpose: interrupted", file=sys.stderr)
@@ -1001,6 +1008,15 @@ class _NamedStream:
 def _named(err: OSError, name: str) -> OSError:
     """``err`` with ``name`` as its file name (the same subclass: BrokenPipeError stays one)."""
     return err if err.filename else type(err)(err.errno, err.strerror, name)
+
+
+def _ignore_file_size_signal() -> None:
+    """Ignore SIGXFSZ, so that a write past ``ulimit -f`` fails with EFBIG (one line naming the
+    file, the old one intact) instead of killing the process (exit 153, 135 under a shell)."""
+    sigxfsz = getattr(signal, "SIGXFSZ", None)
+    if sigxfsz is not None:
+        with contextlib.suppress(ValueError, OSError):  # ValueError: not the main thread
+            signal.signal(sigxfsz, signal.SIG_IGN)
 
 
 def _is_main_process() -> bool:

@@ -389,7 +389,7 @@ def test_a_full_stdout_is_named_on_one_line(seq_dir, monkeypatch, capsys):
         with open("/dev/full", "w") as full:  # main points it at /dev/null once it failed
             monkeypatch.setattr(sys, "stdout", full)
             assert main(argv) == 2
-            assert capsys.readouterr().err == "eventpose: error: <stdout>: No space left on device\n"
+            assert capsys.readouterr().err == "eventpose: error: no space left on device while writing <stdout>\n"
             assert sys.stdout is full  # put back
 
 
@@ -398,4 +398,4 @@ def test_a_full_stdout_is_named_in_a_process(seq_dir):
     with open("/dev/full", "w") as full:
         p = subprocess.run([sys.executable, "-m", "eventpose", "inspect", str(seq_dir)], stdout=full,
                            stderr=subprocess.PIPE, text=True)
-    assert (p.returncode, p.stderr) == (2, "eventpose: error: <stdout>: No space left on device\n")
+    assert (p.returncode, p.stderr) == (2, "eventpose: error: no space left on device while writing <stdout>\n")

@@ -136,3 +136,51 @@ def test_a_killed_folder_write_is_swept_by_the_next(tmp_path, monkeypatch):
     with atomic_folder(tmp_path / "other") as tmp:
         (tmp / "x").write_text("x")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["other"]
+
+
+# ------------------------------------------------------------------------------ a full disk
+def test_a_write_that_finds_no_room_names_the_file_and_keeps_the_old_one(tmp_path, capsys, monkeypatch):
+    """ENOSPC, EFBIG (``ulimit -f``) or EDQUOT inside an atomic write, as an OSError, as the
+    RuntimeError torch raises after the file object's OSError, or as HDF5's text: one
+    NoSpaceError naming the file being written; the old file is left whole, no temporary."""
+    import errno
+
+    from eventpose.atomic import NoSpaceError, atomic_folder
+    from eventpose.cli import main
+
+    target = tmp_path / "last.pt"
+    target.write_bytes(b"the old checkpoint")
+
+    def torch_like():
+        try:
+            raise OSError(errno.EFBIG, "File too large")
+        except OSError:
+            raise RuntimeError("[enforce fail at inline_container.cc:672] . unexpected pos 576 vs 534") from None
+
+    failures = [lambda: (_ for _ in ()).throw(OSError(errno.ENOSPC, "No space left on device")), torch_like,
+                lambda: (_ for _ in ()).throw(RuntimeError("Can't write data (file write failed: errno = 122, x)"))]
+    for fail in failures:
+        with pytest.raises(NoSpaceError) as err, atomic_path(target) as tmp:
+            tmp.write_bytes(b"half a new one")
+            fail()
+        assert err.value.filename == str(target) and str(err.value).startswith(
+            f"no space left on device while writing {target}")
+        assert target.read_bytes() == b"the old checkpoint" and os.listdir(tmp_path) == ["last.pt"]
+    # other errors are what they were
+    with pytest.raises(RuntimeError, match="unexpected pos"), atomic_path(target):
+        raise RuntimeError("unexpected pos 576 vs 534")
+    # a folder written whole: the entry that found no room, inside the output folder
+    with pytest.raises(NoSpaceError, match=f"while writing {tmp_path / 'out' / 'events.txt'}"), \
+            atomic_folder(tmp_path / "out") as tmp:
+        raise OSError(errno.ENOSPC, "No space left on device", str(tmp / "events.txt"))
+    assert not (tmp_path / "out").exists()
+    # the CLI's line, from a write that found no room anywhere in a command
+    from eventpose import cli
+
+    def full(args):
+        with atomic_path(tmp_path / "table.md"):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setitem(cli.COMMANDS, "configs", (cli.COMMANDS["configs"][0], full))
+    assert main(["configs"]) == 2
+    assert capsys.readouterr().err == f"eventpose: error: no space left on device while writing {tmp_path / 'table.md'}\n"

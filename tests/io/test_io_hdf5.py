@@ -533,3 +533,67 @@ def test_writing_times_that_span_ages_is_refused_before_allocating(tmp_path, cap
     with pytest.raises(ValueError, match="are the times in seconds"):
         write_hdf5_events(tmp_path / "x.h5", events, (240, 180))
     assert not (tmp_path / "x.h5").exists()
+
+
+# ----------------------------------------------------------------------------- a full disk
+@pytest.mark.slow
+def test_convert_past_ulimit_f_is_one_line_in_a_process(tmp_path):
+    """``convert`` to HDF5 under a file-size limit: one line naming the .h5 and exit 2 (it was
+    h5py's traceback and exit 135: the SIGXFSZ the CLI now ignores, then HDF5 crashing on
+    objects it failed to close); an earlier file there is left as it was."""
+    import resource
+    import subprocess
+
+    folder = tmp_path / "seq"
+    write_sequence(folder, make_sequence(), write_header=True)
+    out = tmp_path / "events.h5"
+    out.write_bytes(b"an earlier file")
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (8192, resource.RLIM_INFINITY))
+
+    p = subprocess.run([sys.executable, "-m", "eventpose", "convert", str(folder), "--out", str(out), "--force",
+                        "--no-progress"], capture_output=True, text=True, timeout=120, preexec_fn=limit,
+                       env={**os.environ, "OMP_NUM_THREADS": "1", "EVENTPOSE_CACHE_DIR": str(tmp_path / "cache")})
+    assert p.returncode == 2, p
+    lines = p.stderr.splitlines()  # the event cache, which cannot be written either, is a warning before
+    assert lines[-1] == f"eventpose: error: no space left on device while writing {out} (file too large: the " \
+                        "file-size limit, ulimit -f)" and "Traceback" not in p.stderr, p.stderr
+    assert out.read_bytes() == b"an earlier file" and not [n for n in os.listdir(tmp_path) if n.endswith(".tmp")]
+
+
+def test_an_hdf5_write_that_finds_no_room_keeps_hdf5_out_of_it(tmp_path, monkeypatch):
+    """The file HDF5 writes through takes the first failed write (as a full disk gives it) and
+    lets HDF5 finish; leaving it raises the OSError, atomic_path the NoSpaceError naming the .h5."""
+    import errno
+
+    from eventpose.atomic import NoSpaceError
+
+    real_write = hdf5._RoomCheckedFile.write
+    calls = []
+
+    class Full:  # the disk, full from the third write on
+        def __init__(self, file):
+            self.file = file
+
+        def write(self, view):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+        def __getattr__(self, name):
+            return getattr(self.file, name)
+
+    def write(self, data):
+        calls.append(len(memoryview(data).cast("B")))
+        if len(calls) == 3:
+            self._file = Full(self._file)
+        return real_write(self, data)
+
+    monkeypatch.setattr(hdf5._RoomCheckedFile, "write", write)
+    out = tmp_path / "e.h5"
+    seq = make_sequence()
+    with pytest.raises(NoSpaceError, match=f"^no space left on device while writing {out}$"):
+        write_hdf5_events(out, seq.events, (24, 18))
+    assert len(calls) > 3 and os.listdir(tmp_path) == []  # HDF5 went on (later writes dropped), nothing left
+    monkeypatch.undo()
+    write_hdf5_events(out, seq.events, (24, 18))  # the same file written whole reads back
+    assert np.array_equal(read_hdf5_events(out)[0].x, seq.events.x)

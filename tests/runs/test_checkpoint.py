@@ -280,3 +280,55 @@ def test_evaluate_relocalize_and_export_refuse_a_normalizer_of_the_wrong_type_in
         err = capsys.readouterr().err
         assert err == f"eventpose: error: {path}: a checkpoint whose normalizer is not a dict of position_mean and " \
                       "position_std (normalizer: str)\n", argv
+
+
+def test_a_checkpoint_write_that_finds_no_room_is_one_line_and_keeps_the_old_one(tmp_path, monkeypatch):
+    """torch.save's own RuntimeError (inline_container.cc, "unexpected pos") after its file's
+    OSError: a NoSpaceError naming the checkpoint, the previous one intact and loadable."""
+    import errno
+
+    from eventpose.atomic import NoSpaceError
+
+    path = tmp_path / "last.pt"
+    save_checkpoint(tiny_state(), path)
+    before = path.read_bytes()
+
+    def full(obj, f):
+        f.write(b"PK\x03\x04 the start of a zip")
+        try:
+            f.write(bytes(1))
+            raise OSError(errno.ENOSPC, "No space left on device")  # what the file object raises
+        except OSError:
+            raise RuntimeError("[enforce fail at inline_container.cc:672] . unexpected pos 64 vs 0") from None
+
+    monkeypatch.setattr(torch, "save", full)
+    with pytest.raises(NoSpaceError, match=f"^no space left on device while writing {path}$"):
+        save_checkpoint(tiny_state(), path)
+    assert path.read_bytes() == before and os.listdir(tmp_path) == ["last.pt"]
+    monkeypatch.undo()
+    assert load_checkpoint(path).epoch == 0
+
+
+@pytest.mark.slow
+def test_a_checkpoint_past_ulimit_f_in_a_process(tmp_path):
+    """A real file-size limit (RLIMIT_FSIZE, SIGXFSZ ignored as the CLI does): torch writes to a
+    file object whose EFBIG reaches atomic_path; the old checkpoint stays."""
+    import subprocess
+    import sys
+
+    path = tmp_path / "last.pt"
+    save_checkpoint(tiny_state(), path)
+    before = path.read_bytes()
+    script = ("import resource, signal, torch\n"
+              "from eventpose.atomic import NoSpaceError\n"
+              "from eventpose.runs.checkpoint import save_checkpoint\n"
+              "signal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
+              "resource.setrlimit(resource.RLIMIT_FSIZE, (65536, resource.RLIM_INFINITY))\n"
+              "try:\n"
+              f"    save_checkpoint({{'model_state': {{'w': torch.zeros(100_000)}}}}, {str(path)!r})\n"
+              "except NoSpaceError as err:\n"
+              "    print(err)\n")
+    p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120,
+                       env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert p.returncode == 0 and p.stdout.startswith(f"no space left on device while writing {path} (file too large"), p
+    assert path.read_bytes() == before

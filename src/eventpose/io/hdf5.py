@@ -358,7 +358,7 @@ def write_hdf5_events(
     ms_index = _MsIndex(events.t, per_second, offset) if per_second is not None else None
     bar = progress_bar(n, unit="ev", unit_scale=True, desc=Path(path).name, enabled=progress)
     try:
-        with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        with atomic_path(path) as tmp, _RoomCheckedFile(tmp) as sink, h5py.File(sink, "w") as f:
             f.attrs["width"] = width
             f.attrs["height"] = height
             f.attrs["created_by"] = "eventpose"
@@ -393,6 +393,78 @@ def write_hdf5_events(
         if bar is not None:
             bar.close()
     return Path(path)
+
+
+class _RoomCheckedFile:
+    """The file HDF5 writes into, through h5py's file-object driver, that takes a full disk in
+    its stride: the first write that finds no room (ENOSPC, EFBIG past ``ulimit -f``, EDQUOT)
+    is kept, later writes are dropped and reads of what was not written give zeros, so HDF5
+    finishes and closes without seeing the failure; leaving the ``with`` then raises that
+    OSError, naming the file, and :func:`~eventpose.atomic.atomic_path` says there was no room
+    and removes the temporary file. (Told of a failed write, HDF5 1.14 leaves its objects half
+    closed, and freeing them later crashes the process: SIGSEGV or SIGBUS.)"""
+
+    def __init__(self, path: Path) -> None:
+        self._path = path
+        self._file = open(path, "w+b", buffering=0)  # closed by __exit__
+        self.failed: OSError | None = None
+
+    def __enter__(self) -> _RoomCheckedFile:
+        return self
+
+    def __exit__(self, kind, value, tb) -> None:
+        self._file.close()
+        if self.failed is not None:
+            err = self.failed
+            raise OSError(err.errno, err.strerror, str(self._path)) from err
+
+    def _room(self, call, *args):
+        try:
+            return call(*args)
+        except OSError as err:
+            from eventpose.atomic import FULL_ERRNOS
+
+            if err.errno not in FULL_ERRNOS:
+                raise
+            self.failed = err
+            return None
+
+    def write(self, data) -> int:
+        view = memoryview(data).cast("B")
+        done = 0
+        while self.failed is None and done < len(view):
+            written = self._room(self._file.write, view[done:])
+            done += written or 0
+        return len(view)
+
+    def readinto(self, buffer) -> int:
+        view = memoryview(buffer).cast("B")
+        n = self._file.readinto(view) or 0
+        if self.failed is not None:
+            view[n:] = bytes(len(view) - n)
+            return len(view)
+        return n
+
+    def read(self, size: int = -1) -> bytes:
+        if size is None or size < 0:
+            return self._file.read()
+        buffer = bytearray(size)
+        return bytes(buffer[: self.readinto(buffer)])
+
+    def seek(self, offset: int, whence: int = os.SEEK_SET) -> int:
+        return self._file.seek(offset, whence)
+
+    def tell(self) -> int:
+        return self._file.tell()
+
+    def truncate(self, size: int | None = None) -> int:
+        if self.failed is None:
+            self._room(self._file.truncate, size)
+        return self._file.tell() if size is None else size
+
+    def flush(self) -> None:
+        if self.failed is None:
+            self._room(self._file.flush)
 
 
 # ---------------------------------------------------------------------------- opening, layout

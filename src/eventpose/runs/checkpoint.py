@@ -52,8 +52,11 @@ def save_checkpoint(ckpt: Checkpoint | dict, path: str | os.PathLike) -> Path:
     state = ckpt.to_dict() if isinstance(ckpt, Checkpoint) else {"format": CHECKPOINT_FORMAT, **ckpt}
     state = {k: v for k, v in state.items() if k != CONTENT_HASH_KEY}
     state[CONTENT_HASH_KEY] = state_digest(state)
-    with atomic_path(path) as tmp:
-        torch.save(state, tmp)
+    # through a Python file object, whose OSError (ENOSPC, EFBIG) torch's own RuntimeError
+    # follows, so that atomic_path tells a full disk (NoSpaceError naming ``path``); written to
+    # a path, torch's C++ stream keeps no errno
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        torch.save(state, f)
     return Path(path)
 
 
