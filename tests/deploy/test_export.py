@@ -174,7 +174,7 @@ def test_a_foreign_onnx_file_is_an_input_error(tmp_path):
     # an opset this onnxruntime reads (onnx's default can be newer than the runtime's newest)
     model = helper.make_model(graph, ir_version=10, opset_imports=[helper.make_opsetid("", 18)])
     onnx.save_model(model, str(path))
-    with pytest.raises(InputError, match="not an eventpose ONNX export"):
+    with pytest.raises(InputError, match="not an eventpose export"):
         OnnxPredictor(path)
     (tmp_path / "junk.onnx").write_bytes(b"junk")
     with pytest.raises(InputError, match="junk.onnx"):

@@ -116,3 +116,74 @@ def test_a_runs_other_files_are_refused_naming_what_to_give(tmp_path, name, what
     (run / name).write_text("seed = 0\n")
     expect(lambda: load_predictor(run / name), f"{run / name}: a run's {what}, not a checkpoint: give the run "
                                                f"folder {run} or {run / 'checkpoints' / 'best.pt'}")
+
+
+# ------------------------------------------------------------------- ONNX files not ours
+def _tiny_onnx(path, *, opset=17, ir_version=8, inputs=("x",), outputs=("y",), metadata=None):
+    """A one-node graph (Relu) built with onnx.helper: another tool's file, or one that carries
+    eventpose's metadata keys (``metadata``: key without the prefix -> its stored text)."""
+    onnx = pytest.importorskip("onnx")
+    from onnx import TensorProto, helper
+
+    graph = helper.make_graph([helper.make_node("Relu", [inputs[0]], [outputs[0]])], "g",
+                              [helper.make_tensor_value_info(n, TensorProto.FLOAT, [1, 2]) for n in inputs],
+                              [helper.make_tensor_value_info(n, TensorProto.FLOAT, [1, 2]) for n in outputs])
+    model = helper.make_model(graph, ir_version=ir_version, opset_imports=[helper.make_opsetid("", opset)])
+    if metadata is not None:
+        helper.set_model_props(model, {f"eventpose.{k}": v for k, v in metadata.items()})
+    onnx.save_model(model, str(path))
+    return path
+
+
+GOOD_METADATA = {"format": '"eventpose-onnx/1"', "model_args": '{"name": "splstm-compact"}',
+                 "representation": '"paper"', "representation_options": "{}", "sensor_shape": "[18, 24]",
+                 "channels": "1", "window_s": "0.005"}
+
+
+@pytest.mark.parametrize("case, parts", [
+    ("foreign", ["not an eventpose export (no metadata key 'eventpose.format'; the graph's inputs: x)"]),
+    ("opset", ["opset 99 is newer than this onnxruntime", "supports ("]),
+    ("ir", ["ONNX IR version 99 is newer than this onnxruntime", "supports ("]),
+    ("junk", ["not a readable ONNX file (onnxruntime: ", "Protobuf parsing failed"]),
+    ("inputs", ["not an eventpose export: the graph's inputs are x and its outputs y (event_images -> poses expected)"]),
+    ("format", ["metadata key 'eventpose.format' is not \"eventpose-onnx/1\"", "(\"eventpose-onnx/0\")"]),
+    ("json", ["metadata key 'eventpose.window_s' is not JSON (five ms)"]),
+    ("missing", ["no metadata key 'eventpose.sensor_shape' ([height, width], positive integers)"]),
+    ("type", ["metadata key 'eventpose.channels' must be a positive integer (\"1\")"]),
+])
+def test_an_onnx_file_that_is_not_an_eventpose_export_says_what_is_wrong(tmp_path, case, parts):
+    """Each names the file and what is wrong with it (it was "not a readable ONNX file: Fail",
+    or a KeyError / json error for bad metadata)."""
+    path = tmp_path / f"{case}.onnx"
+    io_names = {"inputs": ("event_images",), "outputs": ("poses",)}
+    meta = dict(GOOD_METADATA)
+    if case == "foreign":
+        _tiny_onnx(path)
+    elif case == "opset":
+        _tiny_onnx(path, opset=99)
+    elif case == "ir":
+        _tiny_onnx(path, ir_version=99)
+    elif case == "junk":
+        path.write_bytes(b"\x08\x07 not a protobuf" * 4)
+    elif case == "inputs":
+        _tiny_onnx(path, metadata=meta)
+    else:
+        if case == "format":
+            meta["format"] = '"eventpose-onnx/0"'
+        elif case == "json":
+            meta["window_s"] = "five ms"
+        elif case == "missing":
+            del meta["sensor_shape"]
+        elif case == "type":
+            meta["channels"] = '"1"'
+        _tiny_onnx(path, metadata=meta, **io_names)
+    from eventpose.deploy.predictors import read_onnx_metadata
+
+    for load in (OnnxPredictor, read_onnx_metadata):
+        expect(lambda: load(path), f"{path}: ", *parts)
+
+
+def test_a_tiny_graph_with_good_metadata_loads(tmp_path):
+    path = _tiny_onnx(tmp_path / "good.onnx", metadata=GOOD_METADATA, inputs=("event_images",), outputs=("poses",))
+    predictor = OnnxPredictor(path)
+    assert (predictor.sensor_shape, predictor.channels, predictor.window_s) == ((18, 24), 1, 0.005)

@@ -25,7 +25,9 @@ ONNX Runtime is imported only by :class:`OnnxPredictor` (the ``onnx`` extra: wit
 from __future__ import annotations
 
 import json
+import math
 import os
+import re
 import time
 from pathlib import Path
 from typing import Protocol, runtime_checkable
@@ -33,7 +35,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from eventpose.device import torch_device
-from eventpose.errors import InputError, require_extra
+from eventpose.errors import InputError, one_line, require_extra
 from eventpose.runs.checkpoint import (
     checkpoint_sensor_shape,
     checkpoint_window_s,
@@ -151,15 +153,76 @@ def read_onnx_metadata(path: str | os.PathLike) -> dict:
     try:
         session = ort.InferenceSession(os.fspath(path), providers=["CPUExecutionProvider"])
     except Exception as err:  # onnxruntime raises its own exception types for unreadable files
-        raise InputError(f"not a readable ONNX file: {err.__class__.__name__}", path=path) from None
+        raise _session_error(err, path, ort) from None
     return _metadata(session, path)
 
 
+_OPSET_TOO_NEW = re.compile(r"Opset (\d+) is under development.*?till opset (\d+)", re.S)
+_IR_TOO_NEW = re.compile(r"Unsupported model IR version: (\d+), max supported IR version: (\d+)")
+_SOURCE_LOCATION = re.compile(r"^\s*\S+\.(?:cc|h|cpp):\d+ [^()]*\(.*?\)\s", re.S)  # "/src/model.cc:256 f(...) "
+
+
+def _session_error(err: Exception, path, ort) -> InputError:
+    """What onnxruntime's failure to load ``path`` means, on one line naming the file: an opset
+    or IR version newer than this onnxruntime supports (both numbers), else its own reason
+    (without its C++ source location), not only its exception type's name ("Fail")."""
+    text = str(err)
+    version = getattr(ort, "__version__", "?")
+    if match := _OPSET_TOO_NEW.search(text):
+        return InputError(f"opset {match[1]} is newer than this onnxruntime {version} supports ({match[2]}): "
+                          f"export with --opset {match[2]} or older", path=path)
+    if match := _IR_TOO_NEW.search(text):
+        return InputError(f"ONNX IR version {match[1]} is newer than this onnxruntime {version} supports "
+                          f"({match[2]})", path=path)
+    reason = text.rsplit(" failed:", 1)[-1] if " failed:" in text else text
+    reason = _SOURCE_LOCATION.sub("", reason, count=1)
+    return InputError("not a readable ONNX file", path=path, value=f"onnxruntime: {one_line(ValueError(reason))}")
+
+
+#: the metadata an export carries that reading it needs, and what each must be
+_REQUIRED_METADATA = {
+    "model_args": ("an object with the model's name", lambda v: isinstance(v, dict) and isinstance(v.get("name"), str)),
+    "representation": ("a representation's name", lambda v: isinstance(v, str)),
+    "representation_options": ("an object", lambda v: isinstance(v, dict)),
+    "sensor_shape": ("[height, width], positive integers",
+                     lambda v: isinstance(v, list) and len(v) == 2
+                     and all(isinstance(n, int) and not isinstance(n, bool) and n > 0 for n in v)),
+    "channels": ("a positive integer", lambda v: isinstance(v, int) and not isinstance(v, bool) and v > 0),
+    "window_s": ("a positive number of seconds", lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)
+                 and math.isfinite(v) and v > 0),
+}
+
+
 def _metadata(session, path) -> dict:
+    """The ``eventpose.*`` metadata of a loaded export, checked: InputError naming the file and
+    the key for a graph that is not an eventpose export (no ``eventpose.format``, other inputs or
+    outputs), an export of another format, a value that is not JSON or not what it must be."""
     props = session.get_modelmeta().custom_metadata_map
-    if props.get("eventpose.format") != json.dumps(ONNX_FORMAT):
-        raise InputError(f"not an eventpose ONNX export (metadata eventpose.format = {ONNX_FORMAT!r} expected)", path=path)
-    return {key[len("eventpose."):]: json.loads(value) for key, value in props.items() if key.startswith("eventpose.")}
+    inputs = [i.name for i in session.get_inputs()]
+    outputs = [o.name for o in session.get_outputs()]
+    if "eventpose.format" not in props:
+        raise InputError(f"not an eventpose export (no metadata key 'eventpose.format'; the graph's inputs: "
+                         f"{', '.join(inputs) or 'none'})", path=path)
+    if props["eventpose.format"] != json.dumps(ONNX_FORMAT):
+        raise InputError(f"not an eventpose ONNX export of this version: metadata key 'eventpose.format' is not "
+                         f"{json.dumps(ONNX_FORMAT)}", path=path, value=props["eventpose.format"])
+    if inputs != [INPUT_NAME] or OUTPUT_NAME not in outputs:
+        raise InputError(f"not an eventpose export: the graph's inputs are {', '.join(inputs) or 'none'} and its "
+                         f"outputs {', '.join(outputs) or 'none'} ({INPUT_NAME} -> {OUTPUT_NAME} expected)", path=path)
+    metadata = {}
+    for key, value in props.items():
+        if key.startswith("eventpose."):
+            try:
+                metadata[key[len("eventpose."):]] = json.loads(value)
+            except ValueError:
+                raise InputError(f"metadata key '{key}' is not JSON", path=path, value=value) from None
+    for name, (what, ok) in _REQUIRED_METADATA.items():
+        if name not in metadata:
+            raise InputError(f"no metadata key 'eventpose.{name}' ({what})", path=path)
+        if not ok(metadata[name]):
+            raise InputError(f"metadata key 'eventpose.{name}' must be {what}", path=path,
+                             value=props[f"eventpose.{name}"])
+    return metadata
 
 
 class OnnxPredictor:
@@ -184,7 +247,7 @@ class OnnxPredictor:
             self.session = ort.InferenceSession(os.fspath(self.path), options,
                                                 providers=providers or ["CPUExecutionProvider"])
         except Exception as err:  # onnxruntime raises its own exception types for unreadable files
-            raise InputError(f"not a readable ONNX file: {err.__class__.__name__}", path=self.path) from None
+            raise _session_error(err, self.path, ort) from None
         self.metadata = _metadata(self.session, self.path)
         self.model = self.metadata["model_args"]["name"]
         self.representation = self.metadata["representation"]
