@@ -964,7 +964,10 @@ def main(argv: list[str] | None = None) -> int:
             what = f"{f'{name}: ' if name else ''}{err.strerror or err}"
         print(printable(f"eventpose: error: {what}"), file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:
+        if getattr(err, "signal_number", None):  # training.train.StoppedBySignal: SIGTERM, said as such
+            print(printable(f"eventpose: {err}"), file=sys.stderr)
+            return 128 + int(err.signal_number)
         print("eventpose: interrupted", file=sys.stderr)
         return 130
     except Exception as err:  # not bad input: a bug of eventpose's (or of a library beneath it)

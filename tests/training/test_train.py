@@ -416,3 +416,100 @@ def test_resume_on_other_data_than_the_run_trained_on_is_one_line(tiny_sequence,
     assert main(["train", "--data", str(folder), "--out", str(tmp_path / "run"), "--resume"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "has 80 windows" in err and str(folder) in err
+
+
+# ------------------------------------------------------------------------------- SIGTERM
+def _sigterm_self():
+    import os
+    import signal
+
+    os.kill(os.getpid(), signal.SIGTERM)
+
+
+def test_sigterm_stops_the_training_after_the_last_checkpoint_which_resumes(tiny_sequence, tmp_path):
+    """SIGTERM after epoch 1's checkpoint: StoppedBySignal (a KeyboardInterrupt, as Ctrl-C)
+    naming epoch 1 and the run; last.pt is epoch 1's and the run resumes from it."""
+    import signal
+
+    from eventpose.training.train import StoppedBySignal
+
+    out = tmp_path / "run"
+    before = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(StoppedBySignal) as stop:
+        train(tiny_config("optim.epochs=3"), [tiny_sequence], out, progress=False,
+              on_epoch=lambda row: _sigterm_self() if row["epoch"] == 1 else None)
+    assert (stop.value.epoch, stop.value.run, stop.value.signal_number) == (1, out, 15)
+    assert str(stop.value) == (f"stopped by SIGTERM after epoch 1; resume with eventpose train --resume --out {out} "
+                               "--data <the same data>")
+    assert signal.getsignal(signal.SIGTERM) is before  # put back
+    assert load_checkpoint(out).epoch == 1
+    result = train(tiny_config("optim.epochs=3"), [tiny_sequence], out, resume=True, progress=False)
+    assert result["epoch"] == 3
+
+
+def test_a_sigterm_while_a_checkpoint_is_written_waits_for_it(tiny_sequence, tmp_path, monkeypatch):
+    """The signal lands inside the first save (best.pt, then last.pt to come): the stop comes
+    once both are written, and names that epoch; a new run stopped before any checkpoint leaves
+    no folder and says there is nothing to resume."""
+    from eventpose.training import train as train_module
+    from eventpose.training.train import StoppedBySignal
+
+    real = train_module.save_checkpoint
+    saves = []
+
+    def save(ckpt, path):
+        saves.append(path.name)
+        if len(saves) == 1:
+            _sigterm_self()
+        return real(ckpt, path)
+
+    monkeypatch.setattr(train_module, "save_checkpoint", save)
+    out = tmp_path / "run"
+    with pytest.raises(StoppedBySignal) as stop:
+        train(tiny_config("optim.epochs=3"), [tiny_sequence], out, progress=False)
+    assert saves == ["best.pt", "last.pt"] and stop.value.epoch == 1
+    assert load_checkpoint(out / "checkpoints" / "last.pt").epoch == 1
+    assert load_checkpoint(out / "checkpoints" / "best.pt").epoch == 1
+    monkeypatch.setattr(train_module, "train_epoch", lambda *a: _sigterm_self())
+    with pytest.raises(StoppedBySignal, match="before the run's first checkpoint: nothing to resume") as stop:
+        train(tiny_config("optim.epochs=3"), [tiny_sequence], tmp_path / "new", progress=False)
+    assert stop.value.epoch is None and not (tmp_path / "new").exists()
+
+
+@pytest.mark.slow
+def test_sigterm_during_train_at_the_cli_is_one_line_and_exit_143(tiny_sequence, tmp_path):
+    """A real SIGTERM to ``eventpose train`` (it was exit 143 with nothing said): one line naming
+    the epoch and how to resume, exit 143 (128 + 15), the checkpoint intact."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from eventpose.io import write_sequence
+
+    folder = tmp_path / "seq"
+    write_sequence(folder, tiny_sequence, write_header=True)
+    out = tmp_path / "run"
+    last = out / "checkpoints" / "last.pt"
+    (tmp_path / "defaults.toml").write_text("")  # the defaults, as tiny_config has them
+    proc = subprocess.Popen([sys.executable, "-m", "eventpose", "train", "--data", str(folder), "--out", str(out),
+                             "--config", str(tmp_path / "defaults.toml"), "--no-progress", *TINY, "optim.epochs=1000", "threads=1"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "OMP_NUM_THREADS": "1", "EVENTPOSE_CACHE_DIR": str(tmp_path / "cache")})
+    try:
+        deadline = time.monotonic() + 300
+        while not last.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert last.exists(), proc.communicate(timeout=60)
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    lines = stderr.splitlines()
+    assert proc.returncode == 143 and lines, stderr
+    assert lines[-1].startswith("eventpose: stopped by SIGTERM after epoch ") and "Traceback" not in stderr, stderr
+    epoch = int(lines[-1].split("after epoch ")[1].split(";")[0])
+    assert lines[-1].endswith(f"resume with eventpose train --resume --out {out} --data <the same data>")
+    assert load_checkpoint(last).epoch == epoch >= 1

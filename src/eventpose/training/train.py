@@ -326,7 +326,7 @@ def train(
     TrainConfig.from_dict(config.to_dict())  # a config made in code is checked as a loaded one is
     check_model(config)
     out = Path(out)
-    with process_group() as group, _run_folder(out, group, resume=resume, force=force):
+    with _stop_on_sigterm(out), process_group() as group, _run_folder(out, group, resume=resume, force=force):
         # the caller's generators are kept: the CPU's, and the GPUs' where the caller has used CUDA
         gpus = list(range(torch.cuda.device_count())) if torch.cuda.is_initialized() else []
         with torch.random.fork_rng(devices=gpus):
@@ -336,6 +336,83 @@ def train(
             del training  # its DataLoader workers end before the lock goes
         group.barrier()  # when train returns on any process, rank 0 has written the folder
     return result
+
+
+class StoppedBySignal(KeyboardInterrupt):
+    """A training stopped by SIGTERM (a scheduler's, ``kill``'s, a container's stop): raised in
+    the main thread as Ctrl-C's KeyboardInterrupt is, so it unwinds the same way (the step in
+    progress abandoned, a checkpoint being written finished first). ``epoch`` is the epoch of
+    the run's last.pt (None: the run had none, and a new run's folder is removed as after any
+    failed start), ``run`` the run folder, ``signal_number`` 15; ``str()`` is the CLI's line,
+    whose exit status is ``128 + signal_number``."""
+
+    def __init__(self, run: Path, epoch: int | None, signal_number: int = 15, signal_name: str = "SIGTERM") -> None:
+        self.run, self.epoch, self.signal_number, self.signal_name = run, epoch, signal_number, signal_name
+        if epoch is None:
+            text = (f"stopped by {signal_name} before the run's first checkpoint: nothing to resume in {run}")
+        else:
+            text = (f"stopped by {signal_name} after epoch {epoch}; resume with eventpose train --resume --out {run} "
+                    "--data <the same data>")
+        super().__init__(text)
+
+
+class _SigtermStop:
+    """SIGTERM, while a training runs: StoppedBySignal at once, or, while a checkpoint is being
+    written (:meth:`saving`), when it is written."""
+
+    def __init__(self, run: Path) -> None:
+        self.run, self.epoch, self.pending, self.depth = run, None, False, 0
+
+    def handler(self, signum, frame) -> None:
+        if self.depth:
+            self.pending = True
+        else:
+            raise StoppedBySignal(self.run, self.epoch)
+
+    @contextlib.contextmanager
+    def saving(self, epoch: int):
+        self.depth += 1
+        try:
+            yield
+            self.epoch = epoch
+        finally:
+            self.depth -= 1
+        if self.pending and not self.depth:
+            raise StoppedBySignal(self.run, self.epoch)
+
+
+_sigterm: _SigtermStop | None = None
+
+
+@contextlib.contextmanager
+def _stop_on_sigterm(run: Path):
+    """SIGTERM stops the training in the block (:class:`StoppedBySignal`) where the process's main
+    thread runs it; elsewhere (another thread) SIGTERM keeps its handler."""
+    global _sigterm
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread() or _sigterm is not None:
+        yield
+        return
+    stop = _SigtermStop(run)
+    previous = signal.signal(signal.SIGTERM, stop.handler)
+    _sigterm = stop
+    try:
+        yield
+    finally:
+        _sigterm = None
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _saving(epoch: int):
+    """The checkpoint writes of ``epoch``: a SIGTERM waits for them (see :class:`_SigtermStop`)."""
+    return _sigterm.saving(epoch) if _sigterm is not None else contextlib.nullcontext()
+
+
+def _resumed_from(epoch: int) -> None:
+    if _sigterm is not None:
+        _sigterm.epoch = epoch
 
 
 @contextlib.contextmanager
@@ -599,6 +676,8 @@ def _run_epochs(training: Training, sequences: list[Sequence], out: Path, *, pro
     bar = progress_bar(training.steps_per_epoch * (config.optim.epochs - training.start_epoch), unit="batch",
                        enabled=progress and group.is_main, leave=True)
     t_run = time.perf_counter()
+    if training.start_epoch:
+        _resumed_from(training.start_epoch)
     for epoch in range(training.start_epoch + 1, config.optim.epochs + 1):
         if bar is not None:
             bar.set_description(f"epoch {epoch}/{config.optim.epochs}")
@@ -616,15 +695,16 @@ def _run_epochs(training: Training, sequences: list[Sequence], out: Path, *, pro
         training.row = row
         ckpt = make_checkpoint(training, sequences, epoch, group.all_gather(rng_snapshot()))
         if group.is_main:
-            append_metrics(folder.metrics, row)
-            if board is not None:
-                for key, value in row.items():
-                    if key != "epoch":
-                        board.add_scalar(key, value, epoch)
-                board.flush()
-            if is_best:  # best first: last.pt records this best only once best.pt holds it
-                save_checkpoint(ckpt, best_path)
-            save_checkpoint(ckpt, last_path)
+            with _saving(epoch):  # a SIGTERM here stops the run once these are written
+                append_metrics(folder.metrics, row)
+                if board is not None:
+                    for key, value in row.items():
+                        if key != "epoch":
+                            board.add_scalar(key, value, epoch)
+                    board.flush()
+                if is_best:  # best first: last.pt records this best only once best.pt holds it
+                    save_checkpoint(ckpt, best_path)
+                save_checkpoint(ckpt, last_path)
             log.info("epoch %d: %s", epoch, row)
         if on_epoch is not None:
             on_epoch(row)
