@@ -39,10 +39,37 @@ _LEGACY_TEMPORARY = re.compile(r"^\..+(\.[^.]+\.tmp|\.tmp-\d+-[0-9a-f]+)$")  # m
 _swept: set[str] = set()
 
 
+def refuse_link_loop(*paths: str | os.PathLike | None) -> None:
+    """InputError ``PATH: a symbolic link loop`` for the first of ``paths`` that is a symbolic
+    link loop (``ln -s a b; ln -s b a``) or lies beyond one: ``os.stat`` says ELOOP, where
+    ``Path.exists`` says False ("no such file"), ``mkdir`` "File exists" and ``resolve``
+    RuntimeError. None, ``-`` and open streams are skipped; other errors are left to the caller.
+
+    >>> import tempfile
+    >>> folder = Path(tempfile.mkdtemp())
+    >>> (folder / "a").symlink_to(folder / "b"); (folder / "b").symlink_to(folder / "a")
+    >>> refuse_link_loop(folder / "a")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    eventpose.errors.InputError: .../a: a symbolic link loop
+    """
+    for path in paths:
+        if path is None or not isinstance(path, (str, os.PathLike)) or os.fspath(path) == "-":
+            continue
+        try:
+            os.stat(path)
+        except OSError as err:
+            if err.errno == errno.ELOOP:
+                raise InputError("a symbolic link loop", path=path) from None
+        except ValueError:  # a NUL in the name: the caller's own error
+            continue
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike):
     """Yield a temporary path beside ``path``; on success it replaces ``path``, on any error it is
     removed and ``path`` is left as it was."""
+    refuse_link_loop(path)
     path = Path(path)
     with _naming(path):
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -230,6 +257,7 @@ def check_output(path: str | os.PathLike, *, force: bool = False, kind: str = "f
     what the output is, "folder" or "file": a file output named like a folder (a trailing
     ``/``, or a folder that exists) is an InputError, force or not; ``flag`` is the option the
     message offers. Nothing is written or removed."""
+    refuse_link_loop(path)
     text = os.fspath(path)
     path = Path(path)
     if kind == "file":

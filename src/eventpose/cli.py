@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import json
 import logging
 import os
@@ -960,6 +961,8 @@ def main(argv: list[str] | None = None) -> int:
                 os.dup2(os.open(os.devnull, os.O_WRONLY), stdout.fileno())
         if err.errno in FULL_ERRNOS and name:  # a full disk, ulimit -f (SIGXFSZ ignored), a quota
             what = str(err if isinstance(err, NoSpaceError) else NoSpaceError(err.errno, name))
+        elif err.errno == errno.ELOOP:  # where no path check (atomic.refuse_link_loop) came first
+            what = f"{f'{name}: ' if name else ''}a symbolic link loop"
         else:
             what = f"{f'{name}: ' if name else ''}{err.strerror or err}"
         print(printable(f"eventpose: error: {what}"), file=sys.stderr)

@@ -184,3 +184,36 @@ def test_a_write_that_finds_no_room_names_the_file_and_keeps_the_old_one(tmp_pat
     monkeypatch.setitem(cli.COMMANDS, "configs", (cli.COMMANDS["configs"][0], full))
     assert main(["configs"]) == 2
     assert capsys.readouterr().err == f"eventpose: error: no space left on device while writing {tmp_path / 'table.md'}\n"
+
+
+# ------------------------------------------------------------------------- symbolic link loops
+def test_a_symbolic_link_loop_is_named_as_one_at_every_path_check(tmp_path, capsys, tiny_sequence):
+    """``ln -s a b; ln -s b a``: os.stat says ELOOP where exists() says False. As an input, an
+    output, a run folder or a checkpoint, and a path beyond the loop: one line
+    "PATH: a symbolic link loop" (they were "no such sequence folder", "File exists", "is a
+    file, not a folder", a RuntimeError from resolve(), an OSError quoted inside another line)."""
+    from eventpose.atomic import check_output, refuse_link_loop
+    from eventpose.cli import main
+    from eventpose.errors import InputError
+    from eventpose.io import write_sequence
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.symlink_to(b)
+    b.symlink_to(a)
+    seq = tmp_path / "seq"
+    write_sequence(seq, tiny_sequence, write_header=True)
+    for check in (lambda: refuse_link_loop(None, "-", seq, a), lambda: check_output(a),
+                  lambda: check_output(a, kind="file"), lambda: atomic_path(a).__enter__()):
+        with pytest.raises(InputError, match=f"^{a}: a symbolic link loop$"):
+            check()
+    refuse_link_loop(seq, tmp_path / "missing", None)  # nothing to say
+    cases = [(["inspect", str(a)], a), (["inspect", str(a / "inside")], a / "inside"),
+             (["convert", str(seq), "--out", str(a)], a), (["convert", str(a), "--out", str(tmp_path / "x.h5")], a),
+             (["train", "--data", str(a), "--out", str(tmp_path / "run")], a),
+             (["train", "--data", str(seq), "--out", str(a), "--epochs", "1"], a),
+             (["evaluate", str(a), "--data", str(seq)], a), (["export", str(a), "--out", str(tmp_path / "e.onnx")], a)]
+    for argv, named in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.endswith(f"eventpose: error: {named}: a symbolic link loop\n") and err.count("error") == 1, (argv, err)
+    assert sorted(os.listdir(tmp_path)) == ["a", "b", "seq"]  # nothing written

@@ -28,7 +28,7 @@ from typing import BinaryIO, NamedTuple
 
 import numpy as np
 
-from eventpose.atomic import atomic_folder, check_output
+from eventpose.atomic import atomic_folder, check_output, refuse_link_loop
 from eventpose.errors import InputError
 from eventpose.io import camera, ecd, hdf5, rosbag, text, zips
 from eventpose.io.columns import ReadOptions
@@ -129,6 +129,7 @@ def _check_groundtruth_topic(groundtruth, groundtruth_topic: str | None) -> None
 
 def _read_source(path: str | os.PathLike, options: ReadOptions) -> Sequence:
     """The sequence at ``path`` from the reader of its format."""
+    refuse_link_loop(path)
     if _is_bag(path):
         return rosbag.read_bag_sequence(path, options)
     if hdf5.is_hdf5_file(path):
@@ -453,6 +454,7 @@ def check_not_source(out: str | os.PathLike, *sources: str | os.PathLike | None)
     folder that holds one (replacing it whole would remove the source). Checked before anything
     is read, ``--force`` or not; an output inside a source folder is fine (nothing of the
     source is written)."""
+    refuse_link_loop(out, *sources)
     target = Path(os.path.abspath(out))
     resolved = target.resolve()
     for source in sources:

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from eventpose.atomic import atomic_path
+from eventpose.atomic import atomic_path, refuse_link_loop
 from eventpose.errors import InputError
 from eventpose.runs.folder import find_checkpoint
 from eventpose.runs.records import CHECKPOINT_FORMAT, Checkpoint
@@ -67,6 +67,7 @@ def load_checkpoint(path: str | os.PathLike, *, map_location: str | torch.device
     there is no such file)."""
     import torch
 
+    refuse_link_loop(path)
     path = Path(path)
     if path.exists():  # a run folder's checkpoint; a run's config.toml (or split, metrics) refused
         path = find_checkpoint(path)[1]

@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from eventpose.atomic import atomic_write_text
+from eventpose.atomic import atomic_write_text, refuse_link_loop
 from eventpose.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -95,6 +95,7 @@ def find_checkpoint(run: str | os.PathLike) -> tuple[Path, Path]:
     :data:`CHECKPOINT_CANDIDATES` in it) or a checkpoint file (its run folder is the one above
     ``checkpoints/``). InputError naming the path when there is none, and when it is one of a
     run's other files (its config.toml, split.json, metrics.csv), saying what to give instead."""
+    refuse_link_loop(run)
     path = Path(run)
     if path.is_file():
         if path.name in _NOT_CHECKPOINTS:
@@ -161,6 +162,7 @@ def locked_run(out: str | os.PathLike) -> Iterator[Path]:
 
     InputError when ``out`` is not a folder, or when another process holds the lock (naming its
     pid and host)."""
+    refuse_link_loop(out)
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise InputError("is a file, not a run folder", path=out)
