@@ -270,3 +270,38 @@ def test_a_file_that_is_no_shard_is_one_line_naming_it_without_numpys_advice(tmp
             np.savez(f, a=np.zeros(3))
     text = expect_input_error(lambda: open_shard(path), str(path), "shard", "delete it: it is prepared again")
     assert "allow_pickle" not in text
+
+
+@pytest.mark.parametrize("damage", ["header", "shape", "pickle"])
+def test_a_shard_that_open_shard_refuses_is_rebuilt_not_reported(tiny_sequence, tmp_path, caplog, damage):
+    """A shard whose recorded hash matches but that does not open (an unreadable header, rows
+    of another shape, Python objects): prepare_shards removes it and builds it again from the
+    events with one warning naming it (it was an InputError at the training's first batch,
+    "delete it: it is prepared again"); existing_shard does not offer it."""
+    windows = sequence_windows(tiny_sequence)
+    items = [(tiny_sequence, windows)]
+    [path] = prepare_shards(items, ShardSpec(), shards_dir=tmp_path)
+    good = path.read_bytes()
+
+    def spoil():
+        if damage == "header":
+            path.write_bytes(good[:40])
+        elif damage == "shape":
+            np.save(path, np.zeros((len(windows), 3, 3), np.uint8))
+        else:
+            np.save(path, np.array([{"x": 1}], dtype=object), allow_pickle=True)
+        shards._record_hash(path)  # a hash that vouches for the damaged bytes
+
+    spoil()
+    with caplog.at_level("WARNING", logger="eventpose.data.shards"):
+        assert existing_shard(tiny_sequence, windows, ShardSpec(), tmp_path) is None
+    assert f"{path}: a damaged shard" in caplog.text and "not used" in caplog.text
+    spoil()
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="eventpose.data.shards"):
+        assert prepare_shards(items, ShardSpec(), shards_dir=tmp_path) == [path]
+    lines = [r.getMessage() for r in caplog.records if "damaged shard" in r.getMessage()]
+    assert len(lines) == 1 and lines[0].startswith(f"{path}: ") and "building it again" in lines[0], lines
+    assert "delete it" not in lines[0] and "allow_pickle" not in lines[0]
+    assert path.read_bytes() == good
+    EventWindowDataset(tiny_sequence, windows, shard=path)  # opens

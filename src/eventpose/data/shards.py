@@ -183,7 +183,8 @@ def existing_shard(sequence: Sequence, windows: Windows, spec: ShardSpec,
     """The path of the fresh shard of ``windows`` of ``sequence`` for ``spec`` where one has been
     prepared, else None (nothing is built)."""
     path = shard_path(sequence, windows, spec, shards_dir)
-    return path if _usable(path, "not used") else None
+    expected = (len(select_fraction(windows, spec.fraction)), spec, sequence.shape)
+    return path if _usable(path, "not used", expected) else None
 
 
 #: the file beside a shard that holds its content hash
@@ -217,13 +218,22 @@ def shard_damage(path: str | os.PathLike) -> str | None:
     return None
 
 
-def _usable(path: Path, then: str) -> bool:
-    """Whether the shard at ``path`` exists and is sound; a damaged one is removed, with a warning
-    naming it and ``then`` (what happens instead)."""
+def _usable(path: Path, then: str, expected: tuple[int, ShardSpec, tuple[int, int]] | None = None) -> bool:
+    """Whether the shard at ``path`` exists and is sound: its content has its recorded hash and,
+    with ``expected`` (the number of windows, the spec, the sensor's (height, width)), it opens
+    as :func:`open_shard` opens it for those (a readable .npy header, the rows and dtype they
+    need). A damaged one is removed, with a warning naming it and ``then`` (what happens
+    instead): :func:`prepare_shards` builds it again from the source."""
     if not path.is_file():
         return False
     try:
         damage = shard_damage(path)
+        if damage is None and expected is not None:
+            num_windows, spec, shape = expected
+            try:
+                open_shard(path, num_windows, spec=spec, shape=shape)  # its header and shape read, the map let go
+            except InputError as err:
+                damage = err.message.split(" (delete it", 1)[0]
     except OSError as err:
         damage = f"it cannot be read: {err.strerror or err}"
     if damage is None:
@@ -329,7 +339,8 @@ def prepare_shards(
     paths = [shard_path(seq, w, spec, shards_dir) for seq, w in items]
     todo = {}
     for (seq, w), path in zip(items, paths):
-        if path not in todo and not _usable(path, "building it again"):
+        expected = (len(select_fraction(w, spec.fraction)), spec, seq.shape)
+        if path not in todo and not _usable(path, "building it again", expected):
             todo[path] = (seq, w)
     if not todo:
         return paths
