@@ -39,10 +39,37 @@ _LEGACY_TEMPORARY = re.compile(r"^\..+(\.[^.]+\.tmp|\.tmp-\d+-[0-9a-f]+)$")  # m
 _swept: set[str] = set()
 
 
+def refuse_link_loop(*paths: str | os.PathLike | None) -> None:
+    """InputError ``PATH: a symbolic link loop`` for the first of ``paths`` that is a symbolic
+    link loop (``ln -s a b; ln -s b a``) or lies beyond one: ``os.stat`` says ELOOP, where
+    ``Path.exists`` says False ("no such file"), ``mkdir`` "File exists" and ``resolve``
+    RuntimeError. None, ``-`` and open streams are skipped; other errors are left to the caller.
+
+    >>> import tempfile
+    >>> folder = Path(tempfile.mkdtemp())
+    >>> (folder / "a").symlink_to(folder / "b"); (folder / "b").symlink_to(folder / "a")
+    >>> refuse_link_loop(folder / "a")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    eventpose.errors.InputError: .../a: a symbolic link loop
+    """
+    for path in paths:
+        if path is None or not isinstance(path, (str, os.PathLike)) or os.fspath(path) == "-":
+            continue
+        try:
+            os.stat(path)
+        except OSError as err:
+            if err.errno == errno.ELOOP:
+                raise InputError("a symbolic link loop", path=path) from None
+        except ValueError:  # a NUL in the name: the caller's own error
+            continue
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike):
     """Yield a temporary path beside ``path``; on success it replaces ``path``, on any error it is
     removed and ``path`` is left as it was."""
+    refuse_link_loop(path)
     path = Path(path)
     with _naming(path):
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -54,12 +81,77 @@ def atomic_path(path: str | os.PathLike):
     os.close(fd)
     os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual mode
     try:
-        yield Path(tmp)
+        try:
+            yield Path(tmp)
+        except Exception as err:
+            _raise_if_full(err, path)
+            raise
         with _naming(path):
             os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+#: the errnos of a write that found no room: a full disk, a file-size limit (``ulimit -f``, with
+#: SIGXFSZ ignored as the CLI does), a quota
+FULL_ERRNOS = {errno.ENOSPC: "", errno.EFBIG: " (file too large: the file-size limit, ulimit -f)",
+               errno.EDQUOT: " (disk quota exceeded)"}
+_HDF5_ERRNO = re.compile(r"errno = (\d+)")
+
+
+def full_errno(err: BaseException) -> int | None:
+    """The errno of :data:`FULL_ERRNOS` behind ``err``, or None: an OSError's own, one in its
+    chain of causes (torch's ``inline_container.cc`` RuntimeError follows the OSError that the
+    file object raised), or one HDF5 quotes in its text (``errno = 28``), as h5py reports a
+    failed write.
+
+    >>> full_errno(RuntimeError("unexpected pos 576 vs 534"))
+    >>> full_errno(RuntimeError("Can't write data (file write failed: errno = 28, ...)"))
+    28
+    """
+    seen: set[int] = set()
+    while err is not None and id(err) not in seen:
+        seen.add(id(err))
+        if isinstance(err, OSError) and err.errno in FULL_ERRNOS:
+            return err.errno
+        for match in _HDF5_ERRNO.finditer(str(err)):
+            if int(match[1]) in FULL_ERRNOS:
+                return int(match[1])
+        err = err.__cause__ or err.__context__
+    return None
+
+
+class NoSpaceError(OSError):
+    """A write that found no room (:data:`FULL_ERRNOS`), naming the file it was writing; what the
+    file replaced is intact (the write went to a temporary file). ``str()`` reads ``no space
+    left on device while writing FILE``, the CLI's line.
+
+    >>> str(NoSpaceError(errno.ENOSPC, "run/last.pt"))
+    'no space left on device while writing run/last.pt'
+    """
+
+    def __init__(self, number: int, filename: str) -> None:
+        super().__init__(number, "no space left on device" + FULL_ERRNOS.get(number, ""), filename)
+
+    def __str__(self) -> str:
+        return f"no space left on device while writing {self.filename}{FULL_ERRNOS.get(self.errno, '')}"
+
+
+def _raise_if_full(err: Exception, path: Path, inside: Path | None = None) -> None:
+    """Raise a :class:`NoSpaceError` naming ``path`` (or, for a write into the temporary folder
+    ``inside``, ``path``'s entry the OSError names) when ``err`` is a write that found no room."""
+    if isinstance(err, NoSpaceError):
+        return
+    number = full_errno(err)
+    if number is None:
+        return
+    name = str(path)
+    filename = getattr(err, "filename", None)
+    if inside is not None and filename is not None:
+        with contextlib.suppress(ValueError):
+            name = str(path / Path(os.fspath(filename)).relative_to(inside))
+    raise NoSpaceError(number, name) from err
 
 
 @contextlib.contextmanager
@@ -165,6 +257,7 @@ def check_output(path: str | os.PathLike, *, force: bool = False, kind: str = "f
     what the output is, "folder" or "file": a file output named like a folder (a trailing
     ``/``, or a folder that exists) is an InputError, force or not; ``flag`` is the option the
     message offers. Nothing is written or removed."""
+    refuse_link_loop(path)
     text = os.fspath(path)
     path = Path(path)
     if kind == "file":
@@ -215,7 +308,11 @@ def atomic_folder(path: str | os.PathLike, *, force: bool = False, flag: str = "
         tmp = Path(tempfile.mkdtemp(prefix=prefix, suffix=".tmp", dir=path.parent))
     try:
         os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700; give the folder the usual mode
-        yield tmp
+        try:
+            yield tmp
+        except Exception as err:
+            _raise_if_full(err, path, tmp)
+            raise
         with _naming(path):
             _replace_folder(tmp, path, force=force, flag=flag, prefix=prefix)
     except BaseException:

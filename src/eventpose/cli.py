@@ -14,13 +14,16 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import json
 import logging
 import os
+import signal
 import sys
 from pathlib import Path
 
 import eventpose
+from eventpose.atomic import FULL_ERRNOS, NoSpaceError
 from eventpose.config import (
     default_recipe,
     explicit_keys,
@@ -990,6 +993,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     _, run = COMMANDS[args.command]
+    _ignore_file_size_signal()
     stdout, sys.stdout = sys.stdout, _NamedStream(sys.stdout, "<stdout>")
     try:
         status = int(run(args) or 0)
@@ -1013,9 +1017,18 @@ def main(argv: list[str] | None = None) -> int:
         if name == "<stdout>":  # drop what it could not take: the interpreter's flush at exit says nothing more
             with contextlib.suppress(OSError):
                 os.dup2(os.open(os.devnull, os.O_WRONLY), stdout.fileno())
-        print(printable(f"eventpose: error: {f'{name}: ' if name else ''}{err.strerror or err}"), file=sys.stderr)
+        if err.errno in FULL_ERRNOS and name:  # a full disk, ulimit -f (SIGXFSZ ignored), a quota
+            what = str(err if isinstance(err, NoSpaceError) else NoSpaceError(err.errno, name))
+        elif err.errno == errno.ELOOP:  # where no path check (atomic.refuse_link_loop) came first
+            what = f"{f'{name}: ' if name else ''}a symbolic link loop"
+        else:
+            what = f"{f'{name}: ' if name else ''}{err.strerror or err}"
+        print(printable(f"eventpose: error: {what}"), file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:
+        if getattr(err, "signal_number", None):  # training.train.StoppedBySignal: SIGTERM, said as such
+            print(printable(f"eventpose: {err}"), file=sys.stderr)
+            return 128 + int(err.signal_number)
         print("eventpose: interrupted", file=sys.stderr)
         return 130
     except Exception as err:  # not bad input: a bug of eventpose's (or of a library beneath it)
@@ -1059,6 +1072,15 @@ class _NamedStream:
 def _named(err: OSError, name: str) -> OSError:
     """``err`` with ``name`` as its file name (the same subclass: BrokenPipeError stays one)."""
     return err if err.filename else type(err)(err.errno, err.strerror, name)
+
+
+def _ignore_file_size_signal() -> None:
+    """Ignore SIGXFSZ, so that a write past ``ulimit -f`` fails with EFBIG (one line naming the
+    file, the old one intact) instead of killing the process (exit 153, 135 under a shell)."""
+    sigxfsz = getattr(signal, "SIGXFSZ", None)
+    if sigxfsz is not None:
+        with contextlib.suppress(ValueError, OSError):  # ValueError: not the main thread
+            signal.signal(sigxfsz, signal.SIG_IGN)
 
 
 def _is_main_process() -> bool:

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from eventpose.atomic import atomic_path
+from eventpose.atomic import atomic_path, refuse_link_loop
 from eventpose.errors import InputError
 from eventpose.runs.folder import find_checkpoint
 from eventpose.runs.records import CHECKPOINT_FORMAT, Checkpoint
@@ -52,8 +52,11 @@ def save_checkpoint(ckpt: Checkpoint | dict, path: str | os.PathLike) -> Path:
     state = ckpt.to_dict() if isinstance(ckpt, Checkpoint) else {"format": CHECKPOINT_FORMAT, **ckpt}
     state = {k: v for k, v in state.items() if k != CONTENT_HASH_KEY}
     state[CONTENT_HASH_KEY] = state_digest(state)
-    with atomic_path(path) as tmp:
-        torch.save(state, tmp)
+    # through a Python file object, whose OSError (ENOSPC, EFBIG) torch's own RuntimeError
+    # follows, so that atomic_path tells a full disk (NoSpaceError naming ``path``); written to
+    # a path, torch's C++ stream keeps no errno
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        torch.save(state, f)
     return Path(path)
 
 
@@ -64,6 +67,7 @@ def load_checkpoint(path: str | os.PathLike, *, map_location: str | torch.device
     there is no such file)."""
     import torch
 
+    refuse_link_loop(path)
     path = Path(path)
     if path.exists():  # a run folder's checkpoint; a run's config.toml (or split, metrics) refused
         path = find_checkpoint(path)[1]
