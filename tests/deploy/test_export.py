@@ -242,6 +242,9 @@ FAMILIES = {
                         "model.options.fc_dim=32"],
     "posenet": ["model.options.input_size=[64, 64]", "model.options.fc_dim=32"],
     "bayesian-posenet": ["model.options.input_size=[64, 64]", "model.options.fc_dim=32"],
+    "retrieval-compact": ["model.options.channels=[8, 8, 16]", "model.options.feature_dim=64",
+                          "model.options.descriptor_dim=16", "model.options.embedding_dim=16",
+                          "model.options.fc_dim=32"],
     "pep-tiny": POINTS,
     "pep-compact": POINTS,
 }

@@ -5,10 +5,12 @@ qw, unnormalised)] and has ``input_size`` (H, W) and ``model_args`` (rebuild wit
 ``create_model(**model_args)``). Registered: ``splstm-vgg16`` (the paper), ``posenet``,
 ``bayesian-posenet`` (with :func:`predict_mc`), ``splstm-compact`` and ``posenet-compact``; and
 the point models ``pep-compact`` and ``pep-tiny`` (:mod:`eventpose.models.points`), which map
-``(B, C, N)`` point sets (the "points" representation) to ``(B, 7)`` and have ``input_size`` (N,).
+``(B, C, N)`` point sets (the "points" representation) to ``(B, 7)`` and have ``input_size`` (N,);
+and ``retrieval-compact`` (:mod:`eventpose.models.retrieval`), which answers from an index of the
+training windows it holds as buffers (built after training).
 """
 
-from eventpose.models import compact, points, posenet, vgg  # noqa: F401  (registers the builders)
+from eventpose.models import compact, points, posenet, retrieval, vgg  # noqa: F401  (registers the builders)
 from eventpose.models.mc_dropout import (
     MCDropout,
     MCPrediction,

@@ -257,7 +257,22 @@ class Objective(torch.nn.Module):
         self.loss_fn = loss_fn
 
     def forward(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        model_loss = getattr(self.model, "training_loss", None)  # a model that defines its own loss
+        if model_loss is not None:
+            return model_loss(x, y, self.loss_fn)
         return self.loss_fn(self.model(x), y)
+
+
+def model_hook(model: torch.nn.Module, name: str, *args) -> None:
+    """Call ``model``'s optional training hook ``name`` with ``args`` where the model has one.
+    The hooks (:mod:`eventpose.models.retrieval`'s model has them all): ``training_loss(x, y,
+    loss_fn)``, the loss of a batch in place of ``loss_fn(model(x), y)`` (:class:`Objective`);
+    ``set_target_normalizer(normalizer)``, once the run's normaliser is known; ``build_index(
+    train datasets, device)``, before each validation and the last epoch's checkpoint (a model
+    that answers from an index of the training windows it holds)."""
+    hook = getattr(model, name, None)
+    if callable(hook):
+        hook(*args)
 
 
 @dataclass
@@ -412,6 +427,7 @@ def restore_or_start(config: TrainConfig, sequences: list[Sequence], out: Path, 
         _check_resumed_data(state, splits, sequences, config, last_path)
         normalizer = PoseNormalizer.from_dict(state.normalizer)
     data = prepare_data(config, sequences, model, splits, normalizer, group, progress=progress)
+    model_hook(model, "set_target_normalizer", data.normalizer)
     if config.sync_batchnorm and group.distributed:
         model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
     model.to(device)
@@ -604,7 +620,10 @@ def _run_epochs(training: Training, sequences: list[Sequence], out: Path, *, pro
             bar.set_description(f"epoch {epoch}/{config.optim.epochs}")
         row = {**train_epoch(training, epoch, bar), "elapsed_s": time.perf_counter() - t_run}
         is_best = False
-        if data.val and (epoch % config.eval_every == 0 or epoch == config.optim.epochs):
+        validates = bool(data.val) and (epoch % config.eval_every == 0 or epoch == config.optim.epochs)
+        if validates or not data.val or epoch == config.optim.epochs:
+            model_hook(training.model, "build_index", data.train, training.device)
+        if validates:
             broadcast_buffers(training.model)  # every process validates the model rank 0 saves
             summary = validate(training.model, data.val, device=training.device, group=group)
             score = validation_score(summary)
