@@ -4,7 +4,7 @@ Table I: one model per sequence on the random split of the six random-split arch
 II: one model per sequence on the novel split of the three shapes archetypes (the paper's
 experiments, :data:`eventpose.data.splits.PAPER_RANDOM_SPLIT` / ``PAPER_NOVEL_SPLIT``), simulated by
 :func:`eventpose.simulate.simulate_suite`. For each of ``splstm-compact``, ``posenet-compact``,
-the point models ``pep-compact`` and ``pep-tiny``, ``posenet`` and ``bayesian-posenet`` under one
+the learned retrieval ``retrieval-compact`` (:mod:`eventpose.models.retrieval`), the point models ``pep-compact`` and ``pep-tiny``, ``posenet`` and ``bayesian-posenet`` under one
 fixed training budget per model (epochs, batch; the random recipe otherwise: AdamW, one-cycle,
 positions normalised on the training split; configs/points.toml, the same on 1024-event point
 sets, for a point model), each
@@ -147,19 +147,21 @@ SLOW_EXPERIMENTS = tuple(("novel", s) for s in PAPER_NOVEL_SPLIT)
 #: the full plan: every compact model gets the same optimiser steps on a split (the random split:
 #: 8 epochs of every 15th training window at batch 32; the novel split: the novel recipe's 4
 #: epochs of every window, the point model's recipe cut from its 12 epochs to those 4), two seeds
-#: each; the PoseNets a labelled smaller budget; sized for <= 110 min on 2 cores with 2 jobs.
+#: each; the PoseNets a labelled smaller budget; sized for <= 110 min on 2 cores with 2 jobs before
+#: retrieval-compact joined (same steps as splstm-compact; its time in the plan is not measured yet).
 FULL = AccuracyPlan(
     "full", 60.0, PAPER_RANDOM_SPLIT, PAPER_NOVEL_SPLIT,
     {"splstm-compact": Budget(8, 32, (0, 1), novel_recipe=True),
      "posenet-compact": Budget(8, 32, (0, 1), novel_recipe=True),
      "pep-compact": Budget(8, 32, (0, 1), novel_recipe=True, novel_epochs=4),
+     "retrieval-compact": Budget(8, 32, (0, 1), novel_recipe=True),
      "posenet": Budget(2, 16, fractions=(0.1, 1.0), experiments=SLOW_EXPERIMENTS),
      "bayesian-posenet": Budget(2, 16, fractions=(1.0,), experiments=SLOW_EXPERIMENTS)},
     fractions=(0.1, 0.2, 0.3, 0.5, 0.7, 1.0), mc_samples=40, train_stride=15, max_test_windows=300)
 QUICK = AccuracyPlan(
     "quick", 1.0, ("shapes_rotation",), ("shapes_6dof",),
-    {"splstm-compact": Budget(1, 32), "posenet-compact": Budget(1, 32), "posenet": Budget(1, 8),
-     "bayesian-posenet": Budget(1, 8)},
+    {"splstm-compact": Budget(1, 32), "posenet-compact": Budget(1, 32), "retrieval-compact": Budget(1, 32),
+     "posenet": Budget(1, 8), "bayesian-posenet": Budget(1, 8)},
     fractions=(0.5, 1.0), mc_samples=2)
 
 
@@ -540,9 +542,11 @@ def _cost(plan: AccuracyPlan, task) -> float:
 #: relative time per epoch and training window, for ordering the work of parallel workers and the
 #: time left: measured in the full plan of 2026-12-21 (novel split, seconds per unit of cost:
 #: splstm-compact 52, pep-compact 60, posenet 220: a thinned VGG16 run's time goes to validating
-#: its unthinned validation part, which the cost does not count, hence 100 rather than 25)
+#: its unthinned validation part, which the cost does not count, hence 100 rather than 25);
+#: retrieval-compact's 1.4 is an estimate, not a measurement (the compact backbone, plus a pass over
+#: the training windows to index them before each validation)
 SLOWNESS = {"splstm-compact": 1.0, "posenet-compact": 1.0, "pep-compact": 2.3, "pep-tiny": 1.0, "posenet": 100.0,
-            "bayesian-posenet": 100.0, "splstm-vgg16": 300.0}
+            "bayesian-posenet": 100.0, "splstm-vgg16": 300.0, "retrieval-compact": 1.4}
 
 
 def _floors_record(plan: AccuracyPlan, out: Path, results: Path, split: str, name: str, suite: str, seq) -> dict:
@@ -931,6 +935,7 @@ def budget_labels(summary: dict, plan: AccuracyPlan, split: str) -> dict[str, st
 #: every model against the two floors that are methods
 PAIRS = (("posenet-compact", "splstm-compact", "the LSTM's ablation"),
          ("pep-compact", "splstm-compact", "events as points against the event image"),
+         ("retrieval-compact", "splstm-compact", "learned retrieval with a relative head against regression"),
          ("posenet", "splstm-compact", "the paper's comparison"),
          ("bayesian-posenet", "splstm-compact", "the paper's comparison"),
          ("bayesian-posenet", "posenet", "MC dropout"))

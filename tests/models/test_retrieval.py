@@ -200,7 +200,16 @@ def test_metric_loss_is_lower_when_descriptors_order_like_poses():
     y = torch.tensor([[0.0, 0, 0, 0, 0, 0, 1], [0.1, 0, 0, 0, 0, 0, 1], [5.0, 0, 0, 0, 0, 0, 1]])
     good = torch.nn.functional.normalize(torch.tensor([[1.0, 0.0], [0.95, 0.3], [-1.0, 0.2]]), dim=1)
     bad = good[[0, 2, 1]]  # the near pose gets the far descriptor
-    assert float(model.metric_loss(good, y)) < float(model.metric_loss(bad, y))
+    with torch.no_grad():
+        assert float(model.metric_loss(good, y)) < float(model.metric_loss(bad, y))
+
+
+def test_two_branches_give_the_relative_head_its_own_backbone():
+    two, one = _model(branches=2), _model()
+    assert two.embedding_backbone is not None and one.embedding_backbone is None
+    assert _model(branches=2, fusion="mean").embedding_backbone is None  # no embedding to branch
+    with pytest.raises(ValueError, match="branches"):
+        _model(branches=3)
 
 
 # ------------------------------------------------------------------------------------ the index as state

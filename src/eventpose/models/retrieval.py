@@ -156,7 +156,7 @@ class RetrievalRelocalizer(nn.Module):
     def __init__(self, backbone: CompactBackbone, input_size: tuple[int, int], *, descriptor_dim: int,
                  embedding_dim: int, num_neighbours: int, fusion: str, fc_dim: int, temperature: float,
                  pose_temperature: float, metric_weight: float, train_neighbours: int,
-                 match_tolerance: float) -> None:
+                 match_tolerance: float, embedding_backbone: CompactBackbone | None = None) -> None:
         super().__init__()
         if fusion not in FUSIONS:
             raise ValueError(f"fusion must be one of {', '.join(FUSIONS)}, got {fusion!r}")
@@ -176,6 +176,7 @@ class RetrievalRelocalizer(nn.Module):
         self.descriptor = nn.Linear(backbone.feature_dim, descriptor_dim)
         self.log_temperature = nn.Parameter(torch.tensor(math.log(temperature)))
         relative = fusion == "relative"
+        self.embedding_backbone = embedding_backbone if relative else None
         self.embedding = nn.Linear(backbone.feature_dim, embedding_dim) if relative else None
         self.relative_head = RelativePoseHead(embedding_dim, fc_dim) if relative else None
         self.register_buffer("position_std", torch.ones(3))
@@ -190,7 +191,11 @@ class RetrievalRelocalizer(nn.Module):
         """``x`` (B, C, H, W) -> (descriptors (B, D) unit, embeddings (B, E); E = 0 for the mean fusion)."""
         feature = self.backbone(x)
         descriptor = F.normalize(self.descriptor(feature), dim=-1)
-        embedding = self.embedding(feature) if self.embedding is not None else feature[:, :0]
+        if self.embedding is None:
+            return descriptor, feature[:, :0]
+        if self.embedding_backbone is not None:
+            feature = self.embedding_backbone(x)
+        embedding = self.embedding(feature)
         return descriptor, embedding
 
     @property
@@ -337,16 +342,27 @@ def retrieval_compact(
     train_neighbours: int = 4,
     match_tolerance: float = 1e-5,
     norm: str = "batch",
+    branches: int = 1,
 ) -> nn.Module:
     """Learned retrieval with a relative-pose head on the k nearest training windows (interpolates).
 
     ``(B, in_channels, 180, 240)`` -> ``(B, 7)`` from an index of the training windows (buffers,
     built after training); ``fusion`` "relative" (composed relative poses) or "mean" (the
     neighbours' weighted mean pose: the ablation); ``num_neighbours`` k at query time,
-    ``train_neighbours`` the pairs per image in training. Backbone as splstm-compact's.
+    ``train_neighbours`` the pairs per image in training. Backbone as splstm-compact's;
+    ``branches`` 2: a second backbone for the relative head's embedding, so retrieval and relative
+    pose do not compete for one backbone's features (the mean fusion has no embedding: one backbone).
     """
-    backbone = CompactBackbone(in_channels, input_size, tuple(channels), width, depth, feature_dim, norm)
-    return RetrievalRelocalizer(backbone, input_size, descriptor_dim=descriptor_dim, embedding_dim=embedding_dim,
+    if branches not in (1, 2):
+        raise ValueError(f"branches must be 1 or 2, got {branches}")
+
+    def backbone() -> CompactBackbone:
+        return CompactBackbone(in_channels, input_size, tuple(channels), width, depth, feature_dim, norm)
+
+    first = backbone()
+    second = backbone() if branches == 2 and fusion == "relative" else None
+    return RetrievalRelocalizer(first, input_size, descriptor_dim=descriptor_dim, embedding_dim=embedding_dim,
                                 num_neighbours=num_neighbours, fusion=fusion, fc_dim=fc_dim, temperature=temperature,
                                 pose_temperature=pose_temperature, metric_weight=metric_weight,
-                                train_neighbours=train_neighbours, match_tolerance=match_tolerance)
+                                train_neighbours=train_neighbours, match_tolerance=match_tolerance,
+                                embedding_backbone=second)
