@@ -305,3 +305,25 @@ def test_the_run_streams_as_the_batch_path_predicts(retrieval_run):
     poses = np.concatenate([p.as_array() for p in parts])
     assert len(poses) > 10 and np.isfinite(poses).all()
     np.testing.assert_allclose(np.linalg.norm(poses[:, 3:], axis=1), 1.0, atol=1e-5)
+
+
+def test_a_retrieval_runs_evaluation_reports_the_learned_floor(retrieval_run):
+    from eventpose.evaluation.evaluate import evaluate_checkpoint
+    from eventpose.evaluation.floors import FLOOR_LABELS, FLOORS, LEARNED_FLOOR
+    from eventpose.evaluation.report import floors_table
+    from eventpose.models.inference import predict_nearest_poses
+    from eventpose.runs.checkpoint import load_checkpoint
+
+    run, sequence = retrieval_run
+    results = evaluate_checkpoint(load_checkpoint(run), [sequence], fractions=(), time_inference_repeats=1).results
+    record = results.to_dict()
+    assert list(record["floors"]) == [*FLOORS, LEARNED_FLOOR]
+    learned = record["floors"][LEARNED_FLOOR]
+    assert learned["oracle"] is False and learned["sequences"][0]["num_test"] == record["sequences"][0]["num_test"]
+    assert learned["average"]["median_position_m"] >= 0
+    labels = [row[0] for row in floors_table([record]).rows]
+    assert f"tiny: {FLOOR_LABELS[LEARNED_FLOOR]}" in labels
+    # the floor is the nearest indexed window's pose: on the training windows, their own poses
+    ckpt, pipeline, ds = _training_part(run, sequence)
+    np.testing.assert_allclose(predict_nearest_poses(pipeline.model, ds)[:, :3], ds.poses[:, :3], atol=1e-5)
+    assert predict_nearest_poses(torch.nn.Linear(2, 2), ds) is None  # not a retrieval model

@@ -30,7 +30,8 @@ the floors were computed.
 The floors (:mod:`eventpose.evaluation.floors`) are fitted per sequence on exactly the windows the model
 trained on (the split's "train": validation excluded, thinning applied) and scored on the same
 test windows: "floors": {"mean pose" | "nearest image" | "oracle nearest pose": {"oracle",
-"sequences": [{"name", "num_test", the four figures}], "average"}}; "solvability": {"fitted_on"
+"sequences": [{"name", "num_test", the four figures}], "average"}}, and for a retrieval run
+"learned nearest image" (its own descriptor's nearest training window, k = 1); "solvability": {"fitted_on"
 (the line the tables print), "sequences": [{"name", "num_train", "oracle_to_mean_position",
 "oracle_to_mean_orientation", "validation" (how the validation part was chosen),
 "validation_oracle_to_mean_position", "validation_oracle_to_mean_orientation" (the validation
@@ -67,10 +68,12 @@ from eventpose.evaluation.baselines import mean_pose
 from eventpose.evaluation.floors import (
     EXTRAPOLATION_RATIO,
     FLOORS,
+    LEARNED_FLOOR,
     ORACLE_FLOOR,
     RATIO_KEYS,
     extrapolation_note,
     fitted_on_text,
+    floor_names,
     gap_closed_shares,
     oracle_to_mean,
     score_sequence_floors,
@@ -92,7 +95,7 @@ from eventpose.evaluation.report import (
 from eventpose.geometry import interpolate_poses, mean_poses
 from eventpose.io import read_groundtruth, read_sequence, source_name, text
 from eventpose.io.ecd import format_pose_lines
-from eventpose.models.inference import predict_poses, time_inference
+from eventpose.models.inference import predict_nearest_poses, predict_poses, time_inference
 from eventpose.runs.checkpoint import load_checkpoint, pipeline_from_checkpoint
 from eventpose.runs.folder import RunFolder, find_checkpoint
 from eventpose.runs.records import Checkpoint, Results
@@ -323,6 +326,9 @@ def evaluate_checkpoint(
         if floors:
             floor_figures = score_sequence_floors(seq, windows, split.train, test,
                                                   train_fraction=dc.fraction)[1.0]
+            learned = predict_nearest_poses(model, ds, batch_size=batch_size, device=device)
+            if learned is not None:  # a retrieval run: its own descriptor's nearest training window
+                floor_figures[LEARNED_FLOOR] = summarize_errors(*pose_errors(learned, ds.poses))
             if len(split.val) and len(split.train):
                 val_ratios = solvability(labels[split.train], labels[split.val])
         evaluations.append(SequenceEvaluation(name, ds.t.copy(), predicted, ds.poses.copy(), pos_err, ori_err,
@@ -363,7 +369,8 @@ def floors_results(evaluations: list[SequenceEvaluation], split: str) -> dict:
     if not scored:
         return {}
     floors = {}
-    for name in FLOORS:
+    names = [name for name in floor_names(scored[0].floors) if all(name in e.floors for e in scored)]
+    for name in names:
         entries = [{"name": e.name, "num_test": int(len(e.t)), **e.floors[name]} for e in scored]
         floors[name] = {"oracle": name == ORACLE_FLOOR, "sequences": entries, "average": average_summaries(entries)}
     ratios = {e.name: oracle_to_mean(e.floors) for e in scored}

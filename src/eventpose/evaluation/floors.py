@@ -8,6 +8,11 @@ accuracy"), fitted on exactly the windows the models trained on:
 - "oracle nearest pose": an ORACLE, not a method: for each test label the closest training label
   (:func:`baselines.oracle_nearest_poses`). It reads the test labels; it says how solvable a split is.
 
+A retrieval run (a model with ``nearest_poses``: :mod:`eventpose.models.retrieval`) adds a fourth,
+"learned nearest image" (:data:`LEARNED_FLOOR`): the pose of the training window nearest by the
+run's own learned descriptor (k = 1, no relative head), beside the pixel-L1 nearest image; the
+other models' evaluations do not compute it (:func:`floor_names` lists what a record holds).
+
 The ratios oracle / mean pose of the median errors (position, orientation) measure that: well
 below 1, the test poses were visited in training and the split tests relocalization; above
 :data:`EXTRAPOLATION_RATIO` on a novel split, the test asks for poses no training window had,
@@ -42,6 +47,9 @@ ORACLE_FLOOR = "oracle nearest pose"
 #: how a table labels each floor (the oracle says it is one wherever it is shown)
 FLOOR_LABELS = {"mean pose": "mean pose (floor)", "nearest image": "nearest image (floor)",
                 "oracle nearest pose": "oracle nearest pose (oracle: reads test labels)"}
+#: a retrieval run's own floor: its learned descriptor's nearest training window (k = 1)
+LEARNED_FLOOR = "learned nearest image"
+FLOOR_LABELS[LEARNED_FLOOR] = "learned nearest image (floor: the run's descriptor, k = 1)"
 #: the nearest image compares the paper's image averaged over blocks of this many pixels a side
 NEAREST_IMAGE_FACTOR = 4
 #: a novel split whose oracle / mean pose ratio exceeds this tests extrapolation
@@ -51,6 +59,12 @@ RATIO_KEYS = ("oracle_to_mean_position", "oracle_to_mean_orientation")
 
 #: windows turned into images at a time by :func:`floor_images` (bounds the uint8 temporary)
 _CHUNK_WINDOWS = 512
+
+
+def floor_names(floors: dict) -> tuple[str, ...]:
+    """The floors ``floors`` (floor name -> anything) holds, in the order tables show them:
+    :data:`FLOORS`, then :data:`LEARNED_FLOOR` where a retrieval run's evaluation added it."""
+    return FLOORS + ((LEARNED_FLOOR,) if LEARNED_FLOOR in floors else ())
 
 
 def floor_images(events, windows: Windows, shape: tuple[int, int], *,

@@ -33,10 +33,10 @@ import numpy as np
 from eventpose.atomic import atomic_folder, atomic_write_text
 from eventpose.evaluation.floors import (
     FLOOR_LABELS,
-    FLOORS,
     GAP_KEYS,
     ORACLE_FLOOR,
     RATIO_KEYS,
+    floor_names,
     gap_closed_sentence,
 )
 from eventpose.evaluation.metrics import MEDIAN_KEYS, SUMMARY_KEYS
@@ -145,7 +145,7 @@ def results_table(results: dict, *, floors: bool = False) -> Table:
             keys.append(extra)
     rows = _summary_rows(results, keys, "")
     if floors:
-        for floor in FLOORS if results.get("floors") else ():
+        for floor in floor_names(results["floors"]) if results.get("floors") else ():
             rows += _summary_rows(results["floors"][floor], keys, f": {FLOOR_LABELS[floor]}")
     title = f"{results.get('model', '?')} on the {results.get('split', '?')} split's test windows"
     return Table(tuple(_column(k) for k in keys), tuple(rows), title=title)
@@ -185,7 +185,7 @@ def floors_table(results: list[dict]) -> Table | None:
             if entry is not None:
                 rows.append((f"{seq}: {name}", tuple(entry.get(k) for k in SUMMARY_KEYS) + (None, None)))
         for set_name, r in sets:
-            for floor in FLOORS:
+            for floor in floor_names(r["floors"]):
                 entry = _sequence_entry(r["floors"][floor], seq)
                 if entry is None:
                     continue
@@ -334,7 +334,7 @@ def tidy_results(results: dict) -> list[tuple]:
             rows.extend((method, kind, s["name"], k, s[k]) for k in figures if s.get(k) is not None)
 
     add(results.get("model", "model"), "model", results)
-    for floor in FLOORS if results.get("floors") else ():
+    for floor in floor_names(results["floors"]) if results.get("floors") else ():
         add(floor, "oracle" if floor == ORACLE_FLOOR else "floor", results["floors"][floor])
     solvability = results.get("solvability") or {}
     ratios = (*RATIO_KEYS, *(f"validation_{k}" for k in RATIO_KEYS))

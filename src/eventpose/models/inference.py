@@ -86,6 +86,20 @@ def predict_poses(
 
 
 @torch.no_grad()
+def predict_nearest_poses(model: torch.nn.Module, dataset: EventWindowDataset, *, batch_size: int = 64,
+                          device: str | torch.device = "cpu") -> np.ndarray | None:
+    """(N, 7) float64 poses (m, unit canonical q) of the indexed training window nearest each
+    sample of ``dataset`` by ``model``'s learned descriptor (its ``nearest_poses``: a retrieval
+    model, :mod:`eventpose.models.retrieval`); None for a model without one."""
+    if not callable(getattr(model, "nearest_poses", None)):
+        return None
+    model = model.to(device).eval()
+    outputs = [model.nearest_poses(dataset.images(np.arange(start, min(start + batch_size, len(dataset)))).to(device))
+               .float().cpu().numpy() for start in range(0, len(dataset), batch_size)]
+    return outputs_to_poses(np.concatenate(outputs) if outputs else np.zeros((0, 7)), dataset.normalizer)
+
+
+@torch.no_grad()
 def time_inference(model: torch.nn.Module, input_shape: tuple[int, ...], *, batch_size: int = 1,
                    repeats: int = 20, warmup: int = 3, device: str | torch.device = "cpu") -> float:
     """Median milliseconds per forward pass of a (batch_size, *input_shape) zero input."""
