@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 import torch
 
+from eventpose import geometry
 from eventpose.data.datasets import PoseNormalizer
-from eventpose.geometry import quaternion_multiply as np_quaternion_multiply
-from eventpose.geometry import quaternion_to_matrix
 from eventpose.models import create_model
 from eventpose.models.retrieval import (
     compose_poses,
     fuse_poses,
     pose_distances,
+    quaternion_multiply,
     relative_poses,
     rotate_vectors,
 )
@@ -60,11 +60,9 @@ def test_rotation_and_product_agree_with_numpy_geometry():
     a, b = _unit(rng.normal(size=(5, 4))), _unit(rng.normal(size=(5, 4)))
     v = rng.normal(size=(5, 3))
     got = rotate_vectors(torch.tensor(a), torch.tensor(v)).numpy()
-    np.testing.assert_allclose(got, np.einsum("nij,nj->ni", quaternion_to_matrix(a), v), atol=1e-12)
-    from eventpose.models.retrieval import quaternion_multiply
-
+    np.testing.assert_allclose(got, np.einsum("nij,nj->ni", geometry.quaternion_to_matrix(a), v), atol=1e-12)
     np.testing.assert_allclose(quaternion_multiply(torch.tensor(a), torch.tensor(b)).numpy(),
-                               np_quaternion_multiply(a, b), atol=1e-12)
+                               geometry.quaternion_multiply(a, b), atol=1e-12)
 
 
 def test_relative_then_compose_is_the_identity():
