@@ -121,8 +121,10 @@ def training_rates(model: torch.nn.Module, batch: int, *, steps: int, warmup: in
     loss_fn = build_loss("paper")
     optimizer = torch.optim.AdamW(model.parameters(), lr=1e-4)
 
+    model_loss = getattr(model, "training_loss", None)  # a model with its own loss (retrieval-compact)
+
     def step():
-        loss = loss_fn(model(x), y)
+        loss = model_loss(x, y, loss_fn) if model_loss is not None else loss_fn(model(x), y)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
