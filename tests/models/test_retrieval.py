@@ -325,3 +325,20 @@ def test_a_retrieval_runs_evaluation_reports_the_learned_floor(retrieval_run):
     ckpt, pipeline, ds = _training_part(run, sequence)
     np.testing.assert_allclose(predict_nearest_poses(pipeline.model, ds)[:, :3], ds.poses[:, :3], atol=1e-5)
     assert predict_nearest_poses(torch.nn.Linear(2, 2), ds) is None  # not a retrieval model
+
+
+def test_a_resumed_run_loads_the_index_and_goes_on(retrieval_run, tmp_path):
+    import shutil
+
+    from eventpose.config import load_config
+    from eventpose.runs.checkpoint import load_checkpoint
+    from eventpose.training.train import train
+
+    run, sequence = retrieval_run
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    config = load_config(copy / "config.toml", ["optim.epochs=3"])
+    result = train(config, [sequence], copy, resume=True, resume_keys=["optim.epochs"], progress=False)
+    assert result["epoch"] == 3
+    ckpt = load_checkpoint(copy / "checkpoints" / "last.pt")
+    assert ckpt.model_state["index_poses"].shape == load_checkpoint(run).model_state["index_poses"].shape
