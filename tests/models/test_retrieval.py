@@ -226,22 +226,25 @@ def test_the_index_survives_a_state_dict_round_trip():
 
 
 # ------------------------------------------------------------------------------------ a tiny run
-@pytest.fixture(scope="module")
-def retrieval_run(tmp_path_factory):
+def _train_tiny(out, *extra, epochs=2):
     from conftest import make_sequence
 
     from eventpose.config import load_config
     from eventpose.training.train import train
 
     torch.set_num_threads(1)
-    out = tmp_path_factory.mktemp("retrieval") / "run"
     config = load_config(None, ['model.name="retrieval-compact"', "model.options.channels=[8, 8, 16]",
                                 "model.options.feature_dim=32", "model.options.descriptor_dim=8",
                                 "model.options.embedding_dim=8", "model.options.fc_dim=16",
-                                "optim.batch_size=8", "optim.epochs=2", "optim.lr=3e-3"])
+                                "optim.batch_size=8", f"optim.epochs={epochs}", "optim.lr=3e-3", *extra])
     sequence = make_sequence()
     train(config, [sequence], out, progress=False)
     return out, sequence
+
+
+@pytest.fixture(scope="module")
+def retrieval_run(tmp_path_factory):
+    return _train_tiny(tmp_path_factory.mktemp("retrieval") / "run")
 
 
 def _training_part(run, sequence):
@@ -342,3 +345,14 @@ def test_a_resumed_run_loads_the_index_and_goes_on(retrieval_run, tmp_path):
     assert result["epoch"] == 3
     ckpt = load_checkpoint(copy / "checkpoints" / "last.pt")
     assert ckpt.model_state["index_poses"].shape == load_checkpoint(run).model_state["index_poses"].shape
+
+
+def test_the_mean_fusion_run_exports_too(tmp_path):
+    pytest.importorskip("onnxruntime")
+    from eventpose.deploy.export import export_onnx
+
+    run, sequence = _train_tiny(tmp_path / "run", 'model.options.fusion="mean"', epochs=1)
+    ckpt, pipeline, ds = _training_part(run, sequence)
+    assert pipeline.model.relative_head is None and pipeline.model.num_indexed == len(ds)
+    report = export_onnx(run, tmp_path / "m.onnx", check=True, check_samples=4)
+    assert report.max_position_diff_m < 1e-4 and report.max_orientation_diff_deg < 1e-2
