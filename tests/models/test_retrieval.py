@@ -178,9 +178,11 @@ def test_the_relative_answer_composes_the_neighbours_metric_poses():
     np.testing.assert_allclose(out[:, :3].numpy() * [2.0, 1.0, 4.0], expected[:, :3].numpy(), atol=1e-5)
 
 
-@pytest.mark.parametrize("fusion", ["relative", "mean"])
-def test_training_loss_trains_every_parameter(fusion):
-    model = _model(fusion=fusion).train()
+@pytest.mark.parametrize("fusion,pairs", [("relative", "batch"), ("mean", "batch"), ("relative", "index")])
+def test_training_loss_trains_every_parameter(fusion, pairs):
+    model, images, poses = _indexed(fusion, train_pairs=pairs)
+    assert bool(model.index_ready)
+    model.train()
     rng = np.random.default_rng(4)
     x = torch.rand(6, 1, *SIZE)
     y = _random_poses(rng, 6)
@@ -191,6 +193,18 @@ def test_training_loss_trains_every_parameter(fusion):
     assert not missing
     single = model.training_loss(x[:1], y[:1], build_loss("paper"))  # a batch of one has no pairs
     assert float(single.detach()) == 0.0
+
+
+def test_index_pairs_are_the_nearest_indexed_poses_but_itself():
+    """With pairs from the index, a training window's own entry is never its pair: its loss with a
+    head that answers the neighbour's pose is that of its nearest other indexed pose."""
+    model, images, poses = _indexed("relative", n=5, train_neighbours=1)
+    model.train()
+    y = poses[:1]
+    loss = model._indexed_pairs_loss(*model.describe(images[:1]), y, build_loss("paper"))
+    distance = pose_distances(y, poses)[0]
+    nearest_other = distance[1:].min()
+    assert float(loss.detach()) == pytest.approx(2 * float(nearest_other), rel=0.05)
 
 
 def test_metric_loss_is_lower_when_descriptors_order_like_poses():

@@ -32,7 +32,10 @@ Training (the hooks :mod:`eventpose.training.train` calls where a model has them
 image's softmax of descriptor similarities over the other batch members matched, by KL, to the
 softmax of minus their pose distances over ``pose_temperature``), plus, for the relative head,
 the pose loss of each (query, neighbour) pair's composed pose, the neighbours being the
-``train_neighbours`` batch members nearest in pose, and of their fused pose; for the mean fusion,
+``train_neighbours`` batch members nearest in pose (``train_pairs = "index"``: the indexed
+training windows nearest in pose, itself excluded, with the embeddings the last index build
+stored, once there is one; so the pairs are as near as a query's neighbours at test time), and of
+their fused pose; for the mean fusion,
 the pose loss of the similarity-weighted mean of the ``num_neighbours`` most similar batch
 members. ``build_index(datasets, device)``: the index from the training windows (no
 augmentation), called before each validation and the last checkpoint, so best.pt and last.pt
@@ -57,6 +60,8 @@ from eventpose.models.registry import register_model
 
 #: the fusions of the neighbours: the relative head's composed poses, or their own poses (ablation)
 FUSIONS = ("relative", "mean")
+#: where the relative head's training pairs come from: the batch, or the last index build
+TRAIN_PAIRS = ("batch", "index")
 #: the buffers that make the index (their first dimension is the number of indexed windows)
 INDEX_BUFFERS = ("index_descriptors", "index_embeddings", "index_poses")
 
@@ -156,7 +161,8 @@ class RetrievalRelocalizer(nn.Module):
     def __init__(self, backbone: CompactBackbone, input_size: tuple[int, int], *, descriptor_dim: int,
                  embedding_dim: int, num_neighbours: int, fusion: str, fc_dim: int, temperature: float,
                  pose_temperature: float, metric_weight: float, train_neighbours: int,
-                 match_tolerance: float, embedding_backbone: CompactBackbone | None = None) -> None:
+                 match_tolerance: float, embedding_backbone: CompactBackbone | None = None,
+                 train_pairs: str = "batch") -> None:
         super().__init__()
         if fusion not in FUSIONS:
             raise ValueError(f"fusion must be one of {', '.join(FUSIONS)}, got {fusion!r}")
@@ -170,6 +176,9 @@ class RetrievalRelocalizer(nn.Module):
         self.fusion = fusion
         self.num_neighbours = int(num_neighbours)
         self.train_neighbours = int(train_neighbours)
+        if train_pairs not in TRAIN_PAIRS:
+            raise ValueError(f"train_pairs must be one of {', '.join(TRAIN_PAIRS)}, got {train_pairs!r}")
+        self.train_pairs = train_pairs
         self.pose_temperature = float(pose_temperature)
         self.metric_weight = float(metric_weight)
         self.match_tolerance = float(match_tolerance)
@@ -185,6 +194,7 @@ class RetrievalRelocalizer(nn.Module):
         self.register_buffer("index_descriptors", torch.zeros(self.num_neighbours, descriptor_dim))
         self.register_buffer("index_embeddings", torch.zeros(self.num_neighbours, embedding_dim if relative else 0))
         self.register_buffer("index_poses", placeholder)
+        self.register_buffer("index_ready", torch.tensor(False))  # True once build_index / set_index ran
 
     # -- the parts ---------------------------------------------------------------------------
     def describe(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -274,6 +284,9 @@ class RetrievalRelocalizer(nn.Module):
         loss = self.metric_weight * self.metric_loss(descriptors, y)
         eye = torch.eye(batch, dtype=torch.bool, device=y.device)
         similarity = (descriptors @ descriptors.T).masked_fill(eye, -2.0)
+        if self.relative_head is not None and self.train_pairs == "index" and self.num_indexed > 1 and bool(self.index_ready):
+            loss = loss + self._indexed_pairs_loss(descriptors, embeddings, y, pose_loss)
+            return loss
         if self.relative_head is not None:
             k = min(self.train_neighbours, batch - 1)
             index = pose_distances(y, y).detach().masked_fill(eye, math.inf).topk(k, dim=1, largest=False).indices
@@ -287,6 +300,19 @@ class RetrievalRelocalizer(nn.Module):
             loss = loss + pose_loss(candidates.reshape(-1, 7), y[:, None].expand(-1, k, -1).reshape(-1, 7))
         return loss
 
+    def _indexed_pairs_loss(self, descriptors, embeddings, y, pose_loss) -> torch.Tensor:
+        """The relative head's pair and fused losses on the indexed windows nearest each target in
+        pose (the same pose, itself, excluded), their stored embeddings held fixed."""
+        distance = pose_distances(y, self.index_poses)
+        distance = distance.masked_fill(distance < 1e-6, math.inf)
+        k = min(self.train_neighbours, self.num_indexed - 1)
+        index = distance.topk(k, dim=1, largest=False).indices
+        candidates = self.candidates(embeddings, self.index_embeddings[index], self.index_poses[index])
+        similarity = (descriptors[:, None] * self.index_descriptors[index]).sum(dim=-1)
+        weights = torch.softmax(similarity / self.log_temperature.exp(), dim=1)
+        return (pose_loss(fuse_poses(candidates, weights), y)
+                + pose_loss(candidates.reshape(-1, 7), y[:, None].expand(-1, k, -1).reshape(-1, 7)))
+
     @torch.no_grad()
     def set_index(self, descriptors: torch.Tensor, embeddings: torch.Tensor, poses: torch.Tensor) -> None:
         """Make the index ``descriptors`` (N, D) unit, ``embeddings`` (N, E), ``poses`` (N, 7) in the
@@ -297,6 +323,7 @@ class RetrievalRelocalizer(nn.Module):
         for name, value in zip(INDEX_BUFFERS, (descriptors, embeddings, poses)):
             old = getattr(self, name)
             setattr(self, name, value.detach().to(device=old.device, dtype=old.dtype).contiguous())
+        self.index_ready.fill_(True)
 
     @torch.no_grad()
     def build_index(self, datasets, device: str | torch.device = "cpu", batch_size: int = 64) -> None:
@@ -343,6 +370,7 @@ def retrieval_compact(
     match_tolerance: float = 1e-5,
     norm: str = "batch",
     branches: int = 1,
+    train_pairs: str = "batch",
 ) -> nn.Module:
     """Learned retrieval with a relative-pose head on the k nearest training windows (interpolates).
 
@@ -352,6 +380,7 @@ def retrieval_compact(
     ``train_neighbours`` the pairs per image in training. Backbone as splstm-compact's;
     ``branches`` 2: a second backbone for the relative head's embedding, so retrieval and relative
     pose do not compete for one backbone's features (the mean fusion has no embedding: one backbone).
+    ``train_pairs``: the relative head's training pairs from the batch or from the last index build.
     """
     if branches not in (1, 2):
         raise ValueError(f"branches must be 1 or 2, got {branches}")
@@ -365,4 +394,4 @@ def retrieval_compact(
                                 num_neighbours=num_neighbours, fusion=fusion, fc_dim=fc_dim, temperature=temperature,
                                 pose_temperature=pose_temperature, metric_weight=metric_weight,
                                 train_neighbours=train_neighbours, match_tolerance=match_tolerance,
-                                embedding_backbone=second)
+                                embedding_backbone=second, train_pairs=train_pairs)
