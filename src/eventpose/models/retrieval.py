@@ -279,8 +279,8 @@ class RetrievalRelocalizer(nn.Module):
         (M, 7), target (M, 7)) -> scalar`` (the run's configured loss). See the module docstring."""
         descriptors, embeddings = self.describe(x)
         batch = len(y)
-        if batch < 2:  # no pairs in a batch of one: a zero that keeps the graph
-            return (descriptors.sum() + embeddings.sum()) * 0.0 + self.log_temperature * 0.0
+        if batch < 2:  # no pairs in a batch of one: a zero that reaches every parameter (as DDP wants)
+            return (descriptors.sum() + embeddings.sum()) * 0.0 + sum(p.sum() for p in self.parameters()) * 0.0
         loss = self.metric_weight * self.metric_loss(descriptors, y)
         eye = torch.eye(batch, dtype=torch.bool, device=y.device)
         similarity = (descriptors @ descriptors.T).masked_fill(eye, -2.0)
