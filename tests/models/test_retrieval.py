@@ -332,7 +332,8 @@ def test_a_retrieval_runs_evaluation_reports_the_learned_floor(retrieval_run):
     run, sequence = retrieval_run
     results = evaluate_checkpoint(load_checkpoint(run), [sequence], fractions=(), time_inference_repeats=1).results
     record = results.to_dict()
-    assert list(record["floors"]) == [*FLOORS, LEARNED_FLOOR]
+    assert list(record["floors"]) == ["mean pose", "nearest image", LEARNED_FLOOR, "oracle nearest pose"]
+    assert set(FLOORS) < set(record["floors"])
     learned = record["floors"][LEARNED_FLOOR]
     assert learned["oracle"] is False and learned["sequences"][0]["num_test"] == record["sequences"][0]["num_test"]
     assert learned["average"]["median_position_m"] >= 0

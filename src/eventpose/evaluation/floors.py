@@ -63,8 +63,12 @@ _CHUNK_WINDOWS = 512
 
 def floor_names(floors: dict) -> tuple[str, ...]:
     """The floors ``floors`` (floor name -> anything) holds, in the order tables show them:
-    :data:`FLOORS`, then :data:`LEARNED_FLOOR` where a retrieval run's evaluation added it."""
-    return FLOORS + ((LEARNED_FLOOR,) if LEARNED_FLOOR in floors else ())
+    :data:`FLOORS`, with :data:`LEARNED_FLOOR` after the pixel nearest image where a retrieval
+    run's evaluation added it."""
+    if LEARNED_FLOOR not in floors:
+        return FLOORS
+    at = FLOORS.index("nearest image") + 1
+    return FLOORS[:at] + (LEARNED_FLOOR,) + FLOORS[at:]
 
 
 def floor_images(events, windows: Windows, shape: tuple[int, int], *,
