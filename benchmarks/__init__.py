@@ -22,6 +22,9 @@ real figures.
   (:func:`benchmarks.bench_models.bench_contention`);
 - ``stream``: the streaming relocalizer from an events.txt, torch and ONNX Runtime, against the
   batch path (:mod:`benchmarks.bench_stream`);
+- ``speed``: the speed-shift check: a compact model trained on a slow path, scored on the same
+  poses at 1x and 2x speed, with time windows, count windows and speed augmentation
+  (:mod:`benchmarks.bench_speed`); minutes of training, so it runs only when named;
 - ``accuracy``: the paper's Tables I and II on the simulated suite with sanity baselines
   (:mod:`benchmarks.bench_accuracy`); the full plan takes hours of CPU, so it runs only when named.
 """
@@ -45,6 +48,7 @@ BENCHMARKS = {
     "models": ("Models: inference and training speed", True),
     "contention": ("Models: 1 or 2 threads when the other core is busy", True),
     "stream": ("Streaming relocalization", True),
+    "speed": ("Speed shift: trained on a slow path, tested at 1x and 2x", False),
     "accuracy": ("Accuracy: the paper's protocol on the sealed test suite", False),
 }
 
@@ -187,6 +191,23 @@ def _stream(quick: bool, options: dict):
     return rows, intro
 
 
+def _speed(quick: bool, options: dict):
+    from benchmarks.bench_speed import DURATION_S, EPOCHS, SCENE, MOTION, SENSOR, SPEEDS, TARGET_RATIO, bench_speed
+
+    duration, epochs = (1.0, 1) if quick else (DURATION_S, EPOCHS)
+    rows, table, _ = bench_speed(duration_s=duration, epochs=epochs, say=options.get("say", lambda s: None))
+    height, width = SENSOR
+    intro = (f"The speed-shift check of issue 27 (benchmarks/bench_speed.py): {SCENE} along a {MOTION} path, "
+             f"{duration:g} s at 1x, simulated on a {width} x {height} sensor, and the same path time-scaled to "
+             f"{SPEEDS[-1]:g}x (half the time; same scene and thresholds). splstm-compact trains on a random split of "
+             f"the 1x stream (the random recipe, {epochs} epochs, 1 thread, input {height} x {width}), one training a "
+             "variant; each is scored on the split's test poses played at 1x and at 2x, every window ending at the "
+             "test pose: time windows of the training window length (as the streaming relocalizer cuts them), count "
+             "windows of the last N events. Ratio: median error at 2x over median error at 1x; the target is "
+             f"<= {TARGET_RATIO:g}. One seed each: read the ratios as single runs.\n\n" + table)
+    return rows, intro
+
+
 def _accuracy(quick: bool, options: dict):
     from benchmarks import bench_accuracy as acc
 
@@ -220,7 +241,7 @@ def _accuracy(quick: bool, options: dict):
 
 RUNNERS = {"read": _read, "formats": _formats, "simulate": _simulate, "motion": _motion, "images": _images,
            "models": _models, "contention": _contention,
-           "stream": _stream, "accuracy": _accuracy}
+           "stream": _stream, "speed": _speed, "accuracy": _accuracy}
 
 
 def run_benchmarks(names: list[str] | None = None, *, quick: bool = False, out: str | os.PathLike | None = "BENCHMARKS.md",

@@ -29,9 +29,10 @@ from pathlib import Path
 from typing import Any
 
 from eventpose.atomic import atomic_write_text
-from eventpose.data.augment import Augmentation
+from eventpose.data.augment import Augmentation, SpeedAugmentation
 from eventpose.data.representations import REPRESENTATIONS
 from eventpose.data.splits import SPLIT_KINDS, VALIDATION_KINDS
+from eventpose.data.windows import WINDOW_KINDS
 from eventpose.errors import InputError
 
 #: the optimisers, learning-rate schedules and losses a config may name (eventpose.training)
@@ -66,6 +67,10 @@ class DataConfig:
     max_gap_s: float | None = setting(None, above=0)          # drop windows across a ground-truth gap longer than this
     channels: int | None = setting(None, at_least=1)          # replicate a one-channel image (None: the representation's)
     augment: dict = setting(factory=dict, table=Augmentation)  # training augmentations (eventpose.data.augment)
+    window: str = setting("time", choices=WINDOW_KINDS)  # "time": between stamps; "count": the last window_events events before each stamp
+    window_events: int | None = setting(None, at_least=1)  # events per window of data.window = "count"
+    speed_min: float = setting(1.0, above=0)  # speed augmentation: a factor per training window, log-uniform
+    speed_max: float = setting(1.0, above=0)  # in [speed_min, speed_max] (1, 1: off; data.augment.speed_windows)
     shards: bool = False             # read images from prepared memory-mapped shards (eventpose.data.shards)
     shards_dir: str | None = None    # where (None: $EVENTPOSE_CACHE_DIR/shards, else ~/.cache/eventpose/shards)
     shard_jobs: int = setting(1, at_least=1)  # processes preparing the missing shards
@@ -126,6 +131,7 @@ class TrainConfig:
         naming ``source`` and the dotted key for the first one that is wrong."""
         config = _build(cls, d, source)
         _check_representation_options(config.data, source)
+        _check_windows(config.data, source)
         return config
 
 
@@ -203,6 +209,30 @@ def _check_representation_options(data: DataConfig, source: str) -> None:
         if key not in known:
             raise InputError(f"unknown config key 'data.representation_options.{key}' for the {data.representation!r} "
                              f"representation; known: {', '.join(known) or 'none'}", path=source)
+
+
+def _check_windows(data: DataConfig, source: str) -> None:
+    """Count windows name their number of events, time windows none; the speed range is a range."""
+    if data.window == "count" and data.window_events is None:
+        raise InputError('data.window = "count" needs data.window_events (events per window)', path=source)
+    if data.window == "time" and data.window_events is not None:
+        raise InputError('data.window_events is for data.window = "count" (time windows lie between stamps)',
+                         path=source, value=data.window_events)
+    if data.speed_min > data.speed_max:
+        raise InputError("data.speed_min must be at most data.speed_max", path=source,
+                         value=f"{data.speed_min:g} > {data.speed_max:g}")
+
+
+def window_options(data: DataConfig) -> dict:
+    """The keywords of :func:`eventpose.data.windows.sequence_windows` that cut the windows a data
+    section asks for (``max_gap_s``, ``window``, ``window_events``): what training, evaluation
+    and the floors all cut."""
+    return {"max_gap_s": data.max_gap_s, "window": data.window, "window_events": data.window_events}
+
+
+def speed_augmentation(data: DataConfig) -> SpeedAugmentation:
+    """The speed augmentation a data section asks for (off unless its speed range is not 1)."""
+    return SpeedAugmentation(data.speed_min, data.speed_max, window=data.window)
 
 
 def _shown(value: Any) -> str:

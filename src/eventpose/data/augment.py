@@ -146,3 +146,81 @@ def _extra_events(windows: Windows, shape: tuple[int, int], augmentation: Augmen
     return (t.astype(np.float64), np.concatenate([a[1] for a in parts]).astype(np.uint16),
             np.concatenate([a[2] for a in parts]).astype(np.uint16), np.concatenate([a[3] for a in parts]).astype(np.int8),
             owner)
+
+
+# ------------------------------------------------------------------------------ speed
+@dataclass(frozen=True)
+class SpeedAugmentation:
+    """Speed augmentation (config ``data.speed_min``, ``data.speed_max``, apart from
+    :class:`Augmentation`): each window is shown as if the camera moved ``s`` times as fast, ``s``
+    drawn per window log-uniform in [speed_min, speed_max] (both 1: off, the default). ``window``
+    is the run's window kind (``data.window``), which decides what a factor does
+    (:func:`speed_windows`)."""
+
+    speed_min: float = 1.0
+    speed_max: float = 1.0
+    window: str = "time"
+
+    def __post_init__(self) -> None:
+        if not (self.speed_min > 0 and self.speed_max > 0):
+            raise InputError("data.speed_min and data.speed_max must be positive", path="config",
+                             value=f"{self.speed_min} {self.speed_max}")
+        if self.speed_min > self.speed_max:
+            raise InputError("data.speed_min must be at most data.speed_max", path="config",
+                             value=f"{self.speed_min} > {self.speed_max}")
+        if self.window not in ("time", "count"):
+            raise InputError("data.window must be time or count", path="config", value=self.window)
+
+    @property
+    def active(self) -> bool:
+        """Whether any factor other than 1 can be drawn."""
+        return not (self.speed_min == 1.0 and self.speed_max == 1.0)
+
+    def draw(self, num: int, rng: np.random.Generator) -> np.ndarray:
+        """(num,) float64 factors, log-uniform in [speed_min, speed_max], from ``rng``."""
+        lo, hi = np.log(self.speed_min), np.log(self.speed_max)
+        return np.exp(rng.uniform(lo, hi, num)) if hi > lo else np.full(num, self.speed_min)
+
+
+def speed_windows(events: EventArray, windows: Windows, factors: np.ndarray, *,
+                  window: str = "time") -> tuple[EventArray, Windows]:
+    """``(events', windows')``: each of ``windows`` as motion ``factors`` (K,) times as fast.
+
+    Time windows (``window="time"``, a window spans d = t_end - t_start s): the events of the
+    span s d before t_end (clipped to the stream's start), their times compressed by 1/s about
+    t_end, t' = t_end - (t_end - t) / s, so they fill the window's own span (t_start, t_end] again:
+    s > 1 brings more motion into the window, s < 1 less. Count windows (``window="count"``): the
+    same events, only their times (and t_start) compressed, t_start' = t_end - d / s, which
+    changes only the representations that use time. In both, ``t_end`` and ``label_index`` are
+    kept: the label does not change. ``windows'`` index ``events'``; neither input is modified.
+
+    >>> ev = EventArray.from_columns(np.array([0.2, 0.4, 0.6, 0.8, 1.0]), np.arange(5), np.zeros(5), np.ones(5))
+    >>> w = Windows(np.array([3]), np.array([5]), np.array([0.6]), np.array([1.0]), np.array([7]))
+    >>> out, ow = speed_windows(ev, w, np.array([2.0]))
+    >>> out.t.tolist(), ow.t_start.tolist(), ow.t_end.tolist(), ow.label_index.tolist()
+    ([0.6, 0.7, 0.8, 0.9, 1.0], [0.6], [1.0], [7])
+    """
+    factors = np.asarray(factors, dtype=np.float64).reshape(-1)
+    if len(factors) != len(windows):
+        raise ValueError(f"{len(factors)} speed factors for {len(windows)} windows")
+    if np.any(~(factors > 0)):
+        raise ValueError("speed factors must be positive")
+    stop = windows.stop.copy()
+    span = windows.t_end - windows.t_start
+    if window == "time":
+        start = np.searchsorted(events.t, windows.t_end - factors * span, side="right").astype(np.int64)
+        start = np.minimum(start, stop)
+        t_start = windows.t_start.copy()
+    elif window == "count":
+        start = windows.start.copy()
+        t_start = windows.t_end - span / factors
+    else:
+        raise ValueError(f"window must be time or count ({window!r})")
+    counts = stop - start
+    index = np.repeat(stop - np.cumsum(counts), counts) + np.arange(int(counts.sum()))
+    owner = np.repeat(np.arange(len(windows)), counts)
+    t_end = windows.t_end[owner]
+    t = t_end - (t_end - events.t[index]) / factors[owner]
+    bounds = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    out = EventArray(np.ascontiguousarray(t), events.x[index], events.y[index], events.p[index])
+    return out, Windows(bounds[:-1], bounds[1:], t_start, windows.t_end.copy(), windows.label_index.copy())

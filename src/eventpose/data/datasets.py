@@ -16,7 +16,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from eventpose.data.augment import Augmentation, augment_windows
+from eventpose.data.augment import Augmentation, SpeedAugmentation, augment_windows, speed_windows
 from eventpose.data.representations import (
     codes_to_image,
     is_point_representation,
@@ -104,7 +104,11 @@ class EventWindowDataset(torch.utils.data.Dataset):
     each window's events (robustness study). ``input_size`` (H, W) resizes by nearest
     neighbour; ``channels`` replicates a one-channel representation (e.g. 3 for an RGB-shaped
     network). ``augmentation`` (:class:`~eventpose.data.augment.Augmentation`) applies to
-    :meth:`images` called with a generator (training); the labels never change.
+    :meth:`images` called with a generator (training); the labels never change. ``speed``
+    (:class:`~eventpose.data.augment.SpeedAugmentation`) likewise, first: each window's events are
+    drawn afresh from the whole stream (a time window's from a span s times its own, so the
+    longer span is always at hand; ``fraction`` then keeps the last fraction of them), then the
+    other augmentations apply to those. An augmented dataset never reads a shard for training.
     ``shard`` is the path of a prepared shard of all of ``windows`` for this representation and
     fraction (:func:`eventpose.data.shards.prepare_shards`): images without augmentation are then
     read from it, memory-mapped (opened in each process that reads it, never pickled), instead
@@ -133,16 +137,20 @@ class EventWindowDataset(torch.utils.data.Dataset):
         max_cache_bytes: int = 1 << 30,
         augmentation: Augmentation | None = None,
         shard: str | os.PathLike | None = None,
+        speed: SpeedAugmentation | None = None,
     ) -> None:
         self.sequence = sequence
         self.num_all_windows = len(windows)
         self.indices = np.arange(len(windows), dtype=np.int64) if indices is None else np.asarray(indices, dtype=np.int64)
-        self.windows = select_fraction(windows.take(self.indices), fraction)
+        self.fraction = float(fraction)
+        self._whole_windows = windows.take(self.indices)
+        self.windows = select_fraction(self._whole_windows, fraction)
         self.representation = representation
         self.representation_options = dict(representation_options or {})
         self.input_size = None if input_size is None else tuple(input_size)
         self.normalizer = normalizer or PoseNormalizer.identity()
         self.augmentation = augmentation if augmentation is not None and augmentation.active else None
+        self.speed = speed if speed is not None and speed.active else None
         self.base_channels = num_channels(representation, **self.representation_options)
         self.channels = self.base_channels if channels is None else int(channels)
         self.points = is_point_representation(representation)
@@ -193,9 +201,14 @@ class EventWindowDataset(torch.utils.data.Dataset):
         options = self.representation_options
         if rng is not None and self.points:
             options = {**options, "seed": int(rng.integers(2**62))}
-        if rng is not None and self.augmentation is not None:
-            events, windows = augment_windows(self.sequence.events, self.windows.take(positions), self.sequence.shape,
-                                              self.augmentation, rng)
+        if rng is not None and (self.augmentation is not None or self.speed is not None):
+            events, windows = self.sequence.events, self.windows.take(positions)
+            if self.speed is not None:
+                events, windows = speed_windows(events, self._whole_windows.take(positions),
+                                                self.speed.draw(len(positions), rng), window=self.speed.window)
+                windows = select_fraction(windows, self.fraction)
+            if self.augmentation is not None:
+                events, windows = augment_windows(events, windows, self.sequence.shape, self.augmentation, rng)
             x = represent(self.representation, events, windows, self.sequence.shape, **options)
         elif self.shard is not None and not (rng is not None and self.points):  # training redraws point sets
             x = shard_images(self._shard_store(), self.indices[positions])

@@ -8,9 +8,18 @@ a stream (see DESIGN.md, "Conventions"):
   t_{k+1} <= the last event's time.
 - :func:`windows_fixed_duration` — (t0 + k d, t0 + (k+1) d] from the first event t0.
 - :func:`windows_fixed_count` — consecutive runs of ``count`` events.
+- :func:`windows_ending_at` — one window per given end time: the events of the ``duration_s``
+  before it, or the last ``count`` events at or before it (fewer where the stream holds fewer:
+  the window takes what there is, see below).
 
-:func:`sequence_windows` is the paper's rule applied to a :class:`~eventpose.types.Sequence`
-(what train, evaluate and ``inspect`` cut); :func:`num_fixed_duration_windows` and
+:func:`sequence_windows` is the rule a run's config chooses applied to a
+:class:`~eventpose.types.Sequence` (what train, evaluate and ``inspect`` cut): ``window="time"``
+the paper's between-stamp windows, ``window="count"`` the last ``window_events`` events at or
+before each of those windows' stamps (same stamps, same labels, same number of windows, so a
+split indexes either). A count window near the start of a stream, where fewer than N events came
+before its stamp, holds all of them (padding by taking what there is, never events after the
+stamp): its ``num_events`` says how many; the streaming relocalizer instead emits no pose until N
+events have arrived. :func:`num_fixed_duration_windows` and
 :func:`fixed_duration_range` are the fixed-duration rule in the pieces the streaming relocalizer
 reuses, window by window. :func:`groundtruth_gaps` and :func:`max_gap_s` find the holes in the
 ground truth that ``max_gap_s`` drops windows across. :func:`select_fraction` keeps the last
@@ -33,6 +42,9 @@ if TYPE_CHECKING:
 #: how close (in windows) the last event may fall short of a fixed-duration window's end and the
 #: window still exist: float noise in t0 + k d, not a missing event
 FIXED_DURATION_TOLERANCE = 1e-9
+#: how a run's windows are cut (``data.window``): "time" the paper's between-stamp windows, "count"
+#: the last ``data.window_events`` events before each stamp
+WINDOW_KINDS = ("time", "count")
 
 
 @dataclass(frozen=True, eq=False)
@@ -148,6 +160,45 @@ def windows_fixed_count(event_t: np.ndarray, count: int) -> Windows:
     return Windows(start, stop, t_start, t_end, np.full(num, -1, dtype=np.int64))
 
 
+def windows_ending_at(event_t: np.ndarray, t_end: np.ndarray, *, duration_s: float | None = None,
+                      count: int | None = None, label_index: np.ndarray | None = None) -> Windows:
+    """One window per end time: ``t_end`` (K,) float64 s into ``event_t`` (N,) float64 s, non-decreasing.
+
+    With ``duration_s`` (s): the events with t_end - duration_s < t <= t_end (t_start =
+    t_end - duration_s). With ``count``: the last ``count`` events with t <= t_end; where fewer
+    than ``count`` lie at or before t_end, all of them (the window is short: ``num_events`` <
+    count; nothing after t_end is ever taken). A count window's t_start is the time of the event
+    just before it (the first event's own time when it starts at the stream's first event; t_end
+    for an empty window), as :func:`windows_fixed_count`'s. Exactly one of the two; ``label_index``
+    (K,) int64 (default -1: interpolated labels, :func:`window_labels`).
+
+    >>> w = windows_ending_at(np.array([0.1, 0.2, 0.3, 0.4, 0.5]), np.array([0.25, 0.45]), count=3)
+    >>> w.start.tolist(), w.stop.tolist(), w.t_start.tolist()
+    ([0, 1], [2, 4], [0.1, 0.1])
+    """
+    if (duration_s is None) == (count is None):
+        raise ValueError("give a window duration or a number of events per window, not both")
+    event_t = np.asarray(event_t)
+    t_end = np.asarray(t_end, dtype=np.float64).reshape(-1)
+    labels = np.full(len(t_end), -1, dtype=np.int64) if label_index is None else np.asarray(label_index, dtype=np.int64)
+    stop = np.searchsorted(event_t, t_end, side="right").astype(np.int64)
+    if duration_s is not None:
+        if not duration_s > 0:
+            raise InputError("window duration must be positive", value=duration_s)
+        t_start = t_end - float(duration_s)
+        start = np.minimum(np.searchsorted(event_t, t_start, side="right").astype(np.int64), stop)
+        return Windows(start, stop, t_start, t_end.copy(), labels.copy())
+    if int(count) != count or count <= 0:
+        raise InputError("events per window must be a positive integer", value=count)
+    start = np.maximum(stop - int(count), 0)
+    if len(event_t):
+        before = event_t[np.maximum(start - 1, 0)].astype(np.float64)
+        t_start = np.where(stop > 0, before, t_end)
+    else:
+        t_start = t_end.copy()
+    return Windows(start, stop, t_start, t_end.copy(), labels.copy())
+
+
 def select_fraction(windows: Windows, fraction: float) -> Windows:
     """Keep the last floor(fraction * n) of each window's n events (those nearest t_end).
 
@@ -165,12 +216,33 @@ def select_fraction(windows: Windows, fraction: float) -> Windows:
     return Windows(windows.stop - keep, windows.stop.copy(), windows.t_start, windows.t_end, windows.label_index)
 
 
-def sequence_windows(seq: Sequence, *, max_gap_s: float | None = None) -> Windows:
-    """The paper's windows of ``seq`` (:func:`windows_between_stamps` of its events and
-    ground-truth stamps; ``max_gap_s`` as there); InputError when it has no ground truth."""
+def sequence_windows(seq: Sequence, *, max_gap_s: float | None = None, window: str = "time",
+                     window_events: int | None = None) -> Windows:
+    """The windows of ``seq`` a run cuts (``data.window``, ``data.window_events``): "time", the
+    paper's (:func:`windows_between_stamps` of its events and ground-truth stamps; ``max_gap_s``
+    as there); "count", the last ``window_events`` events at or before each of those windows'
+    stamps (:func:`windows_ending_at`; same stamps and labels, short windows at the stream's start
+    take what there is). InputError when it has no ground truth, for another ``window`` or a
+    count window without a positive ``window_events``.
+
+    >>> from eventpose.types import EventArray, PoseArray, Sequence
+    >>> ev = EventArray.from_columns(np.arange(1, 11) / 100, np.zeros(10), np.zeros(10), np.ones(10))
+    >>> gt = PoseArray.from_array(np.array([0.01, 0.05, 0.1]), np.tile([0, 0, 0, 0, 0, 0, 1.0], (3, 1)))
+    >>> seq = Sequence("s", ev, gt, None, 4, 4)
+    >>> sequence_windows(seq).num_events.tolist(), sequence_windows(seq, window="count", window_events=6).num_events.tolist()
+    ([4, 5], [5, 6])
+    """
     if seq.poses is None:
         raise InputError("no ground truth to cut windows between stamps", path=seq.path or seq.name)
-    return windows_between_stamps(seq.events.t, seq.poses.t, max_gap_s=max_gap_s)
+    if window not in WINDOW_KINDS:
+        raise InputError(f"data.window must be one of {', '.join(WINDOW_KINDS)}", value=window)
+    stamps = windows_between_stamps(seq.events.t, seq.poses.t, max_gap_s=max_gap_s)
+    if window == "time":
+        return stamps
+    if window_events is None or int(window_events) != window_events or window_events < 1:
+        raise InputError('count windows (data.window = "count") need data.window_events, a positive integer',
+                         value=window_events)
+    return windows_ending_at(seq.events.t, stamps.t_end, count=int(window_events), label_index=stamps.label_index)
 
 
 def window_labels(windows: Windows, poses) -> "object":

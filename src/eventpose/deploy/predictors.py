@@ -5,6 +5,8 @@ A *predictor* is any object with
 - ``representation`` (str) and ``representation_options`` (dict): how event images are made;
 - ``sensor_shape`` (H, W): the size of the images it takes;
 - ``window_s`` (float): the window length it was trained on (the default window);
+- ``window_events`` (int or None, optional): the events per window of a model trained on count
+  windows (``data.window = "count"``), None for time windows (and where the attribute is absent);
 - ``predict(images)``: (B, C, H, W) float32 event images at sensor size, with the
   representation's own channels -> (B, 7) float64 poses [p (m), unit quaternion qx qy qz qw,
   qw >= 0].
@@ -36,6 +38,7 @@ from eventpose.device import torch_device
 from eventpose.errors import InputError, require_extra
 from eventpose.runs.checkpoint import (
     checkpoint_sensor_shape,
+    checkpoint_window_events,
     checkpoint_window_s,
     load_checkpoint,
     pipeline_from_checkpoint,
@@ -95,6 +98,7 @@ class TorchPredictor:
         self.representation_options = pipeline.representation_options
         self.sensor_shape = checkpoint_sensor_shape(ckpt)
         self.window_s = checkpoint_window_s(ckpt)
+        self.window_events = checkpoint_window_events(ckpt)
         mc_samples = int(mc_samples or 0)
         if mc_samples:
             if mc_samples < 2:
@@ -192,6 +196,8 @@ class OnnxPredictor:
         self.sensor_shape = tuple(int(v) for v in self.metadata["sensor_shape"])
         self.channels = int(self.metadata["channels"])
         self.window_s = float(self.metadata["window_s"])
+        events = self.metadata.get("window_events")  # absent from exports of before count windows
+        self.window_events = None if events is None else int(events)
 
     @property
     def input_shape(self) -> tuple[int, ...]:

@@ -4,7 +4,11 @@ A :class:`Relocalizer` takes events in chunks of any size (``push``) and returns
 window that the chunk closed; ``flush`` at the end of the stream closes the rest. Windows follow
 DESIGN.md's fixed-duration rule, (t0 + k d, t0 + (k+1) d] from the first event's time t0 (a
 window exists while its end is <= the last event's time), or consecutive runs of a fixed number
-of events. Poses are identical however the stream is chunked and identical to the batch path
+of events. A model trained on count windows (``data.window = "count"``: its predictor's
+``window_events`` N) is given, at each of those fixed-duration ends, the last N events at or
+before it (its training windows' rule, :func:`~eventpose.data.windows.windows_ending_at`); an end
+before which fewer than N events have arrived gets no pose at all (the start of a stream: no
+padded window, no guess), so its first pose is at the first end with N events behind it. Poses are identical however the stream is chunked and identical to the batch path
 (:func:`~eventpose.data.windows.windows_fixed_duration` + :func:`~eventpose.data.representations.represent`
 over the whole array). Memory is bounded: events of closed windows are dropped, and the windows
 a pause in the stream owes (up to ``max_gap_s / window_s`` empty ones) are cut, represented and
@@ -68,7 +72,10 @@ class Relocalizer:
 
     ``window_s``: fixed-duration windows of that many seconds (default ``predictor.window_s``);
     ``window_events``: windows of that many events instead (a window closes with its last event;
-    its pose is stamped with that event's time). ``batch_size``: windows per ``predict`` call.
+    its pose is stamped with that event's time). ``last_events``: at each fixed-duration window's
+    end, the window is the last that many events at or before it, and ends with fewer behind them
+    get no pose (default: the predictor's ``window_events``, a model trained on count windows;
+    None or 0: the events of the fixed-duration window). ``batch_size``: windows per ``predict`` call.
     ``max_gap_s``: the largest jump between consecutive event times (:data:`DEFAULT_MAX_GAP_S`);
     a larger one, or a time too large for float64 to resolve a window, is an InputError naming
     the event (its 1-based number in the stream) and its time, raised once the poses of the
@@ -88,14 +95,20 @@ class Relocalizer:
 
     def __init__(self, predictor: Predictor, *, window_s: float | None = None, window_events: int | None = None,
                  batch_size: int = DEFAULT_BATCH_SIZE, max_gap_s: float = DEFAULT_MAX_GAP_S,
-                 point_draws: int = 1) -> None:
+                 point_draws: int = 1, last_events: int | None = None) -> None:
         if window_s is not None and window_events is not None:
             raise ValueError("give a window duration or a number of events per window, not both")
         if window_events is not None:
             if int(window_events) != window_events or window_events <= 0:
                 raise ValueError(f"events per window must be a positive integer ({window_events})")
             window_events = int(window_events)
+            last_events = None
         else:
+            if last_events is None:
+                last_events = getattr(predictor, "window_events", None)
+            if last_events is not None and (int(last_events) != last_events or last_events < 0):
+                raise ValueError(f"events per window must be a positive integer ({last_events})")
+            last_events = int(last_events) if last_events else None
             window_s = float(predictor.window_s if window_s is None else window_s)
             if not (math.isfinite(window_s) and window_s > 0):
                 raise ValueError(f"window duration must be positive ({window_s})")
@@ -108,6 +121,7 @@ class Relocalizer:
         self.predictor = predictor
         self.window_s = None if window_events is not None else window_s
         self.window_events = window_events
+        self.last_events = last_events
         self.batch_size = int(batch_size)
         self.num_events = 0
         self.num_windows = 0
@@ -116,6 +130,8 @@ class Relocalizer:
         self._buffer = EventArray.empty()  # events from the first one of the next window on
         self._next = 0  # index of the next window to close (fixed duration)
         self._count_t_start: float | None = None  # t_start of the next fixed-count window
+        self._num_dropped = 0  # events dropped from the buffer's front so far (last_events)
+        self._dropped_t: float | None = None  # the time of the last of them
         self._finished = False
 
     @property
@@ -125,7 +141,8 @@ class Relocalizer:
 
     @property
     def num_buffered(self) -> int:
-        """Events held for the window still open (at most one window's worth)."""
+        """Events held for the window still open (at most one window's worth; with
+        ``last_events``, that many more)."""
         return len(self._buffer)
 
     def push(self, events: EventArray) -> PoseArray:
@@ -218,12 +235,18 @@ class Relocalizer:
             keep_from = int(windows.stop[-1]) if len(windows) else 0
         else:
             first, stop = self._close_duration(final)
-            batches = self._duration_batches(source.t, first, stop)
             # the last closing window's stop: the batch path's edge, bit for bit
             keep_from = int(fixed_duration_range(source.t, self.t_first, self.window_s, stop - 1, stop).stop[-1]) \
                 if stop > first else 0
+            if self.last_events:
+                batches = self._last_events_batches(source, first, stop, self._num_dropped, self._dropped_t)
+                keep_from = max(keep_from - self.last_events, 0)  # the next window's N events may reach back
+            else:
+                batches = self._duration_batches(source.t, first, stop)
         if keep_from:
             self._buffer = source.slice(keep_from, len(source))
+            self._num_dropped += keep_from
+            self._dropped_t = float(source.t[keep_from - 1])
         return source, batches
 
     def _close_duration(self, final: bool) -> tuple[int, int]:
@@ -246,6 +269,22 @@ class Relocalizer:
         """Windows ``first .. stop - 1``, ``batch_size`` at a time (the batch path's edges, bit for bit)."""
         for k in range(first, stop, self.batch_size):
             yield fixed_duration_range(event_t, self.t_first, self.window_s, k, min(k + self.batch_size, stop))
+
+    def _last_events_batches(self, source: EventArray, first: int, stop: int, offset: int,
+                             dropped_t: float | None) -> Iterator[Windows]:
+        """Windows ``first .. stop - 1``'s ends, each with the last ``last_events`` events at or
+        before it (:func:`~eventpose.data.windows.windows_ending_at`'s rule: t_start is the time of
+        the event before the window), the ends with fewer events behind them left out; ``offset``
+        events were dropped before ``source``, the last of them at ``dropped_t``."""
+        count = self.last_events
+        for w in self._duration_batches(source.t, first, stop):
+            w = w.take(offset + w.stop >= count)
+            if len(w) == 0:
+                continue
+            start = np.maximum(w.stop - count, 0)
+            before = source.t[np.maximum(start - 1, 0)].astype(np.float64)
+            first_t = self.t_first if dropped_t is None else dropped_t  # the event before local index 0
+            yield Windows(start, w.stop, np.where(start > 0, before, first_t), w.t_end, w.label_index)
 
     def _close_count(self, source: EventArray) -> Windows:
         # as windows_fixed_count: t_start is the event before the window (the very first: its own)
@@ -320,7 +359,7 @@ def relocalize_chunks(relocalizer: Relocalizer, chunks, *, name: str | os.PathLi
 class StreamReport:
     """What a :func:`relocalize_stream` did: ``num_windows`` poses written, from ``num_events``
     events spanning ``duration_s`` of stream, in ``wall_s`` seconds; ``window`` says the windows
-    (``"5 ms"`` or ``"2000 events"``)."""
+    (``"5 ms"``, ``"2000 events"`` or ``"the last 2000 events every 5 ms"``)."""
 
     num_windows: int
     num_events: int
@@ -386,4 +425,6 @@ def relocalize_stream(model: str | os.PathLike, events: str | os.PathLike, out: 
             out.flush()
     r = relocalizer
     return StreamReport(r.num_windows, r.num_events, r.duration_s, time.perf_counter() - t_start,
-                        f"{r.window_events} events" if r.window_events else f"{r.window_s * 1e3:g} ms")
+                        f"{r.window_events} events" if r.window_events else
+                        f"the last {r.last_events} events every {r.window_s * 1e3:g} ms" if r.last_events else
+                        f"{r.window_s * 1e3:g} ms")

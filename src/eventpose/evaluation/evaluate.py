@@ -55,6 +55,7 @@ from pathlib import Path
 import numpy as np
 
 from eventpose.atomic import atomic_folder, atomic_write_text
+from eventpose.config import window_options
 from eventpose.data.datasets import EventWindowDataset
 from eventpose.data.representations import draw_options
 from eventpose.data.shards import ShardSpec, existing_shard
@@ -289,7 +290,7 @@ def evaluate_checkpoint(
     evaluations = []
     for entry, seq in zip(entries, sequences):
         name, split = entry.name, entry.recorded_split(ckpt.path)
-        windows = sequence_windows(seq, max_gap_s=dc.max_gap_s)
+        windows = sequence_windows(seq, **window_options(dc))
         _check_split(seq, windows, split, name)
         if len(split.test) == 0:
             raise InputError(f"the run's split of {name!r} has no test windows", path=ckpt.path)

@@ -9,7 +9,7 @@ after it was written (flipped bytes that torch still reads) is one InputError na
 checkpoint of before the hash loads unchecked (:func:`~eventpose.runs.records.upgrade_checkpoint`).
 :func:`load_checkpoint` reads a file or a run folder's (:func:`eventpose.runs.folder.find_checkpoint`)
 into the record, with the path it read. Everything downstream of a checkpoint starts here:
-:func:`checkpoint_sensor_shape` and :func:`checkpoint_window_s` (the images and windows the
+:func:`checkpoint_sensor_shape`, :func:`checkpoint_window_s` and :func:`checkpoint_window_events` (the images and windows the
 model takes), and :func:`pipeline_from_checkpoint` (the model with its normaliser,
 representation and channels, the one rebuild that evaluate, the predictors and export share).
 
@@ -205,6 +205,17 @@ def checkpoint_window_s(ckpt: Checkpoint) -> float:
     values = [float(e.window_s) for e in ckpt.sequences if e.window_s]
     values = [v for v in values if math.isfinite(v) and v > 0]
     return float(np.median(values)) if values else DEFAULT_WINDOW_S
+
+
+def checkpoint_window_events(ckpt: Checkpoint) -> int | None:
+    """The events per window of a checkpoint trained on count windows (``data.window = "count"``),
+    else None (time windows: every checkpoint of before count windows).
+
+    >>> checkpoint_window_events(Checkpoint()) is None
+    True
+    """
+    data = ckpt.config.data
+    return int(data.window_events) if data.window == "count" and data.window_events else None
 
 
 def checkpoint_sensor_shape(ckpt: Checkpoint) -> tuple[int, int]:

@@ -29,7 +29,9 @@ num_windows, every process's rng_states, the cuda_rng_states and the world_size,
 ``rng_state`` and the world size beside the config: :func:`upgrade_checkpoint` reads them as
 None, the windows train + val + test cover (a split made before thinning existed uses them all),
 ``[rng_state]``, no CUDA states (a resume on CUDA then draws a fresh stream from the seed, the
-rank and the epoch) and the top-level ``world_size`` (else 1), each then held once. Older
+rank and the epoch) and the top-level ``world_size`` (else 1), each then held once. A config
+of before count windows has no ``data.window``: it cut the paper's time windows, and reads as
+``window = "time"``. Older
 checkpoints hold no ``content_hash`` either: they load unchecked (the key, where present, is
 checked and removed before the upgrade). A checkpoint of a newer format than this eventpose reads is refused.
 
@@ -216,6 +218,8 @@ def upgrade_checkpoint(d: Any, *, path: str | os.PathLike | None = None) -> dict
     (['r0'], [], 1, None)
     >>> "rng_state" in new
     False
+    >>> upgrade_checkpoint({**old, "config": {"data": {"representation": "polarity"}}})["config"]["data"]["window"]
+    'time'
     """
     fmt = d.get("format") if isinstance(d, dict) else None
     found = re.fullmatch(r"eventpose-checkpoint/(\d+)", fmt) if isinstance(fmt, str) else None
@@ -242,6 +246,9 @@ def upgrade_checkpoint(d: Any, *, path: str | os.PathLike | None = None) -> dict
     config = dict(d["config"])
     world_size = int(config.get("world_size", d.get("world_size", 1)))
     config["world_size"] = world_size
+    data = config.get("data")
+    if isinstance(data, dict) and "window" not in data:
+        config["data"] = {**data, "window": "time"}  # before count windows: every window was a time window
     keys = ("name", "path", "width", "height", "window_s", "split_seed")
     sequences = [{**{k: e.get(k) for k in keys}, **e} for e in entries]
     for e in sequences:

@@ -38,7 +38,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from eventpose.config import TrainConfig, resumed_config, save_config
+from eventpose.config import TrainConfig, resumed_config, save_config, speed_augmentation, window_options
 from eventpose.data.augment import Augmentation
 from eventpose.data.datasets import EventWindowDataset, PoseNormalizer
 from eventpose.data.representations import num_channels
@@ -117,7 +117,7 @@ def prepare_data(config: TrainConfig, sequences: list[Sequence], model: torch.nn
     training's processes; ``progress``: a bar while any are prepared): validation always,
     training where it is not augmented."""
     dc = config.data
-    windows = [sequence_windows(seq, max_gap_s=dc.max_gap_s) for seq in sequences]
+    windows = [sequence_windows(seq, **window_options(dc)) for seq in sequences]
     if splits is None:
         splits = [run_split(config, len(w), i, window_labels(w, seq.poses).as_array()) for i, (seq, w) in enumerate(zip(sequences, windows))]
     for seq, w, split in zip(sequences, windows, splits):
@@ -134,10 +134,12 @@ def prepare_data(config: TrainConfig, sequences: list[Sequence], model: torch.nn
                   input_size=model.input_size, normalizer=normalizer, channels=input_channels(config.data.channels, model.model_args))
 
     augmentation = Augmentation.from_dict(dc.augment)
+    speed = speed_augmentation(dc)
     train_shards = val_shards = [None] * len(sequences)
     if dc.shards:
         train_shards, val_shards = training_shards(config, sequences, windows, group, progress=progress)
-    train = [EventWindowDataset(seq, w, s.train, fraction=dc.fraction, augmentation=augmentation, shard=shard, **common)
+    train = [EventWindowDataset(seq, w, s.train, fraction=dc.fraction, augmentation=augmentation, shard=shard,
+                                speed=speed, **common)
              for seq, w, s, shard in zip(sequences, windows, splits, train_shards)]
     val = [EventWindowDataset(seq, w, s.val, shard=shard, **common)
            for seq, w, s, shard in zip(sequences, windows, splits, val_shards) if len(s.val)]
@@ -157,7 +159,7 @@ def training_shards(config: TrainConfig, sequences: list[Sequence], windows: lis
 
     dc = config.data
     if windows is None:
-        windows = [sequence_windows(seq, max_gap_s=dc.max_gap_s) for seq in sequences]
+        windows = [sequence_windows(seq, **window_options(dc)) for seq in sequences]
     items = list(zip(sequences, windows))
     group = group or ProcessGroup()
 
@@ -165,7 +167,7 @@ def training_shards(config: TrainConfig, sequences: list[Sequence], windows: lis
         spec = ShardSpec(dc.representation, dict(dc.representation_options), fraction)
         return prepare_shards(items, spec, shards_dir=dc.shards_dir, jobs=dc.shard_jobs, progress=show)
 
-    augmented = Augmentation.from_dict(dc.augment).active
+    augmented = Augmentation.from_dict(dc.augment).active or speed_augmentation(dc).active
     fractions = {1.0} if augmented else {1.0, dc.fraction}
 
     def prepare_all(show: bool) -> dict[float, list[Path]]:
@@ -646,7 +648,7 @@ def _check_resumed_data(state: Checkpoint, splits: list[Split], sequences: list[
         raise InputError(f"the run trained on {len(recorded)} sequence(s) ({', '.join(recorded)}); the data given "
                          f"has {len(sequences)}: resume with the data it trained on", path=last_path)
     for seq, entry, split in zip(sequences, state.sequences, splits):
-        num = len(sequence_windows(seq, max_gap_s=config.data.max_gap_s))
+        num = len(sequence_windows(seq, **window_options(config.data)))
         parts = [np.asarray(p) for p in (split.train, split.val, split.test)]
         largest = max((int(p.max()) for p in parts if len(p)), default=-1)
         if (split.num_windows is not None and split.num_windows != num) or largest >= num:
