@@ -192,19 +192,29 @@ def _stream(quick: bool, options: dict):
 
 
 def _speed(quick: bool, options: dict):
-    from benchmarks.bench_speed import DURATION_S, EPOCHS, SCENE, MOTION, SENSOR, SPEEDS, TARGET_RATIO, bench_speed
+    from benchmarks.bench_speed import (
+        DURATION_S,
+        EPOCHS,
+        MOTION,
+        SCENE,
+        SEEDS,
+        SENSOR,
+        SPEEDS,
+        TARGET_RATIO,
+        bench_speed,
+    )
 
-    duration, epochs = (1.0, 1) if quick else (DURATION_S, EPOCHS)
-    rows, table, _ = bench_speed(duration_s=duration, epochs=epochs, say=options.get("say", lambda s: None))
+    duration, epochs, seeds = (1.0, 1, SEEDS[:1]) if quick else (DURATION_S, EPOCHS, SEEDS)
+    rows, table, _ = bench_speed(duration_s=duration, epochs=epochs, seeds=seeds, say=options.get("say", lambda s: None))
     height, width = SENSOR
     intro = (f"The speed-shift check of issue 27 (benchmarks/bench_speed.py): {SCENE} along a {MOTION} path, "
              f"{duration:g} s at 1x, simulated on a {width} x {height} sensor, and the same path time-scaled to "
              f"{SPEEDS[-1]:g}x (half the time; same scene and thresholds). splstm-compact trains on a random split of "
              f"the 1x stream (the random recipe, {epochs} epochs, 1 thread, input {height} x {width}), one training a "
-             "variant; each is scored on the split's test poses played at 1x and at 2x, every window ending at the "
+             f"variant and seed (seeds {', '.join(map(str, seeds))}: the model's and the split's); each is scored on the split's test poses played at 1x and at 2x, every window ending at the "
              "test pose: time windows of the training window length (as the streaming relocalizer cuts them), count "
              "windows of the last N events. Ratio: median error at 2x over median error at 1x; the target is "
-             f"<= {TARGET_RATIO:g}. One seed each: read the ratios as single runs.\n\n" + table)
+             f"<= {TARGET_RATIO:g}.\n\n" + table)
     return rows, intro
 
 

@@ -40,8 +40,9 @@ SEED = 3
 SPEEDS = (1.0, 2.0)
 #: issue 27's target: the error at 2x within this factor of the error at 1x
 TARGET_RATIO = 1.3
-#: training epochs of each variant (the random recipe's optimiser, 1 thread)
-EPOCHS = 30
+#: training epochs of each variant (the random recipe's optimiser, 1 thread); the seeds each trains with
+EPOCHS = 25
+SEEDS = (0, 1, 2)
 #: the variants: (name, config overrides); "count" windows get N = the median events per
 #: training window at 1x (filled in by :func:`variant_overrides`)
 VARIANTS = (
@@ -71,8 +72,17 @@ def simulate_played(speed: float, *, duration_s: float = DURATION_S, seed: int =
                     rate_hz: float = RATE_HZ):
     """The path played at ``speed``: a Sequence whose ground truth has the 1x stamps' poses (the
     same poses, index for index) stamped at path time / speed."""
-    from eventpose.simulate import EventSimulatorConfig, build_scene, default_calibration, make_trajectory
-    from eventpose.simulate.sequence import ground_truth_times, simulate_scene_events, simulation_streams
+    from eventpose.simulate import (
+        EventSimulatorConfig,
+        build_scene,
+        default_calibration,
+        make_trajectory,
+    )
+    from eventpose.simulate.sequence import (
+        ground_truth_times,
+        simulate_scene_events,
+        simulation_streams,
+    )
     from eventpose.types import PoseArray, Sequence
 
     height, width = sensor
@@ -114,7 +124,11 @@ def score(ckpt, seq, test: np.ndarray) -> dict:
     from eventpose.data.datasets import EventWindowDataset
     from eventpose.evaluation.metrics import pose_errors
     from eventpose.models.inference import predict_poses
-    from eventpose.runs.checkpoint import checkpoint_window_events, checkpoint_window_s, pipeline_from_checkpoint
+    from eventpose.runs.checkpoint import (
+        checkpoint_window_events,
+        checkpoint_window_s,
+        pipeline_from_checkpoint,
+    )
 
     pipeline = pipeline_from_checkpoint(ckpt)
     windows = test_windows(seq, test, window_s=checkpoint_window_s(ckpt), window_events=checkpoint_window_events(ckpt))
@@ -127,52 +141,84 @@ def score(ckpt, seq, test: np.ndarray) -> dict:
             "events_per_window": float(np.median(windows.num_events))}
 
 
-def bench_speed(*, duration_s: float = DURATION_S, epochs: int = EPOCHS, variants=VARIANTS,
+def bench_speed(*, duration_s: float = DURATION_S, epochs: int = EPOCHS, variants=VARIANTS, seeds=SEEDS,
                 say=lambda s: None) -> tuple[list[Row], str, dict]:
-    """Rows, the section's table and the figures {variant: {speed: {...}}} of the check."""
+    """Rows, the section's table and the figures {variant: {seed: {speed: {...}}}} of the check:
+    one training per variant and seed (the model's seed and the split's)."""
     import torch
 
     from eventpose.config import load_config
     from eventpose.data.windows import sequence_windows
+    from eventpose.evaluation.motion import lagged_speeds
     from eventpose.runs.checkpoint import load_checkpoint
     from eventpose.training.train import train
 
     torch.set_num_threads(1)
     played = {s: simulate_played(s, duration_s=duration_s) for s in SPEEDS}
+    speeds = {s: float(np.median(lagged_speeds(q.poses)[1])) for s, q in played.items()}
     say(f"speed: simulated {', '.join(f'{len(q.events)} events at {s:g}x' for s, q in played.items())}")
     slow = played[SPEEDS[0]]
     window_events = int(np.median(sequence_windows(slow).num_events))
-    figures, rows = {}, []
+    figures: dict = {}
     with tempfile.TemporaryDirectory(prefix="eventpose-speed-") as tmp:
         for i, (name, overrides) in enumerate(variants):
-            config = load_config("random", variant_overrides(overrides, window_events, epochs))
-            out = Path(tmp) / f"run{i}"
-            train(config, [slow], out, progress=False)
-            ckpt = load_checkpoint(out / "checkpoints" / "best.pt")
-            test = np.asarray(ckpt.sequences[0].split.test, dtype=np.int64)
-            figures[name] = {s: score(ckpt, played[s], test) for s in SPEEDS}
-            say(f"speed: {name}: " + "; ".join(f"{s:g}x {f['position_m']:.4f} m {f['orientation_deg']:.2f} deg"
-                                                for s, f in figures[name].items()))
-    fast = SPEEDS[-1]
-    for name, by_speed in figures.items():
+            for seed in seeds:
+                extra = [f"seed={seed}", f"split_seed={seed}"]
+                config = load_config("random", variant_overrides(overrides, window_events, epochs) + extra)
+                out = Path(tmp) / f"run{i}-{seed}"
+                train(config, [slow], out, progress=False)
+                ckpt = load_checkpoint(out / "checkpoints" / "best.pt")
+                test = np.asarray(ckpt.sequences[0].split.test, dtype=np.int64)
+                got = figures.setdefault(name, {})[seed] = {s: score(ckpt, played[s], test) for s in SPEEDS}
+                say(f"speed: {name}, seed {seed}: " + "; ".join(
+                    f"{s:g}x {f['position_m']:.4f} m {f['orientation_deg']:.2f} deg" for s, f in got.items()))
+    return speed_rows(figures), speed_table(figures, window_events, speeds), figures
+
+
+def _ratios(by_seed: dict, key: str) -> list[float]:
+    one, fast = SPEEDS[0], SPEEDS[-1]
+    return [f[fast][key] / f[one][key] for f in by_seed.values()]
+
+
+def _median(by_seed: dict, speed: float, key: str) -> float:
+    return float(np.median([f[speed][key] for f in by_seed.values()]))
+
+
+def speed_rows(figures: dict) -> list[Row]:
+    """Per variant and error: the median over seeds of the median error at the fast speed, against
+    the same at 1x; the ratio is the median of the seeds' ratios."""
+    one, fast = SPEEDS[0], SPEEDS[-1]
+    rows = []
+    for name, by_seed in figures.items():
         for key, unit in (("orientation_deg", "deg"), ("position_m", "m")):
-            one, two = by_speed[SPEEDS[0]][key], by_speed[fast][key]
-            rows.append(Row(f"speed shift, {name}: median {key.split('_')[0]} error at {fast:g}x", two, unit, one,
-                            f"the same test poses at {SPEEDS[0]:g}x",
-                            note=f"target: ratio <= {TARGET_RATIO:g}; {'met' if two <= TARGET_RATIO * one else 'missed'}"))
-    lines = [f"| variant | {SPEEDS[0]:g}x position (m) | {SPEEDS[0]:g}x orientation (deg) | {fast:g}x position (m) | "
-             f"{fast:g}x orientation (deg) | ratio position | ratio orientation | events a window {SPEEDS[0]:g}x / "
+            ratios = _ratios(by_seed, key)
+            ratio = float(np.median(ratios))
+            rows.append(Row(f"speed shift, {name}: median {key.split('_')[0]} error at {fast:g}x",
+                            _median(by_seed, fast, key), unit, _median(by_seed, one, key),
+                            f"the same test poses at {one:g}x", ratio=ratio,
+                            note=f"ratio: median over {len(ratios)} seeds ({', '.join(f'{r:.2f}' for r in ratios)}); "
+                                 f"target <= {TARGET_RATIO:g}: {'met' if ratio <= TARGET_RATIO else 'missed'}"))
+    return rows
+
+
+def speed_table(figures: dict, window_events: int, speeds: dict) -> str:
+    """The section's table: medians over seeds at each speed, the ratios, events a window."""
+    one, fast = SPEEDS[0], SPEEDS[-1]
+    lines = [f"| variant | {one:g}x position (m) | {one:g}x orientation (deg) | {fast:g}x position (m) | "
+             f"{fast:g}x orientation (deg) | ratio position | ratio orientation | events a window {one:g}x / "
              f"{fast:g}x |", "|---|---|---|---|---|---|---|---|"]
-    for name, by_speed in figures.items():
-        a, b = by_speed[SPEEDS[0]], by_speed[fast]
-        lines.append(f"| {name} | {a['position_m']:.4f} | {a['orientation_deg']:.2f} | {b['position_m']:.4f} | "
-                     f"{b['orientation_deg']:.2f} | {b['position_m'] / a['position_m']:.2f} | "
-                     f"{b['orientation_deg'] / a['orientation_deg']:.2f} | {a['events_per_window']:.0f} / "
-                     f"{b['events_per_window']:.0f} |")
-    text = "\n".join(lines) + (f"\n\nCount windows: N = {window_events} events, the median of the 1x stream's "
-                               "windows between stamps.\n")
-    return rows, text, figures
+    for name, by_seed in figures.items():
+        cells = [f"{_median(by_seed, s, k):{fmt}}" for s in (one, fast)
+                 for k, fmt in (("position_m", ".4f"), ("orientation_deg", ".2f"))]
+        cells += [f"{np.median(_ratios(by_seed, k)):.2f}" for k in ("position_m", "orientation_deg")]
+        cells.append(f"{_median(by_seed, one, 'events_per_window'):.0f} / {_median(by_seed, fast, 'events_per_window'):.0f}")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    motion = ", ".join(f"{v:.0f} deg/s at {s:g}x" for s, v in speeds.items())
+    return "\n".join(lines) + (f"\n\nMedians over the seeds; each ratio is the median of the seeds' ratios (2x over 1x, "
+                               f"the same test poses). The path's median angular speed (over 50 ms): {motion}. "
+                               f"Count windows: N = {window_events} events, the median of the 1x stream's windows "
+                               "between stamps.\n")
 
 
-__all__ = ["PlayedTrajectory", "SENSOR", "SPEEDS", "TARGET_RATIO", "VARIANTS", "bench_speed", "score",
+__all__ = ["PlayedTrajectory", "SENSOR", "SPEEDS", "TARGET_RATIO", "VARIANTS", "SEEDS", "bench_speed", "score", "speed_rows", "speed_table",
            "simulate_played", "test_windows", "variant_overrides"]

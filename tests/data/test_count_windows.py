@@ -5,10 +5,21 @@ import numpy as np
 import pytest
 from conftest import expect_input_error, make_sequence
 
-from eventpose.config import TrainConfig, load_config, save_config, speed_augmentation, window_options
+from eventpose.config import (
+    TrainConfig,
+    load_config,
+    save_config,
+    speed_augmentation,
+    window_options,
+)
 from eventpose.data.augment import SpeedAugmentation, speed_windows
 from eventpose.data.datasets import EventWindowDataset
-from eventpose.data.windows import Windows, sequence_windows, window_labels, windows_ending_at
+from eventpose.data.windows import (
+    Windows,
+    sequence_windows,
+    window_labels,
+    windows_ending_at,
+)
 from eventpose.errors import InputError
 from eventpose.runs.records import upgrade_checkpoint
 from eventpose.types import EventArray, PoseArray, Sequence

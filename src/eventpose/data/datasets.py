@@ -16,7 +16,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from eventpose.data.augment import Augmentation, SpeedAugmentation, augment_windows, speed_windows
+from eventpose.data.augment import (
+    Augmentation,
+    SpeedAugmentation,
+    augment_windows,
+    speed_windows,
+)
 from eventpose.data.representations import (
     codes_to_image,
     is_point_representation,

@@ -36,9 +36,10 @@ parent). Where fork is unavailable it works in this process.
 Where: ``shards_dir`` if given, else ``$EVENTPOSE_CACHE_DIR/shards``, else
 ``$XDG_CACHE_HOME/eventpose/shards`` (``~/.cache/eventpose/shards``): :func:`default_shards_dir`.
 
-Augmentation changes a window's events at every draw, so an augmented training cannot read
-prepared images: its training windows are formed from the (memory-mapped) events batch by
-batch, and shards serve its validation windows only (see :func:`eventpose.training.train.prepare_data`).
+Augmentation (the speed augmentation, data.speed_min / speed_max, too) changes a window's events
+at every draw, so an augmented training cannot read prepared images: its training windows are
+formed from the (memory-mapped) events batch by batch, and shards serve its validation windows
+only (see :func:`eventpose.training.train.prepare_data`).
 """
 
 from __future__ import annotations
@@ -64,8 +65,8 @@ from eventpose.data.representations import (
     represent,
 )
 from eventpose.data.windows import Windows, select_fraction
-from eventpose.io.cache import ENV_VAR, key_part, source_fingerprint
 from eventpose.errors import InputError, one_line
+from eventpose.io.cache import ENV_VAR, key_part, source_fingerprint
 from eventpose.progress import progress_bar
 
 log = logging.getLogger(__name__)

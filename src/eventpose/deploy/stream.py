@@ -8,9 +8,11 @@ of events. A model trained on count windows (``data.window = "count"``: its pred
 ``window_events`` N) is given, at each of those fixed-duration ends, the last N events at or
 before it (its training windows' rule, :func:`~eventpose.data.windows.windows_ending_at`); an end
 before which fewer than N events have arrived gets no pose at all (the start of a stream: no
-padded window, no guess), so its first pose is at the first end with N events behind it. Poses are identical however the stream is chunked and identical to the batch path
+padded window, no guess), so its first pose is at the first end with N events behind it. Poses
+are identical however the stream is chunked and identical to the batch path
 (:func:`~eventpose.data.windows.windows_fixed_duration` + :func:`~eventpose.data.representations.represent`
-over the whole array). Memory is bounded: events of closed windows are dropped, and the windows
+over the whole array; for count windows, :func:`~eventpose.data.windows.windows_ending_at` at those
+ends, the windows with N events). Memory is bounded: events of closed windows are dropped, and the windows
 a pause in the stream owes (up to ``max_gap_s / window_s`` empty ones) are cut, represented and
 predicted a batch at a time by ``iter_push``, so the memory a gap takes does not depend on its
 length (``push`` returns them together: one PoseArray of them all).

@@ -38,7 +38,13 @@ from typing import Callable
 import numpy as np
 import torch
 
-from eventpose.config import TrainConfig, resumed_config, save_config, speed_augmentation, window_options
+from eventpose.config import (
+    TrainConfig,
+    resumed_config,
+    save_config,
+    speed_augmentation,
+    window_options,
+)
 from eventpose.data.augment import Augmentation
 from eventpose.data.datasets import EventWindowDataset, PoseNormalizer
 from eventpose.data.representations import num_channels
