@@ -235,12 +235,28 @@ def _config(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: st
     return load_config(recipe, overrides)
 
 
+#: config keys added after records were written, with the value that does what a config without
+#: them did: left out of the hashes at that value, so that adding a setting (off by default) keeps
+#: every recorded run's recipe version and key; set to anything else, they count
+LATER_DEFAULTS = {"data": {"window": "time", "window_events": None, "speed_min": 1.0, "speed_max": 1.0}}
+
+
+def hashed_config(config) -> dict:
+    """The config's values as the hashes see them: :data:`LATER_DEFAULTS` at their value left out."""
+    values = config.to_dict()
+    for section, defaults in LATER_DEFAULTS.items():
+        table = values.get(section)
+        if isinstance(table, dict):
+            values[section] = {k: v for k, v in table.items() if not (k in defaults and v == defaults[k])}
+    return values
+
+
 def recipe_hash(config) -> str:
     """A recipe version: the content hash of a run's resolved config without the model's seed (the
     seeds of one recipe share it). A changed value is a new version; a changed comment is not."""
     from benchmarks.evidence import content_hash
 
-    values = config.to_dict()
+    values = hashed_config(config)
     values.pop("seed", None)
     return content_hash(values)
 
@@ -260,7 +276,7 @@ def run_key(config, protocol: dict, data: dict, code: str) -> str:
 
     from benchmarks.evidence import content_hash
 
-    return content_hash({"config": config.to_dict(), "protocol": protocol, "data": data, "code": code,
+    return content_hash({"config": hashed_config(config), "protocol": protocol, "data": data, "code": code,
                          "torch": torch.__version__})
 
 
@@ -561,7 +577,7 @@ def _floors_record(plan: AccuracyPlan, out: Path, results: Path, split: str, nam
 
     folder = results / "floors" / split / name
     data = data_fingerprint(out / "data" / name)
-    basis = {"configs": [c.to_dict() for c in _floor_configs(plan, name, split)], "fractions": list(plan.all_fractions()),
+    basis = {"configs": [hashed_config(c) for c in _floor_configs(plan, name, split)], "fractions": list(plan.all_fractions()),
              "nn_factor": plan.nn_factor, "max_test_windows": plan.max_test_windows, "suite": suite, "data": data}
     for path in sorted(folder.glob("*.json")) if folder.exists() else ():
         record = json.loads(path.read_text())

@@ -108,7 +108,7 @@ def variant_overrides(overrides: list[str], window_events: int, epochs: int) -> 
     return out
 
 
-def test_windows(seq, test: np.ndarray, *, window_s: float, window_events: int | None):
+def shifted_windows(seq, test: np.ndarray, *, window_s: float, window_events: int | None):
     """The windows ending at the test stamps ``test`` (indices of ``seq``'s ground truth): the
     last ``window_events`` events before each, or the ``window_s`` before each."""
     from eventpose.data.windows import windows_ending_at
@@ -131,7 +131,7 @@ def score(ckpt, seq, test: np.ndarray) -> dict:
     )
 
     pipeline = pipeline_from_checkpoint(ckpt)
-    windows = test_windows(seq, test, window_s=checkpoint_window_s(ckpt), window_events=checkpoint_window_events(ckpt))
+    windows = shifted_windows(seq, test, window_s=checkpoint_window_s(ckpt), window_events=checkpoint_window_events(ckpt))
     ds = EventWindowDataset(seq, windows, representation=pipeline.representation,
                             representation_options=pipeline.representation_options, input_size=pipeline.input_size,
                             normalizer=pipeline.normalizer, channels=pipeline.channels)
@@ -221,4 +221,4 @@ def speed_table(figures: dict, window_events: int, speeds: dict) -> str:
 
 
 __all__ = ["PlayedTrajectory", "SENSOR", "SPEEDS", "TARGET_RATIO", "VARIANTS", "SEEDS", "bench_speed", "score", "speed_rows", "speed_table",
-           "simulate_played", "test_windows", "variant_overrides"]
+           "simulate_played", "shifted_windows", "variant_overrides"]

@@ -3,6 +3,7 @@ evaluation cuts the windows the run trained on, the predictors carry the count, 
 reads no shard for its augmented windows."""
 
 import numpy as np
+import pytest
 from test_train import tiny_config
 
 from eventpose.config import load_config, window_options
@@ -61,3 +62,25 @@ def test_speed_augmentation_trains_without_shards_and_validates_with_them(tiny_s
     data = prepare_data(config, [tiny_sequence], build_model(config, 1))
     assert data.train[0].shard is None and data.train[0].speed is not None
     assert data.val[0].shard is not None and data.val[0].speed is None
+
+
+def test_an_export_carries_the_count_and_an_older_export_reads_as_time_windows(tiny_sequence, tmp_path, monkeypatch):
+    pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnxscript")
+    from eventpose.deploy.export import export_onnx
+    from eventpose.deploy.predictors import OnnxPredictor, read_onnx_metadata
+
+    train(tiny_config("optim.epochs=1", 'data.window="count"', "data.window_events=30"), [tiny_sequence],
+          tmp_path / "run", progress=False)
+    out = tmp_path / "m.onnx"
+    export_onnx(tmp_path / "run", out, check=False)
+    assert read_onnx_metadata(out)["window_events"] == 30
+    predictor = OnnxPredictor(out)
+    assert predictor.window_events == 30 and Relocalizer(predictor).last_events == 30
+    # an export of before count windows has no window_events in its metadata
+    from eventpose.deploy import predictors
+
+    read = predictors._metadata
+    monkeypatch.setattr(predictors, "_metadata", lambda *a: {k: v for k, v in read(*a).items() if k != "window_events"})
+    older = OnnxPredictor(out)
+    assert older.window_events is None and Relocalizer(older).last_events is None
