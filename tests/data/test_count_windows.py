@@ -170,6 +170,11 @@ def test_the_dataset_augments_speed_and_keeps_the_labels():
     assert np.all((ratio.numpy() > 1.5) & (ratio.numpy() < 2.6))
     # without a generator (validation, evaluation): no augmentation
     np.testing.assert_array_equal(fast.images(range(10)).numpy(), plain.images(range(10)).numpy())
+    # data.fraction applies to the events of the longer span: half of twice the span, about one window's
+    half = EventWindowDataset(seq, windows, np.arange(5, 15), representation="counts", fraction=0.5,
+                              speed=SpeedAugmentation(2.0, 2.0))
+    ratio = half.images(range(10), np.random.default_rng(0)).sum(dim=(1, 2, 3)) / x_plain.sum(dim=(1, 2, 3))
+    assert np.all((ratio.numpy() > 0.75) & (ratio.numpy() < 1.3))
 
 
 def test_count_windows_speed_changes_no_image_that_ignores_time():

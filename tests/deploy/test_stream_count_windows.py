@@ -45,7 +45,16 @@ def test_any_chunking_gives_the_count_batch_path_exactly(representation, options
         np.testing.assert_array_equal(poses, poses_ref)
         np.testing.assert_array_equal(predictor.all_images(), images_ref)
         assert relocalizer.num_windows == len(windows)
-        assert relocalizer.num_buffered <= 120 + len(events)  # bounded below
+
+
+def test_the_buffer_holds_n_events_and_the_open_window():
+    events = awkward_events()
+    relocalizer = Relocalizer(CountPredictor(120))
+    relocalizer.push(events)
+    ends = windows_fixed_duration(events.t, relocalizer.window_s).t_end
+    # every window but perhaps the last has closed: kept are its 120 events and those after it
+    assert relocalizer.num_buffered <= 120 + int(np.sum(events.t > ends[-2]))
+    assert relocalizer.num_buffered < len(events) // 4
 
 
 def hand_events(num=20):
