@@ -513,8 +513,10 @@ def add_relocalize(sub) -> None:
     window = p.add_mutually_exclusive_group()
     window.add_argument("--window-ms", type=_positive_float, metavar="MS",
                         help="window duration (default: the training data's ground-truth interval; 5 ms if the "
-                             "checkpoint does not record it)")
-    window.add_argument("--window-events", type=_positive_int, metavar="N", help="windows of N events instead")
+                             "checkpoint does not record it); a model trained on count windows gets the last N "
+                             "events at each window's end, no pose before N events")
+    window.add_argument("--window-events", type=_positive_int, metavar="N",
+                        help="consecutive windows of N events instead")
     p.add_argument("--batch-size", type=_positive_int, default=16, metavar="N",
                    help="windows per forward pass (default 16)")
     _add_deprecated_alias(p, "--batch", "--batch-size", type=_positive_int)
