@@ -250,13 +250,17 @@ def _accuracy(quick: bool, options: dict):
             acc.run_accuracy(plan, out, say=say, jobs=options.get("accuracy_jobs", 1), suite=suite, results=results)
             summary = acc.select_records(plan, results, suite)
     else:
-        summary = acc.select_records(plan, results, suite)
+        summary = acc.select_records(plan, results, suite, options.get("suite_version"))
         say(f"accuracy: {len(summary['runs'])} recorded runs of plan {plan.name}, {len(summary['missing'])} missing")
     rows = acc.accuracy_rows(summary, plan)
     text = acc.accuracy_section(summary, plan)
     section = "accuracy" if plan.name == "full" else "accuracy-" + plan.name.replace(", ", "-").replace(" ", "-")
     if suite == "dev":
         section += "-dev"
+    from eventpose.simulate.sequence import GENERATOR_VERSION
+
+    if summary["suite_version"] != GENERATOR_VERSION:  # an earlier simulator's suite keeps its own section
+        section += f"-v{summary['suite_version']}"
     return rows, text, section, text
 
 

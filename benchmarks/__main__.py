@@ -47,6 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "the test suite, DIR/results of --accuracy-out for the dev suite and --quick)")
     parser.add_argument("--from-results", action="store_true",
                         help="accuracy: no training: rebuild the accuracy section from the committed records alone")
+    parser.add_argument("--suite-version", type=int, metavar="N",
+                        help="accuracy, with --from-results: the suite simulated by version N of the simulator "
+                             "(default: this one; each version's records and section are its own)")
     parser.add_argument("--accuracy-jobs", type=int, metavar="N",
                         help="accuracy: run the trainings in N worker processes (1 torch thread each; 2 on 2 cores)")
     parser.add_argument("--real", nargs="+", metavar="GT.txt",
@@ -58,6 +61,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run_from_args(args, *, command: str | None = None) -> int:
+    if args.suite_version is not None and not args.from_results:
+        raise SystemExit("error: --suite-version N picks an earlier suite's records: it needs --from-results (a plan "
+                         "always runs on the suite this simulator makes)")
     out = args.out if args.out is not None else (None if args.quick else DEFAULT_OUT)
     options = {k: v for k, v in {
         "models": args.models, "accuracy_out": args.accuracy_out,
@@ -67,7 +73,7 @@ def run_from_args(args, *, command: str | None = None) -> int:
         "accuracy_seeds": args.accuracy_seeds, "accuracy_duration": args.accuracy_duration,
         "accuracy_jobs": args.accuracy_jobs, "accuracy_suite": args.accuracy_suite,
         "accuracy_results": args.accuracy_results, "real": args.real, "excerpts": args.excerpts,
-        "from_results": args.from_results or None}.items() if v is not None}
+        "from_results": args.from_results or None, "suite_version": args.suite_version}.items() if v is not None}
     results = run_benchmarks(args.only, quick=args.quick, out=out, command=command,
                              say=lambda s: print(s, file=sys.stderr, flush=True), **options)
     from benchmarks.common import format_rows

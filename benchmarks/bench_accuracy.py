@@ -538,13 +538,17 @@ def _run_tasks(plan: AccuracyPlan, out: Path, tasks: list, jobs: int, say: Calla
 
 def ledger_line(record: dict, plan: AccuracyPlan, invocation: str, jobs: int) -> dict:
     """The ledger's line for one scored run: when, which code, which plan and invocation, the
-    model's recipe version on its split, the run's key and its median errors."""
+    model's recipe version on its split, the run's key, its median errors and the simulator
+    version of the suite it was scored on."""
+    from benchmarks.evidence import suite_version_of
+
     return {"time": record["scored_at"], "invocation": invocation, "commit": record["commit"], "plan": plan.name,
             "suite": record["suite"], "suite_seed": plan.suite_seed, "jobs": jobs, "split": record["split"],
             "sequence": record["sequence"], "model": record["model"], "seed": record["seed"],
             "recipe": record["recipe"], "recipe_hash": record["recipe_hash"], "key": record["key"],
             "median_position_m": round(record["median_position_m"], 5),
-            "median_orientation_deg": round(record["median_orientation_deg"], 4)}
+            "median_orientation_deg": round(record["median_orientation_deg"], 4),
+            "suite_version": suite_version_of(record)}
 
 
 def _cost(plan: AccuracyPlan, task) -> float:
@@ -1080,18 +1084,21 @@ def _ledger_lines(summary: dict, plan: AccuracyPlan, split: str) -> list[str]:
         if not runs:
             continue
         version = runs[0]["recipe_hash"]
-        scorings = scorings_of(entries, m, split, version)
+        scorings = scorings_of(entries, m, split, version, summary.get("suite_version"))
         parts.append(f"{m} {version[:8]} ({len(scorings)} scoring{'s' if len(scorings) != 1 else ''}"
                      f"{', first ' + runs[0]['scored_at'][:10] if scorings else ''})")
     return ["- test-suite ledger, recipe versions (content hash) and their scorings; the figures are each version's "
             "first: " + "; ".join(parts)]
 
 
-def select_records(plan: AccuracyPlan, results: str | Path | None = None, suite: str = "test") -> dict:
+def select_records(plan: AccuracyPlan, results: str | Path | None = None, suite: str = "test",
+                   suite_version: int | None = None) -> dict:
     """The summary of ``plan`` from committed records alone (no training): for each run, the
     earliest record of the recipe version the plan's config has now (its resolved values without
-    the model seed) under the plan's scoring protocol; for each (split, sequence) the earliest
-    floors record fitted on windows that hold every selected run's, scored on the same windows.
+    the model seed) under the plan's scoring protocol, on the suite simulated by version
+    ``suite_version`` of the simulator (default: this one, ``GENERATOR_VERSION``: a new simulator is
+    a new suite, whose tables start empty); for each (split, sequence) the earliest floors record
+    of that suite fitted on windows that hold every selected run's, scored on the same windows.
     Runs without a record are listed under "missing"."""
     from benchmarks.evidence import (
         LEDGER_NAME,
@@ -1099,7 +1106,11 @@ def select_records(plan: AccuracyPlan, results: str | Path | None = None, suite:
         from_ranges,
         ledger_entries,
         read_records,
+        suite_version_of,
     )
+    from eventpose.simulate.sequence import GENERATOR_VERSION
+
+    suite_version = GENERATOR_VERSION if suite_version is None else int(suite_version)
 
     plan = replace(plan, suite_seed=SUITE_SEEDS[suite])
     root = Path(results) if results is not None else RESULTS_DIR
@@ -1115,13 +1126,16 @@ def select_records(plan: AccuracyPlan, results: str | Path | None = None, suite:
                 want = recipe_hash(_config(plan, model, budget, seed, split))
                 protocol = _protocol(plan, model, suite)
                 candidates = [r for r in read_records(_record_dir(folder, task))
-                              if r.get("recipe_hash") == want and r.get("protocol") == protocol]
+                              if r.get("recipe_hash") == want and r.get("protocol") == protocol
+                              and suite_version_of(r) == suite_version]
                 if candidates:
                     chosen.append(min(candidates, key=lambda r: (r["scored_at"], r["key"])))
                 else:
                     missing.append(task)
         fitting = []
         for f in read_records(folder / "floors" / split / name):
+            if suite_version_of(f) != suite_version:
+                continue
             train = set(from_ranges(f["train"]))
             if all(r["test"] == f["test"] and set(from_ranges(r["train"])) <= train and r["data"] == f["data"]
                    for r in chosen):
@@ -1134,8 +1148,8 @@ def select_records(plan: AccuracyPlan, results: str | Path | None = None, suite:
     invocations = sorted(read_records(folder / "invocations"), key=lambda i: i["started"])
     used = {r["key"] for r in runs}
     invocations = [i for i in invocations if used & set(i.get("keys", []))]
-    return {"plan": plan.name, "plan_text": plan.describe(), "suite": suite, "runs": runs, "sanity": sanity,
-            "missing": missing, "invocations": invocations,
+    return {"plan": plan.name, "plan_text": plan.describe(), "suite": suite, "suite_version": suite_version,
+            "runs": runs, "sanity": sanity, "missing": missing, "invocations": invocations,
             "ledger": ledger_entries(root / LEDGER_NAME) if suite == "test" else [],
             "runs_s": float(sum(r["train_s"] + r["eval_s"] for r in runs))}
 
@@ -1163,7 +1177,12 @@ def timing_lines(summary: dict) -> list[str]:
                      f"{inv['wall_s'] / 60:.1f} min wall with {inv['jobs']} job{'s' if inv['jobs'] != 1 else ''}{load} "
                      f"({inv['machine']})")
     lines.append(f"- the runs shown took {summary['runs_s'] / 60:.1f} min of training and scoring (summed over runs)")
-    if summary.get("missing"):
+    from eventpose.simulate.sequence import GENERATOR_VERSION
+
+    if summary.get("missing") and summary.get("suite_version", GENERATOR_VERSION) != GENERATOR_VERSION:
+        lines.append(f"- {len(summary['missing'])} runs of today's plan were never scored on this earlier suite "
+                     f"(shown as -): " + ", ".join(f"{sp}/{n}/{m}/seed{k}" for sp, n, m, k in summary["missing"]))
+    elif summary.get("missing"):
         lines.append(f"- **{len(summary['missing'])} runs of the plan have no record yet** (shown as -): "
                      + ", ".join(f"{sp}/{n}/{m}/seed{k}" for sp, n, m, k in summary["missing"]))
     return lines
@@ -1173,13 +1192,17 @@ def accuracy_section(summary: dict, plan: AccuracyPlan) -> str:
     """The whole accuracy section of BENCHMARKS.md from a :func:`select_records` summary: a pure
     function of the committed records and the ledger (``--from-results`` rebuilds it byte for
     byte)."""
+    from eventpose.simulate.sequence import GENERATOR_VERSION as current
+
     machines = sorted({r["machine"]["cpu"] if isinstance(r.get("machine"), dict) else str(r.get("machine"))
                        for r in summary["runs"]})
     commits = sorted({r["commit"] for r in summary["runs"]})
     head = [replace(plan, suite_seed=SUITE_SEEDS[summary["suite"]]).describe() + ".",
-            f"Suite: **{summary['suite']}** (seed {SUITE_SEEDS[summary['suite']]}); records: benchmarks/results/"
+            f"Suite: **{summary['suite']}** (seed {SUITE_SEEDS[summary['suite']]}, simulator version "
+            f"{summary.get('suite_version', '-')}); records: benchmarks/results/"
             f"{summary['suite']} ({len(summary['runs'])} runs, code {', '.join(c[:12] for c in commits) or '-'}; "
-            f"{'; '.join(machines) or '-'}). Regenerate with `python -m benchmarks --only accuracy --from-results`.",
+            f"{'; '.join(machines) or '-'}). Regenerate with `python -m benchmarks --only accuracy --from-results"
+            f"{'' if summary.get('suite_version') in (None, current) else ' --suite-version ' + str(summary['suite_version'])}`.",
             "\n".join(timing_lines(summary))]
     return "\n\n".join(head) + "\n\n" + accuracy_tables(summary, plan)
 

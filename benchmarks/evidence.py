@@ -140,6 +140,23 @@ def read_records(folder: Path) -> list[dict]:
     return [json.loads(p.read_text()) for p in sorted(Path(folder).rglob("*.json"))] if Path(folder).exists() else []
 
 
+#: the simulator version of a ledger line written before lines carried one (every scoring before
+#: the DAVIS-like sensor, generator version 3, was of version 2)
+LEDGER_DEFAULT_SUITE_VERSION = 2
+
+
+def suite_version_of(record: dict) -> int:
+    """The simulator version (``GENERATOR_VERSION``) of the suite a run or floors record was scored
+    on: its data fingerprint's stamp (1 for a folder without one); a ledger line's own
+    ``suite_version`` (:data:`LEDGER_DEFAULT_SUITE_VERSION` for a line from before the key)."""
+    if "suite_version" in record:
+        return int(record["suite_version"])
+    if "data" not in record:
+        return LEDGER_DEFAULT_SUITE_VERSION
+    stamp = (record.get("data") or {}).get("stamp")
+    return 1 if not stamp else int(stamp.get("generator_version", 1))
+
+
 def ledger_entries(path: Path) -> list[dict]:
     """The ledger's lines, oldest first ([] when there is none)."""
     if not Path(path).exists():
@@ -156,11 +173,13 @@ def append_ledger(path: Path, entry: dict) -> None:
         os.fsync(f.fileno())
 
 
-def scorings_of(entries: list[dict], model: str, split: str, recipe: str) -> list[str]:
+def scorings_of(entries: list[dict], model: str, split: str, recipe: str, suite_version: int | None = None) -> list[str]:
     """The invocations (oldest first) whose runs scored recipe version ``recipe`` of ``model`` on
-    ``split``: each is one scoring of that version."""
+    ``split`` (of the suite simulated by ``suite_version``, when given): each is one scoring of that
+    version."""
     seen = [e["invocation"] for e in entries
-            if e.get("model") == model and e.get("split") == split and e.get("recipe_hash") == recipe]
+            if e.get("model") == model and e.get("split") == split and e.get("recipe_hash") == recipe
+            and (suite_version is None or suite_version_of(e) == suite_version)]
     return list(dict.fromkeys(seen))
 
 

@@ -30,6 +30,8 @@ from benchmarks.evidence import (
 #:   then copy /tmp/q/results to FIXTURE/results and run this file with EVENTPOSE_REGENERATE=1
 FIXTURE = Path(__file__).parent / "fixtures" / "accuracy"
 FIXTURE_PLAN = acc.reduce_plan(acc.QUICK, models=("splstm-compact", "posenet-compact"), duration_s=0.5)
+#: the simulator version the fixture's suite was simulated with (its records' stamps)
+FIXTURE_VERSION = 2
 
 
 # ------------------------------------------------------------------------------ hashes
@@ -116,7 +118,7 @@ def test_the_ledger_appends_and_counts_scorings_per_recipe_version(tmp_path):
 
 
 def test_from_results_rebuilds_the_committed_section_byte_for_byte():
-    summary = acc.select_records(FIXTURE_PLAN, FIXTURE / "results")
+    summary = acc.select_records(FIXTURE_PLAN, FIXTURE / "results", suite_version=FIXTURE_VERSION)
     assert not summary["missing"], "the fixture's records are of other recipe versions: rebuild it (see FIXTURE)"
     text = acc.accuracy_section(summary, FIXTURE_PLAN)
     expected = FIXTURE / "section.md"
@@ -131,22 +133,46 @@ def test_the_tables_quote_a_recipe_versions_first_scoring(tmp_path):
     changed recipe value selects nothing of the old records."""
     results = tmp_path / "results"
     shutil.copytree(FIXTURE / "results", results)
-    first = acc.select_records(FIXTURE_PLAN, results)
+    first = acc.select_records(FIXTURE_PLAN, results, suite_version=FIXTURE_VERSION)
     record = next(r for r in first["runs"] if r["model"] == "splstm-compact" and r["split"] == "novel")
     folder = next((results / "test" / "runs" / "novel").rglob(f"{record['key']}.json")).parent
     later = {**record, "key": "f" * 16, "scored_at": "2099-01-01 00:00 UTC", "median_orientation_deg": 0.001}
     (folder / f"{later['key']}.json").write_text(json.dumps(later))
     append_ledger(results / "ledger.jsonl", {"invocation": "a later one", "model": "splstm-compact", "split": "novel",
                                               "recipe_hash": record["recipe_hash"], "key": later["key"]})
-    again = acc.select_records(FIXTURE_PLAN, results)
+    again = acc.select_records(FIXTURE_PLAN, results, suite_version=FIXTURE_VERSION)
     chosen = next(r for r in again["runs"] if r["model"] == "splstm-compact" and r["split"] == "novel")
     assert chosen["key"] == record["key"] and chosen["median_orientation_deg"] == record["median_orientation_deg"]
     text = acc.accuracy_section(again, FIXTURE_PLAN)
     assert f"splstm-compact {record['recipe_hash'][:8]} (2 scorings" in text
     changed = replace(FIXTURE_PLAN, budgets={**FIXTURE_PLAN.budgets,
                                              "splstm-compact": replace(FIXTURE_PLAN.budgets["splstm-compact"], epochs=2)})
-    missing = acc.select_records(changed, results)["missing"]
+    missing = acc.select_records(changed, results, suite_version=FIXTURE_VERSION)["missing"]
     assert sorted(t[2] for t in missing) == ["splstm-compact", "splstm-compact"]
+
+
+def test_a_new_simulator_version_is_a_new_suite(tmp_path):
+    """Records of the suite simulated by another version of the simulator are not selected (its
+    tables start empty, all runs missing), and a ledger line counts as a scoring of its own
+    version only; a line from before lines carried the version is of version 2."""
+    from benchmarks.evidence import suite_version_of
+
+    results = tmp_path / "results"
+    shutil.copytree(FIXTURE / "results", results)
+    other = acc.select_records(FIXTURE_PLAN, results, suite_version=FIXTURE_VERSION + 1)
+    assert not other["runs"] and not other["sanity"] and other["suite_version"] == FIXTURE_VERSION + 1
+    assert len(other["missing"]) == len(acc.select_records(FIXTURE_PLAN, results,
+                                                           suite_version=FIXTURE_VERSION)["runs"])
+    record = acc.select_records(FIXTURE_PLAN, results, suite_version=FIXTURE_VERSION)["runs"][0]
+    assert suite_version_of(record) == FIXTURE_VERSION == record["data"]["stamp"]["generator_version"]
+    line = {"invocation": "one", "model": "m", "split": "novel", "recipe_hash": "v1"}
+    entries = [line, {**line, "invocation": "two", "suite_version": 3}]
+    assert suite_version_of(line) == 2
+    assert scorings_of(entries, "m", "novel", "v1", 2) == ["one"]
+    assert scorings_of(entries, "m", "novel", "v1", 3) == ["two"]
+    assert scorings_of(entries, "m", "novel", "v1") == ["one", "two"]
+    text = acc.accuracy_section(acc.select_records(FIXTURE_PLAN, results, suite_version=FIXTURE_VERSION), FIXTURE_PLAN)
+    assert f"simulator version {FIXTURE_VERSION})" in text
 
 
 @pytest.mark.slow
