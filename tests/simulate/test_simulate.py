@@ -25,9 +25,10 @@ from eventpose.simulate.trajectory import (
     MOTIONS,
     make_trajectory,
 )
+from eventpose.types import Calibration
 
 W, H = 48, 36
-QUIET = EventSimulatorConfig(noise_rate_hz=0.0, refractory_s=0.0)
+QUIET = EventSimulatorConfig.ideal()
 
 
 @pytest.fixture(scope="module")
@@ -78,7 +79,7 @@ def _moving_grating(t: float) -> np.ndarray:
 
 def test_polarity_sum_matches_log_change_synthetic():
     rng = np.random.default_rng(1)
-    config = EventSimulatorConfig(noise_rate_hz=0.0, refractory_s=0.0, contrast_threshold_sigma=0.03)
+    config = EventSimulatorConfig.ideal(contrast_threshold_sigma_pos=0.03, contrast_threshold_sigma_neg=0.03)
     c_pos, c_neg = sample_contrast_thresholds((H, W), config, rng)
     ev = simulate_events(_moving_grating, 0.0, 0.2, c_pos, c_neg, config, rng)
     assert len(ev) > 1000
@@ -116,7 +117,7 @@ def test_polarity_sum_matches_rendered_log_change(shapes_scene):
 
 def test_refractory_noise_quantisation_and_order():
     rng = np.random.default_rng(4)
-    config = EventSimulatorConfig(noise_rate_hz=50.0, refractory_s=5e-4)
+    config = EventSimulatorConfig(shot_noise_rate_hz=50.0, refractory_s=5e-4)
     c_pos, c_neg = sample_contrast_thresholds((H, W), config, rng)
     ev = simulate_events(_moving_grating, 0.0, 0.2, c_pos, c_neg, config, rng)
     assert np.all(np.diff(ev.t) >= 0)
@@ -134,7 +135,7 @@ def test_refractory_noise_quantisation_and_order():
 def test_noise_only_rate():
     """A static scene gives only background activity, at about the configured rate."""
     rng = np.random.default_rng(5)
-    config = EventSimulatorConfig(noise_rate_hz=20.0, refractory_s=0.0)
+    config = EventSimulatorConfig.ideal(shot_noise_rate_hz=20.0)
     c_pos, c_neg = sample_contrast_thresholds((H, W), config, rng)
     ev = simulate_events(lambda t: np.zeros((H, W), np.float32), 0.0, 1.0, c_pos, c_neg, config, rng)
     expected = 20.0 * H * W
@@ -169,8 +170,12 @@ def test_adaptive_step_bounds_change_per_sample(shapes_scene):
 
 # -------------------------------------------------------------------------------- rendering
 @pytest.mark.slow
-def test_reprojection_of_a_bright_dot():
-    """A dot on the wall renders where K R^T (X - c) says, with R, c from the ground-truth poses."""
+@pytest.mark.parametrize("lens", ["pinhole", "distorted"])
+def test_reprojection_of_a_bright_dot(lens):
+    """A dot on the wall renders where cv2.projectPoints of R^T (X - c) with the calibration's
+    distortion says (K R^T (X - c) for the pinhole), with R, c from the ground-truth poses."""
+    import cv2
+
     rows, cols = 600, 800
     texel = 0.004
     yy, xx = np.mgrid[0:rows, 0:cols]
@@ -180,6 +185,10 @@ def test_reprojection_of_a_bright_dot():
     scene = Scene("dot", wall)
     X = wall.world_points(np.array([[dot_rc[1], dot_rc[0]]]))[0]
     cal = default_calibration()
+    if lens == "pinhole":
+        cal = Calibration(cal.fx, cal.fy, cal.cx, cal.cy)
+    else:
+        assert cal.distortion[0] < -0.3  # the dataset's barrel lens
     renderer = SceneRenderer(scene, cal, 240, 180)
     traj = make_trajectory("6dof", 2.0, np.random.default_rng(8))
     poses = traj.poses(np.linspace(0.0, 2.0, 41))
@@ -188,8 +197,7 @@ def test_reprojection_of_a_bright_dot():
     for position, quaternion, t in zip(poses.position, poses.quaternion, poses.t):
         R = quaternion_to_matrix(quaternion)
         x_cam = R.T @ (X - position)
-        u = K @ x_cam
-        u = u[:2] / u[2]
+        u = cv2.projectPoints(x_cam.reshape(1, 3), np.zeros(3), np.zeros(3), K, np.array(cal.distortion))[0].ravel()
         if not (10 <= u[0] <= 229 and 10 <= u[1] <= 169):
             continue
         r_traj, c_traj = traj.pose_matrix(t)
@@ -198,7 +206,10 @@ def test_reprojection_of_a_bright_dot():
         win = img[y0 - 4:y0 + 5, x0 - 4:x0 + 5] - 0.05
         wy, wx = np.mgrid[y0 - 4:y0 + 5, x0 - 4:x0 + 5]
         peak = np.array([(wx * win).sum() / win.sum(), (wy * win).sum() / win.sum()])
+        pinhole = (K @ x_cam)[:2] / x_cam[2]
         assert np.linalg.norm(peak - u) < 1.0, (t, peak, u)
+        if lens == "distorted" and np.linalg.norm(pinhole - cal.camera_matrix()[:2, 2]) > 60:
+            assert np.linalg.norm(peak - pinhole) > 2.0  # far out, the lens moves the dot visibly
         checked += 1
     assert checked >= 10
 

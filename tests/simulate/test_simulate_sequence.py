@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from eventpose.cli import main
+from eventpose.data.splits import PAPER_NOVEL_SPLIT, PAPER_RANDOM_SPLIT
 from eventpose.errors import InputError
 from eventpose.io import read_sequence
-from eventpose.data.splits import PAPER_NOVEL_SPLIT, PAPER_RANDOM_SPLIT
 from eventpose.simulate import (
     SUITE,
     EventSimulatorConfig,
@@ -48,10 +48,11 @@ def test_sequence_contents(small_seq):
     assert 2.0 < rate < 500.0
 
 
-def test_default_calibration_is_davis_like():
+def test_default_calibration_is_the_dataset_davis240c():
+    # generator version 3: the dataset's calib.txt, lens distortion included (was an ideal pinhole)
     cal = default_calibration()
-    assert (cal.fx, cal.fy, cal.cx, cal.cy) == (200.0, 200.0, 120.0, 90.0)
-    assert cal.distortion == (0.0,) * 5
+    assert (cal.fx, cal.fy, cal.cx, cal.cy) == (199.092366542, 198.82882047, 132.192071378, 110.712660011)
+    assert cal.distortion == (-0.368436311798, 0.150947243557, -0.000296130534385, -0.000759431726241, 0.0)
 
 
 @pytest.mark.slow
@@ -74,7 +75,7 @@ def test_rate_option():
 @pytest.mark.slow
 def test_round_trip_through_io_without_warnings(tmp_path, caplog):
     out = tmp_path / "shapes_rotation"
-    config = EventSimulatorConfig(noise_rate_hz=1.0)
+    config = EventSimulatorConfig(shot_noise_rate_hz=1.0)
     path = write_simulated_sequence(out, "shapes", "rotation", 0.1, seed=2, config=config, **SMALL)
     assert path == out
     assert {p.name for p in out.iterdir()} >= {"events.txt", "groundtruth.txt", "calib.txt"}
@@ -91,6 +92,7 @@ def test_round_trip_through_io_without_warnings(tmp_path, caplog):
     np.testing.assert_allclose(seq.poses.as_array(), expected.poses.as_array(), atol=1e-9)
     assert isinstance(seq.calibration, Calibration)
     np.testing.assert_allclose(seq.calibration.camera_matrix(), expected.calibration.camera_matrix())
+    assert seq.calibration.distortion == expected.calibration.distortion and seq.calibration.distortion[0] < 0
 
 
 def test_bad_input():
@@ -128,6 +130,10 @@ def test_simulated_folders_carry_the_generator_version(tmp_path):
     stamp = simulation_stamp(folder)
     assert stamp["generator_version"] == GENERATOR_VERSION and (stamp["scene"], stamp["motion"]) == ("shapes", "6dof")
     assert stamp["duration_s"] == 0.03 and stamp["seed"] != 1  # the member's own seed, drawn from the suite's
+    # the sensor's settings and the calibration, distortion included
+    assert stamp["sensor"] == EventSimulatorConfig().as_dict() and stamp["sensor"]["refractory_s"] > 0
+    cal = default_calibration(48, 36)
+    assert stamp["calibration"] == [cal.fx, cal.fy, cal.cx, cal.cy, *cal.distortion]
     assert simulation_stamp(tmp_path) is None  # no stamp: not simulated, or before stamps
     (tmp_path / "simulation.json").write_text("[1, 2]")
     with pytest.raises(InputError, match="generator_version"):
@@ -143,7 +149,7 @@ def test_cli_simulate(tmp_path, capsys):
     assert str(out) in capsys.readouterr().out
     seq = read_sequence(out, use_cache=False)
     assert seq.shape == (180, 240) and len(seq.poses) == 4 and len(seq.events) > 0
-    assert seq.calibration.fx == 200.0
+    assert seq.calibration == default_calibration()  # calib.txt carries the lens distortion
 
 
 def test_cli_bad_scene(tmp_path, capsys):

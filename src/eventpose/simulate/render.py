@@ -6,6 +6,13 @@ Conventions: ``rotation`` (3, 3) and ``position`` (3,) m are the camera's pose i
 world point X projects to ``K R^T (X - c)``, pixel x the column, y the row, pixel centres at integer
 coordinates. Images are float32 (height, width).
 
+Lens distortion: with a calibration's radial-tangential coefficients (k1, k2, p1, p2, k3, as the
+dataset's calib.txt and ``cv2.projectPoints``) nonzero, the scene is first drawn as an ideal pinhole
+image on a canvas large enough to hold every raw pixel's undistorted position (same focal lengths,
+shifted principal point), then ``cv2.remap``-ped into raw pixel coordinates, so a world point lands
+where ``cv2.projectPoints`` with those coefficients puts it. The maps are computed once per
+renderer.
+
 Mip-mapping: each plane picks a continuous level from its texel footprint at the centre of the
 region it covers and blends the two nearest levels (trilinear filtering), so edges stay
 band-limited at any distance and the rendered intensity changes smoothly with the pose, which the
@@ -120,9 +127,13 @@ class SceneRenderer:
         self.scene = scene
         self.width = int(width)
         self.height = int(height)
+        #: the raw sensor's K; the scene is drawn with the canvas's (the same without distortion)
         self.camera_matrix = calibration.camera_matrix()
-        self.k_inv = np.linalg.inv(self.camera_matrix)
-        corners = np.array([[0.0, width - 1.0, 0.0, width - 1.0], [0.0, 0.0, height - 1.0, height - 1.0],
+        canvas_k, (canvas_w, canvas_h), self._maps = distortion_maps(calibration, self.width, self.height)
+        self._canvas_k = canvas_k
+        self._canvas_w, self._canvas_h = canvas_w, canvas_h
+        self.k_inv = np.linalg.inv(canvas_k)
+        corners = np.array([[0.0, canvas_w - 1.0, 0.0, canvas_w - 1.0], [0.0, 0.0, canvas_h - 1.0, canvas_h - 1.0],
                             [1.0, 1.0, 1.0, 1.0]])
         self._corner_rays = self.k_inv @ corners  # (3, 4), camera frame
 
@@ -145,6 +156,8 @@ class SceneRenderer:
         # a ray that grazes a plane (its horizon runs through the pixel) can come back NaN from
         # warpPerspective: show the void there, so log intensity and events stay finite
         cv2.patchNaNs(image, _VOID_INTENSITY)
+        if self._maps is not None:  # the ideal canvas into the raw (distorted) pixels
+            image = cv2.remap(image, self._maps[0], self._maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         return image
 
     def render_log(self, rotation: np.ndarray, position: np.ndarray, t: float, eps: float = 1e-3) -> np.ndarray:
@@ -154,14 +167,15 @@ class SceneRenderer:
 
     def _draw(self, image, plane: TexturedPlane, rotation, position, group_rotation, group_translation):
         """Composite ``plane`` over ``image`` (float32 (height, width)), which is modified and
-        returned; with ``image`` None (the background plane) a new image is returned."""
-        width, height = self.width, self.height
+        returned; with ``image`` None (the background plane) a new image is returned. Drawn on
+        the ideal pinhole canvas."""
+        width, height = self._canvas_w, self._canvas_h
         origin, axis_u, axis_v = _placed_frame(plane, group_rotation, group_translation)
         normal = plane.normal if group_rotation is None else group_rotation @ plane.normal
         plane_offset = float(normal @ (origin - position))
         if plane_offset <= 0 and image is not None:
             return image  # seen from behind (back-face culling)
-        h_inv = _inverse3(plane_to_image_homography(plane, rotation, position, self.camera_matrix,
+        h_inv = _inverse3(plane_to_image_homography(plane, rotation, position, self._canvas_k,
                                                     group_rotation, group_translation))
         normal_cam = normal @ rotation  # R^T n
         roi = (0, 0, width, height)
@@ -170,7 +184,7 @@ class SceneRenderer:
             corners = plane.corner_offsets
             cam = (origin - position + corners[:, :1] * axis_u + corners[:, 1:] * axis_v) @ rotation
             if np.all(cam[:, 2] > _MIN_DEPTH_M):
-                pix = cam @ self.camera_matrix.T
+                pix = cam @ self._canvas_k.T
                 px, py = pix[:, 0] / pix[:, 2], pix[:, 1] / pix[:, 2]
                 x0 = max(int(np.floor(px.min())) - 1, 0)
                 y0 = max(int(np.floor(py.min())) - 1, 0)
@@ -202,6 +216,47 @@ class SceneRenderer:
         return image
 
 
+def distortion_maps(calibration: Calibration, width: int, height: int, margin: int = 2
+                    ) -> tuple[np.ndarray, tuple[int, int], tuple[np.ndarray, np.ndarray] | None]:
+    """The ideal pinhole canvas of a distorted ``calibration`` and the maps from raw pixels into it.
+
+    Returns ``(canvas_k, (canvas_width, canvas_height), maps)``: the canvas's (3, 3) float64 K (the
+    calibration's focal lengths, its principal point shifted so that every raw pixel's undistorted
+    position lies at least ``margin`` px inside), and ``maps`` the ``cv2.remap`` pair (float32
+    (height, width) each: x and y; faster than the fixed-point ones here) taking raw pixel (x, y)
+    to its canvas position. Without distortion (all
+    coefficients zero): the calibration's K, (width, height) and None. A distortion that cannot be
+    inverted over the sensor (the iterative undistortion does not reproject within 0.01 px) is a
+    ValueError."""
+    k = calibration.camera_matrix()
+    coeffs = np.zeros(5)
+    given = np.asarray(calibration.distortion, dtype=np.float64)[:5]
+    coeffs[:given.size] = given
+    if not np.any(coeffs):
+        return k, (width, height), None
+    ys, xs = np.mgrid[0:height, 0:width].astype(np.float64)
+    raw = np.stack([xs.ravel(), ys.ravel()], axis=1).reshape(-1, 1, 2)
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+    normal = cv2.undistortPoints(raw, k, coeffs, R=None, P=None, criteria=criteria).reshape(-1, 2)
+    back, _ = cv2.projectPoints(np.concatenate([normal, np.ones((normal.shape[0], 1))], axis=1), np.zeros(3),
+                                np.zeros(3), k, coeffs)
+    error = float(np.abs(back.reshape(-1, 2) - raw.reshape(-1, 2)).max())
+    if not error < 0.01:
+        raise ValueError(f"the lens distortion {tuple(coeffs)} cannot be inverted over a {width} x {height} sensor "
+                         f"(undistortion reprojects {error:.3g} px off)")
+    ideal_x = calibration.fx * normal[:, 0] + calibration.cx
+    ideal_y = calibration.fy * normal[:, 1] + calibration.cy
+    x0 = math.floor(ideal_x.min()) - margin
+    y0 = math.floor(ideal_y.min()) - margin
+    canvas = (math.ceil(ideal_x.max()) + margin - x0 + 1, math.ceil(ideal_y.max()) + margin - y0 + 1)
+    canvas_k = k.copy()
+    canvas_k[0, 2] -= x0
+    canvas_k[1, 2] -= y0
+    map_x = (ideal_x - x0).reshape(height, width).astype(np.float32)
+    map_y = (ideal_y - y0).reshape(height, width).astype(np.float32)
+    return canvas_k, canvas, (map_x, map_y)
+
+
 def _ray_depth_sign_ok(normal_cam: np.ndarray, plane_offset: float, k_inv: np.ndarray,
                        xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
     """Whether rays through pixels (xs, ys) hit the plane in front of the camera (boolean array).
@@ -215,8 +270,8 @@ def _ray_depth_sign_ok(normal_cam: np.ndarray, plane_offset: float, k_inv: np.nd
 def render_intensity(scene: Scene, rotation: np.ndarray, position: np.ndarray, t: float,
                      calibration: Calibration, width: int, height: int) -> np.ndarray:
     """Linear intensity float32 (height, width) of ``scene`` seen from camera pose (``rotation``
-    (3, 3) camera-to-world, ``position`` (3,) m) at time ``t`` s. Distortion in ``calibration``
-    is ignored (the simulated lens is an ideal pinhole). For many renders build one
+    (3, 3) camera-to-world, ``position`` (3,) m) at time ``t`` s, in raw pixel coordinates of
+    ``calibration``'s lens (its distortion applied). For many renders build one
     :class:`SceneRenderer`."""
     return SceneRenderer(scene, calibration, width, height).render(rotation, position, t)
 

@@ -26,9 +26,11 @@ from eventpose.types import DEFAULT_HEIGHT, DEFAULT_WIDTH, Calibration, Sequence
 log = logging.getLogger(__name__)
 
 #: the simulator's version: raised whenever a seed's sequence changes, so a folder simulated by
-#: an older one is not taken for this one's (2: the trajectories' speed evenness, envelope pacing
-#: and envelope limit; 1: before them, and folders without a stamp)
-GENERATOR_VERSION = 2
+#: an older one is not taken for this one's (3: the DAVIS240C-like sensor: asymmetric thresholds
+#: with per-event noise, photoreceptor low-pass, leak, shot noise, hot pixels, and the dataset's
+#: lens distortion and intrinsics; 2: the trajectories' speed evenness, envelope pacing and
+#: envelope limit; 1: before them, and folders without a stamp)
+GENERATOR_VERSION = 3
 #: the stamp a simulated folder carries: the version and the settings it was simulated with
 SIMULATION_STAMP = "simulation.json"
 
@@ -44,11 +46,21 @@ SUITE = {
 }
 
 
+#: the Event Camera Dataset's DAVIS240C calibration (its calib.txt): fx fy cx cy in px of the
+#: 240 x 180 sensor, and radial-tangential distortion k1 k2 p1 p2 k3
+DAVIS240C_CALIBRATION = Calibration(199.092366542, 198.82882047, 132.192071378, 110.712660011,
+                                    distortion=(-0.368436311798, 0.150947243557, -0.000296130534385,
+                                                -0.000759431726241, 0.0))
+
+
 def default_calibration(width: int = DEFAULT_WIDTH, height: int = DEFAULT_HEIGHT) -> Calibration:
-    """DAVIS240C-like pinhole intrinsics without distortion: fx = fy = 200 px for a 240-pixel-wide
-    sensor (scaled with ``width``), principal point at (width / 2, height / 2)."""
-    f = 200.0 * width / DEFAULT_WIDTH
-    return Calibration(f, f, width / 2.0, height / 2.0)
+    """The dataset's DAVIS240C calibration (:data:`DAVIS240C_CALIBRATION`, with its lens
+    distortion) for a 240 x 180 sensor; for another size its focal lengths and cx scaled with
+    ``width`` / 240 and cy with ``height`` / 180 (the distortion, in normalised coordinates, as it
+    is)."""
+    c = DAVIS240C_CALIBRATION
+    sx, sy = width / DEFAULT_WIDTH, height / DEFAULT_HEIGHT
+    return Calibration(c.fx * sx, c.fy * sx, c.cx * sx, c.cy * sy, distortion=c.distortion)
 
 
 def simulation_streams(seed: int, scene_seed: int | None = None) -> dict[str, np.random.Generator]:
@@ -145,9 +157,13 @@ def write_simulated_sequence(out: str | os.PathLike, scene: str, motion: str, du
         # events.txt carries no sensor size; a non-default one goes into a "width height" first line
         header = (seq.width, seq.height) != (DEFAULT_WIDTH, DEFAULT_HEIGHT)
         write_sequence(tmp, seq, write_header=header)
+        config = kwargs.get("config") or EventSimulatorConfig()
+        c = seq.calibration
         _write_stamp(tmp, {"scene": scene, "motion": motion, "duration_s": float(duration_s), "seed": int(seed),
                            "rate_hz": float(rate_hz), "scene_seed": kwargs.get("scene_seed"),
-                           "width": seq.width, "height": seq.height})
+                           "width": seq.width, "height": seq.height,
+                           "calibration": [float(v) for v in (c.fx, c.fy, c.cx, c.cy, *c.distortion)],
+                           "sensor": config.as_dict()})
         if frames_hz is not None:
             write_frames(tmp, scene, motion, duration_s, seed, frames_hz, width=seq.width, height=seq.height,
                          calibration=seq.calibration, scene_seed=kwargs.get("scene_seed"))
