@@ -64,13 +64,13 @@ class EventSimulatorConfig:
     # pixel model; the defaults were tuned so that the simulated suite's sensor figures
     # (eventpose.evaluation.sensor) match the Event Camera Dataset's shapes_rotation and
     # poster_translation excerpts (DAVIS240C) at matching event rates
-    contrast_threshold_pos: float = 0.47
-    contrast_threshold_neg: float = 0.39
+    contrast_threshold_pos: float = 0.5
+    contrast_threshold_neg: float = 0.38
     contrast_threshold_sigma_pos: float = 0.05
     contrast_threshold_sigma_neg: float = 0.04
     threshold_noise_sigma: float = 0.03
     contrast_threshold_min: float = 0.05
-    refractory_s: float = 2.0e-3
+    refractory_s: float = 2.3e-3
     lowpass_cutoff_hz: float = 300.0
     lowpass_dark_fraction: float = 0.1
     leak_rate_hz: float = 0.1
