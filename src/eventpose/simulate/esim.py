@@ -61,9 +61,12 @@ class EventSimulatorConfig:
     pixel. :meth:`ideal` gives the ideal pixel (no low-pass, threshold noise, leak, noise or
     refractory period)."""
 
-    # pixel model; the defaults were tuned so that the simulated suite's sensor figures
-    # (eventpose.evaluation.sensor) match the Event Camera Dataset's shapes_rotation and
-    # poster_translation excerpts (DAVIS240C) at matching event rates
+    # pixel model (generator version 3): the thresholds and refractory period were tuned with
+    # benchmarks/bench_sensor.py so that the sensor figures (eventpose.evaluation.sensor) of
+    # rate-matched simulated stretches match the Event Camera Dataset's shapes_rotation and
+    # poster_translation excerpts (DAVIS240C; boxes_rotation and dynamic_translation held out):
+    # ON share (C- < C+: OFF events outnumber ON), same-pixel interval p5 (the refractory period)
+    # and median, polarity run; the low-pass, leak and noise settings are v2e-like, not tuned
     contrast_threshold_pos: float = 0.5
     contrast_threshold_neg: float = 0.38
     contrast_threshold_sigma_pos: float = 0.05
@@ -82,6 +85,7 @@ class EventSimulatorConfig:
     hot_pixel_on_fraction: float = 0.5
     # sampling
     log_eps: float = 1e-3
+    # 1.5 x the smaller threshold (0.38) keeps version 2's bound of about 0.6 log units per sample
     max_step_fraction: float = 1.5
     min_dt_s: float = 1e-5
     max_dt_s: float = 1e-3
