@@ -50,7 +50,7 @@ import numpy as np
 
 from benchmarks.common import Row
 from eventpose.data.splits import PAPER_NOVEL_SPLIT, PAPER_RANDOM_SPLIT, SPLIT_KINDS
-from eventpose.evaluation.floors import FLOOR_LABELS, FLOORS, ORACLE_FLOOR, RATIO_KEYS
+from eventpose.evaluation.floors import FLOOR_LABELS, FLOORS, LEARNED_FLOOR, ORACLE_FLOOR, RATIO_KEYS
 from eventpose.evaluation.metrics import MEDIAN_KEYS, SUMMARY_KEYS
 
 #: the floors a model's verdict lines are against
@@ -106,6 +106,10 @@ class AccuracyPlan:
     #: score at most this many test windows per sequence, evenly spaced (models and floors alike)
     max_test_windows: int | None = None
     notes: tuple[str, ...] = field(default_factory=tuple)
+    #: the other sensors (:data:`SENSOR_SHIFTS`) the novel split's sequences are also simulated
+    #: with (the same trajectories, scenes and ground truth): every novel run is also scored on
+    #: their test parts, for the sensor-shift table
+    sensor_shifts: tuple[str, ...] = ()
 
     def fractions_of(self, model: str) -> tuple[float, ...]:
         return self.budgets[model].fractions or self.fractions
@@ -141,6 +145,44 @@ class AccuracyPlan:
                 f"averaged over {self.nn_factor} x {self.nn_factor} blocks")
 
 
+#: the sensors of the sensor-shift table, each the default DAVIS240C-like sensor changed so
+#: (:func:`shifted_sensor`): "v2-sensor" the simulator's version 2 pixel (symmetric thresholds
+#: of 0.6 drawn once per pixel, 3 ms refractory period, 0.1 Hz noise, nothing else, an ideal
+#: pinhole of f = 200 px: the sensor the earlier suite was simulated with), "sensitive" a more
+#: sensitive bias setting of a noisier unit (thresholds 0.7 times the default's, ten times the
+#: shot noise, 30 hot pixels)
+SENSOR_SHIFTS = ("v2-sensor", "sensitive")
+#: how the tables describe each sensor shift
+SHIFT_LABELS = {"v2-sensor": "the simulator's version 2 pixel (symmetric thresholds 0.6 drawn once, 3 ms refractory, "
+                             "0.1 Hz noise, no lens distortion)",
+                "sensitive": "thresholds 0.7 times the default's, ten times the shot noise, 30 hot pixels"}
+
+
+def shifted_sensor(name: str, width: int, height: int):
+    """(EventSimulatorConfig, Calibration or None: the default) of sensor-shift ``name``
+    (:data:`SENSOR_SHIFTS`) for a ``width`` x ``height`` sensor."""
+    from eventpose.simulate.esim import EventSimulatorConfig
+    from eventpose.types import Calibration
+
+    default = EventSimulatorConfig()
+    if name == "v2-sensor":
+        f = 200.0 * width / 240
+        return (EventSimulatorConfig.ideal(contrast_threshold_pos=0.6, contrast_threshold_neg=0.6,
+                                           contrast_threshold_sigma_pos=0.06, contrast_threshold_sigma_neg=0.06,
+                                           refractory_s=3e-3, shot_noise_rate_hz=0.1, shot_noise_dark_gain=1.0,
+                                           max_step_fraction=1.0),
+                Calibration(f, f, width / 2.0, height / 2.0))
+    if name == "sensitive":
+        return (replace(default, contrast_threshold_pos=0.7 * default.contrast_threshold_pos,
+                        contrast_threshold_neg=0.7 * default.contrast_threshold_neg,
+                        shot_noise_rate_hz=10 * default.shot_noise_rate_hz, hot_pixel_count=30), None)
+    raise ValueError(f"sensor shifts are {', '.join(SENSOR_SHIFTS)}, not {name!r}")
+
+
+def _shift_data(out: Path, shift: str) -> Path:
+    return Path(out) / f"data-{shift}"
+
+
 #: where the full plan runs the PoseNets (VGG16: about 25 times a compact model's time per window):
 #: the novel split, where the paper compares them
 SLOW_EXPERIMENTS = tuple(("novel", s) for s in PAPER_NOVEL_SPLIT)
@@ -157,7 +199,8 @@ FULL = AccuracyPlan(
      "retrieval-compact": Budget(8, 32, (0, 1), novel_recipe=True),
      "posenet": Budget(2, 16, fractions=(0.1, 1.0), experiments=SLOW_EXPERIMENTS),
      "bayesian-posenet": Budget(2, 16, fractions=(1.0,), experiments=SLOW_EXPERIMENTS)},
-    fractions=(0.1, 0.2, 0.3, 0.5, 0.7, 1.0), mc_samples=40, train_stride=15, max_test_windows=300)
+    fractions=(0.1, 0.2, 0.3, 0.5, 0.7, 1.0), mc_samples=40, train_stride=15, max_test_windows=300,
+    sensor_shifts=SENSOR_SHIFTS)
 QUICK = AccuracyPlan(
     "quick", 1.0, ("shapes_rotation",), ("shapes_6dof",),
     {"splstm-compact": Budget(1, 32), "posenet-compact": Budget(1, 32), "retrieval-compact": Budget(1, 32),
@@ -315,7 +358,9 @@ def _scored_part(split, suite: str):
 
 
 def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: str, seq, run: Path,
-                     suite: str) -> dict:
+                     suite: str, shifts: dict | None = None) -> dict:
+    """Train one run and score it; ``shifts``: {sensor shift: the same sequence simulated with that
+    sensor}, whose scored windows (the same ground truth, so the same windows) it is also scored on."""
     from benchmarks.common import machine_info
     from benchmarks.evidence import (
         code_hash,
@@ -327,6 +372,7 @@ def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, 
         utc_now,
     )
     from eventpose.evaluation.evaluate import evaluate_checkpoint
+    from eventpose.evaluation.metrics import summarize_errors
     from eventpose.runs.checkpoint import load_checkpoint
     from eventpose.runs.folder import find_checkpoint
     from eventpose.training.batches import num_batches
@@ -345,6 +391,17 @@ def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, 
     evaluation = evaluate_checkpoint(scored, [seq], fractions=plan.fractions_of(model), mc_samples=plan.mc_samples,
                                      time_inference_repeats=3, floors=False, max_test_windows=plan.max_test_windows,
                                      point_draws=budget.point_draws)
+    shifted = {}
+    for shift, other in (shifts or {}).items():
+        if other.name != seq.name or len(other.poses) != len(seq.poses) or not np.array_equal(other.poses.t, seq.poses.t):
+            raise RuntimeError(f"{other.path}: the {shift} sensor's sequence has other ground truth than {seq.path}")
+        moved = evaluate_checkpoint(scored, [other], fractions=(), mc_samples=plan.mc_samples, time_inference_repeats=1,
+                                    floors=False, max_test_windows=plan.max_test_windows,
+                                    point_draws=budget.point_draws)
+        shifted[shift] = {"data": data_fingerprint(other.path),
+                          **{k: moved.results.sequences[0][k] for k in SUMMARY_KEYS},
+                          "errors": {"position_m": round_list(moved.sequences[0].position_error_m),
+                                     "orientation_deg": round_list(moved.sequences[0].orientation_error_deg)}}
     eval_s = time.perf_counter() - t0
     evaluated = evaluation.sequences[0]
     modules = imported_modules()
@@ -368,6 +425,12 @@ def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, 
         **{k: evaluation.results.sequences[0][k] for k in SUMMARY_KEYS},
         "robustness": {str(r["fraction"]): {k: r["sequences"][0][k] for k in SUMMARY_KEYS}
                        for r in evaluation.results.robustness},
+        **({"sensor_shifts": shifted} if shifted else {}),
+        # a retrieval run's own descriptor's nearest training window, k = 1, on the same windows
+        **({"learned_floor": {**summarize_errors(*evaluated.learned_errors),
+                              "errors": {"position_m": round_list(evaluated.learned_errors[0]),
+                                         "orientation_deg": round_list(evaluated.learned_errors[1])}}}
+           if evaluated.learned_errors is not None else {}),
     }
 
 
@@ -451,7 +514,9 @@ def _done(plan: AccuracyPlan, out: Path, task, results: Path | None = None, suit
     found = []
     for path in sorted(folder.glob("*.json")):
         record = json.loads(path.read_text())
-        if record.get("key") == run_key(config, protocol, data, code_hash(record.get("modules", []))):
+        wanted = set(plan.sensor_shifts) if split == "novel" else set()
+        if (record.get("key") == run_key(config, protocol, data, code_hash(record.get("modules", [])))
+                and wanted <= set(record.get("sensor_shifts", {}))):
             found.append(record)
     return min(found, key=lambda r: r["scored_at"]) if found else None
 
@@ -476,8 +541,10 @@ def _run_task(plan: AccuracyPlan, out: Path, task, results: Path, suite: str) ->
 
     split, name, model, seed = task
     run = _run_dir(out, task)
+    shifts = {shift: read_sequence(_shift_data(out, shift) / name)
+              for shift in (plan.sensor_shifts if split == "novel" else ())}
     record = _train_and_score(plan, model, plan.budgets[model], seed, split, read_sequence(out / "data" / name), run,
-                              suite)
+                              suite, shifts)
     write_json(_record_dir(results, task) / f"{record['key']}.json", record)
     return record
 
@@ -630,6 +697,15 @@ def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], No
         say(f"simulating {', '.join(missing)} ({plan.duration_s:g} s each, the {suite} suite: seed "
             f"{plan.suite_seed}) into {data}")
         simulate_suite(data, plan.duration_s, seed=plan.suite_seed, names=missing, jobs=max(1, jobs))
+    shifted = tuple(dict.fromkeys(s for sp, s in plan.experiments() if sp == "novel")) if plan.sensor_shifts else ()
+    for shift in plan.sensor_shifts:
+        folder = _shift_data(out, shift)
+        missing = tuple(n for n in shifted if not (folder / n / "events.txt").exists())
+        if missing:
+            say(f"simulating {', '.join(missing)} with the {shift} sensor into {folder}")
+            config, calibration = shifted_sensor(shift, 240, 180)
+            simulate_suite(folder, plan.duration_s, seed=plan.suite_seed, names=missing, jobs=max(1, jobs),
+                           config=config, calibration=calibration)
     for name in names:
         stamp = simulation_stamp(data / name)
         version = 1 if stamp is None else stamp["generator_version"]
@@ -767,7 +843,8 @@ def accuracy_tables(summary: dict, plan: AccuracyPlan) -> str:
             parts.append("\n".join(lines))
         compared = comparisons(summary, plan, split, sequences)
         verdicts = _verdict_lines(compared, plan, sequences)
-        parts.append("\n".join(verdicts + _convergence_lines(summary, plan, split)
+        parts.append("\n".join(verdicts + _learned_floor_lines(summary, split, sequences)
+                                + _convergence_lines(summary, plan, split)
                                 + _floor_lines(summary, cells, plan, split, sequences)))
         ratios = []
         for ours, theirs in (("splstm-compact", "posenet"), ("splstm-compact", "posenet-compact")):
@@ -794,7 +871,81 @@ def accuracy_tables(summary: dict, plan: AccuracyPlan) -> str:
                 row.append("-" if p is None else _pair(p, o))
             rob.append(f"| {f:g} | " + " | ".join(row) + " |")
         parts.append("\n".join(rob))
+        if split == "novel":
+            parts += shift_table(summary, cells, plan, sequences)
     return "\n\n".join(parts) + "\n"
+
+
+def _learned_floor_lines(summary: dict, split: str, sequences) -> list[str]:
+    """The learned nearest image's figures on ``split`` (the retrieval runs' own descriptors, k = 1:
+    per sequence the median over seeds, then the average), where the plan has retrieval runs."""
+    per = []
+    for seq in sequences:
+        runs = [r for r in summary["runs"] if r["split"] == split and r["sequence"] == seq and "learned_floor" in r]
+        if runs:
+            per.append((float(np.median([r["learned_floor"]["median_position_m"] for r in runs])),
+                        float(np.median([r["learned_floor"]["median_orientation_deg"] for r in runs]))))
+    if not per:
+        return []
+    p, o = (float(np.mean(v)) for v in zip(*per))
+    note = "" if len(per) == len(sequences) else f" on {len(per)} of {len(sequences)} sequences"
+    return [f"- {FLOOR_LABELS[LEARNED_FLOOR]}: average median errors {_pair(p, o)}{note} (the retrieval runs' "
+            "descriptors, median over their seeds; its intervals are in Comparisons below)"]
+
+
+def _gap_closed(mean: float, oracle: float, value: float) -> float | None:
+    """The share of the mean-pose-to-oracle gap a figure closes (None where there is no gap)."""
+    return None if mean - oracle <= 0 else (mean - value) / (mean - oracle)
+
+
+def shift_table(summary: dict, cells, plan: AccuracyPlan, sequences) -> list[str]:
+    """The sensor-shift table: each model's median errors on the novel test parts simulated with
+    its training sensor and with each of :attr:`AccuracyPlan.sensor_shifts` (the same poses, so the
+    same mean-pose and oracle floors), averaged over the sequences, with the share of the
+    mean-pose-to-oracle gap each closes and how much of its own gap a model keeps under the shift."""
+    runs = [r for r in summary["runs"] if r["split"] == "novel" and r.get("sensor_shifts")]
+    if not plan.sensor_shifts or not runs:
+        return []
+    lines = ["**Sensor shift (novel split)**: trained on the suite's sensor (the DAVIS240C-like default), scored on "
+             "the same test poses simulated with another sensor (" + "; ".join(
+                 f"{name}: {SHIFT_LABELS[name]}" for name in plan.sensor_shifts) + "). Average over the sequences of "
+             "the median errors (median over seeds), the share of the mean-pose-to-oracle gap closed (position / "
+             "orientation), and the share of the model's own closed gap it keeps under the shift.", "",
+             "| model | sensor | average median errors | gap closed (pos / ori) | own gap kept (pos / ori) |",
+             "|---|---|---|---|---|"]
+    for model in plan.budgets:
+        mine = [r for r in runs if r["model"] == model]
+        if not mine:
+            continue
+        per_sensor = {}
+        for sensor in ("suite", *plan.sensor_shifts):
+            pos, ori, closed_p, closed_o = [], [], [], []
+            for seq in sequences:
+                seq_runs = [r for r in mine if r["sequence"] == seq and (sensor == "suite" or sensor in r["sensor_shifts"])]
+                mean, oracle = cells.get(("novel", seq, "mean pose")), cells.get(("novel", seq, ORACLE_FLOOR))
+                if not seq_runs or mean is None or oracle is None:
+                    continue
+                figures = [r if sensor == "suite" else r["sensor_shifts"][sensor] for r in seq_runs]
+                p = float(np.median([f["median_position_m"] for f in figures]))
+                o = float(np.median([f["median_orientation_deg"] for f in figures]))
+                pos.append(p)
+                ori.append(o)
+                closed_p.append(_gap_closed(mean.values["median_position_m"], oracle.values["median_position_m"], p))
+                closed_o.append(_gap_closed(mean.values["median_orientation_deg"],
+                                            oracle.values["median_orientation_deg"], o))
+            if pos:
+                avg = lambda v: None if any(x is None for x in v) else float(np.mean(v))  # noqa: E731
+                per_sensor[sensor] = (float(np.mean(pos)), float(np.mean(ori)), avg(closed_p), avg(closed_o), len(pos))
+        base = per_sensor.get("suite")
+        for sensor, (p, o, cp, co, n) in per_sensor.items():
+            kept = "-"
+            if sensor != "suite" and base is not None:
+                kept = " / ".join("n/a" if c is None or b is None or b <= 0 else f"{c / b:.2f}"
+                                  for c, b in ((cp, base[2]), (co, base[3])))
+            note = "" if n == len(sequences) else f" ({n} of {len(sequences)} sequences)"
+            lines.append(f"| {model} | {sensor if sensor != 'suite' else 'suite (trained on)'}{note} | {_pair(p, o)} | "
+                         f"{_share(cp)} / {_share(co)} | {kept} |")
+    return ["\n".join(lines)]
 
 
 def _point_lines(cells, plan: AccuracyPlan, split: str, sequences, image: str = "splstm-compact") -> list[str]:
@@ -964,6 +1115,13 @@ PAIRS = (("posenet-compact", "splstm-compact", "the LSTM's ablation"),
 def _errors(summary: dict, split: str, sequence: str, method: str) -> np.ndarray | None:
     """(seeds, windows) per-window errors of a model's runs or a floor on one sequence, position
     then orientation stacked on a first axis of 2; None when missing."""
+    if method == LEARNED_FLOOR:  # the retrieval runs' own descriptors, k = 1 (a seed each)
+        runs = sorted((r for r in summary["runs"] if r["split"] == split and r["sequence"] == sequence
+                       and "learned_floor" in r), key=lambda r: r["seed"])
+        if not runs:
+            return None
+        return np.asarray([[r["learned_floor"]["errors"]["position_m"] for r in runs],
+                           [r["learned_floor"]["errors"]["orientation_deg"] for r in runs]])
     if method in FLOORS:
         floors = [f for f in summary["sanity"] if f["split"] == split and f["sequence"] == sequence]
         if not floors or "errors" not in floors[0][method]:
@@ -984,6 +1142,9 @@ def comparisons(summary: dict, plan: AccuracyPlan, split: str, sequences) -> lis
 
     pairs = [(m, floor, "against a floor") for m in plan.budgets for floor in SANITY[::-1]]
     pairs += [(a, b, why) for a, b, why in PAIRS if a in plan.budgets and b in plan.budgets]
+    if any("learned_floor" in r for r in summary["runs"] if r["split"] == split):
+        pairs += [(m, LEARNED_FLOOR, "against the learned floor (retrieval-compact's descriptor, k = 1)")
+                  for m in plan.budgets]
     out = []
     for a, b, why in pairs:
         shared = [s for s in sequences if _errors(summary, split, s, a) is not None

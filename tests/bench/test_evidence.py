@@ -197,3 +197,44 @@ def test_the_dev_suite_is_scored_on_its_validation_parts_and_kept_out_of_the_led
     assert read_sequence(tmp_path / "data" / "shapes_6dof").name == "shapes_6dof"
     with pytest.raises(RuntimeError, match="suite seed"):
         acc.run_accuracy(plan, tmp_path, suite="test")  # the dev suite's sequences are not the test suite's
+
+
+@pytest.mark.slow
+def test_novel_runs_are_also_scored_on_the_shifted_sensors(tmp_path):
+    """With sensor shifts, the novel split's sequences are also simulated with each shifted sensor
+    (the same ground truth), every novel run is scored on their windows too (its record holds the
+    figures and the per-window errors), the tables carry the sensor-shift table, and a second
+    invocation reuses the records."""
+    from eventpose.io import read_sequence
+
+    plan = replace(acc.reduce_plan(acc.QUICK, models=("splstm-compact",), splits=("novel",), duration_s=0.5),
+                   sensor_shifts=("sensitive",))
+    summary = acc.run_accuracy(plan, tmp_path, suite="dev")
+    (run,) = summary["runs"]
+    shifted = run["sensor_shifts"]["sensitive"]
+    assert len(shifted["errors"]["orientation_deg"]) == len(run["errors"]["orientation_deg"]) == len(run["test"])
+    assert shifted["median_orientation_deg"] == pytest.approx(float(np.median(shifted["errors"]["orientation_deg"])),
+                                                              rel=1e-3)
+    name = run["sequence"]
+    main, other = read_sequence(tmp_path / "data" / name), read_sequence(tmp_path / "data-sensitive" / name)
+    assert np.array_equal(main.poses.t, other.poses.t) and len(other.events) != len(main.events)
+    tables = acc.accuracy_tables(acc.select_records(plan, tmp_path / "results", "dev"), plan)
+    assert "**Sensor shift (novel split)**" in tables and "| splstm-compact | sensitive |" in tables
+    again = acc.run_accuracy(plan, tmp_path, suite="dev")
+    assert again["runs"][0]["key"] == run["key"] and again["runs"][0]["scored_at"] == run["scored_at"]
+
+
+def test_the_shifted_sensors():
+    """The version 2 pixel is the earlier simulator's (symmetric 0.6 thresholds, 3 ms, ideal
+    pinhole f = 200 px at 240 px); the sensitive one lowers the default's thresholds."""
+    from eventpose.simulate.esim import EventSimulatorConfig
+
+    v2, pinhole = acc.shifted_sensor("v2-sensor", 240, 180)
+    assert (v2.contrast_threshold_pos, v2.contrast_threshold_neg, v2.refractory_s) == (0.6, 0.6, 3e-3)
+    assert v2.hot_pixel_count == 0 and v2.threshold_noise_sigma == 0 and v2.lowpass_cutoff_hz == 0
+    assert (pinhole.fx, pinhole.cx, pinhole.cy) == (200.0, 120.0, 90.0) and not any(pinhole.distortion)
+    sensitive, calibration = acc.shifted_sensor("sensitive", 240, 180)
+    default = EventSimulatorConfig()
+    assert calibration is None and sensitive.contrast_threshold_pos == pytest.approx(0.7 * default.contrast_threshold_pos)
+    with pytest.raises(ValueError, match="sensor shifts are"):
+        acc.shifted_sensor("nope", 240, 180)

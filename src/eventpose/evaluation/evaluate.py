@@ -149,6 +149,10 @@ class SequenceEvaluation:
     val_solvability: tuple[float | None, float | None] | None = None
     #: (7,) the mean pose of the windows the model trained on (the mean-pose floor's answer), or None
     mean_pose: np.ndarray | None = None
+    #: a retrieval run's learned nearest image (:data:`~eventpose.evaluation.floors.LEARNED_FLOOR`):
+    #: per-window (position m (N,), orientation degrees (N,)) errors on the same test windows, or
+    #: None (another model); computed with or without the other floors
+    learned_errors: tuple[np.ndarray, np.ndarray] | None = None
 
     def summary(self) -> dict:
         """The results.json entry: name, num_test, the four figures, MC spread means if any."""
@@ -324,17 +328,18 @@ def evaluate_checkpoint(
         floor_figures, val_ratios = {}, None
         labels = window_labels(windows, seq.poses).as_array()
         train_mean = mean_pose(labels[split.train]) if len(split.train) else None
+        learned = predict_nearest_poses(model, ds, batch_size=batch_size, device=device)
+        learned_errors = None if learned is None else pose_errors(learned, ds.poses)
         if floors:
             floor_figures = score_sequence_floors(seq, windows, split.train, test,
                                                   train_fraction=dc.fraction)[1.0]
-            learned = predict_nearest_poses(model, ds, batch_size=batch_size, device=device)
-            if learned is not None:  # a retrieval run: its own descriptor's nearest training window
-                floor_figures[LEARNED_FLOOR] = summarize_errors(*pose_errors(learned, ds.poses))
+            if learned_errors is not None:  # a retrieval run: its own descriptor's nearest training window
+                floor_figures[LEARNED_FLOOR] = summarize_errors(*learned_errors)
             if len(split.val) and len(split.train):
                 val_ratios = solvability(labels[split.train], labels[split.val])
         evaluations.append(SequenceEvaluation(name, ds.t.copy(), predicted, ds.poses.copy(), pos_err, ori_err,
                                               pred.position_std_m, pred.orientation_std_deg, robustness,
-                                              floor_figures, split, val_ratios, train_mean))
+                                              floor_figures, split, val_ratios, train_mean, learned_errors))
         log.info("%s: %d test windows, median %.3f m %.2f deg", name, len(ds), np.median(pos_err), np.median(ori_err))
 
     inference_ms = time_inference(model, (pipeline.channels, *pipeline.input_size), batch_size=len(draws),
