@@ -77,6 +77,13 @@ class Budget:
     #: with ``novel_recipe``: train the novel recipe for this many epochs instead of its own (the
     #: plan's equal budget: as many optimiser steps as the image models' novel recipe)
     novel_epochs: int | None = None
+    #: the registered model this budget trains, when its key in the plan is another name (a
+    #: variant of a model: "splstm-compact@v2-sensor")
+    model: str | None = None
+    #: train on the sequence simulated with this sensor shift (:data:`SENSOR_SHIFTS`; it must be
+    #: one of the plan's), scored on the suite's own sensor: is a model trained on another sensor
+    #: worse on this one?
+    train_sensor: str | None = None
 
     def runs(self, split: str, sequence: str) -> bool:
         return self.experiments is None or (split, sequence) in self.experiments
@@ -130,6 +137,8 @@ class AccuracyPlan:
                                if b.novel_recipe else "")
                             + (f", scored as the mean of {b.point_draws} draws of each window's points"
                                if b.point_draws > 1 else "")
+                            + (f", {b.model} trained on the sequences simulated with the {b.train_sensor} sensor "
+                               "and scored on the suite's" if b.train_sensor else "")
                             for m, b in self.budgets.items())
         thinning = "".join([f", data.train_stride {self.train_stride}" if self.train_stride > 1 else "",
                             f", data.max_train_images {self.max_train_images}" if self.max_train_images else ""])
@@ -142,7 +151,9 @@ class AccuracyPlan:
                 f"normalised positions; configs/points.toml for a point model: the same with 1024 events a window); {self.threads or 'default'} torch thread(s); bayesian-posenet scored "
                 f"with {self.mc_samples} MC samples{'' if self.mc_samples == 40 else ' (the paper: 40)'}; robustness otherwise at fractions "
                 f"{', '.join(f'{f:g}' for f in self.fractions)}; nearest image: L1 on the paper's image "
-                f"averaged over {self.nn_factor} x {self.nn_factor} blocks")
+                f"averaged over {self.nn_factor} x {self.nn_factor} blocks"
+                + (f"; every novel run also scored on its test poses simulated with the "
+                   f"{' and the '.join(self.sensor_shifts)} sensors (Sensor shift)" if self.sensor_shifts else ""))
 
 
 #: the sensors of the sensor-shift table, each the default DAVIS240C-like sensor changed so
@@ -197,6 +208,10 @@ FULL = AccuracyPlan(
      "posenet-compact": Budget(8, 32, (0, 1), novel_recipe=True),
      "pep-compact": Budget(8, 32, (0, 1), novel_recipe=True, novel_epochs=4),
      "retrieval-compact": Budget(8, 32, (0, 1), novel_recipe=True),
+     # the suite's splstm-compact recipe trained on the version 2 pixel's sequences, scored on the
+     # suite's sensor: how much a model trained on a less realistic sensor loses on this one
+     "splstm-compact@v2-sensor": Budget(8, 32, (0, 1), novel_recipe=True, experiments=SLOW_EXPERIMENTS,
+                                        model="splstm-compact", train_sensor="v2-sensor"),
      "posenet": Budget(2, 16, fractions=(0.1, 1.0), experiments=SLOW_EXPERIMENTS),
      "bayesian-posenet": Budget(2, 16, fractions=(1.0,), experiments=SLOW_EXPERIMENTS)},
     fractions=(0.1, 0.2, 0.3, 0.5, 0.7, 1.0), mc_samples=40, train_stride=15, max_test_windows=300,
@@ -250,6 +265,7 @@ def _recipe(budget: Budget, split: str, model: str) -> str:
     random-split CPU recipe ("random", or "points" for a point model) under the plan's budget."""
     from eventpose.config import default_recipe
 
+    model = budget.model or model
     if budget.novel_recipe and split == "novel":
         return default_recipe(model, "novel")
     return default_recipe(model, "random")
@@ -263,6 +279,7 @@ def _config(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: st
     (:func:`eventpose.data.splits.matched_validation`) for every model."""
     from eventpose.config import load_config
 
+    model = budget.model or model
     recipe = _recipe(budget, split, model)
     common = [f"seed={seed}", f"split_seed={plan.split_seed}", f'split="{split}"', f'model.name="{model}"']
     if split == "novel":
@@ -311,7 +328,8 @@ def _protocol(plan: AccuracyPlan, model: str, suite: str) -> dict:
     budget = plan.budgets[model]
     return {"suite": suite, "scored_part": "val" if suite == "dev" else "test",
             "max_test_windows": plan.max_test_windows, "fractions": list(plan.fractions_of(model)),
-            "mc_samples": plan.mc_samples, "point_draws": budget.point_draws}
+            "mc_samples": plan.mc_samples, "point_draws": budget.point_draws,
+            **({"train_sensor": budget.train_sensor} if budget.train_sensor else {})}
 
 
 def run_key(config, protocol: dict, data: dict, code: str) -> str:
@@ -358,9 +376,11 @@ def _scored_part(split, suite: str):
 
 
 def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: str, seq, run: Path,
-                     suite: str, shifts: dict | None = None) -> dict:
+                     suite: str, shifts: dict | None = None, trained_on=None) -> dict:
     """Train one run and score it; ``shifts``: {sensor shift: the same sequence simulated with that
-    sensor}, whose scored windows (the same ground truth, so the same windows) it is also scored on."""
+    sensor}, whose scored windows (the same ground truth, so the same windows) it is also scored on;
+    ``trained_on``: the sequence it trains on instead of ``seq`` (another sensor's, the same ground
+    truth)."""
     from benchmarks.common import machine_info
     from benchmarks.evidence import (
         code_hash,
@@ -380,7 +400,9 @@ def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, 
 
     config = _config(plan, model, budget, seed, split)
     t0 = time.perf_counter()
-    train(config, [seq], run, progress=False, force=True)  # one without its record starts over
+    if trained_on is not None and not np.array_equal(trained_on.poses.t, seq.poses.t):
+        raise RuntimeError(f"{trained_on.path}: another sensor's sequence with other ground truth than {seq.path}")
+    train(config, [trained_on or seq], run, progress=False, force=True)  # one without its record starts over
     train_s = time.perf_counter() - t0
     val_scores = _val_scores(run)
     ckpt = load_checkpoint(find_checkpoint(run)[1])
@@ -426,6 +448,7 @@ def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, 
         "robustness": {str(r["fraction"]): {k: r["sequences"][0][k] for k in SUMMARY_KEYS}
                        for r in evaluation.results.robustness},
         **({"sensor_shifts": shifted} if shifted else {}),
+        **({"train_data": data_fingerprint(trained_on.path)} if trained_on is not None else {}),
         # a retrieval run's own descriptor's nearest training window, k = 1, on the same windows
         **({"learned_floor": {**summarize_errors(*evaluated.learned_errors),
                               "errors": {"position_m": round_list(evaluated.learned_errors[0]),
@@ -543,8 +566,10 @@ def _run_task(plan: AccuracyPlan, out: Path, task, results: Path, suite: str) ->
     run = _run_dir(out, task)
     shifts = {shift: read_sequence(_shift_data(out, shift) / name)
               for shift in (plan.sensor_shifts if split == "novel" else ())}
-    record = _train_and_score(plan, model, plan.budgets[model], seed, split, read_sequence(out / "data" / name), run,
-                              suite, shifts)
+    budget = plan.budgets[model]
+    trained_on = None if budget.train_sensor is None else read_sequence(_shift_data(out, budget.train_sensor) / name)
+    record = _train_and_score(plan, model, budget, seed, split, read_sequence(out / "data" / name), run,
+                              suite, shifts, trained_on)
     write_json(_record_dir(results, task) / f"{record['key']}.json", record)
     return record
 
@@ -623,7 +648,7 @@ def _cost(plan: AccuracyPlan, task) -> float:
     the model's slowness."""
     split, _, model, seed = task
     config = _config(plan, model, plan.budgets[model], seed, split)
-    return config.optim.epochs * (0.63 / config.data.train_stride) * SLOWNESS.get(model, 1.0)
+    return config.optim.epochs * (0.63 / config.data.train_stride) * SLOWNESS.get(config.model.name, 1.0)
 
 
 #: relative time per epoch and training window, for ordering the work of parallel workers and the
@@ -683,6 +708,11 @@ def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], No
 
     if suite not in SUITE_SEEDS:
         raise ValueError(f"suites are {' and '.join(SUITES)}, not {suite!r}")
+    for key, budget in plan.budgets.items():
+        if budget.train_sensor is not None and (budget.train_sensor not in plan.sensor_shifts or any(
+                sp != "novel" for sp, n in plan.experiments() if budget.runs(sp, n))):
+            raise ValueError(f"{key} trains on the {budget.train_sensor} sensor: the plan must simulate it "
+                             "(sensor_shifts) and the budget run the novel split only")
     plan = replace(plan, suite_seed=SUITE_SEEDS[suite])
     from benchmarks.common import load_average
     from benchmarks.evidence import utc_now
@@ -943,7 +973,9 @@ def shift_table(summary: dict, cells, plan: AccuracyPlan, sequences) -> list[str
                 kept = " / ".join("n/a" if c is None or b is None or b <= 0 else f"{c / b:.2f}"
                                   for c, b in ((cp, base[2]), (co, base[3])))
             note = "" if n == len(sequences) else f" ({n} of {len(sequences)} sequences)"
-            lines.append(f"| {model} | {sensor if sensor != 'suite' else 'suite (trained on)'}{note} | {_pair(p, o)} | "
+            trained = plan.budgets[model].train_sensor
+            label = sensor if sensor != "suite" else ("suite" + (f" (trained on {trained})" if trained else " (trained on)"))
+            lines.append(f"| {model} | {label}{note} | {_pair(p, o)} | "
                          f"{_share(cp)} / {_share(co)} | {kept} |")
     return ["\n".join(lines)]
 
@@ -1107,6 +1139,7 @@ def budget_labels(summary: dict, plan: AccuracyPlan, split: str) -> dict[str, st
 PAIRS = (("posenet-compact", "splstm-compact", "the LSTM's ablation"),
          ("pep-compact", "splstm-compact", "events as points against the event image"),
          ("retrieval-compact", "splstm-compact", "learned retrieval with a relative head against regression"),
+         ("splstm-compact@v2-sensor", "splstm-compact", "trained on the version 2 pixel against on the suite's"),
          ("posenet", "splstm-compact", "the paper's comparison"),
          ("bayesian-posenet", "splstm-compact", "the paper's comparison"),
          ("bayesian-posenet", "posenet", "MC dropout"))

@@ -207,10 +207,17 @@ def test_novel_runs_are_also_scored_on_the_shifted_sensors(tmp_path):
     invocation reuses the records."""
     from eventpose.io import read_sequence
 
-    plan = replace(acc.reduce_plan(acc.QUICK, models=("splstm-compact",), splits=("novel",), duration_s=0.5),
-                   sensor_shifts=("sensitive",))
+    base = acc.reduce_plan(acc.QUICK, models=("splstm-compact",), splits=("novel",), duration_s=0.5)
+    variant = replace(base.budgets["splstm-compact"], model="splstm-compact", train_sensor="sensitive")
+    plan = replace(base, sensor_shifts=("sensitive",),
+                   budgets={**base.budgets, "splstm-compact@sensitive": variant})
     summary = acc.run_accuracy(plan, tmp_path, suite="dev")
-    (run,) = summary["runs"]
+    run, other_run = sorted(summary["runs"], key=lambda r: r["model"])
+    # the variant trained on the shifted sensor's sequence (its record says so) and was scored on the suite's
+    assert other_run["model"] == "splstm-compact@sensitive" and other_run["config"]["model"]["name"] == "splstm-compact"
+    assert other_run["protocol"]["train_sensor"] == "sensitive" and "train_data" in other_run
+    assert other_run["data"] == run["data"] and other_run["test"] == run["test"]
+    assert other_run["recipe_hash"] == run["recipe_hash"] and other_run["key"] != run["key"]
     shifted = run["sensor_shifts"]["sensitive"]
     assert len(shifted["errors"]["orientation_deg"]) == len(run["errors"]["orientation_deg"]) == len(run["test"])
     assert shifted["median_orientation_deg"] == pytest.approx(float(np.median(shifted["errors"]["orientation_deg"])),
@@ -220,8 +227,12 @@ def test_novel_runs_are_also_scored_on_the_shifted_sensors(tmp_path):
     assert np.array_equal(main.poses.t, other.poses.t) and len(other.events) != len(main.events)
     tables = acc.accuracy_tables(acc.select_records(plan, tmp_path / "results", "dev"), plan)
     assert "**Sensor shift (novel split)**" in tables and "| splstm-compact | sensitive |" in tables
+    assert "| splstm-compact@sensitive | suite (trained on sensitive) |" in tables
     again = acc.run_accuracy(plan, tmp_path, suite="dev")
-    assert again["runs"][0]["key"] == run["key"] and again["runs"][0]["scored_at"] == run["scored_at"]
+    assert sorted((r["key"], r["scored_at"]) for r in again["runs"]) == sorted(
+        (r["key"], r["scored_at"]) for r in summary["runs"])
+    with pytest.raises(ValueError, match="must simulate it"):
+        acc.run_accuracy(replace(plan, sensor_shifts=()), tmp_path, suite="dev")
 
 
 def test_the_shifted_sensors():
