@@ -142,10 +142,16 @@ def _motion(quick: bool, options: dict):
 
 
 def _sensor(quick: bool, options: dict):
-    from benchmarks.bench_sensor import bench_sensor
+    from benchmarks.bench_sensor import (
+        DEFAULT_DURATION_S,
+        WIDE_DURATION_S,
+        bench_sensor,
+    )
 
-    duration = options.get("sensor_duration", 1.0 if quick else 10.0)
-    return bench_sensor(options.get("excerpts"), duration_s=duration, say=options.get("say", lambda s: None))
+    duration = options.get("sensor_duration", 1.0 if quick else DEFAULT_DURATION_S)
+    return bench_sensor(options.get("excerpts"), duration_s=duration,
+                        wide_duration_s=options.get("sensor_wide_duration", WIDE_DURATION_S),
+                        say=options.get("say", lambda s: None))
 
 
 def _images(quick: bool, options: dict):
@@ -275,7 +281,7 @@ def run_benchmarks(names: list[str] | None = None, *, quick: bool = False, out: 
     """Run benchmarks ``names`` (default: those of the default run) and, when ``out`` is given,
     replace their sections of that markdown file. Returns {name: [Row, ...]}. ``options``:
     read_events, simulate_duration, motion_duration, motion_seeds, real (motion:
-    ground-truth files to measure), excerpts (sensor: the excerpts folder), sensor_duration, models (names), accuracy_models, accuracy_sequences, accuracy_splits,
+    ground-truth files to measure), excerpts (sensor: the excerpts folder), sensor_duration, sensor_wide_duration (None: never widened), models (names), accuracy_models, accuracy_sequences, accuracy_splits,
     accuracy_seeds, accuracy_duration, accuracy_out, accuracy_jobs."""
     from benchmarks.common import (
         finish_rows,

@@ -36,6 +36,13 @@ def test_targets_are_issue_28s():
     assert bs.target_text("on_share") == "+-0.02" and bs.target_text("interval_p5_ms") == "+-25 %"
 
 
+def test_the_interval_is_centred_on_the_excerpt_and_kept_in_the_trajectory():
+    assert bs.excerpt_interval(43.5, 2.0, 60.0) == (42.5, 44.5)
+    assert bs.excerpt_interval(0.4, 2.0, 60.0) == (0.0, 2.0)  # shifted, not cut, at either end
+    assert bs.excerpt_interval(59.9, 6.0, 60.0) == (54.0, 60.0)
+    assert bs.excerpt_interval(1.0, 8.0, 5.0) == (0.0, 5.0)  # longer than the trajectory: all of it
+
+
 def test_excerpts_dir_from_argument_environment_or_default(monkeypatch, tmp_path):
     monkeypatch.delenv(bs.ENV_VAR, raising=False)
     assert bs.resolve_excerpts_dir() == bs.DEFAULT_EXCERPTS_DIR
@@ -69,43 +76,50 @@ def _write_excerpt(folder: Path, num_events: int, rate_m_per_s: float, seed: int
 
 @pytest.mark.slow
 def test_the_section_runs_on_a_synthetic_excerpt_and_matches_its_rate(tmp_path, monkeypatch):
-    import eventpose.simulate as simulate
     from benchmarks import run_benchmarks
     from eventpose.evaluation.sensor import sensor_figures
 
     excerpts = tmp_path / "excerpts"
     _write_excerpt(excerpts / "shapes_rotation", 2000, 0.05)
     simulated = []
-    original = simulate.simulate_sequence
+    original = bs.simulate_interval
 
     def keep(*args, **kwargs):
-        simulated.append(original(*args, **kwargs))
-        return simulated[-1]
+        simulated.append((args, kwargs, original(*args, **kwargs)))
+        return simulated[-1][2]
 
-    monkeypatch.setattr(simulate, "simulate_sequence", keep)
+    monkeypatch.setattr(bs, "simulate_interval", keep)
     out = tmp_path / "B.md"
     results = run_benchmarks(["sensor"], out=out, excerpts=str(excerpts), sensor_duration=0.5,
-                             command="python -m benchmarks --only sensor")
+                             sensor_wide_duration=None, command="python -m benchmarks --only sensor")
     rows = results["sensor"]
     assert len(rows) == len(bs.COMPARED) and all("[CALIBRATION]" in r.name for r in rows)
     text = out.read_text()
     assert "<!-- bench:sensor:start -->" in text and "| shapes_rotation | CALIBRATION | shapes/rotation |" in text
 
     # the stretch measured is the simulated window of 2,000 events whose rate is nearest the excerpt's
-    (seq,) = simulated
-    genuine = sensor_figures(bs.read_excerpt(excerpts / "shapes_rotation"), 240, 180)
-    rates = np.array([2000 / (seq.events.t[i + 1999] - seq.events.t[i]) / 1e6 for i in range(len(seq.events) - 1999)])
+    # simulated: 0.5 s centred on the excerpt's first timestamp (about 1.0 s) of a 60-s trajectory
+    ((args, kwargs, events),) = simulated
+    genuine_events = bs.read_excerpt(excerpts / "shapes_rotation")
+    t0 = float(genuine_events.t[0])
+    assert args[:4] == ("shapes", "rotation", pytest.approx(t0 - 0.25), pytest.approx(t0 + 0.25))
+    assert kwargs["trajectory_duration_s"] == 60.0
+    assert len(events) > 2000 and t0 - 0.25 < events.t[0] and events.t[-1] <= t0 + 0.25
+    genuine = sensor_figures(genuine_events, 240, 180)
+    rates = np.array([2000 / (events.t[i + 1999] - events.t[i]) / 1e6 for i in range(len(events) - 1999)])
     best = int(np.argmin(np.abs(rates - genuine["event_rate_m_per_s"])))
     rate_row = next(r for r in rows if r.name.endswith("event_rate_m_per_s"))
     assert rate_row.value == pytest.approx(rates[best]) and rate_row.baseline == pytest.approx(genuine["event_rate_m_per_s"])
-    assert f"stretch {seq.events.t[best]:.3f}-{seq.events.t[best + 1999]:.3f} s" in rate_row.note
-    expected = sensor_figures(seq.events.slice(best, best + 2000), 240, 180)
+    assert f"stretch {events.t[best]:.3f}-{events.t[best + 1999]:.3f} s" in rate_row.note
+    expected = sensor_figures(events.slice(best, best + 2000), 240, 180)
     isolated = next(r for r in rows if r.name.endswith("isolated_share"))
     assert isolated.value == pytest.approx(expected["isolated_share"])
     assert isolated.ratio == pytest.approx(expected["isolated_share"] / genuine["isolated_share"])
 
-    comparison = bs.compare_to_excerpts(excerpts_dir=excerpts, duration_s=0.2, names=("shapes_rotation",))
+    comparison = bs.compare_to_excerpts(excerpts_dir=excerpts, duration_s=0.2, wide_duration_s=None,
+                                        names=("shapes_rotation",))
     assert {c["figure"] for c in comparison} == set(bs.COMPARED) and comparison[0]["role"] == "calibration"
+    assert comparison[0]["interval_start_s"] == pytest.approx(t0 - 0.1) and comparison[0]["excerpt_start_s"] == t0
     for c in comparison:
         assert c["within"] == bs.within_target(c["figure"], c["genuine"], c["simulated"])
     with pytest.raises(ValueError, match="no such excerpt"):

@@ -66,14 +66,21 @@ class EventSimulatorConfig:
     # rate-matched simulated stretches match the Event Camera Dataset's shapes_rotation and
     # poster_translation excerpts (DAVIS240C; boxes_rotation and dynamic_translation held out):
     # ON share (C- < C+: OFF events outnumber ON), same-pixel interval p5 (the refractory period)
-    # and median, polarity run; the low-pass, leak and noise settings are v2e-like, not tuned
-    contrast_threshold_pos: float = 0.5
-    contrast_threshold_neg: float = 0.38
+    # and median, polarity run; the low-pass, leak and noise settings are v2e-like, not tuned.
+    # Issue 28's calibration: each excerpt against the stretch of its own moment of a 60-s
+    # trajectory; 12 candidates of (C+, C-, refractory ms, threshold noise) scored by the
+    # calibration targets met (of 12), then the summed |ratio - 1|: (0.5, 0.38, 2.3, 0.03) 11,
+    # 1.99; refractory 2.0 / 1.95 / 1.9 ms 11, 1.61 / 1.60 / 1.62; (0.45, 0.34, 2.0) with noise
+    # 0.03 / 0 / 0.08: 10; (0.46, 0.35, 2.0) 10; (0.40, 0.30, 2.0) 9; (0.55, 0.42, 2.0) 11, 1.92;
+    # (0.48, 0.365) at 2.0 / 1.95 ms 11, 1.55 / 1.54; chosen (0.48, 0.365, 2.0, 0.02) 11, 1.45
+    # (poster_translation's isolated share stays outside: 1.5-2x in every candidate)
+    contrast_threshold_pos: float = 0.48
+    contrast_threshold_neg: float = 0.365
     contrast_threshold_sigma_pos: float = 0.05
     contrast_threshold_sigma_neg: float = 0.04
-    threshold_noise_sigma: float = 0.03
+    threshold_noise_sigma: float = 0.02
     contrast_threshold_min: float = 0.05
-    refractory_s: float = 2.3e-3
+    refractory_s: float = 2.0e-3
     lowpass_cutoff_hz: float = 300.0
     lowpass_dark_fraction: float = 0.1
     leak_rate_hz: float = 0.1
@@ -85,7 +92,7 @@ class EventSimulatorConfig:
     hot_pixel_on_fraction: float = 0.5
     # sampling
     log_eps: float = 1e-3
-    # 1.5 x the smaller threshold (0.38) keeps version 2's bound of about 0.6 log units per sample
+    # 1.5 x the smaller threshold (0.365): about 0.55 log units per sample (version 2's bound was about 0.6)
     max_step_fraction: float = 1.5
     min_dt_s: float = 1e-5
     max_dt_s: float = 1e-3

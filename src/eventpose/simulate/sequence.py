@@ -132,9 +132,12 @@ def simulate_sequence(scene: str, motion: str, duration_s: float, seed: int, rat
 
 def simulate_scene_events(scene: Scene, trajectory: Trajectory, calibration: Calibration, width: int,
                           height: int, config: EventSimulatorConfig, threshold_rng: np.random.Generator,
-                          noise_rng: np.random.Generator, *, progress: bool = False):
+                          noise_rng: np.random.Generator, *, progress: bool = False,
+                          t_start_s: float = 0.0, t_end_s: float | None = None):
     """Events (an :class:`~eventpose.types.EventArray`) of ``scene`` along ``trajectory`` over
-    (0, trajectory.duration_s]."""
+    (t_start_s, t_end_s] s (default all of it: (0, trajectory.duration_s]); the renderer is
+    stateless and the thresholds are drawn per pixel, so an interval can be simulated alone (the
+    pixels start settled at ``t_start_s``)."""
     c_pos, c_neg = sample_contrast_thresholds((height, width), config, threshold_rng)
 
     renderer = SceneRenderer(scene, calibration, width, height)
@@ -143,8 +146,8 @@ def simulate_scene_events(scene: Scene, trajectory: Trajectory, calibration: Cal
         rotation, position = trajectory.pose_matrix(t)
         return renderer.render_log(rotation, position, t, config.log_eps)
 
-    return simulate_events(render_log, 0.0, trajectory.duration_s, c_pos, c_neg, config, noise_rng,
-                           progress=progress)
+    t_end_s = trajectory.duration_s if t_end_s is None else t_end_s
+    return simulate_events(render_log, t_start_s, t_end_s, c_pos, c_neg, config, noise_rng, progress=progress)
 
 
 def write_simulated_sequence(out: str | os.PathLike, scene: str, motion: str, duration_s: float, seed: int,
