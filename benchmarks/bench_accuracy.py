@@ -923,6 +923,10 @@ def _learned_floor_lines(summary: dict, split: str, sequences) -> list[str]:
             "descriptors, median over their seeds; its intervals are in Comparisons below)"]
 
 
+#: a model that closes less of the gap than this on its own sensor has no share to keep elsewhere
+MIN_GAP_KEPT = 0.05
+
+
 def _gap_closed(mean: float, oracle: float, value: float) -> float | None:
     """The share of the mean-pose-to-oracle gap a figure closes (None where there is no gap)."""
     return None if mean - oracle <= 0 else (mean - value) / (mean - oracle)
@@ -939,8 +943,8 @@ def shift_table(summary: dict, cells, plan: AccuracyPlan, sequences) -> list[str
     lines = ["**Sensor shift (novel split)**: trained on the suite's sensor (the DAVIS240C-like default), scored on "
              "the same test poses simulated with another sensor (" + "; ".join(
                  f"{name}: {SHIFT_LABELS[name]}" for name in plan.sensor_shifts) + "). Average over the sequences of "
-             "the median errors (median over seeds), the share of the mean-pose-to-oracle gap closed (position / "
-             "orientation), and the share of the model's own closed gap it keeps under the shift.", "",
+             "the median errors (median over seeds), the share of the mean-pose-to-oracle gap closed on those averages "
+             "(position / orientation), and the share of the gap it closes on the sensor it trained on that it keeps on another.", "",
              "| model | sensor | average median errors | gap closed (pos / ori) | own gap kept (pos / ori) |",
              "|---|---|---|---|---|"]
     for model in plan.budgets:
@@ -949,32 +953,33 @@ def shift_table(summary: dict, cells, plan: AccuracyPlan, sequences) -> list[str
             continue
         per_sensor = {}
         for sensor in ("suite", *plan.sensor_shifts):
-            pos, ori, closed_p, closed_o = [], [], [], []
+            rows = []  # (model position, orientation, mean pose's, oracle's) per sequence
             for seq in sequences:
                 seq_runs = [r for r in mine if r["sequence"] == seq and (sensor == "suite" or sensor in r["sensor_shifts"])]
                 mean, oracle = cells.get(("novel", seq, "mean pose")), cells.get(("novel", seq, ORACLE_FLOOR))
                 if not seq_runs or mean is None or oracle is None:
                     continue
                 figures = [r if sensor == "suite" else r["sensor_shifts"][sensor] for r in seq_runs]
-                p = float(np.median([f["median_position_m"] for f in figures]))
-                o = float(np.median([f["median_orientation_deg"] for f in figures]))
-                pos.append(p)
-                ori.append(o)
-                closed_p.append(_gap_closed(mean.values["median_position_m"], oracle.values["median_position_m"], p))
-                closed_o.append(_gap_closed(mean.values["median_orientation_deg"],
-                                            oracle.values["median_orientation_deg"], o))
-            if pos:
-                avg = lambda v: None if any(x is None for x in v) else float(np.mean(v))  # noqa: E731
-                per_sensor[sensor] = (float(np.mean(pos)), float(np.mean(ori)), avg(closed_p), avg(closed_o), len(pos))
-        base = per_sensor.get("suite")
+                rows.append((float(np.median([f["median_position_m"] for f in figures])),
+                             float(np.median([f["median_orientation_deg"] for f in figures])),
+                             mean.values["median_position_m"], mean.values["median_orientation_deg"],
+                             oracle.values["median_position_m"], oracle.values["median_orientation_deg"]))
+            if rows:
+                p, o, mp, mo, op, oo = (float(np.mean(v)) for v in zip(*rows))
+                # as the tables' share of the gap: on the average median errors
+                per_sensor[sensor] = (p, o, _gap_closed(mp, op, p), _gap_closed(mo, oo, o), len(rows))
+        trained = plan.budgets[model].train_sensor
+        home = trained or "suite"  # the sensor the model trained on: what it keeps is measured from there
+        base = per_sensor.get(home)
         for sensor, (p, o, cp, co, n) in per_sensor.items():
             kept = "-"
-            if sensor != "suite" and base is not None:
-                kept = " / ".join("n/a" if c is None or b is None or b <= 0 else f"{c / b:.2f}"
+            if sensor != home and base is not None:
+                kept = " / ".join("n/a" if c is None or b is None or b < MIN_GAP_KEPT else f"{c / b:.2f}"
                                   for c, b in ((cp, base[2]), (co, base[3])))
             note = "" if n == len(sequences) else f" ({n} of {len(sequences)} sequences)"
-            trained = plan.budgets[model].train_sensor
-            label = sensor if sensor != "suite" else ("suite" + (f" (trained on {trained})" if trained else " (trained on)"))
+            label = "suite" if sensor == "suite" else sensor
+            if sensor == home:
+                label += " (trained on)"
             lines.append(f"| {model} | {label}{note} | {_pair(p, o)} | "
                          f"{_share(cp)} / {_share(co)} | {kept} |")
     return ["\n".join(lines)]

@@ -227,7 +227,7 @@ def test_novel_runs_are_also_scored_on_the_shifted_sensors(tmp_path):
     assert np.array_equal(main.poses.t, other.poses.t) and len(other.events) != len(main.events)
     tables = acc.accuracy_tables(acc.select_records(plan, tmp_path / "results", "dev"), plan)
     assert "**Sensor shift (novel split)**" in tables and "| splstm-compact | sensitive |" in tables
-    assert "| splstm-compact@sensitive | suite (trained on sensitive) |" in tables
+    assert "| splstm-compact@sensitive | sensitive (trained on) |" in tables
     again = acc.run_accuracy(plan, tmp_path, suite="dev")
     assert sorted((r["key"], r["scored_at"]) for r in again["runs"]) == sorted(
         (r["key"], r["scored_at"]) for r in summary["runs"])
