@@ -186,8 +186,15 @@ def process_group(environ: dict[str, str] | None = None) -> Iterator[ProcessGrou
         log.info("torch.distributed: %d processes, backend %s", group.world_size, backend)
     try:
         yield group
-    finally:
-        dist.destroy_process_group()
+    except BaseException:
+        dist.destroy_process_group()  # the other processes may be gone: no barrier
+        raise
+    # every process reaches the end before any tears gloo down: a process that destroyed its group
+    # while another still had a message in flight aborted that one in C++ ("terminate called
+    # without an active exception", rank 1 killed by SIGABRT; seen in 2 of 5 runs of the two-process
+    # test)
+    dist.barrier()
+    dist.destroy_process_group()
 
 
 def broadcast_buffers(module) -> None:
