@@ -16,6 +16,7 @@ outcome, an error included, so that no rank waits for a rank that has failed.
 from __future__ import annotations
 
 import contextlib
+import datetime
 import logging
 import os
 from collections.abc import Callable, Iterator
@@ -156,6 +157,10 @@ def process_device(group: ProcessGroup, device):
     return torch.device("cuda", group.local_rank)
 
 
+#: how long a process waits on the way out for the others before it destroys the group anyway
+TEARDOWN_TIMEOUT_S = 60.0
+
+
 @contextlib.contextmanager
 def process_group(environ: dict[str, str] | None = None) -> Iterator[ProcessGroup]:
     """The :class:`ProcessGroup` of this process (:func:`environment_group`) with torch.distributed
@@ -186,15 +191,17 @@ def process_group(environ: dict[str, str] | None = None) -> Iterator[ProcessGrou
         log.info("torch.distributed: %d processes, backend %s", group.world_size, backend)
     try:
         yield group
-    except BaseException:
-        dist.destroy_process_group()  # the other processes may be gone: no barrier
-        raise
-    # every process reaches the end before any tears gloo down: a process that destroyed its group
-    # while another still had a message in flight aborted that one in C++ ("terminate called
-    # without an active exception", rank 1 killed by SIGABRT; seen in 2 of 5 runs of the two-process
-    # test)
-    dist.barrier()
-    dist.destroy_process_group()
+    finally:
+        # every process reaches the end before any tears gloo down, on an error too (both ranks of
+        # a stopped run leave together): a process that destroyed its group while another still
+        # had a message in flight aborted that one in C++ ("terminate called without an active
+        # exception", SIGABRT; seen in 3 of 6 runs of the two-process test). A process that is gone
+        # fails the barrier after TEARDOWN_TIMEOUT_S, and the group is destroyed all the same.
+        try:
+            dist.monitored_barrier(timeout=datetime.timedelta(seconds=TEARDOWN_TIMEOUT_S))
+        except RuntimeError as err:
+            log.warning("torch.distributed: not every process reached the end (%s)", str(err).splitlines()[0])
+        dist.destroy_process_group()
 
 
 def broadcast_buffers(module) -> None:
