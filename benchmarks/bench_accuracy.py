@@ -567,7 +567,8 @@ def _run_task(plan: AccuracyPlan, out: Path, task, results: Path, suite: str) ->
     shifts = {shift: read_sequence(_shift_data(out, shift) / name)
               for shift in (plan.sensor_shifts if split == "novel" else ())}
     budget = plan.budgets[model]
-    trained_on = None if budget.train_sensor is None else read_sequence(_shift_data(out, budget.train_sensor) / name)
+    trained_on = None if budget.train_sensor is None else (
+        shifts.get(budget.train_sensor) or read_sequence(_shift_data(out, budget.train_sensor) / name))  # read once
     record = _train_and_score(plan, model, budget, seed, split, read_sequence(out / "data" / name), run,
                               suite, shifts, trained_on)
     write_json(_record_dir(results, task) / f"{record['key']}.json", record)
