@@ -54,6 +54,7 @@ BENCHMARKS = {
     "stream": ("Streaming relocalization", True),
     "speed": ("Speed shift: trained on a slow path, tested at 1x and 2x", False),
     "accuracy": ("Accuracy: the paper's protocol on the sealed test suite", False),
+    "levers": ("Levers on the dev suite's validation parts", False),
 }
 
 
@@ -241,9 +242,12 @@ def _accuracy(quick: bool, options: dict):
     plan = acc.QUICK if quick else acc.FULL
     plan = acc.reduce_plan(plan, models=options.get("accuracy_models"), sequences=options.get("accuracy_sequences"),
                            num_seeds=options.get("accuracy_seeds"), duration_s=options.get("accuracy_duration"),
-                           splits=options.get("accuracy_splits"))
+                           splits=options.get("accuracy_splits"), levers=tuple(options.get("accuracy_levers") or ()))
     say = options.get("say", lambda s: None)
     suite = options.get("accuracy_suite", "test")
+    if plan.levers and suite != "dev":
+        raise ValueError("--accuracy-lever is tried on the dev suite (--accuracy-suite dev); the test suite scores the "
+                         "recipes as they stand: put a lever kept into its recipe file")
     results = options.get("accuracy_results")
     if not options.get("from_results"):
         out = options.get("accuracy_out")
@@ -251,18 +255,20 @@ def _accuracy(quick: bool, options: dict):
         with contextlib.ExitStack() as stack:
             if out is None:
                 out = stack.enter_context(tempfile.TemporaryDirectory(prefix="eventpose-accuracy-"))
-            if results is None and quick:
+            if results is None and (quick or suite == "dev"):
                 results = Path(out) / "results"
             acc.run_accuracy(plan, out, say=say, jobs=options.get("accuracy_jobs", 1), suite=suite, results=results)
+            if suite == "dev":  # the dev suite's figures are the levers' table, every lever tried in one place
+                return _levers(quick, {**options, "accuracy_results": results})
             summary = acc.select_records(plan, results, suite)
+    elif suite == "dev":
+        return _levers(quick, {**options, "accuracy_results": results})
     else:
         summary = acc.select_records(plan, results, suite, options.get("suite_version"))
         say(f"accuracy: {len(summary['runs'])} recorded runs of plan {plan.name}, {len(summary['missing'])} missing")
     rows = acc.accuracy_rows(summary, plan)
     text = acc.accuracy_section(summary, plan)
     section = "accuracy" if plan.name == "full" else "accuracy-" + plan.name.replace(", ", "-").replace(" ", "-")
-    if suite == "dev":
-        section += "-dev"
     from eventpose.simulate.sequence import GENERATOR_VERSION
 
     if summary["suite_version"] != GENERATOR_VERSION:  # an earlier simulator's suite keeps its own section
@@ -270,10 +276,18 @@ def _accuracy(quick: bool, options: dict):
     return rows, text, section, text
 
 
+def _levers(quick: bool, options: dict):
+    from benchmarks.bench_levers import levers_section
+
+    text = levers_section(options.get("accuracy_results"))
+    return [], text, "levers", text
+
+
 RUNNERS = {"read": _read, "formats": _formats, "simulate": _simulate, "motion": _motion, "sensor": _sensor,
            "images": _images,
            "models": _models, "contention": _contention,
-           "stream": _stream, "speed": _speed, "accuracy": _accuracy}
+           "stream": _stream, "speed": _speed, "accuracy": _accuracy,
+           "levers": _levers}
 
 
 def run_benchmarks(names: list[str] | None = None, *, quick: bool = False, out: str | os.PathLike | None = "BENCHMARKS.md",
@@ -315,8 +329,8 @@ def run_benchmarks(names: list[str] | None = None, *, quick: bool = False, out: 
             intro = quick_note + intro
             whole = None if whole is None else quick_note + whole
         if out is not None:
-            title = BENCHMARKS[name][0] + ("" if section == name else " (reduced run)" if "reduced" in section
-                                           else f" ({section.split('-', 1)[1]})")
+            title = (BENCHMARKS[section][0] if section in BENCHMARKS else BENCHMARKS[name][0] + (
+                " (reduced run)" if "reduced" in section else f" ({section.split('-', 1)[1]})"))
             write_section(out, section, whole if whole is not None else section_text(rows, intro=intro, load=load),
                           title=title)
         say(f"{name}: {len(rows)} rows in {time.perf_counter() - t0:.0f} s")

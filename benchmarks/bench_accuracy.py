@@ -117,6 +117,9 @@ class AccuracyPlan:
     #: with (the same trajectories, scenes and ground truth): every novel run is also scored on
     #: their test parts, for the sensor-shift table
     sensor_shifts: tuple[str, ...] = ()
+    #: config overrides ("optim.epochs=24") applied to every run after the plan's own: a lever tried
+    #: on the dev suite (never on the test suite, which scores the recipes as they stand)
+    levers: tuple[str, ...] = ()
 
     def fractions_of(self, model: str) -> tuple[float, ...]:
         return self.budgets[model].fractions or self.fractions
@@ -153,7 +156,8 @@ class AccuracyPlan:
                 f"{', '.join(f'{f:g}' for f in self.fractions)}; nearest image: L1 on the paper's image "
                 f"averaged over {self.nn_factor} x {self.nn_factor} blocks"
                 + (f"; every novel run also scored on its test poses simulated with the "
-                   f"{' and the '.join(self.sensor_shifts)} sensors (Sensor shift)" if self.sensor_shifts else ""))
+                   f"{' and the '.join(self.sensor_shifts)} sensors (Sensor shift)" if self.sensor_shifts else "")
+                + (f"; levers: {', '.join(self.levers)}" if self.levers else ""))
 
 
 #: the sensors of the sensor-shift table, each the default DAVIS240C-like sensor changed so
@@ -225,9 +229,10 @@ QUICK = AccuracyPlan(
 
 def reduce_plan(plan: AccuracyPlan, *, models: tuple[str, ...] | None = None, sequences: tuple[str, ...] | None = None,
                 num_seeds: int | None = None, duration_s: float | None = None,
-                splits: tuple[str, ...] | None = None) -> AccuracyPlan:
+                splits: tuple[str, ...] | None = None, levers: tuple[str, ...] = ()) -> AccuracyPlan:
     """``plan`` restricted to some models / sequences / splits ("random", "novel") / the first
-    seeds, or shorter sequences; named "<plan> reduced" when anything changed."""
+    seeds, or shorter sequences, with ``levers`` (config overrides, :attr:`AccuracyPlan.levers`)
+    added; named "<plan> reduced" when anything changed."""
     if splits is not None and not set(splits) <= set(SPLIT_KINDS):
         raise ValueError(f"splits are {' and '.join(SPLIT_KINDS)}, not {', '.join(sorted(set(splits) - set(SPLIT_KINDS)))}")
     budgets = {m: b for m, b in plan.budgets.items() if models is None or m in models}
@@ -243,7 +248,8 @@ def reduce_plan(plan: AccuracyPlan, *, models: tuple[str, ...] | None = None, se
 
     new = replace(plan, budgets=budgets, random_sequences=keep(plan.random_sequences, "random"),
                   novel_sequences=keep(plan.novel_sequences, "novel"),
-                  duration_s=plan.duration_s if duration_s is None else duration_s)
+                  duration_s=plan.duration_s if duration_s is None else duration_s,
+                  levers=plan.levers + tuple(levers))
     if new != plan:
         new = replace(new, name=f"{plan.name}, reduced")
     if not new.experiments() or not new.budgets:
@@ -271,7 +277,7 @@ def _recipe(budget: Budget, split: str, model: str) -> str:
     return default_recipe(model, "random")
 
 
-def _config(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: str):
+def run_config(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: str):
     """The training config of one run: the random-split recipe with the model's budget and the
     plan's protocol, or on the novel split for a budget with ``novel_recipe`` the model's novel
     recipe (its epochs ``budget.novel_epochs`` where set); the seeds, split, model and threads
@@ -289,12 +295,12 @@ def _config(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: st
     if budget.novel_recipe and split == "novel":
         if budget.novel_epochs is not None:
             common.append(f"optim.epochs={budget.novel_epochs}")
-        return load_config(recipe, common)
+        return load_config(recipe, common + list(plan.levers))
     overrides = [f"optim.epochs={budget.epochs}", f"optim.batch_size={budget.batch_size}",
                  f"data.train_stride={plan.train_stride}"] + common
     if plan.max_train_images is not None:
         overrides.append(f"data.max_train_images={plan.max_train_images}")
-    return load_config(recipe, overrides)
+    return load_config(recipe, overrides + list(plan.levers))
 
 
 #: config keys added after records were written, with the value that does what a config without
@@ -398,7 +404,7 @@ def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, 
     from eventpose.training.batches import num_batches
     from eventpose.training.train import train
 
-    config = _config(plan, model, budget, seed, split)
+    config = run_config(plan, model, budget, seed, split)
     t0 = time.perf_counter()
     if trained_on is not None and not np.array_equal(trained_on.poses.t, seq.poses.t):
         raise RuntimeError(f"{trained_on.path}: another sensor's sequence with other ground truth than {seq.path}")
@@ -449,6 +455,7 @@ def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, 
                        for r in evaluation.results.robustness},
         **({"sensor_shifts": shifted} if shifted else {}),
         **({"train_data": data_fingerprint(trained_on.path)} if trained_on is not None else {}),
+        **({"levers": list(plan.levers)} if plan.levers else {}),
         # a retrieval run's own descriptor's nearest training window, k = 1, on the same windows
         **({"learned_floor": {**summarize_errors(*evaluated.learned_errors),
                               "errors": {"position_m": round_list(evaluated.learned_errors[0]),
@@ -458,8 +465,8 @@ def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, 
 
 
 def _floor_configs(plan: AccuracyPlan, name: str, split_kind: str) -> list:
-    return [_config(plan, model, budget, 0, split_kind) for model, budget in plan.budgets.items()
-            if budget.runs(split_kind, name)] or [_config(plan, *next(iter(plan.budgets.items())), 0, split_kind)]
+    return [run_config(plan, model, budget, 0, split_kind) for model, budget in plan.budgets.items()
+            if budget.runs(split_kind, name)] or [run_config(plan, *next(iter(plan.budgets.items())), 0, split_kind)]
 
 
 def _floors(plan: AccuracyPlan, seq, windows, split_kind: str, suite: str) -> dict:
@@ -531,7 +538,7 @@ def _done(plan: AccuracyPlan, out: Path, task, results: Path | None = None, suit
     if not folder.exists():
         return None
     split, name, model, seed = task
-    config = _config(plan, model, plan.budgets[model], seed, split)
+    config = run_config(plan, model, plan.budgets[model], seed, split)
     protocol = _protocol(plan, model, suite)
     data = data_fingerprint(out / "data" / name)
     found = []
@@ -648,7 +655,7 @@ def _cost(plan: AccuracyPlan, task) -> float:
     """A run's relative cost, for ordering the workers' queue: epochs times training windows times
     the model's slowness."""
     split, _, model, seed = task
-    config = _config(plan, model, plan.budgets[model], seed, split)
+    config = run_config(plan, model, plan.budgets[model], seed, split)
     return config.optim.epochs * (0.63 / config.data.train_stride) * SLOWNESS.get(config.model.name, 1.0)
 
 
@@ -709,6 +716,9 @@ def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], No
 
     if suite not in SUITE_SEEDS:
         raise ValueError(f"suites are {' and '.join(SUITES)}, not {suite!r}")
+    if plan.levers and suite != "dev":
+        raise ValueError(f"levers ({', '.join(plan.levers)}) are tried on the dev suite (--accuracy-suite dev); the "
+                         "test suite scores the recipes as they stand: put a lever kept into its recipe file")
     for key, budget in plan.budgets.items():
         if budget.train_sensor is not None and (budget.train_sensor not in plan.sensor_shifts or any(
                 sp != "novel" for sp, n in plan.experiments() if budget.runs(sp, n))):
@@ -827,14 +837,14 @@ def _num(v: float) -> str:
     return f"{v:.3f}" if abs(v) >= 0.01 or v == 0 else f"{v:.3g}"
 
 
-def _pair(p: float, o: float) -> str:
+def format_pair(p: float, o: float) -> str:
     return f"{_num(p)} m, {o:.2f}°" if o >= 0.01 else f"{_num(p)} m, {o:.3g}°"
 
 
 def _fmt_cell(cell: Cell | None, pos: str, ori: str) -> str:
     if cell is None:
         return "-"
-    text = _pair(cell.values[pos], cell.values[ori])
+    text = format_pair(cell.values[pos], cell.values[ori])
     if cell.num_seeds > 1:
         text += (f" [{_num(cell.low[pos])}–{_num(cell.high[pos])} m, "
                  f"{cell.low[ori]:.2f}–{cell.high[ori]:.2f}°]")
@@ -869,7 +879,7 @@ def accuracy_tables(summary: dict, plan: AccuracyPlan) -> str:
             avg = []
             for m in methods:
                 p, o = _average(cells, split, sequences, m, pos), _average(cells, split, sequences, m, ori)
-                avg.append("-" if p is None else _pair(p, o))
+                avg.append("-" if p is None else format_pair(p, o))
             lines.append("| **average** | " + " | ".join(avg) + " |")
             parts.append("\n".join(lines))
         compared = comparisons(summary, plan, split, sequences)
@@ -899,7 +909,7 @@ def accuracy_tables(summary: dict, plan: AccuracyPlan) -> str:
             for m in methods:
                 p = _average(cells, split, sequences, m, f"r{f}:median_position_m")
                 o = _average(cells, split, sequences, m, f"r{f}:median_orientation_deg")
-                row.append("-" if p is None else _pair(p, o))
+                row.append("-" if p is None else format_pair(p, o))
             rob.append(f"| {f:g} | " + " | ".join(row) + " |")
         parts.append("\n".join(rob))
         if split == "novel":
@@ -920,7 +930,7 @@ def _learned_floor_lines(summary: dict, split: str, sequences) -> list[str]:
         return []
     p, o = (float(np.mean(v)) for v in zip(*per))
     note = "" if len(per) == len(sequences) else f" on {len(per)} of {len(sequences)} sequences"
-    return [f"- {FLOOR_LABELS[LEARNED_FLOOR]}: average median errors {_pair(p, o)}{note} (the retrieval runs' "
+    return [f"- {FLOOR_LABELS[LEARNED_FLOOR]}: average median errors {format_pair(p, o)}{note} (the retrieval runs' "
             "descriptors, median over their seeds; its intervals are in Comparisons below)"]
 
 
@@ -928,7 +938,7 @@ def _learned_floor_lines(summary: dict, split: str, sequences) -> list[str]:
 MIN_GAP_KEPT = 0.05
 
 
-def _gap_closed(mean: float, oracle: float, value: float) -> float | None:
+def gap_closed(mean: float, oracle: float, value: float) -> float | None:
     """The share of the mean-pose-to-oracle gap a figure closes (None where there is no gap)."""
     return None if mean - oracle <= 0 else (mean - value) / (mean - oracle)
 
@@ -968,7 +978,7 @@ def shift_table(summary: dict, cells, plan: AccuracyPlan, sequences) -> list[str
             if rows:
                 p, o, mp, mo, op, oo = (float(np.mean(v)) for v in zip(*rows))
                 # as the tables' share of the gap: on the average median errors
-                per_sensor[sensor] = (p, o, _gap_closed(mp, op, p), _gap_closed(mo, oo, o), len(rows))
+                per_sensor[sensor] = (p, o, gap_closed(mp, op, p), gap_closed(mo, oo, o), len(rows))
         trained = plan.budgets[model].train_sensor
         home = trained or "suite"  # the sensor the model trained on: what it keeps is measured from there
         base = per_sensor.get(home)
@@ -981,7 +991,7 @@ def shift_table(summary: dict, cells, plan: AccuracyPlan, sequences) -> list[str
             label = "suite" if sensor == "suite" else sensor
             if sensor == home:
                 label += " (trained on)"
-            lines.append(f"| {model} | {label}{note} | {_pair(p, o)} | "
+            lines.append(f"| {model} | {label}{note} | {format_pair(p, o)} | "
                          f"{_share(cp)} / {_share(co)} | {kept} |")
     return ["\n".join(lines)]
 
@@ -1323,7 +1333,7 @@ def select_records(plan: AccuracyPlan, results: str | Path | None = None, suite:
                 continue
             for seed in budget.seeds:
                 task = (split, name, model, seed)
-                want = recipe_hash(_config(plan, model, budget, seed, split))
+                want = recipe_hash(run_config(plan, model, budget, seed, split))
                 protocol = _protocol(plan, model, suite)
                 candidates = [r for r in read_records(_record_dir(folder, task))
                               if r.get("recipe_hash") == want and r.get("protocol") == protocol
@@ -1441,7 +1451,7 @@ def estimate_seconds(plan: AccuracyPlan, train_images_per_s: dict[str, float], e
         for split, name in plan.experiments():
             if not budget.runs(split, name):
                 continue
-            config = _config(plan, model, budget, 0, split)
+            config = run_config(plan, model, budget, 0, split)
             train_images = math.ceil(0.63 * windows / config.data.train_stride)
             if config.data.max_train_images is not None:
                 train_images = min(train_images, config.data.max_train_images)

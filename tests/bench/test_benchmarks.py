@@ -325,7 +325,7 @@ def test_accuracy_floors_once_per_split_on_the_models_windows(tmp_path):
     one, two = summary["runs"]
     assert (one["seed"], two["seed"]) == (0, 1) and one["config"]["split_seed"] == two["config"]["split_seed"] == 0
     assert one["train"] == two["train"] == floors["train"] and one["test"] == two["test"] == floors["test"]
-    config = acc._config(plan, "splstm-compact", plan.budgets["splstm-compact"], 0, "novel")
+    config = acc.run_config(plan, "splstm-compact", plan.budgets["splstm-compact"], 0, "novel")
     assert config.data.validation == "matched"
     seq = read_sequence(tmp_path / "data" / "shapes_6dof")
     windows = sequence_windows(seq)

@@ -249,3 +249,37 @@ def test_the_shifted_sensors():
     assert calibration is None and sensitive.contrast_threshold_pos == pytest.approx(0.7 * default.contrast_threshold_pos)
     with pytest.raises(ValueError, match="sensor shifts are"):
         acc.shifted_sensor("nope", 240, 180)
+
+
+def test_a_lever_is_tried_on_the_dev_suite_only_and_tabled_against_todays_recipe(tmp_path):
+    """A lever (a config override on every run) is refused on the test suite; on the dev suite its
+    runs carry it (a new recipe version, their own key), a second invocation reuses them, and the
+    levers section rows it beside the recipe as it stands, with the floors and the paired
+    difference to today's recipe."""
+    from benchmarks.bench_levers import collect, levers_section
+
+    base = acc.reduce_plan(acc.FULL, models=("splstm-compact",), splits=("novel",), sequences=("shapes_6dof",),
+                           num_seeds=1, duration_s=0.5)
+    base = replace(base, sensor_shifts=(), budgets={"splstm-compact": replace(base.budgets["splstm-compact"],
+                                                                               novel_epochs=1)},
+                   max_test_windows=None)
+    lever = acc.reduce_plan(base, levers=("data.augment.noise_events=[0.0, 60.0]",))
+    assert lever.levers == ("data.augment.noise_events=[0.0, 60.0]",) and "levers: data.augment" in lever.describe()
+    with pytest.raises(ValueError, match="dev suite"):
+        acc.run_accuracy(lever, tmp_path / "t", suite="test")
+    results = tmp_path / "results"
+    plain = acc.run_accuracy(base, tmp_path, suite="dev", results=results)
+    tried = acc.run_accuracy(lever, tmp_path, suite="dev", results=results)
+    (p,), (t,) = plain["runs"], tried["runs"]
+    assert t["levers"] == list(lever.levers) and "levers" not in p
+    assert t["config"]["data"]["augment"]["noise_events"] == [0.0, 60.0]
+    assert t["recipe_hash"] != p["recipe_hash"] and t["key"] != p["key"] and t["test"] == p["test"]
+    again = acc.run_accuracy(lever, tmp_path, suite="dev", results=results)
+    assert again["runs"][0]["scored_at"] == t["scored_at"]
+    groups = collect(results)
+    assert [g["levers"] for g in groups] == [[], list(lever.levers)]
+    # today's recipe: the full plan's config of the model (its own epochs, not this test's one)
+    assert not any(g["today"] for g in groups)
+    text = levers_section(results)
+    assert "`data.augment.noise_events=[0.0, 60.0]`" in text and "configs/novel.toml as of" in text
+    assert "| floor | mean pose (floor) |" in text and "shapes_6dof" in text

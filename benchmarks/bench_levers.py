@@ -1,0 +1,200 @@
+"""The levers tried on the dev suite, each figure in one place: a pure function of the committed records.
+
+A lever is a config override tried on every run of a reduced plan on the dev suite
+(``python -m benchmarks --only accuracy --accuracy-suite dev --accuracy-lever KEY=VALUE ...
+--accuracy-results benchmarks/results``): its runs score the dev suite's validation parts, never
+a test part, and their records go to ``benchmarks/results/dev``. This module reads every such
+record of the simulator version in use and writes one table a split: a row per (model, recipe
+version), the recipe as it stands today marked, each sequence's median validation errors (median
+over seeds), the share of the mean-pose-to-oracle gap closed on the average over sequences (the
+floors of each run's own windows), the errors on the validation part simulated with the other
+sensors (the sensor shift), whether the runs had plateaued, and each lever's paired difference to
+today's recipe with its 95 % interval (:func:`benchmarks.evidence.paired_difference`): a lever is
+"better" only where the interval excludes 0.
+
+    python -m benchmarks --only levers
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+#: the section's title in BENCHMARKS.md
+TITLE = "Levers on the dev suite's validation parts"
+
+
+def _floors_for(record: dict, floors: list[dict]) -> dict | None:
+    """The earliest floors record fitted on windows holding the run's, scored on the same windows."""
+    from benchmarks.evidence import from_ranges
+
+    train = set(from_ranges(record["train"]))
+    fitting = [f for f in floors if f["test"] == record["test"] and f["data"] == record["data"]
+               and train <= set(from_ranges(f["train"]))]
+    return min(fitting, key=lambda f: (f["scored_at"], f["key"])) if fitting else None
+
+
+def _today(split: str, model: str) -> str | None:
+    """The recipe version (hash) the full plan trains ``model`` on ``split`` with today, or None."""
+    from benchmarks.bench_accuracy import FULL, recipe_hash, run_config
+
+    budget = FULL.budgets.get(model)
+    if budget is None:
+        return None
+    return recipe_hash(run_config(FULL, model, budget, 0, split))
+
+
+def collect(root: str | Path | None = None, suite: str = "dev") -> list[dict]:
+    """The lever groups of ``suite``'s records under ``root`` (default: the committed
+    benchmarks/results) of this simulator version: one dict per (split, model, recipe version),
+    ordered by split, model, the recipes before the levers, and first scoring, with its runs and
+    each run's floors."""
+    from benchmarks.evidence import RESULTS_DIR, read_records, suite_version_of
+    from eventpose.simulate.sequence import GENERATOR_VERSION
+
+    folder = Path(root if root is not None else RESULTS_DIR) / suite
+    runs = [r for r in read_records(folder / "runs") if suite_version_of(r) == GENERATOR_VERSION]
+    floors_of: dict[tuple[str, str], list[dict]] = {}
+    groups: dict[tuple[str, str, str], dict] = {}
+    for r in sorted(runs, key=lambda r: (r["scored_at"], r["key"])):
+        key = (r["split"], r["sequence"])
+        if key not in floors_of:
+            floors_of[key] = [f for f in read_records(folder / "floors" / r["split"] / r["sequence"])
+                              if suite_version_of(f) == GENERATOR_VERSION]
+        floors = _floors_for(r, floors_of[key])
+        if floors is None:
+            continue
+        group = groups.setdefault((r["split"], r["model"], r["recipe_hash"]), {
+            "split": r["split"], "model": r["model"], "recipe_hash": r["recipe_hash"], "recipe": r["recipe"],
+            "levers": list(r.get("levers", [])), "commit": r["commit"], "first": r["scored_at"], "runs": []})
+        # one record per (sequence, seed): the earliest
+        if not any((o["sequence"], o["seed"]) == (r["sequence"], r["seed"]) for o, _ in group["runs"]):
+            group["runs"].append((r, floors))
+    # within a model: the recipes as they stood first, then the levers, each in the order tried
+    out = sorted(groups.values(), key=lambda g: (g["split"] != "random", g["model"], bool(g["levers"]), g["first"],
+                                                 g["levers"]))
+    for g in out:
+        g["today"] = _today(g["split"], g["model"]) == g["recipe_hash"]
+    return out
+
+
+def _per_sequence(group: dict) -> dict[str, dict]:
+    """sequence -> the medians over seeds of the run figures and the floors' figures."""
+    out = {}
+    for seq in dict.fromkeys(r["sequence"] for r, _ in group["runs"]):
+        pairs = [(r, f) for r, f in group["runs"] if r["sequence"] == seq]
+        runs = [r for r, _ in pairs]
+        floors = pairs[0][1]
+        shifts = {}
+        for shift in sorted({s for r in runs for s in r.get("sensor_shifts", {})}):
+            figures = [r["sensor_shifts"][shift] for r in runs if shift in r.get("sensor_shifts", {})]
+            shifts[shift] = (float(np.median([f["median_position_m"] for f in figures])),
+                             float(np.median([f["median_orientation_deg"] for f in figures])))
+        out[seq] = {"position": float(np.median([r["median_position_m"] for r in runs])),
+                    "orientation": float(np.median([r["median_orientation_deg"] for r in runs])),
+                    "seeds": len(runs), "floors": floors, "shifts": shifts,
+                    "late": [r.get("late_gain") for r in runs], "train_s": [r["train_s"] for r in runs],
+                    "errors": np.asarray([[r["errors"]["position_m"] for r in runs],
+                                          [r["errors"]["orientation_deg"] for r in runs]])}
+    return out
+
+
+def _gap(group_seqs: dict, sequences: list[str]) -> tuple[float | None, float | None]:
+    """The share of the mean-pose-to-oracle gap closed on the average over ``sequences``."""
+    from benchmarks.bench_accuracy import gap_closed
+    from eventpose.evaluation.floors import ORACLE_FLOOR
+
+    shares = []
+    for k, key in (("position", "median_position_m"), ("orientation", "median_orientation_deg")):
+        value = np.mean([group_seqs[s][k] for s in sequences])
+        mean = np.mean([group_seqs[s]["floors"]["mean pose"][key] for s in sequences])
+        oracle = np.mean([group_seqs[s]["floors"][ORACLE_FLOOR][key] for s in sequences])
+        shares.append(gap_closed(float(mean), float(oracle), float(value)))
+    return shares[0], shares[1]
+
+
+def _label(group: dict) -> str:
+    text = "; ".join(f"`{lever}`" for lever in group["levers"]) or f"configs/{group['recipe']}.toml as of {group['commit'][:7]}"
+    return text + (" **(today's recipe)**" if group["today"] else "")
+
+
+def _share(v: float | None) -> str:
+    return "-" if v is None else f"{v:.2f}"
+
+
+def levers_section(root: str | Path | None = None, suite: str = "dev") -> str:
+    """The markdown of the levers section (module docstring)."""
+    from benchmarks.bench_accuracy import PLATEAU_GAIN, format_pair
+    from benchmarks.evidence import BOOTSTRAP_REPLICATES, paired_difference, verdict
+    from eventpose.evaluation.floors import FLOOR_LABELS, ORACLE_FLOOR
+
+    groups = collect(root, suite)
+    where = f"the committed records of benchmarks/results/{suite}" if root is None else f"the records of {Path(root) / suite}"
+    parts = [f"Every lever tried on the {suite} suite's validation parts (never a test part), from {where} (simulator "
+             "of this version). Regenerate with `python -m benchmarks --only "
+             "levers`; a lever is tried with `python -m benchmarks --only accuracy --accuracy-suite dev --accuracy-lever "
+             "KEY=VALUE ... --accuracy-results benchmarks/results`. Figures: median validation errors per sequence "
+             "(position m, orientation deg; the median over seeds); the share of the mean-pose-to-oracle gap "
+             "closed on the average over the sequences (each run against the floors of its own training windows); on "
+             "the novel split the average median errors on the same validation poses simulated with the other sensors; "
+             f"runs that had plateaued (best validation score improved by less than {PLATEAU_GAIN:.0%} in the last "
+             "quarter of the epochs); and against today's recipe of the same model, on the sequences both ran, the "
+             f"difference of the average median errors with its 95 % interval (paired block bootstrap, "
+             f"{BOOTSTRAP_REPLICATES} replicates, seeds resampled): \"lower\" / \"higher\" only where it excludes 0."]
+    if not groups:
+        return parts[0] + "\n\nNo lever has been tried on this suite yet."
+    for split in ("random", "novel"):
+        mine = [g for g in groups if g["split"] == split]
+        if not mine:
+            continue
+        seqs = list(dict.fromkeys(r["sequence"] for g in mine for r, _ in g["runs"]))
+        shifts = sorted({s for g in mine for r, _ in g["runs"] for s in r.get("sensor_shifts", {})})
+        header = (["model", "lever (recipe version)"] + seqs + ["gap closed (pos / ori)"]
+                  + [f"{s} sensor" for s in shifts] + ["plateaued", "train s", "against today's recipe (pos m; ori °)"])
+        lines = [f"**{split} split**", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        per_group = {id(g): _per_sequence(g) for g in mine}
+        for g in mine:
+            s = per_group[id(g)]
+            cells = [g["model"], f"{_label(g)} ({g['recipe_hash'][:8]})"]
+            cells += [(format_pair(s[q]["position"], s[q]["orientation"]) + (f" ({s[q]['seeds']} seeds)" if s[q]["seeds"] > 1 else ""))
+                      if q in s else "-" for q in seqs]
+            have = [q for q in seqs if q in s]
+            gp, go = _gap(s, have) if len(have) == len(seqs) else (None, None)
+            cells.append(f"{_share(gp)} / {_share(go)}" if len(have) == len(seqs) else f"({len(have)} of {len(seqs)} sequences)")
+            for shift in shifts:
+                vals = [s[q]["shifts"][shift] for q in have if shift in s[q]["shifts"]]
+                cells.append(format_pair(float(np.mean([v[0] for v in vals])), float(np.mean([v[1] for v in vals])))
+                             if len(vals) == len(have) and vals else "-")
+            late = [v for q in have for v in s[q]["late"] if v is not None]
+            cells.append(f"{sum(v < PLATEAU_GAIN for v in late)} of {len(late)}" if late else "-")
+            cells.append(f"{np.median([t for q in have for t in s[q]['train_s']]):.0f}")
+            base = next((b for b in mine if b["model"] == g["model"] and b["today"]), None)
+            if base is None or base is g:
+                cells.append("-")
+            else:
+                b = per_group[id(base)]
+                shared = [q for q in have if q in b]
+                if not shared:
+                    cells.append("-")
+                else:
+                    figures = []
+                    for k, fmt in ((0, "{:+.4f}"), (1, "{:+.2f}")):
+                        d = paired_difference([s[q]["errors"][k] for q in shared], [b[q]["errors"][k] for q in shared])
+                        figures.append(f"{fmt.format(d['difference'])} [{fmt.format(d['low'])}, {fmt.format(d['high'])}] "
+                                       f"{verdict(d)}")
+                    cells.append("; ".join(figures) + ("" if len(shared) == len(seqs) else f" ({len(shared)} sequences)"))
+            lines.append("| " + " | ".join(cells) + " |")
+        # the floors of today's recipe's windows (or of the first row's), for reading the rows
+        ref = next((g for g in mine if g["today"]), mine[0])
+        s = per_group[id(ref)]
+        for method in ("mean pose", "nearest image", ORACLE_FLOOR):
+            cells = ["floor", FLOOR_LABELS.get(method, method)]
+            cells += [format_pair(s[q]["floors"][method]["median_position_m"], s[q]["floors"][method]["median_orientation_deg"])
+                      if q in s else "-" for q in seqs]
+            cells += [""] * (len(header) - len(cells))
+            lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+        lines.append(f"The floors' rows are those of {_label(ref)}'s training windows; every row's gap share uses its own.")
+        parts.append("\n".join(lines))
+    return "\n\n".join(parts)
