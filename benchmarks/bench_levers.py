@@ -86,18 +86,25 @@ def _per_sequence(group: dict) -> dict[str, dict]:
         pairs = [(r, f) for r, f in group["runs"] if r["sequence"] == seq]
         runs = [r for r, _ in pairs]
         floors = pairs[0][1]
-        shifts = {}
+        shifts, errors = {}, {"suite": _errors(runs)}
         for shift in sorted({s for r in runs for s in r.get("sensor_shifts", {})}):
             figures = [r["sensor_shifts"][shift] for r in runs if shift in r.get("sensor_shifts", {})]
             shifts[shift] = (float(np.median([f["median_position_m"] for f in figures])),
                              float(np.median([f["median_orientation_deg"] for f in figures])))
+            if len(figures) == len(runs):
+                errors[shift] = _errors(figures)
         out[seq] = {"position": float(np.median([r["median_position_m"] for r in runs])),
                     "orientation": float(np.median([r["median_orientation_deg"] for r in runs])),
                     "seeds": len(runs), "floors": floors, "shifts": shifts,
                     "late": [r.get("late_gain") for r in runs], "train_s": [r["train_s"] for r in runs],
-                    "errors": np.asarray([[r["errors"]["position_m"] for r in runs],
-                                          [r["errors"]["orientation_deg"] for r in runs]])}
+                    "errors": errors}
     return out
+
+
+def _errors(figures: list[dict]) -> np.ndarray:
+    """(2, seeds, windows): the per-window position and orientation errors of runs (or of their
+    figures on a shifted sensor)."""
+    return np.asarray([[f["errors"]["position_m"] for f in figures], [f["errors"]["orientation_deg"] for f in figures]])
 
 
 def _gap(group_seqs: dict, sequences: list[str]) -> tuple[float | None, float | None]:
@@ -121,6 +128,35 @@ def _label(group: dict) -> str:
 
 def _share(v: float | None) -> str:
     return "-" if v is None else f"{v:.2f}"
+
+
+def _comparison_lines(groups: list[dict], per_group: dict, seqs: list[str], sensors: list[str],
+                      paired_difference, verdict) -> list[str]:
+    """Each lever against today's recipe of its model, on every sensor its runs were scored on:
+    the difference of the average median errors over the sequences both ran, with its interval."""
+    lines = []
+    for g in groups:
+        base = next((b for b in groups if b["model"] == g["model"] and b["today"]), None)
+        if base is None or base is g:
+            continue
+        mine, theirs = per_group[id(g)], per_group[id(base)]
+        shared = [q for q in seqs if q in mine and q in theirs]
+        for sensor in sensors:
+            both = [q for q in shared if sensor in mine[q]["errors"] and sensor in theirs[q]["errors"]]
+            if not both:
+                continue
+            cells = [g["model"], _label(g), "the suite's" if sensor == "suite" else sensor,
+                     f"{len(both)} of {len(seqs)}"]
+            for k, fmt in ((0, "{:+.4f}"), (1, "{:+.2f}")):
+                d = paired_difference([mine[q]["errors"][sensor][k] for q in both],
+                                      [theirs[q]["errors"][sensor][k] for q in both])
+                cells.append(f"{fmt.format(d['difference'])} [{fmt.format(d['low'])}, {fmt.format(d['high'])}] {verdict(d)}")
+            lines.append("| " + " | ".join(cells) + " |")
+    if not lines:
+        return []
+    return ["Against today's recipe (lever - today's; the average over the sequences of the median validation errors, "
+            "95 % interval):", "", "| model | lever | sensor | sequences | position Δ m | orientation Δ ° |",
+            "|---|---|---|---|---|---|", *lines]
 
 
 def levers_section(root: str | Path | None = None, suite: str = "dev") -> str:
@@ -151,7 +187,7 @@ def levers_section(root: str | Path | None = None, suite: str = "dev") -> str:
         seqs = list(dict.fromkeys(r["sequence"] for g in mine for r, _ in g["runs"]))
         shifts = sorted({s for g in mine for r, _ in g["runs"] for s in r.get("sensor_shifts", {})})
         header = (["model", "lever (recipe version)"] + seqs + ["gap closed (pos / ori)"]
-                  + [f"{s} sensor" for s in shifts] + ["plateaued", "train s", "against today's recipe (pos m; ori °)"])
+                  + [f"on the {s} sensor" for s in shifts] + ["plateaued", "train s"])
         lines = [f"**{split} split**", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         per_group = {id(g): _per_sequence(g) for g in mine}
         for g in mine:
@@ -169,21 +205,6 @@ def levers_section(root: str | Path | None = None, suite: str = "dev") -> str:
             late = [v for q in have for v in s[q]["late"] if v is not None]
             cells.append(f"{sum(v < PLATEAU_GAIN for v in late)} of {len(late)}" if late else "-")
             cells.append(f"{np.median([t for q in have for t in s[q]['train_s']]):.0f}")
-            base = next((b for b in mine if b["model"] == g["model"] and b["today"]), None)
-            if base is None or base is g:
-                cells.append("-")
-            else:
-                b = per_group[id(base)]
-                shared = [q for q in have if q in b]
-                if not shared:
-                    cells.append("-")
-                else:
-                    figures = []
-                    for k, fmt in ((0, "{:+.4f}"), (1, "{:+.2f}")):
-                        d = paired_difference([s[q]["errors"][k] for q in shared], [b[q]["errors"][k] for q in shared])
-                        figures.append(f"{fmt.format(d['difference'])} [{fmt.format(d['low'])}, {fmt.format(d['high'])}] "
-                                       f"{verdict(d)}")
-                    cells.append("; ".join(figures) + ("" if len(shared) == len(seqs) else f" ({len(shared)} sequences)"))
             lines.append("| " + " | ".join(cells) + " |")
         # the floors of today's recipe's windows (or of the first row's), for reading the rows
         ref = next((g for g in mine if g["today"]), mine[0])
@@ -196,5 +217,6 @@ def levers_section(root: str | Path | None = None, suite: str = "dev") -> str:
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
         lines.append(f"The floors' rows are those of {_label(ref)}'s training windows; every row's gap share uses its own.")
-        parts.append("\n".join(lines))
+        compared = _comparison_lines(mine, per_group, seqs, ["suite", *shifts], paired_difference, verdict)
+        parts.append("\n".join(lines + ([""] + compared if compared else [])))
     return "\n\n".join(parts)
