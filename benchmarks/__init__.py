@@ -239,7 +239,7 @@ def _speed(quick: bool, options: dict):
 def _accuracy(quick: bool, options: dict):
     from benchmarks import bench_accuracy as acc
 
-    plan = acc.QUICK if quick else acc.FULL
+    plan = acc.QUICK if quick else acc.PLANS[options.get("accuracy_plan", acc.FULL.name)]
     plan = acc.reduce_plan(plan, models=options.get("accuracy_models"), sequences=options.get("accuracy_sequences"),
                            num_seeds=options.get("accuracy_seeds"), duration_s=options.get("accuracy_duration"),
                            splits=options.get("accuracy_splits"), levers=tuple(options.get("accuracy_levers") or ()))

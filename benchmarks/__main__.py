@@ -42,6 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="accuracy: the sealed test suite (default; every scoring goes into "
                              "benchmarks/results/ledger.jsonl) or the dev suite, scored on its validation parts, where "
                              "recipes and levers are chosen")
+    parser.add_argument("--accuracy-plan", choices=("full", "full-8"), metavar="PLAN",
+                        help="accuracy: the plan (full, the default; full-8: the plan until 2026-12-24, 8 random-split "
+                             "epochs, whose sections it rebuilds with --from-results)")
     parser.add_argument("--accuracy-lever", nargs="+", metavar="KEY=VALUE",
                         help="accuracy, on the dev suite only: try these config overrides on every run (a lever; "
                              "the records carry them, `--only levers` tables them)")
@@ -76,6 +79,7 @@ def run_from_args(args, *, command: str | None = None) -> int:
         "accuracy_seeds": args.accuracy_seeds, "accuracy_duration": args.accuracy_duration,
         "accuracy_jobs": args.accuracy_jobs, "accuracy_suite": args.accuracy_suite,
         "accuracy_results": args.accuracy_results,
+        "accuracy_plan": args.accuracy_plan,
         "accuracy_levers": tuple(args.accuracy_lever) if args.accuracy_lever else None, "real": args.real, "excerpts": args.excerpts,
         "from_results": args.from_results or None, "suite_version": args.suite_version}.items() if v is not None}
     results = run_benchmarks(args.only, quick=args.quick, out=out, command=command,

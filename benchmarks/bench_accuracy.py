@@ -201,25 +201,37 @@ def _shift_data(out: Path, shift: str) -> Path:
 #: where the full plan runs the PoseNets (VGG16: about 25 times a compact model's time per window):
 #: the novel split, where the paper compares them
 SLOW_EXPERIMENTS = tuple(("novel", s) for s in PAPER_NOVEL_SPLIT)
+def _full_plan(name: str, random_epochs: int) -> AccuracyPlan:
+    """The full plan with ``random_epochs`` epochs of every compact model on the random split."""
+    return AccuracyPlan(
+        name, 60.0, PAPER_RANDOM_SPLIT, PAPER_NOVEL_SPLIT,
+        {"splstm-compact": Budget(random_epochs, 32, (0, 1), novel_recipe=True),
+         "posenet-compact": Budget(random_epochs, 32, (0, 1), novel_recipe=True),
+         "pep-compact": Budget(random_epochs, 32, (0, 1), novel_recipe=True, novel_epochs=4),
+         "retrieval-compact": Budget(random_epochs, 32, (0, 1), novel_recipe=True),
+         # the suite's splstm-compact recipe trained on the version 2 pixel's sequences, scored on
+         # the suite's sensor: how much a model trained on a less realistic sensor loses on this one
+         "splstm-compact@v2-sensor": Budget(random_epochs, 32, (0, 1), novel_recipe=True,
+                                            experiments=SLOW_EXPERIMENTS, model="splstm-compact",
+                                            train_sensor="v2-sensor"),
+         "posenet": Budget(2, 16, fractions=(0.1, 1.0), experiments=SLOW_EXPERIMENTS),
+         "bayesian-posenet": Budget(2, 16, fractions=(1.0,), experiments=SLOW_EXPERIMENTS)},
+        fractions=(0.1, 0.2, 0.3, 0.5, 0.7, 1.0), mc_samples=40, train_stride=15, max_test_windows=300,
+        sensor_shifts=SENSOR_SHIFTS)
+
+
 #: the full plan: every compact model gets the same optimiser steps on a split (the random split:
-#: 8 epochs of every 15th training window at batch 32; the novel split: the novel recipe's 4
-#: epochs of every window, the point model's recipe cut from its 12 epochs to those 4), two seeds
-#: each; the PoseNets a labelled smaller budget; sized for <= 110 min on 2 cores with 2 jobs before
-#: retrieval-compact joined (same steps as splstm-compact; its time in the plan is not measured yet).
-FULL = AccuracyPlan(
-    "full", 60.0, PAPER_RANDOM_SPLIT, PAPER_NOVEL_SPLIT,
-    {"splstm-compact": Budget(8, 32, (0, 1), novel_recipe=True),
-     "posenet-compact": Budget(8, 32, (0, 1), novel_recipe=True),
-     "pep-compact": Budget(8, 32, (0, 1), novel_recipe=True, novel_epochs=4),
-     "retrieval-compact": Budget(8, 32, (0, 1), novel_recipe=True),
-     # the suite's splstm-compact recipe trained on the version 2 pixel's sequences, scored on the
-     # suite's sensor: how much a model trained on a less realistic sensor loses on this one
-     "splstm-compact@v2-sensor": Budget(8, 32, (0, 1), novel_recipe=True, experiments=SLOW_EXPERIMENTS,
-                                        model="splstm-compact", train_sensor="v2-sensor"),
-     "posenet": Budget(2, 16, fractions=(0.1, 1.0), experiments=SLOW_EXPERIMENTS),
-     "bayesian-posenet": Budget(2, 16, fractions=(1.0,), experiments=SLOW_EXPERIMENTS)},
-    fractions=(0.1, 0.2, 0.3, 0.5, 0.7, 1.0), mc_samples=40, train_stride=15, max_test_windows=300,
-    sensor_shifts=SENSOR_SHIFTS)
+#: 24 epochs of every 15th training window at batch 32, 384 steps, chosen on the dev suite's
+#: validation parts: 8 epochs left the position under-trained, BENCHMARKS.md "Levers"; the novel
+#: split: the novel recipe's 4 epochs of every window, the point model's recipe cut from its 12
+#: epochs to those 4), two seeds each; the PoseNets a labelled smaller budget.
+FULL = _full_plan("full", 24)
+#: the full plan as it was until 2026-12-24 (8 random-split epochs, 128 steps): the plan the
+#: version 2 suite and the first scoring of the version 3 suite were scored under, whose sections
+#: it rebuilds (``--accuracy-plan full-8``)
+FULL_8 = _full_plan("full-8", 8)
+#: the plans ``--accuracy-plan`` names; their records are committed
+PLANS = {plan.name: plan for plan in (FULL, FULL_8)}
 QUICK = AccuracyPlan(
     "quick", 1.0, ("shapes_rotation",), ("shapes_6dof",),
     {"splstm-compact": Budget(1, 32), "posenet-compact": Budget(1, 32), "retrieval-compact": Budget(1, 32),
@@ -560,7 +572,7 @@ def _results_dir(results: Path | None, out: Path, suite: str, plan: AccuracyPlan
 
     if results is not None:
         return Path(results) / suite
-    committed = suite == "test" and (plan is None or plan.name.split(",")[0] == FULL.name)
+    committed = suite == "test" and (plan is None or plan.name.split(",")[0] in PLANS)
     return RESULTS_DIR / suite if committed else Path(out) / "results" / suite
 
 
@@ -1412,6 +1424,7 @@ def accuracy_section(summary: dict, plan: AccuracyPlan) -> str:
             f"{summary.get('suite_version', '-')}); records: benchmarks/results/"
             f"{summary['suite']} ({len(summary['runs'])} runs, code {', '.join(c[:12] for c in commits) or '-'}; "
             f"{'; '.join(machines) or '-'}). Regenerate with `python -m benchmarks --only accuracy --from-results"
+            f"{'' if plan.name in (FULL.name, QUICK.name) or plan.name not in PLANS else ' --accuracy-plan ' + plan.name}"
             f"{'' if summary.get('suite_version') in (None, current) else ' --suite-version ' + str(summary['suite_version'])}`.",
             "\n".join(timing_lines(summary))]
     return "\n\n".join(head) + "\n\n" + accuracy_tables(summary, plan)

@@ -110,8 +110,9 @@ def test_a_ranged_augmentation_loads_saves_and_loads_back(tmp_path):
     save_config(config, tmp_path / "config.toml")
     assert "noise_events = [5, 60.5]" in (tmp_path / "config.toml").read_text()
     assert load_config(tmp_path / "config.toml") == config
-    # the shipped recipe's fixed strengths stay numbers
-    assert load_config("novel").data.augment["noise_events"] == 20.0
+    # the shipped novel recipe draws its strengths from the ranges chosen on the dev suite
+    shipped = Augmentation.from_dict(load_config("novel").data.augment)
+    assert (shipped.noise_events, shipped.hot_pixels) == ((0.0, 80.0), (0, 6))
 
 
 def test_a_config_round_trips_through_its_dict():
