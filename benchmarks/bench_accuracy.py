@@ -120,6 +120,9 @@ class AccuracyPlan:
     #: config overrides ("optim.epochs=24") applied to every run after the plan's own: a lever tried
     #: on the dev suite (never on the test suite, which scores the recipes as they stand)
     levers: tuple[str, ...] = ()
+    #: the plan's own overrides of a recipe, {recipe name: ("key=value", ...)}, applied to every run
+    #: that trains with that recipe (an earlier plan that keeps a recipe as it was then)
+    recipe_overrides: dict[str, tuple[str, ...]] = field(default_factory=dict)
 
     def fractions_of(self, model: str) -> tuple[float, ...]:
         return self.budgets[model].fractions or self.fractions
@@ -157,6 +160,8 @@ class AccuracyPlan:
                 f"averaged over {self.nn_factor} x {self.nn_factor} blocks"
                 + (f"; every novel run also scored on its test poses simulated with the "
                    f"{' and the '.join(self.sensor_shifts)} sensors (Sensor shift)" if self.sensor_shifts else "")
+                + "".join(f"; configs/{name}.toml with {', '.join(values)}"
+                          for name, values in self.recipe_overrides.items())
                 + (f"; levers: {', '.join(self.levers)}" if self.levers else ""))
 
 
@@ -201,7 +206,7 @@ def _shift_data(out: Path, shift: str) -> Path:
 #: where the full plan runs the PoseNets (VGG16: about 25 times a compact model's time per window):
 #: the novel split, where the paper compares them
 SLOW_EXPERIMENTS = tuple(("novel", s) for s in PAPER_NOVEL_SPLIT)
-def _full_plan(name: str, random_epochs: int) -> AccuracyPlan:
+def _full_plan(name: str, random_epochs: int, recipe_overrides: dict | None = None) -> AccuracyPlan:
     """The full plan with ``random_epochs`` epochs of every compact model on the random split."""
     return AccuracyPlan(
         name, 60.0, PAPER_RANDOM_SPLIT, PAPER_NOVEL_SPLIT,
@@ -217,7 +222,7 @@ def _full_plan(name: str, random_epochs: int) -> AccuracyPlan:
          "posenet": Budget(2, 16, fractions=(0.1, 1.0), experiments=SLOW_EXPERIMENTS),
          "bayesian-posenet": Budget(2, 16, fractions=(1.0,), experiments=SLOW_EXPERIMENTS)},
         fractions=(0.1, 0.2, 0.3, 0.5, 0.7, 1.0), mc_samples=40, train_stride=15, max_test_windows=300,
-        sensor_shifts=SENSOR_SHIFTS)
+        sensor_shifts=SENSOR_SHIFTS, recipe_overrides=recipe_overrides or {})
 
 
 #: the full plan: every compact model gets the same optimiser steps on a split (the random split:
@@ -226,10 +231,11 @@ def _full_plan(name: str, random_epochs: int) -> AccuracyPlan:
 #: split: the novel recipe's 4 epochs of every window, the point model's recipe cut from its 12
 #: epochs to those 4), two seeds each; the PoseNets a labelled smaller budget.
 FULL = _full_plan("full", 24)
-#: the full plan as it was until 2026-12-24 (8 random-split epochs, 128 steps): the plan the
-#: version 2 suite and the first scoring of the version 3 suite were scored under, whose sections
-#: it rebuilds (``--accuracy-plan full-8``)
-FULL_8 = _full_plan("full-8", 8)
+#: the full plan as it was until 2026-12-24 (8 random-split epochs, 128 steps, and the novel
+#: recipe's fixed noise and hot-pixel strengths of then): the plan the version 2 suite and the
+#: first scoring of the version 3 suite were scored under, whose sections it rebuilds
+#: (``--accuracy-plan full-8``)
+FULL_8 = _full_plan("full-8", 8, {"novel": ("data.augment.noise_events=20.0", "data.augment.hot_pixels=2")})
 #: the plans ``--accuracy-plan`` names; their records are committed
 PLANS = {plan.name: plan for plan in (FULL, FULL_8)}
 QUICK = AccuracyPlan(
@@ -307,12 +313,12 @@ def run_config(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split:
     if budget.novel_recipe and split == "novel":
         if budget.novel_epochs is not None:
             common.append(f"optim.epochs={budget.novel_epochs}")
-        return load_config(recipe, common + list(plan.levers))
+        return load_config(recipe, common + list(plan.recipe_overrides.get(recipe, ())) + list(plan.levers))
     overrides = [f"optim.epochs={budget.epochs}", f"optim.batch_size={budget.batch_size}",
                  f"data.train_stride={plan.train_stride}"] + common
     if plan.max_train_images is not None:
         overrides.append(f"data.max_train_images={plan.max_train_images}")
-    return load_config(recipe, overrides + list(plan.levers))
+    return load_config(recipe, overrides + list(plan.recipe_overrides.get(recipe, ())) + list(plan.levers))
 
 
 #: config keys added after records were written, with the value that does what a config without
@@ -542,7 +548,10 @@ def _record_dir(results: Path, task) -> Path:
 def _done(plan: AccuracyPlan, out: Path, task, results: Path | None = None, suite: str = "test") -> dict | None:
     """The committed record of ``task`` whose key is the key the run would have now (its config
     under this plan, the scoring protocol, the data, the code of the modules it imported), else
-    None. The earliest such record when several (a record is never overwritten)."""
+    None. The earliest such record when several (a record is never overwritten). On the test
+    suite also a record of the same recipe version (the config without the seed), protocol and
+    data under other code: the tables quote a recipe version's first scoring, so scoring it again
+    would only look at the test suite once more."""
     from benchmarks.evidence import code_hash, data_fingerprint
 
     results = _results_dir(results, out, suite, plan)
@@ -553,11 +562,14 @@ def _done(plan: AccuracyPlan, out: Path, task, results: Path | None = None, suit
     config = run_config(plan, model, plan.budgets[model], seed, split)
     protocol = _protocol(plan, model, suite)
     data = data_fingerprint(out / "data" / name)
+    version = recipe_hash(config)
     found = []
     for path in sorted(folder.glob("*.json")):
         record = json.loads(path.read_text())
         wanted = set(plan.sensor_shifts) if split == "novel" else set()
-        if (record.get("key") == run_key(config, protocol, data, code_hash(record.get("modules", [])))
+        same_version = suite == "test" and (record.get("recipe_hash"), record.get("protocol"), record.get("data")) == (
+            version, protocol, data)
+        if ((same_version or record.get("key") == run_key(config, protocol, data, code_hash(record.get("modules", []))))
                 and wanted <= set(record.get("sensor_shifts", {}))):
             found.append(record)
     return min(found, key=lambda r: r["scored_at"]) if found else None
