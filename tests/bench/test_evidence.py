@@ -283,3 +283,39 @@ def test_a_lever_is_tried_on_the_dev_suite_only_and_tabled_against_todays_recipe
     text = levers_section(results)
     assert "`data.augment.noise_events=[0.0, 60.0]`" in text and "configs/novel.toml as of" in text
     assert "| floor | mean pose (floor) |" in text and "shapes_6dof" in text
+
+
+def test_a_recorded_recipe_version_is_not_scored_again_on_the_test_suite_under_other_code(tmp_path, monkeypatch):
+    """On the test suite a record of the run's recipe version, protocol and data is reused though
+    its code (so its key) differs: the tables quote a version's first scoring, and scoring it again
+    would look at the test suite once more. The dev suite reruns it; another recipe version or
+    other data is never reused."""
+    import benchmarks.evidence as evidence
+
+    data = {"stamp": {"generator_version": 3}, "groundtruth": "g"}
+    monkeypatch.setattr(evidence, "data_fingerprint", lambda folder: dict(data))
+    plan = acc.reduce_plan(acc.FULL, models=("splstm-compact",), splits=("random",), sequences=("shapes_rotation",),
+                           num_seeds=1)
+    task = ("random", "shapes_rotation", "splstm-compact", 0)
+    config = acc.run_config(plan, "splstm-compact", plan.budgets["splstm-compact"], 0, "random")
+    for suite in ("test", "dev"):
+        record = {"key": "from-other-code", "recipe_hash": acc.recipe_hash(config), "scored_at": "2026-12-24 00:00 UTC",
+                  "protocol": acc._protocol(plan, "splstm-compact", suite), "data": data, "modules": []}
+        folder = tmp_path / "results" / suite / "runs" / "random" / "shapes_rotation" / "splstm-compact" / "seed0"
+        evidence.write_json(folder / "old.json", record)
+    assert acc._done(plan, tmp_path, task, tmp_path / "results", "test")["key"] == "from-other-code"
+    assert acc._done(plan, tmp_path, task, tmp_path / "results", "dev") is None
+    other = acc.reduce_plan(plan, levers=("optim.epochs=9",))
+    assert acc._done(other, tmp_path, task, tmp_path / "results", "test") is None
+    data["groundtruth"] = "h"
+    assert acc._done(plan, tmp_path, task, tmp_path / "results", "test") is None
+
+
+def test_the_plan_of_8_epochs_selects_every_record_of_its_scoring():
+    """full-8 (the plan until the levers of 2026-12-24, its novel recipe's strengths of then) is
+    the recipe versions of the first scoring of suite version 3: all its 84 committed records."""
+    summary = acc.select_records(acc.FULL_8)
+    assert not summary["missing"] and len(summary["runs"]) == 84
+    assert acc.FULL.budgets["splstm-compact"].epochs == 24 and acc.FULL_8.budgets["splstm-compact"].epochs == 8
+    novel = acc.run_config(acc.FULL_8, "splstm-compact", acc.FULL_8.budgets["splstm-compact"], 0, "novel")
+    assert novel.data.augment["noise_events"] == 20.0 and novel.data.augment["hot_pixels"] == 2
