@@ -69,8 +69,12 @@ def run_inspect(args) -> int:
 
         motion = summary.pop("motion", None)
         sensor = summary.pop("sensor", None)
+        per_window = summary.pop("events_per_window", None)
         for key, value in summary.items():
             print(f"{key:>18}: {value}")
+            if key == "num_windows" and per_window is not None:
+                print(f"{'events a window':>18}: median {per_window['median']:.0f} (10th-90th percentile "
+                      f"{per_window['p10']:.0f}-{per_window['p90']:.0f})")
         if motion is not None:
             print("motion (ground truth):")
             for label, text in format_statistics(motion):

@@ -27,6 +27,19 @@ def test_inspect_json_has_the_contract_keys(seq_dir, capsys):
     assert info["max_gap_s"] == pytest.approx(0.005)
 
 
+def test_inspect_gives_the_events_a_window_a_count_window_starts_from(seq_dir, capsys, tiny_sequence):
+    from eventpose.data.windows import sequence_windows
+
+    w = sequence_windows(tiny_sequence)
+    counts = np.asarray(w.stop) - np.asarray(w.start)
+    assert main(["inspect", str(seq_dir), "--json"]) == 0
+    per_window = json.loads(capsys.readouterr().out)["events_per_window"]
+    assert per_window == {"median": float(np.median(counts)), "p10": float(np.percentile(counts, 10)),
+                          "p90": float(np.percentile(counts, 90))}
+    assert main(["inspect", str(seq_dir)]) == 0
+    assert f"events a window: median {np.median(counts):.0f} (10th-90th percentile" in capsys.readouterr().out
+
+
 def test_inspect_reports_motion_statistics(seq_dir, capsys):
     from eventpose.evaluation.motion import STATISTICS, motion_statistics
     from eventpose.io import read_groundtruth

@@ -33,7 +33,8 @@ __all__ = ["draw_event_images", "image_windows", "summarize_sequence", "write_im
 def summarize_sequence(seq: Sequence, *, motion: bool = True, sensor: bool = True,
                        sensor_max_events: int = MAX_SAMPLE_EVENTS) -> dict:
     """num_events, num_poses, t_start and t_end (of the events, s), width, height, num_windows,
-    max_gap_s (largest gap between ground-truth stamps, s), event_rate_m_per_s (mean, millions of
+    events_per_window (between the stamps: {"median", "p10", "p90"}, None without ground truth; the
+    N a count window, ``data.window_events``, would start from), max_gap_s (largest gap between ground-truth stamps, s), event_rate_m_per_s (mean, millions of
     events per second); with ``motion`` and ground truth, "motion": the ground truth's
     :func:`eventpose.evaluation.motion.motion_statistics` (None without ground truth); with
     ``sensor``, "sensor": :func:`eventpose.evaluation.sensor.sensor_figures` of the events, all of
@@ -44,6 +45,8 @@ def summarize_sequence(seq: Sequence, *, motion: bool = True, sensor: bool = Tru
     events = seq.events
     poses = seq.poses
     span = float(events.t[-1] - events.t[0]) if len(events) > 1 else 0.0
+    windows = None if poses is None else sequence_windows(seq)
+    counts = None if windows is None or not len(windows) else np.asarray(windows.stop) - np.asarray(windows.start)
     summary = {
         "name": seq.name,
         "num_events": int(len(events)),
@@ -52,7 +55,10 @@ def summarize_sequence(seq: Sequence, *, motion: bool = True, sensor: bool = Tru
         "t_end": float(events.t[-1]) if len(events) else None,
         "width": int(seq.width),
         "height": int(seq.height),
-        "num_windows": 0 if poses is None else int(len(sequence_windows(seq))),
+        "num_windows": 0 if windows is None else int(len(windows)),
+        "events_per_window": None if counts is None else {
+            "median": float(np.median(counts)), "p10": float(np.percentile(counts, 10)),
+            "p90": float(np.percentile(counts, 90))},
         "max_gap_s": max_gap_s(poses) if poses is not None and len(poses) > 1 else None,
         "event_rate_m_per_s": len(events) / span / 1e6 if span > 0 else None,
     }
