@@ -67,7 +67,8 @@ def collect(root: str | Path | None = None, suite: str = "dev") -> list[dict]:
             continue
         group = groups.setdefault((r["split"], r["model"], r["recipe_hash"]), {
             "split": r["split"], "model": r["model"], "recipe_hash": r["recipe_hash"], "recipe": r["recipe"],
-            "levers": list(r.get("levers", [])), "commit": r["commit"], "first": r["scored_at"], "runs": []})
+            "levers": list(r.get("levers", [])), "commit": r["commit"], "first": r["scored_at"], "epochs": r["epochs"],
+            "runs": []})
         # one record per (sequence, seed): the earliest
         if not any((o["sequence"], o["seed"]) == (r["sequence"], r["seed"]) for o, _ in group["runs"]):
             group["runs"].append((r, floors))
@@ -122,7 +123,8 @@ def _gap(group_seqs: dict, sequences: list[str]) -> tuple[float | None, float | 
 
 
 def _label(group: dict) -> str:
-    text = "; ".join(f"`{lever}`" for lever in group["levers"]) or f"configs/{group['recipe']}.toml as of {group['commit'][:7]}"
+    text = "; ".join(f"`{lever}`" for lever in group["levers"]) or (
+        f"configs/{group['recipe']}.toml as of {group['commit'][:7]}, {group['epochs']} epochs")
     return text + (" **(today's recipe)**" if group["today"] else "")
 
 

@@ -281,7 +281,7 @@ def test_a_lever_is_tried_on_the_dev_suite_only_and_tabled_against_todays_recipe
     # today's recipe: the full plan's config of the model (its own epochs, not this test's one)
     assert not any(g["today"] for g in groups)
     text = levers_section(results)
-    assert "`data.augment.noise_events=[0.0, 60.0]`" in text and "configs/novel.toml as of" in text
+    assert "`data.augment.noise_events=[0.0, 60.0]`" in text and "configs/novel.toml as of" in text and " epochs" in text
     assert "| floor | mean pose (floor) |" in text and "shapes_6dof" in text
 
 
