@@ -346,7 +346,8 @@ def test_accuracy_floors_once_per_split_on_the_models_windows(tmp_path):
               "oracle_to_mean_orientation": floors["mean pose"]["median_orientation_deg"] >= 5.0}
     extrapolates = any(moving[k] and floors[k] > 0.25 for k in moving)
     assert ("this split tests extrapolation rather than relocalization" in tables) == extrapolates
-    # a record of another protocol, or whose key no longer matches (its content changed), is redone
+    # a record of another protocol or recipe version is redone; on the test suite one whose key no
+    # longer matches (other code) but whose recipe version, protocol and data do is not scored again
     task = ("novel", "shapes_6dof", "splstm-compact", 0)
     assert acc._done(plan, tmp_path, task) is not None
     assert acc._done(replace(plan, train_stride=3), tmp_path, task) is None
@@ -354,6 +355,8 @@ def test_accuracy_floors_once_per_split_on_the_models_windows(tmp_path):
     (path,) = (tmp_path / "results" / "test" / "runs" / "novel" / "shapes_6dof" / "splstm-compact" / "seed0").glob("*.json")
     stored = json.loads(path.read_text())
     path.write_text(json.dumps({**stored, "key": "0" * 16}))
+    assert acc._done(plan, tmp_path, task)["key"] == "0" * 16
+    path.write_text(json.dumps({**stored, "key": "0" * 16, "recipe_hash": "0" * 16}))
     assert acc._done(plan, tmp_path, task) is None
 
 

@@ -105,7 +105,8 @@ def test_a_checkpoint_holds_a_ranged_augmentation_and_an_older_fixed_one_loads(t
     loaded = load_checkpoint(tmp_path)  # torch.load(weights_only=True): plain lists load
     assert loaded.config == ranged and loaded.config.data.augment["hot_pixels"] == [0, 4]
     # a checkpoint written before ranges holds numbers: read as they were
-    old = dataclasses.replace(tiny_checkpoint(), config=load_config("novel")).to_dict()
+    fixed = load_config("novel", ["data.augment.noise_events=20.0", "data.augment.hot_pixels=2"])
+    old = dataclasses.replace(tiny_checkpoint(), config=fixed).to_dict()
     assert Checkpoint.from_dict(upgrade_checkpoint(old)).config.data.augment["noise_events"] == 20.0
 
 
