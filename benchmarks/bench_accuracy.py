@@ -235,7 +235,8 @@ FULL = _full_plan("full", 24)
 #: recipe's fixed noise and hot-pixel strengths of then): the plan the version 2 suite and the
 #: first scoring of the version 3 suite were scored under, whose sections it rebuilds
 #: (``--accuracy-plan full-8``)
-FULL_8 = _full_plan("full-8", 8, {"novel": ("data.augment.noise_events=20.0", "data.augment.hot_pixels=2")})
+FULL_8 = _full_plan("full-8", 8, {recipe: ("data.augment.noise_events=20.0", "data.augment.hot_pixels=2")
+                                   for recipe in ("novel", "points-novel")})
 #: the plans ``--accuracy-plan`` names; their records are committed
 PLANS = {plan.name: plan for plan in (FULL, FULL_8)}
 QUICK = AccuracyPlan(
