@@ -245,9 +245,7 @@ def _accuracy(quick: bool, options: dict):
                            splits=options.get("accuracy_splits"), levers=tuple(options.get("accuracy_levers") or ()))
     say = options.get("say", lambda s: None)
     suite = options.get("accuracy_suite", "test")
-    if plan.levers and suite != "dev":
-        raise ValueError("--accuracy-lever is tried on the dev suite (--accuracy-suite dev); the test suite scores the "
-                         "recipes as they stand: put a lever kept into its recipe file")
+    acc.check_levers(plan, suite)
     results = options.get("accuracy_results")
     if not options.get("from_results"):
         out = options.get("accuracy_out")

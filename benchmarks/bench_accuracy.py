@@ -724,6 +724,13 @@ def _floors_record(plan: AccuracyPlan, out: Path, results: Path, split: str, nam
     return record
 
 
+def check_levers(plan: AccuracyPlan, suite: str) -> None:
+    """ValueError for a plan with levers on another suite than the dev suite."""
+    if plan.levers and suite != "dev":
+        raise ValueError(f"levers ({', '.join(plan.levers)}) are tried on the dev suite (--accuracy-suite dev); the "
+                         "test suite scores the recipes as they stand: put a lever kept into its recipe file")
+
+
 def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], None] = lambda s: None,
                  jobs: int = 1, suite: str = "test", results: str | Path | None = None) -> dict:
     """Simulate (or reuse) ``suite``'s sequences in ``out/data`` (suite seed :data:`SUITE_SEEDS`),
@@ -741,9 +748,7 @@ def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], No
 
     if suite not in SUITE_SEEDS:
         raise ValueError(f"suites are {' and '.join(SUITES)}, not {suite!r}")
-    if plan.levers and suite != "dev":
-        raise ValueError(f"levers ({', '.join(plan.levers)}) are tried on the dev suite (--accuracy-suite dev); the "
-                         "test suite scores the recipes as they stand: put a lever kept into its recipe file")
+    check_levers(plan, suite)
     for key, budget in plan.budgets.items():
         if budget.train_sensor is not None and (budget.train_sensor not in plan.sensor_shifts or any(
                 sp != "novel" for sp, n in plan.experiments() if budget.runs(sp, n))):
@@ -1189,23 +1194,21 @@ PAIRS = (("posenet-compact", "splstm-compact", "the LSTM's ablation"),
 def _errors(summary: dict, split: str, sequence: str, method: str) -> np.ndarray | None:
     """(seeds, windows) per-window errors of a model's runs or a floor on one sequence, position
     then orientation stacked on a first axis of 2; None when missing."""
+    from benchmarks.evidence import per_window_errors
+
     if method == LEARNED_FLOOR:  # the retrieval runs' own descriptors, k = 1 (a seed each)
         runs = sorted((r for r in summary["runs"] if r["split"] == split and r["sequence"] == sequence
                        and "learned_floor" in r), key=lambda r: r["seed"])
-        if not runs:
-            return None
-        return np.asarray([[r["learned_floor"]["errors"]["position_m"] for r in runs],
-                           [r["learned_floor"]["errors"]["orientation_deg"] for r in runs]])
+        return per_window_errors([r["learned_floor"] for r in runs]) if runs else None
     if method in FLOORS:
         floors = [f for f in summary["sanity"] if f["split"] == split and f["sequence"] == sequence]
         if not floors or "errors" not in floors[0][method]:
             return None
-        e = floors[0][method]["errors"]
-        return np.asarray([[e["position_m"]], [e["orientation_deg"]]])
+        return per_window_errors([floors[0][method]])
     runs = sorted((r for r in _runs_of(summary, split, method) if r["sequence"] == sequence), key=lambda r: r["seed"])
     if not runs or any("errors" not in r for r in runs):
         return None
-    return np.asarray([[r["errors"]["position_m"] for r in runs], [r["errors"]["orientation_deg"] for r in runs]])
+    return per_window_errors(runs)
 
 
 def comparisons(summary: dict, plan: AccuracyPlan, split: str, sequences) -> list[dict]:

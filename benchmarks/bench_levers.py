@@ -82,30 +82,26 @@ def collect(root: str | Path | None = None, suite: str = "dev") -> list[dict]:
 
 def _per_sequence(group: dict) -> dict[str, dict]:
     """sequence -> the medians over seeds of the run figures and the floors' figures."""
+    from benchmarks.evidence import per_window_errors
+
     out = {}
     for seq in dict.fromkeys(r["sequence"] for r, _ in group["runs"]):
         pairs = [(r, f) for r, f in group["runs"] if r["sequence"] == seq]
         runs = [r for r, _ in pairs]
         floors = pairs[0][1]
-        shifts, errors = {}, {"suite": _errors(runs)}
+        shifts, errors = {}, {"suite": per_window_errors(runs)}
         for shift in sorted({s for r in runs for s in r.get("sensor_shifts", {})}):
             figures = [r["sensor_shifts"][shift] for r in runs if shift in r.get("sensor_shifts", {})]
             shifts[shift] = (float(np.median([f["median_position_m"] for f in figures])),
                              float(np.median([f["median_orientation_deg"] for f in figures])))
             if len(figures) == len(runs):
-                errors[shift] = _errors(figures)
+                errors[shift] = per_window_errors(figures)
         out[seq] = {"position": float(np.median([r["median_position_m"] for r in runs])),
                     "orientation": float(np.median([r["median_orientation_deg"] for r in runs])),
                     "seeds": len(runs), "floors": floors, "shifts": shifts,
                     "late": [r.get("late_gain") for r in runs], "train_s": [r["train_s"] for r in runs],
                     "errors": errors}
     return out
-
-
-def _errors(figures: list[dict]) -> np.ndarray:
-    """(2, seeds, windows): the per-window position and orientation errors of runs (or of their
-    figures on a shifted sensor)."""
-    return np.asarray([[f["errors"]["position_m"] for f in figures], [f["errors"]["orientation_deg"] for f in figures]])
 
 
 def _gap(group_seqs: dict, sequences: list[str]) -> tuple[float | None, float | None]:

@@ -18,14 +18,16 @@ import numpy as np
 
 def _errors(summary: dict, split: str, model: str, sensor: str) -> dict[str, np.ndarray]:
     """sequence -> (2, seeds, windows) errors of ``model``'s runs on ``split`` (a shifted ``sensor``'s)."""
+    from benchmarks.evidence import per_window_errors
+
     out: dict[str, list] = {}
     for r in sorted(summary["runs"], key=lambda r: r["seed"]):
         if r["split"] != split or r["model"] != model:
             continue
         figures = r if sensor == "suite" else r.get("sensor_shifts", {}).get(sensor)
         if figures is not None:
-            out.setdefault(r["sequence"], []).append(figures["errors"])
-    return {s: np.asarray([[e["position_m"] for e in v], [e["orientation_deg"] for e in v]]) for s, v in out.items()}
+            out.setdefault(r["sequence"], []).append(figures)
+    return {s: per_window_errors(v) for s, v in out.items()}
 
 
 def comparison_table(new: str = "full", old: str = "full-8") -> str:

@@ -183,6 +183,12 @@ def scorings_of(entries: list[dict], model: str, split: str, recipe: str, suite_
     return list(dict.fromkeys(seen))
 
 
+def per_window_errors(figures: list[dict]) -> np.ndarray:
+    """(2, seeds, windows): the per-window position and orientation errors of runs' records (or of
+    their figures on a shifted sensor, or of floors), one row a seed, for :func:`paired_difference`."""
+    return np.asarray([[f["errors"]["position_m"] for f in figures], [f["errors"]["orientation_deg"] for f in figures]])
+
+
 def round_list(values, digits: int = 5) -> list[float]:
     """Floats rounded to ``digits`` significant digits, for compact records."""
     return [float(f"{float(v):.{digits}g}") for v in values]
