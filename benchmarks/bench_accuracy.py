@@ -123,6 +123,10 @@ class AccuracyPlan:
     #: the plan's own overrides of a recipe, {recipe name: ("key=value", ...)}, applied to every run
     #: that trains with that recipe (an earlier plan that keeps a recipe as it was then)
     recipe_overrides: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    #: the recipe an image model (not a point model, nor one with a recipe of its own) trains the
+    #: random split with (None: its default, :func:`eventpose.config.default_recipe`): an earlier
+    #: plan keeps the recipe it was scored with ("baseline", the random recipe until 2026-12-24)
+    random_recipe: str | None = None
 
     def fractions_of(self, model: str) -> tuple[float, ...]:
         return self.budgets[model].fractions or self.fractions
@@ -138,7 +142,7 @@ class AccuracyPlan:
                             f"seed{'s' if len(b.seeds) > 1 else ''} {', '.join(map(str, b.seeds))}"
                             + (f", robustness at {', '.join(f'{f:g}' for f in b.fractions)}" if b.fractions else "")
                             + (f", only on {', '.join(f'{n} ({sp})' for sp, n in b.experiments)}" if b.experiments else "")
-                            + (f" (random split; the novel split with configs/{_recipe(b, 'novel', m)}.toml"
+                            + (f" (random split; the novel split with configs/{_recipe(b, 'novel', m, self.random_recipe)}.toml"
                                + (f" for {b.novel_epochs} epochs" if b.novel_epochs else " as it stands") + ")"
                                if b.novel_recipe else "")
                             + (f", scored as the mean of {b.point_draws} draws of each window's points"
@@ -153,8 +157,7 @@ class AccuracyPlan:
                 f"(ground truth at 200 Hz: {int(self.duration_s * 200)} windows, 70 % train of which 10 % "
                 f"validation{thinning}, 30 % test{testing}; split seed {self.split_seed} for every model seed; on the novel split "
                 f"the validation block matched to the test part's solvability, data.validation \"matched\"); {budgets}; "
-                f"random recipe (configs/random.toml) otherwise (AdamW, one-cycle, lr 2e-3, "
-                f"normalised positions; configs/points.toml for a point model: the same with 1024 events a window); {self.threads or 'default'} torch thread(s); bayesian-posenet scored "
+                f"{_random_recipe_text(self.random_recipe)}; {self.threads or 'default'} torch thread(s); bayesian-posenet scored "
                 f"with {self.mc_samples} MC samples{'' if self.mc_samples == 40 else ' (the paper: 40)'}; robustness otherwise at fractions "
                 f"{', '.join(f'{f:g}' for f in self.fractions)}; nearest image: L1 on the paper's image "
                 f"averaged over {self.nn_factor} x {self.nn_factor} blocks"
@@ -206,8 +209,10 @@ def _shift_data(out: Path, shift: str) -> Path:
 #: where the full plan runs the PoseNets (VGG16: about 25 times a compact model's time per window):
 #: the novel split, where the paper compares them
 SLOW_EXPERIMENTS = tuple(("novel", s) for s in PAPER_NOVEL_SPLIT)
-def _full_plan(name: str, random_epochs: int, recipe_overrides: dict | None = None) -> AccuracyPlan:
-    """The full plan with ``random_epochs`` epochs of every compact model on the random split."""
+def _full_plan(name: str, random_epochs: int, recipe_overrides: dict | None = None,
+               random_recipe: str | None = None) -> AccuracyPlan:
+    """The full plan with ``random_epochs`` epochs of every compact model on the random split (an
+    image model with ``random_recipe`` there, None: its default)."""
     return AccuracyPlan(
         name, 60.0, PAPER_RANDOM_SPLIT, PAPER_NOVEL_SPLIT,
         {"splstm-compact": Budget(random_epochs, 32, (0, 1), novel_recipe=True),
@@ -222,23 +227,28 @@ def _full_plan(name: str, random_epochs: int, recipe_overrides: dict | None = No
          "posenet": Budget(2, 16, fractions=(0.1, 1.0), experiments=SLOW_EXPERIMENTS),
          "bayesian-posenet": Budget(2, 16, fractions=(1.0,), experiments=SLOW_EXPERIMENTS)},
         fractions=(0.1, 0.2, 0.3, 0.5, 0.7, 1.0), mc_samples=40, train_stride=15, max_test_windows=300,
-        sensor_shifts=SENSOR_SHIFTS, recipe_overrides=recipe_overrides or {})
+        sensor_shifts=SENSOR_SHIFTS, recipe_overrides=recipe_overrides or {}, random_recipe=random_recipe)
 
 
 #: the full plan: every compact model gets the same optimiser steps on a split (the random split:
 #: 24 epochs of every 15th training window at batch 32, 384 steps, chosen on the dev suite's
-#: validation parts: 8 epochs left the position under-trained, BENCHMARKS.md "Levers"; the novel
+#: validation parts: 8 epochs left the position under-trained, BENCHMARKS.md "Levers"; the image
+#: models there with configs/random.toml, two branches on count windows since 2026-12-24; the novel
 #: split: the novel recipe's 4 epochs of every window, the point model's recipe cut from its 12
 #: epochs to those 4), two seeds each; the PoseNets a labelled smaller budget.
 FULL = _full_plan("full", 24)
+#: the full plan as it was on 2026-12-24 until the random recipe of two branches on count windows:
+#: the image models' random split with configs/baseline.toml (the random recipe until then); the
+#: plan of the second scoring of the version 3 suite, whose section it rebuilds
+#: (``--accuracy-plan full-24``)
+FULL_24 = _full_plan("full-24", 24, random_recipe="baseline")
 #: the full plan as it was until 2026-12-24 (8 random-split epochs, 128 steps, and the novel
 #: recipe's fixed noise and hot-pixel strengths of then): the plan the version 2 suite and the
 #: first scoring of the version 3 suite were scored under, whose sections it rebuilds
 #: (``--accuracy-plan full-8``)
 FULL_8 = _full_plan("full-8", 8, {recipe: ("data.augment.noise_events=20.0", "data.augment.hot_pixels=2")
-                                   for recipe in ("novel", "points-novel")})
-#: the plans ``--accuracy-plan`` names; their records are committed
-PLANS = {plan.name: plan for plan in (FULL, FULL_8)}
+                                   for recipe in ("novel", "points-novel")}, random_recipe="baseline")
+PLANS = {plan.name: plan for plan in (FULL, FULL_24, FULL_8)}
 QUICK = AccuracyPlan(
     "quick", 1.0, ("shapes_rotation",), ("shapes_6dof",),
     {"splstm-compact": Budget(1, 32), "posenet-compact": Budget(1, 32), "retrieval-compact": Budget(1, 32),
@@ -284,16 +294,34 @@ SUITE_SEEDS = {"dev": 0, "test": 7}
 SUITES = tuple(SUITE_SEEDS)
 
 
-def _recipe(budget: Budget, split: str, model: str) -> str:
+def _recipe(budget: Budget, split: str, model: str, random_recipe: str | None = None) -> str:
     """The packaged config a run of ``model`` under ``budget`` trains ``split`` with: on the novel
     split with ``novel_recipe`` the model's novel recipe ("novel", "points-novel"), otherwise the
-    random-split CPU recipe ("random", or "points" for a point model) under the plan's budget."""
+    model's random-split recipe ("random", "points" for a point model, "baseline" for a PoseNet)
+    under the plan's budget, ``random_recipe`` (the plan's) in place of "random"."""
     from eventpose.config import default_recipe
 
     model = budget.model or model
     if budget.novel_recipe and split == "novel":
         return default_recipe(model, "novel")
-    return default_recipe(model, "random")
+    recipe = default_recipe(model, "random")
+    return random_recipe if random_recipe and recipe == "random" else recipe
+
+
+def _random_recipe_text(random_recipe: str | None) -> str:
+    if random_recipe == "baseline":
+        return ("random recipe otherwise (configs/baseline.toml: one network at 180 x 240, AdamW, one-cycle, "
+                "lr 2e-3, normalised positions; configs/points.toml for a point model: the same with 1024 events "
+                "a window)")
+    from eventpose.config import load_config
+
+    data = load_config("random").data
+    window = (f"windows of the last {data.window_events} events" if data.window == "count"
+              else "windows between the stamps")
+    return (f"random recipe otherwise (configs/random.toml for an image model: two networks at 90 x 120 on "
+            f"{window}, the learned loss weighting, augmentations, AdamW, one-cycle; configs/points.toml for a "
+            "point model: one network, the paper's loss on normalised positions, 1024 events a window; "
+            "configs/baseline.toml for a PoseNet)")
 
 
 def run_config(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split: str):
@@ -305,7 +333,7 @@ def run_config(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split:
     from eventpose.config import load_config
 
     model = budget.model or model
-    recipe = _recipe(budget, split, model)
+    recipe = _recipe(budget, split, model, plan.random_recipe)
     common = [f"seed={seed}", f"split_seed={plan.split_seed}", f'split="{split}"', f'model.name="{model}"']
     if split == "novel":
         common.append('data.validation="matched"')
@@ -457,7 +485,7 @@ def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, 
     data = data_fingerprint(seq.path)
     return {
         "key": run_key(config, protocol, data, code), "recipe_hash": recipe_hash(config),
-        "model": model, "seed": seed, "split": split, "sequence": seq.name, "recipe": _recipe(budget, split, model),
+        "model": model, "seed": seed, "split": split, "sequence": seq.name, "recipe": _recipe(budget, split, model, plan.random_recipe),
         "suite": suite, "config": config.to_dict(), "protocol": protocol, "data": data, "code_hash": code,
         "modules": modules, "commit": git_commit(), "machine": machine_info(), "scored_at": utc_now(),
         "epochs": config.optim.epochs, "batch_size": config.optim.batch_size, "point_draws": budget.point_draws,
@@ -646,7 +674,7 @@ def _run_tasks(plan: AccuracyPlan, out: Path, tasks: list, jobs: int, say: Calla
     if jobs <= 1 or len(tasks) <= 1:
         for task in tasks:
             split, name, model, seed = task
-            say(f"[{split}] {name} {model} seed {seed}: training ({_recipe(plan.budgets[model], split, model)} recipe)")
+            say(f"[{split}] {name} {model} seed {seed}: training ({_recipe(plan.budgets[model], split, model, plan.random_recipe)} recipe)")
             report(task, _run_task(plan, out, task, results, suite))
         return finished
     import multiprocessing

@@ -89,7 +89,7 @@ class OptimConfig:
     momentum: float = setting(0.9, at_least=0, below=1)   # sgd only
     weight_decay: float = setting(1e-4, at_least=0)
     schedule: str = setting("onecycle", choices=SCHEDULES)
-    epochs: int = setting(25, at_least=1)                 # the random-split recipe's (configs/random.toml)
+    epochs: int = setting(25, at_least=1)                 # the baseline recipe's (configs/baseline.toml)
     batch_size: int = setting(32, at_least=1)
     grad_clip: float | None = setting(5.0, at_least=0)    # 0 or None: no clipping
 
@@ -396,6 +396,9 @@ def save_config(config: TrainConfig, path: str | os.PathLike) -> Path:
 # ------------------------------------------------------------------------------------- recipes
 #: a model that trains with the paper's recipe by default (configs/paper.toml)
 PAPER_MODELS = ("splstm-vgg16",)
+#: the paper's baselines, which train with configs/baseline.toml by default on both splits (one
+#: network at the size they read, the paper's loss; the compact recipes' options are not theirs)
+BASELINE_MODELS = ("posenet", "bayesian-posenet")
 
 
 @dataclass(frozen=True)
@@ -442,11 +445,14 @@ def resolve_config(config: str | os.PathLike) -> Path:
 def default_recipe(model: str | None = None, split: str | None = None) -> str:
     """The shipped recipe ``model`` (default ``splstm-compact``) trains ``split`` (default
     ``random``) with when no config is given, under ``train``, ``reproduce`` and ``demo`` alike:
-    the paper's for the faithful model (``paper``), else the CPU recipe of the split, the image
-    models' (``random``, ``novel``) or the point models' (``points``, ``points-novel``).
+    the paper's for the faithful model (``paper``), the PoseNets' for the baselines (``baseline``),
+    else the CPU recipe of the split, the image models' (``random``, ``novel``) or the point
+    models' (``points``, ``points-novel``).
 
     >>> default_recipe(), default_recipe("splstm-compact", "novel"), default_recipe("splstm-vgg16", "novel")
     ('random', 'novel', 'paper')
+    >>> default_recipe("posenet", "novel"), default_recipe("bayesian-posenet")
+    ('baseline', 'baseline')
     >>> default_recipe("pep-tiny", "random"), default_recipe("pep-compact", "novel")
     ('points', 'points-novel')
     """
@@ -458,6 +464,8 @@ def default_recipe(model: str | None = None, split: str | None = None) -> str:
         raise InputError(f"split must be one of {', '.join(SPLIT_KINDS)}", value=split)
     if model in PAPER_MODELS:
         return "paper"
+    if model in BASELINE_MODELS:
+        return "baseline"
     points = model in POINT_MODELS
     if split == "novel":
         return "points-novel" if points else "novel"

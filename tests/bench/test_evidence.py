@@ -29,7 +29,9 @@ from benchmarks.evidence import (
 #:       --accuracy-duration 0.5 --accuracy-out /tmp/q --out /tmp/q/B.md
 #:   then copy /tmp/q/results to FIXTURE/results and run this file with EVENTPOSE_REGENERATE=1
 FIXTURE = Path(__file__).parent / "fixtures" / "accuracy"
-FIXTURE_PLAN = acc.reduce_plan(acc.QUICK, models=("splstm-compact", "posenet-compact"), duration_s=0.5)
+#: (the image models' random split on configs/baseline.toml, the random recipe when it was scored)
+FIXTURE_PLAN = replace(acc.reduce_plan(acc.QUICK, models=("splstm-compact", "posenet-compact"), duration_s=0.5),
+                       random_recipe="baseline")
 #: the simulator version the fixture's suite was simulated with (its records' stamps)
 FIXTURE_VERSION = 2
 
@@ -319,3 +321,18 @@ def test_the_plan_of_8_epochs_selects_every_record_of_its_scoring():
     assert acc.FULL.budgets["splstm-compact"].epochs == 24 and acc.FULL_8.budgets["splstm-compact"].epochs == 8
     novel = acc.run_config(acc.FULL_8, "splstm-compact", acc.FULL_8.budgets["splstm-compact"], 0, "novel")
     assert novel.data.augment["noise_events"] == 20.0 and novel.data.augment["hot_pixels"] == 2
+
+
+def test_the_plan_of_the_baseline_random_recipe_selects_every_record_of_its_scoring():
+    """full-24 (24 random-split epochs on configs/baseline.toml, the random recipe until the count
+    windows) is the second scoring of suite version 3: all 84 records, none missing; today's plan
+    trains the image models' random split on count windows with two branches, the PoseNets as then."""
+    summary = acc.select_records(acc.FULL_24)
+    assert not summary["missing"] and len(summary["runs"]) == 84
+    budget = acc.FULL.budgets["splstm-compact"]
+    today, then = (acc.run_config(plan, "splstm-compact", budget, 0, "random") for plan in (acc.FULL, acc.FULL_24))
+    assert (today.data.window, today.model.options.get("branches")) == ("count", 2)
+    assert (then.data.window, then.model.options) == ("time", {})
+    posenet = [acc.recipe_hash(acc.run_config(plan, "posenet", plan.budgets["posenet"], 0, "novel"))
+               for plan in (acc.FULL, acc.FULL_24, acc.FULL_8)]
+    assert len(set(posenet)) == 1

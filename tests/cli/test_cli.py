@@ -178,7 +178,7 @@ def test_configs_lists_the_recipes_and_prints_one(tmp_path, monkeypatch, capsys)
         assert f"{recipe.name}  " in out and recipe.summary in out and str(recipe.path) in out
     assert main(["configs", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)
-    assert {r["name"] for r in rows} == {"random", "novel", "points", "points-novel", "paper"}
+    assert {r["name"] for r in rows} == {"random", "novel", "points", "points-novel", "paper", "baseline"}
     assert main(["configs", "novel"]) == 0
     assert 'split = "novel"' in capsys.readouterr().out
     assert main(["configs", "nvel"]) == 2
@@ -214,6 +214,7 @@ def test_train_takes_a_recipe_by_name_from_any_folder(seq_dir, tmp_path, monkeyp
 @pytest.mark.parametrize("model, split, recipe", [
     ("splstm-vgg16", None, "paper"), ("splstm-vgg16", "novel", "paper"), (None, None, "random"),
     (None, "novel", "novel"), ("pep-tiny", "random", "points"), ("pep-compact", "novel", "points-novel"),
+    ("posenet", "novel", "baseline"),
 ])
 def test_train_without_a_config_takes_the_recipe_reproduce_takes(seq_dir, tmp_path, trained, capsys, model, split,
                                                                   recipe):

@@ -129,7 +129,7 @@ def test_the_choices_are_the_trainings_own():
 
 def test_the_recipes_are_listed_with_a_one_line_rationale():
     recipes = {r.name: r for r in list_recipes()}
-    assert set(recipes) == {"random", "novel", "points", "points-novel", "paper"}
+    assert set(recipes) == {"random", "novel", "points", "points-novel", "paper", "baseline"}
     for recipe in recipes.values():
         assert recipe.path.is_file() and recipe.path.name == f"{recipe.name}.toml"
         assert recipe.summary and "\n" not in recipe.summary and not recipe.summary.startswith("#")
@@ -152,23 +152,34 @@ def test_a_recipe_loads_by_name_from_any_folder(tmp_path, monkeypatch):
 
 def test_an_unknown_recipe_lists_the_known_ones(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    expect_input_error(lambda: load_config("nvel"), "no recipe 'nvel'", "novel, paper, points-novel, points, random")
+    expect_input_error(lambda: load_config("nvel"), "no recipe 'nvel'", "baseline, novel, paper, points-novel, points, random")
     expect_input_error(lambda: resolve_config("configs/novel.toml"), "configs/novel.toml: no such config file",
                        "given by name")
 
 
 def test_one_function_chooses_the_default_recipe():
-    assert [default_recipe(m, "random") for m in ("splstm-compact", "posenet-compact", "pep-tiny", "splstm-vgg16")] \
-        == ["random", "random", "points", "paper"]
+    assert [default_recipe(m, "random") for m in ("splstm-compact", "posenet-compact", "pep-tiny", "splstm-vgg16",
+                                                  "posenet")] == ["random", "random", "points", "paper", "baseline"]
     assert [default_recipe(m, "novel") for m in ("splstm-compact", "pep-compact", "splstm-vgg16")] == \
         ["novel", "points-novel", "paper"]
     assert default_recipe() == "random" and default_recipe(split="novel") == "novel"
     expect_input_error(lambda: default_recipe("splstm-compact", "novle"), "split must be one of")
 
 
-def test_the_built_in_defaults_are_the_random_recipe():
-    """What `train` and `reproduce` train an image model with on the random split, one config."""
-    assert load_config(None) == load_config("random")
+def test_the_built_in_defaults_are_the_baseline_recipe():
+    """What a config file changes is what differs from the PoseNets' recipe, one config."""
+    assert load_config(None) == load_config("baseline")
+
+
+def test_every_image_model_trains_with_its_default_recipe_as_shipped():
+    """Each default recipe builds its model: the PoseNets take neither branches nor count windows'
+    compact options (train --model posenet --split novel used to fail on model.options.branches)."""
+    from eventpose.training.train import check_model
+
+    for model in ("splstm-compact", "posenet-compact", "retrieval-compact", "posenet", "bayesian-posenet",
+                  "pep-compact", "splstm-vgg16"):
+        for split in SPLIT_KINDS:
+            check_model(load_config(default_recipe(model, split), [f'model.name="{model}"', f'split="{split}"']))
 
 
 def test_reproduce_takes_the_default_recipe_of_each_split(tmp_path, monkeypatch):
