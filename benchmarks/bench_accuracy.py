@@ -444,12 +444,14 @@ def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, 
         round_list,
         utc_now,
     )
+    from eventpose.config import window_options
+    from eventpose.data.windows import sequence_windows
     from eventpose.evaluation.evaluate import evaluate_checkpoint
     from eventpose.evaluation.metrics import summarize_errors
     from eventpose.runs.checkpoint import load_checkpoint
     from eventpose.runs.folder import find_checkpoint
     from eventpose.training.batches import num_batches
-    from eventpose.training.train import train
+    from eventpose.training.train import shared_with_training, train
 
     config = run_config(plan, model, budget, seed, split)
     t0 = time.perf_counter()
@@ -460,6 +462,7 @@ def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, 
     val_scores = _val_scores(run)
     ckpt = load_checkpoint(find_checkpoint(run)[1])
     recorded = ckpt.sequences[0].split
+    shared = shared_with_training(config, seq, sequence_windows(seq, **window_options(config.data)), recorded)
     scored = replace(ckpt, sequences=[replace(ckpt.sequences[0], split=_scored_part(recorded, suite))])
     t0 = time.perf_counter()
     # the floors are computed once per (split, sequence) by run_accuracy, not per seed
@@ -495,6 +498,8 @@ def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, 
         "val_scores": round_list(val_scores), "late_gain": late_gain(val_scores),
         "num_train": int(len(recorded.train)), "train": ranges(recorded.train),
         "test": _scored_test(plan, _scored_part(recorded, suite).test),
+        # the median share of the scored windows' events that lie in training windows (0: the paper's)
+        "shared_events": round(shared["val" if suite == "dev" else "test"], 4),
         "errors": {"position_m": round_list(evaluated.position_error_m),
                    "orientation_deg": round_list(evaluated.orientation_error_deg)},
         **{k: evaluation.results.sequences[0][k] for k in SUMMARY_KEYS},
@@ -759,6 +764,35 @@ def check_levers(plan: AccuracyPlan, suite: str) -> None:
                          "test suite scores the recipes as they stand: put a lever kept into its recipe file")
 
 
+def shared_events_of(plan: AccuracyPlan, model: str, budget: Budget, split: str, seq) -> dict[str, float]:
+    """{"val", "test"}: the median share of the events of a run's validation and test windows that
+    lie in its training windows (:func:`eventpose.training.train.shared_with_training`), from its
+    config and the sequence alone: nothing trains."""
+    from eventpose.config import window_options
+    from eventpose.data.windows import sequence_windows, window_labels
+    from eventpose.training.train import run_split, shared_with_training
+
+    config = run_config(plan, model, budget, budget.seeds[0], split)
+    windows = sequence_windows(seq, **window_options(config.data))
+    recorded = run_split(config, len(windows), 0, window_labels(windows, seq.poses).as_array())
+    return shared_with_training(config, seq, windows, recorded)
+
+
+def refuse_shared_events(plan: AccuracyPlan, model: str, budget: Budget, split: str, seq) -> None:
+    """RuntimeError, before anything trains, where a run's test windows share more than
+    :data:`~eventpose.training.train.SHARED_EVENTS_LIMIT` of their events (median) with its
+    training windows: the sealed suite would score recall of training inputs, not relocalization."""
+    from eventpose.training.train import SHARED_EVENTS_LIMIT
+
+    shared = shared_events_of(plan, model, budget, split, seq)["test"]
+    if shared > SHARED_EVENTS_LIMIT:
+        window = run_config(plan, model, budget, budget.seeds[0], split).data
+        raise RuntimeError(f"{seq.path or seq.name}: {model}'s test windows on the {split} split share a median "
+                           f"{100 * shared:.0f} % of their events with its training windows ({window.window} windows"
+                           f"{f' of {window.window_events} events' if window.window == 'count' else ''}): the sealed "
+                           "suite would score recall of training inputs, not relocalization; refused")
+
+
 def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], None] = lambda s: None,
                  jobs: int = 1, suite: str = "test", results: str | Path | None = None) -> dict:
     """Simulate (or reuse) ``suite``'s sequences in ``out/data`` (suite seed :data:`SUITE_SEEDS`),
@@ -833,6 +867,8 @@ def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], No
                         say(f"[{split}] {name} {model} seed {seed}: recorded already")
                         found[task] = record
                     else:
+                        if suite == "test" and seed == budget.seeds[0]:
+                            refuse_shared_events(plan, model, budget, split, seq)
                         pending.append(task)
         new = _run_tasks(plan, out, pending, jobs, say, results_dir, suite)
     finally:

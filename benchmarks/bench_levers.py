@@ -100,6 +100,7 @@ def _per_sequence(group: dict) -> dict[str, dict]:
                     "orientation": float(np.median([r["median_orientation_deg"] for r in runs])),
                     "seeds": len(runs), "floors": floors, "shifts": shifts,
                     "late": [r.get("late_gain") for r in runs], "train_s": [r["train_s"] for r in runs],
+                    "shared": [r["shared_events"] for r in runs if "shared_events" in r],
                     "errors": errors}
     return out
 
@@ -162,6 +163,7 @@ def levers_section(root: str | Path | None = None, suite: str = "dev") -> str:
     from benchmarks.bench_accuracy import PLATEAU_GAIN, format_pair
     from benchmarks.evidence import BOOTSTRAP_REPLICATES, paired_difference, verdict
     from eventpose.evaluation.floors import FLOOR_LABELS, ORACLE_FLOOR
+    from eventpose.training.train import SHARED_EVENTS_LIMIT
 
     groups = collect(root, suite)
     where = f"the committed records of benchmarks/results/{suite}" if root is None else f"the records of {Path(root) / suite}"
@@ -170,7 +172,9 @@ def levers_section(root: str | Path | None = None, suite: str = "dev") -> str:
              "levers`; a lever is tried with `python -m benchmarks --only accuracy --accuracy-suite dev --accuracy-lever "
              "KEY=VALUE ... --accuracy-results benchmarks/results`. Figures: median validation errors per sequence "
              "(position m, orientation deg; the median over seeds); the share of the mean-pose-to-oracle gap "
-             "closed on the average over the sequences (each run against the floors of its own training windows); on "
+             "closed on the average over the sequences (each run against the floors of its own training windows); the "
+             "median share of a validation window's events that lie in a training window, in the run where it is "
+             "largest (events shared); on "
              "the novel split the average median errors on the same validation poses simulated with the other sensors; "
              f"runs that had plateaued (best validation score improved by less than {PLATEAU_GAIN:.0%} in the last "
              "quarter of the epochs); and against today's recipe of the same model, on the sequences both ran, the "
@@ -184,10 +188,11 @@ def levers_section(root: str | Path | None = None, suite: str = "dev") -> str:
             continue
         seqs = list(dict.fromkeys(r["sequence"] for g in mine for r, _ in g["runs"]))
         shifts = sorted({s for g in mine for r, _ in g["runs"] for s in r.get("sensor_shifts", {})})
-        header = (["model", "lever (recipe version)"] + seqs + ["gap closed (pos / ori)"]
+        header = (["model", "lever (recipe version)"] + seqs + ["gap closed (pos / ori)", "events shared"]
                   + [f"on the {s} sensor" for s in shifts] + ["plateaued", "train s"])
         lines = [f"**{split} split**", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         per_group = {id(g): _per_sequence(g) for g in mine}
+        flagged = False
         for g in mine:
             s = per_group[id(g)]
             cells = [g["model"], f"{_label(g)} ({g['recipe_hash'][:8]})"]
@@ -196,6 +201,10 @@ def levers_section(root: str | Path | None = None, suite: str = "dev") -> str:
             have = [q for q in seqs if q in s]
             gp, go = _gap(s, have) if len(have) == len(seqs) else (None, None)
             cells.append(f"{_share(gp)} / {_share(go)}" if len(have) == len(seqs) else f"({len(have)} of {len(seqs)} sequences)")
+            shared = [v for q in have for v in s[q]["shared"]]
+            leaky = bool(shared) and max(shared) > SHARED_EVENTS_LIMIT
+            flagged = flagged or leaky
+            cells.append((f"{100 * max(shared):.0f} %" + (" (†)" if leaky else "")) if shared else "-")
             for shift in shifts:
                 vals = [s[q]["shifts"][shift] for q in have if shift in s[q]["shifts"]]
                 cells.append(format_pair(float(np.mean([v[0] for v in vals])), float(np.mean([v[1] for v in vals])))
@@ -215,6 +224,13 @@ def levers_section(root: str | Path | None = None, suite: str = "dev") -> str:
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
         lines.append(f"The floors' rows are those of {_label(ref)}'s training windows; every row's gap share uses its own.")
+        if flagged:
+            lines.append("")
+            lines.append(f"(†) in at least one run its validation windows share more than {SHARED_EVENTS_LIMIT:.0%} of "
+                         "their events (the median over the windows) with the windows it trained on: its figures partly measure "
+                         "the recall of training inputs, not relocalization, and the sealed test suite refuses it "
+                         "(`refuse_shared_events`). Long count windows do this on the random split, whose validation "
+                         "and test windows lie between training windows in time.")
         compared = _comparison_lines(mine, per_group, seqs, ["suite", *shifts], paired_difference, verdict)
         parts.append("\n".join(lines + ([""] + compared if compared else [])))
     return "\n\n".join(parts)

@@ -274,6 +274,7 @@ def test_a_lever_is_tried_on_the_dev_suite_only_and_tabled_against_todays_recipe
     tried = acc.run_accuracy(lever, tmp_path, suite="dev", results=results)
     (p,), (t,) = plain["runs"], tried["runs"]
     assert t["levers"] == list(lever.levers) and "levers" not in p
+    assert p["shared_events"] == t["shared_events"] == 0.0  # the novel split's validation block keeps apart
     assert t["config"]["data"]["augment"]["noise_events"] == [0.0, 60.0]
     assert t["recipe_hash"] != p["recipe_hash"] and t["key"] != p["key"] and t["test"] == p["test"]
     again = acc.run_accuracy(lever, tmp_path, suite="dev", results=results)
@@ -285,6 +286,15 @@ def test_a_lever_is_tried_on_the_dev_suite_only_and_tabled_against_todays_recipe
     text = levers_section(results)
     assert "`data.augment.noise_events=[0.0, 60.0]`" in text and "configs/novel.toml as of" in text and " epochs" in text
     assert "| floor | mean pose (floor) |" in text and "shapes_6dof" in text
+    assert "events shared" in text and "| 0 % |" in text and "(†)" not in text
+    from benchmarks.evidence import write_json
+
+    for path in (results / "dev" / "runs").rglob("*.json"):  # as a long count window on the random split would
+        record = json.loads(path.read_text())
+        if record.get("levers"):
+            write_json(path, {**record, "shared_events": 0.5})
+    flagged = levers_section(results)
+    assert "| 50 % (†) |" in flagged and "the sealed test suite refuses it" in flagged
 
 
 def test_a_recorded_recipe_version_is_not_scored_again_on_the_test_suite_under_other_code(tmp_path, monkeypatch):

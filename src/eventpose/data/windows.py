@@ -289,3 +289,38 @@ def max_gap_s(t: np.ndarray | PoseArray) -> float:
 def _empty_windows() -> Windows:
     z = np.zeros(0, dtype=np.int64)
     return Windows(z, z.copy(), np.zeros(0), np.zeros(0), z.copy())
+
+
+def shared_events(event_t: np.ndarray, windows: Windows, reference: np.ndarray, queries: np.ndarray, *,
+                  reach: float = 0.0) -> np.ndarray:
+    """(len(queries),) float: the share of each query window's events that also lie in some
+    ``reference`` window (indices into ``windows``), each reference window reaching back
+    ``reach`` times its span further (an augmentation's ``duration_jitter``: the longest window
+    training may read). A test window that shares events with training windows is partly an
+    input the model trained on: 0 for the paper's between-stamp windows on any split, often
+    most of the window for long count windows on the random split, whose test windows lie
+    between training windows in time. An empty query window shares nothing (0).
+
+    >>> w = Windows(np.array([0, 4, 8]), np.array([4, 8, 12]), np.array([0.0, 0.4, 0.8]),
+    ...             np.array([0.4, 0.8, 1.2]), np.array([0, 1, 2]))
+    >>> t = np.arange(12) / 10 + 0.05
+    >>> shared_events(t, w, np.array([1]), np.array([0, 2])).tolist()
+    [0.0, 0.0]
+    >>> shared_events(t, w, np.array([1]), np.array([0, 2]), reach=0.5).tolist()
+    [0.5, 0.0]
+    """
+    event_t = np.asarray(event_t)
+    reference, queries = np.asarray(reference, dtype=np.int64), np.asarray(queries, dtype=np.int64)
+    if not len(queries):
+        return np.zeros(0)
+    start = windows.start[reference]
+    if reach > 0 and len(reference):
+        back = windows.t_start[reference] - reach * (windows.t_end[reference] - windows.t_start[reference])
+        start = np.minimum(start, np.searchsorted(event_t, back, side="right"))
+    covered = np.zeros(len(event_t) + 1, dtype=np.int32)
+    np.add.at(covered, start, 1)
+    np.add.at(covered, windows.stop[reference], -1)
+    inside = np.concatenate([[0], np.cumsum(np.cumsum(covered, dtype=np.int32)[:-1] > 0, dtype=np.int64)])
+    q_start, q_stop = windows.start[queries], windows.stop[queries]
+    counts = q_stop - q_start
+    return np.where(counts > 0, (inside[q_stop] - inside[q_start]) / np.maximum(counts, 1), 0.0)
