@@ -150,7 +150,7 @@ def test_an_error_only_rank_0_sees_stops_every_process_with_one_line(tiny_sequen
     before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
     # rank 0 alone looks at the folder (under its lock): the run there is refused on every rank
     done = _torchrun("-m", "eventpose", "train", "--data", str(data), "--out", str(run), "--no-progress", "--no-cache",
-                     *TINY, cwd=tmp_path)
+                     "--config", "baseline", *TINY, cwd=tmp_path)
     assert done.returncode != 0
     lines = [line for line in done.stderr.splitlines() if line.startswith("eventpose: error:")]
     assert len(lines) == 1 and "holds a run already" in lines[0], done.stderr[-3000:]
@@ -236,7 +236,7 @@ def test_two_processes_and_their_workers_read_one_set_of_shards(tiny_sequence, t
     train(load_config(None, EXACT), [read_sequence(data, use_cache=False)], tmp_path / "one", progress=False)
     shards = tmp_path / "shards"
     done = _torchrun("-m", "eventpose", "train", "--data", str(data), "--out", str(tmp_path / "two"), "--no-progress",
-                     "--no-cache", *EXACT, "data.shards=true", f'data.shards_dir="{shards}"', "num_workers=1",
+                     "--no-cache", "--config", "baseline", *EXACT, "data.shards=true", f'data.shards_dir="{shards}"', "num_workers=1",
                      cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-3000:]
     assert len(list(Path(shards).glob("*.npy"))) == 1  # prepared once, by rank 0, read by both ranks' workers
