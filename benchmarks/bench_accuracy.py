@@ -127,6 +127,9 @@ class AccuracyPlan:
     #: random split with (None: its default, :func:`eventpose.config.default_recipe`): an earlier
     #: plan keeps the recipe it was scored with ("baseline", the random recipe until 2026-12-24)
     random_recipe: str | None = None
+    #: overrides of the image models' random-split runs alone (those :attr:`random_recipe`
+    #: applies to), after :attr:`recipe_overrides`: a recipe version scored once and kept as a plan
+    random_overrides: tuple[str, ...] = ()
 
     def fractions_of(self, model: str) -> tuple[float, ...]:
         return self.budgets[model].fractions or self.fractions
@@ -165,6 +168,8 @@ class AccuracyPlan:
                    f"{' and the '.join(self.sensor_shifts)} sensors (Sensor shift)" if self.sensor_shifts else "")
                 + "".join(f"; configs/{name}.toml with {', '.join(values)}"
                           for name, values in self.recipe_overrides.items())
+                + (f"; the image models' random split with {', '.join(self.random_overrides)}"
+                   if self.random_overrides else "")
                 + (f"; levers: {', '.join(self.levers)}" if self.levers else ""))
 
 
@@ -210,7 +215,7 @@ def _shift_data(out: Path, shift: str) -> Path:
 #: the novel split, where the paper compares them
 SLOW_EXPERIMENTS = tuple(("novel", s) for s in PAPER_NOVEL_SPLIT)
 def _full_plan(name: str, random_epochs: int, recipe_overrides: dict | None = None,
-               random_recipe: str | None = None) -> AccuracyPlan:
+               random_recipe: str | None = None, random_overrides: tuple[str, ...] = ()) -> AccuracyPlan:
     """The full plan with ``random_epochs`` epochs of every compact model on the random split (an
     image model with ``random_recipe`` there, None: its default)."""
     return AccuracyPlan(
@@ -227,28 +232,36 @@ def _full_plan(name: str, random_epochs: int, recipe_overrides: dict | None = No
          "posenet": Budget(2, 16, fractions=(0.1, 1.0), experiments=SLOW_EXPERIMENTS),
          "bayesian-posenet": Budget(2, 16, fractions=(1.0,), experiments=SLOW_EXPERIMENTS)},
         fractions=(0.1, 0.2, 0.3, 0.5, 0.7, 1.0), mc_samples=40, train_stride=15, max_test_windows=300,
-        sensor_shifts=SENSOR_SHIFTS, recipe_overrides=recipe_overrides or {}, random_recipe=random_recipe)
+        sensor_shifts=SENSOR_SHIFTS, recipe_overrides=recipe_overrides or {}, random_recipe=random_recipe,
+        random_overrides=random_overrides)
 
 
 #: the full plan: every compact model gets the same optimiser steps on a split (the random split:
 #: 24 epochs of every 15th training window at batch 32, 384 steps, chosen on the dev suite's
 #: validation parts: 8 epochs left the position under-trained, BENCHMARKS.md "Levers"; the image
-#: models there with configs/random.toml, two branches on count windows since 2026-12-24; the novel
+#: models there with configs/random.toml, windows between the stamps; the novel
 #: split: the novel recipe's 4 epochs of every window, the point model's recipe cut from its 12
 #: epochs to those 4), two seeds each; the PoseNets a labelled smaller budget.
 FULL = _full_plan("full", 24)
-#: the full plan as it was on 2026-12-24 until the random recipe of two branches on count windows:
-#: the image models' random split with configs/baseline.toml (the random recipe until then); the
-#: plan of the second scoring of the version 3 suite, whose section it rebuilds
-#: (``--accuracy-plan full-24``)
-FULL_24 = _full_plan("full-24", 24, random_recipe="baseline")
+#: the random recipe of two networks at 90 x 120 on count windows of the last 4000 events (the
+#: learned loss weighting, the novel recipe's augmentations), chosen on the dev suite on
+#: 2026-12-24 and scored once (36 runs); not kept: with the plan's thinned training part a test
+#: window still shares up to a quarter of its events with training windows on average, and with
+#: every training window most of them (BENCHMARKS.md, "Levers")
+COUNT_4000 = ("model.options.branches=2", "model.options.input_size=[90, 120]", 'loss.name="learned"',
+              "data.augment.fraction_min=0.3", "data.augment.drop_max=0.5", "data.augment.duration_jitter=0.3",
+              "data.augment.noise_events=[0.0, 80.0]", "data.augment.hot_pixels=[0, 6]", 'data.window="count"',
+              "data.window_events=4000")
+#: today's plan with the image models' random split on that recipe (``--accuracy-plan full-count``),
+#: whose section it rebuilds
+FULL_COUNT = _full_plan("full-count", 24, random_recipe="baseline", random_overrides=COUNT_4000)
 #: the full plan as it was until 2026-12-24 (8 random-split epochs, 128 steps, and the novel
 #: recipe's fixed noise and hot-pixel strengths of then): the plan the version 2 suite and the
 #: first scoring of the version 3 suite were scored under, whose sections it rebuilds
 #: (``--accuracy-plan full-8``)
 FULL_8 = _full_plan("full-8", 8, {recipe: ("data.augment.noise_events=20.0", "data.augment.hot_pixels=2")
                                    for recipe in ("novel", "points-novel")}, random_recipe="baseline")
-PLANS = {plan.name: plan for plan in (FULL, FULL_24, FULL_8)}
+PLANS = {plan.name: plan for plan in (FULL, FULL_COUNT, FULL_8)}
 QUICK = AccuracyPlan(
     "quick", 1.0, ("shapes_rotation",), ("shapes_6dof",),
     {"splstm-compact": Budget(1, 32), "posenet-compact": Budget(1, 32), "retrieval-compact": Budget(1, 32),
@@ -309,18 +322,20 @@ def _recipe(budget: Budget, split: str, model: str, random_recipe: str | None = 
 
 
 def _random_recipe_text(random_recipe: str | None) -> str:
-    if random_recipe == "baseline":
-        return ("random recipe otherwise (configs/baseline.toml: one network at 180 x 240, AdamW, one-cycle, "
-                "lr 2e-3, normalised positions; configs/points.toml for a point model: the same with 1024 events "
-                "a window)")
+    """How the plan's description names the random-split recipes (the image models' from its file)."""
     from eventpose.config import load_config
 
-    data = load_config("random").data
+    name = random_recipe or "random"
+    config = load_config(name)
+    options, data = config.model.options, config.data
+    height, width = options.get("input_size") or (180, 240)
+    networks = "two networks" if options.get("branches", 1) == 2 else "one network"
     window = (f"windows of the last {data.window_events} events" if data.window == "count"
               else "windows between the stamps")
-    return (f"random recipe otherwise (configs/random.toml for an image model: two networks at 90 x 120 on "
-            f"{window}, the learned loss weighting, augmentations, AdamW, one-cycle; configs/points.toml for a "
-            "point model: one network, the paper's loss on normalised positions, 1024 events a window; "
+    loss = "the learned loss weighting" if config.loss.name == "learned" else "the paper's loss on normalised positions"
+    return (f"random recipe otherwise (configs/{name}.toml for an image model: {networks} at {height} x {width} on "
+            f"{window}, {loss}, {config.optim.optimizer} at lr {config.optim.lr:g}, {config.optim.schedule}; "
+            "configs/points.toml for a point model: the same optimiser and loss with 1024 events a window; "
             "configs/baseline.toml for a PoseNet)")
 
 
@@ -347,7 +362,10 @@ def run_config(plan: AccuracyPlan, model: str, budget: Budget, seed: int, split:
                  f"data.train_stride={plan.train_stride}"] + common
     if plan.max_train_images is not None:
         overrides.append(f"data.max_train_images={plan.max_train_images}")
-    return load_config(recipe, overrides + list(plan.recipe_overrides.get(recipe, ())) + list(plan.levers))
+    overrides += list(plan.recipe_overrides.get(recipe, ()))
+    if _recipe(budget, split, model) == "random":  # an image model's random-split recipe
+        overrides += list(plan.random_overrides)
+    return load_config(recipe, overrides + list(plan.levers))
 
 
 #: config keys added after records were written, with the value that does what a config without
@@ -498,7 +516,7 @@ def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, 
         "val_scores": round_list(val_scores), "late_gain": late_gain(val_scores),
         "num_train": int(len(recorded.train)), "train": ranges(recorded.train),
         "test": _scored_test(plan, _scored_part(recorded, suite).test),
-        # the median share of the scored windows' events that lie in training windows (0: the paper's)
+        # the share of the scored windows' events that lie in training windows, on average (0: the paper's)
         "shared_events": round(shared["val" if suite == "dev" else "test"], 4),
         "errors": {"position_m": round_list(evaluated.position_error_m),
                    "orientation_deg": round_list(evaluated.orientation_error_deg)},
@@ -765,8 +783,8 @@ def check_levers(plan: AccuracyPlan, suite: str) -> None:
 
 
 def shared_events_of(plan: AccuracyPlan, model: str, budget: Budget, split: str, seq) -> dict[str, float]:
-    """{"val", "test"}: the median share of the events of a run's validation and test windows that
-    lie in its training windows (:func:`eventpose.training.train.shared_with_training`), from its
+    """{"val", "test"}: the share of the events of a run's validation and test windows that lie in
+    its training windows, on average (:func:`eventpose.training.train.shared_with_training`), from its
     config and the sequence alone: nothing trains."""
     from eventpose.config import window_options
     from eventpose.data.windows import sequence_windows, window_labels
@@ -780,15 +798,15 @@ def shared_events_of(plan: AccuracyPlan, model: str, budget: Budget, split: str,
 
 def refuse_shared_events(plan: AccuracyPlan, model: str, budget: Budget, split: str, seq) -> None:
     """RuntimeError, before anything trains, where a run's test windows share more than
-    :data:`~eventpose.training.train.SHARED_EVENTS_LIMIT` of their events (median) with its
+    :data:`~eventpose.training.train.SHARED_EVENTS_LIMIT` of their events (on average) with its
     training windows: the sealed suite would score recall of training inputs, not relocalization."""
     from eventpose.training.train import SHARED_EVENTS_LIMIT
 
     shared = shared_events_of(plan, model, budget, split, seq)["test"]
     if shared > SHARED_EVENTS_LIMIT:
         window = run_config(plan, model, budget, budget.seeds[0], split).data
-        raise RuntimeError(f"{seq.path or seq.name}: {model}'s test windows on the {split} split share a median "
-                           f"{100 * shared:.0f} % of their events with its training windows ({window.window} windows"
+        raise RuntimeError(f"{seq.path or seq.name}: {model}'s test windows on the {split} split share "
+                           f"{100 * shared:.0f} % of their events with its training windows on average ({window.window} windows"
                            f"{f' of {window.window_events} events' if window.window == 'count' else ''}): the sealed "
                            "suite would score recall of training inputs, not relocalization; refused")
 

@@ -173,8 +173,8 @@ def levers_section(root: str | Path | None = None, suite: str = "dev") -> str:
              "KEY=VALUE ... --accuracy-results benchmarks/results`. Figures: median validation errors per sequence "
              "(position m, orientation deg; the median over seeds); the share of the mean-pose-to-oracle gap "
              "closed on the average over the sequences (each run against the floors of its own training windows); the "
-             "median share of a validation window's events that lie in a training window, in the run where it is "
-             "largest (events shared); on "
+             "share of the validation windows' events that lie in a training window, on average, in the run where "
+             "it is largest (events shared); on "
              "the novel split the average median errors on the same validation poses simulated with the other sensors; "
              f"runs that had plateaued (best validation score improved by less than {PLATEAU_GAIN:.0%} in the last "
              "quarter of the epochs); and against today's recipe of the same model, on the sequences both ran, the "
@@ -204,7 +204,8 @@ def levers_section(root: str | Path | None = None, suite: str = "dev") -> str:
             shared = [v for q in have for v in s[q]["shared"]]
             leaky = bool(shared) and max(shared) > SHARED_EVENTS_LIMIT
             flagged = flagged or leaky
-            cells.append((f"{100 * max(shared):.0f} %" + (" (†)" if leaky else "")) if shared else "-")
+            most = 100 * max(shared) if shared else 0.0
+            cells.append((f"{most:.{1 if 0 < most < 10 else 0}f} %" + (" (†)" if leaky else "")) if shared else "-")
             for shift in shifts:
                 vals = [s[q]["shifts"][shift] for q in have if shift in s[q]["shifts"]]
                 cells.append(format_pair(float(np.mean([v[0] for v in vals])), float(np.mean([v[1] for v in vals])))
@@ -227,7 +228,7 @@ def levers_section(root: str | Path | None = None, suite: str = "dev") -> str:
         if flagged:
             lines.append("")
             lines.append(f"(†) in at least one run its validation windows share more than {SHARED_EVENTS_LIMIT:.0%} of "
-                         "their events (the median over the windows) with the windows it trained on: its figures partly measure "
+                         "their events (on average over the windows) with the windows it trained on: its figures partly measure "
                          "the recall of training inputs, not relocalization, and the sealed test suite refuses it "
                          "(`refuse_shared_events`). Long count windows do this on the random split, whose validation "
                          "and test windows lie between training windows in time.")

@@ -333,16 +333,20 @@ def test_the_plan_of_8_epochs_selects_every_record_of_its_scoring():
     assert novel.data.augment["noise_events"] == 20.0 and novel.data.augment["hot_pixels"] == 2
 
 
-def test_the_plan_of_the_baseline_random_recipe_selects_every_record_of_its_scoring():
-    """full-24 (24 random-split epochs on configs/baseline.toml, the random recipe until the count
-    windows) is the second scoring of suite version 3: all 84 records, none missing; today's plan
-    trains the image models' random split on count windows with two branches, the PoseNets as then."""
-    summary = acc.select_records(acc.FULL_24)
+def test_the_plan_of_count_windows_selects_every_record_of_its_scoring():
+    """full-count (the image models' random split on count windows of 4000 events, two networks:
+    scored once on 2026-12-24, not kept) selects all 84 records of that scoring with the records it
+    shares with today's plan; today's plan trains the random split between the stamps, and the
+    PoseNets train the same recipe version under every plan."""
+    summary = acc.select_records(acc.FULL_COUNT)
     assert not summary["missing"] and len(summary["runs"]) == 84
+    assert not acc.select_records(acc.FULL)["missing"]
     budget = acc.FULL.budgets["splstm-compact"]
-    today, then = (acc.run_config(plan, "splstm-compact", budget, 0, "random") for plan in (acc.FULL, acc.FULL_24))
-    assert (today.data.window, today.model.options.get("branches")) == ("count", 2)
-    assert (then.data.window, then.model.options) == ("time", {})
+    today, then = (acc.run_config(plan, "splstm-compact", budget, 0, "random") for plan in (acc.FULL, acc.FULL_COUNT))
+    assert (today.data.window, today.model.options) == ("time", {})
+    assert (then.data.window, then.data.window_events, then.model.options["branches"]) == ("count", 4000, 2)
+    pep = [acc.run_config(plan, "pep-compact", plan.budgets["pep-compact"], 0, "random") for plan in (acc.FULL, acc.FULL_COUNT)]
+    assert acc.recipe_hash(pep[0]) == acc.recipe_hash(pep[1])  # only the image models' random split differs
     posenet = [acc.recipe_hash(acc.run_config(plan, "posenet", plan.budgets["posenet"], 0, "novel"))
-               for plan in (acc.FULL, acc.FULL_24, acc.FULL_8)]
+               for plan in (acc.FULL, acc.FULL_COUNT, acc.FULL_8)]
     assert len(set(posenet)) == 1

@@ -49,11 +49,11 @@ def test_train_says_when_its_test_windows_share_training_events(tmp_path, caplog
     leaky = load_config("baseline", ['data.window="count"', "data.window_events=400"])
     with caplog.at_level(logging.WARNING, logger="eventpose.training.train"):
         prepare_data(leaky, [seq], model)
-    assert "share a median" in caplog.text and "not relocalization" in caplog.text
+    assert "on average" in caplog.text and "not relocalization" in caplog.text
     caplog.clear()
     with caplog.at_level(logging.WARNING, logger="eventpose.training.train"):
         prepare_data(load_config("baseline"), [seq], model)
-    assert "share a median" not in caplog.text
+    assert "not relocalization" not in caplog.text
 
 
 def test_the_sealed_suite_refuses_a_recipe_whose_test_windows_share_training_events():
@@ -65,5 +65,5 @@ def test_the_sealed_suite_refuses_a_recipe_whose_test_windows_share_training_eve
     assert acc.shared_events_of(plan, "splstm-compact", budget, "random", seq)["test"] <= SHARED_EVENTS_LIMIT
     acc.refuse_shared_events(plan, "splstm-compact", budget, "random", seq)  # today's recipe: nothing shared
     leaky = replace(plan, recipe_overrides={"random": ('data.window="count"', "data.window_events=100000")})
-    with pytest.raises(RuntimeError, match=r"share a median \d+ % of their events .* refused"):
+    with pytest.raises(RuntimeError, match=r"share \d+ % of their events with its training windows on average.* refused"):
         acc.refuse_shared_events(leaky, "splstm-compact", budget, "random", seq)

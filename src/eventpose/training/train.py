@@ -114,19 +114,20 @@ def run_split(config: TrainConfig, num_windows: int, position: int = 0, poses: n
                       poses=poses)
 
 
-#: the median share of its events a test (or validation) window may share with the windows that
-#: train before a run says its scores do not measure relocalization (:func:`shared_with_training`)
+#: the share of their events the test (or validation) windows may share with the windows that
+#: train, on average, before a run says its scores do not measure relocalization
+#: (:func:`shared_with_training`)
 SHARED_EVENTS_LIMIT = 0.01
 
 
 def shared_with_training(config: TrainConfig, seq: Sequence, windows, split: Split) -> dict[str, float]:
-    """{"val", "test"}: the median share of the events of ``split``'s validation and test windows
-    that also lie in a window ``seq`` trains on, each reaching back as far as the config's
+    """{"val", "test"}: the share of the events of ``split``'s validation and test windows that
+    also lie in a window ``seq`` trains on, averaged over the windows, each reaching back as far as the config's
     ``data.augment.duration_jitter`` lets it (:func:`eventpose.data.windows.shared_events`). 0 for
     the paper's windows; above :data:`SHARED_EVENTS_LIMIT`, the scores partly measure recall of
     the training inputs (long count windows on the random split)."""
     reach = Augmentation.from_dict(config.data.augment).duration_jitter
-    return {part: float(np.median(shared_events(seq.events.t, windows, split.train, idx, reach=reach)))
+    return {part: float(np.mean(shared_events(seq.events.t, windows, split.train, idx, reach=reach)))
             if len(idx) else 0.0 for part, idx in (("val", split.val), ("test", split.test))}
 
 
@@ -147,7 +148,7 @@ def prepare_data(config: TrainConfig, sequences: list[Sequence], model: torch.nn
             raise InputError(f"no training windows ({len(w)} windows in all)", path=seq.path or seq.name)
         shared = shared_with_training(config, seq, w, split)
         if max(shared.values()) > SHARED_EVENTS_LIMIT:
-            log.warning("%s: its test windows share a median %.0f %% of their events with training windows "
+            log.warning("%s: its test windows share %.0f %% of their events with training windows on average "
                         "(validation %.0f %%; %s windows on the %s split): their scores partly measure recall of "
                         "training inputs, not relocalization; use windows between the stamps (data.window = "
                         "\"time\") or the novel split", seq.path or seq.name, 100 * shared["test"],
