@@ -782,15 +782,14 @@ def check_levers(plan: AccuracyPlan, suite: str) -> None:
                          "test suite scores the recipes as they stand: put a lever kept into its recipe file")
 
 
-def shared_events_of(plan: AccuracyPlan, model: str, budget: Budget, split: str, seq) -> dict[str, float]:
+def shared_events_of(config, seq) -> dict[str, float]:
     """{"val", "test"}: the share of the events of a run's validation and test windows that lie in
     its training windows, on average (:func:`eventpose.training.train.shared_with_training`), from its
-    config and the sequence alone: nothing trains."""
+    ``config`` and the sequence alone: nothing trains."""
     from eventpose.config import window_options
     from eventpose.data.windows import sequence_windows, window_labels
     from eventpose.training.train import run_split, shared_with_training
 
-    config = run_config(plan, model, budget, budget.seeds[0], split)
     windows = sequence_windows(seq, **window_options(config.data))
     recorded = run_split(config, len(windows), 0, window_labels(windows, seq.poses).as_array())
     return shared_with_training(config, seq, windows, recorded)
@@ -802,9 +801,10 @@ def refuse_shared_events(plan: AccuracyPlan, model: str, budget: Budget, split: 
     training windows: the sealed suite would score recall of training inputs, not relocalization."""
     from eventpose.training.train import SHARED_EVENTS_LIMIT
 
-    shared = shared_events_of(plan, model, budget, split, seq)["test"]
+    config = run_config(plan, model, budget, budget.seeds[0], split)
+    shared = shared_events_of(config, seq)["test"]
     if shared > SHARED_EVENTS_LIMIT:
-        window = run_config(plan, model, budget, budget.seeds[0], split).data
+        window = config.data
         raise RuntimeError(f"{seq.path or seq.name}: {model}'s test windows on the {split} split share "
                            f"{100 * shared:.0f} % of their events with its training windows on average ({window.window} windows"
                            f"{f' of {window.window_events} events' if window.window == 'count' else ''}): the sealed "

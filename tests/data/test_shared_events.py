@@ -62,7 +62,8 @@ def test_the_sealed_suite_refuses_a_recipe_whose_test_windows_share_training_eve
     seq = make_sequence(num_poses=201, events_per_window=2000)
     plan = acc.reduce_plan(acc.FULL, models=("splstm-compact",), splits=("random",), num_seeds=1)
     budget = plan.budgets["splstm-compact"]
-    assert acc.shared_events_of(plan, "splstm-compact", budget, "random", seq)["test"] <= SHARED_EVENTS_LIMIT
+    config = acc.run_config(plan, "splstm-compact", budget, 0, "random")
+    assert acc.shared_events_of(config, seq)["test"] <= SHARED_EVENTS_LIMIT
     acc.refuse_shared_events(plan, "splstm-compact", budget, "random", seq)  # today's recipe: nothing shared
     leaky = replace(plan, recipe_overrides={"random": ('data.window="count"', "data.window_events=100000")})
     with pytest.raises(RuntimeError, match=r"share \d+ % of their events with its training windows on average.* refused"):
