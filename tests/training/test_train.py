@@ -513,3 +513,16 @@ def test_sigterm_during_train_at_the_cli_is_one_line_and_exit_143(tiny_sequence,
     epoch = int(lines[-1].split("after epoch ")[1].split(";")[0])
     assert lines[-1].endswith(f"resume with eventpose train --resume --out {out} --data <the same data>")
     assert load_checkpoint(last).epoch == epoch >= 1
+
+
+def test_the_view_rotation_trains_and_a_recording_without_calibration_is_told(tiny_sequence, tmp_path):
+    import dataclasses
+
+    from eventpose.types import Calibration
+    calibrated = dataclasses.replace(tiny_sequence, calibration=Calibration(20.0, 20.0, 12.0, 9.0))
+    config = load_config(None, TINY + ["optim.epochs=1", "data.augment.rotate_deg=8.0"])
+    result = train(config, [calibrated], tmp_path / "run", progress=False)
+    assert np.isfinite(result["train_loss"])
+    assert load_checkpoint(tmp_path / "run").config.data.augment == {"rotate_deg": 8.0}
+    with pytest.raises(InputError, match="rotate_deg .*calibration"):
+        train(config, [tiny_sequence], tmp_path / "bare", progress=False)

@@ -1,10 +1,10 @@
-"""Training augmentations of event windows that keep the pose a window shows.
+"""Training augmentations of event windows.
 
-Every augmentation changes which events make a window's image, never the camera's geometry: no
-flip, crop or rotation of the image (each would show another pose than the label). All take the
-events and a batch of windows and return a new, small :class:`~eventpose.types.EventArray` with
-the batch's windows re-indexed into it, so any representation can be built from them unchanged.
-The window's end ``t_end`` (the label's time) stays where it is.
+All but one change which events make a window's image, never the camera's geometry: no flip or
+crop of the image (each would show another pose than the label). All take the events and a batch
+of windows and return a new, small :class:`~eventpose.types.EventArray` with the batch's windows
+re-indexed into it, so any representation can be built from them unchanged. The window's end
+``t_end`` (the label's time) stays where it is.
 
 - ``fraction_min``: keep the last f of each window's events, f uniform in [fraction_min, 1]
   (the robustness study's cut, drawn at random: fewer events, same end).
@@ -17,6 +17,19 @@ The window's end ``t_end`` (the label's time) stays where it is.
   uniform pixels and times within the window, random polarity.
 - ``hot_pixels``: that many pixels per window firing ``hot_pixel_events`` events of one
   polarity each (a defective pixel).
+
+- ``rotate_deg``: the view rotation, the one augmentation that changes the label. Each window is
+  shown as a camera turned by a rotation dR about its own centre would have seen it (rotation
+  vector drawn uniform in the ball of that radius, :func:`draw_view_rotations`): every event moves
+  to the pixel where the turned camera sees its ray (lens distortion undone and redone,
+  :mod:`eventpose.lens`), events leaving the sensor are dropped, and the label becomes
+  R' = R dR, the position unchanged. A pure rotation about the centre maps images by a
+  homography whatever the scene's depth, so a camera mounted turned by dR on the same path would
+  have recorded exactly these events, up to the pixel grid and the band at the sensor's edge that
+  it would have seen and this one did not: new orientations between and beyond the training
+  poses at no rendering cost. The caller draws the rotations and changes the labels
+  (:meth:`eventpose.data.datasets.EventWindowDataset.samples`); noise and hot pixels come after
+  it, at sensor pixels.
 
 ``noise_events``, ``hot_pixels`` and ``hot_pixel_events`` each take a number (that strength in
 every window, as before ranges existed: the same draws, the same events for a seed) or a
@@ -49,7 +62,12 @@ import numpy as np
 
 from eventpose.data.windows import Windows
 from eventpose.errors import InputError
-from eventpose.types import EventArray
+from eventpose.geometry import axis_angle_to_quaternion, quaternion_to_matrix
+from eventpose.lens import pixel_rays, project
+from eventpose.types import Calibration, EventArray
+
+#: the largest view rotation (deg) an augmentation may draw
+MAX_ROTATE_DEG = 45.0
 
 
 #: the strengths that take a number or a [low, high] range drawn per window (module docstring)
@@ -67,6 +85,7 @@ class Augmentation:
     noise_events: float | tuple[float, float] = 0.0
     hot_pixels: int | tuple[int, int] = 0
     hot_pixel_events: int | tuple[int, int] = 3
+    rotate_deg: float = 0.0
 
     def __post_init__(self) -> None:
         for name in RANGED:
@@ -75,7 +94,9 @@ class Augmentation:
                 object.__setattr__(self, name, tuple(value))
         checks = (("fraction_min", 0.0 < self.fraction_min <= 1.0, "in (0, 1]"),
                   ("drop_max", 0.0 <= self.drop_max < 1.0, "in [0, 1)"),
-                  ("duration_jitter", 0.0 <= self.duration_jitter < 1.0, "in [0, 1)"))
+                  ("duration_jitter", 0.0 <= self.duration_jitter < 1.0, "in [0, 1)"),
+                  ("rotate_deg", isinstance(self.rotate_deg, numbers.Real) and not isinstance(self.rotate_deg, bool)
+                   and 0.0 <= self.rotate_deg <= MAX_ROTATE_DEG, f"a number in [0, {MAX_ROTATE_DEG:g}] (degrees)"))
         for name, ok, rule in checks:
             if not ok:
                 raise InputError(f"augment.{name} must be {rule}", path="config", value=getattr(self, name))
@@ -130,12 +151,47 @@ def _draw_integers(strength, num: int, rng: np.random.Generator):
     return strength
 
 
+def draw_view_rotations(num: int, max_deg: float, rng: np.random.Generator) -> np.ndarray:
+    """(num, 4) unit quaternions (x, y, z, w) of view rotations: rotation vectors uniform in the
+    ball of radius ``max_deg`` degrees (direction uniform on the sphere, radius max * u^(1/3))."""
+    direction = rng.normal(size=(num, 3))
+    direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-12)
+    radius = np.deg2rad(max_deg) * np.cbrt(rng.uniform(0.0, 1.0, num))
+    return axis_angle_to_quaternion(direction * radius[:, None])
+
+
+def rotate_pixels(x: np.ndarray, y: np.ndarray, rotations: np.ndarray, calibration: Calibration,
+                  shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where a camera turned by ``rotations`` (N, 4) (one per event, camera frame: R' = R dR)
+    sees the rays of pixels (``x``, ``y``) (N,): ``(x', y', inside)``, x', y' the nearest pixels
+    (uint16) and ``inside`` (N,) bool those that land on the sensor ``shape`` (height, width)."""
+    height, width = shape
+    rays = pixel_rays(calibration, shape)
+    ray = rays[np.asarray(y, dtype=np.intp), np.asarray(x, dtype=np.intp)]
+    # a world ray seen as r by the camera is dR^T r in the turned one
+    turned = np.einsum("nji,nj->ni", quaternion_to_matrix(rotations), ray)
+    u, v = project(turned, calibration)
+    # rays beyond the sensor's widest one stay out: a distortion polynomial may fold them back in
+    reach = float((rays[..., 0] ** 2 + rays[..., 1] ** 2).max())
+    z = np.where(turned[:, 2] > 0, turned[:, 2], 1.0)
+    within = (turned[:, 0] ** 2 + turned[:, 1] ** 2) / (z * z) <= reach * (1.0 + 1e-9)
+    xi, yi = np.rint(u), np.rint(v)
+    inside = within & (xi >= 0) & (xi < width) & (yi >= 0) & (yi < height)  # NaN compares False
+    xi, yi = np.where(inside, xi, 0), np.where(inside, yi, 0)
+    return xi.astype(np.uint16), yi.astype(np.uint16), inside
+
+
 def augment_windows(events: EventArray, windows: Windows, shape: tuple[int, int], augmentation: Augmentation,
-                    rng: np.random.Generator) -> tuple[EventArray, Windows]:
+                    rng: np.random.Generator, *, rotations: np.ndarray | None = None,
+                    calibration: Calibration | None = None) -> tuple[EventArray, Windows]:
     """``(events', windows')``: the events that make each of ``windows`` under ``augmentation``,
     drawn from ``rng``; ``windows'`` index ``events'`` and keep ``t_end`` and ``label_index``.
-    ``shape`` (height, width) bounds the noise and hot pixels. Neither input is modified."""
+    ``shape`` (height, width) bounds the noise and hot pixels. Neither input is modified.
+    With ``augmentation.rotate_deg`` the caller passes the windows' view ``rotations`` (K, 4)
+    (:func:`draw_view_rotations`; it changes their labels) and the sensor's ``calibration``."""
     height, width = shape
+    if augmentation.rotate_deg > 0 and (rotations is None or calibration is None):
+        raise ValueError("augment.rotate_deg needs the windows' rotations and the sensor's calibration")
     num = len(windows)
     start, stop = windows.start.copy(), windows.stop.copy()
     if augmentation.duration_jitter > 0 and num:
@@ -154,6 +210,9 @@ def augment_windows(events: EventArray, windows: Windows, shape: tuple[int, int]
         kept = rng.random(len(index)) >= p_drop
         index, owner = index[kept], owner[kept]
     t, x, y, p = events.t[index], events.x[index], events.y[index], events.p[index]
+    if rotations is not None and len(index):
+        x, y, inside = rotate_pixels(x, y, np.asarray(rotations, dtype=np.float64)[owner], calibration, shape)
+        t, x, y, p, owner = t[inside], x[inside], y[inside], p[inside], owner[inside]
     extra = _extra_events(windows, (height, width), augmentation, rng)
     if extra is not None:
         et, ex, ey, ep, eo = extra

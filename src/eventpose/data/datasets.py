@@ -20,6 +20,7 @@ from eventpose.data.augment import (
     Augmentation,
     SpeedAugmentation,
     augment_windows,
+    draw_view_rotations,
     speed_windows,
 )
 from eventpose.data.representations import (
@@ -33,6 +34,7 @@ from eventpose.data.representations import (
 from eventpose.data.shards import ShardSpec, open_shard, shard_images
 from eventpose.data.windows import Windows, select_fraction, window_labels
 from eventpose.errors import InputError
+from eventpose.geometry import canonicalize_quaternion, quaternion_multiply
 from eventpose.types import PoseArray, Sequence
 
 
@@ -109,7 +111,8 @@ class EventWindowDataset(torch.utils.data.Dataset):
     each window's events (robustness study). ``input_size`` (H, W) resizes by nearest
     neighbour; ``channels`` replicates a one-channel representation (e.g. 3 for an RGB-shaped
     network). ``augmentation`` (:class:`~eventpose.data.augment.Augmentation`) applies to
-    :meth:`images` called with a generator (training); the labels never change. ``speed``
+    :meth:`images` called with a generator (training); the labels never change, except under the
+    view rotation (``rotate_deg``), whose labels :meth:`samples` turns with the images. ``speed``
     (:class:`~eventpose.data.augment.SpeedAugmentation`) likewise, first: each window's events are
     drawn afresh from the whole stream (a time window's from a span s times its own, so the
     longer span is always at hand; ``fraction`` then keeps the last fraction of them), then the
@@ -156,6 +159,10 @@ class EventWindowDataset(torch.utils.data.Dataset):
         self.normalizer = normalizer or PoseNormalizer.identity()
         self.augmentation = augmentation if augmentation is not None and augmentation.active else None
         self.speed = speed if speed is not None and speed.active else None
+        if self.augmentation is not None and self.augmentation.rotate_deg > 0 and sequence.calibration is None:
+            raise InputError("data.augment.rotate_deg turns the camera's view, which needs the recording's "
+                             "calibration (calib.txt: fx fy cx cy and its distortion); this one has none",
+                             path=sequence.path or sequence.name, value=self.augmentation.rotate_deg)
         self.base_channels = num_channels(representation, **self.representation_options)
         self.channels = self.base_channels if channels is None else int(channels)
         self.points = is_point_representation(representation)
@@ -199,9 +206,27 @@ class EventWindowDataset(torch.utils.data.Dataset):
             self._store = open_shard(self.shard, self.num_all_windows, spec=self._shard_spec, shape=self.sequence.shape)
         return self._store
 
-    def images(self, positions, rng: np.random.Generator | None = None) -> torch.Tensor:
+    def samples(self, positions, rng: np.random.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(images, targets)`` of dataset positions ``positions``: :meth:`images` and
+        :meth:`targets`, and with ``rng`` and the view rotation (``rotate_deg``) both turned by the
+        same rotations drawn from ``rng`` (the label's orientation R dR, its position kept)."""
+        positions = np.asarray(positions, dtype=np.int64).reshape(-1)
+        rotations = None
+        if rng is not None and self.augmentation is not None and self.augmentation.rotate_deg > 0:
+            rotations = draw_view_rotations(len(positions), self.augmentation.rotate_deg, rng)
+        x = self.images(positions, rng, rotations=rotations)
+        y = self.targets(positions)
+        if rotations is not None:
+            turned = canonicalize_quaternion(quaternion_multiply(self.poses[positions, 3:], rotations))
+            y = y.clone()
+            y[:, 3:] = torch.from_numpy(turned.astype(np.float32))
+        return x, y
+
+    def images(self, positions, rng: np.random.Generator | None = None, *,
+               rotations: np.ndarray | None = None) -> torch.Tensor:
         """(B, C, H', W') float32 images (point sets: (B, C, N)) of dataset positions ``positions``;
-        with ``rng`` and an augmentation, of the augmented events drawn from ``rng``."""
+        with ``rng`` and an augmentation, of the augmented events drawn from ``rng`` (``rotations``
+        (B, 4): the view rotations of :meth:`samples`, which needs them for the labels)."""
         positions = np.asarray(positions, dtype=np.int64).reshape(-1)
         options = self.representation_options
         if rng is not None and self.points:
@@ -213,7 +238,8 @@ class EventWindowDataset(torch.utils.data.Dataset):
                                                 self.speed.draw(len(positions), rng), window=self.speed.window)
                 windows = select_fraction(windows, self.fraction)
             if self.augmentation is not None:
-                events, windows = augment_windows(events, windows, self.sequence.shape, self.augmentation, rng)
+                events, windows = augment_windows(events, windows, self.sequence.shape, self.augmentation, rng,
+                                                  rotations=rotations, calibration=self.sequence.calibration)
             x = represent(self.representation, events, windows, self.sequence.shape, **options)
         elif self.shard is not None and not (rng is not None and self.points):  # training redraws point sets
             x = shard_images(self._shard_store(), self.indices[positions])

@@ -110,6 +110,7 @@ class StepBatches(torch.utils.data.Dataset):
     def __getitem__(self, step: Step):
         rng = np.random.default_rng([self.seed, step.epoch, step.index, step.rank, 1])
         parts = self.parts(step.samples)
-        x = torch.cat([self.datasets[i].images(pos, rng) for i, pos in parts])
-        y = torch.cat([self.datasets[i].targets(pos) for i, pos in parts])
+        samples = [self.datasets[i].samples(pos, rng) for i, pos in parts]
+        x = torch.cat([s[0] for s in samples])
+        y = torch.cat([s[1] for s in samples])
         return x, y, step.weight
