@@ -2,16 +2,18 @@
 
 Every function is pure and vectorised over leading dimensions. Angles are in degrees where the
 name says ``_deg``, radians otherwise. :func:`canonicalize_quaternion` also takes torch tensors,
-so the qw >= 0 rule is written once for numpy and torch.
+so the qw >= 0 rule is written once for numpy and torch. The lens section at the end is the
+dataset's camera model (pixels to rays and back).
 """
 
 from __future__ import annotations
 
 import sys
+from functools import lru_cache
 
 import numpy as np
 
-from eventpose.types import PoseArray
+from eventpose.types import Calibration, PoseArray
 
 #: a quaternion whose norm is off by more than this is an input error; smaller is normalised
 QUATERNION_NORM_TOLERANCE = 0.01
@@ -346,3 +348,94 @@ def interpolate_poses(poses: PoseArray, t: np.ndarray) -> PoseArray:
     position = poses.position[lo] + w[:, None] * (poses.position[hi] - poses.position[lo])
     quaternion = canonicalize_quaternion(slerp(poses.quaternion[lo], poses.quaternion[hi], w))
     return PoseArray(t.copy(), position, quaternion)
+
+
+# ------------------------------------------------------------------------------ lens
+# The dataset's camera model in numpy: pixels to viewing rays and rays back to pixels.
+#
+# A :class:`~eventpose.types.Calibration` is a pinhole (fx, fy, cx, cy in pixels) with the Event
+# Camera Dataset's lens distortion (k1, k2, p1, p2, k3 in its calib.txt: OpenCV's radial-tangential
+# model). A normalised pinhole point (x, y) (the ray (x, y, 1) in the camera frame: x right, y down,
+# z forward) lands at the distorted point
+#
+#     r2 = x^2 + y^2,  radial = 1 + k1 r2 + k2 r2^2 + k3 r2^3
+#     xd = x radial + 2 p1 x y + p2 (r2 + 2 x^2),  yd = y radial + p1 (r2 + 2 y^2) + 2 p2 x y
+#
+# and the pixel (fx xd + cx, fy yd + cy). :func:`distort` is that map; :func:`undistort` inverts
+# it by OpenCV's fixed-point iteration; :func:`pixel_rays` holds every pixel's ray, checked to
+# reproject within 0.01 px (a distortion that cannot be inverted over the sensor is a ValueError,
+# as the simulator's renderer says of it), and :func:`project` takes rays to pixels. Used by the
+# view-rotation augmentation (:mod:`eventpose.data.augment`), which moves each event to the pixel
+# a rotated camera sees its ray at; no OpenCV needed (the tests hold it against OpenCV's projection).
+
+#: how far (px) the rays of :func:`pixel_rays` may reproject from their pixels
+REPROJECTION_TOLERANCE_PX = 0.01
+
+
+def _coefficients(calibration: Calibration) -> np.ndarray:
+    coeffs = np.zeros(5)
+    given = np.asarray(calibration.distortion, dtype=np.float64)[:5]
+    coeffs[:given.size] = given
+    return coeffs
+
+
+def distort(x: np.ndarray, y: np.ndarray, coeffs) -> tuple[np.ndarray, np.ndarray]:
+    """Distorted normalised coordinates (xd, yd) of normalised pinhole ones (x, y) (the lens section's comment)."""
+    k1, k2, p1, p2, k3 = np.asarray(coeffs, dtype=np.float64)
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    return (x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
+            y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y)
+
+
+def undistort(xd: np.ndarray, yd: np.ndarray, coeffs, iterations: int = 100) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised pinhole coordinates (x, y) whose :func:`distort` is (xd, yd), by fixed-point
+    iteration x = (xd - tangential(x)) / radial(x) from x = xd (OpenCV's undistortPoints)."""
+    k1, k2, p1, p2, k3 = np.asarray(coeffs, dtype=np.float64)
+    x, y = np.array(xd, dtype=np.float64), np.array(yd, dtype=np.float64)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # a diverging one ends NaN or inf
+        for _ in range(iterations):
+            r2 = x * x + y * y
+            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            dx = 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+            dy = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+            x, y = (xd - dx) / radial, (yd - dy) / radial
+    return x, y
+
+
+@lru_cache(maxsize=8)
+def _pixel_rays(calibration: Calibration, shape: tuple[int, int]) -> np.ndarray:
+    height, width = shape
+    coeffs = _coefficients(calibration)
+    ys, xs = np.mgrid[0:height, 0:width].astype(np.float64)
+    xd, yd = (xs - calibration.cx) / calibration.fx, (ys - calibration.cy) / calibration.fy
+    x, y = undistort(xd, yd, coeffs) if np.any(coeffs) else (xd, yd)
+    rays = np.stack([x, y, np.ones_like(x)], axis=-1)
+    u, v = project(rays.reshape(-1, 3), calibration)
+    with np.errstate(over="ignore", invalid="ignore"):
+        off = np.maximum(np.abs(u - xs.ravel()), np.abs(v - ys.ravel()))
+    error = float(np.max(np.where(np.isfinite(off), off, np.inf), initial=0.0))
+    if not error < REPROJECTION_TOLERANCE_PX:
+        raise ValueError(f"the lens distortion {tuple(coeffs)} cannot be inverted over a {width} x {height} sensor "
+                         f"(undistortion reprojects {error:.3g} px off)")
+    rays.setflags(write=False)
+    return rays
+
+
+def pixel_rays(calibration: Calibration, shape: tuple[int, int]) -> np.ndarray:
+    """(height, width, 3) float64 read-only: the ray (x, y, 1) each pixel's centre sees, lens
+    distortion undone; computed once for a calibration and ``shape`` (height, width)."""
+    return _pixel_rays(calibration, (int(shape[0]), int(shape[1])))
+
+
+def project(rays: np.ndarray, calibration: Calibration) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel coordinates (u, v) float64 of camera-frame rays (N, 3), lens distortion applied;
+    NaN for a ray that does not point forward (z <= 0)."""
+    rays = np.asarray(rays, dtype=np.float64)
+    z = rays[:, 2]
+    forward = z > 0
+    safe = np.where(forward, z, 1.0)
+    xd, yd = distort(rays[:, 0] / safe, rays[:, 1] / safe, _coefficients(calibration))
+    u = np.where(forward, calibration.fx * xd + calibration.cx, np.nan)
+    v = np.where(forward, calibration.fy * yd + calibration.cy, np.nan)
+    return u, v

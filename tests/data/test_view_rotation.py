@@ -1,4 +1,4 @@
-"""The view rotation (data.augment.rotate_deg) and the lens model it stands on (eventpose.lens)."""
+"""The view rotation (data.augment.rotate_deg) and the lens model it stands on (eventpose.geometry)."""
 
 from __future__ import annotations
 
@@ -12,8 +12,15 @@ from eventpose.data.augment import Augmentation, augment_windows, draw_view_rota
 from eventpose.data.datasets import EventWindowDataset
 from eventpose.data.windows import sequence_windows
 from eventpose.errors import InputError
-from eventpose.geometry import quaternion_angle_deg, quaternion_multiply, quaternion_to_matrix
-from eventpose.lens import distort, pixel_rays, project, undistort
+from eventpose.geometry import (
+    distort,
+    pixel_rays,
+    project,
+    quaternion_angle_deg,
+    quaternion_multiply,
+    quaternion_to_matrix,
+    undistort,
+)
 from eventpose.types import Calibration
 
 #: the Event Camera Dataset's DAVIS240C calib.txt (strong barrel distortion)

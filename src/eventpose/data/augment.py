@@ -22,7 +22,7 @@ re-indexed into it, so any representation can be built from them unchanged. The 
   shown as a camera turned by a rotation dR about its own centre would have seen it (rotation
   vector drawn uniform in the ball of that radius, :func:`draw_view_rotations`): every event moves
   to the pixel where the turned camera sees its ray (lens distortion undone and redone,
-  :mod:`eventpose.lens`), events leaving the sensor are dropped, and the label becomes
+  :mod:`eventpose.geometry`'s lens model), events leaving the sensor are dropped, and the label becomes
   R' = R dR, the position unchanged. A pure rotation about the centre maps images by a
   homography whatever the scene's depth, so a camera mounted turned by dR on the same path would
   have recorded exactly these events, up to the pixel grid and the band at the sensor's edge that
@@ -62,8 +62,7 @@ import numpy as np
 
 from eventpose.data.windows import Windows
 from eventpose.errors import InputError
-from eventpose.geometry import axis_angle_to_quaternion, quaternion_to_matrix
-from eventpose.lens import pixel_rays, project
+from eventpose.geometry import axis_angle_to_quaternion, pixel_rays, project, quaternion_to_matrix
 from eventpose.types import Calibration, EventArray
 
 #: the largest view rotation (deg) an augmentation may draw
