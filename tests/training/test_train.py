@@ -515,7 +515,7 @@ def test_sigterm_during_train_at_the_cli_is_one_line_and_exit_143(tiny_sequence,
     assert load_checkpoint(last).epoch == epoch >= 1
 
 
-def test_the_view_rotation_trains_and_a_recording_without_calibration_is_told(tiny_sequence, tmp_path):
+def test_the_view_rotation_trains_and_is_off_for_a_recording_without_calibration(tiny_sequence, tmp_path, caplog):
     import dataclasses
 
     from eventpose.types import Calibration
@@ -524,5 +524,8 @@ def test_the_view_rotation_trains_and_a_recording_without_calibration_is_told(ti
     result = train(config, [calibrated], tmp_path / "run", progress=False)
     assert np.isfinite(result["train_loss"])
     assert load_checkpoint(tmp_path / "run").config.data.augment == {"rotate_deg": 8.0}
-    with pytest.raises(InputError, match="rotate_deg .*calibration"):
+    # without calib.txt the run trains unturned, says so, and records what it ran
+    with caplog.at_level("WARNING"):
         train(config, [tiny_sequence], tmp_path / "bare", progress=False)
+    assert "no calibration (calib.txt), so the view rotation (data.augment.rotate_deg = 8) is off" in caplog.text
+    assert load_checkpoint(tmp_path / "bare").config.data.augment == {"rotate_deg": 0.0}

@@ -161,7 +161,8 @@ class EventWindowDataset(torch.utils.data.Dataset):
         self.speed = speed if speed is not None and speed.active else None
         if self.augmentation is not None and self.augmentation.rotate_deg > 0 and sequence.calibration is None:
             raise InputError("data.augment.rotate_deg turns the camera's view, which needs the recording's "
-                             "calibration (calib.txt: fx fy cx cy and its distortion); this one has none",
+                             "calibration, and this one has none: put its calib.txt (fx fy cx cy k1 k2 p1 p2 k3) "
+                             "beside the events, or train without the rotation (data.augment.rotate_deg=0)",
                              path=sequence.path or sequence.name, value=self.augmentation.rotate_deg)
         self.base_channels = num_channels(representation, **self.representation_options)
         self.channels = self.base_channels if channels is None else int(channels)

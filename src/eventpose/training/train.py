@@ -131,6 +131,23 @@ def shared_with_training(config: TrainConfig, seq: Sequence, windows, split: Spl
             if len(idx) else 0.0 for part, idx in (("val", split.val), ("test", split.test))}
 
 
+def turnable_views(config: TrainConfig, sequences: list[Sequence]) -> TrainConfig:
+    """``config`` as a training of ``sequences`` runs it: the view rotation
+    (``data.augment.rotate_deg``) moves events through the recording's lens, so where a sequence
+    has no calibration it is off for the run, said on the log, and the run records
+    ``rotate_deg = 0`` (a recipe that turns views still trains a recording without calib.txt)."""
+    turn = config.data.augment.get("rotate_deg", 0.0)
+    bare = [seq.path or seq.name for seq in sequences if seq.calibration is None]
+    if not turn or not bare:
+        return config
+    log.warning("%s: no calibration (calib.txt), so the view rotation (data.augment.rotate_deg = %g) is off for "
+                "this run, which records 0; give the recording its calib.txt (fx fy cx cy k1 k2 p1 p2 k3) to "
+                "train with it", bare[0], turn)
+    d = config.to_dict()
+    d["data"]["augment"] = {**d["data"]["augment"], "rotate_deg": 0.0}
+    return TrainConfig.from_dict(d)
+
+
 def prepare_data(config: TrainConfig, sequences: list[Sequence], model: torch.nn.Module,
                  splits: list[Split] | None = None, normalizer: PoseNormalizer | None = None,
                  group: ProcessGroup | None = None, *, progress: bool = False) -> TrainData:
@@ -372,6 +389,7 @@ def train(
     """
     TrainConfig.from_dict(config.to_dict())  # a config made in code is checked as a loaded one is
     check_model(config)
+    config = turnable_views(config, sequences)
     out = Path(out)
     with _stop_on_sigterm(out), process_group() as group, _run_folder(out, group, resume=resume, force=force):
         # the caller's generators are kept: the CPU's, and the GPUs' where the caller has used CUDA
