@@ -228,7 +228,7 @@ def _speed(quick: bool, options: dict):
     intro = (f"The speed-shift check of issue 27 (benchmarks/bench_speed.py): {SCENE} along a {MOTION} path, "
              f"{duration:g} s at 1x, simulated on a {width} x {height} sensor, and the same path time-scaled to "
              f"{SPEEDS[-1]:g}x (half the time; same scene and thresholds). splstm-compact trains on a random split of "
-             f"the 1x stream (the random recipe, {epochs} epochs, 1 thread, input {height} x {width}), one training a "
+             f"the 1x stream (the baseline recipe: the random one without its view rotation, {epochs} epochs, 1 thread, input {height} x {width}), one training a "
              f"variant and seed (seeds {', '.join(map(str, seeds))}: the model's and the split's); each is scored on the split's test poses played at 1x and at 2x, every window ending at the "
              "test pose: time windows of the training window length (as the streaming relocalizer cuts them), count "
              "windows of the last N events. Ratio: median error at 2x over median error at 1x; the target is "

@@ -261,7 +261,11 @@ FULL_COUNT = _full_plan("full-count", 24, random_recipe="baseline", random_overr
 #: (``--accuracy-plan full-8``)
 FULL_8 = _full_plan("full-8", 8, {recipe: ("data.augment.noise_events=20.0", "data.augment.hot_pixels=2")
                                    for recipe in ("novel", "points-novel")}, random_recipe="baseline")
-PLANS = {plan.name: plan for plan in (FULL, FULL_COUNT, FULL_8)}
+#: today's plan with the image models' random split on the recipe before the view rotation
+#: (configs/baseline.toml: configs/random.toml until 2026-12-24, third session): the scoring
+#: that today's random recipe is compared with (``--accuracy-plan full-no-rotation``)
+FULL_NO_ROTATION = _full_plan("full-no-rotation", 24, random_recipe="baseline")
+PLANS = {plan.name: plan for plan in (FULL, FULL_COUNT, FULL_8, FULL_NO_ROTATION)}
 QUICK = AccuracyPlan(
     "quick", 1.0, ("shapes_rotation",), ("shapes_6dof",),
     {"splstm-compact": Budget(1, 32), "posenet-compact": Budget(1, 32), "retrieval-compact": Budget(1, 32),
@@ -333,8 +337,10 @@ def _random_recipe_text(random_recipe: str | None) -> str:
     window = (f"windows of the last {data.window_events} events" if data.window == "count"
               else "windows between the stamps")
     loss = "the learned loss weighting" if config.loss.name == "learned" else "the paper's loss on normalised positions"
+    rotation = data.augment.get("rotate_deg", 0.0)
+    turned = f", views turned by up to {rotation:g} deg (data.augment.rotate_deg)" if rotation else ""
     return (f"random recipe otherwise (configs/{name}.toml for an image model: {networks} at {height} x {width} on "
-            f"{window}, {loss}, {config.optim.optimizer} at lr {config.optim.lr:g}, {config.optim.schedule}; "
+            f"{window}{turned}, {loss}, {config.optim.optimizer} at lr {config.optim.lr:g}, {config.optim.schedule}; "
             "configs/points.toml for a point model: the same optimiser and loss with 1024 events a window; "
             "configs/baseline.toml for a PoseNet)")
 

@@ -40,7 +40,7 @@ SEED = 3
 SPEEDS = (1.0, 2.0)
 #: issue 27's target: the error at 2x within this factor of the error at 1x
 TARGET_RATIO = 1.3
-#: training epochs of each variant (the random recipe's optimiser, 1 thread); the seeds each trains with
+#: training epochs of each variant (the baseline recipe's optimiser, 1 thread); the seeds each trains with
 EPOCHS = 25
 SEEDS = (0, 1, 2)
 #: the variants: (name, config overrides); "count" windows get N = the median events per
@@ -99,7 +99,7 @@ def simulate_played(speed: float, *, duration_s: float = DURATION_S, seed: int =
 
 
 def variant_overrides(overrides: list[str], window_events: int, epochs: int) -> list[str]:
-    """A variant's overrides on the random recipe: the small sensor, ``epochs``, one thread, and
+    """A variant's overrides on the baseline recipe: the small sensor, ``epochs``, one thread, and
     ``data.window_events`` for count windows."""
     height, width = SENSOR
     out = [f"model.options.input_size=[{height}, {width}]", f"optim.epochs={epochs}", "threads=1"] + list(overrides)
@@ -164,7 +164,9 @@ def bench_speed(*, duration_s: float = DURATION_S, epochs: int = EPOCHS, variant
         for i, (name, overrides) in enumerate(variants):
             for seed in seeds:
                 extra = [f"seed={seed}", f"split_seed={seed}"]
-                config = load_config("random", variant_overrides(overrides, window_events, epochs) + extra)
+                # the baseline recipe: the random one without its view rotation, so a variant changes
+                # only the windows (the check's figures were measured so)
+                config = load_config("baseline", variant_overrides(overrides, window_events, epochs) + extra)
                 out = Path(tmp) / f"run{i}-{seed}"
                 train(config, [slow], out, progress=False)
                 ckpt = load_checkpoint(out / "checkpoints" / "best.pt")

@@ -333,6 +333,21 @@ def test_the_plan_of_8_epochs_selects_every_record_of_its_scoring():
     assert novel.data.augment["noise_events"] == 20.0 and novel.data.augment["hot_pixels"] == 2
 
 
+def test_the_plan_without_the_view_rotation_selects_every_record_of_its_scoring():
+    """full-no-rotation (the image models' random split on the baseline recipe: the random recipe
+    before the view rotation) selects all 84 records of that scoring; today's plan turns those
+    runs' training views by up to 2 deg and trains everything else as it did."""
+    summary = acc.select_records(acc.FULL_NO_ROTATION)
+    assert not summary["missing"] and len(summary["runs"]) == 84
+    budget = acc.FULL.budgets["splstm-compact"]
+    today, then = (acc.run_config(plan, "splstm-compact", budget, 0, "random") for plan in (acc.FULL, acc.FULL_NO_ROTATION))
+    assert today.data.augment == {"rotate_deg": 2.0} and then.data.augment == {}
+    for model, split in (("pep-compact", "random"), ("splstm-compact", "novel"), ("retrieval-compact", "novel")):
+        configs = [acc.run_config(plan, model, plan.budgets[model], 0, split) for plan in (acc.FULL, acc.FULL_NO_ROTATION)]
+        assert acc.recipe_hash(configs[0]) == acc.recipe_hash(configs[1])
+    assert "views turned by up to 2 deg" in acc.FULL.describe() and "views turned" not in acc.FULL_NO_ROTATION.describe()
+
+
 def test_the_plan_of_count_windows_selects_every_record_of_its_scoring():
     """full-count (the image models' random split on count windows of 4000 events, two networks:
     scored once on 2026-12-24, not kept) selects all 84 records of that scoring with the records it
