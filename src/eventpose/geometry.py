@@ -372,7 +372,8 @@ def interpolate_poses(poses: PoseArray, t: np.ndarray) -> PoseArray:
 REPROJECTION_TOLERANCE_PX = 0.01
 
 
-def _coefficients(calibration: Calibration) -> np.ndarray:
+def distortion_coefficients(calibration: Calibration) -> np.ndarray:
+    """(5,) float64 (k1, k2, p1, p2, k3) of ``calibration``, zeros where it gives fewer."""
     coeffs = np.zeros(5)
     given = np.asarray(calibration.distortion, dtype=np.float64)[:5]
     coeffs[:given.size] = given
@@ -404,9 +405,9 @@ def undistort(xd: np.ndarray, yd: np.ndarray, coeffs, iterations: int = 100) -> 
 
 
 @lru_cache(maxsize=8)
-def _pixel_rays(calibration: Calibration, shape: tuple[int, int]) -> np.ndarray:
+def _pixel_rays(calibration: Calibration, shape: tuple[int, int]) -> tuple[np.ndarray, float]:
     height, width = shape
-    coeffs = _coefficients(calibration)
+    coeffs = distortion_coefficients(calibration)
     ys, xs = np.mgrid[0:height, 0:width].astype(np.float64)
     xd, yd = (xs - calibration.cx) / calibration.fx, (ys - calibration.cy) / calibration.fy
     x, y = undistort(xd, yd, coeffs) if np.any(coeffs) else (xd, yd)
@@ -419,13 +420,19 @@ def _pixel_rays(calibration: Calibration, shape: tuple[int, int]) -> np.ndarray:
         raise ValueError(f"the lens distortion {tuple(coeffs)} cannot be inverted over a {width} x {height} sensor "
                          f"(undistortion reprojects {error:.3g} px off)")
     rays.setflags(write=False)
-    return rays
+    return rays, float((x * x + y * y).max(initial=0.0))
 
 
 def pixel_rays(calibration: Calibration, shape: tuple[int, int]) -> np.ndarray:
     """(height, width, 3) float64 read-only: the ray (x, y, 1) each pixel's centre sees, lens
     distortion undone; computed once for a calibration and ``shape`` (height, width)."""
-    return _pixel_rays(calibration, (int(shape[0]), int(shape[1])))
+    return _pixel_rays(calibration, (int(shape[0]), int(shape[1])))[0]
+
+
+def sensor_reach(calibration: Calibration, shape: tuple[int, int]) -> float:
+    """The largest x^2 + y^2 of the rays of :func:`pixel_rays`: how far from the axis the sensor
+    sees (computed with them, once)."""
+    return _pixel_rays(calibration, (int(shape[0]), int(shape[1])))[1]
 
 
 def project(rays: np.ndarray, calibration: Calibration) -> tuple[np.ndarray, np.ndarray]:
@@ -435,7 +442,7 @@ def project(rays: np.ndarray, calibration: Calibration) -> tuple[np.ndarray, np.
     z = rays[:, 2]
     forward = z > 0
     safe = np.where(forward, z, 1.0)
-    xd, yd = distort(rays[:, 0] / safe, rays[:, 1] / safe, _coefficients(calibration))
+    xd, yd = distort(rays[:, 0] / safe, rays[:, 1] / safe, distortion_coefficients(calibration))
     u = np.where(forward, calibration.fx * xd + calibration.cx, np.nan)
     v = np.where(forward, calibration.fy * yd + calibration.cy, np.nan)
     return u, v

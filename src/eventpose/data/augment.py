@@ -62,7 +62,13 @@ import numpy as np
 
 from eventpose.data.windows import Windows
 from eventpose.errors import InputError
-from eventpose.geometry import axis_angle_to_quaternion, pixel_rays, project, quaternion_to_matrix
+from eventpose.geometry import (
+    axis_angle_to_quaternion,
+    pixel_rays,
+    project,
+    quaternion_to_matrix,
+    sensor_reach,
+)
 from eventpose.types import Calibration, EventArray
 
 #: the largest view rotation (deg) an augmentation may draw
@@ -171,7 +177,7 @@ def rotate_pixels(x: np.ndarray, y: np.ndarray, rotations: np.ndarray, calibrati
     turned = np.einsum("nji,nj->ni", quaternion_to_matrix(rotations), ray)
     u, v = project(turned, calibration)
     # rays beyond the sensor's widest one stay out: a distortion polynomial may fold them back in
-    reach = float((rays[..., 0] ** 2 + rays[..., 1] ** 2).max())
+    reach = sensor_reach(calibration, shape)
     z = np.where(turned[:, 2] > 0, turned[:, 2], 1.0)
     within = (turned[:, 0] ** 2 + turned[:, 1] ** 2) / (z * z) <= reach * (1.0 + 1e-9)
     xi, yi = np.rint(u), np.rint(v)

@@ -26,6 +26,7 @@ import math
 import cv2
 import numpy as np
 
+from eventpose.geometry import distortion_coefficients
 from eventpose.simulate.scene import Scene, TexturedPlane
 from eventpose.types import Calibration
 
@@ -229,9 +230,7 @@ def distortion_maps(calibration: Calibration, width: int, height: int, margin: i
     inverted over the sensor (the iterative undistortion does not reproject within 0.01 px) is a
     ValueError."""
     k = calibration.camera_matrix()
-    coeffs = np.zeros(5)
-    given = np.asarray(calibration.distortion, dtype=np.float64)[:5]
-    coeffs[:given.size] = given
+    coeffs = distortion_coefficients(calibration)
     if not np.any(coeffs):
         return k, (width, height), None
     ys, xs = np.mgrid[0:height, 0:width].astype(np.float64)
