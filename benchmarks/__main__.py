@@ -42,8 +42,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="accuracy: the sealed test suite (default; every scoring goes into "
                              "benchmarks/results/ledger.jsonl) or the dev suite, scored on its validation parts, where "
                              "recipes and levers are chosen")
-    parser.add_argument("--accuracy-plan", choices=("full", "full-count", "full-8", "full-no-rotation"), metavar="PLAN",
-                        help="accuracy: the plan (full, the default; full-count: the image models' random split on "
+    parser.add_argument("--accuracy-plan", choices=("full", "full-24", "full-count", "full-8", "full-no-rotation"),
+                        metavar="PLAN",
+                        help="accuracy: the plan (full, the default; full-24: the image models' random split at "
+                             "24 epochs; full-count: the image models' random split on "
                              "count windows of 4000 events, scored once and not kept; full-8: the plan until "
                              "2026-12-24, 8 random-split epochs; full-no-rotation: the random recipe before the view "
                              "rotation; their sections rebuild with --from-results)")

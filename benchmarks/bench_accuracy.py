@@ -160,7 +160,7 @@ class AccuracyPlan:
                 f"(ground truth at 200 Hz: {int(self.duration_s * 200)} windows, 70 % train of which 10 % "
                 f"validation{thinning}, 30 % test{testing}; split seed {self.split_seed} for every model seed; on the novel split "
                 f"the validation block matched to the test part's solvability, data.validation \"matched\"); {budgets}; "
-                f"{_random_recipe_text(self.random_recipe)}; {self.threads or 'default'} torch thread(s); bayesian-posenet scored "
+                f"{_random_recipe_text(self.random_recipe, self.random_overrides)}; {self.threads or 'default'} torch thread(s); bayesian-posenet scored "
                 f"with {self.mc_samples} MC samples{'' if self.mc_samples == 40 else ' (the paper: 40)'}; robustness otherwise at fractions "
                 f"{', '.join(f'{f:g}' for f in self.fractions)}; nearest image: L1 on the paper's image "
                 f"averaged over {self.nn_factor} x {self.nn_factor} blocks"
@@ -215,14 +215,16 @@ def _shift_data(out: Path, shift: str) -> Path:
 #: the novel split, where the paper compares them
 SLOW_EXPERIMENTS = tuple(("novel", s) for s in PAPER_NOVEL_SPLIT)
 def _full_plan(name: str, random_epochs: int, recipe_overrides: dict | None = None,
-               random_recipe: str | None = None, random_overrides: tuple[str, ...] = ()) -> AccuracyPlan:
-    """The full plan with ``random_epochs`` epochs of every compact model on the random split (an
-    image model with ``random_recipe`` there, None: its default)."""
+               random_recipe: str | None = None, random_overrides: tuple[str, ...] = (),
+               point_random_epochs: int | None = None) -> AccuracyPlan:
+    """The full plan with ``random_epochs`` epochs of every compact image model on the random split
+    (with ``random_recipe`` there, None: its default) and ``point_random_epochs`` of the point
+    model (None: as many)."""
     return AccuracyPlan(
         name, 60.0, PAPER_RANDOM_SPLIT, PAPER_NOVEL_SPLIT,
         {"splstm-compact": Budget(random_epochs, 32, (0, 1), novel_recipe=True),
          "posenet-compact": Budget(random_epochs, 32, (0, 1), novel_recipe=True),
-         "pep-compact": Budget(random_epochs, 32, (0, 1), novel_recipe=True, novel_epochs=4),
+         "pep-compact": Budget(point_random_epochs or random_epochs, 32, (0, 1), novel_recipe=True, novel_epochs=4),
          "retrieval-compact": Budget(random_epochs, 32, (0, 1), novel_recipe=True),
          # the suite's splstm-compact recipe trained on the version 2 pixel's sequences, scored on
          # the suite's sensor: how much a model trained on a less realistic sensor loses on this one
@@ -236,13 +238,14 @@ def _full_plan(name: str, random_epochs: int, recipe_overrides: dict | None = No
         random_overrides=random_overrides)
 
 
-#: the full plan: every compact model gets the same optimiser steps on a split (the random split:
-#: 24 epochs of every 15th training window at batch 32, 384 steps, chosen on the dev suite's
-#: validation parts: 8 epochs left the position under-trained, BENCHMARKS.md "Levers"; the image
-#: models there with configs/random.toml, windows between the stamps; the novel
+#: the full plan: every compact image model gets the same optimiser steps on a split (the random
+#: split: 48 epochs of every 15th training window at batch 32, 768 steps, chosen on the dev suite's
+#: validation parts: 8 epochs left the position under-trained and 24 both figures with the view
+#: rotation, BENCHMARKS.md "Levers"; the image models there with configs/random.toml, windows
+#: between the stamps; the point model keeps its 24 epochs there, not tried at 48; the novel
 #: split: the novel recipe's 4 epochs of every window, the point model's recipe cut from its 12
 #: epochs to those 4), two seeds each; the PoseNets a labelled smaller budget.
-FULL = _full_plan("full", 24)
+FULL = _full_plan("full", 48, point_random_epochs=24)
 #: the random recipe of two networks at 90 x 120 on count windows of the last 4000 events (the
 #: learned loss weighting, the novel recipe's augmentations), chosen on the dev suite on
 #: 2026-12-24 and scored once (36 runs); not kept: with the plan's thinned training part a test
@@ -265,7 +268,12 @@ FULL_8 = _full_plan("full-8", 8, {recipe: ("data.augment.noise_events=20.0", "da
 #: (configs/baseline.toml: configs/random.toml until 2026-12-24, third session): the scoring
 #: that today's random recipe is compared with (``--accuracy-plan full-no-rotation``)
 FULL_NO_ROTATION = _full_plan("full-no-rotation", 24, random_recipe="baseline")
-PLANS = {plan.name: plan for plan in (FULL, FULL_COUNT, FULL_8, FULL_NO_ROTATION)}
+#: today's plan with the image models' random split on the random recipe of the first scoring of
+#: the view rotation (2026-12-24, third session: configs/baseline.toml turned by up to 2 deg, the
+#: paper's orientation weight, 24 epochs), that today's recipe is compared with
+#: (``--accuracy-plan full-24``)
+FULL_24 = _full_plan("full-24", 24, random_recipe="baseline", random_overrides=("data.augment.rotate_deg=2.0",))
+PLANS = {plan.name: plan for plan in (FULL, FULL_24, FULL_COUNT, FULL_8, FULL_NO_ROTATION)}
 QUICK = AccuracyPlan(
     "quick", 1.0, ("shapes_rotation",), ("shapes_6dof",),
     {"splstm-compact": Budget(1, 32), "posenet-compact": Budget(1, 32), "retrieval-compact": Budget(1, 32),
@@ -325,21 +333,25 @@ def _recipe(budget: Budget, split: str, model: str, random_recipe: str | None = 
     return random_recipe if random_recipe and recipe == "random" else recipe
 
 
-def _random_recipe_text(random_recipe: str | None) -> str:
-    """How the plan's description names the random-split recipes (the image models' from its file)."""
+def _random_recipe_text(random_recipe: str | None, overrides: tuple[str, ...] = ()) -> str:
+    """How the plan's description names the random-split recipes (the image models' from its file
+    with the plan's ``overrides`` of it)."""
     from eventpose.config import load_config
 
     name = random_recipe or "random"
-    config = load_config(name)
+    config = load_config(name, list(overrides))
     options, data = config.model.options, config.data
     height, width = options.get("input_size") or (180, 240)
     networks = "two networks" if options.get("branches", 1) == 2 else "one network"
     window = (f"windows of the last {data.window_events} events" if data.window == "count"
               else "windows between the stamps")
     loss = "the learned loss weighting" if config.loss.name == "learned" else "the paper's loss on normalised positions"
+    if config.loss.name != "learned" and config.loss.beta not in (None, 1.0):
+        loss += f", the orientation term weighted {config.loss.beta:g} (loss.beta)"
     rotation = data.augment.get("rotate_deg", 0.0)
     turned = f", views turned by up to {rotation:g} deg (data.augment.rotate_deg)" if rotation else ""
-    return (f"random recipe otherwise (configs/{name}.toml for an image model: {networks} at {height} x {width} on "
+    source = f"configs/{name}.toml" + (f" with {', '.join(overrides)}" if overrides else "")
+    return (f"random recipe otherwise ({source} for an image model: {networks} at {height} x {width} on "
             f"{window}{turned}, {loss}, {config.optim.optimizer} at lr {config.optim.lr:g}, {config.optim.schedule}; "
             "configs/points.toml for a point model: the same optimiser and loss with 1024 events a window; "
             "configs/baseline.toml for a PoseNet)")

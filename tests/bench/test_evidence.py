@@ -328,7 +328,7 @@ def test_the_plan_of_8_epochs_selects_every_record_of_its_scoring():
     the recipe versions of the first scoring of suite version 3: all its 84 committed records."""
     summary = acc.select_records(acc.FULL_8)
     assert not summary["missing"] and len(summary["runs"]) == 84
-    assert acc.FULL.budgets["splstm-compact"].epochs == 24 and acc.FULL_8.budgets["splstm-compact"].epochs == 8
+    assert acc.FULL.budgets["splstm-compact"].epochs == 48 and acc.FULL_8.budgets["splstm-compact"].epochs == 8
     novel = acc.run_config(acc.FULL_8, "splstm-compact", acc.FULL_8.budgets["splstm-compact"], 0, "novel")
     assert novel.data.augment["noise_events"] == 20.0 and novel.data.augment["hot_pixels"] == 2
 
@@ -346,6 +346,24 @@ def test_the_plan_without_the_view_rotation_selects_every_record_of_its_scoring(
         configs = [acc.run_config(plan, model, plan.budgets[model], 0, split) for plan in (acc.FULL, acc.FULL_NO_ROTATION)]
         assert acc.recipe_hash(configs[0]) == acc.recipe_hash(configs[1])
     assert "views turned by up to 2 deg" in acc.FULL.describe() and "views turned" not in acc.FULL_NO_ROTATION.describe()
+
+
+def test_the_plan_of_24_epochs_selects_every_record_of_its_scoring():
+    """full-24 (the image models' random split at 24 epochs, the paper's orientation weight: the
+    first scoring of the view rotation) selects all 84 records of that scoring; today's plan
+    trains those runs twice as long with the orientation term weighted 4, the point model and
+    the novel split as they were, and its description says so."""
+    summary = acc.select_records(acc.FULL_24)
+    assert not summary["missing"] and len(summary["runs"]) == 84
+    today, then = (acc.run_config(plan, "splstm-compact", plan.budgets["splstm-compact"], 0, "random")
+                   for plan in (acc.FULL, acc.FULL_24))
+    assert (today.optim.epochs, today.loss.beta, today.data.augment) == (48, 4.0, {"rotate_deg": 2.0})
+    assert (then.optim.epochs, then.loss.beta, then.data.augment) == (24, None, {"rotate_deg": 2.0})
+    for model, split in (("pep-compact", "random"), ("splstm-compact", "novel"), ("pep-compact", "novel")):
+        configs = [acc.run_config(plan, model, plan.budgets[model], 0, split) for plan in (acc.FULL, acc.FULL_24)]
+        assert acc.recipe_hash(configs[0]) == acc.recipe_hash(configs[1])
+    assert "weighted 4 (loss.beta)" in acc.FULL.describe() and "(loss.beta)" not in acc.FULL_24.describe()
+    assert "configs/baseline.toml with data.augment.rotate_deg=2.0" in acc.FULL_24.describe()
 
 
 def test_the_plan_of_count_windows_selects_every_record_of_its_scoring():
