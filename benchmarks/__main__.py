@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from benchmarks import BENCHMARKS, run_benchmarks
+from benchmarks.bench_accuracy import PLANS
 from eventpose.data.splits import SPLIT_KINDS
 
 #: the repository's BENCHMARKS.md, wherever the command runs from
@@ -42,8 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="accuracy: the sealed test suite (default; every scoring goes into "
                              "benchmarks/results/ledger.jsonl) or the dev suite, scored on its validation parts, where "
                              "recipes and levers are chosen")
-    parser.add_argument("--accuracy-plan", choices=("full", "full-24", "full-count", "full-8", "full-no-rotation"),
-                        metavar="PLAN",
+    parser.add_argument("--accuracy-plan", choices=tuple(PLANS), metavar="PLAN",
                         help="accuracy: the plan (full, the default; full-24: the image models' random split at "
                              "24 epochs; full-count: the image models' random split on "
                              "count windows of 4000 events, scored once and not kept; full-8: the plan until "
