@@ -1015,6 +1015,7 @@ def accuracy_tables(summary: dict, plan: AccuracyPlan) -> str:
         compared = comparisons(summary, plan, split, sequences)
         verdicts = _verdict_lines(compared, plan, sequences)
         parts.append("\n".join(verdicts + _learned_floor_lines(summary, split, sequences)
+                                + learned_floor_verdict(compared)
                                 + _convergence_lines(summary, plan, split)
                                 + _floor_lines(summary, cells, plan, split, sequences)))
         ratios = []
@@ -1062,6 +1063,35 @@ def _learned_floor_lines(summary: dict, split: str, sequences) -> list[str]:
     note = "" if len(per) == len(sequences) else f" on {len(per)} of {len(sequences)} sequences"
     return [f"- {FLOOR_LABELS[LEARNED_FLOOR]}: average median errors {format_pair(p, o)}{note} (the retrieval runs' "
             "descriptors, median over their seeds; its intervals are in Comparisons below)"]
+
+
+def learned_floor_verdict(compared: list[dict]) -> list[str]:
+    """The plain answer to "does any model beat the lookup?": the models whose 95 % intervals
+    against the learned nearest image (:func:`comparisons`) lie below 0 on both median errors, or,
+    where none does, the sentence that retrieval is as good as the models on this split, with each
+    figure's verdicts."""
+    from benchmarks.evidence import verdict
+
+    rows = [c for c in compared if c["b"] == LEARNED_FLOOR]
+    if not rows:
+        return []
+    verdicts = {c["a"]: {k: verdict(c[k]) for k in ("position", "orientation")} for c in rows}
+    beaters = [m for m, v in verdicts.items() if set(v.values()) == {"lower"}]
+    if beaters:
+        return [f"- {', '.join(beaters)} {'beats' if len(beaters) == 1 else 'beat'} the learned nearest image on "
+                "both median errors (95 % intervals, Comparisons below)"]
+    figures = []
+    for k in ("position", "orientation"):
+        by = {}
+        for m, v in verdicts.items():
+            by.setdefault(v[k], []).append(m)
+        figures.append(f"{k}: " + "; ".join(f"{', '.join(ms)} {word}" for word, ms in
+                                             ((w, by[w]) for w in ("lower", "not distinguishable", "higher") if w in by)))
+    better = any(v[k] == "higher" for v in verdicts.values() for k in v) and not any(
+        v[k] == "lower" for v in verdicts.values() for k in v)
+    return ["- **retrieval is as good" + (" or better" if better else "") + "**: no model beats the learned nearest "
+            "image (the nearest training window by retrieval-compact's descriptor, its pose returned as it is) on both "
+            "median errors (against it, " + "; ".join(figures) + "; Comparisons below)"]
 
 
 #: a model that closes less of the gap than this on its own sensor has no share to keep elsewhere

@@ -383,3 +383,25 @@ def test_the_plan_of_count_windows_selects_every_record_of_its_scoring():
     posenet = [acc.recipe_hash(acc.run_config(plan, "posenet", plan.budgets["posenet"], 0, "novel"))
                for plan in (acc.FULL, acc.FULL_COUNT, acc.FULL_8)]
     assert len(set(posenet)) == 1
+
+
+def test_the_table_says_plainly_whether_a_model_beats_the_learned_lookup():
+    def row(model, position, orientation):
+        iv = {"lower": (-2.0, -1.0), "higher": (1.0, 2.0), "nd": (-1.0, 1.0)}
+        return {"a": model, "b": acc.LEARNED_FLOOR,
+                **{k: {"low": iv[v][0], "high": iv[v][1]} for k, v in (("position", position), ("orientation", orientation))}}
+
+    floors = [{"a": "splstm-compact", "b": "mean pose", "position": {"low": -2.0, "high": -1.0},
+               "orientation": {"low": -2.0, "high": -1.0}}]
+    # the random split of the full plan: every model higher in position, two not distinguishable in orientation
+    lines = acc.learned_floor_verdict(floors + [row("splstm-compact", "higher", "nd"), row("pep-compact", "higher", "higher")])
+    assert len(lines) == 1 and lines[0].startswith("- **retrieval is as good or better**: no model beats")
+    assert "position: splstm-compact, pep-compact higher" in lines[0]
+    assert "orientation: splstm-compact not distinguishable; pep-compact higher" in lines[0]
+    # lower on one figure, higher on the other: as good, not better
+    assert acc.learned_floor_verdict([row("splstm-compact", "lower", "higher")])[0].startswith("- **retrieval is as good**:")
+    # a model below it on both is named, and nothing is said of retrieval
+    lines = acc.learned_floor_verdict([row("splstm-compact", "lower", "lower"), row("pep-compact", "higher", "lower")])
+    assert lines == ["- splstm-compact beats the learned nearest image on both median errors (95 % intervals, "
+                     "Comparisons below)"]
+    assert acc.learned_floor_verdict(floors) == []
