@@ -243,9 +243,15 @@ def _full_plan(name: str, random_epochs: int, recipe_overrides: dict | None = No
 #: validation parts: 8 epochs left the position under-trained and 24 both figures with the view
 #: rotation, BENCHMARKS.md "Levers"; the image models there with configs/random.toml, windows
 #: between the stamps; the point model keeps its 24 epochs there, not tried at 48; the novel
-#: split: the novel recipe's 4 epochs of every window, the point model's recipe cut from its 12
-#: epochs to those 4), two seeds each; the PoseNets a labelled smaller budget.
+#: split: the novel recipe's 16 epochs of every window, chosen there on the dev suite (4 until
+#: 2026-12-24, fifth session), the point model's recipe cut from its 12 epochs to 4, not tried at
+#: more: budget-limited), two seeds each; the PoseNets a labelled smaller budget.
 FULL = _full_plan("full", 48, point_random_epochs=24)
+#: the novel recipe as it was scored until 2026-12-24 (fifth session): 4 epochs
+NOVEL_4 = {"novel": ("optim.epochs=4",)}
+#: the full plan with the novel recipe's 4 epochs (``--accuracy-plan full-novel-4``): the scoring
+#: that today's novel recipe is compared with, whose section it rebuilds
+FULL_NOVEL_4 = _full_plan("full-novel-4", 48, NOVEL_4, point_random_epochs=24)
 #: the random recipe of two networks at 90 x 120 on count windows of the last 4000 events (the
 #: learned loss weighting, the novel recipe's augmentations), chosen on the dev suite on
 #: 2026-12-24 and scored once (36 runs); not kept: with the plan's thinned training part a test
@@ -257,23 +263,24 @@ COUNT_4000 = ("model.options.branches=2", "model.options.input_size=[90, 120]", 
               "data.window_events=4000")
 #: today's plan with the image models' random split on that recipe (``--accuracy-plan full-count``),
 #: whose section it rebuilds
-FULL_COUNT = _full_plan("full-count", 24, random_recipe="baseline", random_overrides=COUNT_4000)
+FULL_COUNT = _full_plan("full-count", 24, NOVEL_4, random_recipe="baseline", random_overrides=COUNT_4000)
 #: the full plan as it was until 2026-12-24 (8 random-split epochs, 128 steps, and the novel
 #: recipe's fixed noise and hot-pixel strengths of then): the plan the version 2 suite and the
 #: first scoring of the version 3 suite were scored under, whose sections it rebuilds
 #: (``--accuracy-plan full-8``)
-FULL_8 = _full_plan("full-8", 8, {recipe: ("data.augment.noise_events=20.0", "data.augment.hot_pixels=2")
-                                   for recipe in ("novel", "points-novel")}, random_recipe="baseline")
+FULL_8 = _full_plan("full-8", 8, {"novel": ("data.augment.noise_events=20.0", "data.augment.hot_pixels=2", "optim.epochs=4"),
+                                   "points-novel": ("data.augment.noise_events=20.0", "data.augment.hot_pixels=2")},
+                    random_recipe="baseline")
 #: today's plan with the image models' random split on the recipe before the view rotation
 #: (configs/baseline.toml: configs/random.toml until 2026-12-24, third session): the scoring
 #: that today's random recipe is compared with (``--accuracy-plan full-no-rotation``)
-FULL_NO_ROTATION = _full_plan("full-no-rotation", 24, random_recipe="baseline")
+FULL_NO_ROTATION = _full_plan("full-no-rotation", 24, NOVEL_4, random_recipe="baseline")
 #: today's plan with the image models' random split on the random recipe of the first scoring of
 #: the view rotation (2026-12-24, third session: configs/baseline.toml turned by up to 2 deg, the
 #: paper's orientation weight, 24 epochs), that today's recipe is compared with
 #: (``--accuracy-plan full-24``)
-FULL_24 = _full_plan("full-24", 24, random_recipe="baseline", random_overrides=("data.augment.rotate_deg=2.0",))
-PLANS = {plan.name: plan for plan in (FULL, FULL_24, FULL_COUNT, FULL_8, FULL_NO_ROTATION)}
+FULL_24 = _full_plan("full-24", 24, NOVEL_4, random_recipe="baseline", random_overrides=("data.augment.rotate_deg=2.0",))
+PLANS = {plan.name: plan for plan in (FULL, FULL_NOVEL_4, FULL_24, FULL_COUNT, FULL_8, FULL_NO_ROTATION)}
 QUICK = AccuracyPlan(
     "quick", 1.0, ("shapes_rotation",), ("shapes_6dof",),
     {"splstm-compact": Budget(1, 32), "posenet-compact": Budget(1, 32), "retrieval-compact": Budget(1, 32),

@@ -343,7 +343,8 @@ def test_the_plan_without_the_view_rotation_selects_every_record_of_its_scoring(
     today, then = (acc.run_config(plan, "splstm-compact", budget, 0, "random") for plan in (acc.FULL, acc.FULL_NO_ROTATION))
     assert today.data.augment == {"rotate_deg": 2.0} and then.data.augment == {}
     for model, split in (("pep-compact", "random"), ("splstm-compact", "novel"), ("retrieval-compact", "novel")):
-        configs = [acc.run_config(plan, model, plan.budgets[model], 0, split) for plan in (acc.FULL, acc.FULL_NO_ROTATION)]
+        configs = [acc.run_config(plan, model, plan.budgets[model], 0, split)
+                   for plan in (acc.FULL_NOVEL_4, acc.FULL_NO_ROTATION)]
         assert acc.recipe_hash(configs[0]) == acc.recipe_hash(configs[1])
     assert "views turned by up to 2 deg" in acc.FULL.describe() and "views turned" not in acc.FULL_NO_ROTATION.describe()
 
@@ -360,10 +361,27 @@ def test_the_plan_of_24_epochs_selects_every_record_of_its_scoring():
     assert (today.optim.epochs, today.loss.beta, today.data.augment) == (48, 4.0, {"rotate_deg": 2.0})
     assert (then.optim.epochs, then.loss.beta, then.data.augment) == (24, None, {"rotate_deg": 2.0})
     for model, split in (("pep-compact", "random"), ("splstm-compact", "novel"), ("pep-compact", "novel")):
-        configs = [acc.run_config(plan, model, plan.budgets[model], 0, split) for plan in (acc.FULL, acc.FULL_24)]
+        configs = [acc.run_config(plan, model, plan.budgets[model], 0, split) for plan in (acc.FULL_NOVEL_4, acc.FULL_24)]
         assert acc.recipe_hash(configs[0]) == acc.recipe_hash(configs[1])
     assert "weighted 4 (loss.beta)" in acc.FULL.describe() and "(loss.beta)" not in acc.FULL_24.describe()
     assert "configs/baseline.toml with data.augment.rotate_deg=2.0" in acc.FULL_24.describe()
+
+
+def test_the_plan_of_the_novel_recipes_4_epochs_selects_every_record_of_its_scoring():
+    """full-novel-4 (today's plan with the novel recipe's 4 epochs, as it was scored until
+    2026-12-24's fifth session) selects all 84 records of that scoring; today's plan trains the
+    image models' novel split for the recipe's 16 epochs and everything else as it did (the
+    point model's novel split keeps its 4)."""
+    summary = acc.select_records(acc.FULL_NOVEL_4)
+    assert not summary["missing"] and len(summary["runs"]) == 84
+    for model in ("splstm-compact", "posenet-compact", "retrieval-compact", "splstm-compact@v2-sensor"):
+        today, then = (acc.run_config(plan, model, plan.budgets[model], 0, "novel") for plan in (acc.FULL, acc.FULL_NOVEL_4))
+        assert (today.optim.epochs, then.optim.epochs) == (16, 4)
+        assert acc.recipe_hash(today) != acc.recipe_hash(then)
+    for model, split in (("splstm-compact", "random"), ("pep-compact", "novel"), ("posenet", "novel")):
+        configs = [acc.run_config(plan, model, plan.budgets[model], 0, split) for plan in (acc.FULL, acc.FULL_NOVEL_4)]
+        assert acc.recipe_hash(configs[0]) == acc.recipe_hash(configs[1])
+    assert "configs/novel.toml with optim.epochs=4" in acc.FULL_NOVEL_4.describe()
 
 
 def test_the_plan_of_count_windows_selects_every_record_of_its_scoring():
@@ -405,3 +423,14 @@ def test_the_table_says_plainly_whether_a_model_beats_the_learned_lookup():
     assert lines == ["- splstm-compact beats the learned nearest image on both median errors (95 % intervals, "
                      "Comparisons below)"]
     assert acc.learned_floor_verdict(floors) == []
+
+
+def test_two_plans_are_compared_where_their_records_differ_only():
+    """full-novel-4 against full-24: the image models' random split is all that differs (the novel
+    split's records are the same runs, so no row); each row pairs the same test windows."""
+    from benchmarks.compare_plans import comparison_table
+
+    rows = comparison_table("full-novel-4", "full-24").splitlines()[2:]
+    assert [r.split(" | ")[:4] for r in rows] == [[f"| {m}", "random", "the suite", "6"]
+                                                  for m in ("splstm-compact", "posenet-compact", "retrieval-compact")]
+    assert "-0.0239 [-0.0282, -0.0193] lower" in rows[0]  # BENCHMARKS.md, "Twice the epochs ..."

@@ -13,13 +13,21 @@ def test_demo_end_to_end_tiny(tmp_path, capsys):
     code = main(["demo", "--out", str(out), "--duration", "0.6", "--no-progress", "optim.epochs=1",
                  "model.options.channels=[8, 8, 8, 16, 16]", "model.options.hidden_size=16"])
     assert code == 0
-    printed = capsys.readouterr().out
+    captured = capsys.readouterr()
+    printed = captured.out
+    # the caller's epochs win over the demo's budget, and the message says the recipe's own
+    assert "(novel split, 1 epochs: the demo's budget, the recipe trains 16)" in captured.err
     assert "median error on the last 30 % (the novel split)" in printed and "Average" in printed
     for row in ("mean pose (floor)", "nearest image (floor)", "oracle nearest pose (oracle: reads test labels)",
                 "of the mean-pose-to-oracle gap"):
         assert row in printed, row
     results = json.loads((out / "run" / "eval" / "results.json").read_text())
     assert results["model"] == "splstm-compact" and results["split"] == "novel"
+
+    # without the caller's epochs the demo trains its budget of the novel recipe, not the recipe's 16
+    from eventpose.config import load_config
+    from eventpose.workflows.demo import DEMO_OVERRIDES
+    assert load_config("novel", list(DEMO_OVERRIDES)).optim.epochs == 4 < load_config("novel").optim.epochs
     assert results["sequences"][0]["num_test"] > 0 and set(results["floors"]) >= {"mean pose", "oracle nearest pose"}
     for plot in ("errors_boxplot.png", "robustness.png", "shapes_rotation_trajectory.png"):
         assert (out / "run" / "eval" / plot).stat().st_size > 1000

@@ -2,7 +2,8 @@
 
 Simulate 60 s of the shapes scene under hand-held rotation that moves like the dataset's
 shapes_rotation, train ``splstm-compact`` on its first 70 % in time (the novel split, with the
-model's default recipe for it, :func:`eventpose.config.default_recipe`: ``novel``), evaluate on the last 30 %: poses the model has not seen in order,
+model's default recipe for it, :func:`eventpose.config.default_recipe`: ``novel``, for the demo's 4
+epochs of its 16), evaluate on the last 30 %: poses the model has not seen in order,
 beside the three floors (mean pose, nearest training image, oracle nearest pose) and the share of
 the mean-pose-to-oracle gap the model closes. Returns the results with the paths of the table
 and plots.
@@ -31,6 +32,10 @@ DEMO_DURATION_S = 60.0
 DEMO_SEED = 0
 #: the model the demo trains, on the novel split
 DEMO_MODEL, DEMO_SPLIT = "splstm-compact", "novel"
+#: the demo's budget: the novel recipe's settings for 4 epochs, not its 16 (the minutes a first run
+#: waits; on the dev suite's shapes_rotation 2.9 deg at 4 epochs, 2.4 at 16: BENCHMARKS.md, "Levers");
+#: the caller's overrides come after these (``optim.epochs=16`` trains the whole recipe)
+DEMO_OVERRIDES = ("optim.epochs=4",)
 
 
 def run_demo(
@@ -65,12 +70,14 @@ def run_demo(
     say(f"{len(seq.events):,} events, {len(seq.poses):,} poses")
 
     t0 = time.perf_counter()
-    config = load_config(default_recipe(DEMO_MODEL, DEMO_SPLIT), overrides)
+    config = load_config(default_recipe(DEMO_MODEL, DEMO_SPLIT), [*DEMO_OVERRIDES, *(overrides or [])])
     if config.threads is None and config.device == "cpu":
         # torch's threads spin-wait: beside another busy process, as many as the cores are free
         config = dataclasses.replace(config, threads=free_cores())
         say(f"{config.threads} torch thread{'s' if config.threads > 1 else ''} (the free cores; threads=N to choose)")
-    say(f"training {config.model.name} on the first 70 % in time ({config.split} split, {config.optim.epochs} epochs)")
+    recipe_epochs = load_config(default_recipe(DEMO_MODEL, DEMO_SPLIT)).optim.epochs
+    budget = "" if config.optim.epochs == recipe_epochs else f": the demo's budget, the recipe trains {recipe_epochs}"
+    say(f"training {config.model.name} on the first 70 % in time ({config.split} split, {config.optim.epochs} epochs{budget})")
     train(config, [seq], out / "run", progress=progress, force=True)  # a demo run starts over
     timings["train_s"] = time.perf_counter() - t0
 
