@@ -239,19 +239,27 @@ def _full_plan(name: str, random_epochs: int, recipe_overrides: dict | None = No
 
 
 #: the full plan: every compact image model gets the same optimiser steps on a split (the random
-#: split: 48 epochs of every 15th training window at batch 32, 768 steps, chosen on the dev suite's
-#: validation parts: 8 epochs left the position under-trained and 24 both figures with the view
-#: rotation, BENCHMARKS.md "Levers"; the image models there with configs/random.toml, windows
-#: between the stamps; the point model keeps its 24 epochs there, not tried at 48; the novel
-#: split: the novel recipe's 16 epochs of every window, chosen there on the dev suite (4 until
-#: 2026-12-24, fifth session), the point model's recipe cut from its 12 epochs to 4, not tried at
-#: more: budget-limited), two seeds each; the PoseNets a labelled smaller budget.
-FULL = _full_plan("full", 48, point_random_epochs=24)
+#: split: 96 epochs of every 15th training window at batch 32, 1536 steps, with configs/random.toml
+#: at 90 x 120, chosen on the dev suite's validation parts against 48 epochs at 180 x 240 (until
+#: 2026-12-24, seventeenth session; 8 epochs left the position under-trained, 24 both figures
+#: with the view rotation: BENCHMARKS.md "Levers"), windows between the stamps; the point model
+#: keeps its 24 epochs there, not tried at more; the novel split: the novel recipe's 16 epochs of
+#: every window, chosen there on the dev suite (4 until 2026-12-24, fifth session), the point
+#: model's recipe cut from its 12 epochs to 4, not tried at more: budget-limited), two seeds each;
+#: the PoseNets a labelled smaller budget.
+FULL = _full_plan("full", 96, point_random_epochs=24)
+#: the random recipe as it was scored until 2026-12-24 (seventeenth session): 48 epochs at the
+#: built-in 180 x 240 (``model.options={}`` takes the 90 x 120 off; the epochs are the plan's)
+RANDOM_180 = ("model.options={}",)
+#: the full plan with that random recipe (``--accuracy-plan full-random-48``): the scoring that
+#: today's random recipe is compared with, whose section it rebuilds
+FULL_RANDOM_48 = _full_plan("full-random-48", 48, random_overrides=RANDOM_180, point_random_epochs=24)
 #: the novel recipe as it was scored until 2026-12-24 (fifth session): 4 epochs
 NOVEL_4 = {"novel": ("optim.epochs=4",)}
-#: the full plan with the novel recipe's 4 epochs (``--accuracy-plan full-novel-4``): the scoring
-#: that today's novel recipe is compared with, whose section it rebuilds
-FULL_NOVEL_4 = _full_plan("full-novel-4", 48, NOVEL_4, point_random_epochs=24)
+#: the full plan with the novel recipe's 4 epochs and the random recipe of then
+#: (``--accuracy-plan full-novel-4``): the scoring the novel recipe's 16 epochs were compared
+#: with, whose section it rebuilds
+FULL_NOVEL_4 = _full_plan("full-novel-4", 48, NOVEL_4, random_overrides=RANDOM_180, point_random_epochs=24)
 #: the random recipe of two networks at 90 x 120 on count windows of the last 4000 events (the
 #: learned loss weighting, the novel recipe's augmentations), chosen on the dev suite on
 #: 2026-12-24 and scored once (36 runs); not kept: with the plan's thinned training part a test
@@ -280,7 +288,7 @@ FULL_NO_ROTATION = _full_plan("full-no-rotation", 24, NOVEL_4, random_recipe="ba
 #: paper's orientation weight, 24 epochs), that today's recipe is compared with
 #: (``--accuracy-plan full-24``)
 FULL_24 = _full_plan("full-24", 24, NOVEL_4, random_recipe="baseline", random_overrides=("data.augment.rotate_deg=2.0",))
-PLANS = {plan.name: plan for plan in (FULL, FULL_NOVEL_4, FULL_24, FULL_COUNT, FULL_8, FULL_NO_ROTATION)}
+PLANS = {plan.name: plan for plan in (FULL, FULL_RANDOM_48, FULL_NOVEL_4, FULL_24, FULL_COUNT, FULL_8, FULL_NO_ROTATION)}
 QUICK = AccuracyPlan(
     "quick", 1.0, ("shapes_rotation",), ("shapes_6dof",),
     {"splstm-compact": Budget(1, 32), "posenet-compact": Budget(1, 32), "retrieval-compact": Budget(1, 32),

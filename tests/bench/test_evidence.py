@@ -328,7 +328,7 @@ def test_the_plan_of_8_epochs_selects_every_record_of_its_scoring():
     the recipe versions of the first scoring of suite version 3: all its 84 committed records."""
     summary = acc.select_records(acc.FULL_8)
     assert not summary["missing"] and len(summary["runs"]) == 84
-    assert acc.FULL.budgets["splstm-compact"].epochs == 48 and acc.FULL_8.budgets["splstm-compact"].epochs == 8
+    assert acc.FULL.budgets["splstm-compact"].epochs == 96 and acc.FULL_8.budgets["splstm-compact"].epochs == 8
     novel = acc.run_config(acc.FULL_8, "splstm-compact", acc.FULL_8.budgets["splstm-compact"], 0, "novel")
     assert novel.data.augment["noise_events"] == 20.0 and novel.data.augment["hot_pixels"] == 2
 
@@ -351,19 +351,19 @@ def test_the_plan_without_the_view_rotation_selects_every_record_of_its_scoring(
 
 def test_the_plan_of_24_epochs_selects_every_record_of_its_scoring():
     """full-24 (the image models' random split at 24 epochs, the paper's orientation weight: the
-    first scoring of the view rotation) selects all 84 records of that scoring; today's plan
-    trains those runs twice as long with the orientation term weighted 4, the point model and
-    the novel split as they were, and its description says so."""
+    first scoring of the view rotation) selects all 84 records of that scoring; the scoring after
+    it (full-random-48) trains those runs twice as long with the orientation term weighted 4, the
+    point model and the novel split as they were, and its description says so."""
     summary = acc.select_records(acc.FULL_24)
     assert not summary["missing"] and len(summary["runs"]) == 84
     today, then = (acc.run_config(plan, "splstm-compact", plan.budgets["splstm-compact"], 0, "random")
-                   for plan in (acc.FULL, acc.FULL_24))
+                   for plan in (acc.FULL_RANDOM_48, acc.FULL_24))
     assert (today.optim.epochs, today.loss.beta, today.data.augment) == (48, 4.0, {"rotate_deg": 2.0})
     assert (then.optim.epochs, then.loss.beta, then.data.augment) == (24, None, {"rotate_deg": 2.0})
     for model, split in (("pep-compact", "random"), ("splstm-compact", "novel"), ("pep-compact", "novel")):
         configs = [acc.run_config(plan, model, plan.budgets[model], 0, split) for plan in (acc.FULL_NOVEL_4, acc.FULL_24)]
         assert acc.recipe_hash(configs[0]) == acc.recipe_hash(configs[1])
-    assert "weighted 4 (loss.beta)" in acc.FULL.describe() and "(loss.beta)" not in acc.FULL_24.describe()
+    assert "weighted 4 (loss.beta)" in acc.FULL_RANDOM_48.describe() and "(loss.beta)" not in acc.FULL_24.describe()
     assert "configs/baseline.toml with data.augment.rotate_deg=2.0" in acc.FULL_24.describe()
 
 
@@ -371,17 +371,41 @@ def test_the_plan_of_the_novel_recipes_4_epochs_selects_every_record_of_its_scor
     """full-novel-4 (today's plan with the novel recipe's 4 epochs, as it was scored until
     2026-12-24's fifth session) selects all 84 records of that scoring; today's plan trains the
     image models' novel split for the recipe's 16 epochs and everything else as it did (the
-    point model's novel split keeps its 4)."""
+    point model's novel split keeps its 4; the random split trains its recipe of then, 48 epochs at
+    180 x 240, full-random-48's)."""
     summary = acc.select_records(acc.FULL_NOVEL_4)
     assert not summary["missing"] and len(summary["runs"]) == 84
     for model in ("splstm-compact", "posenet-compact", "retrieval-compact", "splstm-compact@v2-sensor"):
         today, then = (acc.run_config(plan, model, plan.budgets[model], 0, "novel") for plan in (acc.FULL, acc.FULL_NOVEL_4))
         assert (today.optim.epochs, then.optim.epochs) == (16, 4)
         assert acc.recipe_hash(today) != acc.recipe_hash(then)
-    for model, split in (("splstm-compact", "random"), ("pep-compact", "novel"), ("posenet", "novel")):
+    for model, split in (("pep-compact", "novel"), ("posenet", "novel"), ("pep-compact", "random")):
         configs = [acc.run_config(plan, model, plan.budgets[model], 0, split) for plan in (acc.FULL, acc.FULL_NOVEL_4)]
         assert acc.recipe_hash(configs[0]) == acc.recipe_hash(configs[1])
+    for model in ("splstm-compact", "posenet-compact", "retrieval-compact"):
+        configs = [acc.run_config(plan, model, plan.budgets[model], 0, "random") for plan in (acc.FULL_RANDOM_48, acc.FULL_NOVEL_4)]
+        assert acc.recipe_hash(configs[0]) == acc.recipe_hash(configs[1])
     assert "configs/novel.toml with optim.epochs=4" in acc.FULL_NOVEL_4.describe()
+
+
+def test_the_plan_of_the_random_recipes_48_epochs_selects_every_record_of_its_scoring():
+    """full-random-48 (the image models' random split at 48 epochs on the built-in 180 x 240, as it
+    was scored until 2026-12-24's seventeenth session) selects all 84 records of that scoring;
+    today's plan trains those runs at 90 x 120 for 96 epochs, twice the optimiser steps, and
+    everything else as it did."""
+    summary = acc.select_records(acc.FULL_RANDOM_48)
+    assert not summary["missing"] and len(summary["runs"]) == 84
+    for model in ("splstm-compact", "posenet-compact", "retrieval-compact"):
+        today, then = (acc.run_config(plan, model, plan.budgets[model], 0, "random") for plan in (acc.FULL, acc.FULL_RANDOM_48))
+        assert (today.optim.epochs, today.model.options) == (96, {"input_size": [90, 120]})
+        assert (then.optim.epochs, then.model.options) == (48, {})
+        assert (today.loss.beta, today.data.augment) == (then.loss.beta, then.data.augment) == (4.0, {"rotate_deg": 2.0})
+    for model, split in (("pep-compact", "random"), ("splstm-compact", "novel"), ("retrieval-compact", "novel"),
+                         ("posenet", "novel")):
+        configs = [acc.run_config(plan, model, plan.budgets[model], 0, split) for plan in (acc.FULL, acc.FULL_RANDOM_48)]
+        assert acc.recipe_hash(configs[0]) == acc.recipe_hash(configs[1])
+    assert "one network at 90 x 120" in acc.FULL.describe()
+    assert "configs/random.toml with model.options={} for an image model: one network at 180 x 240" in acc.FULL_RANDOM_48.describe()
 
 
 def test_the_plan_of_count_windows_selects_every_record_of_its_scoring():
@@ -394,7 +418,7 @@ def test_the_plan_of_count_windows_selects_every_record_of_its_scoring():
     assert not acc.select_records(acc.FULL)["missing"]
     budget = acc.FULL.budgets["splstm-compact"]
     today, then = (acc.run_config(plan, "splstm-compact", budget, 0, "random") for plan in (acc.FULL, acc.FULL_COUNT))
-    assert (today.data.window, today.model.options) == ("time", {})
+    assert (today.data.window, today.model.options) == ("time", {"input_size": [90, 120]})
     assert (then.data.window, then.data.window_events, then.model.options["branches"]) == ("count", 4000, 2)
     pep = [acc.run_config(plan, "pep-compact", plan.budgets["pep-compact"], 0, "random") for plan in (acc.FULL, acc.FULL_COUNT)]
     assert acc.recipe_hash(pep[0]) == acc.recipe_hash(pep[1])  # only the image models' random split differs
