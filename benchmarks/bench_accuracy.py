@@ -239,15 +239,20 @@ def _full_plan(name: str, random_epochs: int, recipe_overrides: dict | None = No
 
 
 #: the full plan: every compact image model gets the same optimiser steps on a split (the random
-#: split: 96 epochs of every 15th training window at batch 32, 1536 steps, with configs/random.toml
-#: at 90 x 120, chosen on the dev suite's validation parts against 48 epochs at 180 x 240 (until
-#: 2026-12-24, seventeenth session; 8 epochs left the position under-trained, 24 both figures
-#: with the view rotation: BENCHMARKS.md "Levers"), windows between the stamps; the point model
-#: keeps its 24 epochs there, not tried at more; the novel split: the novel recipe's 16 epochs of
-#: every window, chosen there on the dev suite (4 until 2026-12-24, fifth session), the point
-#: model's recipe cut from its 12 epochs to 4, not tried at more: budget-limited), two seeds each;
-#: the PoseNets a labelled smaller budget.
-FULL = _full_plan("full", 96, point_random_epochs=24)
+#: split: 192 epochs of every 15th training window at batch 32, 3072 steps, with configs/random.toml
+#: at 90 x 120, chosen on the dev suite's validation parts against 96 (until 2026-12-24,
+#: eighteenth session; 96 epochs at 90 x 120 against 48 at 180 x 240 until its seventeenth, 8
+#: epochs left the position under-trained, 24 both figures with the view rotation:
+#: BENCHMARKS.md "Levers"), windows between the stamps; the point model keeps its 24 epochs
+#: there, not tried at more; the novel split: the novel recipe's 16 epochs of every window, chosen
+#: there on the dev suite (4 until 2026-12-24, fifth session), the point model's recipe cut from
+#: its 12 epochs to 4, not tried at more: budget-limited), two seeds each; the PoseNets a labelled
+#: smaller budget.
+FULL = _full_plan("full", 192, point_random_epochs=24)
+#: the full plan with the random recipe's 96 epochs at 90 x 120, as it was scored until
+#: 2026-12-24 (eighteenth session; ``--accuracy-plan full-random-96``): the scoring that today's
+#: random recipe is compared with, whose section it rebuilds
+FULL_RANDOM_96 = _full_plan("full-random-96", 96, point_random_epochs=24)
 #: the random recipe as it was scored until 2026-12-24 (seventeenth session): 48 epochs at the
 #: built-in 180 x 240 (``model.options={}`` takes the 90 x 120 off; the epochs are the plan's)
 RANDOM_180 = ("model.options={}",)
@@ -288,7 +293,7 @@ FULL_NO_ROTATION = _full_plan("full-no-rotation", 24, NOVEL_4, random_recipe="ba
 #: paper's orientation weight, 24 epochs), that today's recipe is compared with
 #: (``--accuracy-plan full-24``)
 FULL_24 = _full_plan("full-24", 24, NOVEL_4, random_recipe="baseline", random_overrides=("data.augment.rotate_deg=2.0",))
-PLANS = {plan.name: plan for plan in (FULL, FULL_RANDOM_48, FULL_NOVEL_4, FULL_24, FULL_COUNT, FULL_8, FULL_NO_ROTATION)}
+PLANS = {plan.name: plan for plan in (FULL, FULL_RANDOM_96, FULL_RANDOM_48, FULL_NOVEL_4, FULL_24, FULL_COUNT, FULL_8, FULL_NO_ROTATION)}
 QUICK = AccuracyPlan(
     "quick", 1.0, ("shapes_rotation",), ("shapes_6dof",),
     {"splstm-compact": Budget(1, 32), "posenet-compact": Budget(1, 32), "retrieval-compact": Budget(1, 32),

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from benchmarks import bench_accuracy as acc
+from eventpose.config import load_config
 from benchmarks.evidence import (
     append_ledger,
     block_length,
@@ -328,7 +329,7 @@ def test_the_plan_of_8_epochs_selects_every_record_of_its_scoring():
     the recipe versions of the first scoring of suite version 3: all its 84 committed records."""
     summary = acc.select_records(acc.FULL_8)
     assert not summary["missing"] and len(summary["runs"]) == 84
-    assert acc.FULL.budgets["splstm-compact"].epochs == 96 and acc.FULL_8.budgets["splstm-compact"].epochs == 8
+    assert acc.FULL.budgets["splstm-compact"].epochs == 192 and acc.FULL_8.budgets["splstm-compact"].epochs == 8
     novel = acc.run_config(acc.FULL_8, "splstm-compact", acc.FULL_8.budgets["splstm-compact"], 0, "novel")
     assert novel.data.augment["noise_events"] == 20.0 and novel.data.augment["hot_pixels"] == 2
 
@@ -391,21 +392,41 @@ def test_the_plan_of_the_novel_recipes_4_epochs_selects_every_record_of_its_scor
 def test_the_plan_of_the_random_recipes_48_epochs_selects_every_record_of_its_scoring():
     """full-random-48 (the image models' random split at 48 epochs on the built-in 180 x 240, as it
     was scored until 2026-12-24's seventeenth session) selects all 84 records of that scoring;
-    today's plan trains those runs at 90 x 120 for 96 epochs, twice the optimiser steps, and
-    everything else as it did."""
+    the plan after it (full-random-96) trains those runs at 90 x 120 for 96 epochs, twice the
+    optimiser steps, and everything else as it did."""
     summary = acc.select_records(acc.FULL_RANDOM_48)
     assert not summary["missing"] and len(summary["runs"]) == 84
     for model in ("splstm-compact", "posenet-compact", "retrieval-compact"):
-        today, then = (acc.run_config(plan, model, plan.budgets[model], 0, "random") for plan in (acc.FULL, acc.FULL_RANDOM_48))
-        assert (today.optim.epochs, today.model.options) == (96, {"input_size": [90, 120]})
+        after, then = (acc.run_config(plan, model, plan.budgets[model], 0, "random") for plan in (acc.FULL_RANDOM_96, acc.FULL_RANDOM_48))
+        assert (after.optim.epochs, after.model.options) == (96, {"input_size": [90, 120]})
         assert (then.optim.epochs, then.model.options) == (48, {})
-        assert (today.loss.beta, today.data.augment) == (then.loss.beta, then.data.augment) == (4.0, {"rotate_deg": 2.0})
+        assert (after.loss.beta, after.data.augment) == (then.loss.beta, then.data.augment) == (4.0, {"rotate_deg": 2.0})
     for model, split in (("pep-compact", "random"), ("splstm-compact", "novel"), ("retrieval-compact", "novel"),
                          ("posenet", "novel")):
         configs = [acc.run_config(plan, model, plan.budgets[model], 0, split) for plan in (acc.FULL, acc.FULL_RANDOM_48)]
         assert acc.recipe_hash(configs[0]) == acc.recipe_hash(configs[1])
-    assert "one network at 90 x 120" in acc.FULL.describe()
+    assert "one network at 90 x 120" in acc.FULL_RANDOM_96.describe()
     assert "configs/random.toml with model.options={} for an image model: one network at 180 x 240" in acc.FULL_RANDOM_48.describe()
+
+
+def test_the_plan_of_the_random_recipes_96_epochs_selects_every_record_of_its_scoring():
+    """full-random-96 (the image models' random split at 90 x 120 for 96 epochs, as it was scored
+    until 2026-12-24's eighteenth session) selects all 84 records of that scoring; today's plan
+    trains those runs for the recipe's 192 epochs, twice the optimiser steps, the recipe file's own
+    (`train` on the random split gets the same), and everything else as it did."""
+    summary = acc.select_records(acc.FULL_RANDOM_96)
+    assert not summary["missing"] and len(summary["runs"]) == 84
+    recipe = load_config("random")
+    for model in ("splstm-compact", "posenet-compact", "retrieval-compact"):
+        today, then = (acc.run_config(plan, model, plan.budgets[model], 0, "random") for plan in (acc.FULL, acc.FULL_RANDOM_96))
+        assert (today.optim.epochs, then.optim.epochs) == (recipe.optim.epochs, 96) == (192, 96)
+        assert today.model.options == then.model.options == {"input_size": [90, 120]}
+        assert acc.recipe_hash(today) != acc.recipe_hash(then)
+    for model, split in (("pep-compact", "random"), ("splstm-compact", "novel"), ("posenet-compact", "novel"),
+                         ("retrieval-compact", "novel"), ("posenet", "novel")):
+        configs = [acc.run_config(plan, model, plan.budgets[model], 0, split) for plan in (acc.FULL, acc.FULL_RANDOM_96)]
+        assert acc.recipe_hash(configs[0]) == acc.recipe_hash(configs[1])
+    assert "splstm-compact: 192 epochs" in acc.FULL.describe() and "splstm-compact: 96 epochs" in acc.FULL_RANDOM_96.describe()
 
 
 def test_the_plan_of_count_windows_selects_every_record_of_its_scoring():
