@@ -257,7 +257,7 @@ FULL_RANDOM_96 = _full_plan("full-random-96", 96, point_random_epochs=24)
 #: built-in 180 x 240 (``model.options={}`` takes the 90 x 120 off; the epochs are the plan's)
 RANDOM_180 = ("model.options={}",)
 #: the full plan with that random recipe (``--accuracy-plan full-random-48``): the scoring that
-#: today's random recipe is compared with, whose section it rebuilds
+#: the random recipe's 96 epochs at 90 x 120 were compared with, whose section it rebuilds
 FULL_RANDOM_48 = _full_plan("full-random-48", 48, random_overrides=RANDOM_180, point_random_epochs=24)
 #: the novel recipe as it was scored until 2026-12-24 (fifth session): 4 epochs
 NOVEL_4 = {"novel": ("optim.epochs=4",)}

@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 
 from benchmarks import bench_accuracy as acc
-from eventpose.config import load_config
 from benchmarks.evidence import (
     append_ledger,
     block_length,
@@ -23,6 +22,7 @@ from benchmarks.evidence import (
     source_digest,
     verdict,
 )
+from eventpose.config import load_config
 
 #: records of a quick plan (two models, 0.5 s sequences, the test suite's seed), committed with the
 #: section they make. After a change to the recipes or the tables, rebuild both with:
