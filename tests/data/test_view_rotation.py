@@ -83,6 +83,12 @@ def test_an_event_moves_to_where_the_turned_camera_sees_its_world_point():
     assert np.array_equal(inside, on)
     same, same_y, all_in = rotate_pixels(x, y, np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)), DAVIS, SHAPE)
     assert np.array_equal(same, x) and np.array_equal(same_y, y) and all_in.all()
+    # one rotation a window, given with the events' windows: the pixels of one rotation an event
+    owner = rng.integers(0, 7, n)
+    per_window = draw_view_rotations(7, 6.0, rng)
+    by_event, by_window = rotate_pixels(x, y, per_window[owner], DAVIS, SHAPE), rotate_pixels(
+        x, y, per_window, DAVIS, SHAPE, owner)
+    assert all(np.array_equal(a, b) for a, b in zip(by_event, by_window)) and not by_event[2].all()
 
 
 @pytest.fixture(scope="module")

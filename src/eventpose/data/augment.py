@@ -166,15 +166,20 @@ def draw_view_rotations(num: int, max_deg: float, rng: np.random.Generator) -> n
 
 
 def rotate_pixels(x: np.ndarray, y: np.ndarray, rotations: np.ndarray, calibration: Calibration,
-                  shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  shape: tuple[int, int], owner: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Where a camera turned by ``rotations`` (N, 4) (one per event, camera frame: R' = R dR)
     sees the rays of pixels (``x``, ``y``) (N,): ``(x', y', inside)``, x', y' the nearest pixels
-    (uint16) and ``inside`` (N,) bool those that land on the sensor ``shape`` (height, width)."""
+    (uint16) and ``inside`` (N,) bool those that land on the sensor ``shape`` (height, width).
+    With ``owner`` (N,) ``rotations`` is (K, 4), one per window, and event i turns by
+    ``rotations[owner[i]]``: the same pixels, with K matrices made in place of N."""
     height, width = shape
     rays = pixel_rays(calibration, shape)
     ray = rays[np.asarray(y, dtype=np.intp), np.asarray(x, dtype=np.intp)]
+    matrices = quaternion_to_matrix(rotations)
+    if owner is not None:
+        matrices = matrices[owner]
     # a world ray seen as r by the camera is dR^T r in the turned one
-    turned = np.einsum("nji,nj->ni", quaternion_to_matrix(rotations), ray)
+    turned = np.einsum("nji,nj->ni", matrices, ray)
     u, v = project(turned, calibration)
     # rays beyond the sensor's widest one stay out: a distortion polynomial may fold them back in
     reach = sensor_reach(calibration, shape)
@@ -216,7 +221,7 @@ def augment_windows(events: EventArray, windows: Windows, shape: tuple[int, int]
         index, owner = index[kept], owner[kept]
     t, x, y, p = events.t[index], events.x[index], events.y[index], events.p[index]
     if rotations is not None and len(index):
-        x, y, inside = rotate_pixels(x, y, np.asarray(rotations, dtype=np.float64)[owner], calibration, shape)
+        x, y, inside = rotate_pixels(x, y, np.asarray(rotations, dtype=np.float64), calibration, shape, owner)
         t, x, y, p, owner = t[inside], x[inside], y[inside], p[inside], owner[inside]
     extra = _extra_events(windows, (height, width), augmentation, rng)
     if extra is not None:
