@@ -15,6 +15,12 @@ make the whole sequence's images, in calls of ``batch_windows`` windows (float i
 call, as the training data set does); allocating the output is part of the timed work. Both
 results are checked equal on the first windows before anything is timed.
 
+The view rotation row times the training step that turns each window's events by its own
+rotation (:func:`eventpose.data.augment.rotate_pixels`, DAVIS240C lens, 2 deg, batches of 32
+windows as a training step draws them) with one rotation matrix a window gathered onto its
+events, against one matrix made for every event (the code before 81a3e24); both are checked
+equal pixel for pixel first.
+
     python -m benchmarks --only images
 """
 
@@ -24,6 +30,7 @@ import numpy as np
 
 from benchmarks.common import Row, time_call
 from eventpose.data import representations as rep
+from eventpose.data.augment import draw_view_rotations, rotate_pixels
 from eventpose.data.windows import Windows, windows_between_stamps
 from eventpose.types import EventArray
 
@@ -214,4 +221,40 @@ def bench_images(num_events: int = 20_000_000, duration_s: float = 60.0, *, repe
             note += (f"; target 30 M events/s {'met' if gap >= 1 else 'missed'} (x{gap:.2f} of it)")
         rows.append(Row(f"event images: {name}", ours_rate, "events/s", loop_rate, "per-window numpy loop",
                         note=note, extra={"windows_per_s": len(windows) / ours.median_s}))
+    if cases is None:
+        rows.append(bench_view_rotation(events, windows, repeats=repeats))
     return rows
+
+
+def bench_view_rotation(events: EventArray, windows: Windows, *, batch_windows: int = 32, num_batches: int = 40,
+                        repeats: int = 3, max_deg: float = 2.0, seed: int = 0) -> Row:
+    """Events/s of the view rotation of ``num_batches`` training batches of ``batch_windows``
+    windows drawn at random: one matrix a window (eventpose) against one an event (see the module doc)."""
+    from eventpose.simulate.sequence import DAVIS240C_CALIBRATION
+
+    rng = np.random.default_rng(seed)
+    batches = []
+    for _ in range(num_batches):
+        w = windows.take(np.sort(rng.choice(len(windows), batch_windows, replace=False)))
+        counts = w.stop - w.start
+        index = np.repeat(w.stop - np.cumsum(counts), counts) + np.arange(int(counts.sum()))
+        owner = np.repeat(np.arange(batch_windows), counts)
+        batches.append((events.x[index], events.y[index], owner, draw_view_rotations(batch_windows, max_deg, rng)))
+    total = sum(len(b[2]) for b in batches)
+
+    def per_window():
+        return [rotate_pixels(x, y, q, DAVIS240C_CALIBRATION, SHAPE, owner) for x, y, owner, q in batches]
+
+    def per_event():
+        return [rotate_pixels(x, y, q[owner], DAVIS240C_CALIBRATION, SHAPE) for x, y, owner, q in batches]
+
+    if not all(np.array_equal(a, b) for got, want in zip(per_window()[:4], per_event()[:4]) for a, b in zip(got, want)):
+        raise RuntimeError("view rotation: one matrix a window and one an event disagree")
+    ours = time_call(per_window, repeats=repeats, warmup=1)
+    base = time_call(per_event, repeats=repeats, warmup=0)
+    note = (f"{num_batches} batches of {batch_windows} windows drawn at random ({total / num_batches:.0f} events a "
+            f"batch), rotations up to {max_deg:g} deg, DAVIS240C lens; one matrix a window {ours.spread()}, "
+            f"one an event {base.spread()}; the same pixels")
+    return Row("view rotation (augment, rotate_pixels)", total / ours.median_s, "events/s", total / base.median_s,
+               "one rotation matrix an event (before 81a3e24)", note=note,
+               extra={"batches_per_s": num_batches / ours.median_s})

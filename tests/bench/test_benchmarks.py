@@ -126,9 +126,10 @@ def test_bench_images_rows_and_reference_agrees():
 
     rows = bench_images(40_000, 0.5, repeats=1, batch_windows=32)
     _check_rows(rows)
-    assert [r.name for r in rows] == [f"event images: {n}" for n in CASES]
+    assert [r.name for r in rows] == [f"event images: {n}" for n in CASES] + ["view rotation (augment, rotate_pixels)"]
     assert all(r.unit == "events/s" and r.value > 0 and r.baseline > 0 for r in rows)
-    assert "target 30 M events/s" in rows[0].note
+    assert "target 30 M events/s" in rows[0].note and "the same pixels" in rows[-1].note
+    assert len(bench_images(40_000, 0.5, repeats=1, cases=("event_counts",))) == 1  # a chosen case alone
 
 
 # ------------------------------------------------------------------------------------ formats
@@ -411,7 +412,7 @@ def test_run_benchmarks_writes_its_section_only(tmp_path):
     assert "someone else's rows" in text and "<!-- bench:images:start -->" in text and "Quick run" in text
     section = text[text.index("<!-- bench:images:start -->"):]
     cells = _table_rows(section)
-    assert len(cells) == len(results["images"]) == 5
+    assert len(cells) == len(results["images"]) == 6
     assert all(c[6] == "`python -m benchmarks --only images --quick`" and "cores" in c[5] for c in cells)
     with pytest.raises(ValueError):
         run_benchmarks(["nope"], quick=True, out=None)
