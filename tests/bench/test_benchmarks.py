@@ -272,6 +272,19 @@ def test_accuracy_quick(tmp_path):
     stored = json.loads(record.read_text())
     assert stored["key"] == record.stem and len(stored["errors"]["position_m"]) == len(stored["test"])
     assert stored["suite"] == "test" and stored["config"]["seed"] == 0 and stored["modules"]
+    # the predicted poses, window by window: the recorded errors are theirs against the labels
+    from eventpose.data.windows import sequence_windows, window_labels
+    from eventpose.geometry import quaternion_angle_deg
+    from eventpose.io import read_sequence
+
+    seq = read_sequence(tmp_path / "data" / "shapes_rotation")
+    labels = window_labels(sequence_windows(seq), seq.poses).as_array()[stored["test"]]
+    predicted = np.asarray(stored["predicted"])
+    assert predicted.shape == (len(stored["test"]), 7)
+    assert np.allclose(np.linalg.norm(predicted[:, :3] - labels[:, :3], axis=1), stored["errors"]["position_m"],
+                       rtol=1e-3, atol=1e-4)
+    assert np.allclose(quaternion_angle_deg(predicted[:, 3:], labels[:, 3:]), stored["errors"]["orientation_deg"],
+                       atol=0.05)
     ledger = tmp_path / "results" / "ledger.jsonl"
     assert [e["key"] for e in ledger_entries(ledger)] == [r["key"] for r in summary["runs"]][::-1] or \
         sorted(e["key"] for e in ledger_entries(ledger)) == sorted(r["key"] for r in summary["runs"])
