@@ -558,9 +558,10 @@ def _train_and_score(plan: AccuracyPlan, model: str, budget: Budget, seed: int, 
         "shared_events": round(shared["val" if suite == "dev" else "test"], 4),
         "errors": {"position_m": round_list(evaluated.position_error_m),
                    "orientation_deg": round_list(evaluated.orientation_error_deg)},
-        # the poses it predicted on those windows (p m, q x y z w), so that runs can be combined
-        # afterwards (an ensemble of models) on exactly the windows they were scored on
+        # the poses it predicted on those windows and their labels (p m, q x y z w), so that runs can
+        # be combined afterwards (an ensemble of models) on exactly the windows they were scored on
         "predicted": [round_list(row, 5) for row in evaluated.predicted],
+        "labels": [round_list(row, 6) for row in evaluated.groundtruth],
         **{k: evaluation.results.sequences[0][k] for k in SUMMARY_KEYS},
         "robustness": {str(r["fraction"]): {k: r["sequences"][0][k] for k in SUMMARY_KEYS}
                        for r in evaluation.results.robustness},

@@ -281,6 +281,7 @@ def test_accuracy_quick(tmp_path):
     labels = window_labels(sequence_windows(seq), seq.poses).as_array()[stored["test"]]
     predicted = np.asarray(stored["predicted"])
     assert predicted.shape == (len(stored["test"]), 7)
+    assert np.allclose(stored["labels"], labels, atol=1e-5)
     assert np.allclose(np.linalg.norm(predicted[:, :3] - labels[:, :3], axis=1), stored["errors"]["position_m"],
                        rtol=1e-3, atol=1e-4)
     assert np.allclose(quaternion_angle_deg(predicted[:, 3:], labels[:, 3:]), stored["errors"]["orientation_deg"],
