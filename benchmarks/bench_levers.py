@@ -12,11 +12,19 @@ sensors (the sensor shift), whether the runs had plateaued, and each lever's pai
 today's recipe with its 95 % interval (:func:`benchmarks.evidence.paired_difference`): a lever is
 "better" only where the interval excludes 0.
 
+Under each split's table, the ensembles of today's recipes (:func:`ensemble_lines`): where two or
+more models' runs of today's recipe recorded their predicted poses, every combination of them,
+seed by seed, the mean of their poses (:func:`eventpose.geometry.mean_poses`) scored on the same
+validation windows, against each member and against the split's shipped model: the issue's
+question whether models that err differently make a better pose together, at the cost of running
+each.
+
     python -m benchmarks --only levers
 """
 
 from __future__ import annotations
 
+from itertools import combinations
 from pathlib import Path
 
 import numpy as np
@@ -158,6 +166,78 @@ def _comparison_lines(groups: list[dict], per_group: dict, seqs: list[str], sens
             "|---|---|---|---|---|---|", *lines]
 
 
+#: the model each split's shipped recipe trains by default (the ensembles are compared with it)
+SHIPPED_MODEL = "splstm-compact"
+
+
+def ensemble_errors(members: list[list[dict]]) -> np.ndarray | None:
+    """(2, seeds, windows) per-window errors of the mean pose of ``members`` (one list of run
+    records a model, on one sequence), seed by seed over the seeds every member ran, or None where
+    a record lacks its predictions or the members were scored on other windows."""
+    from eventpose.evaluation.metrics import pose_errors
+    from eventpose.geometry import mean_poses
+
+    seeds = sorted(set.intersection(*({r["seed"] for r in runs} for runs in members)))
+    if not seeds:
+        return None
+    position, orientation = [], []
+    for seed in seeds:
+        records = [next(r for r in runs if r["seed"] == seed) for runs in members]
+        if any("predicted" not in r or "labels" not in r for r in records):
+            return None
+        labels = np.asarray(records[0]["labels"], dtype=np.float64)
+        if any(r["test"] != records[0]["test"] or not np.allclose(r["labels"], labels, atol=1e-5) for r in records):
+            return None
+        mean = mean_poses(np.stack([np.asarray(r["predicted"], dtype=np.float64) for r in records]))
+        p, o = pose_errors(mean, labels)
+        position.append(p)
+        orientation.append(o)
+    return np.asarray([position, orientation])
+
+
+def ensemble_lines(mine: list[dict], per_group: dict, seqs: list[str], paired_difference, verdict) -> list[str]:
+    """The ensembles of today's recipes of one split's groups (module docstring): a table line per
+    combination of two or more models, or [] where fewer than two models recorded predictions."""
+    from benchmarks.bench_accuracy import format_pair
+
+    today = {g["model"]: g for g in mine if g["today"] and all("predicted" in r for r, _ in g["runs"])}
+    models = sorted(today)
+    if len(models) < 2:
+        return []
+
+    def runs_of(model: str, seq: str) -> list[dict]:
+        return [r for r, _ in today[model]["runs"] if r["sequence"] == seq]
+
+    lines = []
+    for size in range(2, len(models) + 1):
+        for combo in combinations(models, size):
+            both = [q for q in seqs if all(runs_of(m, q) for m in combo)]
+            errors = {q: ensemble_errors([runs_of(m, q) for m in combo]) for q in both}
+            if not both or any(e is None for e in errors.values()):
+                continue
+            cells = [" + ".join(combo)]
+            cells += [format_pair(float(np.median(np.median(errors[q][0], axis=1))),
+                                  float(np.median(np.median(errors[q][1], axis=1))))
+                      + f" ({errors[q].shape[1]} seeds)" if q in errors else "-" for q in seqs]
+            against = [m for m in (SHIPPED_MODEL, *combo) if m in today]
+            for k, fmt in ((0, "{:+.4f}"), (1, "{:+.2f}")):
+                parts = []
+                for m in dict.fromkeys(against):
+                    theirs = [per_group[id(today[m])][q]["errors"]["suite"][k] for q in both]
+                    d = paired_difference([errors[q][k] for q in both], theirs)
+                    parts.append(f"{m}: {fmt.format(d['difference'])} [{fmt.format(d['low'])}, {fmt.format(d['high'])}] "
+                                 f"{verdict(d)}")
+                cells.append("; ".join(parts))
+            lines.append("| " + " | ".join(cells) + " |")
+    if not lines:
+        return []
+    return ["Ensembles of today's recipes (the mean of the members' poses, seed by seed, on the same validation "
+            "windows; median errors per sequence, median over seeds; then ensemble - model of the average median "
+            "errors over the sequences, 95 % interval, against the shipped model and each member):", "",
+            "| ensemble | " + " | ".join(seqs) + " | position Δ m | orientation Δ ° |",
+            "|" + "---|" * (len(seqs) + 3), *lines]
+
+
 def levers_section(root: str | Path | None = None, suite: str = "dev") -> str:
     """The markdown of the levers section (module docstring)."""
     from benchmarks.bench_accuracy import PLATEAU_GAIN, format_pair
@@ -233,5 +313,6 @@ def levers_section(root: str | Path | None = None, suite: str = "dev") -> str:
                          "(`refuse_shared_events`). Long count windows do this on the random split, whose validation "
                          "and test windows lie between training windows in time.")
         compared = _comparison_lines(mine, per_group, seqs, ["suite", *shifts], paired_difference, verdict)
-        parts.append("\n".join(lines + ([""] + compared if compared else [])))
+        ensembles = ensemble_lines(mine, per_group, seqs, paired_difference, verdict)
+        parts.append("\n".join(lines + ([""] + compared if compared else []) + ([""] + ensembles if ensembles else [])))
     return "\n\n".join(parts)
