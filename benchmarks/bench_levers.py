@@ -76,10 +76,13 @@ def collect(root: str | Path | None = None, suite: str = "dev") -> list[dict]:
         group = groups.setdefault((r["split"], r["model"], r["recipe_hash"]), {
             "split": r["split"], "model": r["model"], "recipe_hash": r["recipe_hash"], "recipe": r["recipe"],
             "levers": list(r.get("levers", [])), "commit": r["commit"], "first": r["scored_at"], "epochs": r["epochs"],
-            "runs": []})
-        # one record per (sequence, seed): the earliest
+            "runs": [], "predicting": []})
+        # one record per (sequence, seed): the earliest; and the earliest that holds its predicted poses
         if not any((o["sequence"], o["seed"]) == (r["sequence"], r["seed"]) for o, _ in group["runs"]):
             group["runs"].append((r, floors))
+        if "predicted" in r and not any((o["sequence"], o["seed"]) == (r["sequence"], r["seed"])
+                                        for o in group["predicting"]):
+            group["predicting"].append(r)
     # within a model: the recipes as they stood first, then the levers, each in the order tried
     out = sorted(groups.values(), key=lambda g: (g["split"] != "random", g["model"], bool(g["levers"]), g["first"],
                                                  g["levers"]))
@@ -195,18 +198,21 @@ def ensemble_errors(members: list[list[dict]]) -> np.ndarray | None:
     return np.asarray([position, orientation])
 
 
-def ensemble_lines(mine: list[dict], per_group: dict, seqs: list[str], paired_difference, verdict) -> list[str]:
+def ensemble_lines(mine: list[dict], seqs: list[str], paired_difference, verdict) -> list[str]:
     """The ensembles of today's recipes of one split's groups (module docstring): a table line per
-    combination of two or more models, or [] where fewer than two models recorded predictions."""
+    combination of two or more models, or [] where fewer than two models recorded predictions.
+    Each model's runs are its earliest records that hold their predictions (``predicting``), the
+    members' own errors in the comparisons included, so both sides are the same trainings."""
     from benchmarks.bench_accuracy import format_pair
+    from benchmarks.evidence import per_window_errors
 
-    today = {g["model"]: g for g in mine if g["today"] and all("predicted" in r for r, _ in g["runs"])}
+    today = {g["model"]: g for g in mine if g["today"] and g.get("predicting")}
     models = sorted(today)
     if len(models) < 2:
         return []
 
     def runs_of(model: str, seq: str) -> list[dict]:
-        return [r for r, _ in today[model]["runs"] if r["sequence"] == seq]
+        return sorted((r for r in today[model]["predicting"] if r["sequence"] == seq), key=lambda r: r["seed"])
 
     lines = []
     for size in range(2, len(models) + 1):
@@ -223,7 +229,9 @@ def ensemble_lines(mine: list[dict], per_group: dict, seqs: list[str], paired_di
             for k, fmt in ((0, "{:+.4f}"), (1, "{:+.2f}")):
                 parts = []
                 for m in dict.fromkeys(against):
-                    theirs = [per_group[id(today[m])][q]["errors"]["suite"][k] for q in both]
+                    if not all(runs_of(m, q) for q in both):
+                        continue
+                    theirs = [per_window_errors(runs_of(m, q))[k] for q in both]
                     d = paired_difference([errors[q][k] for q in both], theirs)
                     parts.append(f"{m}: {fmt.format(d['difference'])} [{fmt.format(d['low'])}, {fmt.format(d['high'])}] "
                                  f"{verdict(d)}")
@@ -313,6 +321,6 @@ def levers_section(root: str | Path | None = None, suite: str = "dev") -> str:
                          "(`refuse_shared_events`). Long count windows do this on the random split, whose validation "
                          "and test windows lie between training windows in time.")
         compared = _comparison_lines(mine, per_group, seqs, ["suite", *shifts], paired_difference, verdict)
-        ensembles = ensemble_lines(mine, per_group, seqs, paired_difference, verdict)
+        ensembles = ensemble_lines(mine, seqs, paired_difference, verdict)
         parts.append("\n".join(lines + ([""] + compared if compared else []) + ([""] + ensembles if ensembles else [])))
     return "\n\n".join(parts)

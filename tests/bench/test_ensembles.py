@@ -59,12 +59,12 @@ def test_ensemble_lines_compare_with_each_member():
                                for s in (0, 1)],
             "posenet-compact": [_record("posenet-compact", s, labels, np.array([-0.1, 0, 0]), np.array([0, 0, -0.05]))
                                 for s in (0, 1)]}
-    groups = [{"model": m, "today": True, "runs": [(r, {}) for r in rs]} for m, rs in runs.items()]
-    per_group = {id(g): {"s": {"errors": {"suite": per_window_errors([r for r, _ in g["runs"]])}}} for g in groups}
-    lines = ensemble_lines(groups, per_group, ["s"], paired_difference, verdict)
+    groups = [{"model": m, "today": True, "predicting": rs} for m, rs in runs.items()]
+    lines = ensemble_lines(groups, ["s"], paired_difference, verdict)
     (row,) = [line for line in lines if line.startswith("| posenet-compact + splstm-compact")]
     assert "(2 seeds)" in row and row.count("lower") == 4        # both figures, against both members
     assert "splstm-compact: -0.1000" in row
-    # one model alone, or a group that is not today's recipe: no ensemble
-    assert ensemble_lines(groups[:1], per_group, ["s"], paired_difference, verdict) == []
-    assert ensemble_lines([groups[0], {**groups[1], "today": False}], per_group, ["s"], paired_difference, verdict) == []
+    # one model alone, a group that is not today's recipe, or one without predictions: no ensemble
+    assert ensemble_lines(groups[:1], ["s"], paired_difference, verdict) == []
+    assert ensemble_lines([groups[0], {**groups[1], "today": False}], ["s"], paired_difference, verdict) == []
+    assert ensemble_lines([groups[0], {**groups[1], "predicting": []}], ["s"], paired_difference, verdict) == []
