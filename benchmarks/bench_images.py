@@ -30,7 +30,7 @@ import numpy as np
 
 from benchmarks.common import Row, time_call
 from eventpose.data import representations as rep
-from eventpose.data.augment import draw_view_rotations, rotate_pixels
+from eventpose.data.augment import draw_view_rotations, rotate_pixels, window_events
 from eventpose.data.windows import Windows, windows_between_stamps
 from eventpose.types import EventArray
 
@@ -236,9 +236,7 @@ def bench_view_rotation(events: EventArray, windows: Windows, *, batch_windows: 
     batches = []
     for _ in range(num_batches):
         w = windows.take(np.sort(rng.choice(len(windows), batch_windows, replace=False)))
-        counts = w.stop - w.start
-        index = np.repeat(w.stop - np.cumsum(counts), counts) + np.arange(int(counts.sum()))
-        owner = np.repeat(np.arange(batch_windows), counts)
+        index, owner = window_events(w.start, w.stop)
         batches.append((events.x[index], events.y[index], owner, draw_view_rotations(batch_windows, max_deg, rng)))
     total = sum(len(b[2]) for b in batches)
 

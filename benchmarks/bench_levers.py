@@ -225,10 +225,10 @@ def ensemble_lines(mine: list[dict], seqs: list[str], paired_difference, verdict
             cells += [format_pair(float(np.median(np.median(errors[q][0], axis=1))),
                                   float(np.median(np.median(errors[q][1], axis=1))))
                       + f" ({errors[q].shape[1]} seeds)" if q in errors else "-" for q in seqs]
-            against = [m for m in (SHIPPED_MODEL, *combo) if m in today]
+            against = dict.fromkeys(m for m in (SHIPPED_MODEL, *combo) if m in today)
             for k, fmt in ((0, "{:+.4f}"), (1, "{:+.2f}")):
                 parts = []
-                for m in dict.fromkeys(against):
+                for m in against:
                     if not all(runs_of(m, q) for q in both):
                         continue
                     theirs = [per_window_errors(runs_of(m, q))[k] for q in both]

@@ -191,6 +191,18 @@ def rotate_pixels(x: np.ndarray, y: np.ndarray, rotations: np.ndarray, calibrati
     return xi.astype(np.uint16), yi.astype(np.uint16), inside
 
 
+def window_events(start: np.ndarray, stop: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(index, owner)``: the event indices of windows [start, stop) one after another, and for
+    each the window it belongs to (int64, both).
+
+    >>> [a.tolist() for a in window_events(np.array([2, 7]), np.array([4, 8]))]
+    [[2, 3, 7], [0, 0, 1]]
+    """
+    counts = np.asarray(stop, dtype=np.int64) - np.asarray(start, dtype=np.int64)
+    index = np.repeat(stop - np.cumsum(counts), counts) + np.arange(int(counts.sum()))
+    return index.astype(np.int64), np.repeat(np.arange(len(counts)), counts)
+
+
 def augment_windows(events: EventArray, windows: Windows, shape: tuple[int, int], augmentation: Augmentation,
                     rng: np.random.Generator, *, rotations: np.ndarray | None = None,
                     calibration: Calibration | None = None) -> tuple[EventArray, Windows]:
@@ -212,9 +224,7 @@ def augment_windows(events: EventArray, windows: Windows, shape: tuple[int, int]
     if augmentation.fraction_min < 1.0 and num:
         keep = np.floor(rng.uniform(augmentation.fraction_min, 1.0, num) * (stop - start) + 1e-9).astype(np.int64)
         start = stop - keep
-    counts = stop - start
-    index = np.repeat(stop - np.cumsum(counts), counts) + np.arange(int(counts.sum()))
-    owner = np.repeat(np.arange(num), counts)
+    index, owner = window_events(start, stop)
     if augmentation.drop_max > 0 and len(index):
         p_drop = rng.uniform(0.0, augmentation.drop_max, num)[owner]
         kept = rng.random(len(index)) >= p_drop
@@ -338,8 +348,7 @@ def speed_windows(events: EventArray, windows: Windows, factors: np.ndarray, *,
     else:
         raise ValueError(f"window must be time or count ({window!r})")
     counts = stop - start
-    index = np.repeat(stop - np.cumsum(counts), counts) + np.arange(int(counts.sum()))
-    owner = np.repeat(np.arange(len(windows)), counts)
+    index, owner = window_events(start, stop)
     t_end = windows.t_end[owner]
     t = t_end - (t_end - events.t[index]) / factors[owner]
     bounds = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
