@@ -241,7 +241,8 @@ def ensemble_lines(mine: list[dict], seqs: list[str], paired_difference, verdict
         return []
     return ["Ensembles of today's recipes (the mean of the members' poses, seed by seed, on the same validation "
             "windows; median errors per sequence, median over seeds; then ensemble - model of the average median "
-            "errors over the sequences, 95 % interval, against the shipped model and each member):", "",
+            "errors over the sequences, 95 % interval, against the shipped model and each member; the floors of "
+            "these windows are the table's floor rows above):", "",
             "| ensemble | " + " | ".join(seqs) + " | position Δ m | orientation Δ ° |",
             "|" + "---|" * (len(seqs) + 3), *lines]
 
