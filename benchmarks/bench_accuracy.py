@@ -249,6 +249,13 @@ def _full_plan(name: str, random_epochs: int, recipe_overrides: dict | None = No
 #: its 12 epochs to 4, not tried at more: budget-limited), two seeds each; the PoseNets a labelled
 #: smaller budget.
 FULL = _full_plan("full", 192, point_random_epochs=24)
+#: the random recipe's next version, being scored (``--accuracy-plan full-random-384``): twice the
+#: epochs, chosen on the dev suite's validation parts (2026-12-24, nineteenth session: -0.0095 m,
+#: -0.42 deg against 192), validated every 4th epoch (``eval_every``: validation draws no random
+#: number, so the weights are those of a run validated every epoch, and best.pt is chosen among
+#: every 4th: on those dev runs a validation score at most 1.1 % above the best of every epoch), so
+#: the plan costs about 1.4x, not 2x, today's; it becomes the full plan once every run is scored
+FULL_RANDOM_384 = _full_plan("full-random-384", 384, random_overrides=("eval_every=4",), point_random_epochs=24)
 #: the full plan with the random recipe's 96 epochs at 90 x 120, as it was scored until
 #: 2026-12-24 (eighteenth session; ``--accuracy-plan full-random-96``): the scoring that today's
 #: random recipe is compared with, whose section it rebuilds
@@ -293,7 +300,7 @@ FULL_NO_ROTATION = _full_plan("full-no-rotation", 24, NOVEL_4, random_recipe="ba
 #: paper's orientation weight, 24 epochs), that today's recipe is compared with
 #: (``--accuracy-plan full-24``)
 FULL_24 = _full_plan("full-24", 24, NOVEL_4, random_recipe="baseline", random_overrides=("data.augment.rotate_deg=2.0",))
-PLANS = {plan.name: plan for plan in (FULL, FULL_RANDOM_96, FULL_RANDOM_48, FULL_NOVEL_4, FULL_24, FULL_COUNT, FULL_8, FULL_NO_ROTATION)}
+PLANS = {plan.name: plan for plan in (FULL, FULL_RANDOM_384, FULL_RANDOM_96, FULL_RANDOM_48, FULL_NOVEL_4, FULL_24, FULL_COUNT, FULL_8, FULL_NO_ROTATION)}
 QUICK = AccuracyPlan(
     "quick", 1.0, ("shapes_rotation",), ("shapes_6dof",),
     {"splstm-compact": Budget(1, 32), "posenet-compact": Budget(1, 32), "retrieval-compact": Budget(1, 32),

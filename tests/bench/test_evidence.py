@@ -429,6 +429,23 @@ def test_the_plan_of_the_random_recipes_96_epochs_selects_every_record_of_its_sc
     assert "splstm-compact: 192 epochs" in acc.FULL.describe() and "splstm-compact: 96 epochs" in acc.FULL_RANDOM_96.describe()
 
 
+def test_the_random_recipes_next_version_differs_from_todays_in_its_epochs_and_validation_cadence_only():
+    """full-random-384 (being scored) trains the image models' random split twice as long as
+    today's plan, validated every 4th epoch; every other run is the same recipe version, so its
+    records are shared, and the plan's description says both."""
+    for model in ("splstm-compact", "posenet-compact", "retrieval-compact"):
+        today, then = (acc.run_config(plan, model, plan.budgets[model], 0, "random") for plan in (acc.FULL_RANDOM_384, acc.FULL))
+        assert (today.optim.epochs, today.eval_every, then.optim.epochs, then.eval_every) == (384, 4, 192, 1)
+        assert today.model.options == then.model.options and today.optim.lr == then.optim.lr
+        assert acc.recipe_hash(today) != acc.recipe_hash(then)
+    for model, split in (("pep-compact", "random"), ("splstm-compact", "novel"), ("retrieval-compact", "novel"),
+                         ("posenet", "novel")):
+        configs = [acc.run_config(plan, model, plan.budgets[model], 0, split) for plan in (acc.FULL_RANDOM_384, acc.FULL)]
+        assert acc.recipe_hash(configs[0]) == acc.recipe_hash(configs[1])
+    text = acc.FULL_RANDOM_384.describe()
+    assert "splstm-compact: 384 epochs" in text and "configs/random.toml with eval_every=4" in text
+
+
 def test_the_plan_of_count_windows_selects_every_record_of_its_scoring():
     """full-count (the image models' random split on count windows of 4000 events, two networks:
     scored once on 2026-12-24, not kept) selects all 84 records of that scoring with the records it

@@ -529,3 +529,24 @@ def test_the_view_rotation_trains_and_is_off_for_a_recording_without_calibration
         train(config, [tiny_sequence], tmp_path / "bare", progress=False)
     assert "no calibration (calib.txt), so the view rotation (data.augment.rotate_deg = 8) is off" in caplog.text
     assert load_checkpoint(tmp_path / "bare").config.data.augment == {"rotate_deg": 0.0}
+
+
+RETRIEVAL_TINY = ["model.name=\"retrieval-compact\"", "model.options={input_size=[18, 24], channels=[8, 8, 16], "
+                  "feature_dim=64, descriptor_dim=16, embedding_dim=16, fc_dim=32}", "optim.batch_size=8"]
+
+
+@pytest.mark.parametrize("model", ["splstm-compact", "retrieval-compact"])
+def test_validating_less_often_trains_the_same_weights(tiny_sequence, tmp_path, model):
+    # eval_every is a cost setting: validation draws no random number and changes no weight, so a
+    # run validated every 2nd epoch ends with the weights of one validated every epoch (the
+    # random recipe validates every 4th); only the epochs best.pt is chosen among differ
+    for every in (1, 2):
+        options = TINY if model == "splstm-compact" else RETRIEVAL_TINY
+        train(load_config(None, options + ["optim.epochs=3", f"eval_every={every}"]), [tiny_sequence],
+              tmp_path / f"every{every}", progress=False)
+    a = load_checkpoint(tmp_path / "every1" / "checkpoints" / "last.pt").model_state
+    b = load_checkpoint(tmp_path / "every2" / "checkpoints" / "last.pt").model_state
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0)
+    rows = list(csv.DictReader(open(tmp_path / "every2" / "metrics.csv")))
+    assert [bool(r.get("val_score")) for r in rows] == [False, True, True]  # the 2nd and the last
