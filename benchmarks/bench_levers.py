@@ -247,6 +247,57 @@ def ensemble_lines(mine: list[dict], seqs: list[str], paired_difference, verdict
             "|" + "---|" * (len(seqs) + 3), *lines]
 
 
+#: the distances (m) down the optical axis at which :func:`axis_point_lines` places a point
+AXIS_DEPTHS = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0)
+
+
+def axis_point_errors(record: dict, depths=AXIS_DEPTHS) -> np.ndarray | None:
+    """(len(depths),) the median distance (m) between the predicted and the true position of the
+    point ``d`` metres down the camera's optical axis (its z axis, the camera looking along +z),
+    for each ``d`` of ``depths``, over the record's scored windows; None without its predictions.
+    At 0 it is the camera's position error; where it falls with ``d`` the model places the part of
+    the scene it looks at better than the camera, and the camera's error is, in part, a rotation
+    traded for a translation that shows that part of the scene alike.
+
+    >>> r = {"predicted": [[0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]], "labels": [[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]]}
+    >>> axis_point_errors(r, (0.0, 1.0)).round(3).tolist()
+    [0.1, 0.1]
+    """
+    from eventpose.geometry import quaternion_to_matrix
+
+    if "predicted" not in record or "labels" not in record:
+        return None
+    predicted, labels = (np.asarray(record[k], dtype=np.float64) for k in ("predicted", "labels"))
+    axes = [quaternion_to_matrix(p[:, 3:])[:, :, 2] for p in (predicted, labels)]
+    return np.asarray([np.median(np.linalg.norm(predicted[:, :3] + d * axes[0] - labels[:, :3] - d * axes[1], axis=1))
+                       for d in depths])
+
+
+def axis_point_lines(mine: list[dict], seqs: list[str]) -> list[str]:
+    """Per model of today's recipes that recorded its predictions and sequence: the median error of
+    the point each distance of :data:`AXIS_DEPTHS` down the optical axis (:func:`axis_point_errors`,
+    median over seeds); [] where no run recorded its predictions."""
+    rows = []
+    for g in mine:
+        if not (g["today"] and g.get("predicting")):
+            continue
+        for q in seqs:
+            errors = [e for e in (axis_point_errors(r) for r in g["predicting"] if r["sequence"] == q) if e is not None]
+            if errors:
+                median = np.median(np.asarray(errors), axis=0)
+                rows.append(f"| {g['model']} | {q} | " + " | ".join(f"{v:.3f}" for v in median)
+                            + f" | {AXIS_DEPTHS[int(np.argmin(median))]:g} m |")
+    if not rows:
+        return []
+    return ["Where the position error lies (today's recipes): the median distance (m) between the predicted and the "
+            "true point that many metres down the camera's optical axis, median over seeds; at 0 m it is the camera's "
+            "position error. Where it falls away from the camera, the model places the scene it looks at better than "
+            "itself: part of its position error is a rotation traded for a translation that shows that scene alike "
+            "(the narrow field of view's rotation-translation ambiguity), not a pose it cannot tell at all.", "",
+            "| model | sequence | " + " | ".join(f"{d:g} m" for d in AXIS_DEPTHS) + " | lowest at |",
+            "|" + "---|" * (len(AXIS_DEPTHS) + 3), *rows]
+
+
 def levers_section(root: str | Path | None = None, suite: str = "dev") -> str:
     """The markdown of the levers section (module docstring)."""
     from benchmarks.bench_accuracy import PLATEAU_GAIN, format_pair
@@ -323,5 +374,7 @@ def levers_section(root: str | Path | None = None, suite: str = "dev") -> str:
                          "and test windows lie between training windows in time.")
         compared = _comparison_lines(mine, per_group, seqs, ["suite", *shifts], paired_difference, verdict)
         ensembles = ensemble_lines(mine, seqs, paired_difference, verdict)
-        parts.append("\n".join(lines + ([""] + compared if compared else []) + ([""] + ensembles if ensembles else [])))
+        axis = axis_point_lines(mine, seqs) if split == "novel" else []
+        parts.append("\n".join(lines + ([""] + compared if compared else []) + ([""] + ensembles if ensembles else [])
+                               + ([""] + axis if axis else [])))
     return "\n\n".join(parts)

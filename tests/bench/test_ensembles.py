@@ -68,3 +68,26 @@ def test_ensemble_lines_compare_with_each_member():
     assert ensemble_lines(groups[:1], ["s"], paired_difference, verdict) == []
     assert ensemble_lines([groups[0], {**groups[1], "today": False}], ["s"], paired_difference, verdict) == []
     assert ensemble_lines([groups[0], {**groups[1], "predicting": []}], ["s"], paired_difference, verdict) == []
+
+
+def test_a_camera_turned_about_a_point_ahead_of_it_places_that_point_exactly():
+    """The axis-point diagnostic: a prediction turned about the point 1.5 m down the optical axis
+    (its position moved with the turn) errs at the camera and not at that point; a pure translation
+    errs the same at every distance."""
+    from benchmarks.bench_levers import axis_point_errors
+    from eventpose.geometry import quaternion_to_matrix
+
+    rng = np.random.default_rng(3)
+    labels = _labels(40, rng)
+    turn = axis_angle_to_quaternion(np.tile([0.0, 0.08, 0.0], (40, 1)))  # about the camera's own y axis
+    q = quaternion_multiply(labels[:, 3:], turn)
+    depth = 1.5
+    ahead = labels[:, :3] + depth * quaternion_to_matrix(labels[:, 3:])[:, :, 2]
+    predicted = np.concatenate([ahead - depth * quaternion_to_matrix(q)[:, :, 2], q], axis=1)
+    errors = axis_point_errors({"predicted": predicted.tolist(), "labels": labels.tolist()}, (0.0, 0.75, depth, 3.0))
+    assert errors[0] > 0.1 and errors[2] < 1e-9 and errors[1] < errors[0] and errors[3] > errors[2]
+    moved = labels.copy()
+    moved[:, :3] += [0.05, 0.0, 0.0]
+    flat = axis_point_errors({"predicted": moved.tolist(), "labels": labels.tolist()}, (0.0, 1.0, 2.0))
+    np.testing.assert_allclose(flat, 0.05, atol=1e-9)
+    assert axis_point_errors({"labels": labels.tolist()}) is None
