@@ -254,7 +254,8 @@ FULL = _full_plan("full", 192, point_random_epochs=24)
 #: -0.42 deg against 192), validated every 4th epoch (``eval_every``: validation draws no random
 #: number, so the weights are those of a run validated every epoch, and best.pt is chosen among
 #: every 4th: on those dev runs a validation score at most 1.1 % above the best of every epoch), so
-#: the plan costs about 1.4x, not 2x, today's; it becomes the full plan once every run is scored
+#: a run costs 1.7x, not 2x, today's (splstm-compact's sealed runs: a median 554 s against 326, 2
+#: jobs); it becomes the full plan once every run is scored
 FULL_RANDOM_384 = _full_plan("full-random-384", 384, random_overrides=("eval_every=4",), point_random_epochs=24)
 #: the full plan with the random recipe's 96 epochs at 90 x 120, as it was scored until
 #: 2026-12-24 (eighteenth session; ``--accuracy-plan full-random-96``): the scoring that today's
