@@ -540,8 +540,8 @@ def test_validating_less_often_trains_the_same_weights(tiny_sequence, tmp_path, 
     # eval_every is a cost setting: validation draws no random number and changes no weight, so a
     # run validated every 2nd epoch ends with the weights of one validated every epoch (the
     # random recipe validates every 4th); only the epochs best.pt is chosen among differ
+    options = TINY if model == "splstm-compact" else RETRIEVAL_TINY
     for every in (1, 2):
-        options = TINY if model == "splstm-compact" else RETRIEVAL_TINY
         train(load_config(None, options + ["optim.epochs=3", f"eval_every={every}"]), [tiny_sequence],
               tmp_path / f"every{every}", progress=False)
     a = load_checkpoint(tmp_path / "every1" / "checkpoints" / "last.pt").model_state
