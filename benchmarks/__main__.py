@@ -44,8 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "benchmarks/results/ledger.jsonl) or the dev suite, scored on its validation parts, where "
                              "recipes and levers are chosen")
     parser.add_argument("--accuracy-plan", choices=tuple(PLANS), metavar="PLAN",
-                        help="accuracy: the plan (full, the default; full-random-384: the random recipe's next "
-                             "version, 384 epochs validated every 4th, being scored; full-24: the image models' random split at "
+                        help="accuracy: the plan (full, the default; full-random-192: the random recipe at 192 "
+                             "epochs, validated every epoch, as scored until 2026-12-25; full-random-384: the full "
+                             "plan by the name it was scored under; full-24: the image models' random split at "
                              "24 epochs; full-count: the image models' random split on "
                              "count windows of 4000 events, scored once and not kept; full-8: the plan until "
                              "2026-12-24, 8 random-split epochs; full-no-rotation: the random recipe before the view "

@@ -238,32 +238,38 @@ def _full_plan(name: str, random_epochs: int, recipe_overrides: dict | None = No
         random_overrides=random_overrides)
 
 
+#: the random recipe before 2026-12-25 (twentieth session) validated every epoch: the plans that
+#: scored it then add it, so their runs are the recipe versions they scored
+EVERY_EPOCH = ("eval_every=1",)
 #: the full plan: every compact image model gets the same optimiser steps on a split (the random
-#: split: 192 epochs of every 15th training window at batch 32, 3072 steps, with configs/random.toml
-#: at 90 x 120, chosen on the dev suite's validation parts against 96 (until 2026-12-24,
-#: eighteenth session; 96 epochs at 90 x 120 against 48 at 180 x 240 until its seventeenth, 8
-#: epochs left the position under-trained, 24 both figures with the view rotation:
-#: BENCHMARKS.md "Levers"), windows between the stamps; the point model keeps its 24 epochs
-#: there, not tried at more; the novel split: the novel recipe's 16 epochs of every window, chosen
-#: there on the dev suite (4 until 2026-12-24, fifth session), the point model's recipe cut from
-#: its 12 epochs to 4, not tried at more: budget-limited), two seeds each; the PoseNets a labelled
-#: smaller budget.
-FULL = _full_plan("full", 192, point_random_epochs=24)
-#: the random recipe's next version, being scored (``--accuracy-plan full-random-384``): twice the
-#: epochs, chosen on the dev suite's validation parts (2026-12-24, nineteenth session: -0.0095 m,
-#: -0.42 deg against 192), validated every 4th epoch (``eval_every``: validation draws no random
-#: number, so the weights are those of a run validated every epoch, and best.pt is chosen among
-#: every 4th: on those dev runs a validation score at most 1.1 % above the best of every epoch), so
-#: a run costs 1.7x, not 2x, today's (splstm-compact's sealed runs: a median 554 s against 326, 2
-#: jobs); it becomes the full plan once every run is scored
-FULL_RANDOM_384 = _full_plan("full-random-384", 384, random_overrides=("eval_every=4",), point_random_epochs=24)
+#: split: 384 epochs of every 15th training window at batch 32, 6144 steps, with configs/random.toml
+#: at 90 x 120, validated every 4th epoch, chosen on the dev suite's validation parts against 192
+#: (until 2026-12-25, twentieth session; 192 against 96 until 2026-12-24, eighteenth; 96 epochs
+#: at 90 x 120 against 48 at 180 x 240 until its seventeenth, 8 epochs left the position
+#: under-trained, 24 both figures with the view rotation: BENCHMARKS.md "Levers"), windows between
+#: the stamps; the point model keeps its 24 epochs there, not tried at more; the novel split: the
+#: novel recipe's 16 epochs of every window, chosen there on the dev suite (4 until 2026-12-24,
+#: fifth session), the point model's recipe cut from its 12 epochs to 4, not tried at more:
+#: budget-limited), two seeds each; the PoseNets a labelled smaller budget.
+FULL = _full_plan("full", 384, point_random_epochs=24)
+#: the plan of 2026-12-25 (twentieth session) that scored the random recipe's 384 epochs before
+#: they became the full plan's (``--accuracy-plan full-random-384``): today's full plan by another
+#: name, kept so that the commands and ledger lines of that scoring still resolve
+FULL_RANDOM_384 = _full_plan("full-random-384", 384, point_random_epochs=24)
+#: the full plan with the random recipe's 192 epochs, validated every epoch, as it was scored
+#: until 2026-12-25 (twentieth session; ``--accuracy-plan full-random-192``): the scoring that
+#: today's random recipe is compared with, whose section it rebuilds. 384 epochs validated every
+#: 4th (``eval_every``: validation draws no random number, so the weights are those of a run
+#: validated every epoch, and best.pt is chosen among every 4th: on the dev runs a validation
+#: score at most 1.1 % above the best of every epoch) cost 1.7x, not 2x, its training time
+FULL_RANDOM_192 = _full_plan("full-random-192", 192, random_overrides=EVERY_EPOCH, point_random_epochs=24)
 #: the full plan with the random recipe's 96 epochs at 90 x 120, as it was scored until
 #: 2026-12-24 (eighteenth session; ``--accuracy-plan full-random-96``): the scoring that today's
 #: random recipe is compared with, whose section it rebuilds
-FULL_RANDOM_96 = _full_plan("full-random-96", 96, point_random_epochs=24)
+FULL_RANDOM_96 = _full_plan("full-random-96", 96, random_overrides=EVERY_EPOCH, point_random_epochs=24)
 #: the random recipe as it was scored until 2026-12-24 (seventeenth session): 48 epochs at the
 #: built-in 180 x 240 (``model.options={}`` takes the 90 x 120 off; the epochs are the plan's)
-RANDOM_180 = ("model.options={}",)
+RANDOM_180 = ("model.options={}", *EVERY_EPOCH)
 #: the full plan with that random recipe (``--accuracy-plan full-random-48``): the scoring that
 #: the random recipe's 96 epochs at 90 x 120 were compared with, whose section it rebuilds
 FULL_RANDOM_48 = _full_plan("full-random-48", 48, random_overrides=RANDOM_180, point_random_epochs=24)
@@ -301,7 +307,7 @@ FULL_NO_ROTATION = _full_plan("full-no-rotation", 24, NOVEL_4, random_recipe="ba
 #: paper's orientation weight, 24 epochs), that today's recipe is compared with
 #: (``--accuracy-plan full-24``)
 FULL_24 = _full_plan("full-24", 24, NOVEL_4, random_recipe="baseline", random_overrides=("data.augment.rotate_deg=2.0",))
-PLANS = {plan.name: plan for plan in (FULL, FULL_RANDOM_384, FULL_RANDOM_96, FULL_RANDOM_48, FULL_NOVEL_4, FULL_24, FULL_COUNT, FULL_8, FULL_NO_ROTATION)}
+PLANS = {plan.name: plan for plan in (FULL, FULL_RANDOM_384, FULL_RANDOM_192, FULL_RANDOM_96, FULL_RANDOM_48, FULL_NOVEL_4, FULL_24, FULL_COUNT, FULL_8, FULL_NO_ROTATION)}
 QUICK = AccuracyPlan(
     "quick", 1.0, ("shapes_rotation",), ("shapes_6dof",),
     {"splstm-compact": Budget(1, 32), "posenet-compact": Budget(1, 32), "retrieval-compact": Budget(1, 32),
@@ -379,8 +385,9 @@ def _random_recipe_text(random_recipe: str | None, overrides: tuple[str, ...] = 
     rotation = data.augment.get("rotate_deg", 0.0)
     turned = f", views turned by up to {rotation:g} deg (data.augment.rotate_deg)" if rotation else ""
     source = f"configs/{name}.toml" + (f" with {', '.join(overrides)}" if overrides else "")
+    cadence = f", validated every {config.eval_every} epochs (eval_every)" if config.eval_every > 1 else ""
     return (f"random recipe otherwise ({source} for an image model: {networks} at {height} x {width} on "
-            f"{window}{turned}, {loss}, {config.optim.optimizer} at lr {config.optim.lr:g}, {config.optim.schedule}; "
+            f"{window}{turned}, {loss}{cadence}, {config.optim.optimizer} at lr {config.optim.lr:g}, {config.optim.schedule}; "
             "configs/points.toml for a point model: the same optimiser and loss with 1024 events a window; "
             "configs/baseline.toml for a PoseNet)")
 

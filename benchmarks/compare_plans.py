@@ -6,7 +6,8 @@ difference new - old of the average over sequences of the median errors, with it
 (:func:`benchmarks.evidence.paired_difference`; "lower" / "higher" only where it excludes 0). No
 training and no scoring: nothing here looks at the test suite again.
 
-    python -m benchmarks.compare_plans                           # full against full-random-96
+    python -m benchmarks.compare_plans                           # full against full-random-192
+    python -m benchmarks.compare_plans --new full-random-192 --old full-random-96
     python -m benchmarks.compare_plans --new full-random-96 --old full-random-48
     python -m benchmarks.compare_plans --new full-random-48 --old full-novel-4
     python -m benchmarks.compare_plans --new full-novel-4 --old full-24
@@ -36,7 +37,7 @@ def _errors(summary: dict, split: str, model: str, sensor: str) -> dict[str, np.
     return {s: per_window_errors(v) for s, v in out.items()}
 
 
-def comparison_table(new: str = "full", old: str = "full-random-96") -> str:
+def comparison_table(new: str = "full", old: str = "full-random-192") -> str:
     """The markdown table of plan ``new`` against plan ``old`` (names of :data:`PLANS`)."""
     from benchmarks.bench_accuracy import PLANS, select_records
     from benchmarks.evidence import paired_difference, verdict
@@ -64,7 +65,7 @@ def comparison_table(new: str = "full", old: str = "full-random-96") -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--new", default="full")
-    parser.add_argument("--old", default="full-random-96")
+    parser.add_argument("--old", default="full-random-192")
     args = parser.parse_args(argv)
     print(comparison_table(args.new, args.old))
     return 0

@@ -329,7 +329,7 @@ def test_the_plan_of_8_epochs_selects_every_record_of_its_scoring():
     the recipe versions of the first scoring of suite version 3: all its 84 committed records."""
     summary = acc.select_records(acc.FULL_8)
     assert not summary["missing"] and len(summary["runs"]) == 84
-    assert acc.FULL.budgets["splstm-compact"].epochs == 192 and acc.FULL_8.budgets["splstm-compact"].epochs == 8
+    assert acc.FULL.budgets["splstm-compact"].epochs == 384 and acc.FULL_8.budgets["splstm-compact"].epochs == 8
     novel = acc.run_config(acc.FULL_8, "splstm-compact", acc.FULL_8.budgets["splstm-compact"], 0, "novel")
     assert novel.data.augment["noise_events"] == 20.0 and novel.data.augment["hot_pixels"] == 2
 
@@ -406,44 +406,56 @@ def test_the_plan_of_the_random_recipes_48_epochs_selects_every_record_of_its_sc
         configs = [acc.run_config(plan, model, plan.budgets[model], 0, split) for plan in (acc.FULL, acc.FULL_RANDOM_48)]
         assert acc.recipe_hash(configs[0]) == acc.recipe_hash(configs[1])
     assert "one network at 90 x 120" in acc.FULL_RANDOM_96.describe()
-    assert "configs/random.toml with model.options={} for an image model: one network at 180 x 240" in acc.FULL_RANDOM_48.describe()
+    assert ("configs/random.toml with model.options={}, eval_every=1 for an image model: one network at 180 x 240"
+            in acc.FULL_RANDOM_48.describe())
 
 
 def test_the_plan_of_the_random_recipes_96_epochs_selects_every_record_of_its_scoring():
     """full-random-96 (the image models' random split at 90 x 120 for 96 epochs, as it was scored
-    until 2026-12-24's eighteenth session) selects all 84 records of that scoring; today's plan
-    trains those runs for the recipe's 192 epochs, twice the optimiser steps, the recipe file's own
-    (`train` on the random split gets the same), and everything else as it did."""
+    until 2026-12-24's eighteenth session) selects all 84 records of that scoring; the plan after
+    it (full-random-192) trains those runs for 192 epochs, twice the optimiser steps, and
+    everything else as it did."""
     summary = acc.select_records(acc.FULL_RANDOM_96)
     assert not summary["missing"] and len(summary["runs"]) == 84
-    recipe = load_config("random")
     for model in ("splstm-compact", "posenet-compact", "retrieval-compact"):
-        today, then = (acc.run_config(plan, model, plan.budgets[model], 0, "random") for plan in (acc.FULL, acc.FULL_RANDOM_96))
-        assert (today.optim.epochs, then.optim.epochs) == (recipe.optim.epochs, 96) == (192, 96)
-        assert today.model.options == then.model.options == {"input_size": [90, 120]}
-        assert acc.recipe_hash(today) != acc.recipe_hash(then)
+        after, then = (acc.run_config(plan, model, plan.budgets[model], 0, "random")
+                       for plan in (acc.FULL_RANDOM_192, acc.FULL_RANDOM_96))
+        assert (after.optim.epochs, then.optim.epochs) == (192, 96) and after.eval_every == then.eval_every == 1
+        assert after.model.options == then.model.options == {"input_size": [90, 120]}
+        assert acc.recipe_hash(after) != acc.recipe_hash(then)
     for model, split in (("pep-compact", "random"), ("splstm-compact", "novel"), ("posenet-compact", "novel"),
                          ("retrieval-compact", "novel"), ("posenet", "novel")):
         configs = [acc.run_config(plan, model, plan.budgets[model], 0, split) for plan in (acc.FULL, acc.FULL_RANDOM_96)]
         assert acc.recipe_hash(configs[0]) == acc.recipe_hash(configs[1])
-    assert "splstm-compact: 192 epochs" in acc.FULL.describe() and "splstm-compact: 96 epochs" in acc.FULL_RANDOM_96.describe()
+    assert ("splstm-compact: 192 epochs" in acc.FULL_RANDOM_192.describe()
+            and "splstm-compact: 96 epochs" in acc.FULL_RANDOM_96.describe())
 
 
-def test_the_random_recipes_next_version_differs_from_todays_in_its_epochs_and_validation_cadence_only():
-    """full-random-384 (being scored) trains the image models' random split twice as long as
-    today's plan, validated every 4th epoch; every other run is the same recipe version, so its
-    records are shared, and the plan's description says both."""
+def test_the_plan_of_the_random_recipes_192_epochs_selects_every_record_of_its_scoring():
+    """full-random-192 (the image models' random split for 192 epochs validated every epoch, as it
+    was scored until 2026-12-25's twentieth session) selects all 84 records of that scoring;
+    today's plan trains those runs for the recipe's 384 epochs validated every 4th, the recipe
+    file's own (`train` on the random split gets the same), and everything else as it did; the
+    name that scoring ran under (full-random-384) is today's plan."""
+    summary = acc.select_records(acc.FULL_RANDOM_192)
+    assert not summary["missing"] and len(summary["runs"]) == 84
+    recipe = load_config("random")
+    assert (recipe.optim.epochs, recipe.eval_every) == (384, 4)
     for model in ("splstm-compact", "posenet-compact", "retrieval-compact"):
-        today, then = (acc.run_config(plan, model, plan.budgets[model], 0, "random") for plan in (acc.FULL_RANDOM_384, acc.FULL))
+        today, then = (acc.run_config(plan, model, plan.budgets[model], 0, "random") for plan in (acc.FULL, acc.FULL_RANDOM_192))
         assert (today.optim.epochs, today.eval_every, then.optim.epochs, then.eval_every) == (384, 4, 192, 1)
         assert today.model.options == then.model.options and today.optim.lr == then.optim.lr
         assert acc.recipe_hash(today) != acc.recipe_hash(then)
     for model, split in (("pep-compact", "random"), ("splstm-compact", "novel"), ("retrieval-compact", "novel"),
                          ("posenet", "novel")):
-        configs = [acc.run_config(plan, model, plan.budgets[model], 0, split) for plan in (acc.FULL_RANDOM_384, acc.FULL)]
+        configs = [acc.run_config(plan, model, plan.budgets[model], 0, split) for plan in (acc.FULL, acc.FULL_RANDOM_192)]
         assert acc.recipe_hash(configs[0]) == acc.recipe_hash(configs[1])
-    text = acc.FULL_RANDOM_384.describe()
-    assert "splstm-compact: 384 epochs" in text and "configs/random.toml with eval_every=4" in text
+    for model in acc.FULL.budgets:
+        for split in ("random", "novel"):
+            configs = [acc.run_config(plan, model, plan.budgets[model], 0, split) for plan in (acc.FULL, acc.FULL_RANDOM_384)]
+            assert acc.recipe_hash(configs[0]) == acc.recipe_hash(configs[1]), (model, split)
+    assert "splstm-compact: 384 epochs" in acc.FULL.describe() and "validated every 4 epochs (eval_every)" in acc.FULL.describe()
+    assert "configs/random.toml with eval_every=1" in acc.FULL_RANDOM_192.describe()
 
 
 def test_the_plan_of_count_windows_selects_every_record_of_its_scoring():
