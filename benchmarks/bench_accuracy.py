@@ -725,11 +725,26 @@ def _eta(done: int, total: int, elapsed_s: float, done_cost: float = 0.0, left_c
     return f"{done} of {total} runs done, {elapsed_s / 60:.0f} min so far, about {left / 60:.0f} min left"
 
 
+def exit_with_parent(parent: int, every_s: float = 1.0) -> None:
+    """A worker process's initializer: a daemon thread ends the worker once its parent ``parent``
+    is gone (a killed bench's workers would otherwise train on and write records beside the next
+    invocation, with no ledger line; issue 27's posenet-compact scoring of 2026-12-25)."""
+    import threading
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(every_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 def _run_tasks(plan: AccuracyPlan, out: Path, tasks: list, jobs: int, say: Callable[[str], None],
                results: Path, suite: str) -> list[dict]:
     """Run ``tasks``: in this process, or in ``jobs`` worker processes (spawned, one torch thread
-    each with the plan's ``threads``), the slowest models first so the workers finish together;
-    each finished run says how many are done and an estimate of the time left."""
+    each with the plan's ``threads``, each ending when this process is killed), the slowest models
+    first so the workers finish together; each finished run says how many are done and an estimate
+    of the time left."""
     from benchmarks.evidence import LEDGER_NAME, append_ledger, utc_now
 
     t0 = time.perf_counter()
@@ -762,7 +777,8 @@ def _run_tasks(plan: AccuracyPlan, out: Path, tasks: list, jobs: int, say: Calla
 
     slow_first = sorted(tasks, key=lambda t: -_cost(plan, t))
     say(f"running {len(tasks)} runs in {jobs} worker processes")
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=exit_with_parent, initargs=(os.getpid(),)) as pool:
         futures = {pool.submit(_run_task, plan, out, task, results, suite): task for task in slow_first}
         for future in as_completed(futures):
             report(futures[future], future.result())

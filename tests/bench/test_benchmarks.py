@@ -670,3 +670,53 @@ def test_accuracy_refuses_a_suite_of_another_simulator_version(tmp_path):
     stamp.unlink()  # a folder from before the stamps is version 1
     with pytest.raises(RuntimeError, match="version 1 of the simulator"):
         acc.run_accuracy(plan, tmp_path)
+
+
+def test_the_accuracy_benchs_workers_end_when_their_parent_is_killed(tmp_path):
+    """The accuracy bench's worker pool (its initializer, as ``_run_tasks`` starts it): a worker
+    in the middle of a task ends soon after its parent is killed, instead of training on."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    script = tmp_path / "parent.py"
+    script.write_text(
+        "import os, time, multiprocessing\n"
+        "from concurrent.futures import ProcessPoolExecutor\n"
+        "from benchmarks.bench_accuracy import exit_with_parent\n"
+        "if __name__ == '__main__':\n"
+        "    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context('spawn'),\n"
+        "                             initializer=exit_with_parent, initargs=(os.getpid(), 0.1)) as pool:\n"
+        "        print(pool.submit(os.getpid).result(), flush=True)\n"
+        "        pool.submit(time.sleep, 300)\n"
+        "        time.sleep(300)\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), str(ROOT)]), "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen([sys.executable, str(script)], env=env, cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    worker = None
+    try:
+        worker = int(proc.stdout.readline())
+
+        def alive(pid):
+            try:
+                state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+            except FileNotFoundError:
+                return False
+            return state not in ("Z", "X")  # a zombie has ended; its new parent may not reap it
+
+        time.sleep(1.0)
+        assert alive(worker), "the worker ended before its parent was killed"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        deadline = time.monotonic() + 30
+        while alive(worker) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not alive(worker), "the worker still runs 30 s after its parent was killed"
+    finally:
+        proc.kill()
+        proc.wait()
+        if worker is not None:
+            try:
+                os.kill(worker, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
