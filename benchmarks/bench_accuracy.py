@@ -26,11 +26,13 @@ over seeds and the range of initialisation (and shuffling) only.
 
 Every run's figures go to ``OUT/runs/<split>/<sequence>/<model>/seed<N>/result.json`` and a run
 whose result exists is not redone, so an interrupted run resumes. ``--accuracy-jobs N`` runs the
-trainings in N spawned worker processes (each with the plan's one torch thread). The full plan
-(:data:`FULL`, 60 s sequences: every 15th training window, 300 test windows per sequence; the
-compact models train the novel split with configs/novel.toml as it stands, the point models with
-configs/points-novel.toml) is
-sized for <= 2 h on a 2-core CPU with ``--accuracy-jobs 2``; BENCHMARKS.md states what it took. ``--quick``
+trainings in N spawned worker processes (each with the plan's one torch thread; each ends when the
+bench is killed). The full plan (:data:`FULL`, 60 s sequences: every 15th training window, 300
+test windows per sequence; the compact models train the novel split with configs/novel.toml as it
+stands, the point models with configs/points-novel.toml) no longer fits one sitting on a 2-core
+CPU: with ``--accuracy-jobs 2`` the random split's 36 image-model runs alone took about 2.8 h at
+384 epochs (2026-12-25), so a new random recipe is scored one model at a time
+(``--accuracy-models``); BENCHMARKS.md states what each invocation took. ``--quick``
 (:data:`QUICK`) runs in a few minutes.
 
     python -m benchmarks --only accuracy --accuracy-out runs/bench-accuracy --accuracy-jobs 2
