@@ -50,7 +50,7 @@ from typing import Callable
 
 import numpy as np
 
-from benchmarks.common import Row
+from benchmarks.common import Row, numpy_simd
 from eventpose.data.splits import PAPER_NOVEL_SPLIT, PAPER_RANDOM_SPLIT, SPLIT_KINDS
 from eventpose.evaluation.floors import FLOOR_LABELS, FLOORS, LEARNED_FLOOR, ORACLE_FLOOR, RATIO_KEYS
 from eventpose.evaluation.metrics import MEDIAN_KEYS, SUMMARY_KEYS
@@ -656,14 +656,30 @@ def _record_dir(results: Path, task) -> Path:
     return results / "runs" / split / name / model / f"seed{seed}"
 
 
+def other_bytes(results: Path, names, data: Path) -> list[str]:
+    """The sequences of ``names`` (folders under ``data``) that a suite's committed floors records
+    under ``results`` know by their simulation stamp, but never by these bytes: simulated here by
+    a machine whose floating point differs (:func:`benchmarks.evidence.same_sequence`)."""
+    from benchmarks.evidence import data_fingerprint, read_records, same_sequence
+
+    other = []
+    for name in names:
+        here = data_fingerprint(data / name)
+        known = [f["data"] for split in SPLIT_KINDS for f in read_records(results / "floors" / split / name)]
+        if here not in known and any(same_sequence(d, here) for d in known):
+            other.append(name)
+    return other
+
+
 def _done(plan: AccuracyPlan, out: Path, task, results: Path | None = None, suite: str = "test") -> dict | None:
     """The committed record of ``task`` whose key is the key the run would have now (its config
     under this plan, the scoring protocol, the data, the code of the modules it imported), else
     None. The earliest such record when several (a record is never overwritten). On the test
     suite also a record of the same recipe version (the config without the seed), protocol and
-    data under other code: the tables quote a recipe version's first scoring, so scoring it again
-    would only look at the test suite once more."""
-    from benchmarks.evidence import code_hash, data_fingerprint
+    sequence under other code, or on the same sequence simulated by a machine whose floating point
+    gave other bytes (:func:`benchmarks.evidence.same_sequence`): the tables quote a recipe
+    version's first scoring, so scoring it again would only look at the test suite once more."""
+    from benchmarks.evidence import code_hash, data_fingerprint, same_sequence
 
     results = _results_dir(results, out, suite, plan)
     folder = _record_dir(results, task)
@@ -678,8 +694,8 @@ def _done(plan: AccuracyPlan, out: Path, task, results: Path | None = None, suit
     for path in sorted(folder.glob("*.json")):
         record = json.loads(path.read_text())
         wanted = set(plan.sensor_shifts) if split == "novel" else set()
-        same_version = suite == "test" and (record.get("recipe_hash"), record.get("protocol"), record.get("data")) == (
-            version, protocol, data)
+        same_version = suite == "test" and (record.get("recipe_hash"), record.get("protocol")) == (
+            version, protocol) and same_sequence(record.get("data"), data)
         if ((same_version or record.get("key") == run_key(config, protocol, data, code_hash(record.get("modules", []))))
                 and wanted <= set(record.get("sensor_shifts", {}))):
             found.append(record)
@@ -939,6 +955,13 @@ def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], No
             raise RuntimeError(f"{data / name} was simulated by version {version} of the simulator with suite seed "
                                f"{(stamp or {}).get('scene_seed')}; this is version {GENERATOR_VERSION} and the {suite} "
                                f"suite's seed is {plan.suite_seed}: remove {out} or choose another --accuracy-out")
+    other = other_bytes(results_dir, names, data)
+    if other:
+        say(f"the {suite} suite's {', '.join(other)} simulated here differ in bytes from those its committed records "
+            f"were scored on (the same simulation stamp; this machine's floating point, numpy's SIMD "
+            f"{numpy_simd() or 'unknown'}): "
+            + ("a recipe version scored already is not scored again; a new run trains on these bytes"
+               if suite == "test" else "their runs are scored anew (a run's key holds the bytes)"))
     threads_before = torch.get_num_threads()
     sanity, pending, order, found = [], [], [], {}
     try:
@@ -1531,6 +1554,7 @@ def select_records(plan: AccuracyPlan, results: str | Path | None = None, suite:
         from_ranges,
         ledger_entries,
         read_records,
+        same_sequence,
         suite_version_of,
     )
     from eventpose.simulate.sequence import GENERATOR_VERSION
@@ -1562,7 +1586,7 @@ def select_records(plan: AccuracyPlan, results: str | Path | None = None, suite:
             if suite_version_of(f) != suite_version:
                 continue
             train = set(from_ranges(f["train"]))
-            if all(r["test"] == f["test"] and set(from_ranges(r["train"])) <= train and r["data"] == f["data"]
+            if all(r["test"] == f["test"] and set(from_ranges(r["train"])) <= train and same_sequence(r["data"], f["data"])
                    for r in chosen):
                 fitting.append(f)
         if fitting:

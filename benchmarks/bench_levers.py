@@ -35,10 +35,10 @@ TITLE = "Levers on the dev suite's validation parts"
 
 def _floors_for(record: dict, floors: list[dict]) -> dict | None:
     """The earliest floors record fitted on windows holding the run's, scored on the same windows."""
-    from benchmarks.evidence import from_ranges
+    from benchmarks.evidence import from_ranges, same_sequence
 
     train = set(from_ranges(record["train"]))
-    fitting = [f for f in floors if f["test"] == record["test"] and f["data"] == record["data"]
+    fitting = [f for f in floors if f["test"] == record["test"] and same_sequence(f["data"], record["data"])
                and train <= set(from_ranges(f["train"]))]
     return min(fitting, key=lambda f: (f["scored_at"], f["key"])) if fitting else None
 

@@ -50,8 +50,21 @@ def cpu_model() -> str:
     return name
 
 
+def numpy_simd() -> str | None:
+    """The SIMD levels numpy found on this CPU and dispatches its kernels to ("X86_V2 X86_V3"),
+    None where numpy does not say: the simulator's last bits follow them
+    (:func:`benchmarks.evidence.same_sequence`)."""
+    try:  # what np.show_runtime() prints; numpy keeps it in its private core module
+        from numpy._core._multiarray_umath import __cpu_baseline__, __cpu_dispatch__, __cpu_features__
+    except ImportError:
+        return None
+    levels = [f for f in (*__cpu_baseline__, *__cpu_dispatch__) if __cpu_features__.get(f)]
+    return " ".join(dict.fromkeys(levels)) or None
+
+
 def machine_info() -> dict:
-    """cores (os.cpu_count), cpu (model name), torch, numpy and python versions, platform."""
+    """cores (os.cpu_count), cpu (model name), torch, numpy and python versions, numpy's SIMD levels
+    (:func:`numpy_simd`), platform."""
     import numpy as np
 
     try:
@@ -61,7 +74,7 @@ def machine_info() -> dict:
     except ImportError:  # the reading and image benchmarks do not need torch
         torch_version = "not installed"
     return {"cores": os.cpu_count(), "cpu": cpu_model(), "torch": torch_version, "numpy": np.__version__,
-            "python": platform.python_version(), "platform": platform.platform(terse=True)}
+            "numpy_simd": numpy_simd(), "python": platform.python_version(), "platform": platform.platform(terse=True)}
 
 
 def machine_label(info: dict | None = None) -> str:

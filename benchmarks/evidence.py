@@ -109,6 +109,23 @@ def data_fingerprint(folder: str | os.PathLike) -> dict:
             "events_bytes": events.stat().st_size if events.exists() else None}
 
 
+def same_sequence(a: dict | None, b: dict | None) -> bool:
+    """Whether two data fingerprints (:func:`data_fingerprint`) name the same sequence: equal, or
+    simulated with the same stamp (the simulator's version, seeds, sensor and settings) whatever
+    their bytes. The simulator's floating point follows the machine: numpy picks its kernels by the
+    SIMD levels it finds (:func:`benchmarks.common.numpy_simd`; on one machine np.tanh differs in
+    the last bits between X86_V3 and X86_V2 alone), so the same stamp simulated on another machine
+    differs in its poses' last digits and in the few events that cross a threshold by less than
+    that. The records of simulator version 3 until 2026-12-25 09:35 ran on AMD EPYC of family 26
+    (AVX-512: X86_V4); the dev suite simulated again on family 25 (X86_V3) that day: every
+    groundtruth.txt other in bytes, the records' labels equal to their 6 recorded digits,
+    boxes_translation's events.txt 0.016 % longer. A recording (no stamp) is the same only byte
+    for byte."""
+    if a == b:
+        return True
+    return bool(a and b and a.get("stamp") is not None and a.get("stamp") == b.get("stamp"))
+
+
 def git_commit() -> str:
     """The checkout's commit, with "+dirty" when the source tree has uncommitted changes; "unknown"
     outside a git checkout."""

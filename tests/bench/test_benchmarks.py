@@ -93,6 +93,7 @@ def test_time_call_and_machine():
         common.time_call(lambda: None, repeats=0)
     info = common.machine_info()
     assert info["cores"] >= 1 and info["cpu"] and info["torch"]
+    assert info["numpy_simd"] is None or (isinstance(info["numpy_simd"], str) and info["numpy_simd"].strip())
     assert common.machine_label(info).startswith(f"{info['cores']} cores, ")
 
 

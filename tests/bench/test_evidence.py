@@ -301,8 +301,9 @@ def test_a_lever_is_tried_on_the_dev_suite_only_and_tabled_against_todays_recipe
 def test_a_recorded_recipe_version_is_not_scored_again_on_the_test_suite_under_other_code(tmp_path, monkeypatch):
     """On the test suite a record of the run's recipe version, protocol and data is reused though
     its code (so its key) differs: the tables quote a version's first scoring, and scoring it again
-    would look at the test suite once more. The dev suite reruns it; another recipe version or
-    other data is never reused."""
+    would look at the test suite once more. So is one of the same simulation stamp in other bytes
+    (simulated by a machine whose floating point differs). The dev suite reruns it; another recipe
+    version, another stamp, or a recording (no stamp) in other bytes is never reused."""
     import benchmarks.evidence as evidence
 
     data = {"stamp": {"generator_version": 3}, "groundtruth": "g"}
@@ -320,8 +321,42 @@ def test_a_recorded_recipe_version_is_not_scored_again_on_the_test_suite_under_o
     assert acc._done(plan, tmp_path, task, tmp_path / "results", "dev") is None
     other = acc.reduce_plan(plan, levers=("optim.epochs=9",))
     assert acc._done(other, tmp_path, task, tmp_path / "results", "test") is None
-    data["groundtruth"] = "h"
+    data["groundtruth"] = "h"  # the same stamp, other bytes: the same sequence
+    assert acc._done(plan, tmp_path, task, tmp_path / "results", "test")["key"] == "from-other-code"
+    assert acc._done(plan, tmp_path, task, tmp_path / "results", "dev") is None
+    data["stamp"] = {"generator_version": 3, "seed": 1}
     assert acc._done(plan, tmp_path, task, tmp_path / "results", "test") is None
+
+
+def test_the_same_stamp_in_other_bytes_is_the_same_sequence_and_the_bench_says_so(tmp_path):
+    """A sequence simulated with the same stamp on a machine whose floating point gives other
+    bytes is the same sequence (its floors pair with the runs of the other bytes); one the
+    committed floors know only in other bytes is named, so the bench can say its runs train on
+    new bytes. A recording (no stamp) is the same only byte for byte."""
+    from benchmarks.evidence import data_fingerprint, same_sequence, write_json
+
+    stamp = {"generator_version": 3, "seed": 5, "sensor": {"contrast_threshold_pos": 0.48}}
+    here = {"stamp": stamp, "groundtruth_sha256": "a" * 64, "events_bytes": 100}
+    assert same_sequence(here, here) and same_sequence(here, {**here, "groundtruth_sha256": "b" * 64})
+    assert not same_sequence(here, {**here, "stamp": {**stamp, "seed": 6}})
+    recording = {"stamp": None, "groundtruth_sha256": "a" * 64, "events_bytes": 100}
+    assert same_sequence(recording, dict(recording)) and not same_sequence(recording, {**recording, "events_bytes": 99})
+    assert not same_sequence(None, here)
+
+    data = tmp_path / "data"
+    for name, text in (("shapes_rotation", "0.0 0 0 0 0 0 0 1\n"), ("shapes_6dof", "0.0 1 0 0 0 0 0 1\n"),
+                       ("dynamic_6dof", "0.0 2 0 0 0 0 0 1\n")):
+        (data / name).mkdir(parents=True)
+        (data / name / "groundtruth.txt").write_text(text)
+        (data / name / "events.txt").write_text("0.1 1 1 1\n")
+        (data / name / "simulation.json").write_text(json.dumps({**stamp, "name": name}))
+    results = tmp_path / "results" / "test"
+    rotation, six = data_fingerprint(data / "shapes_rotation"), data_fingerprint(data / "shapes_6dof")
+    write_json(results / "floors" / "random" / "shapes_rotation" / "a.json", {"data": rotation})
+    write_json(results / "floors" / "novel" / "shapes_6dof" / "b.json", {"data": {**six, "events_bytes": 7}})
+    assert acc.other_bytes(results, ("shapes_rotation", "shapes_6dof", "dynamic_6dof"), data) == ["shapes_6dof"]
+    write_json(results / "floors" / "novel" / "shapes_6dof" / "c.json", {"data": six})
+    assert acc.other_bytes(results, ("shapes_rotation", "shapes_6dof"), data) == []
 
 
 def test_the_plan_of_8_epochs_selects_every_record_of_its_scoring():
