@@ -957,7 +957,8 @@ def run_accuracy(plan: AccuracyPlan, out: str | Path, *, say: Callable[[str], No
                                f"suite's seed is {plan.suite_seed}: remove {out} or choose another --accuracy-out")
     other = other_bytes(results_dir, names, data)
     if other:
-        say(f"the {suite} suite's {', '.join(other)} simulated here differ in bytes from those its committed records "
+        say(f"the {suite} suite's {', '.join(other)} simulated here {'differ' if len(other) > 1 else 'differs'} in "
+            "bytes from what its committed records "
             f"were scored on (the same simulation stamp; this machine's floating point, numpy's SIMD "
             f"{numpy_simd() or 'unknown'}): "
             + ("a recipe version scored already is not scored again; a new run trains on these bytes"
