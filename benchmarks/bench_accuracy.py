@@ -51,7 +51,7 @@ from typing import Callable
 import numpy as np
 
 from benchmarks.common import Row, numpy_simd
-from eventpose.data.splits import PAPER_NOVEL_SPLIT, PAPER_RANDOM_SPLIT, SPLIT_KINDS
+from eventpose.data.splits import PAPER_NOVEL_SPLIT, PAPER_RANDOM_SPLIT, SPEED_SPAN_S, SPLIT_KINDS
 from eventpose.evaluation.floors import FLOOR_LABELS, FLOORS, LEARNED_FLOOR, ORACLE_FLOOR, RATIO_KEYS
 from eventpose.evaluation.metrics import MEDIAN_KEYS, SUMMARY_KEYS
 
@@ -469,6 +469,10 @@ def run_key(config, protocol: dict, data: dict, code: str) -> str:
                          "torch": torch.__version__})
 
 
+#: the floors' keys of a part's median camera speed (:func:`eventpose.data.splits.motion_speeds`)
+SPEED_KEYS = ("speed_m_s", "speed_deg_s")
+
+
 #: a run whose best validation score improved by less than this share in the last quarter of its
 #: epochs (against the best before) had plateaued when its budget ran out
 PLATEAU_GAIN = 0.02
@@ -606,7 +610,7 @@ def _floors(plan: AccuracyPlan, seq, windows, split_kind: str, suite: str) -> di
     nearest image depends on them), the per-window errors at every event, the ratios oracle / mean
     pose of the scored part and of the validation part."""
     from benchmarks.evidence import ranges, round_list
-    from eventpose.data.splits import solvability
+    from eventpose.data.splits import motion_speeds, solvability
     from eventpose.data.windows import window_labels
     from eventpose.evaluation.floors import oracle_to_mean, sequence_floor_errors
     from eventpose.evaluation.metrics import summarize_errors
@@ -614,7 +618,7 @@ def _floors(plan: AccuracyPlan, seq, windows, split_kind: str, suite: str) -> di
 
     configs = _floor_configs(plan, seq.name, split_kind)
     labels = window_labels(windows, seq.poses).as_array()
-    splits = [run_split(config, len(windows), poses=labels) for config in configs]
+    splits = [run_split(config, len(windows), poses=labels, times=windows.t_end) for config in configs]
     train = np.unique(np.concatenate([s.train for s in splits]))
     strides = {c.data.train_stride for c in configs}
     caps = {c.data.max_train_images for c in configs}
@@ -630,6 +634,9 @@ def _floors(plan: AccuracyPlan, seq, windows, split_kind: str, suite: str) -> di
     parts = {"test": splits[0].test, "validation": splits[0].val}
     ratios = {f"{part}_{key}": value for part, index in parts.items() if len(index)
               for key, value in zip(RATIO_KEYS, solvability(labels[train], labels[index]))}
+    speeds = motion_speeds(labels, windows.t_end)
+    ratios.update({f"{part}_{key}": float(np.median(speeds[index, k])) for part, index in parts.items() if len(index)
+                   for k, key in enumerate(SPEED_KEYS)})
     return {**out, **oracle_to_mean(scored[1.0]), **ratios, "validation": splits[0].validation,
             "split_seed": plan.split_seed, "train_stride": min(strides),
             "max_train_images": None if None in caps else max(caps), "max_test_windows": plan.max_test_windows,
@@ -882,7 +889,7 @@ def shared_events_of(config, seq) -> dict[str, float]:
     from eventpose.training.train import run_split, shared_with_training
 
     windows = sequence_windows(seq, **window_options(config.data))
-    recorded = run_split(config, len(windows), 0, window_labels(windows, seq.poses).as_array())
+    recorded = run_split(config, len(windows), 0, window_labels(windows, seq.poses).as_array(), windows.t_end)
     return shared_with_training(config, seq, windows, recorded)
 
 
@@ -1328,6 +1335,14 @@ def _floor_lines(summary: dict, cells, plan: AccuracyPlan, split: str, sequences
         lines.append("- validation as hard as the test? oracle / mean pose of the poses alone (position, orientation), "
                      f"validation part ({' and '.join(sorted(validation))} choice) against test part: "
                      + "; ".join(f"{s} {both(floors[s], 'validation')} against {both(floors[s], 'test')}"
+                                 for s in sequences if s in floors))
+    if all(f"{part}_{k}" in floors[s] for s in floors for part in ("validation", "test") for k in SPEED_KEYS):
+        def pace(entry: dict, part: str) -> str:
+            return f"{entry[f'{part}_speed_m_s']:.2f} m/s, {entry[f'{part}_speed_deg_s']:.0f} deg/s"
+
+        lines.append("- validation as fast as the test? the camera's median speed (over "
+                     f"{1000 * SPEED_SPAN_S:g} ms), validation part against test part: "
+                     + "; ".join(f"{s} {pace(floors[s], 'validation')} against {pace(floors[s], 'test')}"
                                  for s in sequences if s in floors))
     note = extrapolation_note(split, ratios, {s: floors[s]["mean pose"] for s in ratios})
     if note is not None:

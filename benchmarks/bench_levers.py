@@ -112,7 +112,7 @@ def _per_sequence(group: dict) -> dict[str, dict]:
                     "seeds": len(runs), "floors": floors, "shifts": shifts,
                     "late": [r.get("late_gain") for r in runs], "train_s": [r["train_s"] for r in runs],
                     "shared": [r["shared_events"] for r in runs if "shared_events" in r],
-                    "errors": errors}
+                    "errors": errors, "windows": runs[0]["test"]}
     return out
 
 
@@ -140,17 +140,33 @@ def _share(v: float | None) -> str:
     return "-" if v is None else f"{v:.2f}"
 
 
+#: the levers that change which windows a run is scored on (its validation part), not how it
+#: trains: a lever group with one is compared with the group of that lever alone
+PROTOCOL_LEVERS = ("data.validation=",)
+
+
+def _base(group: dict, groups: list[dict]) -> dict | None:
+    """The group ``group`` is compared with: today's recipe of its model, or where its levers
+    change the validation part (:data:`PROTOCOL_LEVERS`) the group of those levers alone (today's
+    recipe scored on that part); None where there is none."""
+    protocol = [lever for lever in group["levers"] if lever.startswith(PROTOCOL_LEVERS)]
+    if not protocol:
+        return next((b for b in groups if b["model"] == group["model"] and b["today"]), None)
+    return next((b for b in groups if b["model"] == group["model"] and b["levers"] == protocol), None)
+
+
 def _comparison_lines(groups: list[dict], per_group: dict, seqs: list[str], sensors: list[str],
                       paired_difference, verdict) -> list[str]:
-    """Each lever against today's recipe of its model, on every sensor its runs were scored on:
-    the difference of the average median errors over the sequences both ran, with its interval."""
+    """Each lever against today's recipe of its model (:func:`_base`), on every sensor its runs
+    were scored on: the difference of the average median errors over the sequences both ran on
+    the same validation windows, with its interval."""
     lines = []
     for g in groups:
-        base = next((b for b in groups if b["model"] == g["model"] and b["today"]), None)
+        base = _base(g, groups)
         if base is None or base is g:
             continue
         mine, theirs = per_group[id(g)], per_group[id(base)]
-        shared = [q for q in seqs if q in mine and q in theirs]
+        shared = [q for q in seqs if q in mine and q in theirs and mine[q]["windows"] == theirs[q]["windows"]]
         for sensor in sensors:
             both = [q for q in shared if sensor in mine[q]["errors"] and sensor in theirs[q]["errors"]]
             if not both:
@@ -165,7 +181,8 @@ def _comparison_lines(groups: list[dict], per_group: dict, seqs: list[str], sens
     if not lines:
         return []
     return ["Against today's recipe (lever - today's; the average over the sequences of the median validation errors, "
-            "95 % interval):", "", "| model | lever | sensor | sequences | position Δ m | orientation Δ ° |",
+            "95 % interval; a lever on `data.validation` with others: against today's recipe on that validation part, "
+            "the row of that lever alone):", "", "| model | lever | sensor | sequences | position Δ m | orientation Δ ° |",
             "|---|---|---|---|---|---|", *lines]
 
 

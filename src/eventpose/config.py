@@ -60,7 +60,7 @@ class DataConfig:
     fraction: float = setting(1.0, above=0, at_most=1)        # fraction of each window's events used for training
     train_fraction: float = setting(0.7, above=0, below=1)    # the paper's 70 / 30
     val_fraction: float = setting(0.1, at_least=0, below=1)   # of the training part, for choosing the checkpoint
-    validation: str = setting("standard", choices=VALIDATION_KINDS)  # novel split: "matched" chooses the block as solvable as the test part
+    validation: str = setting("standard", choices=VALIDATION_KINDS)  # novel split: "matched" chooses the block as solvable as the test part, "matched-speed" also as fast
     val_gap: float = setting(0.5, at_least=0, at_most=2)      # matched: the gap cut on each side, in block lengths
     train_stride: int = setting(1, at_least=1)                # train on every K-th remaining training window (after validation)
     max_train_images: int | None = setting(None, at_least=1)  # then at most N of them, evenly spaced (None: all)

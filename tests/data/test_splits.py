@@ -106,3 +106,43 @@ def test_matched_validation_needs_the_poses_and_leaves_a_random_split_alone():
     random = make_split(100, "random", seed=4, validation="matched", poses=poses)
     np.testing.assert_array_equal(random.val, make_split(100, "random", seed=4).val)
     assert random.validation == "standard"
+
+
+def test_speed_matched_validation_moves_as_fast_as_the_test_part():
+    """A recording that speeds up along a line: the training part's first 140 stamps move at
+    1 m/s, the rest and the test part at 3 m/s. The solvability-matched block straddles the
+    change (a median of 2 m/s: slower than the test part); the speed-matched one moves at the test
+    part's 3 m/s, under the gap and part rules of the matched one."""
+    from eventpose.data.splits import motion_speeds
+
+    times = np.arange(400) * 0.05                    # a stamp every 50 ms: SPEED_SPAN_S apart
+    speed = np.where(np.arange(400) < 140, 1.0, 3.0)
+    x = np.concatenate([[0.0], np.cumsum(speed[:-1] * 0.05)])
+    poses = _line_poses(x)
+    speeds = motion_speeds(poses, times)
+    np.testing.assert_allclose(speeds[:139, 0], 1.0)
+    np.testing.assert_allclose(speeds[141:, 0], 3.0)
+    np.testing.assert_allclose(speeds[:, 1], 0.0)
+    fast = make_split(400, "novel", validation="matched-speed", poses=poses, times=times)
+    assert fast.validation == "matched-speed"
+    assert np.median(speeds[fast.val, 0]) == pytest.approx(np.median(speeds[fast.test, 0]))
+    solvable = make_split(400, "novel", validation="matched", poses=poses, times=times)
+    np.testing.assert_array_equal(solvable.val, make_split(400, "novel", validation="matched", poses=poses).val)
+    assert np.median(speeds[solvable.val, 0]) < 0.7 * np.median(speeds[solvable.test, 0])
+    parts = [set(fast.train), set(fast.val), set(fast.test)]
+    assert all(not (a & b) for i, a in enumerate(parts) for b in parts[i + 1:])
+    assert Split.from_dict(fast.to_dict()).validation == "matched-speed"
+    with pytest.raises(ValueError, match="label times"):
+        make_split(400, "novel", validation="matched-speed", poses=poses)
+
+
+def test_motion_speeds_of_a_turn_and_of_too_few_poses():
+    from eventpose.data.splits import motion_speeds
+    from eventpose.geometry import axis_angle_to_quaternion
+
+    times = np.arange(6) * 0.02
+    poses = np.zeros((6, 7))
+    poses[:, 3:] = axis_angle_to_quaternion(np.outer(np.radians(90.0) * times, [0.0, 0.0, 1.0]))  # 90 deg/s about z
+    np.testing.assert_allclose(motion_speeds(poses, times)[:, 1], 90.0, rtol=1e-6)
+    np.testing.assert_allclose(motion_speeds(poses, times)[:, 0], 0.0)
+    assert motion_speeds(poses[:1], times[:1]).tolist() == [[0.0, 0.0]]

@@ -10,7 +10,12 @@ or, with ``validation="matched"``, the block whose solvability is closest to the
 (:func:`matched_validation`: the oracle / mean-pose ratios of the median errors, a time gap cut on
 both sides of the block so that no training window is a near-duplicate of a validation one). On a
 recording that revisits its poses the last part of the training part is revisited while the test
-part is not, and a checkpoint chosen there favours interpolators. What remains may then be thinned (:func:`thin_training`:
+part is not, and a checkpoint chosen there favours interpolators. ``validation="matched-speed"``
+matches the block's motion speed to the test part's as well (:func:`motion_speeds`: the median
+linear and angular speed of the camera, over :data:`SPEED_SPAN_S`): recordings speed up as they go
+on (the Event Camera Dataset's last 30 % moves about twice as fast as its first 70 %), a window
+of fixed duration then holds more motion and more events, and a block matched on solvability
+alone may move at a third of the test part's speed, an easier part than the test. What remains may then be thinned (:func:`thin_training`:
 every K-th window, at most N) so that training cost does not grow with a recording's duration;
 validation and test are never thinned, and the split's ``train`` holds the windows that train.
 """
@@ -26,7 +31,15 @@ from eventpose.geometry import mean_poses, nearest_pose_index, quaternion_angle_
 
 SPLIT_KINDS = ("random", "novel")
 #: how a split's validation part is chosen (:func:`make_split`)
-VALIDATION_KINDS = ("standard", "matched")
+VALIDATION_KINDS = ("standard", "matched", "matched-speed")
+#: the validation kinds that choose their block by :func:`matched_validation`
+MATCHED_KINDS = ("matched", "matched-speed")
+#: the time (s) over which :func:`motion_speeds` measures a window's speed: at 200 Hz ten stamps,
+#: long enough that the mocap's noise (a millimetre, a tenth of a degree) does not read as motion
+SPEED_SPAN_S = 0.05
+#: the speeds below which a part counts as still when :func:`matched_validation` compares speeds
+#: (m/s, deg/s): the ratio of two near-zero speeds says nothing
+STILL_SPEED = (1e-3, 0.1)
 #: a figure a sequence barely moves in (the mean pose's median error below these: the 5 cm / 5 deg
 #: of a revisit) has nothing to relocalize: its oracle / mean ratio says nothing about solvability
 STATIC_POSITION_M = 0.05
@@ -118,15 +131,16 @@ def thin_training(train: np.ndarray, *, stride: int = 1, max_images: int | None 
 
 def make_split(num: int, kind: str, *, seed: int = 0, train_fraction: float = 0.7, val_fraction: float = 0.1,
                train_stride: int = 1, max_train_images: int | None = None, validation: str = "standard",
-               val_gap: float = 0.5, poses: np.ndarray | None = None) -> Split:
+               val_gap: float = 0.5, poses: np.ndarray | None = None, times: np.ndarray | None = None) -> Split:
     """A full split of ``num`` windows: test as the paper's, ``val_fraction`` of the training
     part held out for choosing the checkpoint, and the rest thinned by :func:`thin_training`
     (``train_stride``, ``max_train_images``; the defaults keep every window). ``seed`` draws the
     random split (a novel split does not use it). ``validation``: "standard" (a random split's
-    random part, a novel split's last part in time) or "matched" (a novel split's block chosen by
+    random part, a novel split's last part in time), "matched" (a novel split's block chosen by
     :func:`matched_validation` from the windows' label ``poses`` (num, 7), with a gap of
     ``val_gap`` times the block's length cut on each side; a random split's random part, which
-    matches its test part by construction)."""
+    matches its test part by construction) or "matched-speed" (as "matched", the block's motion
+    speed matched too, from the labels' ``times`` (num,) in seconds)."""
     if validation not in VALIDATION_KINDS:
         raise ValueError(f"unknown validation {validation!r}; known: {', '.join(VALIDATION_KINDS)}")
     excluded = np.zeros(0, dtype=np.int64)
@@ -139,10 +153,13 @@ def make_split(num: int, kind: str, *, seed: int = 0, train_fraction: float = 0.
         train, test = novel_split(num, train_fraction=train_fraction)
         is_val = np.zeros(len(train), dtype=bool)
         num_val = int(round(val_fraction * len(train)))
-        if num_val and validation == "matched":
+        if num_val and validation in MATCHED_KINDS:
             if poses is None or len(poses) != num:
                 raise ValueError(f"a matched validation needs the {num} windows' label poses")
-            val, excluded = matched_validation(np.asarray(poses, dtype=np.float64), train, test, num_val, gap=val_gap)
+            if validation == "matched-speed" and (times is None or len(times) != num):
+                raise ValueError(f"a speed-matched validation needs the {num} windows' label times")
+            val, excluded = matched_validation(np.asarray(poses, dtype=np.float64), train, test, num_val, gap=val_gap,
+                                               times=None if validation == "matched" else np.asarray(times, dtype=np.float64))
             is_val[val] = True
         elif num_val:
             is_val[-num_val:] = True
@@ -185,8 +202,35 @@ _MATCH_QUERIES = 400
 _MATCH_REFERENCE = 2000
 
 
+def motion_speeds(poses: np.ndarray, times: np.ndarray, span: float = SPEED_SPAN_S) -> np.ndarray:
+    """(N, 2) each pose's camera speed, linear (m/s) and angular (deg/s), from poses (N, 7) at
+    ``times`` (N,) s ascending: the displacement to the first pose at least ``span`` s later (the
+    last one where none is), over the time between; the poses of the last ``span`` s look back
+    instead. A single pose, or all at one time, moves at 0.
+
+    >>> t = np.arange(5) * 0.025; p = np.zeros((5, 7)); p[:, 6] = 1; p[:, 0] = 2 * t
+    >>> motion_speeds(p, t).round(6).tolist()[0]
+    [2.0, 0.0]
+    """
+    poses = np.asarray(poses, dtype=np.float64)
+    times = np.asarray(times, dtype=np.float64)
+    n = len(times)
+    if n < 2 or times[-1] <= times[0]:
+        return np.zeros((n, 2))
+    index = np.arange(n)
+    ahead = np.minimum(np.searchsorted(times, times + span, side="left"), n - 1)
+    behind = np.maximum(np.searchsorted(times, times - span, side="right") - 1, 0)
+    back = ahead == index
+    other = np.where(back, behind, ahead)
+    dt = np.abs(times[other] - times)
+    dt = np.where(dt > 0, dt, np.inf)
+    linear = np.linalg.norm(poses[other, :3] - poses[:, :3], axis=1) / dt
+    angular = quaternion_angle_deg(poses[other, 3:], poses[:, 3:]) / dt
+    return np.stack([linear, angular], axis=1)
+
+
 def matched_validation(poses: np.ndarray, train: np.ndarray, test: np.ndarray, num_val: int, *,
-                       gap: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+                       gap: float = 0.5, times: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(val, excluded)``: positions into ``train`` (a contiguous novel training part, sorted
     window indices) of the validation block, and the window indices of the gaps around it.
 
@@ -197,7 +241,10 @@ def matched_validation(poses: np.ndarray, train: np.ndarray, test: np.ndarray, n
     smallest sum over the figures of |log(ratio_val / ratio_test)| (ratios floored at 0.01),
     counting only the figures the sequence moves in (the mean pose's median error on the test part
     at least :data:`STATIC_POSITION_M` / :data:`STATIC_ORIENTATION_DEG`; all figures if none is);
-    ties go to the later block.
+    ties go to the later block. With the poses' ``times`` (s), each counted figure's median speed
+    (:func:`motion_speeds`) adds its |log(speed_val / speed_test)| (speeds floored at
+    :data:`STILL_SPEED`): the block moves as fast as the test part as well as lying as far from
+    the training poses.
 
     >>> t = np.arange(100.0); poses = np.zeros((100, 7)); poses[:, 6] = 1
     >>> poses[:, 0] = np.where(t < 35, t % 10, 20 + t)  # revisits in the first 35 windows only
@@ -219,6 +266,9 @@ def matched_validation(poses: np.ndarray, train: np.ndarray, test: np.ndarray, n
     moves = (float(np.median(np.linalg.norm(poses[test, :3] - mean[:3], axis=1))) >= STATIC_POSITION_M,
              float(np.median(quaternion_angle_deg(poses[test, 3:], mean[3:]))) >= STATIC_ORIENTATION_DEG)
     counted = [k for k in (0, 1) if moves[k] and target[k] is not None] or [k for k in (0, 1) if target[k] is not None]
+    speeds = None if times is None else motion_speeds(poses, times)
+    still = np.asarray(STILL_SPEED)
+    test_speed = None if speeds is None else np.maximum(np.median(speeds[test], axis=0), still)
     step = max(1, num_val // 4)
     starts = sorted({*range(0, n - num_val + 1, step), n - num_val})
     best, best_score = n - num_val, np.inf
@@ -230,6 +280,9 @@ def matched_validation(poses: np.ndarray, train: np.ndarray, test: np.ndarray, n
         ratios = solvability(poses[spaced(reference, _MATCH_REFERENCE)],
                              poses[spaced(train[start:start + num_val], _MATCH_QUERIES)])
         score = sum(abs(np.log(max(ratios[k] or 0.0, 0.01) / max(target[k], 0.01))) for k in counted)
+        if speeds is not None:
+            block = np.maximum(np.median(speeds[train[start:start + num_val]], axis=0), still)
+            score += sum(abs(float(np.log(block[k] / test_speed[k]))) for k in counted)
         if score <= best_score:
             best, best_score = start, score
     lo, hi = max(0, best - cut), min(n, best + num_val + cut)

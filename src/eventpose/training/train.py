@@ -101,17 +101,19 @@ def validation_score(summary: dict) -> float:
     return summary["median_position_m"] + math.radians(summary["median_orientation_deg"])
 
 
-def run_split(config: TrainConfig, num_windows: int, position: int = 0, poses: np.ndarray | None = None) -> Split:
+def run_split(config: TrainConfig, num_windows: int, position: int = 0, poses: np.ndarray | None = None,
+              times: np.ndarray | None = None) -> Split:
     """The split a run with ``config`` makes of its ``position``-th sequence (``num_windows``
     windows): kind ``config.split``, seed ``config.split_seed + position``, the data section's
     fractions, validation choice and thinning; ``poses`` (num_windows, 7), the windows' labels,
-    is read by a matched validation (``data.validation = "matched"``) only. The model's seed plays
-    no part."""
+    is read by a matched validation (``data.validation = "matched"`` or ``"matched-speed"``) only,
+    ``times`` (num_windows,), the labels' times (the windows' ends), by ``"matched-speed"`` only.
+    The model's seed plays no part."""
     dc = config.data
     return make_split(num_windows, config.split, seed=config.split_seed + position, train_fraction=dc.train_fraction,
                       val_fraction=dc.val_fraction, train_stride=dc.train_stride,
                       max_train_images=dc.max_train_images, validation=dc.validation, val_gap=dc.val_gap,
-                      poses=poses)
+                      poses=poses, times=times)
 
 
 #: the share of their events the test (or validation) windows may share with the windows that
@@ -159,7 +161,8 @@ def prepare_data(config: TrainConfig, sequences: list[Sequence], model: torch.nn
     dc = config.data
     windows = [sequence_windows(seq, **window_options(dc)) for seq in sequences]
     if splits is None:
-        splits = [run_split(config, len(w), i, window_labels(w, seq.poses).as_array()) for i, (seq, w) in enumerate(zip(sequences, windows))]
+        splits = [run_split(config, len(w), i, window_labels(w, seq.poses).as_array(), w.t_end)
+                  for i, (seq, w) in enumerate(zip(sequences, windows))]
     for seq, w, split in zip(sequences, windows, splits):
         if len(split.train) == 0:
             raise InputError(f"no training windows ({len(w)} windows in all)", path=seq.path or seq.name)
