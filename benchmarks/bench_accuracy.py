@@ -51,7 +51,7 @@ from typing import Callable
 import numpy as np
 
 from benchmarks.common import Row, numpy_simd
-from eventpose.data.splits import PAPER_NOVEL_SPLIT, PAPER_RANDOM_SPLIT, SPEED_SPAN_S, SPLIT_KINDS
+from eventpose.data.splits import PAPER_NOVEL_SPLIT, PAPER_RANDOM_SPLIT, SPEED_KEYS, SPEED_SPAN_S, SPLIT_KINDS
 from eventpose.evaluation.floors import FLOOR_LABELS, FLOORS, LEARNED_FLOOR, ORACLE_FLOOR, RATIO_KEYS
 from eventpose.evaluation.metrics import MEDIAN_KEYS, SUMMARY_KEYS
 
@@ -467,10 +467,6 @@ def run_key(config, protocol: dict, data: dict, code: str) -> str:
 
     return content_hash({"config": hashed_config(config), "protocol": protocol, "data": data, "code": code,
                          "torch": torch.__version__})
-
-
-#: the floors' keys of a part's median camera speed (:func:`eventpose.data.splits.motion_speeds`)
-SPEED_KEYS = ("speed_m_s", "speed_deg_s")
 
 
 #: a run whose best validation score improved by less than this share in the last quarter of its

@@ -543,3 +543,37 @@ def test_two_plans_are_compared_where_their_records_differ_only():
     assert [r.split(" | ")[:4] for r in rows] == [[f"| {m}", "random", "the suite", "6"]
                                                   for m in ("splstm-compact", "posenet-compact", "retrieval-compact")]
     assert "-0.0239 [-0.0282, -0.0193] lower" in rows[0]  # BENCHMARKS.md, "Twice the epochs ..."
+
+
+def test_a_validation_lever_is_compared_with_that_validation_alone_on_the_same_windows():
+    """A lever group that changes the validation part is scored on other windows than today's
+    recipe: it is compared with the group of that validation lever alone (today's recipe on that
+    part), never with today's on other windows; a plain lever still with today's."""
+    from benchmarks.bench_levers import _base, _comparison_lines
+    from benchmarks.evidence import paired_difference, verdict
+
+    rng = np.random.default_rng(0)
+    validation = 'data.validation="matched-speed"'
+
+    def group(levers, today=False):
+        return {"model": "m", "levers": levers, "today": today, "recipe": "novel", "commit": "abcdef0", "epochs": 1}
+
+    today, plain, alone, both = group([], True), group(["optim.epochs=2"]), group([validation]), \
+        group([validation, "optim.epochs=2"])
+    groups = [today, plain, alone, both]
+    assert _base(plain, groups) is today and _base(alone, groups) is alone and _base(both, groups) is alone
+
+    def figures(windows, shift=0.0):
+        errors = np.abs(rng.normal(size=(2, 1, len(windows)))) + shift
+        return {"q": {"errors": {"suite": errors}, "windows": list(windows)}}
+
+    per_group = {id(today): figures(range(40)), id(plain): figures(range(40)),
+                 id(alone): figures(range(50, 90)), id(both): figures(range(50, 90), shift=5.0)}
+    lines = _comparison_lines(groups, per_group, ["q"], ["suite"], paired_difference, verdict)
+    rows = [line for line in lines if line.startswith("| m |")]
+    assert len(rows) == 2 and "`optim.epochs=2` |" in rows[0] and f"`{validation}`; `optim.epochs=2`" in rows[1]
+    assert "+5." in rows[1] and "higher" in rows[1]
+    per_group[id(alone)] = figures(range(40))  # scored on other windows than the lever: not compared
+    per_group[id(both)] = figures(range(50, 90))
+    assert len([line for line in _comparison_lines(groups, per_group, ["q"], ["suite"], paired_difference, verdict)
+                if line.startswith("| m |")]) == 1

@@ -297,6 +297,20 @@ def test_floors_in_results_json_and_tables(tiny):
     assert ratios["oracle_to_mean_orientation"] == pytest.approx(
         expected["oracle nearest pose"]["median_orientation_deg"] / expected["mean pose"]["median_orientation_deg"])
     assert "38 windows the model trained on (validation excluded)" in solv["fitted_on"]
+    # the camera's median speed on each part, over 50 ms of the labels at the windows' ends
+    seq = read_sequence(seq_folder)
+    windows = sequence_windows(seq)
+    poses = seq.poses.as_array()[windows.label_index]
+    for part in ("val", "test"):
+        index = np.asarray(split[part])
+        step = np.minimum(np.searchsorted(windows.t_end, windows.t_end[index] + 0.05), len(windows.t_end) - 1)
+        ahead = step > index
+        back = np.maximum(np.searchsorted(windows.t_end, windows.t_end[index] - 0.05, side="right") - 1, 0)
+        other = np.where(ahead, step, back)
+        linear = np.linalg.norm(poses[other, :3] - poses[index, :3], axis=1) / np.abs(windows.t_end[other] - windows.t_end[index])
+        name = "validation" if part == "val" else "test"
+        assert ratios[f"{name}_speed_m_s"] == pytest.approx(float(np.median(linear)), rel=1e-9)
+        assert ratios[f"{name}_speed_deg_s"] > 0
     assert solv["extrapolation"] is False and on_disk["notes"] == []  # a random split never carries the note
     table = (run / "eval" / "table.md").read_text()
     for label in ("tiny: mean pose (floor)", "tiny: nearest image (floor)",

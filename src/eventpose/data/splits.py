@@ -37,6 +37,9 @@ MATCHED_KINDS = ("matched", "matched-speed")
 #: the time (s) over which :func:`motion_speeds` measures a window's speed: at 200 Hz ten stamps,
 #: long enough that the mocap's noise (a millimetre, a tenth of a degree) does not read as motion
 SPEED_SPAN_S = 0.05
+#: the keys of a part's median camera speed in the results' solvability entries and the floors
+#: records ("validation_speed_m_s", "test_speed_deg_s", ...)
+SPEED_KEYS = ("speed_m_s", "speed_deg_s")
 #: the speeds below which a part counts as still when :func:`matched_validation` compares speeds
 #: (m/s, deg/s): the ratio of two near-zero speeds says nothing
 STILL_SPEED = (1e-3, 0.1)

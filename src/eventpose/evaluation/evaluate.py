@@ -35,7 +35,9 @@ test windows: "floors": {"mean pose" | "nearest image" | "oracle nearest pose": 
 (the line the tables print), "sequences": [{"name", "num_train", "oracle_to_mean_position",
 "oracle_to_mean_orientation", "validation" (how the validation part was chosen),
 "validation_oracle_to_mean_position", "validation_oracle_to_mean_orientation" (the validation
-part's ratios against the same training windows: as hard as the test part, or easier)}], "average" (the ratios of the average figures),
+part's ratios against the same training windows: as hard as the test part, or easier),
+"validation_speed_m_s", "validation_speed_deg_s", "test_speed_m_s", "test_speed_deg_s" (the
+camera's median speed on each part: as fast as the test part, or slower)}], "average" (the ratios of the average figures),
 "extrapolation_threshold", "extrapolation" (true on a novel split with a ratio above it)};
 "notes": sentences every table of these results prints (the extrapolation one).
 
@@ -60,7 +62,7 @@ from eventpose.config import window_options
 from eventpose.data.datasets import EventWindowDataset
 from eventpose.data.representations import draw_options
 from eventpose.data.shards import ShardSpec, existing_shard
-from eventpose.data.splits import Split, solvability, thin_training
+from eventpose.data.splits import SPEED_KEYS, Split, motion_speeds, solvability, thin_training
 from eventpose.data.windows import sequence_windows, window_labels
 from eventpose.device import torch_device
 from eventpose.errors import InputError
@@ -147,6 +149,9 @@ class SequenceEvaluation:
     #: the validation part's ratios oracle / mean pose (position, orientation) against the
     #: training windows, as the test part's in the floors (:func:`eventpose.data.splits.solvability`)
     val_solvability: tuple[float | None, float | None] | None = None
+    #: the camera's median speed on the validation and test parts (:func:`eventpose.data.splits.motion_speeds`):
+    #: "validation_speed_m_s", "validation_speed_deg_s", "test_speed_m_s", "test_speed_deg_s"
+    part_speeds: dict[str, float] = field(default_factory=dict)
     #: (7,) the mean pose of the windows the model trained on (the mean-pose floor's answer), or None
     mean_pose: np.ndarray | None = None
     #: a retrieval run's learned nearest image (:data:`~eventpose.evaluation.floors.LEARNED_FLOOR`):
@@ -325,7 +330,7 @@ def evaluate_checkpoint(
             else:
                 subs = datasets(f)
                 robustness[f] = summarize_errors(*pose_errors(predict(subs)[1], subs[0].poses))
-        floor_figures, val_ratios = {}, None
+        floor_figures, val_ratios, part_speeds = {}, None, {}
         labels = window_labels(windows, seq.poses).as_array()
         train_mean = mean_pose(labels[split.train]) if len(split.train) else None
         learned = predict_nearest_poses(model, ds, batch_size=batch_size, device=device)
@@ -337,9 +342,14 @@ def evaluate_checkpoint(
                 floor_figures[LEARNED_FLOOR] = summarize_errors(*learned_errors)
             if len(split.val) and len(split.train):
                 val_ratios = solvability(labels[split.train], labels[split.val])
+            speeds = motion_speeds(labels, windows.t_end)
+            part_speeds = {f"{part}_{key}": float(np.median(speeds[index, k]))
+                           for part, index in (("validation", split.val), ("test", split.test)) if len(index)
+                           for k, key in enumerate(SPEED_KEYS)}
         evaluations.append(SequenceEvaluation(name, ds.t.copy(), predicted, ds.poses.copy(), pos_err, ori_err,
                                               pred.position_std_m, pred.orientation_std_deg, robustness,
-                                              floor_figures, split, val_ratios, train_mean, learned_errors))
+                                              floor_figures, split, val_ratios, part_speeds, train_mean,
+                                              learned_errors))
         log.info("%s: %d test windows, median %.3f m %.2f deg", name, len(ds), np.median(pos_err), np.median(ori_err))
 
     inference_ms = time_inference(model, (pipeline.channels, *pipeline.input_size), batch_size=len(draws),
@@ -403,7 +413,7 @@ def _validation_ratios(evaluation: SequenceEvaluation) -> dict:
     pose ("validation_oracle_to_mean_position", "..._orientation"), beside the test part's."""
     ratios = evaluation.val_solvability or (None, None)
     return {"validation": evaluation.split.validation,
-            **{f"validation_{key}": value for key, value in zip(RATIO_KEYS, ratios)}}
+            **{f"validation_{key}": value for key, value in zip(RATIO_KEYS, ratios)}, **evaluation.part_speeds}
 
 
 def merge_evaluations(evaluations: list[Evaluation]) -> Evaluation:

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from eventpose.atomic import atomic_folder, atomic_write_text
+from eventpose.data.splits import SPEED_KEYS
 from eventpose.evaluation.floors import (
     FLOOR_LABELS,
     GAP_KEYS,
@@ -321,7 +322,8 @@ def _entries(entry: dict) -> list[dict]:
 def tidy_results(results: dict) -> list[tuple]:
     """table.csv's rows (:data:`TIDY_COLUMNS`): the model's figures per sequence and on average
     (kind "model"), each floor's (kind "floor", the oracle "oracle"), and the solvability ratios
-    (oracle / mean pose of the test part and of the validation part, on the oracle's rows).
+    (oracle / mean pose of the test part and of the validation part, and the camera's median
+    speed on each, on the oracle's rows).
 
     >>> tidy_results({"model": "m", "sequences": [{"name": "a", "num_test": 2, "median_position_m": 0.5}],
     ...               "average": {"median_position_m": 0.5}})[:2]
@@ -337,7 +339,8 @@ def tidy_results(results: dict) -> list[tuple]:
     for floor in floor_names(results["floors"]) if results.get("floors") else ():
         add(floor, "oracle" if floor == ORACLE_FLOOR else "floor", results["floors"][floor])
     solvability = results.get("solvability") or {}
-    ratios = (*RATIO_KEYS, *(f"validation_{k}" for k in RATIO_KEYS))
+    ratios = (*RATIO_KEYS, *(f"validation_{k}" for k in RATIO_KEYS),
+              *(f"{part}_{k}" for part in ("validation", "test") for k in SPEED_KEYS))
     if solvability.get("sequences"):
         add(ORACLE_FLOOR, "oracle", {"sequences": solvability["sequences"], "average": solvability.get("average", {})},
             figures=ratios)
