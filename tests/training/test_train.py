@@ -342,22 +342,23 @@ def test_the_cuda_generators_are_saved_and_restored_beside_the_cpus(tiny_sequenc
     assert restored == [] and seeded[0] == 0 and len(seeded) == 2 and seeded[1] != 0
 
 
-def test_a_matched_validation_is_chosen_from_the_labels_and_recorded(tiny_sequence, tmp_path):
-    """``data.validation = "matched"`` on a novel split: the run's split is the one
-    make_split chooses from the windows' label poses, recorded in split.json and the checkpoint;
-    the gaps around the block train nowhere."""
+@pytest.mark.parametrize("validation", ["matched", "matched-speed"])
+def test_a_matched_validation_is_chosen_from_the_labels_and_recorded(tiny_sequence, tmp_path, validation):
+    """``data.validation = "matched"`` (or ``"matched-speed"``) on a novel split: the run's split
+    is the one make_split chooses from the windows' label poses (and their times, the windows'
+    ends), recorded in split.json and the checkpoint; the gaps around the block train nowhere."""
     from eventpose.data.splits import make_split
     from eventpose.data.windows import sequence_windows, window_labels
 
-    cfg = tiny_config("optim.epochs=1", 'split="novel"', 'data.validation="matched"', "data.val_fraction=0.2")
+    cfg = tiny_config("optim.epochs=1", 'split="novel"', f'data.validation="{validation}"', "data.val_fraction=0.2")
     train(cfg, [tiny_sequence], tmp_path / "run", progress=False)
     split = json.loads((tmp_path / "run" / "split.json").read_text())["sequences"][0]["split"]
     windows = sequence_windows(tiny_sequence)
-    expected = make_split(len(windows), "novel", val_fraction=0.2, validation="matched",
-                          poses=window_labels(windows, tiny_sequence.poses).as_array())
-    assert split["validation"] == "matched" and split == expected.to_dict()
+    expected = make_split(len(windows), "novel", val_fraction=0.2, validation=validation,
+                          poses=window_labels(windows, tiny_sequence.poses).as_array(), times=windows.t_end)
+    assert split["validation"] == validation and split == expected.to_dict()
     assert len(split["train"]) + len(split["val"]) < round(0.7 * len(windows))  # the gaps
-    assert load_checkpoint(tmp_path / "run").sequences[0].split.validation == "matched"
+    assert load_checkpoint(tmp_path / "run").sequences[0].split.validation == validation
 
 
 def _full_disk_at_the_first_save(monkeypatch):
