@@ -23,19 +23,19 @@ def build_parser(prog: str = "python -m benchmarks") -> argparse.ArgumentParser:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     default = ", ".join(n for n, (_, d) in BENCHMARKS.items() if d)
-    parser.add_argument("--only", nargs="+", metavar="NAME", choices=list(BENCHMARKS),
+    parser.add_argument("--only", nargs="+", action="extend", metavar="NAME", choices=list(BENCHMARKS),
                         help=f"benchmarks to run: {', '.join(BENCHMARKS)} (default: {default}; accuracy, up to "
                              "2 h, only when named)")
     parser.add_argument("--quick", action="store_true",
                         help="tiny sizes, to check that it runs; writes only where --out says")
     parser.add_argument("--out", default=None, metavar="FILE",
                         help="markdown file whose sections are replaced (default: the repository's BENCHMARKS.md; none with --quick)")
-    parser.add_argument("--models", nargs="+", metavar="MODEL", help="models benchmark: only these models")
+    parser.add_argument("--models", nargs="+", action="extend", metavar="MODEL", help="models benchmark: only these models")
     parser.add_argument("--accuracy-out", metavar="DIR",
                         help="accuracy: keep the simulated suite and the runs here (and resume from them)")
-    parser.add_argument("--accuracy-models", nargs="+", metavar="MODEL", help="accuracy: only these models")
-    parser.add_argument("--accuracy-sequences", nargs="+", metavar="SEQ", help="accuracy: only these sequences")
-    parser.add_argument("--accuracy-splits", nargs="+", choices=SPLIT_KINDS, metavar="SPLIT",
+    parser.add_argument("--accuracy-models", nargs="+", action="extend", metavar="MODEL", help="accuracy: only these models")
+    parser.add_argument("--accuracy-sequences", nargs="+", action="extend", metavar="SEQ", help="accuracy: only these sequences")
+    parser.add_argument("--accuracy-splits", nargs="+", action="extend", choices=SPLIT_KINDS, metavar="SPLIT",
                         help="accuracy: only these splits (random, novel)")
     parser.add_argument("--accuracy-seeds", type=int, metavar="N", help="accuracy: only the first N seeds")
     parser.add_argument("--accuracy-duration", type=float, metavar="S", help="accuracy: seconds per sequence")
@@ -51,9 +51,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "count windows of 4000 events, scored once and not kept; full-8: the plan until "
                              "2026-12-24, 8 random-split epochs; full-no-rotation: the random recipe before the view "
                              "rotation; their sections rebuild with --from-results)")
-    parser.add_argument("--accuracy-lever", nargs="+", metavar="KEY=VALUE",
+    parser.add_argument("--accuracy-lever", nargs="+", action="extend", metavar="KEY=VALUE",
                         help="accuracy, on the dev suite only: try these config overrides on every run (a lever; "
-                             "the records carry them, `--only levers` tables them)")
+                             "the records carry them, `--only levers` tables them); given more than once, every "
+                             "one of them")
     parser.add_argument("--accuracy-results", metavar="DIR",
                         help="accuracy: keep the result records here (default: the committed benchmarks/results for "
                              "the test suite, DIR/results of --accuracy-out for the dev suite and --quick)")
@@ -64,7 +65,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default: this one; each version's records and section are its own)")
     parser.add_argument("--accuracy-jobs", type=int, metavar="N",
                         help="accuracy: run the trainings in N worker processes (1 torch thread each; 2 on 2 cores)")
-    parser.add_argument("--real", nargs="+", metavar="GT.txt",
+    parser.add_argument("--real", nargs="+", action="extend", metavar="GT.txt",
                         help="motion: also measure these real ground-truth files (t px py pz qx qy qz qw a line)")
     parser.add_argument("--excerpts", metavar="DIR",
                         help="sensor: the folder of the genuine Event Camera Dataset excerpts (default: "

@@ -349,7 +349,7 @@ def run_configs(args) -> int:
 
 def add_train(sub) -> None:
     p = sub.add_parser("train", help="train a model on the training split of one or more sequences")
-    p.add_argument("--data", nargs="+", required=True, metavar="SEQ", help="sequence folders, .zip, ROS .bag or HDF5 files")
+    p.add_argument("--data", nargs="+", action="extend", required=True, metavar="SEQ", help="sequence folders, .zip, ROS .bag or HDF5 files")
     p.add_argument("--split", choices=SPLIT_KINDS, default=None, help="random (default) or novel")
     p.add_argument("--model", default=None, help="model name (see 'eventpose models'); default splstm-compact")
     p.add_argument("--out", required=True, metavar="RUN", help="run folder to write")
@@ -424,7 +424,7 @@ def run_train(args) -> int:
 
 def add_prepare(sub) -> None:
     p = sub.add_parser("prepare", help="prepare the memory-mapped image shards a training with data.shards reads")
-    p.add_argument("--data", nargs="+", required=True, metavar="SEQ", help="sequence folders, .zip, ROS .bag or HDF5 files")
+    p.add_argument("--data", nargs="+", action="extend", required=True, metavar="SEQ", help="sequence folders, .zip, ROS .bag or HDF5 files")
     p.add_argument("--config", metavar="NAME|FILE", help="the training's recipe (see 'eventpose configs') or TOML file "
                                                           "(its data section decides the shards)")
     p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides, e.g. data.representation=\"voxel\"")
@@ -458,12 +458,12 @@ def _toml_literal(value) -> str:
 def add_evaluate(sub) -> None:
     p = sub.add_parser("evaluate", help="evaluate runs on their test split: tables, results.json, plots")
     p.add_argument("runs", nargs="+", metavar="RUN", help="run folders (or checkpoint files)")
-    p.add_argument("--data", nargs="+", metavar="SEQ",
+    p.add_argument("--data", nargs="+", action="extend", metavar="SEQ",
                    help="sequence folders, .zip, .bag or .h5 files instead of the paths the checkpoints recorded "
                         "(matched by name; positionally for a one-sequence run)")
     p.add_argument("--json", action="store_true",
                    help="print results.json's dict (a list of them for several runs)")
-    p.add_argument("--fractions", nargs="+", default=None, metavar="F",
+    p.add_argument("--fractions", nargs="+", action="extend", default=None, metavar="F",
                    help="robustness study: fractions of each window's events, space-separated like every list "
                         "(commas also read; default 0.1 0.2 ... 1.0; 'none' to skip it)")
     p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ...")
@@ -480,7 +480,7 @@ def add_evaluate(sub) -> None:
                                                 "(each run's evaluation replaces RUN/eval whole)")
     _add_force_option(p, "replace --out DIR whole when it holds anything")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (default: one on a terminal)")
-    p.add_argument("--groundtruth", nargs="+", metavar="GT.txt",
+    p.add_argument("--groundtruth", nargs="+", action="extend", metavar="GT.txt",
                    help="separate ground-truth files (TUM: t px py pz qx qy qz qw; an HDF5 file's poses; a ROS bag's "
                         "pose topic), one per --data path in its "
                         "order (without --data: one per sequence of the run); a run trained with --groundtruth "
@@ -900,7 +900,8 @@ def _add_groundtruth_option(p, *, several: str | None = None) -> None:
     """``--groundtruth``: a separate ground-truth file for the sequence, or with ``several`` (the
     option that names the sequences) one per sequence, in its order."""
     what = "separate ground-truth file" + ("s, one per " + several + " path in its order" if several else "")
-    p.add_argument("--groundtruth", nargs="+" if several else None, metavar="GT.txt", default=None,
+    p.add_argument("--groundtruth", nargs="+" if several else None, action="extend" if several else "store",
+                   metavar="GT.txt", default=None,
                    help=f"{what}: a TUM trajectory 't px py pz qx qy qz qw' (groundtruth.txt's columns), seconds on "
                         "the events' clock; an HDF5 file's poses (MVSEC's *_gt.hdf5, M3ED's *_pose_gt.h5); or a "
                         "ROS 1/2 bag's pose topic (chosen as for a bag's own ground truth; absolute ROS stamps); its "

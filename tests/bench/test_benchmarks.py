@@ -721,3 +721,14 @@ def test_the_accuracy_benchs_workers_end_when_their_parent_is_killed(tmp_path):
                 os.kill(worker, signal.SIGKILL)
             except ProcessLookupError:
                 pass
+
+
+def test_every_accuracy_lever_flag_counts():
+    """``--accuracy-lever A --accuracy-lever B`` tries both (argparse's default would keep B
+    alone, silently: a run recorded under a lever it was not asked for)."""
+    from benchmarks.__main__ import build_parser
+
+    args = build_parser().parse_args(["--accuracy-lever", 'data.validation="matched-speed"',
+                                      "--accuracy-lever", "data.speed_min=0.5", "data.speed_max=2.0"])
+    assert args.accuracy_lever == ['data.validation="matched-speed"', "data.speed_min=0.5", "data.speed_max=2.0"]
+    assert build_parser().parse_args([]).accuracy_lever is None

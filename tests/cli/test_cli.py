@@ -429,3 +429,17 @@ def test_a_full_stdout_is_named_in_a_process(seq_dir):
         p = subprocess.run([sys.executable, "-m", "eventpose", "inspect", str(seq_dir)], stdout=full,
                            stderr=subprocess.PIPE, text=True)
     assert (p.returncode, p.stderr) == (2, "eventpose: error: no space left on device while writing <stdout>\n")
+
+
+def test_a_repeated_list_option_keeps_every_value():
+    """``--data a --data b`` names both sequences (argparse's default keeps the last alone: a
+    training on fewer sequences than asked, silently); so do --groundtruth and --fractions."""
+    from eventpose.cli import build_parser
+
+    parser = build_parser()
+    args = parser.parse_args(["train", "--data", "a", "--data", "b", "c", "--out", "r",
+                              "--groundtruth", "ga", "--groundtruth", "gb", "gc"])
+    assert args.data == ["a", "b", "c"] and args.groundtruth == ["ga", "gb", "gc"]
+    args = parser.parse_args(["evaluate", "run", "--fractions", "0.5", "--fractions", "1.0"])
+    assert args.fractions == ["0.5", "1.0"]
+    assert parser.parse_args(["evaluate", "run"]).fractions is None
