@@ -13,9 +13,10 @@ recording that revisits its poses the last part of the training part is revisite
 part is not, and a checkpoint chosen there favours interpolators. ``validation="matched-speed"``
 matches the block's motion speed to the test part's as well (:func:`motion_speeds`: the median
 linear and angular speed of the camera, over :data:`SPEED_SPAN_S`): recordings speed up as they go
-on (the Event Camera Dataset's last 30 % moves about twice as fast as its first 70 %), a window
-of fixed duration then holds more motion and more events, and a block matched on solvability
-alone may move at a third of the test part's speed, an easier part than the test. What remains may then be thinned (:func:`thin_training`:
+on (the Event Camera Dataset's last 30 % moves about twice as fast as its first 70 %), and a
+block matched on solvability alone may lie early and move at a third of the test part's speed:
+on the dev suite an easier part than the test, for its narrower spread of poses more than for
+the speed itself (BENCHMARKS.md, "Levers"). What remains may then be thinned (:func:`thin_training`:
 every K-th window, at most N) so that training cost does not grow with a recording's duration;
 validation and test are never thinned, and the split's ``train`` holds the windows that train.
 """
