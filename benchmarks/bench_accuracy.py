@@ -606,7 +606,7 @@ def _floors(plan: AccuracyPlan, seq, windows, split_kind: str, suite: str) -> di
     nearest image depends on them), the per-window errors at every event, the ratios oracle / mean
     pose of the scored part and of the validation part."""
     from benchmarks.evidence import ranges, round_list
-    from eventpose.data.splits import motion_speeds, solvability
+    from eventpose.data.splits import part_speeds, solvability
     from eventpose.data.windows import window_labels
     from eventpose.evaluation.floors import oracle_to_mean, sequence_floor_errors
     from eventpose.evaluation.metrics import summarize_errors
@@ -630,9 +630,7 @@ def _floors(plan: AccuracyPlan, seq, windows, split_kind: str, suite: str) -> di
     parts = {"test": splits[0].test, "validation": splits[0].val}
     ratios = {f"{part}_{key}": value for part, index in parts.items() if len(index)
               for key, value in zip(RATIO_KEYS, solvability(labels[train], labels[index]))}
-    speeds = motion_speeds(labels, windows.t_end)
-    ratios.update({f"{part}_{key}": float(np.median(speeds[index, k])) for part, index in parts.items() if len(index)
-                   for k, key in enumerate(SPEED_KEYS)})
+    ratios.update(part_speeds(labels, windows.t_end, parts))
     return {**out, **oracle_to_mean(scored[1.0]), **ratios, "validation": splits[0].validation,
             "split_seed": plan.split_seed, "train_stride": min(strides),
             "max_train_images": None if None in caps else max(caps), "max_test_windows": plan.max_test_windows,

@@ -233,6 +233,20 @@ def motion_speeds(poses: np.ndarray, times: np.ndarray, span: float = SPEED_SPAN
     return np.stack([linear, angular], axis=1)
 
 
+def part_speeds(poses: np.ndarray, times: np.ndarray, parts: dict[str, np.ndarray]) -> dict[str, float]:
+    """Each part's median camera speed, ``{"<part>_speed_m_s": ..., "<part>_speed_deg_s": ...}``
+    (:data:`SPEED_KEYS`), from the windows' label ``poses`` (N, 7) at ``times`` (N,) and each
+    part's window indices (:func:`motion_speeds`); an empty part is left out.
+
+    >>> t = np.arange(5) * 0.025; p = np.zeros((5, 7)); p[:, 6] = 1; p[:, 0] = 2 * t
+    >>> part_speeds(p, t, {"test": np.arange(3), "validation": np.arange(0)})
+    {'test_speed_m_s': 2.0, 'test_speed_deg_s': 0.0}
+    """
+    speeds = motion_speeds(poses, times)
+    return {f"{part}_{key}": float(np.median(speeds[index, k])) for part, index in parts.items() if len(index)
+            for k, key in enumerate(SPEED_KEYS)}
+
+
 def matched_validation(poses: np.ndarray, train: np.ndarray, test: np.ndarray, num_val: int, *,
                        gap: float = 0.5, times: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(val, excluded)``: positions into ``train`` (a contiguous novel training part, sorted

@@ -62,7 +62,7 @@ from eventpose.config import window_options
 from eventpose.data.datasets import EventWindowDataset
 from eventpose.data.representations import draw_options
 from eventpose.data.shards import ShardSpec, existing_shard
-from eventpose.data.splits import SPEED_KEYS, Split, motion_speeds, solvability, thin_training
+from eventpose.data.splits import Split, part_speeds, solvability, thin_training
 from eventpose.data.windows import sequence_windows, window_labels
 from eventpose.device import torch_device
 from eventpose.errors import InputError
@@ -330,7 +330,7 @@ def evaluate_checkpoint(
             else:
                 subs = datasets(f)
                 robustness[f] = summarize_errors(*pose_errors(predict(subs)[1], subs[0].poses))
-        floor_figures, val_ratios, part_speeds = {}, None, {}
+        floor_figures, val_ratios, speeds = {}, None, {}
         labels = window_labels(windows, seq.poses).as_array()
         train_mean = mean_pose(labels[split.train]) if len(split.train) else None
         learned = predict_nearest_poses(model, ds, batch_size=batch_size, device=device)
@@ -342,13 +342,10 @@ def evaluate_checkpoint(
                 floor_figures[LEARNED_FLOOR] = summarize_errors(*learned_errors)
             if len(split.val) and len(split.train):
                 val_ratios = solvability(labels[split.train], labels[split.val])
-            speeds = motion_speeds(labels, windows.t_end)
-            part_speeds = {f"{part}_{key}": float(np.median(speeds[index, k]))
-                           for part, index in (("validation", split.val), ("test", split.test)) if len(index)
-                           for k, key in enumerate(SPEED_KEYS)}
+            speeds = part_speeds(labels, windows.t_end, {"validation": split.val, "test": split.test})
         evaluations.append(SequenceEvaluation(name, ds.t.copy(), predicted, ds.poses.copy(), pos_err, ori_err,
                                               pred.position_std_m, pred.orientation_std_deg, robustness,
-                                              floor_figures, split, val_ratios, part_speeds, train_mean,
+                                              floor_figures, split, val_ratios, speeds, train_mean,
                                               learned_errors))
         log.info("%s: %d test windows, median %.3f m %.2f deg", name, len(ds), np.median(pos_err), np.median(ori_err))
 
